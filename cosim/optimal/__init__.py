@@ -1,0 +1,39 @@
+"""Model-independent optimal control: control-limited iLQR and its building blocks.
+
+* :func:`ilqr` -- iterative LQR with control limits (box-QP feedforward, Tassa 2014);
+* :func:`box_qp` -- the projected-Newton box-constrained QP it relies on;
+* :func:`rk4_discretize` -- RK4 step of continuous dynamics with exact Jacobians;
+* :func:`direct_shooting` -- L-BFGS-B single shooting with an adjoint gradient, an
+  independent check of iLQR optima.
+
+The problem contract (dynamics callable, :class:`QuadraticizedCost`) is defined in
+:mod:`cosim.optimal.ilqr`.
+"""
+
+from cosim.optimal.boxqp import BoxQPResult, BoxQPStatus, box_qp
+from cosim.optimal.discretize import ShootingResult, direct_shooting, rk4_discretize
+from cosim.optimal.ilqr import (
+    Dynamics,
+    FinalCostExpansion,
+    ILQRResult,
+    QuadraticCost,
+    QuadraticizedCost,
+    RunningCostExpansion,
+    ilqr,
+)
+
+__all__ = [
+    "BoxQPResult",
+    "BoxQPStatus",
+    "Dynamics",
+    "FinalCostExpansion",
+    "ILQRResult",
+    "QuadraticCost",
+    "QuadraticizedCost",
+    "RunningCostExpansion",
+    "ShootingResult",
+    "box_qp",
+    "direct_shooting",
+    "ilqr",
+    "rk4_discretize",
+]

@@ -1,0 +1,294 @@
+"""Results of a run: named signals with units, cycle averages, events, ledger, stats."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Result", "Ledger", "EventLog", "build_result"]
+
+
+@dataclass
+class Ledger:
+    """Energy by element and domain over a run [J].
+
+    ``inputs`` are energies entering (supplies, actuator work), ``stored`` the changes of
+    stored energy (inductors, capacitors, kinetic), ``dissipated`` the losses and
+    ``delivered`` the energy into the load or storage. ``residual`` is
+    ``Σ inputs − Σ stored − Σ dissipated − Σ delivered``: zero for exact bookkeeping, so
+    it measures the integration error.
+    """
+
+    inputs: dict[str, float]
+    stored: dict[str, float]
+    dissipated: dict[str, float]
+    delivered: dict[str, float]
+    E: float
+    E_rege: float
+
+    @property
+    def residual(self) -> float:
+        """Energy balance residual [J]."""
+        return (
+            sum(self.inputs.values())
+            - sum(self.stored.values())
+            - sum(self.dissipated.values())
+            - sum(self.delivered.values())
+        )
+
+    @property
+    def E_net(self) -> float:
+        """Net energy cost ``E − E_rege`` [J]."""
+        return self.E - self.E_rege
+
+    @property
+    def eta(self) -> float:
+        """Regenerated fraction ``E_rege / E`` [1] (NaN-free: 0 when E = 0)."""
+        return self.E_rege / self.E if self.E != 0 else 0.0
+
+    def losses_by_kind(self) -> dict[str, float]:
+        """Dissipation summed by kind (winding, channel, body_diode, avalanche, ...)."""
+        out: dict[str, float] = {}
+        for name, val in self.dissipated.items():
+            kind = name.rsplit(":", 1)[-1]
+            out[kind] = out.get(kind, 0.0) + val
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict for JSON."""
+        return {
+            "E": self.E,
+            "E_rege": self.E_rege,
+            "E_net": self.E_net,
+            "eta": self.eta,
+            "residual": self.residual,
+            "inputs": self.inputs,
+            "stored": self.stored,
+            "dissipated": self.dissipated,
+            "delivered": self.delivered,
+        }
+
+
+@dataclass
+class EventLog:
+    """Commutations and edges of a switched run."""
+
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kinds: list[str] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, int]:
+        """Event counts by kind."""
+        return dict(self.counts)
+
+
+@dataclass
+class Result:
+    """Time series of one run.
+
+    Index it by signal name (``result["damper.i"]``); ``signals`` maps names to units.
+    Unpacks as ``t, y = result`` with ``y`` the state matrix.
+    """
+
+    system: str
+    fidelity: str
+    t: np.ndarray
+    data: dict[str, np.ndarray]
+    signals: dict[str, str]
+    ledger: Ledger
+    stats: dict[str, Any]
+    parameters: dict[str, float]
+    cycle: dict[str, np.ndarray] | None = None
+    events: EventLog | None = None
+    state_names: list[str] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; available: {', '.join(sorted(self.data))}") from None
+
+    def __iter__(self):
+        yield self.t
+        yield np.column_stack([self.data[n] for n in self.state_names])
+
+    def cycle_average(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Per-PWM-period averages ``(period start times [s], values)`` of one signal."""
+        if self.cycle is None:
+            return self.t, self.data[name]
+        return self.cycle["t"], self.cycle[name]
+
+    def steady_state(self, fraction: float = 0.2) -> dict[str, float]:
+        """Means over the last ``fraction`` of the run (whole PWM periods if switched)."""
+        src = self.cycle if self.cycle is not None else self.data
+        t = src["t"] if self.cycle is not None else self.t
+        t0 = t[-1] - fraction * (t[-1] - t[0])
+        sel = t >= t0
+        out = {}
+        for k in ("speed", "damper_current", "damper_torque", "p_rege"):
+            if k in self.extra:
+                arr = src[self.extra[k]]
+                out[k] = float(np.mean(arr[sel]))
+        if "speed" in out and "damper_torque" in out:
+            w = out["speed"]
+            out["damping"] = -out["damper_torque"] / w if w != 0 else 0.0
+        return out
+
+    def to_pandas(self):
+        """The time series as a pandas DataFrame indexed by time [s]."""
+        import pandas as pd
+
+        df = pd.DataFrame({k: v for k, v in self.data.items() if len(v) == len(self.t)})
+        df.index = pd.Index(self.t, name="t [s]")
+        return df
+
+    def plot(self, names: list[str] | None = None, ax=None):
+        """Plot some signals against time; returns the matplotlib axes."""
+        import matplotlib.pyplot as plt
+
+        names = names or self.state_names
+        if ax is None:
+            _, ax = plt.subplots(len(names), 1, sharex=True, figsize=(7, 1.8 * len(names)))
+        axes = np.atleast_1d(ax)
+        for a, n in zip(axes, names, strict=False):
+            a.plot(self.t, self.data[n], lw=0.8)
+            a.set_ylabel(f"{n} [{self.signals.get(n, '')}]")
+        axes[-1].set_xlabel("t [s]")
+        return ax
+
+
+def build_result(
+    system,
+    fidelity: str,
+    T: np.ndarray,
+    X: np.ndarray,
+    Z: np.ndarray,
+    P: np.ndarray,
+    energy_integrals: np.ndarray,
+    schedule,
+    stats: dict[str, Any],
+    *,
+    cycle: dict[str, np.ndarray] | None,
+    events: EventLog | None,
+) -> Result:
+    """Assemble a `Result` from sampled states and the energy integrals.
+
+    ``energy_integrals`` columns: absorbed power of every branch, then the mechanism's
+    work and dissipation terms, then the shaft power ``τ ω`` of every motor.
+    """
+    from cosim.compiled import compile_system
+
+    cs = compile_system(system)
+    cc = cs.circuit
+    data: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    for j, (n, u) in enumerate(zip(cs.state_names, cs.state_units, strict=True)):
+        data[n] = X[:, j]
+        units[n] = u
+    for k, b in enumerate(cc.circuit.branches):
+        data[f"{b.name}.i"] = Z[:, cc.nv + k]
+        data[f"{b.name}.v"] = (cc.inc[k] @ Z[:, : cc.nv].T) if cc.nv else np.zeros(len(T))
+        data[f"{b.name}.p"] = P[:, k]
+        units.update({f"{b.name}.i": "A", f"{b.name}.v": "V", f"{b.name}.p": "W"})
+    w = X[:, cs.shaft_index]
+    for c in cs.couplings:
+        tau = c.torque_per_amp * X[:, c.state_index]
+        data[f"{c.name}.torque"] = tau
+        units[f"{c.name}.torque"] = "N·m"
+    dmp = system.damper.motor
+    storage = system.damper.storage
+    st_idx = [k for k, b in enumerate(cc.circuit.branches) if b.element == storage and b.role in ("load", "storage")]
+    data["p_rege"] = P[:, st_idx].sum(axis=1)
+    units["p_rege"] = "W"
+    # Ledger.
+    E_end = energy_integrals[-1] - energy_integrals[0]
+    nb = cc.nb
+    nmp = len(cs.mech_power_names)
+    br = cc.circuit.branches
+    inputs, stored, dissipated, delivered = {}, {}, {}, {}
+    for k, b in enumerate(br):
+        e = float(E_end[k])
+        if b.role == "source":
+            inputs[b.name] = -e
+        elif b.role in ("load", "storage") and b.kind == "resistive":
+            delivered[b.name] = e
+        elif b.kind != "resistive":
+            pass  # stored energy booked from the states below
+        elif b.role != "emf":
+            dissipated[f"{b.name}:{b.role}"] = e
+    for j, (name, kind) in enumerate(zip(cs.mech_power_names, cs.mech_power_kinds, strict=True)):
+        e = float(E_end[nb + j])
+        if kind == "work":
+            inputs[name] = e
+        else:
+            dissipated[f"{name}:friction"] = e
+    emf_energy = {b.element: float(E_end[k]) for k, b in enumerate(br) if b.role == "emf"}
+    for m, c in enumerate(cs.couplings):
+        shaft_work = float(E_end[nb + nmp + m])
+        dissipated[f"{c.name}.gearhead:gear"] = emf_energy.get(c.name, 0.0) - shaft_work
+    Ee0 = cs.stored_electrical(X[0])
+    Ee1 = cs.stored_electrical(X[-1])
+    for j, b in enumerate(cc.states):
+        key = b.name
+        if fidelity == "averaged" and b.kind == "inductor":
+            continue  # L -> 0: inductors hold no energy in the averaged model
+        if b.role == "storage":
+            delivered[key] = float(Ee1[j] - Ee0[j])
+        else:
+            stored[key] = float(Ee1[j] - Ee0[j])
+    u0 = cs.input_vector(schedule.at(T[0]))
+    u1 = cs.input_vector(schedule.at(T[-1]))
+    d0 = 1 if X[0, cs.shaft_index] >= 0 else -1
+    Em0 = cs.mech_energies(X[0, cs.ns :], u0, d0)
+    Em1 = cs.mech_energies(X[-1, cs.ns :], u1, d0)
+    for name, a, b in zip(cs.mech_stored, Em0, Em1, strict=True):
+        stored[name] = float(b - a)
+    work_names = [n for n, k in zip(cs.mech_power_names, cs.mech_power_kinds, strict=True) if k == "work"]
+    actuator = [n for n in work_names if n.endswith(".actuator")]
+    if actuator:
+        E = sum(inputs[n] for n in actuator)
+    else:
+        E = sum(
+            float(E_end[nb + nmp + m])
+            for m, c in enumerate(cs.couplings)
+            if c.name != dmp
+        )
+    E_rege = sum(delivered.values())
+    ledger = Ledger(inputs, stored, dissipated, delivered, E, E_rege)
+    # Signals of the mechanism.
+    u_arr = np.array([cs.input_vector(schedule.at(t)) for t in T]) if len(cs.mech.inputs) else np.zeros((len(T), 0))
+    for name, (expr, unit) in cs.signals.items():
+        vals = np.array(
+            [np.asarray(cs._mech_signals(x[cs.ns :], uu, 1), dtype=float) for x, uu in zip(X, u_arr, strict=True)]
+        )
+        data[name] = vals[:, list(cs.signals).index(name)] if vals.ndim == 2 else vals
+        units[name] = unit
+    sched_u = np.array([schedule.at(t)["u"] for t in T])
+    data["u"] = sched_u
+    units["u"] = "1"
+    extra = {
+        "speed": cs.state_names[cs.shaft_index],
+        "damper_current": f"{dmp}.i",
+        "damper_torque": f"{dmp}.torque",
+        "p_rege": "p_rege",
+    }
+    if cycle is not None:
+        cycle = dict(cycle)
+    _ = w
+    return Result(
+        system=system.name,
+        fidelity=fidelity,
+        t=T,
+        data=data,
+        signals=units,
+        ledger=ledger,
+        stats=stats,
+        parameters={n: p.value for n, p in system.parameters.items()},
+        cycle=cycle,
+        events=events,
+        state_names=list(cs.state_names),
+        extra=extra,
+    )

@@ -1,0 +1,100 @@
+"""The front door: `simulate(system, u=..., t_span=..., fidelity=...)`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from cosim.errors import ParameterError
+from cosim.inputs import Command, make_schedule
+from cosim.parameters import check_value
+from cosim.result import Result
+from cosim.system import System
+
+__all__ = ["simulate", "FIDELITIES"]
+
+FIDELITIES = ("switched", "averaged")
+
+
+def simulate(
+    system: System,
+    *,
+    u: Command | None = None,
+    inputs: Mapping[str, Command] | None = None,
+    t_span: tuple[float, float] = (0.0, 1.0),
+    fidelity: str = "switched",
+    control_rate: float = 50.0,
+    initial_state: Mapping[str, float] | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    method: str = "auto",
+) -> Result:
+    """Simulate a system at one fidelity.
+
+    Parameters
+    ----------
+    system : System
+        The system (see `cosim.models.paper`).
+    u : float, sequence or callable, optional
+        Damper command in [0, 1] (default: the system's).
+    inputs : mapping, optional
+        Mechanism inputs by name (``u1``, ``u2``, ``tau_ext``).
+    t_span : tuple of float
+        ``(t0, t_end)`` [s], ``t_end > t0``.
+    fidelity : {"switched", "averaged"}
+        PWM-resolved circuit or the duty-cycle averaged (L -> 0) model.
+    control_rate : float
+        Update rate of sequence / callable commands [Hz].
+    initial_state : mapping, optional
+        Initial values by state name (``"shaft.speed"``) [SI].
+    rtol, atol : float, optional
+        Tolerances of SciPy's integrator.
+    method : {"auto", "exact", "solve_ivp"}
+        Switched engine propagator: exact piecewise-affine propagation (systems affine
+        in every configuration) or ``solve_ivp`` (any system); ``auto`` picks.
+    """
+    if fidelity not in FIDELITIES:
+        raise ParameterError(
+            f"fidelity = {fidelity!r} is unknown; accepted: {', '.join(FIDELITIES)}"
+        )
+    if len(t_span) != 2:
+        raise ParameterError(f"t_span = {t_span!r} must be (t0, t_end) [s]")
+    t0 = check_value("t0", t_span[0], unit="s")
+    t1 = check_value("t_end", t_span[1], t0, lower_open=True, unit="s")
+    schedule = make_schedule(system, (t0, t1), u=u, inputs=inputs, control_rate=control_rate)
+    if initial_state:
+        system = _with_initial(system, initial_state)
+    if fidelity == "averaged":
+        from cosim.averaged import simulate_averaged
+
+        return simulate_averaged(system, schedule, (t0, t1), rtol=rtol or 1e-9, atol=atol or 1e-12)
+    from cosim.switched import simulate_switched
+
+    return simulate_switched(
+        system, schedule, (t0, t1), rtol=rtol or 1e-8, atol=atol or 1e-11, method=method
+    )
+
+
+def _with_initial(system: System, initial_state: Mapping[str, float]) -> System:
+    from dataclasses import replace
+
+    from cosim.compiled import compile_system
+
+    cs = compile_system(system)
+    mech = system.mechanism
+    init = dict(mech.initial)
+    names = {str(s): s for s in mech.states}
+    ekeys = {}
+    for k, v in initial_state.items():
+        val = check_value(f"initial_state[{k}]", v)
+        if k in names:
+            init[names[k]] = val
+        elif k in cs.state_names:
+            ekeys[k] = val
+        else:
+            raise ParameterError(
+                f"initial_state {k!r} is unknown; accepted: {', '.join(cs.state_names)}"
+            )
+    new = replace(system, mechanism=replace(mech, initial=init))
+    if ekeys:
+        object.__setattr__(new, "_initial_electrical", ekeys)
+    return new

@@ -1,0 +1,936 @@
+"""ngspice export of a `System`: netlist from the one definition, batch run, parsed results.
+
+The netlist is written by walking ``system.circuit.branches`` and the mechanism, with every
+number obtained by substituting ``system.values`` into the branch expressions, so the SPICE
+model cannot drift from the definition the cosim engines use. Mapping of the primitives:
+
+- **resistive, fixed**: a voltage source carrying the branch EMF (zero-volt when none; it
+  doubles as the branch ammeter) in series with ``R``. A back-EMF or time-dependent EMF
+  becomes a behavioural source ``B ... V=k*n*v(speed)`` behind a zero-volt ammeter.
+- **inductor / capacitor**: a zero-volt ammeter in series with ``L`` / ``C`` with ``IC``.
+- **gate** (MOSFET channel): a voltage-controlled switch ``S`` with
+  ``.model SW(Ron=r_on Roff=r_off Vt=0.5 Vh=0.1)`` driven by a 0/1 V ``PULSE`` built from
+  ``system.pwm.on_interval(duty)``; duty 0 or 1 gives a constant 0 or 1 V.
+- **diode** (body diodes, avalanche clamps, rectifiers): see *Diode model* below.
+- **mechanics**, as an electrical analogue: every mechanical state is a node voltage on a
+  capacitor to ground; the shaft-speed node carries ``C = J_total`` [F = kg·m²] (mechanism
+  plus reflected rotor inertias) so that node current is torque [A = N·m]. Each motor
+  injects ``B ... I=n*k_t*i(ammeter)`` (``/η`` or ``·η`` as `DCMotor.torque`), Coulomb
+  friction is ``B ... I=n*tau_c*tanh(v(speed)/omega_s)`` (``omega_s`` = 1 mrad/s by
+  default, the engines' sign function smoothed), viscous friction a conductance
+  ``n² b`` to ground, the mechanism's own shaft torque and state derivatives are
+  behavioural current sources translated from sympy.
+
+Diode model
+-----------
+A PWL diode branch (off: ``r_off``; on: threshold ``e_on`` plus ``r_on``) becomes
+
+``R_off`` in parallel with [``V = e_on`` in series with ``D(IS=1e-9, N=1e-3, RS=r_on)``].
+
+With ``N = 1e-3`` the junction's thermal voltage is ``N V_T`` = 25.9 µV, so the junction
+adds ``N V_T ln(I / IS)`` = 0.3-0.6 mV over 1 mA-1 A on top of ``e_on + r_on I``: below
+0.1 % of the branch voltage of a 0.7 V body diode (and far less for a 100 V clamp).
+``IS = 1e-9 A`` keeps the reverse saturation current a thousand times below the
+``r_off`` = 1 MΩ leakage at a volt, and the parallel ``R_off`` adds ``v / r_off`` (< 1 µA
+at 1 V) to the on-state current. Unlike a smoothed behavioural source, the ``D`` model
+keeps ngspice's junction-voltage limiting, which is what makes the switched bridge
+converge with such a sharp knee. The cosim branch's hysteresis (on while ``i > 0``)
+is not reproduced; it only matters within ``e_on / r_off`` of the knee.
+
+Gate edges are ramps of ``edge`` seconds (default ``1e-6`` of a period); the pulse
+timing is shifted so that the switch flips (at 0.6 V rising, 0.4 V falling) exactly at
+the instants `PWM.on_interval` gives.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+import tempfile
+import time as _time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+from sympy.printing.str import StrPrinter
+
+from cosim.circuit import Branch
+from cosim.errors import CircuitError, ParameterError
+from cosim.system import System
+
+__all__ = [
+    "to_netlist",
+    "run_ngspice",
+    "simulate_spice",
+    "SpiceResult",
+    "NGSPICE_MISSING",
+    "DIODE_IS",
+    "DIODE_N",
+]
+
+#: Message of the error raised when the ngspice executable is not on PATH.
+NGSPICE_MISSING = "ngspice not found: install it with `apt-get install ngspice` (Debian/Ubuntu)"
+#: Saturation current of the ideal-ish junction of PWL diodes [A].
+DIODE_IS = 1e-9
+#: Emission coefficient of that junction [1] (N V_T = 25.9 µV at 27 °C).
+DIODE_N = 1e-3
+#: Switch threshold and hysteresis of the gate-driven channels [V].
+SWITCH_VT, SWITCH_VH = 0.5, 0.1
+#: Raw file the generated control block writes, relative to the run directory.
+RAW_FILE = "cosim_spice.raw"
+
+_T = sp.Symbol("t", real=True)
+
+
+# -- names and numbers --------------------------------------------------------------
+def _num(x: float) -> str:
+    x = float(x)
+    if not math.isfinite(x):
+        raise ParameterError(f"netlist value = {x!r} is not finite; accepted: a finite number")
+    return repr(x)
+
+
+class _Names:
+    """SPICE names: lower case (SPICE is case-insensitive), ``[a-z0-9_]``, unique."""
+
+    def __init__(self) -> None:
+        self.used: set[str] = {"0", "gnd"}
+
+    def new(self, prefix: str, name: str) -> str:
+        base = prefix + re.sub(r"[^0-9a-z_]", "_", name.lower())
+        out, k = base, 2
+        while out in self.used:
+            out, k = f"{base}_{k}", k + 1
+        self.used.add(out)
+        return out
+
+
+class _SpicePrinter(StrPrinter):
+    """sympy -> ngspice B-source expression; symbols map to node voltages or ``time``."""
+
+    _functions = {
+        "sin": "sin",
+        "cos": "cos",
+        "tan": "tan",
+        "asin": "asin",
+        "acos": "acos",
+        "atan": "atan",
+        "sinh": "sinh",
+        "cosh": "cosh",
+        "tanh": "tanh",
+        "exp": "exp",
+        "log": "ln",
+        "Abs": "abs",
+        "sign": "sgn",
+    }
+
+    def __init__(self, symbols: Mapping[sp.Symbol, str]) -> None:
+        super().__init__()
+        self.symbol_map = dict(symbols)
+
+    def _print_Symbol(self, expr: sp.Symbol) -> str:
+        if expr not in self.symbol_map:
+            raise CircuitError(f"cannot write {expr} to SPICE: the symbol has no value or node")
+        return self.symbol_map[expr]
+
+    def _print_Float(self, expr: sp.Float) -> str:
+        return _num(float(expr))
+
+    def _print_Rational(self, expr: sp.Rational) -> str:
+        return _num(float(expr))
+
+    def _print_Integer(self, expr: sp.Integer) -> str:
+        return _num(float(expr))
+
+    def _print_Pi(self, expr: sp.Expr) -> str:
+        return _num(math.pi)
+
+    def _print_Exp1(self, expr: sp.Expr) -> str:
+        return _num(math.e)
+
+    def _print_Pow(self, expr: sp.Pow, rational: bool = False) -> str:
+        b, e = expr.as_base_exp()
+        base = self.parenthesize(b, 1000)
+        if e == sp.Rational(1, 2):
+            return f"sqrt({self._print(b)})"
+        if e.is_Integer and e < 0:
+            return f"(1/({self._print(b**-e)}))"
+        if e.is_Integer and 0 < e <= 4:
+            return "(" + "*".join([base] * int(e)) + ")"
+        return f"pow({self._print(b)},{self._print(e)})"
+
+    def _print_Function(self, expr: sp.Function) -> str:
+        name = type(expr).__name__
+        if name not in self._functions:
+            raise CircuitError(f"cannot write {expr} to SPICE: function {name} is not supported")
+        return f"{self._functions[name]}({', '.join(self._print(a) for a in expr.args)})"
+
+    _print_Abs = _print_Function
+    _print_sign = _print_Function
+    _print_exp = _print_Function
+    _print_log = _print_Function
+
+
+def _spice_expr(expr: sp.Expr, symbols: Mapping[sp.Symbol, str]) -> str:
+    return _SpicePrinter(symbols).doprint(sp.sympify(expr))
+
+
+def _value(expr: sp.Expr, values: Mapping[sp.Symbol, float], what: str) -> float:
+    v = sp.sympify(expr).subs(values)
+    if v.free_symbols:
+        names = ", ".join(sorted(map(str, v.free_symbols)))
+        raise CircuitError(f"{what}: symbols without value: {names}")
+    return float(v)
+
+
+# -- the netlist ------------------------------------------------------------------
+@dataclass
+class _Deck:
+    """A written netlist and where its results sit in the ngspice output."""
+
+    text: str
+    period: float
+    node_vec: dict[str, str]  # circuit node -> vector ("0" for ground)
+    current_vec: dict[str, str]  # branch name -> ammeter current vector
+    state_vec: dict[str, str]  # mechanism state name -> node voltage vector
+    shaft: str | None  # mechanism state name of the shaft speed
+    inertia: float  # total shaft inertia [kg·m²]
+    motors: list[dict] = field(default_factory=list)  # per motor: numbers for the ledger
+    shaft_torque: sp.Expr | None = None  # mechanism's own torque, in state symbols
+    friction_smoothing: float = 1e-3
+    gate_duties: dict[str, float] = field(default_factory=dict)
+
+
+def _gate_source(name: str, node: str, on: float, off: float, period: float, edge: float) -> str:
+    """Gate drive: 0/1 V, the switch on over ``[on, off)`` of every period [s]."""
+    if off <= on:
+        return f"{name} {node} 0 DC 0"
+    if off - on >= period:
+        return f"{name} {node} 0 DC 1"
+    # The switch flips at 0.6 V rising and 0.4 V falling: 0.6 edge after a ramp starts.
+    lag = (SWITCH_VT + SWITCH_VH) * edge
+    if on >= lag:
+        td, pw = on - lag, off - on - edge
+        v1, v2 = 0, 1
+    else:  # on at the period start: an inverted pulse that falls at ``off``
+        td, pw = off - lag, period - (off - on) - edge
+        v1, v2 = 1, 0
+    if pw <= 0:
+        raise ParameterError(
+            f"gate pulse of {name}: on time {off - on:g} s is not longer than the edge "
+            f"{edge:g} s; accepted: a smaller edge"
+        )
+    args = " ".join(_num(x) for x in (v1, v2, td, edge, edge, pw, period))
+    return f"{name} {node} 0 PULSE({args})"
+
+
+def _build(
+    system: System,
+    *,
+    u: float,
+    t_stop: float,
+    t_step: float,
+    f_pwm: float | None = None,
+    direction: int = 1,
+    initial_speed: float | None = None,
+    inputs: Mapping[str, float] | None = None,
+    reltol: float = 1e-4,
+    method: str = "gear",
+    t_max: float | None = None,
+    edge: float | None = None,
+    friction_smoothing: float = 1e-3,
+) -> _Deck:
+    if f_pwm is not None:
+        system = system.with_parameters({"pwm.frequency": f_pwm})
+    if t_stop <= 0 or t_step <= 0 or t_step > t_stop:
+        raise ParameterError(
+            f"t_stop = {t_stop!r}, t_step = {t_step!r}; accepted: 0 < t_step <= t_stop [s]"
+        )
+    if method not in ("gear", "trap"):
+        raise ParameterError(f"method = {method!r}; accepted: 'gear' or 'trap'")
+    values = dict(system.values)
+    mech = system.mechanism
+    shaft = mech.shaft_speed
+    period = system.pwm.period
+    edge = 1e-6 * period if edge is None else edge
+    names = _Names()
+    lines: list[str] = []
+
+    # Mechanism inputs other than u are held at their defaults (or the given values).
+    given = dict(inputs or {})
+    for spec in mech.inputs:
+        values[spec.symbol] = float(given.pop(spec.name, spec.default))
+    if given:
+        raise ParameterError(
+            f"inputs {sorted(given)} are unknown; accepted: {[i.name for i in mech.inputs]}"
+        )
+    motors = system.motors
+    for m in motors:
+        values[m.speed] = shaft  # every motor turns with the shaft
+
+    # Mechanical nodes (only when there is something to move).
+    j_mech = _value(mech.shaft_inertia, values, "shaft inertia")
+    j_total = j_mech + sum(_value(m.reflected_inertia(), values, m.name) for m in motors)
+    has_mech = bool(motors) or j_mech > 0
+    sym_map: dict[sp.Symbol, str] = {_T: "time"}
+    state_node: dict[sp.Symbol, str] = {}
+    if has_mech:
+        if j_total <= 0:
+            raise ParameterError(
+                f"{system.name}: the shaft inertia is {j_total:g} kg·m²; accepted: > 0 "
+                "(it is the capacitance of the speed node)"
+            )
+        for s in mech.states:
+            state_node[s] = names.new("m_", str(s))
+            sym_map[s] = f"v({state_node[s]})"
+
+    # Gate drives.
+    duties = system.damper.gate_duties(u, direction)
+    gate_node: dict[str, str] = {}
+    for g in system.circuit.gates:
+        if g not in duties:
+            raise CircuitError(
+                f"gate {g!r} has no duty in the damper's gate logic (it gives {sorted(duties)})"
+            )
+        on, off = system.pwm.on_interval(duties[g])
+        gate_node[g] = names.new("g_", g)
+        vname = names.new("v_gate_", g)
+        lines.append(f"* gate {g}: duty {duties[g]:.6g}, on over [{on:.9g}, {off:.9g}) s")
+        lines.append(_gate_source(vname, gate_node[g], on, off, period, edge))
+
+    # Circuit nodes: every ground is SPICE's node 0.
+    node_vec: dict[str, str] = {}
+    spice_node: dict[str, str] = {}
+    for n in system.circuit.nodes:
+        if n in system.circuit.ground:
+            spice_node[n], node_vec[n] = "0", "0"
+        else:
+            spice_node[n] = names.new("n_", n)
+            node_vec[n] = f"v({spice_node[n]})"
+
+    current_vec: dict[str, str] = {}
+    models: list[str] = []
+
+    def emf_text(e: sp.Expr) -> tuple[bool, str]:
+        """(is constant, SPICE value or expression) of an EMF."""
+        e = sp.sympify(e).subs(values)
+        if not e.free_symbols:
+            return True, _num(float(e))
+        return False, _spice_expr(e, sym_map)
+
+    for b in system.circuit.branches:
+        p, q = spice_node[b.pos], spice_node[b.neg]
+        ammeter = names.new("v_", b.name)
+        current_vec[b.name] = f"i({ammeter})"
+        lines.append(f"* {b.name} ({b.kind}, {b.role}, {b.control})")
+        if b.kind == "inductor":
+            mid = names.new("x_", b.name)
+            lval = _value(b.value, values, f"{b.name} inductance")
+            i0 = _value(b.initial, values, f"{b.name} initial current")
+            lines += [
+                f"{ammeter} {p} {mid} DC 0",
+                f"{names.new('l_', b.name)} {mid} {q} {_num(lval)} IC={_num(i0)}",
+            ]
+            continue
+        if b.kind == "capacitor":
+            mid = names.new("x_", b.name)
+            cval = _value(b.value, values, f"{b.name} capacitance")
+            v0 = _value(b.initial, values, f"{b.name} initial voltage")
+            lines += [
+                f"{ammeter} {p} {mid} DC 0",
+                f"{names.new('c_', b.name)} {mid} {q} {_num(cval)} IC={_num(v0)}",
+            ]
+            continue
+        if b.control == "fixed":
+            r = _value(b.resistance[0], values, f"{b.name} resistance")
+            const, e = emf_text(b.emf[0])
+            mid = names.new("x_", b.name) if r != 0 else q
+            if const:
+                lines.append(f"{ammeter} {p} {mid} DC {e}")
+            else:  # back-EMF or time-dependent source behind an ammeter
+                mid2 = names.new("y_", b.name)
+                lines += [
+                    f"{ammeter} {p} {mid2} DC 0",
+                    f"{names.new('b_', b.name)} {mid2} {mid} V={e}",
+                ]
+            if r != 0:
+                lines.append(f"{names.new('r_', b.name)} {mid} {q} {_num(r)}")
+            continue
+        lines += _switch_lines(b, values, p, q, ammeter, gate_node, names, models)
+
+    # Mechanics: torque balance at the speed node, other states as integrators.
+    motor_info: list[dict] = []
+    shaft_torque_expr: sp.Expr | None = None
+    if has_mech:
+        w = state_node[shaft]
+        ws = _num(friction_smoothing)
+        direction_sub = {mech.direction: sp.tanh(shaft / friction_smoothing)}
+        x0 = dict(mech.initial)
+        if initial_speed is not None:
+            x0[shaft] = initial_speed
+        lines.append(f"* mechanism {mech.name}: node voltage = state, shaft C = J_total [kg·m²]")
+        for s in mech.states:
+            c = j_total if s == shaft else 1.0
+            lines.append(
+                f"{names.new('c_', str(s))} {state_node[s]} 0 {_num(c)} "
+                f"IC={_num(float(x0.get(s, 0.0)))}"
+            )
+            if s != shaft:
+                rhs = sp.sympify(mech.rhs[s]).subs(values).subs(direction_sub)
+                lines.append(
+                    f"{names.new('b_', f'rhs_{s}')} 0 {state_node[s]} I={_spice_expr(rhs, sym_map)}"
+                )
+        tau = sp.sympify(mech.shaft_torque).subs(values).subs(direction_sub)
+        if tau != 0:
+            shaft_torque_expr = tau
+            lines.append(
+                f"{names.new('b_', f'{mech.name}_torque')} 0 {w} I={_spice_expr(tau, sym_map)}"
+            )
+        for m in motors:
+            kt = _value(m.torque(1), values, f"{m.name} torque constant")
+            ke = _value(m.n * m.k, values, f"{m.name} back-EMF constant")
+            tc = _value(m.n * m.tau_c, values, f"{m.name} Coulomb friction")
+            bv = _value(m.n**2 * m.b, values, f"{m.name} viscous friction")
+            amp = current_vec[m.current_branch]
+            motor_info.append(
+                {"name": m.name, "kt": kt, "ke": ke, "coulomb": tc, "viscous": bv, "current": amp}
+            )
+            lines.append(f"* {m.name}: torque n k_t i, friction n tau_c sign(w) + n^2 b w")
+            lines.append(f"{names.new('b_', f'{m.name}_torque')} 0 {w} I={_num(kt)}*{amp}")
+            if tc > 0:
+                lines.append(
+                    f"{names.new('b_', f'{m.name}_coulomb')} {w} 0 I={_num(tc)}*tanh(v({w})/{ws})"
+                )
+            if bv > 0:
+                lines.append(f"{names.new('r_', f'{m.name}_viscous')} {w} 0 {_num(1.0 / bv)}")
+
+    t_max = t_step if t_max is None else t_max
+    head = [
+        f"cosim {system.name}: u = {u:g}, f_pwm = {system.pwm.frequency:g} Hz, "
+        f"direction = {direction:+d}",
+        "* written by cosim.spice.to_netlist from the system's branches and values",
+    ]
+    tail = [
+        *models,
+        f".options reltol={_num(reltol)} abstol=1e-12 vntol=1e-9 chgtol=1e-16 "
+        f"method={method} maxord=2 itl4=100",
+        f".tran {_num(t_step)} {_num(t_stop)} 0 {_num(t_max)} uic",
+        ".control",
+        "set filetype=binary",
+        "run",
+        f"write {RAW_FILE}",
+        "quit",
+        ".endc",
+        ".end",
+    ]
+    return _Deck(
+        text="\n".join(head + lines + tail) + "\n",
+        period=period,
+        node_vec=node_vec,
+        current_vec=current_vec,
+        state_vec={str(s): f"v({n})" for s, n in state_node.items()},
+        shaft=str(shaft) if has_mech else None,
+        inertia=j_total,
+        motors=motor_info,
+        shaft_torque=shaft_torque_expr,
+        friction_smoothing=friction_smoothing,
+        gate_duties={g: float(duties[g]) for g in system.circuit.gates},
+    )
+
+
+def _switch_lines(
+    b: Branch,
+    values: Mapping[sp.Symbol, float],
+    p: str,
+    q: str,
+    ammeter: str,
+    gate_node: Mapping[str, str],
+    names: _Names,
+    models: list[str],
+) -> list[str]:
+    """SPICE lines of a gate or diode branch (off state, then on state)."""
+    r_off = _value(b.resistance[0], values, f"{b.name} off resistance")
+    r_on = _value(b.resistance[-1], values, f"{b.name} on resistance")
+    e_off = _value(b.emf[0], values, f"{b.name} off EMF")
+    e_on = _value(b.emf[-1], values, f"{b.name} on EMF")
+    if b.control == "gate":
+        if e_off != e_on:
+            raise CircuitError(f"{b.name}: a gate branch needs the same EMF in both states")
+        model = names.new("swm_", b.name)
+        models.append(
+            f".model {model} SW(Ron={_num(r_on)} Roff={_num(r_off)} "
+            f"Vt={_num(SWITCH_VT)} Vh={_num(SWITCH_VH)})"
+        )
+        mid = names.new("x_", b.name)
+        return [
+            f"{ammeter} {p} {mid} DC {_num(e_on)}",
+            f"{names.new('s_', b.name)} {mid} {q} {gate_node[b.gate]} 0 {model}",  # type: ignore[index]
+        ]
+    if e_off != 0:
+        raise CircuitError(f"{b.name}: a diode branch must have no EMF when off")
+    model = names.new("dm_", b.name)
+    models.append(f".model {model} D(IS={_num(DIODE_IS)} N={_num(DIODE_N)} RS={_num(r_on)})")
+    a1 = names.new("x_", b.name)
+    out = [f"{ammeter} {p} {a1} DC 0", f"{names.new('r_', b.name)} {a1} {q} {_num(r_off)}"]
+    if e_on != 0:
+        a2 = names.new("y_", b.name)
+        out.append(f"{names.new('v_th_', b.name)} {a1} {a2} DC {_num(e_on)}")
+    else:
+        a2 = a1
+    out.append(f"{names.new('d_', b.name)} {a2} {q} {model}")
+    return out
+
+
+def to_netlist(
+    system: System,
+    *,
+    u: float,
+    t_stop: float,
+    t_step: float,
+    f_pwm: float | None = None,
+    direction: int = +1,
+    initial_speed: float | None = None,
+    **options: object,
+) -> str:
+    """Write a system as an ngspice netlist (see the module docstring for the mapping).
+
+    Parameters
+    ----------
+    system : System
+        The system; numbers come from ``system.values``.
+    u : float
+        Damper command in [0, 1] [1]; the gate duties follow from the damper's gate logic.
+    t_stop : float
+        End of the transient [s].
+    t_step : float
+        Print step, also the largest time step unless ``t_max`` is given [s].
+    f_pwm : float, optional
+        PWM carrier frequency [Hz] (default: the system's).
+    direction : int
+        Shaft direction ±1 for the bridge's gate logic.
+    initial_speed : float, optional
+        Shaft speed at t = 0 [rad/s] (default: the mechanism's initial value).
+    **options
+        ``inputs`` (mechanism inputs held constant), ``reltol`` (1e-4), ``method``
+        ("gear" or "trap"), ``t_max`` [s], ``edge`` (gate ramp time [s]),
+        ``friction_smoothing`` (speed scale of the Coulomb tanh [rad/s]).
+
+    Returns
+    -------
+    str
+        The netlist, with a ``.control`` block that runs the transient and writes every
+        vector to the binary raw file ``cosim_spice.raw`` in the working directory.
+    """
+    return _build(
+        system,
+        u=u,
+        t_stop=t_stop,
+        t_step=t_step,
+        f_pwm=f_pwm,
+        direction=direction,
+        initial_speed=initial_speed,
+        **options,  # type: ignore[arg-type]
+    ).text
+
+
+# -- running ngspice ---------------------------------------------------------------
+def _read_raw(path: Path) -> dict[str, np.ndarray]:
+    """Vectors of the first plot of an ngspice raw file (binary or ASCII, real data)."""
+    data = path.read_bytes()
+    names: list[str] = []
+    n_vars = n_points = 0
+    pos = 0
+    while True:
+        end = data.index(b"\n", pos)
+        line = data[pos:end].decode("latin-1").rstrip("\r")
+        pos = end + 1
+        key = line.split(":", 1)[0].strip().lower()
+        if key == "flags" and "complex" in line.lower():
+            raise RuntimeError("ngspice raw file holds complex data; only real data is read")
+        if key == "no. variables":
+            n_vars = int(line.split(":", 1)[1])
+        elif key == "no. points":
+            n_points = int(line.split(":", 1)[1])
+        elif key == "variables":
+            rest = line.split(":", 1)[1].split()
+            if rest:  # first variable on the same line
+                names.append(rest[1].lower())
+            while len(names) < n_vars:
+                end = data.index(b"\n", pos)
+                names.append(data[pos:end].decode("latin-1").split()[1].lower())
+                pos = end + 1
+        elif key == "binary":
+            arr = np.frombuffer(data, dtype="<f8", count=n_vars * n_points, offset=pos)
+            arr = arr.reshape(n_points, n_vars)
+            break
+        elif key == "values":
+            tokens = data[pos:].decode("latin-1").split()
+            vals = []
+            k = 0
+            for _ in range(n_points):
+                k += 1  # point index
+                vals.append([float(x) for x in tokens[k : k + n_vars]])
+                k += n_vars
+            arr = np.array(vals).reshape(n_points, n_vars)
+            break
+    return {n: np.array(arr[:, j]) for j, n in enumerate(names)}
+
+
+def run_ngspice(
+    netlist: str, vectors: Sequence[str] | None = None, *, timeout: float = 300.0
+) -> dict[str, np.ndarray]:
+    """Run ngspice in batch mode on a netlist and return vectors of the transient.
+
+    Parameters
+    ----------
+    netlist : str
+        A netlist. With a ``.control`` block it must write ``cosim_spice.raw`` (as
+        `to_netlist` does); without one, a block running the analysis and writing the
+        requested vectors is added.
+    vectors : sequence of str, optional
+        Vector names (``"v(n_a)"``, ``"i(v_load)"``; case-insensitive). Default: all.
+    timeout : float
+        Wall-clock limit of the run [s].
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``"time"`` [s] and every requested vector (V or A), keyed by lower-case name.
+
+    Raises
+    ------
+    RuntimeError
+        If ngspice is not on PATH, fails, times out or writes no results.
+    """
+    exe = shutil.which("ngspice")
+    if exe is None:
+        raise RuntimeError(NGSPICE_MISSING)
+    want = [v.lower() for v in vectors] if vectors is not None else None
+    if ".control" not in netlist.lower():
+        body = netlist.rstrip()
+        if body.lower().endswith(".end"):
+            body = body[:-4].rstrip()
+        block = ["set filetype=binary", "run", f"write {RAW_FILE} {' '.join(want or [])}", "quit"]
+        netlist = "\n".join([body, ".control", *block, ".endc", ".end"]) + "\n"
+    with tempfile.TemporaryDirectory(prefix="cosim_spice_") as tmp:
+        deck = Path(tmp) / "circuit.cir"
+        deck.write_text(netlist)
+        try:
+            proc = subprocess.run(
+                [exe, "-b", deck.name],
+                cwd=tmp,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+                check=False,
+            )
+        except subprocess.TimeoutExpired as exc:
+            raise RuntimeError(f"ngspice did not finish within {timeout:g} s") from exc
+        raw = Path(tmp) / RAW_FILE
+        log = (proc.stdout + proc.stderr).strip()
+        errors = [ln for ln in log.splitlines() if re.search(r"error|too small|aborted", ln, re.I)]
+        if proc.returncode != 0 or not raw.exists() or errors:
+            tail = "\n".join((errors or log.splitlines())[-15:])
+            raise RuntimeError(f"ngspice failed (exit status {proc.returncode}):\n{tail}")
+        out = _read_raw(raw)
+    if want is None:
+        return out
+    missing = [v for v in want if v not in out]
+    if missing:
+        raise RuntimeError(
+            f"ngspice wrote no vector {missing}; it has: {', '.join(sorted(out)[:40])}"
+        )
+    return {"time": out["time"], **{v: out[v] for v in want}}
+
+
+# -- results -----------------------------------------------------------------------
+def _integral(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> float:
+    """Trapezoid integral of samples ``x(t)`` over ``[t0, t1]`` (ends interpolated)."""
+    inside = (t > t0) & (t < t1)
+    tt = np.concatenate([[t0], t[inside], [t1]])
+    xx = np.concatenate([[np.interp(t0, t, x)], x[inside], [np.interp(t1, t, x)]])
+    return float(np.sum(0.5 * (xx[1:] + xx[:-1]) * np.diff(tt)))
+
+
+@dataclass
+class SpiceResult:
+    """One ngspice transient of a system, on ngspice's own (non-uniform) time points.
+
+    Attributes
+    ----------
+    time : numpy.ndarray
+        Time points [s] (strictly increasing; ngspice's accepted steps).
+    speed : numpy.ndarray
+        Shaft speed [rad/s] (zeros when the system has no mechanics).
+    currents : dict of str to numpy.ndarray
+        Armature current of every motor [A], entering its ``pos`` terminal.
+    load_current : numpy.ndarray
+        Current into the damper's storage element at its ``pos`` terminal [A].
+    load_power : numpy.ndarray
+        Power absorbed by the storage element, all its branches [W].
+    states : dict of str to numpy.ndarray
+        Every mechanism state by name.
+    period : float
+        PWM period [s].
+    gate_duties : dict of str to float
+        Duty of every gate [1].
+    netlist : str
+        The netlist that was run.
+    runtime : float
+        Wall-clock time of the ngspice run [s].
+    """
+
+    time: np.ndarray
+    speed: np.ndarray
+    currents: dict[str, np.ndarray]
+    load_current: np.ndarray
+    load_power: np.ndarray
+    states: dict[str, np.ndarray]
+    period: float
+    gate_duties: dict[str, float]
+    netlist: str
+    runtime: float
+    system: System = field(repr=False)
+    vectors: dict[str, np.ndarray] = field(repr=False)
+    _deck: _Deck = field(repr=False)
+
+    # -- branch signals ---------------------------------------------------------------
+    def node_voltage(self, node: str) -> np.ndarray:
+        """Voltage of a circuit node to ground [V]."""
+        vec = self._deck.node_vec[node]
+        return np.zeros_like(self.time) if vec == "0" else self.vectors[vec]
+
+    def branch_current(self, branch: str) -> np.ndarray:
+        """Current of a branch from its ``pos`` to its ``neg`` node [A]."""
+        return self.vectors[self._deck.current_vec[branch]]
+
+    def branch_voltage(self, branch: str) -> np.ndarray:
+        """``V(pos) - V(neg)`` of a branch [V]."""
+        b = next(b for b in self.system.circuit.branches if b.name == branch)
+        return self.node_voltage(b.pos) - self.node_voltage(b.neg)
+
+    def branch_power(self, branch: str) -> np.ndarray:
+        """Power absorbed by a branch, ``v i`` [W]."""
+        return self.branch_voltage(branch) * self.branch_current(branch)
+
+    @property
+    def supply_power(self) -> np.ndarray:
+        """Power delivered by the branches of role ``"source"`` [W]."""
+        srcs = [b.name for b in self.system.circuit.branches if b.role == "source"]
+        return -sum((self.branch_power(b) for b in srcs), np.zeros_like(self.time))
+
+    # -- averages and energy ------------------------------------------------------------
+    def _window(self, t_start: float | None) -> tuple[float, float]:
+        t_end = float(self.time[-1])
+        if t_start is None:
+            t_start = 0.5 * t_end
+        T = self.period
+        k0 = math.ceil(t_start / T - 1e-9)
+        k1 = math.floor(t_end / T + 1e-9)
+        if k1 <= k0:
+            raise ParameterError(
+                f"t_start = {t_start:g} s leaves no whole PWM period (T = {T:g} s) before "
+                f"the end of the run at {t_end:g} s"
+            )
+        return k0 * T, k1 * T
+
+    def cycle_averages(self, t_start: float | None = None) -> dict[str, float]:
+        """Means over the whole PWM periods between ``t_start`` and the end of the run.
+
+        Parameters
+        ----------
+        t_start : float, optional
+            Start of the window [s], rounded up to a period boundary (default: half the run).
+
+        Returns
+        -------
+        dict of str to float
+            ``"speed"`` [rad/s], ``"<motor>.current"`` [A], ``"load_current"`` [A],
+            ``"load_power"`` [W], ``"supply_power"`` [W], and the window ``"t0"``, ``"t1"``
+            [s].
+        """
+        t0, t1 = self._window(t_start)
+        t = self.time
+
+        def mean(x: np.ndarray) -> float:
+            return _integral(t, x, t0, t1) / (t1 - t0)
+
+        out = {"speed": mean(self.speed)}
+        out.update({f"{m}.current": mean(i) for m, i in self.currents.items()})
+        out["load_current"] = mean(self.load_current)
+        out["load_power"] = mean(self.load_power)
+        out["supply_power"] = mean(self.supply_power)
+        out["t0"], out["t1"] = t0, t1
+        return out
+
+    def energy_ledger(self, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
+        """Energy flows over ``[t0, t1]`` from the ngspice waveforms [J].
+
+        Resistive branches are booked by role as ``∫ v i dt`` (``"source"`` as energy
+        *delivered*, i.e. ``-∫ v i dt``); windings as ``∫ R i² dt``; inductors and
+        capacitors as their change of stored energy; the mechanics as the change of
+        kinetic energy ``J ω² / 2``, motor friction ``∫ τ_f ω dt``, gearhead loss
+        ``∫ (n k_b - n k_t/η) i ω dt`` and the mechanism's own absorbed work
+        ``-∫ τ_mech ω dt``. Every term is computed separately, so
+        ``"residual"`` = source - the rest is a check of the run's accuracy.
+
+        Parameters
+        ----------
+        t0, t1 : float, optional
+            Interval [s] (default: the whole run).
+
+        Returns
+        -------
+        dict of str to float
+            Energies by role and mechanical term, ``"residual"`` and ``"relative"``
+            (residual over the source energy).
+        """
+        t = self.time
+        t0 = float(t[0]) if t0 is None else t0
+        t1 = float(t[-1]) if t1 is None else t1
+        values = self.system.values
+
+        def integ(x: np.ndarray) -> float:
+            return _integral(t, x, t0, t1)
+
+        def delta(x: np.ndarray) -> float:
+            return float(np.interp(t1, t, x) - np.interp(t0, t, x))
+
+        out: dict[str, float] = {}
+
+        def book(role: str, e: float) -> None:
+            out[role] = out.get(role, 0.0) + e
+
+        for b in self.system.circuit.branches:
+            i = self.branch_current(b.name)
+            if b.kind == "inductor":
+                lval = _value(b.value, values, b.name)
+                book(b.role, delta(0.5 * lval * i**2))
+            elif b.kind == "capacitor":
+                cval = _value(b.value, values, b.name)
+                book(b.role, delta(0.5 * cval * self.branch_voltage(b.name) ** 2))
+            elif b.role == "emf":
+                continue  # converted to mechanical energy: booked below
+            elif b.role == "winding":
+                book("winding", integ(_value(b.resistance[0], values, b.name) * i**2))
+            elif b.role == "source":
+                book("source", -integ(self.branch_power(b.name)))
+            else:
+                book(b.role, integ(self.branch_power(b.name)))
+        if self._deck.shaft is not None:
+            w = self.speed
+            out["kinetic"] = delta(0.5 * self._deck.inertia * w**2)
+            fr = np.zeros_like(t)
+            gear = np.zeros_like(t)
+            ws = self._deck.friction_smoothing
+            for m in self._deck.motors:
+                fr += (m["coulomb"] * np.tanh(w / ws) + m["viscous"] * w) * w
+                gear += (m["ke"] - m["kt"]) * self.vectors[m["current"]] * w
+            out["friction"] = integ(fr)
+            out["gear"] = integ(gear)
+            if self._deck.shaft_torque is not None:
+                syms = list(self.system.mechanism.states)
+                fn = sp.lambdify(syms, self._deck.shaft_torque, "numpy")
+                tau = np.broadcast_to(fn(*(self.states[str(s)] for s in syms)), t.shape)
+                out["mechanism"] = -integ(tau * w)
+        source = out.get("source", 0.0)
+        rest = sum(v for k, v in out.items() if k != "source")
+        out["residual"] = source - rest
+        out["relative"] = out["residual"] / source if source else math.nan
+        return out
+
+
+def simulate_spice(
+    system: System,
+    *,
+    u: float,
+    t_stop: float,
+    f_pwm: float | None = None,
+    t_step: float | None = None,
+    direction: int = +1,
+    initial_speed: float | None = None,
+    timeout: float = 300.0,
+    **options: object,
+) -> SpiceResult:
+    """Simulate a system with ngspice.
+
+    Parameters
+    ----------
+    system : System
+        The system.
+    u : float
+        Damper command [1].
+    t_stop : float
+        Simulated time [s].
+    f_pwm : float, optional
+        PWM frequency [Hz] (default: the system's).
+    t_step : float, optional
+        Print step and largest time step [s] (default: a fiftieth of a PWM period).
+    direction : int
+        Shaft direction ±1 for the gate logic.
+    initial_speed : float, optional
+        Shaft speed at t = 0 [rad/s].
+    timeout : float
+        Wall-clock limit of the ngspice run [s].
+    **options
+        Passed to `to_netlist` (``inputs``, ``reltol``, ``method``, ``t_max``, ``edge``,
+        ``friction_smoothing``).
+
+    Returns
+    -------
+    SpiceResult
+        Waveforms on ngspice's time points, with `SpiceResult.cycle_averages` and
+        `SpiceResult.energy_ledger`.
+    """
+    if f_pwm is not None:
+        system = system.with_parameters({"pwm.frequency": f_pwm})
+    if t_step is None:
+        t_step = system.pwm.period / 50
+    deck = _build(
+        system,
+        u=u,
+        t_stop=t_stop,
+        t_step=min(t_step, t_stop),
+        direction=direction,
+        initial_speed=initial_speed,
+        **options,  # type: ignore[arg-type]
+    )
+    start = _time.perf_counter()
+    vec = run_ngspice(deck.text, timeout=timeout)
+    runtime = _time.perf_counter() - start
+    t = vec["time"]
+    # Drop repeated time points (ngspice can emit one at a breakpoint).
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    vec = {k: np.ascontiguousarray(v[keep]) for k, v in vec.items()}
+    t = vec["time"]
+    states = {s: vec[n] for s, n in deck.state_vec.items()}
+    speed = states[deck.shaft] if deck.shaft is not None else np.zeros_like(t)
+    currents = {m["name"]: vec[m["current"]] for m in deck.motors}
+    result = SpiceResult(
+        time=t,
+        speed=speed,
+        currents=currents,
+        load_current=np.zeros_like(t),
+        load_power=np.zeros_like(t),
+        states=states,
+        period=deck.period,
+        gate_duties=deck.gate_duties,
+        netlist=deck.text,
+        runtime=runtime,
+        system=system,
+        vectors=vec,
+        _deck=deck,
+    )
+    storage = system.damper.storage
+    sb = [b for b in system.circuit.branches if b.element == storage]
+    if sb:
+        element = system.circuit.element_map[storage]
+        pos = getattr(element, "nodes", (sb[0].pos,))[0]
+        first = next((b for b in sb if b.pos == pos), sb[0])
+        result.load_current = result.branch_current(first.name)
+        result.load_power = sum((result.branch_power(b.name) for b in sb), np.zeros_like(t))
+    return result

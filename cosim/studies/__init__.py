@@ -1,0 +1,1 @@
+"""Parameter studies: grids of operating points, sweeps over them and their results."""

@@ -1,0 +1,778 @@
+"""Generic, resumable parameter sweep: evaluate a function at every point of a `Grid`.
+
+The engine knows nothing about physics. It calls ``function(**point)``, which returns a
+mapping of result names to scalars, at every point of a grid, in-process, in a pool of
+processes or on a Dask cluster, and keeps each finished point on disk at once.
+
+Store layout
+------------
+A store is a directory::
+
+    store/
+        manifest.json          grid (axes, values, units), result units, format version
+        points/<point_id>.parquet
+                               one file per finished point: point_id, coordinates,
+                               results, wall_time [s], status ("ok"/"error"), error,
+                               traceback
+
+Why one small Parquet file per point:
+
+* Append-friendly and crash-safe. A point is written to a temporary name and moved into
+  place with `os.replace`, which is atomic, so a Ctrl-C or a kill of the sweep leaves
+  every finished point complete and nothing half-written. Nothing is ever rewritten, so
+  there is no shared file to corrupt and no lock between the writer and a reader.
+* Resumable. On a re-run the ``points/`` listing tells which points are done; points
+  with status ``"ok"`` are skipped, failed ones are tried again.
+* Typed and portable. Parquet keeps float64 exactly and the column types, unlike CSV,
+  and opens with plain ``pandas.read_parquet`` (one file, or the ``points/`` folder as a
+  dataset when all points share their columns) without this package.
+* Labelled N-D on demand. `SweepResult.to_xarray` assembles the points into an
+  `xarray.Dataset` with one dimension per grid axis and units in the attributes, which
+  can be saved as netCDF/Zarr for plotting; the per-point files stay the source of truth.
+
+Temporary files start with ``.`` so that readers (including pyarrow datasets) skip them.
+
+Executors
+---------
+``"serial"`` runs in the calling process (any callable). ``"processes"`` uses a
+`concurrent.futures.ProcessPoolExecutor` started with the ``forkserver`` method (``spawn``
+where there is none): never ``fork``, which is unsafe in a process that runs threads
+(the progress bar, BLAS, Dask). A Dask ``scheduler`` (an address or a
+`distributed.Client`) sends the points to a cluster. In the last two cases the function
+must be picklable (a module-level function or a `functools.partial` of one), the script
+that calls `run_sweep` must guard it with ``if __name__ == "__main__":``, and only the
+calling process writes to the store, as each point completes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import pickle
+import signal
+import time
+import traceback
+import uuid
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from cosim.errors import CosimError, ParameterError
+from cosim.studies.grid import Grid
+
+if TYPE_CHECKING:
+    import pandas as pd
+    import xarray as xr
+
+__all__ = [
+    "FORMAT_VERSION",
+    "RESERVED_COLUMNS",
+    "PointError",
+    "PointErrorWarning",
+    "StoreMismatchError",
+    "SweepAborted",
+    "SweepResult",
+    "load_sweep",
+    "run_sweep",
+]
+
+FORMAT_VERSION = 1
+FORMAT_NAME = "cosim-sweep"
+MANIFEST = "manifest.json"
+POINTS = "points"
+
+#: Columns of a point file besides the coordinates and the results.
+RESERVED_COLUMNS = ("point_id", "wall_time", "status", "error", "traceback")
+
+Executor = Literal["serial", "processes", "dask"]
+
+
+class StoreMismatchError(CosimError, ValueError):
+    """The store holds a sweep whose grid is not contained in the requested grid."""
+
+
+class SweepAborted(CosimError, RuntimeError):
+    """The sweep stopped for a reason that is not one point's error (dead worker, the
+    function cannot be loaded in a worker). Finished points are stored: re-run to resume."""
+
+
+class PointErrorWarning(RuntimeWarning):
+    """Some points of a sweep failed; their messages are in `SweepResult.errors`."""
+
+
+class _FunctionLoadError(Exception):
+    """Raised in a worker process that cannot unpickle the function."""
+
+
+@dataclass(frozen=True)
+class PointError:
+    """A point whose evaluation raised an exception."""
+
+    point_id: str
+    point: dict[str, Any]
+    message: str
+    traceback: str = field(default="", repr=False)
+
+
+# --------------------------------------------------------------------------------------
+# Evaluation of one point (runs in the worker)
+
+
+def _as_results(out: Any, taken: Iterable[str]) -> dict[str, float]:
+    if not isinstance(out, Mapping):
+        raise TypeError(
+            f"function returned {type(out).__name__}, expected a mapping of result names to floats"
+        )
+    taken = set(taken)
+    results: dict[str, float] = {}
+    for name, value in out.items():
+        if not isinstance(name, str) or not name:
+            raise TypeError(f"result name {name!r} is not a non-empty string")
+        if name in taken:
+            raise ValueError(f"result name {name!r} clashes with an axis or a reserved column")
+        try:
+            results[name] = float(value)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"result {name!r} is {type(value).__name__}, not a scalar convertible to float"
+            ) from None
+    return results
+
+
+def _evaluate(function: Callable[..., Mapping[str, Any]], pid: str, point: dict[str, Any]) -> dict:
+    """Call the function at one point and return the record to store.
+
+    Exceptions of the function become an ``"error"`` record; `BaseException`
+    (KeyboardInterrupt, SystemExit) propagates, because it means "stop", not "bad point".
+    """
+    start = time.perf_counter()
+    try:
+        results = _as_results(function(**point), (*point, *RESERVED_COLUMNS))
+        status, message, tb = "ok", "", ""
+    except Exception as exc:
+        results, status = {}, "error"
+        message, tb = f"{type(exc).__name__}: {exc}", traceback.format_exc()
+    wall = time.perf_counter() - start
+    return {
+        "point_id": pid,
+        **point,
+        **results,
+        "wall_time": wall,
+        "status": status,
+        "error": message,
+        "traceback": tb,
+    }
+
+
+# The pickled function travels once per worker (pool initializer) instead of once per
+# point, and is unpickled lazily so that a failure is reported, not a crashed pool.
+_worker_payload: bytes | None = None
+_worker_function: Callable[..., Mapping[str, Any]] | None = None
+
+
+def _init_worker(payload: bytes) -> None:
+    global _worker_payload, _worker_function
+    _worker_payload, _worker_function = payload, None
+    # Ctrl-C is handled by the parent, which stops the workers; without this every
+    # worker would also print a KeyboardInterrupt traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _worker_evaluate(pid: str, point: dict[str, Any]) -> dict:
+    global _worker_function
+    if _worker_function is None:
+        try:
+            _worker_function = pickle.loads(_worker_payload)  # noqa: S301 - our own payload
+        except Exception as exc:
+            raise _FunctionLoadError(
+                f"worker process cannot load the function: {type(exc).__name__}: {exc} "
+                "(it must be importable there: a module-level function, not one defined "
+                "in __main__ of an interactive session or in a test run by path)"
+            ) from None
+    return _evaluate(_worker_function, pid, point)
+
+
+# --------------------------------------------------------------------------------------
+# Store
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_point(points_dir: Path, record: Mapping[str, Any]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pylist([dict(record)])
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    _write_atomic(points_dir / f"{record['point_id']}.parquet", sink.getvalue().to_pybytes())
+
+
+def _read_point(path: Path) -> dict[str, Any] | None:
+    import pyarrow.parquet as pq
+
+    try:
+        rows = pq.read_table(path).to_pylist()
+    except Exception as exc:  # unreadable file: recompute the point rather than fail
+        warnings.warn(f"ignoring unreadable point file {path}: {exc}", RuntimeWarning, stacklevel=3)
+        return None
+    if len(rows) != 1 or rows[0].get("point_id") != path.stem or "status" not in rows[0]:
+        warnings.warn(f"ignoring malformed point file {path}", RuntimeWarning, stacklevel=3)
+        return None
+    return rows[0]
+
+
+def _read_points(points_dir: Path) -> dict[str, dict[str, Any]]:
+    from concurrent.futures import ThreadPoolExecutor
+
+    paths = sorted(p for p in points_dir.glob("*.parquet") if not p.name.startswith("."))
+    if not paths:
+        return {}
+    # Parquet decoding releases the GIL: threads make reading thousands of files faster.
+    with ThreadPoolExecutor(max_workers=min(8, len(paths))) as pool:
+        rows = list(pool.map(_read_point, paths))
+    return {row["point_id"]: row for row in rows if row is not None}
+
+
+def _read_manifest(store: Path) -> dict[str, Any]:
+    path = store / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{store} is not a sweep store: no {MANIFEST}") from None
+    except json.JSONDecodeError as exc:
+        raise StoreMismatchError(f"{path} is not valid JSON: {exc}") from None
+    if manifest.get("format") != FORMAT_NAME or manifest.get("format_version") != FORMAT_VERSION:
+        raise StoreMismatchError(
+            f"{path}: format {manifest.get('format')!r} version "
+            f"{manifest.get('format_version')!r}, this version reads {FORMAT_NAME!r} "
+            f"version {FORMAT_VERSION}"
+        )
+    return manifest
+
+
+def _merge_units(old: Mapping[str, str], new: Mapping[str, str], what: str) -> dict[str, str]:
+    merged = dict(old)
+    for name, unit in new.items():
+        if unit and merged.get(name) and merged[name] != unit:
+            raise StoreMismatchError(
+                f"{what} {name!r}: unit {unit!r} differs from the store's {merged[name]!r}"
+            )
+        if unit or name not in merged:
+            merged[name] = unit
+    return merged
+
+
+def _function_name(function: Callable[..., Any]) -> str:
+    inner = getattr(function, "func", function)  # functools.partial
+    return f"{getattr(inner, '__module__', '?')}.{getattr(inner, '__qualname__', repr(inner))}"
+
+
+def _open_store(
+    store: Path, grid: Grid, units: Mapping[str, str], function: Callable[..., Any]
+) -> tuple[Grid, dict[str, str]]:
+    """Create or check the store; return the grid and result units it now records."""
+    if (store / MANIFEST).exists():
+        manifest = _read_manifest(store)
+        old = Grid.from_dict(manifest)
+        if set(old.names) != set(grid.names):
+            raise StoreMismatchError(
+                f"store {store} holds a sweep over axes {list(old.names)}, not "
+                f"{list(grid.names)}: use another store"
+            )
+        missing = grid.missing_values(old)
+        if missing:
+            shown = {n: v[:5] + (["..."] if len(v) > 5 else []) for n, v in missing.items()}
+            raise StoreMismatchError(
+                f"store {store} holds a different grid: the new grid lacks its values "
+                f"{shown} (a stored grid can only grow): include them or use another store"
+            )
+        axis_units = _merge_units(old.units, grid.units, "axis")
+        grid = Grid(grid.axes, {n: axis_units.get(n, "") for n in grid.names})
+        result_units = _merge_units(manifest.get("result_units", {}), units, "result")
+        created = manifest.get("created", _now())
+    else:
+        if store.exists() and not store.is_dir():
+            raise NotADirectoryError(f"store {store} exists and is not a directory")
+        if store.exists() and any(store.iterdir()):
+            raise StoreMismatchError(
+                f"store {store} is a non-empty directory without {MANIFEST}: use another store"
+            )
+        result_units, created = dict(units), _now()
+    (store / POINTS).mkdir(parents=True, exist_ok=True)
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        **grid.to_dict(),
+        "result_units": result_units,
+        "function": _function_name(function),
+        "created": created,
+        "updated": _now(),
+    }
+    _write_atomic(store / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+    return grid, result_units
+
+
+# --------------------------------------------------------------------------------------
+# Result
+
+
+@dataclass(frozen=True, eq=False)
+class SweepResult:
+    """Points of a sweep, as stored.
+
+    Attributes
+    ----------
+    store : pathlib.Path
+        The store directory.
+    grid : Grid
+        The grid of the sweep (the store's grid, with units).
+    result_units : Mapping[str, str]
+        Result name to unit text.
+    wall_time : float
+        Elapsed seconds of the `run_sweep` call; NaN for `load_sweep`.
+    skipped : int
+        Points found already done in the store and not recomputed.
+    computed : int
+        Points evaluated by this call (ok or error).
+    records : tuple of dict
+        One record per stored point, in grid order (the rows of `to_pandas`).
+    """
+
+    store: Path
+    grid: Grid
+    result_units: Mapping[str, str]
+    wall_time: float
+    skipped: int = 0
+    computed: int = 0
+    records: tuple[dict[str, Any], ...] = field(default=(), repr=False)
+
+    @property
+    def result_names(self) -> tuple[str, ...]:
+        """Names of the results, in order of first appearance."""
+        skip = {*self.grid.names, *RESERVED_COLUMNS}
+        names = dict.fromkeys(k for r in self.records for k in r if k not in skip)
+        return tuple(names)
+
+    @property
+    def errors(self) -> tuple[PointError, ...]:
+        """The points whose evaluation raised, with their messages."""
+        return tuple(
+            PointError(
+                r["point_id"],
+                {n: r[n] for n in self.grid.names},
+                r.get("error") or "",
+                r.get("traceback") or "",
+            )
+            for r in self.records
+            if r["status"] != "ok"
+        )
+
+    @property
+    def missing(self) -> int:
+        """Number of grid points without a stored record (interrupted sweep)."""
+        return self.grid.size - len(self.records)
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per stored point, in grid order.
+
+        Columns: ``point_id``, the axes, the results (NaN where a point failed),
+        ``wall_time`` [s], ``status``, ``error`` and ``traceback``.
+        """
+        import pandas as pd
+
+        results = list(self.result_names)
+        columns = ["point_id", *self.grid.names, *results, *RESERVED_COLUMNS[1:]]
+        frame = pd.DataFrame.from_records(list(self.records), columns=columns)
+        for name in results:
+            frame[name] = frame[name].astype("float64")
+        return frame
+
+    def to_xarray(self) -> xr.Dataset:
+        """The results as an N-D labelled dataset.
+
+        Returns
+        -------
+        xarray.Dataset
+            One dimension per grid axis (coordinates = axis values), one float64
+            variable per result plus ``wall_time``, NaN where a point is missing or
+            failed. ``attrs["units"]`` is set on every variable and coordinate (``""``
+            when unknown).
+        """
+        import xarray as xr
+
+        shape = self.grid.shape
+        names = [*self.result_names, "wall_time"]
+        data = {name: np.full(shape, np.nan) for name in names}
+        for record in self.records:
+            index = self.grid.index(record)
+            ok = record["status"] == "ok"
+            for name in names:
+                value = record.get(name)
+                if value is not None and (ok or name == "wall_time"):
+                    data[name][index] = value
+        dims = self.grid.names
+        units = {**self.result_units, "wall_time": "s"}
+        counts = [r["status"] for r in self.records]
+        return xr.Dataset(
+            {n: (dims, data[n], {"units": units.get(n, "")}) for n in names},
+            coords={
+                n: (n, np.asarray(v), {"units": self.grid.units[n]})
+                for n, v in self.grid.axes.items()
+            },
+            attrs={
+                "store": str(self.store),
+                "format_version": FORMAT_VERSION,
+                "points_ok": counts.count("ok"),
+                "points_error": len(counts) - counts.count("ok"),
+                "points_missing": self.missing,
+            },
+        )
+
+
+def _collect(
+    store: Path,
+    grid: Grid,
+    result_units: Mapping[str, str],
+    records: Mapping[str, dict[str, Any]],
+    **kwargs: Any,
+) -> SweepResult:
+    ordered = tuple(records[pid] for p in grid.points() if (pid := grid.point_id(p)) in records)
+    return SweepResult(store, grid, dict(result_units), records=ordered, **kwargs)
+
+
+def load_sweep(store: str | os.PathLike[str]) -> SweepResult:
+    """Open a sweep store written by `run_sweep`, finished or not.
+
+    Parameters
+    ----------
+    store : path-like
+        The store directory.
+
+    Returns
+    -------
+    SweepResult
+        With ``wall_time`` NaN and ``skipped == computed == 0``.
+    """
+    store = Path(store)
+    manifest = _read_manifest(store)
+    grid = Grid.from_dict(manifest)
+    records = _read_points(store / POINTS)
+    return _collect(store, grid, manifest.get("result_units", {}), records, wall_time=math.nan)
+
+
+# --------------------------------------------------------------------------------------
+# Executors
+
+
+def _mp_context() -> multiprocessing.context.BaseContext:
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    return multiprocessing.get_context(method)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    # shutdown() alone lets running points finish, which can take minutes of simulation;
+    # an interrupted sweep must stop now. _processes is private but stable since 3.2.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
+
+
+def _result_of(future: Any, point: Mapping[str, Any]) -> dict:
+    try:
+        return future.result()
+    except _FunctionLoadError as exc:
+        raise SweepAborted(str(exc)) from None
+    except BrokenProcessPool as exc:
+        raise SweepAborted(
+            f"a worker process died (while computing {dict(point)} or a point next to it): "
+            f"{exc}; finished points are stored, re-run to resume"
+        ) from exc
+    except Exception as exc:
+        raise SweepAborted(
+            f"evaluating {dict(point)} failed outside the function: {type(exc).__name__}: "
+            f"{exc}; finished points are stored, re-run to resume"
+        ) from exc
+
+
+_Todo = list[tuple[str, dict[str, Any]]]
+_OnRecord = Callable[[dict[str, Any]], None]
+
+
+def _run_serial(function: Callable[..., Any], todo: _Todo, on_record: _OnRecord) -> None:
+    for pid, point in todo:
+        on_record(_evaluate(function, pid, point))
+
+
+def _run_processes(
+    function: Callable[..., Any], todo: _Todo, on_record: _OnRecord, workers: int
+) -> None:
+    try:
+        payload = pickle.dumps(function)
+    except Exception as exc:
+        raise TypeError(
+            f"function {function!r} cannot be pickled for the 'processes' executor "
+            f"({type(exc).__name__}: {exc}); use a module-level function or a "
+            "functools.partial of one, or executor='serial'"
+        ) from None
+    workers = min(workers, len(todo))
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=_mp_context(), initializer=_init_worker, initargs=(payload,)
+    )
+    # A bounded window keeps memory flat for big grids and lets an interrupt cancel
+    # only a few queued points.
+    window = 2 * workers
+    pending = iter(todo)
+    in_flight: dict[Future, dict[str, Any]] = {}
+
+    def fill() -> None:
+        for pid, point in pending:
+            try:
+                future = pool.submit(_worker_evaluate, pid, point)
+            except BrokenProcessPool as exc:
+                raise SweepAborted(
+                    f"a worker process died: {exc}; finished points are stored, re-run to resume"
+                ) from exc
+            in_flight[future] = point
+            if len(in_flight) >= window:
+                return
+
+    try:
+        fill()
+        while in_flight:
+            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            # Successes first: a failure in the same batch must not lose them.
+            for future in sorted(done, key=lambda f: f.exception() is not None):
+                on_record(_result_of(future, in_flight.pop(future)))
+            fill()
+    except BaseException:
+        _stop_pool(pool)
+        _harvest(in_flight, on_record)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _harvest(in_flight: Mapping[Any, Any], on_record: _OnRecord) -> None:
+    """Store the points that finished but were not collected when the sweep stopped."""
+    for future in list(in_flight):
+        try:
+            if future.done() and not future.cancelled() and future.exception() is None:
+                on_record(future.result())
+        except BaseException:  # best effort while already stopping
+            pass
+
+
+def _check_scheduler(scheduler: Any) -> None:
+    if isinstance(scheduler, str):
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        Client = ()  # noqa: N806 - nothing can be a Client without distributed
+    if not isinstance(scheduler, Client):
+        raise ParameterError(
+            f"scheduler must be an address string or a distributed.Client, got {scheduler!r}"
+        )
+
+
+def _run_dask(
+    function: Callable[..., Any], todo: _Todo, on_record: _OnRecord, scheduler: Any
+) -> None:
+    from distributed import Client, as_completed
+
+    client = Client(scheduler, set_as_default=False) if isinstance(scheduler, str) else scheduler
+    in_flight: dict[Any, dict[str, Any]] = {}
+    try:
+        # Bounded like the process pool, but wide enough to keep a growing cluster busy.
+        window = max(64, 4 * sum(client.nthreads().values()))
+        pending = iter(todo)
+        completed = as_completed(loop=client.loop)
+
+        def fill() -> None:
+            for pid, point in pending:
+                future = client.submit(_evaluate, function, pid, point, pure=False)
+                in_flight[future] = point
+                completed.add(future)
+                if len(in_flight) >= window:
+                    return
+
+        fill()
+        for future in completed:
+            on_record(_result_of(future, in_flight.pop(future)))
+            fill()
+    except BaseException:
+        if in_flight:
+            client.cancel([f for f in in_flight if not f.done()])
+            _harvest(in_flight, on_record)
+        raise
+    finally:
+        if client is not scheduler:
+            client.close()
+
+
+# --------------------------------------------------------------------------------------
+# Entry point
+
+
+def run_sweep(
+    function: Callable[..., Mapping[str, float]],
+    grid: Grid,
+    store: str | os.PathLike[str],
+    *,
+    executor: Executor = "processes",
+    workers: int | None = None,
+    scheduler: Any = None,
+    progress: bool = True,
+    units: Mapping[str, str] | None = None,
+) -> SweepResult:
+    """Evaluate `function` at every point of `grid`, storing each point as it finishes.
+
+    Parameters
+    ----------
+    function : callable
+        ``function(**point) -> Mapping[str, float]``: keyword arguments are the axis
+        names; the result names must differ from the axis names and from
+        `RESERVED_COLUMNS`. Must be picklable unless ``executor="serial"``.
+    grid : Grid
+        The points to evaluate.
+    store : path-like
+        Store directory, created if needed. If it already holds a sweep, its grid must be
+        contained in `grid`; its points with status ``"ok"`` are not recomputed.
+    executor : {"processes", "serial", "dask"}
+        Where to evaluate: a local process pool, the calling process, or the Dask cluster
+        of `scheduler` (implied when `scheduler` is given).
+    workers : int, optional
+        Number of worker processes for ``"processes"``; default `os.cpu_count`.
+    scheduler : str or distributed.Client, optional
+        A Dask scheduler address (``"tcp://127.0.0.1:8786"``) or a connected client.
+        A client created from an address is closed at the end; a given one is not.
+    progress : bool
+        Show a tqdm progress bar.
+    units : Mapping[str, str], optional
+        Result name to unit text, recorded in the manifest and the xarray attributes.
+
+    Returns
+    -------
+    SweepResult
+        All stored points of the grid (computed now or before).
+
+    Raises
+    ------
+    StoreMismatchError
+        The store holds a sweep over other axes or values not in `grid`.
+    SweepAborted
+        A worker died or cannot load the function; finished points are kept.
+    KeyboardInterrupt
+        Propagated after stopping the workers; finished points are kept.
+
+    Warns
+    -----
+    PointErrorWarning
+        Some points raised; the sweep went on and ``result.errors`` has the messages.
+    """
+    started = time.perf_counter()
+    if not isinstance(grid, Grid):
+        raise ParameterError(f"grid must be a cosim.studies.grid.Grid, got {type(grid).__name__}")
+    if scheduler is not None:
+        executor = "dask"
+    if executor not in ("serial", "processes", "dask"):
+        raise ParameterError(f"executor {executor!r} is not one of 'serial', 'processes', 'dask'")
+    if executor == "dask" and scheduler is None:
+        raise ParameterError("executor 'dask' needs scheduler= (an address or a Client)")
+    if scheduler is not None:
+        _check_scheduler(scheduler)
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"workers {workers!r} must be a positive integer")
+    clash = sorted(set(grid.names) & set(RESERVED_COLUMNS))
+    if clash:
+        raise ParameterError(f"axis names {clash} are reserved columns of the store")
+    units = dict(units or {})
+
+    store = Path(store)
+    grid, result_units = _open_store(store, grid, units, function)
+    points_dir = store / POINTS
+    records = {
+        pid: rec for pid, rec in _read_points(points_dir).items() if rec.get("status") == "ok"
+    }
+    # Resume: points stored as ok are done; failed and missing ones are (re)computed.
+    todo = [(pid, p) for p in grid.points() if (pid := grid.point_id(p)) not in records]
+    skipped = grid.size - len(todo)
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(
+        total=grid.size,
+        initial=skipped,
+        unit="pt",
+        desc="sweep",
+        disable=None if progress else True,
+    )
+    computed = 0
+
+    def on_record(record: dict[str, Any]) -> None:
+        nonlocal computed
+        _write_point(points_dir, record)
+        records[record["point_id"]] = record
+        computed += 1
+        bar.update(1)
+
+    try:
+        if not todo:
+            pass
+        elif executor == "serial":
+            _run_serial(function, todo, on_record)
+        elif executor == "processes":
+            _run_processes(function, todo, on_record, workers)
+        else:
+            _run_dask(function, todo, on_record, scheduler)
+    finally:
+        bar.close()
+
+    result = _collect(
+        store,
+        grid,
+        result_units,
+        records,
+        wall_time=time.perf_counter() - started,
+        skipped=skipped,
+        computed=computed,
+    )
+    errors = result.errors
+    if errors:
+        first = errors[0]
+        warnings.warn(
+            f"{len(errors)} of {grid.size} sweep points failed (first {first.point}: "
+            f"{first.message}); see SweepResult.errors",
+            PointErrorWarning,
+            stacklevel=2,
+        )
+    return result

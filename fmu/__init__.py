@@ -1,0 +1,1 @@
+"""FMU export, imported as ``cosim.fmu``."""

@@ -1,0 +1,35 @@
+/*
+ * solver.h -- the embedded Runge-Kutta pair used by the Co-Simulation doStep.
+ *
+ * Dormand-Prince 5(4): seven stages, first-same-as-last, fifth-order solution with a
+ * fourth-order embedded error estimate. The step function is pure (no hidden state):
+ * the caller owns the work arrays, which keeps several instances independent.
+ */
+#ifndef COSIM_SOLVER_H
+#define COSIM_SOLVER_H
+
+/* Right-hand side: dx = f(t, x); returns 0 on success. */
+typedef int (*CosimRhs)(void *context, double t, const double *x, double *dx);
+
+typedef struct {
+    int n;
+    double *k[7]; /* stage derivatives; k[6] = f(t + h, x_new) after a step (FSAL) */
+    double *stage; /* stage argument */
+} CosimRkWork;
+
+/* One step of size h from (t, x) with k1 = f(t, x) already in work->k[0]. Writes the
+ * fifth-order solution to x_new and the difference between the fifth- and fourth-order
+ * solutions to error. Returns the status of the first failing f call, else 0. */
+int cosim_rk_step(CosimRhs f, void *context, CosimRkWork *work, double t, const double *x,
+                  double h, double *x_new, double *error);
+
+/* Weighted RMS norm of `error` with weights atol[i] + rtol * max(|x[i]|, |x_new[i]|);
+ * a step is acceptable when the norm is <= 1. */
+double cosim_rk_error_norm(int n, const double *x, const double *x_new, const double *error,
+                           double rtol, const double *atol);
+
+/* Step size factor for the next step after an error norm `err` (clamped to
+ * [min_factor, max_factor]); order 5 with a safety factor of 0.9. */
+double cosim_rk_step_factor(double err, double min_factor, double max_factor);
+
+#endif /* COSIM_SOLVER_H */

@@ -1,0 +1,193 @@
+"""The paper's mechanisms, each stated once symbolically.
+
+Sources: Wu & Howard, *A Hybrid Dynamic-regenerative Damping Scheme for Energy
+Regeneration in Variable Impedance Actuators* (the paper): §Evaluation (simple pendulum,
+MACCEPA-VD) and §Experiment (test rig).
+"""
+
+from __future__ import annotations
+
+import math
+
+import sympy as sp
+
+from cosim.mechanism import InputSpec, Mechanism
+from cosim.parameters import Parameter
+
+__all__ = ["ideal_via_pendulum", "maccepa_vd", "coupled_shafts"]
+
+PI = math.pi
+
+
+def _p(mech: str, name: str, value: float, unit: str, description: str, source: str, **kw):
+    return Parameter(f"{mech}.{name}", value, unit, description, source, **kw)
+
+
+def ideal_via_pendulum(
+    *,
+    mass: float = 1.0,
+    length: float = 1.0,
+    friction: float = 0.01,
+    max_stiffness: float = 200.0,
+    name: str = "link",
+) -> Mechanism:
+    """Pendulum actuated by an ideal VIA (paper eq. simple-pendulum).
+
+    ``m l² q̈ + b q̇ = k̄ u2 (u1 − q) + τ_damper``: the paper's equation has no gravity
+    term, and its damping torque is ``d(u3)·q̇`` (the printed equation omits ``q̇``).
+
+    Parameters
+    ----------
+    mass : float
+        m [kg] (paper: 1 kg).
+    length : float
+        l [m] (paper: 1 m).
+    friction : float
+        Viscous friction b [N·m·s/rad] (paper: 0.01).
+    max_stiffness : float
+        k̄ [N·m/rad] (paper: 200).
+    """
+    src = "paper §Evaluation, simple pendulum"
+    params = [
+        _p(name, "mass", mass, "kg", "pendulum mass", src, lower=0, lower_open=True),
+        _p(name, "length", length, "m", "pendulum length", src, lower=0, lower_open=True),
+        _p(name, "friction", friction, "N·m·s/rad", "viscous friction b", src, lower=0),
+        _p(name, "max_stiffness", max_stiffness, "N·m/rad", "maximum stiffness k̄", src, lower=0),
+    ]
+    q, qd = sp.symbols(f"{name}.q {name}.q_dot", real=True)
+    m, ll, b, kbar = (sp.Symbol(p.name, real=True) for p in params)
+    u1, u2 = sp.symbols("u1 u2", real=True)
+    k = kbar * u2
+    spring = k * (u1 - q)
+    return Mechanism(
+        name=name,
+        states=[q, qd],
+        units={q: "rad", qd: "rad/s"},
+        shaft_speed=qd,
+        shaft_inertia=m * ll**2,
+        shaft_torque=spring - b * qd,
+        rhs={q: qd},
+        inputs=[
+            InputSpec("u1", -PI / 2, PI / 2, "rad", "VIA equilibrium position", PI / 3),
+            InputSpec("u2", 0.0, 1.0, "1", "VIA stiffness command, k = k̄ u2", 0.5),
+        ],
+        parameters=params,
+        work={"actuator": spring * qd},
+        dissipation={"friction": b * qd**2},
+        stored={"kinetic": m * ll**2 * qd**2 / 2},
+        signals={"stiffness": (k, "N·m/rad"), "spring_torque": (spring, "N·m")},
+        initial={q: 0.0, qd: 0.0},
+    )
+
+
+def maccepa_vd(
+    *,
+    lever: float = 0.036,
+    base: float = 0.135,
+    drum_radius: float = 0.015,
+    spring_constant: float = 394.0,
+    inertia: float = 0.0015,
+    friction: float = 0.0023,
+    servo_bandwidth: float = 30.0,
+    name: str = "link",
+) -> Mechanism:
+    """MACCEPA with variable damping: the paper's six-state model.
+
+    States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are critically damped second-order
+    systems with bandwidth β. The spring torque is
+    ``τ_s = κ B C sin(θ1 − q) (1 + (r θ2 − |C − B|) / A)`` with
+    ``A = sqrt(B² + C² − 2 B C cos(θ1 − q))``. The stiffness is derived as
+    ``k = −∂τ_s/∂q`` (signal ``stiffness``) rather than typed from the paper.
+
+    Parameters
+    ----------
+    lever : float
+        B [m] (paper: 3.6 cm).
+    base : float
+        C [m] (paper: 13.5 cm).
+    drum_radius : float
+        r [m] (paper: 1.5 cm).
+    spring_constant : float
+        κ [N/m] (paper: 394).
+    inertia : float
+        Link inertia m [kg·m²] (paper: 0.0015), identified with the damper attached.
+    friction : float
+        Link viscous friction b [N·m·s/rad] (paper: 0.0023).
+    servo_bandwidth : float
+        β [1/s] (paper: 30).
+    """
+    src = "paper §MACCEPA-VD, Fig. MACCEPA-VD caption"
+    params = [
+        _p(name, "lever", lever, "m", "lever length B", src, lower=0, lower_open=True),
+        _p(name, "base", base, "m", "pivot distance C", src, lower=0, lower_open=True),
+        _p(name, "drum_radius", drum_radius, "m", "pretension drum radius r", src, lower=0),
+        _p(name, "spring_constant", spring_constant, "N/m", "spring constant κ", src, lower=0),
+        _p(name, "inertia", inertia, "kg·m²", "link inertia m", src, lower=0, lower_open=True),
+        _p(name, "friction", friction, "N·m·s/rad", "link viscous friction b", src, lower=0),
+        _p(name, "servo_bandwidth", servo_bandwidth, "1/s", "servo bandwidth β", src, lower=0,
+           lower_open=True),
+    ]
+    B, C, r, kappa, m, b, beta = (sp.Symbol(p.name, real=True) for p in params)
+    q, qd, th1, th2, th1d, th2d = sp.symbols(
+        f"{name}.q {name}.q_dot {name}.theta1 {name}.theta2 {name}.theta1_dot {name}.theta2_dot",
+        real=True,
+    )
+    u1, u2, tau_ext = sp.symbols("u1 u2 tau_ext", real=True)
+    A = sp.sqrt(B**2 + C**2 - 2 * B * C * sp.cos(th1 - q))
+    tau_s = kappa * B * C * sp.sin(th1 - q) * (1 + (r * th2 - sp.Abs(C - B)) / A)
+    stiffness = -sp.diff(tau_s, q)
+    return Mechanism(
+        name=name,
+        states=[q, qd, th1, th2, th1d, th2d],
+        units={q: "rad", qd: "rad/s", th1: "rad", th2: "rad", th1d: "rad/s", th2d: "rad/s"},
+        shaft_speed=qd,
+        shaft_inertia=m,
+        shaft_torque=tau_s - b * qd - tau_ext,
+        rhs={
+            q: qd,
+            th1: th1d,
+            th2: th2d,
+            th1d: beta**2 * (u1 - th1) - 2 * beta * th1d,
+            th2d: beta**2 * (u2 - th2) - 2 * beta * th2d,
+        },
+        inputs=[
+            InputSpec("u1", -PI / 3, PI / 3, "rad", "equilibrium servo command θ1*", PI / 4),
+            InputSpec("u2", 0.0, PI / 3, "rad", "pretension servo command θ2*", PI / 6),
+            InputSpec("tau_ext", -10.0, 10.0, "N·m", "external load torque on the joint", 0.0),
+        ],
+        parameters=params,
+        work={"actuator": tau_s * qd, "external": -tau_ext * qd},
+        dissipation={"friction": b * qd**2},
+        stored={"kinetic": m * qd**2 / 2},
+        signals={"stiffness": (stiffness, "N·m/rad"), "spring_torque": (tau_s, "N·m")},
+        initial={s: 0.0 for s in (q, qd, th1, th2, th1d, th2d)},
+    )
+
+
+def coupled_shafts(*, gear_coupling: float = 1.0, name: str = "shaft") -> Mechanism:
+    """The test rig's mechanics: two gearhead outputs coupled 1:1 by spur gears.
+
+    The shaft has no inertia or friction of its own; both motors add their reflected
+    rotor inertia and friction (paper §Experiment).
+
+    Parameters
+    ----------
+    gear_coupling : float
+        Spur-gear ratio between the two output shafts [1] (paper: 1).
+    """
+    src = "paper §Experiment"
+    params = [
+        _p(name, "gear_coupling", gear_coupling, "1", "spur-gear ratio", src, lower=1, upper=1)
+    ]
+    angle, speed = sp.symbols(f"{name}.angle {name}.speed", real=True)
+    return Mechanism(
+        name=name,
+        states=[angle, speed],
+        units={angle: "rad", speed: "rad/s"},
+        shaft_speed=speed,
+        shaft_inertia=sp.Integer(0),
+        shaft_torque=sp.Integer(0),
+        rhs={angle: speed},
+        parameters=params,
+        initial={angle: 0.0, speed: 0.0},
+    )

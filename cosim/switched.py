@@ -87,6 +87,39 @@ def simulate_switched(
     tq = np.array([c.torque_per_amp for c in cs.couplings])
     ci = np.array([c.state_index for c in cs.couplings], dtype=int)
 
+    N = n + n_e + n
+    affine = cs.mech_affine
+
+    def make_jac(cfg, uvec, dirn):
+        if not affine:
+            return None
+        A, _ = cs.full_matrices(cfg, uvec, dirn)
+        G, h, vr = cfg.G, cfg.h, cfg.v_rows
+        VG, Vh = vr @ G, vr @ h
+        Gi, hi = G[nv:], h[nv:]
+        quads = cs.mech_power_quadratics(uvec, dirn)
+        J = np.zeros((N, N))
+        J[:n, :n] = A
+        J[n + n_e :, :n] = np.eye(n)
+
+        def jac(t, yy):
+            Xc = yy[:n]
+            v = VG @ Xc + Vh
+            i = Gi @ Xc + hi
+            J[n : n + nb, :n] = v[:, None] * Gi + i[:, None] * VG
+            xm = Xc[cs.ns :]
+            for r, (H, g, _c) in enumerate(quads):
+                J[n + nb + r, :] = 0.0
+                J[n + nb + r, cs.ns : n] = (H + H.T) @ xm + g
+            for m, c in enumerate(cs.couplings):
+                row = n + nb + nmp + m
+                J[row, :] = 0.0
+                J[row, c.state_index] += tq[m] * Xc[sidx]
+                J[row, sidx] += tq[m] * Xc[c.state_index]
+            return J
+
+        return jac
+
     def make_rhs(cfg, uvec, dirn):
         G, h, Ae, be, vr = cfg.G, cfg.h, cfg.Ae, cfg.be, cfg.v_rows
 
@@ -154,7 +187,9 @@ def simulate_switched(
                 diodes, cfg = cs.consistent_diodes(y[:n], gates, diodes, t)
                 rhs = make_rhs(cfg, uvec, direction)
                 evs = make_events(cfg, diodes, direction)
-                sol = solve_ivp(rhs, (t, tb), y, method="RK45" if False else "DOP853",
+                # The leakage of blocking switches makes some configurations very
+                # stiff (L / R_off ~ ns): an implicit method with the exact Jacobian.
+                sol = solve_ivp(rhs, (t, tb), y, method="Radau", jac=make_jac(cfg, uvec, direction),
                                 rtol=rtol, atol=atol, events=evs)
                 stats["segments"] += 1
                 if sol.status == -1:

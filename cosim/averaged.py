@@ -71,9 +71,7 @@ class AveragedModel:
     def __init__(self, cs: CompiledSystem) -> None:
         self.cs = cs
         cc = cs.circuit
-        self.ind = np.array(
-            [j for j, b in enumerate(cc.states) if b.kind == "inductor"], dtype=int
-        )
+        self.ind = np.array([j for j, b in enumerate(cc.states) if b.kind == "inductor"], dtype=int)
         self._diodes_memo: dict[tuple, tuple[bool, ...]] = {}
 
     def settle(self, X: np.ndarray, gates: dict[str, bool], t: float = 0.0) -> PatternState:
@@ -296,16 +294,27 @@ def derive_symbolic(
     damper = next(m for m in system.motors if m.name == system.damper.motor)
     omega = sp.Symbol("omega", real=True)
     Dr, Dd = sp.symbols("D_r D_d", nonnegative=True)
-    ref = speed if speed is not None else 10.0 / max(float(damper.n.subs(values)) * float(damper.k.subs(values)), 1e-12) * 0.5
+    ref = (
+        speed
+        if speed is not None
+        else 10.0 / max(float(damper.n.subs(values)) * float(damper.k.subs(values)), 1e-12) * 0.5
+    )
     other_motors = [m for m in system.motors if m.name != damper.name]
     storage = system.damper.storage
 
     def pattern(dr_on: bool, dd_on: bool) -> dict[str, bool]:
-        duties = system.damper.gate_logic(float(dr_on), float(dd_on), direction, system.damper.control.scheme)
+        duties = system.damper.gate_logic(
+            float(dr_on), float(dd_on), direction, system.damper.control.scheme
+        )
         return {g: d >= 0.5 for g, d in duties.items()}
 
     results = {}
-    for label, (a, b) in {"both": (1, 1), "r_only": (1, 0), "d_only": (0, 1), "none": (0, 0)}.items():
+    for label, (a, b) in {
+        "both": (1, 1),
+        "r_only": (1, 0),
+        "d_only": (0, 1),
+        "none": (0, 0),
+    }.items():
         gates = pattern(bool(a), bool(b))
         X = cs.x0.copy()
         X[cs.shaft_index] = direction * ref
@@ -316,8 +325,16 @@ def derive_symbolic(
         for k in cs.circuit.switch_index:
             br = circuit.branches[k]
             on_state[br.name] = gates[br.gate] if br.control == "gate" else next(it)
-        results[label] = _solve_pattern(circuit, on_state, damper, other_motors, storage, omega,
-                                        zero_switch_resistance, system.mechanism.shaft_speed)
+        results[label] = _solve_pattern(
+            circuit,
+            on_state,
+            damper,
+            other_motors,
+            storage,
+            omega,
+            zero_switch_resistance,
+            system.mechanism.shaft_speed,
+        )
     tau = {k: v[0] for k, v in results.items()}
     pst = {k: v[1] for k, v in results.items()}
     # Edge-aligned overlap: both on for min(Dr, Dd); with the paper's map Dd <= Dr.
@@ -363,10 +380,13 @@ def _solve_pattern(circuit, on_state, damper, other_motors, storage, omega, zero
     free = [n for n in sorted(nodes) if n != ground]
     V = {n: sp.Symbol(f"V_{n}") for n in free}
     V[ground] = sp.Integer(0)
-    I = {b.name: sp.Symbol(f"I_{b.name}") for b in live}
+    currents = {b.name: sp.Symbol(f"I_{b.name}") for b in live}
     eqs = []
     for n in free:
-        eqs.append(sum(I[b.name] for b in live if b.pos == n) - sum(I[b.name] for b in live if b.neg == n))
+        eqs.append(
+            sum(currents[b.name] for b in live if b.pos == n)
+            - sum(currents[b.name] for b in live if b.neg == n)
+        )
     for b in live:
         v = V[b.pos] - V[b.neg]
         if b.kind == "inductor":
@@ -380,17 +400,21 @@ def _solve_pattern(circuit, on_state, damper, other_motors, storage, omega, zero
         if zero_r and b.role in ("channel", "body_diode", "avalanche", "diode"):
             r, e = sp.Integer(0), sp.Integer(0)
         e = sp.sympify(e).subs({damper.speed: omega})
-        eqs.append(v - r * I[b.name] - e)
-    unknowns = [V[n] for n in free] + list(I.values())
+        eqs.append(v - r * currents[b.name] - e)
+    unknowns = [V[n] for n in free] + list(currents.values())
     sol = sp.solve(eqs, unknowns, dict=True)
     if len(sol) != 1:
         return sp.Integer(0), sp.Integer(0)
     s = sol[0]
-    i_m = s.get(I.get(f"{damper.name}.inductance"), sp.Integer(0)) if f"{damper.name}.inductance" in I else sp.Integer(0)
+    i_m = (
+        s.get(currents.get(f"{damper.name}.inductance"), sp.Integer(0))
+        if f"{damper.name}.inductance" in currents
+        else sp.Integer(0)
+    )
     tau = damper.torque(i_m)
     p = sp.Integer(0)
     for b in live:
         if b.element == storage:
             vb = (V[b.pos] - V[b.neg]).subs(s)
-            p += vb * s[I[b.name]]
+            p += vb * s[currents[b.name]]
     return sp.simplify(tau), sp.simplify(p)

@@ -253,7 +253,9 @@ class Circuit:
         for b in self.branches:
             count[b.pos] += 1
             count[b.neg] += 1
-        owners = {n: sorted({b.element for b in self.branches if n in (b.pos, b.neg)}) for n in count}
+        owners = {
+            n: sorted({b.element for b in self.branches if n in (b.pos, b.neg)}) for n in count
+        }
         for n, c in count.items():
             if c < 2 and n not in self.ground:
                 raise CircuitError(

@@ -88,12 +88,19 @@ def cmd_models(args) -> dict[str, Any]:
         out[name] = {
             "description": s.description,
             "parameters": {
-                p.name: {"value": p.value, "unit": p.unit, "description": p.description,
-                         "source": p.source, "range": p.range_text}
+                p.name: {
+                    "value": p.value,
+                    "unit": p.unit,
+                    "description": p.description,
+                    "source": p.source,
+                    "range": p.range_text,
+                }
                 for p in s.parameters.values()
             },
-            "inputs": {i.name: {"range": [i.lower, i.upper], "unit": i.unit,
-                                "description": i.description} for i in s.inputs},
+            "inputs": {
+                i.name: {"range": [i.lower, i.upper], "unit": i.unit, "description": i.description}
+                for i in s.inputs
+            },
         }
     if not args.json:
         for name, info in out.items():
@@ -117,10 +124,14 @@ def cmd_simulate(args) -> dict[str, Any]:
         out["files"] = files
     if not args.json:
         ss = out["steady_state"]
-        print(f"{args.system} {args.fidelity}: " + ", ".join(f"{k} = {v:.6g}" for k, v in ss.items()))
+        print(
+            f"{args.system} {args.fidelity}: " + ", ".join(f"{k} = {v:.6g}" for k, v in ss.items())
+        )
         e = out["energy"]
-        print(f"E = {e['E']:.6g} J, E_rege = {e['E_rege']:.6g} J, eta = {e['eta']:.4f}, "
-              f"residual = {e['residual']:.3g} J")
+        print(
+            f"E = {e['E']:.6g} J, E_rege = {e['E_rege']:.6g} J, eta = {e['eta']:.4f}, "
+            f"residual = {e['residual']:.3g} J"
+        )
     return out
 
 

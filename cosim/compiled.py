@@ -98,9 +98,7 @@ class CompiledSystem:
         self.direction = mech.direction
         i_syms = [sp.Symbol(f"__i_{c.name}", real=True) for c in self.couplings]
         tau_motor = sum(c.torque_per_amp * s for c, s in zip(self.couplings, i_syms, strict=True))
-        friction = sum(
-            c.coulomb * self.direction + c.viscous * shaft for c in self.couplings
-        )
+        friction = sum(c.coulomb * self.direction + c.viscous * shaft for c in self.couplings)
         accel = (sp.sympify(mech.shaft_torque).subs(values) + tau_motor - friction) / self.inertia
         rhs = []
         for s in mech.states:
@@ -144,13 +142,12 @@ class CompiledSystem:
                 sp.lambdify([self.input_symbols, self.direction], [H, g, c0], "numpy")
             )
         self.signals = {
-            f"{mech.name}.{k}": (sp.sympify(v[0]).subs(values), v[1]) for k, v in mech.signals.items()
+            f"{mech.name}.{k}": (sp.sympify(v[0]).subs(values), v[1])
+            for k, v in mech.signals.items()
         }
         self._mech_signals = sp.lambdify(margs, [v[0] for v in self.signals.values()], "numpy")
         cc_init = cc.initial_states
-        self.x0 = np.concatenate(
-            [cc_init, [float(mech.initial.get(s, 0.0)) for s in mech.states]]
-        )
+        self.x0 = np.concatenate([cc_init, [float(mech.initial.get(s, 0.0)) for s in mech.states]])
         self.diode_count = len(cc.diode_index)
         self.gate_names = cc.gate_of
         self.storage_element = system.damper.storage

@@ -35,23 +35,46 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
         r = simulate(rig, u=float(u), t_span=(0.0, 0.3), fidelity="averaged")
         ss = r.steady_state()
         w = ss["speed"]
-        rows.append({"u": float(u), "fidelity": "averaged", "f_pwm": rig.pwm.frequency,
-                     "speed": w, "damping": ss["damping"], "p_rege": ss["p_rege"],
-                     "p_rege_norm": ss["p_rege"] / w**2, "residual": r.ledger.residual})
+        rows.append(
+            {
+                "u": float(u),
+                "fidelity": "averaged",
+                "f_pwm": rig.pwm.frequency,
+                "speed": w,
+                "damping": ss["damping"],
+                "p_rege": ss["p_rege"],
+                "p_rege_norm": ss["p_rege"] / w**2,
+                "residual": r.ledger.residual,
+            }
+        )
     switched_u = [0.2, 0.8] if quick else [0.2, 0.5, 0.8]
     spans = {paper.ARDUINO_PWM_HZ: 20 / paper.ARDUINO_PWM_HZ, 20e3: (60 if quick else 200) / 20e3}
     for f, span in spans.items():
         sys_f = rig.with_parameters({"pwm.frequency": f})
         for u in switched_u:
             w0 = next(rw["speed"] for rw in rows if abs(rw["u"] - u) < 1e-9) if u in us else 18.0
-            r = simulate(sys_f, u=u, t_span=(0.0, span), fidelity="switched",
-                         initial_state={"shaft.speed": w0})
+            r = simulate(
+                sys_f,
+                u=u,
+                t_span=(0.0, span),
+                fidelity="switched",
+                initial_state={"shaft.speed": w0},
+            )
             ss = r.steady_state(fraction=0.5)
             w = ss["speed"]
-            rows.append({"u": u, "fidelity": "switched", "f_pwm": f, "speed": w,
-                         "damping": ss["damping"], "p_rege": ss["p_rege"],
-                         "p_rege_norm": ss["p_rege"] / w**2, "residual": r.ledger.residual,
-                         "wall_time": r.stats["wall_time"]})
+            rows.append(
+                {
+                    "u": u,
+                    "fidelity": "switched",
+                    "f_pwm": f,
+                    "speed": w,
+                    "damping": ss["damping"],
+                    "p_rege": ss["p_rege"],
+                    "p_rege_norm": ss["p_rege"] / w**2,
+                    "residual": r.ledger.residual,
+                    "wall_time": r.stats["wall_time"],
+                }
+            )
     import pandas as pd
 
     df = pd.DataFrame(rows)
@@ -87,7 +110,6 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
         )
     text = "\n".join(lines)
     (out / "summary.txt").write_text(text + "\n")
-    report = {"report": str(out), "table": str(csv), "figure": str(png), "text": text,
-              "rows": rows}
+    report = {"report": str(out), "table": str(csv), "figure": str(png), "text": text, "rows": rows}
     (out / "summary.json").write_text(json.dumps(report, indent=1, default=float))
     return report

@@ -109,7 +109,9 @@ class Result:
         try:
             return self.data[name]
         except KeyError:
-            raise KeyError(f"no signal {name!r}; available: {', '.join(sorted(self.data))}") from None
+            raise KeyError(
+                f"no signal {name!r}; available: {', '.join(sorted(self.data))}"
+            ) from None
 
     def __iter__(self):
         yield self.t
@@ -200,7 +202,11 @@ def build_result(
         units[f"{c.name}.torque"] = "N·m"
     dmp = system.damper.motor
     storage = system.damper.storage
-    st_idx = [k for k, b in enumerate(cc.circuit.branches) if b.element == storage and b.role in ("load", "storage")]
+    st_idx = [
+        k
+        for k, b in enumerate(cc.circuit.branches)
+        if b.element == storage and b.role in ("load", "storage")
+    ]
     data["p_rege"] = P[:, st_idx].sum(axis=1)
     units["p_rege"] = "W"
     # Ledger.
@@ -246,23 +252,28 @@ def build_result(
     Em1 = cs.mech_energies(X[-1, cs.ns :], u1, d0)
     for name, a, b in zip(cs.mech_stored, Em0, Em1, strict=True):
         stored[name] = float(b - a)
-    work_names = [n for n, k in zip(cs.mech_power_names, cs.mech_power_kinds, strict=True) if k == "work"]
+    work_names = [
+        n for n, k in zip(cs.mech_power_names, cs.mech_power_kinds, strict=True) if k == "work"
+    ]
     actuator = [n for n in work_names if n.endswith(".actuator")]
     if actuator:
         E = sum(inputs[n] for n in actuator)
     else:
-        E = sum(
-            float(E_end[nb + nmp + m])
-            for m, c in enumerate(cs.couplings)
-            if c.name != dmp
-        )
+        E = sum(float(E_end[nb + nmp + m]) for m, c in enumerate(cs.couplings) if c.name != dmp)
     E_rege = sum(delivered.values())
     ledger = Ledger(inputs, stored, dissipated, delivered, E, E_rege)
     # Signals of the mechanism.
-    u_arr = np.array([cs.input_vector(schedule.at(t)) for t in T]) if len(cs.mech.inputs) else np.zeros((len(T), 0))
-    for name, (expr, unit) in cs.signals.items():
+    u_arr = (
+        np.array([cs.input_vector(schedule.at(t)) for t in T])
+        if len(cs.mech.inputs)
+        else np.zeros((len(T), 0))
+    )
+    for name, (_expr, unit) in cs.signals.items():
         vals = np.array(
-            [np.asarray(cs._mech_signals(x[cs.ns :], uu, 1), dtype=float) for x, uu in zip(X, u_arr, strict=True)]
+            [
+                np.asarray(cs._mech_signals(x[cs.ns :], uu, 1), dtype=float)
+                for x, uu in zip(X, u_arr, strict=True)
+            ]
         )
         data[name] = vals[:, list(cs.signals).index(name)] if vals.ndim == 2 else vals
         units[name] = unit

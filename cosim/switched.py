@@ -189,23 +189,39 @@ def simulate_switched(
                 evs = make_events(cfg, diodes, direction)
                 # The leakage of blocking switches makes some configurations very
                 # stiff (L / R_off ~ ns): an implicit method with the exact Jacobian.
-                sol = solve_ivp(rhs, (t, tb), y, method="Radau", jac=make_jac(cfg, uvec, direction),
-                                rtol=rtol, atol=atol, events=evs)
+                sol = solve_ivp(
+                    rhs,
+                    (t, tb),
+                    y,
+                    method="Radau",
+                    jac=make_jac(cfg, uvec, direction),
+                    rtol=rtol,
+                    atol=atol,
+                    events=evs,
+                )
                 stats["segments"] += 1
                 if sol.status == -1:
-                    raise RuntimeError(f"switched integration failed at t = {t:.9g} s: {sol.message}")
+                    raise RuntimeError(
+                        f"switched integration failed at t = {t:.9g} s: {sol.message}"
+                    )
                 fired = [j for j, te in enumerate(sol.t_events) if len(te)]
                 y_prev = y
                 if sol.status == 1 and fired:
                     j = min(fired, key=lambda jj: sol.t_events[jj][0])
                     te = float(sol.t_events[j][0])
                     y = sol.y_events[j][0].copy()
-                    kind = "direction" if j == len(evs) - 1 else (
-                        f"{cc.circuit.branches[diode_k[j]].name}:{'off' if diodes[j] else 'on'}"
+                    kind = (
+                        "direction"
+                        if j == len(evs) - 1
+                        else (
+                            f"{cc.circuit.branches[diode_k[j]].name}:{'off' if diodes[j] else 'on'}"
+                        )
                     )
                     event_times.append(te)
                     event_kinds.append(kind)
-                    counts[kind.split(":")[0] if kind == "direction" else kind] = counts.get(kind, 0) + 1
+                    counts[kind.split(":")[0] if kind == "direction" else kind] = (
+                        counts.get(kind, 0) + 1
+                    )
                     stats["events"] += 1
                     if kind == "direction":
                         direction = -direction
@@ -246,7 +262,9 @@ def simulate_switched(
     Tm = np.array(rows_t)
     Y = np.array(rows_y)
     Xs = Y[:, :n]
-    keys = [rows_key[0] if rows_key else cs.key({g: False for g in cs.gate_names}, diodes)] + rows_key
+    keys = [
+        rows_key[0] if rows_key else cs.key({g: False for g in cs.gate_names}, diodes)
+    ] + rows_key
     Z = np.empty((len(Tm), nv + nb))
     P = np.empty((len(Tm), nb))
     for r, (x, key) in enumerate(zip(Xs, keys, strict=True)):
@@ -266,11 +284,25 @@ def simulate_switched(
     for k, b in enumerate(cc.circuit.branches):
         cycle[f"{b.name}.i"] = CZ[:, nv + k]
         cycle[f"{b.name}.p"] = CE[:, k]
-    for m, c in enumerate(cs.couplings):
+    for _m, c in enumerate(cs.couplings):
         cycle[f"{c.name}.torque"] = c.torque_per_amp * CX[:, c.state_index]
-    st_idx = [k for k, b in enumerate(cc.circuit.branches)
-              if b.element == system.damper.storage and b.role in ("load", "storage")]
+    st_idx = [
+        k
+        for k, b in enumerate(cc.circuit.branches)
+        if b.element == system.damper.storage and b.role in ("load", "storage")
+    ]
     cycle["p_rege"] = CE[:, st_idx].sum(axis=1)
     events = EventLog(np.array(event_times), event_kinds, counts)
-    return build_result(system, "switched", Tm, Xs, Z, P, Y[:, n : n + n_e], schedule, stats,
-                        cycle=cycle, events=events)
+    return build_result(
+        system,
+        "switched",
+        Tm,
+        Xs,
+        Z,
+        P,
+        Y[:, n : n + n_e],
+        schedule,
+        stats,
+        cycle=cycle,
+        events=events,
+    )

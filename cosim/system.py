@@ -100,11 +100,27 @@ class System:
     def _system_parameters(self) -> list[Parameter]:
         src_pwm = "paper §Experiment (Arduino Mega 2560 pins 5, 6: 490.2 Hz)"
         return [
-            Parameter("pwm.frequency", self.pwm.frequency, "Hz", "PWM carrier frequency",
-                      src_pwm, 0.0, math.inf, lower_open=True),
-            Parameter("control.u_r", self.damper.control.u_r, "1",
-                      "hybrid map hand-over point u_r", "paper §Control modes (0.5)",
-                      0.0, 1.0, lower_open=True, upper_open=True),
+            Parameter(
+                "pwm.frequency",
+                self.pwm.frequency,
+                "Hz",
+                "PWM carrier frequency",
+                src_pwm,
+                0.0,
+                math.inf,
+                lower_open=True,
+            ),
+            Parameter(
+                "control.u_r",
+                self.damper.control.u_r,
+                "1",
+                "hybrid map hand-over point u_r",
+                "paper §Control modes (0.5)",
+                0.0,
+                1.0,
+                lower_open=True,
+                upper_open=True,
+            ),
         ]
 
     @property
@@ -142,7 +158,9 @@ class System:
             "(`cosim models` lists them)"
         )
 
-    def with_parameters(self, overrides: Mapping[str, object] | None = None, **kw: object) -> System:
+    def with_parameters(
+        self, overrides: Mapping[str, object] | None = None, **kw: object
+    ) -> System:
         """A copy with some parameters changed (validated against their ranges).
 
         Parameters

@@ -139,7 +139,9 @@ class Inductor(_Base):
     def branches(self) -> list[Branch]:
         a, b = self.nodes
         return [
-            Branch(self.name, a, b, "inductor", "inductance", self.name, value=self.L, initial=self.i0)
+            Branch(
+                self.name, a, b, "inductor", "inductance", self.name, value=self.L, initial=self.i0
+            )
         ]
 
 
@@ -167,7 +169,14 @@ class Capacitor(_Base):
         a, b = self.nodes
         return [
             Branch(
-                self.name, a, b, "capacitor", "capacitance", self.name, value=self.C, initial=self.v0
+                self.name,
+                a,
+                b,
+                "capacitor",
+                "capacitance",
+                self.name,
+                value=self.C,
+                initial=self.v0,
             )
         ]
 
@@ -480,7 +489,11 @@ class DCMotor(_Base):
         self.R = self._param("resistance", resistance, "Ω", "terminal resistance", source)
         self.L = self._param("inductance", inductance, "H", "terminal inductance", source)
         self.k = self._param(
-            "torque_constant", torque_constant, "N·m/A", "torque constant = back-EMF constant", source
+            "torque_constant",
+            torque_constant,
+            "N·m/A",
+            "torque constant = back-EMF constant",
+            source,
         )
         self.n = self._param("gear_ratio", gear_ratio, "1", "gearhead reduction", source)
         self.eta = self._param(
@@ -490,10 +503,20 @@ class DCMotor(_Base):
             "rotor_inertia", rotor_inertia, "kg·m²", "rotor inertia", source, lower_open=False
         )
         self.tau_c = self._param(
-            "coulomb_friction", coulomb_friction, "N·m", "rotor friction torque", source, lower_open=False
+            "coulomb_friction",
+            coulomb_friction,
+            "N·m",
+            "rotor friction torque",
+            source,
+            lower_open=False,
         )
         self.b = self._param(
-            "viscous_friction", viscous_friction, "N·m·s/rad", "rotor viscous friction", source, lower_open=False
+            "viscous_friction",
+            viscous_friction,
+            "N·m·s/rad",
+            "rotor viscous friction",
+            source,
+            lower_open=False,
         )
         if mode not in ("generator", "motor"):
             raise ParameterError(f"{name}.mode = {mode!r}; accepted: 'generator' or 'motor'")

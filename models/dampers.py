@@ -9,8 +9,9 @@ are P-channel MOSFETs whose body diodes form the low side of a rectifier bridge
 
 from __future__ import annotations
 
-from cosim.circuit import Element
 from cosim.models.components import BidirectionalSwitch, DCMotor, Mosfet, MosfetRatings
+
+from cosim.circuit import Element
 
 __all__ = ["hybrid_bridge", "bridge_gate_logic", "IRF520", "IRF9520", "NEAR_IDEAL_SWITCH"]
 

@@ -124,8 +124,16 @@ def maccepa_vd(
         _p(name, "spring_constant", spring_constant, "N/m", "spring constant κ", src, lower=0),
         _p(name, "inertia", inertia, "kg·m²", "link inertia m", src, lower=0, lower_open=True),
         _p(name, "friction", friction, "N·m·s/rad", "link viscous friction b", src, lower=0),
-        _p(name, "servo_bandwidth", servo_bandwidth, "1/s", "servo bandwidth β", src, lower=0,
-           lower_open=True),
+        _p(
+            name,
+            "servo_bandwidth",
+            servo_bandwidth,
+            "1/s",
+            "servo bandwidth β",
+            src,
+            lower=0,
+            lower_open=True,
+        ),
     ]
     B, C, r, kappa, m, b, beta = (sp.Symbol(p.name, real=True) for p in params)
     q, qd, th1, th2, th1d, th2d = sp.symbols(

@@ -12,11 +12,18 @@ from __future__ import annotations
 
 import math
 
-from cosim.circuit import Circuit
-from cosim.control import PWM, ControlMap
 from cosim.models import mechanisms
 from cosim.models.components import DCMotor, Resistor, VoltageSource
-from cosim.models.dampers import IRF520, IRF9520, NEAR_IDEAL_SWITCH, bridge_gate_logic, hybrid_bridge
+from cosim.models.dampers import (
+    IRF520,
+    IRF9520,
+    NEAR_IDEAL_SWITCH,
+    bridge_gate_logic,
+    hybrid_bridge,
+)
+
+from cosim.circuit import Circuit
+from cosim.control import PWM, ControlMap
 from cosim.system import Damper, System
 
 __all__ = ["test_rig", "pendulum_ideal_via", "maccepa_vd", "amax22", "ARDUINO_PWM_HZ"]
@@ -29,8 +36,16 @@ AMAX22 = "maxon A-max 22 110125 datasheet (24 V winding)"
 AMAX22_FRICTION = 0.0212 * 8.81e-3
 
 
-def amax22(name: str, pos: str, neg: str, *, gear_ratio: float = 20.0, mode: str = "generator",
-           gear_efficiency: float = 1.0, friction: bool = True) -> DCMotor:
+def amax22(
+    name: str,
+    pos: str,
+    neg: str,
+    *,
+    gear_ratio: float = 20.0,
+    mode: str = "generator",
+    gear_efficiency: float = 1.0,
+    friction: bool = True,
+) -> DCMotor:
     """A maxon A-max 22 110125 with an ideal gearhead (paper §Experiment: n_d = 20).
 
     R = 21.2 Ω, k_t = k_b = 21.2 mN·m/A, L = 1.37 mH (L/R = 64.6 µs), rotor inertia
@@ -39,15 +54,29 @@ def amax22(name: str, pos: str, neg: str, *, gear_ratio: float = 20.0, mode: str
     ideal one.
     """
     return DCMotor(
-        name, pos, neg,
-        resistance=21.2, inductance=1.37e-3, torque_constant=0.0212,
-        gear_ratio=gear_ratio, gear_efficiency=gear_efficiency, rotor_inertia=4.2e-7,
-        coulomb_friction=AMAX22_FRICTION if friction else 0.0, mode=mode, source=AMAX22,
+        name,
+        pos,
+        neg,
+        resistance=21.2,
+        inductance=1.37e-3,
+        torque_constant=0.0212,
+        gear_ratio=gear_ratio,
+        gear_efficiency=gear_efficiency,
+        rotor_inertia=4.2e-7,
+        coulomb_friction=AMAX22_FRICTION if friction else 0.0,
+        mode=mode,
+        source=AMAX22,
     )
 
 
-def test_rig(*, f_pwm: float = ARDUINO_PWM_HZ, u: float = 0.5, load_resistance: float = 25.0,
-             supply_voltage: float = 10.0, resolution_bits: int | None = 8) -> System:
+def test_rig(
+    *,
+    f_pwm: float = ARDUINO_PWM_HZ,
+    u: float = 0.5,
+    load_resistance: float = 25.0,
+    supply_voltage: float = 10.0,
+    resolution_bits: int | None = 8,
+) -> System:
     """The paper's damping test rig (§Experiment).
 
     A driver motor on ``V_bb = 10 V`` turns a damper motor through 1:1 spur gears; both
@@ -60,8 +89,9 @@ def test_rig(*, f_pwm: float = ARDUINO_PWM_HZ, u: float = 0.5, load_resistance: 
     driver = amax22("driver", "vbb", "0", mode="motor")
     damper = amax22("damper", "A", "B")
     load = Resistor("load", "X", "Y", load_resistance, role="load", source=exp + " (R_l = 25 Ω)")
-    circuit = Circuit([supply, driver, *hybrid_bridge(damper, load, s12=IRF520, s34=IRF9520)],
-                      ground=("0", "Y"))
+    circuit = Circuit(
+        [supply, driver, *hybrid_bridge(damper, load, s12=IRF520, s34=IRF9520)], ground=("0", "Y")
+    )
     return System(
         name="test_rig",
         description="Damping test rig of the paper's experiment: driver motor on 10 V "
@@ -83,11 +113,20 @@ def pendulum_ideal_via(*, f_pwm: float = 20e3, u: float = 0.5) -> System:
     0.5 mH (L/R = 0.25 ms), no rotor inertia or friction, and 1 mΩ switches.
     """
     choice = "cosim choice realising the paper's d̄3 = 50, α = 0.5"
-    damper = DCMotor("damper", "A", "B", resistance=2.0, inductance=0.5e-3, torque_constant=0.1,
-                     gear_ratio=100.0, source=choice)
+    damper = DCMotor(
+        "damper",
+        "A",
+        "B",
+        resistance=2.0,
+        inductance=0.5e-3,
+        torque_constant=0.1,
+        gear_ratio=100.0,
+        source=choice,
+    )
     load = Resistor("load", "X", "Y", 2.0, role="load", source=choice)
-    circuit = Circuit(hybrid_bridge(damper, load, s12=NEAR_IDEAL_SWITCH, s34=NEAR_IDEAL_SWITCH),
-                      ground=("Y",))
+    circuit = Circuit(
+        hybrid_bridge(damper, load, s12=NEAR_IDEAL_SWITCH, s34=NEAR_IDEAL_SWITCH), ground=("Y",)
+    )
     return System(
         name="pendulum_ideal_via",
         description="Simple pendulum (m = 1 kg, l = 1 m) with an ideal VIA, k = 200 u2, and "
@@ -119,8 +158,16 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
         raise ParameterError(
             f"variant = {variant!r} is unknown; accepted: 'test_rig_damper', 'strong'"
         )
-    damper = DCMotor("damper", "A", "B", resistance=21.2, inductance=1.37e-3,
-                     torque_constant=0.0212, gear_ratio=n, source=AMAX22)
+    damper = DCMotor(
+        "damper",
+        "A",
+        "B",
+        resistance=21.2,
+        inductance=1.37e-3,
+        torque_constant=0.0212,
+        gear_ratio=n,
+        source=AMAX22,
+    )
     load = Resistor("load", "X", "Y", rl, role="load", source=f"variant {variant}")
     circuit = Circuit(hybrid_bridge(damper, load), ground=("Y",))
     return System(
@@ -129,8 +176,9 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
         f"{variant!r}: A-max 22, n = {n:g}, R_l = {rl:g} Ω on the hybrid H-bridge.",
         circuit=circuit,
         mechanism=mechanisms.maccepa_vd(),
-        damper=Damper("damper", "load", ControlMap("hybrid", 0.5, rl / (21.2 + rl)),
-                      bridge_gate_logic),
+        damper=Damper(
+            "damper", "load", ControlMap("hybrid", 0.5, rl / (21.2 + rl)), bridge_gate_logic
+        ),
         pwm=PWM(f_pwm),
         u=u,
     )

@@ -84,8 +84,8 @@ def _check_name(name: str, what: str) -> None:
 
 
 def _range_text(lower: float, upper: float, lower_open: bool, upper_open: bool, unit: str) -> str:
-    left = "(" if lower_open else "["
-    right = ")" if upper_open else "]"
+    left = "(" if lower_open or math.isinf(lower) else "["
+    right = ")" if upper_open or math.isinf(upper) else "]"
     text = f"{left}{lower:g}, {upper:g}{right}"
     return f"{text} {unit}" if unit and unit != "1" else text
 
@@ -438,7 +438,7 @@ def _validate(spec: SwitchedModelSpec) -> None:
     for x in spec.states:
         what = f"state {x.variable_name!r}"
         claim_name(x.variable_name, what)
-        claim_name(f"der({x.variable_name})", f"derivative of {what}")
+        names[f"der({x.variable_name})"] = f"derivative of {what}"
         claim_symbol(x.symbol, what)
         if not math.isfinite(x.start):
             raise ValueError(f"{what}: start value {x.start!r} is not finite")
@@ -1004,6 +1004,21 @@ const int model_n_indicators = {len(spec.transitions)};
                 "char *const",
                 "model_switch_names",
                 [_c_string(s.name) for s in spec.switches],
+                '""',
+            ),
+            array(
+                "int",
+                "model_switch_mode_offset",
+                [
+                    str(sum(len(t.modes) for t in spec.switches[:k]))
+                    for k in range(len(spec.switches))
+                ],
+                "0",
+            ),
+            array(
+                "char *const",
+                "model_mode_names",
+                [_c_string(m) for s in spec.switches for m in s.modes],
                 '""',
             ),
             array(

@@ -36,7 +36,7 @@ static const int ME_QUERY = COSIM_STATE_INSTANTIATED | COSIM_STATE_INITIALIZATIO
 
 static const double DEFAULT_RTOL = 1e-9;
 static const unsigned long MAX_STEPS_PER_CALL = 50000000UL;
-static const unsigned long MAX_EVENTS_PER_CALL = 10000000UL;
+static const unsigned long MAX_EVENTS_PER_CALL = 1000000UL;
 static const int MAX_LOCATE_ITERATIONS = 200;
 
 /* ---- serialized FMU state ------------------------------------------------------------ */
@@ -458,8 +458,10 @@ static CosimStatus settle_modes(CosimInstance *inst, const char *function, int q
     if (!quiet && rc > 0) {
         for (k = 0; k < model_n_switches; k++) {
             if (before[k] != inst->mode[k]) {
-                cosim_log_event(inst, "t = %.17g: switch %s: mode %d -> %d", inst->time,
-                                model_switch_names[k], before[k], inst->mode[k]);
+                cosim_log_event(inst, "t = %.17g: switch %s: %s -> %s", inst->time,
+                                model_switch_names[k],
+                                model_mode_names[model_switch_mode_offset[k] + before[k]],
+                                model_mode_names[model_switch_mode_offset[k] + inst->mode[k]]);
             }
         }
     }

@@ -140,6 +140,8 @@ extern const int model_input_sampled[];         /* [n_inputs], nonzero: held inp
 extern const int model_switch_n_modes[];        /* [n_switches], >= 2 */
 extern const int model_switch_start[];          /* [n_switches], mode before initialization */
 extern const char *const model_switch_names[];  /* [n_switches] */
+extern const int model_switch_mode_offset[];     /* [n_switches], first entry in model_mode_names */
+extern const char *const model_mode_names[];    /* mode m of switch k: [offset[k] + m] */
 extern const char *const model_indicator_names[]; /* [n_indicators] */
 
 /* ---- functions (defined by the generated model file) -------------------------------- */

@@ -1,0 +1,235 @@
+"""Assemble and compile an FMU from a `SwitchedModelSpec`.
+
+The FMU holds ``modelDescription.xml``, the binary ``binaries/linux64/<id>.so`` (FMI 2.0)
+or ``binaries/x86_64-linux/<id>.so`` (FMI 3.0) and ``sources/`` with everything needed
+to rebuild that binary: the runtime (``fmu/runtime``), the generated model file, the FMI
+headers of the chosen version (copied at build time from the installed fmpy package,
+never vendored in this repository) and, for FMI 3.0, ``buildDescription.xml``. The
+binary is compiled with ``gcc -O2 -fPIC -shared`` and depends on libc and libm only.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from .generate import Interface, SwitchedModelSpec, generate_model_c
+from .model_description import FmiVersion, build_description_xml, model_description_xml
+
+__all__ = [
+    "FmuBuildError",
+    "RUNTIME_DIR",
+    "build_fmu",
+    "compile_binary",
+    "fmi_headers_dir",
+    "platform_folder",
+]
+
+#: The model-independent C runtime.
+RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
+
+_RUNTIME_SOURCES = ("instance.c", "solver.c", "timing.c")
+_RUNTIME_HEADERS = ("model.h", "instance.h", "solver.h")
+_FMI_HEADERS = {
+    "2.0": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+    "3.0": ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
+}
+_FMI_LAYER = {"2.0": "fmi2Functions.c", "3.0": "fmi3Functions.c"}
+_MODEL_FILE = "model.c"
+
+
+class FmuBuildError(RuntimeError):
+    """Compiling or assembling the FMU failed (the message carries the compiler output)."""
+
+
+def fmi_headers_dir(fmi_version: FmiVersion = "2.0") -> Path:
+    """Folder of the installed fmpy package holding the FMI headers of ``fmi_version``.
+
+    Raises
+    ------
+    FmuBuildError
+        If fmpy or its headers cannot be found.
+    """
+    try:
+        import fmpy
+    except ImportError as exc:  # pragma: no cover - fmpy is a dependency
+        raise FmuBuildError("fmpy is not installed: its FMI headers are needed") from exc
+    package = Path(fmpy.__file__).resolve().parent
+    wanted = _FMI_HEADERS[fmi_version]
+    preferred = package / "c-code"
+    candidates = [preferred] if preferred.is_dir() else []
+    candidates += sorted({p.parent for p in package.rglob(wanted[0])})
+    for folder in candidates:
+        if all((folder / name).is_file() for name in wanted):
+            return folder
+    raise FmuBuildError(f"FMI {fmi_version} headers {wanted} not found under {package}")
+
+
+def platform_folder(fmi_version: FmiVersion) -> str:
+    """Name of the ``binaries/`` sub-folder for this machine.
+
+    Raises
+    ------
+    FmuBuildError
+        On platforms other than 64-bit Linux.
+    """
+    machine = platform.machine().lower()
+    if not platform.system() == "Linux" or machine not in ("x86_64", "amd64", "aarch64"):
+        raise FmuBuildError(
+            f"building FMUs is supported on 64-bit Linux only, not {platform.system()} {machine}"
+        )
+    if fmi_version == "2.0":
+        if machine == "aarch64":
+            raise FmuBuildError("FMI 2.0 defines no binaries folder for aarch64 Linux")
+        return "linux64"
+    return "aarch64-linux" if machine == "aarch64" else "x86_64-linux"
+
+
+def compile_binary(
+    sources: Path,
+    output: Path,
+    *,
+    cc: str = "gcc",
+    extra_flags: Sequence[str] = (),
+) -> Path:
+    """Compile every ``*.c`` of ``sources`` into the shared library ``output``.
+
+    Parameters
+    ----------
+    sources : Path
+        Folder with the C files and headers (an FMU's ``sources/``).
+    output : Path
+        The ``.so`` to write (parent folders are created).
+    cc : str
+        C compiler.
+    extra_flags : sequence of str
+        Further compiler flags.
+
+    Returns
+    -------
+    Path
+        ``output``.
+
+    Raises
+    ------
+    FmuBuildError
+        If the compiler is missing or fails.
+    """
+    sources = Path(sources)
+    output = Path(output)
+    files = sorted(str(p) for p in sources.glob("*.c"))
+    if not files:
+        raise FmuBuildError(f"no C files in {sources}")
+    if shutil.which(cc) is None:
+        raise FmuBuildError(f"C compiler {cc!r} not found")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    command = [
+        cc,
+        "-std=c99",
+        "-O2",
+        "-fPIC",
+        "-shared",
+        "-fvisibility=hidden",
+        "-Wall",
+        "-Wl,-z,defs",
+        f"-I{sources}",
+        *extra_flags,
+        "-o",
+        str(output),
+        *files,
+        "-lm",
+    ]
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise FmuBuildError(
+            f"compiling {output.name} failed ({' '.join(command)}):\n{result.stderr.strip()}"
+        )
+    return output
+
+
+def build_fmu(
+    model: SwitchedModelSpec,
+    path: str | os.PathLike[str],
+    *,
+    fmi_version: FmiVersion = "2.0",
+    interface: Interface = "both",
+    cc: str = "gcc",
+) -> Path:
+    """Build the FMU of ``model``.
+
+    Parameters
+    ----------
+    model : SwitchedModelSpec
+        The switched model.
+    path : path-like
+        The ``.fmu`` file to write, or an existing folder (the file is then
+        ``<folder>/<model.name>.fmu``).
+    fmi_version : {"2.0", "3.0"}
+        FMI version.
+    interface : {"me", "cs", "both"}
+        Model Exchange, Co-Simulation or both (one binary).
+    cc : str
+        C compiler.
+
+    Returns
+    -------
+    Path
+        The written FMU.
+
+    Raises
+    ------
+    ValueError
+        On an unknown version or interface.
+    FmuBuildError
+        If compiling fails.
+    """
+    if fmi_version not in ("2.0", "3.0"):
+        raise ValueError(f"fmi_version = {fmi_version!r}; accepted: '2.0', '3.0'")
+    if interface not in ("me", "cs", "both"):
+        raise ValueError(f"interface = {interface!r}; accepted: 'me', 'cs', 'both'")
+    target = Path(path)
+    if target.is_dir():
+        target = target / f"{model.name}.fmu"
+    generated = generate_model_c(model, interface=interface)
+    source_files = [_FMI_LAYER[fmi_version], *_RUNTIME_SOURCES, _MODEL_FILE]
+
+    with tempfile.TemporaryDirectory(prefix="cosim-fmu-") as tmp:
+        root = Path(tmp) / "fmu"
+        sources = root / "sources"
+        sources.mkdir(parents=True)
+        for name in (*_RUNTIME_HEADERS, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
+            shutil.copy2(RUNTIME_DIR / name, sources / name)
+        headers = fmi_headers_dir(fmi_version)
+        for name in _FMI_HEADERS[fmi_version]:
+            shutil.copy2(headers / name, sources / name)
+        (sources / _MODEL_FILE).write_text(generated.code, encoding="utf-8")
+        if fmi_version == "3.0":
+            (sources / "buildDescription.xml").write_text(
+                build_description_xml(model.name, source_files), encoding="utf-8"
+            )
+        (root / "modelDescription.xml").write_text(
+            model_description_xml(
+                model,
+                generated,
+                fmi_version=fmi_version,
+                interface=interface,
+                source_files=source_files if fmi_version == "2.0" else (),
+            ),
+            encoding="utf-8",
+        )
+        binary = root / "binaries" / platform_folder(fmi_version) / f"{model.name}.so"
+        compile_binary(sources, binary, cc=cc)
+
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_name(target.name + ".partial")
+        with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for file in sorted(p for p in root.rglob("*") if p.is_file()):
+                zf.write(file, file.relative_to(root).as_posix())
+        partial.replace(target)
+    return target

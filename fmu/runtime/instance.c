@@ -354,13 +354,29 @@ static void format_modes(CosimInstance *inst, char *buffer, size_t size)
 
     buffer[0] = '\0';
     for (k = 0; k < model_n_switches; k++) {
-        int written = snprintf(buffer + used, size - used, "%s%s=%d", k ? ", " : "",
-                               model_switch_names[k], inst->mode[k]);
+        int m = inst->mode[k];
+        const char *mode_name = (m >= 0 && m < model_switch_n_modes[k])
+                                    ? model_mode_names[model_switch_mode_offset[k] + m]
+                                    : "?";
+        int written = snprintf(buffer + used, size - used, "%s%s=%s", k ? ", " : "",
+                               model_switch_names[k], mode_name);
         if (written < 0 || (size_t)written >= size - used) {
             return;
         }
         used += (size_t)written;
     }
+}
+
+static const char *state_variable_name(int index)
+{
+    int i;
+
+    for (i = 0; i < model_n_variables; i++) {
+        if (model_variables[i].role == MODEL_ROLE_STATE && model_variables[i].index == index) {
+            return model_variables[i].name;
+        }
+    }
+    return "?";
 }
 
 static CosimStatus derivatives_at(CosimInstance *inst, const char *function, double t,
@@ -376,8 +392,8 @@ static CosimStatus derivatives_at(CosimInstance *inst, const char *function, dou
     }
     for (i = 0; i < model_n_states; i++) {
         if (!isfinite(dx[i])) {
-            cosim_log_error(inst, "%s: the derivative of state %d is %g at t = %.17g", function,
-                            i, dx[i], t);
+            cosim_log_error(inst, "%s: the derivative of state '%s' is %g at t = %.17g",
+                            function, state_variable_name(i), dx[i], t);
             return fail(inst);
         }
     }
@@ -695,7 +711,6 @@ CosimStatus cosim_set_debug_logging(CosimInstance *inst, const char *function, i
     size_t i;
     int events = 0;
     int warnings = 0;
-    int errors = 0;
 
     if (!cosim_allowed(inst, function, ANY_STATE)) {
         return COSIM_ERROR;
@@ -713,7 +728,7 @@ CosimStatus cosim_set_debug_logging(CosimInstance *inst, const char *function, i
         } else if (strcmp(c, "logStatusWarning") == 0) {
             warnings = 1;
         } else if (strcmp(c, "logStatusError") == 0) {
-            errors = 1;
+            /* errors are always reported */
         } else {
             return cosim_log_error(inst, "%s: unknown log category '%s' (known: logEvents, "
                                    "logStatusWarning, logStatusError)", function, c);
@@ -728,7 +743,6 @@ CosimStatus cosim_set_debug_logging(CosimInstance *inst, const char *function, i
         inst->log_warnings = warnings;
     }
     inst->log_errors = 1; /* errors are always reported */
-    (void)errors;
     return COSIM_OK;
 }
 

@@ -15,7 +15,9 @@
  * p[n_params] are parameters (fixed after initialization), u[n_inputs] inputs and
  * mode[n_switches] the discrete configuration: one integer per switch, 0 <= mode[k] <
  * model_switch_n_modes[k]. f and h are smooth while the modes are constant; the modes
- * change only at events.
+ * change only at events. The states are continuous across events: a mode change
+ * switches f and h, it never resets x (no impulsive re-initialization; the FMI flag
+ * valuesOfContinuousStatesChanged is always false).
  *
  * Two kinds of switches:
  *   - time-driven switches (PWM gates): their mode is a function of time, parameters
@@ -49,7 +51,7 @@
  * Return values. Functions returning int return 0 on success and a nonzero value on
  * failure (the runtime then reports fmi2Error/fmi3Error). model_update_modes() returns
  * the number of mode changes (>= 0), or -1 when the modes did not settle within
- * `max_passes` passes (chattering), or -2 on an invalid mode.
+ * `max_passes` passes (chattering), -2 on an invalid mode, -3 if the indicators failed.
  *
  * Arrays. Matrices are row major: dfdx[i * model_n_states + j] = d f_i / d x_j,
  * dfdu[i * model_n_inputs + j], dydx[i * model_n_states + j], dydu[i * model_n_inputs
@@ -175,8 +177,9 @@ double model_next_time_event(const double *p, const double *u, double t);
  * if the model has no held inputs. */
 double model_next_sample_time(const double *p, double t);
 
-/* Jacobians of f and h with respect to x and u at the current modes (row major; any
- * pointer may be NULL). */
+/* Jacobians of f and h with respect to x and the effective inputs u at the current
+ * modes (row major; any pointer may be NULL). Modes are held fixed: the derivatives are
+ * those of the current configuration. */
 int model_jacobian(const double *p, const double *u, const int *mode, double t,
                    const double *x, double *dfdx, double *dfdu, double *dydx,
                    double *dydu);

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import shutil
 import subprocess
+import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -212,7 +214,12 @@ def fmus(build_dir: Path) -> dict[tuple[str, str], Path]:
     return built
 
 
-_UNZIPPED: dict[Path, Path] = {}
+def unzipped(path: Path) -> Path:
+    """The FMU extracted next to itself (once)."""
+    folder = path.with_name(path.stem + "_unzipped")
+    if not folder.is_dir():
+        extract(path, folder)
+    return folder
 
 
 class Session:
@@ -220,15 +227,11 @@ class Session:
 
     def __init__(self, path: Path, kind: str) -> None:
         self.md = read_model_description(path)
-        if path not in _UNZIPPED:
-            _UNZIPPED[path] = Path(extract(path))
         self.v3 = self.md.fmiVersion.startswith("3")
         self.kind = kind
         self.log: list[str] = []
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.fmu = instantiate_fmu(
-            str(_UNZIPPED[path]), self.md, fmi_type=kind, logger=self._logger
-        )
+        self.fmu = instantiate_fmu(str(unzipped(path)), self.md, fmi_type=kind, logger=self._logger)
         self.time = 0.0
 
     def _logger(self, *args: object) -> None:
@@ -342,7 +345,7 @@ def test_validate_fmu(build_dir: Path, version: str, interface: str) -> None:
         slave_class = FMU2Slave if version == "2.0" else FMU3Slave
         slave = slave_class(
             guid=md.guid,
-            unzipDirectory=extract(path),
+            unzipDirectory=str(unzipped(path)),
             modelIdentifier=md.modelExchange.modelIdentifier,
             instanceName="refused",
         )
@@ -398,6 +401,28 @@ def test_fmu_contents_dependencies_and_rebuild(fmus: dict, build_dir: Path, vers
     get_version = getattr(lib, f"{prefix}GetVersion")
     get_version.restype = ctypes.c_char_p
     assert get_version().decode() == version
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_fmpy_rebuilds_the_binary_from_the_sources(
+    fmus: dict, build_dir: Path, version: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """fmpy's own source build (SourceFiles / buildDescription.xml) reproduces the FMU."""
+    from fmpy.build import build_platform_binary
+
+    venv_bin = Path(sys.executable).parent
+    monkeypatch.setenv("PATH", f"{venv_bin}{os.pathsep}{os.environ.get('PATH', '')}")
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is needed for fmpy's source build")
+    folder = build_dir / f"fmpy_build_{version}"
+    extract(fmus[("rl_pwm", version)], folder)
+    shutil.rmtree(folder / "binaries")
+    cmake_dir = build_dir / f"cmake_{version}"
+    cmake_dir.mkdir()
+    build_platform_binary(folder.resolve(), cmake_dir)
+    result = simulate_fmu(str(folder), stop_time=5 * RL["T"], output_interval=RL["T"])
+    expected = rl_period_ends([0.5] * 5)[-1]
+    assert result["current"][-1] == pytest.approx(expected, abs=1e-6)
 
 
 # ---- model (a): PWM-driven RL circuit -----------------------------------------------------
@@ -702,6 +727,10 @@ def test_bad_value_references_and_wrong_states_are_refused(fmus: dict, version: 
         assert s.logged("currentCommunicationPoint")
         s.step(1e-3)  # refused calls left the instance usable
         assert s.get("current")[0] > 0.0
+        s.fmu.setDebugLogging(True, ["logEvents"])
+        with pytest.raises(FMICallException):
+            s.fmu.setDebugLogging(True, ["logEverything"])
+        assert s.logged("unknown log category 'logEverything'")
     finally:
         s.free()
     m = Session(fmus[("rl_pwm", version)], "ModelExchange")

@@ -1,4 +1,4 @@
-"""The ``cosim`` command line: ``models``, ``simulate``, ``demo``.
+"""The ``cosim`` command line: ``models``, ``simulate``, ``demo`` and `cosim.commands`.
 
 Every command takes ``--json`` and then prints one JSON object. Bad input prints one line
 ``error: ...`` naming the parameter, its value and the accepted range, and exits with
@@ -196,6 +196,16 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quick", action="store_true", help="fewer points (for tests)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_demo)
+    # Further commands live one per module in `cosim.commands`; each has
+    # ``register(subparsers)`` and sets ``func`` (returning the JSON object) on its parser.
+    import importlib
+    import pkgutil
+
+    import cosim.commands
+
+    for info in sorted(pkgutil.iter_modules(cosim.commands.__path__), key=lambda m: m.name):
+        if not info.name.startswith("_"):
+            importlib.import_module(f"cosim.commands.{info.name}").register(sub)
     return p
 
 

@@ -95,6 +95,15 @@ def _with_initial(system: System, initial_state: Mapping[str, float]) -> System:
                 f"initial_state {k!r} is unknown; accepted: {', '.join(cs.state_names)}"
             )
     new = replace(system, mechanism=replace(mech, initial=init))
+    # Only the initial state changed: reuse the compiled equations (compiling costs ~1 s).
+    import copy
+
+    cs_new = copy.copy(cs)
+    cs_new.system, cs_new.mech = new, new.mechanism
+    cs_new.x0 = cs.x0.copy()
+    for j, s in enumerate(mech.states):
+        cs_new.x0[cs.ns + j] = float(init.get(s, 0.0))
+    object.__setattr__(new, "_compiled", cs_new)
     if ekeys:
         object.__setattr__(new, "_initial_electrical", ekeys)
     return new

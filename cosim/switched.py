@@ -48,16 +48,15 @@ def _gates_at(ivs: dict[str, tuple[float, float]], t_mid: float) -> dict[str, bo
     return {g: on <= t_mid < off for g, (on, off) in ivs.items()}
 
 
-def simulate_switched(
+def _run_solve_ivp(
     system: System,
     schedule: Schedule,
     t_span: tuple[float, float],
     *,
-    rtol: float = 1e-8,
-    atol: float = 1e-11,
-    method: str = "auto",
+    rtol: float,
+    atol: float,
 ):
-    """Simulate the switched circuit and mechanism over ``t_span`` [s]; see module docstring."""
+    """The general path: SciPy ``solve_ivp`` (Radau) between edges and events."""
     t_wall = _time.perf_counter()
     cs: CompiledSystem = compile_system(system)
     cc = cs.circuit
@@ -259,32 +258,108 @@ def simulate_switched(
         cyc_int_z.append(int_z / dt)
         cyc_E.append((y[n : n + n_e] - y_start[n : n + n_e]) / dt)
         t_period = p_end
-    Tm = np.array(rows_t)
-    Y = np.array(rows_y)
-    Xs = Y[:, :n]
-    keys = [
-        rows_key[0] if rows_key else cs.key({g: False for g in cs.gate_names}, diodes)
-    ] + rows_key
+    stats["method"] = "solve_ivp"
+    return _finish(
+        system,
+        cs,
+        np.array(rows_t),
+        np.array(rows_y)[:, :n],
+        np.array(rows_y)[:, n : n + n_e],
+        rows_key,
+        diodes,
+        schedule,
+        stats,
+        t_wall,
+        (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
+        EventLog(np.array(event_times), event_kinds, counts),
+    )
+
+
+class _NotModal(Exception):
+    """A configuration the exact propagator cannot take (the engine falls back)."""
+
+
+def simulate_switched(
+    system: System,
+    schedule: Schedule,
+    t_span: tuple[float, float],
+    *,
+    rtol: float = 1e-8,
+    atol: float = 1e-11,
+    method: str = "auto",
+):
+    """Simulate the switched circuit and mechanism over ``t_span`` [s].
+
+    Parameters
+    ----------
+    system : System
+        The system.
+    schedule : Schedule
+        Damper command and mechanism inputs over time.
+    t_span : tuple of float
+        ``(t0, t_end)`` [s].
+    rtol, atol : float
+        Tolerances of ``solve_ivp`` (the exact propagator needs none).
+    method : {"auto", "exact", "solve_ivp"}
+        ``exact``: closed-form propagation of each affine configuration (see
+        `cosim.propagator`); ``solve_ivp``: Radau with the exact Jacobian, for any system;
+        ``auto``: exact when the system is affine in every configuration, else solve_ivp.
+    """
+    from cosim.errors import ParameterError
+
+    if method not in ("auto", "exact", "solve_ivp"):
+        raise ParameterError(f"method = {method!r} is unknown; accepted: auto, exact, solve_ivp")
+    cs = compile_system(system)
+    exact_ok = cs.mech_affine and not cs.circuit.time_dependent
+    if method == "exact" and not exact_ok:
+        raise ParameterError(
+            f"method = 'exact' needs a system affine in every configuration; {system.name} "
+            "has nonlinear mechanics or time-dependent sources (use 'solve_ivp' or 'auto')"
+        )
+    if method != "solve_ivp" and exact_ok:
+        try:
+            return _run_exact(system, schedule, t_span)
+        except _NotModal as exc:
+            if method == "exact":
+                raise ParameterError(f"method = 'exact' is not possible here: {exc}") from None
+            result = _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+            result.stats["method"] = f"solve_ivp (fallback: {exc})"
+            return result
+    return _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+
+
+def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, cycles, events):
+    """Signals at the recorded instants, cycle averages and the ledger."""
+    cc = cs.circuit
+    nv, nb = cc.nv, cc.nb
+    keys = [rows_key[0] if rows_key else cs.key({g: False for g in cs.gate_names}, diodes)]
+    keys += list(rows_key)
     Z = np.empty((len(Tm), nv + nb))
     P = np.empty((len(Tm), nb))
-    for r, (x, key) in enumerate(zip(Xs, keys, strict=True)):
+    # One matrix product per configuration met, not one per sample.
+    groups: dict = {}
+    for r, key in enumerate(keys):
+        groups.setdefault(key, []).append(r)
+    for key, idx in groups.items():
         cfg = cc.configuration(key)
-        z = cfg.G @ x + cfg.h
-        Z[r] = z
-        P[r] = (cfg.v_rows @ z) * z[nv:]
+        idx = np.asarray(idx)
+        z = Xs[idx] @ cfg.G.T + cfg.h
+        Z[idx] = z
+        P[idx] = (z @ cfg.v_rows.T) * z[:, nv:]
     stats["wall_time"] = _time.perf_counter() - t_wall
     stats["configurations"] = cc.cache_size
     stats["periods_per_second"] = stats["pwm_periods"] / stats["wall_time"]
+    cyc_t, cyc_int_X, cyc_int_z, cyc_E = cycles
     cycle = {"t": np.array(cyc_t)}
-    CX = np.array(cyc_int_X)
-    CZ = np.array(cyc_int_z)
-    CE = np.array(cyc_E)
+    CX = np.array(cyc_int_X).reshape(len(cyc_t), -1)
+    CZ = np.array(cyc_int_z).reshape(len(cyc_t), -1)
+    CE = np.array(cyc_E).reshape(len(cyc_t), -1)
     for j, name in enumerate(cs.state_names):
         cycle[name] = CX[:, j]
     for k, b in enumerate(cc.circuit.branches):
         cycle[f"{b.name}.i"] = CZ[:, nv + k]
         cycle[f"{b.name}.p"] = CE[:, k]
-    for _m, c in enumerate(cs.couplings):
+    for c in cs.couplings:
         cycle[f"{c.name}.torque"] = c.torque_per_amp * CX[:, c.state_index]
     st_idx = [
         k
@@ -292,17 +367,224 @@ def simulate_switched(
         if b.element == system.damper.storage and b.role in ("load", "storage")
     ]
     cycle["p_rege"] = CE[:, st_idx].sum(axis=1)
-    events = EventLog(np.array(event_times), event_kinds, counts)
     return build_result(
+        system, "switched", Tm, Xs, Z, P, Es, schedule, stats, cycle=cycle, events=events
+    )
+
+
+def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
+    """Guards, power quadratics and tableau rows of one configuration, on ``[X, 1]``."""
+    from cosim.propagator import modal_segment
+
+    cc = cs.circuit
+    n, nv, ns = cs.n, cc.nv, cs.ns
+    A, b = cs.full_matrices(cfg, uvec, dirn)
+    Gy = np.hstack([cfg.G, cfg.h[:, None]])
+    VG = cfg.v_rows @ Gy  # branch voltages on [X, 1]
+    dk = cc.diode_index
+    guards = np.zeros((len(dk) + 1, n + 1))
+    for j, k in enumerate(dk):
+        if diodes[j]:
+            guards[j] = Gy[nv + k]
+            guards[j, n] += I_HYST
+        else:
+            guards[j] = -VG[k]
+            guards[j, n] += cc.e_states[k, 1] + V_HYST
+    guards[-1, cs.shaft_index] = dirn
+    quads = [np.multiply.outer(VG[k], Gy[nv + k]) for k in range(cc.nb)]
+    mech = slice(ns, n)
+    for H, g, c in cs.mech_power_quadratics(uvec, dirn):
+        Q = np.zeros((n + 1, n + 1))
+        Q[mech, mech] = H
+        Q[mech, n] = g
+        Q[n, n] = c
+        quads.append(Q)
+    for c in cs.couplings:
+        Q = np.zeros((n + 1, n + 1))
+        Q[c.state_index, cs.shaft_index] = c.torque_per_amp
+        quads.append(Q)
+    seg = modal_segment(A, b, guards, np.array(quads), Gy)
+    if seg is None:
+        on = [
+            cc.circuit.branches[k].name for k, s in zip(cc.switch_index, cfg.key, strict=True) if s
+        ]
+        raise _NotModal(f"configuration with {', '.join(on) or 'nothing'} on is (nearly) defective")
+    return seg
+
+
+class _DiodeCheck:
+    """Vectorised diode-state consistency (`CompiledSystem.consistent_diodes`, fast form)."""
+
+    def __init__(self, cs: CompiledSystem) -> None:
+        cc = cs.circuit
+        self.cs, self.cc = cs, cc
+        self.dk = np.asarray(cc.diode_index, dtype=int)
+        self.ef = cc.e_states[self.dk, 1]
+        self.nd = len(self.dk)
+        kinds = [cc.circuit.branches[k].control for k in cc.switch_index]
+        self.gate_pos = np.array([j for j, c in enumerate(kinds) if c == "gate"], dtype=int)
+        self.diode_pos = np.array([j for j, c in enumerate(kinds) if c == "diode"], dtype=int)
+        self.n_key = len(kinds)
+        self.rows: dict = {}
+
+    def key(self, gates: np.ndarray, d: np.ndarray) -> tuple[bool, ...]:
+        k = np.empty(self.n_key, dtype=bool)
+        k[self.gate_pos] = gates
+        k[self.diode_pos] = d
+        return tuple(k.tolist())
+
+    def __call__(self, X, gbits: int, gates: np.ndarray, dbits: int, t: float):
+        """Consistent ``(dbits, entry)`` for the gate pattern; ``entry = (cfg, d, C, c0)``.
+
+        Gate and diode patterns are integer bit masks (bit ``j`` = diode ``j`` on), so that
+        the configurations met are found by one dictionary lookup.
+        """
+        cc, nd = self.cc, self.nd
+        seen = 0
+        for _ in range(200):
+            entry = self.rows.get((gbits, dbits))
+            if entry is None:
+                d = np.array([(dbits >> j) & 1 for j in range(nd)], dtype=bool)
+                cfg = cc.configuration(self.key(gates, d))
+                nv, dk = cc.nv, self.dk
+                C = np.vstack([cfg.G[nv + dk], cfg.v_rows[dk] @ cfg.G])
+                c0 = np.concatenate([cfg.h[nv + dk], cfg.v_rows[dk] @ cfg.h - self.ef])
+                entry = self.rows[(gbits, dbits)] = (cfg, d, C, c0)
+            cfg, d, C, c0 = entry
+            y = C @ X + c0
+            # Conducting backwards [A, scaled as 1 mA ~ 1 V] or blocking above threshold [V].
+            viol = np.where(d, -1e3 * y[:nd], y[nd:])
+            j = int(np.argmax(viol))
+            if viol[j] <= 0.0:
+                return dbits, entry
+            seen += 1
+            if seen > 4 * nd + 8:
+                break
+            dbits ^= 1 << j
+        raise ChatteringError(
+            f"{self.cs.system.name}: no consistent diode/clamp state at t = {t:.9g} s (the "
+            "circuit chatters)"
+        )
+
+
+def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
+    """The fast path: closed-form propagation between edges and located commutations."""
+    t_wall = _time.perf_counter()
+    cs: CompiledSystem = compile_system(system)
+    cc = cs.circuit
+    n, nb, nv = cs.n, cc.nb, cc.nv
+    n_e = nb + len(cs.mech_power_names) + len(cs.couplings)
+    X = cs.x0.copy()
+    for k, v in getattr(system, "_initial_electrical", {}).items():
+        X[cs.state_names.index(k)] = v
+    E = np.zeros(n_e)
+    t0, t1 = t_span
+    T = system.pwm.period
+    dbits = 0  # diode / clamp states as a bit mask (bit j: diode j conducts)
+    direction = 1 if X[cs.shaft_index] >= 0 else -1
+    sidx = cs.shaft_index
+    rows_t, rows_X, rows_E, rows_key = [t0], [X.copy()], [E.copy()], []
+    event_times: list[float] = []
+    event_kinds: list[str] = []
+    counts: dict[str, int] = {}
+    stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
+    cyc_t, cyc_int_X, cyc_int_z, cyc_E = [], [], [], []
+    dk = cc.diode_index
+    names = [cc.circuit.branches[k].name for k in dk]
+    cache: dict = {}
+    check = _DiodeCheck(cs)
+    gate_names = cs.gate_names
+    pile_t, pile_n = -np.inf, 0
+    t_period = t0
+    last_u = None
+    while t_period < t1 - 1e-15 * max(1.0, abs(t1)):
+        inputs = schedule.at(t_period)
+        uvec = cs.input_vector(inputs)
+        ukey = uvec.tobytes()
+        if ukey != last_u:
+            last_u = ukey
+        duties = system.damper.gate_duties(inputs["u"], direction)
+        cuts, ivs = _period_edges(system, duties, t_period)
+        p_end = min(t_period + T, t1)
+        cuts = [c for c in cuts if c < p_end] + [p_end]
+        E_start = E.copy()
+        iX_sum = np.zeros(n)
+        iz_sum = np.zeros(nv + nb)
+        for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
+            if tb <= ta:
+                continue
+            t = ta
+            while t < tb:
+                tm = 0.5 * (t + tb)
+                gl = [ivs[g][0] <= tm < ivs[g][1] for g in gate_names]
+                gbits = sum(1 << i for i, on in enumerate(gl) if on)
+                dbits, (cfg, d_on, _, _) = check(X, gbits, np.array(gl), dbits, t)
+                ck = (gbits, dbits, ukey, direction)
+                seg = cache.get(ck)
+                if seg is None:
+                    seg = _segment_data(cs, cfg, d_on, uvec, direction)
+                    cache[ck] = seg
+                w = seg.modal(X)
+                hit = seg.first_crossing(w, tb - t)
+                h = tb - t if hit is None else hit[0]
+                Xn, iX, dE, iY = seg.advance(X, w, h)
+                stats["segments"] += 1
+                E = E + dE
+                iX_sum += iX
+                iz_sum += seg.z_rows @ iY
+                X = Xn
+                t_new = tb if hit is None else t + h
+                if hit is not None:
+                    j = hit[1]
+                    kind = (
+                        "direction" if j == len(dk) else f"{names[j]}:{'off' if d_on[j] else 'on'}"
+                    )
+                    event_times.append(t_new)
+                    event_kinds.append(kind)
+                    counts[kind] = counts.get(kind, 0) + 1
+                    stats["events"] += 1
+                    if kind == "direction":
+                        direction = -direction
+                        X[sidx] = direction * 1e-12
+                        duties = system.damper.gate_duties(inputs["u"], direction)
+                        _, ivs = _period_edges(system, duties, t_period)
+                    else:
+                        dbits ^= 1 << j
+                    if t_new - pile_t < PILE_WINDOW * T:
+                        pile_n += 1
+                        if pile_n > PILE_LIMIT:
+                            raise ChatteringError(
+                                f"{system.name}: {pile_n} commutations within "
+                                f"{PILE_WINDOW * T:.3g} s at t = {t_new:.9g} s ({kind}); "
+                                "the circuit chatters"
+                            )
+                    else:
+                        pile_t, pile_n = t_new, 0
+                rows_t.append(t_new)
+                rows_X.append(X.copy())
+                rows_E.append(E.copy())
+                rows_key.append(cfg.key)
+                t = t_new
+        stats["pwm_periods"] += 1
+        dt = p_end - t_period
+        cyc_t.append(t_period)
+        cyc_int_X.append(iX_sum / dt)
+        cyc_int_z.append(iz_sum / dt)
+        cyc_E.append((E - E_start) / dt)
+        t_period = p_end
+    stats["method"] = "exact"
+    stats["modal_forms"] = len(cache)
+    return _finish(
         system,
-        "switched",
-        Tm,
-        Xs,
-        Z,
-        P,
-        Y[:, n : n + n_e],
+        cs,
+        np.array(rows_t),
+        np.array(rows_X),
+        np.array(rows_E),
+        rows_key,
+        tuple(bool((dbits >> j) & 1) for j in range(cs.diode_count)),
         schedule,
         stats,
-        cycle=cycle,
-        events=events,
+        t_wall,
+        (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
+        EventLog(np.array(event_times), event_kinds, counts),
     )

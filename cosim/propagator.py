@@ -1,0 +1,253 @@
+"""Exact propagation of one affine configuration: the fast path of the switched engine.
+
+Within one configuration (gates, diodes, shaft direction and mechanism inputs fixed) an
+affine system obeys ``dX/dt = A X + b``. With ``Y = [X_r, 1]`` over the states that
+something depends on, ``dY/dt = M Y`` and, if ``M = V diag(λ) V⁻¹``,
+
+    Y(s) = V (e^{λ s} ∘ w),   w = V⁻¹ Y(0).
+
+Everything the engine needs follows in closed form from the modal coordinates ``w``:
+
+- the state at any instant (event location is root finding on a sum of exponentials);
+- ``∫ Y ds`` and ``∫∫ Y ds ds`` with φ₁(λ, h) = (e^{λh} − 1)/λ and
+  φ₂(λ, h) = (e^{λh} − 1 − λh)/λ² (cycle averages; integrator states such as a shaft angle,
+  which nothing depends on and which make ``M`` defective, are recovered by quadrature);
+- every power that is a quadratic form ``Yᵀ Q Y`` (branch ``v·i``, mechanical work and
+  friction, shaft power of each motor) integrated exactly:
+  ``∫ Yᵀ Q Y ds = Σ_ij (VᵀQV)_ij w_i w_j φ₁(λ_i + λ_j, h)``.
+
+So the ledger closes to rounding error, with no step-size control at all. The
+decomposition is computed once per configuration and cached. It is refused (and the
+engine falls back to ``solve_ivp``) when ``V`` is ill-conditioned, i.e. ``M`` is close to
+defective, or when a quadratic form or guard touches an integrator state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ModalSegment", "modal_segment", "phi1", "phi2"]
+
+#: Largest condition number of the eigenvector matrix accepted for modal propagation.
+MAX_CONDITION = 1e9
+
+
+def phi1(lam: np.ndarray, h: float) -> np.ndarray:
+    """(e^{λh} − 1)/λ, equal to h at λ = 0 [s]."""
+    x = lam * h
+    small = np.abs(x) < 1e-6
+    safe = np.where(small, 1.0, lam)
+    return np.where(small, h * (1.0 + x / 2.0 + x * x / 6.0), np.expm1(x) / safe)
+
+
+def phi2(lam: np.ndarray, h: float) -> np.ndarray:
+    """(e^{λh} − 1 − λh)/λ², equal to h²/2 at λ = 0 [s²]."""
+    x = lam * h
+    small = np.abs(x) < 1e-3
+    safe = np.where(small, 1.0, lam)
+    series = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x**3 / 120.0)
+    return np.where(small, series, (np.expm1(x) - x) / (safe * safe))
+
+
+@dataclass
+class ModalSegment:
+    """Modal form of one configuration; see the module docstring.
+
+    Attributes
+    ----------
+    r, integ : ndarray of int
+        Indices (in X) of the modal states and of the integrator states.
+    lam, V, Vinv : ndarray
+        Eigenvalues [1/s] and eigenvectors of ``M`` (size ``len(r) + 1``).
+    m_integ : ndarray
+        Rows of ``M`` giving the integrator states' derivatives from ``Y``.
+    guards_V : ndarray
+        Guard rows times ``V``: guard ``j`` at ``s`` is ``Re(guards_V[j] @ (e^{λs} ∘ w))``.
+    guards_dV : ndarray
+        ``guards_V * λ`` (time derivative of the guards).
+    energy_T : ndarray
+        ``(n_energy, m*m)``: the flattened ``VᵀQV`` of each power.
+    z_rows : ndarray
+        ``[G_r, h]``: tableau solution rows on ``Y`` (node voltages then branch currents).
+    """
+
+    r: np.ndarray
+    integ: np.ndarray
+    lam: np.ndarray
+    V: np.ndarray
+    Vinv: np.ndarray
+    m_integ: np.ndarray
+    guards_V: np.ndarray
+    guards_dV: np.ndarray
+    energy_T: np.ndarray
+    z_rows: np.ndarray
+    lam_pair: np.ndarray
+    sample_fractions: np.ndarray
+    inv_lam: np.ndarray
+    lam_zero: np.ndarray | None
+    inv_pair: np.ndarray
+    pair_zero: np.ndarray | None
+
+    # -- evaluation --------------------------------------------------------------------
+    def modal(self, X: np.ndarray) -> np.ndarray:
+        """Modal coordinates ``w`` of the state ``X``."""
+        y = np.empty(len(self.r) + 1)
+        y[:-1] = X[self.r]
+        y[-1] = 1.0
+        return self.Vinv @ y
+
+    def guards(self, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Guard values at the offsets ``s`` [s], shape ``(len(s), n_guards)``."""
+        E = np.exp(np.multiply.outer(s, self.lam)) * w
+        return (E @ self.guards_V.T).real
+
+    def advance(self, X: np.ndarray, w: np.ndarray, h: float):
+        """State, ``∫X``, energy integrals and ``∫Y`` over ``[0, h]`` [s]."""
+        lam = self.lam
+        x = lam * h
+        e = np.exp(x)
+        em1 = np.expm1(x)
+        # expm1 is accurate for small λh, so only λ = 0 exactly needs its limit h.
+        p1 = em1 * self.inv_lam
+        if self.lam_zero is not None:
+            p1[self.lam_zero] = h
+        Xn = np.empty_like(X)
+        iY = (self.V @ (p1 * w)).real
+        Xn[self.r] = (self.V @ (e * w)).real[:-1]
+        iX = np.empty_like(X)
+        iX[self.r] = iY[:-1]
+        if len(self.integ):
+            p2 = (em1 - x) * self.inv_lam**2
+            small = np.abs(x) < 1e-3  # cancellation: use the series there
+            if small.any():
+                xs = x[small]
+                p2[small] = h * h * (0.5 + xs / 6.0 + xs * xs / 24.0 + xs**3 / 120.0)
+            iiY = (self.V @ (p2 * w)).real
+            xi = X[self.integ]
+            Xn[self.integ] = xi + self.m_integ @ iY
+            iX[self.integ] = xi * h + self.m_integ @ iiY
+        pp = np.expm1(self.lam_pair * h) * self.inv_pair
+        if self.pair_zero is not None:
+            pp[self.pair_zero] = h
+        W = np.multiply.outer(w, w) * pp
+        energies = (self.energy_T @ W.ravel()).real
+        return Xn, iX, energies, iY
+
+    def first_crossing(self, w: np.ndarray, h: float):
+        """Earliest ``(s, j)`` in ``(0, h]`` where guard ``j`` goes negative, or ``None``.
+
+        The guards are sampled on points that resolve both the fastest modes (near
+        ``s = 0``) and the whole segment, then the first bracket is refined by safeguarded
+        Newton steps.
+        """
+        s = self.sample_fractions * h
+        g = self.guards(w, s)
+        neg = g < 0.0
+        rows = np.flatnonzero(neg.any(axis=1))
+        if not len(rows):
+            return None
+        k = rows[0]
+        lo = s[k - 1] if k > 0 else 0.0
+        hi = s[k]
+        best = None
+        for j in np.flatnonzero(neg[k]):
+            root = self._refine(w, j, lo, hi)
+            if best is None or root < best[0]:
+                best = (root, int(j))
+        return best
+
+    def _refine(self, w: np.ndarray, j: int, lo: float, hi: float) -> float:
+        """Root of guard ``j`` in ``[lo, hi]`` (positive at lo, negative at hi)."""
+        cv, cdv, lam = self.guards_V[j] * w, self.guards_dV[j] * w, self.lam
+        tol = 1e-12 * hi + 1e-18  # far below any time constant of interest
+        # Start from the secant of the bracket, then safeguarded Newton steps.
+        g_lo = float((cv @ np.exp(lam * lo)).real)
+        g_hi = float((cv @ np.exp(lam * hi)).real)
+        x = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
+        for _ in range(60):
+            e = np.exp(lam * x)
+            g = float((cv @ e).real)
+            if g < 0.0:
+                hi = x
+            else:
+                lo = x
+            dg = float((cdv @ e).real)
+            step = x - g / dg if dg != 0.0 else 0.5 * (lo + hi)
+            if abs(step - x) <= tol or hi - lo <= tol:
+                return x
+            x = step if lo < step < hi else 0.5 * (lo + hi)
+        return hi
+
+
+def modal_segment(
+    A: np.ndarray,
+    b: np.ndarray,
+    guards: np.ndarray,
+    quadratics: np.ndarray,
+    z_rows: np.ndarray,
+) -> ModalSegment | None:
+    """Build the modal form, or ``None`` when it would be inaccurate.
+
+    Parameters
+    ----------
+    A, b : ndarray
+        ``dX/dt = A X + b``.
+    guards : ndarray
+        ``(n_guards, n + 1)``: guard ``j`` is ``guards[j] @ [X, 1]``; the engine keeps
+        each guard ≥ 0 inside a configuration.
+    quadratics : ndarray
+        ``(n_power, n + 1, n + 1)``: power ``k`` is ``[X, 1]ᵀ Q_k [X, 1]`` [W].
+    z_rows : ndarray
+        ``(n_z, n + 1)``: the tableau solution ``z = z_rows @ [X, 1]``.
+    """
+    n = A.shape[0]
+    integ = np.array([j for j in range(n) if not A[:, j].any()], dtype=int)
+    r = np.array([j for j in range(n) if j not in set(integ.tolist())], dtype=int)
+    cols = np.concatenate([r, [n]])
+    if len(integ):
+        touched = (
+            np.abs(guards[:, integ]).max() > 0
+            or np.abs(quadratics[:, integ, :]).max() > 0
+            or np.abs(quadratics[:, :, integ]).max() > 0
+            or np.abs(z_rows[:, integ]).max() > 0
+        )
+        if touched:
+            return None
+    m = len(r) + 1
+    M = np.zeros((m, m))
+    M[:-1, :-1] = A[np.ix_(r, r)]
+    M[:-1, -1] = b[r]
+    lam, V = np.linalg.eig(M)
+    if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
+        return None
+    Vinv = np.linalg.inv(V)
+    m_integ = np.zeros((len(integ), m))
+    if len(integ):
+        m_integ[:, :-1] = A[np.ix_(integ, r)]
+        m_integ[:, -1] = b[integ]
+    gV = guards[:, cols] @ V
+    Q = quadratics[:, cols][:, :, cols]
+    T = np.einsum("ia,kij,jb->kab", V, Q, V).reshape(len(Q), m * m)
+    pair = np.add.outer(lam, lam)
+    # Sample points: geometric near 0 for the fast modes, uniform over the segment.
+    fr = np.unique(np.concatenate([np.logspace(-10, 0, 31), np.linspace(0, 1, 25)[1:]]))
+    return ModalSegment(
+        r=r,
+        integ=integ,
+        lam=lam,
+        V=V,
+        Vinv=Vinv,
+        m_integ=m_integ,
+        guards_V=gV,
+        guards_dV=gV * lam,
+        energy_T=T,
+        z_rows=z_rows[:, cols],
+        lam_pair=pair,
+        sample_fractions=fr,
+        inv_lam=np.where(lam == 0, 0.0, 1.0 / np.where(lam == 0, 1.0, lam)),
+        lam_zero=np.flatnonzero(lam == 0) if np.any(lam == 0) else None,
+        inv_pair=np.where(pair == 0, 0.0, 1.0 / np.where(pair == 0, 1.0, pair)),
+        pair_zero=(pair == 0) if np.any(pair == 0) else None,
+    )

@@ -339,8 +339,8 @@ def derive_symbolic(
     pst = {k: v[1] for k, v in results.items()}
     # Edge-aligned overlap: both on for min(Dr, Dd); with the paper's map Dd <= Dr.
     frac = {"both": Dd, "r_only": Dr - Dd, "none": 1 - Dr}
-    damping = sp.simplify(-sum(frac[k] * tau[k] for k in frac) / omega)
-    p_rege = sp.simplify(sum(frac[k] * pst[k] for k in frac))
+    damping = sp.cancel(-sum(frac[k] * tau[k] for k in frac) / omega)
+    p_rege = sp.cancel(sum(frac[k] * pst[k] for k in frac))
     R_m = damper.R
     n, k = damper.n, damper.k
     R_l = sp.Symbol(f"{storage}.resistance", real=True)
@@ -417,4 +417,5 @@ def _solve_pattern(circuit, on_state, damper, other_motors, storage, omega, zero
         if b.element == storage:
             vb = (V[b.pos] - V[b.neg]).subs(s)
             p += vb * s[currents[b.name]]
-    return sp.simplify(tau), sp.simplify(p)
+    # cancel: a rational normal form, orders of magnitude faster than simplify here.
+    return sp.cancel(tau), sp.cancel(p)

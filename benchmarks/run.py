@@ -1,7 +1,9 @@
 """`make bench`: engine throughput, printed with ratios measured in this one run.
 
-Throughput is PWM periods simulated per wall-clock second. The baseline is the averaged
-engine on the same scenario, measured in the same run (machines are noisy).
+Throughput is PWM periods simulated per wall-clock second, after a warm-up run that
+compiles the system and fills the configuration caches. Baselines measured in the same
+run (machines are noisy): the general ``solve_ivp`` propagator of the switched engine,
+and the averaged engine on the same scenario.
 """
 
 from __future__ import annotations
@@ -12,34 +14,54 @@ from cosim.models import paper
 
 from cosim.simulate import simulate
 
+TARGET_RIG = 10_000  # periods/s, issue 3's target for the test rig at 20 kHz
 
-def measure(system, *, fidelity, periods, **kw):
+
+def measure(system, *, fidelity, periods, method="auto", **kw):
+    """Periods per second, wall time [s] and the result of one run."""
     t_end = periods * system.pwm.period
     t0 = time.perf_counter()
-    r = simulate(system, t_span=(0.0, t_end), fidelity=fidelity, **kw)
+    r = simulate(system, t_span=(0.0, t_end), fidelity=fidelity, method=method, **kw)
     wall = time.perf_counter() - t0
     return periods / wall, wall, r
 
 
 def main() -> None:
-    rows = []
     rig = paper.test_rig().with_parameters({"pwm.frequency": 20e3})
+    pend = paper.pendulum_ideal_via(f_pwm=20e3)
     mac = paper.maccepa_vd(f_pwm=20e3)
     cases = [
-        ("test_rig 20 kHz u=0.3", rig, {"u": 0.3, "initial_state": {"shaft.speed": 18.0}}),
-        ("maccepa_vd 20 kHz u=0.6", mac, {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}),
+        ("test_rig 20 kHz u=0.3", rig, 4000, {"u": 0.3, "initial_state": {"shaft.speed": 18.0}}),
+        ("pendulum 20 kHz u=0.3", pend, 4000, {"u": 0.3, "inputs": {"u1": 1.047, "u2": 0.5}}),
+        ("maccepa_vd 20 kHz u=0.6", mac, 200, {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}),
     ]
-    for name, system, kw in cases:
-        sw_rate, sw_wall, r = measure(system, fidelity="switched", periods=200, **kw)
-        av_rate, av_wall, _ = measure(system, fidelity="averaged", periods=200, **kw)
-        rows.append((name, sw_rate, av_rate, r.stats.get("events", 0) / 200))
+    rows = []
+    for name, system, periods, kw in cases:
+        measure(system, fidelity="switched", periods=20, **kw)  # warm-up: compile, caches
+        sw_rate, sw_wall, r = measure(system, fidelity="switched", periods=periods, **kw)
+        base_n = min(periods, 100)
+        ivp_rate, _, _ = measure(
+            system, fidelity="switched", periods=base_n, method="solve_ivp", **kw
+        )
+        av_rate, _, _ = measure(system, fidelity="averaged", periods=periods, **kw)
+        ev = r.stats.get("events", 0) / periods
+        rows.append((name, r.stats["method"], sw_rate, ivp_rate, av_rate, ev, sw_wall))
     print(
-        f"{'scenario':28s} {'switched [periods/s]':>22s} {'averaged [periods/s]':>22s} "
-        f"{'averaged/switched':>18s} {'events/period':>14s}"
+        f"{'scenario':26s} {'method':10s} {'switched':>10s} {'solve_ivp':>10s} "
+        f"{'speed-up':>9s} {'averaged':>10s} {'avg/sw':>7s} {'events/T':>9s}"
     )
-    for name, sw, av, ev in rows:
-        print(f"{name:28s} {sw:22.1f} {av:22.1f} {av / sw:18.1f} {ev:14.2f}")
-    print("target (issue 3): test rig >= 10000 periods/s switched")
+    print(f"{'':26s} {'':10s} {'[periods/s]':>10s} {'[periods/s]':>10s}")
+    for name, method, sw, ivp, av, ev, _ in rows:
+        print(
+            f"{name:26s} {method[:10]:10s} {sw:10.0f} {ivp:10.1f} {sw / ivp:9.1f} "
+            f"{av:10.0f} {av / sw:7.1f} {ev:9.2f}"
+        )
+    rig_rate = rows[0][2]
+    print(
+        f"issue 3 target: test rig >= {TARGET_RIG} periods/s; measured {rig_rate:.0f} "
+        f"({rig_rate / TARGET_RIG:.2f} of target); 1 s at 20 kHz would take "
+        f"{20_000 / rig_rate:.1f} s"
+    )
 
 
 if __name__ == "__main__":

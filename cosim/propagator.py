@@ -87,21 +87,29 @@ class ModalSegment:
     sample_fractions: np.ndarray
     inv_lam: np.ndarray
     lam_zero: np.ndarray | None
+    held: np.ndarray
+    g_held: np.ndarray | None
     inv_pair: np.ndarray
     pair_zero: np.ndarray | None
 
     # -- evaluation --------------------------------------------------------------------
     def modal(self, X: np.ndarray) -> np.ndarray:
-        """Modal coordinates ``w`` of the state ``X``."""
+        """Modal coordinates ``w`` of the state ``X`` (call before the guards are used)."""
         y = np.empty(len(self.r) + 1)
         y[:-1] = X[self.r]
         y[-1] = 1.0
+        if self.g_held is None:
+            self.cur_gV, self.cur_gdV = self.guards_V, self.guards_dV
+        else:
+            shift = np.multiply.outer(self.g_held @ X[self.held], self.V[-1])
+            self.cur_gV = self.guards_V + shift
+            self.cur_gdV = self.cur_gV * self.lam
         return self.Vinv @ y
 
     def guards(self, w: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Guard values at the offsets ``s`` [s], shape ``(len(s), n_guards)``."""
         E = np.exp(np.multiply.outer(s, self.lam)) * w
-        return (E @ self.guards_V.T).real
+        return (E @ self.cur_gV.T).real
 
     def advance(self, X: np.ndarray, w: np.ndarray, h: float):
         """State, ``∫X``, energy integrals and ``∫Y`` over ``[0, h]`` [s]."""
@@ -160,7 +168,7 @@ class ModalSegment:
 
     def _refine(self, w: np.ndarray, j: int, lo: float, hi: float) -> float:
         """Root of guard ``j`` in ``[lo, hi]`` (positive at lo, negative at hi)."""
-        cv, cdv, lam = self.guards_V[j] * w, self.guards_dV[j] * w, self.lam
+        cv, cdv, lam = self.cur_gV[j] * w, self.cur_gdV[j] * w, self.lam
         tol = 1e-12 * hi + 1e-18  # far below any time constant of interest
         # Start from the secant of the bracket, then safeguarded Newton steps.
         g_lo = float((cv @ np.exp(lam * lo)).real)
@@ -206,15 +214,20 @@ def modal_segment(
     integ = np.array([j for j in range(n) if not A[:, j].any()], dtype=int)
     r = np.array([j for j in range(n) if j not in set(integ.tolist())], dtype=int)
     cols = np.concatenate([r, [n]])
+    # Held states (integrators with zero derivative, e.g. the angle of a stuck shaft) may
+    # enter the guards: their constant value is folded in when a segment starts.
+    held = np.array([j for j in integ if not A[j].any() and b[j] == 0.0], dtype=int)
     if len(integ):
+        free = np.setdiff1d(integ, held)
         touched = (
-            np.abs(guards[:, integ]).max() > 0
+            (len(free) and np.abs(guards[:, free]).max() > 0)
             or np.abs(quadratics[:, integ, :]).max() > 0
             or np.abs(quadratics[:, :, integ]).max() > 0
             or np.abs(z_rows[:, integ]).max() > 0
         )
         if touched:
             return None
+    g_held = guards[:, held] if len(held) and np.abs(guards[:, held]).max() > 0 else None
     m = len(r) + 1
     M = np.zeros((m, m))
     M[:-1, :-1] = A[np.ix_(r, r)]
@@ -242,6 +255,8 @@ def modal_segment(
         m_integ=m_integ,
         guards_V=gV,
         guards_dV=gV * lam,
+        held=held,
+        g_held=g_held,
         energy_T=T,
         z_rows=z_rows[:, cols],
         lam_pair=pair,

@@ -27,6 +27,10 @@ __all__ = ["simulate_switched"]
 #: Hysteresis of diode commutation: current [A] and voltage [V] margins.
 I_HYST = 1e-9
 V_HYST = 1e-9
+#: Hysteresis of the shaft's stick / slip logic: acceleration [rad/s²] and speed [rad/s]
+#: margins, so that a shaft that just broke away does not stick again on rounding error.
+A_HYST = 1e-6
+W_HYST = 1e-12
 #: Events closer together than this fraction of a PWM period count as piling up.
 PILE_WINDOW = 1e-9
 PILE_LIMIT = 60
@@ -168,12 +172,17 @@ def _run_solve_ivp(
 
     t_period = t0
     pile_t, pile_n = -np.inf, 0
-    while t_period < t1 - 1e-15 * max(1.0, abs(t1)):
+    k_period = 0
+    # Period starts as t0 + k T (no accumulated rounding); a remainder shorter than
+    # 1e-9 T at the end is rounding, not a period.
+    while t_period < t1 - 1e-9 * T:
         inputs = schedule.at(t_period)
         uvec = cs.input_vector(inputs)
         duties = system.damper.gate_duties(inputs["u"], direction)
         cuts, ivs = _period_edges(system, duties, t_period)
-        p_end = min(t_period + T, t1)
+        p_end = t0 + (k_period + 1) * T
+        if p_end > t1 - 1e-9 * T:
+            p_end = t1
         cuts = [c for c in cuts if c < p_end] + [p_end]
         y_start = y.copy()
         int_z = np.zeros(nv + nb)
@@ -235,11 +244,12 @@ def _run_solve_ivp(
                         pile_n += 1
                         if pile_n > PILE_LIMIT:
                             raise ChatteringError(
-                                f"{system.name}: {pile_n} commutations within "
-                                f"{PILE_WINDOW * T:.3g} s at t = {te:.9g} s ({kind}); the circuit chatters"
+                                f"{system.name}: {pile_n} commutations, each within "
+                                f"{PILE_WINDOW * T:.3g} s of the last, at t = {te:.9g} s ({kind}); the circuit chatters"
                             )
                     else:
-                        pile_t, pile_n = te, 0
+                        pile_n = 0
+                    pile_t = te  # a pile is a chain of events, each close to the last
                     t_new = te
                 else:
                     y = sol.y[:, -1].copy()
@@ -258,6 +268,7 @@ def _run_solve_ivp(
         cyc_int_z.append(int_z / dt)
         cyc_E.append((y[n : n + n_e] - y_start[n : n + n_e]) / dt)
         t_period = p_end
+        k_period += 1
     stats["method"] = "solve_ivp"
     return _finish(
         system,
@@ -378,11 +389,22 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
 
     cc = cs.circuit
     n, nv, ns = cs.n, cc.nv, cs.ns
-    A, b = cs.full_matrices(cfg, uvec, dirn)
+    sidx = cs.shaft_index
+    if dirn == 0:
+        # Stuck shaft (Coulomb friction holds it): zero acceleration until the net torque
+        # overcomes friction one way or the other (the break-away guards below).
+        A, b = cs.full_matrices(cfg, uvec, 1)
+        Am, bm = cs.full_matrices(cfg, uvec, -1)
+        a_plus = np.append(A[sidx], b[sidx])
+        a_minus = np.append(Am[sidx], bm[sidx])
+        A[sidx], b[sidx] = 0.0, 0.0
+        A[:, sidx] = 0.0  # the speed is exactly zero while held
+    else:
+        A, b = cs.full_matrices(cfg, uvec, dirn)
     Gy = np.hstack([cfg.G, cfg.h[:, None]])
     VG = cfg.v_rows @ Gy  # branch voltages on [X, 1]
     dk = cc.diode_index
-    guards = np.zeros((len(dk) + 1, n + 1))
+    guards = np.zeros((len(dk) + (2 if dirn == 0 else 1), n + 1))
     for j, k in enumerate(dk):
         if diodes[j]:
             guards[j] = Gy[nv + k]
@@ -390,7 +412,13 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
         else:
             guards[j] = -VG[k]
             guards[j, n] += cc.e_states[k, 1] + V_HYST
-    guards[-1, cs.shaft_index] = dirn
+    if dirn == 0:
+        guards[-2] = -a_plus  # breaks away forwards when a_plus > A_HYST
+        guards[-1] = a_minus  # breaks away backwards when a_minus < -A_HYST
+        guards[-2:, n] += A_HYST
+    else:
+        guards[-1, sidx] = dirn  # the speed keeps its sign
+        guards[-1, n] = W_HYST
     quads = [np.multiply.outer(VG[k], Gy[nv + k]) for k in range(cc.nb)]
     mech = slice(ns, n)
     for H, g, c in cs.mech_power_quadratics(uvec, dirn):
@@ -403,7 +431,13 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
         Q = np.zeros((n + 1, n + 1))
         Q[c.state_index, cs.shaft_index] = c.torque_per_amp
         quads.append(Q)
-    seg = modal_segment(A, b, guards, np.array(quads), Gy)
+    quads = np.array(quads)
+    if dirn == 0:  # every term with the speed vanishes while the shaft is held
+        quads[:, sidx, :] = 0.0
+        quads[:, :, sidx] = 0.0
+        Gy = Gy.copy()
+        Gy[:, sidx] = 0.0
+    seg = modal_segment(A, b, guards, quads, Gy)
     if seg is None:
         on = [
             cc.circuit.branches[k].name for k, s in zip(cc.switch_index, cfg.key, strict=True) if s
@@ -440,6 +474,12 @@ class _DiodeCheck:
         the configurations met are found by one dictionary lookup.
         """
         cc, nd = self.cc, self.nd
+        if nd == 0:  # nothing commutes on its own
+            entry = self.rows.get((gbits, 0))
+            if entry is None:
+                cfg = cc.configuration(self.key(gates, np.zeros(0, dtype=bool)))
+                entry = self.rows[(gbits, 0)] = (cfg, np.zeros(0, dtype=bool), None, None)
+            return 0, entry
         seen = 0
         for _ in range(200):
             entry = self.rows.get((gbits, dbits))
@@ -481,7 +521,10 @@ def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
     t0, t1 = t_span
     T = system.pwm.period
     dbits = 0  # diode / clamp states as a bit mask (bit j: diode j conducts)
-    direction = 1 if X[cs.shaft_index] >= 0 else -1
+    # Shaft mode: +1 / -1 moving, 0 held by friction (starts held when at rest).
+    w0 = X[cs.shaft_index]
+    direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+    gate_dir = direction or 1  # the bridge logic needs a direction even when held
     sidx = cs.shaft_index
     rows_t, rows_X, rows_E, rows_key = [t0], [X.copy()], [E.copy()], []
     event_times: list[float] = []
@@ -497,15 +540,20 @@ def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
     pile_t, pile_n = -np.inf, 0
     t_period = t0
     last_u = None
-    while t_period < t1 - 1e-15 * max(1.0, abs(t1)):
+    k_period = 0
+    # Period starts as t0 + k T (no accumulated rounding); a remainder shorter than
+    # 1e-9 T at the end is rounding, not a period.
+    while t_period < t1 - 1e-9 * T:
         inputs = schedule.at(t_period)
         uvec = cs.input_vector(inputs)
         ukey = uvec.tobytes()
         if ukey != last_u:
             last_u = ukey
-        duties = system.damper.gate_duties(inputs["u"], direction)
+        duties = system.damper.gate_duties(inputs["u"], gate_dir)
         cuts, ivs = _period_edges(system, duties, t_period)
-        p_end = min(t_period + T, t1)
+        p_end = t0 + (k_period + 1) * T
+        if p_end > t1 - 1e-9 * T:
+            p_end = t1
         cuts = [c for c in cuts if c < p_end] + [p_end]
         E_start = E.copy()
         iX_sum = np.zeros(n)
@@ -536,30 +584,40 @@ def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
                 t_new = tb if hit is None else t + h
                 if hit is not None:
                     j = hit[1]
-                    kind = (
-                        "direction" if j == len(dk) else f"{names[j]}:{'off' if d_on[j] else 'on'}"
-                    )
+                    if j < len(dk):
+                        kind = f"{names[j]}:{'off' if d_on[j] else 'on'}"
+                    elif direction == 0:
+                        kind = "breakaway"
+                    else:
+                        kind = "direction"
                     event_times.append(t_new)
                     event_kinds.append(kind)
                     counts[kind] = counts.get(kind, 0) + 1
                     stats["events"] += 1
                     if kind == "direction":
-                        direction = -direction
-                        X[sidx] = direction * 1e-12
-                        duties = system.damper.gate_duties(inputs["u"], direction)
-                        _, ivs = _period_edges(system, duties, t_period)
+                        # Speed reached zero: hold the shaft; the break-away guards decide
+                        # at once whether it reverses or sticks.
+                        direction = 0
+                        X[sidx] = 0.0
+                    elif kind == "breakaway":
+                        direction = 1 if j == len(dk) else -1
+                        if direction != gate_dir:
+                            gate_dir = direction
+                            duties = system.damper.gate_duties(inputs["u"], gate_dir)
+                            _, ivs = _period_edges(system, duties, t_period)
                     else:
                         dbits ^= 1 << j
                     if t_new - pile_t < PILE_WINDOW * T:
                         pile_n += 1
                         if pile_n > PILE_LIMIT:
                             raise ChatteringError(
-                                f"{system.name}: {pile_n} commutations within "
-                                f"{PILE_WINDOW * T:.3g} s at t = {t_new:.9g} s ({kind}); "
+                                f"{system.name}: {pile_n} commutations, each within "
+                                f"{PILE_WINDOW * T:.3g} s of the last, at t = {t_new:.9g} s ({kind}); "
                                 "the circuit chatters"
                             )
                     else:
-                        pile_t, pile_n = t_new, 0
+                        pile_n = 0
+                    pile_t = t_new  # a pile is a chain of events, each close to the last
                 rows_t.append(t_new)
                 rows_X.append(X.copy())
                 rows_E.append(E.copy())
@@ -572,6 +630,7 @@ def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
         cyc_int_z.append(iz_sum / dt)
         cyc_E.append((E - E_start) / dt)
         t_period = p_end
+        k_period += 1
     stats["method"] = "exact"
     stats["modal_forms"] = len(cache)
     return _finish(

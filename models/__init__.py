@@ -1,15 +1,26 @@
 """Component library and the paper's systems, imported as ``cosim.models``."""
 
 from cosim.models import components, dampers, mechanisms, paper
+from cosim.models.files import load
 from cosim.models.paper import SYSTEMS
 
-__all__ = ["components", "dampers", "mechanisms", "paper", "SYSTEMS", "get_system"]
+__all__ = ["components", "dampers", "mechanisms", "paper", "SYSTEMS", "get_system", "load"]
 
 
 def get_system(name: str, **kw):
-    """Build one of the paper's systems by name (see ``SYSTEMS``)."""
+    """Build one of the paper's systems by name (see ``SYSTEMS``), or load a model file.
+
+    A ``name`` ending in ``.toml`` is read as a model file (see `cosim.models.files`);
+    keyword arguments are then refused: change the file or use ``with_parameters``.
+    """
     from cosim.errors import ParameterError
 
+    if str(name).endswith(".toml"):
+        if kw:
+            raise ParameterError(
+                f"system {name!r} is a model file; options {', '.join(kw)} are not accepted"
+            )
+        return load(name)
     try:
         factory = SYSTEMS[name]
     except KeyError:

@@ -1,0 +1,143 @@
+"""``cosim sweep``: PWM-frequency study of a system, stored point by point, resumable.
+
+Example::
+
+    cosim sweep test_rig --f-pwm 100:100000:log:7 --u 0.2,0.5,0.8 --workers 2
+
+Axis values take the forms of `cosim.studies.grid.parse_axis`: ``V``, ``V1,V2,...``,
+``START:STOP:STEP``, ``START:STOP:lin:N`` and ``START:STOP:log:N``. Ctrl-C stops the
+sweep; running the same command again computes only the missing points.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from cosim.errors import ParameterError
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``sweep`` parser to the ``cosim`` command line."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="PWM-frequency study: switched vs averaged over a grid (resumable)",
+        description=__doc__.splitlines()[0],
+    )
+    p.add_argument("system", help="system name (`cosim models` lists them)")
+    p.add_argument("--f-pwm", default="100:100000:log:13", help="PWM frequencies [Hz] (axis spec)")
+    p.add_argument("--u", default="0:1:0.1", help="damper commands [1] (axis spec)")
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUES",
+        help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
+    )
+    p.add_argument("--workers", type=int, default=None, help="local worker processes")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    p.add_argument("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")
+    p.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, float]]:
+    """Split ``--param NAME=SPEC`` into axes (several values) and fixed values."""
+    from cosim.studies.grid import parse_axis
+
+    axes: dict[str, str] = {}
+    fixed: dict[str, float] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ParameterError(f"--param {item!r} must be NAME=VALUES (an axis spec)")
+        name, spec = (s.strip() for s in item.split("=", 1))
+        values = parse_axis(name, spec)
+        if len(values) == 1:
+            fixed[name] = float(values[0])
+        else:
+            axes[name] = spec
+    return axes, fixed
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) the sweep; returns the JSON summary."""
+    from cosim.cli import _finite, _system
+    from cosim.studies.pwm_study import error_table, plot_study, sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
+    axes, fixed = _param_axes(args.param)
+    system = _system(args.system, fixed)
+    out = Path(args.out or f"sweep_{args.system}")
+    store = out / "store"
+    try:
+        result = sweep(
+            system,
+            store=store,
+            f_pwm=args.f_pwm,
+            u=args.u,
+            params=axes,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+    except KeyboardInterrupt:
+        from cosim.studies.sweep_engine import load_sweep
+
+        stored = len(load_sweep(store).records) if (store / "manifest.json").exists() else 0
+        print(
+            f"interrupted: {stored} points are stored in {store}; run the same command "
+            "again to compute the others",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None  # the shell's status for Ctrl-C
+    frame = result.to_pandas()
+    ok = frame[frame["status"] == "ok"]
+    files: dict[str, str] = {}
+    if not args.no_figures and len(ok):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        figs = plot_study(result, out)
+        files = figs.pop("files")
+        for fig in figs.values():
+            plt.close(fig)
+    table = out / "points.csv"
+    out.mkdir(parents=True, exist_ok=True)
+    frame.drop(columns=["traceback"]).to_csv(table, index=False)
+    files["table"] = str(table)
+    columns = [*result.grid.names, "err_damping", "err_p_rege", "damping_switched"]
+    columns += ["damping_averaged", "p_rege_switched", "p_rege_averaged", "wall_time_switched"]
+    summary = {
+        "system": args.system,
+        "store": str(store),
+        "axes": result.grid.to_dict()["axes"],
+        "points": result.grid.size,
+        "computed": result.computed,
+        "skipped": result.skipped,
+        "failed": len(result.errors),
+        "wall_time": result.wall_time,
+        "units": {c: result.result_units.get(c, "") for c in columns[len(result.grid.names) :]},
+        "rows": ok[columns].to_dict(orient="records"),
+        "errors": [{"point": e.point, "message": e.message} for e in result.errors],
+        "files": files,
+    }
+    if not args.json:
+        print(
+            f"{args.system}: {result.grid.size} points ({result.computed} computed, "
+            f"{result.skipped} resumed, {len(result.errors)} failed) in "
+            f"{result.wall_time:.1f} s; store {store}"
+        )
+        if len(ok):
+            print("averaged-model relative error [%] in d (damping) and P_rege/ω²:")
+            print((100 * error_table(result)).round(2).to_string())
+        for e in result.errors:
+            print(f"  failed {e.point}: {e.message}")
+    return _finite(summary)

@@ -1,0 +1,110 @@
+"""The exact (modal) propagator against independent references.
+
+- one configuration: `scipy.linalg.expm` and adaptive quadrature of the same integrals;
+- whole runs: the general ``solve_ivp`` path of the switched engine at rtol 1e-9, whose
+  cycle averages the fast path must match within 1e-4 relative (issue 3's criterion).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cosim.models import paper
+from scipy.integrate import quad_vec
+from scipy.linalg import expm
+
+from cosim.propagator import modal_segment
+from cosim.simulate import simulate
+
+
+def _random_system(seed: int):
+    rng = np.random.default_rng(seed)
+    n = 4
+    A = rng.normal(size=(n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + 1.0) * np.eye(n)  # stable
+    A[:, 3] = 0.0  # state 3 is an integrator nothing depends on (like a shaft angle)
+    b = rng.normal(size=n)
+    guards = rng.normal(size=(2, n + 1))
+    guards[:, 3] = 0.0
+    quads = rng.normal(size=(3, n + 1, n + 1))
+    quads[:, 3, :] = quads[:, :, 3] = 0.0
+    zrows = rng.normal(size=(5, n + 1))
+    zrows[:, 3] = 0.0
+    return A, b, guards, quads, zrows, rng.normal(size=n)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_modal_advance_matches_expm_and_quadrature(seed):
+    A, b, guards, quads, zrows, X0 = _random_system(seed)
+    n = len(X0)
+    seg = modal_segment(A, b, guards, quads, zrows)
+    assert seg is not None
+    h = 0.7
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, b
+    Y0 = np.append(X0, 1.0)
+
+    def Y(s):
+        return expm(M * s) @ Y0
+
+    w = seg.modal(X0)
+    Xn, iX, energies, _ = seg.advance(X0, w, h)
+    assert np.allclose(Xn, Y(h)[:n], rtol=1e-10, atol=1e-12)
+    iY_ref, _ = quad_vec(Y, 0.0, h, epsabs=1e-13, epsrel=1e-12)
+    assert np.allclose(iX, iY_ref[:n], rtol=1e-9, atol=1e-11)
+    e_ref, _ = quad_vec(lambda s: np.array([Y(s) @ Q @ Y(s) for Q in quads]), 0.0, h)
+    assert np.allclose(energies, e_ref, rtol=1e-9, atol=1e-11)
+
+
+def test_first_crossing_is_the_earliest_root():
+    A, b, guards, quads, zrows, X0 = _random_system(3)
+    n = len(X0)
+    seg = modal_segment(A, b, guards, quads, zrows)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, b
+    Y0 = np.append(X0, 1.0)
+    # Shift each guard so that it starts positive.
+    g0 = guards @ Y0
+    guards = guards.copy()
+    guards[:, n] += np.where(g0 <= 0, -g0 + 0.1, 0.0)
+    seg = modal_segment(A, b, guards, quads, zrows)
+    s_grid = np.linspace(0.0, 5.0, 50001)
+    g = np.array([guards @ (expm(M * s) @ Y0) for s in s_grid])
+    neg = np.flatnonzero((g < 0).any(axis=1))
+    hit = seg.first_crossing(seg.modal(X0), 5.0)
+    if not len(neg):
+        assert hit is None
+        return
+    s_ref = s_grid[neg[0]]
+    assert hit is not None
+    assert hit[0] == pytest.approx(s_ref, abs=2 * (s_grid[1] - s_grid[0]))
+    assert abs(guards[hit[1]] @ (expm(M * hit[0]) @ Y0)) < 1e-9
+
+
+@pytest.mark.parametrize("u", [0.2, 0.8])
+def test_rig_cycle_averages_match_tight_solve_ivp(u):
+    rig = paper.test_rig(f_pwm=20e3)
+    kw = dict(u=u, t_span=(0.0, 30 / 20e3), fidelity="switched")
+    kw["initial_state"] = {"shaft.speed": 18.0}
+    fast = simulate(rig, method="exact", **kw)
+    ref = simulate(rig, method="solve_ivp", rtol=1e-9, atol=1e-12, **kw)
+    assert fast.stats["method"] == "exact"
+    for name in ("damper.i", "driver.i", "shaft.speed", "p_rege"):
+        a, r = fast.cycle[name], ref.cycle[name]
+        assert np.max(np.abs(a - r)) <= 1e-4 * np.max(np.abs(r)), name
+    assert fast.events.summary() == ref.events.summary()
+    assert abs(fast.ledger.residual) <= 1e-9 * fast.ledger.E
+
+
+def test_pendulum_reversal_matches_solve_ivp():
+    # The link reverses (shaft direction event, bridge role swap) inside the window.
+    p = paper.pendulum_ideal_via(f_pwm=2e3)
+    kw = dict(u=0.3, inputs={"u1": np.pi / 3, "u2": 0.5}, fidelity="switched")
+    kw["initial_state"] = {"link.q": 1.2, "link.q_dot": 0.05}
+    kw["t_span"] = (0.0, 0.01)
+    fast = simulate(p, method="exact", **kw)
+    ref = simulate(p, method="solve_ivp", rtol=1e-9, atol=1e-12, **kw)
+    assert "direction" in fast.events.summary()
+    for name in ("link.q", "link.q_dot", "damper.i"):
+        a, r = fast.cycle[name], ref.cycle[name]
+        assert np.max(np.abs(a - r)) <= 1e-4 * np.max(np.abs(r)), name

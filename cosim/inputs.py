@@ -40,6 +40,11 @@ class Schedule:
         k = self.index(t)
         return {n: float(v[k]) for n, v in self.values.items()}
 
+    def values_at(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """Input values at many instants ``t`` [s] at once (name -> array)."""
+        k = np.maximum(np.searchsorted(self.times, np.asarray(t), side="right") - 1, 0)
+        return {n: np.asarray(v, dtype=float)[k] for n, v in self.values.items()}
+
     def next_change(self, t: float) -> float:
         """First update instant after ``t`` [s] (inf if none)."""
         k = int(np.searchsorted(self.times, t, side="right"))

@@ -30,6 +30,9 @@ import numpy as np
 
 __all__ = ["ModalSegment", "modal_segment", "phi1", "phi2"]
 
+#: Where guards are sampled, as fractions of a segment: geometric near 0 for the fast
+#: modes, uniform over the segment.
+SAMPLE_FRACTIONS = np.unique(np.concatenate([np.logspace(-10, 0, 31), np.linspace(0, 1, 25)[1:]]))
 #: Largest condition number of the eigenvector matrix accepted for modal propagation.
 MAX_CONDITION = 1e9
 
@@ -244,8 +247,7 @@ def modal_segment(
     Q = quadratics[:, cols][:, :, cols]
     T = np.einsum("ia,kij,jb->kab", V, Q, V).reshape(len(Q), m * m)
     pair = np.add.outer(lam, lam)
-    # Sample points: geometric near 0 for the fast modes, uniform over the segment.
-    fr = np.unique(np.concatenate([np.logspace(-10, 0, 31), np.linspace(0, 1, 25)[1:]]))
+    fr = SAMPLE_FRACTIONS
     return ModalSegment(
         r=r,
         integ=integ,

@@ -263,21 +263,19 @@ def build_result(
     E_rege = sum(delivered.values())
     ledger = Ledger(inputs, stored, dissipated, delivered, E, E_rege)
     # Signals of the mechanism.
+    at = schedule.values_at(T)
     u_arr = (
-        np.array([cs.input_vector(schedule.at(t)) for t in T])
+        np.column_stack([at[i.name] for i in cs.mech.inputs])
         if len(cs.mech.inputs)
         else np.zeros((len(T), 0))
     )
-    for name, (_expr, unit) in cs.signals.items():
-        vals = np.array(
-            [
-                np.asarray(cs._mech_signals(x[cs.ns :], uu, 1), dtype=float)
-                for x, uu in zip(X, u_arr, strict=True)
-            ]
-        )
-        data[name] = vals[:, list(cs.signals).index(name)] if vals.ndim == 2 else vals
-        units[name] = unit
-    sched_u = np.array([schedule.at(t)["u"] for t in T])
+    if cs.signals:
+        # The lambdified signals broadcast over samples (constants come back as scalars).
+        vals = cs._mech_signals(list(X[:, cs.ns :].T), list(u_arr.T), 1)
+        for name, v in zip(cs.signals, vals, strict=True):
+            data[name] = np.broadcast_to(np.asarray(v, dtype=float), (len(T),)).copy()
+            units[name] = cs.signals[name][1]
+    sched_u = at["u"]
     data["u"] = sched_u
     units["u"] = "1"
     extra = {

@@ -329,6 +329,14 @@ def simulate_switched(
         )
     if method != "solve_ivp" and exact_ok:
         try:
+            from cosim.kernel import load
+
+            lib = load()
+            if lib is not None:
+                try:
+                    return _run_kernel(system, schedule, t_span, lib)
+                except _NoKernel:
+                    pass
             return _run_exact(system, schedule, t_span)
         except _NotModal as exc:
             if method == "exact":
@@ -343,17 +351,23 @@ def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, c
     """Signals at the recorded instants, cycle averages and the ledger."""
     cc = cs.circuit
     nv, nb = cc.nv, cc.nb
-    keys = [rows_key[0] if rows_key else cs.key({g: False for g in cs.gate_names}, diodes)]
-    keys += list(rows_key)
+    if isinstance(rows_key, tuple):  # (configuration index per row, configuration keys)
+        codes, key_list = rows_key
+    else:
+        key_list = list(dict.fromkeys(rows_key))
+        pos = {k: i for i, k in enumerate(key_list)}
+        codes = np.array([pos[k] for k in rows_key], dtype=int)
+    if len(codes):
+        codes = np.concatenate([codes[:1], codes])  # the first sample: the first configuration
+    else:
+        key_list = [cs.key({g: False for g in cs.gate_names}, diodes)]
+        codes = np.zeros(1, dtype=int)
     Z = np.empty((len(Tm), nv + nb))
     P = np.empty((len(Tm), nb))
     # One matrix product per configuration met, not one per sample.
-    groups: dict = {}
-    for r, key in enumerate(keys):
-        groups.setdefault(key, []).append(r)
-    for key, idx in groups.items():
-        cfg = cc.configuration(key)
-        idx = np.asarray(idx)
+    for code in np.unique(codes):
+        cfg = cc.configuration(key_list[code])
+        idx = np.flatnonzero(codes == code)
         z = Xs[idx] @ cfg.G.T + cfg.h
         Z[idx] = z
         P[idx] = (z @ cfg.v_rows.T) * z[:, nv:]
@@ -466,6 +480,19 @@ class _DiodeCheck:
         k[self.gate_pos] = gates
         k[self.diode_pos] = d
         return tuple(k.tolist())
+
+    def entry(self, gbits: int, gates: np.ndarray, dbits: int):
+        """``(cfg, d_on, C, c0)`` of one gate and diode pattern (cached)."""
+        entry = self.rows.get((gbits, dbits))
+        if entry is None:
+            cc, nd = self.cc, self.nd
+            d = np.array([(dbits >> j) & 1 for j in range(nd)], dtype=bool)
+            cfg = cc.configuration(self.key(gates, d))
+            nv, dk = cc.nv, self.dk
+            C = np.vstack([cfg.G[nv + dk], cfg.v_rows[dk] @ cfg.G])
+            c0 = np.concatenate([cfg.h[nv + dk], cfg.v_rows[dk] @ cfg.h - self.ef])
+            entry = self.rows[(gbits, dbits)] = (cfg, d, C, c0)
+        return entry
 
     def __call__(self, X, gbits: int, gates: np.ndarray, dbits: int, t: float):
         """Consistent ``(dbits, entry)`` for the gate pattern; ``entry = (cfg, d, C, c0)``.
@@ -646,4 +673,235 @@ def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
         t_wall,
         (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
         EventLog(np.array(event_times), event_kinds, counts),
+    )
+
+
+class _NoKernel(Exception):
+    """The compiled kernel cannot take this system (the NumPy exact path does)."""
+
+
+def _as_ptr(a: np.ndarray, ctype):
+    import ctypes
+
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+def _pack_modal(seg, keep: list):
+    """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``)."""
+    import ctypes
+
+    from cosim.kernel import Modal
+
+    def c(a, dtype):
+        a = np.ascontiguousarray(a, dtype=dtype)
+        keep.append(a)
+        return a
+
+    m = len(seg.lam)
+    ng = seg.guards_V.shape[0]
+    lam_zero = np.zeros(m)
+    if seg.lam_zero is not None:
+        lam_zero[seg.lam_zero] = 1.0
+    pair_zero = np.zeros((m, m)) if seg.pair_zero is None else seg.pair_zero.astype(float)
+    has_held = seg.g_held is not None
+    g_held = seg.g_held if has_held else np.zeros((ng, 1))
+    dbl, it = ctypes.c_double, ctypes.c_int
+    cd, ci = np.complex128, np.int32
+    md = Modal(
+        m=m,
+        nr=len(seg.r),
+        ni=len(seg.integ),
+        nh=len(seg.held) if has_held else 0,
+        ng=ng,
+        has_held=int(has_held),
+        r=_as_ptr(c(seg.r, ci), it),
+        integ=_as_ptr(c(seg.integ if len(seg.integ) else [0], ci), it),
+        held=_as_ptr(c(seg.held if len(seg.held) else [0], ci), it),
+        lam=_as_ptr(c(seg.lam, cd), dbl),
+        V=_as_ptr(c(seg.V, cd), dbl),
+        Vinv=_as_ptr(c(seg.Vinv, cd), dbl),
+        gV=_as_ptr(c(seg.guards_V, cd), dbl),
+        T=_as_ptr(c(seg.energy_T, cd), dbl),
+        inv_lam=_as_ptr(c(seg.inv_lam, cd), dbl),
+        inv_pair=_as_ptr(c(seg.inv_pair, cd), dbl),
+        m_integ=_as_ptr(c(seg.m_integ if len(seg.integ) else np.zeros((1, m)), float), dbl),
+        zr=_as_ptr(c(seg.z_rows, float), dbl),
+        g_held=_as_ptr(c(g_held, float), dbl),
+        lam_zero=_as_ptr(c(lam_zero, float), dbl),
+        pair_zero=_as_ptr(c(pair_zero, float), dbl),
+    )
+    keep.append(md)
+    return md
+
+
+def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float], lib):
+    """The exact propagator with its inner loop compiled (`cosim.kernel`)."""
+    import ctypes
+
+    from cosim.kernel import Check, Ctx
+    from cosim.propagator import SAMPLE_FRACTIONS
+
+    t_wall = _time.perf_counter()
+    cs: CompiledSystem = compile_system(system)
+    cc = cs.circuit
+    n, nb, nv = cs.n, cc.nb, cc.nv
+    nz = nv + nb
+    ne = nb + len(cs.mech_power_names) + len(cs.couplings)
+    nd = cs.diode_count
+    X = cs.x0.copy()
+    for k, v in getattr(system, "_initial_electrical", {}).items():
+        X[cs.state_names.index(k)] = v
+    X0 = X.copy()
+    t0, t1 = t_span
+    T = system.pwm.period
+    check = _DiodeCheck(cs)
+    gate_names = list(cs.gate_names)
+    gates_u = list(dict.fromkeys(gate_names))
+    ngb = len(gate_names)
+    if n + 1 > 16 or nd > 30 or ngb > 20 or 4 * len(gates_u) + 2 > 80:
+        raise _NoKernel("system too large for the compiled kernel")
+    dbl, it = ctypes.c_double, ctypes.c_int
+    keep: list = []
+
+    def arr(size, dtype=float):
+        a = np.zeros(size, dtype=dtype)
+        keep.append(a)
+        return a
+
+    ctx = Ctx()
+    ctx.n, ctx.nd, ctx.ne, ctx.nz, ctx.ngb, ctx.sidx = n, nd, ne, nz, ngb, cs.shaft_index
+    fr = np.ascontiguousarray(SAMPLE_FRACTIONS, dtype=float)
+    ctx.nf, ctx.fractions = len(fr), _as_ptr(fr, dbl)
+    ctx.T, ctx.t0, ctx.t1 = T, t0, t0
+    ctx.pile_window, ctx.pile_limit, ctx.i_hyst = PILE_WINDOW * T, PILE_LIMIT, I_HYST
+    gob = np.array([gates_u.index(g) for g in gate_names], dtype=np.int32)
+    ctx.gate_of_branch = _as_ptr(gob, it)
+    offs = {name: arr(len(gates_u)) for name in ("on_p", "off_p", "on_m", "off_m")}
+    for name, a in offs.items():
+        setattr(ctx, name, _as_ptr(a, dbl))
+    Xc = np.ascontiguousarray(X)
+    work = {k: arr(size) for k, size in (("E", ne), ("E_start", ne), ("iX", n), ("iz", nz))}
+    ctx.X, ctx.E, ctx.E_start = (
+        _as_ptr(Xc, dbl),
+        _as_ptr(work["E"], dbl),
+        _as_ptr(work["E_start"], dbl),
+    )
+    ctx.iX_sum, ctx.iz_sum = _as_ptr(work["iX"], dbl), _as_ptr(work["iz"], dbl)
+    w0 = Xc[cs.shaft_index]
+    ctx.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+    ctx.gate_dir = ctx.direction or 1
+    ctx.pile_t = -np.inf
+    K = max(int(np.ceil((t1 - t0) / T - 1e-9)), 1)
+    bufs: dict[str, np.ndarray] = {}
+
+    def alloc(rows_cap, ev_cap, cyc_cap):
+        old = dict(bufs)
+        spec = {
+            "rows_t": (rows_cap,),
+            "rows_X": (rows_cap, n),
+            "rows_E": (rows_cap, ne),
+            "rows_cfg": (rows_cap,),
+            "ev_t": (ev_cap,),
+            "ev_code": (ev_cap,),
+            "cyc_t": (cyc_cap,),
+            "cyc_X": (cyc_cap, n),
+            "cyc_z": (cyc_cap, nz),
+            "cyc_E": (cyc_cap, ne),
+        }
+        for name, shape in spec.items():
+            dtype = np.int32 if name in ("rows_cfg", "ev_code") else float
+            a = np.zeros(shape, dtype=dtype)
+            if name in old:
+                a[: len(old[name])] = old[name]
+            bufs[name] = a
+            setattr(ctx, name, _as_ptr(a, it if dtype is np.int32 else dbl))
+        ctx.rows_cap, ctx.ev_cap, ctx.cyc_cap = rows_cap, ev_cap, cyc_cap
+
+    alloc(K * 8 + 16, K * 4 + 16, K + 2)
+    entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
+    modal_cache: dict = {}
+    starts = t0 + np.arange(K) * T
+    idx = np.maximum(np.searchsorted(schedule.times, starts, side="right") - 1, 0)
+    bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
+    for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
+        inputs = schedule.at(float(starts[ga]))
+        uvec = cs.input_vector(inputs)
+        ukey = uvec.tobytes()
+        for sign, (on_name, off_name) in ((1, ("on_p", "off_p")), (-1, ("on_m", "off_m"))):
+            duties = system.damper.gate_duties(inputs["u"], sign)
+            for gi, g in enumerate(gates_u):
+                offs[on_name][gi], offs[off_name][gi] = system.pwm.on_interval(duties[g])
+        ctx.t1 = t1 if gb == K else float(t0 + gb * T)
+        lib.clear_modals(ctypes.byref(ctx))
+        forms = modal_cache.setdefault(ukey, {})
+        for (g, d, dr), md in forms.items():
+            lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
+        while True:
+            rc = lib.run(ctypes.byref(ctx))
+            if rc == 0:
+                break
+            g, d = ctx.req_gbits, ctx.req_dbits
+            gates = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
+            if rc == 1:
+                cfg, d_on, Cm, c0 = check.entry(g, gates, d)
+                a = [np.ascontiguousarray(Cm), np.ascontiguousarray(c0)]
+                a.append(np.ascontiguousarray(d_on, dtype=np.int32))
+                e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(entries))
+                entries.append((cfg.key, e, a))
+                if lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
+                    raise _NoKernel("configuration table full")
+            elif rc == 2:
+                cfg, d_on, _, _ = check.entry(g, gates, d)
+                seg = _segment_data(cs, cfg, d_on, uvec, ctx.req_dir)
+                md = _pack_modal(seg, keep)
+                forms[(g, d, ctx.req_dir)] = md
+                if lib.add_modal(ctypes.byref(ctx), g, d, ctx.req_dir, ctypes.byref(md)) != 0:
+                    raise _NoKernel("modal table full")
+            elif rc == 3:
+                alloc(2 * ctx.rows_cap, 2 * ctx.ev_cap, 2 * ctx.cyc_cap)
+            elif rc in (4, 5):
+                what = (
+                    f"{ctx.pile_n} commutations, each within {PILE_WINDOW * T:.3g} s of the last"
+                    if rc == 4
+                    else "no consistent diode/clamp state"
+                )
+                raise ChatteringError(
+                    f"{system.name}: {what}, at t = {ctx.t:.9g} s; the circuit chatters"
+                )
+            else:
+                raise _NoKernel("system too large for the compiled kernel")
+    rn, en, cn = ctx.rows_n, ctx.ev_n, ctx.cyc_n
+    names = [cc.circuit.branches[k].name for k in cc.diode_index]
+    kinds, counts = [], {}
+    for code in bufs["ev_code"][:en].tolist():
+        if code >= 0:
+            kind = f"{names[code // 2]}:{'off' if code % 2 else 'on'}"
+        else:
+            kind = "direction" if code == -1 else "breakaway"
+        kinds.append(kind)
+        counts[kind] = counts.get(kind, 0) + 1
+    stats = {
+        "segments": int(ctx.segments),
+        "events": int(en),
+        "rhs_calls": 0,
+        "pwm_periods": int(cn),
+        "method": "exact",
+        "kernel": "compiled",
+        "modal_forms": sum(len(v) for v in modal_cache.values()),
+    }
+    keys = (bufs["rows_cfg"][:rn].astype(int), [e[0] for e in entries])
+    final = tuple(bool((ctx.dbits >> j) & 1) for j in range(nd))
+    return _finish(
+        system,
+        cs,
+        np.concatenate([[t0], bufs["rows_t"][:rn]]),
+        np.vstack([X0, bufs["rows_X"][:rn]]),
+        np.vstack([np.zeros(ne), bufs["rows_E"][:rn]]),
+        keys,
+        final,
+        schedule,
+        stats,
+        t_wall,
+        (bufs["cyc_t"][:cn], bufs["cyc_X"][:cn], bufs["cyc_z"][:cn], bufs["cyc_E"][:cn]),
+        EventLog(bufs["ev_t"][:en].copy(), kinds, counts),
     )

@@ -108,3 +108,23 @@ def test_pendulum_reversal_matches_solve_ivp():
     for name in ("link.q", "link.q_dot", "damper.i"):
         a, r = fast.cycle[name], ref.cycle[name]
         assert np.max(np.abs(a - r)) <= 1e-4 * np.max(np.abs(r)), name
+
+
+def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
+    import cosim.kernel
+
+    if cosim.kernel.load() is None:
+        pytest.skip("no C compiler: only the NumPy path exists here")
+    rig = paper.test_rig(f_pwm=20e3)
+    kw = dict(u=0.2, t_span=(0.0, 40 / 20e3), fidelity="switched")
+    kw["initial_state"] = {"shaft.speed": 18.0}
+    compiled = simulate(rig, **kw)
+    monkeypatch.setattr(cosim.kernel, "_LIB", None)  # as on a machine without gcc
+    numpy_path = simulate(rig, **kw)
+    assert compiled.stats.get("kernel") == "compiled"
+    assert "kernel" not in numpy_path.stats
+    assert compiled.events.summary() == numpy_path.events.summary()
+    for name in ("damper.i", "shaft.speed", "p_rege", "S3.avalanche.p"):
+        a, b = compiled.cycle[name], numpy_path.cycle[name]
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-12 * np.max(np.abs(b))), name
+    assert compiled.ledger.E == pytest.approx(numpy_path.ledger.E, rel=1e-12)

@@ -1,0 +1,178 @@
+"""The compiled inner loop of the exact propagator (``exact_kernel.c``), through ctypes.
+
+The C file is compiled with the system's C compiler on first use into a per-user cache
+(``$XDG_CACHE_HOME/cosim`` or ``~/.cache/cosim``), named by the hash of its source, so an
+edited kernel is rebuilt and no build step is needed at install time. Without a
+compiler, `load` returns ``None`` and the engine keeps the NumPy path of
+`cosim.propagator` (same results, slower).
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+__all__ = ["load", "Ctx", "Modal", "Check", "HASH_SIZE", "CODES"]
+
+SOURCE = Path(__file__).with_name("exact_kernel.c")
+HASH_SIZE = 4096
+CODES = {
+    0: "done",
+    1: "need check",
+    2: "need modal",
+    3: "buffer full",
+    4: "chatter",
+    5: "inconsistent",
+    6: "too big",
+}
+
+_p = C.POINTER
+_d, _i, _cd = C.c_double, C.c_int, C.c_double  # complex arrays are passed as double*
+
+
+class Modal(C.Structure):
+    """Mirror of ``Modal`` in the C file."""
+
+    _fields_ = [
+        ("m", _i),
+        ("nr", _i),
+        ("ni", _i),
+        ("nh", _i),
+        ("ng", _i),
+        ("has_held", _i),
+        ("r", _p(_i)),
+        ("integ", _p(_i)),
+        ("held", _p(_i)),
+        ("lam", _p(_cd)),
+        ("V", _p(_cd)),
+        ("Vinv", _p(_cd)),
+        ("gV", _p(_cd)),
+        ("T", _p(_cd)),
+        ("inv_lam", _p(_cd)),
+        ("inv_pair", _p(_cd)),
+        ("m_integ", _p(_d)),
+        ("zr", _p(_d)),
+        ("g_held", _p(_d)),
+        ("lam_zero", _p(_d)),
+        ("pair_zero", _p(_d)),
+    ]
+
+
+class Check(C.Structure):
+    """Mirror of ``Check`` in the C file."""
+
+    _fields_ = [("C", _p(_d)), ("c0", _p(_d)), ("d_on", _p(_i)), ("index", _i)]
+
+
+class Ctx(C.Structure):
+    """Mirror of ``Ctx`` in the C file."""
+
+    _fields_ = [
+        ("n", _i),
+        ("nd", _i),
+        ("ne", _i),
+        ("nz", _i),
+        ("ngb", _i),
+        ("sidx", _i),
+        ("nf", _i),
+        ("T", _d),
+        ("t0", _d),
+        ("t1", _d),
+        ("pile_window", _d),
+        ("i_hyst", _d),
+        ("pile_limit", _i),
+        ("gate_of_branch", _p(_i)),
+        ("on_p", _p(_d)),
+        ("off_p", _p(_d)),
+        ("on_m", _p(_d)),
+        ("off_m", _p(_d)),
+        ("fractions", _p(_d)),
+        ("t", _d),
+        ("k_period", C.c_long),
+        ("in_period", _i),
+        ("icut", _i),
+        ("ncuts", _i),
+        ("cuts", _d * 80),
+        ("X", _p(_d)),
+        ("E", _p(_d)),
+        ("E_start", _p(_d)),
+        ("iX_sum", _p(_d)),
+        ("iz_sum", _p(_d)),
+        ("dbits", _i),
+        ("direction", _i),
+        ("gate_dir", _i),
+        ("pile_t", _d),
+        ("pile_n", _i),
+        ("flips", _i),
+        ("check_keys", C.c_uint64 * HASH_SIZE),
+        ("checks", C.c_void_p * HASH_SIZE),
+        ("modal_keys", C.c_uint64 * HASH_SIZE),
+        ("modals", C.c_void_p * HASH_SIZE),
+        ("req_gbits", _i),
+        ("req_dbits", _i),
+        ("req_dir", _i),
+        ("rows_n", C.c_long),
+        ("rows_cap", C.c_long),
+        ("rows_t", _p(_d)),
+        ("rows_X", _p(_d)),
+        ("rows_E", _p(_d)),
+        ("rows_cfg", _p(_i)),
+        ("ev_n", C.c_long),
+        ("ev_cap", C.c_long),
+        ("ev_t", _p(_d)),
+        ("ev_code", _p(_i)),
+        ("cyc_n", C.c_long),
+        ("cyc_cap", C.c_long),
+        ("cyc_t", _p(_d)),
+        ("cyc_X", _p(_d)),
+        ("cyc_z", _p(_d)),
+        ("cyc_E", _p(_d)),
+        ("segments", C.c_long),
+    ]
+
+
+_LIB: C.CDLL | None | bool = False  # False: not tried yet
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "cosim"
+
+
+def load() -> C.CDLL | None:
+    """The compiled kernel, building it on first use; ``None`` without a C compiler."""
+    global _LIB
+    if _LIB is not False:
+        return _LIB  # type: ignore[return-value]
+    _LIB = None
+    if os.environ.get("COSIM_NO_KERNEL"):
+        return None
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    src = SOURCE.read_bytes()
+    tag = hashlib.sha256(src).hexdigest()[:16]
+    target = _cache_dir() / f"exact_kernel-{tag}.so"
+    if not target.exists():
+        if cc is None:
+            return None
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+            out = Path(tmp) / target.name
+            cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"]
+            if subprocess.run(cmd, capture_output=True).returncode != 0:
+                return None
+            os.replace(out, target)  # atomic: concurrent builders never see half a file
+    lib = C.CDLL(str(target))
+    lib.run.argtypes = [_p(Ctx)]
+    lib.run.restype = _i
+    lib.add_check.argtypes = [_p(Ctx), _i, _i, _p(Check)]
+    lib.add_check.restype = _i
+    lib.add_modal.argtypes = [_p(Ctx), _i, _i, _i, _p(Modal)]
+    lib.add_modal.restype = _i
+    lib.clear_modals.argtypes = [_p(Ctx)]
+    _LIB = lib
+    return lib

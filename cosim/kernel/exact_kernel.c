@@ -1,0 +1,387 @@
+/* Compiled inner loop of the switched engine's exact (modal) propagator.
+ *
+ * Same algorithm as cosim/propagator.py and cosim/switched.py `_run_exact`, in C so
+ * that a PWM period costs microseconds: PWM pieces, diode/clamp consistency, event
+ * location on sums of exponentials, closed-form state, cycle integrals and energies.
+ * Python owns every table: when the loop meets a configuration it has no data for it
+ * returns a request (NEED_CHECK / NEED_MODAL), Python computes the entry (tableau,
+ * eigen-decomposition) and calls run() again, which resumes where it stopped.
+ * The struct layouts below are mirrored by ctypes in cosim/kernel/__init__.py.
+ */
+#include <complex.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define HASH_SIZE 4096
+#define MAX_M 16
+#define MAX_G 40
+#define MAX_CUTS 80
+#define MAX_F 64
+
+enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
+       INCONSISTENT = 5, TOO_BIG = 6 };
+
+typedef struct {
+    int m, nr, ni, nh, ng, has_held;
+    const int *r, *integ, *held;
+    const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
+    const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
+} Modal;
+
+typedef struct {
+    const double *C, *c0; /* (2 nd) x n and 2 nd: diode currents then voltage margins */
+    const int *d_on;      /* nd flags */
+    int index;            /* Python's index of this configuration */
+} Check;
+
+typedef struct {
+    /* sizes */
+    int n, nd, ne, nz, ngb, sidx, nf;
+    double T, t0, t1, pile_window, i_hyst;
+    int pile_limit;
+    const int *gate_of_branch;       /* ngb: gate index of each gated branch */
+    const double *on_p, *off_p, *on_m, *off_m; /* per gate, offsets in the period [s] */
+    const double *fractions;         /* nf sample fractions of a segment */
+    /* resumable state */
+    double t;
+    long k_period;
+    int in_period, icut, ncuts;
+    double cuts[MAX_CUTS];
+    double *X, *E, *E_start, *iX_sum, *iz_sum;
+    int dbits, direction, gate_dir;
+    double pile_t;
+    int pile_n, flips;
+    /* hash tables (key + 1; 0 = empty) */
+    uint64_t check_keys[HASH_SIZE];
+    const Check *checks[HASH_SIZE];
+    uint64_t modal_keys[HASH_SIZE];
+    const Modal *modals[HASH_SIZE];
+    /* request */
+    int req_gbits, req_dbits, req_dir;
+    /* outputs */
+    long rows_n, rows_cap;
+    double *rows_t, *rows_X, *rows_E;
+    int *rows_cfg;
+    long ev_n, ev_cap;
+    double *ev_t;
+    int *ev_code;
+    long cyc_n, cyc_cap;
+    double *cyc_t, *cyc_X, *cyc_z, *cyc_E;
+    long segments;
+} Ctx;
+
+static uint64_t check_key(int g, int d) { return (uint64_t)g | ((uint64_t)d << 20); }
+static uint64_t modal_key(int g, int d, int dir) {
+    return (uint64_t)g | ((uint64_t)d << 20) | ((uint64_t)(dir + 1) << 52);
+}
+static long slot(uint64_t key) { return (long)((key * 0x9E3779B97F4A7C15ULL) >> 52); }
+
+static const void *lookup(const uint64_t *keys, const void *const *vals, uint64_t key) {
+    long s = slot(key) % HASH_SIZE;
+    for (int p = 0; p < HASH_SIZE; p++, s = (s + 1) % HASH_SIZE) {
+        if (keys[s] == 0) return NULL;
+        if (keys[s] == key + 1) return vals[s];
+    }
+    return NULL;
+}
+
+static int insert(uint64_t *keys, const void **vals, uint64_t key, const void *v) {
+    long s = slot(key) % HASH_SIZE;
+    for (int p = 0; p < HASH_SIZE; p++, s = (s + 1) % HASH_SIZE) {
+        if (keys[s] == 0 || keys[s] == key + 1) {
+            keys[s] = key + 1;
+            vals[s] = v;
+            return 0;
+        }
+    }
+    return -1;
+}
+
+int add_check(Ctx *c, int g, int d, const Check *e) {
+    return insert(c->check_keys, (const void **)c->checks, check_key(g, d), e);
+}
+int add_modal(Ctx *c, int g, int d, int dir, const Modal *e) {
+    return insert(c->modal_keys, (const void **)c->modals, modal_key(g, d, dir), e);
+}
+void clear_modals(Ctx *c) { memset(c->modal_keys, 0, sizeof(c->modal_keys)); }
+
+/* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
+static double complex cexpm1(double complex x) {
+    double a = creal(x), b = cimag(x), sh = sin(0.5 * b);
+    return (expm1(a) * cos(b) - 2.0 * sh * sh) + I * (exp(a) * sin(b));
+}
+
+static int cmp_double(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static void start_period(Ctx *c) {
+    double ps = c->t0 + c->k_period * c->T;
+    double pe = c->t0 + (c->k_period + 1) * c->T;
+    if (pe > c->t1 - 1e-9 * c->T) pe = c->t1;
+    double tmp[MAX_CUTS];
+    int k = 0, ngate = 0;
+    for (int b = 0; b < c->ngb; b++)
+        if (c->gate_of_branch[b] + 1 > ngate) ngate = c->gate_of_branch[b] + 1;
+    tmp[k++] = ps;
+    tmp[k++] = ps + c->T;
+    /* Edges of both directions: the bridge swaps roles, the edge set is the union. */
+    for (int g = 0; g < ngate && k + 4 <= MAX_CUTS; g++) {
+        tmp[k++] = ps + c->on_p[g];
+        tmp[k++] = ps + c->off_p[g];
+        tmp[k++] = ps + c->on_m[g];
+        tmp[k++] = ps + c->off_m[g];
+    }
+    qsort(tmp, k, sizeof(double), cmp_double);
+    int nc = 0;
+    for (int i = 0; i < k; i++) {
+        if (tmp[i] >= pe) break;
+        if (nc == 0 || tmp[i] != c->cuts[nc - 1]) c->cuts[nc++] = tmp[i];
+    }
+    c->cuts[nc++] = pe;
+    c->ncuts = nc;
+    c->icut = 0;
+    c->t = ps;
+    memcpy(c->E_start, c->E, sizeof(double) * c->ne);
+    memset(c->iX_sum, 0, sizeof(double) * c->n);
+    memset(c->iz_sum, 0, sizeof(double) * c->nz);
+    c->in_period = 1;
+}
+
+static double guard_at(const double complex *cv, const double complex *lam, int m, double s) {
+    double complex acc = 0;
+    for (int i = 0; i < m; i++) acc += cv[i] * cexp(lam[i] * s);
+    return creal(acc);
+}
+
+static double refine(const double complex *cv, const double complex *lam, int m,
+                     double lo, double hi) {
+    double complex cdv[MAX_M];
+    for (int i = 0; i < m; i++) cdv[i] = cv[i] * lam[i];
+    double tol = 1e-12 * hi + 1e-18;
+    double glo = guard_at(cv, lam, m, lo), ghi = guard_at(cv, lam, m, hi);
+    double x = (ghi != glo) ? hi - ghi * (hi - lo) / (ghi - glo) : 0.5 * (lo + hi);
+    for (int it = 0; it < 60; it++) {
+        double g = guard_at(cv, lam, m, x);
+        if (g < 0.0) hi = x; else lo = x;
+        double dg = guard_at(cdv, lam, m, x);
+        double step = (dg != 0.0) ? x - g / dg : 0.5 * (lo + hi);
+        if (fabs(step - x) <= tol || hi - lo <= tol) return x;
+        x = (lo < step && step < hi) ? step : 0.5 * (lo + hi);
+    }
+    return hi;
+}
+
+/* One segment of length at most h: returns the event guard index or -1. */
+static int segment(Ctx *c, const Modal *md, double h, double *h_used) {
+    int m = md->m, n = c->n, ng = md->ng;
+    double complex w[MAX_M], cv[MAX_G * MAX_M];
+    double y[MAX_M];
+    for (int i = 0; i < md->nr; i++) y[i] = c->X[md->r[i]];
+    y[m - 1] = 1.0;
+    for (int i = 0; i < m; i++) {
+        double complex a = 0;
+        for (int k = 0; k < m; k++) a += md->Vinv[i * m + k] * y[k];
+        w[i] = a;
+    }
+    /* guard coefficients on the modes, with held states folded in */
+    for (int j = 0; j < ng; j++) {
+        double shift = 0.0;
+        if (md->has_held)
+            for (int q = 0; q < md->nh; q++) shift += md->g_held[j * md->nh + q] * c->X[md->held[q]];
+        for (int i = 0; i < m; i++)
+            cv[j * m + i] = (md->gV[j * m + i] + shift * md->V[(m - 1) * m + i]) * w[i];
+    }
+    /* sample for the first sign change, then refine it */
+    int hit = -1;
+    double s_hit = h, prev = 0.0;
+    for (int f = 0; f < c->nf && hit < 0; f++) {
+        double s = c->fractions[f] * h;
+        double complex e[MAX_M];
+        for (int i = 0; i < m; i++) e[i] = cexp(md->lam[i] * s);
+        for (int j = 0; j < ng; j++) {
+            double complex acc = 0;
+            for (int i = 0; i < m; i++) acc += cv[j * m + i] * e[i];
+            if (creal(acc) < 0.0) {
+                double root = refine(cv + j * m, md->lam, m, prev, s);
+                if (hit < 0 || root < s_hit) { hit = j; s_hit = root; }
+            }
+        }
+        prev = s;
+    }
+    if (hit >= 0) h = s_hit;
+    *h_used = h;
+    /* closed-form advance */
+    double complex e[MAX_M], p1[MAX_M], p2[MAX_M];
+    for (int i = 0; i < m; i++) {
+        double complex x = md->lam[i] * h;
+        e[i] = cexp(x);
+        double complex em1 = cexpm1(x);
+        p1[i] = md->lam_zero[i] != 0.0 ? h : em1 * md->inv_lam[i];
+        if (cabs(x) < 1e-3)
+            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+        else
+            p2[i] = (em1 - x) * md->inv_lam[i] * md->inv_lam[i];
+    }
+    double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
+    for (int k = 0; k < m; k++) {
+        double complex a = 0, b = 0, d = 0;
+        for (int i = 0; i < m; i++) {
+            double complex v = md->V[k * m + i] * w[i];
+            a += v * e[i];
+            b += v * p1[i];
+            d += v * p2[i];
+        }
+        Xr[k] = creal(a);
+        iY[k] = creal(b);
+        iiY[k] = creal(d);
+    }
+    double Xold_int[MAX_M];
+    for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
+    for (int i = 0; i < md->nr; i++) {
+        c->X[md->r[i]] = Xr[i];
+        c->iX_sum[md->r[i]] += iY[i];
+    }
+    for (int q = 0; q < md->ni; q++) {
+        double a = 0, b = 0;
+        for (int k = 0; k < m; k++) {
+            a += md->m_integ[q * m + k] * iY[k];
+            b += md->m_integ[q * m + k] * iiY[k];
+        }
+        c->X[md->integ[q]] = Xold_int[q] + a;
+        c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
+    }
+    /* energies: T (ne x m*m) against w_i w_j phi1(lam_i + lam_j) */
+    double complex W[MAX_M * MAX_M];
+    for (int i = 0; i < m; i++)
+        for (int j = 0; j < m; j++) {
+            int ij = i * m + j;
+            double complex lp = md->lam[i] + md->lam[j];
+            double complex x = lp * h;
+            double complex em1 = cexpm1(x);
+            double complex pp = md->pair_zero[ij] != 0.0 ? h : em1 * md->inv_pair[ij];
+            W[ij] = w[i] * w[j] * pp;
+        }
+    for (int k = 0; k < c->ne; k++) {
+        double complex a = 0;
+        const double complex *Tk = md->T + (long)k * m * m;
+        for (int ij = 0; ij < m * m; ij++) a += Tk[ij] * W[ij];
+        c->E[k] += creal(a);
+    }
+    for (int z = 0; z < c->nz; z++) {
+        double a = 0;
+        for (int k = 0; k < m; k++) a += md->zr[z * m + k] * iY[k];
+        c->iz_sum[z] += a;
+    }
+    (void)n;
+    return hit;
+}
+
+static void record_row(Ctx *c, int cfg_index) {
+    long r = c->rows_n++;
+    c->rows_t[r] = c->t;
+    memcpy(c->rows_X + r * c->n, c->X, sizeof(double) * c->n);
+    memcpy(c->rows_E + r * c->ne, c->E, sizeof(double) * c->ne);
+    c->rows_cfg[r] = cfg_index;
+}
+
+int run(Ctx *c) {
+    if (c->n + 1 > MAX_M || c->nd > 30 || c->ngb > 20) return TOO_BIG;
+    for (;;) {
+        if (!c->in_period) {
+            if (c->t0 + c->k_period * c->T >= c->t1 - 1e-9 * c->T) return DONE;
+            if (c->cyc_n >= c->cyc_cap) return BUFFER_FULL;
+            start_period(c);
+        }
+        while (c->icut < c->ncuts - 1) {
+            double ta = c->cuts[c->icut], tb = c->cuts[c->icut + 1];
+            if (tb <= ta) { c->icut++; continue; }
+            if (c->t < ta) c->t = ta;
+            while (c->t < tb) {
+                if (c->rows_n >= c->rows_cap || c->ev_n >= c->ev_cap) return BUFFER_FULL;
+                double tm = 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T);
+                const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
+                const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
+                int gbits = 0;
+                for (int b = 0; b < c->ngb; b++) {
+                    int g = c->gate_of_branch[b];
+                    if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
+                }
+                /* diode / clamp states consistent with X */
+                const Check *ce = NULL;
+                for (;;) {
+                    ce = lookup(c->check_keys, (const void *const *)c->checks,
+                                check_key(gbits, c->dbits));
+                    if (!ce) {
+                        c->req_gbits = gbits;
+                        c->req_dbits = c->dbits;
+                        return NEED_CHECK;
+                    }
+                    int nd = c->nd, worst = -1;
+                    double wv = 0.0;
+                    for (int j = 0; j < nd; j++) {
+                        int row = ce->d_on[j] ? j : nd + j;
+                        double v = ce->c0[row];
+                        for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
+                        double viol = ce->d_on[j] ? -1e3 * v : v;
+                        if (viol > wv) { wv = viol; worst = j; }
+                    }
+                    if (worst < 0) { c->flips = 0; break; }
+                    if (++c->flips > 4 * nd + 8) return INCONSISTENT;
+                    c->dbits ^= 1 << worst;
+                }
+                const Modal *md = lookup(c->modal_keys, (const void *const *)c->modals,
+                                         modal_key(gbits, c->dbits, c->direction));
+                if (!md) {
+                    c->req_gbits = gbits;
+                    c->req_dbits = c->dbits;
+                    c->req_dir = c->direction;
+                    return NEED_MODAL;
+                }
+                double h_used;
+                int hit = segment(c, md, tb - c->t, &h_used);
+                c->segments++;
+                double t_new = hit < 0 ? tb : c->t + h_used;
+                if (hit >= 0) {
+                    int code;
+                    if (hit < c->nd) {
+                        code = 2 * hit + ((c->dbits >> hit) & 1); /* odd: it was on */
+                        c->dbits ^= 1 << hit;
+                    } else if (c->direction == 0) {
+                        code = -2 - (hit - c->nd); /* -2 forwards, -3 backwards */
+                        c->direction = hit == c->nd ? 1 : -1;
+                        c->gate_dir = c->direction;
+                    } else {
+                        code = -1;
+                        c->direction = 0;
+                        c->X[c->sidx] = 0.0;
+                    }
+                    c->ev_t[c->ev_n] = t_new;
+                    c->ev_code[c->ev_n++] = code;
+                    if (t_new - c->pile_t < c->pile_window) {
+                        if (++c->pile_n > c->pile_limit) { c->t = t_new; return CHATTER; }
+                    } else {
+                        c->pile_n = 0;
+                    }
+                    c->pile_t = t_new;
+                }
+                c->t = t_new;
+                record_row(c, ce->index);
+            }
+            c->icut++;
+        }
+        /* end of period: cycle averages */
+        double ps = c->t0 + c->k_period * c->T;
+        double dt = c->cuts[c->ncuts - 1] - ps;
+        long q = c->cyc_n++;
+        c->cyc_t[q] = ps;
+        for (int k = 0; k < c->n; k++) c->cyc_X[q * c->n + k] = c->iX_sum[k] / dt;
+        for (int k = 0; k < c->nz; k++) c->cyc_z[q * c->nz + k] = c->iz_sum[k] / dt;
+        for (int k = 0; k < c->ne; k++) c->cyc_E[q * c->ne + k] = (c->E[k] - c->E_start[k]) / dt;
+        c->in_period = 0;
+        c->k_period++;
+    }
+}

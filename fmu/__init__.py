@@ -1,12 +1,15 @@
 """FMU export, imported as ``cosim.fmu``.
 
-A switched model written in sympy (`SwitchedModelSpec`) becomes an FMI 2.0 or 3.0 FMU
-(Model Exchange, Co-Simulation or both) with `build_fmu`. The model-independent C
-runtime lives in ``runtime/``; ``runtime/model.h`` documents the contract the generated
-model file fulfils.
+`export` writes a native FMI 2.0 or 3.0 FMU (Model Exchange, Co-Simulation or both) of a
+cosim `System` — the whole system or its damper module, switched or averaged — from the
+same netlist and symbolic mechanism the engines compile (see `cosim.fmu.export`).
+A switched model written directly in sympy (`SwitchedModelSpec`) becomes an FMU with
+`build_fmu`. The model-independent C runtime lives in ``runtime/``; ``runtime/model.h``
+documents the contract a generated model file fulfils.
 """
 
-from .build import FmuBuildError, build_fmu, compile_binary
+from .build import FmuBuildError, build_fmu, build_generated_fmu, compile_binary
+from .export import export, generate_system_model
 from .generate import (
     DefaultExperiment,
     Input,
@@ -32,6 +35,9 @@ __all__ = [
     "SwitchedModelSpec",
     "Transition",
     "build_fmu",
+    "build_generated_fmu",
+    "export",
+    "generate_system_model",
     "compile_binary",
     "generate_model_c",
 ]

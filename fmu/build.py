@@ -24,6 +24,7 @@ from .model_description import FmiVersion, build_description_xml, model_descript
 
 __all__ = [
     "FmuBuildError",
+    "build_generated_fmu",
     "RUNTIME_DIR",
     "build_fmu",
     "compile_binary",
@@ -91,12 +92,25 @@ def platform_folder(fmi_version: FmiVersion) -> str:
     return "aarch64-linux" if machine == "aarch64" else "x86_64-linux"
 
 
+#: Object files of unchanged C files, shared by the builds of one process (the runtime's
+#: instance.c alone takes seconds at -O2 and is the same in every FMU of a version).
+_OBJECT_CACHE: Path | None = None
+
+
+def _object_cache() -> Path:
+    global _OBJECT_CACHE
+    if _OBJECT_CACHE is None or not _OBJECT_CACHE.is_dir():
+        _OBJECT_CACHE = Path(tempfile.mkdtemp(prefix="cosim-fmu-objects-"))
+    return _OBJECT_CACHE
+
+
 def compile_binary(
     sources: Path,
     output: Path,
     *,
     cc: str = "gcc",
     extra_flags: Sequence[str] = (),
+    reuse_objects: bool = False,
 ) -> Path:
     """Compile every ``*.c`` of ``sources`` into the shared library ``output``.
 
@@ -110,6 +124,9 @@ def compile_binary(
         C compiler.
     extra_flags : sequence of str
         Further compiler flags.
+    reuse_objects : bool
+        Compile file by file and reuse the object of a C file compiled before in this
+        process with the same compiler, flags, text and headers.
 
     Returns
     -------
@@ -129,28 +146,35 @@ def compile_binary(
     if shutil.which(cc) is None:
         raise FmuBuildError(f"C compiler {cc!r} not found")
     output.parent.mkdir(parents=True, exist_ok=True)
-    command = [
-        cc,
-        "-std=c99",
-        "-O2",
-        "-fPIC",
-        "-shared",
-        "-fvisibility=hidden",
-        "-Wall",
-        "-Wl,-z,defs",
-        f"-I{sources}",
-        *extra_flags,
-        "-o",
-        str(output),
-        *files,
-        "-lm",
-    ]
+    flags = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", f"-I{sources}"]
+    flags += list(extra_flags)
+    if reuse_objects:
+        import hashlib
+
+        headers = b"".join(p.read_bytes() for p in sorted(sources.glob("*.h")))
+        objects = []
+        for file in files:
+            digest = hashlib.sha256(
+                "\0".join([cc, *flags[:-1], *extra_flags]).encode()
+                + headers
+                + Path(file).read_bytes()
+            ).hexdigest()[:24]
+            obj = _object_cache() / f"{digest}.o"
+            if not obj.is_file():
+                _run([cc, *flags, "-c", "-o", str(obj), file], output.name)
+            objects.append(str(obj))
+        _run([cc, "-shared", "-Wl,-z,defs", "-o", str(output), *objects, "-lm"], output.name)
+        return output
+    _run([cc, *flags, "-shared", "-Wl,-z,defs", "-o", str(output), *files, "-lm"], output.name)
+    return output
+
+
+def _run(command: list[str], what: str) -> None:
     result = subprocess.run(command, capture_output=True, text=True, check=False)
     if result.returncode != 0:
         raise FmuBuildError(
-            f"compiling {output.name} failed ({' '.join(command)}):\n{result.stderr.strip()}"
+            f"compiling {what} failed ({' '.join(command)}):\n{result.stderr.strip()}"
         )
-    return output
 
 
 def build_fmu(
@@ -226,6 +250,80 @@ def build_fmu(
         binary = root / "binaries" / platform_folder(fmi_version) / f"{model.name}.so"
         compile_binary(sources, binary, cc=cc)
 
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_name(target.name + ".partial")
+        with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for file in sorted(p for p in root.rglob("*") if p.is_file()):
+                zf.write(file, file.relative_to(root).as_posix())
+        partial.replace(target)
+    return target
+
+
+def build_generated_fmu(
+    model,
+    path: str | os.PathLike[str],
+    *,
+    fmi_version: FmiVersion = "2.0",
+    interface: Interface = "both",
+    headers: Sequence[str] = (),
+    cc: str = "gcc",
+) -> Path:
+    """Build an FMU from an already generated model file (see `cosim.fmu.export`).
+
+    Parameters
+    ----------
+    model : cosim.fmu.export.ExportedModel
+        Name, C code, token, variables and description of the model.
+    path : path-like
+        The ``.fmu`` to write, or an existing folder.
+    fmi_version : {"2.0", "3.0"}
+        FMI version.
+    interface : {"me", "cs", "both"}
+        Declared interfaces.
+    headers : sequence of str
+        Further headers of ``runtime/`` the model file includes.
+    cc : str
+        C compiler.
+
+    Returns
+    -------
+    Path
+        The written FMU.
+    """
+    if fmi_version not in ("2.0", "3.0"):
+        raise ValueError(f"fmi_version = {fmi_version!r}; accepted: '2.0', '3.0'")
+    if interface not in ("me", "cs", "both"):
+        raise ValueError(f"interface = {interface!r}; accepted: 'me', 'cs', 'both'")
+    target = Path(path)
+    if target.is_dir():
+        target = target / f"{model.name}.fmu"
+    source_files = [_FMI_LAYER[fmi_version], *_RUNTIME_SOURCES, _MODEL_FILE]
+    with tempfile.TemporaryDirectory(prefix="cosim-fmu-") as tmp:
+        root = Path(tmp) / "fmu"
+        sources = root / "sources"
+        sources.mkdir(parents=True)
+        for name in (*_RUNTIME_HEADERS, *headers, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
+            shutil.copy2(RUNTIME_DIR / name, sources / name)
+        fmi_headers = fmi_headers_dir(fmi_version)
+        for name in _FMI_HEADERS[fmi_version]:
+            shutil.copy2(fmi_headers / name, sources / name)
+        (sources / _MODEL_FILE).write_text(model.code, encoding="utf-8")
+        if fmi_version == "3.0":
+            (sources / "buildDescription.xml").write_text(
+                build_description_xml(model.name, source_files), encoding="utf-8"
+            )
+        (root / "modelDescription.xml").write_text(
+            model_description_xml(
+                model.description_spec,
+                model.generated,
+                fmi_version=fmi_version,
+                interface=interface,
+                source_files=source_files if fmi_version == "2.0" else (),
+            ),
+            encoding="utf-8",
+        )
+        binary = root / "binaries" / platform_folder(fmi_version) / f"{model.name}.so"
+        compile_binary(sources, binary, cc=cc, reuse_objects=True)
         target.parent.mkdir(parents=True, exist_ok=True)
         partial = target.with_name(target.name + ".partial")
         with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:

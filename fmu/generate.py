@@ -957,6 +957,14 @@ const int model_n_inputs = {len(spec.inputs)};
 const int model_n_params = {len(spec.parameters)};
 const int model_n_switches = {len(spec.switches)};
 const int model_n_indicators = {len(spec.transitions)};
+const int model_workspace_doubles = 0;
+const int model_stiff = 0;
+
+int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
+{{
+    (void)p; (void)u; (void)mode; (void)t; (void)x;
+    return 0;
+}}
 """
 
     def tables(self, variables: list[VariableInfo]) -> str:

@@ -2,9 +2,10 @@
 
 The capability flags written here describe what the runtime in ``fmu/runtime`` does:
 FMU state get/set and serialization, directional derivatives, variable communication
-step sizes (Co-Simulation integrates internally with an adaptive Dormand-Prince 5(4)
-method, event-accurate), several instances per process, no execution tool, no clocks, no
-Co-Simulation event mode, no input interpolation or output derivatives.
+step sizes (Co-Simulation integrates internally and event-accurately, with an adaptive
+Dormand-Prince 5(4) method, or for stiff models an L-stable Rosenbrock-W 2(3) pair),
+several instances per process, no execution tool, no clocks, no Co-Simulation event
+mode, no input interpolation or output derivatives.
 """
 
 from __future__ import annotations

@@ -320,6 +320,7 @@ static void load_start_values(CosimInstance *inst)
     inst->next_sample = INFINITY;
     inst->next_time_event = INFINITY;
     inst->step_proposal = 0.0;
+    inst->parameters_changed = 0;
     inst->n_steps = 0;
     inst->n_rejected = 0;
     inst->n_time_events = 0;
@@ -615,7 +616,8 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         memcpy(inst->name, instance_name, strlen(instance_name) + 1);
     }
 
-    inst->p = alloc_doubles(inst, model_n_params);
+    /* The model's workspace follows the parameters in the same block (model.h). */
+    inst->p = alloc_doubles(inst, model_n_params + model_workspace_doubles);
     inst->u_set = alloc_doubles(inst, nu);
     inst->u = alloc_doubles(inst, nu);
     inst->x = alloc_doubles(inst, nx);
@@ -642,6 +644,15 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         inst->rk.k[i] = alloc_doubles(inst, nx);
     }
     inst->rk.stage = alloc_doubles(inst, nx);
+    inst->ros.n = nx;
+    inst->ros.W = alloc_doubles(inst, nx * nx);
+    inst->ros.pivot = alloc_ints(inst, nx);
+    inst->ros.k1 = alloc_doubles(inst, nx);
+    inst->ros.k2 = alloc_doubles(inst, nx);
+    inst->ros.k3 = alloc_doubles(inst, nx);
+    inst->ros.f1 = alloc_doubles(inst, nx);
+    inst->ros.f2 = alloc_doubles(inst, nx);
+    inst->ros.stage = alloc_doubles(inst, nx);
 
     if (inst->name == NULL || inst->p == NULL || inst->u_set == NULL || inst->u == NULL
         || inst->x == NULL || inst->mode == NULL || inst->dx == NULL || inst->y == NULL
@@ -652,7 +663,9 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         || inst->jac_yx == NULL || inst->jac_yu == NULL || inst->rk.stage == NULL
         || inst->rk.k[0] == NULL || inst->rk.k[1] == NULL || inst->rk.k[2] == NULL
         || inst->rk.k[3] == NULL || inst->rk.k[4] == NULL || inst->rk.k[5] == NULL
-        || inst->rk.k[6] == NULL) {
+        || inst->rk.k[6] == NULL || inst->ros.W == NULL || inst->ros.pivot == NULL
+        || inst->ros.k1 == NULL || inst->ros.k2 == NULL || inst->ros.k3 == NULL
+        || inst->ros.f1 == NULL || inst->ros.f2 == NULL || inst->ros.stage == NULL) {
         cosim_log_error(&probe, "%s: out of memory", function);
         cosim_free_instance(inst);
         return NULL;
@@ -702,6 +715,14 @@ void cosim_free_instance(CosimInstance *inst)
         release(inst->rk.k[i]);
     }
     release(inst->rk.stage);
+    release(inst->ros.W);
+    release(inst->ros.pivot);
+    release(inst->ros.k1);
+    release(inst->ros.k2);
+    release(inst->ros.k3);
+    release(inst->ros.f1);
+    release(inst->ros.f2);
+    release(inst->ros.stage);
     release(inst);
 }
 
@@ -801,6 +822,10 @@ CosimStatus cosim_exit_initialization_mode(CosimInstance *inst, const char *func
         if (!(inst->atol[i] > 0.0)) {
             inst->atol[i] = inst->rtol;
         }
+    }
+    if (model_initialize(inst->p, inst->u, inst->mode, inst->time, inst->x) != 0) {
+        cosim_log_error(inst, "%s: model_initialize failed at t = %.17g", function, inst->time);
+        return fail(inst);
     }
     status = settle_modes(inst, function, 0);
     if (status != COSIM_OK) {
@@ -925,6 +950,11 @@ static int settable(CosimInstance *inst, const char *function, const ModelVariab
 
     switch (v->role) {
     case MODEL_ROLE_PARAMETER:
+        /* Tunable parameters also between steps (CS) and in Event Mode (ME). */
+        allowed = v->variability == MODEL_VARIABILITY_TUNABLE
+                      ? BEFORE_INIT_DONE | COSIM_STATE_EVENT | COSIM_STATE_STEP
+                      : BEFORE_INIT_DONE;
+        break;
     case MODEL_ROLE_STATE:
         allowed = BEFORE_INIT_DONE;
         break;
@@ -981,6 +1011,9 @@ CosimStatus cosim_set_real(CosimInstance *inst, const char *function, const unsi
         switch (v->role) {
         case MODEL_ROLE_PARAMETER:
             inst->p[v->index] = values[i];
+            if (!(inst->state & BEFORE_INIT_DONE)) {
+                inst->parameters_changed = 1;
+            }
             break;
         case MODEL_ROLE_STATE:
             inst->x[v->index] = values[i];
@@ -1296,6 +1329,41 @@ static double initial_step(CosimInstance *inst, double span)
     return h;
 }
 
+/* One trial step of size h from (t, inst->x) into x_trial / x_error: Dormand-Prince, or
+ * for stiff models Rosenbrock-W with the Jacobian in jac_fx; k[0] holds f(t, x). */
+static int trial_step(CosimInstance *inst, double t, double h)
+{
+    if (model_stiff) {
+        return cosim_ros_step(rhs, inst, &inst->ros, t, inst->x, inst->rk.k[0], inst->jac_fx,
+                              h, inst->x_trial, inst->x_error);
+    }
+    return cosim_rk_step(rhs, inst, &inst->rk, t, inst->x, h, inst->x_trial, inst->x_error);
+}
+
+static double step_factor(double err, double min_factor, double max_factor)
+{
+    return model_stiff ? cosim_ros_step_factor(err, min_factor, max_factor)
+                       : cosim_rk_step_factor(err, min_factor, max_factor);
+}
+
+/* Jacobian df/dx at (t, inst->x) into jac_fx for the stiff integrator. */
+static CosimStatus stiff_jacobian(CosimInstance *inst, const char *function, double t)
+{
+    int rc;
+
+    if (!model_stiff) {
+        return COSIM_OK;
+    }
+    rc = model_jacobian(inst->p, inst->u, inst->mode, t, inst->x, inst->jac_fx, NULL, NULL,
+                        NULL);
+    if (rc != 0) {
+        cosim_log_error(inst, "%s: model_jacobian failed (code %d) at t = %.17g", function, rc,
+                        t);
+        return fail(inst);
+    }
+    return COSIM_OK;
+}
+
 /* Locate the first zero of min(z_j, j crossed) in (0, h] after the step from (t, x).
  * Illinois (modified regula falsi) with a bisection safeguard; each trial point is a
  * fresh Dormand-Prince step of the trial size from (t, x), so the located state is
@@ -1341,7 +1409,7 @@ static CosimStatus locate_event(CosimInstance *inst, const char *function, doubl
         if (s > b - 0.5 * tol) {
             s = b - 0.5 * tol;
         }
-        rc = cosim_rk_step(rhs, inst, &inst->rk, t, inst->x, s, inst->x_trial, inst->x_error);
+        rc = trial_step(inst, t, s);
         if (rc != 0) {
             cosim_log_error(inst, "%s: model_derivatives failed while locating an event near "
                             "t = %.17g", function, t + s);
@@ -1411,6 +1479,10 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
     if (!(h > 0.0)) {
         h = initial_step(inst, t_target - t);
     }
+    status = stiff_jacobian(inst, function, t);
+    if (status != COSIM_OK) {
+        return status;
+    }
 
     while (t < t_target) {
         double remaining = t_target - t;
@@ -1430,8 +1502,7 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
             h_try = remaining;
             last = 1;
         }
-        rc = cosim_rk_step(rhs, inst, &inst->rk, t, inst->x, h_try, inst->x_trial,
-                           inst->x_error);
+        rc = trial_step(inst, t, h_try);
         if (rc != 0) {
             err = INFINITY; /* treat as a rejected step: retry smaller */
         } else {
@@ -1440,7 +1511,7 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
         }
         if (!(err <= 1.0)) {
             inst->n_rejected++;
-            h = h_try * cosim_rk_step_factor(err, 0.2, 1.0);
+            h = h_try * step_factor(err, 0.2, 1.0);
             if (!(h > 16.0 * DBL_EPSILON * fmax(fabs(t), 1e-300))) {
                 cosim_log_error(inst, "%s: step size underflow at t = %.17g (non-finite or "
                                 "too stiff derivatives?)", function, t);
@@ -1468,7 +1539,7 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
             if (n > 0) {
                 memcpy(inst->x, inst->x_event, (size_t)n * sizeof(double));
             }
-            inst->step_proposal = h_try * cosim_rk_step_factor(err, 0.2, 5.0);
+            inst->step_proposal = h_try * step_factor(err, 0.2, 5.0);
             *state_event = 1;
             return COSIM_OK;
         }
@@ -1476,12 +1547,21 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
         if (n > 0) {
             memcpy(inst->x, inst->x_trial, (size_t)n * sizeof(double));
         }
-        swap_pointers(&inst->rk.k[0], &inst->rk.k[6]); /* first same as last */
+        if (model_stiff) {
+            /* f(t_new, x_new) from the last stage. The Jacobian of the start of this
+             * call is kept: the modes are fixed here, a W-method keeps its order with
+             * any matrix, and the stiff (electrical) part is affine. */
+            if (n > 0) {
+                memcpy(inst->rk.k[0], inst->ros.f2, (size_t)n * sizeof(double));
+            }
+        } else {
+            swap_pointers(&inst->rk.k[0], &inst->rk.k[6]); /* first same as last */
+        }
         if (nz > 0) {
             memcpy(inst->z_start, inst->z_end, (size_t)nz * sizeof(double));
         }
         {
-            double h_next = h_try * cosim_rk_step_factor(err, 0.2, 5.0);
+            double h_next = h_try * step_factor(err, 0.2, 5.0);
             if (last && h_next < h) {
                 h_next = h; /* a step clipped to the target does not shrink the proposal */
             }
@@ -1523,6 +1603,16 @@ CosimStatus cosim_do_step(CosimInstance *inst, const char *function,
                                function, t_end, inst->stop_time);
     }
 
+    /* Inputs set since the last step may have moved guards across zero (e.g. a shaft
+     * speed input changing sign): settle the modes before integrating. */
+    status = settle_modes(inst, function, 0);
+    if (status != COSIM_OK) {
+        return status;
+    }
+    if (inst->parameters_changed) {
+        refresh_event_times(inst); /* a tunable parameter (e.g. the PWM period) changed */
+        inst->parameters_changed = 0;
+    }
     while (inst->time < t_end) {
         double t_event = next_event_time(inst);
         double target = t_event < t_end ? t_event : t_end;

@@ -80,6 +80,7 @@ typedef struct CosimInstance {
     double next_sample;     /* next sample instant of held inputs (INFINITY: none) */
     double next_time_event; /* next PWM edge (INFINITY: none) */
     double step_proposal;   /* CS integrator step size proposal (0: none yet) */
+    int parameters_changed; /* a tunable parameter was set after initialization */
 
     unsigned long n_steps;
     unsigned long n_rejected;
@@ -105,6 +106,7 @@ typedef struct CosimInstance {
     double *jac_yx;
     double *jac_yu;
     CosimRkWork rk;
+    CosimRosWork ros; /* stiff models (model_stiff): Rosenbrock-W work arrays */
 } CosimInstance;
 
 /* ---- life cycle ----------------------------------------------------------------- */

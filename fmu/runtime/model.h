@@ -67,6 +67,21 @@
  *
  * Nothing in this contract holds mutable data: several instances can live in one
  * process, each with its own arrays owned by the runtime.
+ *
+ * Workspace. A model may ask for model_workspace_doubles (>= 0) doubles of per-instance
+ * scratch memory. The runtime allocates them directly after p[n_params] in the same
+ * block, so that the model finds them at (double *)(p + model_n_params). The model may
+ * keep there only what is a function of p (e.g. cached per-configuration solutions of a
+ * circuit, validated against a copy of p); it is never part of the FMU state.
+ *
+ * Stiffness. A model with model_stiff != 0 is integrated in Co-Simulation by a
+ * linearly implicit (Rosenbrock-W) method that uses model_jacobian's dfdx; otherwise by
+ * the explicit Dormand-Prince pair.
+ *
+ * Initialization. model_initialize() is called once when initialization mode is left,
+ * after the inputs are latched and before the modes are settled; it may compute states
+ * whose value follows from the others (e.g. the stored energy at the start, for an
+ * energy ledger).
  */
 #ifndef COSIM_MODEL_H
 #define COSIM_MODEL_H
@@ -134,6 +149,8 @@ extern const int model_n_params;
 extern const int model_n_switches;
 extern const int model_n_indicators; /* number of transitions = FMI event indicators */
 extern const int model_n_variables;
+extern const int model_workspace_doubles; /* per-instance scratch after p (see above) */
+extern const int model_stiff;             /* nonzero: implicit Co-Simulation integrator */
 
 extern const ModelVariable model_variables[];
 extern const double model_state_nominals[];     /* [n_states] */
@@ -183,6 +200,10 @@ double model_next_sample_time(const double *p, double t);
 int model_jacobian(const double *p, const double *u, const int *mode, double t,
                    const double *x, double *dfdx, double *dfdu, double *dydx,
                    double *dydu);
+
+/* Computes states that follow from the others at the end of initialization (see above);
+ * may change x, never p. */
+int model_initialize(const double *p, const double *u, const int *mode, double t, double *x);
 
 /* Range check of a value about to be set for the variable with value reference vr
  * (parameters, inputs and state start values). Returns 0 if accepted; otherwise

@@ -132,3 +132,135 @@ double cosim_rk_step_factor(double err, double min_factor, double max_factor)
     }
     return factor;
 }
+
+/* ---- Rosenbrock-W (ode23s) -------------------------------------------------------- */
+
+/* LU factorization with partial pivoting, in place; returns 0 or 1 if singular. */
+static int lu_factor(int n, double *a, int *pivot)
+{
+    int i;
+    int j;
+    int k;
+
+    for (k = 0; k < n; k++) {
+        int p = k;
+        double best = fabs(a[k * n + k]);
+        for (i = k + 1; i < n; i++) {
+            if (fabs(a[i * n + k]) > best) {
+                best = fabs(a[i * n + k]);
+                p = i;
+            }
+        }
+        pivot[k] = p;
+        if (!(best > 0.0)) {
+            return 1;
+        }
+        if (p != k) {
+            for (j = 0; j < n; j++) {
+                double tmp = a[k * n + j];
+                a[k * n + j] = a[p * n + j];
+                a[p * n + j] = tmp;
+            }
+        }
+        for (i = k + 1; i < n; i++) {
+            double m = a[i * n + k] / a[k * n + k];
+            a[i * n + k] = m;
+            if (m != 0.0) {
+                for (j = k + 1; j < n; j++) {
+                    a[i * n + j] -= m * a[k * n + j];
+                }
+            }
+        }
+    }
+    return 0;
+}
+
+static void lu_solve(int n, const double *a, const int *pivot, double *b)
+{
+    int i;
+    int j;
+
+    for (i = 0; i < n; i++) {
+        double tmp = b[pivot[i]];
+        b[pivot[i]] = b[i];
+        b[i] = tmp;
+        for (j = 0; j < i; j++) {
+            b[i] -= a[i * n + j] * b[j];
+        }
+    }
+    for (i = n - 1; i >= 0; i--) {
+        for (j = i + 1; j < n; j++) {
+            b[i] -= a[i * n + j] * b[j];
+        }
+        b[i] /= a[i * n + i];
+    }
+}
+
+int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, const double *x,
+                   const double *f0, const double *J, double h, double *x_new, double *error)
+{
+    const int n = work->n;
+    const double d = 1.0 / (2.0 + sqrt(2.0));
+    const double e32 = 6.0 + sqrt(2.0);
+    int i;
+    int j;
+    int rc;
+
+    for (i = 0; i < n; i++) {
+        for (j = 0; j < n; j++) {
+            work->W[i * n + j] = (i == j ? 1.0 : 0.0) - h * d * J[i * n + j];
+        }
+    }
+    if (lu_factor(n, work->W, work->pivot) != 0) {
+        return 2;
+    }
+    for (i = 0; i < n; i++) {
+        work->k1[i] = f0[i];
+    }
+    lu_solve(n, work->W, work->pivot, work->k1);
+    for (i = 0; i < n; i++) {
+        work->stage[i] = x[i] + 0.5 * h * work->k1[i];
+    }
+    rc = f(context, t + 0.5 * h, work->stage, work->f1);
+    if (rc != 0) {
+        return rc;
+    }
+    for (i = 0; i < n; i++) {
+        work->k2[i] = work->f1[i] - work->k1[i];
+    }
+    lu_solve(n, work->W, work->pivot, work->k2);
+    for (i = 0; i < n; i++) {
+        work->k2[i] += work->k1[i];
+        x_new[i] = x[i] + h * work->k2[i];
+    }
+    rc = f(context, t + h, x_new, work->f2);
+    if (rc != 0) {
+        return rc;
+    }
+    for (i = 0; i < n; i++) {
+        work->k3[i] = work->f2[i] - e32 * (work->k2[i] - work->f1[i])
+                      - 2.0 * (work->k1[i] - f0[i]);
+    }
+    lu_solve(n, work->W, work->pivot, work->k3);
+    for (i = 0; i < n; i++) {
+        error[i] = h / 6.0 * (work->k1[i] - 2.0 * work->k2[i] + work->k3[i]);
+    }
+    return 0;
+}
+
+double cosim_ros_step_factor(double err, double min_factor, double max_factor)
+{
+    double factor;
+
+    if (!(err > 0.0)) {
+        return max_factor;
+    }
+    factor = 0.9 * pow(err, -1.0 / 3.0);
+    if (factor < min_factor) {
+        return min_factor;
+    }
+    if (factor > max_factor) {
+        return max_factor;
+    }
+    return factor;
+}

@@ -32,4 +32,30 @@ double cosim_rk_error_norm(int n, const double *x, const double *x_new, const do
  * [min_factor, max_factor]); order 5 with a safety factor of 0.9. */
 double cosim_rk_step_factor(double err, double min_factor, double max_factor);
 
+/* ---- Rosenbrock-W pair for stiff models ---------------------------------------------- */
+
+/* Work arrays of cosim_ros_step (n states). */
+typedef struct {
+    int n;
+    double *W;    /* n * n: I - h d J, LU-factorized in place */
+    int *pivot;   /* n */
+    double *k1, *k2, *k3, *f1, *f2, *stage;
+} CosimRosWork;
+
+/* One step of the L-stable Rosenbrock-W pair of Shampine & Reichelt (MATLAB's ode23s;
+ * SIAM J. Sci. Comput. 18 (1997) 1-22), order 2 with an order-3 error estimate:
+ * d = 1 / (2 + sqrt 2), W = I - h d J,
+ * k1 = W^-1 f0, k2 = W^-1 (f(t + h/2, x + h k1 / 2) - k1) + k1, x_new = x + h k2,
+ * k3 = W^-1 (f(t + h, x_new) - (6 + sqrt 2) (k2 - f1) - 2 (k1 - f0)),
+ * error = h / 6 (k1 - 2 k2 + k3). J is any approximation of df/dx (row major; a
+ * W-method keeps its order for any J); f0 = f(t, x). The model is taken autonomous
+ * within a configuration (no df/dt term). Returns the first failing f status, 2 if W
+ * is singular, else 0. On success work->f2 holds f(t + h, x_new). */
+int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, const double *x,
+                   const double *f0, const double *J, double h, double *x_new, double *error);
+
+/* Step size factor after an error norm `err` for the order-2(3) pair (safety 0.9,
+ * clamped to [min_factor, max_factor]). */
+double cosim_ros_step_factor(double err, double min_factor, double max_factor);
+
 #endif /* COSIM_SOLVER_H */

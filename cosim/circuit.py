@@ -201,6 +201,7 @@ class Circuit:
         self.nodes = nodes
         self._check_floating()
         self._check_voltage_loops()
+        self._check_inductor_cutsets()
         self._check_cut_inductors()
 
     # -- structure -----------------------------------------------------------------
@@ -282,7 +283,7 @@ class Circuit:
                 a = parent[a]
             return a
 
-        path: list[Branch] = []
+        forest: dict[str, list[tuple[str, Branch]]] = {}
         for b in self.branches:
             ideal = b.kind == "capacitor" or (
                 b.kind == "resistive" and all(sp.simplify(r) == 0 for r in b.resistance)
@@ -290,13 +291,26 @@ class Circuit:
             if not ideal:
                 continue
             ra, rb = find(b.pos), find(b.neg)
-            path.append(b)
             if ra == rb:
-                loop = [p.element for p in path if find(p.pos) == ra or find(p.neg) == ra]
+                # Name just the loop: the forest path between the ends, plus this branch.
+                prev: dict[str, tuple[str, Branch] | None] = {b.pos: None}
+                queue = [b.pos]
+                while queue:
+                    node = queue.pop(0)
+                    for other, br in forest.get(node, []):
+                        if other not in prev:
+                            prev[other] = (node, br)
+                            queue.append(other)
+                loop, node = [b.element], b.neg
+                while prev.get(node) is not None:
+                    node, br = prev[node]
+                    loop.append(br.element)
                 raise CircuitError(
                     "loop of voltage sources and capacitors: "
                     f"{', '.join(sorted(set(loop)))} (add a series resistance)"
                 )
+            forest.setdefault(b.pos, []).append((b.neg, b))
+            forest.setdefault(b.neg, []).append((b.pos, b))
             parent[ra] = rb
         # Ground nodes are tied together through the reference: a source between two
         # grounds is also a loop.
@@ -304,6 +318,30 @@ class Circuit:
         roots = [find(g) for g in gs]
         if len(set(roots)) < len(roots):
             raise CircuitError("a voltage source or capacitor joins two ground nodes directly")
+
+    def _check_inductor_cutsets(self) -> None:
+        # Nodes joined to the grounded rest only through inductors: KCL then ties those
+        # inductor currents together, so they cannot all be states (an inductor cut-set).
+        # Blocking switches count as paths (their leakage), so this holds in every
+        # configuration.
+        edges = [(b.pos, b.neg) for b in self.branches if b.kind != "inductor"]
+        edges += [(self.ground[0], g) for g in self.ground[1:]]
+        comp = self._components(edges)
+        grounded = {comp[g] for g in self.ground if g in comp}
+        for part in sorted({comp[n] for n in self.nodes} - grounded):
+            nodes = sorted(n for n in self.nodes if comp[n] == part)
+            crossing = sorted(
+                {
+                    b.element
+                    for b in self.branches
+                    if b.kind == "inductor" and (comp[b.pos] == part) != (comp[b.neg] == part)
+                }
+            )
+            raise CircuitError(
+                f"inductors {', '.join(crossing)} form a cut-set: node(s) {', '.join(nodes)} "
+                "reach the rest of the circuit only through them, so their currents cannot "
+                "be independent (add a resistor or capacitor there)"
+            )
 
     def _check_cut_inductors(self) -> None:
         # For every inductor and both current directions there must be a way back that

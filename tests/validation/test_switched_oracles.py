@@ -282,12 +282,6 @@ def test_ill_posed_circuit_gets_one_clear_line(elements, ground, needle):
     assert needle in msg and "\n" not in msg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cosim/circuit.py has no inductor cut-set check: Circuit() accepts the netlist; "
-    "simulate() then fails with 'the circuit equations are singular in the configuration "
-    "with every switch on', naming no inductor (and there is no switch)",
-)
 def test_inductors_in_series_alone_are_refused_by_name():
     # Two inductors whose only link is each other: KCL fixes one current by the other, so
     # the two currents cannot both be states (an inductor cut-set).
@@ -304,11 +298,6 @@ def test_inductors_in_series_alone_are_refused_by_name():
     assert "l1" in msg and "l2" in msg and "\n" not in msg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cosim/circuit.py _check_voltage_loops lists every ideal branch of the loop's "
-    "connected part, not the loop: here it names 'v' (a source outside the loop) too",
-)
 def test_source_capacitor_loop_names_only_the_loop():
     with pytest.raises(CircuitError) as info:
         Circuit(

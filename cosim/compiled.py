@@ -110,6 +110,9 @@ class CompiledSystem:
         jx = sp.Matrix(rhs).jacobian(xm)
         ji = sp.Matrix(rhs).jacobian(i_syms) if i_syms else sp.zeros(len(rhs), 0)
         self.mech_affine = not (jx.free_symbols & set(xm)) and not (ji.free_symbols & set(xm))
+        # Jacobians at any state, for local linearisation of nonlinear mechanics.
+        self._mech_jx_at = sp.lambdify(args, jx, "numpy", cse=True)
+        self._mech_ji_at = sp.lambdify(args, ji, "numpy", cse=True)
         self._mech_jx = sp.lambdify([self.input_symbols, self.direction], jx, "numpy")
         self._mech_ji = sp.lambdify([self.input_symbols, self.direction], ji, "numpy")
         zero = {s: 0 for s in xm + i_syms}
@@ -141,6 +144,15 @@ class CompiledSystem:
             self._mech_quad.append(
                 sp.lambdify([self.input_symbols, self.direction], [H, g, c0], "numpy")
             )
+        # Gradients and Hessians of the mechanical powers at any state (second-order
+        # Taylor forms for the linearised propagator).
+        pexprs = list(pw.values()) + list(ds.values())
+        self._mech_power_taylor = sp.lambdify(
+            margs,
+            [[sp.Matrix([e]).jacobian(xm), sp.hessian(e, xm)] for e in pexprs],
+            "numpy",
+            cse=True,
+        )
         self.signals = {
             f"{mech.name}.{k}": (sp.sympify(v[0]).subs(values), v[1])
             for k, v in mech.signals.items()
@@ -278,6 +290,41 @@ class CompiledSystem:
             A[ns:, c.state_index] += ji[:, col]
         b[ns:] = bm
         return A, b
+
+    def linearized_matrices(
+        self, cfg: Configuration, u: np.ndarray, direction: float, X: np.ndarray
+    ):
+        """``(A, b)`` of the first-order Taylor form of ``dX/dt`` about the state ``X``.
+
+        Exact for the circuit (always affine); the mechanism's equations are linearised
+        about ``X`` (exponential Rosenbrock-Euler when ``X`` is each segment's start).
+        """
+        ns, n = self.ns, self.n
+        xm, i = X[ns:], self.motor_currents(X)
+        A = np.zeros((n, n))
+        b = np.zeros(n)
+        A[:ns], b[:ns] = cfg.Ae, cfg.be
+        jx = np.asarray(self._mech_jx_at(xm, i, u, direction), dtype=float).reshape(
+            self.nm, self.nm
+        )
+        ji = np.asarray(self._mech_ji_at(xm, i, u, direction), dtype=float).reshape(self.nm, -1)
+        f = self.mech_rhs(xm, i, u, direction)
+        A[ns:, ns:] = jx
+        for col, c in enumerate(self.couplings):
+            A[ns:, c.state_index] += ji[:, col]
+        b[ns:] = f - jx @ xm - ji @ i
+        return A, b
+
+    def mech_power_quadratics_at(self, u: np.ndarray, direction: float, xm0: np.ndarray):
+        """Second-order Taylor forms ``(H, g, c)`` of the mechanical powers about ``xm0``."""
+        p0 = self.mech_powers(xm0, u, direction)
+        out = []
+        for (grad, hess), c0 in zip(self._mech_power_taylor(xm0, u, direction), p0, strict=True):
+            gr = np.asarray(grad, dtype=float).reshape(self.nm)
+            H = np.asarray(hess, dtype=float).reshape(self.nm, self.nm) / 2
+            # p ≈ c0 + gr·(x − x0) + (x − x0)ᵀ H (x − x0)
+            out.append((H, gr - 2 * H @ xm0, float(c0 - gr @ xm0 + xm0 @ H @ xm0)))
+        return out
 
     def motor_currents(self, X: np.ndarray) -> np.ndarray:
         """Armature current of every coupled motor [A]."""

@@ -94,6 +94,7 @@ class ModalSegment:
     g_held: np.ndarray | None
     inv_pair: np.ndarray
     pair_zero: np.ndarray | None
+    split: bool = False
 
     # -- evaluation --------------------------------------------------------------------
     def modal(self, X: np.ndarray) -> np.ndarray:
@@ -198,6 +199,7 @@ def modal_segment(
     guards: np.ndarray,
     quadratics: np.ndarray,
     z_rows: np.ndarray,
+    split: bool = False,
 ) -> ModalSegment | None:
     """Build the modal form, or ``None`` when it would be inaccurate.
 
@@ -212,6 +214,8 @@ def modal_segment(
         ``(n_power, n + 1, n + 1)``: power ``k`` is ``[X, 1]ᵀ Q_k [X, 1]`` [W].
     z_rows : ndarray
         ``(n_z, n + 1)``: the tableau solution ``z = z_rows @ [X, 1]``.
+    split : bool
+        Split repeated eigenvalues at once (the caller knows the matrix is defective).
     """
     n = A.shape[0]
     integ = np.array([j for j in range(n) if not A[:, j].any()], dtype=int)
@@ -235,9 +239,22 @@ def modal_segment(
     M = np.zeros((m, m))
     M[:-1, :-1] = A[np.ix_(r, r)]
     M[:-1, -1] = b[r]
-    lam, V = np.linalg.eig(M)
-    if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
-        return None
+    was_split = split
+    lam, V = np.linalg.eig(M) if not split else (None, None)
+    if split or not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
+        was_split = True
+        # Defective (e.g. a critically damped servo: a double pole with one eigenvector).
+        # Split the repeated eigenvalues: shift each diagonal entry by a relative 1e-9
+        # (distinct per row); the model changes by that much, far below every
+        # tolerance, and V becomes usable.
+        d = np.abs(np.diag(M))[:-1]
+        scale = np.where(d > 0, d, max(float(np.median(d[d > 0])) if np.any(d > 0) else 1.0, 1.0))
+        bump = 1e-9 * scale * (1.0 + np.arange(m - 1) / (m - 1))
+        Mp = M.copy()
+        Mp[np.arange(m - 1), np.arange(m - 1)] -= bump
+        lam, V = np.linalg.eig(Mp)
+        if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
+            return None
     Vinv = np.linalg.inv(V)
     m_integ = np.zeros((len(integ), m))
     if len(integ):
@@ -245,10 +262,10 @@ def modal_segment(
         m_integ[:, -1] = b[integ]
     gV = guards[:, cols] @ V
     Q = quadratics[:, cols][:, :, cols]
-    T = np.einsum("ia,kij,jb->kab", V, Q, V).reshape(len(Q), m * m)
+    T = ((V.T @ Q) @ V).reshape(len(Q), m * m)  # VᵀQ_kV for every k (batched matmul)
     pair = np.add.outer(lam, lam)
     fr = SAMPLE_FRACTIONS
-    return ModalSegment(
+    seg = ModalSegment(
         r=r,
         integ=integ,
         lam=lam,
@@ -267,4 +284,6 @@ def modal_segment(
         lam_zero=np.flatnonzero(lam == 0) if np.any(lam == 0) else None,
         inv_pair=np.where(pair == 0, 0.0, 1.0 / np.where(pair == 0, 1.0, pair)),
         pair_zero=(pair == 0) if np.any(pair == 0) else None,
+        split=was_split,
     )
+    return seg

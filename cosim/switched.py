@@ -327,6 +327,17 @@ def simulate_switched(
             f"method = 'exact' needs a system affine in every configuration; {system.name} "
             "has nonlinear mechanics or time-dependent sources (use 'solve_ivp' or 'auto')"
         )
+    if method == "auto" and not cs.mech_affine and not cs.circuit.time_dependent:
+        # Nonlinear mechanics: exact circuit, mechanics linearised every RELINEARIZE s
+        # (compiled kernel only; its error is validated against solve_ivp in the tests).
+        from cosim.kernel import load
+
+        lib = load()
+        if lib is not None:
+            try:
+                return _run_kernel(system, schedule, t_span, lib)
+            except (_NoKernel, _NotModal):
+                pass
     if method != "solve_ivp" and exact_ok:
         try:
             from cosim.kernel import load
@@ -397,24 +408,42 @@ def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, c
     )
 
 
-def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
-    """Guards, power quadratics and tableau rows of one configuration, on ``[X, 1]``."""
+def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn, about=None, split=False):
+    """Guards, power quadratics and tableau rows of one configuration, on ``[X, 1]``.
+
+    ``about``: for nonlinear mechanics, the state [SI] about which they are linearised.
+    """
     from cosim.propagator import modal_segment
 
     cc = cs.circuit
     n, nv, ns = cs.n, cc.nv, cs.ns
     sidx = cs.shaft_index
+    if about is None:
+
+        def matrices(d):
+            return cs.full_matrices(cfg, uvec, d)
+
+        def power_forms(d):
+            return cs.mech_power_quadratics(uvec, d)
+    else:
+
+        def matrices(d):
+            return cs.linearized_matrices(cfg, uvec, d, about)
+
+        def power_forms(d):
+            return cs.mech_power_quadratics_at(uvec, d, about[ns:])
+
     if dirn == 0:
         # Stuck shaft (Coulomb friction holds it): zero acceleration until the net torque
         # overcomes friction one way or the other (the break-away guards below).
-        A, b = cs.full_matrices(cfg, uvec, 1)
-        Am, bm = cs.full_matrices(cfg, uvec, -1)
+        A, b = matrices(1)
+        Am, bm = matrices(-1)
         a_plus = np.append(A[sidx], b[sidx])
         a_minus = np.append(Am[sidx], bm[sidx])
         A[sidx], b[sidx] = 0.0, 0.0
         A[:, sidx] = 0.0  # the speed is exactly zero while held
     else:
-        A, b = cs.full_matrices(cfg, uvec, dirn)
+        A, b = matrices(dirn)
     Gy = np.hstack([cfg.G, cfg.h[:, None]])
     VG = cfg.v_rows @ Gy  # branch voltages on [X, 1]
     dk = cc.diode_index
@@ -435,7 +464,7 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
         guards[-1, n] = W_HYST
     quads = [np.multiply.outer(VG[k], Gy[nv + k]) for k in range(cc.nb)]
     mech = slice(ns, n)
-    for H, g, c in cs.mech_power_quadratics(uvec, dirn):
+    for H, g, c in power_forms(dirn):
         Q = np.zeros((n + 1, n + 1))
         Q[mech, mech] = H
         Q[mech, n] = g
@@ -451,7 +480,7 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn):
         quads[:, :, sidx] = 0.0
         Gy = Gy.copy()
         Gy[:, sidx] = 0.0
-    seg = modal_segment(A, b, guards, quads, Gy)
+    seg = modal_segment(A, b, guards, quads, Gy, split=split)
     if seg is None:
         on = [
             cc.circuit.branches[k].name for k, s in zip(cc.switch_index, cfg.key, strict=True) if s
@@ -734,8 +763,24 @@ def _pack_modal(seg, keep: list):
     return md
 
 
-def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float], lib):
-    """The exact propagator with its inner loop compiled (`cosim.kernel`)."""
+#: Nonlinear mechanics: interval between re-linearisations [s] (validated against a
+#: tight solve_ivp reference in tests/validation/test_exact_propagator.py).
+RELINEARIZE = 5e-4
+
+
+def _run_kernel(
+    system: System,
+    schedule: Schedule,
+    t_span: tuple[float, float],
+    lib,
+    relinearize: float = RELINEARIZE,
+):
+    """The exact propagator with its inner loop compiled (`cosim.kernel`).
+
+    Nonlinear mechanics are linearised about the state every ``relinearize`` seconds
+    [s] (never less than one PWM period): the circuit stays exact, the mechanics take a
+    locally linear model whose error the ledger residual reports.
+    """
     import ctypes
 
     from cosim.kernel import Check, Ctx
@@ -820,9 +865,14 @@ def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float],
     alloc(K * 8 + 16, K * 4 + 16, K + 2)
     entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
     modal_cache: dict = {}
+    defective: set = set()
     starts = t0 + np.arange(K) * T
     idx = np.maximum(np.searchsorted(schedule.times, starts, side="right") - 1, 0)
     bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
+    linear = cs.mech_affine
+    if not linear:
+        step = max(1, int(round(relinearize / T)))
+        bounds = sorted(set(bounds) | set(range(0, K, step)))
     for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
         inputs = schedule.at(float(starts[ga]))
         uvec = cs.input_vector(inputs)
@@ -833,7 +883,8 @@ def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float],
                 offs[on_name][gi], offs[off_name][gi] = system.pwm.on_interval(duties[g])
         ctx.t1 = t1 if gb == K else float(t0 + gb * T)
         lib.clear_modals(ctypes.byref(ctx))
-        forms = modal_cache.setdefault(ukey, {})
+        about = None if linear else Xc.copy()
+        forms = modal_cache.setdefault(ukey, {}) if linear else {}
         for (g, d, dr), md in forms.items():
             lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
         while True:
@@ -852,7 +903,10 @@ def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float],
                     raise _NoKernel("configuration table full")
             elif rc == 2:
                 cfg, d_on, _, _ = check.entry(g, gates, d)
-                seg = _segment_data(cs, cfg, d_on, uvec, ctx.req_dir)
+                mk = (g, d, ctx.req_dir)
+                seg = _segment_data(cs, cfg, d_on, uvec, ctx.req_dir, about, mk in defective)
+                if seg.split:
+                    defective.add(mk)  # skip the plain attempt next time
                 md = _pack_modal(seg, keep)
                 forms[(g, d, ctx.req_dir)] = md
                 if lib.add_modal(ctypes.byref(ctx), g, d, ctx.req_dir, ctypes.byref(md)) != 0:
@@ -889,6 +943,9 @@ def _run_kernel(system: System, schedule: Schedule, t_span: tuple[float, float],
         "kernel": "compiled",
         "modal_forms": sum(len(v) for v in modal_cache.values()),
     }
+    if not linear:
+        stats["method"] = "exact (mechanics linearised)"
+        stats["relinearize"] = max(relinearize, T)
     keys = (bufs["rows_cfg"][:rn].astype(int), [e[0] for e in entries])
     final = tuple(bool((ctx.dbits >> j) & 1) for j in range(nd))
     return _finish(

@@ -128,3 +128,23 @@ def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
         a, b = compiled.cycle[name], numpy_path.cycle[name]
         assert np.allclose(a, b, rtol=1e-9, atol=1e-12 * np.max(np.abs(b))), name
     assert compiled.ledger.E == pytest.approx(numpy_path.ledger.E, rel=1e-12)
+
+
+def test_maccepa_linearised_mechanics_match_tight_solve_ivp():
+    # Nonlinear mechanics: the circuit stays exact, the MACCEPA's equations are
+    # linearised about the state every RELINEARIZE seconds.
+    import cosim.kernel
+
+    if cosim.kernel.load() is None:
+        pytest.skip("the linearised path needs the compiled kernel")
+    mac = paper.maccepa_vd(f_pwm=20e3)
+    kw = dict(u=0.6, inputs={"u1": 0.785, "u2": 0.5}, fidelity="switched")
+    kw["initial_state"] = {"link.q": 0.2, "link.q_dot": 2.0, "link.theta1": 0.5}
+    kw["t_span"] = (0.0, 0.01)
+    fast = simulate(mac, **kw)
+    ref = simulate(mac, method="solve_ivp", rtol=1e-9, atol=1e-12, **kw)
+    assert fast.stats["method"] == "exact (mechanics linearised)"
+    for name in ("link.q", "link.q_dot", "link.theta1", "damper.i", "p_rege"):
+        a, r = fast.cycle[name], ref.cycle[name]
+        assert np.max(np.abs(a - r)) <= 1e-4 * np.max(np.abs(r)), name
+    assert abs(fast.ledger.residual) <= 1e-6 * fast.ledger.E

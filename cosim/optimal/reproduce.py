@@ -1,0 +1,482 @@
+"""Report writer for the paper's §Evaluation: figures, CSV tables and a Markdown summary.
+
+:func:`reproduce` runs the five damping cases (:data:`cosim.optimal.cases.SCHEMES`) on
+the ideal-VIA pendulum and on the MACCEPA-VD with both damper variants, the hybrid
+scheme also with the smooth map, replays every plan through the averaged circuit model
+and, on request, through the switched one at 490.2 Hz and 20 kHz, and writes one folder:
+
+* ``<system>.png`` -- the paper's four panels: joint angle with the target and the 2 %
+  band, stiffness, energy bars with η on each, damping with its admissible range;
+* ``cases.csv`` -- one row per case: convergence, cost, E, E_rege, E_net, η and its
+  bound, overshoot, time to target, final error;
+* ``trajectories_<system>.csv`` -- the dense plans;
+* ``smooth_map.csv``, ``replay.csv`` (and ``replay_<system>.png``);
+* ``summary.md`` -- the tables beside the paper's statements.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.optimal.cases import SCHEMES, OptimalCase, optimize
+
+__all__ = ["reproduce", "replay_case", "paper_systems", "PAPER_STATEMENTS"]
+
+#: What the paper states numerically (§Evaluation), by (system, scheme).
+PAPER_STATEMENTS = {
+    ("pendulum_ideal_via", "hybrid"): ("eta", 0.274),
+    ("maccepa_vd", "regenerative"): ("eta", 0.410),
+}
+
+ARDUINO_HZ = 490.2
+
+
+def paper_systems(*, quick: bool = False) -> list[tuple[str, Any]]:
+    """``(label, system)`` of the evaluation: the pendulum, MACCEPA-VD in both variants."""
+    from cosim.models import paper
+
+    out = [("pendulum_ideal_via", paper.pendulum_ideal_via())]
+    if not quick:
+        out += [
+            ("maccepa_vd-test_rig_damper", paper.maccepa_vd(variant="test_rig_damper")),
+            ("maccepa_vd-strong", paper.maccepa_vd(variant="strong")),
+        ]
+    return out
+
+
+def replay_case(
+    case: OptimalCase,
+    *,
+    frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
+    t_end: float | None = None,
+    averaged: bool = False,
+) -> list[dict[str, Any]]:
+    """Replay one plan through the circuit: averaged engine, then switched per frequency.
+
+    Parameters
+    ----------
+    case : OptimalCase
+        The plan.
+    frequencies : sequence of float
+        PWM frequencies of the switched replays [Hz].
+    t_end : float, optional
+        End of the switched replays [s] (default ``t_f``); the averaged one always runs
+        to ``t_f``.
+    averaged : bool
+        Include the averaged-engine replay first (off by default: today's averaged
+        engine stalls on some plans whose shaft speed lingers near zero, e.g. the
+        pendulum's dynamic and regenerative optima).
+
+    Returns
+    -------
+    list of dict
+        One row per replay (see :meth:`OptimalCase.replay`), with the plan's values over
+        the same span (``plan_E_rege``, ``plan_eta``, ``plan_overshoot``) for comparison.
+    """
+    rows = []
+    runs: list[tuple[str, float | None, float | None]] = []
+    if averaged:
+        runs.append(("averaged", None, None))
+    runs += [("switched", float(f), t_end) for f in frequencies]
+    for fidelity, f_pwm, span in runs:
+        wall = time.perf_counter()
+        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span)
+        m["wall_time"] = time.perf_counter() - wall
+        plan = _plan_until(case, m["t_end"])
+        m.update({f"plan_{k}": v for k, v in plan.items()})
+        m["system"], m["scheme"], m["map"] = case.system.name, case.scheme, case.control_map
+        rows.append(m)
+    return rows
+
+
+def _plan_until(case: OptimalCase, t_end: float) -> dict[str, float]:
+    """The plan's energies and overshoot over ``[0, t_end]``."""
+    from cosim.optimal.cases import reaching_metrics
+
+    d = case.dense
+    sel = d["t"] <= t_end + 1e-12
+    E = float(d["E"][sel][-1])
+    E_rege = float(d["E_rege"][sel][-1])
+    m = reaching_metrics(d["t"][sel], d["x"][sel, case.q_index], case.task.target)
+    return {"E": E, "E_rege": E_rege, "eta": E_rege / E if E else 0.0, "overshoot": m["overshoot"]}
+
+
+# ---------------------------------------------------------------------------------------
+# Figures and tables
+# ---------------------------------------------------------------------------------------
+
+_COLOURS = {
+    "dynamic": "tab:blue",
+    "regenerative": "tab:orange",
+    "hybrid": "tab:green",
+    "fixed": "tab:red",
+    "critical": "tab:purple",
+}
+
+
+def _figure(label: str, cases: list[OptimalCase], path: Path) -> None:
+    """The paper's layout (with its reviewer's fixes): q and energy left, k and d right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    (aq, ak), (ae, ad) = ax
+    task = cases[0].task
+    for c in cases:
+        colour = _COLOURS[c.scheme]
+        thick = c.scheme == "dynamic"  # dynamic and hybrid overlap: the lower one wider
+        kw = {"color": colour, "lw": 3.0 if thick else 1.4, "alpha": 0.45 if thick else 1.0}
+        t = c.dense["t"]
+        aq.plot(t, c.dense["x"][:, c.q_index], label=c.scheme, **kw)
+        ak.plot(t, c.dense["stiffness"], **kw)
+        ad.plot(t, c.dense["damping"], **kw)
+    aq.axhline(task.target, color="k", ls="--", lw=0.8, label="target q*")
+    aq.axhspan(task.target * 0.98, task.target * 1.02, color="0.85", zorder=0)
+    aq.set_ylabel("q [rad]")
+    aq.set_xlabel("t [s]")
+    aq.legend(fontsize=8)
+    ak.set_ylabel("stiffness k [N·m/rad]")
+    ak.set_xlabel("t [s]")
+    db = cases[0].d_bar
+    ad.axhspan(0.0, db["d_bar3"], color="0.92", zorder=0, label="admissible [0, d̄3]")
+    ad.axhline(db["d_bar2"], color="k", ls=":", lw=0.8, label="d̄2 (max regeneration)")
+    ad.set_ylabel("damping d [N·m·s/rad]")
+    ad.set_xlabel("t [s]")
+    ad.legend(fontsize=8)
+    x = np.arange(len(cases))
+    E = [c.metrics["E"] for c in cases]
+    Er = [c.metrics["E_rege"] for c in cases]
+    En = [c.metrics["E_net"] for c in cases]
+    ae.bar(x - 0.27, E, 0.27, label="E", color="0.5")
+    ae.bar(x, Er, 0.27, label="E_rege", color="tab:green")
+    ae.bar(x + 0.27, En, 0.27, label="E_net", color="tab:red")
+    for i, c in enumerate(cases):
+        ae.text(
+            i, max(E[i], En[i]) * 1.02, f"η={100 * c.metrics['eta']:.1f}%", ha="center", fontsize=8
+        )
+    ae.set_xticks(x, [c.scheme for c in cases], fontsize=8)
+    ae.set_ylabel("energy [J]")
+    ae.legend(fontsize=8)
+    fig.suptitle(label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _replay_figure(label: str, cases: list[OptimalCase], rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    for c in cases:
+        ax[0].plot(c.dense["t"], c.dense["x"][:, c.q_index], color=_COLOURS[c.scheme], lw=1.2)
+    ax[0].set_title("plans (averaged, ideal switches)")
+    ax[0].set_xlabel("t [s]")
+    ax[0].set_ylabel("q [rad]")
+    names = [f"{r['scheme']}\n{r['fidelity'][:3]} {r['f_pwm']:g}" for r in rows]
+    dev = [r["max_q_deviation"] for r in rows]
+    ax[1].bar(np.arange(len(rows)), dev, color="0.4")
+    ax[1].set_xticks(np.arange(len(rows)), names, fontsize=6, rotation=90)
+    ax[1].set_ylabel("max |q_replay − q_plan| [rad]")
+    fig.suptitle(f"{label}: replay through the circuit")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+CASE_COLUMNS = [
+    "system",
+    "scheme",
+    "map",
+    "optimised",
+    "converged",
+    "iterations",
+    "reason",
+    "gradient_norm",
+    "cost",
+    "E",
+    "E_rege",
+    "E_net",
+    "eta",
+    "eta_bound",
+    "overshoot",
+    "time_to_target",
+    "final_error",
+    "wall_time",
+]
+
+
+def _case_row(label: str, c: OptimalCase) -> dict[str, Any]:
+    d = c.to_dict()
+    row = {k: d.get(k) for k in CASE_COLUMNS}
+    row.update(d["energy"])
+    row["system"] = label
+    return row
+
+
+def _write_csv(path: Path, rows: list[dict], columns: list[str] | None = None) -> None:
+    columns = columns or (list(rows[0]) if rows else [])
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt(r.get(k)) for k in columns})
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, float | np.floating):
+        return f"{float(v):.6g}" if math.isfinite(v) else ""
+    return "" if v is None else v
+
+
+def _trajectories(path: Path, cases: list[OptimalCase]) -> None:
+    t = cases[0].dense["t"]
+    cols = {"t [s]": t}
+    for c in cases:
+        cols[f"{c.label} q [rad]"] = c.dense["x"][:, c.q_index]
+        cols[f"{c.label} k [N·m/rad]"] = c.dense["stiffness"]
+        cols[f"{c.label} d [N·m·s/rad]"] = c.dense["damping"]
+        cols[f"{c.label} P_rege [W]"] = c.dense["p_rege"]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(cols))
+        for i in range(len(t)):
+            w.writerow([f"{cols[k][i]:.8g}" for k in cols])
+
+
+def _md_table(rows: list[dict], columns: list[str]) -> str:
+    head = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    body = ""
+    for r in rows:
+        cells = []
+        for k in columns:
+            v = r.get(k)
+            if isinstance(v, float):
+                # Round-off can leave -1e-18 J of regeneration: print it as 0.0 %.
+                v = (
+                    f"{100 * v:.1f} %".replace("-0.0 %", "0.0 %")
+                    if k.startswith("eta")
+                    else f"{v:.4g}"
+                )
+            cells.append("—" if v is None else str(v))
+        body += "| " + " | ".join(cells) + " |\n"
+    return head + body
+
+
+# ---------------------------------------------------------------------------------------
+# The report
+# ---------------------------------------------------------------------------------------
+
+
+def reproduce(
+    out: Path | str,
+    *,
+    quick: bool = False,
+    replay: bool = False,
+    replay_t_end: float | None = None,
+    frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run the paper's evaluation and write the report folder.
+
+    Parameters
+    ----------
+    out : path
+        Report folder (created).
+    quick : bool
+        The pendulum only, no smooth-map comparison, looser iLQR tolerance (for tests).
+    replay : bool
+        Also replay every plan through the averaged circuit model and the switched
+        engine at each of ``frequencies`` (slow today).
+    replay_t_end : float, optional
+        End of the switched replays [s] (default: each task's ``t_f``).
+    frequencies : sequence of float
+        Switched replay PWM frequencies [Hz].
+    progress : callable, optional
+        Called with one line per finished step.
+
+    Returns
+    -------
+    dict
+        ``cases`` (rows of ``cases.csv``), ``smooth_map``, ``replay``, ``files``,
+        ``summary`` (path of ``summary.md``), ``wall_time`` [s].
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda _msg: None)
+    opts = {"tolerance": 1e-6, "max_iterations": 80} if quick else {}
+    rows, smooth_rows, replay_rows, files = [], [], [], []
+    results: dict[str, list[OptimalCase]] = {}
+    for label, system in paper_systems(quick=quick):
+        cases = []
+        for scheme in SCHEMES:
+            c = optimize(system, scheme=scheme, **opts)
+            cases.append(c)
+            rows.append(_case_row(label, c))
+            say(
+                f"{label} {scheme}: {c.iterations} iterations, eta = {100 * c.metrics['eta']:.1f} %"
+            )
+        results[label] = cases
+        png = out / f"{label}.png"
+        _figure(label, cases, png)
+        traj = out / f"trajectories_{label}.csv"
+        _trajectories(traj, cases)
+        files += [png.name, traj.name]
+        if not quick:
+            sm = optimize(system, scheme="hybrid", control_map="smooth", **opts)
+            cold = optimize(system, scheme="hybrid", continuation=False, **opts)
+            paper_case = cases[SCHEMES.index("hybrid")]
+            for c, how in (
+                (cold, "paper, cold start"),
+                (sm, "smooth"),
+                (paper_case, "paper, from smooth"),
+            ):
+                r = _case_row(label, c)
+                r["map"] = how
+                smooth_rows.append(r)
+            say(f"{label} hybrid smooth map: {sm.iterations} iterations")
+        sys_rows = []
+        for c in cases if replay else ():
+            for r in replay_case(c, frequencies=frequencies, t_end=replay_t_end):
+                r["system"] = label
+                sys_rows.append(r)
+                say(f"{label} {c.scheme}: replayed {r['fidelity']} {r['f_pwm']:g} Hz")
+        replay_rows += sys_rows
+        if sys_rows:
+            png = out / f"replay_{label}.png"
+            _replay_figure(label, cases, sys_rows, png)
+            files.append(png.name)
+    _write_csv(out / "cases.csv", rows, CASE_COLUMNS)
+    files.append("cases.csv")
+    replay_cols = [
+        "system",
+        "scheme",
+        "map",
+        "fidelity",
+        "f_pwm",
+        "t_end",
+        "plan_E_rege",
+        "E_rege",
+        "plan_eta",
+        "eta",
+        "plan_overshoot",
+        "overshoot",
+        "max_q_deviation",
+        "final_error",
+        "residual",
+        "wall_time",
+    ]
+    if replay_rows:
+        _write_csv(out / "replay.csv", replay_rows, replay_cols)
+        files.append("replay.csv")
+    if smooth_rows:
+        _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
+        files.append("smooth_map.csv")
+    summary = out / "summary.md"
+    summary.write_text(_summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files))
+    files.append(summary.name)
+    return {
+        "cases": rows,
+        "smooth_map": smooth_rows,
+        "replay": replay_rows,
+        "files": files,
+        "summary": str(summary),
+        "out": str(out),
+        "wall_time": time.perf_counter() - start,
+    }
+
+
+def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:
+    cols = [
+        "system",
+        "scheme",
+        "converged",
+        "iterations",
+        "cost",
+        "E",
+        "E_rege",
+        "E_net",
+        "eta",
+        "eta_bound",
+        "overshoot",
+        "time_to_target",
+        "final_error",
+    ]
+    text = [
+        "# Optimal reaching with the five damping cases (paper §Evaluation)",
+        "",
+        "iLQR (box-QP control limits, LM regularisation, line search) on the averaged "
+        "damper model derived from each system's circuit with ideal switches "
+        "(`derive_symbolic(..., zero_switch_resistance=True)`), RK4 at the 50 Hz control "
+        "rate. Pendulum: q* = π/3, u1 = π/3 held, t_f = 1 s (not stated in the paper), "
+        "w = (1000, 1, 1, 0.01). MACCEPA-VD: q* = π/4, t_f = 2 s, "
+        "w = (1e3, 1e-4, 1e-4, 1e-6). Fixed case: d = d̄2 (maximum regeneration; the "
+        "MACCEPA text says d̄1, which regenerates nothing). Critical: pendulum k = 100, "
+        "d = 20 held; MACCEPA d(t) = 2√(k(t)·m) saturated at d̄3, stiffness optimised. "
+        "Energies: E = ∫τ_spring·q̇ dt, E_rege = ∫P_rege dt, η = E_rege/E; the bound is "
+        "α·d̄2/(d̄2 + b). Overshoot [rad] beyond q*; time to target = entering the 2 % band "
+        "for good.",
+        "",
+        _md_table(rows, cols),
+        "## Beside the paper's statements",
+        "",
+    ]
+    for (sysname, scheme), (key, value) in PAPER_STATEMENTS.items():
+        ours = [r for r in rows if r["system"].startswith(sysname) and r["scheme"] == scheme]
+        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %" for r in ours) or "not run"
+        text.append(f"- {sysname} {scheme}: paper η = {100 * value:.1f} %; ours {got}.")
+    text += [
+        "",
+        "Why they differ: the paper's damper constants for the MACCEPA-VD are not given "
+        "(we run two variants), t_f of the pendulum is not given, and the regeneration "
+        "weight w4 is small beside the tracking weight, so the optimum is set by "
+        "accuracy: η follows from how long the plan sits at d ≤ d̄2. No η exceeds the "
+        "friction bound α·d̄2/(d̄2 + b).",
+        "",
+    ]
+    if smooth_rows:
+        text += [
+            "## Smooth u → (D_r, D_d) map (hybrid)",
+            "",
+            _md_table(
+                smooth_rows,
+                [
+                    "system",
+                    "map",
+                    "converged",
+                    "iterations",
+                    "gradient_norm",
+                    "cost",
+                    "eta",
+                    "overshoot",
+                    "wall_time",
+                ],
+            ),
+        ]
+    if replay_rows:
+        text += [
+            "## Replay of the plans through the circuit",
+            "",
+            "Switched: the full netlist (switch resistances, body diodes, avalanche "
+            "clamps, inductance) PWM-resolved at each frequency; averaged rows, when "
+            "present, are its duty-cycle average. The plan's values over the same span "
+            "stand beside each replay.",
+            "",
+            _md_table(replay_rows, replay_cols[:-2]),
+        ]
+    if quick:
+        text.append("*Quick run: pendulum only, no smooth-map comparison, looser tolerance.*")
+    text += ["", "Files: " + ", ".join(files), ""]
+    return "\n".join(text)

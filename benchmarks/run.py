@@ -15,6 +15,7 @@ from cosim.models import paper
 from cosim.simulate import simulate
 
 TARGET_RIG = 10_000  # periods/s, issue 3's target for the test rig at 20 kHz
+TARGET_MACCEPA_WALL = 5.0  # s, issue 3's target for the MACCEPA-VD's 2 s reach at 20 kHz
 
 
 def measure(system, *, fidelity, periods, method="auto", **kw):
@@ -33,7 +34,8 @@ def main() -> None:
     cases = [
         ("test_rig 20 kHz u=0.3", rig, 4000, {"u": 0.3, "initial_state": {"shaft.speed": 18.0}}),
         ("pendulum 20 kHz u=0.3", pend, 4000, {"u": 0.3, "inputs": {"u1": 1.047, "u2": 0.5}}),
-        ("maccepa_vd 20 kHz u=0.6", mac, 200, {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}),
+        # The paper's reach (u1 = π/4 from rest), 2 s = 40 000 periods.
+        ("maccepa_vd 20 kHz 2 s reach", mac, 40000, {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}),
     ]
     rows = []
     for name, system, periods, kw in cases:
@@ -61,6 +63,11 @@ def main() -> None:
         f"issue 3 target: test rig >= {TARGET_RIG} periods/s; measured {rig_rate:.0f} "
         f"({rig_rate / TARGET_RIG:.2f} of target); 1 s at 20 kHz would take "
         f"{20_000 / rig_rate:.1f} s"
+    )
+    mac_wall = rows[2][6]
+    print(
+        f"issue 3 target: MACCEPA-VD 2 s reach at 20 kHz <= {TARGET_MACCEPA_WALL:.0f} s; "
+        f"measured {mac_wall:.1f} s ({rows[2][1]})"
     )
 
 

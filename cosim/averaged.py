@@ -147,10 +147,22 @@ def simulate_averaged(
     def direction_of(X: np.ndarray) -> int:
         return 1 if X[cs.shaft_index] >= 0 else -1
 
-    def rhs(t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, dirn: int):
+    sslow = list(slow).index(cs.shaft_index)
+
+    def accel(t: float, y: np.ndarray, inputs, uvec, dirn: int) -> float:
+        """Shaft acceleration [rad/s²] if friction acted for direction ``dirn``."""
+        X = _full(X0, slow, y)
+        Xa = model.average(X, inputs, dirn, t)[0]
+        return float(cs.mech_rhs(X[cs.ns :], cs.motor_currents(Xa), uvec, dirn)[sidx_m])
+
+    sidx_m = cs.shaft_index - cs.ns
+
+    def rhs(t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
         nfev[0] += 1
         X = X0.copy()
         X[slow] = y[: len(slow)]
+        # mode 0: the shaft is held by Coulomb friction (speed 0, no acceleration).
+        dirn = mode if mode != 0 else gate_dir[0]
         Xa, za, pa, _ = model.average(X, inputs, dirn, t)
         dX = np.zeros(cs.n)
         # Capacitor states: mean capacitor current over C.
@@ -159,8 +171,10 @@ def simulate_averaged(
                 k = cc.state_branch_index[j]
                 dX[j] = za[cc.nv + k] / cc.dyn_values[j]
         xm = X[cs.ns :]
-        dX[cs.ns :] = cs.mech_rhs(xm, cs.motor_currents(Xa), uvec, dirn)
-        mp = cs.mech_powers(xm, uvec, dirn)
+        dX[cs.ns :] = cs.mech_rhs(xm, cs.motor_currents(Xa), uvec, mode)
+        if mode == 0:
+            dX[cs.shaft_index] = 0.0
+        mp = cs.mech_powers(xm, uvec, mode)
         w = X[cs.shaft_index]
         shaft = [c.torque_per_amp * Xa[c.state_index] * w for c in cs.couplings]
         return np.concatenate([dX[slow], pa, mp, shaft])
@@ -171,17 +185,40 @@ def simulate_averaged(
     ts, ys = [np.array([t0])], [y[None, :]]
     ta = t0
     n_events = 0
+    w0 = X0[cs.shaft_index]
+    mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+    gate_dir = [mode or 1]
+    from cosim.switched import A_HYST
+
     for tb in breaks:
         inputs = schedule.at(ta)
         uvec = cs.input_vector(inputs)
         while ta < tb:
-            dirn = direction_of(_full(X0, slow, y))
+            if mode == 0:
+                # Break away at once if the net torque already overcomes friction.
+                if accel(ta, y, inputs, uvec, 1) > A_HYST:
+                    mode = gate_dir[0] = 1
+                elif accel(ta, y, inputs, uvec, -1) < -A_HYST:
+                    mode = gate_dir[0] = -1
+            if mode != 0:
 
-            def flip(t, yy, *_args):
-                return _full(X0, slow, yy)[cs.shaft_index]
+                def ev(t, yy, *_args, m=mode):
+                    return m * _full(X0, slow, yy)[cs.shaft_index]
 
-            flip.terminal = True
-            flip.direction = -dirn
+                ev.direction = -1
+                events = [ev]
+            else:
+
+                def ev_p(t, yy, inp, uv, _m):
+                    return accel(t, yy, inp, uv, 1) - A_HYST
+
+                def ev_m(t, yy, inp, uv, _m):
+                    return accel(t, yy, inp, uv, -1) + A_HYST
+
+                ev_p.direction, ev_m.direction = 1, -1
+                events = [ev_p, ev_m]
+            for e in events:
+                e.terminal = True
             te = np.linspace(ta, tb, max(int(n_samples * (tb - ta) / (t1 - t0)), 2))
             sol = solve_ivp(
                 rhs,
@@ -192,8 +229,8 @@ def simulate_averaged(
                 atol=atol,
                 max_step=max_step,
                 t_eval=te,
-                events=flip,
-                args=(inputs, uvec, dirn),
+                events=events,
+                args=(inputs, uvec, mode),
             )
             if sol.status == -1:
                 raise RuntimeError(f"averaged integration failed: {sol.message}")
@@ -202,10 +239,14 @@ def simulate_averaged(
             y = sol.y[:, -1]
             if sol.status == 1:
                 n_events += 1
-                ta = float(sol.t_events[0][0])
-                y = sol.y_events[0][0].copy()
-                # Nudge past zero so the direction event does not re-fire at once.
-                y[list(slow).index(cs.shaft_index)] = -dirn * 1e-12
+                j = next(k for k, e in enumerate(sol.t_events) if len(e))
+                ta = float(sol.t_events[j][0])
+                y = sol.y_events[j][0].copy()
+                if mode != 0:  # the speed reached zero: hold, then decide at once
+                    y[sslow] = 0.0
+                    mode = 0
+                else:  # broke away
+                    mode = gate_dir[0] = 1 if j == 0 else -1
                 if n_events > 10000:
                     from cosim.errors import ChatteringError
 

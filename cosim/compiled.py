@@ -110,6 +110,10 @@ class CompiledSystem:
         jx = sp.Matrix(rhs).jacobian(xm)
         ji = sp.Matrix(rhs).jacobian(i_syms) if i_syms else sp.zeros(len(rhs), 0)
         self.mech_affine = not (jx.free_symbols & set(xm)) and not (ji.free_symbols & set(xm))
+        # States the mechanics are nonlinear in (they appear in the Jacobian): only their
+        # drift makes a local linearisation stale.
+        dep = jx.free_symbols | ji.free_symbols
+        self.nonlinear_states = [self.ns + j for j, x in enumerate(xm) if x in dep]
         # Jacobians at any state, for local linearisation of nonlinear mechanics.
         self._mech_jx_at = sp.lambdify(args, jx, "numpy", cse=True)
         self._mech_ji_at = sp.lambdify(args, ji, "numpy", cse=True)

@@ -218,12 +218,13 @@ def modal_segment(
         Split repeated eigenvalues at once (the caller knows the matrix is defective).
     """
     n = A.shape[0]
-    integ = np.array([j for j in range(n) if not A[:, j].any()], dtype=int)
-    r = np.array([j for j in range(n) if j not in set(integ.tolist())], dtype=int)
+    used = A.any(axis=0)
+    integ = np.flatnonzero(~used)
+    r = np.flatnonzero(used)
     cols = np.concatenate([r, [n]])
     # Held states (integrators with zero derivative, e.g. the angle of a stuck shaft) may
     # enter the guards: their constant value is folded in when a segment starts.
-    held = np.array([j for j in integ if not A[j].any() and b[j] == 0.0], dtype=int)
+    held = integ[~A[integ].any(axis=1) & (b[integ] == 0.0)] if len(integ) else integ
     if len(integ):
         free = np.setdiff1d(integ, held)
         touched = (
@@ -248,7 +249,7 @@ def modal_segment(
         # (distinct per row); the model changes by that much, far below every
         # tolerance, and V becomes usable.
         d = np.abs(np.diag(M))[:-1]
-        scale = np.where(d > 0, d, max(float(np.median(d[d > 0])) if np.any(d > 0) else 1.0, 1.0))
+        scale = np.where(d > 0, d, 1.0)
         bump = 1e-9 * scale * (1.0 + np.arange(m - 1) / (m - 1))
         Mp = M.copy()
         Mp[np.arange(m - 1), np.arange(m - 1)] -= bump

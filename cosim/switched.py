@@ -418,6 +418,9 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn, about=None, split
     cc = cs.circuit
     n, nv, ns = cs.n, cc.nv, cs.ns
     sidx = cs.shaft_index
+    if about is not None and dirn == 0:
+        about = about.copy()
+        about[sidx] = 0.0  # a held shaft: linearise where it is, at rest
     if about is None:
 
         def matrices(d):
@@ -462,7 +465,7 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn, about=None, split
     else:
         guards[-1, sidx] = dirn  # the speed keeps its sign
         guards[-1, n] = W_HYST
-    quads = [np.multiply.outer(VG[k], Gy[nv + k]) for k in range(cc.nb)]
+    quads = list(VG[:, :, None] * Gy[nv:, None, :])  # branch powers v_k i_k, all at once
     mech = slice(ns, n)
     for H, g, c in power_forms(dirn):
         Q = np.zeros((n + 1, n + 1))
@@ -763,9 +766,13 @@ def _pack_modal(seg, keep: list):
     return md
 
 
-#: Nonlinear mechanics: interval between re-linearisations [s] (validated against a
-#: tight solve_ivp reference in tests/validation/test_exact_propagator.py).
-RELINEARIZE = 5e-4
+#: Nonlinear mechanics: the mechanical states may drift from the point their equations
+#: were linearised about by RELIN_TOL times max(|x|, RELIN_FLOOR) [SI] before they are
+#: linearised again (checked every PWM period), and at least every RELIN_MAX [s].
+#: Validated against a tight solve_ivp reference in tests/validation/test_exact_propagator.py.
+RELIN_TOL = 2e-3
+RELIN_FLOOR = 0.05
+RELIN_MAX = 5e-3
 
 
 def _run_kernel(
@@ -773,13 +780,14 @@ def _run_kernel(
     schedule: Schedule,
     t_span: tuple[float, float],
     lib,
-    relinearize: float = RELINEARIZE,
+    relin_tol: float = RELIN_TOL,
 ):
     """The exact propagator with its inner loop compiled (`cosim.kernel`).
 
-    Nonlinear mechanics are linearised about the state every ``relinearize`` seconds
-    [s] (never less than one PWM period): the circuit stays exact, the mechanics take a
-    locally linear model whose error the ledger residual reports.
+    Nonlinear mechanics are linearised about the current state whenever a mechanical
+    state has drifted by ``relin_tol`` (relative, see RELIN_TOL) since the last
+    linearisation: the circuit stays exact, the mechanics take a locally linear model
+    whose error the ledger residual reports.
     """
     import ctypes
 
@@ -871,8 +879,18 @@ def _run_kernel(
     bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
     linear = cs.mech_affine
     if not linear:
-        step = max(1, int(round(relinearize / T)))
+        step = max(1, int(round(RELIN_MAX / T)))
         bounds = sorted(set(bounds) | set(range(0, K, step)))
+        about_arr = arr(n)
+        scale_arr = arr(n)
+        drift_idx = np.array(cs.nonlinear_states or range(cs.ns, n), dtype=np.int32)
+        ctx.about, ctx.drift_scale = _as_ptr(about_arr, dbl), _as_ptr(scale_arr, dbl)
+        ctx.drift_index, ctx.n_drift, ctx.drift_tol = (
+            _as_ptr(drift_idx, it),
+            len(drift_idx),
+            relin_tol,
+        )
+        relins = 0
     for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
         inputs = schedule.at(float(starts[ga]))
         uvec = cs.input_vector(inputs)
@@ -882,15 +900,31 @@ def _run_kernel(
             for gi, g in enumerate(gates_u):
                 offs[on_name][gi], offs[off_name][gi] = system.pwm.on_interval(duties[g])
         ctx.t1 = t1 if gb == K else float(t0 + gb * T)
-        lib.clear_modals(ctypes.byref(ctx))
-        about = None if linear else Xc.copy()
-        forms = modal_cache.setdefault(ukey, {}) if linear else {}
-        for (g, d, dr), md in forms.items():
-            lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
+        about = None
+
+        def relinearize(ukey=ukey):
+            nonlocal about, forms
+            lib.clear_modals(ctypes.byref(ctx))
+            if linear:
+                forms = modal_cache.setdefault(ukey, {})
+                for (g, d, dr), md in forms.items():
+                    lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
+            else:
+                about = Xc.copy()
+                about_arr[:] = about
+                scale_arr[:] = np.maximum(np.abs(about), RELIN_FLOOR)
+                forms = {}
+
+        forms: dict = {}
+        relinearize()
         while True:
             rc = lib.run(ctypes.byref(ctx))
             if rc == 0:
                 break
+            if rc == 7:
+                relinearize()
+                relins += 1
+                continue
             g, d = ctx.req_gbits, ctx.req_dbits
             gates = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
             if rc == 1:
@@ -945,7 +979,7 @@ def _run_kernel(
     }
     if not linear:
         stats["method"] = "exact (mechanics linearised)"
-        stats["relinearize"] = max(relinearize, T)
+        stats["linearisations"] = relins + len(bounds) - 1
     keys = (bufs["rows_cfg"][:rn].astype(int), [e[0] for e in entries])
     final = tuple(bool((ctx.dbits >> j) & 1) for j in range(nd))
     return _finish(

@@ -29,6 +29,7 @@ CODES = {
     4: "chatter",
     5: "inconsistent",
     6: "too big",
+    7: "relinearize",
 }
 
 _p = C.POINTER
@@ -133,6 +134,11 @@ class Ctx(C.Structure):
         ("cyc_z", _p(_d)),
         ("cyc_E", _p(_d)),
         ("segments", C.c_long),
+        ("about", _p(_d)),
+        ("drift_scale", _p(_d)),
+        ("drift_tol", _d),
+        ("n_drift", _i),
+        ("drift_index", _p(_i)),
     ]
 
 

@@ -21,7 +21,7 @@
 #define MAX_F 64
 
 enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
-       INCONSISTENT = 5, TOO_BIG = 6 };
+       INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7 };
 
 typedef struct {
     int m, nr, ni, nh, ng, has_held;
@@ -70,6 +70,12 @@ typedef struct {
     long cyc_n, cyc_cap;
     double *cyc_t, *cyc_X, *cyc_z, *cyc_E;
     long segments;
+    /* nonlinear mechanics: relinearise when some state has drifted from the point the
+       modal forms were built about by more than drift_tol * drift_scale */
+    const double *about, *drift_scale;
+    double drift_tol;
+    int n_drift;                     /* 0: never (affine systems) */
+    const int *drift_index;
 } Ctx;
 
 static uint64_t check_key(int g, int d) { return (uint64_t)g | ((uint64_t)d << 20); }
@@ -345,7 +351,10 @@ int run(Ctx *c) {
                 int hit = segment(c, md, tb - c->t, &h_used);
                 c->segments++;
                 double t_new = hit < 0 ? tb : c->t + h_used;
+                int relin_now = 0;
                 if (hit >= 0) {
+                    /* nonlinear mechanics: both shaft modes must share one linearisation */
+                    relin_now = hit >= c->nd && c->n_drift > 0;
                     int code;
                     if (hit < c->nd) {
                         code = 2 * hit + ((c->dbits >> hit) & 1); /* odd: it was on */
@@ -370,6 +379,7 @@ int run(Ctx *c) {
                 }
                 c->t = t_new;
                 record_row(c, ce->index);
+                if (relin_now) return RELINEARIZE;
             }
             c->icut++;
         }
@@ -383,5 +393,12 @@ int run(Ctx *c) {
         for (int k = 0; k < c->ne; k++) c->cyc_E[q * c->ne + k] = (c->E[k] - c->E_start[k]) / dt;
         c->in_period = 0;
         c->k_period++;
+        if (c->n_drift > 0) {
+            for (int q2 = 0; q2 < c->n_drift; q2++) {
+                int k = c->drift_index[q2];
+                if (fabs(c->X[k] - c->about[k]) > c->drift_tol * c->drift_scale[k])
+                    return RELINEARIZE;
+            }
+        }
     }
 }

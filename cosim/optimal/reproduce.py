@@ -384,8 +384,18 @@ def reproduce(
     if smooth_rows:
         _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
         files.append("smooth_map.csv")
+    # The paper's experiment (the damping test rig) at periodic steady state.
+    from cosim.studies.rig import rig_experiment
+
+    us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
+    rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
+    rig_files = rig.write(out)
+    files += [Path(f).name for f in rig_files.values()]
+    say("test rig experiment written")
     summary = out / "summary.md"
-    summary.write_text(_summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files))
+    text = _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files)
+    text += "\n## The damping test rig (paper's experiment)\n\n```\n" + rig.summary() + "\n```\n"
+    summary.write_text(text)
     files.append(summary.name)
     return {
         "cases": rows,

@@ -720,14 +720,12 @@ def _as_ptr(a: np.ndarray, ctype):
 
 def _pack_modal(seg, keep: list):
     """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``)."""
-    import ctypes
-
     from cosim.kernel import Modal
 
     def c(a, dtype):
         a = np.ascontiguousarray(a, dtype=dtype)
         keep.append(a)
-        return a
+        return a.ctypes.data  # the address: much cheaper than data_as
 
     m = len(seg.lam)
     ng = seg.guards_V.shape[0]
@@ -737,7 +735,6 @@ def _pack_modal(seg, keep: list):
     pair_zero = np.zeros((m, m)) if seg.pair_zero is None else seg.pair_zero.astype(float)
     has_held = seg.g_held is not None
     g_held = seg.g_held if has_held else np.zeros((ng, 1))
-    dbl, it = ctypes.c_double, ctypes.c_int
     cd, ci = np.complex128, np.int32
     md = Modal(
         m=m,
@@ -746,21 +743,21 @@ def _pack_modal(seg, keep: list):
         nh=len(seg.held) if has_held else 0,
         ng=ng,
         has_held=int(has_held),
-        r=_as_ptr(c(seg.r, ci), it),
-        integ=_as_ptr(c(seg.integ if len(seg.integ) else [0], ci), it),
-        held=_as_ptr(c(seg.held if len(seg.held) else [0], ci), it),
-        lam=_as_ptr(c(seg.lam, cd), dbl),
-        V=_as_ptr(c(seg.V, cd), dbl),
-        Vinv=_as_ptr(c(seg.Vinv, cd), dbl),
-        gV=_as_ptr(c(seg.guards_V, cd), dbl),
-        T=_as_ptr(c(seg.energy_T, cd), dbl),
-        inv_lam=_as_ptr(c(seg.inv_lam, cd), dbl),
-        inv_pair=_as_ptr(c(seg.inv_pair, cd), dbl),
-        m_integ=_as_ptr(c(seg.m_integ if len(seg.integ) else np.zeros((1, m)), float), dbl),
-        zr=_as_ptr(c(seg.z_rows, float), dbl),
-        g_held=_as_ptr(c(g_held, float), dbl),
-        lam_zero=_as_ptr(c(lam_zero, float), dbl),
-        pair_zero=_as_ptr(c(pair_zero, float), dbl),
+        r=c(seg.r, ci),
+        integ=c(seg.integ if len(seg.integ) else [0], ci),
+        held=c(seg.held if len(seg.held) else [0], ci),
+        lam=c(seg.lam, cd),
+        V=c(seg.V, cd),
+        Vinv=c(seg.Vinv, cd),
+        gV=c(seg.guards_V, cd),
+        T=c(seg.energy_T, cd),
+        inv_lam=c(seg.inv_lam, cd),
+        inv_pair=c(seg.inv_pair, cd),
+        m_integ=c(seg.m_integ if len(seg.integ) else np.zeros((1, m)), float),
+        zr=c(seg.z_rows, float),
+        g_held=c(g_held, float),
+        lam_zero=c(lam_zero, float),
+        pair_zero=c(pair_zero, float),
     )
     keep.append(md)
     return md
@@ -874,6 +871,7 @@ def _run_kernel(
     entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
     modal_cache: dict = {}
     defective: set = set()
+    gate_arrays: dict[int, np.ndarray] = {}
     starts = t0 + np.arange(K) * T
     idx = np.maximum(np.searchsorted(schedule.times, starts, side="right") - 1, 0)
     bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
@@ -891,6 +889,7 @@ def _run_kernel(
             relin_tol,
         )
         relins = 0
+    last: list = [None, None]  # state and shaft mode at the last linearisation
     for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
         inputs = schedule.at(float(starts[ga]))
         uvec = cs.input_vector(inputs)
@@ -902,7 +901,7 @@ def _run_kernel(
         ctx.t1 = t1 if gb == K else float(t0 + gb * T)
         about = None
 
-        def relinearize(ukey=ukey):
+        def relinearize(ukey=ukey, last=last):
             nonlocal about, forms
             lib.clear_modals(ctypes.byref(ctx))
             if linear:
@@ -911,6 +910,11 @@ def _run_kernel(
                     lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
             else:
                 about = Xc.copy()
+                # Centre the next interval: linearise half a drift ahead, where the
+                # last interval's drift points (not across a change of shaft mode).
+                if last[0] is not None and ctx.direction == last[1]:
+                    about[cs.ns :] += 0.5 * (Xc[cs.ns :] - last[0][cs.ns :])
+                last[0], last[1] = Xc.copy(), ctx.direction
                 about_arr[:] = about
                 scale_arr[:] = np.maximum(np.abs(about), RELIN_FLOOR)
                 forms = {}
@@ -926,7 +930,9 @@ def _run_kernel(
                 relins += 1
                 continue
             g, d = ctx.req_gbits, ctx.req_dbits
-            gates = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
+            gates = gate_arrays.get(g)
+            if gates is None:
+                gates = gate_arrays[g] = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
             if rc == 1:
                 cfg, d_on, Cm, c0 = check.entry(g, gates, d)
                 a = [np.ascontiguousarray(Cm), np.ascontiguousarray(c0)]

@@ -37,7 +37,7 @@ _d, _i, _cd = C.c_double, C.c_int, C.c_double  # complex arrays are passed as do
 
 
 class Modal(C.Structure):
-    """Mirror of ``Modal`` in the C file."""
+    """Mirror of ``Modal`` in the C file (pointers as addresses: set from ``ndarray.ctypes.data``)."""
 
     _fields_ = [
         ("m", _i),
@@ -46,21 +46,21 @@ class Modal(C.Structure):
         ("nh", _i),
         ("ng", _i),
         ("has_held", _i),
-        ("r", _p(_i)),
-        ("integ", _p(_i)),
-        ("held", _p(_i)),
-        ("lam", _p(_cd)),
-        ("V", _p(_cd)),
-        ("Vinv", _p(_cd)),
-        ("gV", _p(_cd)),
-        ("T", _p(_cd)),
-        ("inv_lam", _p(_cd)),
-        ("inv_pair", _p(_cd)),
-        ("m_integ", _p(_d)),
-        ("zr", _p(_d)),
-        ("g_held", _p(_d)),
-        ("lam_zero", _p(_d)),
-        ("pair_zero", _p(_d)),
+        ("r", C.c_void_p),
+        ("integ", C.c_void_p),
+        ("held", C.c_void_p),
+        ("lam", C.c_void_p),
+        ("V", C.c_void_p),
+        ("Vinv", C.c_void_p),
+        ("gV", C.c_void_p),
+        ("T", C.c_void_p),
+        ("inv_lam", C.c_void_p),
+        ("inv_pair", C.c_void_p),
+        ("m_integ", C.c_void_p),
+        ("zr", C.c_void_p),
+        ("g_held", C.c_void_p),
+        ("lam_zero", C.c_void_p),
+        ("pair_zero", C.c_void_p),
     ]
 
 

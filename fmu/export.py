@@ -17,7 +17,13 @@ Fidelities
     the bridge's direction logic assigns channels to MOSFETs). The shaft direction and
     every diode / avalanche clamp are state-driven switches with event indicators and
     hysteresis; after an event the diodes are made consistent by flipping the most
-    violated one at a time, as the Python engine does. Co-Simulation integrates with an
+    violated one at a time, as the Python engine does. A whole system also has the
+    shaft's stick state (switch ``shaft``: moving / held), with the semantics of
+    `cosim.switched`: the speed reaching zero holds the shaft (speed set exactly to 0,
+    no acceleration), and it breaks away when the acceleration with friction opposing
+    +1 exceeds ``A_HYST`` [rad/s²] (or with friction opposing -1 is below ``-A_HYST``);
+    ``direction`` keeps the last moving direction for the bridge logic while held, and
+    a shaft starting at exactly 0 rad/s starts held. The same holds for ``averaged``. Co-Simulation integrates with an
     L-stable Rosenbrock-W method (the blocking leakage makes some configurations stiff).
 ``averaged``
     The L -> 0 duty-cycle average of `cosim.averaged`: per gate pattern of a PWM period
@@ -47,6 +53,7 @@ from pathlib import Path
 import sympy as sp
 
 from cosim.errors import ParameterError
+from cosim.switched import A_HYST
 
 from .generate import (
     _CAUSALITY_ENUM,
@@ -696,6 +703,16 @@ def generate_system_model(
     if switched:
         for k in d.diode_branches:
             transitions += [(branches[k].name, "off", "on"), (branches[k].name, "on", "off")]
+    # Stick / slip of the shaft (system kind: the shaft speed is a state): mode "held"
+    # while Coulomb friction holds it at rest; the two guards are the break-away
+    # conditions of cosim.switched (acceleration with friction opposing +1 above A_HYST,
+    # or with friction opposing -1 below -A_HYST). The direction switch keeps the last
+    # moving direction while held (the bridge logic needs one).
+    stick = kind == "system"
+    if stick:
+        switch_names.append("shaft")
+        switch_modes.append(("moving", "held"))
+        transitions += [("shaft", "held", "forward"), ("shaft", "held", "reverse")]
     nz_ind = len(transitions)
     for j, (sw, a, b) in enumerate(transitions):
         add(
@@ -726,6 +743,10 @@ def generate_system_model(
     if kind == "system":
         w0 = float(system.mechanism.initial.get(system.mechanism.shaft_speed, 0.0))
     switch_start = [0] * nch + [0 if w0 < 0 else 1] + ([0] * nd if switched else [])
+    if stick:
+        switch_start.append(1 if w0 == 0.0 else 0)  # a shaft starting at rest starts held
+    shaft_full = d.nxc + d.mstates.index(d.omega) if stick else 0
+    shaft_x = [j for *_r, j in fmu_states].index(shaft_full) if stick else 0
 
     # ---- C code ------------------------------------------------------------------------------
     parts: list[str] = []
@@ -759,6 +780,13 @@ def generate_system_model(
 #define NZI {nz_ind}
 #define MODE_DIR {nch}
 #define MODE_D0 {nch + 1}
+#define HAS_STICK {1 if stick else 0}
+#define NSWITCH {len(switch_names)}
+#define MODE_HELD {len(switch_names) - 1 if stick else 0}
+#define SHAFT_X {shaft_x}
+#define SHAFT_M {shaft_full - d.nxc if stick else 0}
+#define A_HYST {_c_double(A_HYST)}
+#define IS_HELD(mode) (HAS_STICK && (mode)[MODE_HELD] == 1)
 #define PWM_PERIOD(p) (1.0 / (p)[{f_index}])
 #define MODEL_SAMPLED {1 if switched else 0}
 {"" if switched else "#define CC_WITH_MEMO 1"}
@@ -1207,6 +1235,48 @@ static void branch_powers(const double *v, const double *i, double *P_rege, doub
     }
 }
 
+/* A held shaft has speed exactly 0; a nonzero speed there was set by the importer (a
+ * start value or a state it set): the shaft moves that way. Returns the mode changes. */
+static int shaft_unpin(int *mode, const double *x)
+{
+    if (IS_HELD(mode) && x[SHAFT_X] != 0.0) {
+        mode[MODE_HELD] = 0;
+        mode[MODE_DIR] = x[SHAFT_X] > 0.0 ? 1 : 0;
+        return 1;
+    }
+    return 0;
+}
+
+/* One shaft transition at guards g, if one is due (cosim.switched semantics): moving ->
+ * held when the speed crosses zero (the speed is set exactly to rest), held -> moving
+ * when the net torque overcomes friction one way. Without a stick state the direction
+ * flips with the sign of the speed. Returns 1 if the modes changed. */
+static int shaft_transition(int *mode, double *x, const double *g, const double *band)
+{
+    const int moving = !IS_HELD(mode);
+    if (moving && ((mode[MODE_DIR] == 1 && g[0] < -band[0])
+                   || (mode[MODE_DIR] == 0 && g[1] < -band[1]))) {
+        if (HAS_STICK) {
+            mode[MODE_HELD] = 1;
+            x[SHAFT_X] = 0.0;
+        } else {
+            mode[MODE_DIR] = !mode[MODE_DIR];
+        }
+        return 1;
+    }
+    if (!moving && g[NZI - 2] < -band[NZI - 2]) {
+        mode[MODE_HELD] = 0;
+        mode[MODE_DIR] = 1;
+        return 1;
+    }
+    if (!moving && g[NZI - 1] < -band[NZI - 1]) {
+        mode[MODE_HELD] = 0;
+        mode[MODE_DIR] = 0;
+        return 1;
+    }
+    return 0;
+}
+
 /* Everything at one point: derivatives dx (may be NULL) and outputs y (may be NULL). */
 static int evaluate(const double *p, const double *u, const int *mode, double t,
                     const double *x, double *dx, double *y);
@@ -1343,6 +1413,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
             }
         }
         mech_rhs(p, u, X, I, Pemf, dirn, dx + NXC);
+        if (IS_HELD(mode)) {
+            dx[SHAFT_X] = 0.0; /* held by friction: no acceleration */
+        }
         dx[E0] = P_rege;
         dx[E0 + 1] = P_res + lt[1];
         dx[E0 + 2] = P_src + lt[0];
@@ -1388,19 +1461,40 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
         return rc;
     }
     cc_branch_emf(p, u, x, t, e_off, e_on);
-    g[0] = mode[MODE_DIR] == 1 ? w : 1.0;
-    g[1] = mode[MODE_DIR] == 0 ? -w : 1.0;
+    g[0] = !IS_HELD(mode) && mode[MODE_DIR] == 1 ? w : 1.0;
+    g[1] = !IS_HELD(mode) && mode[MODE_DIR] == 0 ? -w : 1.0;
     for (d = 0; d < ND; d++) {
         const int k = diode_branch[d];
         const int on = mode[MODE_D0 + d];
         g[2 + 2 * d] = on ? 1.0 : e_on[k] - ev.v[k];
         g[3 + 2 * d] = on ? ev.i[k] : 1.0;
     }
+#if HAS_STICK
+    if (IS_HELD(mode)) {
+        double I[NMOT > 0 ? NMOT : 1];
+        double Pemf[NMOT > 0 ? NMOT : 1];
+        double dm[NM > 0 ? NM : 1];
+        double P_rege;
+        double P_res;
+        double P_src;
+        for (d = 0; d < NMOT; d++) {
+            I[d] = x[motor_state[d]];
+        }
+        branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
+        mech_rhs(p, u, x, I, Pemf, 1.0, dm); /* friction opposing forward motion */
+        g[NZI - 2] = A_HYST - dm[SHAFT_M];
+        mech_rhs(p, u, x, I, Pemf, -1.0, dm); /* friction opposing reverse motion */
+        g[NZI - 1] = dm[SHAFT_M] + A_HYST;
+    } else {
+        g[NZI - 2] = 1.0;
+        g[NZI - 1] = 1.0;
+    }
+#endif
     return 0;
 }
 
 int model_update_modes(const double *p, const double *u, int *mode, double t,
-                       const double *x, const double *band, int max_passes)
+                       double *x, const double *band, int max_passes)
 {
     double g[NZI];
     double duty[NCH > 0 ? NCH : 1];
@@ -1427,6 +1521,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
             total++;
         }
     }
+    total += shaft_unpin(mode, x);
     /* Direction first (it reassigns the channels), then the diodes: flip the most
      * violated one at a time (currents weigh per mA, voltages per V), as the Python
      * engine's consistent_diodes does, until none is violated. */
@@ -1437,13 +1532,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
         if (model_event_indicators(p, u, mode, t, x, g) != 0) {
             return -3;
         }
-        if (mode[MODE_DIR] == 1 && g[0] < -band[0]) {
-            mode[MODE_DIR] = 0;
-            total++;
-            continue;
-        }
-        if (mode[MODE_DIR] == 0 && g[1] < -band[1]) {
-            mode[MODE_DIR] = 1;
+        if (shaft_transition(mode, x, g, band)) {
             total++;
             continue;
         }
@@ -1607,6 +1696,13 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         }
         for (k = 0; k < NMOT; k++) {
             dfdx[(NXC + r) * NX + motor_state[k]] += ji[r * NMOT + k];
+        }
+    }
+    if (IS_HELD(mode)) {
+        /* Held: the speed neither changes nor acts (it is exactly zero). */
+        for (k = 0; k < NX; k++) {
+            dfdx[SHAFT_X * NX + k] = 0.0;
+            dfdx[k * NX + SHAFT_X] = 0.0;
         }
     }
     return 0;
@@ -1860,6 +1956,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
             }
         }
         mech_rhs(p, u, Xa, I, Pemf, dirn, dX + NXC);
+        if (IS_HELD(mode)) {
+            dX[NXC + SHAFT_M] = 0.0; /* held by friction: no acceleration */
+        }
         for (k = 0; k < E0; k++) {
             dx[k] = dX[fmu_state_x[k]];
         }
@@ -1913,13 +2012,52 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
         X[fmu_state_x[k]] = x[k];
     }
     w = SHAFT_SPEED(u, X);
-    g[0] = mode[MODE_DIR] == 1 ? w : 1.0;
-    g[1] = mode[MODE_DIR] == 0 ? -w : 1.0;
+    g[0] = !IS_HELD(mode) && mode[MODE_DIR] == 1 ? w : 1.0;
+    g[1] = !IS_HELD(mode) && mode[MODE_DIR] == 0 ? -w : 1.0;
+#if HAS_STICK
+    g[NZI - 2] = 1.0;
+    g[NZI - 1] = 1.0;
+    if (IS_HELD(mode)) {
+        /* Break-away accelerations, each with the bridge logic and the friction of that
+         * direction (cosim.averaged: accel(dirn)). */
+        int md[NSWITCH];
+        int s;
+        for (s = 0; s < 2; s++) {
+            double Xa[NXF > 0 ? NXF : 1];
+            double va[CC_NB];
+            double ia[CC_NB];
+            double pa[CC_NB];
+            double ones[CC_NB];
+            double I[NMOT > 0 ? NMOT : 1];
+            double Pemf[NMOT > 0 ? NMOT : 1];
+            double dm[NM > 0 ? NM : 1];
+            double P_rege;
+            double P_res;
+            double P_src;
+            int rc;
+            memcpy(md, mode, sizeof md);
+            md[MODE_DIR] = s == 0 ? 1 : 0;
+            rc = average(p, u, md, t, x, Xa, va, ia, pa);
+            if (rc != 0) {
+                return rc;
+            }
+            for (k = 0; k < CC_NB; k++) {
+                ones[k] = 1.0;
+            }
+            for (k = 0; k < NMOT; k++) {
+                I[k] = Xa[motor_state[k]];
+            }
+            branch_powers(pa, ones, &P_rege, &P_res, &P_src, Pemf);
+            mech_rhs(p, u, Xa, I, Pemf, s == 0 ? 1.0 : -1.0, dm);
+            g[NZI - 2 + s] = s == 0 ? A_HYST - dm[SHAFT_M] : dm[SHAFT_M] + A_HYST;
+        }
+    }
+#endif
     return 0;
 }
 
 int model_update_modes(const double *p, const double *u, int *mode, double t,
-                       const double *x, const double *band, int max_passes)
+                       double *x, const double *band, int max_passes)
 {
     double g[NZI];
     int total = 0;
@@ -1931,15 +2069,12 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
             return -2;
         }
     }
+    total += shaft_unpin(mode, x);
     for (pass = 0; pass < max_passes; pass++) {
         if (model_event_indicators(p, u, mode, t, x, g) != 0) {
             return -3;
         }
-        if (mode[MODE_DIR] == 1 && g[0] < -band[0]) {
-            mode[MODE_DIR] = 0;
-        } else if (mode[MODE_DIR] == 0 && g[1] < -band[1]) {
-            mode[MODE_DIR] = 1;
-        } else {
+        if (!shaft_transition(mode, x, g, band)) {
             return total;
         }
         total++;

@@ -1132,7 +1132,7 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
         nz = max(len(spec.transitions), 1)
         lines = [
             "int model_update_modes(const double *p, const double *u, int *mode, double t,",
-            "                       const double *x, const double *band, int max_passes)",
+            "                       double *x, const double *band, int max_passes)",
             "{",
             f"    double g[{nz}];",
             f"    int next[{ns}];",

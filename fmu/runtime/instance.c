@@ -451,14 +451,19 @@ static CosimStatus settle_modes(CosimInstance *inst, const char *function, int q
     for (k = 0; k < model_n_switches; k++) {
         before[k] = inst->mode[k];
     }
+    memcpy(inst->x_settle, inst->x, sizeof(double) * (size_t)model_n_states);
     rc = model_update_modes(inst->p, inst->u, inst->mode, inst->time, inst->x, inst->band,
                             max_passes);
+    if (memcmp(inst->x_settle, inst->x, sizeof(double) * (size_t)model_n_states) != 0) {
+        inst->states_reset = 1; /* e.g. a shaft caught by friction set exactly to rest */
+    }
     if (rc < 0) {
         char modes[512];
         if (quiet) {
             for (k = 0; k < model_n_switches; k++) {
                 inst->mode[k] = before[k];
             }
+            memcpy(inst->x, inst->x_settle, sizeof(double) * (size_t)model_n_states);
             return COSIM_OK;
         }
         format_modes(inst, modes, sizeof modes);
@@ -632,6 +637,7 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
     inst->x_trial = alloc_doubles(inst, nx);
     inst->x_error = alloc_doubles(inst, nx);
     inst->x_event = alloc_doubles(inst, nx);
+    inst->x_settle = alloc_doubles(inst, nx);
     inst->z_start = alloc_doubles(inst, nz);
     inst->z_end = alloc_doubles(inst, nz);
     inst->crossed = alloc_ints(inst, ns > nz ? ns : nz);
@@ -658,7 +664,8 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         || inst->x == NULL || inst->mode == NULL || inst->dx == NULL || inst->y == NULL
         || inst->g == NULL || inst->z == NULL || inst->band == NULL || inst->hysteresis == NULL
         || inst->atol == NULL || inst->x_trial == NULL || inst->x_error == NULL
-        || inst->x_event == NULL || inst->z_start == NULL || inst->z_end == NULL
+        || inst->x_event == NULL || inst->x_settle == NULL || inst->z_start == NULL
+        || inst->z_end == NULL
         || inst->crossed == NULL || inst->jac_fx == NULL || inst->jac_fu == NULL
         || inst->jac_yx == NULL || inst->jac_yu == NULL || inst->rk.stage == NULL
         || inst->rk.k[0] == NULL || inst->rk.k[1] == NULL || inst->rk.k[2] == NULL
@@ -704,6 +711,7 @@ void cosim_free_instance(CosimInstance *inst)
     release(inst->x_trial);
     release(inst->x_error);
     release(inst->x_event);
+    release(inst->x_settle);
     release(inst->z_start);
     release(inst->z_end);
     release(inst->crossed);
@@ -1149,8 +1157,9 @@ CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *functi
         *nominals_changed = 0;
     }
     if (values_changed != NULL) {
-        *values_changed = 0;
+        *values_changed = inst->states_reset;
     }
+    inst->states_reset = 0;
     if (next_event_time_defined != NULL) {
         *next_event_time_defined = isfinite(next) ? 1 : 0;
     }

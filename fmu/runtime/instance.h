@@ -81,6 +81,7 @@ typedef struct CosimInstance {
     double next_time_event; /* next PWM edge (INFINITY: none) */
     double step_proposal;   /* CS integrator step size proposal (0: none yet) */
     int parameters_changed; /* a tunable parameter was set after initialization */
+    int states_reset;       /* model_update_modes changed x since the last report (ME) */
 
     unsigned long n_steps;
     unsigned long n_rejected;
@@ -98,6 +99,7 @@ typedef struct CosimInstance {
     double *x_trial;
     double *x_error;
     double *x_event;
+    double *x_settle; /* x before model_update_modes, to detect a state reset */
     double *z_start;
     double *z_end;
     int *crossed;

@@ -15,9 +15,11 @@
  * p[n_params] are parameters (fixed after initialization), u[n_inputs] inputs and
  * mode[n_switches] the discrete configuration: one integer per switch, 0 <= mode[k] <
  * model_switch_n_modes[k]. f and h are smooth while the modes are constant; the modes
- * change only at events. The states are continuous across events: a mode change
- * switches f and h, it never resets x (no impulsive re-initialization; the FMI flag
- * valuesOfContinuousStatesChanged is always false).
+ * change only at events. The states are continuous across events, with one exception:
+ * model_update_modes() may set a state to the value a new mode pins it to (a shaft
+ * caught by Coulomb friction is set exactly to rest, removing the event location's
+ * overshoot of the hysteresis band); the runtime detects the change and reports it
+ * (FMI valuesOfContinuousStatesChanged). No other impulsive re-initialization.
  *
  * Two kinds of switches:
  *   - time-driven switches (PWM gates): their mode is a function of time, parameters
@@ -182,9 +184,10 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
  * fire every active transition with g_j < -band[j] (all guards of one pass are
  * evaluated before any mode changes), and repeat until a pass changes nothing. Returns
  * the total number of mode changes, -1 if `max_passes` passes did not settle
- * (chattering), -2 if a mode is out of range. */
+ * (chattering), -2 if a mode is out of range. It may change x only as described at the
+ * top (a state pinned by the new mode). */
 int model_update_modes(const double *p, const double *u, int *mode, double t,
-                       const double *x, const double *band, int max_passes);
+                       double *x, const double *band, int max_passes);
 
 /* Next PWM edge strictly later than t + cosim_time_tolerance(t), computed from the
  * parameters and held inputs; INFINITY (math.h) if there is none. */

@@ -103,7 +103,7 @@ def test_fmpy_validates_and_simulates(fmus, name, fidelity, version) -> None:
         assert wanted in names
     for v in md.modelVariables:
         assert v.causality and v.variability and v.description
-    # The rig starts turning: from rest its Coulomb friction sticks (direction chatter).
+    # The rig starts turning (from rest it is held by friction first: test_stick.py).
     start = RIG_START if name == "test_rig" else {}
     for kind in ("ModelExchange", "CoSimulation"):
         r = simulate_fmu(

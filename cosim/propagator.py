@@ -220,21 +220,27 @@ def modal_segment(
     n = A.shape[0]
     used = A.any(axis=0)
     integ = np.flatnonzero(~used)
-    r = np.flatnonzero(used)
-    cols = np.concatenate([r, [n]])
     # Held states (integrators with zero derivative, e.g. the angle of a stuck shaft) may
-    # enter the guards: their constant value is folded in when a segment starts.
+    # enter the guards: their constant value is folded in when a segment starts. If a
+    # power or a tableau row needs one, it stays a modal state (zero row: eigenvalue 0).
     held = integ[~A[integ].any(axis=1) & (b[integ] == 0.0)] if len(integ) else integ
-    if len(integ):
-        free = np.setdiff1d(integ, held)
-        touched = (
-            (len(free) and np.abs(guards[:, free]).max() > 0)
-            or np.abs(quadratics[:, integ, :]).max() > 0
-            or np.abs(quadratics[:, :, integ]).max() > 0
-            or np.abs(z_rows[:, integ]).max() > 0
+
+    def touched_by_rows(idx):
+        return len(idx) and (
+            np.abs(quadratics[:, idx, :]).max() > 0
+            or np.abs(quadratics[:, :, idx]).max() > 0
+            or np.abs(z_rows[:, idx]).max() > 0
         )
-        if touched:
-            return None
+
+    free = np.setdiff1d(integ, held)
+    if len(free) and (np.abs(guards[:, free]).max() > 0 or touched_by_rows(free)):
+        return None
+    keep = np.array([j for j in held if touched_by_rows(np.array([j]))], dtype=int)
+    if len(keep):
+        integ = np.setdiff1d(integ, keep)
+        held = np.setdiff1d(held, keep)
+    r = np.setdiff1d(np.arange(n), integ)
+    cols = np.concatenate([r, [n]])
     g_held = guards[:, held] if len(held) and np.abs(guards[:, held]).max() > 0 else None
     m = len(r) + 1
     M = np.zeros((m, m))
@@ -246,15 +252,18 @@ def modal_segment(
         was_split = True
         # Defective (e.g. a critically damped servo: a double pole with one eigenvector).
         # Split the repeated eigenvalues: shift each diagonal entry by a relative 1e-9
-        # (distinct per row); the model changes by that much, far below every
-        # tolerance, and V becomes usable.
+        # (distinct per row; up to 1e-7 if that is not enough); the model changes by
+        # that much, far below every tolerance, and V becomes usable.
         d = np.abs(np.diag(M))[:-1]
         scale = np.where(d > 0, d, 1.0)
-        bump = 1e-9 * scale * (1.0 + np.arange(m - 1) / (m - 1))
-        Mp = M.copy()
-        Mp[np.arange(m - 1), np.arange(m - 1)] -= bump
-        lam, V = np.linalg.eig(Mp)
-        if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
+        spread = 1.0 + np.arange(m - 1) / max(m - 1, 1)
+        for rel in (1e-9, 1e-8, 1e-7):  # the smallest split that works
+            Mp = M.copy()
+            Mp[np.arange(m - 1), np.arange(m - 1)] -= rel * scale * spread
+            lam, V = np.linalg.eig(Mp)
+            if np.all(np.isfinite(lam)) and np.linalg.cond(V) <= MAX_CONDITION:
+                break
+        else:
             return None
     Vinv = np.linalg.inv(V)
     m_integ = np.zeros((len(integ), m))

@@ -336,8 +336,10 @@ def simulate_switched(
         if lib is not None:
             try:
                 return _run_kernel(system, schedule, t_span, lib)
-            except (_NoKernel, _NotModal):
-                pass
+            except (_NoKernel, _NotModal) as exc:
+                result = _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+                result.stats["method"] = f"solve_ivp (fallback: {exc})"
+                return result
     if method != "solve_ivp" and exact_ok:
         try:
             from cosim.kernel import load
@@ -421,6 +423,16 @@ def _segment_data(cs: CompiledSystem, cfg, diodes, uvec, dirn, about=None, split
     if about is not None and dirn == 0:
         about = about.copy()
         about[sidx] = 0.0  # a held shaft: linearise where it is, at rest
+    if about is not None:
+        # A kink of the mechanism (e.g. a slack spring, |x| at 0) has no derivative at
+        # one point: step off it by a relative 1e-9.
+        for _ in range(3):
+            A_try, _b = cs.linearized_matrices(cfg, uvec, dirn if dirn else 1, about)
+            if np.all(np.isfinite(A_try)) and np.all(np.isfinite(_b)):
+                break
+            about = about + 1e-9 * (1.0 + np.abs(about))
+        else:
+            raise _NotModal("the mechanism has no derivative at this state")
     if about is None:
 
         def matrices(d):
@@ -962,6 +974,10 @@ def _run_kernel(
                 raise ChatteringError(
                     f"{system.name}: {what}, at t = {ctx.t:.9g} s; the circuit chatters"
                 )
+            elif rc == 8:
+                # A locally linearised model ran away (a stale linearisation of an
+                # unstable mode): the caller falls back to solve_ivp.
+                raise _NotModal(f"the linearised propagation diverged at t = {ctx.t:.9g} s")
             else:
                 raise _NoKernel("system too large for the compiled kernel")
     rn, en, cn = ctx.rows_n, ctx.ev_n, ctx.cyc_n

@@ -30,6 +30,7 @@ CODES = {
     5: "inconsistent",
     6: "too big",
     7: "relinearize",
+    8: "diverged",
 }
 
 _p = C.POINTER

@@ -21,7 +21,7 @@
 #define MAX_F 64
 
 enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
-       INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7 };
+       INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7, DIVERGED = 8 };
 
 typedef struct {
     int m, nr, ni, nh, ng, has_held;
@@ -350,6 +350,8 @@ int run(Ctx *c) {
                 double h_used;
                 int hit = segment(c, md, tb - c->t, &h_used);
                 c->segments++;
+                for (int k = 0; k < c->n; k++)
+                    if (!isfinite(c->X[k])) return DIVERGED; /* never hand back NaN */
                 double t_new = hit < 0 ? tb : c->t + h_used;
                 int relin_now = 0;
                 if (hit >= 0) {

@@ -15,6 +15,7 @@ import sympy as sp
 
 from cosim.circuit import CompiledCircuit, Configuration
 from cosim.errors import ChatteringError
+from cosim.mechanism import shaft_equation
 from cosim.system import System
 
 __all__ = ["CompiledSystem", "compile_system"]
@@ -83,9 +84,12 @@ class CompiledSystem:
                     f(m.n**2 * m.b),
                 )
             )
-        self.inertia = float(sp.sympify(mech.shaft_inertia).subs(values)) + sum(
-            c.inertia for c in self.couplings
+        i_syms = [sp.Symbol(f"__i_{c.name}", real=True) for c in self.couplings]
+        self.direction = mech.direction
+        accel_expr, inertia_expr = shaft_equation(
+            mech, system.motors, i_syms, shaft, self.direction
         )
+        self.inertia = float(inertia_expr.subs(values))
         if self.inertia <= 0.0:
             from cosim.errors import ParameterError
 
@@ -95,11 +99,7 @@ class CompiledSystem:
             )
         # Mechanical equations with symbols for the motor currents and the direction.
         self.input_symbols = [i.symbol for i in mech.inputs]
-        self.direction = mech.direction
-        i_syms = [sp.Symbol(f"__i_{c.name}", real=True) for c in self.couplings]
-        tau_motor = sum(c.torque_per_amp * s for c, s in zip(self.couplings, i_syms, strict=True))
-        friction = sum(c.coulomb * self.direction + c.viscous * shaft for c in self.couplings)
-        accel = (sp.sympify(mech.shaft_torque).subs(values) + tau_motor - friction) / self.inertia
+        accel = sp.sympify(accel_expr).subs(values)
         rhs = []
         for s in mech.states:
             rhs.append(accel if s == shaft else sp.sympify(mech.rhs[s]).subs(values))
@@ -126,8 +126,10 @@ class CompiledSystem:
         # Ledger terms of the mechanism (plus motor friction) as functions of the state.
         pw = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.work.items()}
         ds = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.dissipation.items()}
-        for c in self.couplings:
-            ds[f"{c.name}.friction"] = (c.coulomb * self.direction + c.viscous * shaft) * shaft
+        for m in system.motors:
+            ds[f"{m.name}.friction"] = (
+                sp.sympify(m.friction_torque(shaft, self.direction)).subs(values) * shaft
+            )
         st = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.stored.items()}
         st[f"{mech.name}.motor_inertia"] = sum(c.inertia for c in self.couplings) * shaft**2 / 2
         self.mech_work = pw

@@ -14,7 +14,7 @@ import sympy as sp
 
 from cosim.parameters import Parameter
 
-__all__ = ["Mechanism", "InputSpec"]
+__all__ = ["Mechanism", "InputSpec", "shaft_equation"]
 
 
 @dataclass(frozen=True)
@@ -107,3 +107,20 @@ class Mechanism:
     def symbol(self, quantity: str) -> sp.Symbol:
         """Symbol of one of this mechanism's parameters."""
         return sp.Symbol(f"{self.name}.{quantity}", real=True)
+
+
+def shaft_equation(
+    mechanism: Mechanism, motors, currents, speed: sp.Expr, direction: sp.Expr
+) -> tuple[sp.Expr, sp.Expr]:
+    """The shaft's equation of motion, once for every engine and export.
+
+    Returns ``(acceleration [rad/s²], inertia [kg·m²])``:
+    ``(τ_mechanism + Σ τ_motor(i) − Σ τ_friction(ω, direction)) / (J_mechanism + Σ n² J)``,
+    each motor's torque, friction and reflected inertia taken from the motor itself.
+    """
+    inertia = sp.sympify(mechanism.shaft_inertia) + sum(
+        (m.reflected_inertia() for m in motors), sp.Integer(0)
+    )
+    torque = sum((m.torque(i) for m, i in zip(motors, currents, strict=True)), sp.Integer(0))
+    friction = sum((m.friction_torque(speed, direction) for m in motors), sp.Integer(0))
+    return (sp.sympify(mechanism.shaft_torque) + torque - friction) / inertia, inertia

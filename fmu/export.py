@@ -53,6 +53,7 @@ from pathlib import Path
 import sympy as sp
 
 from cosim.errors import ParameterError
+from cosim.mechanism import shaft_equation
 from cosim.switched import A_HYST
 
 from .generate import (
@@ -414,8 +415,8 @@ class _Design:
         fric_power = sum((f * w for f in friction), sp.Integer(0))
         out: dict[str, list[sp.Expr]] = {}
         if self.kind == "system":
-            inertia = mech.shaft_inertia + sum(m.reflected_inertia() for m in self.motors)
-            accel = (mech.shaft_torque + sum(torque) - sum(friction)) / inertia
+            # The same shaft equation as the Python engines (cosim.mechanism).
+            accel, _inertia = shaft_equation(mech, self.motors, self.I_syms, w, dirn)
             rhs = [
                 accel if s == mech.shaft_speed else sp.sympify(mech.rhs[s]) for s in self.mstates
             ]

@@ -37,7 +37,7 @@ from cosim.fmu import export
 from cosim.models import paper
 from fmpy import extract, read_model_description, simulate_fmu
 
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 U = 0.3  # duty command [1], as run.py's rig case
 SPEED0 = 18.0  # initial shaft speed [rad/s], as run.py's rig case

@@ -18,7 +18,7 @@ import time
 import fmu_timing  # benchmarks/fmu_timing.py, beside this script
 from cosim.models import paper
 
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 TARGET_RIG = 10_000  # periods/s, issue 3's target for the test rig at 20 kHz
 TARGET_MACCEPA_WALL = 5.0  # s, issue 3's target for the MACCEPA-VD's 2 s reach at 20 kHz

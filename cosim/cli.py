@@ -111,7 +111,7 @@ def cmd_models(args) -> dict[str, Any]:
 
 
 def cmd_simulate(args) -> dict[str, Any]:
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
 
     params = _parse_params(args.param)
     if args.f_pwm is not None:

@@ -1,6 +1,6 @@
 """Averaged against switched: both fidelities on identical inputs, quantity by quantity.
 
-`compare` runs `cosim.simulate.simulate` twice — the PWM-resolved circuit and the
+`compare` runs `cosim.simulate` twice — the PWM-resolved circuit and the
 duty-cycle averaged (L → 0) model — from the same initial state with the same commands,
 and reports for every quantity the switched value, the averaged value and the averaged
 model's relative error ``(averaged − switched) / |switched|``:
@@ -377,7 +377,7 @@ def compare(
     Comparison or list of Comparison
     """
     from cosim.compiled import compile_system
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
 
     if isinstance(system, Result):
         if averaged is None or not isinstance(averaged, Result):

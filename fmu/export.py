@@ -21,14 +21,14 @@ Fidelities
     hysteresis; after an event the diodes are made consistent by flipping the most
     violated one at a time, as the Python engine does. A whole system also has the
     shaft's stick state (switch ``shaft``: moving / held), with the semantics of
-    `cosim.switched`: the speed reaching zero holds the shaft (speed set exactly to 0,
+    `cosim.engines.switched`: the speed reaching zero holds the shaft (speed set exactly to 0,
     no acceleration), and it breaks away when the acceleration with friction opposing
     +1 exceeds ``A_HYST`` [rad/s²] (or with friction opposing -1 is below ``-A_HYST``);
     ``direction`` keeps the last moving direction for the bridge logic while held, and
     a shaft starting at exactly 0 rad/s starts held. The same holds for ``averaged``. Co-Simulation integrates with an
     L-stable Rosenbrock-W method (the blocking leakage makes some configurations stiff).
 ``averaged``
-    The L -> 0 duty-cycle average of `cosim.averaged`: per gate pattern of a PWM period
+    The L -> 0 duty-cycle average of `cosim.engines.averaged`: per gate pattern of a PWM period
     the inductor currents are settled and the diodes made consistent, and the results
     are weighted by the pattern fractions, at every derivative evaluation.
 
@@ -65,9 +65,9 @@ from pathlib import Path
 
 import sympy as sp
 
+from cosim.engines.events import A_HYST
 from cosim.errors import ParameterError
 from cosim.mechanism import shaft_equation
-from cosim.switched import A_HYST
 
 from .generate import (
     _CAUSALITY_ENUM,
@@ -757,7 +757,7 @@ def generate_system_model(
             transitions += [(branches[k].name, "off", "on"), (branches[k].name, "on", "off")]
     # Stick / slip of the shaft (system kind: the shaft speed is a state): mode "held"
     # while Coulomb friction holds it at rest; the two guards are the break-away
-    # conditions of cosim.switched (acceleration with friction opposing +1 above A_HYST,
+    # conditions of cosim.engines.switched (acceleration with friction opposing +1 above A_HYST,
     # or with friction opposing -1 below -A_HYST). The direction switch keeps the last
     # moving direction while held (the bridge logic needs one).
     stick = kind == "system"

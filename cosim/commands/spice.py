@@ -87,7 +87,7 @@ def compare_with_spice(
         motor current at the switched engine's sample times, relative to the current's
         peak), and both runs.
     """
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
     from cosim.spice import simulate_spice
 
     spice = simulate_spice(system, u=u, t_stop=t_end, initial_speed=initial_speed)

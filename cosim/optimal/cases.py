@@ -31,7 +31,7 @@ tracking term at ``t_f``).  The five cases (:data:`SCHEMES`):
 
 The optimiser's dynamics are derived from the one system definition: the mechanism's
 compiled equations (:class:`cosim.compiled.CompiledSystem`), with the damper torque
-``−d(D_r, D_d) q̇`` and ``P_rege`` from :func:`cosim.averaged.derive_symbolic`, never
+``−d(D_r, D_d) q̇`` and ``P_rege`` from :func:`cosim.engines.averaged.derive_symbolic`, never
 retyped.  The switches are ideal there (``zero_switch_resistance=True``, diode states
 decided below their threshold), which is the paper's model of every scheme; replaying
 the optimal commands through the full averaged and switched circuit
@@ -355,8 +355,8 @@ class _Model:
     def __init__(
         self, system: System, damper_scheme: str, task: Task, compiled: bool = True
     ) -> None:
-        from cosim.averaged import derive_symbolic
         from cosim.compiled import compile_system
+        from cosim.engines.averaged import derive_symbolic
 
         sysd = system.with_scheme(damper_scheme)
         self.system = sysd
@@ -871,14 +871,14 @@ class OptimalCase:
         Parameters
         ----------
         fidelity : {"averaged", "switched"}
-            Engine of :func:`cosim.simulate.simulate`.
+            Engine of :func:`cosim.simulate`.
         f_pwm : float, optional
             PWM frequency [Hz] (default: the system's).
         t_end : float, optional
             End of the replay [s] (default ``t_f``; shorter spans keep the switched
             engine quick).
         **simulate_kw
-            Passed to :func:`cosim.simulate.simulate` (``rtol``, ``method``...).
+            Passed to :func:`cosim.simulate` (``rtol``, ``method``...).
 
         Returns
         -------
@@ -886,7 +886,7 @@ class OptimalCase:
             The run and its metrics (as :attr:`metrics`, plus ``max_q_deviation`` [rad]
             from the plan over the replayed span).
         """
-        from cosim.simulate import simulate
+        from cosim.simulation import simulate
 
         t_end = self.task.t_final if t_end is None else float(t_end)
         inputs = {k: v for k, v in self.commands.items() if k != "u"}

@@ -152,7 +152,7 @@ def _averaged_steady_state(
     system: System, u: float, span: float, tol: float, max_extensions: int
 ) -> Any:
     """Averaged run ending at a steady shaft speed (extended until it is)."""
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
 
     initial: dict[str, float] | None = None
     for _ in range(max_extensions + 1):
@@ -270,7 +270,7 @@ def evaluate_point(
     dict of str to float
         The results named in `RESULT_UNITS`.
     """
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
 
     params = {**(parameters or {}), "pwm.frequency": f_pwm}
     sys_p = _with_parameters(system, params)

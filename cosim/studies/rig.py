@@ -37,7 +37,7 @@ from cosim.compiled import compile_system
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
 from cosim.result import Result
-from cosim.simulate import FIDELITIES, simulate
+from cosim.simulation import FIDELITIES, simulate
 from cosim.system import System
 
 __all__ = [
@@ -162,7 +162,7 @@ def periodic_steady_state(
     max_iterations : int
         Newton iterations before giving up (the result then has ``converged=False``).
     rtol, atol : float, optional
-        Integrator tolerances passed to `cosim.simulate.simulate`.
+        Integrator tolerances passed to `cosim.simulate`.
 
     Returns
     -------

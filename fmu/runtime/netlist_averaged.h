@@ -3,12 +3,12 @@
  * System (never by the runtime itself), after the tables and generated functions it
  * reads (see export.py, generate_system_model).
  *
- * The averaged fidelity of a netlist model (cosim.averaged: L -> 0, pattern-weighted):
+ * The averaged fidelity of a netlist model (cosim.engines.averaged: L -> 0, pattern-weighted):
  * settled inductor currents per gate pattern, cycle averages and their tangents.
  */
 #ifndef COSIM_NETLIST_AVERAGED_H
 #define COSIM_NETLIST_AVERAGED_H
-/* ---- averaged fidelity (cosim.averaged: L -> 0, pattern-weighted) ------------------- */
+/* ---- averaged fidelity (cosim.engines.averaged: L -> 0, pattern-weighted) ------------------- */
 
 /* Solve A y = b in place (n small: the number of motors); 0, or 5 if singular. */
 static int solve_small(int n, double *A, double *b)
@@ -155,7 +155,7 @@ static int seen_before(const unsigned long *seen, int n, unsigned long d)
 
 #define SETTLE_SEEN 256
 
-/* Diodes consistent in the L -> 0 limit (cosim.averaged.AveragedModel._settle_limit):
+/* Diodes consistent in the L -> 0 limit (cosim.engines.averaged.AveragedModel._settle_limit):
  * flip the most violated one, judged on each candidate's own settled solution, from
  * `seed` and then from all blocking; if both searches cycle, the least violated pattern
  * met. X and ev are left at the result. */
@@ -197,7 +197,7 @@ static int settle_limit(const double *p, const double *u, double t, int dir,
 }
 
 /* Settle the inductor currents of X under one gate pattern and make the diodes
- * consistent (cosim.averaged.AveragedModel.settle): alternate settling the currents and
+ * consistent (cosim.engines.averaged.AveragedModel.settle): alternate settling the currents and
  * flipping diodes against them, from the pattern last found for these gates; a cycle
  * (a repeated pattern) or chattering hands over to settle_limit. *key_out is the
  * configuration met. */
@@ -554,7 +554,7 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
     g[NZI - 1] = 1.0;
     if (IS_HELD(mode)) {
         /* Break-away accelerations, each with the bridge logic and the friction of that
-         * direction (cosim.averaged: accel(dirn)). */
+         * direction (cosim.engines.averaged: accel(dirn)). */
         int md[NSWITCH];
         int s;
         for (s = 0; s < 2; s++) {

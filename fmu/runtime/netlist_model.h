@@ -67,7 +67,7 @@ static int shaft_unpin(int *mode, const double *x)
     return 0;
 }
 
-/* One shaft transition at guards g, if one is due (cosim.switched semantics): moving ->
+/* One shaft transition at guards g, if one is due (cosim.engines.switched semantics): moving ->
  * held when the speed crosses zero (the speed is set exactly to rest), held -> moving
  * when the net torque overcomes friction one way. Without a stick state the direction
  * flips with the sign of the speed. Returns 1 if the modes changed. */

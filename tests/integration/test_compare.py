@@ -11,7 +11,7 @@ from cosim.models import paper
 import cosim
 from cosim.comparison import Comparison, relative_error
 from cosim.errors import ParameterError
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 START = {"shaft.speed": 18.0}
 

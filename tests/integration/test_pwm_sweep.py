@@ -212,7 +212,7 @@ def test_bad_study_input_is_refused_before_any_run(kwargs, word, tmp_path):
 def test_settling_rule_reaches_the_periodic_state(u):
     """A point's few periods (5 L/R of settling, 2 averaged) against a run of 60 periods
     from another start (zero currents): the same cycle-average damping and P_rege/ω²."""
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
     from cosim.studies.pwm_study import evaluate_point
 
     f = 20e3

@@ -11,7 +11,7 @@ from cosim.circuit import Circuit
 from cosim.cli import main
 from cosim.control import PWM, ControlMap
 from cosim.errors import CircuitError, ParameterError
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 
 @pytest.mark.parametrize(

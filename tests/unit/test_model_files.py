@@ -12,7 +12,7 @@ from cosim.models.files import FUNCTIONS, MAX_DEPTH, loads, parse_expression
 
 from cosim.cli import main
 from cosim.errors import ModelFileError, ParameterError
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "models" / "examples"
 RIG = EXAMPLES / "test_rig.toml"

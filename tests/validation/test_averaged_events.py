@@ -1,4 +1,4 @@
-"""The averaged engine's held diode patterns and their events (cosim.averaged).
+"""The averaged engine's held diode patterns and their events (cosim.engines.averaged).
 
 Between events every gate pattern keeps its diodes, so the right-hand side is smooth;
 an event stops the integration where a held diode would become inconsistent. Checked
@@ -24,8 +24,8 @@ import pytest
 from cosim.models import get_system
 from cosim.models.files import loads
 
-from cosim.averaged import AveragedModel, simulate_averaged
 from cosim.compiled import compile_system
+from cosim.engines.averaged import AveragedModel, simulate_averaged
 from cosim.inputs import make_schedule
 
 R_M, R_P, K_M, V_OC, R_I, V_F, J, TAU = 2.0, 100.0, 0.2, 6.0, 0.5, 0.7, 0.01, 1.0
@@ -230,7 +230,7 @@ def test_pendulum_held_and_unheld_agree(pendulum_replay):
 
 def test_rectifier_onset_agrees_with_switched_engine_at_low_inductance(rectifier, rectifier_run):
     """The switched engine (diode commutation as its own state event) at L = 10 µH."""
-    from cosim.simulate import simulate
+    from cosim.simulation import simulate
 
     low_l = rectifier.with_parameters({"damper.inductance": 1e-5})
     sw = simulate(low_l, u=0.0, inputs={"tau": TAU}, t_span=(0.0, 0.6), fidelity="switched")

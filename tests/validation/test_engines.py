@@ -5,8 +5,8 @@ import pytest
 import sympy as sp
 from cosim.models import paper
 
-from cosim.averaged import derive_symbolic
-from cosim.simulate import simulate
+from cosim.engines.averaged import derive_symbolic
+from cosim.simulation import simulate
 
 
 @pytest.fixture(scope="module")

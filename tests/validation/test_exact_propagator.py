@@ -13,8 +13,8 @@ from cosim.models import paper
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
-from cosim.propagator import modal_segment
-from cosim.simulate import simulate
+from cosim.engines.propagator import modal_segment
+from cosim.simulation import simulate
 
 
 def _random_system(seed: int):
@@ -111,15 +111,15 @@ def test_pendulum_reversal_matches_solve_ivp():
 
 
 def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
-    import cosim.kernel
+    import cosim.engines.kernel
 
-    if cosim.kernel.load() is None:
+    if cosim.engines.kernel.load() is None:
         pytest.skip("no C compiler: only the NumPy path exists here")
     rig = paper.test_rig(f_pwm=20e3)
     kw = dict(u=0.2, t_span=(0.0, 40 / 20e3), fidelity="switched")
     kw["initial_state"] = {"shaft.speed": 18.0}
     compiled = simulate(rig, **kw)
-    monkeypatch.setattr(cosim.kernel, "_LIB", None)  # as on a machine without gcc
+    monkeypatch.setattr(cosim.engines.kernel, "_LIB", None)  # as on a machine without gcc
     numpy_path = simulate(rig, **kw)
     assert compiled.stats.get("kernel") == "compiled"
     assert "kernel" not in numpy_path.stats
@@ -133,9 +133,9 @@ def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
 def test_maccepa_linearised_mechanics_match_tight_solve_ivp():
     # Nonlinear mechanics: the circuit stays exact, the MACCEPA's equations are
     # linearised about the state every RELINEARIZE seconds.
-    import cosim.kernel
+    import cosim.engines.kernel
 
-    if cosim.kernel.load() is None:
+    if cosim.engines.kernel.load() is None:
         pytest.skip("the linearised path needs the compiled kernel")
     mac = paper.maccepa_vd(f_pwm=20e3)
     kw = dict(u=0.6, inputs={"u1": 0.785, "u2": 0.5}, fidelity="switched")

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from cosim.models import paper
 
-import cosim.kernel
-from cosim.propagator import modal_segment
-from cosim.simulate import simulate
+import cosim.engines.kernel
+from cosim.engines.propagator import modal_segment
+from cosim.simulation import simulate
 
 F_PWM = 490.2  # Hz, the Arduino's PWM frequency (paper §Experiment)
 RATE = 50.0  # Hz, the plans' control rate
@@ -70,7 +70,7 @@ def test_guards_are_exact_at_the_segment_start_with_split_modes():
 
 @pytest.fixture(scope="module")
 def runs():
-    if cosim.kernel.load() is None:
+    if cosim.engines.kernel.load() is None:
         pytest.skip("the linearised path needs the compiled kernel")
     system = paper.maccepa_vd(variant="strong", f_pwm=F_PWM).with_scheme("regenerative")
     u, inputs = _commands(T_END, hold=2)

@@ -18,7 +18,7 @@ import pytest
 from cosim.models import paper
 
 from cosim.cli import main
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 from cosim.spice import simulate_spice
 
 needs_ngspice = pytest.mark.skipif(

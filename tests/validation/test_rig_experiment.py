@@ -7,7 +7,7 @@ from cosim.models import paper
 
 from cosim.compiled import compile_system
 from cosim.errors import ParameterError
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 from cosim.studies.rig import periodic_steady_state, rig_experiment, rig_point
 
 F_ARDUINO = paper.ARDUINO_PWM_HZ

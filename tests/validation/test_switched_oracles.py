@@ -30,7 +30,7 @@ from cosim.circuit import Circuit
 from cosim.control import PWM, ControlMap
 from cosim.errors import ChatteringError, CircuitError
 from cosim.mechanism import Mechanism
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 from cosim.system import Damper, System
 
 R_OFF = 1e6  # leakage of every blocking channel, diode and clamp [Ω]

@@ -2,7 +2,7 @@
 
 The pendulum's regenerative iLQR plan (cosim.optimal) drives the link out and back: the
 diode pattern changes with the state and the shaft reverses, where the averaged settle
-search can cycle (it then takes the L -> 0 search of cosim.averaged). Commands change
+search can cycle (it then takes the L -> 0 search of cosim.engines.averaged). Commands change
 every 20 ms; fmpy takes a repeated time stamp as a step of the input.
 """
 

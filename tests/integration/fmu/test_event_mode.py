@@ -36,7 +36,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.simulation import instantiate_fmu
 from fmpy.validation import validate_fmu
 
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 F_PWM = 20e3
 PERIOD = 1.0 / F_PWM

@@ -23,7 +23,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.simulation import instantiate_fmu
 from fmpy.validation import validate_fmu
 
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 SYSTEMS = ("test_rig", "pendulum_ideal_via", "maccepa_vd")
 FIDELITIES = ("switched", "averaged")

@@ -3,7 +3,7 @@
 The FMUs carry the shaft mode of the Python engines (``mode.shaft``: 0 moving, 1 held by
 Coulomb friction; ``mode.direction`` keeps the last moving direction). Started from rest
 they break away once instead of chattering, and a coasting shaft stops and stays
-stopped, as `cosim.simulate.simulate` does. Switched spans are short while the Python
+stopped, as `cosim.simulate` does. Switched spans are short while the Python
 switched engine is slow; each FMU is built once per module.
 """
 
@@ -18,7 +18,7 @@ import pytest
 from cosim.fmu import export
 from fmpy import simulate_fmu
 
-from cosim.simulate import simulate
+from cosim.simulation import simulate
 
 F_PWM = 20e3
 PERIOD = 1.0 / F_PWM
@@ -121,7 +121,7 @@ def test_averaged_rig_from_rest_matches_the_python_engine(rig_fmus, kind) -> Non
     ref = simulate(paper.test_rig(f_pwm=F_PWM), u=0.3, t_span=(0.0, t_end), fidelity="averaged")
     r = run(rig_fmus["averaged"], kind, t_end, 1e-4, {"u": 0.3}, 1e-10)
     # L -> 0: the drive current, hence its torque, is there at once; the shaft breaks
-    # away at t = 0 (as in cosim.averaged) and never comes back to rest.
+    # away at t = 0 (as in cosim.engines.averaged) and never comes back to rest.
     assert np.all(r["mode.shaft"] == 0) and np.all(r["mode.direction"] == 1)
     assert np.all(r["q_dot"] >= 0.0) and r["q_dot"][-1] > 0.0
     for ours, theirs in (("q_dot", "shaft.speed"), ("damper.current", "damper.i")):

@@ -1,12 +1,12 @@
 /* Compiled inner loop of the switched engine's exact (modal) propagator.
  *
- * Same algorithm as cosim/propagator.py and cosim/switched.py `_run_exact`, in C so
+ * Same algorithm as cosim/engines/propagator.py and cosim/engines/switched.py `_run_exact`, in C so
  * that a PWM period costs microseconds: PWM pieces, diode/clamp consistency, event
  * location on sums of exponentials, closed-form state, cycle integrals and energies.
  * Python owns every table: when the loop meets a configuration it has no data for it
  * returns a request (NEED_CHECK / NEED_MODAL), Python computes the entry (tableau,
  * eigen-decomposition) and calls run() again, which resumes where it stopped.
- * The struct layouts below are mirrored by ctypes in cosim/kernel/__init__.py.
+ * The struct layouts below are mirrored by ctypes in cosim/engines/kernel/__init__.py.
  */
 #include <complex.h>
 #include <math.h>

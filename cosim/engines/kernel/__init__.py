@@ -4,7 +4,7 @@ The C file is compiled with the system's C compiler on first use into a per-user
 (``$XDG_CACHE_HOME/cosim`` or ``~/.cache/cosim``), named by the hash of its source, so an
 edited kernel is rebuilt and no build step is needed at install time. Without a
 compiler, `load` returns ``None`` and the engine keeps the NumPy path of
-`cosim.propagator` (same results, slower).
+`cosim.engines.propagator` (same results, slower).
 """
 
 from __future__ import annotations

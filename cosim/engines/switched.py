@@ -17,23 +17,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from cosim.compiled import CompiledSystem, compile_system
+from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST
 from cosim.errors import ChatteringError
 from cosim.inputs import Schedule
 from cosim.result import EventLog, build_result
 from cosim.system import System
 
 __all__ = ["simulate_switched"]
-
-#: Hysteresis of diode commutation: current [A] and voltage [V] margins.
-I_HYST = 1e-9
-V_HYST = 1e-9
-#: Hysteresis of the shaft's stick / slip logic: acceleration [rad/s²] and speed [rad/s]
-#: margins, so that a shaft that just broke away does not stick again on rounding error.
-A_HYST = 1e-6
-W_HYST = 1e-12
-#: Events closer together than this fraction of a PWM period count as piling up.
-PILE_WINDOW = 1e-9
-PILE_LIMIT = 60
 
 
 def _period_edges(system: System, duties: dict[str, float], t_start: float):
@@ -313,7 +303,7 @@ def simulate_switched(
         Tolerances of ``solve_ivp`` (the exact propagator needs none).
     method : {"auto", "exact", "solve_ivp"}
         ``exact``: closed-form propagation of each affine configuration (see
-        `cosim.propagator`); ``solve_ivp``: Radau with the exact Jacobian, for any system;
+        `cosim.engines.propagator`); ``solve_ivp``: Radau with the exact Jacobian, for any system;
         ``auto``: exact when the system is affine in every configuration, else solve_ivp.
     """
     from cosim.errors import ParameterError
@@ -331,7 +321,7 @@ def simulate_switched(
         # Nonlinear mechanics: exact circuit, mechanics relinearised as they drift (see
         # RELIN_TOL; compiled kernel only; its error is validated against solve_ivp in
         # the tests).
-        from cosim.kernel import load
+        from cosim.engines.kernel import load
 
         lib = load()
         if lib is not None:
@@ -343,7 +333,7 @@ def simulate_switched(
                 return result
     if method != "solve_ivp" and exact_ok:
         try:
-            from cosim.kernel import load
+            from cosim.engines.kernel import load
 
             lib = load()
             if lib is not None:
@@ -498,7 +488,7 @@ def _segment_data(
     ``mech_cache``: a dict kept for as long as ``about`` is (see `_mech_linearisation`);
     ``static``: a dict kept for the run (see `_static_rows`).
     """
-    from cosim.propagator import modal_segment
+    from cosim.engines.propagator import modal_segment
 
     cc = cs.circuit
     n, ns = cs.n, cs.ns
@@ -789,7 +779,7 @@ def _as_ptr(a: np.ndarray, ctype):
 
 def _pack_modal(seg, keep: list):
     """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``)."""
-    from cosim.kernel import Modal
+    from cosim.engines.kernel import Modal
 
     def c(a, dtype):
         a = np.ascontiguousarray(a, dtype=dtype)
@@ -855,7 +845,7 @@ def _run_kernel(
     lib,
     relin_tol: float = RELIN_TOL,
 ):
-    """The exact propagator with its inner loop compiled (`cosim.kernel`).
+    """The exact propagator with its inner loop compiled (`cosim.engines.kernel`).
 
     Nonlinear mechanics are linearised about the current state whenever a mechanical
     state has drifted by ``relin_tol`` (relative, see RELIN_TOL) since the last
@@ -864,8 +854,8 @@ def _run_kernel(
     """
     import ctypes
 
-    from cosim.kernel import Check, Ctx
-    from cosim.propagator import SAMPLE_FRACTIONS
+    from cosim.engines.kernel import Check, Ctx
+    from cosim.engines.propagator import SAMPLE_FRACTIONS
 
     t_wall = _time.perf_counter()
     cs: CompiledSystem = compile_system(system)

@@ -64,10 +64,10 @@ def simulate(
     if initial_state:
         system = _with_initial(system, initial_state)
     if fidelity == "averaged":
-        from cosim.averaged import simulate_averaged
+        from cosim.engines.averaged import simulate_averaged
 
         return simulate_averaged(system, schedule, (t0, t1), rtol=rtol or 1e-9, atol=atol or 1e-12)
-    from cosim.switched import simulate_switched
+    from cosim.engines.switched import simulate_switched
 
     return simulate_switched(
         system, schedule, (t0, t1), rtol=rtol or 1e-8, atol=atol or 1e-11, method=method

@@ -408,7 +408,7 @@ def simulate_averaged(
     w0 = X0[cs.shaft_index]
     mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
     gate_dir = [mode or 1]
-    from cosim.switched import A_HYST, W_HYST
+    from cosim.engines.events import A_HYST, W_HYST
 
     for tb in breaks:
         inputs = schedule.at(ta)

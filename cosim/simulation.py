@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from cosim.engines.run import make_run
 from cosim.errors import ParameterError
 from cosim.inputs import Command, make_schedule
 from cosim.parameters import check_value
@@ -61,49 +62,11 @@ def simulate(
     t0 = check_value("t0", t_span[0], unit="s")
     t1 = check_value("t_end", t_span[1], t0, lower_open=True, unit="s")
     schedule = make_schedule(system, (t0, t1), u=u, inputs=inputs, control_rate=control_rate)
-    if initial_state:
-        system = _with_initial(system, initial_state)
+    run = make_run(system, schedule, (t0, t1), initial_state)
     if fidelity == "averaged":
         from cosim.engines.averaged import simulate_averaged
 
-        return simulate_averaged(system, schedule, (t0, t1), rtol=rtol or 1e-9, atol=atol or 1e-12)
+        return simulate_averaged(run, rtol=rtol or 1e-9, atol=atol or 1e-12)
     from cosim.engines.switched import simulate_switched
 
-    return simulate_switched(
-        system, schedule, (t0, t1), rtol=rtol or 1e-8, atol=atol or 1e-11, method=method
-    )
-
-
-def _with_initial(system: System, initial_state: Mapping[str, float]) -> System:
-    from dataclasses import replace
-
-    from cosim.compiled import compile_system
-
-    cs = compile_system(system)
-    mech = system.mechanism
-    init = dict(mech.initial)
-    names = {str(s): s for s in mech.states}
-    ekeys = {}
-    for k, v in initial_state.items():
-        val = check_value(f"initial_state[{k}]", v)
-        if k in names:
-            init[names[k]] = val
-        elif k in cs.state_names:
-            ekeys[k] = val
-        else:
-            raise ParameterError(
-                f"initial_state {k!r} is unknown; accepted: {', '.join(cs.state_names)}"
-            )
-    new = replace(system, mechanism=replace(mech, initial=init))
-    # Only the initial state changed: reuse the compiled equations (compiling costs ~1 s).
-    import copy
-
-    cs_new = copy.copy(cs)
-    cs_new.system, cs_new.mech = new, new.mechanism
-    cs_new.x0 = cs.x0.copy()
-    for j, s in enumerate(mech.states):
-        cs_new.x0[cs.ns + j] = float(init.get(s, 0.0))
-    object.__setattr__(new, "_compiled", cs_new)
-    if ekeys:
-        object.__setattr__(new, "_initial_electrical", ekeys)
-    return new
+    return simulate_switched(run, rtol=rtol or 1e-8, atol=atol or 1e-11, method=method)

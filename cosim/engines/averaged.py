@@ -27,8 +27,8 @@ from scipy.integrate import solve_ivp
 
 from cosim.compiled import CompiledSystem, compile_system
 from cosim.control import PWM
+from cosim.engines.run import Run
 from cosim.errors import ChatteringError
-from cosim.inputs import Schedule
 from cosim.system import System
 
 __all__ = [
@@ -287,9 +287,7 @@ MAX_DIODE_EVENTS = 200
 
 
 def simulate_averaged(
-    system: System,
-    schedule: Schedule,
-    t_span: tuple[float, float],
+    run: Run,
     *,
     rtol: float = 1e-9,
     atol: float = 1e-12,
@@ -313,12 +311,10 @@ def simulate_averaged(
 
     Parameters
     ----------
-    system : System
-        The system.
-    schedule : Schedule
-        Commands; the integration is split at every change.
-    t_span : tuple of float
-        ``(t0, t_end)`` [s].
+    run : Run
+        System, schedule (the integration is split at every change), ``t_span`` [s] and
+        initial state (`cosim.engines.run.make_run`); inductor currents are algebraic and
+        start settled whatever ``run.x0`` says of them.
     rtol, atol : float
         Tolerances of ``solve_ivp``.
     max_step : float
@@ -342,13 +338,14 @@ def simulate_averaged(
     from cosim.result import build_result
 
     t_wall = _time.perf_counter()
-    cs = compile_system(system)
+    system, schedule, t_span = run.system, run.schedule, run.t_span
+    cs = run.compiled
     model = AveragedModel(cs)
     cc = cs.circuit
     ind = model.ind
     slow = np.array([j for j in range(cs.n) if j not in set(ind.tolist())], dtype=int)
     n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
-    X0 = cs.x0.copy()
+    X0 = run.x0.copy()
     nfev = [0]
     cap = [(j, cc.state_branch_index[j]) for j, b in enumerate(cc.states) if b.kind == "capacitor"]
     held: list[list[HeldPattern] | None] = [None]

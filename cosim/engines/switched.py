@@ -16,10 +16,10 @@ import time as _time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cosim.compiled import CompiledSystem, compile_system
+from cosim.compiled import CompiledSystem
 from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST
+from cosim.engines.run import Run
 from cosim.errors import ChatteringError
-from cosim.inputs import Schedule
 from cosim.result import EventLog, build_result
 from cosim.system import System
 
@@ -43,25 +43,21 @@ def _gates_at(ivs: dict[str, tuple[float, float]], t_mid: float) -> dict[str, bo
 
 
 def _run_solve_ivp(
-    system: System,
-    schedule: Schedule,
-    t_span: tuple[float, float],
+    run: Run,
     *,
     rtol: float,
     atol: float,
 ):
     """The general path: SciPy ``solve_ivp`` (Radau) between edges and events."""
     t_wall = _time.perf_counter()
-    cs: CompiledSystem = compile_system(system)
+    system, schedule, t_span = run.system, run.schedule, run.t_span
+    cs: CompiledSystem = run.compiled
     cc = cs.circuit
     n, nb = cs.n, cc.nb
     nmp = len(cs.mech_power_names)
     ncp = len(cs.couplings)
     n_e = nb + nmp + ncp  # energy integrals
-    X = cs.x0.copy()
-    init_e = getattr(system, "_initial_electrical", {})
-    for k, v in init_e.items():
-        X[cs.state_names.index(k)] = v
+    X = run.x0.copy()
     y = np.concatenate([X, np.zeros(n_e), np.zeros(n)])  # state, energies, ∫X dt
     t0, t1 = t_span
     T = system.pwm.period
@@ -281,9 +277,7 @@ class _NotModal(Exception):
 
 
 def simulate_switched(
-    system: System,
-    schedule: Schedule,
-    t_span: tuple[float, float],
+    run: Run,
     *,
     rtol: float = 1e-8,
     atol: float = 1e-11,
@@ -293,12 +287,8 @@ def simulate_switched(
 
     Parameters
     ----------
-    system : System
-        The system.
-    schedule : Schedule
-        Damper command and mechanism inputs over time.
-    t_span : tuple of float
-        ``(t0, t_end)`` [s].
+    run : Run
+        System, schedule, ``t_span`` [s] and initial state (`cosim.engines.run.make_run`).
     rtol, atol : float
         Tolerances of ``solve_ivp`` (the exact propagator needs none).
     method : {"auto", "exact", "solve_ivp"}
@@ -310,7 +300,7 @@ def simulate_switched(
 
     if method not in ("auto", "exact", "solve_ivp"):
         raise ParameterError(f"method = {method!r} is unknown; accepted: auto, exact, solve_ivp")
-    cs = compile_system(system)
+    system, cs = run.system, run.compiled
     exact_ok = cs.mech_affine and not cs.circuit.time_dependent
     if method == "exact" and not exact_ok:
         raise ParameterError(
@@ -326,9 +316,9 @@ def simulate_switched(
         lib = load()
         if lib is not None:
             try:
-                return _run_kernel(system, schedule, t_span, lib)
+                return _run_kernel(run, lib)
             except (_NoKernel, _NotModal) as exc:
-                result = _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+                result = _run_solve_ivp(run, rtol=rtol, atol=atol)
                 result.stats["method"] = f"solve_ivp (fallback: {exc})"
                 return result
     if method != "solve_ivp" and exact_ok:
@@ -338,17 +328,17 @@ def simulate_switched(
             lib = load()
             if lib is not None:
                 try:
-                    return _run_kernel(system, schedule, t_span, lib)
+                    return _run_kernel(run, lib)
                 except _NoKernel:
                     pass
-            return _run_exact(system, schedule, t_span)
+            return _run_exact(run)
         except _NotModal as exc:
             if method == "exact":
                 raise ParameterError(f"method = 'exact' is not possible here: {exc}") from None
-            result = _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+            result = _run_solve_ivp(run, rtol=rtol, atol=atol)
             result.stats["method"] = f"solve_ivp (fallback: {exc})"
             return result
-    return _run_solve_ivp(system, schedule, t_span, rtol=rtol, atol=atol)
+    return _run_solve_ivp(run, rtol=rtol, atol=atol)
 
 
 def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, cycles, events):
@@ -625,16 +615,15 @@ class _DiodeCheck:
         )
 
 
-def _run_exact(system: System, schedule: Schedule, t_span: tuple[float, float]):
+def _run_exact(run: Run):
     """The fast path: closed-form propagation between edges and located commutations."""
     t_wall = _time.perf_counter()
-    cs: CompiledSystem = compile_system(system)
+    system, schedule, t_span = run.system, run.schedule, run.t_span
+    cs: CompiledSystem = run.compiled
     cc = cs.circuit
     n, nb, nv = cs.n, cc.nb, cc.nv
     n_e = nb + len(cs.mech_power_names) + len(cs.couplings)
-    X = cs.x0.copy()
-    for k, v in getattr(system, "_initial_electrical", {}).items():
-        X[cs.state_names.index(k)] = v
+    X = run.x0.copy()
     E = np.zeros(n_e)
     t0, t1 = t_span
     T = system.pwm.period
@@ -839,9 +828,7 @@ RELIN_MIN = 5e-5
 
 
 def _run_kernel(
-    system: System,
-    schedule: Schedule,
-    t_span: tuple[float, float],
+    run: Run,
     lib,
     relin_tol: float = RELIN_TOL,
 ):
@@ -858,15 +845,14 @@ def _run_kernel(
     from cosim.engines.propagator import SAMPLE_FRACTIONS
 
     t_wall = _time.perf_counter()
-    cs: CompiledSystem = compile_system(system)
+    system, schedule, t_span = run.system, run.schedule, run.t_span
+    cs: CompiledSystem = run.compiled
     cc = cs.circuit
     n, nb, nv = cs.n, cc.nb, cc.nv
     nz = nv + nb
     ne = nb + len(cs.mech_power_names) + len(cs.couplings)
     nd = cs.diode_count
-    X = cs.x0.copy()
-    for k, v in getattr(system, "_initial_electrical", {}).items():
-        X[cs.state_names.index(k)] = v
+    X = run.x0.copy()
     X0 = X.copy()
     t0, t1 = t_span
     T = system.pwm.period

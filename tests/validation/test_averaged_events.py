@@ -26,6 +26,7 @@ from cosim.models.files import loads
 
 from cosim.compiled import compile_system
 from cosim.engines.averaged import AveragedModel, simulate_averaged
+from cosim.engines.run import make_run
 from cosim.inputs import make_schedule
 
 R_M, R_P, K_M, V_OC, R_I, V_F, J, TAU = 2.0, 100.0, 0.2, 6.0, 0.5, 0.7, 0.01, 1.0
@@ -116,7 +117,7 @@ gate_logic = "hybrid_bridge"
 
 def _run(system, t_end, *, u=0.0, inputs=None, control_rate=50.0, **kw):
     schedule = make_schedule(system, (0.0, t_end), u=u, inputs=inputs, control_rate=control_rate)
-    return simulate_averaged(system, schedule, (0.0, t_end), **kw)
+    return simulate_averaged(make_run(system, schedule, (0.0, t_end)), **kw)
 
 
 @pytest.fixture(scope="module")

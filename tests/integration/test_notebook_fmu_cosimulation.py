@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
@@ -10,9 +9,9 @@ import pytest
 NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "fmu_cosimulation.ipynb"
 
 
+@pytest.mark.requires_gcc
+@pytest.mark.slow
 def test_fmu_cosimulation_notebook_executes(tmp_path: Path) -> None:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     nb = nbformat.read(NOTEBOOK, as_version=4)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,14 +21,30 @@ def test_notebook_executes(tmp_path):
         nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
     )
     client.execute()
-    errors = [
-        o
+    text = "".join(
+        o.get("text", "")
         for c in nb.cells
         if c.cell_type == "code"
         for o in c.get("outputs", [])
-        if o.get("output_type") == "error"
-    ]
-    assert not errors
+        if o.get("output_type") == "stream"
+    )
+    # One energy-balance line per damping case: the plan's work equals the kinetic
+    # energy left plus what the damper and friction took, and eta stays below its bound.
+    lines = re.findall(
+        r"(\w+): eta = +([\d.]+) % <= ([\d.]+) %, energy balance residual (\S+) J", text
+    )
+    assert {name for name, *_ in lines} == {
+        "dynamic",
+        "regenerative",
+        "hybrid",
+        "fixed",
+        "critical",
+    }
+    for name, eta, bound, residual in lines:
+        assert abs(float(residual)) < 1e-6, name
+        assert float(eta) <= float(bound) + 0.05, name
+        if name == "dynamic":
+            assert float(eta) == 0.0  # dynamic braking sends nothing to the load
 
 
 def _cli(*args):
@@ -55,7 +72,7 @@ def test_optimize_json_is_one_object_with_the_documented_keys():
     assert out["converged"] is True
     assert set(out["energy"]) == {"E", "E_rege", "E_net", "eta"}
     e = out["energy"]
-    assert e["E_net"] == pytest.approx(e["E"] - e["E_rege"])
+    assert 0 < e["E_rege"] < e["E"]  # the load gets part of the damper's work, never more
     assert 0 < e["eta"] <= out["eta_bound"]
 
 

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+import sympy as sp
 from cosim.models import get_system, paper
 from cosim.models.components import Diode, Inductor, Mosfet, Resistor, VoltageSource
 from cosim.models.dampers import IRF520
@@ -51,15 +52,28 @@ def test_cut_inductor_is_rejected():
 
 
 def test_mosfet_avalanche_is_a_path_for_an_inductor():
-    # Channel off, the clamp still takes the current: not ill-posed.
-    Circuit(
-        [
-            VoltageSource("v", "a", "0", 5.0),
-            Inductor("l", "a", "b", 1e-3),
-            Mosfet("m", "b", "c", "g", IRF520),
-            Resistor("r", "c", "0", 1.0),
-        ]
-    )
+    # Channel and body diode off, the clamp still takes the current: the circuit is
+    # accepted, and with the clamp conducting the inductor current is driven down by
+    # the breakdown voltage less the source: di/dt = (V - V_BR - i (R + R_av)) / L.
+    elements = [
+        VoltageSource("v", "a", "0", 5.0),
+        Inductor("l", "a", "b", 1e-3),
+        Mosfet("m", "b", "c", "g", IRF520),
+        Resistor("r", "c", "0", 1.0),
+    ]
+    circuit = Circuit(elements)
+    values = {sp.Symbol(p.name, real=True): p.value for e in elements for p in e.parameters()}
+    cc = circuit.compile(values, [])
+    names = [circuit.branches[k].name for k in cc.switch_index]
+    key = tuple(name == "m.avalanche" for name in names)
+    cfg = cc.configuration(key)
+    v_br = values[sp.Symbol("m.breakdown_voltage", real=True)]
+    r_av = values[sp.Symbol("m.avalanche_resistance", real=True)]
+    i = 2.0
+    didt = cfg.Ae[0, 0] * i + cfg.be[0]
+    # (the 1 MΩ leakage of the blocking branches in parallel shifts it by ~2e-6)
+    assert didt == pytest.approx((5.0 - v_br - i * (1.0 + r_av)) / 1e-3, rel=1e-5)
+    assert didt < 0.0
 
 
 def test_source_loop_is_rejected():

@@ -11,7 +11,6 @@ switching, a DC check of the same netlist); u = 0.2 and 0.8 switch S1 and S2.
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -20,11 +19,6 @@ from cosim.models import paper
 from cosim.cli import main
 from cosim.simulation import simulate
 from cosim.spice import simulate_spice
-
-needs_ngspice = pytest.mark.skipif(
-    shutil.which("ngspice") is None,
-    reason="ngspice is not installed (apt-get install ngspice); .ci/run installs it",
-)
 
 # (PWM frequency [Hz], periods simulated): the window is the second half of the run,
 # which starts > 5 L/R after t = 0 in both cases.
@@ -51,7 +45,7 @@ def _window_mean(result, name: str, t0: float, t1: float, period: float) -> floa
     return float(np.mean(result.cycle[name][inside]))
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 @pytest.mark.parametrize("u", U)
 @pytest.mark.parametrize(("f_pwm", "periods"), RUNS)
 def test_cycle_averages_agree_with_ngspice(f_pwm, periods, u, steady_speeds):
@@ -84,7 +78,7 @@ def test_cycle_averages_agree_with_ngspice(f_pwm, periods, u, steady_speeds):
     assert ref["driver.current"] > 0 and ref["damper.current"] < 0 < ref["load_power"]
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 @pytest.mark.parametrize("u", [0.2, 0.8])
 def test_damper_current_waveform_agrees_with_ngspice_at_490_hz(u, steady_speeds):
     """Within the PWM period too: the damper-current waveform, not only its average.
@@ -115,7 +109,7 @@ def test_damper_current_waveform_agrees_with_ngspice_at_490_hz(u, steady_speeds)
     assert rms < 0.01 * scale, (rms, scale)
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 def test_cli_spice_writes_netlist_and_reports_agreement(tmp_path, capsys):
     code = main(["spice", "test_rig", "--u", "0.8", "--out", str(tmp_path), "--json"])
     assert code == 0

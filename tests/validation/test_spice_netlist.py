@@ -9,7 +9,6 @@ and a closed energy balance.
 from __future__ import annotations
 
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -21,8 +20,6 @@ from cosim.circuit import Circuit
 from cosim.control import PWM, ControlMap
 from cosim.spice import NGSPICE_MISSING, run_ngspice, simulate_spice, to_netlist
 from cosim.system import Damper, System
-
-needs_ngspice = pytest.mark.skipif(shutil.which("ngspice") is None, reason="ngspice not installed")
 
 SWITCH = MosfetRatings(
     on_resistance=0.05,
@@ -99,7 +96,7 @@ def _rl_period(i0, on, off, period, tau, r_on, r_off) -> float:
     return i
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 def test_rl_gate_held_on_matches_exponential():
     sys_ = _rl_system()
     res = simulate_spice(sys_, u=1.0, t_stop=5e-3, t_step=2e-6)
@@ -110,7 +107,7 @@ def test_rl_gate_held_on_matches_exponential():
     assert err < 5e-3, err
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 @pytest.mark.parametrize("alignment", ["edge", "center"])
 def test_rl_pwm_gate_matches_piecewise_exponential(alignment):
     sys_ = _rl_system(alignment)
@@ -151,7 +148,7 @@ def _pwl(v_supply: float, p: dict) -> tuple[float, float]:
     return i, v_supply - RS * i
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 def test_pwl_diode_law_at_operating_points():
     elements = []
     for k, (vs, p) in enumerate(POINTS):
@@ -170,7 +167,7 @@ def test_pwl_diode_law_at_operating_points():
 
 
 # -- (c) the test rig ---------------------------------------------------------------------
-@needs_ngspice
+@pytest.mark.requires_ngspice
 @pytest.mark.parametrize("u", [0.5, 0.25, 0.75])
 def test_rig_steady_state_is_plausible_and_energy_closes(u):
     # u = 0.5 holds every gate constant (hybrid map: D_r = 1, D_d = 0); 0.25 and 0.75
@@ -206,7 +203,7 @@ def test_netlist_derives_from_values_and_sanitises_names():
     assert ".tran" in text and "uic" in text and "method=gear" in text
 
 
-@needs_ngspice
+@pytest.mark.requires_ngspice
 def test_run_ngspice_adds_a_control_block():
     deck = "rc\nV1 in 0 DC 1\nR1 in out 1k\nC1 out 0 1u IC=0\n.tran 1e-5 5e-3 uic\n.end\n"
     out = run_ngspice(deck, ["v(out)"])

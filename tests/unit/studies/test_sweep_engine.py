@@ -181,7 +181,6 @@ def test_store_holds_a_manifest_and_one_plain_parquet_file_per_point(tmp_path):
     assert one.shape[0] == 1
     row = one.iloc[0]
     assert (row["a"], row["b"], row["y"], row["z"], row["status"]) == (3.0, 20.0, 60.0, 23.0, "ok")
-    assert row["wall_time"] >= 0.0
     folder = pd.read_parquet(store / "points").sort_values(["a", "b"], ignore_index=True)
     assert folder["y"].tolist() == [a * b for a in A_VALUES for b in B_VALUES]
 

@@ -1,0 +1,37 @@
+"""Markers and shared fixtures of the test suite.
+
+Markers
+-------
+requires_gcc
+    Builds C (FMUs, the exact kernel's compiled path): skipped without a C compiler.
+requires_ngspice
+    Runs ngspice (Debian package ``ngspice``): skipped without it.
+slow
+    Takes more than a few seconds on two cores; ``make check`` leaves these out.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import pytest
+
+_TOOLS = {
+    "requires_gcc": (lambda: shutil.which(os.environ.get("CC", "gcc")) is not None, "a C compiler"),
+    "requires_ngspice": (lambda: shutil.which("ngspice") is not None, "ngspice"),
+}
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "requires_gcc: needs a C compiler ($CC or gcc)")
+    config.addinivalue_line("markers", "requires_ngspice: needs ngspice on PATH")
+    config.addinivalue_line("markers", "slow: more than a few seconds; left out by make check")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    missing = {name: what for name, (have, what) in _TOOLS.items() if not have()}
+    for item in items:
+        for name, what in missing.items():
+            if item.get_closest_marker(name):
+                item.add_marker(pytest.mark.skip(reason=f"{what} is not installed"))

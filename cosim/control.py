@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+
+import sympy as sp
 
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
@@ -99,7 +102,7 @@ class ControlMap:
         ``dynamic`` (Scheme 1): ``D_r = 1``, ``D_d = u``; ``regenerative`` (Scheme 2):
         ``D_r = u``, ``D_d = 0``; ``hybrid`` (Scheme 3): the piecewise map of paper
         eq. (D1D2); ``smooth``: a differentiable map with the same ``d(u) = d̄3 u`` (see
-        `smooth_duties`).
+        `smooth_steepness`).
     u_r : float
         Hand-over point of the hybrid map, in (0, 1) [1] (paper: 0.5; ``d(u) = d̄3 u``
         holds when ``u_r = 1 − α``).
@@ -119,35 +122,50 @@ class ControlMap:
         check_value("control.u_r", self.u_r, 0.0, 1.0, lower_open=True, upper_open=True)
         check_value("control.alpha", self.alpha, 0.0, 1.0, lower_open=True, upper_open=True)
 
-    def duties(self, u: float) -> tuple[float, float]:
-        """Duty cycles ``(D_r, D_d)`` for command ``u`` in [0, 1]."""
-        u = check_value("u", u, 0.0, 1.0)
-        if self.scheme == "dynamic":
-            return (1.0, u)
-        if self.scheme == "regenerative":
-            return (u, 0.0)
-        if self.scheme == "hybrid":
-            if u <= self.u_r:
-                return (u / self.u_r, 0.0)
-            return (1.0, (u - self.u_r) / (1.0 - self.u_r))
-        return self.smooth_duties(u)
+    def duty_expressions(self, u: sp.Symbol, u_r: sp.Expr | None = None) -> tuple[sp.Expr, sp.Expr]:
+        """``(D_r, D_d)`` as sympy expressions of the command ``u`` [1].
 
-    def smooth_duties(self, u: float) -> tuple[float, float]:
-        """A smooth map keeping ``d = d̄2 D_r + α d̄3 D_d = d̄3 u`` exactly.
-
-        With ``d̄2 = (1 − α) d̄3``: ``D_r = tanh(c u) / tanh(c)`` rises smoothly to 1 and
-        ``D_d = (u − (1 − α) D_r) / α`` supplies the rest. The steepness ``c`` solves
-        ``c / tanh(c) = 1 / (1 − α)``, the largest value for which ``D_d >= 0`` for all u
-        (``D_d`` then starts with zero slope and is convex).
+        The one definition of the map: `duties` evaluates it, the optimiser
+        differentiates it and the FMU export prints it to C. ``u_r`` may be a symbol (a
+        tunable hand-over point); by default it is this map's value. No clamp is needed:
+        every scheme maps [0, 1] into [0, 1]² exactly (for the smooth map see
+        `smooth_steepness`); `duties` clamps only against rounding.
         """
-        a = self.alpha
-        c = self._smooth_steepness(a)
-        dr = math.tanh(c * u) / math.tanh(c)
-        dd = (u - (1.0 - a) * dr) / a
-        return (dr, min(max(dd, 0.0), 1.0))
+        if self.scheme == "dynamic":
+            return sp.Integer(1), u
+        if self.scheme == "regenerative":
+            return u, sp.Integer(0)
+        if self.scheme == "hybrid":
+            ur = sp.Float(self.u_r) if u_r is None else u_r
+            return (
+                sp.Piecewise((u / ur, u <= ur), (sp.Integer(1), True)),
+                sp.Piecewise((sp.Integer(0), u <= ur), ((u - ur) / (1 - ur), True)),
+            )
+        a = sp.Float(self.alpha)
+        c = sp.Float(self.smooth_steepness(self.alpha))
+        dr = sp.tanh(c * u) / sp.tanh(c)
+        return dr, (u - (1 - a) * dr) / a
+
+    @cached_property
+    def _duty_function(self):
+        u = sp.Symbol("u", real=True)
+        return sp.lambdify([u], self.duty_expressions(u), "math")
+
+    def duties(self, u: float) -> tuple[float, float]:
+        """Duty cycles ``(D_r, D_d)`` for command ``u`` in [0, 1] (see `duty_expressions`)."""
+        u = check_value("u", u, 0.0, 1.0)
+        dr, dd = self._duty_function(u)
+        return (min(max(float(dr), 0.0), 1.0), min(max(float(dd), 0.0), 1.0))
 
     @staticmethod
-    def _smooth_steepness(alpha: float) -> float:
+    def smooth_steepness(alpha: float) -> float:
+        """Steepness ``c`` of the smooth map: the root of ``c / tanh(c) = 1 / (1 − α)``.
+
+        The smooth map keeps ``d = d̄2 D_r + α d̄3 D_d = d̄3 u`` exactly (with
+        ``d̄2 = (1 − α) d̄3``): ``D_r = tanh(c u) / tanh(c)`` rises smoothly to 1 and
+        ``D_d = (u − (1 − α) D_r) / α`` supplies the rest. This ``c`` is the largest for
+        which ``D_d >= 0`` for all u (``D_d`` then starts with zero slope and is convex).
+        """
         target = 1.0 / (1.0 - alpha)
         c = math.sqrt(3.0 * (target - 1.0)) + 1e-12  # c/tanh(c) ~ 1 + c^2/3 for small c
         for _ in range(60):

@@ -385,7 +385,7 @@ class _Design:
             dd = sp.Piecewise((sp.Integer(0), u <= ur), ((u - ur) / (1 - ur), True))
         else:
             a = control.alpha
-            c = control._smooth_steepness(a)
+            c = control.smooth_steepness(a)
             dr = sp.tanh(c * u) / math.tanh(c)
             dd = sp.Min(sp.Max((u - (1 - a) * dr) / a, 0), 1)
         self.d_r, self.d_d = dr, dd

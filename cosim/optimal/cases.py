@@ -68,7 +68,6 @@ __all__ = [
     "paper_task",
     "optimize",
     "reaching_metrics",
-    "duty_expressions",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -173,29 +172,6 @@ def paper_task(system: System) -> Task:
 # ---------------------------------------------------------------------------------------
 # The symbolic model
 # ---------------------------------------------------------------------------------------
-
-
-def duty_expressions(control, u: sp.Symbol) -> tuple[sp.Expr, sp.Expr]:
-    """``(D_r, D_d)`` of a :class:`cosim.control.ControlMap` as sympy expressions of ``u``.
-
-    The same maps as :meth:`cosim.control.ControlMap.duties` (checked against it by the
-    tests), written symbolically so that the optimiser gets exact derivatives.
-    """
-    scheme = control.scheme
-    if scheme == "dynamic":
-        return sp.Integer(1), u
-    if scheme == "regenerative":
-        return u, sp.Integer(0)
-    if scheme == "hybrid":
-        ur = sp.Float(control.u_r)
-        return (
-            sp.Piecewise((u / ur, u <= ur), (1, True)),
-            sp.Piecewise((0, u <= ur), ((u - ur) / (1 - ur), True)),
-        )
-    a = sp.Float(control.alpha)
-    c = sp.Float(control._smooth_steepness(control.alpha))
-    dr = sp.tanh(c * u) / sp.tanh(c)
-    return dr, (u - (1 - a) * dr) / a
 
 
 def _lambdify(args: list, expr) -> Any:
@@ -396,7 +372,7 @@ class _Model:
         self.input_specs = {i.name: i for i in sysd.inputs}
         v_syms = [sp.Symbol(name, real=True) for name in self.input_names]
         u = v_syms[-1]
-        dr, dd = duty_expressions(sysd.damper.control, u)
+        dr, dd = sysd.damper.control.duty_expressions(u)
         duty_subs = {derived["D_r"]: dr, derived["D_d"]: dd}
         damping = sp.sympify(derived["damping"]).subs(values).subs(duty_subs)
         p_rege = (
@@ -992,7 +968,7 @@ def optimize(
         The case (see the module docstring).
     control_map : {"paper", "smooth"}
         The hybrid scheme's ``u -> (D_r, D_d)`` map: the paper's piecewise-linear one or
-        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_duties`).
+        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_steepness`).
     task : Task, optional
         Default :func:`paper_task`.
     max_iterations : int

@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 import pytest
-import sympy as sp
 from cosim.models import paper
 
 from cosim.control import ControlMap
@@ -35,25 +34,6 @@ def pendulum():
 @pytest.fixture(scope="module")
 def maccepa():
     return paper.maccepa_vd(variant="strong")
-
-
-@pytest.mark.parametrize(
-    "control",
-    [
-        ControlMap("dynamic"),
-        ControlMap("regenerative"),
-        ControlMap("hybrid", 0.5),
-        ControlMap("hybrid", 0.3),
-        ControlMap("smooth", 0.5, 0.5),
-        ControlMap("smooth", 0.5, 0.54),
-    ],
-)
-def test_symbolic_duties_are_the_control_map(control):
-    u = sp.Symbol("u", real=True)
-    dr, dd = (sp.lambdify(u, e) for e in cases.duty_expressions(control, u))
-    for x in np.linspace(0.0, 1.0, 41):
-        want = control.duties(float(x))
-        assert abs(float(dr(x)) - want[0]) < 1e-12 and abs(float(dd(x)) - want[1]) < 1e-12
 
 
 def test_damping_is_the_papers_closed_form(pendulum):

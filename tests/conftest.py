@@ -7,13 +7,16 @@ requires_gcc
 requires_ngspice
     Runs ngspice (Debian package ``ngspice``): skipped without it.
 slow
-    Takes more than a few seconds on two cores; ``make check`` leaves these out.
+    Takes more than a few seconds on two cores; ``make check`` leaves these out. Every
+    test under ``integration/fmu/`` builds FMUs with a C compiler: those are marked
+    ``slow`` and ``requires_gcc`` here, in one place.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -29,9 +32,15 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "slow: more than a few seconds; left out by make check")
 
 
+_FMU_TESTS = Path(__file__).parent / "integration" / "fmu"
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     missing = {name: what for name, (have, what) in _TOOLS.items() if not have()}
     for item in items:
+        if _FMU_TESTS in Path(item.path).parents:
+            item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.requires_gcc)
         for name, what in missing.items():
             if item.get_closest_marker(name):
                 item.add_marker(pytest.mark.skip(reason=f"{what} is not installed"))

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

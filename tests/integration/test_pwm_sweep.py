@@ -26,6 +26,8 @@ from cosim.cli import main
 from cosim.studies.pwm_study import RESULT_UNITS, plot_study, sweep
 from cosim.studies.sweep_engine import StoreMismatchError, load_sweep
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 F_LOW = [100.0, 316.227766]  # f_pwm·L/R = 0.0065 and 0.020: the first-order regime
 U = [0.2, 0.5]
 

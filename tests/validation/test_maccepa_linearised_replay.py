@@ -21,6 +21,8 @@ import cosim.engines.kernel
 from cosim.engines.propagator import modal_segment
 from cosim.simulation import simulate
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 F_PWM = 490.2  # Hz, the Arduino's PWM frequency (paper §Experiment)
 RATE = 50.0  # Hz, the plans' control rate
 T_END = 0.2  # s

@@ -20,6 +20,8 @@ from cosim.cli import main
 from cosim.simulation import simulate
 from cosim.spice import simulate_spice
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 # (PWM frequency [Hz], periods simulated): the window is the second half of the run,
 # which starts > 5 L/R after t = 0 in both cases.
 RUNS = [(paper.ARDUINO_PWM_HZ, 8), (20e3, 30)]

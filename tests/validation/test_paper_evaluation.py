@@ -19,6 +19,8 @@ from cosim.models import paper
 from cosim.errors import ParameterError
 from cosim.optimal import cases, direct_shooting
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 
 @pytest.fixture(scope="module")
 def pendulum():

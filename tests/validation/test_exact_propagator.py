@@ -2,7 +2,7 @@
 
 - one configuration: `scipy.linalg.expm` and adaptive quadrature of the same integrals;
 - whole runs: the general ``solve_ivp`` path of the switched engine at rtol 1e-9, whose
-  cycle averages the fast path must match within 1e-4 relative (issue 3's criterion).
+  cycle averages the fast path must match within 1e-4 relative.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The switched engine against ngspice on the paper's test rig (issue 4, part 4).
+"""The switched engine against ngspice on the paper's test rig.
 
 Both simulators run the same system definition (cosim.spice writes the netlist from it)
 from the same state: the averaged model's steady shaft speed with both armature currents

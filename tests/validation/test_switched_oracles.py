@@ -1,4 +1,4 @@
-"""The switched engine against analytic oracles (issue 3, "Done when" b, c, d, f, g).
+"""The switched engine against analytic oracles.
 
 Small circuits are run through the public API: a `System` whose mechanism is a shaft of
 huge inertia (a speed source the circuit does not load) and whose single gate ``G``

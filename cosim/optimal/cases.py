@@ -247,15 +247,9 @@ class _CompiledModel:
     @classmethod
     def build(cls, x_syms, v_syms, fjac, cost_all) -> _CompiledModel | None:
         import ctypes
-        import hashlib
-        import os
-        import shutil
-        import subprocess
-        import tempfile
-        from pathlib import Path
 
-        if shutil.which("gcc") is None:
-            return None
+        from cosim.codegen import build_shared_library
+
         n, nv = len(x_syms), len(v_syms)
         src = "\n".join(
             [
@@ -267,22 +261,9 @@ class _CompiledModel:
                 _RK4_C,
             ]
         )
-        digest = hashlib.sha256(src.encode()).hexdigest()[:16]
-        folder = Path(tempfile.gettempdir()) / "cosim-optimal"
-        folder.mkdir(exist_ok=True)
-        lib_path = folder / f"model_{digest}.so"
-        if not lib_path.exists():
-            c_path = folder / f"model_{digest}.{os.getpid()}.c"
-            c_path.write_text(src)
-            tmp = folder / f"model_{digest}.{os.getpid()}.so"
-            proc = subprocess.run(
-                ["gcc", "-O2", "-fPIC", "-shared", "-o", str(tmp), str(c_path), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if proc.returncode != 0:
-                return None
-            tmp.replace(lib_path)  # atomic: parallel builds never load a half-written file
+        lib_path = build_shared_library(src, "optimal_model")
+        if lib_path is None:
+            return None  # no C compiler: the lambdified path serves (tested to agree)
         return cls(ctypes.CDLL(str(lib_path)), n, nv, [np.shape(sp.Matrix(o)) for o in cost_all])
 
     def __init__(self, lib, n: int, nv: int, cost_shapes) -> None:

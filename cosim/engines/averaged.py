@@ -94,6 +94,113 @@ class HeldPattern:
     diodes: tuple[bool, ...]
 
 
+@dataclass(frozen=True)
+class PatternForm:
+    """The L -> 0 solution of one configuration, as affine maps of the full state ``X``.
+
+    With the inductor currents settled (zero inductor voltage), everything in one
+    configuration is affine in the other states: the settled state ``Xs = P X + q``,
+    the tableau solution ``z = Z X + z0`` (node voltages [V], branch currents [A]),
+    the branch voltages ``V X + v0`` [V] (branch powers are their products with the
+    currents) and the diode/clamp margins ``D X + d0`` of
+    `CompiledSystem.diode_margins`, plus ``E e(t)`` for time-dependent source EMFs
+    ``e(t)``. Columns of inductor currents are zero: the settled solution does not
+    depend on them. Built once per configuration, so no right-hand side solves again.
+    """
+
+    diodes: tuple[bool, ...]
+    P: np.ndarray
+    q: np.ndarray
+    Z: np.ndarray
+    z0: np.ndarray
+    V: np.ndarray
+    v0: np.ndarray
+    D: np.ndarray
+    d0: np.ndarray
+    E: np.ndarray | None
+
+    def margins(self, X: np.ndarray, t: float, source_emf) -> np.ndarray:
+        """Diode/clamp margins at the settled state (``>= 0``: consistent) [V or mA]."""
+        m = self.D @ X + self.d0
+        return m if self.E is None else m + self.E @ source_emf(t)
+
+    def pattern_state(self, X: np.ndarray, nv: int) -> PatternState:
+        """The settled solution at ``X`` (fraction left 0)."""
+        z = self.Z @ X + self.z0
+        return PatternState(
+            0.0, self.P @ X + self.q, z, (self.V @ X + self.v0) * z[nv:], self.diodes
+        )
+
+
+class AveragedForm:
+    """Cycle averages of one set of held patterns as affine (and quadratic) maps.
+
+    For held patterns with fractions ``f_k`` and forms ``(P_k, q_k, Z_k, ...)``, the
+    cycle-average state ``Xa``, tableau solution ``za`` and branch powers ``pa`` are
+    ``Σ f_k (P_k X + q_k)``, ``Σ f_k (Z_k X + z0_k)`` and ``Σ f_k v_k ∘ i_k``, functions
+    of the slow states ``y`` (everything but the inductor currents) alone. Every method
+    takes ``y`` as a vector or as rows of a matrix (vectorised output sampling).
+    """
+
+    def __init__(self, forms: list[PatternForm], fractions: list[float], slow: np.ndarray, nv: int):
+        f = np.asarray(fractions, dtype=float)
+        self.Ma = sum(fk * pf.P[:, slow] for fk, pf in zip(f, forms, strict=True))
+        self.ca = sum(fk * pf.q for fk, pf in zip(f, forms, strict=True))
+        self.Za = sum(fk * pf.Z[:, slow] for fk, pf in zip(f, forms, strict=True))
+        self.za0 = sum(fk * pf.z0 for fk, pf in zip(f, forms, strict=True))
+        # Branch powers as quadratic forms of y: p_b = y·Q_b y + g_b·y + c_b.
+        ns = len(slow)
+        self._Q = np.zeros((ns * ns, len(forms[0].v0)))
+        self._g = np.zeros((len(forms[0].v0), ns))
+        self._c = np.zeros(len(forms[0].v0))
+        for fk, pf in zip(f, forms, strict=True):
+            V, v0, Ib, i0 = pf.V[:, slow], pf.v0, pf.Z[nv:, slow], pf.z0[nv:]
+            self._Q += fk * np.einsum("bi,bj->ijb", V, Ib).reshape(ns * ns, -1)
+            self._g += fk * (V * i0[:, None] + Ib * v0[:, None])
+            self._c += fk * v0 * i0
+        live = [pf for fk, pf in zip(f, forms, strict=True) if fk > 0.0 and len(pf.diodes)]
+        self._D = np.vstack([pf.D[:, slow] for pf in live]) if live else None
+        self._d0 = np.concatenate([pf.d0 for pf in live]) if live else None
+        es = [pf.E for pf in live]
+        self._E = np.vstack(es) if live and es[0] is not None else None
+        self._rows: dict[tuple, tuple[np.ndarray, ...]] = {}
+
+    def selected(self, y: np.ndarray, x_rows, z_rows) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``x_rows`` of `state` and ``z_rows`` of `z` alone (cheaper, for the RHS)."""
+        key = (tuple(x_rows), tuple(z_rows))
+        m = self._rows.get(key)
+        if m is None:
+            m = self._rows[key] = (
+                self.Ma[x_rows],
+                self.ca[x_rows],
+                self.Za[z_rows],
+                self.za0[z_rows],
+            )
+        return m[0] @ y + m[1], m[2] @ y + m[3]
+
+    def state(self, y: np.ndarray) -> np.ndarray:
+        """Cycle-average full state (inductor currents: their mean settled values)."""
+        return y @ self.Ma.T + self.ca
+
+    def z(self, y: np.ndarray) -> np.ndarray:
+        """Cycle-average node voltages [V] and branch currents [A]."""
+        return y @ self.Za.T + self.za0
+
+    def powers(self, y: np.ndarray) -> np.ndarray:
+        """Cycle-average absorbed power of every branch [W]."""
+        yy = (y[..., :, None] * y[..., None, :]).reshape(*y.shape[:-1], -1)
+        return yy @ self._Q + y @ self._g.T + self._c
+
+    def margin(self, y: np.ndarray, t: float, source_emf) -> float:
+        """Smallest held diode margin (``< 0``: a held diode is inconsistent)."""
+        if self._D is None:
+            return np.inf
+        m = self._D @ y + self._d0
+        if self._E is not None:
+            m = m + self._E @ source_emf(t)
+        return float(np.min(m))
+
+
 class AveragedModel:
     """Cycle-average electrical response of a compiled system at a given state."""
 
@@ -102,11 +209,56 @@ class AveragedModel:
         cc = cs.circuit
         self.ind = np.array([j for j, b in enumerate(cc.states) if b.kind == "inductor"], dtype=int)
         self._not_ind = ~np.isin(np.arange(cs.n), self.ind)
+        self.slow = np.flatnonzero(self._not_ind)
         self._diodes_memo: dict[tuple, tuple[bool, ...]] = {}
+        self._forms: dict[tuple, PatternForm] = {}
+        self._averaged_forms: dict[tuple, AveragedForm] = {}
+        self._fractions_memo: dict[tuple, list] = {}
         #: Settles whose held-current diode search cycled and that were redone by the
         #: L -> 0 search (`_settle_limit`); ``inconsistent``: of those, the ones where no
         #: consistent pattern was found (the least violated one is used).
         self.fallbacks = {"settle": 0, "inconsistent": 0}
+
+    # -- compiled forms -----------------------------------------------------------------
+    def form(self, gates: dict[str, bool], diodes: tuple[bool, ...]) -> PatternForm:
+        """`PatternForm` of a gate pattern with the given diodes (built once, cached)."""
+        cs, cc = self.cs, self.cs.circuit
+        key = cs.key(gates, diodes)
+        pf = self._forms.get(key)
+        if pf is not None:
+            return pf
+        cfg = cc.configuration(key)
+        ind = self.ind
+        P, q = np.eye(cs.n), np.zeros(cs.n)
+        if len(ind):
+            A = cfg.Ae[ind][:, ind]
+            P[ind] = -np.linalg.solve(A, cfg.Ae[ind] * self._not_ind[None, :])
+            q[ind] = -np.linalg.solve(A, cfg.be[ind])
+        Z, z0 = cfg.G @ P, cfg.G @ q + cfg.h
+        V, v0 = cfg.v_rows @ Z, cfg.v_rows @ z0
+        k = np.asarray(cc.diode_index, dtype=int)
+        on = np.asarray(diodes, dtype=bool)
+        # As `CompiledSystem.diode_margins`: i / 1 mA if conducting, e_on - v if blocking.
+        D = np.where(on[:, None], Z[cc.nv + k] / 1e-3, -V[k])
+        d0 = np.where(on, z0[cc.nv + k] / 1e-3, cc.e_states[k, 1] - v0[k])
+        E = None
+        if cc.time_dependent:
+            E = np.where(
+                on[:, None], cfg.emf_response[cc.nv + k] / 1e-3, -(cfg.v_rows[k] @ cfg.emf_response)
+            )
+        pf = PatternForm(tuple(diodes), P, q, Z, z0, V, v0, D, d0, E)
+        self._forms[key] = pf
+        return pf
+
+    def averaged_form(self, held: list[HeldPattern]) -> AveragedForm:
+        """`AveragedForm` of a set of held patterns (built once, cached)."""
+        key = tuple(held)
+        af = self._averaged_forms.get(key)
+        if af is None:
+            forms = [self.form(dict(hp.gates), hp.diodes) for hp in held]
+            af = AveragedForm(forms, [hp.fraction for hp in held], self.slow, self.cs.circuit.nv)
+            self._averaged_forms[key] = af
+        return af
 
     # -- one configuration -------------------------------------------------------------
     def _settle_currents(self, Xs: np.ndarray, cfg) -> None:
@@ -135,17 +287,21 @@ class AveragedModel:
     def settle(self, X: np.ndarray, gates: dict[str, bool], t: float = 0.0) -> PatternState:
         """Settle the inductor currents of ``X`` under one gate pattern (L -> 0).
 
-        Alternates settling the currents and making the diodes consistent with them
-        (`CompiledSystem.consistent_diodes`, which holds the inductor currents) from the
-        pattern last found for these gates. That search can cycle: holding a current
-        that the next pattern cannot carry forces an avalanche clamp on, whose settled
-        current then forces the first pattern back (seen on the pendulum at speed
-        reversal). A repeated pattern is a cycle; the pattern is then found by the
-        L -> 0 search (`_settle_limit`) instead.
+        First the pattern last found for these gates is checked by its compiled form
+        (consistent with its own settled solution: done). Otherwise the search
+        alternates settling the currents and making the diodes consistent with them
+        (`CompiledSystem.consistent_diodes`, which holds the inductor currents). That
+        search can cycle: holding a current that the next pattern cannot carry forces an
+        avalanche clamp on, whose settled current then forces the first pattern back
+        (seen on the pendulum at speed reversal). A repeated pattern is a cycle; the
+        pattern is then found by the L -> 0 search (`_settle_limit`) instead.
         """
         cs, cc = self.cs, self.cs.circuit
         memo_key = tuple(sorted(gates.items())) + (X[cs.shaft_index] >= 0,)
         seed = self._diodes_memo.get(memo_key, tuple([False] * cs.diode_count))
+        pf = self.form(gates, seed)
+        if np.all(pf.margins(X, t, cc.source_emf_at) >= 0.0):
+            return pf.pattern_state(X, cc.nv)
         diodes = seed
         Xs = X.copy()
         seen = {diodes}
@@ -204,11 +360,8 @@ class AveragedModel:
         self, X: np.ndarray, inputs: dict[str, float], direction: int, t: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PatternState]]:
         """Cycle averages at state ``X``: ``(X with mean currents, mean z, mean branch power)``."""
-        system = self.cs.system
-        duties = system.damper.gate_duties(inputs["u"], direction)
-        pats = pattern_fractions(system.pwm, duties)
         states = []
-        for gates, frac in pats:
+        for gates, frac in self.patterns(inputs["u"], direction):
             ps = self.settle(X, gates, t)
             ps.fraction = frac
             states.append(ps)
@@ -230,10 +383,8 @@ class AveragedModel:
         self, X: np.ndarray, inputs: dict[str, float], direction: int, t: float = 0.0
     ) -> list[HeldPattern]:
         """Settle every gate pattern at ``X`` and return the patterns with their diodes."""
-        system = self.cs.system
-        duties = system.damper.gate_duties(inputs["u"], direction)
         out = []
-        for gates, frac in pattern_fractions(system.pwm, duties):
+        for gates, frac in self.patterns(inputs["u"], direction):
             ps = self.settle(X, gates, t)
             out.append(HeldPattern(tuple(gates.items()), frac, ps.diodes))
         return out
@@ -243,16 +394,13 @@ class AveragedModel:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PatternState]]:
         """As `average`, with each pattern's diodes held as in ``held`` (no search).
 
-        Where ``held`` is what `settle` finds at ``X``, the values are `average`'s, to
-        the last bit (same configuration, same arithmetic).
+        Where ``held`` is what `settle` finds at ``X``, the values are `average`'s (the
+        same compiled forms).
         """
-        cs, cc = self.cs, self.cs.circuit
+        nv = self.cs.circuit.nv
         states = []
         for hp in held:
-            cfg = cc.configuration(cs.key(dict(hp.gates), hp.diodes))
-            Xs = X.copy()
-            self._settle_currents(Xs, cfg)
-            ps = self._state(Xs, cfg, hp.diodes)
+            ps = self.form(dict(hp.gates), hp.diodes).pattern_state(X, nv)
             ps.fraction = hp.fraction
             states.append(ps)
         return self._weighted(X, states)
@@ -264,16 +412,18 @@ class AveragedModel:
         patterns of zero fraction are skipped. A continuous, piecewise-smooth function of
         the state: its root is where a held diode would commute.
         """
-        cs, cc = self.cs, self.cs.circuit
-        worst = np.inf
-        for hp in held:
-            if hp.fraction <= 0.0 or not len(hp.diodes):
-                continue
-            cfg = cc.configuration(cs.key(dict(hp.gates), hp.diodes))
-            Xs = X.copy()
-            self._settle_currents(Xs, cfg)
-            worst = min(worst, float(np.min(self._margins(Xs, cfg, hp.diodes, t))))
-        return worst
+        af = self.averaged_form(held)
+        return af.margin(X[self.slow], t, self.cs.circuit.source_emf_at)
+
+    def patterns(self, u: float, direction: int) -> list[tuple[dict[str, bool], float]]:
+        """`pattern_fractions` of the damper's gate duties at command ``u`` (memoised)."""
+        key = (float(u), int(direction))
+        out = self._fractions_memo.get(key)
+        if out is None:
+            system = self.cs.system
+            out = pattern_fractions(system.pwm, system.damper.gate_duties(u, direction))
+            self._fractions_memo[key] = out
+        return out
 
 
 #: Hysteresis of the held-diode events [V; 1 µA of diode current counts as 1 mV]: the
@@ -335,6 +485,7 @@ def simulate_averaged(
         ``unheld_intervals`` (command intervals finished without holding, see
         `MAX_DIODE_EVENTS`).
     """
+    from cosim.engines.events import A_HYST, W_HYST
     from cosim.result import build_result
 
     t_wall = _time.perf_counter()
@@ -342,52 +493,55 @@ def simulate_averaged(
     cs = run.compiled
     model = AveragedModel(cs)
     cc = cs.circuit
-    ind = model.ind
-    slow = np.array([j for j in range(cs.n) if j not in set(ind.tolist())], dtype=int)
+    slow = model.slow
+    nslow = len(slow)
     n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
     X0 = run.x0.copy()
     nfev = [0]
     cap = [(j, cc.state_branch_index[j]) for j, b in enumerate(cc.states) if b.kind == "capacitor"]
-    held: list[list[HeldPattern] | None] = [None]
+    cap_s = np.array([list(slow).index(j) for j, _ in cap], dtype=int)
+    cap_z = np.array([cc.nv + k for _, k in cap], dtype=int)
+    cap_c = np.array([cc.dyn_values[j] for j, _ in cap])
+    coup = np.array([c.state_index for c in cs.couplings], dtype=int)
+    tpa = np.array([c.torque_per_amp for c in cs.couplings])
+    src = cc.source_emf_at
+    #: The held patterns' compiled averages (None: settle at every evaluation).
+    form: list[AveragedForm | None] = [None]
+    sslow = list(slow).index(cs.shaft_index)
+    sidx_m = cs.shaft_index - cs.ns
 
     def direction_of(X: np.ndarray) -> int:
         return 1 if X[cs.shaft_index] >= 0 else -1
-
-    sslow = list(slow).index(cs.shaft_index)
 
     def accel(t: float, y: np.ndarray, inputs, uvec, dirn: int) -> float:
         """Shaft acceleration [rad/s²] if friction acted for direction ``dirn``."""
         X = _full(X0, slow, y)
         Xa = model.average(X, inputs, dirn, t)[0]
-        return float(cs.mech_rhs(X[cs.ns :], cs.motor_currents(Xa), uvec, dirn)[sidx_m])
-
-    sidx_m = cs.shaft_index - cs.ns
+        return float(cs.mech_rhs(X[cs.ns :], Xa[coup], uvec, dirn)[sidx_m])
 
     def rhs(t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
         nfev[0] += 1
-        X = X0.copy()
-        X[slow] = y[: len(slow)]
-        # mode 0: the shaft is held by Coulomb friction (speed 0, no acceleration).
-        dirn = mode if mode != 0 else gate_dir[0]
-        if held[0] is None:
-            Xa, za, pa, _ = model.average(X, inputs, dirn, t)
+        ys = y[:nslow]
+        af = form[0]
+        if af is None:
+            # mode 0: the shaft is held by Coulomb friction (speed 0, no acceleration).
+            X = _full(X0, slow, ys)
+            Xa, za, pa, _ = model.average(X, inputs, mode if mode != 0 else gate_dir[0], t)
+            im, ic = Xa[coup], za[cap_z]
         else:
-            Xa, za, pa, _ = model.average_held(X, held[0])
-        dX = np.zeros(cs.n)
+            (im, ic), pa = af.selected(ys, coup, cap_z), af.powers(ys)
+        dy = np.empty(nslow)
         # Capacitor states: mean capacitor current over C.
-        for j, k in cap:
-            dX[j] = za[cc.nv + k] / cc.dyn_values[j]
-        xm = X[cs.ns :]
-        dX[cs.ns :] = cs.mech_rhs(xm, cs.motor_currents(Xa), uvec, mode)
+        dy[cap_s] = ic / cap_c
+        xm = ys[nslow - cs.nm :]
+        dy[nslow - cs.nm :] = cs.mech_rhs(xm, im, uvec, mode)
         if mode == 0:
-            dX[cs.shaft_index] = 0.0
+            dy[sslow] = 0.0
         mp = cs.mech_powers(xm, uvec, mode)
-        w = X[cs.shaft_index]
-        shaft = [c.torque_per_amp * Xa[c.state_index] * w for c in cs.couplings]
-        return np.concatenate([dX[slow], pa, mp, shaft])
+        return np.concatenate([dy, pa, mp, tpa * im * ys[sslow]])
 
     def ev_diode(t, yy, *_args):
-        return model.held_margin(_full(X0, slow, yy), held[0], t) + DIODE_HYST
+        return form[0].margin(yy[:nslow], t, src) + DIODE_HYST
 
     ev_diode.direction = -1
     ev_diode.terminal = True
@@ -395,7 +549,8 @@ def simulate_averaged(
     t0, t1 = t_span
     breaks = [t for t in schedule.times if t0 < t < t1] + [t1]
     y = np.concatenate([X0[slow], np.zeros(n_pow)])
-    ts, ys = [np.array([t0])], [y[None, :]]
+    #: Output pieces: (times, states, the held form or None, command inputs).
+    pieces: list[tuple[np.ndarray, np.ndarray, AveragedForm | None, dict]] = []
     ta = t0
     n_events = 0
     n_diode = 0
@@ -405,7 +560,6 @@ def simulate_averaged(
     w0 = X0[cs.shaft_index]
     mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
     gate_dir = [mode or 1]
-    from cosim.engines.events import A_HYST, W_HYST
 
     for tb in breaks:
         inputs = schedule.at(ta)
@@ -425,7 +579,7 @@ def simulate_averaged(
                     # Offset by W_HYST: a shaft that broke away at zero speed starts on
                     # the root, and a step that carries it forward and back again would
                     # otherwise put the root at the segment's start, for ever.
-                    return m * _full(X0, slow, yy)[cs.shaft_index] + W_HYST
+                    return m * yy[sslow] + W_HYST
 
                 ev.direction = -1
                 events = [ev]
@@ -448,11 +602,13 @@ def simulate_averaged(
             if hold_diodes and cs.diode_count > 0 and not use_hold and not gave_up:
                 gave_up = True
                 unheld += 1
-            if use_hold:
-                held[0] = model.hold(_full(X0, slow, y), inputs, mode or gate_dir[0], ta)
-                events.append(ev_diode)
+            if use_hold or (hold_diodes and cs.diode_count == 0):
+                held = model.hold(_full(X0, slow, y), inputs, mode or gate_dir[0], ta)
+                form[0] = model.averaged_form(held)
+                if use_hold:
+                    events.append(ev_diode)
             else:
-                held[0] = None
+                form[0] = None
             te = np.linspace(ta, tb, max(int(n_samples * (tb - ta) / (t1 - t0)), 2))
             sol = solve_ivp(
                 rhs,
@@ -468,8 +624,8 @@ def simulate_averaged(
             )
             if sol.status == -1:
                 raise RuntimeError(f"averaged integration failed: {sol.message}")
-            ts.append(sol.t[1:])
-            ys.append(sol.y.T[1:])
+            first = 0 if not pieces else 1
+            pieces.append((sol.t[first:], sol.y.T[first:], form[0], inputs))
             y = sol.y[:, -1]
             if sol.status == 1:
                 j = next(k for k, e in enumerate(sol.t_events) if len(e))
@@ -499,20 +655,7 @@ def simulate_averaged(
             else:
                 ta = tb
                 stalled = 0
-    T = np.concatenate(ts)
-    Y = np.vstack(ys)
-    X = np.repeat(X0[None, :], len(T), axis=0)
-    X[:, slow] = Y[:, : len(slow)]
-    # Recover algebraic signals at each sample.
-    Z = np.zeros((len(T), cc.nv + cc.nb))
-    P = np.zeros((len(T), cc.nb))
-    for k, (t, x) in enumerate(zip(T, X, strict=True)):
-        inp = schedule.at(t)
-        Xa, za, pa, _ = model.average(x, inp, direction_of(x), t)
-        X[k, ind] = Xa[ind]
-        Z[k] = za
-        P[k] = pa
-    energy_integrals = Y[:, len(slow) :]
+    T, X, Z, P, energy_integrals = _samples(model, X0, pieces, direction_of)
     stats = {
         "wall_time": _time.perf_counter() - t_wall,
         "rhs_calls": nfev[0],
@@ -536,6 +679,40 @@ def simulate_averaged(
         cycle=None,
         events=None,
     )
+
+
+def _samples(model: AveragedModel, X0: np.ndarray, pieces, direction_of):
+    """Output arrays ``(T, X, Z, P, energy integrals)`` from the integrated pieces.
+
+    Pieces integrated with held patterns are evaluated by their compiled form at once
+    (between events the held patterns are the settled ones); the others settle at every
+    sample.
+    """
+    cc = model.cs.circuit
+    ind, slow = model.ind, model.slow
+    nslow = len(slow)
+    T = np.concatenate([p[0] for p in pieces])
+    Y = np.vstack([p[1] for p in pieces])
+    X = np.repeat(X0[None, :], len(T), axis=0)
+    X[:, slow] = Y[:, :nslow]
+    Z = np.zeros((len(T), cc.nv + cc.nb))
+    P = np.zeros((len(T), cc.nb))
+    k = 0
+    for t, yp, af, inputs in pieces:
+        rows = slice(k, k + len(t))
+        k += len(t)
+        if af is not None:
+            ys = yp[:, :nslow]
+            X[rows, ind] = af.state(ys)[:, ind]
+            Z[rows] = af.z(ys)
+            P[rows] = af.powers(ys)
+            continue
+        for r, tt in zip(range(rows.start, rows.stop), t, strict=True):
+            Xa, za, pa, _ = model.average(X[r], inputs, direction_of(X[r]), tt)
+            X[r, ind] = Xa[ind]
+            Z[r] = za
+            P[r] = pa
+    return T, X, Z, P, Y[:, nslow:]
 
 
 def _full(X0: np.ndarray, slow: np.ndarray, y: np.ndarray) -> np.ndarray:

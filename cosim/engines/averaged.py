@@ -19,6 +19,7 @@ events and equal there to the unheld one.
 from __future__ import annotations
 
 import time as _time
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -491,7 +492,8 @@ def simulate_averaged(
     t_wall = _time.perf_counter()
     system, schedule, t_span = run.system, run.schedule, run.t_span
     cs = run.compiled
-    model = AveragedModel(cs)
+    model = _model_of(cs)
+    fallbacks0 = dict(model.fallbacks)
     cc = cs.circuit
     slow = model.slow
     nslow = len(slow)
@@ -662,7 +664,7 @@ def simulate_averaged(
         "direction_events": n_events,
         "diode_events": n_diode,
         "diode_event_times": diode_times,
-        "settle_fallbacks": model.fallbacks["settle"],
+        "settle_fallbacks": model.fallbacks["settle"] - fallbacks0["settle"],
         "unheld_intervals": unheld,
         "configurations": cc.cache_size,
     }
@@ -713,6 +715,17 @@ def _samples(model: AveragedModel, X0: np.ndarray, pieces, direction_of):
             Z[r] = za
             P[r] = pa
     return T, X, Z, P, Y[:, nslow:]
+
+
+#: One `AveragedModel` per compiled system, so that its compiled forms serve every run.
+_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _model_of(cs: CompiledSystem) -> AveragedModel:
+    model = _MODELS.get(cs)
+    if model is None:
+        model = _MODELS[cs] = AveragedModel(cs)
+    return model
 
 
 def _full(X0: np.ndarray, slow: np.ndarray, y: np.ndarray) -> np.ndarray:

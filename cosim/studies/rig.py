@@ -8,22 +8,21 @@ command ``u`` steps from 0 to 1. The paper measures the cycle-average currents I
     d(u) = n² k² I₂ / (V_bb − I₁ R_m),
     P_rege / ω² = I_r² R_l / ω² = n² k² I_r² R_l / (V_bb − I₁ R_m)².
 
-Here the same formulas are applied to simulated cycle-average currents, beside the true
-mean load power over ω² (which includes the current ripple the formula misses).
+Here the same formulas are applied to simulated cycle-average currents
+(``p_rege_norm``), beside the true mean load power over the squared mean speed
+(``p_load_over_speed2``, which includes the current ripple the formula misses).
 
-The periodic steady state is a fixed point of the one-period state map
-``X(T) = Φ(X(0))``. The rig has a slow mechanical pole (time constant ~40 ms) and fast
-electrical ones (~65 µs), so period-by-period iteration contracts by only
-``1 − T/τ`` per period; Newton's method on ``Φ(X) − X = 0`` with a finite-difference
-monodromy matrix ``∂Φ/∂X`` converges in a few periods instead (PLECS's steady-state
-analysis does the same). States that no equation depends on (the shaft angle) are left
-out of the fixed-point problem: they only drift.
+Each point is a periodic steady state (`cosim.engines.pss`): Newton shooting on the
+one-period map with its exact monodromy. A point whose shooting did not converge
+carries ``converged: false`` in every output and is marked in the text and the figure.
+The experiment runs on any system with the test rig's roles: a driver motor fed from
+``supply.voltage``, the damper, and a storage element with a resistance.
 """
 
 from __future__ import annotations
 
+import copy
 import math
-import time as _time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +33,11 @@ import sympy as sp
 
 from cosim.comparison import relative_error
 from cosim.compiled import compile_system
+from cosim.engines.pss import PeriodicSteadyState, periodic_steady_state
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
 from cosim.result import Result
-from cosim.simulation import FIDELITIES, simulate
+from cosim.simulation import FIDELITIES
 from cosim.system import System
 
 __all__ = [
@@ -53,222 +53,6 @@ __all__ = [
 #: The paper's commands: u = 0, 0.1, ..., 1.
 DEFAULT_US = tuple(round(0.1 * k, 10) for k in range(11))
 
-#: Floor of the per-state scale of the convergence test, by unit: a state near zero is
-#: compared with this absolute size instead of its own magnitude.
-_SCALE_FLOOR = {"A": 1e-3, "V": 1e-3, "rad/s": 1e-2, "rad": 1e-3}
-
-
-@dataclass
-class PeriodicSteadyState:
-    """A periodic steady state found by shooting on the PWM period.
-
-    Attributes
-    ----------
-    state : dict
-        State at the start of a period [SI], by state name.
-    result : Result
-        One PWM period simulated from ``state``.
-    periodic_states : list of str
-        States of the fixed-point problem (the others, e.g. the shaft angle [rad], drift).
-    iterations : int
-        Newton iterations taken.
-    residual : float
-        ``max_j |Φ_j(X) − X_j| / s_j`` at ``state`` [1]; ``s_j = max(|X_j|, floor)``.
-    distance : float
-        Newton's estimate of the distance to the fixed point,
-        ``max_j |((M − I)⁻¹ (Φ(X) − X))_j| / s_j`` [1]: the convergence criterion.
-    tolerance : float
-        Accepted ``distance`` [1].
-    converged : bool
-        Whether ``distance <= tolerance``.
-    periods : int
-        PWM periods simulated in all (Newton, finite differences, the final period).
-    wall_time : float
-        Wall-clock time of the search [s].
-    """
-
-    state: dict[str, float]
-    result: Result
-    periodic_states: list[str]
-    iterations: int
-    residual: float
-    distance: float
-    tolerance: float
-    converged: bool
-    periods: int
-    wall_time: float
-
-    def diagnostics(self) -> dict[str, Any]:
-        """The convergence report as a plain dict."""
-        return {
-            "criterion": "max_j |((M - I)^-1 (Phi(X) - X))_j| / max(|X_j|, floor_j) <= tolerance",
-            "tolerance": self.tolerance,
-            "distance": self.distance,
-            "residual": self.residual,
-            "iterations": self.iterations,
-            "converged": self.converged,
-            "periods": self.periods,
-            "wall_time": self.wall_time,
-            "periodic_states": list(self.periodic_states),
-        }
-
-
-def _cyclic_states(system: System) -> set[str]:
-    """Mechanical states that no derivative and no branch of the circuit depends on."""
-    cs = compile_system(system)
-    used: set[sp.Symbol] = set()
-    for e in cs.mech_rhs_exprs:
-        used |= sp.sympify(e).free_symbols
-    for b in system.circuit.branches:
-        for e in (*b.resistance, *b.emf):
-            used |= sp.sympify(e).free_symbols
-    used.add(system.mechanism.shaft_speed)
-    return {str(s) for s in system.mechanism.states if s not in used}
-
-
-def periodic_steady_state(
-    system: System,
-    *,
-    u: float | None = None,
-    inputs: Mapping[str, float] | None = None,
-    fidelity: str = "switched",
-    initial_state: Mapping[str, float] | None = None,
-    tolerance: float = 1e-7,
-    max_iterations: int = 12,
-    rtol: float | None = None,
-    atol: float | None = None,
-) -> PeriodicSteadyState:
-    """Solve ``Φ(X) = X`` for the one-PWM-period map by Newton's method.
-
-    The monodromy matrix ``M = ∂Φ/∂X`` is built once by forward differences and reused
-    (chord iterations); it is rebuilt when an iteration contracts by less than a factor
-    of 5. Under the averaged fidelity the inductor currents are algebraic (L → 0) and
-    are taken from the run, not solved for.
-
-    Parameters
-    ----------
-    system : System
-        The system; its PWM period ``T`` [s] is the shooting interval.
-    u : float, optional
-        Constant damper command in [0, 1] (default: the system's).
-    inputs : mapping, optional
-        Constant mechanism inputs by name.
-    fidelity : {"switched", "averaged"}
-        Engine of the state map.
-    initial_state : mapping, optional
-        Starting guess by state name [SI] (default: the system's initial state).
-    tolerance : float
-        Accepted Newton distance to the fixed point, relative per state [1].
-    max_iterations : int
-        Newton iterations before giving up (the result then has ``converged=False``).
-    rtol, atol : float, optional
-        Integrator tolerances passed to `cosim.simulate`.
-
-    Returns
-    -------
-    PeriodicSteadyState
-    """
-    if fidelity not in FIDELITIES:
-        raise ParameterError(
-            f"fidelity = {fidelity!r} is unknown; accepted: {', '.join(FIDELITIES)}"
-        )
-    tolerance = check_value("tolerance", tolerance, 0.0, 1.0, lower_open=True)
-    t_wall = _time.perf_counter()
-    cs = compile_system(system)
-    names = list(cs.state_names)
-    units = list(cs.state_units)
-    cyclic = _cyclic_states(system)
-    inductors = {n for n, b in zip(names, cs.circuit.states, strict=False) if b.kind == "inductor"}
-    inductors_idx = [names.index(n) for n in sorted(inductors)]
-    solved = [
-        j
-        for j, n in enumerate(names)
-        if n not in cyclic and not (fidelity == "averaged" and n in inductors)
-    ]
-    x = cs.x0.astype(float).copy()
-    for k, v in (initial_state or {}).items():
-        if k not in names:
-            raise ParameterError(f"initial_state {k!r} is unknown; accepted: {', '.join(names)}")
-        x[names.index(k)] = check_value(f"initial_state[{k}]", v)
-    T = system.pwm.period
-    periods = 0
-
-    def phi(xv: np.ndarray) -> tuple[np.ndarray, Result]:
-        nonlocal periods
-        periods += 1
-        r = simulate(
-            system,
-            u=u,
-            inputs=inputs,
-            t_span=(0.0, T),
-            fidelity=fidelity,
-            initial_state=dict(zip(names, map(float, xv), strict=True)),
-            rtol=rtol,
-            atol=atol,
-        )
-        return np.array([r[n][-1] for n in names], dtype=float), r
-
-    def scale(xv: np.ndarray) -> np.ndarray:
-        floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in solved])
-        return np.maximum(np.abs(xv[solved]), floor)
-
-    def monodromy(xv: np.ndarray, fx: np.ndarray) -> np.ndarray:
-        # Forward differences; the map is close to affine (piecewise-affine circuit,
-        # linear shaft), so a relative step of 1e-5 balances truncation and solver noise.
-        m = np.empty((len(solved), len(solved)))
-        s = scale(xv)
-        for c, j in enumerate(solved):
-            xh = xv.copy()
-            h = 1e-5 * s[c]
-            xh[j] += h
-            m[:, c] = (phi(xh)[0][solved] - fx[solved]) / h
-        return m
-
-    fx, res = phi(x)
-    if fidelity == "averaged":
-        x[inductors_idx] = fx[inductors_idx]
-    M = None
-    iterations = 0
-    distance = residual = np.inf
-    last_distance = np.inf
-    while True:
-        s = scale(x)
-        F = fx[solved] - x[solved]
-        residual = float(np.max(np.abs(F) / s)) if solved else 0.0
-        if not solved:
-            distance = 0.0
-            break
-        if M is None:
-            M = monodromy(x, fx)
-        step = np.linalg.solve(M - np.eye(len(solved)), -F)
-        distance = float(np.max(np.abs(step) / s))
-        if distance <= tolerance or iterations >= max_iterations:
-            break
-        if distance > 0.2 * last_distance:
-            M = monodromy(x, fx)  # slow contraction: the chord matrix is stale
-            step = np.linalg.solve(M - np.eye(len(solved)), -F)
-        last_distance = distance
-        x[solved] += step
-        iterations += 1
-        fx, res = phi(x)
-        if fidelity == "averaged":
-            x[inductors_idx] = fx[inductors_idx]
-    if fidelity == "averaged":
-        # The averaged run settles the inductor currents: report them at the start.
-        x[inductors_idx] = np.array([res[names[j]][0] for j in inductors_idx])
-    return PeriodicSteadyState(
-        state=dict(zip(names, map(float, x), strict=True)),
-        result=res,
-        periodic_states=[names[j] for j in solved],
-        iterations=iterations,
-        residual=residual,
-        distance=distance,
-        tolerance=tolerance,
-        converged=bool(distance <= tolerance),
-        periods=periods,
-        wall_time=_time.perf_counter() - t_wall,
-    )
-
 
 # -- the experiment ---------------------------------------------------------------------
 @dataclass
@@ -282,9 +66,11 @@ class RigPoint:
     damping : float
         The paper's ``d(u) = n²k² I₂ / (V_bb − I₁ R_m)`` [N·m·s/rad].
     p_rege_norm : float
-        The paper's ``P_rege/ω² = n²k² I_r² R_l / (V_bb − I₁ R_m)²`` [W·s²/rad²].
+        The paper's multimeter formula ``P_rege/ω² = n²k² I_r² R_l / (V_bb − I₁ R_m)²``
+        on cycle-average currents [W·s²/rad²].
     p_load_over_speed2 : float
-        True mean load power over the squared mean speed [W·s²/rad²].
+        True mean load power over the squared mean speed, ``mean(P_load) / mean(ω)²``
+        [W·s²/rad²].
     speed : float
         Cycle-average shaft speed ω [rad/s].
     i1, i2, i_r : float
@@ -304,10 +90,15 @@ class RigPoint:
     i_r: float
     shooting: dict[str, Any] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, float]:
-        """The point in the JSON shape of ``cosim rig``."""
+    @property
+    def converged(self) -> bool:
+        """Whether the point's shooting converged (if not, its values are not valid)."""
+        return bool(self.shooting.get("converged", False))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The point in the JSON shape of ``cosim rig``, with ``converged``."""
         keys = ("u", "damping", "p_rege_norm", "p_load_over_speed2", "speed", "i1", "i2", "i_r")
-        return {k: float(getattr(self, k)) for k in keys}
+        return {**{k: float(getattr(self, k)) for k in keys}, "converged": self.converged}
 
 
 @dataclass
@@ -372,17 +163,28 @@ class RigExperiment:
                         "i_r [A]": p.i_r,
                         "shooting_iterations": sh.get("iterations"),
                         "shooting_distance [1]": sh.get("distance"),
-                        "shooting_converged": sh.get("converged"),
+                        "converged": p.converged,
                         "wall_time [s]": sh.get("wall_time"),
                     }
                 )
         return pd.DataFrame(rows)
 
-    def errors(self) -> list[dict[str, float]]:
+    def failed(self) -> list[dict[str, Any]]:
+        """``{"f_pwm", "fidelity", "u"}`` of every point whose shooting did not converge."""
+        return [
+            {"f_pwm": r.f_pwm, "fidelity": r.fidelity, "u": p.u}
+            for r in self.runs
+            for p in r.points
+            if not p.converged
+        ]
+
+    def errors(self) -> list[dict[str, Any]]:
         """Averaged model's relative error against the switched run, per f_pwm and u.
 
-        ``(averaged − switched) / |switched|`` [1] for ``damping`` and ``p_rege_norm``
-        (and ``p_load_over_speed2``), wherever both fidelities have the point.
+        ``(averaged − switched) / |switched|`` [1] of ``damping`` (the paper's d),
+        ``p_rege_norm`` (the paper's formula on cycle-average currents) and
+        ``p_load_over_speed2`` (true mean load power over mean speed squared), wherever
+        both fidelities have the point; ``converged`` is False unless both converged.
         """
         out = []
         by_key = {(r.f_pwm, r.fidelity): r for r in self.runs}
@@ -403,6 +205,7 @@ class RigExperiment:
                         "p_load_over_speed2": relative_error(
                             a.p_load_over_speed2, p.p_load_over_speed2
                         ),
+                        "converged": a.converged and p.converged,
                     }
                 )
         return out
@@ -410,23 +213,32 @@ class RigExperiment:
     def summary(self, threshold: float = 0.05) -> str:
         """Text: where the averaged model is off by more than ``threshold`` [1]."""
         lines = [
-            f"{self.system}: averaged model against the switched circuit at periodic steady state"
+            f"{self.system}: averaged model against the switched circuit at periodic steady "
+            "state; errors are (averaged − switched)/|switched| of d (the paper's damping) "
+            "and of p_rege_norm (the paper's P_rege/ω² formula on cycle-average currents)"
         ]
         for e in self.errors():
             worst = max(abs(e["damping"]), abs(e["p_rege_norm"]))
             flag = f"OFF BY > {100 * threshold:g} %" if worst > threshold else "within"
+            if not e["converged"]:
+                flag = "NOT CONVERGED: not valid"
             lines.append(
-                f"  f_pwm = {e['f_pwm']:8.1f} Hz, u = {e['u']:.1f}: d error "
-                f"{100 * e['damping']:+7.2f} %, P_rege/ω² error {100 * e['p_rege_norm']:+7.2f} %"
-                f"  [{flag}]"
+                f"  f_pwm = {e['f_pwm']:8.1f} Hz, u = {e['u']:.2f}: d error "
+                f"{100 * e['damping']:+7.2f} %, p_rege_norm error "
+                f"{100 * e['p_rege_norm']:+7.2f} %  [{flag}]"
+            )
+        for f in self.failed():
+            lines.append(
+                f"  NOT CONVERGED: {f['fidelity']} f_pwm = {f['f_pwm']:g} Hz, u = {f['u']:.2f}"
             )
         return "\n".join(lines)
 
     def plot(self, path: str | Path | None = None):
         """The paper's figure: d against u and P_rege/ω² against u, every run.
 
-        Switched runs are markers (filled: the paper's formula; open: true mean load
-        power over ω²), averaged runs lines. Returns the figure; saved if ``path``.
+        Switched runs are markers (filled: the paper's formula ``p_rege_norm``; open: the
+        true ``p_load_over_speed2``), averaged runs lines; points whose shooting did not
+        converge are crossed out in red. Returns the figure; saved if ``path``.
         """
         import matplotlib
 
@@ -459,6 +271,12 @@ class RigExperiment:
                     color=ln.get_color(),
                     label=f"{lab}, true mean",
                 )
+            bad = [k for k, p in enumerate(r.points) if not p.converged]
+            if bad:
+                kw = {"color": "red", "ls": "none", "ms": 9, "mew": 1.5}
+                a1.plot([u[k] for k in bad], [d[k] for k in bad], "x", **kw, label="not converged")
+                a2.plot([u[k] for k in bad], [pn[k] for k in bad], "x", **kw)
+                a2.plot([u[k] for k in bad], [pt[k] for k in bad], "x", **kw)
         a1.set_ylabel("d [N·m·s/rad]")
         a2.set_ylabel("P_rege / ω² [W·s²/rad²]")
         a2.set_xlabel("u [1]")
@@ -537,6 +355,58 @@ def _check_frequencies(f_pwm: float | Sequence[float]) -> list[float]:
     ]
 
 
+def _check_roles(system: System) -> None:
+    """Refuse, by name, a system without the test rig's roles (before any run)."""
+    cs = compile_system(system)
+    names = {str(k) for k in system.values}
+    need = ["supply.voltage", f"{system.damper.storage}.resistance"]
+    if not any(c.name != system.damper.motor for c in cs.couplings):
+        raise ParameterError(
+            f"system {system.name!r} has no driver motor besides the damper "
+            f"{system.damper.motor!r}; the rig experiment needs one fed from supply.voltage"
+        )
+    driver = next(c.name for c in cs.couplings if c.name != system.damper.motor)
+    need.append(f"{driver}.resistance")
+    missing = [n for n in need if n not in names]
+    if missing:
+        raise ParameterError(
+            f"system {system.name!r} has no parameter {', '.join(missing)}; the rig "
+            "experiment needs a driver fed from supply.voltage and a resistive storage"
+        )
+
+
+def _pwm_free(system: System) -> bool:
+    """Whether no circuit or mechanism expression reads a ``pwm.*`` parameter."""
+    syms: set = set()
+    for b in system.circuit.branches:
+        for e in (*b.resistance, *b.emf, b.value, b.initial):
+            if e is not None:
+                syms |= sp.sympify(e).free_symbols
+    mech = system.mechanism
+    for table in (mech.rhs, mech.work, mech.dissipation, mech.stored):
+        for e in table.values():
+            syms |= sp.sympify(e).free_symbols
+    for e in system.circuit.elements:
+        for v in vars(e).values():
+            if isinstance(v, sp.Basic):
+                syms |= v.free_symbols
+    return not any(str(x).startswith("pwm.") for x in syms)
+
+
+def _at_frequency(base: System, f: float) -> System:
+    """``base`` at PWM frequency ``f`` [Hz], sharing its compiled tables when it can.
+
+    The circuit and mechanism tables do not depend on the PWM unless an expression
+    reads a ``pwm.*`` parameter; then one compilation serves every frequency.
+    """
+    system = base.with_parameters({"pwm.frequency": f})
+    if "_compiled" not in system.__dict__ and _pwm_free(base):
+        shared = copy.copy(compile_system(base))
+        shared.system = system
+        object.__setattr__(system, "_compiled", shared)
+    return system
+
+
 def rig_experiment(
     *,
     f_pwm: float | Sequence[float] = (490.2,),
@@ -544,9 +414,10 @@ def rig_experiment(
     params: Mapping[str, float] | None = None,
     fidelities: Sequence[str] = ("switched", "averaged"),
     tolerance: float = 1e-7,
-    progress: bool = False,
+    progress: bool | None = False,
+    system: System | None = None,
 ) -> RigExperiment:
-    """The paper's damping experiment on the test rig, at periodic steady state.
+    """The paper's damping experiment at periodic steady state (default: the test rig).
 
     For every PWM frequency and command, the averaged model's periodic steady state is
     found first (Newton from the no-load speed); the switched one starts from it. The
@@ -560,17 +431,21 @@ def rig_experiment(
     us : sequence of float
         Damper commands in [0, 1] (default 0, 0.1, ..., 1).
     params : mapping, optional
-        Parameter overrides of the test rig (``cosim models`` lists them) [SI].
+        Parameter overrides (``cosim models`` lists them) [SI].
     fidelities : sequence of {"switched", "averaged"}
         Engines to run.
     tolerance : float
         Shooting tolerance (see `periodic_steady_state`) [1].
-    progress : bool
-        Show a tqdm progress bar.
+    progress : bool or None
+        Show a tqdm progress bar on stderr; None: only where stderr is a terminal.
+    system : System, optional
+        The rig (default `cosim.models.paper.test_rig`): a driver motor fed from
+        ``supply.voltage``, the damper and a resistive storage element.
 
     Returns
     -------
     RigExperiment
+        Points whose shooting did not converge have ``converged`` False.
     """
     from cosim.models import paper
 
@@ -584,36 +459,42 @@ def rig_experiment(
             raise ParameterError(
                 f"fidelity = {fid!r} is unknown; accepted: {', '.join(FIDELITIES)}"
             )
-    base = paper.test_rig()
+    base = paper.test_rig() if system is None else system
     if params:
         base = base.with_parameters(dict(params))
-    systems = {f: base.with_parameters({"pwm.frequency": f}) for f in fs}
+    _check_roles(base)
+    systems = {f: _at_frequency(base, f) for f in fs}
     bar = None
-    if progress:
+    if progress is not False:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(fs) * len(us), desc="rig", unit="point")
+        bar = tqdm(
+            total=len(fs) * len(us),
+            desc="rig",
+            unit="point",
+            disable=None if progress is None else False,
+        )
     runs: dict[tuple[float, str], list[RigPoint]] = {(f, fid): [] for f in fs for fid in fids}
-    for f, system in systems.items():
-        cs = compile_system(system)
-        driver = next(c for c in cs.couplings if c.name != system.damper.motor)
+    for f, sys_f in systems.items():
+        cs = compile_system(sys_f)
+        driver = next(c for c in cs.couplings if c.name != sys_f.damper.motor)
         # Start at the no-load speed V_bb / (n k) of the driver.
-        w0 = system.value("supply.voltage") / driver.emf_per_speed
+        w0 = sys_f.value("supply.voltage") / driver.emf_per_speed
         for u in us:
             av = periodic_steady_state(
-                system,
+                sys_f,
                 u=u,
                 fidelity="averaged",
                 initial_state={cs.state_names[cs.shaft_index]: w0},
                 tolerance=tolerance,
             )
             if "averaged" in fids:
-                runs[(f, "averaged")].append(rig_point(system, av, u))
+                runs[(f, "averaged")].append(rig_point(sys_f, av, u))
             if "switched" in fids:
                 sw = periodic_steady_state(
-                    system, u=u, fidelity="switched", initial_state=av.state, tolerance=tolerance
+                    sys_f, u=u, fidelity="switched", initial_state=av.state, tolerance=tolerance
                 )
-                runs[(f, "switched")].append(rig_point(system, sw, u))
+                runs[(f, "switched")].append(rig_point(sys_f, sw, u))
             if bar is not None:
                 bar.update()
     if bar is not None:

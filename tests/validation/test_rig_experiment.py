@@ -155,7 +155,8 @@ def test_json_shape(experiment):
         assert set(r) == {"f_pwm", "fidelity", "points"}
         assert [p["u"] for p in r["points"]] == [0.0, 0.3, 0.5, 0.7, 1.0]
         for p in r["points"]:
-            assert set(p) == keys and all(isinstance(v, float) for v in p.values())
+            assert set(p) == keys | {"converged"} and p["converged"] is True
+            assert all(isinstance(p[k], float) for k in keys)
     diag = experiment.to_dict(diagnostics=True)["shooting"]
     assert len(diag) == 10 and all(d["converged"] for d in diag)
 

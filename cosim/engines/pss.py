@@ -1,0 +1,460 @@
+"""Periodic steady state: Newton shooting on the one-PWM-period map.
+
+The periodic steady state is a fixed point of the one-period state map
+``X(T) = Φ(X(0))``. A system with a slow mechanical pole (the test rig: ~40 ms) and fast
+electrical ones (~65 µs) contracts by only ``1 − T/τ`` per period under plain iteration;
+Newton's method on ``Φ(X) − X = 0`` converges in a few periods instead (PLECS's
+steady-state analysis does the same).
+
+The monodromy ``M = ∂Φ/∂X`` of a switched run is exact where every configuration is
+affine (`CompiledSystem.full_matrices`): the product over the run's segments of each
+segment's transition ``exp(A h)``, with the saltation matrix
+``I + (f⁺ − f⁻) ∇gᵀ / (∇g · f⁻)`` at every commutation (a state event with guard ``g``;
+PWM edges are time events and need none). The segments are those the engine took
+(its samples, gate edges and logged commutations), and each one is checked against the
+engine's own end state before it is used; where that check fails, or the mechanics are
+not affine, ``M`` is built by forward differences. States no equation depends on (the
+shaft angle) are left out of the fixed-point problem: they only drift.
+
+A point that has not converged is returned with ``converged=False``; callers must mark
+it as such.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import sympy as sp
+from scipy.linalg import expm
+
+from cosim.compiled import CompiledSystem, compile_system
+from cosim.errors import ParameterError
+from cosim.inputs import make_schedule
+from cosim.parameters import check_value
+from cosim.result import Result
+from cosim.system import System
+
+__all__ = ["PeriodicSteadyState", "periodic_steady_state", "switched_monodromy"]
+
+#: Floor of the per-state scale of the convergence test, by unit: a state near zero is
+#: compared with this absolute size instead of its own magnitude.
+_SCALE_FLOOR = {"A": 1e-3, "V": 1e-3, "rad/s": 1e-2, "rad": 1e-3}
+#: Largest scaled mismatch between a reconstructed segment and the engine's end state
+#: for the exact monodromy to be used [1].
+_SEGMENT_CHECK = 1e-6
+#: Step halvings of the damped Newton step before the search restarts (or gives up).
+_MAX_HALVINGS = 4
+#: Periods of the plain run that settles the fast states before the one restart.
+WARM_UP_PERIODS = 50
+
+
+@dataclass
+class PeriodicSteadyState:
+    """A periodic steady state found by shooting on the PWM period.
+
+    Attributes
+    ----------
+    state : dict
+        State at the start of a period [SI], by state name.
+    result : Result
+        One PWM period simulated from ``state``.
+    periodic_states : list of str
+        States of the fixed-point problem (the others, e.g. the shaft angle [rad], drift).
+    iterations : int
+        Newton iterations taken.
+    residual : float
+        ``max_j |Φ_j(X) − X_j| / s_j`` at ``state`` [1]; ``s_j = max(|X_j|, floor)``.
+    distance : float
+        Newton's estimate of the distance to the fixed point,
+        ``max_j |((M − I)⁻¹ (Φ(X) − X))_j| / s_j`` [1]: the convergence criterion.
+    tolerance : float
+        Accepted ``distance`` [1].
+    converged : bool
+        Whether ``distance <= tolerance``.
+    periods : int
+        PWM periods simulated in all (Newton, finite differences, the final period).
+    wall_time : float
+        Wall-clock time of the search [s].
+    monodromy : str
+        How ``M`` was obtained: ``"exact"`` (segments and saltation matrices) or
+        ``"finite differences"``.
+    """
+
+    state: dict[str, float]
+    result: Result
+    periodic_states: list[str]
+    iterations: int
+    residual: float
+    distance: float
+    tolerance: float
+    converged: bool
+    periods: int
+    wall_time: float
+    monodromy: str = "finite differences"
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The convergence report as a plain dict."""
+        return {
+            "criterion": "max_j |((M - I)^-1 (Phi(X) - X))_j| / max(|X_j|, floor_j) <= tolerance",
+            "tolerance": self.tolerance,
+            "distance": self.distance,
+            "residual": self.residual,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "periods": self.periods,
+            "wall_time": self.wall_time,
+            "monodromy": self.monodromy,
+            "periodic_states": list(self.periodic_states),
+        }
+
+
+def _cyclic_states(system: System) -> set[str]:
+    """Mechanical states that no derivative and no branch of the circuit depends on."""
+    cs = compile_system(system)
+    used: set[sp.Symbol] = set()
+    for e in cs.mech_rhs_exprs:
+        used |= sp.sympify(e).free_symbols
+    for b in system.circuit.branches:
+        for e in (*b.resistance, *b.emf):
+            used |= sp.sympify(e).free_symbols
+    used.add(system.mechanism.shaft_speed)
+    return {str(s) for s in system.mechanism.states if s not in used}
+
+
+def _transition(A: np.ndarray, b: np.ndarray, h: float, modal: dict, key) -> tuple:
+    """``(Φ, c)`` with ``X(h) = Φ X(0) + c`` for ``dX/dt = A X + b``.
+
+    By the eigen decomposition of the augmented matrix ``[[A, b], [0, 0]]`` (cached in
+    ``modal`` under ``key``), or ``expm`` where that is ill-conditioned (defective).
+    """
+    n = len(b)
+    form = modal.get(key)
+    if form is None:
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n], aug[:n, n] = A, b
+        lam, V = np.linalg.eig(aug)
+        form = modal[key] = (lam, V, np.linalg.inv(V)) if np.linalg.cond(V) < 1e8 else aug
+    if isinstance(form, tuple):
+        lam, V, Vi = form
+        E = ((V * np.exp(lam * h)) @ Vi).real
+    else:
+        E = expm(form * h)
+    return E[:n, :n], E[:n, n]
+
+
+def switched_monodromy(
+    cs: CompiledSystem, result: Result, inputs: Mapping[str, float], modal: dict | None = None
+) -> np.ndarray | None:
+    """Exact ``∂X(t_end)/∂X(t0)`` of a switched run of affine configurations, or ``None``.
+
+    The run's segments are rebuilt from its samples, the gate edges and its logged
+    commutations (the diodes made consistent at every segment start, as the engine
+    does), and every segment is checked against the engine's end state; ``None`` when
+    the check fails, when a configuration is not affine or when the shaft sticks or
+    reverses (its events are not covered).
+
+    Parameters
+    ----------
+    cs : CompiledSystem
+        The system's numeric model.
+    result : Result
+        A switched run under constant commands.
+    inputs : mapping
+        The run's commands by name: ``u`` [1] and every mechanism input.
+    modal : dict, optional
+        Cache of the configurations' eigen decompositions, for runs under the same
+        commands.
+    """
+    modal = {} if modal is None else modal
+    cc, system = cs.circuit, cs.system
+    if not cs.mech_affine or cc.time_dependent or result.events is None:
+        return None
+    if any(":" not in k for k in result.events.kinds):
+        return None  # a direction or break-away event
+    names = [cc.circuit.branches[k].name for k in cc.diode_index]
+    flips = {}
+    for t, kind in zip(result.events.times, result.events.kinds, strict=True):
+        name, _ = kind.rsplit(":", 1)
+        flips.setdefault(float(t), []).append(names.index(name))
+    T = np.asarray(result.t, dtype=float)
+    X = np.column_stack([np.asarray(result[n], dtype=float) for n in cs.state_names])
+    w = X[0, cs.shaft_index]
+    if w == 0.0:
+        return None
+    direction = 1 if w > 0 else -1
+    pwm = system.pwm
+    duties = system.damper.gate_duties(inputs["u"], direction)
+    ivs = {g: pwm.on_interval(d) for g, d in duties.items()}
+    uvec = cs.input_vector(dict(inputs))
+    scale = np.maximum(np.abs(X).max(axis=0), [_SCALE_FLOOR.get(s, 1e-3) for s in cs.state_units])
+    dk = np.asarray(cc.diode_index, dtype=int)
+    diodes = tuple([False] * cs.diode_count)
+    live = None
+    M = None
+    prev = None  # (A, b, cfg, diodes) of the segment before
+    t0 = T[0]
+    for k in range(len(T) - 1):
+        ta, tb = T[k], T[k + 1]
+        if tb <= ta:
+            continue
+        tm = ((0.5 * (ta + tb) - t0) % pwm.period) if pwm.period > 0 else 0.0
+        gates = {g: on <= tm < off for g, (on, off) in ivs.items()}
+        d = list(diodes)
+        for j in flips.get(float(ta), []):
+            d[j] = not d[j]
+        diodes, cfg = cs.consistent_diodes(X[k], gates, tuple(d), ta)
+        A, b = cs.full_matrices(cfg, uvec, direction)
+        lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
+        if live is None:
+            # States nothing depends on (zero columns, e.g. the angle) stay out: they
+            # would make the augmented matrix defective, and the rest does not see them.
+            live = lv
+        elif not np.array_equal(lv, live):
+            return None
+        Al, bl = A[np.ix_(live, live)], b[live]
+        Phi, c = _transition(Al, bl, tb - ta, modal, (cfg.key, direction))
+        xl = X[k, live]
+        if np.max(np.abs(Phi @ xl + c - X[k + 1, live]) / scale[live]) > _SEGMENT_CHECK:
+            return None
+        if prev is not None and float(ta) in flips:
+            # A commutation: the saltation matrix of the first diode that flipped.
+            pA, pb, pcfg, pd = prev
+            j = flips[float(ta)][0]
+            if pd[j]:
+                grad = pcfg.G[cc.nv + dk[j]]  # conducting: its current reaches zero
+            else:
+                grad = -(pcfg.v_rows[dk[j]] @ pcfg.G)  # blocking: e_on − v reaches zero
+            grad = grad[live]
+            f_minus, f_plus = pA @ xl + pb, Al @ xl + bl
+            rate = float(grad @ f_minus)
+            if rate == 0.0:
+                return None
+            M = (np.eye(len(live)) + np.outer(f_plus - f_minus, grad) / rate) @ M
+        M = Phi if M is None else Phi @ M
+        prev = (Al, bl, cfg, diodes)
+    if M is None:
+        return None
+    # Rows of the states left out are not computed (NaN); their columns are unit ones.
+    out = np.full((cs.n, cs.n), np.nan)
+    out[:, :] = np.where(np.isin(np.arange(cs.n), live)[None, :], np.nan, 0.0)
+    out[np.ix_(live, live)] = M
+    for j in np.setdiff1d(np.arange(cs.n), live):
+        out[:, j] = 0.0
+        out[j, :] = np.nan
+        out[j, j] = 1.0
+    return out
+
+
+def periodic_steady_state(
+    system: System,
+    *,
+    u: float | None = None,
+    inputs: Mapping[str, float] | None = None,
+    fidelity: str = "switched",
+    initial_state: Mapping[str, float] | None = None,
+    tolerance: float = 1e-7,
+    max_iterations: int = 12,
+    rtol: float | None = None,
+    atol: float | None = None,
+) -> PeriodicSteadyState:
+    """Solve ``Φ(X) = X`` for the one-PWM-period map by damped Newton iterations.
+
+    The monodromy ``M = ∂Φ/∂X`` is exact for switched runs of affine configurations
+    (`switched_monodromy`, rebuilt every iteration at no extra period); otherwise it is
+    built by forward differences and reused (chord iterations) until an iteration
+    contracts by less than a factor of 5. A step that does not lower the residual is
+    halved (up to 4 times); if none does, the search restarts once from the end of a
+    plain run of `WARM_UP_PERIODS` periods (far from the fixed point the commutation
+    sequence differs and Newton is lost). Under the averaged fidelity the inductor currents are
+    algebraic (L → 0) and are taken from the run, not solved for.
+
+    Parameters
+    ----------
+    system : System
+        The system; its PWM period ``T`` [s] is the shooting interval.
+    u : float, optional
+        Constant damper command in [0, 1] (default: the system's).
+    inputs : mapping, optional
+        Constant mechanism inputs by name.
+    fidelity : {"switched", "averaged"}
+        Engine of the state map.
+    initial_state : mapping, optional
+        Starting guess by state name [SI] (default: the system's initial state).
+    tolerance : float
+        Accepted Newton distance to the fixed point, relative per state [1].
+    max_iterations : int
+        Newton iterations before giving up (the result then has ``converged=False``).
+    rtol, atol : float, optional
+        Integrator tolerances passed to `cosim.simulate`.
+
+    Returns
+    -------
+    PeriodicSteadyState
+    """
+    from cosim.simulation import FIDELITIES, simulate
+
+    if fidelity not in FIDELITIES:
+        raise ParameterError(
+            f"fidelity = {fidelity!r} is unknown; accepted: {', '.join(FIDELITIES)}"
+        )
+    tolerance = check_value("tolerance", tolerance, 0.0, 1.0, lower_open=True)
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
+        raise ParameterError(f"max_iterations = {max_iterations!r}; accepted: an integer >= 0")
+    max_iterations = int(check_value("max_iterations", max_iterations, 0.0))
+    t_wall = _time.perf_counter()
+    cs = compile_system(system)
+    names, units = list(cs.state_names), list(cs.state_units)
+    cyclic = _cyclic_states(system)
+    inductors = {n for n, b in zip(names, cs.circuit.states, strict=False) if b.kind == "inductor"}
+    inductors_idx = [names.index(n) for n in sorted(inductors)]
+    averaged = fidelity == "averaged"
+    solved = [
+        j for j, n in enumerate(names) if n not in cyclic and not (averaged and n in inductors)
+    ]
+    x = cs.x0.astype(float).copy()
+    for k, v in (initial_state or {}).items():
+        if k not in names:
+            raise ParameterError(f"initial_state {k!r} is unknown; accepted: {', '.join(names)}")
+        x[names.index(k)] = check_value(f"initial_state[{k}]", v)
+    T = system.pwm.period
+    commands = make_schedule(system, (0.0, T), u=u, inputs=inputs).at(0.0)
+    periods = 0
+    how = {"exact": 0, "fd": 0}  # monodromies built each way
+    modal: dict = {}
+    floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in solved])
+
+    def phi(xv: np.ndarray) -> tuple[np.ndarray, Result]:
+        nonlocal periods
+        periods += 1
+        r = simulate(
+            system,
+            u=u,
+            inputs=inputs,
+            t_span=(0.0, T),
+            fidelity=fidelity,
+            initial_state=dict(zip(names, map(float, xv), strict=True)),
+            rtol=rtol,
+            atol=atol,
+        )
+        fx = np.array([r[n][-1] for n in names], dtype=float)
+        if averaged:  # the run settles the inductor currents
+            xv[inductors_idx] = fx[inductors_idx]
+        return fx, r
+
+    def advance(xv: np.ndarray, k: int) -> np.ndarray:
+        nonlocal periods
+        periods += k
+        r = simulate(
+            system,
+            u=u,
+            inputs=inputs,
+            t_span=(0.0, k * T),
+            fidelity=fidelity,
+            initial_state=dict(zip(names, map(float, xv), strict=True)),
+            rtol=rtol,
+            atol=atol,
+        )
+        return np.array([r[n][-1] for n in names], dtype=float)
+
+    def scale(xv: np.ndarray) -> np.ndarray:
+        return np.maximum(np.abs(xv[solved]), floor)
+
+    def exact(res: Result) -> np.ndarray | None:
+        if averaged:
+            return None
+        m = switched_monodromy(cs, res, commands, modal)
+        m = None if m is None else m[np.ix_(solved, solved)]
+        if m is None or not np.all(np.isfinite(m)):
+            return None
+        how["exact"] += 1
+        return m
+
+    def finite_differences(xv: np.ndarray, fx: np.ndarray) -> np.ndarray:
+        # Forward differences; the map is close to affine (piecewise-affine circuit,
+        # linear shaft), so a relative step of 1e-5 balances truncation and solver noise.
+        m = np.empty((len(solved), len(solved)))
+        s = scale(xv)
+        for c, j in enumerate(solved):
+            xh = xv.copy()
+            h = 1e-5 * s[c]
+            xh[j] += h
+            m[:, c] = (phi(xh)[0][solved] - fx[solved]) / h
+        how["fd"] += 1
+        return m
+
+    fx, res = phi(x)
+    M = exact(res) if solved else None
+    use_exact = M is not None
+    restarted = False
+    iterations = 0
+    distance = residual = np.inf
+    last_distance = np.inf
+    while True:
+        s = scale(x)
+        F = fx[solved] - x[solved]
+        residual = float(np.max(np.abs(F) / s)) if solved else 0.0
+        if not solved:
+            distance = 0.0
+            break
+        if M is None:
+            M = finite_differences(x, fx)
+        step = np.linalg.solve(M - np.eye(len(solved)), -F)
+        distance = float(np.max(np.abs(step) / s))
+        if distance <= tolerance or iterations >= max_iterations:
+            break
+        if not use_exact and distance > 0.2 * last_distance:
+            M = finite_differences(x, fx)  # slow contraction: the chord matrix is stale
+            step = np.linalg.solve(M - np.eye(len(solved)), -F)
+        last_distance = distance
+        iterations += 1
+        x, fx, res, ok = _damped_step(phi, x, solved, step, residual, scale)
+        if not ok and not restarted:
+            # Newton is lost (far from the fixed point the event sequence differs):
+            # let a plain run settle the fast states, then shoot again from there.
+            restarted = True
+            x = advance(x, WARM_UP_PERIODS)
+            fx, res = phi(x)
+            M = exact(res) if use_exact else finite_differences(x, fx)
+            use_exact = M is not None
+            continue
+        if use_exact:
+            M = exact(res)  # the new period's own segments (None: differences from here)
+            use_exact = M is not None
+    if averaged:
+        # The averaged run settles the inductor currents: report them at the start.
+        x[inductors_idx] = np.array([res[names[j]][0] for j in inductors_idx])
+    return PeriodicSteadyState(
+        state=dict(zip(names, map(float, x), strict=True)),
+        result=res,
+        periodic_states=[names[j] for j in solved],
+        iterations=iterations,
+        residual=residual,
+        distance=distance,
+        tolerance=tolerance,
+        converged=bool(distance <= tolerance),
+        periods=periods,
+        wall_time=_time.perf_counter() - t_wall,
+        monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
+    )
+
+
+def _damped_step(phi, x, solved, step, residual, scale):
+    """``x + λ step`` with λ halved until the scaled residual falls.
+
+    Returns ``(x, Φ(x), its run, ok)``; ``ok`` is False when no halving (up to
+    `_MAX_HALVINGS`) lowered the residual (the last one is returned).
+    """
+    lam = 1.0
+    for _ in range(_MAX_HALVINGS + 1):
+        xn = x.copy()
+        xn[solved] += lam * step
+        fxn, resn = phi(xn)
+        rn = float(np.max(np.abs(fxn[solved] - xn[solved]) / scale(xn)))
+        if rn < residual:
+            return xn, fxn, resn, True
+        lam *= 0.5
+    return xn, fxn, resn, False

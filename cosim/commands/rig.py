@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 from typing import Any
 
 __all__ = ["register", "run"]
+
+#: Points from which ``cosim rig`` shows a progress bar (on a terminal).
+PROGRESS_FROM = 8
 
 
 def register(subparsers) -> None:
@@ -14,21 +19,31 @@ def register(subparsers) -> None:
         "rig", help="the paper's test-rig experiment: d(u) and P_rege(u) at periodic steady state"
     )
     p.add_argument(
+        "system",
+        nargs="?",
+        default="test_rig",
+        help="system name or model file (.toml) with the rig's roles: a driver fed from "
+        "supply.voltage, the damper, a resistive storage (default test_rig)",
+    )
+    p.add_argument(
         "--f-pwm",
         nargs="+",
         metavar="HZ",
         help="PWM frequencies [Hz], also as HZ,HZ or START:STOP:log:N (default 490.2)",
     )
     p.add_argument("--u", default=None, metavar="U[,U...]", help="commands (default 0:1:0.1)")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="parameter override [SI]")
     p.add_argument("--out", default="report", help="folder for rig.csv, rig.json, rig.png")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
-    """Run the experiment; returns the JSON object ``{"system", "runs"}``."""
-    from cosim.cli import _parse_params
+    """Run the experiment; returns the JSON object ``{"system", "runs"}``.
+
+    Exits with status 1 (after printing everything) if any point did not converge.
+    """
+    from cosim.cli import _finite, _parse_params, _system
     from cosim.commands.compare import parse_frequencies
     from cosim.studies.rig import DEFAULT_US, rig_experiment
 
@@ -39,18 +54,41 @@ def run(args) -> dict[str, Any]:
 
         us = tuple(float(u) for u in parse_axis("--u", args.u))
     params = _parse_params(args.param)
-    ex = rig_experiment(f_pwm=freqs, us=us, params=params)
+    system = _system(args.system, params)
+    many = len(freqs) * len(us) >= PROGRESS_FROM
+    ex = rig_experiment(f_pwm=freqs, us=us, system=system, progress=None if many else False)
     files = ex.write(Path(args.out)) if args.out else {}
     if not args.json:
-        for run_ in ex.runs:
-            print(f"{ex.system}: f_pwm = {run_.f_pwm:g} Hz, {run_.fidelity}")
-            print("      u   d [N·m·s/rad]   P_rege/ω² [W·s²/rad²]   P_load/ω² [W·s²/rad²]")
-            for p in run_.points:
-                print(
-                    f"  {p.u:5.2f}   {p.damping:13.6g}   {p.p_rege_norm:21.6g}   "
-                    f"{p.p_load_over_speed2:21.6g}"
-                )
-        print(ex.summary())
-        for k, v in files.items():
-            print(f"{k}: {v}")
-    return ex.to_dict()
+        _print_text(ex, files)
+    out = ex.to_dict()
+    failed = ex.failed()
+    if failed:
+        if args.json:
+            print(json.dumps(_finite(out)))
+        which = ", ".join(f"{f['fidelity']} {f['f_pwm']:g} Hz u = {f['u']:g}" for f in failed)
+        print(
+            f"error: {len(failed)} of {sum(len(r.points) for r in ex.runs)} points did not "
+            f"converge (marked converged: false; not valid): {which}",
+            file=sys.stderr,
+        )
+        raise SystemExit(1)
+    return out
+
+
+def _print_text(ex, files: dict[str, str]) -> None:
+    print(
+        "p_rege_norm: the paper's n²k²I_r²R_l/(V_bb − I₁R_m)² on cycle-average currents; "
+        "p_load_over_speed2: mean load power / (mean speed)²"
+    )
+    for run_ in ex.runs:
+        print(f"{ex.system}: f_pwm = {run_.f_pwm:g} Hz, {run_.fidelity}")
+        print("      u   d [N·m·s/rad]   p_rege_norm [W·s²/rad²]   p_load_over_speed2 [W·s²/rad²]")
+        for p in run_.points:
+            mark = "" if p.converged else "   NOT CONVERGED (not valid)"
+            print(
+                f"  {p.u:5.2f}   {p.damping:13.6g}   {p.p_rege_norm:23.6g}   "
+                f"{p.p_load_over_speed2:30.6g}{mark}"
+            )
+    print(ex.summary())
+    for k, v in files.items():
+        print(f"{k}: {v}")

@@ -650,9 +650,9 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     }
     memset(S, 0, sizeof S);
     for (c = 0; c < E0; c++) {
-        if (!(IS_HELD(mode) && c == SHAFT_X)) { /* held: the speed is pinned at 0 */
-            S[c * NA + fmu_state_x[c]] = 1.0;
-        }
+        /* Held or not, the derivatives depend on the speed (the motors' emf): only its
+         * own derivative is pinned at 0 (link_tangent). */
+        S[c * NA + fmu_state_x[c]] = 1.0;
     }
     for (c = 0; c < NIN; c++) {
         if (!model_input_sampled[c]) { /* a held input acts at its next sampling instant only */
@@ -677,7 +677,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
             continue;
         }
         memset(sx, 0, sizeof sx);
-        if (c < NX && !(IS_HELD(mode) && c == SHAFT_X)) {
+        if (c < NX) {
             sx[c] = 1.0;
         }
         memcpy(s, S + c * NA, sizeof s);

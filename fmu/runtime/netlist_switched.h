@@ -279,9 +279,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         } else if (!model_input_sampled[c - NX]) {
             s[A_U + c - NX] = 1.0; /* a held input acts at its next sampling instant only */
         }
-        if (IS_HELD(mode)) {
-            sx[SHAFT_X] = 0.0; /* held: the speed is pinned at exactly 0 */
-        }
         for (k = 0; k < NXF; k++) {
             s[k] = sx[k]; /* the full state leads the state vector */
         }

@@ -296,3 +296,46 @@ def test_damping_coefficient_from_the_directional_derivatives(tmp_path) -> None:
             probe.close()
         assert dw == pytest.approx(-d3 * u, rel=5e-3), u
         assert du == pytest.approx(-d3 * w, rel=5e-3), u
+
+
+# Shaft modes of the rig: start speed -> expected `mode.shaft` (0 moving, 1 held) and
+# `mode.direction` (1 forward, 0 reverse; a shaft at rest keeps forward).
+SHAFT_MODES = {"forward": (18.0, 0, 1), "reverse": (-18.0, 0, 0), "held": (0.0, 1, 1)}
+
+
+@pytest.mark.parametrize("shaft", list(SHAFT_MODES))
+@pytest.mark.parametrize("label", ["rig_switched", "rig_averaged"])
+def test_directional_derivatives_exact_in_every_shaft_mode(fmus, tmp_path, label, shaft) -> None:
+    """Moving either way or held by friction, the Jacobian equals central differences.
+
+    Held, the speed's own derivative is pinned at 0, but the currents still depend on the
+    speed through the motors' emf: d der(driver.i)/d shaft.speed = -n k / L there too.
+    """
+    speed, held, direction = SHAFT_MODES[shaft]
+    start = {"shaft.speed": speed, "u": 0.3}
+    if label == "rig_averaged" and shaft == "held":
+        # Without inductance the driver's torque is there at once and breaks the shaft
+        # away: hold it with the supply off.
+        start["supply.voltage"] = 0.0
+    probe = Probe(fmus[label], start, tmp_path / f"{label}_{shaft}")
+    try:
+        modes = probe.model.getInteger([probe.vr["mode.shaft"], probe.vr["mode.direction"]])
+        names = ("gear_ratio", "torque_constant", "inductance")
+        n, k, L = probe.model.getReal([probe.vr[f"driver.{q}"] for q in names])
+        analytic = probe.jacobian()
+        numeric = probe.central_differences()
+    finally:
+        probe.close()
+    assert modes == [held, direction]
+    scale = np.abs(numeric).max(axis=1, keepdims=True)
+    err = np.abs(analytic - numeric) / (1e-7 * scale + 1e-9)
+    worst = np.unravel_index(np.argmax(err), err.shape)
+    assert err.max() <= 1.0, (label, shaft, worst, analytic[worst], numeric[worst])
+    # The emf coupling by itself, against its closed form -n k / L of the driver motor
+    # (the averaged model has no inductor currents: L -> 0).
+    col = [d.derivative.name for d in probe.derivs].index("shaft.speed")
+    if label == "rig_switched":
+        row = [d.name for d in probe.derivs].index("der(driver.i)")
+        assert analytic[row, col] == pytest.approx(-n * k / L, rel=1e-9)
+    # The speed column is not empty in any mode: held, the speed still drives the emf.
+    assert np.count_nonzero(analytic[:, col]) >= 2

@@ -35,8 +35,8 @@ __all__ = [
 #: The model-independent C runtime.
 RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
 
-_RUNTIME_SOURCES = ("instance.c", "solver.c", "timing.c")
-_RUNTIME_HEADERS = ("model.h", "instance.h", "solver.h")
+_RUNTIME_SOURCES = ("instance.c", "solver.c", "timing.c", "exact.c")
+_RUNTIME_HEADERS = ("model.h", "instance.h", "solver.h", "exact.h", "linalg.h")
 _FMI_HEADERS = {
     "2.0": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
     "3.0": ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),

@@ -66,6 +66,7 @@ from pathlib import Path
 import sympy as sp
 
 from cosim.engines.events import A_HYST
+from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
 from cosim.mechanism import shaft_equation
 
@@ -1115,6 +1116,8 @@ static void pwm_interval(double duty, double period, double *on, double *off)
             [f"indicator.{sw}.{a}_to_{b}" for sw, a, b in transitions],
             [bool(s) for *_r, s in d.inputs],
             switched,
+            exact=switched and _mechanics_affine(d, mech),
+            energy_states=range(e0, e0 + len(ledger_states)),
         )
     )
     code = "\n".join(parts)
@@ -1144,6 +1147,28 @@ static void pwm_interval(double duty, double period, double *on, double *off)
     )
 
 
+def _mechanics_affine(d: _Design, mech: dict) -> bool:
+    """Whether the mechanics are affine in their states and the motor currents (then every
+    configuration is affine: the FMU's Co-Simulation step propagates it exactly)."""
+    if d.kind != "system":
+        return True  # the damper module: the shaft speed is an input
+    states = set(d.mstates)
+    return not any(sp.sympify(e).free_symbols & states for e in (*mech["jx"], *mech["ji"]))
+
+
+def _exact_tables(exact: bool, nx: int, energy_states) -> list[str]:
+    """model.h's exact-propagation tables; the sampling rule is the in-process engine's."""
+    flags = ["1" if i in set(energy_states) else "0" for i in range(nx)]
+    fractions = [_c_double(float(f)) for f in SAMPLE_FRACTIONS]
+    return [
+        f"const int model_exact = {1 if exact else 0};",
+        f"const int model_energy_states[{max(nx, 1)}] = {{{', '.join(flags) or '0'}}};",
+        f"const int model_n_exact_fractions = {len(fractions)};",
+        f"const double model_exact_fractions[{len(fractions)}] = {{{', '.join(fractions)}}};",
+        f"const double model_exact_max_condition = {_c_double(MAX_CONDITION)};",
+    ]
+
+
 def _metadata(
     name,
     interface,
@@ -1158,6 +1183,8 @@ def _metadata(
     indicator_names,
     sampled,
     switched,
+    exact=False,
+    energy_states=(),
 ) -> str:
     rows = []
     for v in table:
@@ -1195,6 +1222,7 @@ def _metadata(
             f"const int model_n_variables = {len(table)};",
             "const int model_workspace_doubles = CC_WORK_DOUBLES;",
             f"const int model_stiff = {1 if switched else 0};",
+            *_exact_tables(exact, nx, energy_states),
             f"const ModelVariable model_variables[{len(table)}] = {{",
             *rows,
             "};",

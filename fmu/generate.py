@@ -1033,6 +1033,11 @@ const int model_n_switches = {len(spec.switches)};
 const int model_n_indicators = {len(spec.transitions)};
 const int model_workspace_doubles = 0;
 const int model_stiff = 0;
+const int model_exact = 0; /* integrated between events (no exact propagation) */
+const int model_energy_states[1] = {{0}};
+const int model_n_exact_fractions = 1;
+const double model_exact_fractions[1] = {{1.0}};
+const double model_exact_max_condition = 0.0;
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {{

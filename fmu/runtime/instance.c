@@ -11,6 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "exact.h"
 #include "instance.h"
 #include "model.h"
 #include "solver.h"
@@ -661,6 +662,15 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
     inst->ros.f1 = alloc_doubles(inst, nx);
     inst->ros.f2 = alloc_doubles(inst, nx);
     inst->ros.stage = alloc_doubles(inst, nx);
+    inst->exact = NULL;
+    if (model_exact && interface_type == COSIM_CO_SIMULATION) {
+        inst->exact = cosim_exact_new(allocate);
+        if (inst->exact == NULL) {
+            cosim_log_error(&probe, "%s: out of memory", function);
+            cosim_free_instance(inst);
+            return NULL;
+        }
+    }
 
     if (inst->name == NULL || inst->p == NULL || inst->u_set == NULL || inst->u == NULL
         || inst->x == NULL || inst->mode == NULL || inst->dx == NULL || inst->y == NULL
@@ -697,6 +707,7 @@ void cosim_free_instance(CosimInstance *inst)
         return;
     }
     release = inst->release;
+    cosim_exact_free(inst->exact, release);
     release(inst->name);
     release(inst->p);
     release(inst->u_set);
@@ -1535,6 +1546,15 @@ static CosimStatus integrate(CosimInstance *inst, const char *function, double t
     *state_event = 0;
     if (!(t_target > t)) {
         return COSIM_OK;
+    }
+    if (inst->exact != NULL) {
+        int rc = cosim_exact_advance(inst, inst->exact, function, t_target, state_event);
+        if (rc < 0) {
+            return fail(inst);
+        }
+        if (rc == 0) {
+            return COSIM_OK;
+        }
     }
     status = derivatives_at(inst, function, t, inst->x, inst->rk.k[0]);
     if (status != COSIM_OK) {

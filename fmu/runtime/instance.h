@@ -111,6 +111,7 @@ typedef struct CosimInstance {
     double *jac_yu;
     CosimRkWork rk;
     CosimRosWork ros; /* stiff models (model_stiff): Rosenbrock-W work arrays */
+    struct CosimExact *exact; /* model_exact, Co-Simulation: cached modal forms */
 } CosimInstance;
 
 /* ---- life cycle ----------------------------------------------------------------- */

@@ -80,6 +80,13 @@
  * linearly implicit (Rosenbrock-W) method that uses model_jacobian's dfdx; otherwise by
  * the explicit Dormand-Prince pair.
  *
+ * Exact propagation. A model with model_exact != 0 declares that in every configuration
+ * (modes and effective inputs fixed) f is affine in x and autonomous, except the ledger
+ * states flagged in model_energy_states[], whose derivatives are quadratic forms of the
+ * others and which nothing depends on; the event indicators are affine too. Its
+ * Co-Simulation step then propagates in closed form between events (exact.h), with
+ * model_jacobian's df/dx for A; a configuration found not to be so is integrated.
+ *
  * Initialization. model_initialize() is called once when initialization mode is left,
  * after the inputs are latched and before the modes are settled; it may compute states
  * whose value follows from the others (e.g. the stored energy at the start, for an
@@ -153,6 +160,7 @@ extern const int model_n_indicators; /* number of transitions = FMI event indica
 extern const int model_n_variables;
 extern const int model_workspace_doubles; /* per-instance scratch after p (see above) */
 extern const int model_stiff;             /* nonzero: implicit Co-Simulation integrator */
+extern const int model_exact;             /* nonzero: exact Co-Simulation propagation */
 
 extern const ModelVariable model_variables[];
 extern const double model_state_nominals[];     /* [n_states] */
@@ -164,6 +172,11 @@ extern const char *const model_switch_names[];  /* [n_switches] */
 extern const int model_switch_mode_offset[];     /* [n_switches], first entry in model_mode_names */
 extern const char *const model_mode_names[];    /* mode m of switch k: [offset[k] + m] */
 extern const char *const model_indicator_names[]; /* [n_indicators] */
+/* Exact propagation (see "Exact propagation" above; unused when model_exact == 0). */
+extern const int model_energy_states[];       /* [n_states], nonzero: a ledger state */
+extern const int model_n_exact_fractions;
+extern const double model_exact_fractions[];  /* guard sample points, fractions of a span */
+extern const double model_exact_max_condition; /* largest cond(V) accepted */
 
 /* ---- functions (defined by the generated model file) -------------------------------- */
 

@@ -1,0 +1,700 @@
+/*
+ * exact.c -- exact propagation between events for the Co-Simulation step (see exact.h).
+ */
+#include "exact.h"
+
+#include <complex.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "linalg.h"
+#include "model.h"
+
+#define EXACT_CACHE 64
+#define REL_CHECK 1e-7 /* affine / quadratic check of the model functions, relative */
+
+typedef struct {
+    int used;
+    int exact; /* 0: no exact form (integrate instead) */
+    int *mode;
+    double *u;
+    int m;        /* modal size: nr states + 1 */
+    int nr, ni, nf, ne;
+    int *r, *integ, *frozen, *energy;
+    double *frozen_x;
+    double *gY;     /* ng x m: indicator rows (hysteresis included) on Y */
+    double *minteg; /* ni x m */
+    la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
+} Entry;
+
+struct CosimExact {
+    double *p_copy;
+    int p_valid;
+    int next;
+    Entry entry[EXACT_CACHE];
+    /* scratch */
+    double *J, *Jp, *f0, *fp, *xp, *g0, *gp, *G, *H, *M;
+    la_cplx *work, *w, *e, *vy, *cv;
+    int *iwork;
+};
+
+static int n_energy(void)
+{
+    int i;
+    int ne = 0;
+
+    for (i = 0; i < model_n_states; i++) {
+        ne += model_energy_states[i] != 0;
+    }
+    return ne;
+}
+
+CosimExact *cosim_exact_new(CosimAllocate allocate)
+{
+    const int n = model_n_states;
+    const int m = n + 1;
+    const int ng = model_n_indicators > 0 ? model_n_indicators : 1;
+    const int ne = n_energy() > 0 ? n_energy() : 1;
+    const int ns = model_n_switches > 0 ? model_n_switches : 1;
+    const int nu = model_n_inputs > 0 ? model_n_inputs : 1;
+    CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
+    int k;
+
+    if (c == NULL) {
+        return NULL;
+    }
+    c->p_copy = (double *)allocate((size_t)(model_n_params + 1), sizeof(double));
+    c->J = (double *)allocate((size_t)(n * n + 1), sizeof(double));
+    c->Jp = (double *)allocate((size_t)(n * n + 1), sizeof(double));
+    c->f0 = (double *)allocate((size_t)m, sizeof(double));
+    c->fp = (double *)allocate((size_t)m, sizeof(double));
+    c->xp = (double *)allocate((size_t)m, sizeof(double));
+    c->g0 = (double *)allocate((size_t)ng, sizeof(double));
+    c->gp = (double *)allocate((size_t)ng, sizeof(double));
+    c->G = (double *)allocate((size_t)(ng * m), sizeof(double));
+    c->H = (double *)allocate((size_t)(ne * m * m), sizeof(double));
+    c->M = (double *)allocate((size_t)(m * m), sizeof(double));
+    c->work = (la_cplx *)allocate((size_t)(4 * m * m + 5 * m), sizeof(la_cplx));
+    c->w = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+    c->e = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+    c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
+    c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
+    c->iwork = (int *)allocate((size_t)m, sizeof(int));
+    if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork) {
+        return NULL; /* the caller frees through cosim_exact_free */
+    }
+    for (k = 0; k < EXACT_CACHE; k++) {
+        Entry *en = &c->entry[k];
+        en->mode = (int *)allocate((size_t)ns, sizeof(int));
+        en->u = (double *)allocate((size_t)nu, sizeof(double));
+        en->r = (int *)allocate((size_t)(4 * m), sizeof(int));
+        en->frozen_x = (double *)allocate((size_t)m, sizeof(double));
+        en->gY = (double *)allocate((size_t)(ng * m), sizeof(double));
+        en->minteg = (double *)allocate((size_t)(m * m), sizeof(double));
+        en->lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+        en->V = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
+        en->Vinv = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
+        en->gV = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
+        en->T = (la_cplx *)allocate((size_t)(ne * m * m), sizeof(la_cplx));
+        if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
+            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T) {
+            return NULL;
+        }
+        en->integ = en->r + m;
+        en->frozen = en->integ + m;
+        en->energy = en->frozen + m;
+        en->used = 0;
+    }
+    c->p_valid = 0;
+    c->next = 0;
+    return c;
+}
+
+void cosim_exact_free(CosimExact *c, CosimRelease release)
+{
+    int k;
+
+    if (c == NULL) {
+        return;
+    }
+    for (k = 0; k < EXACT_CACHE; k++) {
+        Entry *en = &c->entry[k];
+        release(en->mode);
+        release(en->u);
+        release(en->r);
+        release(en->frozen_x);
+        release(en->gY);
+        release(en->minteg);
+        release(en->lam);
+        release(en->V);
+        release(en->Vinv);
+        release(en->gV);
+        release(en->T);
+    }
+    release(c->p_copy);
+    release(c->J);
+    release(c->Jp);
+    release(c->f0);
+    release(c->fp);
+    release(c->xp);
+    release(c->g0);
+    release(c->gp);
+    release(c->G);
+    release(c->H);
+    release(c->M);
+    release(c->work);
+    release(c->w);
+    release(c->e);
+    release(c->vy);
+    release(c->cv);
+    release(c->iwork);
+    release(c);
+}
+
+/* e^z - 1 without cancellation for small |z|. */
+static la_cplx cexpm1(la_cplx z)
+{
+    const double x = creal(z);
+    const double y = cimag(z);
+    const double s = sin(0.5 * y);
+
+    if (y == 0.0) {
+        return expm1(x);
+    }
+    return (expm1(x) * cos(y) - 2.0 * s * s) + I * (exp(x) * sin(y));
+}
+
+/* Perturbation of state j for the affinity checks and difference columns. */
+static double probe_step(const double *x, int j)
+{
+    return fmax(fmax(fabs(x[j]), fabs(model_state_nominals[j])), 1e-3);
+}
+
+static int indicators(CosimInstance *inst, double t, const double *x, double *z)
+{
+    int j;
+
+    if (model_event_indicators(inst->p, inst->u, inst->mode, t, x, z) != 0) {
+        return 1;
+    }
+    for (j = 0; j < model_n_indicators; j++) {
+        z[j] += inst->hysteresis[j];
+    }
+    return 0;
+}
+
+/* Split the states into modal (r), integrator, frozen and energy sets from df/dx. */
+static int classify(Entry *en, const double *J, const double *f0)
+{
+    const int n = model_n_states;
+    int i;
+    int j;
+
+    en->nr = en->ni = en->nf = en->ne = 0;
+    for (i = 0; i < n; i++) {
+        int row = 0;
+        int col = 0;
+        if (model_energy_states[i]) {
+            en->energy[en->ne++] = i;
+            continue;
+        }
+        for (j = 0; j < n; j++) {
+            if (model_energy_states[j] && J[i * n + j] != 0.0) {
+                return 1; /* nothing may depend on a ledger state */
+            }
+            row |= J[i * n + j] != 0.0;
+            col |= !model_energy_states[j] && J[j * n + i] != 0.0;
+        }
+        if (!row && f0[i] == 0.0) {
+            en->frozen[en->nf++] = i; /* constant: e.g. a held shaft's speed and angle */
+        } else if (!col) {
+            en->integ[en->ni++] = i; /* nothing depends on it: quadrature */
+        } else {
+            en->r[en->nr++] = i;
+        }
+    }
+    en->m = en->nr + 1;
+    return 0;
+}
+
+/* f, the indicators and the ledger rates are affine / quadratic along a probe. */
+static int check_forms(CosimInstance *inst, CosimExact *c, Entry *en, double t)
+{
+    const int n = model_n_states;
+    const int ng = model_n_indicators;
+    const double *x = inst->x;
+    int i;
+    int j;
+    int k;
+
+    memcpy(c->xp, x, sizeof(double) * (size_t)n);
+    for (k = 0; k < en->nr + en->ni; k++) {
+        j = k < en->nr ? en->r[k] : en->integ[k - en->nr];
+        c->xp[j] += (0.3 + 0.1 * k) * probe_step(x, j);
+    }
+    if (model_derivatives(inst->p, inst->u, inst->mode, t, c->xp, c->fp) != 0
+        || indicators(inst, t, c->xp, c->gp) != 0) {
+        return -1;
+    }
+    for (i = 0; i < n; i++) {
+        double lin = c->f0[i];
+        double mag = fabs(c->f0[i]) + fabs(c->fp[i]);
+        double quad = 0.0;
+        for (j = 0; j < n; j++) {
+            const double d = c->xp[j] - x[j];
+            lin += c->J[i * n + j] * d;
+            mag += fabs(c->J[i * n + j] * d);
+        }
+        if (model_energy_states[i]) {
+            int e;
+            for (e = 0; e < en->ne && en->energy[e] != i; e++) {
+            }
+            for (j = 0; j < en->nr + en->ni; j++) {
+                const int a = j < en->nr ? en->r[j] : en->integ[j - en->nr];
+                for (k = 0; k < en->nr + en->ni; k++) {
+                    const int b = k < en->nr ? en->r[k] : en->integ[k - en->nr];
+                    quad += 0.5 * c->H[(e * n + a) * n + b] * (c->xp[a] - x[a])
+                            * (c->xp[b] - x[b]);
+                }
+            }
+            mag += fabs(quad);
+        }
+        if (fabs(c->fp[i] - lin - quad) > REL_CHECK * mag + 1e-300) {
+            return 1;
+        }
+    }
+    for (i = 0; i < ng; i++) {
+        double lin = c->g0[i];
+        double mag = fabs(c->g0[i]) + fabs(c->gp[i]);
+        for (k = 0; k < en->nr + en->ni; k++) {
+            j = k < en->nr ? en->r[k] : en->integ[k - en->nr];
+            lin += c->G[i * n + j] * (c->xp[j] - x[j]);
+            mag += fabs(c->G[i * n + j] * (c->xp[j] - x[j]));
+        }
+        if (fabs(c->gp[i] - lin) > REL_CHECK * mag + 1e-300) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Difference columns of the indicators and Hessians of the ledger rates: the model
+ * functions at x + step e_j for every non-constant state j. */
+static int difference_columns(CosimInstance *inst, CosimExact *c, Entry *en, double t)
+{
+    const int n = model_n_states;
+    const int ng = model_n_indicators;
+    int i;
+    int k;
+
+    memset(c->G, 0, sizeof(double) * (size_t)(ng * n));
+    memset(c->H, 0, sizeof(double) * (size_t)(en->ne * n * n));
+    for (k = 0; k < en->nr + en->ni; k++) {
+        const int j = k < en->nr ? en->r[k] : en->integ[k - en->nr];
+        double h;
+        int e;
+        memcpy(c->xp, inst->x, sizeof(double) * (size_t)n);
+        c->xp[j] += probe_step(inst->x, j);
+        h = c->xp[j] - inst->x[j]; /* the step as represented */
+        if (indicators(inst, t, c->xp, c->gp) != 0
+            || model_jacobian(inst->p, inst->u, inst->mode, t, c->xp, c->Jp, NULL, NULL, NULL)
+                   != 0) {
+            return -1;
+        }
+        for (i = 0; i < ng; i++) {
+            c->G[i * n + j] = (c->gp[i] - c->g0[i]) / h;
+        }
+        for (e = 0; e < en->ne; e++) {
+            const int row = en->energy[e];
+            for (i = 0; i < n; i++) { /* d grad P / d x_j: column j of the Hessian */
+                c->H[(e * n + i) * n + j] = (c->Jp[row * n + i] - c->J[row * n + i]) / h;
+            }
+        }
+    }
+    return 0;
+}
+
+/* A guard is not allowed to depend on an integrator state, nor a ledger rate. */
+static int integrators_free(const CosimExact *c, const Entry *en, const double *x)
+{
+    const int n = model_n_states;
+    int i;
+    int k;
+
+    for (k = 0; k < en->ni; k++) {
+        const int j = en->integ[k];
+        const double h = probe_step(x, j);
+        int e;
+        for (i = 0; i < model_n_indicators; i++) {
+            if (fabs(c->G[i * n + j]) * h > REL_CHECK * (fabs(c->g0[i]) + 1e-300)) {
+                return 0;
+            }
+        }
+        for (e = 0; e < en->ne; e++) {
+            const int row = en->energy[e];
+            if (c->J[row * n + j] != 0.0) {
+                return 0;
+            }
+            for (i = 0; i < n; i++) {
+                if (c->H[(e * n + i) * n + j] != 0.0 || c->H[(e * n + j) * n + i] != 0.0) {
+                    return 0;
+                }
+            }
+        }
+    }
+    return 1;
+}
+
+/* Modal form of the configuration met at (t, inst->x): 0 (en->exact says whether it has
+ * one) or -1 if a model function failed. */
+static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
+{
+    const int n = model_n_states;
+    const int ng = model_n_indicators;
+    const double *x = inst->x;
+    double *Qy = c->M + 0; /* reused after the eigen-decomposition */
+    int a;
+    int b;
+    int e;
+    int i;
+    int rc;
+
+    memcpy(en->mode, inst->mode, sizeof(int) * (size_t)model_n_switches);
+    memcpy(en->u, inst->u, sizeof(double) * (size_t)model_n_inputs);
+    en->used = 1;
+    en->exact = 0;
+    if (model_derivatives(inst->p, inst->u, inst->mode, t, x, c->f0) != 0
+        || model_jacobian(inst->p, inst->u, inst->mode, t, x, c->J, NULL, NULL, NULL) != 0
+        || indicators(inst, t, x, c->g0) != 0) {
+        return -1;
+    }
+    if (classify(en, c->J, c->f0) != 0) {
+        en->nf = 0;
+        return 0;
+    }
+    for (i = 0; i < en->nf; i++) {
+        en->frozen_x[i] = x[en->frozen[i]];
+    }
+    if (difference_columns(inst, c, en, t) != 0) {
+        return -1;
+    }
+    rc = check_forms(inst, c, en, t);
+    if (rc < 0) {
+        return -1;
+    }
+    if (rc > 0 || !integrators_free(c, en, x)) {
+        return 0;
+    }
+    {
+        const int m = en->m;
+        double *M = c->M;
+        memset(M, 0, sizeof(double) * (size_t)(m * m));
+        for (a = 0; a < en->nr; a++) {
+            double bias = c->f0[en->r[a]];
+            for (b = 0; b < en->nr; b++) {
+                M[a * m + b] = c->J[en->r[a] * n + en->r[b]];
+                bias -= M[a * m + b] * x[en->r[b]];
+            }
+            M[a * m + m - 1] = bias;
+        }
+        if (!(la_eig(m, M, en->lam, en->V, en->Vinv, c->work, c->iwork)
+              <= model_exact_max_condition)) {
+            return 0; /* (nearly) defective: integrate this configuration */
+        }
+        for (i = 0; i < ng; i++) {
+            double *row = en->gY + i * m;
+            row[m - 1] = c->g0[i];
+            for (a = 0; a < en->nr; a++) {
+                row[a] = c->G[i * n + en->r[a]];
+                row[m - 1] -= row[a] * x[en->r[a]];
+            }
+            for (b = 0; b < m; b++) {
+                la_cplx s = 0.0;
+                for (a = 0; a < m; a++) {
+                    s += row[a] * en->V[a * m + b];
+                }
+                en->gV[i * m + b] = s;
+            }
+        }
+        for (i = 0; i < en->ni; i++) {
+            double *row = en->minteg + i * m;
+            row[m - 1] = c->f0[en->integ[i]];
+            for (a = 0; a < en->nr; a++) {
+                row[a] = c->J[en->integ[i] * n + en->r[a]];
+                row[m - 1] -= row[a] * x[en->r[a]];
+            }
+        }
+        for (e = 0; e < en->ne; e++) {
+            const int row = en->energy[e];
+            const double *He = c->H + e * n * n;
+            double cst = c->f0[row];
+            la_cplx *T = en->T + e * m * m;
+            /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
+             * cst from the value and gradient at x. */
+            for (a = 0; a < en->nr; a++) {
+                double q = c->J[row * n + en->r[a]];
+                for (b = 0; b < en->nr; b++) {
+                    const double qs = 0.25 * (He[en->r[a] * n + en->r[b]]
+                                              + He[en->r[b] * n + en->r[a]]);
+                    Qy[a * m + b] = qs;
+                    q -= 2.0 * qs * x[en->r[b]];
+                }
+                Qy[a * m + m - 1] = 0.5 * q;
+                Qy[(m - 1) * m + a] = 0.5 * q;
+            }
+            for (a = 0; a < en->nr; a++) {
+                cst -= 2.0 * Qy[a * m + m - 1] * x[en->r[a]];
+                for (b = 0; b < en->nr; b++) {
+                    cst -= Qy[a * m + b] * x[en->r[a]] * x[en->r[b]];
+                }
+            }
+            Qy[(m - 1) * m + m - 1] = cst;
+            for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
+                for (b = 0; b < m; b++) {
+                    la_cplx s = 0.0;
+                    for (i = 0; i < m; i++) {
+                        s += Qy[a * m + i] * en->V[i * m + b];
+                    }
+                    c->vy[a * m + b] = s;
+                }
+            }
+            for (a = 0; a < m; a++) {
+                for (b = 0; b < m; b++) {
+                    la_cplx s = 0.0;
+                    for (i = 0; i < m; i++) {
+                        s += en->V[i * m + a] * c->vy[i * m + b];
+                    }
+                    T[a * m + b] = s;
+                }
+            }
+        }
+    }
+    en->exact = 1;
+    return 0;
+}
+
+static Entry *lookup(CosimExact *c, const CosimInstance *inst)
+{
+    int k;
+    int i;
+
+    for (k = 0; k < EXACT_CACHE; k++) {
+        Entry *en = &c->entry[k];
+        if (!en->used || memcmp(en->mode, inst->mode, sizeof(int) * (size_t)model_n_switches)
+            || memcmp(en->u, inst->u, sizeof(double) * (size_t)model_n_inputs)) {
+            continue;
+        }
+        for (i = 0; i < en->nf && inst->x[en->frozen[i]] == en->frozen_x[i]; i++) {
+        }
+        if (i == en->nf) {
+            return en;
+        }
+    }
+    return NULL;
+}
+
+/* Indicator value at offset s from its modal coefficients cv = gV_j o w. */
+static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s)
+{
+    double sum = z0;
+    int a;
+
+    for (a = 0; a < m; a++) {
+        sum += creal(cv[a] * cexpm1(lam[a] * s));
+    }
+    return sum;
+}
+
+/* Zero of a guard in [lo, hi] (positive at lo, <= 0 at hi): safeguarded Newton steps on
+ * the sum of exponentials; returns a time where the guard is <= 0, within tol of the
+ * zero. */
+static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, double lo,
+                     double hi)
+{
+    const double tol = 1e-12 * hi + 1e-18;
+    const double g_lo = guard_at(cv, z0, lam, m, lo);
+    const double g_hi = guard_at(cv, z0, lam, m, hi);
+    double x = g_hi != g_lo ? hi - g_hi * (hi - lo) / (g_hi - g_lo) : 0.5 * (lo + hi);
+    int it;
+
+    if (!(x > lo && x < hi)) {
+        x = 0.5 * (lo + hi);
+    }
+    for (it = 0; it < 200 && hi - lo > tol; it++) {
+        const double g = guard_at(cv, z0, lam, m, x);
+        double dg = 0.0;
+        double next;
+        int a;
+        if (g <= 0.0) {
+            hi = x;
+        } else {
+            lo = x;
+        }
+        if (hi - lo <= tol) {
+            break;
+        }
+        for (a = 0; a < m; a++) {
+            dg += creal(cv[a] * lam[a] * cexp(lam[a] * x));
+        }
+        next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
+        if (!(next > lo && next < hi)) {
+            next = 0.5 * (lo + hi);
+        }
+        if (fabs(next - x) < 0.5 * tol) {
+            /* Converged from one side: step across the zero to close the bracket. */
+            next = g > 0.0 ? fmin(x + tol, 0.5 * (x + hi)) : fmax(x - tol, 0.5 * (lo + x));
+        }
+        x = next;
+    }
+    return hi;
+}
+
+/* Closed-form state, quadratures and ledger over [0, s] from the modal coordinates. */
+static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
+{
+    const int m = en->m;
+    la_cplx *e = c->e;
+    la_cplx *p1 = c->vy;      /* m values */
+    la_cplx *pair = c->vy + m; /* m x m: phi1(lam_a + lam_b, s) */
+    double *x = inst->x;
+    int a;
+    int b;
+    int k;
+
+    for (a = 0; a < m; a++) {
+        e[a] = cexpm1(en->lam[a] * s);
+        p1[a] = en->lam[a] == 0.0 ? (la_cplx)s : e[a] / en->lam[a];
+    }
+    if (en->ni > 0) {
+        for (k = 0; k < en->ni; k++) {
+            double add = 0.0;
+            for (a = 0; a < m; a++) {
+                la_cplx iy = 0.0;
+                for (b = 0; b < m; b++) {
+                    iy += en->V[a * m + b] * p1[b] * c->w[b];
+                }
+                add += en->minteg[k * m + a] * creal(iy);
+            }
+            x[en->integ[k]] += add;
+        }
+    }
+    if (en->ne > 0) {
+        for (a = 0; a < m; a++) {
+            for (b = a; b < m; b++) {
+                const la_cplx mu = en->lam[a] + en->lam[b];
+                pair[a * m + b] = mu == 0.0 ? (la_cplx)s : cexpm1(mu * s) / mu;
+                pair[b * m + a] = pair[a * m + b];
+            }
+        }
+        for (k = 0; k < en->ne; k++) {
+            const la_cplx *T = en->T + k * m * m;
+            la_cplx sum = 0.0;
+            for (a = 0; a < m; a++) {
+                la_cplx row = 0.0;
+                for (b = 0; b < m; b++) {
+                    row += T[a * m + b] * c->w[b] * pair[a * m + b];
+                }
+                sum += c->w[a] * row;
+            }
+            x[en->energy[k]] += creal(sum);
+        }
+    }
+    for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
+        la_cplx d = 0.0;
+        for (b = 0; b < m; b++) {
+            d += en->V[a * m + b] * e[b] * c->w[b];
+        }
+        x[en->r[a]] += creal(d);
+    }
+}
+
+int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function,
+                        double t_target, int *state_event)
+{
+    const double t = inst->time;
+    const double span = t_target - t;
+    const int ng = model_n_indicators;
+    la_cplx *cv = c->cv; /* ng x m: gV o w */
+    double *z0 = c->gp;
+    double lo = 0.0;
+    double s_end = span;
+    Entry *en;
+    int m;
+    int a;
+    int i;
+    int j;
+
+    *state_event = 0;
+    if (!(span > 0.0)) {
+        return 0;
+    }
+    if (!c->p_valid || memcmp(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params)) {
+        memcpy(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params);
+        for (i = 0; i < EXACT_CACHE; i++) {
+            c->entry[i].used = 0;
+        }
+        c->p_valid = 1;
+    }
+    en = lookup(c, inst);
+    if (en == NULL) {
+        en = &c->entry[c->next];
+        c->next = (c->next + 1) % EXACT_CACHE;
+        if (build(inst, c, en, t) != 0) {
+            en->used = 0;
+            cosim_log_error(inst, "%s: a model function failed while building the exact form "
+                            "of the configuration at t = %.17g", function, t);
+            return -1;
+        }
+    }
+    if (!en->exact) {
+        return 1;
+    }
+    m = en->m;
+    for (a = 0; a < m; a++) {
+        la_cplx s = 0.0;
+        for (i = 0; i < m; i++) {
+            s += en->Vinv[a * m + i] * (i < en->nr ? inst->x[en->r[i]] : 1.0);
+        }
+        c->w[a] = s;
+    }
+    for (j = 0; j < ng; j++) {
+        const double *row = en->gY + j * m;
+        double s = row[m - 1];
+        for (a = 0; a < en->nr; a++) {
+            s += row[a] * inst->x[en->r[a]];
+        }
+        z0[j] = s;
+        for (a = 0; a < m; a++) {
+            cv[j * m + a] = en->gV[j * m + a] * c->w[a];
+        }
+    }
+    for (i = 0; i < model_n_exact_fractions && !*state_event; i++) {
+        const double s = model_exact_fractions[i] * span;
+        for (a = 0; a < m; a++) {
+            c->e[a] = cexpm1(en->lam[a] * s);
+        }
+        for (j = 0; j < ng; j++) {
+            double g = z0[j];
+            if (!(z0[j] > 0.0)) {
+                continue; /* only a guard positive at the start can cross */
+            }
+            for (a = 0; a < m; a++) {
+                g += creal(cv[j * m + a] * c->e[a]);
+            }
+            if (g <= 0.0) {
+                const double root = refine(cv + j * m, z0[j], en->lam, m, lo, s);
+                if (!*state_event || root < s_end) {
+                    s_end = root;
+                }
+                *state_event = 1;
+            }
+        }
+        lo = s;
+    }
+    apply(inst, c, en, s_end);
+    inst->time = *state_event ? t + s_end : t_target;
+    inst->n_steps++;
+    return 0;
+}

@@ -68,7 +68,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->J = (double *)allocate((size_t)(n * n + 1), sizeof(double));
     c->Jp = (double *)allocate((size_t)(n * n + 1), sizeof(double));
     c->f0 = (double *)allocate((size_t)m, sizeof(double));
-    c->fp = (double *)allocate((size_t)m, sizeof(double));
+    c->fp = (double *)allocate((size_t)(m > ng ? m : ng), sizeof(double));
     c->xp = (double *)allocate((size_t)m, sizeof(double));
     c->g0 = (double *)allocate((size_t)ng, sizeof(double));
     c->gp = (double *)allocate((size_t)ng, sizeof(double));
@@ -80,7 +80,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->e = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
     c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
-    c->iwork = (int *)allocate((size_t)m, sizeof(int));
+    c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
         || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork) {
         return NULL; /* the caller frees through cosim_exact_free */
@@ -625,6 +625,8 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
     int a;
     int i;
     int j;
+    int k;
+    int nc; /* guards that may cross, indices in c->iwork */
 
     *state_event = 0;
     if (!(span > 0.0)) {
@@ -659,32 +661,51 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
         }
         c->w[a] = s;
     }
-    for (j = 0; j < ng; j++) {
-        const double *row = en->gY + j * m;
-        double s = row[m - 1];
-        for (a = 0; a < en->nr; a++) {
-            s += row[a] * inst->x[en->r[a]];
-        }
-        z0[j] = s;
+    {
+        /* Largest |e^{lam s} - 1| over the span, per mode: a guard further from 0 than its
+         * modal terms can move it cannot cross, and is not sampled. */
+        double *reach = c->fp; /* m values */
         for (a = 0; a < m; a++) {
-            cv[j * m + a] = en->gV[j * m + a] * c->w[a];
+            const double re = creal(en->lam[a]) * span;
+            reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
+            if (cabs(en->lam[a]) * span < 1.0) {
+                reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span); /* |expm1(z)| <= 2|z| */
+            }
+        }
+        nc = 0;
+        for (j = 0; j < ng; j++) {
+            const double *row = en->gY + j * m;
+            double s = row[m - 1];
+            double bound = 0.0;
+            for (a = 0; a < en->nr; a++) {
+                s += row[a] * inst->x[en->r[a]];
+            }
+            z0[j] = s;
+            if (!(s > 0.0)) {
+                continue; /* only a guard positive at the start can cross */
+            }
+            for (a = 0; a < m; a++) {
+                cv[nc * m + a] = en->gV[j * m + a] * c->w[a];
+                bound += cabs(cv[nc * m + a]) * reach[a];
+            }
+            if (bound * (1.0 + 1e-12) >= s) {
+                c->iwork[nc++] = j;
+            }
         }
     }
-    for (i = 0; i < model_n_exact_fractions && !*state_event; i++) {
+    for (i = 0; i < model_n_exact_fractions && nc > 0 && !*state_event; i++) {
         const double s = model_exact_fractions[i] * span;
         for (a = 0; a < m; a++) {
             c->e[a] = cexpm1(en->lam[a] * s);
         }
-        for (j = 0; j < ng; j++) {
-            double g = z0[j];
-            if (!(z0[j] > 0.0)) {
-                continue; /* only a guard positive at the start can cross */
-            }
+        for (k = 0; k < nc; k++) {
+            const int jj = c->iwork[k];
+            double g = z0[jj];
             for (a = 0; a < m; a++) {
-                g += creal(cv[j * m + a] * c->e[a]);
+                g += creal(cv[k * m + a] * c->e[a]);
             }
             if (g <= 0.0) {
-                const double root = refine(cv + j * m, z0[j], en->lam, m, lo, s);
+                const double root = refine(cv + k * m, z0[jj], en->lam, m, lo, s);
                 if (!*state_event || root < s_end) {
                     s_end = root;
                 }

@@ -265,7 +265,9 @@ def report(figures: dict) -> None:
     print(
         "  ratio: FMU / in-process wall time; P_rege: E_rege(t_end)/t_end, the regenerated\n"
         "  power averaged over every PWM period; ω(t_end): shaft speed at the end;\n"
-        "  ME: fmpy's CVODE, stopping at every PWM edge"
+        "  ME: fmpy's CVODE, stopping at every PWM edge; switched CS: exact propagation\n"
+        "  between events (no tolerance); target for switched CS over 1 s: wall <= 0.5 s,\n"
+        "  P_rege rel.diff <= 1e-9"
     )
     print(f"FMU benchmark wall time (exports included): {figures['wall']:.0f} s")
 

@@ -25,8 +25,10 @@ Fidelities
     no acceleration), and it breaks away when the acceleration with friction opposing
     +1 exceeds ``A_HYST`` [rad/s²] (or with friction opposing -1 is below ``-A_HYST``);
     ``direction`` keeps the last moving direction for the bridge logic while held, and
-    a shaft starting at exactly 0 rad/s starts held. The same holds for ``averaged``. Co-Simulation integrates with an
-    L-stable Rosenbrock-W method (the blocking leakage makes some configurations stiff).
+    a shaft starting at exactly 0 rad/s starts held. The same holds for ``averaged``.
+    Co-Simulation propagates exactly between events when the mechanics are affine
+    (``model_exact``; see ``runtime/exact.h``), else integrates with an L-stable
+    Rosenbrock-W method (the blocking leakage makes some configurations stiff).
 ``averaged``
     The L -> 0 duty-cycle average of `cosim.engines.averaged`: per gate pattern of a PWM period
     the inductor currents are settled and the diodes made consistent, and the results

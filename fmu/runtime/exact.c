@@ -166,6 +166,12 @@ static la_cplx cexpm1(la_cplx z)
     return (expm1(x) * cos(y) - 2.0 * s * s) + I * (exp(x) * sin(y));
 }
 
+/* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */
+static la_cplx decayed_expm1(la_cplx z)
+{
+    return creal(z) < -40.0 ? -1.0 : cexpm1(z);
+}
+
 /* Perturbation of state j for the affinity checks and difference columns. */
 static double probe_step(const double *x, int j)
 {
@@ -696,7 +702,7 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
     for (i = 0; i < model_n_exact_fractions && nc > 0 && !*state_event; i++) {
         const double s = model_exact_fractions[i] * span;
         for (a = 0; a < m; a++) {
-            c->e[a] = cexpm1(en->lam[a] * s);
+            c->e[a] = decayed_expm1(en->lam[a] * s);
         }
         for (k = 0; k < nc; k++) {
             const int jj = c->iwork[k];

@@ -13,10 +13,26 @@ from dataclasses import dataclass
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
 
-__all__ = ["PWM", "ControlMap", "SCHEMES"]
+__all__ = ["PWM", "ControlMap", "SCHEMES", "MAX_FREQUENCY", "check_frequency"]
 
 #: Damping schemes of the paper: 1 dynamic, 2 regenerative, 3 hybrid; plus a smooth map.
 SCHEMES = ("dynamic", "regenerative", "hybrid", "smooth")
+
+#: Highest PWM carrier frequency the device models support [Hz]. Their switching
+#: transitions (gate charge, rise and fall times, reverse recovery) are not modelled:
+#: switches change state instantly, which holds while a period is long against them.
+MAX_FREQUENCY = 1e6
+
+
+def check_frequency(value: object, name: str = "pwm.frequency") -> float:
+    """``value`` as a PWM frequency in ``(0, MAX_FREQUENCY]`` [Hz], or a one-line error."""
+    try:
+        return check_value(name, value, 0.0, MAX_FREQUENCY, lower_open=True, unit="Hz")
+    except ParameterError as exc:
+        raise ParameterError(
+            f"{exc} (the device models' switching transitions are not modelled, so "
+            f"frequencies above {MAX_FREQUENCY:g} Hz are not supported)"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -43,7 +59,7 @@ class PWM:
     dead_time: float = 0.0
 
     def __post_init__(self) -> None:
-        check_value("pwm.frequency", self.frequency, 0.0, lower_open=True, unit="Hz")
+        check_frequency(self.frequency)
         if self.resolution_bits is not None:
             if not isinstance(self.resolution_bits, int) or not 1 <= self.resolution_bits <= 32:
                 raise ParameterError(

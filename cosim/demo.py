@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import finite as _finite
 from cosim.comparison import compare
 from cosim.models import paper
 from cosim.studies.rig import DEFAULT_US, periodic_steady_state, rig_experiment
@@ -103,10 +104,3 @@ def _no_load(system) -> dict[str, float]:
     cs = compile_system(system)
     driver = next(c for c in cs.couplings if c.name != system.damper.motor)
     return {cs.state_names[cs.shaft_index]: system.value("supply.voltage") / driver.emf_per_speed}
-
-
-def _finite(x: Any) -> Any:
-    """JSON-safe copy: non-finite floats become None (as ``cosim ... --json`` prints)."""
-    from cosim.cli import _finite as finite
-
-    return finite(x)

@@ -123,21 +123,82 @@ class Result:
             return self.t, self.data[name]
         return self.cycle["t"], self.cycle[name]
 
-    def steady_state(self, fraction: float = 0.2) -> dict[str, float]:
-        """Means over the last ``fraction`` of the run (whole PWM periods if switched)."""
+    def steady_state(self, fraction: float = 0.2, tolerance: float = 0.01) -> dict[str, Any]:
+        """Means over the last ``fraction`` of the run, and whether the run has settled.
+
+        Parameters
+        ----------
+        fraction : float
+            Length of the averaging window as a fraction of the run [1] (whole PWM
+            periods if switched: the means are over cycle averages).
+        tolerance : float
+            Largest accepted drift [1]: the change of the speed, current and torque means
+            from the window before the last to the last, relative to the larger of the
+            two (floored at 1e-3 of the signal's peak so that a quantity near zero does
+            not count as drifting).
+
+        Returns
+        -------
+        dict
+            ``speed`` [rad/s], ``damper_current`` [A], ``damper_torque`` [N·m],
+            ``p_rege`` [W], ``damping`` [N·m·s/rad]; ``drift`` [1], the largest relative
+            drift (NaN when the run is too short for two windows), and ``settled``,
+            ``drift <= tolerance``. An unsettled result is a transient, not the steady
+            state.
+        """
         src = self.cycle if self.cycle is not None else self.data
         t = src["t"] if self.cycle is not None else self.t
-        t0 = t[-1] - fraction * (t[-1] - t[0])
-        sel = t >= t0
-        out = {}
+        width = fraction * (t[-1] - t[0])
+        last = t >= t[-1] - width
+        before = (t >= t[-1] - 2 * width) & ~last
+        out: dict[str, Any] = {}
+        drifts = []
         for k in ("speed", "damper_current", "damper_torque", "p_rege"):
-            if k in self.extra:
-                arr = src[self.extra[k]]
-                out[k] = float(np.mean(arr[sel]))
+            if k not in self.extra:
+                continue
+            arr = np.asarray(src[self.extra[k]], dtype=float)
+            out[k] = float(np.mean(arr[last]))
+            if k != "p_rege" and before.any():
+                prev = float(np.mean(arr[before]))
+                scale = max(abs(out[k]), abs(prev), 1e-3 * float(np.max(np.abs(arr))))
+                drifts.append(abs(out[k] - prev) / scale if scale > 0 else 0.0)
         if "speed" in out and "damper_torque" in out:
             w = out["speed"]
             out["damping"] = -out["damper_torque"] / w if w != 0 else 0.0
+        out["drift"] = max(drifts) if drifts else float("nan")
+        out["settled"] = bool(drifts) and out["drift"] <= tolerance
         return out
+
+    def export_columns(self) -> list[str]:
+        """Every time series of the run (states, branches and switches, signals, ``u``)."""
+        return [k for k, v in self.data.items() if len(v) == len(self.t)]
+
+    def to_csv(self, path) -> None:
+        """Write every time series to a CSV file, headers ``name [unit]``, index ``t [s]``.
+
+        Switch branches (channels, body diodes, clamps) and the command ``u`` are kept.
+        """
+        cols = self.export_columns()
+        self.to_pandas()[cols].to_csv(
+            path, header=[f"{c} [{self.signals.get(c, '')}]" for c in cols]
+        )
+
+    def to_mat(self, path) -> None:
+        """Write every time series, the units and the event log to a MATLAB ``.mat`` file.
+
+        Names have ``.`` replaced by ``_`` (MATLAB identifiers); ``units`` maps those names
+        to units, ``event_times`` [s] and ``event_kinds`` are the commutations.
+        """
+        from scipy.io import savemat
+
+        cols = self.export_columns()
+        key = {c: c.replace(".", "_") for c in cols}
+        data: dict[str, Any] = {"t": self.t, **{key[c]: self.data[c] for c in cols}}
+        data["units"] = {key[c]: self.signals.get(c, "") for c in cols}
+        if self.events is not None:
+            data["event_times"] = np.asarray(self.events.times, dtype=float)
+            data["event_kinds"] = np.array(self.events.kinds, dtype=object)
+        savemat(path, data)
 
     def to_pandas(self):
         """The time series as a pandas DataFrame indexed by time [s]."""

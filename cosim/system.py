@@ -8,14 +8,13 @@ export and study reads the parameter values from `System.values`.
 from __future__ import annotations
 
 import difflib
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
 import sympy as sp
 
 from cosim.circuit import Circuit
-from cosim.control import PWM, ControlMap
+from cosim.control import MAX_FREQUENCY, PWM, ControlMap
 from cosim.errors import ParameterError
 from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
@@ -107,7 +106,7 @@ class System:
                 "PWM carrier frequency",
                 src_pwm,
                 0.0,
-                math.inf,
+                MAX_FREQUENCY,
                 lower_open=True,
             ),
             Parameter(

@@ -50,7 +50,15 @@ from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
 from cosim.system import Damper, System
 
-__all__ = ["load", "loads", "parse_expression", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH"]
+__all__ = [
+    "load",
+    "loads",
+    "declared_parameters",
+    "parse_expression",
+    "FUNCTIONS",
+    "MAX_LENGTH",
+    "MAX_DEPTH",
+]
 
 #: The only functions an expression may call, with their accepted numbers of arguments.
 FUNCTIONS: dict[str, tuple[Any, int, int]] = {
@@ -309,30 +317,28 @@ _ELEMENTS: dict[str, tuple[type, tuple[str, ...], tuple[str, ...], tuple[str, ..
 _TIME_FIELDS = {("VoltageSource", "voltage")}
 
 
-def load(path: str | Path) -> System:
+def load(path: str | Path, *, parameters: Mapping[str, float] | None = None) -> System:
     """Read a model file (TOML) and build its `System`; nothing in the file is executed.
 
     Parameters
     ----------
     path : str or pathlib.Path
         The ``.toml`` file.
+    parameters : mapping, optional
+        New values of parameters the file's ``[parameters]`` table declares [their
+        units]; checked against the declared ranges, set before anything uses them.
 
     Raises
     ------
     ModelFileError
         One line naming the file, the field and the offending value or token.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ModelFileError(f"{p}: cannot read the model file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ModelFileError(f"{p}: the model file is not UTF-8 text") from None
-    return loads(text, source=str(p))
+    return loads(_read(path), source=str(path), parameters=parameters)
 
 
-def loads(text: str, *, source: str = "<string>") -> System:
+def loads(
+    text: str, *, source: str = "<string>", parameters: Mapping[str, float] | None = None
+) -> System:
     """Build a `System` from the text of a model file; see `load`.
 
     Parameters
@@ -341,18 +347,59 @@ def loads(text: str, *, source: str = "<string>") -> System:
         TOML text of the model file.
     source : str
         Name of the file, used in error messages.
+    parameters : mapping, optional
+        New values of declared parameters (see `load`).
     """
+    return _Loader(_parse(text, source), source, parameters).system()
+
+
+def declared_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The parameters a model file declares: name -> value, unit, range, source, description.
+
+    ``range`` is the text of the admissible interval (``"[0, inf]"``); values of
+    expressions are evaluated [their units].
+    """
+    loader = _Loader(_parse(_read(path), str(path)), str(path))
+    section = loader.data.get("parameters", {})
+    loader.parameters(section)
+    return {
+        name: {
+            "value": loader.values[name],
+            "unit": info["unit"],
+            "range": Parameter(
+                name, loader.values[name], info["unit"], lower=info["lower"], upper=info["upper"]
+            ).range_text,
+            "source": info["source"],
+            "description": info["description"],
+        }
+        for name, info in loader.params.items()
+    }
+
+
+def _read(path: str | Path) -> str:
+    p = Path(path)
     try:
-        data = tomllib.loads(text)
+        return p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ModelFileError(f"{p}: cannot read the model file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ModelFileError(f"{p}: the model file is not UTF-8 text") from None
+
+
+def _parse(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{source}: not valid TOML ({exc})") from None
-    return _Loader(data, source).system()
 
 
 class _Loader:
-    def __init__(self, data: dict[str, Any], source: str) -> None:
+    def __init__(
+        self, data: dict[str, Any], source: str, overrides: Mapping[str, float] | None = None
+    ) -> None:
         self.data = data
         self.src = source
+        self.overrides = dict(overrides or {})
         self.values: dict[str, float] = {}
         self.params: dict[str, dict[str, Any]] = {}
 
@@ -467,13 +514,19 @@ class _Loader:
 
     def parameters(self, section: Any) -> None:
         self.table(section, "parameters", tuple(section) if isinstance(section, dict) else ())
+        unknown = sorted(set(self.overrides) - set(section))
+        if unknown:
+            raise ModelFileError(
+                f"{self.src}: parameter {unknown[0]!r} is not declared; accepted: "
+                + ", ".join(section)
+            )
         for pname, spec in section.items():
             field = f"parameters.{pname}"
             self.fresh(pname, field, set())
             if not isinstance(spec, dict):
                 spec = {"value": spec}
             self.table(spec, field, ("value", "unit", "source", "range", "description"), ("value",))
-            value = self.number(spec["value"], f"{field}.value")
+            value = self.overrides.get(pname, self.number(spec["value"], f"{field}.value"))
             lower, upper = -math.inf, math.inf
             if "range" in spec:
                 rng = spec["range"]

@@ -4,22 +4,19 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import (
+    add_json_argument,
+    add_param_argument,
+    build_system,
+    check_output_dir,
+    finite,
+    parse_frequencies,
+    parse_params,
+)
+
 __all__ = ["register", "run", "parse_frequencies"]
-
-
-def parse_frequencies(text: str, option: str = "--f-pwm") -> list[float]:
-    """``"490.2,20000"`` (or any `cosim.studies.grid` axis form) -> frequencies [Hz] > 0."""
-    from cosim.parameters import check_value
-    from cosim.studies.grid import parse_axis
-
-    values = parse_axis(option, text)
-    return [
-        check_value(option, f, 0.0, math.inf, lower_open=True, upper_open=True, unit="Hz")
-        for f in values
-    ]
 
 
 def register(subparsers) -> None:
@@ -34,9 +31,11 @@ def register(subparsers) -> None:
         metavar="HZ[,HZ...]",
         help="PWM frequencies [Hz] (default: the system's)",
     )
-    p.add_argument("--u", type=float, default=None, help="damper command in [0, 1]")
-    p.add_argument("--t-end", type=float, default=0.02, help="end time [s] (default 0.02)")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    p.add_argument(
+        "--u", type=float, default=None, help="damper command in [0, 1] [1] (default: the system's)"
+    )
+    p.add_argument("--t-end", type=float, default=0.02, help="end time [s]")
+    add_param_argument(p)
     p.add_argument(
         "--init",
         action="append",
@@ -45,19 +44,19 @@ def register(subparsers) -> None:
     )
     p.add_argument("--window", type=float, default=0.2, help="final fraction for averages [1]")
     p.add_argument("--out", default=None, help="folder for the figures, CSV and JSON")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
     """Run the comparison; returns ``{"system", "comparisons": [...], "files"}``."""
-    from cosim.cli import _finite, _parse_params, _system
     from cosim.comparison import compare
     from cosim.parameters import check_value
 
-    params = _parse_params(args.param)
-    init = _parse_params(args.init) if args.init else None
-    system = _system(args.system, params)
+    folder = check_output_dir(args.out) if args.out else None
+    params = parse_params(args.param)
+    init = parse_params(args.init) if args.init else None
+    system = build_system(args.system, params)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:
         check_value("--u", args.u, 0.0, 1.0)
@@ -73,8 +72,7 @@ def run(args) -> dict[str, Any]:
         window=args.window,
     )
     out: dict[str, Any] = {"system": system.name, "comparisons": [c.to_dict() for c in comps]}
-    if args.out:
-        folder = Path(args.out)
+    if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         files: dict[str, str] = {}
         for c in comps:
@@ -82,7 +80,7 @@ def run(args) -> dict[str, Any]:
             c.plot(folder / f"{stem}.png")
             c.table().to_csv(folder / f"{stem}.csv")
             files[f"{c.f_pwm:g}"] = str(folder / f"{stem}.png")
-        (folder / f"compare_{system.name}.json").write_text(json.dumps(_finite(out), indent=1))
+        (folder / f"compare_{system.name}.json").write_text(json.dumps(finite(out), indent=1))
         out["files"] = files
     if not args.json:
         for c in comps:

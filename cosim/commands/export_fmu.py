@@ -4,35 +4,48 @@ from __future__ import annotations
 
 from typing import Any
 
+from cosim.commands.common import add_json_argument, add_param_argument
+
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``export-fmu`` parser."""
     p = subparsers.add_parser("export-fmu", help="export a system (or its damper module) as an FMU")
-    p.add_argument("system", help="system name (see `cosim models`)")
-    p.add_argument("--fidelity", default="switched", help="switched or averaged")
+    p.add_argument("system", help="system name (`cosim models`) or a model file (.toml)")
+    p.add_argument(
+        "--fidelity",
+        default="switched",
+        help="switched or averaged: PWM-resolved circuit or the duty-cycle averaged (L -> 0) model",
+    )
     p.add_argument("--fmi", default="2", help="FMI version: 2 or 3")
-    p.add_argument("--interface", default="both", help="me, cs or both")
-    p.add_argument("--kind", default="system", help="system or damper")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    p.add_argument(
+        "--interface",
+        default="both",
+        help="me (Model Exchange), cs (Co-Simulation) or both",
+    )
+    p.add_argument(
+        "--kind",
+        default="system",
+        help="system (the whole system) or damper (the damper module alone)",
+    )
+    add_param_argument(p)
     p.add_argument("-o", "--output", required=True, help="the .fmu file to write")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
     """Export the FMU; returns its path, size and variables in the JSON object."""
-    from pathlib import Path
-
-    from cosim.cli import _parse_params, _system
+    from cosim.commands.common import build_system, check_output_file, parse_params
     from cosim.fmu import export
 
-    params = _parse_params(args.param)
-    system = _system(args.system, params)
+    output = check_output_file(args.output, "--output")
+    params = parse_params(args.param)
+    system = build_system(args.system, params)
     path = export(
         system,
-        Path(args.output),
+        output,
         fidelity=args.fidelity,
         fmi=args.fmi,
         interface=args.interface,

@@ -4,6 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from cosim.commands.common import (
+    add_json_argument,
+    add_param_argument,
+    add_replay_arguments,
+    build_system,
+    parse_params,
+)
+
 __all__ = ["register", "run"]
 
 SCHEMES = ("dynamic", "regenerative", "hybrid", "fixed", "critical")
@@ -20,47 +28,27 @@ def register(subparsers) -> None:
         "convergence, cost, energies and accuracy.",
     )
     p.add_argument("system", help="pendulum_ideal_via or maccepa_vd")
-    p.add_argument("--scheme", required=True, choices=SCHEMES)
+    p.add_argument("--scheme", required=True, choices=SCHEMES, help="damping case")
     p.add_argument(
         "--map", default="paper", choices=("paper", "smooth"), help="hybrid u -> duty map"
     )
     p.add_argument("--variant", default=None, choices=VARIANTS, help="maccepa_vd damper variant")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
-    p.add_argument("--max-iterations", type=int, default=300)
+    add_param_argument(p)
+    p.add_argument("--max-iterations", type=int, default=300, help="iLQR iterations at most")
     p.add_argument(
         "--u-max",
         type=float,
         default=None,
-        help="upper limit of the damper command u (the paper's MACCEPA-VD hybrid case: 0.8)",
+        help="upper limit of the damper command u [1] (the paper's MACCEPA-VD hybrid "
+        "case: 0.8; default: 1)",
     )
     add_replay_arguments(p)
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
-def add_replay_arguments(p) -> None:
-    """``--replay``, ``--replay-t-end`` and ``--f-pwm``: shared with `cosim reproduce`."""
-    p.add_argument(
-        "--replay",
-        action="store_true",
-        help="also replay through the averaged and switched engines",
-    )
-    p.add_argument(
-        "--replay-t-end", type=float, default=None, help="end of the switched replays [s]"
-    )
-    p.add_argument(
-        "--f-pwm",
-        type=float,
-        action="append",
-        default=None,
-        help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
-    )
-
-
 def _build(args):
-    from cosim.cli import _parse_params
     from cosim.errors import ParameterError
-    from cosim.models import get_system
 
     kw = {}
     if args.variant is not None:
@@ -70,9 +58,7 @@ def _build(args):
                 f"{args.system!r}"
             )
         kw["variant"] = args.variant
-    system = get_system(args.system, **kw)
-    params = _parse_params(args.param)
-    return system.with_parameters(params) if params else system
+    return build_system(args.system, parse_params(args.param), **kw)
 
 
 def run(args) -> dict[str, Any]:

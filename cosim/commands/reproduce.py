@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.optimize import add_replay_arguments
+from cosim.commands.common import add_json_argument, add_replay_arguments, check_output_dir
 
 __all__ = ["register", "run"]
 
@@ -21,14 +21,12 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="report/evaluation", help="report folder")
     p.add_argument("--quick", action="store_true", help="pendulum only (for tests)")
     add_replay_arguments(p)
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
-    from pathlib import Path
-
     from cosim.errors import ParameterError
     from cosim.optimal.reproduce import reproduce
 
@@ -37,8 +35,9 @@ def run(args) -> dict[str, Any]:
     for f in args.f_pwm or ():
         if not f > 0:
             raise ParameterError(f"--f-pwm = {f!r} Hz; accepted: > 0")
+    folder = check_output_dir(args.out)
     out = reproduce(
-        Path(args.out),
+        folder,
         quick=args.quick,
         replay=args.replay,
         replay_t_end=args.replay_t_end,

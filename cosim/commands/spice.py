@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.commands.common import add_json_argument, add_param_argument
 from cosim.errors import CosimError, ParameterError
 
 __all__ = ["register", "run", "compare_with_spice"]
@@ -29,8 +30,10 @@ def register(subparsers: Any) -> None:
         description=__doc__.splitlines()[0],
     )
     p.add_argument("system", help="system name (`cosim models` lists them)")
-    p.add_argument("--f-pwm", type=float, default=None, help="PWM frequency [Hz]")
-    p.add_argument("--u", type=float, default=0.2, help="damper command in [0, 1]")
+    p.add_argument(
+        "--f-pwm", type=float, default=None, help="PWM frequency [Hz] (default: the system's)"
+    )
+    p.add_argument("--u", type=float, default=0.2, help="damper command in [0, 1] [1]")
     p.add_argument(
         "--t-end", type=float, default=None, help="simulated time [s] (default 20 PWM periods)"
     )
@@ -40,9 +43,9 @@ def register(subparsers: Any) -> None:
         default=None,
         help="shaft speed at t = 0 [rad/s] (default: the averaged steady speed)",
     )
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
+    add_param_argument(p)
     p.add_argument("--out", default=None, help="folder for the netlist, table and figure")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -171,17 +174,18 @@ def _figure(system, sw, spice, window: list[float], path: Path) -> None:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Write the netlist, run ngspice and the switched engine, compare; the JSON summary."""
-    from cosim.cli import _finite, _parse_params, _system
+    from cosim.commands.common import build_system, check_output_dir, finite, parse_params
     from cosim.spice import NGSPICE_MISSING, to_netlist
 
-    params = _parse_params(args.param)
+    out = check_output_dir(args.out) if args.out else None
+    params = parse_params(args.param)
     if args.f_pwm is not None:
         if not (math.isfinite(args.f_pwm) and args.f_pwm > 0):
             raise ParameterError(f"--f-pwm = {args.f_pwm!r} Hz; accepted: > 0")
         params["pwm.frequency"] = args.f_pwm
     if not (math.isfinite(args.u) and 0.0 <= args.u <= 1.0):
         raise ParameterError(f"--u = {args.u!r}; accepted: [0, 1]")
-    system = _system(args.system, params)
+    system = build_system(args.system, params)
     period = system.pwm.period
     t_end = 20 * period if args.t_end is None else args.t_end
     if not (math.isfinite(t_end) and t_end >= 4 * period):
@@ -198,7 +202,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if not math.isfinite(w0):
             raise ParameterError(f"--initial-speed = {w0!r} rad/s; accepted: a finite number")
     files: dict[str, str] = {}
-    out = Path(args.out) if args.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         netlist = out / f"{system.name}.cir"
@@ -252,4 +255,4 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             )
         for name, path in files.items():
             print(f"  {name}: {path}")
-    return _finite(summary)
+    return finite(summary)

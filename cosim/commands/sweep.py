@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import add_json_argument
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -37,12 +38,18 @@ def register(subparsers: Any) -> None:
         metavar="NAME=VALUES",
         help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
     )
-    p.add_argument("--workers", type=int, default=None, help="local worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="Dask scheduler address (tcp://host:port; default: local processes)",
+    )
     p.add_argument("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")
     p.add_argument("--no-figures", action="store_true", help="do not write the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -66,14 +73,14 @@ def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, floa
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the sweep; returns the JSON summary."""
-    from cosim.cli import _finite, _system
+    from cosim.commands.common import build_system, check_output_dir, finite
     from cosim.studies.pwm_study import error_table, plot_study, sweep
 
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
+    out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
     axes, fixed = _param_axes(args.param)
-    system = _system(args.system, fixed)
-    out = Path(args.out or f"sweep_{args.system}")
+    system = build_system(args.system, fixed)
     store = out / "store"
     try:
         result = sweep(
@@ -140,4 +147,4 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print((100 * error_table(result)).round(2).to_string())
         for e in result.errors:
             print(f"  failed {e.point}: {e.message}")
-    return _finite(summary)
+    return finite(summary)

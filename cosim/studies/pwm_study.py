@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cosim.control import check_frequency
 from cosim.errors import ParameterError
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.sweep_engine import (
@@ -450,9 +451,8 @@ def sweep(
         "f_pwm": _axis_values("f_pwm", system.pwm.frequency if f_pwm is None else f_pwm),
         "u": _axis_values("u", system.u if u is None else u),
     }
-    if np.any(axes["f_pwm"] <= 0):
-        bad = float(axes["f_pwm"][axes["f_pwm"] <= 0][0])
-        raise ParameterError(f"f_pwm = {bad!r} Hz; accepted: > 0")
+    for f in axes["f_pwm"]:  # the device models' range, before any run
+        check_frequency(float(f), "f_pwm")
     bad_u = axes["u"][(axes["u"] < 0) | (axes["u"] > 1)]
     if bad_u.size:
         raise ParameterError(f"u = {float(bad_u[0])!r}; accepted: [0, 1]")

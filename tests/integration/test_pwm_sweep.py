@@ -191,7 +191,7 @@ def test_cli_sweep_json_and_bad_input(processes_sweep, tmp_path, capsys):
     ("kwargs", "word"),
     [
         ({"u": [1.5]}, "u = 1.5"),
-        ({"f_pwm": [0.0]}, "f_pwm = 0.0"),
+        ({"f_pwm": [0.0]}, "f_pwm = 0 is out of range"),
         ({"f_pwm": "100:10:log:3"}, "f_pwm"),
         ({"params": {"damper.inductanse": [1e-3, 2e-3]}}, "damper.inductanse"),
         ({"params": {"load.resistance": [-1.0, 2.0]}}, "resistance"),

@@ -1,0 +1,194 @@
+"""Argument helpers shared by the ``cosim`` commands (one home, imported by every command).
+
+Parsing ``--param NAME=VALUE``, looking up a system by name or model file, JSON-safe
+numbers, PWM frequency lists, the replay options of ``optimize``/``reproduce``, and
+checking output paths before any computation. Nothing here imports a command module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.errors import ParameterError
+
+__all__ = [
+    "HelpFormatter",
+    "parse_params",
+    "build_system",
+    "finite",
+    "parse_frequencies",
+    "add_replay_arguments",
+    "add_param_argument",
+    "add_json_argument",
+    "check_output_dir",
+    "check_output_file",
+]
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """``--help`` with every option's default shown and descriptions kept as written.
+
+    A default is appended as ``(default: X)`` unless the help already states it; options
+    without a value (flags) and options whose default is None say nothing more.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or default in (None, False, argparse.SUPPRESS)
+            or action.option_strings == []
+            and action.nargs in ("?", "*")
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def parse_params(items: list[str] | None, option: str = "--param") -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` -> ``{NAME: VALUE}`` [SI]; one error line for a bad item."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ParameterError(f"{option} {item!r} must be NAME=VALUE")
+        name, value = item.split("=", 1)
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ParameterError(f"{option} {name} = {value!r} is not a number") from None
+    return out
+
+
+def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
+    """The system ``name`` (a built-in name or a ``.toml`` model file) with ``params`` set.
+
+    For a model file, names its ``[parameters]`` table declares (``R_l``) are set in the
+    file before it is built, so every expression using them follows; other names are the
+    system's full parameter names (``damper.resistance``).
+    """
+    from cosim.models import get_system
+    from cosim.models.files import declared_parameters, load
+
+    params = dict(params or {})
+    if str(name).endswith(".toml") and not kw:
+        declared = declared_parameters(name)
+        own = {k: v for k, v in params.items() if k in declared}
+        system = load(name, parameters=own) if own else load(name)
+        params = {k: v for k, v in params.items() if k not in own}
+    else:
+        system = get_system(name, **kw)
+    return system.with_parameters(params) if params else system
+
+
+def finite(x: Any) -> Any:
+    """JSON-safe copy: non-finite floats become None, NumPy scalars plain floats."""
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [finite(v) for v in x]
+    if isinstance(x, float | np.floating):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def parse_frequencies(text: str, option: str = "--f-pwm") -> list[float]:
+    """``"490.2,20000"`` (or any `cosim.studies.grid` axis form) -> frequencies [Hz].
+
+    Each must lie in the range the device models support (`cosim.control.PWM`).
+    """
+    from cosim.control import check_frequency
+    from cosim.studies.grid import parse_axis
+
+    return [check_frequency(f, option) for f in parse_axis(option, text)]
+
+
+def add_param_argument(p: argparse.ArgumentParser) -> None:
+    """``--param NAME=VALUE`` (repeatable), read by `parse_params` and `build_system`."""
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set a parameter [its unit, SI]: a full name (`cosim models`) or a name the "
+        "model file declares (`cosim models FILE`); repeatable",
+    )
+
+
+def add_json_argument(p: argparse.ArgumentParser) -> None:
+    """``--json``: print one JSON object instead of text."""
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    """``--replay``, ``--replay-t-end`` and ``--f-pwm`` of `cosim optimize` and `cosim reproduce`."""
+    p.add_argument(
+        "--replay",
+        action="store_true",
+        help="also replay through the averaged and switched engines",
+    )
+    p.add_argument(
+        "--replay-t-end",
+        type=float,
+        default=None,
+        help="end of the switched replays [s] (default: the plan's horizon)",
+    )
+    p.add_argument(
+        "--f-pwm",
+        type=float,
+        action="append",
+        default=None,
+        help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
+    )
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _probe_writable(folder: Path, option: str, shown: Path) -> None:
+    """Create and remove a scratch folder in ``folder``: proves writes work (also as root)."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".cosim-probe-", dir=folder))
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ParameterError(f"{option} {shown}: cannot write in {folder} ({why})") from None
+
+
+def check_output_dir(path: str | os.PathLike, option: str = "--out") -> Path:
+    """Check, before any computation, that ``path`` is or can become a writable folder.
+
+    Nothing is created: the folder is made when the results are written.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the path and why: an existing file, a parent that is a file, or a
+        place that cannot be written (read-only, ``/proc``, no permission).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ParameterError(f"{option} {p}: is an existing file; a folder is needed")
+    base = _nearest_existing(p.absolute())
+    if not base.is_dir():
+        raise ParameterError(f"{option} {p}: cannot create the folder, {base} is a file")
+    _probe_writable(base, option, p)
+    return p
+
+
+def check_output_file(path: str | os.PathLike, option: str = "--output") -> Path:
+    """Check, before any computation, that the file ``path`` can be written (see above)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ParameterError(f"{option} {p}: is a folder; a file name is needed")
+    check_output_dir(p.parent if str(p.parent) else Path("."), option)
+    return p

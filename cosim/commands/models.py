@@ -1,0 +1,75 @@
+"""``cosim models [FILE]``: the built-in systems, or one model file, with their parameters."""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["register", "run", "describe"]
+
+
+def register(subparsers) -> None:
+    """Add the ``models`` parser."""
+    p = subparsers.add_parser(
+        "models",
+        help="list the systems (or a model file's parameters) with units, ranges and sources",
+    )
+    p.add_argument(
+        "file",
+        nargs="?",
+        default=None,
+        help="a model file (.toml): list the parameters it declares (names for --param)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def describe(system) -> dict[str, Any]:
+    """A system's description, parameters (full names) and inputs, as plain data."""
+    return {
+        "description": system.description,
+        "parameters": {
+            p.name: {
+                "value": p.value,
+                "unit": p.unit,
+                "description": p.description,
+                "source": p.source,
+                "range": p.range_text,
+            }
+            for p in system.parameters.values()
+        },
+        "inputs": {
+            i.name: {"range": [i.lower, i.upper], "unit": i.unit, "description": i.description}
+            for i in system.inputs
+        },
+    }
+
+
+def _print_parameters(params: dict[str, dict[str, Any]], indent: str = "  ") -> None:
+    for name, p in params.items():
+        unit = "" if p["unit"] in ("", "1") else f" {p['unit']}"
+        print(f"{indent}{name} = {p['value']:g}{unit}  range {p['range']}  ({p['source']})")
+
+
+def run(args) -> dict[str, Any]:
+    """List the systems; with ``file``, that file's declared parameters and its system."""
+    from cosim.models import SYSTEMS, get_system
+    from cosim.models.files import declared_parameters, load
+
+    if args.file is not None:
+        declared = declared_parameters(args.file)
+        system = load(args.file)
+        out = {"file": str(args.file), "system": system.name, "declared": declared}
+        out.update(describe(system))
+        if not args.json:
+            print(f"{args.file}: {system.name}: {system.description}")
+            print("parameters the file declares (use as --param NAME=VALUE):")
+            _print_parameters(declared)
+            print("parameters of the built system (full names, also accepted by --param):")
+            _print_parameters(out["parameters"])
+        return out
+    systems = {name: describe(get_system(name)) for name in SYSTEMS}
+    if not args.json:
+        for name, info in systems.items():
+            print(f"{name}: {info['description']}")
+            _print_parameters(info["parameters"])
+    return {"systems": systems}

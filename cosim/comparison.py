@@ -33,7 +33,10 @@ from cosim.parameters import check_value
 from cosim.result import Result
 from cosim.system import System
 
-__all__ = ["Comparison", "compare", "compare_results", "relative_error"]
+__all__ = ["Comparison", "compare", "compare_results", "relative_error", "ERROR_DEFINITION"]
+
+#: How every ``relative_error`` of a comparison is defined (printed beside the numbers).
+ERROR_DEFINITION = "relative_error = (averaged − switched)/|switched| of each quantity"
 
 
 def relative_error(value: float, reference: float, floor: float = 0.0) -> float:

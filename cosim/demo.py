@@ -65,7 +65,8 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
     lines = [rig.summary(THRESHOLD), ""]
     lines.append(
         f"{system.name}: command step u = 0.2 -> 0.8 from the averaged steady state, "
-        f"{t_end:g} s, quantities off by more than {100 * THRESHOLD:g} %:"
+        f"{t_end:g} s, quantities off by more than {100 * THRESHOLD:g} % "
+        "((averaged − switched)/|switched|):"
     )
     for c in comps:
         off = c.over_threshold(THRESHOLD)
@@ -74,7 +75,8 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
         for n, tr in c.trajectory.items():
             lines.append(
                 f"    {n}: RMS error {tr['rms_error']:.3g} {tr['unit']} "
-                f"({100 * tr['relative_rms_error']:.2f} % of its RMS), max {tr['max_error']:.3g}"
+                f"({100 * tr['relative_rms_error']:.2f} % of its RMS), max "
+                f"{tr['max_error']:.3g} {tr['unit']} (averaged − switched)"
             )
     text = "\n".join(lines)
     (out / "summary.txt").write_text(text + "\n")

@@ -50,7 +50,7 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Run the comparison; returns ``{"system", "comparisons": [...], "files"}``."""
-    from cosim.comparison import compare
+    from cosim.comparison import ERROR_DEFINITION, compare
     from cosim.parameters import check_value
 
     folder = check_output_dir(args.out) if args.out else None
@@ -71,7 +71,11 @@ def run(args) -> dict[str, Any]:
         initial_state=init,
         window=args.window,
     )
-    out: dict[str, Any] = {"system": system.name, "comparisons": [c.to_dict() for c in comps]}
+    out: dict[str, Any] = {
+        "system": system.name,
+        "error_definition": ERROR_DEFINITION,
+        "comparisons": [c.to_dict() for c in comps],
+    }
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         files: dict[str, str] = {}
@@ -83,6 +87,7 @@ def run(args) -> dict[str, Any]:
         (folder / f"compare_{system.name}.json").write_text(json.dumps(finite(out), indent=1))
         out["files"] = files
     if not args.json:
+        print(ERROR_DEFINITION + "; trajectory errors: averaged − switched, in the unit")
         for c in comps:
             print(
                 f"{system.name} at f_pwm = {c.f_pwm:g} Hz, window {c.window[0]:.6g}..{c.window[1]:.6g} s"

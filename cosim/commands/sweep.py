@@ -74,7 +74,7 @@ def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, floa
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the sweep; returns the JSON summary."""
     from cosim.commands.common import build_system, check_output_dir, finite
-    from cosim.studies.pwm_study import error_table, plot_study, sweep
+    from cosim.studies.pwm_study import ERROR_DEFINITIONS, error_table, plot_study, sweep
 
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
@@ -120,8 +120,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     frame.drop(columns=["traceback"]).to_csv(table, index=False)
     files["table"] = str(table)
-    columns = [*result.grid.names, "err_damping", "err_p_rege", "damping_switched"]
-    columns += ["damping_averaged", "p_rege_switched", "p_rege_averaged", "wall_time_switched"]
+    columns = [*result.grid.names, *ERROR_DEFINITIONS, "damping_switched", "damping_averaged"]
+    columns += ["p_load_over_speed2_switched", "p_load_over_speed2_averaged"]
+    columns += ["p_rege_switched", "p_rege_averaged", "wall_time_switched"]
     summary = {
         "system": args.system,
         "store": str(store),
@@ -131,6 +132,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "skipped": result.skipped,
         "failed": len(result.errors),
         "wall_time": result.wall_time,
+        "error_definitions": ERROR_DEFINITIONS,
         "units": {c: result.result_units.get(c, "") for c in columns[len(result.grid.names) :]},
         "rows": ok[columns].to_dict(orient="records"),
         "errors": [{"point": e.point, "message": e.message} for e in result.errors],
@@ -143,7 +145,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f"{result.wall_time:.1f} s; store {store}"
         )
         if len(ok):
-            print("averaged-model relative error [%] in d (damping) and P_rege/ω²:")
+            print("averaged-model relative errors [%]:")
+            for name, definition in ERROR_DEFINITIONS.items():
+                print(f"  {name} = {definition}")
             print((100 * error_table(result)).round(2).to_string())
         for e in result.errors:
             print(f"  failed {e.point}: {e.message}")

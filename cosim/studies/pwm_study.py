@@ -20,15 +20,18 @@ model's speed, not the (slightly different) mechanical steady state of the switc
 system, which would take thousands of periods at 20 kHz. The averaging approximation is
 about the electrical fast dynamics, so this is the comparison that isolates it, and it
 keeps a point at a few PWM periods. Damping is compared as ``d = -mean(τ) / mean(ω)`` and
-regenerated power as ``P_rege / ω²`` (each fidelity over its own speed), so that the small
-speed drift during the switched run does not enter the error. ``pss_change`` (relative
-change of the damper current's cycle average over the last period) tells how periodic the
-measured window is.
+regenerated power as ``p_load_over_speed2 = mean(P_load) / mean(ω)²`` (the true mean
+load power; each fidelity over its own speed), so that the small speed drift during the
+switched run does not enter the error. (The paper's multimeter formula
+``p_rege_norm = n²k²I_r²R_l/(V_bb − I₁R_m)²`` on cycle-average currents is `cosim rig`'s.)
+``pss_change`` (relative change of the damper current's cycle average over the last
+period) tells how periodic the measured window is.
 
 Results (`RESULT_UNITS` has every name and unit)
 ------------------------------------------------
 Per fidelity (suffix ``_switched`` / ``_averaged``): shaft speed [rad/s], damping
-``d`` [N·m·s/rad], ``P_rege`` [W] and ``P_rege/ω²`` [W·s²/rad²], mean damper current [A],
+``d`` [N·m·s/rad], ``P_rege`` [W] and ``p_load_over_speed2`` [W·s²/rad²], mean damper
+current [A],
 the damper motor's generated electrical power ``P_generated = -mean(e i)`` of its back-EMF
 branch [W], the regenerated fraction ``P_rege / P_generated`` [1] and the mean loss power
 by kind [W]: ``winding`` (all motor windings), ``channel`` (MOSFET channels), ``diode``
@@ -66,6 +69,7 @@ from numpy.typing import ArrayLike
 
 from cosim.control import check_frequency
 from cosim.errors import ParameterError
+from cosim.studies.figures import legend_outside, series_colours
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.sweep_engine import (
     MANIFEST,
@@ -78,6 +82,7 @@ from cosim.system import System
 
 __all__ = [
     "RESULT_UNITS",
+    "ERROR_DEFINITIONS",
     "LOSS_KINDS",
     "sweep",
     "evaluate_point",
@@ -99,7 +104,7 @@ _FIDELITY_RESULTS = {
     "speed": "rad/s",
     "damping": "N·m·s/rad",
     "p_rege": "W",
-    "p_rege_norm": "W·s²/rad²",
+    "p_load_over_speed2": "W·s²/rad²",
     "i_damper": "A",
     "p_generated": "W",
     "regen_fraction": "1",
@@ -110,7 +115,7 @@ _FIDELITY_RESULTS = {
 RESULT_UNITS: dict[str, str] = {
     **{f"{n}_{fid}": u for n, u in _FIDELITY_RESULTS.items() for fid in ("switched", "averaged")},
     "err_damping": "1",
-    "err_p_rege": "1",
+    "err_p_load_over_speed2": "1",
     "err_i_damper": "1",
     "i_damper_ripple": "A",
     "f_pwm_L_over_R": "1",
@@ -121,6 +126,13 @@ RESULT_UNITS: dict[str, str] = {
     "ledger_residual_switched": "1",
     "wall_time_switched": "s",
     "wall_time_averaged": "s",
+}
+
+#: The relative errors a study reports, each with its definition (printed beside it).
+ERROR_DEFINITIONS: dict[str, str] = {
+    "err_damping": "(averaged − switched)/|switched| of d = −mean(τ_damper)/mean(ω)",
+    "err_p_load_over_speed2": "(averaged − switched)/|switched| of "
+    "p_load_over_speed2 = mean(P_load)/mean(ω)²",
 }
 
 SETTINGS_FILE = "pwm_study.json"
@@ -200,7 +212,7 @@ def _quantities(mean, system: System, speed_name: str) -> dict[str, float]:
         "speed": w,
         "damping": -tau / w if w != 0 else math.nan,
         "p_rege": p_rege,
-        "p_rege_norm": p_rege / w**2 if w != 0 else math.nan,
+        "p_load_over_speed2": p_rege / w**2 if w != 0 else math.nan,
         "i_damper": mean(f"{dmp}.i"),
         "p_generated": p_gen,
         "regen_fraction": p_rege / p_gen if p_gen and p_gen > 0 else math.nan,
@@ -308,7 +320,7 @@ def evaluate_point(
         out[f"{name}_switched"] = q_sw[name]
         out[f"{name}_averaged"] = q_av[name]
     out["err_damping"] = _rel(q_av["damping"], q_sw["damping"])
-    out["err_p_rege"] = _rel(q_av["p_rege_norm"], q_sw["p_rege_norm"])
+    out["err_p_load_over_speed2"] = _rel(q_av["p_load_over_speed2"], q_sw["p_load_over_speed2"])
     out["err_i_damper"] = _rel(q_av["i_damper"], q_sw["i_damper"])
 
     # Ripple and periodicity from the waveform of the averaging window.
@@ -544,13 +556,12 @@ def error_table(data: Any) -> Any:
     -------
     pandas.DataFrame
         Columns ``(quantity, other axes...)`` with ``quantity`` in ``err_damping``,
-        ``err_p_rege``; values are relative errors [1].
+        ``err_p_load_over_speed2``; values are relative errors
+        ``(averaged − switched) / |switched|`` [1] (see `ERROR_DEFINITIONS`).
     """
     frame = _frame(data)
     others = _series_columns(frame)
-    table = frame.pivot_table(
-        index="f_pwm", columns=others or None, values=["err_damping", "err_p_rege"]
-    )
+    table = frame.pivot_table(index="f_pwm", columns=others or None, values=list(ERROR_DEFINITIONS))
     return table
 
 
@@ -575,6 +586,7 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
     frame = _frame(data).sort_values("f_pwm")
     others = _series_columns(frame)
     groups = list(frame.groupby(others)) if others else [((), frame)]
+    colours = series_colours(len(groups))
 
     def label(key: Any) -> str:
         key = key if isinstance(key, tuple) else (key,)
@@ -585,11 +597,11 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         ("errors_vs_f_pwm", "f_pwm", "f_pwm [Hz]"),
         ("errors_vs_f_L_over_R", "f_pwm_L_over_R", "f_pwm · L/R [1]"),
     ):
-        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(6.5, 6))
-        for key, g in groups:
-            axes[0].plot(g[x], 100 * g["err_damping"], "o-", label=label(key))
-            axes[1].plot(g[x], 100 * g["err_p_rege"], "o-", label=label(key))
-        for ax, what in zip(axes, ("d", "P_rege/ω²"), strict=True):
+        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+        for (key, g), c in zip(groups, colours, strict=True):
+            axes[0].plot(g[x], 100 * g["err_damping"], "o-", color=c, label=label(key))
+            axes[1].plot(g[x], 100 * g["err_p_load_over_speed2"], "o-", color=c, label=label(key))
+        for ax, what in zip(axes, ("d", "mean(P_load)/mean(ω)²"), strict=True):
             ax.set_xscale("log")
             # Errors span 0.1 % to 10⁴ %: linear within ±1 %, logarithmic beyond.
             ax.set_yscale("symlog", linthresh=1.0)
@@ -597,7 +609,7 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
             ax.axhline(0, color="k", lw=0.6)
             ax.set_ylabel(f"averaged error in {what} [%]")
         axes[-1].set_xlabel(xlabel)
-        axes[0].legend(fontsize=7)
+        legend_outside(axes[0])
         axes[0].set_title("averaged model vs switched circuit (grey: ±5 %)")
         fig.tight_layout()
         figs[name] = fig
@@ -615,24 +627,24 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         ax.set_xlabel("f_pwm [Hz]")
         ax.set_title(label(key) or "losses", fontsize=9)
     axes[0].set_ylabel("mean loss power [W] (dashed: averaged)")
-    axes[0].legend(fontsize=7)
+    legend_outside(axes[-1])
     fig.tight_layout()
     figs["losses_vs_f_pwm"] = fig
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for key, g in groups:
-        (line,) = ax.plot(g["f_pwm"], g["regen_fraction_switched"], "o-", label=label(key))
-        ax.plot(g["f_pwm"], g["regen_fraction_averaged"], "--", color=line.get_color())
+    for (key, g), c in zip(groups, colours, strict=True):
+        ax.plot(g["f_pwm"], g["regen_fraction_switched"], "o-", color=c, label=label(key))
+        ax.plot(g["f_pwm"], g["regen_fraction_averaged"], "--", color=c)
     ax.set_xscale("log")
     ax.set_xlabel("f_pwm [Hz]")
     ax.set_ylabel("P_rege / P_generated [1] (dashed: averaged)")
-    ax.legend(fontsize=7)
+    legend_outside(ax)
     fig.tight_layout()
     figs["regen_fraction_vs_f_pwm"] = fig
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for key, g in groups:
-        ax.plot(g["f_pwm"], g["wall_time_switched"], "o-", label=f"switched, {label(key)}")
+    for (key, g), c in zip(groups, colours, strict=True):
+        ax.plot(g["f_pwm"], g["wall_time_switched"], "o-", color=c, label=f"switched, {label(key)}")
     ax.plot(frame["f_pwm"], frame["wall_time_averaged"], "k.", label="averaged (all points)")
     if "wall_time" in frame:
         ax.plot(frame["f_pwm"], frame["wall_time"], "kx", label="whole point (all points)")
@@ -640,7 +652,7 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
     ax.set_yscale("log")
     ax.set_xlabel("f_pwm [Hz]")
     ax.set_ylabel("wall time per point [s]")
-    ax.legend(fontsize=7)
+    legend_outside(ax)
     fig.tight_layout()
     figs["wall_time_vs_f_pwm"] = fig
 
@@ -650,7 +662,7 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         files = {}
         for name, fig in figs.items():
             path = folder / f"{name}.png"
-            fig.savefig(path, dpi=110)
+            fig.savefig(path, dpi=110, bbox_inches="tight")
             files[name] = str(path)
         figs["files"] = files
     return figs

@@ -68,7 +68,7 @@ def test_dataset_opens_in_pandas_and_xarray_with_units(processes_sweep):
     assert len(frame) == 4 and set(frame["status"]) == {"ok"}
     # The store opens without cosim: a folder of Parquet files.
     raw = pd.read_parquet(result.store / "points")
-    assert len(raw) == 4 and {"f_pwm", "u", "err_damping", "err_p_rege"} <= set(raw.columns)
+    assert len(raw) == 4 and {"f_pwm", "u", "err_damping", "err_p_load_over_speed2"} <= set(raw.columns)
     ds = load_sweep(result.store).to_xarray()
     assert ds["f_pwm"].attrs["units"] == "Hz"
     for name, unit in RESULT_UNITS.items():
@@ -211,7 +211,8 @@ def test_bad_study_input_is_refused_before_any_run(kwargs, word, tmp_path):
 @pytest.mark.parametrize("u", [0.2, 0.8])
 def test_settling_rule_reaches_the_periodic_state(u):
     """A point's few periods (5 L/R of settling, 2 averaged) against a run of 60 periods
-    from another start (zero currents): the same cycle-average damping and P_rege/ω²."""
+    from another start (zero currents): the same cycle-average damping and mean load power
+    over squared mean speed."""
     from cosim.simulation import simulate
     from cosim.studies.pwm_study import evaluate_point
 
@@ -227,6 +228,6 @@ def test_settling_rule_reaches_the_periodic_state(u):
     assert point["damping_switched"] == pytest.approx(
         -np.mean(c["damper.torque"][-10:]) / w, rel=2e-3
     )
-    assert point["p_rege_norm_switched"] == pytest.approx(
+    assert point["p_load_over_speed2_switched"] == pytest.approx(
         np.mean(c["p_rege"][-10:]) / w**2, rel=2e-3
     )

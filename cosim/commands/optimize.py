@@ -107,5 +107,6 @@ def run(args) -> dict[str, Any]:
                 f"replay {row['fidelity']} {row['f_pwm']:g} Hz to {row['t_end']:g} s: "
                 f"E_rege = {row['E_rege']:.6g} J, eta = {100 * row['eta']:.1f} %, "
                 f"max |Δq| = {row['max_q_deviation']:.3g} rad"
+                + (f" — DEPARTS from the plan: {row['departure']}" if row["replay_departs"] else "")
             )
     return out

@@ -27,7 +27,16 @@ import numpy as np
 
 from cosim.optimal.cases import SCHEMES, OptimalCase, optimize
 
-__all__ = ["reproduce", "replay_case", "paper_systems", "PAPER_STATEMENTS", "MACCEPA_U_MAX"]
+__all__ = [
+    "reproduce",
+    "replay_case",
+    "replay_departure",
+    "paper_systems",
+    "PAPER_STATEMENTS",
+    "MACCEPA_U_MAX",
+    "DEPARTURE_Q_FRACTION",
+    "DEPARTURE_ETA",
+]
 
 #: Upper limit of u in the MACCEPA-VD hybrid case as the authors ran it (paper source).
 MACCEPA_U_MAX = 0.8
@@ -39,6 +48,12 @@ PAPER_STATEMENTS = {
 }
 
 ARDUINO_HZ = 490.2
+
+#: A replay departs from its plan when its joint angle leaves the plan by more than this
+#: fraction of the target angle |q*| [1] at any instant ...
+DEPARTURE_Q_FRACTION = 0.1
+#: ... or its regenerated fraction η differs from the plan's by more than this [1].
+DEPARTURE_ETA = 0.05
 
 
 def paper_systems(*, quick: bool = False) -> list[tuple[str, Any]]:
@@ -93,8 +108,49 @@ def replay_case(
         plan = _plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
         m["system"], m["scheme"], m["map"] = case.system.name, case.scheme, case.control_map
+        m.update(replay_departure(m, case.task.target))
         rows.append(m)
     return rows
+
+
+def replay_departure(row: dict[str, Any], target: float) -> dict[str, Any]:
+    """Whether a replay departs from its plan, and by how much.
+
+    Parameters
+    ----------
+    row : dict
+        A replay row: ``max_q_deviation`` [rad], ``eta`` and ``plan_eta`` [1],
+        ``final_error`` [rad].
+    target : float
+        The task's target angle q* [rad].
+
+    Returns
+    -------
+    dict
+        ``replay_departs`` (bool), ``q_deviation_limit`` [rad] (`DEPARTURE_Q_FRACTION`
+        of |q*|), ``eta_deviation`` (replay − plan) [1] and ``departure``: one line
+        saying which limit is exceeded and by how much ("" when none is).
+    """
+    limit = DEPARTURE_Q_FRACTION * abs(target)
+    dq = float(row["max_q_deviation"])
+    d_eta = float(row["eta"]) - float(row["plan_eta"])
+    why = []
+    if not dq <= limit:
+        why.append(f"max |q_replay − q_plan| = {dq:.3g} rad > {limit:.3g} rad")
+    if not abs(d_eta) <= DEPARTURE_ETA:
+        why.append(
+            f"η = {100 * float(row['eta']):.1f} % against the plan's "
+            f"{100 * float(row['plan_eta']):.1f} %"
+        )
+    departs = bool(why)
+    if departs:
+        why.append(f"final error {float(row['final_error']):.3g} rad")
+    return {
+        "replay_departs": departs,
+        "q_deviation_limit": limit,
+        "eta_deviation": d_eta,
+        "departure": "; ".join(why),
+    }
 
 
 def _plan_until(case: OptimalCase, t_end: float) -> dict[str, float]:
@@ -270,6 +326,8 @@ def _md_table(rows: list[dict], columns: list[str]) -> str:
                     if k.startswith("eta")
                     else f"{v:.4g}"
                 )
+            if isinstance(v, bool) and k == "replay_departs":
+                v = "**yes**" if v else "no"
             cells.append("—" if v is None else str(v))
         body += "| " + " | ".join(cells) + " |\n"
     return head + body
@@ -384,6 +442,7 @@ def reproduce(
         "overshoot",
         "max_q_deviation",
         "final_error",
+        "replay_departs",
         "residual",
         "wall_time",
     ]
@@ -496,6 +555,25 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
             "stand beside each replay.",
             "",
             _md_table(replay_rows, replay_cols[:-2]),
+        ]
+        departs = [r for r in replay_rows if r.get("replay_departs")]
+        text += [
+            f"**Replays that depart from their plan** (|q_replay − q_plan| above "
+            f"{100 * DEPARTURE_Q_FRACTION:g} % of |q*| at some instant, or η off the plan's "
+            f"by more than {100 * DEPARTURE_ETA:g} points): "
+            + (
+                f"{len(departs)} of {len(replay_rows)}; their numbers describe the "
+                "circuit's run, not the plan."
+                if departs
+                else "none."
+            ),
+            "",
+            *(
+                f"- {r['system']} {r['scheme']}, {r['fidelity']} {r['f_pwm']:g} Hz: "
+                f"{r['departure']}."
+                for r in departs
+            ),
+            "",
         ]
     if quick:
         text.append("*Quick run: pendulum only, no smooth-map comparison, looser tolerance.*")

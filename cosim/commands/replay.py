@@ -1,0 +1,42 @@
+"""``cosim replay``: recorded experiments through the model, with the baseline's errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> None:
+    """Add the ``replay`` parser."""
+    p = subparsers.add_parser(
+        "replay",
+        help="replay recorded experiments: per-signal RMS, max and final error of the model "
+        "and of a first-order-lag baseline",
+    )
+    p.add_argument("dataset", help="experiment folder, or a folder of experiment folders")
+    p.add_argument("--fidelity", default="averaged", choices=["averaged", "switched"])
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override [SI]")
+    p.add_argument("--out", default=None, help="folder for overlay figures (none if omitted)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> dict[str, Any]:
+    """Replay; returns ``{"experiments", "model", "baseline", "baseline_tau", ...}``."""
+    from cosim.calibration import replay
+    from cosim.cli import _parse_params
+    from cosim.experiments import load
+
+    params = _parse_params(args.param)
+    data = load(args.dataset)
+    rep = replay(data, params, fidelity=args.fidelity)
+    out = rep.to_dict()
+    if args.out:
+        out["figures"] = rep.plot(Path(args.out))
+    if not args.json:
+        print(rep.table())
+        for f in out.get("figures", []):
+            print(f"figure: {f}")
+    return out

@@ -108,4 +108,33 @@ def make_schedule(
         series[name] = vals
     if not varying:
         return Schedule(np.array([t0]), {k: v[:1] for k, v in series.items()})
-    return Schedule(grid, series)
+    return _delayed(system, Schedule(grid, series), t1)
+
+
+def _delayed(system: System, schedule: Schedule, t1: float) -> Schedule:
+    """Shift the inputs that have a dead time by it (exact for held commands).
+
+    A held command delayed by ``τ`` is the same command held from ``t_k + τ``: the
+    update instants become the union of both grids; before ``t0 + τ`` a delayed input
+    keeps its first value (the system is taken to rest at its first command).
+    """
+    delays = {}
+    for spec in system.inputs:
+        tau = system.value(spec.delay) if spec.delay else 0.0
+        if tau > 0.0 and spec.name in schedule.values:
+            delays[spec.name] = tau
+    if not delays:
+        return schedule
+    grid = schedule.times
+    times = np.unique(np.concatenate([grid, *(grid + tau for tau in delays.values())]))
+    times = times[times < t1]
+    keep = np.concatenate([[True], np.diff(times) > 1e-12 * max(1.0, abs(t1))])
+    times = times[keep]
+    values = {}
+    for name, v in schedule.values.items():
+        at = times - delays.get(name, 0.0)
+        k = np.clip(
+            np.searchsorted(grid, at + 1e-12 * max(1.0, abs(t1)), side="right") - 1, 0, None
+        )
+        values[name] = np.asarray(v)[k]
+    return Schedule(times, values)

@@ -33,6 +33,9 @@ class InputSpec:
         What the input commands.
     default : float
         Value used when the user gives none.
+    delay : str
+        Name of a parameter [s] by which the input reaches the model late (a servo's
+        dead time), applied where the schedule is built; ``""``: none.
     """
 
     name: str
@@ -41,6 +44,7 @@ class InputSpec:
     unit: str
     description: str
     default: float = 0.0
+    delay: str = ""
 
     @property
     def symbol(self) -> sp.Symbol:

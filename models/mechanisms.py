@@ -89,12 +89,24 @@ def maccepa_vd(
     inertia: float = 0.0015,
     friction: float = 0.0023,
     servo_bandwidth: float = 30.0,
+    servo_dead_time: float = 0.0,
+    servo_slew_time: float = 0.0,
+    servo_offset: float = 0.0,
+    coulomb_friction: float = 0.0,
     name: str = "link",
 ) -> Mechanism:
     """MACCEPA with variable damping: the paper's six-state model.
 
     States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are critically damped second-order
-    systems with bandwidth β. The spring torque is
+    systems with bandwidth β. Hobby servos add what the paper leaves out, each off at
+    its default of zero (the equations then reduce exactly to the paper's): a dead time
+    τ_d on both commands (a shift of the held commands, applied where the schedule is
+    built: exact, and no extra states), a slew-rate limit, a position offset δ of the
+    equilibrium servo, and a Coulomb friction τ_c of the link. A servo is
+    ``θ̈ = β² (θ* − θ) g − 2 β θ̇`` with ``g = 1 / sqrt(1 + (β (θ* − θ) s / 2)²)``:
+    the speed it would settle to, ``β (θ* − θ) / 2``, passes a smooth clip at ``1/s``
+    (s: the slew time [s/rad], as servo datasheets give it), smooth so that a fit sees
+    smooth residuals. The spring torque is
     ``τ_s = κ B C sin(θ1 − q) (1 + (r θ2 − |C − B|) / A)`` with
     ``A = sqrt(B² + C² − 2 B C cos(θ1 − q))``. The stiffness is derived as
     ``k = −∂τ_s/∂q`` (signal ``stiffness``) rather than typed from the paper.
@@ -115,8 +127,17 @@ def maccepa_vd(
         Link viscous friction b [N·m·s/rad] (paper: 0.0023).
     servo_bandwidth : float
         β [1/s] (paper: 30).
+    servo_dead_time : float
+        τ_d [s], in [0, 0.5] (0: none).
+    servo_slew_time : float
+        s = 1/ω_max [s/rad], in [0, 10] (0: no slew-rate limit).
+    servo_offset : float
+        δ [rad], in [-0.5, 0.5]: the equilibrium servo settles at θ1* + δ.
+    coulomb_friction : float
+        τ_c [N·m], in [0, 1]: link friction ``τ_c sign(q̇)`` (sticks below it).
     """
     src = "paper §MACCEPA-VD, Fig. MACCEPA-VD caption"
+    hw = "hardware structure (off by default)"
     params = [
         _p(name, "lever", lever, "m", "lever length B", src, lower=0, lower_open=True),
         _p(name, "base", base, "m", "pivot distance C", src, lower=0, lower_open=True),
@@ -134,8 +155,43 @@ def maccepa_vd(
             lower=0,
             lower_open=True,
         ),
+        _p(
+            name, "servo_dead_time", servo_dead_time, "s", "servo dead time", hw, lower=0, upper=0.5
+        ),
+        _p(
+            name,
+            "servo_slew_time",
+            servo_slew_time,
+            "s/rad",
+            "servo slew time 1/ω_max",
+            hw,
+            lower=0,
+            upper=10,
+        ),  # fmt: skip
+        _p(
+            name,
+            "servo_offset",
+            servo_offset,
+            "rad",
+            "equilibrium servo offset",
+            hw,
+            lower=-0.5,
+            upper=0.5,
+        ),  # fmt: skip
+        _p(
+            name,
+            "coulomb_friction",
+            coulomb_friction,
+            "N·m",
+            "link Coulomb friction",
+            hw,
+            lower=0,
+            upper=1,
+        ),  # fmt: skip
     ]
-    B, C, r, kappa, m, b, beta = (sp.Symbol(p.name, real=True) for p in params)
+    B, C, r, kappa, m, b, beta, dead, slew, offset, tau_c = (
+        sp.Symbol(p.name, real=True) for p in params
+    )
     q, qd, th1, th2, th1d, th2d = sp.symbols(
         f"{name}.q {name}.q_dot {name}.theta1 {name}.theta2 {name}.theta1_dot {name}.theta2_dot",
         real=True,
@@ -144,28 +200,47 @@ def maccepa_vd(
     A = sp.sqrt(B**2 + C**2 - 2 * B * C * sp.cos(th1 - q))
     tau_s = kappa * B * C * sp.sin(th1 - q) * (1 + (r * th2 - sp.Abs(C - B)) / A)
     stiffness = -sp.diff(tau_s, q)
+    direction = sp.Symbol(f"{name}.direction", real=True)
+
+    def servo(target, th, thd):
+        # A smooth clip of the settling speed β e / 2 at 1/s; g = 1 exactly when s = 0.
+        e = target - th
+        g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
+        return beta**2 * e * g - 2 * beta * thd
+
+    friction = b * qd + tau_c * direction
     return Mechanism(
         name=name,
         states=[q, qd, th1, th2, th1d, th2d],
         units={q: "rad", qd: "rad/s", th1: "rad", th2: "rad", th1d: "rad/s", th2d: "rad/s"},
         shaft_speed=qd,
         shaft_inertia=m,
-        shaft_torque=tau_s - b * qd - tau_ext,
+        shaft_torque=tau_s - friction - tau_ext,
         rhs={
             q: qd,
             th1: th1d,
             th2: th2d,
-            th1d: beta**2 * (u1 - th1) - 2 * beta * th1d,
-            th2d: beta**2 * (u2 - th2) - 2 * beta * th2d,
+            th1d: servo(u1 + offset, th1, th1d),
+            th2d: servo(u2, th2, th2d),
         },
         inputs=[
-            InputSpec("u1", -PI / 3, PI / 3, "rad", "equilibrium servo command θ1*", PI / 4),
-            InputSpec("u2", 0.0, PI / 3, "rad", "pretension servo command θ2*", PI / 6),
+            InputSpec(
+                "u1",
+                -PI / 3,
+                PI / 3,
+                "rad",
+                "equilibrium servo command θ1*",
+                PI / 4,
+                delay=dead.name,
+            ),  # fmt: skip
+            InputSpec(
+                "u2", 0.0, PI / 3, "rad", "pretension servo command θ2*", PI / 6, delay=dead.name
+            ),  # fmt: skip
             InputSpec("tau_ext", -10.0, 10.0, "N·m", "external load torque on the joint", 0.0),
         ],
         parameters=params,
         work={"actuator": tau_s * qd, "external": -tau_ext * qd},
-        dissipation={"friction": b * qd**2},
+        dissipation={"friction": friction * qd},
         stored={"kinetic": m * qd**2 / 2},
         signals={"stiffness": (stiffness, "N·m/rad"), "spring_torque": (tau_s, "N·m")},
         initial={s: 0.0 for s in (q, qd, th1, th2, th1d, th2d)},

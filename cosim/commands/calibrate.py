@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import check_output_file
+
 __all__ = ["register", "run"]
 
 
@@ -44,6 +46,7 @@ def run(args) -> dict[str, Any]:
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
     data = load(args.dataset)
     target = Path(args.model_file) if args.model_file else data.path / "fitted.toml"
+    check_output_file(target, "--model-file")
     cal = calibrate(
         data,
         names,

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
+
+from cosim.commands.common import (
+    add_json_argument,
+    add_param_argument,
+    check_output_dir,
+    parse_params,
+)
 
 __all__ = ["register", "run"]
 
@@ -17,24 +23,24 @@ def register(subparsers) -> None:
     )
     p.add_argument("dataset", help="experiment folder, or a folder of experiment folders")
     p.add_argument("--fidelity", default="averaged", choices=["averaged", "switched"])
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override [SI]")
+    add_param_argument(p)
     p.add_argument("--out", default=None, help="folder for overlay figures (none if omitted)")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
     """Replay; returns ``{"experiments", "model", "baseline", "baseline_tau", ...}``."""
     from cosim.calibration import replay
-    from cosim.cli import _parse_params
     from cosim.experiments import load
 
-    params = _parse_params(args.param)
+    folder = check_output_dir(args.out) if args.out else None
+    params = parse_params(args.param)
     data = load(args.dataset)
     rep = replay(data, params, fidelity=args.fidelity)
     out = rep.to_dict()
     if args.out:
-        out["figures"] = rep.plot(Path(args.out))
+        out["figures"] = rep.plot(folder)
     if not args.json:
         print(rep.table())
         for f in out.get("figures", []):

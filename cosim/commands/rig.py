@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 from typing import Any
+
+from cosim.commands.common import (
+    add_json_argument,
+    add_param_argument,
+    build_system,
+    check_output_dir,
+    finite,
+    parse_frequencies,
+    parse_params,
+)
 
 __all__ = ["register", "run"]
 
@@ -32,9 +41,11 @@ def register(subparsers) -> None:
         help="PWM frequencies [Hz], also as HZ,HZ or START:STOP:log:N (default 490.2)",
     )
     p.add_argument("--u", default=None, metavar="U[,U...]", help="commands (default 0:1:0.1)")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="parameter override [SI]")
-    p.add_argument("--out", default="report", help="folder for rig.csv, rig.json, rig.png")
-    p.add_argument("--json", action="store_true")
+    add_param_argument(p)
+    p.add_argument(
+        "--out", default="report", help="folder for rig.csv, rig.json, rig.png (default report)"
+    )
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
@@ -43,8 +54,6 @@ def run(args) -> dict[str, Any]:
 
     Exits with status 1 (after printing everything) if any point did not converge.
     """
-    from cosim.cli import _finite, _parse_params, _system
-    from cosim.commands.compare import parse_frequencies
     from cosim.studies.rig import DEFAULT_US, rig_experiment
 
     freqs = [f for item in args.f_pwm for f in parse_frequencies(item)] if args.f_pwm else [490.2]
@@ -53,18 +62,18 @@ def run(args) -> dict[str, Any]:
         from cosim.studies.grid import parse_axis
 
         us = tuple(float(u) for u in parse_axis("--u", args.u))
-    params = _parse_params(args.param)
-    system = _system(args.system, params)
+    folder = check_output_dir(args.out) if args.out else None
+    system = build_system(args.system, parse_params(args.param))
     many = len(freqs) * len(us) >= PROGRESS_FROM
     ex = rig_experiment(f_pwm=freqs, us=us, system=system, progress=None if many else False)
-    files = ex.write(Path(args.out)) if args.out else {}
+    files = ex.write(folder) if folder else {}
     if not args.json:
         _print_text(ex, files)
     out = ex.to_dict()
     failed = ex.failed()
     if failed:
         if args.json:
-            print(json.dumps(_finite(out)))
+            print(json.dumps(finite(out)))
         which = ", ".join(f"{f['fidelity']} {f['f_pwm']:g} Hz u = {f['u']:g}" for f in failed)
         print(
             f"error: {len(failed)} of {sum(len(r.points) for r in ex.runs)} points did not "

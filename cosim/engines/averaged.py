@@ -189,7 +189,7 @@ class AveragedForm:
 
     def powers(self, y: np.ndarray) -> np.ndarray:
         """Cycle-average absorbed power of every branch [W]."""
-        yy = (y[..., :, None] * y[..., None, :]).reshape(*y.shape[:-1], -1)
+        yy = (y[..., :, None] * y[..., None, :]).reshape(*y.shape[:-1], y.shape[-1] ** 2)
         return yy @ self._Q + y @ self._g.T + self._c
 
     def margin(self, y: np.ndarray, t: float, source_emf) -> float:

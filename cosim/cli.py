@@ -34,11 +34,24 @@ def _parse_params(items: list[str] | None) -> dict[str, float]:
     return out
 
 
-def _system(name: str, params: dict[str, float]):
+def _system(name: str, params: dict[str, float], gate_logic: str | None = None):
     from cosim.models import get_system
 
     system = get_system(name)
-    return system.with_parameters(params) if params else system
+    system = system.with_parameters(params) if params else system
+    return system.with_gate_logic(gate_logic) if gate_logic else system
+
+
+def add_gate_logic_argument(p: argparse.ArgumentParser) -> None:
+    """``--gate-logic NAME``: the bridge's gate logic (`cosim models` lists them)."""
+    from cosim.models.dampers import GATE_LOGICS
+
+    p.add_argument(
+        "--gate-logic",
+        default=None,
+        choices=list(GATE_LOGICS),
+        help="gate logic of the damper bridge (default: the system's, 'paper')",
+    )
 
 
 def _finite(x: Any) -> Any:
@@ -102,12 +115,21 @@ def cmd_models(args) -> dict[str, Any]:
                 for i in s.inputs
             },
         }
+    from cosim.models.dampers import GATE_LOGICS
+
+    logics = {
+        n: {"description": t.description, "damping_range": t.damping_range}
+        for n, t in GATE_LOGICS.items()
+    }
     if not args.json:
         for name, info in out.items():
             print(f"{name}: {info['description']}")
             for pn, p in info["parameters"].items():
                 print(f"  {pn} = {p['value']:g} {p['unit']}  ({p['source']})")
-    return {"systems": out}
+        print("gate logics (--gate-logic):")
+        for n, info in logics.items():
+            print(f"  {n}: {info['description']}")
+    return {"systems": out, "gate_logics": logics}
 
 
 def cmd_simulate(args) -> dict[str, Any]:
@@ -116,7 +138,7 @@ def cmd_simulate(args) -> dict[str, Any]:
     params = _parse_params(args.param)
     if args.f_pwm is not None:
         params["pwm.frequency"] = args.f_pwm
-    system = _system(args.system, params)
+    system = _system(args.system, params, args.gate_logic)
     result = simulate(system, u=args.u, t_span=(0.0, args.t_end), fidelity=args.fidelity)
     out = summary(result)
     if args.out:
@@ -190,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--param", action="append", metavar="NAME=VALUE")
     s.add_argument("--out", default=None, help="folder for CSV, .mat and figure")
     s.add_argument("--json", action="store_true")
+    add_gate_logic_argument(s)
     s.set_defaults(func=cmd_simulate)
     d = sub.add_parser("demo", help="the main job on the built-in defaults")
     d.add_argument("--out", default="report")

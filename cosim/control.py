@@ -13,10 +13,43 @@ from dataclasses import dataclass
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
 
-__all__ = ["PWM", "ControlMap", "SCHEMES"]
+__all__ = ["PWM", "ControlMap", "SCHEMES", "Window"]
 
 #: Damping schemes of the paper: 1 dynamic, 2 regenerative, 3 hybrid; plus a smooth map.
 SCHEMES = ("dynamic", "regenerative", "hybrid", "smooth")
+
+
+class Window(float):
+    """A gate's on-time laid from the period start: on over ``[start, stop)`` of the period.
+
+    Its float value is the duty ``stop - start`` [1], so code that reads a duty reads
+    this one; `PWM.on_interval` places it (gate logics whose gates switch on after the
+    period start, see `cosim.models.dampers.GateTable`).
+
+    Parameters
+    ----------
+    start, stop : float
+        Window bounds as fractions of the period, ``0 <= start <= stop <= 1`` [1].
+    """
+
+    start: float
+    stop: float
+
+    def __new__(cls, start: float, stop: float) -> Window:
+        start, stop = float(start), float(stop)
+        if not 0.0 <= start <= stop <= 1.0:
+            raise ParameterError(
+                f"gate window [{start:g}, {stop:g}) must lie in [0, 1] with start <= stop"
+            )
+        w = super().__new__(cls, stop - start)
+        w.start, w.stop = start, stop
+        return w
+
+    def __repr__(self) -> str:
+        return f"Window({self.start!r}, {self.stop!r})"
+
+    def __reduce__(self):
+        return (Window, (self.start, self.stop))
 
 
 @dataclass(frozen=True)
@@ -73,10 +106,20 @@ class PWM:
     def on_interval(self, duty: float) -> tuple[float, float]:
         """On interval ``(t_on, t_off)`` of one gate within a period, from the period start [s].
 
-        ``t_on == t_off`` means the gate stays off; ``(0, period)`` means always on.
+        ``t_on == t_off`` means the gate stays off; ``(0, period)`` means always on. A
+        `Window` is placed from the period start (its bounds quantised as duties), the
+        dead time delaying its switch-on edge.
         """
-        d = self.quantize(duty)
         T = self.period
+        if isinstance(duty, Window):
+            a, b = self.quantize(duty.start), self.quantize(duty.stop)
+            if b <= a:
+                return (0.0, 0.0)
+            if a <= 0.0 and b >= 1.0:
+                return (0.0, T)
+            on = a * T + self.dead_time
+            return (min(on, b * T), b * T)
+        d = self.quantize(duty)
         if d <= 0.0:
             return (0.0, 0.0)
         if d >= 1.0:

@@ -48,6 +48,11 @@ class Damper:
     control: ControlMap
     gate_logic: GateLogic
 
+    @property
+    def gate_logic_name(self) -> str:
+        """Name of the gate logic (``"paper"`` for the paper's; ``"custom"`` if unnamed)."""
+        return getattr(self.gate_logic, "name", "custom")
+
     def gate_duties(self, u: float, direction: int) -> dict[str, float]:
         """Duty of every gate for command ``u`` and shaft direction ±1."""
         dr, dd = self.control.duties(u)
@@ -186,6 +191,19 @@ class System:
         """A copy whose damper uses another scheme (dynamic, regenerative, hybrid, smooth)."""
         ctrl = replace(self.damper.control, scheme=scheme)
         return replace(self, damper=replace(self.damper, control=ctrl))
+
+    def with_gate_logic(self, name: str) -> System:
+        """A copy whose damper bridge uses the gate logic ``name``.
+
+        Parameters
+        ----------
+        name : str
+            One of `cosim.models.dampers.GATE_LOGICS` (``paper``, ``isolated_dynamic``,
+            ``freewheel``, ``regen_floor``); the netlist is unchanged.
+        """
+        from cosim.models.dampers import gate_table
+
+        return replace(self, damper=replace(self.damper, gate_logic=gate_table(name)))
 
     def with_pwm(self, **kw: object) -> System:
         """A copy with other PWM settings (frequency [Hz], resolution_bits, alignment, ...)."""

@@ -9,11 +9,27 @@ are P-channel MOSFETs whose body diodes form the low side of a rectifier bridge
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import sympy as sp
 from cosim.models.components import BidirectionalSwitch, DCMotor, Mosfet, MosfetRatings
 
 from cosim.circuit import Element
+from cosim.control import Window
+from cosim.errors import ParameterError
 
-__all__ = ["hybrid_bridge", "bridge_gate_logic", "IRF520", "IRF9520", "NEAR_IDEAL_SWITCH"]
+__all__ = [
+    "hybrid_bridge",
+    "bridge_gate_logic",
+    "GateTable",
+    "GATE_LOGICS",
+    "MODES",
+    "gate_table",
+    "IRF520",
+    "IRF9520",
+    "NEAR_IDEAL_SWITCH",
+]
 
 #: IRF520 (N-channel): R_DS(on) <= 0.27 Ω, V_(BR)DSS 100 V, V_SD <= 1.6 V at 10 A.
 #: The body diode is fitted as 0.7 V + 0.09 Ω (0.7 V at low current, 1.6 V at 10 A).
@@ -81,15 +97,168 @@ def hybrid_bridge(
     ]
 
 
-def bridge_gate_logic(d_r: float, d_d: float, direction: int, scheme: str) -> dict[str, float]:
-    """Gate duties of the bridge (paper §Bidirectional damping).
+# -- gate tables ---------------------------------------------------------------------------
+#: The three intervals of a PWM period, in the order a variant lays them from the period
+#: start: ``short`` (D_r and D_d both on: dynamic braking, fraction min(D_d, D_r)),
+#: ``regen`` (D_r only: regeneration, D_r − D_d) and ``open`` (neither, 1 − D_r).
+MODES = ("short", "regen", "open")
+_MIRROR = {"S1": "S2", "S2": "S1", "S3": "S4", "S4": "S3"}
+_RUNS = {  # a gate's modes -> its window (start, stop) as names of the boundaries
+    (): None,
+    ("short",): ("0", "D_d"),
+    ("regen",): ("D_d", "D_r"),
+    ("open",): ("D_r", "1"),
+    ("short", "regen"): ("0", "D_r"),
+    ("regen", "open"): ("D_d", "1"),
+    ("short", "regen", "open"): ("0", "1"),
+}
 
-    Forward motion (A positive): S3 open, S4 closed, S1 takes D_r and S2 takes D_d.
-    Reverse: S3 closed, S4 open, S1 and S2 exchange roles. Dynamic braking holds S3 and
-    S4 open and S1 closed while S2 is modulated (the paper's special case ii).
+
+@dataclass(frozen=True)
+class GateTable:
+    """One gate logic of the bridge: the gates on in each interval of the PWM period.
+
+    The table is written for forward motion (A positive); reverse motion mirrors it
+    (S1 <-> S2, S3 <-> S4). ``dynamic`` is the table used under the dynamic scheme
+    (Scheme 1, D_r = 1), whose D_r-only interval is meant to be open; ``other`` serves
+    the regenerative, hybrid and smooth schemes. Both fidelities read the gates from
+    here: the switched engine as PWM windows, the averaged one as pattern fractions, so
+    a variant's averaged model is derived, never written by hand.
+
+    Parameters
+    ----------
+    name : str
+        Name of the variant (``--gate-logic NAME``).
+    description : str
+        One line for ``cosim models``.
+    damping_range : str
+        The damping range the variant keeps and the one it loses.
+    other, dynamic : mapping
+        Mode (`MODES`) -> gates on during it, forward motion.
+    nested : bool
+        Gates are driven as plain duties (D_r, D_d: the carrier's alignment nests the D_d
+        pulse inside the D_r one); otherwise each gate gets a `Window` laid from the
+        period start in the order of `MODES` (whatever the carrier's alignment: a centred
+        layout would split some gates' windows across the period boundary).
+    mirror_dynamic : bool
+        Mirror the ``dynamic`` table for reverse motion (the paper's logic does not:
+        S1 stays closed and S2 is modulated either way).
     """
-    if scheme == "dynamic":
-        return {"S1": d_r, "S2": d_d, "S3": 0.0, "S4": 0.0}
-    if direction >= 0:
-        return {"S1": d_r, "S2": d_d, "S3": 0.0, "S4": 1.0}
-    return {"S1": d_d, "S2": d_r, "S3": 1.0, "S4": 0.0}
+
+    name: str
+    description: str
+    damping_range: str
+    other: Mapping[str, frozenset[str]]
+    dynamic: Mapping[str, frozenset[str]]
+    nested: bool = False
+    mirror_dynamic: bool = True
+
+    def __post_init__(self) -> None:
+        for table in (self.other, self.dynamic):
+            for g in _MIRROR:
+                run = tuple(m for m in MODES if g in table.get(m, ()))
+                if run not in _RUNS:
+                    raise ValueError(
+                        f"gate logic {self.name!r}: {g} is on in {run}, not one run of {MODES}"
+                    )
+
+    def modes(self, scheme: str, direction: int) -> dict[str, frozenset[str]]:
+        """Gates on in each mode for ``scheme`` and shaft direction ±1."""
+        table = self.dynamic if scheme == "dynamic" else self.other
+        if direction >= 0 or (scheme == "dynamic" and not self.mirror_dynamic):
+            return {m: frozenset(table.get(m, ())) for m in MODES}
+        return {m: frozenset(_MIRROR[g] for g in table.get(m, ())) for m in MODES}
+
+    def __call__(self, d_r: float, d_d: float, direction: int, scheme: str) -> dict[str, float]:
+        """Gate duties (or windows) for duties ``D_r``, ``D_d`` [1]."""
+        modes = self.modes(scheme, direction)
+        symbolic = isinstance(d_r, sp.Basic) or isinstance(d_d, sp.Basic)
+        if symbolic and not self.nested:
+            raise ParameterError(
+                f"gate logic {self.name!r} drives gates in windows after the period start, "
+                "which the FMU runtime does not schedule yet; export with gate logic 'paper'"
+            )
+        # Nested duties are the carrier's own; laid windows keep D_d inside D_r.
+        dd = d_d if symbolic or self.nested else min(d_d, d_r)
+        bound = {"0": 0.0, "1": 1.0, "D_r": d_r, "D_d": dd}
+        out: dict[str, float] = {}
+        for g in _MIRROR:
+            run = _RUNS[tuple(m for m in MODES if g in modes[m])]
+            if run is None:
+                out[g] = 0.0
+            elif run == ("0", "1"):
+                out[g] = 1.0
+            elif self.nested:
+                if run[0] != "0":
+                    raise ValueError(f"gate logic {self.name!r}: nested gates start at 0")
+                out[g] = bound[run[1]]
+            else:
+                out[g] = Window(bound[run[0]], bound[run[1]])
+        return out
+
+
+def _gates(*names: str) -> frozenset[str]:
+    return frozenset(names)
+
+
+PAPER = GateTable(
+    "paper",
+    "the paper's logic: dynamic braking through S1+S2; under Scheme 1 S3, S4 open and S1 "
+    "held closed (body diodes of S3/S4 then rectify into the load while S2 is off)",
+    "all of [0, d3] at low PWM frequency; at high frequency S1's turn-off avalanches "
+    "every period below u_r",
+    other={"short": _gates("S1", "S2", "S4"), "regen": _gates("S1", "S4"), "open": _gates("S4")},
+    dynamic={"short": _gates("S1", "S2"), "regen": _gates("S1")},
+    nested=True,
+    mirror_dynamic=False,
+)
+ISOLATED_DYNAMIC = GateTable(
+    "isolated_dynamic",
+    "dynamic braking shorts the armature through S3+S4 with S1, S2 open, so no "
+    "body-diode path reaches the load",
+    "the paper's [0, d3] at the paper's averaged damping; the off intervals still "
+    "avalanche at high PWM frequency",
+    other={"short": _gates("S3", "S4"), "regen": _gates("S1", "S4"), "open": _gates("S4")},
+    dynamic={"short": _gates("S3", "S4")},
+)
+FREEWHEEL = GateTable(
+    "freewheel",
+    "when S1 opens the armature current freewheels through S3+S4 (a short) instead of "
+    "an avalanche clamp: no open interval, no avalanche at any PWM frequency",
+    "keeps [d2, d3]; loses [0, d2): the D_r-off interval brakes dynamically, so below "
+    "u_r the damping falls from d3 to d2 as u rises (d = D_r d2 + (1 - D_r) d3)",
+    other={
+        "short": _gates("S1", "S2", "S4"),
+        "regen": _gates("S1", "S4"),
+        "open": _gates("S3", "S4"),
+    },
+    dynamic={"short": _gates("S3", "S4")},
+)
+REGEN_FLOOR = GateTable(
+    "regen_floor",
+    "the regenerating switch never opens: below u_r the load stays connected, above it "
+    "the paper's hybrid map (S2 shorts the armature); no open interval, no avalanche",
+    "keeps [d2, d3] with d = d3 u above u_r; loses [0, d2): below u_r the damping is d2",
+    other={
+        "short": _gates("S1", "S2", "S4"),
+        "regen": _gates("S1", "S4"),
+        "open": _gates("S1", "S4"),
+    },
+    dynamic={"short": _gates("S3", "S4")},
+)
+#: The bridge's gate logics by name; ``paper`` is the default.
+GATE_LOGICS: dict[str, GateTable] = {
+    t.name: t for t in (PAPER, ISOLATED_DYNAMIC, FREEWHEEL, REGEN_FLOOR)
+}
+
+
+def gate_table(name: str) -> GateTable:
+    """The gate logic called ``name`` (one of `GATE_LOGICS`)."""
+    if name not in GATE_LOGICS:
+        raise ParameterError(f"gate logic {name!r} is unknown; accepted: {', '.join(GATE_LOGICS)}")
+    return GATE_LOGICS[name]
+
+
+#: The paper's gate logic (the default of every system), as a callable
+#: ``(D_r, D_d, direction, scheme) -> {gate: duty}``.
+bridge_gate_logic = PAPER

@@ -46,6 +46,9 @@ def register(subparsers) -> None:
     p.add_argument("--window", type=float, default=0.2, help="final fraction for averages [1]")
     p.add_argument("--out", default=None, help="folder for the figures, CSV and JSON")
     p.add_argument("--json", action="store_true")
+    from cosim.cli import add_gate_logic_argument
+
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -57,7 +60,7 @@ def run(args) -> dict[str, Any]:
 
     params = _parse_params(args.param)
     init = _parse_params(args.init) if args.init else None
-    system = _system(args.system, params)
+    system = _system(args.system, params, args.gate_logic)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:
         check_value("--u", args.u, 0.0, 1.0)

@@ -18,6 +18,9 @@ def register(subparsers) -> None:
     p.add_argument("--param", action="append", metavar="NAME=VALUE")
     p.add_argument("-o", "--output", required=True, help="the .fmu file to write")
     p.add_argument("--json", action="store_true")
+    from cosim.cli import add_gate_logic_argument
+
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -29,7 +32,7 @@ def run(args) -> dict[str, Any]:
     from cosim.fmu import export
 
     params = _parse_params(args.param)
-    system = _system(args.system, params)
+    system = _system(args.system, params, args.gate_logic)
     path = export(
         system,
         Path(args.output),

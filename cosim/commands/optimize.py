@@ -55,6 +55,9 @@ def add_replay_arguments(p) -> None:
         default=None,
         help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
     )
+    from cosim.cli import add_gate_logic_argument
+
+    add_gate_logic_argument(p)
 
 
 def _build(args):
@@ -97,7 +100,10 @@ def run(args) -> dict[str, Any]:
         from cosim.optimal.reproduce import replay_case
 
         out["replay"] = replay_case(
-            case, frequencies=args.f_pwm or (490.2, 20e3), t_end=args.replay_t_end
+            case,
+            frequencies=args.f_pwm or (490.2, 20e3),
+            t_end=args.replay_t_end,
+            gate_logic=args.gate_logic,
         )
     if not args.json:
         e = out["energy"]

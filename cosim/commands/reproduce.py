@@ -44,6 +44,7 @@ def run(args) -> dict[str, Any]:
         replay_t_end=args.replay_t_end,
         frequencies=args.f_pwm or (490.2, 20e3),
         progress=None if args.json else print,
+        gate_logic=args.gate_logic,
     )
     if not args.json:
         print(f"report written to {out['summary']} ({out['wall_time']:.0f} s)")

@@ -23,6 +23,9 @@ def register(subparsers) -> None:
     p.add_argument("--param", action="append", metavar="NAME=VALUE")
     p.add_argument("--out", default="report", help="folder for rig.csv, rig.json, rig.png")
     p.add_argument("--json", action="store_true")
+    from cosim.cli import add_gate_logic_argument
+
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -39,7 +42,7 @@ def run(args) -> dict[str, Any]:
 
         us = tuple(float(u) for u in parse_axis("--u", args.u))
     params = _parse_params(args.param)
-    ex = rig_experiment(f_pwm=freqs, us=us, params=params)
+    ex = rig_experiment(f_pwm=freqs, us=us, params=params, gate_logic=args.gate_logic)
     files = ex.write(Path(args.out)) if args.out else {}
     if not args.json:
         for run_ in ex.runs:

@@ -43,6 +43,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-figures", action="store_true", help="do not write the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true")
+    from cosim.cli import add_gate_logic_argument
+
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
     axes, fixed = _param_axes(args.param)
-    system = _system(args.system, fixed)
+    system = _system(args.system, fixed, args.gate_logic)
     out = Path(args.out or f"sweep_{args.system}")
     store = out / "store"
     try:

@@ -851,11 +851,22 @@ class OptimalCase:
             "description": self.system.description,
         }
 
-    def replay_system(self, f_pwm: float | None = None) -> System:
-        """The system whose bridge realises this case's damper map (optionally at ``f_pwm``)."""
+    def replay_system(self, f_pwm: float | None = None, gate_logic: str | None = None) -> System:
+        """The system whose bridge realises this case's damper map.
+
+        Parameters
+        ----------
+        f_pwm : float, optional
+            PWM frequency [Hz] (default: the system's).
+        gate_logic : str, optional
+            Gate logic of the bridge (`cosim.models.dampers.GATE_LOGICS`; default the
+            system's).
+        """
         system = self.system
         if f_pwm is not None:
             system = system.with_parameters({"pwm.frequency": f_pwm})
+        if gate_logic is not None:
+            system = system.with_gate_logic(gate_logic)
         return system
 
     def replay(
@@ -864,6 +875,7 @@ class OptimalCase:
         *,
         f_pwm: float | None = None,
         t_end: float | None = None,
+        gate_logic: str | None = None,
         **simulate_kw: Any,
     ):
         """Run the plan's commands through the full circuit model.
@@ -877,6 +889,8 @@ class OptimalCase:
         t_end : float, optional
             End of the replay [s] (default ``t_f``; shorter spans keep the switched
             engine quick).
+        gate_logic : str, optional
+            Gate logic of the bridge for the replay (default the system's).
         **simulate_kw
             Passed to :func:`cosim.simulate` (``rtol``, ``method``...).
 
@@ -891,7 +905,7 @@ class OptimalCase:
         t_end = self.task.t_final if t_end is None else float(t_end)
         inputs = {k: v for k, v in self.commands.items() if k != "u"}
         res = simulate(
-            self.replay_system(f_pwm),
+            self.replay_system(f_pwm, gate_logic),
             u=self.commands["u"],
             inputs=inputs,
             t_span=(0.0, t_end),
@@ -910,6 +924,7 @@ class OptimalCase:
         out["fidelity"] = fidelity
         out["f_pwm"] = res.parameters.get("pwm.frequency", self.system.pwm.frequency)
         out["residual"] = led.residual
+        out["gate_logic"] = self.replay_system(None, gate_logic).damper.gate_logic_name
         return res, out
 
 

@@ -60,6 +60,7 @@ def replay_case(
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     t_end: float | None = None,
     averaged: bool = True,
+    gate_logic: str | None = None,
 ) -> list[dict[str, Any]]:
     """Replay one plan through the circuit: averaged engine, then switched per frequency.
 
@@ -74,6 +75,8 @@ def replay_case(
         to ``t_f``.
     averaged : bool
         Include the averaged-engine replay first (about a second per plan).
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays (default: the system's).
 
     Returns
     -------
@@ -88,7 +91,7 @@ def replay_case(
     runs += [("switched", float(f), t_end) for f in frequencies]
     for fidelity, f_pwm, span in runs:
         wall = time.perf_counter()
-        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span)
+        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span, gate_logic=gate_logic)
         m["wall_time"] = time.perf_counter() - wall
         plan = _plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
@@ -288,6 +291,7 @@ def reproduce(
     replay_t_end: float | None = None,
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     progress: Callable[[str], None] | None = None,
+    gate_logic: str | None = None,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -306,6 +310,8 @@ def reproduce(
         Switched replay PWM frequencies [Hz].
     progress : callable, optional
         Called with one line per finished step.
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays and the rig experiment (default 'paper').
 
     Returns
     -------
@@ -358,7 +364,9 @@ def reproduce(
             say(f"{label} hybrid smooth map: {sm.iterations} iterations")
         sys_rows = []
         for c in cases if replay else ():
-            for r in replay_case(c, frequencies=frequencies, t_end=replay_t_end):
+            for r in replay_case(
+                c, frequencies=frequencies, t_end=replay_t_end, gate_logic=gate_logic
+            ):
                 r["system"] = label
                 sys_rows.append(r)
                 say(f"{label} {c.scheme}: replayed {r['fidelity']} {r['f_pwm']:g} Hz")
@@ -385,6 +393,7 @@ def reproduce(
         "max_q_deviation",
         "final_error",
         "residual",
+        "gate_logic",
         "wall_time",
     ]
     if replay_rows:
@@ -397,7 +406,7 @@ def reproduce(
     from cosim.studies.rig import rig_experiment
 
     us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-    rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
+    rig = rig_experiment(f_pwm=tuple(frequencies), us=us, gate_logic=gate_logic)
     rig_files = rig.write(out)
     files += [Path(f).name for f in rig_files.values()]
     say("test rig experiment written")

@@ -484,6 +484,8 @@ def sweep(
         "axis_parameters": axis_params,
         **point_settings,
     }
+    if system.damper.gate_logic_name != "paper":  # stores of the paper's logic unchanged
+        settings["gate_logic"] = system.damper.gate_logic_name
     store = Path(store)
     _check_settings(store, settings)
     function = functools.partial(_point_function, system, axis_params, point_settings)

@@ -545,6 +545,7 @@ def rig_experiment(
     fidelities: Sequence[str] = ("switched", "averaged"),
     tolerance: float = 1e-7,
     progress: bool = False,
+    gate_logic: str | None = None,
 ) -> RigExperiment:
     """The paper's damping experiment on the test rig, at periodic steady state.
 
@@ -567,6 +568,8 @@ def rig_experiment(
         Shooting tolerance (see `periodic_steady_state`) [1].
     progress : bool
         Show a tqdm progress bar.
+    gate_logic : str, optional
+        Gate logic of the bridge (`cosim.models.dampers.GATE_LOGICS`; default 'paper').
 
     Returns
     -------
@@ -585,6 +588,8 @@ def rig_experiment(
                 f"fidelity = {fid!r} is unknown; accepted: {', '.join(FIDELITIES)}"
             )
     base = paper.test_rig()
+    if gate_logic is not None:
+        base = base.with_gate_logic(gate_logic)
     if params:
         base = base.with_parameters(dict(params))
     systems = {f: base.with_parameters({"pwm.frequency": f}) for f in fs}

@@ -14,6 +14,7 @@ _LAZY = {
     "sweep": "cosim.studies.pwm_study",
     "rig_experiment": "cosim.studies.rig",
     "optimize": "cosim.optimal.cases",
+    "design": "cosim.studies.design",
 }
 
 __all__ = [

@@ -35,6 +35,17 @@ def register(subparsers) -> None:
     )
     add_replay_arguments(p)
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also the η range over plans within --cost-tolerance of the optimum (CasADi/IPOPT)",
+    )
+    p.add_argument(
+        "--cost-tolerance",
+        type=float,
+        default=None,
+        help="relative cost tolerance of --sensitivity [1] (default 0.001)",
+    )
     p.set_defaults(func=run)
 
 
@@ -58,6 +69,27 @@ def add_replay_arguments(p) -> None:
     from cosim.cli import add_gate_logic_argument
 
     add_gate_logic_argument(p)
+
+
+def sensitivity_tolerance(args, scheme: str | None = None) -> float | None:
+    """The checked ``--cost-tolerance`` of ``--sensitivity`` (None without it); shared
+    with `cosim reproduce`."""
+    from cosim.errors import ParameterError
+    from cosim.optimal.sensitivity import DEFAULT_TOLERANCE
+
+    if args.cost_tolerance is not None and not args.sensitivity:
+        raise ParameterError("--cost-tolerance applies with --sensitivity only")
+    if not args.sensitivity:
+        return None
+    if scheme is not None and scheme not in ("dynamic", "regenerative", "hybrid"):
+        raise ParameterError(
+            f"--sensitivity with --scheme {scheme}: its commands are prescribed; "
+            "accepted: dynamic, regenerative, hybrid"
+        )
+    tol = DEFAULT_TOLERANCE if args.cost_tolerance is None else args.cost_tolerance
+    if not 0.0 < tol < 1.0:
+        raise ParameterError(f"--cost-tolerance = {tol!r}; accepted: 0 < tolerance < 1")
+    return tol
 
 
 def _build(args):
@@ -87,6 +119,7 @@ def run(args) -> dict[str, Any]:
         raise ParameterError(
             f"--max-iterations = {args.max_iterations!r}; accepted: an integer >= 1"
         )
+    tol = sensitivity_tolerance(args, args.scheme)
     system = _build(args)
     case = optimize(
         system,
@@ -96,6 +129,13 @@ def run(args) -> dict[str, Any]:
         u_max=args.u_max,
     )
     out = case.to_dict()
+    if tol is not None:
+        from cosim.optimal.sensitivity import eta_range
+
+        sens = eta_range(case, tol)
+        out["eta_range"] = sens["eta_range"]
+        out["cost_tolerance"] = sens["cost_tolerance"]
+        out["sensitivity"] = sens
     if args.replay:
         from cosim.optimal.reproduce import replay_case
 
@@ -122,6 +162,15 @@ def run(args) -> dict[str, Any]:
             f"{'never' if ttt is None else f'{ttt:.3f} s'}, final error = "
             f"{out['final_error']:.3g} rad"
         )
+        if "eta_range" in out:
+            s = out["sensitivity"]
+            lo, hi = out["eta_range"]
+            print(
+                f"eta over plans with J <= (1 + {s['cost_tolerance']:g}) J*: "
+                f"{100 * lo:.1f} % to {100 * hi:.1f} %"
+                + ("" if s["verified"] else " (NOT verified: a plan breaks the cost bound)")
+                + f"; IPOPT's optimum J = {s['ipopt_cost']:.6g} ({s['ipopt_status']})"
+            )
         for row in out.get("replay", []):
             print(
                 f"replay {row['fidelity']} {row['f_pwm']:g} Hz to {row['t_end']:g} s: "

@@ -22,6 +22,12 @@ def register(subparsers) -> None:
     p.add_argument("--quick", action="store_true", help="pendulum only (for tests)")
     add_replay_arguments(p)
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="η range over near-optimal plans beside the paper's η figures (CasADi/IPOPT)",
+    )
+    p.add_argument("--cost-tolerance", type=float, default=None, help="[1] (default 0.001)")
     p.set_defaults(func=run)
 
 
@@ -29,6 +35,7 @@ def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
     from pathlib import Path
 
+    from cosim.commands.optimize import sensitivity_tolerance
     from cosim.errors import ParameterError
     from cosim.optimal.reproduce import reproduce
 
@@ -45,6 +52,7 @@ def run(args) -> dict[str, Any]:
         frequencies=args.f_pwm or (490.2, 20e3),
         progress=None if args.json else print,
         gate_logic=args.gate_logic,
+        sensitivity=sensitivity_tolerance(args),
     )
     if not args.json:
         print(f"report written to {out['summary']} ({out['wall_time']:.0f} s)")

@@ -455,6 +455,15 @@ class _Model:
         lx = sp.Matrix([density]).jacobian(x_syms)
         lv = sp.Matrix([density]).jacobian(v_syms)
         self._cost = _lambdify(args, density)
+        # The expressions themselves, for other transcriptions (`cosim.optimal.sensitivity`).
+        self.expressions = {
+            "x": list(x_syms),
+            "v": list(v_syms),
+            "rhs": rhs,
+            "density": density,
+            "actuator": actuator,
+            "p_rege": p_rege,
+        }
         cost_all = [
             sp.Matrix([density]),
             lx,

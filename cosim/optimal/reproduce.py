@@ -292,6 +292,7 @@ def reproduce(
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     progress: Callable[[str], None] | None = None,
     gate_logic: str | None = None,
+    sensitivity: float | None = None,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -312,6 +313,9 @@ def reproduce(
         Called with one line per finished step.
     gate_logic : str, optional
         Gate logic of the bridge in the replays and the rig experiment (default 'paper').
+    sensitivity : float, optional
+        Relative cost tolerance: for the cases the paper states an η for, also the η range
+        over plans within it of the optimum (`cosim.optimal.sensitivity.eta_range`).
 
     Returns
     -------
@@ -332,6 +336,17 @@ def reproduce(
             c = optimize(system, scheme=scheme, **opts)
             cases.append(c)
             rows.append(_case_row(label, c))
+            if sensitivity is not None and (system.name, scheme) in PAPER_STATEMENTS:
+                from cosim.optimal.sensitivity import eta_range
+
+                sens = eta_range(c, sensitivity)
+                rows[-1].update(
+                    eta_range=sens["eta_range"],
+                    cost_tolerance=sens["cost_tolerance"],
+                    eta_range_verified=sens["verified"],
+                )
+                lo, hi = sens["eta_range"]
+                say(f"{label} {scheme}: eta range {100 * lo:.1f} to {100 * hi:.1f} %")
             say(
                 f"{label} {scheme}: {c.iterations} iterations, eta = {100 * c.metrics['eta']:.1f} %"
             )
@@ -426,6 +441,18 @@ def reproduce(
     }
 
 
+def _range_text(row: dict) -> str:
+    """`` (η over plans within tol of J*: lo to hi %)`` when the row has a range."""
+    if "eta_range" not in row:
+        return ""
+    lo, hi = row["eta_range"]
+    mark = "" if row.get("eta_range_verified", True) else ", NOT verified"
+    return (
+        f" (η over plans with J ≤ (1 + {row['cost_tolerance']:g}) J*: "
+        f"{100 * lo:.1f} to {100 * hi:.1f} %{mark})"
+    )
+
+
 def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:
     cols = [
         "system",
@@ -463,7 +490,8 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
     ]
     for (sysname, scheme), (key, value) in PAPER_STATEMENTS.items():
         ours = [r for r in rows if r["system"].startswith(sysname) and r["scheme"] == scheme]
-        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %" for r in ours) or "not run"
+        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %{_range_text(r)}" for r in ours)
+        got = got or "not run"
         text.append(f"- {sysname} {scheme}: paper η = {100 * value:.1f} %; ours {got}.")
     text += [
         "",

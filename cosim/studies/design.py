@@ -207,15 +207,14 @@ class DesignStudy:
 
     def plot(self, path: str | os.PathLike[str]) -> Path:
         """Pareto figure: damping range against η at the required damping."""
-        import matplotlib
+        from matplotlib import colormaps
+        from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(7, 4.5))
+        fig = Figure(figsize=(7, 4.5))
+        ax = fig.subplots()
         markers = "osD^v"
         fs = sorted(self.frame.f_pwm.unique())
-        cmap = plt.get_cmap("viridis", max(len(fs), 2))
+        cmap = colormaps["viridis"].resampled(max(len(fs), 2))
         for mi, (motor, g) in enumerate(self.frame.groupby("motor")):
             for fi, f in enumerate(fs):
                 h = g[g.f_pwm == f]
@@ -243,7 +242,6 @@ class DesignStudy:
         fig.tight_layout()
         path = Path(path)
         fig.savefig(path, dpi=120)
-        plt.close(fig)
         return path
 
     def write(self, out: str | os.PathLike[str]) -> dict[str, str]:

@@ -1,0 +1,36 @@
+"""``cosim gate-logics``: each gate logic of the bridge on the rig and on the optimal plans."""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> None:
+    """Add the ``gate-logics`` parser."""
+    p = subparsers.add_parser(
+        "gate-logics",
+        help="evaluate the bridge's gate logics: rig experiment and switched plan replays",
+    )
+    p.add_argument("--f-pwm", default="490.2,20000", metavar="HZ[,HZ...]", help="[Hz]")
+    p.add_argument("--no-replays", action="store_true", help="the rig experiment only")
+    p.add_argument("--no-maccepa", action="store_true", help="replay the pendulum's plans only")
+    p.add_argument("--out", default="gate_logics", help="folder for the tables and figures")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> dict[str, Any]:
+    """Write the evaluation; returns the file paths."""
+    from cosim.commands.compare import parse_frequencies
+    from cosim.studies.gate_logics import evaluate_gate_logics
+
+    files = evaluate_gate_logics(
+        args.out,
+        frequencies=parse_frequencies(args.f_pwm),
+        maccepa=not args.no_maccepa,
+        replays=not args.no_replays,
+        say=None if args.json else print,
+    )
+    return {"files": files}

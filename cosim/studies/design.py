@@ -343,7 +343,9 @@ def design(
     for motor, ov in overrides.items():
         s = base.with_parameters(ov) if ov else base
         fn = functools.partial(design_point, s, tuple(us), d_req)
-        sub = Path(store) / f"{motor}_{s.damper.gate_logic_name}"
+        # One sub-store per setting that changes the results, so a rerun never mixes them.
+        tag = f"{motor}_{s.damper.gate_logic_name}" + ("" if d_req is None else f"_d{d_req:g}")
+        sub = Path(store) / (tag + "_u" + "-".join(f"{u:g}" for u in us))
         kw: dict[str, Any] = {"executor": "serial"} if workers == 1 and scheduler is None else {}
         run_sweep(
             fn,

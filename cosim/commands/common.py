@@ -27,6 +27,9 @@ __all__ = [
     "add_replay_arguments",
     "add_param_argument",
     "add_json_argument",
+    "add_gate_logic_argument",
+    "with_gate_logic",
+    "sensitivity_tolerance",
     "check_output_dir",
     "check_output_file",
 ]
@@ -121,6 +124,24 @@ def add_param_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_gate_logic_argument(p: argparse.ArgumentParser) -> None:
+    """``--gate-logic NAME``: the bridge's gate logic (`cosim models` lists them)."""
+    from cosim.models.dampers import GATE_LOGICS
+
+    p.add_argument(
+        "--gate-logic",
+        default=None,
+        choices=list(GATE_LOGICS),
+        help="gate logic of the damper bridge (default: the system's, 'paper')",
+    )
+
+
+def with_gate_logic(system, args: argparse.Namespace):
+    """``system`` with the gate logic of ``--gate-logic`` if one was given."""
+    name = getattr(args, "gate_logic", None)
+    return system.with_gate_logic(name) if name else system
+
+
 def add_json_argument(p: argparse.ArgumentParser) -> None:
     """``--json``: print one JSON object instead of text."""
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -146,6 +167,37 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
     )
+    add_gate_logic_argument(p)
+    p.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also the η range over plans within --cost-tolerance of the optimum (CasADi/IPOPT)",
+    )
+    p.add_argument(
+        "--cost-tolerance",
+        type=float,
+        default=None,
+        help="relative cost tolerance of --sensitivity [1] (default 0.001)",
+    )
+
+
+def sensitivity_tolerance(args: argparse.Namespace, scheme: str | None = None) -> float | None:
+    """The checked ``--cost-tolerance`` of ``--sensitivity`` (None without it)."""
+    from cosim.optimal.sensitivity import DEFAULT_TOLERANCE
+
+    if args.cost_tolerance is not None and not args.sensitivity:
+        raise ParameterError("--cost-tolerance applies with --sensitivity only")
+    if not args.sensitivity:
+        return None
+    if scheme is not None and scheme not in ("dynamic", "regenerative", "hybrid"):
+        raise ParameterError(
+            f"--sensitivity with --scheme {scheme}: its commands are prescribed; "
+            "accepted: dynamic, regenerative, hybrid"
+        )
+    tol = DEFAULT_TOLERANCE if args.cost_tolerance is None else args.cost_tolerance
+    if not 0.0 < tol < 1.0:
+        raise ParameterError(f"--cost-tolerance = {tol!r}; accepted: 0 < tolerance < 1")
+    return tol
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 from cosim.commands.common import (
+    add_gate_logic_argument,
     add_json_argument,
     add_param_argument,
     build_system,
@@ -14,6 +15,7 @@ from cosim.commands.common import (
     finite,
     parse_frequencies,
     parse_params,
+    with_gate_logic,
 )
 
 __all__ = ["register", "run", "parse_frequencies"]
@@ -45,6 +47,7 @@ def register(subparsers) -> None:
     p.add_argument("--window", type=float, default=0.2, help="final fraction for averages [1]")
     p.add_argument("--out", default=None, help="folder for the figures, CSV and JSON")
     add_json_argument(p)
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -56,7 +59,7 @@ def run(args) -> dict[str, Any]:
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
     init = parse_params(args.init) if args.init else None
-    system = build_system(args.system, params)
+    system = with_gate_logic(build_system(args.system, params), args)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:
         check_value("--u", args.u, 0.0, 1.0)

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_json_argument, add_param_argument
+from cosim.commands.common import (
+    add_gate_logic_argument,
+    add_json_argument,
+    add_param_argument,
+    with_gate_logic,
+)
 
 __all__ = ["register", "run"]
 
@@ -32,6 +37,7 @@ def register(subparsers) -> None:
     add_param_argument(p)
     p.add_argument("-o", "--output", required=True, help="the .fmu file to write")
     add_json_argument(p)
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -42,7 +48,7 @@ def run(args) -> dict[str, Any]:
 
     output = check_output_file(args.output, "--output")
     params = parse_params(args.param)
-    system = build_system(args.system, params)
+    system = with_gate_logic(build_system(args.system, params), args)
     path = export(
         system,
         output,

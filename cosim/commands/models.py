@@ -67,9 +67,18 @@ def run(args) -> dict[str, Any]:
             print("parameters of the built system (full names, also accepted by --param):")
             _print_parameters(out["parameters"])
         return out
+    from cosim.models.dampers import GATE_LOGICS
+
     systems = {name: describe(get_system(name)) for name in SYSTEMS}
+    logics = {
+        n: {"description": t.description, "damping_range": t.damping_range}
+        for n, t in GATE_LOGICS.items()
+    }
     if not args.json:
         for name, info in systems.items():
             print(f"{name}: {info['description']}")
             _print_parameters(info["parameters"])
-    return {"systems": systems}
+        print("gate logics of the damper bridge (--gate-logic):")
+        for n, info in logics.items():
+            print(f"  {n}: {info['description']}")
+    return {"systems": systems, "gate_logics": logics}

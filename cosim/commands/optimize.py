@@ -10,6 +10,7 @@ from cosim.commands.common import (
     add_replay_arguments,
     build_system,
     parse_params,
+    sensitivity_tolerance,
 )
 
 __all__ = ["register", "run"]
@@ -70,6 +71,7 @@ def run(args) -> dict[str, Any]:
         raise ParameterError(
             f"--max-iterations = {args.max_iterations!r}; accepted: an integer >= 1"
         )
+    tol = sensitivity_tolerance(args, args.scheme)
     system = _build(args)
     case = optimize(
         system,
@@ -79,11 +81,21 @@ def run(args) -> dict[str, Any]:
         u_max=args.u_max,
     )
     out = case.to_dict()
+    if tol is not None:
+        from cosim.optimal.sensitivity import eta_range
+
+        sens = eta_range(case, tol)
+        out["eta_range"] = sens["eta_range"]
+        out["cost_tolerance"] = sens["cost_tolerance"]
+        out["sensitivity"] = sens
     if args.replay:
         from cosim.optimal.reproduce import replay_case
 
         out["replay"] = replay_case(
-            case, frequencies=args.f_pwm or (490.2, 20e3), t_end=args.replay_t_end
+            case,
+            frequencies=args.f_pwm or (490.2, 20e3),
+            t_end=args.replay_t_end,
+            gate_logic=args.gate_logic,
         )
     if not args.json:
         e = out["energy"]
@@ -102,6 +114,15 @@ def run(args) -> dict[str, Any]:
             f"{'never' if ttt is None else f'{ttt:.3f} s'}, final error = "
             f"{out['final_error']:.3g} rad"
         )
+        if "eta_range" in out:
+            s = out["sensitivity"]
+            lo, hi = out["eta_range"]
+            print(
+                f"eta over plans with J <= (1 + {s['cost_tolerance']:g}) J*: "
+                f"{100 * lo:.1f} % to {100 * hi:.1f} %"
+                + ("" if s["verified"] else " (NOT verified: a plan breaks the cost bound)")
+                + f"; IPOPT's optimum J = {s['ipopt_cost']:.6g} ({s['ipopt_status']})"
+            )
         for row in out.get("replay", []):
             print(
                 f"replay {row['fidelity']} {row['f_pwm']:g} Hz to {row['t_end']:g} s: "

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_json_argument, add_replay_arguments, check_output_dir
+from cosim.commands.common import (
+    add_json_argument,
+    add_replay_arguments,
+    check_output_dir,
+    sensitivity_tolerance,
+)
 
 __all__ = ["register", "run"]
 
@@ -43,6 +48,8 @@ def run(args) -> dict[str, Any]:
         replay_t_end=args.replay_t_end,
         frequencies=args.f_pwm or (490.2, 20e3),
         progress=None if args.json else print,
+        gate_logic=args.gate_logic,
+        sensitivity=sensitivity_tolerance(args),
     )
     if not args.json:
         print(f"report written to {out['summary']} ({out['wall_time']:.0f} s)")

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from cosim.commands.common import (
+    add_gate_logic_argument,
     add_json_argument,
     add_param_argument,
     build_system,
@@ -14,6 +15,7 @@ from cosim.commands.common import (
     finite,
     parse_frequencies,
     parse_params,
+    with_gate_logic,
 )
 
 __all__ = ["register", "run"]
@@ -46,6 +48,7 @@ def register(subparsers) -> None:
         "--out", default="report", help="folder for rig.csv, rig.json, rig.png (default report)"
     )
     add_json_argument(p)
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -63,7 +66,7 @@ def run(args) -> dict[str, Any]:
 
         us = tuple(float(u) for u in parse_axis("--u", args.u))
     folder = check_output_dir(args.out) if args.out else None
-    system = build_system(args.system, parse_params(args.param))
+    system = with_gate_logic(build_system(args.system, parse_params(args.param)), args)
     many = len(freqs) * len(us) >= PROGRESS_FROM
     ex = rig_experiment(f_pwm=freqs, us=us, system=system, progress=None if many else False)
     files = ex.write(folder) if folder else {}

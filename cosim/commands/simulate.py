@@ -7,7 +7,14 @@ import math
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import build_system, check_output_dir, finite, parse_params
+from cosim.commands.common import (
+    add_gate_logic_argument,
+    build_system,
+    check_output_dir,
+    finite,
+    parse_params,
+    with_gate_logic,
+)
 
 __all__ = ["register", "run", "summary", "write_timeseries", "STEADY_KEYS"]
 
@@ -55,6 +62,7 @@ def register(subparsers) -> None:
     )
     s.add_argument("--out", default=None, help="folder for CSV, .mat and figure")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    add_gate_logic_argument(s)
     s.set_defaults(func=run)
 
 
@@ -140,7 +148,7 @@ def run(args) -> dict[str, Any]:
         params["pwm.frequency"] = check_frequency(args.f_pwm, "--f-pwm")
     check_value("--u", args.u, 0.0, 1.0)
     t_end = check_value("--t-end", args.t_end, 0.0, math.inf, lower_open=True, unit="s")
-    system = build_system(args.system, params)
+    system = with_gate_logic(build_system(args.system, params), args)
     result = simulate(system, u=args.u, t_span=(0.0, t_end), fidelity=args.fidelity)
     out = summary(result)
     if out_dir is not None:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_json_argument
+from cosim.commands.common import add_gate_logic_argument, add_json_argument, with_gate_logic
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -50,6 +50,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-figures", action="store_true", help="do not write the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_json_argument(p)
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
     out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
     axes, fixed = _param_axes(args.param)
-    system = build_system(args.system, fixed)
+    system = with_gate_logic(build_system(args.system, fixed), args)
     store = out / "store"
     try:
         result = sweep(

@@ -75,6 +75,7 @@ def replay_case(
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     t_end: float | None = None,
     averaged: bool = True,
+    gate_logic: str | None = None,
 ) -> list[dict[str, Any]]:
     """Replay one plan through the circuit: averaged engine, then switched per frequency.
 
@@ -89,6 +90,8 @@ def replay_case(
         to ``t_f``.
     averaged : bool
         Include the averaged-engine replay first (about a second per plan).
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays (default: the system's).
 
     Returns
     -------
@@ -103,7 +106,7 @@ def replay_case(
     runs += [("switched", float(f), t_end) for f in frequencies]
     for fidelity, f_pwm, span in runs:
         wall = time.perf_counter()
-        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span)
+        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span, gate_logic=gate_logic)
         m["wall_time"] = time.perf_counter() - wall
         plan = _plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
@@ -346,6 +349,8 @@ def reproduce(
     replay_t_end: float | None = None,
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     progress: Callable[[str], None] | None = None,
+    gate_logic: str | None = None,
+    sensitivity: float | None = None,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -364,6 +369,11 @@ def reproduce(
         Switched replay PWM frequencies [Hz].
     progress : callable, optional
         Called with one line per finished step.
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays and the rig experiment (default 'paper').
+    sensitivity : float, optional
+        Relative cost tolerance: for the cases the paper states an η for, also the η range
+        over plans within it of the optimum (`cosim.optimal.sensitivity.eta_range`).
 
     Returns
     -------
@@ -384,6 +394,17 @@ def reproduce(
             c = optimize(system, scheme=scheme, **opts)
             cases.append(c)
             rows.append(_case_row(label, c))
+            if sensitivity is not None and (system.name, scheme) in PAPER_STATEMENTS:
+                from cosim.optimal.sensitivity import eta_range
+
+                sens = eta_range(c, sensitivity)
+                rows[-1].update(
+                    eta_range=sens["eta_range"],
+                    cost_tolerance=sens["cost_tolerance"],
+                    eta_range_verified=sens["verified"],
+                )
+                lo, hi = sens["eta_range"]
+                say(f"{label} {scheme}: eta range {100 * lo:.1f} to {100 * hi:.1f} %")
             say(
                 f"{label} {scheme}: {c.iterations} iterations, eta = {100 * c.metrics['eta']:.1f} %"
             )
@@ -416,7 +437,9 @@ def reproduce(
             say(f"{label} hybrid smooth map: {sm.iterations} iterations")
         sys_rows = []
         for c in cases if replay else ():
-            for r in replay_case(c, frequencies=frequencies, t_end=replay_t_end):
+            for r in replay_case(
+                c, frequencies=frequencies, t_end=replay_t_end, gate_logic=gate_logic
+            ):
                 r["system"] = label
                 sys_rows.append(r)
                 say(f"{label} {c.scheme}: replayed {r['fidelity']} {r['f_pwm']:g} Hz")
@@ -444,6 +467,7 @@ def reproduce(
         "final_error",
         "replay_departs",
         "residual",
+        "gate_logic",
         "wall_time",
     ]
     if replay_rows:
@@ -456,7 +480,7 @@ def reproduce(
     from cosim.studies.rig import rig_experiment
 
     us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-    rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
+    rig = rig_experiment(f_pwm=tuple(frequencies), us=us, gate_logic=gate_logic)
     rig_files = rig.write(out)
     files += [Path(f).name for f in rig_files.values()]
     say("test rig experiment written")
@@ -474,6 +498,18 @@ def reproduce(
         "out": str(out),
         "wall_time": time.perf_counter() - start,
     }
+
+
+def _range_text(row: dict) -> str:
+    """`` (η over plans within tol of J*: lo to hi %)`` when the row has a range."""
+    if "eta_range" not in row:
+        return ""
+    lo, hi = row["eta_range"]
+    mark = "" if row.get("eta_range_verified", True) else ", NOT verified"
+    return (
+        f" (η over plans with J ≤ (1 + {row['cost_tolerance']:g}) J*: "
+        f"{100 * lo:.1f} to {100 * hi:.1f} %{mark})"
+    )
 
 
 def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:
@@ -513,7 +549,8 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
     ]
     for (sysname, scheme), (key, value) in PAPER_STATEMENTS.items():
         ours = [r for r in rows if r["system"].startswith(sysname) and r["scheme"] == scheme]
-        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %" for r in ours) or "not run"
+        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %{_range_text(r)}" for r in ours)
+        got = got or "not run"
         text.append(f"- {sysname} {scheme}: paper η = {100 * value:.1f} %; ours {got}.")
     text += [
         "",

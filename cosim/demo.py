@@ -18,8 +18,9 @@ from typing import Any
 
 from cosim.commands.common import finite as _finite
 from cosim.comparison import compare
+from cosim.engines.pss import periodic_steady_state
 from cosim.models import paper
-from cosim.studies.rig import DEFAULT_US, periodic_steady_state, rig_experiment
+from cosim.studies.rig import DEFAULT_US, rig_experiment
 
 __all__ = ["run_demo", "THRESHOLD"]
 

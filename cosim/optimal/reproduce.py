@@ -477,10 +477,12 @@ def reproduce(
         _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
         files.append("smooth_map.csv")
     # The paper's experiment (the damping test rig) at periodic steady state.
+    from cosim.models import paper
     from cosim.studies.rig import rig_experiment
 
     us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-    rig = rig_experiment(f_pwm=tuple(frequencies), us=us, gate_logic=gate_logic)
+    bench = paper.test_rig().with_gate_logic(gate_logic) if gate_logic else None
+    rig = rig_experiment(f_pwm=tuple(frequencies), us=us, system=bench)
     rig_files = rig.write(out)
     files += [Path(f).name for f in rig_files.values()]
     say("test rig experiment written")

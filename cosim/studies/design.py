@@ -32,9 +32,10 @@ from typing import Any
 import numpy as np
 
 from cosim.compiled import compile_system
+from cosim.engines.pss import periodic_steady_state
 from cosim.errors import ParameterError
 from cosim.studies.grid import Grid, parse_axis
-from cosim.studies.rig import periodic_steady_state, rig_point
+from cosim.studies.rig import rig_point
 from cosim.studies.sweep_engine import load_sweep, run_sweep
 from cosim.system import System
 

@@ -23,8 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from cosim.compiled import compile_system
+from cosim.engines.pss import periodic_steady_state
 from cosim.models.dampers import GATE_LOGICS
-from cosim.studies.rig import periodic_steady_state, rig_point
+from cosim.studies.rig import rig_point
 
 __all__ = ["rig_by_gate_logic", "replays_by_gate_logic", "evaluate_gate_logics"]
 

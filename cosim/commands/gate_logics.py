@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from cosim.commands.common import add_json_argument, check_output_dir, parse_frequencies
+
 __all__ = ["register", "run"]
 
 
@@ -17,17 +19,17 @@ def register(subparsers) -> None:
     p.add_argument("--no-replays", action="store_true", help="the rig experiment only")
     p.add_argument("--no-maccepa", action="store_true", help="replay the pendulum's plans only")
     p.add_argument("--out", default="gate_logics", help="folder for the tables and figures")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:
     """Write the evaluation; returns the file paths."""
-    from cosim.commands.compare import parse_frequencies
     from cosim.studies.gate_logics import evaluate_gate_logics
 
+    folder = check_output_dir(args.out)
     files = evaluate_gate_logics(
-        args.out,
+        folder,
         frequencies=parse_frequencies(args.f_pwm),
         maccepa=not args.no_maccepa,
         replays=not args.no_replays,

@@ -2,12 +2,136 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Result", "Ledger", "EventLog", "build_result"]
+__all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
+
+
+class Signals(Mapping):
+    """Signals by name, each computed from the sampled states on first access.
+
+    Long switched runs hold many rows (20 per PWM period); every branch current,
+    voltage and power of every row would be most of the memory and time of a run, so
+    they are derived only when asked for, then kept. Pickles as a plain dict.
+    """
+
+    def __init__(self) -> None:
+        self._values: dict[str, np.ndarray] = {}
+        self._makers: dict[str, Callable[[], np.ndarray]] = {}
+        self._order: list[str] = []
+
+    def put(self, name: str, value: np.ndarray) -> None:
+        """Add a computed signal."""
+        if name not in self._values and name not in self._makers:
+            self._order.append(name)
+        self._values[name] = value
+
+    def lazy(self, name: str, maker: Callable[[], np.ndarray]) -> None:
+        """Add a signal computed by ``maker()`` when first read."""
+        if name not in self._values and name not in self._makers:
+            self._order.append(name)
+        self._makers[name] = maker
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        v = self._values.get(name)
+        if v is None:
+            maker = self._makers.pop(name)  # KeyError for an unknown name
+            v = self._values[name] = maker()
+        return v
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._values or name in self._makers
+
+    def __reduce__(self):
+        return (dict, (dict(self.items()),))
+
+
+class CircuitSamples:
+    """Circuit signals of sampled states, from the configuration in force at each row.
+
+    Every branch current and voltage is an affine form of the state within one
+    configuration and every branch power a product of two, so a signal costs one
+    matrix-vector product per configuration met over all rows at once.
+
+    Parameters
+    ----------
+    X : numpy.ndarray
+        ``(rows, n)`` sampled states [SI].
+    codes : numpy.ndarray
+        Configuration index of each row.
+    configurations : list
+        `cosim.circuit.Configuration` of each index.
+    circuit : cosim.circuit.CompiledCircuit
+        Their circuit (``nv``, ``inc``).
+    """
+
+    def __init__(self, X: np.ndarray, codes: np.ndarray, configurations: list, circuit) -> None:
+        self.X, self.cc = X, circuit
+        self.cfgs = configurations
+        order = np.argsort(codes, kind="stable")
+        used, starts = np.unique(codes[order], return_index=True)
+        bounds = np.append(starts, len(codes))
+        self.groups = [
+            (int(c), order[a:b]) for c, a, b in zip(used, bounds[:-1], bounds[1:], strict=True)
+        ]
+
+    def _affine(self, rows: Callable) -> np.ndarray:
+        out = np.empty(len(self.X))
+        for code, idx in self.groups:
+            g, h = rows(self.cfgs[code])
+            out[idx] = self.X[idx] @ g + h
+        return out
+
+    def current(self, k: int) -> np.ndarray:
+        """Current of branch ``k`` [A]."""
+        j = self.cc.nv + k
+        return self._affine(lambda cfg: (cfg.G[j], cfg.h[j]))
+
+    def voltage(self, k: int) -> np.ndarray:
+        """Voltage across branch ``k`` from the node voltages [V]."""
+        nv, inc = self.cc.nv, self.cc.inc[k]
+        if not nv:
+            return np.zeros(len(self.X))
+        return self._affine(lambda cfg: (inc @ cfg.G[:nv], inc @ cfg.h[:nv]))
+
+    def power(self, k: int) -> np.ndarray:
+        """Power absorbed by branch ``k`` [W]."""
+        j = self.cc.nv + k
+        out = np.empty(len(self.X))
+        for code, idx in self.groups:
+            cfg = self.cfgs[code]
+            Xi = self.X[idx]
+            v = Xi @ (cfg.v_rows[k] @ cfg.G) + cfg.v_rows[k] @ cfg.h
+            out[idx] = v * (Xi @ cfg.G[j] + cfg.h[j])
+        return out
+
+
+class _DenseCircuit:
+    """`CircuitSamples` of signals already computed: ``Z`` rows and branch powers ``P``."""
+
+    def __init__(self, Z: np.ndarray, P: np.ndarray, circuit) -> None:
+        self.Z, self.P, self.cc = Z, P, circuit
+
+    def current(self, k: int) -> np.ndarray:
+        return self.Z[:, self.cc.nv + k]
+
+    def voltage(self, k: int) -> np.ndarray:
+        nv = self.cc.nv
+        return self.cc.inc[k] @ self.Z[:, :nv].T if nv else np.zeros(len(self.Z))
+
+    def power(self, k: int) -> np.ndarray:
+        return self.P[:, k]
 
 
 @dataclass
@@ -95,7 +219,7 @@ class Result:
     system: str
     fidelity: str
     t: np.ndarray
-    data: dict[str, np.ndarray]
+    data: Mapping[str, np.ndarray]
     signals: dict[str, str]
     ledger: Ledger
     stats: dict[str, Any]
@@ -167,38 +291,43 @@ def build_result(
     fidelity: str,
     T: np.ndarray,
     X: np.ndarray,
-    Z: np.ndarray,
-    P: np.ndarray,
+    Z: np.ndarray | CircuitSamples,
+    P: np.ndarray | None,
     energy_integrals: np.ndarray,
     schedule,
     stats: dict[str, Any],
     *,
     cycle: dict[str, np.ndarray] | None,
     events: EventLog | None,
+    ends: tuple[tuple[float, np.ndarray], tuple[float, np.ndarray]] | None = None,
 ) -> Result:
     """Assemble a `Result` from sampled states and the energy integrals.
 
+    ``Z`` and ``P``: tableau solutions and branch powers of every row, or ``Z`` a
+    `CircuitSamples` (``P`` None) that derives them per signal when first read.
     ``energy_integrals`` columns: absorbed power of every branch, then the mechanism's
-    work and dissipation terms, then the shaft power ``τ ω`` of every motor.
+    work and dissipation terms, then the shaft power ``τ ω`` of every motor; only its
+    first and last rows are read (the ledger is their difference). ``ends``: ``((t0,
+    X0), (t1, X1))``, the run's first and last instant [s] and state [SI], when the
+    output rows need not include them (default: the first and last row).
     """
     from cosim.compiled import compile_system
 
     cs = compile_system(system)
     cc = cs.circuit
-    data: dict[str, np.ndarray] = {}
+    circ = Z if isinstance(Z, CircuitSamples) else _DenseCircuit(Z, P, cc)
+    data = Signals()
     units: dict[str, str] = {}
     for j, (n, u) in enumerate(zip(cs.state_names, cs.state_units, strict=True)):
-        data[n] = X[:, j]
+        data.put(n, X[:, j])
         units[n] = u
     for k, b in enumerate(cc.circuit.branches):
-        data[f"{b.name}.i"] = Z[:, cc.nv + k]
-        data[f"{b.name}.v"] = (cc.inc[k] @ Z[:, : cc.nv].T) if cc.nv else np.zeros(len(T))
-        data[f"{b.name}.p"] = P[:, k]
+        data.lazy(f"{b.name}.i", lambda k=k: circ.current(k))
+        data.lazy(f"{b.name}.v", lambda k=k: circ.voltage(k))
+        data.lazy(f"{b.name}.p", lambda k=k: circ.power(k))
         units.update({f"{b.name}.i": "A", f"{b.name}.v": "V", f"{b.name}.p": "W"})
-    w = X[:, cs.shaft_index]
     for c in cs.couplings:
-        tau = c.torque_per_amp * X[:, c.state_index]
-        data[f"{c.name}.torque"] = tau
+        data.lazy(f"{c.name}.torque", lambda c=c: c.torque_per_amp * X[:, c.state_index])
         units[f"{c.name}.torque"] = "N·m"
     dmp = system.damper.motor
     storage = system.damper.storage
@@ -207,7 +336,7 @@ def build_result(
         for k, b in enumerate(cc.circuit.branches)
         if b.element == storage and b.role in ("load", "storage")
     ]
-    data["p_rege"] = P[:, st_idx].sum(axis=1)
+    data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
     units["p_rege"] = "W"
     # Ledger.
     E_end = energy_integrals[-1] - energy_integrals[0]
@@ -235,8 +364,10 @@ def build_result(
     for m, c in enumerate(cs.couplings):
         shaft_work = float(E_end[nb + nmp + m])
         dissipated[f"{c.name}.gearhead:gear"] = emf_energy.get(c.name, 0.0) - shaft_work
-    Ee0 = cs.stored_electrical(X[0])
-    Ee1 = cs.stored_electrical(X[-1])
+    # The ledger runs from the run's start to its end, whatever instants are output.
+    (ta, xa), (tb, xb) = ends if ends is not None else ((T[0], X[0]), (T[-1], X[-1]))
+    Ee0 = cs.stored_electrical(xa)
+    Ee1 = cs.stored_electrical(xb)
     for j, b in enumerate(cc.states):
         key = b.name
         if fidelity == "averaged" and b.kind == "inductor":
@@ -245,11 +376,11 @@ def build_result(
             delivered[key] = float(Ee1[j] - Ee0[j])
         else:
             stored[key] = float(Ee1[j] - Ee0[j])
-    u0 = cs.input_vector(schedule.at(T[0]))
-    u1 = cs.input_vector(schedule.at(T[-1]))
-    d0 = 1 if X[0, cs.shaft_index] >= 0 else -1
-    Em0 = cs.mech_energies(X[0, cs.ns :], u0, d0)
-    Em1 = cs.mech_energies(X[-1, cs.ns :], u1, d0)
+    u0 = cs.input_vector(schedule.at(ta))
+    u1 = cs.input_vector(schedule.at(tb))
+    d0 = 1 if xa[cs.shaft_index] >= 0 else -1
+    Em0 = cs.mech_energies(xa[cs.ns :], u0, d0)
+    Em1 = cs.mech_energies(xb[cs.ns :], u1, d0)
     for name, a, b in zip(cs.mech_stored, Em0, Em1, strict=True):
         stored[name] = float(b - a)
     work_names = [
@@ -270,13 +401,17 @@ def build_result(
         else np.zeros((len(T), 0))
     )
     if cs.signals:
-        # The lambdified signals broadcast over samples (constants come back as scalars).
-        vals = cs._mech_signals(list(X[:, cs.ns :].T), list(u_arr.T), 1)
-        for name, v in zip(cs.signals, vals, strict=True):
-            data[name] = np.broadcast_to(np.asarray(v, dtype=float), (len(T),)).copy()
+        # The lambdified signals broadcast over samples (constants come back as scalars);
+        # all of them come from one call, made when the first is read.
+        @functools.cache
+        def mech_signals():
+            vals = cs._mech_signals(list(X[:, cs.ns :].T), list(u_arr.T), 1)
+            return [np.broadcast_to(np.asarray(v, dtype=float), (len(T),)).copy() for v in vals]
+
+        for j, name in enumerate(cs.signals):
+            data.lazy(name, lambda j=j: mech_signals()[j])
             units[name] = cs.signals[name][1]
-    sched_u = at["u"]
-    data["u"] = sched_u
+    data.put("u", at["u"])
     units["u"] = "1"
     extra = {
         "speed": cs.state_names[cs.shaft_index],
@@ -286,7 +421,6 @@ def build_result(
     }
     if cycle is not None:
         cycle = dict(cycle)
-    _ = w
     return Result(
         system=system.name,
         fidelity=fidelity,

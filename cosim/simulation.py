@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+
+import numpy as np
 
 from cosim.engines.run import make_run
 from cosim.errors import ParameterError
@@ -28,6 +30,8 @@ def simulate(
     rtol: float | None = None,
     atol: float | None = None,
     method: str = "auto",
+    t_eval: Sequence[float] | np.ndarray | None = None,
+    max_step: float | None = None,
 ) -> Result:
     """Simulate a system at one fidelity.
 
@@ -52,6 +56,12 @@ def simulate(
     method : {"auto", "exact", "solve_ivp"}
         Switched engine propagator: exact piecewise-affine propagation (systems affine
         in every configuration) or ``solve_ivp`` (any system); ``auto`` picks.
+    t_eval : array_like, optional
+        Output instants [s], strictly increasing, inside ``t_span``: the result holds
+        exactly these rows, each the exact state there (switched engine).
+    max_step : float, optional
+        Largest spacing of the output rows [s]. Default of the switched engine: at least
+        20 rows per PWM period and one at every edge and event.
     """
     if fidelity not in FIDELITIES:
         raise ParameterError(
@@ -62,11 +72,14 @@ def simulate(
     t0 = check_value("t0", t_span[0], unit="s")
     t1 = check_value("t_end", t_span[1], t0, lower_open=True, unit="s")
     schedule = make_schedule(system, (t0, t1), u=u, inputs=inputs, control_rate=control_rate)
-    run = make_run(system, schedule, (t0, t1), initial_state)
+    run = make_run(system, schedule, (t0, t1), initial_state, t_eval=t_eval, max_step=max_step)
     if fidelity == "averaged":
         from cosim.engines.averaged import simulate_averaged
 
-        return simulate_averaged(run, rtol=rtol or 1e-9, atol=atol or 1e-12)
+        if run.t_eval is not None:
+            raise ParameterError("t_eval is not available for fidelity = 'averaged' yet")
+        kw = {} if max_step is None else {"max_step": run.max_step}
+        return simulate_averaged(run, rtol=rtol or 1e-9, atol=atol or 1e-12, **kw)
     from cosim.engines.switched import simulate_switched
 
     return simulate_switched(run, rtol=rtol or 1e-8, atol=atol or 1e-11, method=method)

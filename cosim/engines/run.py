@@ -7,7 +7,7 @@ gives them the same start by construction; nothing is attached to the frozen `Sy
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +37,10 @@ class Run:
         ``(t0, t_end)`` [s].
     x0 : numpy.ndarray
         Initial state in ``compiled.state_names`` order [SI].
+    t_eval : numpy.ndarray or None
+        Output instants [s] (increasing, inside ``t_span``); ``None``: the engine's own.
+    max_step : float or None
+        Largest spacing of the output samples [s]; ``None``: the engine's default.
     """
 
     system: System
@@ -44,6 +48,8 @@ class Run:
     schedule: Schedule
     t_span: tuple[float, float]
     x0: np.ndarray
+    t_eval: np.ndarray | None = None
+    max_step: float | None = None
 
     def state(self, name: str) -> float:
         """Initial value of the state ``name`` [SI]."""
@@ -55,11 +61,16 @@ def make_run(
     schedule: Schedule,
     t_span: tuple[float, float],
     initial_state: Mapping[str, float] | None = None,
+    *,
+    t_eval: Sequence[float] | np.ndarray | None = None,
+    max_step: float | None = None,
 ) -> Run:
     """Bind ``system`` to a schedule, a span [s] and initial values by state name [SI].
 
-    States not named start from the model's own initial values.
+    States not named start from the model's own initial values. ``t_eval`` [s]: output
+    instants, increasing and inside ``t_span``; ``max_step`` [s]: largest output spacing.
     """
+    t_eval, max_step = check_output(t_span, t_eval, max_step)
     cs = compile_system(system)
     x0 = cs.x0.astype(float).copy()
     for name, value in (initial_state or {}).items():
@@ -69,4 +80,32 @@ def make_run(
             )
         x0[cs.state_names.index(name)] = check_value(f"initial_state[{name}]", value)
     x0.setflags(write=False)
-    return Run(system, cs, schedule, (float(t_span[0]), float(t_span[1])), x0)
+    return Run(system, cs, schedule, (float(t_span[0]), float(t_span[1])), x0, t_eval, max_step)
+
+
+def check_output(
+    t_span: tuple[float, float],
+    t_eval: Sequence[float] | np.ndarray | None,
+    max_step: float | None,
+) -> tuple[np.ndarray | None, float | None]:
+    """Validated ``(t_eval, max_step)``; a bad one is refused by name, before any work."""
+    if max_step is not None:
+        max_step = check_value("max_step", max_step, 0.0, lower_open=True, unit="s")
+    if t_eval is None:
+        return None, max_step
+    try:
+        te = np.array(t_eval, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(f"t_eval = {t_eval!r} must be an array of times [s]") from None
+    t0, t1 = t_span
+    if not len(te) or not np.all(np.isfinite(te)):
+        raise ParameterError("t_eval must be a non-empty array of finite times [s]")
+    if np.any(np.diff(te) <= 0.0):
+        raise ParameterError("t_eval must be strictly increasing [s]")
+    if te[0] < t0 or te[-1] > t1:
+        raise ParameterError(
+            f"t_eval spans [{te[0]:.9g}, {te[-1]:.9g}] s; accepted: inside t_span "
+            f"[{t0:.9g}, {t1:.9g}] s"
+        )
+    te.setflags(write=False)
+    return te, max_step

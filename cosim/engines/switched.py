@@ -20,7 +20,7 @@ from cosim.compiled import CompiledSystem
 from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
-from cosim.result import EventLog, build_result
+from cosim.result import CircuitSamples, EventLog, build_result
 from cosim.system import System
 
 __all__ = ["simulate_switched"]
@@ -63,7 +63,8 @@ def _run_solve_ivp(
     T = system.pwm.period
     diodes = tuple([False] * cs.diode_count)
     direction = 1 if X[cs.shaft_index] >= 0 else -1
-    rows_t, rows_y, rows_key = [t0], [y.copy()], []
+    out = _Sampler(run)
+    key = None
     event_times: list[float] = []
     event_kinds: list[str] = []
     counts: dict[str, int] = {}
@@ -192,6 +193,7 @@ def _run_solve_ivp(
                     rtol=rtol,
                     atol=atol,
                     events=evs,
+                    dense_output=out.pending(tb),
                 )
                 stats["segments"] += 1
                 if sol.status == -1:
@@ -243,9 +245,13 @@ def _run_solve_ivp(
                 # ∫z over the piece: affine in X within one configuration.
                 dIX = y[n + n_e :] - y_prev[n + n_e :]
                 int_z += cfg.G @ dIX + cfg.h * (t_new - t)
-                rows_t.append(t_new)
-                rows_y.append(y.copy())
-                rows_key.append(cfg.key)
+                ts = out.take(t_new)
+                if len(ts):  # the solver's dense output (at its tolerance)
+                    Xs = sol.sol(ts)[:n].T
+                    Xs[ts == t] = y_prev[:n]
+                    out.add(ts, Xs, cfg.key)
+                out.end(t_new, y[:n], cfg.key)
+                key = cfg.key
                 t = t_new
         stats["pwm_periods"] += 1
         dt = p_end - t_period
@@ -256,15 +262,13 @@ def _run_solve_ivp(
         t_period = p_end
         k_period += 1
     stats["method"] = "solve_ivp"
+    if key is None:
+        key = cs.key({g: False for g in cs.gate_names}, diodes)
     return _finish(
-        system,
-        cs,
-        np.array(rows_t),
-        np.array(rows_y)[:, :n],
-        np.array(rows_y)[:, n : n + n_e],
-        rows_key,
-        diodes,
-        schedule,
+        run,
+        *out.result(y[:n], key),
+        y[n : n + n_e].copy(),
+        y[:n].copy(),
         stats,
         t_wall,
         (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
@@ -341,38 +345,92 @@ def simulate_switched(
     return _run_solve_ivp(run, rtol=rtol, atol=atol)
 
 
-def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, cycles, events):
-    """Signals at the recorded instants, cycle averages and the ledger."""
-    cc = cs.circuit
-    nv, nb = cc.nv, cc.nb
-    if isinstance(rows_key, tuple):  # (configuration index per row, configuration keys)
-        codes, key_list = rows_key
-    else:
-        key_list = list(dict.fromkeys(rows_key))
+#: Output rows per PWM period of a switched run by default (besides every edge and event).
+SAMPLES_PER_PERIOD = 20
+
+
+class _Sampler:
+    """Output rows of the Python paths, as the compiled kernel writes them.
+
+    ``run.t_eval``: exactly those instants; otherwise a regular grid from ``t0`` with
+    spacing ``run.max_step`` (default: a PWM period over `SAMPLES_PER_PERIOD`) and the
+    end of every segment. Rows strictly increase in time; each carries the configuration
+    key of the segment that covers it.
+    """
+
+    def __init__(self, run: Run) -> None:
+        self.t0 = run.t_span[0]
+        self.times = run.t_eval
+        self.dt = run.max_step or run.system.pwm.period / SAMPLES_PER_PERIOD
+        self.ends = run.t_eval is None
+        self.j = 0
+        self.last = -np.inf
+        self.rows_t: list = []
+        self.rows_X: list = []
+        self.keys: list = []
+
+    def _at(self, j: int) -> float:
+        if self.times is not None:
+            return float(self.times[j]) if j < len(self.times) else np.inf
+        return self.t0 + j * self.dt
+
+    def pending(self, t_end: float) -> bool:
+        """Whether an output instant falls before ``t_end`` [s]."""
+        return self._at(self.j) < t_end
+
+    def take(self, t_new: float) -> np.ndarray:
+        """The output instants before ``t_new`` [s] not yet written (and moves past them)."""
+        out = []
+        while (ts := self._at(self.j)) < t_new:
+            if ts > self.last:
+                out.append(ts)
+            self.j += 1
+        if out:
+            self.last = out[-1]
+        return np.array(out)
+
+    def add(self, ts: np.ndarray, X: np.ndarray, key) -> None:
+        """Rows ``X`` (one per instant in ``ts``) in configuration ``key``."""
+        self.rows_t.extend(ts.tolist())
+        self.rows_X.extend(X)
+        self.keys.extend([key] * len(ts))
+
+    def end(self, t: float, X: np.ndarray, key) -> None:
+        """A segment ends at ``t`` [s] in state ``X``."""
+        if self.ends and t > self.last:
+            self.add(np.array([t]), X[None, :], key)
+            self.last = t
+
+    def result(self, X: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+        """``(t, X, codes, keys)``: instants left at the very end take the end state."""
+        rest = self.take(np.inf) if self.times is not None else np.zeros(0)
+        self.add(rest, np.repeat(X[None, :], len(rest), axis=0), key)
+        key_list = list(dict.fromkeys(self.keys))
         pos = {k: i for i, k in enumerate(key_list)}
-        codes = np.array([pos[k] for k in rows_key], dtype=int)
-    if len(codes):
-        codes = np.concatenate([codes[:1], codes])  # the first sample: the first configuration
-    else:
-        key_list = [cs.key({g: False for g in cs.gate_names}, diodes)]
-        codes = np.zeros(1, dtype=int)
-    Z = np.empty((len(Tm), nv + nb))
-    P = np.empty((len(Tm), nb))
-    # One matrix product per configuration met, not one per sample.
-    for code in np.unique(codes):
-        cfg = cc.configuration(key_list[code])
-        idx = np.flatnonzero(codes == code)
-        z = Xs[idx] @ cfg.G.T + cfg.h
-        Z[idx] = z
-        P[idx] = (z @ cfg.v_rows.T) * z[:, nv:]
-    stats["wall_time"] = _time.perf_counter() - t_wall
+        codes = np.array([pos[k] for k in self.keys], dtype=np.intp)
+        return np.array(self.rows_t), np.array(self.rows_X), codes, key_list
+
+
+def _finish(run: Run, Tm, Xs, codes, key_list, E_end, X_end, stats, t_wall, cycles, events):
+    """Signals at the output rows, cycle averages and the ledger.
+
+    ``codes``: the configuration index (into ``key_list``) in force at each row;
+    ``E_end``, ``X_end``: the energy integrals [J] (they start at 0) and the state [SI]
+    at the end of the run.
+    Circuit signals are derived when first read (`cosim.result.CircuitSamples`).
+    """
+    t_asm = _time.perf_counter()
+    system, cs = run.system, run.compiled
+    cc = cs.circuit
+    nv = cc.nv
+    circuit = CircuitSamples(Xs, codes, [cc.configuration(k) for k in key_list], cc)
     stats["configurations"] = cc.cache_size
-    stats["periods_per_second"] = stats["pwm_periods"] / stats["wall_time"]
+    stats["rows"] = len(Tm)
     cyc_t, cyc_int_X, cyc_int_z, cyc_E = cycles
-    cycle = {"t": np.array(cyc_t)}
-    CX = np.array(cyc_int_X).reshape(len(cyc_t), -1)
-    CZ = np.array(cyc_int_z).reshape(len(cyc_t), -1)
-    CE = np.array(cyc_E).reshape(len(cyc_t), -1)
+    cycle = {"t": np.asarray(cyc_t, dtype=float)}
+    CX = np.asarray(cyc_int_X, dtype=float).reshape(len(cyc_t), -1)
+    CZ = np.asarray(cyc_int_z, dtype=float).reshape(len(cyc_t), -1)
+    CE = np.asarray(cyc_E, dtype=float).reshape(len(cyc_t), -1)
     for j, name in enumerate(cs.state_names):
         cycle[name] = CX[:, j]
     for k, b in enumerate(cc.circuit.branches):
@@ -386,9 +444,26 @@ def _finish(system, cs, Tm, Xs, Es, rows_key, diodes, schedule, stats, t_wall, c
         if b.element == system.damper.storage and b.role in ("load", "storage")
     ]
     cycle["p_rege"] = CE[:, st_idx].sum(axis=1)
-    return build_result(
-        system, "switched", Tm, Xs, Z, P, Es, schedule, stats, cycle=cycle, events=events
+    E = np.vstack([np.zeros(len(E_end)), E_end])
+    result = build_result(
+        system,
+        "switched",
+        Tm,
+        Xs,
+        circuit,
+        None,
+        E,
+        run.schedule,
+        stats,
+        cycle=cycle,
+        events=events,
+        ends=((run.t_span[0], run.x0), (run.t_span[1], X_end)),
     )
+    now = _time.perf_counter()
+    stats["assembly_time"] = now - t_asm  # result assembly, after the propagation
+    stats["wall_time"] = now - t_wall
+    stats["periods_per_second"] = stats["pwm_periods"] / stats["wall_time"]
+    return result
 
 
 def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about):
@@ -633,7 +708,8 @@ def _run_exact(run: Run):
     direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
     gate_dir = direction or 1  # the bridge logic needs a direction even when held
     sidx = cs.shaft_index
-    rows_t, rows_X, rows_E, rows_key = [t0], [X.copy()], [E.copy()], []
+    out = _Sampler(run)
+    key = None
     event_times: list[float] = []
     event_kinds: list[str] = []
     counts: dict[str, int] = {}
@@ -682,13 +758,17 @@ def _run_exact(run: Run):
                 w = seg.modal(X)
                 hit = seg.first_crossing(w, tb - t)
                 h = tb - t if hit is None else hit[0]
+                t_new = tb if hit is None else t + h
+                ts = out.take(t_new)
+                if len(ts):
+                    Xs = np.array([seg.advance(X, w, s)[0] for s in ts - t])
+                    out.add(ts, Xs, cfg.key)
                 Xn, iX, dE, iY = seg.advance(X, w, h)
                 stats["segments"] += 1
                 E = E + dE
                 iX_sum += iX
                 iz_sum += seg.z_rows @ iY
                 X = Xn
-                t_new = tb if hit is None else t + h
                 if hit is not None:
                     j = hit[1]
                     if j < len(dk):
@@ -725,10 +805,8 @@ def _run_exact(run: Run):
                     else:
                         pile_n = 0
                     pile_t = t_new  # a pile is a chain of events, each close to the last
-                rows_t.append(t_new)
-                rows_X.append(X.copy())
-                rows_E.append(E.copy())
-                rows_key.append(cfg.key)
+                out.end(t_new, X, cfg.key)
+                key = cfg.key
                 t = t_new
         stats["pwm_periods"] += 1
         dt = p_end - t_period
@@ -740,15 +818,14 @@ def _run_exact(run: Run):
         k_period += 1
     stats["method"] = "exact"
     stats["modal_forms"] = len(cache)
+    if key is None:
+        final = tuple(bool((dbits >> j) & 1) for j in range(cs.diode_count))
+        key = cs.key({g: False for g in cs.gate_names}, final)
     return _finish(
-        system,
-        cs,
-        np.array(rows_t),
-        np.array(rows_X),
-        np.array(rows_E),
-        rows_key,
-        tuple(bool((dbits >> j) & 1) for j in range(cs.diode_count)),
-        schedule,
+        run,
+        *out.result(X, key),
+        E,
+        X.copy(),
         stats,
         t_wall,
         (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
@@ -841,7 +918,7 @@ def _run_kernel(
     """
     import ctypes
 
-    from cosim.engines.kernel import Check, Ctx
+    from cosim.engines.kernel import OUT_GRID, Check, Ctx
     from cosim.engines.propagator import SAMPLE_FRACTIONS
 
     t_wall = _time.perf_counter()
@@ -853,7 +930,6 @@ def _run_kernel(
     ne = nb + len(cs.mech_power_names) + len(cs.couplings)
     nd = cs.diode_count
     X = run.x0.copy()
-    X0 = X.copy()
     t0, t1 = t_span
     T = system.pwm.period
     check = _DiodeCheck(cs)
@@ -901,7 +977,6 @@ def _run_kernel(
         spec = {
             "rows_t": (rows_cap,),
             "rows_X": (rows_cap, n),
-            "rows_E": (rows_cap, ne),
             "rows_cfg": (rows_cap,),
             "ev_t": (ev_cap,),
             "ev_code": (ev_cap,),
@@ -919,7 +994,14 @@ def _run_kernel(
             setattr(ctx, name, _as_ptr(a, it if dtype is np.int32 else dbl))
         ctx.rows_cap, ctx.ev_cap, ctx.cyc_cap = rows_cap, ev_cap, cyc_cap
 
-    alloc(K * 8 + 16, K * 4 + 16, K + 2)
+    out_t = _set_output(ctx, run)
+    if out_t is not None:
+        keep.append(out_t)
+        rows0 = len(out_t) + 16
+    else:
+        per_period = int(min(T / ctx.out_dt, 1e6)) if ctx.out_mode & OUT_GRID else 0
+        rows0 = min(K * (per_period + 6) + 16, 1 << 22)
+    alloc(rows0, K * 4 + 16, K + 2)
     entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
     modal_cache: dict = {}
     defective: set = set()
@@ -941,6 +1023,7 @@ def _run_kernel(
             relin_tol,
         )
         relins = 0
+    kernel_time = 0.0  # [s] inside the compiled loop
     last: list = [None, None]  # state and shaft mode at the last linearisation
     mech_cache: dict = {}  # the mechanics' linearisation about `about`, per shaft mode
     static: dict = {}  # configuration-only rows of the modal forms
@@ -991,7 +1074,9 @@ def _run_kernel(
         forms: dict = {}
         relinearize()
         while True:
+            tk = _time.perf_counter()
             rc = lib.run(ctypes.byref(ctx))
+            kernel_time += _time.perf_counter() - tk
             if rc == 0:
                 break
             if rc == 7:
@@ -1023,7 +1108,12 @@ def _run_kernel(
                 if lib.add_modal(ctypes.byref(ctx), g, d, ctx.req_dir, ctypes.byref(md)) != 0:
                     raise _NoKernel("modal table full")
             elif rc == 3:
-                alloc(2 * ctx.rows_cap, 2 * ctx.ev_cap, 2 * ctx.cyc_cap)
+                rows = max(ctx.rows_cap, ctx.rows_need) if ctx.rows_need > ctx.rows_cap else 0
+                ctx.rows_need = 0
+                if rows:  # only the rows ran out: grow those alone
+                    alloc(2 * rows, ctx.ev_cap, ctx.cyc_cap)
+                else:
+                    alloc(2 * ctx.rows_cap, 2 * ctx.ev_cap, 2 * ctx.cyc_cap)
             elif rc in (4, 5):
                 what = (
                     f"{ctx.pile_n} commutations, each within {PILE_WINDOW * T:.3g} s of the last"
@@ -1056,24 +1146,49 @@ def _run_kernel(
         "pwm_periods": int(cn),
         "method": "exact",
         "kernel": "compiled",
+        "kernel_time": kernel_time,
         "modal_forms": sum(len(v) for v in modal_cache.values()),
     }
     if not linear:
         stats["method"] = "exact (mechanics linearised)"
         stats["linearisations"] = relins + len(bounds) - 1
-    keys = (bufs["rows_cfg"][:rn].astype(int), [e[0] for e in entries])
-    final = tuple(bool((ctx.dbits >> j) & 1) for j in range(nd))
+    Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
+    if out_t is not None and ctx.out_j < len(out_t):
+        # Instants at the very end (within the last period's rounding) take the end state.
+        rest = len(out_t) - ctx.out_j
+        Tm = np.concatenate([Tm, out_t[ctx.out_j :]])
+        Xs = np.vstack([Xs, np.repeat(Xc[None, :], rest, axis=0)])
+        codes = np.concatenate([codes, np.full(rest, ctx.last_cfg, dtype=np.int32)])
     return _finish(
-        system,
-        cs,
-        np.concatenate([[t0], bufs["rows_t"][:rn]]),
-        np.vstack([X0, bufs["rows_X"][:rn]]),
-        np.vstack([np.zeros(ne), bufs["rows_E"][:rn]]),
-        keys,
-        final,
-        schedule,
+        run,
+        Tm.copy(),
+        Xs.copy(),
+        codes.astype(np.intp),
+        [e[0] for e in entries],
+        work["E"].copy(),
+        Xc.copy(),
         stats,
         t_wall,
         (bufs["cyc_t"][:cn], bufs["cyc_X"][:cn], bufs["cyc_z"][:cn], bufs["cyc_E"][:cn]),
         EventLog(bufs["ev_t"][:en].copy(), kinds, counts),
     )
+
+
+def _set_output(ctx, run: Run) -> np.ndarray | None:
+    """Set the kernel's output sampling from ``run``; returns the ``t_eval`` array kept alive.
+
+    ``t_eval``: exactly those instants. Otherwise a regular grid from ``t0`` with spacing
+    ``max_step`` (default: a PWM period over `SAMPLES_PER_PERIOD`) and every segment end.
+    """
+    import ctypes
+
+    from cosim.engines.kernel import OUT_ENDS, OUT_GRID, OUT_TIMES
+
+    ctx.out_t0, ctx.last_row_t, ctx.out_j = run.t_span[0], -np.inf, 0
+    if run.t_eval is not None:
+        te = np.ascontiguousarray(run.t_eval, dtype=float)
+        ctx.out_mode, ctx.out_t, ctx.out_n = OUT_TIMES, _as_ptr(te, ctypes.c_double), len(te)
+        return te
+    ctx.out_dt = run.max_step or run.system.pwm.period / SAMPLES_PER_PERIOD
+    ctx.out_mode = OUT_GRID | OUT_ENDS
+    return None

@@ -17,10 +17,22 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-__all__ = ["load", "Ctx", "Modal", "Check", "HASH_SIZE", "CODES"]
+__all__ = [
+    "load",
+    "Ctx",
+    "Modal",
+    "Check",
+    "HASH_SIZE",
+    "CODES",
+    "OUT_GRID",
+    "OUT_TIMES",
+    "OUT_ENDS",
+]
 
 SOURCE = Path(__file__).with_name("exact_kernel.c")
 HASH_SIZE = 4096
+#: Output sample modes (``Ctx.out_mode`` bits): a regular grid, given instants, segment ends.
+OUT_GRID, OUT_TIMES, OUT_ENDS = 1, 2, 4
 CODES = {
     0: "done",
     1: "need check",
@@ -123,7 +135,6 @@ class Ctx(C.Structure):
         ("rows_cap", C.c_long),
         ("rows_t", _p(_d)),
         ("rows_X", _p(_d)),
-        ("rows_E", _p(_d)),
         ("rows_cfg", _p(_i)),
         ("ev_n", C.c_long),
         ("ev_cap", C.c_long),
@@ -145,6 +156,15 @@ class Ctx(C.Structure):
         ("h_min", _d),
         ("t_check", _d),
         ("h_check", _d),
+        ("out_mode", _i),
+        ("out_t0", _d),
+        ("out_dt", _d),
+        ("out_t", _p(_d)),
+        ("out_n", C.c_long),
+        ("out_j", C.c_long),
+        ("last_row_t", _d),
+        ("last_cfg", _i),
+        ("rows_need", C.c_long),
     ]
 
 

@@ -63,7 +63,7 @@ typedef struct {
     int req_gbits, req_dbits, req_dir;
     /* outputs */
     long rows_n, rows_cap;
-    double *rows_t, *rows_X, *rows_E;
+    double *rows_t, *rows_X;
     int *rows_cfg;
     long ev_n, ev_cap;
     double *ev_t;
@@ -81,7 +81,19 @@ typedef struct {
        linearisation), and segments end at t_check, from then on every h_check, so that
        no segment carries a state far past drift_tol (a PWM period can be much longer) */
     double t_lin, h_min, t_check, h_check;
+    /* output samples: OUT_GRID every out_dt from out_t0, OUT_TIMES at the out_n sorted
+       instants out_t, OUT_ENDS at every segment end (PWM edges, events); each sampled
+       exactly from the modal form of the segment that covers it (no interpolation) */
+    int out_mode;
+    double out_t0, out_dt;
+    const double *out_t;
+    long out_n, out_j;
+    double last_row_t; /* time of the last row written (rows strictly increase) */
+    int last_cfg;      /* configuration index of the last segment */
+    long rows_need;    /* BUFFER_FULL: rows the next segment may need */
 } Ctx;
+
+enum { OUT_GRID = 1, OUT_TIMES = 2, OUT_ENDS = 4 };
 
 static int drifted(const Ctx *c) {
     for (int q = 0; q < c->n_drift; q++) {
@@ -219,8 +231,73 @@ static double refine(const double complex *cv, double g0, const double complex *
     return hi;
 }
 
-/* One segment of length at most h: returns the event guard index or -1. */
-static int segment(Ctx *c, const Modal *md, double h, double *h_used) {
+static double next_sample(const Ctx *c) {
+    if (c->out_mode & OUT_TIMES) return c->out_j < c->out_n ? c->out_t[c->out_j] : INFINITY;
+    if (c->out_mode & OUT_GRID) return c->out_t0 + (double)c->out_j * c->out_dt;
+    return INFINITY;
+}
+
+/* Output rows strictly inside [t, t_new) of the segment starting at c->t with modal
+   coordinates w: the state at each instant in closed form (increment form, as the
+   guards), written before the segment's end state replaces c->X. */
+static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const double *y,
+                         double t_new, int cfg) {
+    int m = md->m, n = c->n;
+    double ts = next_sample(c);
+    if (!(ts < t_new)) return;
+    double complex vw[MAX_M * MAX_M];
+    for (int k = 0; k < m; k++)
+        for (int i = 0; i < m; i++) vw[k * m + i] = md->V[k * m + i] * w[i];
+    for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
+        if (!(ts > c->last_row_t)) continue; /* a row at this instant exists already */
+        double s = ts - c->t;
+        double complex e[MAX_M], p1[MAX_M];
+        for (int i = 0; i < m; i++) {
+            e[i] = cexpm1(md->lam[i] * s);
+            p1[i] = md->lam_zero[i] != 0.0 ? s : e[i] * md->inv_lam[i];
+        }
+        long r = c->rows_n++;
+        double *row = c->rows_X + r * n;
+        memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */
+        for (int k = 0; k < md->nr; k++) {
+            double complex a = 0;
+            for (int i = 0; i < m; i++) a += vw[k * m + i] * e[i];
+            row[md->r[k]] = y[k] + creal(a);
+        }
+        if (md->ni) {
+            double iY[MAX_M];
+            for (int k = 0; k < m; k++) {
+                double complex b = 0;
+                for (int i = 0; i < m; i++) b += vw[k * m + i] * p1[i];
+                iY[k] = creal(b);
+            }
+            for (int q = 0; q < md->ni; q++) {
+                double a = 0;
+                for (int k = 0; k < m; k++) a += md->m_integ[q * m + k] * iY[k];
+                row[md->integ[q]] = c->X[md->integ[q]] + a;
+            }
+        }
+        c->rows_t[r] = ts;
+        c->rows_cfg[r] = cfg;
+        c->last_row_t = ts;
+    }
+}
+
+/* Output rows the segment [c->t, t_end) may write (an upper bound). */
+static long samples_within(const Ctx *c, double t_end) {
+    long k = 1; /* its end */
+    if (c->out_mode & OUT_TIMES) {
+        for (long j = c->out_j; j < c->out_n && c->out_t[j] < t_end; j++) k++;
+    } else if (c->out_mode & OUT_GRID) {
+        k += (long)((t_end - c->t) / c->out_dt) + 2;
+    }
+    return k;
+}
+
+/* One segment ending at t_end or at an event before it: returns the event guard index
+   or -1; the output samples inside it are written as rows of configuration cfg. */
+static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cfg) {
+    double h = t_end - c->t;
     int m = md->m, n = c->n, ng = md->ng;
     double complex w[MAX_M], cv[MAX_G * MAX_M];
     double y[MAX_M], g0[MAX_G];
@@ -261,6 +338,7 @@ static int segment(Ctx *c, const Modal *md, double h, double *h_used) {
     }
     if (hit >= 0) h = s_hit;
     *h_used = h;
+    emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
     /* closed-form advance */
     double complex e[MAX_M], p1[MAX_M], p2[MAX_M];
     for (int i = 0; i < m; i++) {
@@ -328,11 +406,12 @@ static int segment(Ctx *c, const Modal *md, double h, double *h_used) {
 }
 
 static void record_row(Ctx *c, int cfg_index) {
+    if (!(c->t > c->last_row_t)) return;
     long r = c->rows_n++;
     c->rows_t[r] = c->t;
     memcpy(c->rows_X + r * c->n, c->X, sizeof(double) * c->n);
-    memcpy(c->rows_E + r * c->ne, c->E, sizeof(double) * c->ne);
     c->rows_cfg[r] = cfg_index;
+    c->last_row_t = c->t;
 }
 
 int run(Ctx *c) {
@@ -348,7 +427,7 @@ int run(Ctx *c) {
             if (tb <= ta) { c->icut++; continue; }
             if (c->t < ta) c->t = ta;
             while (c->t < tb) {
-                if (c->rows_n >= c->rows_cap || c->ev_n >= c->ev_cap) return BUFFER_FULL;
+                if (c->ev_n >= c->ev_cap) return BUFFER_FULL;
                 double tm = 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T);
                 const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
                 const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
@@ -390,7 +469,13 @@ int run(Ctx *c) {
                 }
                 double h_used, t_end = tb;
                 if (c->n_drift > 0 && c->t_check > c->t && c->t_check < tb) t_end = c->t_check;
-                int hit = segment(c, md, t_end - c->t, &h_used);
+                long need = samples_within(c, t_end);
+                if (c->rows_n + need > c->rows_cap) {
+                    c->rows_need = c->rows_n + need;
+                    return BUFFER_FULL;
+                }
+                int hit = segment(c, md, t_end, &h_used, ce->index);
+                c->last_cfg = ce->index;
                 c->segments++;
                 for (int k = 0; k < c->n; k++)
                     if (!isfinite(c->X[k])) return DIVERGED; /* never hand back NaN */
@@ -422,7 +507,7 @@ int run(Ctx *c) {
                     c->pile_t = t_new;
                 }
                 c->t = t_new;
-                record_row(c, ce->index);
+                if (c->out_mode & OUT_ENDS) record_row(c, ce->index);
                 if (relin_now) return RELINEARIZE;
                 if (c->n_drift > 0) {
                     /* a stale linearisation is replaced at once, not at the period's end */

@@ -9,7 +9,8 @@ switched engine's cycle averages, with the paper's formulas (`cosim.studies.rig`
 * at a required damping ``d_req`` (linear interpolation of ``d(u)``): the command, the
   regenerated (load) power and ``η = P_load / (d ω²)``, the share of the damper's
   mechanical power that reaches the load;
-* the averaged model's damping error (largest over the commands) and the avalanche
+* the averaged model's damping error (largest over the commands at which a gate
+  switches; at the others both fidelities integrate one configuration) and the avalanche
   loss as a share of the regenerated power (largest over the commands).
 
 A point whose periodic steady state did not converge at some command has
@@ -104,13 +105,18 @@ def design_point(
     d_sw, d_av, p_norm, aval, speeds = [], [], [], [], []
     converged = True
     for u in us:
-        av = periodic_steady_state(s, u=u, fidelity="averaged", initial_state=state)
-        sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=av.state)
-        converged &= bool(av.converged and sw.converged)
-        state = av.state
-        pa, ps = rig_point(s, av, u), rig_point(s, sw, u)
+        if _switching(s, u):
+            av = periodic_steady_state(s, u=u, fidelity="averaged", initial_state=state)
+            sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=av.state)
+            converged &= bool(av.converged and sw.converged)
+            d_av.append(rig_point(s, av, u).damping)
+        else:  # no gate switches: one configuration, nothing for the average to differ in
+            sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=state)
+            converged &= bool(sw.converged)
+            d_av.append(math.nan)
+        state = sw.state
+        ps = rig_point(s, sw, u)
         d_sw.append(ps.damping)
-        d_av.append(pa.damping)
         p_norm.append(ps.p_load_over_speed2)
         speeds.append(ps.speed)
         p_load = ps.p_load_over_speed2 * ps.speed**2
@@ -118,7 +124,11 @@ def design_point(
         aval.append((p_aval, p_load))
     d_sw_a = np.array(d_sw)
     scale = max(float(np.max(np.abs(d_sw_a))), 1e-300)
-    err = [abs(a / b - 1.0) for a, b in zip(d_av, d_sw, strict=True) if abs(b) > 1e-3 * scale]
+    err = [
+        abs(a / b - 1.0)
+        for a, b in zip(d_av, d_sw, strict=True)
+        if abs(b) > 1e-3 * scale and not math.isnan(a)
+    ]
     d_min, d_max = float(d_sw_a[0]), float(d_sw_a[-1])
     target = 0.5 * (d_min + d_max) if d_req is None else float(d_req)
     u_req = _crossing(np.asarray(us, dtype=float), d_sw_a, target)
@@ -139,6 +149,15 @@ def design_point(
         "avalanche_share": _avalanche_share(aval),
         "converged": 1.0 if converged else 0.0,
     }
+
+
+def _switching(system: System, u: float) -> bool:
+    """Whether any gate switches within a PWM period at command ``u`` (either direction)."""
+    return any(
+        0.0 < float(d) < 1.0
+        for direction in (1, -1)
+        for d in system.damper.gate_duties(u, direction).values()
+    )
 
 
 def _avalanche_share(aval: list[tuple[float, float]]) -> float:

@@ -10,6 +10,8 @@ import pytest
 
 import cosim.studies.design as design_mod
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 
 def test_design_grid_scales_with_gear_ratio_and_writes_its_files(tmp_path):
     study = design_mod.design(

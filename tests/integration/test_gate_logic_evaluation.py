@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from cosim.studies.gate_logics import _rig_figure, rig_by_gate_logic
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 
 def test_rig_rows_balance_the_braking_power(tmp_path):
     rows = rig_by_gate_logic(["paper", "freewheel"], [20e3], [0.2, 0.7])

@@ -3,6 +3,8 @@ the losses it reports, and the figures are written."""
 
 from __future__ import annotations
 
+import pytest
+
 from cosim.studies.gate_logics import _rig_figure, rig_by_gate_logic
 
 pytestmark = pytest.mark.slow  # left out by `make check`

@@ -260,7 +260,9 @@ _PRESETS = {
     "IRF9520": dampers.IRF9520,
     "NEAR_IDEAL_SWITCH": dampers.NEAR_IDEAL_SWITCH,
 }
-_GATE_LOGIC = {"hybrid_bridge": dampers.bridge_gate_logic}
+#: ``[damper] gate_logic``: "hybrid_bridge" (the paper's, kept for existing files) or any
+#: named gate logic of the bridge (`cosim.models.dampers.GATE_LOGICS`).
+_GATE_LOGIC = {"hybrid_bridge": dampers.bridge_gate_logic, **dampers.GATE_LOGICS}
 _RATING_FIELDS = (
     "on_resistance",
     "breakdown_voltage",

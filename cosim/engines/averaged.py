@@ -14,6 +14,13 @@ averaged right-hand side has kinks. `simulate_averaged` holds each pattern's dio
 between state events and settles again where a held diode would become inconsistent, as
 Modelica and Simscape tools treat mode changes: the right-hand side is smooth between
 events and equal there to the unheld one.
+
+Compiled: each configuration's L -> 0 solution is a set of affine maps of the slow
+states (`PatternForm`), built once; a set of held patterns averages them
+(`AveragedForm`: mean state and tableau affine, branch powers quadratic), and with
+affine mechanics the whole right-hand side, ledger powers included, is one affine plus
+quadratic map per held set. No right-hand side solves or searches; only a state event
+settles again.
 """
 
 from __future__ import annotations
@@ -509,6 +516,9 @@ def simulate_averaged(
     src = cc.source_emf_at
     #: The held patterns' compiled averages (None: settle at every evaluation).
     form: list[AveragedForm | None] = [None]
+    #: With affine mechanics: the whole right-hand side as one affine + quadratic map.
+    fused: list[tuple | None] = [None]
+    fused_memo: dict = {}
     sslow = list(slow).index(cs.shaft_index)
     sidx_m = cs.shaft_index - cs.ns
 
@@ -524,6 +534,9 @@ def simulate_averaged(
     def rhs(t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
         nfev[0] += 1
         ys = y[:nslow]
+        if fused[0] is not None:
+            L, l0, Q = fused[0]
+            return L @ ys + l0 + Q @ np.outer(ys, ys).ravel()
         af = form[0]
         if af is None:
             # mode 0: the shaft is held by Coulomb friction (speed 0, no acceleration).
@@ -611,6 +624,12 @@ def simulate_averaged(
                     events.append(ev_diode)
             else:
                 form[0] = None
+            fused[0] = None
+            if form[0] is not None and cs.mech_affine and not cc.time_dependent:
+                fkey = (id(form[0]), uvec.tobytes(), mode)
+                fused[0] = fused_memo.get(fkey)
+                if fused[0] is None:
+                    fused[0] = fused_memo[fkey] = _fused_rhs(cs, form[0], uvec, mode, slow)
             te = np.linspace(ta, tb, max(int(n_samples * (tb - ta) / (t1 - t0)), 2))
             sol = solve_ivp(
                 rhs,
@@ -715,6 +734,51 @@ def _samples(model: AveragedModel, X0: np.ndarray, pieces, direction_of):
             Z[r] = za
             P[r] = pa
     return T, X, Z, P, Y[:, nslow:]
+
+
+def _fused_rhs(cs: CompiledSystem, af: AveragedForm, uvec: np.ndarray, mode: int, slow):
+    """``(L, l0, Q)``: the averaged right-hand side ``L y + l0 + Q (y ⊗ y)`` of the slow
+    states ``y`` and the ledger powers, for affine mechanics under fixed commands.
+
+    Rows as `simulate_averaged`'s: slow-state derivatives (capacitor current over C, the
+    mechanics `CompiledSystem.mech_linear` with the mean motor currents), then the mean
+    branch powers, the mechanical powers (`CompiledSystem.mech_power_quadratics`) and
+    each motor's shaft power ``τ ω``.
+    """
+    cc = cs.circuit
+    ns = len(slow)
+    pos = {j: k for k, j in enumerate(slow)}
+    coup = np.array([c.state_index for c in cs.couplings], dtype=int)
+    Mi, ci = af.Ma[coup], af.ca[coup]  # mean motor currents: Mi y + ci
+    Sx = np.zeros((cs.nm, ns))  # mechanical states from y
+    Sx[np.arange(cs.nm), [pos[cs.ns + k] for k in range(cs.nm)]] = 1.0
+    sp_ = pos[cs.shaft_index]
+    n_out = ns + cc.nb + len(cs.mech_power_names) + len(cs.couplings)
+    L, l0, Q = np.zeros((n_out, ns)), np.zeros(n_out), np.zeros((n_out, ns, ns))
+    for j, b in enumerate(cc.states):
+        if b.kind == "capacitor":
+            row = cc.nv + cc.state_branch_index[j]
+            L[pos[j]] = af.Za[row] / cc.dyn_values[j]
+            l0[pos[j]] = af.za0[row] / cc.dyn_values[j]
+    jx, ji, bm = cs.mech_linear(uvec, mode)
+    mrows = [pos[cs.ns + k] for k in range(cs.nm)]
+    L[mrows] = jx @ Sx + ji @ Mi
+    l0[mrows] = ji @ ci + bm
+    if mode == 0:  # held by Coulomb friction
+        L[sp_], l0[sp_] = 0.0, 0.0
+    r = ns
+    L[r : r + cc.nb] = af._g
+    l0[r : r + cc.nb] = af._c
+    Q[r : r + cc.nb] = af._Q.T.reshape(cc.nb, ns, ns)
+    r += cc.nb
+    for H, g, c in cs.mech_power_quadratics(uvec, mode):
+        Q[r], L[r], l0[r] = Sx.T @ H @ Sx, g @ Sx, c
+        r += 1
+    for k, c in enumerate(cs.couplings):
+        Q[r, sp_] = c.torque_per_amp * Mi[k]
+        L[r, sp_] = c.torque_per_amp * ci[k]
+        r += 1
+    return L, l0, Q.reshape(n_out, ns * ns)
 
 
 #: One `AveragedModel` per compiled system, so that its compiled forms serve every run.

@@ -141,10 +141,8 @@ class RigExperiment:
             ]
         return out
 
-    def to_pandas(self):
-        """One row per point, with the shooting diagnostics as extra columns."""
-        import pandas as pd
-
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per point (columns with units), with the shooting diagnostics."""
         rows = []
         for r in self.runs:
             for p in r.points:
@@ -167,7 +165,13 @@ class RigExperiment:
                         "wall_time [s]": sh.get("wall_time"),
                     }
                 )
-        return pd.DataFrame(rows)
+        return rows
+
+    def to_pandas(self):
+        """`rows` as a pandas DataFrame."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rows())
 
     def failed(self) -> list[dict[str, Any]]:
         """``{"f_pwm", "fidelity", "u"}`` of every point whose shooting did not converge."""
@@ -291,12 +295,18 @@ class RigExperiment:
 
     def write(self, out: str | Path) -> dict[str, str]:
         """Write ``rig.csv``, ``rig.json`` (with diagnostics) and ``rig.png`` into ``out``."""
+        import csv
         import json
 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         files = {"csv": out / "rig.csv", "json": out / "rig.json", "figure": out / "rig.png"}
-        self.to_pandas().to_csv(files["csv"], index=False)
+        rows = self.rows()
+        with files["csv"].open("w", newline="", encoding="utf-8") as fh:
+            # The csv module, not pandas: the command does not pay pandas' import.
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
         files["json"].write_text(json.dumps(self.to_dict(diagnostics=True), indent=1))
         self.plot(files["figure"])
         return {k: str(v) for k, v in files.items()}

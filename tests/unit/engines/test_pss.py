@@ -136,3 +136,19 @@ def test_cli_rig_refuses_a_system_without_a_driver(capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "driver" in err[0]
+
+
+def test_rig_text_names_each_quantity_and_how_errors_are_defined(tmp_path, capsys):
+    code = main(["rig", "--f-pwm", "490.2", "--u", "0.3", "--out", str(tmp_path)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "p_rege_norm: the paper's n²k²I_r²R_l/(V_bb − I₁R_m)² on cycle-average currents" in text
+    assert "p_load_over_speed2: mean load power / (mean speed)²" in text
+    assert "(averaged − switched)/|switched| of d" in text
+    assert "p_rege_norm error" in text and "P_rege/ω² error" not in text
+
+
+def test_progress_bar_counts_the_points(capsys):
+    rig.rig_experiment(f_pwm=(490.2,), us=(0.5, 1.0), progress=True)
+    err = capsys.readouterr().err
+    assert "rig" in err and "2/2" in err

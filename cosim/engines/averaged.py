@@ -452,8 +452,9 @@ def simulate_averaged(
     max_step: float = np.inf,
     n_samples: int = 400,
     hold_diodes: bool = True,
+    exact: bool = True,
 ):
-    """Integrate the averaged model with SciPy ``solve_ivp`` (DOP853) and state events.
+    """Integrate the averaged model: in closed form where affine, else DOP853; state events.
 
     The state integrated is the mechanism's plus any capacitor voltages, together with
     the energy integrals of the ledger; inductor currents are algebraic (L -> 0).
@@ -483,6 +484,10 @@ def simulate_averaged(
         Hold the diode patterns between events (default). False: settle at every
         right-hand-side evaluation (the right-hand side then has kinks inside steps;
         for cross-checks).
+    exact : bool
+        Where the held right-hand side is affine (affine mechanics, no time-dependent
+        source, shaft moving), propagate it in closed form (`_modal_form`: states,
+        ledger integrals and event instants exact) instead of integrating (default).
 
     Returns
     -------
@@ -491,7 +496,7 @@ def simulate_averaged(
         patterns that became inconsistent, located as events), ``diode_event_times``
         [s], ``settle_fallbacks`` (settles redone by the L -> 0 search) and
         ``unheld_intervals`` (command intervals finished without holding, see
-        `MAX_DIODE_EVENTS`).
+        `MAX_DIODE_EVENTS`) and ``exact_pieces`` (pieces propagated in closed form).
     """
     from cosim.engines.events import A_HYST, W_HYST
     from cosim.result import build_result
@@ -519,6 +524,8 @@ def simulate_averaged(
     #: With affine mechanics: the whole right-hand side as one affine + quadratic map.
     fused: list[tuple | None] = [None]
     fused_memo: dict = {}
+    modal_memo: dict = {}  # closed-form propagation of a fused map (None: not modal)
+    n_exact = [0]
     sslow = list(slow).index(cs.shaft_index)
     sidx_m = cs.shaft_index - cs.ns
 
@@ -631,18 +638,28 @@ def simulate_averaged(
                 if fused[0] is None:
                     fused[0] = fused_memo[fkey] = _fused_rhs(cs, form[0], uvec, mode, slow)
             te = np.linspace(ta, tb, max(int(n_samples * (tb - ta) / (t1 - t0)), 2))
-            sol = solve_ivp(
-                rhs,
-                (ta, tb),
-                y,
-                method="DOP853",
-                rtol=rtol,
-                atol=atol,
-                max_step=max_step,
-                t_eval=te,
-                events=events,
-                args=(inputs, uvec, mode),
-            )
+            seg = None
+            if exact and fused[0] is not None and mode != 0:
+                mkey = (id(fused[0]), use_hold)
+                if mkey not in modal_memo:
+                    modal_memo[mkey] = _modal_form(fused[0], form[0], nslow, sslow, mode, use_hold)
+                seg = modal_memo[mkey]
+            if seg is not None:
+                sol = _exact_piece(seg, y, ta, tb, te, nslow, len(events))
+                n_exact[0] += 1
+            else:
+                sol = solve_ivp(
+                    rhs,
+                    (ta, tb),
+                    y,
+                    method="DOP853",
+                    rtol=rtol,
+                    atol=atol,
+                    max_step=max_step,
+                    t_eval=te,
+                    events=events,
+                    args=(inputs, uvec, mode),
+                )
             if sol.status == -1:
                 raise RuntimeError(f"averaged integration failed: {sol.message}")
             first = 0 if not pieces else 1
@@ -685,6 +702,7 @@ def simulate_averaged(
         "diode_event_times": diode_times,
         "settle_fallbacks": model.fallbacks["settle"] - fallbacks0["settle"],
         "unheld_intervals": unheld,
+        "exact_pieces": n_exact[0],
         "configurations": cc.cache_size,
     }
     return build_result(
@@ -779,6 +797,78 @@ def _fused_rhs(cs: CompiledSystem, af: AveragedForm, uvec: np.ndarray, mode: int
         L[r, sp_] = c.torque_per_amp * ci[k]
         r += 1
     return L, l0, Q.reshape(n_out, ns * ns)
+
+
+def _modal_form(fused, af: AveragedForm, ns: int, sslow: int, mode: int, diode_guards: bool):
+    """Closed-form propagation of a fused right-hand side (`cosim.engines.propagator`).
+
+    The slow states obey ``dy/dt = A y + b`` (the state rows of the fused map are
+    affine); the ledger powers are quadratic forms of ``[y, 1]``. Guards (kept >= 0):
+    the shaft speed's (``mode · ω + W_HYST``) and, with ``diode_guards``, every held
+    diode margin plus `DIODE_HYST`, the same conditions as the events of the
+    ``solve_ivp`` path. ``None`` where the modal form is refused.
+    """
+    from cosim.engines.events import W_HYST
+    from cosim.engines.propagator import modal_segment
+
+    L, l0, Q = fused
+    if np.any(Q[:ns]):
+        return None
+    guards = [np.zeros(ns + 1)]
+    guards[0][sslow], guards[0][-1] = mode, W_HYST
+    if diode_guards and af._D is not None:
+        if af._E is not None:
+            return None
+        guards += list(np.column_stack([af._D, af._d0 + DIODE_HYST]))
+    n_pow = len(l0) - ns
+    quad = np.zeros((n_pow, ns + 1, ns + 1))
+    Qp = Q[ns:].reshape(n_pow, ns, ns)
+    quad[:, :ns, :ns] = 0.5 * (Qp + Qp.transpose(0, 2, 1))
+    quad[:, :ns, ns] = quad[:, ns, :ns] = 0.5 * L[ns:]
+    quad[:, ns, ns] = l0[ns:]
+    z_rows = np.column_stack([af.Za, af.za0])
+    return modal_segment(L[:ns], l0[:ns], np.array(guards), quad, z_rows)
+
+
+@dataclass
+class _Piece:
+    """What `_exact_piece` returns, shaped as the ``solve_ivp`` result it replaces."""
+
+    t: np.ndarray
+    y: np.ndarray
+    status: int
+    t_events: list
+    y_events: list
+    message: str = ""
+
+
+def _exact_piece(seg, y: np.ndarray, ta: float, tb: float, te: np.ndarray, ns: int, n_ev: int):
+    """Propagate ``y`` (slow states, then energy integrals) exactly from ``ta`` to ``tb``.
+
+    Stops at the first guard crossing; the samples are the ``te`` up to the stop, each
+    computed from the piece's start (no accumulated error). Guard 0 (the speed) is event
+    0; any diode guard is the last event (``n_ev - 1``), as in the ``solve_ivp`` path.
+    """
+    x0, e0 = y[:ns], y[ns:]
+    w = seg.modal(x0)
+    hit = seg.first_crossing(w, tb - ta)
+    t_stop = tb if hit is None else ta + hit[0]
+
+    def at(hs: np.ndarray) -> np.ndarray:
+        xn, de = seg.advance_many(x0, w, hs)
+        return np.hstack([xn, e0 + de])
+
+    ts = te[te <= t_stop]
+    Y = at(ts - ta).T
+    Y[:, ts == ta] = y[:, None]  # the start itself, bit for bit
+    t_events: list = [np.zeros(0)] * n_ev
+    y_events: list = [np.zeros((0, len(y)))] * n_ev
+    if hit is None:
+        return _Piece(ts, Y, 0, t_events, y_events)
+    j = 0 if hit[1] == 0 else n_ev - 1
+    t_events[j] = np.array([t_stop])
+    y_events[j] = at(np.array([hit[0]]))
+    return _Piece(ts, Y, 1, t_events, y_events)
 
 
 #: One `AveragedModel` per compiled system, so that its compiled forms serve every run.

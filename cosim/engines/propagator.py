@@ -154,6 +154,30 @@ class ModalSegment:
         energies = (self.energy_T @ W.ravel()).real
         return Xn, iX, energies, iY
 
+    def advance_many(self, X: np.ndarray, w: np.ndarray, hs: np.ndarray):
+        """`advance`'s state and energy integrals at many offsets ``hs`` [s] at once.
+
+        Returns ``(Xn, energies)`` with one row per offset, each computed from ``X`` at
+        offset 0 (dense output: no accumulated error between samples).
+        """
+        hs = np.asarray(hs, dtype=float)
+        lam = self.lam
+        x = np.multiply.outer(hs, lam)
+        em1 = np.expm1(x)
+        Xn = np.repeat(X[None, :], len(hs), axis=0)
+        Xn[:, self.r] += ((em1 * w) @ self.V.T).real[:, :-1]
+        if len(self.integ):
+            p1 = em1 * self.inv_lam
+            if self.lam_zero is not None:
+                p1[:, self.lam_zero] = hs[:, None]
+            iY = ((p1 * w) @ self.V.T).real
+            Xn[:, self.integ] += iY @ self.m_integ.T
+        pp = np.expm1(np.multiply.outer(hs, self.lam_pair)) * self.inv_pair
+        if self.pair_zero is not None:
+            pp[:, self.pair_zero] = hs[:, None]
+        W = (np.multiply.outer(w, w)[None] * pp).reshape(len(hs), -1)
+        return Xn, (W @ self.energy_T.T).real
+
     def first_crossing(self, w: np.ndarray, h: float):
         """Earliest ``(s, j)`` in ``(0, h]`` where guard ``j`` goes negative, or ``None``.
 

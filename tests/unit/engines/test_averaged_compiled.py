@@ -113,3 +113,26 @@ def test_averaging_error_vanishes_linearly_as_inductance_goes_to_zero():
         for q in ("damping", "p_load_over_speed2"):
             assert abs(big[q]) > 1e-3  # the averaging error is visible at the real L
             assert abs(small[q]) == pytest.approx(0.01 * abs(big[q]), rel=0.25)
+
+
+@pytest.mark.parametrize("u, speed", [(0.3, 18.0), (0.8, 0.0), (0.15, -12.0)])
+def test_closed_form_pieces_equal_the_integrated_path(u, speed):
+    """The rig's held right-hand side is affine: closed form vs DOP853 at rtol 1e-11."""
+    from cosim.engines.averaged import simulate_averaged
+    from cosim.engines.run import make_run
+    from cosim.inputs import make_schedule
+
+    system = paper.test_rig(f_pwm=20e3)
+    sched = make_schedule(system, (0.0, 0.2), u=u)
+    run = make_run(system, sched, (0.0, 0.2), {"shaft.speed": speed})
+    ex = simulate_averaged(run)
+    ivp = simulate_averaged(run, exact=False, rtol=1e-11, atol=1e-14)
+    assert ex.stats["exact_pieces"] >= 1 and ivp.stats["exact_pieces"] == 0
+    assert ex.stats["diode_events"] == ivp.stats["diode_events"]
+    np.testing.assert_allclose(ex.t, ivp.t, rtol=0, atol=1e-9)
+    for name in ("shaft.speed", "damper.i", "driver.i", "load.p"):
+        a, b = np.asarray(ex[name]), np.asarray(ivp[name])
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9 * np.max(np.abs(b)))
+    for led in (ex.ledger, ivp.ledger):
+        assert abs(led.residual) < 1e-9 * led.E
+    assert ex.ledger.E_rege == pytest.approx(ivp.ledger.E_rege, rel=1e-8)

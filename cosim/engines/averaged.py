@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
-from scipy.integrate import solve_ivp
 
 from cosim.compiled import CompiledSystem, compile_system
 from cosim.control import PWM
@@ -648,6 +647,10 @@ def simulate_averaged(
                 sol = _exact_piece(seg, y, ta, tb, te, nslow, len(events))
                 n_exact[0] += 1
             else:
+                # Imported here: scipy.integrate is slow to import, and closed-form runs
+                # never need it.
+                from scipy.integrate import solve_ivp
+
                 sol = solve_ivp(
                     rhs,
                     (ta, tb),

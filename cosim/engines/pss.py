@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import sympy as sp
-from scipy.linalg import expm
 
 from cosim.compiled import CompiledSystem, compile_system
 from cosim.errors import ParameterError
@@ -142,6 +141,8 @@ def _transition(A: np.ndarray, b: np.ndarray, h: float, modal: dict, key) -> tup
         lam, V, Vi = form
         E = ((V * np.exp(lam * h)) @ Vi).real
     else:
+        from scipy.linalg import expm
+
         E = expm(form * h)
     return E[:n, :n], E[:n, n]
 

@@ -152,3 +152,19 @@ def test_progress_bar_counts_the_points(capsys):
     rig.rig_experiment(f_pwm=(490.2,), us=(0.5, 1.0), progress=True)
     err = capsys.readouterr().err
     assert "rig" in err and "2/2" in err
+
+
+def test_switched_shooting_at_20_khz_agrees_with_a_long_plain_run():
+    """0.5 s (~12 mechanical time constants, 10 000 periods) from the averaged state."""
+    system = paper.test_rig(f_pwm=20e3)
+    av = periodic_steady_state(
+        system, u=0.3, fidelity="averaged", initial_state={"shaft.speed": 20.0}
+    )
+    sw = periodic_steady_state(system, u=0.3, fidelity="switched", initial_state=av.state)
+    assert sw.converged
+    r = simulate(system, u=0.3, t_span=(0.0, 0.5), fidelity="switched", initial_state=av.state)
+    last = -2  # the last full period
+    for name in ("shaft.speed", "damper.i", "driver.i"):
+        assert r.cycle[name][last] == pytest.approx(sw.result.cycle[name][0], rel=2e-5)
+    # The start was measurably off: the agreement is the settling, not the start.
+    assert abs(av.state["shaft.speed"] / sw.result.cycle["shaft.speed"][0] - 1) > 1e-2

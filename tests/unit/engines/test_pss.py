@@ -168,3 +168,23 @@ def test_switched_shooting_at_20_khz_agrees_with_a_long_plain_run():
         assert r.cycle[name][last] == pytest.approx(sw.result.cycle[name][0], rel=2e-5)
     # The start was measurably off: the agreement is the settling, not the start.
     assert abs(av.state["shaft.speed"] / sw.result.cycle["shaft.speed"][0] - 1) > 1e-2
+
+
+def test_one_compilation_serves_every_pwm_frequency(monkeypatch):
+    import cosim.compiled as compiled
+
+    count = [0]
+    init = compiled.CompiledSystem.__init__
+
+    def counting(self, system):
+        count[0] += 1
+        init(self, system)
+
+    monkeypatch.setattr(compiled.CompiledSystem, "__init__", counting)
+    ex = rig.rig_experiment(f_pwm=(490.2, 20e3), us=(0.3,), system=paper.test_rig())
+    assert count[0] == 1
+    # The shared tables give what a system compiled at 20 kHz on its own gives.
+    own = rig.rig_experiment(f_pwm=(20e3,), us=(0.3,), system=paper.test_rig(f_pwm=20e3))
+    assert count[0] == 2
+    shared = next(r for r in ex.runs if r.f_pwm == 20e3 and r.fidelity == "switched")
+    assert shared.points[0].damping == pytest.approx(own.runs[0].points[0].damping, rel=1e-12)

@@ -195,7 +195,7 @@ class AveragedForm:
 
     def powers(self, y: np.ndarray) -> np.ndarray:
         """Cycle-average absorbed power of every branch [W]."""
-        yy = (y[..., :, None] * y[..., None, :]).reshape(*y.shape[:-1], -1)
+        yy = (y[..., :, None] * y[..., None, :]).reshape(*y.shape[:-1], y.shape[-1] ** 2)
         return yy @ self._Q + y @ self._g.T + self._c
 
     def margin(self, y: np.ndarray, t: float, source_emf) -> float:
@@ -743,6 +743,8 @@ def _samples(model: AveragedModel, X0: np.ndarray, pieces, direction_of):
     for t, yp, af, inputs in pieces:
         rows = slice(k, k + len(t))
         k += len(t)
+        if not len(t):
+            continue
         if af is not None:
             ys = yp[:, :nslow]
             X[rows, ind] = af.state(ys)[:, ind]

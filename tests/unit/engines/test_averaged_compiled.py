@@ -136,3 +136,15 @@ def test_closed_form_pieces_equal_the_integrated_path(u, speed):
     for led in (ex.ledger, ivp.ledger):
         assert abs(led.residual) < 1e-9 * led.E
     assert ex.ledger.E_rege == pytest.approx(ivp.ledger.E_rege, rel=1e-8)
+
+
+def test_forms_take_no_samples_as_well():
+    """A piece ended by an event at its start has no output rows (seen on the pendulum)."""
+    cs = compile_system(paper.test_rig(f_pwm=20e3))
+    model = AveragedModel(cs)
+    X = cs.x0.astype(float).copy()
+    X[cs.shaft_index] = 10.0
+    af = model.averaged_form(model.hold(X, {"u": 0.3}, 1))
+    empty = np.zeros((0, len(model.slow)))
+    assert af.powers(empty).shape == (0, cs.circuit.nb)
+    assert af.state(empty).shape == (0, cs.n)

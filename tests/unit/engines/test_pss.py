@@ -136,3 +136,55 @@ def test_cli_rig_refuses_a_system_without_a_driver(capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "driver" in err[0]
+
+
+def test_rig_text_names_each_quantity_and_how_errors_are_defined(tmp_path, capsys):
+    code = main(["rig", "--f-pwm", "490.2", "--u", "0.3", "--out", str(tmp_path)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "p_rege_norm: the paper's n²k²I_r²R_l/(V_bb − I₁R_m)² on cycle-average currents" in text
+    assert "p_load_over_speed2: mean load power / (mean speed)²" in text
+    assert "(averaged − switched)/|switched| of d" in text
+    assert "p_rege_norm error" in text and "P_rege/ω² error" not in text
+
+
+def test_progress_bar_counts_the_points(capsys):
+    rig.rig_experiment(f_pwm=(490.2,), us=(0.5, 1.0), progress=True)
+    err = capsys.readouterr().err
+    assert "rig" in err and "2/2" in err
+
+
+def test_switched_shooting_at_20_khz_agrees_with_a_long_plain_run():
+    """0.5 s (~12 mechanical time constants, 10 000 periods) from the averaged state."""
+    system = paper.test_rig(f_pwm=20e3)
+    av = periodic_steady_state(
+        system, u=0.3, fidelity="averaged", initial_state={"shaft.speed": 20.0}
+    )
+    sw = periodic_steady_state(system, u=0.3, fidelity="switched", initial_state=av.state)
+    assert sw.converged
+    r = simulate(system, u=0.3, t_span=(0.0, 0.5), fidelity="switched", initial_state=av.state)
+    last = -2  # the last full period
+    for name in ("shaft.speed", "damper.i", "driver.i"):
+        assert r.cycle[name][last] == pytest.approx(sw.result.cycle[name][0], rel=2e-5)
+    # The start was measurably off: the agreement is the settling, not the start.
+    assert abs(av.state["shaft.speed"] / sw.result.cycle["shaft.speed"][0] - 1) > 1e-2
+
+
+def test_one_compilation_serves_every_pwm_frequency(monkeypatch):
+    import cosim.compiled as compiled
+
+    count = [0]
+    init = compiled.CompiledSystem.__init__
+
+    def counting(self, system):
+        count[0] += 1
+        init(self, system)
+
+    monkeypatch.setattr(compiled.CompiledSystem, "__init__", counting)
+    ex = rig.rig_experiment(f_pwm=(490.2, 20e3), us=(0.3,), system=paper.test_rig())
+    assert count[0] == 1
+    # The shared tables give what a system compiled at 20 kHz on its own gives.
+    own = rig.rig_experiment(f_pwm=(20e3,), us=(0.3,), system=paper.test_rig(f_pwm=20e3))
+    assert count[0] == 2
+    shared = next(r for r in ex.runs if r.f_pwm == 20e3 and r.fidelity == "switched")
+    assert shared.points[0].damping == pytest.approx(own.runs[0].points[0].damping, rel=1e-12)

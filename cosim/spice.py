@@ -252,162 +252,13 @@ def _build(
         )
     if method not in ("gear", "trap"):
         raise ParameterError(f"method = {method!r}; accepted: 'gear' or 'trap'")
-    values = dict(system.values)
-    mech = system.mechanism
-    shaft = mech.shaft_speed
     period = system.pwm.period
     edge = 1e-6 * period if edge is None else edge
-    names = _Names()
-    lines: list[str] = []
-
-    # Mechanism inputs other than u are held at their defaults (or the given values).
-    given = dict(inputs or {})
-    for spec in mech.inputs:
-        values[spec.symbol] = float(given.pop(spec.name, spec.default))
-    if given:
-        raise ParameterError(
-            f"inputs {sorted(given)} are unknown; accepted: {[i.name for i in mech.inputs]}"
-        )
-    motors = system.motors
-    for m in motors:
-        values[m.speed] = shaft  # every motor turns with the shaft
-
-    # Mechanical nodes (only when there is something to move).
-    j_mech = _value(mech.shaft_inertia, values, "shaft inertia")
-    j_total = j_mech + sum(_value(m.reflected_inertia(), values, m.name) for m in motors)
-    has_mech = bool(motors) or j_mech > 0
-    sym_map: dict[sp.Symbol, str] = {_T: "time"}
-    state_node: dict[sp.Symbol, str] = {}
-    if has_mech:
-        if j_total <= 0:
-            raise ParameterError(
-                f"{system.name}: the shaft inertia is {j_total:g} kg·m²; accepted: > 0 "
-                "(it is the capacitance of the speed node)"
-            )
-        for s in mech.states:
-            state_node[s] = names.new("m_", str(s))
-            sym_map[s] = f"v({state_node[s]})"
-
-    # Gate drives.
-    duties = system.damper.gate_duties(u, direction)
-    gate_node: dict[str, str] = {}
-    for g in system.circuit.gates:
-        if g not in duties:
-            raise CircuitError(
-                f"gate {g!r} has no duty in the damper's gate logic (it gives {sorted(duties)})"
-            )
-        on, off = system.pwm.on_interval(duties[g])
-        gate_node[g] = names.new("g_", g)
-        vname = names.new("v_gate_", g)
-        lines.append(f"* gate {g}: duty {duties[g]:.6g}, on over [{on:.9g}, {off:.9g}) s")
-        lines.append(_gate_source(vname, gate_node[g], on, off, period, edge))
-
-    # Circuit nodes: every ground is SPICE's node 0.
-    node_vec: dict[str, str] = {}
-    spice_node: dict[str, str] = {}
-    for n in system.circuit.nodes:
-        if n in system.circuit.ground:
-            spice_node[n], node_vec[n] = "0", "0"
-        else:
-            spice_node[n] = names.new("n_", n)
-            node_vec[n] = f"v({spice_node[n]})"
-
-    current_vec: dict[str, str] = {}
-    models: list[str] = []
-
-    def emf_text(e: sp.Expr) -> tuple[bool, str]:
-        """(is constant, SPICE value or expression) of an EMF."""
-        e = sp.sympify(e).subs(values)
-        if not e.free_symbols:
-            return True, _num(float(e))
-        return False, _spice_expr(e, sym_map)
-
-    for b in system.circuit.branches:
-        p, q = spice_node[b.pos], spice_node[b.neg]
-        ammeter = names.new("v_", b.name)
-        current_vec[b.name] = f"i({ammeter})"
-        lines.append(f"* {b.name} ({b.kind}, {b.role}, {b.control})")
-        if b.kind == "inductor":
-            mid = names.new("x_", b.name)
-            lval = _value(b.value, values, f"{b.name} inductance")
-            i0 = _value(b.initial, values, f"{b.name} initial current")
-            lines += [
-                f"{ammeter} {p} {mid} DC 0",
-                f"{names.new('l_', b.name)} {mid} {q} {_num(lval)} IC={_num(i0)}",
-            ]
-            continue
-        if b.kind == "capacitor":
-            mid = names.new("x_", b.name)
-            cval = _value(b.value, values, f"{b.name} capacitance")
-            v0 = _value(b.initial, values, f"{b.name} initial voltage")
-            lines += [
-                f"{ammeter} {p} {mid} DC 0",
-                f"{names.new('c_', b.name)} {mid} {q} {_num(cval)} IC={_num(v0)}",
-            ]
-            continue
-        if b.control == "fixed":
-            r = _value(b.resistance[0], values, f"{b.name} resistance")
-            const, e = emf_text(b.emf[0])
-            mid = names.new("x_", b.name) if r != 0 else q
-            if const:
-                lines.append(f"{ammeter} {p} {mid} DC {e}")
-            else:  # back-EMF or time-dependent source behind an ammeter
-                mid2 = names.new("y_", b.name)
-                lines += [
-                    f"{ammeter} {p} {mid2} DC 0",
-                    f"{names.new('b_', b.name)} {mid2} {mid} V={e}",
-                ]
-            if r != 0:
-                lines.append(f"{names.new('r_', b.name)} {mid} {q} {_num(r)}")
-            continue
-        lines += _switch_lines(b, values, p, q, ammeter, gate_node, names, models)
-
-    # Mechanics: torque balance at the speed node, other states as integrators.
-    motor_info: list[dict] = []
-    shaft_torque_expr: sp.Expr | None = None
-    if has_mech:
-        w = state_node[shaft]
-        ws = _num(friction_smoothing)
-        direction_sub = {mech.direction: sp.tanh(shaft / friction_smoothing)}
-        x0 = dict(mech.initial)
-        if initial_speed is not None:
-            x0[shaft] = initial_speed
-        lines.append(f"* mechanism {mech.name}: node voltage = state, shaft C = J_total [kg·m²]")
-        for s in mech.states:
-            c = j_total if s == shaft else 1.0
-            lines.append(
-                f"{names.new('c_', str(s))} {state_node[s]} 0 {_num(c)} "
-                f"IC={_num(float(x0.get(s, 0.0)))}"
-            )
-            if s != shaft:
-                rhs = sp.sympify(mech.rhs[s]).subs(values).subs(direction_sub)
-                lines.append(
-                    f"{names.new('b_', f'rhs_{s}')} 0 {state_node[s]} I={_spice_expr(rhs, sym_map)}"
-                )
-        tau = sp.sympify(mech.shaft_torque).subs(values).subs(direction_sub)
-        if tau != 0:
-            shaft_torque_expr = tau
-            lines.append(
-                f"{names.new('b_', f'{mech.name}_torque')} 0 {w} I={_spice_expr(tau, sym_map)}"
-            )
-        for m in motors:
-            kt = _value(m.torque(1), values, f"{m.name} torque constant")
-            ke = _value(m.n * m.k, values, f"{m.name} back-EMF constant")
-            tc = _value(m.n * m.tau_c, values, f"{m.name} Coulomb friction")
-            bv = _value(m.n**2 * m.b, values, f"{m.name} viscous friction")
-            amp = current_vec[m.current_branch]
-            motor_info.append(
-                {"name": m.name, "kt": kt, "ke": ke, "coulomb": tc, "viscous": bv, "current": amp}
-            )
-            lines.append(f"* {m.name}: torque n k_t i, friction n tau_c sign(w) + n^2 b w")
-            lines.append(f"{names.new('b_', f'{m.name}_torque')} 0 {w} I={_num(kt)}*{amp}")
-            if tc > 0:
-                lines.append(
-                    f"{names.new('b_', f'{m.name}_coulomb')} {w} 0 I={_num(tc)}*tanh(v({w})/{ws})"
-                )
-            if bv > 0:
-                lines.append(f"{names.new('r_', f'{m.name}_viscous')} {w} 0 {_num(1.0 / bv)}")
-
+    deck = _DeckBuilder(system, inputs)
+    duties = deck.gates(u, direction, edge)
+    deck.circuit()
+    if deck.has_mech:
+        deck.mechanism(initial_speed, friction_smoothing)
     t_max = t_step if t_max is None else t_max
     head = [
         f"cosim {system.name}: u = {u:g}, f_pwm = {system.pwm.frequency:g} Hz, "
@@ -415,7 +266,7 @@ def _build(
         "* written by cosim.spice.to_netlist from the system's branches and values",
     ]
     tail = [
-        *models,
+        *deck.models,
         f".options reltol={_num(reltol)} abstol=1e-12 vntol=1e-9 chgtol=1e-16 "
         f"method={method} maxord=2 itl4=100",
         f".tran {_num(t_step)} {_num(t_stop)} 0 {_num(t_max)} uic",
@@ -428,18 +279,185 @@ def _build(
         ".end",
     ]
     return _Deck(
-        text="\n".join(head + lines + tail) + "\n",
+        text="\n".join(head + deck.lines + tail) + "\n",
         period=period,
-        node_vec=node_vec,
-        current_vec=current_vec,
-        state_vec={str(s): f"v({n})" for s, n in state_node.items()},
-        shaft=str(shaft) if has_mech else None,
-        inertia=j_total,
-        motors=motor_info,
-        shaft_torque=shaft_torque_expr,
+        node_vec=deck.node_vec,
+        current_vec=deck.current_vec,
+        state_vec={str(s): f"v({n})" for s, n in deck.state_node.items()},
+        shaft=str(system.mechanism.shaft_speed) if deck.has_mech else None,
+        inertia=deck.j_total,
+        motors=deck.motor_info,
+        shaft_torque=deck.shaft_torque,
         friction_smoothing=friction_smoothing,
         gate_duties={g: float(duties[g]) for g in system.circuit.gates},
     )
+
+
+class _DeckBuilder:
+    """The netlist's element lines, written section by section from one system."""
+
+    def __init__(self, system: System, inputs: Mapping[str, float] | None) -> None:
+        self.system = system
+        self.values = dict(system.values)
+        self.names = _Names()
+        self.lines: list[str] = []
+        self.models: list[str] = []
+        self.node_vec: dict[str, str] = {}
+        self.current_vec: dict[str, str] = {}
+        self.state_node: dict[sp.Symbol, str] = {}
+        self.sym_map: dict[sp.Symbol, str] = {_T: "time"}
+        self.motor_info: list[dict] = []
+        self.shaft_torque: sp.Expr | None = None
+        mech = system.mechanism
+        # Mechanism inputs other than u are held at their defaults (or the given values).
+        given = dict(inputs or {})
+        for spec in mech.inputs:
+            self.values[spec.symbol] = float(given.pop(spec.name, spec.default))
+        if given:
+            raise ParameterError(
+                f"inputs {sorted(given)} are unknown; accepted: {[i.name for i in mech.inputs]}"
+            )
+        for m in system.motors:
+            self.values[m.speed] = mech.shaft_speed  # every motor turns with the shaft
+        # Mechanical nodes (only when there is something to move).
+        j_mech = _value(mech.shaft_inertia, self.values, "shaft inertia")
+        self.j_total = j_mech + sum(
+            _value(m.reflected_inertia(), self.values, m.name) for m in system.motors
+        )
+        self.has_mech = bool(system.motors) or j_mech > 0
+        if self.has_mech:
+            if self.j_total <= 0:
+                raise ParameterError(
+                    f"{system.name}: the shaft inertia is {self.j_total:g} kg·m²; accepted: > 0 "
+                    "(it is the capacitance of the speed node)"
+                )
+            for s in mech.states:
+                self.state_node[s] = self.names.new("m_", str(s))
+                self.sym_map[s] = f"v({self.state_node[s]})"
+
+    def gates(self, u: float, direction: int, edge: float) -> dict[str, float]:
+        """Gate drives; returns the duty of every gate [1]."""
+        system, names = self.system, self.names
+        duties = system.damper.gate_duties(u, direction)
+        self.gate_node: dict[str, str] = {}
+        for g in system.circuit.gates:
+            if g not in duties:
+                raise CircuitError(
+                    f"gate {g!r} has no duty in the damper's gate logic (it gives {sorted(duties)})"
+                )
+            on, off = system.pwm.on_interval(duties[g])
+            self.gate_node[g] = names.new("g_", g)
+            vname = names.new("v_gate_", g)
+            self.lines.append(f"* gate {g}: duty {duties[g]:.6g}, on over [{on:.9g}, {off:.9g}) s")
+            self.lines.append(
+                _gate_source(vname, self.gate_node[g], on, off, system.pwm.period, edge)
+            )
+        return duties
+
+    def _emf_text(self, e: sp.Expr) -> tuple[bool, str]:
+        """(is constant, SPICE value or expression) of an EMF."""
+        e = sp.sympify(e).subs(self.values)
+        if not e.free_symbols:
+            return True, _num(float(e))
+        return False, _spice_expr(e, self.sym_map)
+
+    def circuit(self) -> None:
+        """Nodes (every ground is SPICE's node 0) and every branch behind its ammeter."""
+        circuit = self.system.circuit
+        self.spice_node: dict[str, str] = {}
+        for n in circuit.nodes:
+            if n in circuit.ground:
+                self.spice_node[n], self.node_vec[n] = "0", "0"
+            else:
+                self.spice_node[n] = self.names.new("n_", n)
+                self.node_vec[n] = f"v({self.spice_node[n]})"
+        for b in circuit.branches:
+            self._branch(b)
+
+    def _branch(self, b) -> None:
+        names, values, lines = self.names, self.values, self.lines
+        p, q = self.spice_node[b.pos], self.spice_node[b.neg]
+        ammeter = names.new("v_", b.name)
+        self.current_vec[b.name] = f"i({ammeter})"
+        lines.append(f"* {b.name} ({b.kind}, {b.role}, {b.control})")
+        if b.kind in ("inductor", "capacitor"):
+            what, letter, start = (
+                ("inductance", "l_", "initial current")
+                if b.kind == "inductor"
+                else ("capacitance", "c_", "initial voltage")
+            )
+            mid = names.new("x_", b.name)
+            val = _value(b.value, values, f"{b.name} {what}")
+            x0 = _value(b.initial, values, f"{b.name} {start}")
+            lines += [
+                f"{ammeter} {p} {mid} DC 0",
+                f"{names.new(letter, b.name)} {mid} {q} {_num(val)} IC={_num(x0)}",
+            ]
+            return
+        if b.control != "fixed":
+            lines += _switch_lines(b, values, p, q, ammeter, self.gate_node, names, self.models)
+            return
+        r = _value(b.resistance[0], values, f"{b.name} resistance")
+        const, e = self._emf_text(b.emf[0])
+        mid = names.new("x_", b.name) if r != 0 else q
+        if const:
+            lines.append(f"{ammeter} {p} {mid} DC {e}")
+        else:  # back-EMF or time-dependent source behind an ammeter
+            mid2 = names.new("y_", b.name)
+            lines += [f"{ammeter} {p} {mid2} DC 0", f"{names.new('b_', b.name)} {mid2} {mid} V={e}"]
+        if r != 0:
+            lines.append(f"{names.new('r_', b.name)} {mid} {q} {_num(r)}")
+
+    def mechanism(self, initial_speed: float | None, friction_smoothing: float) -> None:
+        """Torque balance at the speed node (C = J_total), other states as integrators."""
+        mech, names, values, lines = self.system.mechanism, self.names, self.values, self.lines
+        shaft = mech.shaft_speed
+        w = self.state_node[shaft]
+        direction_sub = {mech.direction: sp.tanh(shaft / friction_smoothing)}
+        x0 = dict(mech.initial)
+        if initial_speed is not None:
+            x0[shaft] = initial_speed
+        lines.append(f"* mechanism {mech.name}: node voltage = state, shaft C = J_total [kg·m²]")
+        for s in mech.states:
+            c = self.j_total if s == shaft else 1.0
+            lines.append(
+                f"{names.new('c_', str(s))} {self.state_node[s]} 0 {_num(c)} "
+                f"IC={_num(float(x0.get(s, 0.0)))}"
+            )
+            if s != shaft:
+                rhs = sp.sympify(mech.rhs[s]).subs(values).subs(direction_sub)
+                lines.append(
+                    f"{names.new('b_', f'rhs_{s}')} 0 {self.state_node[s]} "
+                    f"I={_spice_expr(rhs, self.sym_map)}"
+                )
+        tau = sp.sympify(mech.shaft_torque).subs(values).subs(direction_sub)
+        if tau != 0:
+            self.shaft_torque = tau
+            lines.append(
+                f"{names.new('b_', f'{mech.name}_torque')} 0 {w} I={_spice_expr(tau, self.sym_map)}"
+            )
+        for m in self.system.motors:
+            self._motor(m, w, _num(friction_smoothing))
+
+    def _motor(self, m, w: str, ws: str) -> None:
+        """One motor's torque n k_t i and friction n tau_c sign(w) + n² b w on the shaft."""
+        values, names = self.values, self.names
+        kt = _value(m.torque(1), values, f"{m.name} torque constant")
+        ke = _value(m.n * m.k, values, f"{m.name} back-EMF constant")
+        tc = _value(m.n * m.tau_c, values, f"{m.name} Coulomb friction")
+        bv = _value(m.n**2 * m.b, values, f"{m.name} viscous friction")
+        amp = self.current_vec[m.current_branch]
+        self.motor_info.append(
+            {"name": m.name, "kt": kt, "ke": ke, "coulomb": tc, "viscous": bv, "current": amp}
+        )
+        self.lines.append(f"* {m.name}: torque n k_t i, friction n tau_c sign(w) + n^2 b w")
+        self.lines.append(f"{names.new('b_', f'{m.name}_torque')} 0 {w} I={_num(kt)}*{amp}")
+        if tc > 0:
+            self.lines.append(
+                f"{names.new('b_', f'{m.name}_coulomb')} {w} 0 I={_num(tc)}*tanh(v({w})/{ws})"
+            )
+        if bv > 0:
+            self.lines.append(f"{names.new('r_', f'{m.name}_viscous')} {w} 0 {_num(1.0 / bv)}")
 
 
 def _switch_lines(

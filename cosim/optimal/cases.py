@@ -313,13 +313,11 @@ class _Model:
         self, system: System, damper_scheme: str, task: Task, compiled: bool = True
     ) -> None:
         from cosim.compiled import compile_system
-        from cosim.engines.averaged import derive_symbolic
 
         sysd = system.with_scheme(damper_scheme)
         self.system = sysd
         cs = compile_system(sysd)
         mech = sysd.mechanism
-        values = sysd.values
         if len(cs.couplings) != 1 or cs.couplings[0].name != sysd.damper.motor:
             raise ParameterError(
                 f"system {system.name!r} has motors {[c.name for c in cs.couplings]}; "
@@ -331,15 +329,6 @@ class _Model:
                 f"{coupling.name}.coulomb_friction = {coupling.coulomb!r} N·m is not smooth; "
                 "accepted: 0 for optimisation"
             )
-        damper = next(m for m in sysd.motors if m.name == sysd.damper.motor)
-        # Decide the diode states well below any diode threshold (emf of 10 mV): the
-        # body diodes of S3/S4 then stay off, as in the paper's ideal circuit of each scheme.
-        n_k = float(sp.sympify(damper.n * damper.k).subs(values))
-        derived = derive_symbolic(sysd, speed=0.01 / n_k, zero_switch_resistance=True)
-        self.d_bar1 = float(sp.sympify(derived["d_bar1"]).subs(values))
-        self.d_bar2 = float(sp.sympify(derived["d_bar2"]).subs(values))
-        self.alpha = float(sp.sympify(derived["alpha"]).subs(values))
-
         self.states = list(mech.states)
         self.n = len(self.states)
         shaft = mech.shaft_speed
@@ -352,6 +341,30 @@ class _Model:
         self.input_names = [i.name for i in mech.inputs] + ["u"]
         self.input_specs = {i.name: i for i in sysd.inputs}
         v_syms = [sp.Symbol(name, real=True) for name in self.input_names]
+        damping, p_rege = self._damper_expressions(v_syms)
+        rhs = self._dynamics(cs, coupling, damping, v_syms)
+        self._power_flows(cs, coupling, damping, p_rege, v_syms)
+        self._cost_density(task, rhs, p_rege, v_syms, compiled)
+        # d(u) at the map's breakpoints (piecewise linear for the paper's maps).
+        breaks = [0.0, sysd.damper.control.u_r, 1.0] if damper_scheme == "hybrid" else [0.0, 1.0]
+        self.u_breaks = np.array(breaks)
+        v0 = np.zeros(len(v_syms))
+        self.d_breaks = np.array([self.damping(np.zeros(self.n), _with(v0, -1, b)) for b in breaks])
+
+    def _damper_expressions(self, v_syms: list[sp.Symbol]) -> tuple[sp.Expr, sp.Expr]:
+        """The paper's averaged damping d(u) [N·m·s/rad] and P_rege(q̇, u) [W] of the damper."""
+        from cosim.engines.averaged import derive_symbolic
+
+        sysd, values = self.system, self.system.values
+        shaft = sysd.mechanism.shaft_speed
+        damper = next(m for m in sysd.motors if m.name == sysd.damper.motor)
+        # Decide the diode states well below any diode threshold (emf of 10 mV): the
+        # body diodes of S3/S4 then stay off, as in the paper's ideal circuit of each scheme.
+        n_k = float(sp.sympify(damper.n * damper.k).subs(values))
+        derived = derive_symbolic(sysd, speed=0.01 / n_k, zero_switch_resistance=True)
+        self.d_bar1 = float(sp.sympify(derived["d_bar1"]).subs(values))
+        self.d_bar2 = float(sp.sympify(derived["d_bar2"]).subs(values))
+        self.alpha = float(sp.sympify(derived["alpha"]).subs(values))
         u = v_syms[-1]
         dr, dd = sysd.damper.control.duty_expressions(u)
         duty_subs = {derived["D_r"]: dr, derived["D_d"]: dd}
@@ -364,27 +377,36 @@ class _Model:
         )
         if (damping.free_symbols | p_rege.free_symbols) - set(self.states) - set(v_syms):
             raise ParameterError(
-                f"{system.name}: derived damping depends on "
+                f"{sysd.name}: derived damping depends on "
                 f"{sorted(map(str, damping.free_symbols - {u}))}; accepted: duties only"
             )
-        # The compiled shaft equation with the damper current replaced by the averaged
-        # damper torque -d q_dot (torque = torque_per_amp * current).
+        self._damping = _lambdify([self.states, v_syms], damping)
+        self._p_rege = _lambdify([self.states, v_syms], p_rege)
+        return damping, p_rege
+
+    def _dynamics(self, cs, coupling, damping: sp.Expr, v_syms: list[sp.Symbol]) -> sp.Matrix:
+        """The compiled shaft equation with the damper current replaced by the averaged
+        damper torque −d q̇ (torque = torque_per_amp · current)."""
+        mech = self.system.mechanism
         i_sym = sp.Symbol(f"__i_{coupling.name}", real=True)
-        current = -damping * shaft / coupling.torque_per_amp
+        current = -damping * mech.shaft_speed / coupling.torque_per_amp
         rhs = sp.Matrix(
             [sp.sympify(e).subs({i_sym: current, mech.direction: 1}) for e in cs.mech_rhs_exprs]
         )
-        x_syms = self.states
-        args = [x_syms, v_syms]
-        jx = rhs.jacobian(x_syms)
-        jv = rhs.jacobian(v_syms)
+        args = [self.states, v_syms]
+        self._jacobians = (rhs.jacobian(self.states), rhs.jacobian(v_syms))
         self._f = _lambdify(args, rhs)
-        self._fj = _lambdify(args, [rhs, jx, jv])
-        # Power flows [W]: actuator work, regeneration, damper absorption, friction.
-        values_m = dict(values)
-        work = sum(sp.sympify(w).subs(values_m) for w in mech.work.values() if w is not None)
-        actuator = sp.sympify(mech.work["actuator"]).subs(values_m)
-        friction = sum(sp.sympify(dv).subs(values_m) for dv in mech.dissipation.values())
+        self._fj = _lambdify(args, [rhs, *self._jacobians])
+        return rhs
+
+    def _power_flows(self, cs, coupling, damping, p_rege, v_syms) -> None:
+        """Power flows [W]: actuator work, regeneration, damper absorption, friction."""
+        mech, values = self.system.mechanism, self.system.values
+        shaft, x_syms = mech.shaft_speed, self.states
+        args = [x_syms, v_syms]
+        work = sum(sp.sympify(w).subs(values) for w in mech.work.values() if w is not None)
+        actuator = sp.sympify(mech.work["actuator"]).subs(values)
+        friction = sum(sp.sympify(dv).subs(values) for dv in mech.dissipation.values())
         friction += coupling.viscous * shaft**2
         self.inertia = cs.inertia
         self.friction_coefficient = float(
@@ -393,12 +415,19 @@ class _Model:
         self._powers = _lambdify(
             args, [actuator, p_rege, damping * shaft**2, friction, work - actuator]
         )
-        stiffness = sp.sympify(mech.signals["stiffness"][0]).subs(values_m)
+        self._actuator = actuator
+        stiffness = sp.sympify(mech.signals["stiffness"][0]).subs(values)
         self.stiffness_expr = stiffness
         self._stiffness = _lambdify(args, stiffness)
-        self._damping = _lambdify(args, damping)
-        self._p_rege = _lambdify(args, p_rege)
-        # Running cost density [1/s] and its exact derivatives.
+        # Stiffness gradient for the state-dependent critical damping.
+        kx = sp.Matrix([stiffness]).jacobian(x_syms)
+        self._stiffness_grad = _lambdify(args, [stiffness, kx])
+
+    def _cost_density(self, task: Task, rhs, p_rege, v_syms, compiled: bool) -> None:
+        """Running cost density [1/s] and its exact derivatives (lambdified and, with a C
+        compiler, compiled)."""
+        x_syms = self.states
+        args = [x_syms, v_syms]
         w1, w2, w3, w4 = task.weights
         q = x_syms[self.q_index]
         names = dict(zip(self.input_names, v_syms, strict=True))
@@ -418,7 +447,7 @@ class _Model:
             "v": list(v_syms),
             "rhs": rhs,
             "density": density,
-            "actuator": actuator,
+            "actuator": self._actuator,
             "p_rege": p_rege,
         }
         cost_all = [
@@ -431,19 +460,12 @@ class _Model:
         ]
         self._cost_all = _lambdify(args, cost_all)
         # The same expressions compiled to C: ~16x faster step + expansion (None without gcc).
+        jx, jv = self._jacobians
         self.compiled = (
             _CompiledModel.build(x_syms, v_syms, [rhs, jx, jv], cost_all) if compiled else None
         )
         self.target = task.target
         self.w1 = w1
-        # Stiffness gradient for the state-dependent critical damping.
-        kx = sp.Matrix([stiffness]).jacobian(x_syms)
-        self._stiffness_grad = _lambdify(args, [stiffness, kx])
-        # d(u) at the map's breakpoints (piecewise linear for the paper's maps).
-        breaks = [0.0, sysd.damper.control.u_r, 1.0] if damper_scheme == "hybrid" else [0.0, 1.0]
-        self.u_breaks = np.array(breaks)
-        v0 = np.zeros(len(v_syms))
-        self.d_breaks = np.array([self.damping(np.zeros(self.n), _with(v0, -1, b)) for b in breaks])
 
     # -- numeric evaluation --------------------------------------------------------
     def f(self, x: FloatArray, v: FloatArray) -> FloatArray:

@@ -54,6 +54,43 @@ def phi2(lam: np.ndarray, h: float) -> np.ndarray:
     return np.where(small, series, (np.expm1(x) - x) / (safe * safe))
 
 
+#: Below this |λh| the increment integrals take their series (the closed forms cancel).
+SERIES_LIMIT = 0.1
+_ORDER = 10
+_K = np.arange(1, _ORDER + 1)
+_FACT = np.cumprod(_K).astype(float)
+#: ψ(x, y)/h = Σ_{k,l≥1} x^k y^l / (k! l! (k + l + 1)), the coefficients of the series.
+PSI_SERIES = 1.0 / (np.outer(_FACT, _FACT) * (_K[:, None] + _K[None, :] + 1))
+
+
+def _phi1_minus_h(lam: np.ndarray, h: float) -> np.ndarray:
+    """φ₁(λ, h) − h = (e^{λh} − 1 − λh)/λ, its series for small λh, 0 at λ = 0 [s]."""
+    x = lam * h
+    small = np.abs(x) < 1e-3
+    safe = np.where(small, 1.0, lam)
+    series = h * x * (0.5 + x / 6.0 + x * x / 24.0 + x**3 / 120.0)
+    return np.where(small, series, (np.expm1(x) - x) / safe)
+
+
+def _psi(lam: np.ndarray, h: float, q: np.ndarray) -> np.ndarray:
+    """``ψ_ij = ∫₀ʰ (e^{λ_i s} − 1)(e^{λ_j s} − 1) ds`` for every pair [s].
+
+    Closed form ``φ₁(λ_i + λ_j) − φ₁(λ_i) − (φ₁(λ_j) − h)``; where both ``|λh|`` are
+    below `SERIES_LIMIT` it cancels, and the double series is used.
+    """
+    pair = np.add.outer(lam, lam)
+    psi = phi1(pair, h) - (q + h)[:, None] - q[None, :]
+    x = lam * h
+    small = np.abs(x) < SERIES_LIMIT
+    if small.any():
+        xs = x[small]
+        P = np.power.outer(xs, _K)  # (n_small, order)
+        ser = h * (P @ PSI_SERIES @ P.T)
+        idx = np.flatnonzero(small)
+        psi[np.ix_(idx, idx)] = ser
+    return psi
+
+
 @dataclass
 class ModalSegment:
     """Modal form of one configuration; see the module docstring.
@@ -76,6 +113,9 @@ class ModalSegment:
         ``guards_V * λ`` (time derivative of the guards).
     energy_T : ndarray
         ``(n_energy, m*m)``: the flattened ``VᵀQV`` of each power.
+    energy_Q : ndarray
+        ``(n_energy, m, m)``: each power's ``Q + Qᵀ`` on ``Y`` (the cross term of the
+        increment form, see `advance`).
     z_rows : ndarray
         ``[G_r, h]``: tableau solution rows on ``Y`` (node voltages then branch currents).
     """
@@ -99,6 +139,7 @@ class ModalSegment:
     inv_pair: np.ndarray
     pair_zero: np.ndarray | None
     guards_Y: np.ndarray
+    energy_Q: np.ndarray | None = None
     split: bool = False
 
     # -- evaluation --------------------------------------------------------------------
@@ -123,16 +164,21 @@ class ModalSegment:
         return (E @ self.cur_gV.T).real + self.cur_g0
 
     def advance(self, X: np.ndarray, w: np.ndarray, h: float):
-        """State, ``∫X``, energy integrals and ``∫Y`` over ``[0, h]`` [s]."""
+        """State, ``∫X``, energy integrals and ``∫Y`` over ``[0, h]`` [s].
+
+        Everything in increment form, ``Y(s) = Y0 + D(s)`` with ``D = V((e^{λs} − 1) ∘ w)``:
+        ``∫Y = Y0 h + V((φ₁ − h) ∘ w)`` and ``∫YᵀQY = h Y0ᵀQY0 + Y0ᵀ(Q + Qᵀ)∫D + ∫DᵀQD``.
+        Exact in exact arithmetic like the plain modal sums, but a far equilibrium (a
+        slow mode: ``w`` huge, ``λ`` tiny) no longer cancels to the rounding of ``w``.
+        """
         lam = self.lam
         x = lam * h
         em1 = np.expm1(x)
-        # expm1 is accurate for small λh, so only λ = 0 exactly needs its limit h.
-        p1 = em1 * self.inv_lam
-        if self.lam_zero is not None:
-            p1[self.lam_zero] = h
+        q = _phi1_minus_h(lam, h)  # φ₁ − h, accurate where λh is small
+        y0 = np.append(X[self.r], 1.0)
         Xn = np.empty_like(X)
-        iY = (self.V @ (p1 * w)).real
+        iD = (self.V @ (q * w)).real
+        iY = y0 * h + iD
         # Increment form (exactly X at h = 0), as the guards.
         Xn[self.r] = X[self.r] + (self.V @ (em1 * w)).real[:-1]
         iX = np.empty_like(X)
@@ -147,11 +193,11 @@ class ModalSegment:
             xi = X[self.integ]
             Xn[self.integ] = xi + self.m_integ @ iY
             iX[self.integ] = xi * h + self.m_integ @ iiY
-        pp = np.expm1(self.lam_pair * h) * self.inv_pair
-        if self.pair_zero is not None:
-            pp[self.pair_zero] = h
-        W = np.multiply.outer(w, w) * pp
+        psi = _psi(lam, h, q)
+        W = np.multiply.outer(w, w) * psi
         energies = (self.energy_T @ W.ravel()).real
+        Q2 = self.energy_Q
+        energies += h * np.einsum("i,kij,j->k", y0, Q2, y0) / 2 + (Q2 @ iD) @ y0
         return Xn, iX, energies, iY
 
     def first_crossing(self, w: np.ndarray, h: float):
@@ -307,6 +353,7 @@ def modal_segment(
         guards_V=gV,
         guards_dV=gV * lam,
         guards_Y=guards if full else guards[:, cols],
+        energy_Q=Q + np.swapaxes(Q, 1, 2),
         held=held,
         g_held=g_held,
         energy_T=T,

@@ -884,6 +884,7 @@ def _pack_modal(seg, keep: list):
         lam_zero=c(lam_zero, float),
         pair_zero=c(pair_zero, float),
         gY=c(seg.guards_Y, float),
+        Q2=c(seg.energy_Q, float),
     )
     keep.append(md)
     return md
@@ -919,7 +920,7 @@ def _run_kernel(
     import ctypes
 
     from cosim.engines.kernel import OUT_GRID, Check, Ctx
-    from cosim.engines.propagator import SAMPLE_FRACTIONS
+    from cosim.engines.propagator import PSI_SERIES, SAMPLE_FRACTIONS, SERIES_LIMIT
 
     t_wall = _time.perf_counter()
     system, schedule, t_span = run.system, run.schedule, run.t_span
@@ -950,6 +951,9 @@ def _run_kernel(
     ctx.n, ctx.nd, ctx.ne, ctx.nz, ctx.ngb, ctx.sidx = n, nd, ne, nz, ngb, cs.shaft_index
     fr = np.ascontiguousarray(SAMPLE_FRACTIONS, dtype=float)
     ctx.nf, ctx.fractions = len(fr), _as_ptr(fr, dbl)
+    psi = np.ascontiguousarray(PSI_SERIES, dtype=float)
+    keep.append(psi)
+    ctx.psi_series, ctx.psi_order, ctx.series_limit = _as_ptr(psi, dbl), len(psi), SERIES_LIMIT
     ctx.T, ctx.t0, ctx.t1 = T, t0, t0
     ctx.pile_window, ctx.pile_limit, ctx.i_hyst = PILE_WINDOW * T, PILE_LIMIT, I_HYST
     gob = np.array([gates_u.index(g) for g in gate_names], dtype=np.int32)

@@ -75,6 +75,7 @@ class Modal(C.Structure):
         ("lam_zero", C.c_void_p),
         ("pair_zero", C.c_void_p),
         ("gY", C.c_void_p),
+        ("Q2", C.c_void_p),
     ]
 
 
@@ -165,6 +166,9 @@ class Ctx(C.Structure):
         ("last_row_t", _d),
         ("last_cfg", _i),
         ("rows_need", C.c_long),
+        ("psi_series", _p(_d)),
+        ("psi_order", _i),
+        ("series_limit", _d),
     ]
 
 

@@ -29,6 +29,7 @@ typedef struct {
     const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
     const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
     const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
+    const double *Q2; /* ne x m x m: Q + Q^T of each power on Y (increment form) */
 } Modal;
 
 typedef struct {
@@ -91,6 +92,11 @@ typedef struct {
     double last_row_t; /* time of the last row written (rows strictly increase) */
     int last_cfg;      /* configuration index of the last segment */
     long rows_need;    /* BUFFER_FULL: rows the next segment may need */
+    /* integrals in increment form: below series_limit in |lambda h| the double series
+       psi(x, y) / h = sum_{k,l>=1} psi_series[(k-1) order + l-1] x^k y^l is used */
+    const double *psi_series;
+    int psi_order;
+    double series_limit;
 } Ctx;
 
 enum { OUT_GRID = 1, OUT_TIMES = 2, OUT_ENDS = 4 };
@@ -231,6 +237,14 @@ static double refine(const double complex *cv, double g0, const double complex *
     return hi;
 }
 
+/* phi1(lam, s) - s = (e^{lam s} - 1 - lam s) / lam without cancellation (0 at lam = 0). */
+static double complex phi1_minus_h(double complex lam, double complex inv_lam, double s,
+                                   double complex xm1) {
+    double complex x = lam * s;
+    if (cabs(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+    return (xm1 - x) * inv_lam;
+}
+
 static double next_sample(const Ctx *c) {
     if (c->out_mode & OUT_TIMES) return c->out_j < c->out_n ? c->out_t[c->out_j] : INFINITY;
     if (c->out_mode & OUT_GRID) return c->out_t0 + (double)c->out_j * c->out_dt;
@@ -251,10 +265,10 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
     for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
         if (!(ts > c->last_row_t)) continue; /* a row at this instant exists already */
         double s = ts - c->t;
-        double complex e[MAX_M], p1[MAX_M];
+        double complex e[MAX_M], q[MAX_M];
         for (int i = 0; i < m; i++) {
             e[i] = cexpm1(md->lam[i] * s);
-            p1[i] = md->lam_zero[i] != 0.0 ? s : e[i] * md->inv_lam[i];
+            q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
         long r = c->rows_n++;
         double *row = c->rows_X + r * n;
@@ -268,8 +282,8 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
             double iY[MAX_M];
             for (int k = 0; k < m; k++) {
                 double complex b = 0;
-                for (int i = 0; i < m; i++) b += vw[k * m + i] * p1[i];
-                iY[k] = creal(b);
+                for (int i = 0; i < m; i++) b += vw[k * m + i] * q[i];
+                iY[k] = y[k] * s + creal(b);
             }
             for (int q = 0; q < md->ni; q++) {
                 double a = 0;
@@ -319,14 +333,30 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         for (int k = 0; k < m; k++) a += md->gY[j * m + k] * y[k];
         g0[j] = a;
     }
+    /* A guard that cannot reach zero within h needs no sampling: on [0, h],
+       |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
+       g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled
+       (the result is the same: a guard it excludes has no negative sample). */
+    double B[MAX_M];
+    for (int i = 0; i < m; i++) {
+        double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
+        B[i] = fmin(1.0 + grow, cabs(md->lam[i]) * h * grow);
+    }
+    int open[MAX_G], nopen = 0;
+    for (int j = 0; j < ng; j++) {
+        double reach = 0.0;
+        for (int i = 0; i < m; i++) reach += cabs(cv[j * m + i]) * B[i];
+        if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
+    }
     /* sample for the first sign change, then refine it */
     int hit = -1;
     double s_hit = h, prev = 0.0;
-    for (int f = 0; f < c->nf && hit < 0; f++) {
+    for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
         double s = c->fractions[f] * h;
         double complex e[MAX_M];
         for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
-        for (int j = 0; j < ng; j++) {
+        for (int q = 0; q < nopen; q++) {
+            int j = open[q];
             double complex acc = 0;
             for (int i = 0; i < m; i++) acc += cv[j * m + i] * e[i];
             if (g0[j] + creal(acc) < 0.0) {
@@ -340,12 +370,14 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
     *h_used = h;
     emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
     /* closed-form advance */
-    double complex e[MAX_M], p1[MAX_M], p2[MAX_M];
+    /* Everything in increment form, Y(s) = Y0 + D(s), D = V ((e^{lam s} - 1) w): a far
+       equilibrium (a slow mode, w huge, lam tiny) then cancels to no rounding of w. */
+    double complex e[MAX_M], q[MAX_M], p2[MAX_M];
     for (int i = 0; i < m; i++) {
         double complex x = md->lam[i] * h;
         double complex xm1 = cexpm1(x);
         e[i] = xm1; /* the state in increment form, as the guards */
-        p1[i] = md->lam_zero[i] != 0.0 ? h : xm1 * md->inv_lam[i];
+        q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
         if (cabs(x) < 1e-3)
             p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
         else
@@ -357,11 +389,11 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         for (int i = 0; i < m; i++) {
             double complex v = md->V[k * m + i] * w[i];
             a += v * e[i];
-            b += v * p1[i];
+            b += v * q[i];
             d += v * p2[i];
         }
         Xr[k] = y[k] + creal(a);
-        iY[k] = creal(b);
+        iY[k] = y[k] * h + creal(b);
         iiY[k] = creal(d);
     }
     double Xold_int[MAX_M];
@@ -379,22 +411,52 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         c->X[md->integ[q]] = Xold_int[q] + a;
         c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
     }
-    /* energies: T (ne x m*m) against w_i w_j phi1(lam_i + lam_j) */
-    double complex W[MAX_M * MAX_M];
+    /* energies: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T) int D + int D^T Q D, the last
+       as T (ne x m*m) against w_i w_j psi_ij, psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1) */
+    double complex W[MAX_M * MAX_M], xs[MAX_M];
+    int small[MAX_M];
+    int P = c->psi_order;
+    for (int i = 0; i < m; i++) {
+        xs[i] = md->lam[i] * h;
+        small[i] = cabs(xs[i]) < c->series_limit;
+    }
     for (int i = 0; i < m; i++)
         for (int j = 0; j < m; j++) {
             int ij = i * m + j;
-            double complex lp = md->lam[i] + md->lam[j];
-            double complex x = lp * h;
-            double complex em1 = cexpm1(x);
-            double complex pp = md->pair_zero[ij] != 0.0 ? h : em1 * md->inv_pair[ij];
-            W[ij] = w[i] * w[j] * pp;
+            double complex psi;
+            if (small[i] && small[j]) {
+                double complex acc = 0, xk = 1;
+                for (int k = 0; k < P; k++) {
+                    xk *= xs[i];
+                    double complex yl = 1, row = 0;
+                    for (int l = 0; l < P; l++) {
+                        yl *= xs[j];
+                        row += c->psi_series[k * P + l] * yl;
+                    }
+                    acc += xk * row;
+                }
+                psi = h * acc;
+            } else {
+                double complex lp = md->lam[i] + md->lam[j];
+                double complex pp = md->pair_zero[ij] != 0.0 ? h : cexpm1(lp * h) * md->inv_pair[ij];
+                psi = pp - (q[i] + h) - q[j];
+            }
+            W[ij] = w[i] * w[j] * psi;
         }
+    double iD[MAX_M];
+    for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
     for (int k = 0; k < c->ne; k++) {
         double complex a = 0;
         const double complex *Tk = md->T + (long)k * m * m;
         for (int ij = 0; ij < m * m; ij++) a += Tk[ij] * W[ij];
-        c->E[k] += creal(a);
+        const double *Qk = md->Q2 + (long)k * m * m;
+        double lin = 0.0;
+        for (int i = 0; i < m; i++) {
+            double r = 0.0;
+            for (int j = 0; j < m; j++) r += Qk[i * m + j] * (0.5 * h * y[j] + iD[j]);
+            lin += y[i] * r;
+        }
+        c->E[k] += creal(a) + lin;
     }
     for (int z = 0; z < c->nz; z++) {
         double a = 0;

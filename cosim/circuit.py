@@ -381,16 +381,111 @@ class Circuit:
         self,
         values: dict[sp.Symbol, float],
         mech_symbols: list[sp.Symbol],
+        template: CircuitTemplate | None = None,
     ) -> CompiledCircuit:
-        """Substitute parameter values and return the numeric, cached assembler."""
-        return CompiledCircuit(self, values, mech_symbols)
+        """Substitute parameter values and return the numeric, cached assembler.
+
+        ``template``: the circuit's `CircuitTemplate` compiled before (for the same
+        symbols), so that new parameter values cost no symbolic work.
+        """
+        return CompiledCircuit(self, values, mech_symbols, template)
+
+
+class CircuitTemplate:
+    """The parameter-dependent numbers of a circuit as one function of the parameters.
+
+    Built once per circuit (the symbolic work: EMFs split into their parts linear in the
+    mechanical states and a constant, checks of linearity and time dependence), then
+    `tables` evaluates resistances, EMFs, couplings, inductances / capacitances and
+    initial states for any values of the same parameters.
+
+    Parameters
+    ----------
+    circuit : Circuit
+        The netlist.
+    values : dict
+        Parameter symbol -> value; entries whose value is a symbol (a motor's speed
+        standing for the shaft's) are renames applied to the expressions.
+    mech_symbols : list of sympy.Symbol
+        The mechanical states the EMFs may depend on (linearly).
+    """
+
+    def __init__(
+        self, circuit: Circuit, values: dict[sp.Symbol, object], mech_symbols: list[sp.Symbol]
+    ) -> None:
+        renames = {k: v for k, v in values.items() if isinstance(v, sp.Basic)}
+        self.params = [k for k in values if k not in renames]
+        known = set(self.params)
+        t = sp.Symbol("t", real=True)
+        br = circuit.branches
+        nb, nm = len(br), len(mech_symbols)
+
+        def expr(e: object, what: str, allowed: set = known) -> sp.Expr:
+            e = sp.sympify(e).xreplace(renames)
+            unknown = e.free_symbols - allowed
+            if unknown:
+                raise CircuitError(f"{what}: unknown symbols {sorted(map(str, unknown))}")
+            return e
+
+        r = [[sp.Integer(0)] * 2 for _ in range(nb)]
+        e0 = [[sp.Integer(0)] * 2 for _ in range(nb)]
+        K = [[sp.Integer(0)] * nm for _ in range(nb)]
+        self.e_time: dict[int, sp.Expr] = {}
+        mech = set(mech_symbols)
+        for k, b in enumerate(br):
+            if b.kind != "resistive":
+                continue
+            for s in range(2):
+                idx = min(s, len(b.resistance) - 1)
+                r[k][s] = expr(b.resistance[idx], f"{b.name} resistance")
+                e = expr(b.emf[idx], f"{b.name} EMF", known | mech | {t})
+                lin = [sp.diff(e, m) for m in mech_symbols]
+                rest = sp.expand(e - sum(c * m for c, m in zip(lin, mech_symbols, strict=True)))
+                if any(c.free_symbols & (mech | {t}) for c in lin):
+                    raise CircuitError(f"{b.name}: EMF must be linear in the mechanical states")
+                for j, c in enumerate(lin):
+                    K[k][j] = c
+                if t in rest.free_symbols:
+                    self.e_time[k] = rest
+                else:
+                    e0[k][s] = rest
+        states = circuit.state_branches
+        dyn = [expr(b.value, f"{b.name} value") for b in states]  # type: ignore[arg-type]
+        init = [expr(b.initial, f"{b.name} initial") for b in states]
+        self._fn = sp.lambdify([self.params], [r, e0, K, dyn, init], "numpy", cse=True)
+        self.e_time_fns = {
+            k: sp.lambdify([t, self.params], e, "numpy") for k, e in self.e_time.items()
+        }
+        self.shape = (nb, nm, len(states))
+
+    def tables(self, values: dict[sp.Symbol, object]) -> dict[str, np.ndarray]:
+        """``r``, ``e`` (per branch and conduction state), ``K``, ``dyn``, ``initial``, ``p``."""
+        nb, nm, ns = self.shape
+        p = [float(values[s]) for s in self.params]  # type: ignore[arg-type]
+        r, e0, K, dyn, init = self._fn(p)
+
+        def arr(x, shape):
+            return np.array(x, dtype=float).reshape(shape)
+
+        return {
+            "r": arr(r, (nb, 2)),
+            "e": arr(e0, (nb, 2)),
+            "K": arr(K, (nb, nm)),
+            "dyn": arr(dyn, (ns,)),
+            "initial": arr(init, (ns,)),
+            "p": p,
+        }
 
 
 class CompiledCircuit:
     """Numeric tableau of a circuit with parameter values fixed; caches configurations."""
 
     def __init__(
-        self, circuit: Circuit, values: dict[sp.Symbol, float], mech_symbols: list[sp.Symbol]
+        self,
+        circuit: Circuit,
+        values: dict[sp.Symbol, float],
+        mech_symbols: list[sp.Symbol],
+        template: CircuitTemplate | None = None,
     ) -> None:
         self.circuit = circuit
         br = circuit.branches
@@ -413,55 +508,23 @@ class CompiledCircuit:
         self.diode_index = [k for k, b in enumerate(br) if b.control == "diode"]
         self.gate_index = [k for k, b in enumerate(br) if b.control == "gate"]
         self.gate_of = [br[k].gate for k in self.gate_index]
-        t = sp.Symbol("t", real=True)
-        self.time_dependent = False
-
-        def num(expr: sp.Expr, what: str) -> float:
-            val = sp.sympify(expr).subs(values)
-            if val.free_symbols:
-                raise CircuitError(f"{what}: unknown symbols {sorted(map(str, val.free_symbols))}")
-            return float(val)
-
-        # Per branch and conduction state: r, e0 (constant part), K (coefficients on the
-        # mechanical states), and the time-dependent remainder if any.
-        self.r_states = np.zeros((nb, 2))
-        self.e_states = np.zeros((nb, 2))
-        self.K = np.zeros((nb, self.n_mech))
-        self.e_time: dict[int, sp.Expr] = {}
-        for k, b in enumerate(br):
-            if b.kind != "resistive":
-                continue
-            for s in range(2):
-                idx = min(s, len(b.resistance) - 1)
-                self.r_states[k, s] = num(b.resistance[idx], f"{b.name} resistance")
-                e = sp.sympify(b.emf[idx]).subs(values)
-                lin = [sp.diff(e, m) for m in mech_symbols]
-                rest = sp.expand(e - sum(c * m for c, m in zip(lin, mech_symbols, strict=True)))
-                if any(c.free_symbols for c in lin):
-                    raise CircuitError(f"{b.name}: EMF must be linear in the mechanical states")
-                for j, c in enumerate(lin):
-                    self.K[k, j] = float(c)
-                if t in rest.free_symbols:
-                    self.time_dependent = True
-                    self.e_time[k] = rest
-                    self.e_states[k, s] = 0.0
-                else:
-                    self.e_states[k, s] = num(rest, f"{b.name} EMF")
-        self.dyn_values = np.array(
-            [num(b.value, f"{b.name} value") for b in self.states]  # type: ignore[arg-type]
-        )
-        self.initial_states = np.array([num(b.initial, f"{b.name} initial") for b in self.states])
+        if template is None:
+            template = CircuitTemplate(circuit, values, mech_symbols)
+        self.template = template
+        tables = template.tables(values)
+        self.r_states, self.e_states, self.K = tables["r"], tables["e"], tables["K"]
+        self.dyn_values, self.initial_states = tables["dyn"], tables["initial"]
+        self.time_dependent = bool(template.e_time)
+        self.e_time = template.e_time
+        self._p = tables["p"]
         self.state_branch_index = [br.index(b) for b in self.states]
-        self._e_time_fns = {
-            k: sp.lambdify(t, expr.subs(values), "numpy") for k, expr in self.e_time.items()
-        }
         self._cache: dict[tuple[bool, ...], Configuration] = {}
 
     def source_emf_at(self, time: float) -> np.ndarray:
         """Time-dependent EMF parts at one instant [V] (zeros when none)."""
         out = np.zeros(self.nb)
-        for k, fn in self._e_time_fns.items():
-            out[k] = float(fn(time))
+        for k, fn in self.template.e_time_fns.items():
+            out[k] = float(fn(time, self._p))
         return out
 
     def configuration(self, key: tuple[bool, ...]) -> Configuration:

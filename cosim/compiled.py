@@ -8,17 +8,18 @@ torque, reflected inertia and friction to the mechanism's own.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 
-from cosim.circuit import CompiledCircuit, Configuration
+from cosim.circuit import CircuitTemplate, CompiledCircuit, Configuration
 from cosim.errors import ChatteringError
 from cosim.mechanism import shaft_equation
 from cosim.system import System
 
-__all__ = ["CompiledSystem", "compile_system"]
+__all__ = ["CompiledSystem", "Topology", "compile_system", "compile_count", "topology_of"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,227 @@ class MotorCoupling:
     viscous: float  # reflected viscous friction [N·m·s/rad]
 
 
+#: Topologies compiled in this process (the symbolic work, done once per topology).
+COMPILATIONS = 0
+
+
+def compile_count() -> int:
+    """How many topologies this process has compiled symbolically (see `Topology`)."""
+    return COMPILATIONS
+
+
+class Topology:
+    """The symbolic part of a system, compiled once: every equation a function of ``p``.
+
+    Parameters stay symbols: each lambdified function takes the parameter vector ``p``
+    (values in `params` order) as its last argument, so a system that differs only in
+    parameter values (`System.with_parameters`: f_pwm, R_l, gear ratio, inertia, ...)
+    reuses every table here and costs one evaluation of them (`CompiledSystem`).
+    """
+
+    def __init__(self, system: System) -> None:
+        global COMPILATIONS
+        COMPILATIONS += 1
+        values = system.values
+        mech = system.mechanism
+        shaft = mech.shaft_speed
+        self.params = list(values)
+        P = self.params
+        renames = {m.speed: shaft for m in system.motors}
+        self.renames = renames
+        self.circuit = CircuitTemplate(system.circuit, {**values, **renames}, list(mech.states))
+        motors = system.motors
+        self.coupling_fn = sp.lambdify(
+            [P],
+            [
+                [m.torque(1), m.n * m.k, m.reflected_inertia(), m.n * m.tau_c, m.n**2 * m.b]
+                for m in motors
+            ],
+            "numpy",
+        )
+        i_syms = [sp.Symbol(f"__i_{m.name}", real=True) for m in motors]
+        direction = mech.direction
+        accel, inertia_expr = shaft_equation(mech, motors, i_syms, shaft, direction)
+        self.inertia_fn = sp.lambdify([P], inertia_expr, "numpy")
+        self.input_symbols = [i.symbol for i in mech.inputs]
+        rhs = [
+            sp.sympify(accel if s == shaft else mech.rhs[s]).xreplace(renames) for s in mech.states
+        ]
+        self.rhs = rhs
+        xm = list(mech.states)
+        U = self.input_symbols
+        args = [xm, i_syms, U, direction, P]
+        self.mech_rhs = sp.lambdify(args, rhs, "numpy", cse=True)
+        jx = sp.Matrix(rhs).jacobian(xm)
+        ji = sp.Matrix(rhs).jacobian(i_syms) if i_syms else sp.zeros(len(rhs), 0)
+        self.mech_affine = not (jx.free_symbols & set(xm)) and not (ji.free_symbols & set(xm))
+        # States the mechanics are nonlinear in (they appear in the Jacobian): only their
+        # drift makes a local linearisation stale.
+        dep = jx.free_symbols | ji.free_symbols
+        self.nonlinear_states = [j for j, x in enumerate(xm) if x in dep]
+        # Jacobians at any state, for local linearisation of nonlinear mechanics.
+        self.mech_jx_at = sp.lambdify(args, jx, "numpy", cse=True)
+        self.mech_ji_at = sp.lambdify(args, ji, "numpy", cse=True)
+        self.mech_jx = sp.lambdify([U, direction, P], jx, "numpy")
+        self.mech_ji = sp.lambdify([U, direction, P], ji, "numpy")
+        zero = {s: 0 for s in xm + i_syms}
+        self.mech_b = sp.lambdify([U, direction, P], [e.subs(zero) for e in rhs], "numpy")
+        # Ledger terms of the mechanism (plus motor friction) as functions of the state.
+        pw = {f"{mech.name}.{k}": sp.sympify(v) for k, v in mech.work.items()}
+        ds = {f"{mech.name}.{k}": sp.sympify(v) for k, v in mech.dissipation.items()}
+        for m in motors:
+            ds[f"{m.name}.friction"] = sp.sympify(m.friction_torque(shaft, direction)) * shaft
+        st = {f"{mech.name}.{k}": sp.sympify(v) for k, v in mech.stored.items()}
+        j_motors = sum((m.reflected_inertia() for m in motors), sp.Integer(0))
+        st[f"{mech.name}.motor_inertia"] = j_motors * shaft**2 / 2
+        self.work, self.dissipation, self.stored = pw, ds, st
+        margs = [xm, U, direction, P]
+        pexprs = list(pw.values()) + list(ds.values())
+        self.mech_power = sp.lambdify(margs, pexprs, "numpy")
+        self.mech_energy = sp.lambdify(margs, list(st.values()), "numpy")
+        # Quadratic forms of the mechanical powers for the exact propagator.
+        self.mech_quad = []
+        for e in pexprs:
+            e = sp.expand(e)
+            H = sp.hessian(e, xm) / 2
+            g = sp.Matrix([sp.diff(e, s) for s in xm]).subs(zero)
+            c0 = e.subs(zero)
+            self.mech_quad.append(sp.lambdify([U, direction, P], [H, g, c0], "numpy"))
+        # Gradients and Hessians of the mechanical powers at any state (second-order
+        # Taylor forms for the linearised propagator).
+        self.mech_power_taylor = sp.lambdify(
+            margs,
+            [[sp.Matrix([e]).jacobian(xm), sp.hessian(e, xm)] for e in pexprs],
+            "numpy",
+            cse=True,
+        )
+        self.signals = {
+            f"{mech.name}.{k}": (sp.sympify(v[0]), v[1]) for k, v in mech.signals.items()
+        }
+        self.mech_signals = sp.lambdify(margs, [v[0] for v in self.signals.values()], "numpy")
+
+    def fits(self, system: System) -> bool:
+        """Whether ``system`` has this topology's parameters (its values may differ)."""
+        return list(system.values) == self.params
+
+
+_TOPOLOGIES: dict[str, Topology] = {}
+
+
+def topology_key(system: System) -> str:
+    """Content hash of what a `Topology` is compiled from: the circuit and mechanism
+    objects (pickled, so a system built again by its factory has the same key), the
+    parameter names and the library version."""
+    import hashlib
+    import io
+    import pickle
+
+    import cosim
+
+    buf = io.BytesIO()
+    pickler = pickle.Pickler(buf, protocol=4)
+    pickler.fast = True  # no memo: equal content pickles equally whatever shares objects
+    pickler.dump((system.circuit, system.mechanism))
+    names = "|".join(str(s) for s in system.values)
+    tag = f"{names}|{sp.__version__}|{cosim.__version__}".encode()
+    return hashlib.sha256(buf.getvalue() + tag).hexdigest()[:24]
+
+
+def topology_of(system: System) -> Topology:
+    """The compiled `Topology` of ``system``, shared by every system of the same content
+    (`topology_key`): the systems `System.with_parameters` makes, or a factory's; kept
+    on disk too (`cosim.engines.kernel` cache directory), so another process loads it."""
+    try:
+        key = topology_key(system)
+    except Exception:  # something unpicklable in a user's model: no sharing
+        return Topology(system)
+    topo = _TOPOLOGIES.get(key)
+    if topo is None or not topo.fits(system):
+        topo = _load_topology(key)
+        if topo is None or not topo.fits(system):
+            topo = Topology(system)
+            _save_topology(key, topo)
+        _TOPOLOGIES[key] = topo
+    return topo
+
+
+# -- the disk cache: lambdified functions kept as their generated source ---------------
+_FN = "__lambdified_source__"
+
+
+def _encode(obj):
+    """``obj`` with every lambdified function replaced by its source (for pickling)."""
+    import inspect
+
+    if callable(obj) and getattr(obj, "__name__", "") == "_lambdifygenerated":
+        return (_FN, inspect.getsource(obj))
+    if isinstance(obj, dict):
+        return {k: _encode(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_encode(v) for v in obj]
+    return obj
+
+
+def _decode(obj, namespace: dict):
+    if isinstance(obj, tuple) and len(obj) == 2 and obj[0] == _FN:
+        scope = dict(namespace)
+        exec(obj[1], scope)  # noqa: S102 - source sympy generated, from our own cache
+        return scope["_lambdifygenerated"]
+    if isinstance(obj, dict):
+        return {k: _decode(v, namespace) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode(v, namespace) for v in obj]
+    return obj
+
+
+def _cache_file(key: str):
+    from cosim.engines.kernel import _cache_dir
+
+    return _cache_dir() / f"topology-{key}.pkl"
+
+
+def _save_topology(key: str, topo: Topology) -> None:
+    """Write ``topo`` to the disk cache (atomically; silently skipped if impossible)."""
+    import os
+    import pickle
+    import tempfile
+
+    try:
+        state = {
+            "topology": _encode(dict(vars(topo))),
+            "circuit": _encode(dict(vars(topo.circuit))),
+        }
+        state["topology"].pop("circuit")
+        target = _cache_file(key)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=target.parent, delete=False) as f:
+            pickle.dump(state, f)
+        os.replace(f.name, target)  # concurrent writers never leave half a file
+    except Exception:  # noqa: S110 - a cache that cannot be written is only slower
+        pass
+
+
+def _load_topology(key: str) -> Topology | None:
+    """The cached `Topology` of ``key``, or ``None`` (absent, stale or unreadable)."""
+    import pickle
+
+    target = _cache_file(key)
+    if not target.exists():
+        return None
+    try:
+        with open(target, "rb") as f:
+            state = pickle.load(f)  # noqa: S301 - our own cache, keyed by content
+        namespace = sp.lambdify([], 0, "numpy").__globals__
+        topo = Topology.__new__(Topology)
+        vars(topo).update(_decode(state["topology"], namespace))
+        circuit = CircuitTemplate.__new__(CircuitTemplate)
+        vars(circuit).update(_decode(state["circuit"], namespace))
+        topo.circuit = circuit
+        return topo
+    except Exception:
+        return None
+
+
 class CompiledSystem:
     """Numeric form of a `System`, with per-configuration caches.
 
@@ -42,18 +264,24 @@ class CompiledSystem:
     ----------
     system : System
         The system to compile (parameter values taken from ``system.values``).
+    topology : Topology, optional
+        Its compiled topology (default: `topology_of`), evaluated at the system's
+        parameter vector: no symbolic work.
     """
 
-    def __init__(self, system: System) -> None:
+    def __init__(self, system: System, topology: Topology | None = None) -> None:
+        topo = topology or topology_of(system)
+        self.topology = topo
         self.system = system
         values = system.values
+        self.p = [float(values[s]) for s in topo.params]
+        self._numbers = {s: sp.Float(v) for s, v in zip(topo.params, self.p, strict=True)}
         mech = system.mechanism
         self.mech = mech
         shaft = mech.shaft_speed
-        subs: dict = dict(values)
-        for m in system.motors:
-            subs[m.speed] = shaft
-        self.circuit: CompiledCircuit = system.circuit.compile(subs, list(mech.states))
+        self.circuit: CompiledCircuit = system.circuit.compile(
+            {**values, **topo.renames}, list(mech.states), topo.circuit
+        )
         cc = self.circuit
         self.ns, self.nm = cc.n_states, len(mech.states)
         self.n = self.ns + self.nm
@@ -65,105 +293,36 @@ class CompiledSystem:
         ]
         self.shaft_index = self.ns + mech.states.index(shaft)
         self.couplings: list[MotorCoupling] = []
-        for m in system.motors:
+        for m, nums in zip(system.motors, topo.coupling_fn(self.p), strict=True):
             k = cc.branch_names.index(m.current_branch)
             j = cc.state_branch_index.index(k)
-
-            def f(expr: sp.Expr) -> float:
-                return float(sp.sympify(expr).subs(values))
-
-            self.couplings.append(
-                MotorCoupling(
-                    m.name,
-                    cc.nv + k,
-                    j,
-                    f(m.torque(1)),
-                    f(m.n * m.k),
-                    f(m.reflected_inertia()),
-                    f(m.n * m.tau_c),
-                    f(m.n**2 * m.b),
-                )
-            )
-        i_syms = [sp.Symbol(f"__i_{c.name}", real=True) for c in self.couplings]
+            self.couplings.append(MotorCoupling(m.name, cc.nv + k, j, *map(float, nums)))
         self.direction = mech.direction
-        accel_expr, inertia_expr = shaft_equation(
-            mech, system.motors, i_syms, shaft, self.direction
-        )
-        self.inertia = float(inertia_expr.subs(values))
-        if self.inertia <= 0.0:
+        self.inertia = float(topo.inertia_fn(self.p))
+        if not self.inertia > 0.0:
             from cosim.errors import ParameterError
 
             raise ParameterError(
                 f"{system.name}: the shaft has zero inertia (mechanism and motors); "
                 "accepted: > 0 kg·m²"
             )
-        # Mechanical equations with symbols for the motor currents and the direction.
-        self.input_symbols = [i.symbol for i in mech.inputs]
-        accel = sp.sympify(accel_expr).subs(values)
-        rhs = []
-        for s in mech.states:
-            rhs.append(accel if s == shaft else sp.sympify(mech.rhs[s]).subs(values))
-        self.mech_rhs_exprs = rhs
-        xm = list(mech.states)
-        args = [xm, i_syms, self.input_symbols, self.direction]
-        self._mech_rhs = sp.lambdify(args, rhs, "numpy", cse=True)
-        jx = sp.Matrix(rhs).jacobian(xm)
-        ji = sp.Matrix(rhs).jacobian(i_syms) if i_syms else sp.zeros(len(rhs), 0)
-        self.mech_affine = not (jx.free_symbols & set(xm)) and not (ji.free_symbols & set(xm))
-        # States the mechanics are nonlinear in (they appear in the Jacobian): only their
-        # drift makes a local linearisation stale.
-        dep = jx.free_symbols | ji.free_symbols
-        self.nonlinear_states = [self.ns + j for j, x in enumerate(xm) if x in dep]
-        # Jacobians at any state, for local linearisation of nonlinear mechanics.
-        self._mech_jx_at = sp.lambdify(args, jx, "numpy", cse=True)
-        self._mech_ji_at = sp.lambdify(args, ji, "numpy", cse=True)
-        self._mech_jx = sp.lambdify([self.input_symbols, self.direction], jx, "numpy")
-        self._mech_ji = sp.lambdify([self.input_symbols, self.direction], ji, "numpy")
-        zero = {s: 0 for s in xm + i_syms}
-        self._mech_b = sp.lambdify(
-            [self.input_symbols, self.direction], [e.subs(zero) for e in rhs], "numpy"
-        )
-        # Ledger terms of the mechanism (plus motor friction) as functions of the state.
-        pw = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.work.items()}
-        ds = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.dissipation.items()}
-        for m in system.motors:
-            ds[f"{m.name}.friction"] = (
-                sp.sympify(m.friction_torque(shaft, self.direction)).subs(values) * shaft
-            )
-        st = {f"{mech.name}.{k}": sp.sympify(v).subs(values) for k, v in mech.stored.items()}
-        st[f"{mech.name}.motor_inertia"] = sum(c.inertia for c in self.couplings) * shaft**2 / 2
-        self.mech_work = pw
-        self.mech_dissipation = ds
-        self.mech_stored = st
-        margs = [xm, self.input_symbols, self.direction]
-        self._mech_power = sp.lambdify(margs, list(pw.values()) + list(ds.values()), "numpy")
-        self._mech_energy = sp.lambdify(margs, list(st.values()), "numpy")
-        self.mech_power_names = list(pw) + list(ds)
-        self.mech_power_kinds = ["work"] * len(pw) + ["dissipation"] * len(ds)
-        # Quadratic forms of the mechanical powers for the exact propagator.
-        self._mech_quad = []
-        for e in list(pw.values()) + list(ds.values()):
-            e = sp.expand(e)
-            H = sp.hessian(e, xm) / 2
-            g = sp.Matrix([sp.diff(e, s) for s in xm]).subs(zero)
-            c0 = e.subs(zero)
-            self._mech_quad.append(
-                sp.lambdify([self.input_symbols, self.direction], [H, g, c0], "numpy")
-            )
-        # Gradients and Hessians of the mechanical powers at any state (second-order
-        # Taylor forms for the linearised propagator).
-        pexprs = list(pw.values()) + list(ds.values())
-        self._mech_power_taylor = sp.lambdify(
-            margs,
-            [[sp.Matrix([e]).jacobian(xm), sp.hessian(e, xm)] for e in pexprs],
-            "numpy",
-            cse=True,
-        )
-        self.signals = {
-            f"{mech.name}.{k}": (sp.sympify(v[0]).subs(values), v[1])
-            for k, v in mech.signals.items()
-        }
-        self._mech_signals = sp.lambdify(margs, [v[0] for v in self.signals.values()], "numpy")
+        self.input_symbols = topo.input_symbols
+        self.mech_affine = topo.mech_affine
+        self.nonlinear_states = [self.ns + j for j in topo.nonlinear_states]
+        P = self.p
+        self._mech_rhs = lambda xm, i, u, d: topo.mech_rhs(xm, i, u, d, P)
+        self._mech_jx_at = lambda xm, i, u, d: topo.mech_jx_at(xm, i, u, d, P)
+        self._mech_ji_at = lambda xm, i, u, d: topo.mech_ji_at(xm, i, u, d, P)
+        self._mech_jx = lambda u, d: topo.mech_jx(u, d, P)
+        self._mech_ji = lambda u, d: topo.mech_ji(u, d, P)
+        self._mech_b = lambda u, d: topo.mech_b(u, d, P)
+        self._mech_power = lambda xm, u, d: topo.mech_power(xm, u, d, P)
+        self._mech_energy = lambda xm, u, d: topo.mech_energy(xm, u, d, P)
+        self._mech_quad = [lambda u, d, fn=fn: fn(u, d, P) for fn in topo.mech_quad]
+        self._mech_power_taylor = lambda xm, u, d: topo.mech_power_taylor(xm, u, d, P)
+        self._mech_signals = lambda xm, u, d: topo.mech_signals(xm, u, d, P)
+        self.mech_power_names = list(topo.work) + list(topo.dissipation)
+        self.mech_power_kinds = ["work"] * len(topo.work) + ["dissipation"] * len(topo.dissipation)
         cc_init = cc.initial_states
         self.x0 = np.concatenate([cc_init, [float(mech.initial.get(s, 0.0)) for s in mech.states]])
         self.diode_count = len(cc.diode_index)
@@ -171,6 +330,35 @@ class CompiledSystem:
         self.storage_element = system.damper.storage
         self.role_of = [b.role for b in system.circuit.branches]
         self.element_of = [b.element for b in system.circuit.branches]
+
+    # -- the equations with this system's numbers (sympy, for derivations) ------------
+    def _num(self, e: sp.Expr) -> sp.Expr:
+        return sp.sympify(e).xreplace(self._numbers)
+
+    @functools.cached_property
+    def mech_rhs_exprs(self) -> list[sp.Expr]:
+        """Mechanical state derivatives (motor currents ``__i_<motor>``, ``direction``)."""
+        return [self._num(e) for e in self.topology.rhs]
+
+    @functools.cached_property
+    def mech_work(self) -> dict[str, sp.Expr]:
+        """Mechanical work-in powers [W] by name."""
+        return {k: self._num(v) for k, v in self.topology.work.items()}
+
+    @functools.cached_property
+    def mech_dissipation(self) -> dict[str, sp.Expr]:
+        """Mechanical dissipation powers [W] by name (motor friction included)."""
+        return {k: self._num(v) for k, v in self.topology.dissipation.items()}
+
+    @functools.cached_property
+    def mech_stored(self) -> dict[str, sp.Expr]:
+        """Stored mechanical energies [J] by name."""
+        return {k: self._num(v) for k, v in self.topology.stored.items()}
+
+    @functools.cached_property
+    def signals(self) -> dict[str, tuple[sp.Expr, str]]:
+        """Mechanism signals: name -> (expression, unit)."""
+        return {k: (self._num(e), u) for k, (e, u) in self.topology.signals.items()}
 
     @staticmethod
     def _state_signal(branch) -> str:
@@ -254,10 +442,13 @@ class CompiledSystem:
 
     def mech_linear(self, u: np.ndarray, direction: float):
         """``(J_x, J_i, b)`` with ``dxm/dt = J_x xm + J_i i_motors + b`` (affine mechanisms)."""
+        # "+ 0.0": a parameter that is zero (no viscous friction) leaves -0.0 in the
+        # products; the modal decomposition of a (nearly) defective matrix is sensitive
+        # to its sign, so the entries are the ones substituted values give.
         jx = np.asarray(self._mech_jx(u, direction), dtype=float).reshape(self.nm, self.nm)
         ji = np.asarray(self._mech_ji(u, direction), dtype=float).reshape(self.nm, -1)
         b = np.asarray(self._mech_b(u, direction), dtype=float).reshape(self.nm)
-        return jx, ji, b
+        return jx + 0.0, ji + 0.0, b + 0.0
 
     def mech_powers(self, xm: np.ndarray, u: np.ndarray, direction: float) -> np.ndarray:
         """Mechanical work-in and dissipation powers [W] (names: ``mech_power_names``)."""
@@ -322,9 +513,10 @@ class CompiledSystem:
         """
         ns = self.ns
         xm, i = X[ns:], self.motor_currents(X)
-        jx = np.asarray(self._mech_jx_at(xm, i, u, direction), dtype=float).reshape(
-            self.nm, self.nm
-        )
+        jx = (
+            np.asarray(self._mech_jx_at(xm, i, u, direction), dtype=float).reshape(self.nm, self.nm)
+            + 0.0
+        )  # no -0.0 (see mech_linear)
         ji = np.asarray(self._mech_ji_at(xm, i, u, direction), dtype=float).reshape(self.nm, -1)
         f = self.mech_rhs(xm, i, u, direction)
         A = np.zeros((self.nm, self.n))

@@ -16,6 +16,7 @@ import argparse
 import time
 
 import fmu_timing  # benchmarks/fmu_timing.py, beside this script
+import switched as switched_bench  # benchmarks/switched.py, beside this script
 from cosim.models import paper
 
 from cosim.simulation import simulate
@@ -81,6 +82,7 @@ def main(argv: list[str] | None = None) -> None:
         f"issue 3 target: MACCEPA-VD 2 s reach at 20 kHz <= {TARGET_MACCEPA_WALL:.0f} s; "
         f"measured {mac_wall:.1f} s ({rows[2][1]})"
     )
+    switched_bench.main([])
     if not args.no_fmu:
         fmu_timing.main(["--t-end", str(args.fmu_t_end), "--f-pwm", "20000"])
 

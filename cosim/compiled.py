@@ -146,7 +146,7 @@ _TOPOLOGIES: dict[str, Topology] = {}
 def topology_key(system: System) -> str:
     """Content hash of what a `Topology` is compiled from: the circuit and mechanism
     objects (pickled, so a system built again by its factory has the same key), the
-    parameter names and the library version."""
+    parameter names, the sympy version and the library's sources."""
     import hashlib
     import io
     import pickle
@@ -158,8 +158,26 @@ def topology_key(system: System) -> str:
     pickler.fast = True  # no memo: equal content pickles equally whatever shares objects
     pickler.dump((system.circuit, system.mechanism))
     names = "|".join(str(s) for s in system.values)
-    tag = f"{names}|{sp.__version__}|{cosim.__version__}".encode()
+    tag = f"{names}|{sp.__version__}|{cosim.__version__}|{_code_tag()}".encode()
     return hashlib.sha256(buf.getvalue() + tag).hexdigest()[:24]
+
+
+@functools.cache
+def _code_tag() -> str:
+    """Hash of the library's sources (the equations come from code, e.g. a motor's
+    torque method, that a pickle of the objects does not contain): an edited library
+    never loads a topology cached by another version of it."""
+    import hashlib
+    from pathlib import Path
+
+    import cosim
+    import cosim.models
+
+    h = hashlib.sha256()
+    for root in {Path(cosim.__file__).parent, Path(cosim.models.__file__).parent}:
+        for path in sorted(root.rglob("*.py")):
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def topology_of(system: System) -> Topology:

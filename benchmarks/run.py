@@ -1,11 +1,14 @@
-"""`make bench`: engine throughput, printed with ratios measured in this one run.
+"""`make bench`: every speed target of the engine core, measured in this one run.
 
 Throughput is PWM periods simulated per wall-clock second, after a warm-up run that
 compiles the system and fills the configuration caches. Baselines measured in the same
 run (machines are noisy): the general ``solve_ivp`` propagator of the switched engine,
 and the averaged engine on the same scenario.
 
-Then ``fmu_timing``: the exported test rig FMUs simulated by fmpy for 1 s (CS and ME,
+Then, each figure printed beside its target: ``switched`` (share of a run outside the
+compiled loop, the MACCEPA-VD reach, cost growth, against ngspice, compilations of a
+sweep), ``averaged`` (averaged against switched, the whole ``cosim rig`` command) and
+``fmu_timing``: the exported test rig FMUs simulated by fmpy for 1 s (CS and ME,
 switched and averaged) against the in-process engines, with the FMU sizes (about a
 minute, most of it fmpy's CVODE on the switched ME FMU; ``--no-fmu`` leaves it out).
 """
@@ -15,14 +18,14 @@ from __future__ import annotations
 import argparse
 import time
 
+import averaged as averaged_bench  # benchmarks/averaged.py, beside this script
 import fmu_timing  # benchmarks/fmu_timing.py, beside this script
 import switched as switched_bench  # benchmarks/switched.py, beside this script
 from cosim.models import paper
 
 from cosim.simulation import simulate
 
-TARGET_RIG = 10_000  # periods/s, issue 3's target for the test rig at 20 kHz
-TARGET_MACCEPA_WALL = 5.0  # s, issue 3's target for the MACCEPA-VD's 2 s reach at 20 kHz
+TARGET_RIG = 10_000  # periods/s, the test rig at 20 kHz
 
 
 def measure(system, *, fidelity, periods, method="auto", **kw):
@@ -43,12 +46,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rig = paper.test_rig().with_parameters({"pwm.frequency": 20e3})
     pend = paper.pendulum_ideal_via(f_pwm=20e3)
-    mac = paper.maccepa_vd(f_pwm=20e3)
     cases = [
         ("test_rig 20 kHz u=0.3", rig, 4000, {"u": 0.3, "initial_state": {"shaft.speed": 18.0}}),
         ("pendulum 20 kHz u=0.3", pend, 4000, {"u": 0.3, "inputs": {"u1": 1.047, "u2": 0.5}}),
-        # The paper's reach (u1 = π/4 from rest), 2 s = 40 000 periods.
-        ("maccepa_vd 20 kHz 2 s reach", mac, 40000, {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}),
+        # The MACCEPA-VD's 2 s reach is timed by switched.py below.
     ]
     rows = []
     for name, system, periods, kw in cases:
@@ -73,16 +74,20 @@ def main(argv: list[str] | None = None) -> None:
         )
     rig_rate = rows[0][2]
     print(
-        f"issue 3 target: test rig >= {TARGET_RIG} periods/s; measured {rig_rate:.0f} "
-        f"({rig_rate / TARGET_RIG:.2f} of target); 1 s at 20 kHz would take "
-        f"{20_000 / rig_rate:.1f} s"
+        f"test rig at 20 kHz: {rig_rate:.0f} periods/s (target >= {TARGET_RIG}); 1 s at "
+        f"20 kHz takes {20_000 / rig_rate:.2f} s"
     )
-    mac_wall = rows[2][6]
-    print(
-        f"issue 3 target: MACCEPA-VD 2 s reach at 20 kHz <= {TARGET_MACCEPA_WALL:.0f} s; "
-        f"measured {mac_wall:.1f} s ({rows[2][1]})"
-    )
+    print()
     switched_bench.main([])
+    print()
+    print(
+        "\n".join(
+            averaged_bench.report(
+                averaged_bench.averaged_vs_switched(), averaged_bench.rig_wall_time()
+            )
+        )
+    )
+    print()
     if not args.no_fmu:
         fmu_timing.main(["--t-end", str(args.fmu_t_end), "--f-pwm", "20000"])
 

@@ -16,10 +16,20 @@ def register(subparsers) -> None:
         help="the paper's evaluation: five damping cases per system, figures, tables",
         description="Optimise the five damping cases on the ideal-VIA pendulum and the "
         "MACCEPA-VD (both damper variants), replay them through the circuit and write "
-        "PNG + CSV + summary.md into one folder.",
+        "PNG + CSV + summary.md into one folder. A progress bar advances per case; every "
+        "finished case is kept in OUT/.cache, so a rerun of the same command (after "
+        "Ctrl-C, say) resumes where it stopped. The full run takes tens of minutes; "
+        "--quick gives a first look in a few.",
     )
     p.add_argument("--out", default="report/evaluation", help="report folder")
-    p.add_argument("--quick", action="store_true", help="pendulum only (for tests)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="the pendulum only, looser iLQR tolerance (1e-6, at most 80 iterations), no "
+        "smooth-map comparison, five rig commands: a first look in minutes (and the tests')",
+    )
+    p.add_argument("--fresh", action="store_true", help="ignore the cases a previous run finished")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_replay_arguments(p)
     add_json_argument(p)
     p.set_defaults(func=run)
@@ -27,14 +37,14 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
+    from cosim.control import check_frequency
     from cosim.errors import ParameterError
     from cosim.optimal.reproduce import reproduce
 
     if args.replay_t_end is not None and not args.replay_t_end > 0:
         raise ParameterError(f"--replay-t-end = {args.replay_t_end!r} s; accepted: > 0")
     for f in args.f_pwm or ():
-        if not f > 0:
-            raise ParameterError(f"--f-pwm = {f!r} Hz; accepted: > 0")
+        check_frequency(f, "--f-pwm")
     folder = check_output_dir(args.out)
     out = reproduce(
         folder,
@@ -43,7 +53,10 @@ def run(args) -> dict[str, Any]:
         replay_t_end=args.replay_t_end,
         frequencies=args.f_pwm or (490.2, 20e3),
         progress=None if args.json else print,
+        progress_bar=not args.no_progress,
+        cache=not args.fresh,
     )
     if not args.json:
-        print(f"report written to {out['summary']} ({out['wall_time']:.0f} s)")
+        resumed = f", {out['resumed']} cases resumed from the cache" if out["resumed"] else ""
+        print(f"report written to {out['summary']} ({out['wall_time']:.0f} s{resumed})")
     return out

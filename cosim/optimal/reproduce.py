@@ -17,10 +17,15 @@ and, on request, through the switched one at 490.2 Hz and 20 kHz, and writes one
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -338,6 +343,124 @@ def _md_table(rows: list[dict], columns: list[str]) -> str:
 # ---------------------------------------------------------------------------------------
 
 
+#: Folder of finished cases inside the report folder: a rerun with the same settings
+#: loads them instead of optimising again.
+CACHE_DIR = ".cache"
+#: Bumped whenever what a cache entry holds changes; older entries are then recomputed.
+CACHE_VERSION = 1
+
+
+@dataclass
+class StoredCase:
+    """What the report needs of a finished case, as read back from the cache.
+
+    Has the attributes `_figure`, `_trajectories` and `_replay_figure` read (``scheme``,
+    ``label``, ``q_index``, ``dense``, ``metrics``, ``d_bar``, ``task.target``) and the
+    case's `OptimalCase.to_dict`.
+    """
+
+    scheme: str
+    label: str
+    q_index: int
+    dense: dict[str, np.ndarray]
+    metrics: dict[str, Any]
+    d_bar: dict[str, float]
+    task: SimpleNamespace
+    summary: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The stored `OptimalCase.to_dict`."""
+        return self.summary
+
+
+class CaseCache:
+    """Finished cases (plan, metrics, replay rows) stored one file each, written atomically.
+
+    The key of an entry holds everything its result depends on: the system label, the
+    case, the optimiser options and the replay settings. A killed run loses at most the
+    case it was computing.
+    """
+
+    def __init__(self, folder: Path, settings: dict[str, Any], enabled: bool = True) -> None:
+        self.folder = folder
+        self.settings = settings
+        self.enabled = enabled
+
+    def _path(self, key: str) -> Path:
+        text = json.dumps([CACHE_VERSION, key, self.settings], sort_keys=True, default=str)
+        digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+        safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in key)
+        return self.folder / f"{safe}-{digest}.npz"
+
+    def load(self, key: str) -> tuple[StoredCase, list[dict[str, Any]]] | None:
+        """The stored case and its replay rows, or None if absent or unreadable."""
+        path = self._path(key)
+        if not self.enabled or not path.exists():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                dense = {k[len("dense_") :]: z[k] for k in z.files if k.startswith("dense_")}
+        except (OSError, ValueError, KeyError):
+            return None  # a damaged entry is recomputed
+        case = StoredCase(
+            scheme=meta["scheme"],
+            label=meta["label"],
+            q_index=meta["q_index"],
+            dense=dense,
+            metrics=meta["metrics"],
+            d_bar=meta["d_bar"],
+            task=SimpleNamespace(target=meta["target"]),
+            summary=meta["summary"],
+        )
+        return case, meta["replay"]
+
+    def store(self, key: str, case: OptimalCase, replay: list[dict[str, Any]]) -> None:
+        """Write one finished case (atomically: a temporary file, then a rename)."""
+        if not self.enabled:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "scheme": case.scheme,
+            "label": case.label,
+            "q_index": int(case.q_index),
+            "metrics": _plain(case.metrics),
+            "d_bar": _plain(case.d_bar),
+            "target": float(case.task.target),
+            "summary": _plain(case.to_dict()),
+            "replay": _plain(replay),
+        }
+        path = self._path(key)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(
+            tmp,
+            meta=np.array(json.dumps(meta)),
+            **{f"dense_{k}": np.asarray(v) for k, v in case.dense.items()},
+        )
+        os.replace(tmp, path)
+
+
+def _plain(x: Any) -> Any:
+    """JSON-ready copy (NumPy scalars as Python numbers)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _steps(quick: bool) -> int:
+    """Number of progress steps: every case of every system, the extras, the rig."""
+    n = 0
+    for _label, system in paper_systems(quick=quick):
+        n += len(SCHEMES)
+        if not quick:
+            n += 2 + (system.name == "maccepa_vd")  # smooth map and cold start; the cap
+    return n + 1
+
+
 def reproduce(
     out: Path | str,
     *,
@@ -346,6 +469,8 @@ def reproduce(
     replay_t_end: float | None = None,
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     progress: Callable[[str], None] | None = None,
+    progress_bar: bool = False,
+    cache: bool = True,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -354,7 +479,9 @@ def reproduce(
     out : path
         Report folder (created).
     quick : bool
-        The pendulum only, no smooth-map comparison, looser iLQR tolerance (for tests).
+        The pendulum only, no smooth-map comparison, looser iLQR tolerance (1e-6, at most
+        80 iterations) and five rig commands instead of eleven: a first look in a few
+        minutes, and the tests' setting.
     replay : bool
         Also replay every plan through the averaged circuit model and the switched
         engine at each of ``frequencies`` (seconds per plan and frequency).
@@ -364,104 +491,63 @@ def reproduce(
         Switched replay PWM frequencies [Hz].
     progress : callable, optional
         Called with one line per finished step.
+    progress_bar : bool
+        Show a progress bar (on stderr) advancing per case, with the case in progress
+        and the estimated time left.
+    cache : bool
+        Keep every finished case in ``out/.cache`` and load the ones a previous run with
+        the same settings finished (an interrupted run resumes); False recomputes all.
 
     Returns
     -------
     dict
         ``cases`` (rows of ``cases.csv``), ``smooth_map``, ``replay``, ``files``,
-        ``summary`` (path of ``summary.md``), ``wall_time`` [s].
+        ``summary`` (path of ``summary.md``), ``resumed`` (cases loaded from the cache),
+        ``wall_time`` [s].
     """
+    from tqdm.auto import tqdm
+
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    say = progress or (lambda _msg: None)
     opts = {"tolerance": 1e-6, "max_iterations": 80} if quick else {}
-    rows, smooth_rows, replay_rows, files = [], [], [], []
-    results: dict[str, list[OptimalCase]] = {}
-    for label, system in paper_systems(quick=quick):
-        cases = []
-        for scheme in SCHEMES:
-            c = optimize(system, scheme=scheme, **opts)
-            cases.append(c)
-            rows.append(_case_row(label, c))
-            say(
-                f"{label} {scheme}: {c.iterations} iterations, eta = {100 * c.metrics['eta']:.1f} %"
-            )
-        if system.name == "maccepa_vd" and not quick:
-            # The authors capped u at 0.8 for this case (a note in the paper's source):
-            # with w4 = 1e-6 the uncapped optimum is the dynamic one.
-            capped = optimize(system, scheme="hybrid", u_max=MACCEPA_U_MAX, **opts)
-            r = _case_row(label, capped)
-            r["scheme"] = f"hybrid, u <= {MACCEPA_U_MAX}"
-            rows.append(r)
-            say(f"{label} {r['scheme']}: eta = {100 * capped.metrics['eta']:.1f} %")
-        results[label] = cases
-        png = out / f"{label}.png"
-        _figure(label, cases, png)
-        traj = out / f"trajectories_{label}.csv"
-        _trajectories(traj, cases)
-        files += [png.name, traj.name]
-        if not quick:
-            sm = optimize(system, scheme="hybrid", control_map="smooth", **opts)
-            cold = optimize(system, scheme="hybrid", continuation=False, **opts)
-            paper_case = cases[SCHEMES.index("hybrid")]
-            for c, how in (
-                (cold, "paper, cold start"),
-                (sm, "smooth"),
-                (paper_case, "paper, from smooth"),
-            ):
-                r = _case_row(label, c)
-                r["map"] = how
-                smooth_rows.append(r)
-            say(f"{label} hybrid smooth map: {sm.iterations} iterations")
-        sys_rows = []
-        for c in cases if replay else ():
-            for r in replay_case(c, frequencies=frequencies, t_end=replay_t_end):
-                r["system"] = label
-                sys_rows.append(r)
-                say(f"{label} {c.scheme}: replayed {r['fidelity']} {r['f_pwm']:g} Hz")
-        replay_rows += sys_rows
-        if sys_rows:
-            png = out / f"replay_{label}.png"
-            _replay_figure(label, cases, sys_rows, png)
-            files.append(png.name)
-    _write_csv(out / "cases.csv", rows, CASE_COLUMNS)
-    files.append("cases.csv")
-    replay_cols = [
-        "system",
-        "scheme",
-        "map",
-        "fidelity",
-        "f_pwm",
-        "t_end",
-        "plan_E_rege",
-        "E_rege",
-        "plan_eta",
-        "eta",
-        "plan_overshoot",
-        "overshoot",
-        "max_q_deviation",
-        "final_error",
-        "replay_departs",
-        "residual",
-        "wall_time",
-    ]
-    if replay_rows:
-        _write_csv(out / "replay.csv", replay_rows, replay_cols)
-        files.append("replay.csv")
-    if smooth_rows:
-        _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
-        files.append("smooth_map.csv")
-    # The paper's experiment (the damping test rig) at periodic steady state.
-    from cosim.studies.rig import rig_experiment
+    settings = {"opts": opts, "replay": replay, "t_end": replay_t_end, "f": list(frequencies)}
+    store = CaseCache(out / CACHE_DIR, settings, enabled=cache)
+    bar = tqdm(
+        total=_steps(quick), unit="case", disable=None if progress_bar else True, leave=False
+    )
+    say = _reporter(progress, bar)
+    state = {"rows": [], "smooth": [], "replay": [], "files": [], "resumed": 0}
+    try:
+        job = SimpleNamespace(
+            out=out,
+            quick=quick,
+            opts=opts,
+            replay=replay,
+            t_end=replay_t_end,
+            frequencies=frequencies,
+            store=store,
+            bar=bar,
+            say=say,
+            state=state,
+        )
+        for label, system in paper_systems(quick=quick):
+            _one_system(job, label, system)
+        rows, smooth_rows, replay_rows, files = _write_tables(out, state)
+        # The paper's experiment (the damping test rig) at periodic steady state.
+        from cosim.studies.rig import rig_experiment
 
-    us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-    rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
-    rig_files = rig.write(out)
-    files += [Path(f).name for f in rig_files.values()]
-    say("test rig experiment written")
+        bar.set_postfix_str("test rig experiment")
+        us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
+        rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
+        rig_files = rig.write(out)
+        files += [Path(f).name for f in rig_files.values()]
+        bar.update()
+        say("test rig experiment written")
+    finally:
+        bar.close()
     summary = out / "summary.md"
-    text = _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files)
+    text = _summary_text(rows, smooth_rows, replay_rows, REPLAY_COLUMNS, quick, files)
     text += "\n## The damping test rig (paper's experiment)\n\n```\n" + rig.summary() + "\n```\n"
     summary.write_text(text)
     files.append(summary.name)
@@ -472,8 +558,142 @@ def reproduce(
         "files": files,
         "summary": str(summary),
         "out": str(out),
+        "resumed": state["resumed"],
         "wall_time": time.perf_counter() - start,
     }
+
+
+def _write_tables(out: Path, state: dict[str, Any]) -> tuple[list, list, list, list]:
+    """``cases.csv``, ``replay.csv``, ``smooth_map.csv``; returns rows and the file list."""
+    rows, smooth_rows, replay_rows, files = (
+        state[k] for k in ("rows", "smooth", "replay", "files")
+    )
+    _write_csv(out / "cases.csv", rows, CASE_COLUMNS)
+    files.append("cases.csv")
+    if replay_rows:
+        _write_csv(out / "replay.csv", replay_rows, REPLAY_COLUMNS)
+        files.append("replay.csv")
+    if smooth_rows:
+        _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
+        files.append("smooth_map.csv")
+    return rows, smooth_rows, replay_rows, files
+
+
+REPLAY_COLUMNS = [
+    "system",
+    "scheme",
+    "map",
+    "fidelity",
+    "f_pwm",
+    "t_end",
+    "plan_E_rege",
+    "E_rege",
+    "plan_eta",
+    "eta",
+    "plan_overshoot",
+    "overshoot",
+    "max_q_deviation",
+    "final_error",
+    "replay_departs",
+    "residual",
+    "wall_time",
+]
+
+
+def _reporter(progress: Callable[[str], None] | None, bar: Any) -> Callable[[str], None]:
+    """One line per finished step: through the bar when it is shown (keeps it intact)."""
+    if progress is None:
+        return lambda _msg: None
+    if bar.disable:
+        return progress
+    return bar.write
+
+
+def _case(job: SimpleNamespace, key: str, compute: Callable, replay_of: Callable):
+    """A case from the cache, or computed (then its replays) and stored; advances the bar."""
+    job.bar.set_postfix_str(key)
+    hit = job.store.load(key)
+    if hit is not None:
+        case, rows = hit
+        job.state["resumed"] += 1
+        job.say(f"{key}: loaded from {job.store.folder} (finished by an earlier run)")
+    else:
+        case = compute()
+        rows = replay_of(case)
+        job.store.store(key, case, rows)
+        job.say(
+            f"{key}: {case.to_dict()['iterations']} iterations, "
+            f"eta = {100 * case.metrics['eta']:.1f} %"
+        )
+    job.bar.update()
+    return case, rows
+
+
+def _one_system(job: SimpleNamespace, label: str, system: Any) -> None:
+    """The five cases of one system (and its extras): rows, figures, replays."""
+
+    def replays(case):
+        if not job.replay:
+            return []
+        rows = replay_case(case, frequencies=job.frequencies, t_end=job.t_end)
+        for r in rows:
+            r["system"] = label
+        return rows
+
+    cases, sys_rows = [], []
+    for scheme in SCHEMES:
+        c, rows = _case(
+            job,
+            f"{label} {scheme}",
+            lambda s=scheme: optimize(system, scheme=s, **job.opts),
+            replays,
+        )
+        cases.append(c)
+        job.state["rows"].append(_case_row(label, c))
+        sys_rows += rows
+    if system.name == "maccepa_vd" and not job.quick:
+        # The authors capped u at 0.8 for this case (a note in the paper's source):
+        # with w4 = 1e-6 the uncapped optimum is the dynamic one.
+        capped, _ = _case(
+            job,
+            f"{label} hybrid u_max",
+            lambda: optimize(system, scheme="hybrid", u_max=MACCEPA_U_MAX, **job.opts),
+            lambda _c: [],
+        )
+        r = _case_row(label, capped)
+        r["scheme"] = f"hybrid, u <= {MACCEPA_U_MAX}"
+        job.state["rows"].append(r)
+    png, traj = job.out / f"{label}.png", job.out / f"trajectories_{label}.csv"
+    _figure(label, cases, png)
+    _trajectories(traj, cases)
+    job.state["files"] += [png.name, traj.name]
+    if not job.quick:
+        sm, _ = _case(
+            job,
+            f"{label} hybrid smooth",
+            lambda: optimize(system, scheme="hybrid", control_map="smooth", **job.opts),
+            lambda _c: [],
+        )
+        cold, _ = _case(
+            job,
+            f"{label} hybrid cold",
+            lambda: optimize(system, scheme="hybrid", continuation=False, **job.opts),
+            lambda _c: [],
+        )
+        paper_case = cases[SCHEMES.index("hybrid")]
+        for c, how in (
+            (cold, "paper, cold start"),
+            (sm, "smooth"),
+            (paper_case, "paper, from smooth"),
+        ):
+            r = _case_row(label, c)
+            r["map"] = how
+            job.state["smooth"].append(r)
+    job.state["replay"] += sys_rows
+    if sys_rows:
+        png = job.out / f"replay_{label}.png"
+        _replay_figure(label, cases, sys_rows, png)
+        job.state["files"].append(png.name)
 
 
 def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:

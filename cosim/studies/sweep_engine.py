@@ -52,6 +52,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import time
 import traceback
 import uuid
@@ -488,6 +489,30 @@ def load_sweep(store: str | os.PathLike[str]) -> SweepResult:
 # Executors
 
 
+def _unguarded_main_script() -> str | None:
+    """The main script's path if it starts work at its top level without the guard.
+
+    Worker processes (forkserver or spawn) import the main script again; a script without
+    ``if __name__ == "__main__":`` would start the sweep again in every worker, which
+    multiprocessing refuses (the workers die at start-up). Returns None when there is no
+    main script (``python -c``, a notebook kernel's launcher has the guard) or it has one.
+    """
+    import ast
+
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if not path or not os.path.isfile(path) or multiprocessing.parent_process() is not None:
+        return None
+    try:
+        tree = ast.parse(Path(path).read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, UnicodeDecodeError, ValueError):
+        return None
+    for node in tree.body:
+        if isinstance(node, ast.If) and "__main__" in ast.unparse(node.test):
+            return None
+    return str(path)
+
+
 def _mp_context() -> multiprocessing.context.BaseContext:
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     return multiprocessing.get_context(method)
@@ -716,6 +741,13 @@ def run_sweep(
     if clash:
         raise ParameterError(f"axis names {clash} are reserved columns of the store")
     units = dict(units or {})
+    script = _unguarded_main_script() if executor == "processes" else None
+    if script is not None:  # before the store is touched: nothing is half-written
+        raise SweepAborted(
+            f"{script} starts a sweep with worker processes at its top level; put that code "
+            'under `if __name__ == "__main__":` (worker processes import the script again) '
+            "or use executor='serial'"
+        )
 
     store = Path(store)
     grid, result_units = _open_store(store, grid, units, function)

@@ -61,6 +61,13 @@ def _storage_branch(system) -> str | None:
     return next((b for b in branches if b.pos == pos), branches[0]).name
 
 
+def _unit(label: str) -> str:
+    """Unit of a compared cycle average, from its name."""
+    if label == "speed":
+        return "rad/s"
+    return "W" if label.endswith("power") else "A"
+
+
 def compare_with_spice(
     system,
     *,
@@ -117,13 +124,23 @@ def compare_with_spice(
     for label, (ours, theirs) in pairs.items():
         value = mine(ours)
         rel = (value - theirs) / abs(theirs) if theirs != 0 else math.nan
-        averages[label] = {"switched": value, "ngspice": theirs, "relative": rel}
+        averages[label] = {
+            "switched": value,
+            "ngspice": theirs,
+            "relative": rel,
+            "unit": _unit(label),
+        }
     sources = [b.name for b in system.circuit.branches if b.role == "source"]
     if sources:
         value = -sum(mine(f"{b}.p") for b in sources)
         theirs = ref["supply_power"]
         rel = (value - theirs) / abs(theirs) if theirs != 0 else math.nan
-        averages["supply_power"] = {"switched": value, "ngspice": theirs, "relative": rel}
+        averages["supply_power"] = {
+            "switched": value,
+            "ngspice": theirs,
+            "relative": rel,
+            "unit": "W",
+        }
 
     waveforms: dict[str, dict[str, float]] = {}
     keep = sw.t >= t0
@@ -175,14 +192,13 @@ def _figure(system, sw, spice, window: list[float], path: Path) -> None:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Write the netlist, run ngspice and the switched engine, compare; the JSON summary."""
     from cosim.commands.common import build_system, check_output_dir, finite, parse_params
+    from cosim.control import check_frequency
     from cosim.spice import NGSPICE_MISSING, to_netlist
 
     out = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
     if args.f_pwm is not None:
-        if not (math.isfinite(args.f_pwm) and args.f_pwm > 0):
-            raise ParameterError(f"--f-pwm = {args.f_pwm!r} Hz; accepted: > 0")
-        params["pwm.frequency"] = args.f_pwm
+        params["pwm.frequency"] = check_frequency(args.f_pwm, "--f-pwm")
     if not (math.isfinite(args.u) and 0.0 <= args.u <= 1.0):
         raise ParameterError(f"--u = {args.u!r}; accepted: [0, 1]")
     system = build_system(args.system, params)
@@ -222,9 +238,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         table = out / "spice_comparison.csv"
         with table.open("w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(["quantity", "switched", "ngspice", "relative difference"])
+            writer.writerow(["quantity", "unit", "switched", "ngspice", "relative difference"])
             for name, row in comparison["averages"].items():
-                writer.writerow([name, row["switched"], row["ngspice"], row["relative"]])
+                writer.writerow(
+                    [name, row["unit"], row["switched"], row["ngspice"], row["relative"]]
+                )
         files["table"] = str(table)
         figure = out / "spice_waveforms.png"
         _figure(system, sw, spice, comparison["window"], figure)
@@ -241,12 +259,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.json:
         print(
             f"{system.name} at f_pwm = {system.pwm.frequency:g} Hz, u = {args.u:g}: cycle "
-            f"averages over {comparison['periods']} periods, switched vs ngspice"
+            f"averages over {comparison['periods']} periods, switched vs ngspice "
+            "(difference: (switched − ngspice)/|ngspice|)"
         )
         for name, row in comparison["averages"].items():
             print(
-                f"  {name:16s} {row['switched']:+.6g}  {row['ngspice']:+.6g}  "
-                f"({100 * row['relative']:+.3f} %)"
+                f"  {name:16s} {row['switched']:+.6g} {row['unit']}  "
+                f"{row['ngspice']:+.6g} {row['unit']}  ({100 * row['relative']:+.3f} %)"
             )
         for name, row in comparison["waveforms"].items():
             print(

@@ -86,6 +86,7 @@ __all__ = [
     "LOSS_KINDS",
     "sweep",
     "evaluate_point",
+    "averaged_steady_state",
     "load_study",
     "plot_study",
     "error_table",
@@ -161,10 +162,24 @@ def _damper_tau(system: System) -> float:
     return params[f"{name}.inductance"].value / params[f"{name}.resistance"].value
 
 
-def _averaged_steady_state(
+def averaged_steady_state(
     system: System, u: float, span: float, tol: float, max_extensions: int
 ) -> Any:
-    """Averaged run ending at a steady shaft speed (extended until it is)."""
+    """Averaged run ending at a steady shaft speed (extended until it is).
+
+    Parameters
+    ----------
+    system : System
+        The system.
+    u : float
+        Damper command [1].
+    span : float
+        Length of each run [s]; a run that is not steady is continued from its end.
+    tol : float
+        Largest relative speed change over the last fifth of a run counted as steady [1].
+    max_extensions : int
+        Runs after the first at most.
+    """
     from cosim.simulation import simulate
 
     initial: dict[str, float] | None = None
@@ -288,7 +303,7 @@ def evaluate_point(
     params = {**(parameters or {}), "pwm.frequency": f_pwm}
     sys_p = _with_parameters(system, params)
     started = time.perf_counter()
-    av = _averaged_steady_state(sys_p, u, averaged_span, steady_tol, max_extensions=5)
+    av = averaged_steady_state(sys_p, u, averaged_span, steady_tol, max_extensions=5)
     wall_av = time.perf_counter() - started
 
     period = sys_p.pwm.period

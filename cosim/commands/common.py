@@ -82,6 +82,13 @@ def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
         own = {k: v for k, v in params.items() if k in declared}
         system = load(name, parameters=own) if own else load(name)
         params = {k: v for k, v in params.items() if k not in own}
+        unknown = sorted(set(params) - set(system.parameters))
+        if unknown:
+            raise ParameterError(
+                f"--param {unknown[0]}: not a parameter of {name}; it declares "
+                f"{', '.join(declared)} (`cosim models {name}`), and the built system has "
+                "full names such as damper.resistance (`cosim models`)"
+            )
     else:
         system = get_system(name, **kw)
     return system.with_parameters(params) if params else system

@@ -107,7 +107,7 @@ def test_param_takes_a_name_the_model_file_declares(capsys):
 
 def test_param_names_the_declared_parameters_when_unknown(capsys):
     err = _one_error_line(["simulate", RIG, "--param", "R_x=5"], capsys)
-    assert "R_x" in err
+    assert "R_x" in err and "R_l" in err and "cosim models" in err
 
 
 def test_param_of_a_model_file_is_checked_against_its_range(capsys):

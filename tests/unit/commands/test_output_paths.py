@@ -53,6 +53,16 @@ def test_folder_that_cannot_be_created(command, capsys):
     assert not Path("/proc/cosim-out").exists()
 
 
+@pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs Linux sysfs")
+@pytest.mark.parametrize("command", ["simulate", "sweep", "export-fmu"])
+def test_read_only_place(command, capsys):
+    # sysfs refuses new folders even to root: a read-only place on any Linux machine.
+    target = "/sys/cosim-out/x.fmu" if command == "export-fmu" else "/sys/cosim-out"
+    err = _refused([*COMMANDS[command], target], capsys, "/sys/cosim-out")
+    assert "cannot write in /sys" in err
+    assert not Path("/sys/cosim-out").exists()
+
+
 def test_export_to_a_folder_is_refused(tmp_path, capsys):
     _refused(["export-fmu", "test_rig", "-o", str(tmp_path)], capsys, "is a folder")
 

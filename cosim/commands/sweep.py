@@ -81,6 +81,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
     axes, fixed = _param_axes(args.param)
     system = build_system(args.system, fixed)
+    if str(args.system).endswith(".toml"):
+        from cosim.models.files import declared_parameters
+
+        own = sorted(set(axes) & set(declared_parameters(args.system)))
+        if own:
+            raise ParameterError(
+                f"--param {own[0]}: a name the model file declares takes one value in a "
+                "sweep (it is set before the file is built); sweep the built system's full "
+                "name instead (`cosim models` lists them, e.g. load.resistance)"
+            )
     store = out / "store"
     try:
         result = sweep(

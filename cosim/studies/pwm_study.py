@@ -507,6 +507,9 @@ def sweep(
         "study": "cosim.studies.pwm_study",
         "system": system.name,
         "overrides": {k: float(v) for k, v in sorted(system.overrides.items())},
+        # Every value, so a model file rebuilt with other declared parameters (same
+        # name, no overrides) is not taken for the stored study.
+        "parameters": {n: float(p.value) for n, p in sorted(system.parameters.items())},
         "u_default": float(system.u),
         "axis_parameters": axis_params,
         **point_settings,

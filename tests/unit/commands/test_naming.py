@@ -28,3 +28,20 @@ def test_compare_says_how_its_errors_are_defined(capsys):
     assert main(["compare", "test_rig", "--t-end", "0.005", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert "(averaged − switched)/|switched|" in out["error_definition"]
+
+
+def test_sweep_of_a_model_file_keeps_its_declared_value_apart(tmp_path, capsys):
+    from pathlib import Path
+
+    rig = str(Path(__file__).resolve().parents[3] / "models" / "examples" / "test_rig.toml")
+    store = str(tmp_path / "s")
+    argv = ["sweep", rig, "--f-pwm", "20000", "--u", "0.5", "--workers", "1", "--no-figures"]
+    argv += ["--no-progress", "--out", store, "--json"]
+    assert main([*argv, "--param", "R_l=50"]) == 0
+    capsys.readouterr()
+    # The same store with another value of the file's R_l is another study: refused.
+    assert main([*argv, "--param", "R_l=25"]) == 2
+    assert "other settings" in capsys.readouterr().err
+    # A declared name cannot be an axis: it is set before the file is built.
+    assert main([*argv, "--param", "R_l=10,20"]) == 2
+    assert "R_l" in capsys.readouterr().err

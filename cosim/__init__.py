@@ -10,7 +10,7 @@ __version__ = "0.1.0"
 # Studies are imported on first use: `import cosim` stays light.
 _LAZY = {
     "simulate": "cosim.simulation",
-    "compare": "cosim.comparison",
+    "compare": "cosim.studies.comparison",
     "sweep": "cosim.studies.pwm_study",
     "rig_experiment": "cosim.studies.rig",
     "optimize": "cosim.optimal.cases",

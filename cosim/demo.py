@@ -6,7 +6,7 @@
    each: `cosim.studies.rig`.
 2. A comparison of both fidelities on identical inputs (a step of the command from the
    averaged steady state at u = 0.2 to u = 0.8) at the same two frequencies:
-   `cosim.comparison`.
+   `cosim.studies.comparison`.
 3. A short text of where the averaged model is off by more than 5 %.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from cosim.commands.common import finite as _finite
-from cosim.comparison import compare
 from cosim.models import paper
+from cosim.studies.comparison import compare
 from cosim.studies.rig import DEFAULT_US, periodic_steady_state, rig_experiment
 
 __all__ = ["run_demo", "THRESHOLD"]

@@ -50,8 +50,8 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Run the comparison; returns ``{"system", "comparisons": [...], "files"}``."""
-    from cosim.comparison import ERROR_DEFINITION, compare
     from cosim.parameters import check_value
+    from cosim.studies.comparison import ERROR_DEFINITION, compare
 
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)

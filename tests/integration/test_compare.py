@@ -9,9 +9,9 @@ import pytest
 from cosim.models import paper
 
 import cosim
-from cosim.comparison import Comparison, relative_error
 from cosim.errors import ParameterError
 from cosim.simulation import simulate
+from cosim.studies.comparison import Comparison, relative_error
 
 START = {"shaft.speed": 18.0}
 

@@ -68,8 +68,9 @@ def test_dataset_opens_in_pandas_and_xarray_with_units(processes_sweep):
     assert len(frame) == 4 and set(frame["status"]) == {"ok"}
     # The store opens without cosim: a folder of Parquet files.
     raw = pd.read_parquet(result.store / "points")
-    columns = {"f_pwm", "u", "err_damping", "err_p_load_over_speed2"}
-    assert len(raw) == 4 and columns <= set(raw.columns)
+    assert len(raw) == 4 and {"f_pwm", "u", "err_damping", "err_p_load_over_speed2"} <= set(
+        raw.columns
+    )
     ds = load_sweep(result.store).to_xarray()
     assert ds["f_pwm"].attrs["units"] == "Hz"
     for name, unit in RESULT_UNITS.items():

@@ -68,7 +68,6 @@ __all__ = [
     "paper_task",
     "optimize",
     "reaching_metrics",
-    "duty_expressions",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -175,29 +174,6 @@ def paper_task(system: System) -> Task:
 # ---------------------------------------------------------------------------------------
 
 
-def duty_expressions(control, u: sp.Symbol) -> tuple[sp.Expr, sp.Expr]:
-    """``(D_r, D_d)`` of a :class:`cosim.control.ControlMap` as sympy expressions of ``u``.
-
-    The same maps as :meth:`cosim.control.ControlMap.duties` (checked against it by the
-    tests), written symbolically so that the optimiser gets exact derivatives.
-    """
-    scheme = control.scheme
-    if scheme == "dynamic":
-        return sp.Integer(1), u
-    if scheme == "regenerative":
-        return u, sp.Integer(0)
-    if scheme == "hybrid":
-        ur = sp.Float(control.u_r)
-        return (
-            sp.Piecewise((u / ur, u <= ur), (1, True)),
-            sp.Piecewise((0, u <= ur), ((u - ur) / (1 - ur), True)),
-        )
-    a = sp.Float(control.alpha)
-    c = sp.Float(control._smooth_steepness(control.alpha))
-    dr = sp.tanh(c * u) / sp.tanh(c)
-    return dr, (u - (1 - a) * dr) / a
-
-
 def _lambdify(args: list, expr) -> Any:
     fn = sp.lambdify(args, expr, modules="numpy", cse=True)
     return fn
@@ -271,15 +247,9 @@ class _CompiledModel:
     @classmethod
     def build(cls, x_syms, v_syms, fjac, cost_all) -> _CompiledModel | None:
         import ctypes
-        import hashlib
-        import os
-        import shutil
-        import subprocess
-        import tempfile
-        from pathlib import Path
 
-        if shutil.which("gcc") is None:
-            return None
+        from cosim.codegen import build_shared_library
+
         n, nv = len(x_syms), len(v_syms)
         src = "\n".join(
             [
@@ -291,22 +261,9 @@ class _CompiledModel:
                 _RK4_C,
             ]
         )
-        digest = hashlib.sha256(src.encode()).hexdigest()[:16]
-        folder = Path(tempfile.gettempdir()) / "cosim-optimal"
-        folder.mkdir(exist_ok=True)
-        lib_path = folder / f"model_{digest}.so"
-        if not lib_path.exists():
-            c_path = folder / f"model_{digest}.{os.getpid()}.c"
-            c_path.write_text(src)
-            tmp = folder / f"model_{digest}.{os.getpid()}.so"
-            proc = subprocess.run(
-                ["gcc", "-O2", "-fPIC", "-shared", "-o", str(tmp), str(c_path), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if proc.returncode != 0:
-                return None
-            tmp.replace(lib_path)  # atomic: parallel builds never load a half-written file
+        lib_path = build_shared_library(src, "optimal_model")
+        if lib_path is None:
+            return None  # no C compiler: the lambdified path serves (tested to agree)
         return cls(ctypes.CDLL(str(lib_path)), n, nv, [np.shape(sp.Matrix(o)) for o in cost_all])
 
     def __init__(self, lib, n: int, nv: int, cost_shapes) -> None:
@@ -396,7 +353,7 @@ class _Model:
         self.input_specs = {i.name: i for i in sysd.inputs}
         v_syms = [sp.Symbol(name, real=True) for name in self.input_names]
         u = v_syms[-1]
-        dr, dd = duty_expressions(sysd.damper.control, u)
+        dr, dd = sysd.damper.control.duty_expressions(u)
         duty_subs = {derived["D_r"]: dr, derived["D_d"]: dd}
         damping = sp.sympify(derived["damping"]).subs(values).subs(duty_subs)
         p_rege = (
@@ -992,7 +949,7 @@ def optimize(
         The case (see the module docstring).
     control_map : {"paper", "smooth"}
         The hybrid scheme's ``u -> (D_r, D_d)`` map: the paper's piecewise-linear one or
-        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_duties`).
+        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_steepness`).
     task : Task, optional
         Default :func:`paper_task`.
     max_iterations : int

@@ -21,9 +21,6 @@ from cosim.errors import CosimError
 
 __all__ = ["main", "build_parser"]
 
-# Kept until `cosim.commands.rig` imports it from `cosim.commands.common` like the others.
-from cosim.commands.common import parse_params as _parse_params  # noqa: E402,F401
-
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``cosim`` parser with every command of `cosim.commands` registered.

@@ -16,7 +16,7 @@ from cosim.commands.common import (
     parse_params,
 )
 
-__all__ = ["register", "run", "parse_frequencies"]
+__all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:

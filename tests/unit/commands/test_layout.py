@@ -7,8 +7,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
 COMMANDS = ROOT / "cosim" / "commands"
-# Owned elsewhere and moving to `cosim.commands.common`; listed so the rule holds for the rest.
-PENDING = {"rig"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -21,7 +19,7 @@ def _imports(path: Path) -> set[str]:
     return names
 
 
-MODULES = sorted(p.stem for p in COMMANDS.glob("*.py") if p.stem not in ("__init__", *PENDING))
+MODULES = sorted(p.stem for p in COMMANDS.glob("*.py") if p.stem != "__init__")
 
 
 @pytest.mark.parametrize("name", MODULES)

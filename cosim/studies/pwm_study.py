@@ -391,6 +391,15 @@ def _axis_name(parameter: str) -> str:
     return parameter.replace(".", "_")
 
 
+def _fresh(system: System) -> System:
+    """An equal system without the caches a run leaves on it (compiled model, lambdified
+    duty map), which do not pickle: worker processes get a copy they can unpickle."""
+    from dataclasses import replace
+
+    control = replace(system.damper.control)
+    return replace(system, damper=replace(system.damper, control=control))
+
+
 def _check_settings(store: Path, settings: Mapping[str, Any]) -> None:
     path = store / SETTINGS_FILE
     if path.exists():
@@ -516,7 +525,7 @@ def sweep(
     }
     store = Path(store)
     _check_settings(store, settings)
-    function = functools.partial(_point_function, system, axis_params, point_settings)
+    function = functools.partial(_point_function, _fresh(system), axis_params, point_settings)
     kwargs: dict[str, Any] = {}
     if executor is not None:
         kwargs["executor"] = executor

@@ -86,6 +86,7 @@ __all__ = [
     "LOSS_KINDS",
     "sweep",
     "evaluate_point",
+    "averaged_steady_state",
     "load_study",
     "plot_study",
     "error_table",
@@ -161,10 +162,24 @@ def _damper_tau(system: System) -> float:
     return params[f"{name}.inductance"].value / params[f"{name}.resistance"].value
 
 
-def _averaged_steady_state(
+def averaged_steady_state(
     system: System, u: float, span: float, tol: float, max_extensions: int
 ) -> Any:
-    """Averaged run ending at a steady shaft speed (extended until it is)."""
+    """Averaged run ending at a steady shaft speed (extended until it is).
+
+    Parameters
+    ----------
+    system : System
+        The system.
+    u : float
+        Damper command [1].
+    span : float
+        Length of each run [s]; a run that is not steady is continued from its end.
+    tol : float
+        Largest relative speed change over the last fifth of a run counted as steady [1].
+    max_extensions : int
+        Runs after the first at most.
+    """
     from cosim.simulation import simulate
 
     initial: dict[str, float] | None = None
@@ -288,7 +303,7 @@ def evaluate_point(
     params = {**(parameters or {}), "pwm.frequency": f_pwm}
     sys_p = _with_parameters(system, params)
     started = time.perf_counter()
-    av = _averaged_steady_state(sys_p, u, averaged_span, steady_tol, max_extensions=5)
+    av = averaged_steady_state(sys_p, u, averaged_span, steady_tol, max_extensions=5)
     wall_av = time.perf_counter() - started
 
     period = sys_p.pwm.period
@@ -374,6 +389,15 @@ def _axis_values(name: str, values: ArrayLike | str) -> np.ndarray:
 def _axis_name(parameter: str) -> str:
     """Grid axis name of a parameter: dots become underscores (axes are identifiers)."""
     return parameter.replace(".", "_")
+
+
+def _fresh(system: System) -> System:
+    """An equal system without the caches a run leaves on it (compiled model, lambdified
+    duty map), which do not pickle: worker processes get a copy they can unpickle."""
+    from dataclasses import replace
+
+    control = replace(system.damper.control)
+    return replace(system, damper=replace(system.damper, control=control))
 
 
 def _check_settings(store: Path, settings: Mapping[str, Any]) -> None:
@@ -492,6 +516,9 @@ def sweep(
         "study": "cosim.studies.pwm_study",
         "system": system.name,
         "overrides": {k: float(v) for k, v in sorted(system.overrides.items())},
+        # Every value, so a model file rebuilt with other declared parameters (same
+        # name, no overrides) is not taken for the stored study.
+        "parameters": {n: float(p.value) for n, p in sorted(system.parameters.items())},
         "u_default": float(system.u),
         "axis_parameters": axis_params,
         **point_settings,
@@ -500,7 +527,7 @@ def sweep(
         settings["gate_logic"] = system.damper.gate_logic_name
     store = Path(store)
     _check_settings(store, settings)
-    function = functools.partial(_point_function, system, axis_params, point_settings)
+    function = functools.partial(_point_function, _fresh(system), axis_params, point_settings)
     kwargs: dict[str, Any] = {}
     if executor is not None:
         kwargs["executor"] = executor

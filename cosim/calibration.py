@@ -37,6 +37,8 @@ __all__ = [
 ]
 
 SENSOR_PREFIX = "sensor."
+#: Compiled systems kept per replay or calibration (the last ones evaluated).
+CACHE_SIZE = 8
 #: Range of the baseline's lag time constant [s].
 LAG_RANGE = (1e-3, 10.0)
 
@@ -227,11 +229,17 @@ def _system_for(exp: Experiment, overrides: Mapping[str, float], cache: dict) ->
     # Keyed by the values, so experiments that share them share one compiled system.
     merged = {**exp.parameters, **overrides}
     key = (exp.system, tuple(sorted(merged.items())))
-    if key not in cache:
-        base = cache.get((exp.system, ()))
-        if base is None:
-            base = cache[(exp.system, ())] = get_system(exp.system)
-        cache[key] = base.with_parameters(merged) if merged else base
+    if key in cache:
+        cache[key] = cache.pop(key)  # most recently used last
+        return cache[key]
+    base = cache.get((exp.system, ()))
+    if base is None:
+        base = cache[(exp.system, ())] = get_system(exp.system)
+    cache[key] = base.with_parameters(merged) if merged else base
+    # Each entry holds a compiled model: keep the base systems and the last few.
+    fitted = [k for k in cache if k[1]]
+    for k in fitted[: max(len(fitted) - CACHE_SIZE, 0)]:
+        del cache[k]
     return cache[key]
 
 
@@ -426,6 +434,7 @@ def replay(
     *,
     fidelity: str = "averaged",
     baseline_tau: float | None = None,
+    cache: dict | None = None,
 ) -> Replay:
     """Run every experiment through its model; errors of the model and the baseline.
 
@@ -439,9 +448,11 @@ def replay(
         Engine.
     baseline_tau : float, optional
         The baseline lag's time constant [s]; default: fitted to these experiments.
+    cache : dict, optional
+        Built systems, shared with other replays (see `simulate_experiment`).
     """
     exps = list(data.experiments if isinstance(data, DataSet) else data)
-    cache: dict = {}
+    cache = {} if cache is None else cache
     out: dict[str, dict] = {}
     traces: dict[str, dict] = {}
     err_m, err_b = [], []
@@ -630,15 +641,12 @@ def calibrate(
             out += [(pred[n] - m.y) / sigma[(e.name, n)] for n, m in e.measured.items()]
         return np.concatenate(out)
 
-    start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity)
+    start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity, cache=cache)
     result = fit_least_squares(residuals, x0, lo, hi, fit)
     values = dict(zip(fit, result.values, strict=True))
-    tr = replay(train, values, fidelity=fidelity, baseline_tau=start_replay.baseline_tau)
-    ho = (
-        replay(hold, values, fidelity=fidelity, baseline_tau=start_replay.baseline_tau)
-        if hold
-        else None
-    )
+    tau = start_replay.baseline_tau
+    tr = replay(train, values, fidelity=fidelity, baseline_tau=tau, cache=cache)
+    ho = replay(hold, values, fidelity=fidelity, baseline_tau=tau, cache=cache) if hold else None
     cal = Calibration(
         result,
         tr,

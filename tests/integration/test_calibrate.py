@@ -1,0 +1,81 @@
+"""`cosim replay` and `cosim calibrate` on synthetic recordings of the MACCEPA-VD."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cosim.calibration import calibrate, split_holdout
+from cosim.cli import main
+from cosim.experiments import load
+
+from .conftest import NOISE, TRUTH
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_replay_reports_model_and_baseline_errors(capsys, synthetic_dataset):
+    code, out, _ = run_cli(capsys, "replay", str(synthetic_dataset), "--json")
+    assert code == 0
+    rep = json.loads(out)
+    assert set(rep["experiments"]) == {"exp00", "exp01", "exp02"}
+    e = rep["experiments"]["exp00"]["link.q"]
+    assert set(e["model"]) == set(e["baseline"]) == {"rms", "max", "final"}
+    # The paper's link is lighter and has no offset: its error is well above the noise.
+    assert rep["model"]["link.q"] > 3 * NOISE["link.q"]
+
+
+def test_calibrate_recovers_the_truth_and_writes_a_model_simulate_loads(
+    capsys, tmp_path, synthetic_dataset
+):
+    model = tmp_path / "fitted.toml"
+    code, out, _ = run_cli(
+        capsys,
+        "calibrate",
+        str(synthetic_dataset),
+        "--fit",
+        "link.inertia,link.servo_offset",
+        "--holdout",
+        "0.34",
+        "--model-file",
+        str(model),
+        "--json",
+    )
+    assert code == 0
+    cal = json.loads(out)
+    assert set(cal) >= {"fitted", "train", "holdout", "baseline", "model_file"}
+    for name, truth in TRUTH.items():
+        f = cal["fitted"][name]
+        assert abs(f["value"] - truth) <= f["ci95"], (name, f)
+        assert f["ci95"] < 0.1 * abs(truth)  # and the interval says something
+    # Right structure: the held-out error is the noise; the baseline is far worse.
+    assert cal["holdout"]["link.q"] == pytest.approx(NOISE["link.q"], rel=0.2)
+    assert cal["baseline"]["link.q"] > 3 * cal["holdout"]["link.q"]
+    code, out, _ = run_cli(capsys, "simulate", cal["model_file"], "--json", "--t-end", "0.05")
+    assert code == 0
+    params = json.loads(out)["parameters"]
+    assert params["link.inertia"] == pytest.approx(cal["fitted"]["link.inertia"]["value"])
+
+
+def test_a_wrong_structure_shows_in_the_held_out_error(synthetic_dataset):
+    """Without the servo offset the fit absorbs what it can into the inertia, and the
+    held-out error stays well above the noise."""
+    data = load(synthetic_dataset)
+    wrong = calibrate(data, ["link.inertia"], holdout=0.34)
+    assert wrong.holdout.model["link.q"] > 2 * NOISE["link.q"]
+    assert wrong.fit.s2 > 4  # the weighted residuals say so too
+
+
+def test_bad_input_fails_before_any_run(capsys, tmp_path, synthetic_dataset):
+    code, _, err = run_cli(capsys, "calibrate", str(synthetic_dataset), "--fit", "link.inertai")
+    assert code == 2 and "link.inertia" in err and err.count("\n") == 1
+    code, _, err = run_cli(capsys, "replay", str(tmp_path / "none"))
+    assert code == 2 and "not found" in err
+    with pytest.raises(ValueError, match="leaves no experiment"):
+        split_holdout(load(synthetic_dataset).experiments, 0.9)
+    assert not list(synthetic_dataset.glob("fitted.toml"))

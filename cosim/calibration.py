@@ -99,7 +99,10 @@ def fit_least_squares(
 
     ``residuals`` must be weighted (each divided by its noise standard deviation). The
     search runs on ``x / scale`` (scale: the start value, or a tenth of a finite range)
-    so that finite differences and the trust region see numbers near one.
+    so that finite differences and the trust region see numbers near one. It stops
+    when the cost changes by less than 1e-6 of itself: with ``n`` noise-weighted
+    residuals the cost is about ``n/2``, and a change far below 1 moves no estimate by
+    a visible part of its interval.
     """
     from scipy import optimize, stats
 
@@ -112,7 +115,7 @@ def fit_least_squares(
 
     z0 = np.clip(x0 / scale, lo / scale, hi / scale)
     sol = optimize.least_squares(
-        fun, z0, bounds=(lo / scale, hi / scale), diff_step=diff_step, x_scale=1.0
+        fun, z0, bounds=(lo / scale, hi / scale), diff_step=diff_step, ftol=1e-6, xtol=1e-6
     )
     J = sol.jac / scale  # d r / d x
     n, p = sol.fun.size, x0.size

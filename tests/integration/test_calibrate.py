@@ -79,3 +79,36 @@ def test_bad_input_fails_before_any_run(capsys, tmp_path, synthetic_dataset):
     with pytest.raises(ValueError, match="leaves no experiment"):
         split_holdout(load(synthetic_dataset).experiments, 0.9)
     assert not list(synthetic_dataset.glob("fitted.toml"))
+
+
+def test_sensor_bias_and_plateau_are_fitted_with_the_model_fixed(tmp_path):
+    """The regenerated current read through a sensor with a bias and a plateau: both
+    fields declared "fit" and recovered within their intervals (the model itself is
+    the truth here, so one compiled system serves every evaluation)."""
+    from cosim.experiments import synthesize
+
+    bias, plateau, sigma = 1.1e-3, 8e-3, 2e-4  # [A]
+    root = synthesize(
+        tmp_path / "current",
+        "maccepa_vd",
+        n_experiments=2,
+        duration=0.6,
+        seed=3,
+        noise={"load.i": sigma},
+        inputs={"u2": 0.5},
+        u=0.3,
+        rest_states=["link.q", "link.theta1"],
+        sensors={"load.i": {"bias": bias, "saturation": plateau}},
+    )
+    for toml in root.glob("*/experiment.toml"):
+        text = toml.read_text().replace(
+            'unit = "A" }', 'unit = "A", bias = "fit", saturation = "fit" }'
+        )
+        toml.write_text(text)
+    data = load(root)
+    assert data.experiments[0].measured["load.i"].sensor.free == ("bias", "saturation")
+    cal = calibrate(data, ["sensor.load.i.bias", "sensor.load.i.saturation"])
+    for name, truth in (("sensor.load.i.bias", bias), ("sensor.load.i.saturation", plateau)):
+        f = cal.fitted[name]
+        assert abs(f["value"] - truth) <= f["ci95"] < 0.2 * truth, (name, f)
+    assert cal.train.model["load.i"] == pytest.approx(sigma, rel=0.2)

@@ -350,6 +350,8 @@ class Replay:
         Experiment -> signal -> (t, measured, model, baseline) for figures.
     trusted : bool
         False if an experiment's run is flagged by its engine.
+    units : dict
+        Signal -> SI unit of its errors.
     """
 
     experiments: dict[str, dict[str, dict[str, dict[str, float]]]]
@@ -500,6 +502,8 @@ class Calibration:
         on the held-out ones if any, else on the training ones) [SI].
     model_file : str or None
         The written model file.
+    train_names, holdout_names : list of str
+        Experiments fitted and held out.
     """
 
     fit: Fit
@@ -578,8 +582,8 @@ def _bounds(names: Sequence[str], system, experiments: Sequence[Experiment]):
             a, b = FITTABLE[fld]
             x0.append(start[fld]), lo.append(a), hi.append(b)
             continue
-        full = system._resolve(name)
-        p = params[full]
+        system.value(name)  # an unknown name fails here, with suggestions
+        p = params[name]
         span = p.upper - p.lower if math.isfinite(p.upper - p.lower) else abs(p.value) or 1.0
         # Open bounds are nudged inside: the model is not defined on them.
         lo.append(p.lower + (1e-9 * span if p.lower_open else 0.0))
@@ -628,6 +632,10 @@ def calibrate(
     system = _system_for(exps[0], {}, cache)
     x0, lo, hi = _bounds(fit, system, exps)
     for n, v in (start or {}).items():
+        if n not in fit:
+            raise ParameterError(
+                f"start value for {n!r}, which is not fitted; fitted: {', '.join(fit)}"
+            )
         x0[list(fit).index(n)] = float(v)
     train, hold = split_holdout(exps, holdout, seed)
     sigma = {

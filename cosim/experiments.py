@@ -384,7 +384,8 @@ class _Reader:
         sec = dict(self.table("measured"))
         tcol, tfac = self.time_column(sec, "measured")
         path = self.folder / str(sec.pop("file", ""))
-        sec.pop("time"), sec.pop("time_unit", None)
+        for key in ("time", "time_unit"):
+            sec.pop(key, None)
         if not sec:
             raise self.err("[measured] names no signal")
         specs = {}

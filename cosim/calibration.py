@@ -113,9 +113,15 @@ def fit_least_squares(
     def fun(z: np.ndarray) -> np.ndarray:
         return residuals(z * scale)
 
-    z0 = np.clip(x0 / scale, lo / scale, hi / scale)
+    zlo, zhi = lo / scale, hi / scale
+    # A start on a bound (a structure term that is off, at 0) barely moves: the trust
+    # region's scaling shrinks steps towards a bound. Start a tenth of the scale inside.
+    z0 = np.clip(x0 / scale, zlo, zhi)
+    inner = np.minimum(0.1, (zhi - zlo) / 4)
+    z0 = np.where(z0 - zlo < inner, zlo + inner, z0)
+    z0 = np.where(zhi - z0 < inner, zhi - inner, z0)
     sol = optimize.least_squares(
-        fun, z0, bounds=(lo / scale, hi / scale), diff_step=diff_step, ftol=1e-6, xtol=1e-6
+        fun, z0, bounds=(zlo, zhi), diff_step=diff_step, ftol=1e-6, xtol=1e-6
     )
     J = sol.jac / scale  # d r / d x
     n, p = sol.fun.size, x0.size

@@ -176,3 +176,17 @@ def test_an_unidentifiable_parameter_gets_an_unbounded_interval():
     f = fit_least_squares(res, [1.0, 1.0], [-10, -10], [10, 10], ["slope", "ghost"])
     assert f.values[0] == pytest.approx(2.0)
     assert math.isinf(f.ci95[1])
+
+
+def test_a_term_that_is_off_at_its_bound_is_still_fitted():
+    """A structure term starts at 0, on its lower bound, where the residuals are flat in
+    it (as a slew limit is): the fit still finds it."""
+    t = np.linspace(0.0, 1.0, 200)
+    rng = np.random.default_rng(0)
+    y = np.tanh(3 * t) / np.sqrt(1 + (0.4 * 3 * t) ** 2) + rng.normal(0, 0.01, t.size)
+
+    def res(x):
+        return (np.tanh(3 * t) / np.sqrt(1 + (x[0] * 3 * t) ** 2) - y) / 0.01
+
+    f = fit_least_squares(res, [0.0], [0.0], [10.0], ["slew"])
+    assert abs(f.values[0] - 0.4) <= f.ci95[0] < 0.05

@@ -724,7 +724,8 @@ def is_model_file(path: str | Path) -> bool:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError):
         return False
-    return "system" in data and "format" not in data
+    # A model file has a [system] table; an override file names its base system.
+    return isinstance(data.get("system"), str) and "format" not in data
 
 
 def load_model_file(path: str | Path):

@@ -190,3 +190,25 @@ def test_a_term_that_is_off_at_its_bound_is_still_fitted():
 
     f = fit_least_squares(res, [0.0], [0.0], [10.0], ["slew"])
     assert abs(f.values[0] - 0.4) <= f.ci95[0] < 0.05
+
+
+def test_fitted_override_files_load_through_get_system(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    from cosim.models import get_system
+
+    examples = Path(__file__).resolve().parents[2] / "models" / "examples"
+    shutil.copy(examples / "test_rig.toml", tmp_path / "rig.toml")
+    (tmp_path / "fitted.toml").write_text(
+        'system = "rig.toml"\n[parameters]\n"load.resistance" = 30.0\n'
+    )
+    rig = get_system(str(tmp_path / "fitted.toml"))
+    assert rig.value("load.resistance") == 30.0
+    assert get_system(str(tmp_path / "rig.toml")).value("load.resistance") == 25.0
+    (tmp_path / "bad.toml").write_text('system = "maccepa_vd"\n[parameters]\n"link.inertia" = -1\n')
+    with pytest.raises(ParameterError, match="link.inertia = -1 is out of range"):
+        get_system(str(tmp_path / "bad.toml"))
+    (tmp_path / "odd.toml").write_text('system = "maccepa_vd"\nsolver = "x"\n')
+    with pytest.raises(ParameterError, match="odd.toml: an override file has"):
+        get_system(str(tmp_path / "odd.toml"))

@@ -9,14 +9,66 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+
+import sympy as sp
 
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
 
-__all__ = ["PWM", "ControlMap", "SCHEMES"]
+__all__ = ["PWM", "ControlMap", "SCHEMES", "MAX_FREQUENCY", "Window", "check_frequency"]
 
 #: Damping schemes of the paper: 1 dynamic, 2 regenerative, 3 hybrid; plus a smooth map.
 SCHEMES = ("dynamic", "regenerative", "hybrid", "smooth")
+
+#: Highest PWM carrier frequency the device models support [Hz]. Their switching
+#: transitions (gate charge, rise and fall times, reverse recovery) are not modelled:
+#: switches change state instantly, which holds while a period is long against them.
+MAX_FREQUENCY = 1e6
+
+
+def check_frequency(value: object, name: str = "pwm.frequency") -> float:
+    """``value`` as a PWM frequency in ``(0, MAX_FREQUENCY]`` [Hz], or a one-line error."""
+    try:
+        return check_value(name, value, 0.0, MAX_FREQUENCY, lower_open=True, unit="Hz")
+    except ParameterError as exc:
+        raise ParameterError(
+            f"{exc} (the device models' switching transitions are not modelled, so "
+            f"frequencies above {MAX_FREQUENCY:g} Hz are not supported)"
+        ) from None
+
+
+class Window(float):
+    """A gate's on-time laid from the period start: on over ``[start, stop)`` of the period.
+
+    Its float value is the duty ``stop - start`` [1], so code that reads a duty reads
+    this one; `PWM.on_interval` places it (gate logics whose gates switch on after the
+    period start, see `cosim.models.dampers.GateTable`).
+
+    Parameters
+    ----------
+    start, stop : float
+        Window bounds as fractions of the period, ``0 <= start <= stop <= 1`` [1].
+    """
+
+    start: float
+    stop: float
+
+    def __new__(cls, start: float, stop: float) -> Window:
+        start, stop = float(start), float(stop)
+        if not 0.0 <= start <= stop <= 1.0:
+            raise ParameterError(
+                f"gate window [{start:g}, {stop:g}) must lie in [0, 1] with start <= stop"
+            )
+        w = super().__new__(cls, stop - start)
+        w.start, w.stop = start, stop
+        return w
+
+    def __repr__(self) -> str:
+        return f"Window({self.start!r}, {self.stop!r})"
+
+    def __reduce__(self):
+        return (Window, (self.start, self.stop))
 
 
 @dataclass(frozen=True)
@@ -43,7 +95,7 @@ class PWM:
     dead_time: float = 0.0
 
     def __post_init__(self) -> None:
-        check_value("pwm.frequency", self.frequency, 0.0, lower_open=True, unit="Hz")
+        check_frequency(self.frequency)
         if self.resolution_bits is not None:
             if not isinstance(self.resolution_bits, int) or not 1 <= self.resolution_bits <= 32:
                 raise ParameterError(
@@ -73,10 +125,20 @@ class PWM:
     def on_interval(self, duty: float) -> tuple[float, float]:
         """On interval ``(t_on, t_off)`` of one gate within a period, from the period start [s].
 
-        ``t_on == t_off`` means the gate stays off; ``(0, period)`` means always on.
+        ``t_on == t_off`` means the gate stays off; ``(0, period)`` means always on. A
+        `Window` is placed from the period start (its bounds quantised as duties), the
+        dead time delaying its switch-on edge.
         """
-        d = self.quantize(duty)
         T = self.period
+        if isinstance(duty, Window):
+            a, b = self.quantize(duty.start), self.quantize(duty.stop)
+            if b <= a:
+                return (0.0, 0.0)
+            if a <= 0.0 and b >= 1.0:
+                return (0.0, T)
+            on = a * T + self.dead_time
+            return (min(on, b * T), b * T)
+        d = self.quantize(duty)
         if d <= 0.0:
             return (0.0, 0.0)
         if d >= 1.0:
@@ -99,7 +161,7 @@ class ControlMap:
         ``dynamic`` (Scheme 1): ``D_r = 1``, ``D_d = u``; ``regenerative`` (Scheme 2):
         ``D_r = u``, ``D_d = 0``; ``hybrid`` (Scheme 3): the piecewise map of paper
         eq. (D1D2); ``smooth``: a differentiable map with the same ``d(u) = d̄3 u`` (see
-        `smooth_duties`).
+        `smooth_steepness`).
     u_r : float
         Hand-over point of the hybrid map, in (0, 1) [1] (paper: 0.5; ``d(u) = d̄3 u``
         holds when ``u_r = 1 − α``).
@@ -119,35 +181,50 @@ class ControlMap:
         check_value("control.u_r", self.u_r, 0.0, 1.0, lower_open=True, upper_open=True)
         check_value("control.alpha", self.alpha, 0.0, 1.0, lower_open=True, upper_open=True)
 
-    def duties(self, u: float) -> tuple[float, float]:
-        """Duty cycles ``(D_r, D_d)`` for command ``u`` in [0, 1]."""
-        u = check_value("u", u, 0.0, 1.0)
-        if self.scheme == "dynamic":
-            return (1.0, u)
-        if self.scheme == "regenerative":
-            return (u, 0.0)
-        if self.scheme == "hybrid":
-            if u <= self.u_r:
-                return (u / self.u_r, 0.0)
-            return (1.0, (u - self.u_r) / (1.0 - self.u_r))
-        return self.smooth_duties(u)
+    def duty_expressions(self, u: sp.Symbol, u_r: sp.Expr | None = None) -> tuple[sp.Expr, sp.Expr]:
+        """``(D_r, D_d)`` as sympy expressions of the command ``u`` [1].
 
-    def smooth_duties(self, u: float) -> tuple[float, float]:
-        """A smooth map keeping ``d = d̄2 D_r + α d̄3 D_d = d̄3 u`` exactly.
-
-        With ``d̄2 = (1 − α) d̄3``: ``D_r = tanh(c u) / tanh(c)`` rises smoothly to 1 and
-        ``D_d = (u − (1 − α) D_r) / α`` supplies the rest. The steepness ``c`` solves
-        ``c / tanh(c) = 1 / (1 − α)``, the largest value for which ``D_d >= 0`` for all u
-        (``D_d`` then starts with zero slope and is convex).
+        The one definition of the map: `duties` evaluates it, the optimiser
+        differentiates it and the FMU export prints it to C. ``u_r`` may be a symbol (a
+        tunable hand-over point); by default it is this map's value. No clamp is needed:
+        every scheme maps [0, 1] into [0, 1]² exactly (for the smooth map see
+        `smooth_steepness`); `duties` clamps only against rounding.
         """
-        a = self.alpha
-        c = self._smooth_steepness(a)
-        dr = math.tanh(c * u) / math.tanh(c)
-        dd = (u - (1.0 - a) * dr) / a
-        return (dr, min(max(dd, 0.0), 1.0))
+        if self.scheme == "dynamic":
+            return sp.Integer(1), u
+        if self.scheme == "regenerative":
+            return u, sp.Integer(0)
+        if self.scheme == "hybrid":
+            ur = sp.Float(self.u_r) if u_r is None else u_r
+            return (
+                sp.Piecewise((u / ur, u <= ur), (sp.Integer(1), True)),
+                sp.Piecewise((sp.Integer(0), u <= ur), ((u - ur) / (1 - ur), True)),
+            )
+        a = sp.Float(self.alpha)
+        c = sp.Float(self.smooth_steepness(self.alpha))
+        dr = sp.tanh(c * u) / sp.tanh(c)
+        return dr, (u - (1 - a) * dr) / a
+
+    @cached_property
+    def _duty_function(self):
+        u = sp.Symbol("u", real=True)
+        return sp.lambdify([u], self.duty_expressions(u), "math")
+
+    def duties(self, u: float) -> tuple[float, float]:
+        """Duty cycles ``(D_r, D_d)`` for command ``u`` in [0, 1] (see `duty_expressions`)."""
+        u = check_value("u", u, 0.0, 1.0)
+        dr, dd = self._duty_function(u)
+        return (min(max(float(dr), 0.0), 1.0), min(max(float(dd), 0.0), 1.0))
 
     @staticmethod
-    def _smooth_steepness(alpha: float) -> float:
+    def smooth_steepness(alpha: float) -> float:
+        """Steepness ``c`` of the smooth map: the root of ``c / tanh(c) = 1 / (1 − α)``.
+
+        The smooth map keeps ``d = d̄2 D_r + α d̄3 D_d = d̄3 u`` exactly (with
+        ``d̄2 = (1 − α) d̄3``): ``D_r = tanh(c u) / tanh(c)`` rises smoothly to 1 and
+        ``D_d = (u − (1 − α) D_r) / α`` supplies the rest. This ``c`` is the largest for
+        which ``D_d >= 0`` for all u (``D_d`` then starts with zero slope and is convex).
+        """
         target = 1.0 / (1.0 - alpha)
         c = math.sqrt(3.0 * (target - 1.0)) + 1e-12  # c/tanh(c) ~ 1 + c^2/3 for small c
         for _ in range(60):

@@ -16,9 +16,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import finite as _finite
 from cosim.comparison import compare
+from cosim.engines.pss import periodic_steady_state
 from cosim.models import paper
-from cosim.studies.rig import DEFAULT_US, periodic_steady_state, rig_experiment
+from cosim.studies.rig import DEFAULT_US, rig_experiment
 
 __all__ = ["run_demo", "THRESHOLD"]
 
@@ -64,7 +66,8 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
     lines = [rig.summary(THRESHOLD), ""]
     lines.append(
         f"{system.name}: command step u = 0.2 -> 0.8 from the averaged steady state, "
-        f"{t_end:g} s, quantities off by more than {100 * THRESHOLD:g} %:"
+        f"{t_end:g} s, quantities off by more than {100 * THRESHOLD:g} % "
+        "((averaged − switched)/|switched|):"
     )
     for c in comps:
         off = c.over_threshold(THRESHOLD)
@@ -73,7 +76,8 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
         for n, tr in c.trajectory.items():
             lines.append(
                 f"    {n}: RMS error {tr['rms_error']:.3g} {tr['unit']} "
-                f"({100 * tr['relative_rms_error']:.2f} % of its RMS), max {tr['max_error']:.3g}"
+                f"({100 * tr['relative_rms_error']:.2f} % of its RMS), max "
+                f"{tr['max_error']:.3g} {tr['unit']} (averaged − switched)"
             )
     text = "\n".join(lines)
     (out / "summary.txt").write_text(text + "\n")
@@ -103,10 +107,3 @@ def _no_load(system) -> dict[str, float]:
     cs = compile_system(system)
     driver = next(c for c in cs.couplings if c.name != system.damper.motor)
     return {cs.state_names[cs.shaft_index]: system.value("supply.voltage") / driver.emf_per_speed}
-
-
-def _finite(x: Any) -> Any:
-    """JSON-safe copy: non-finite floats become None (as ``cosim ... --json`` prints)."""
-    from cosim.cli import _finite as finite
-
-    return finite(x)

@@ -8,14 +8,13 @@ export and study reads the parameter values from `System.values`.
 from __future__ import annotations
 
 import difflib
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
 import sympy as sp
 
 from cosim.circuit import Circuit
-from cosim.control import PWM, ControlMap
+from cosim.control import MAX_FREQUENCY, PWM, ControlMap
 from cosim.errors import ParameterError
 from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
@@ -47,6 +46,11 @@ class Damper:
     storage: str
     control: ControlMap
     gate_logic: GateLogic
+
+    @property
+    def gate_logic_name(self) -> str:
+        """Name of the gate logic (``"paper"`` for the paper's; ``"custom"`` if unnamed)."""
+        return getattr(self.gate_logic, "name", "custom")
 
     def gate_duties(self, u: float, direction: int) -> dict[str, float]:
         """Duty of every gate for command ``u`` and shaft direction ±1."""
@@ -107,7 +111,7 @@ class System:
                 "PWM carrier frequency",
                 src_pwm,
                 0.0,
-                math.inf,
+                MAX_FREQUENCY,
                 lower_open=True,
             ),
             Parameter(
@@ -186,6 +190,19 @@ class System:
         """A copy whose damper uses another scheme (dynamic, regenerative, hybrid, smooth)."""
         ctrl = replace(self.damper.control, scheme=scheme)
         return replace(self, damper=replace(self.damper, control=ctrl))
+
+    def with_gate_logic(self, name: str) -> System:
+        """A copy whose damper bridge uses the gate logic ``name``.
+
+        Parameters
+        ----------
+        name : str
+            One of `cosim.models.dampers.GATE_LOGICS` (``paper``, ``isolated_dynamic``,
+            ``freewheel``, ``regen_floor``); the netlist is unchanged.
+        """
+        from cosim.models.dampers import gate_table
+
+        return replace(self, damper=replace(self.damper, gate_logic=gate_table(name)))
 
     def with_pwm(self, **kw: object) -> System:
         """A copy with other PWM settings (frequency [Hz], resolution_bits, alignment, ...)."""

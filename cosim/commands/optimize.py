@@ -4,6 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
+from cosim.commands.common import (
+    add_json_argument,
+    add_param_argument,
+    add_replay_arguments,
+    build_system,
+    parse_params,
+    sensitivity_tolerance,
+)
+
 __all__ = ["register", "run"]
 
 SCHEMES = ("dynamic", "regenerative", "hybrid", "fixed", "critical")
@@ -20,47 +29,27 @@ def register(subparsers) -> None:
         "convergence, cost, energies and accuracy.",
     )
     p.add_argument("system", help="pendulum_ideal_via or maccepa_vd")
-    p.add_argument("--scheme", required=True, choices=SCHEMES)
+    p.add_argument("--scheme", required=True, choices=SCHEMES, help="damping case")
     p.add_argument(
         "--map", default="paper", choices=("paper", "smooth"), help="hybrid u -> duty map"
     )
     p.add_argument("--variant", default=None, choices=VARIANTS, help="maccepa_vd damper variant")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE")
-    p.add_argument("--max-iterations", type=int, default=300)
+    add_param_argument(p)
+    p.add_argument("--max-iterations", type=int, default=300, help="iLQR iterations at most")
     p.add_argument(
         "--u-max",
         type=float,
         default=None,
-        help="upper limit of the damper command u (the paper's MACCEPA-VD hybrid case: 0.8)",
+        help="upper limit of the damper command u [1] (the paper's MACCEPA-VD hybrid "
+        "case: 0.8; default: 1)",
     )
     add_replay_arguments(p)
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
     p.set_defaults(func=run)
 
 
-def add_replay_arguments(p) -> None:
-    """``--replay``, ``--replay-t-end`` and ``--f-pwm``: shared with `cosim reproduce`."""
-    p.add_argument(
-        "--replay",
-        action="store_true",
-        help="also replay through the averaged and switched engines",
-    )
-    p.add_argument(
-        "--replay-t-end", type=float, default=None, help="end of the switched replays [s]"
-    )
-    p.add_argument(
-        "--f-pwm",
-        type=float,
-        action="append",
-        default=None,
-        help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
-    )
-
-
 def _build(args):
-    from cosim.cli import _parse_params
     from cosim.errors import ParameterError
-    from cosim.models import get_system
 
     kw = {}
     if args.variant is not None:
@@ -70,9 +59,7 @@ def _build(args):
                 f"{args.system!r}"
             )
         kw["variant"] = args.variant
-    system = get_system(args.system, **kw)
-    params = _parse_params(args.param)
-    return system.with_parameters(params) if params else system
+    return build_system(args.system, parse_params(args.param), **kw)
 
 
 def run(args) -> dict[str, Any]:
@@ -84,6 +71,7 @@ def run(args) -> dict[str, Any]:
         raise ParameterError(
             f"--max-iterations = {args.max_iterations!r}; accepted: an integer >= 1"
         )
+    tol = sensitivity_tolerance(args, args.scheme)
     system = _build(args)
     case = optimize(
         system,
@@ -93,11 +81,21 @@ def run(args) -> dict[str, Any]:
         u_max=args.u_max,
     )
     out = case.to_dict()
+    if tol is not None:
+        from cosim.optimal.sensitivity import eta_range
+
+        sens = eta_range(case, tol)
+        out["eta_range"] = sens["eta_range"]
+        out["cost_tolerance"] = sens["cost_tolerance"]
+        out["sensitivity"] = sens
     if args.replay:
         from cosim.optimal.reproduce import replay_case
 
         out["replay"] = replay_case(
-            case, frequencies=args.f_pwm or (490.2, 20e3), t_end=args.replay_t_end
+            case,
+            frequencies=args.f_pwm or (490.2, 20e3),
+            t_end=args.replay_t_end,
+            gate_logic=args.gate_logic,
         )
     if not args.json:
         e = out["energy"]
@@ -116,10 +114,20 @@ def run(args) -> dict[str, Any]:
             f"{'never' if ttt is None else f'{ttt:.3f} s'}, final error = "
             f"{out['final_error']:.3g} rad"
         )
+        if "eta_range" in out:
+            s = out["sensitivity"]
+            lo, hi = out["eta_range"]
+            print(
+                f"eta over plans with J <= (1 + {s['cost_tolerance']:g}) J*: "
+                f"{100 * lo:.1f} % to {100 * hi:.1f} %"
+                + ("" if s["verified"] else " (NOT verified: a plan breaks the cost bound)")
+                + f"; IPOPT's optimum J = {s['ipopt_cost']:.6g} ({s['ipopt_status']})"
+            )
         for row in out.get("replay", []):
             print(
                 f"replay {row['fidelity']} {row['f_pwm']:g} Hz to {row['t_end']:g} s: "
                 f"E_rege = {row['E_rege']:.6g} J, eta = {100 * row['eta']:.1f} %, "
                 f"max |Δq| = {row['max_q_deviation']:.3g} rad"
+                + (f" — DEPARTS from the plan: {row['departure']}" if row["replay_departs"] else "")
             )
     return out

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from cosim.commands.common import add_gate_logic_argument, add_json_argument, with_gate_logic
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -37,12 +38,19 @@ def register(subparsers: Any) -> None:
         metavar="NAME=VALUES",
         help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
     )
-    p.add_argument("--workers", type=int, default=None, help="local worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="Dask scheduler address (tcp://host:port; default: local processes)",
+    )
     p.add_argument("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")
     p.add_argument("--no-figures", action="store_true", help="do not write the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true")
+    add_json_argument(p)
+    add_gate_logic_argument(p)
     p.set_defaults(func=run)
 
 
@@ -66,14 +74,14 @@ def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, floa
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the sweep; returns the JSON summary."""
-    from cosim.cli import _finite, _system
-    from cosim.studies.pwm_study import error_table, plot_study, sweep
+    from cosim.commands.common import build_system, check_output_dir, finite
+    from cosim.studies.pwm_study import ERROR_DEFINITIONS, error_table, plot_study, sweep
 
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
+    out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
     axes, fixed = _param_axes(args.param)
-    system = _system(args.system, fixed)
-    out = Path(args.out or f"sweep_{args.system}")
+    system = with_gate_logic(build_system(args.system, fixed), args)
     store = out / "store"
     try:
         result = sweep(
@@ -113,8 +121,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     frame.drop(columns=["traceback"]).to_csv(table, index=False)
     files["table"] = str(table)
-    columns = [*result.grid.names, "err_damping", "err_p_rege", "damping_switched"]
-    columns += ["damping_averaged", "p_rege_switched", "p_rege_averaged", "wall_time_switched"]
+    columns = [*result.grid.names, *ERROR_DEFINITIONS, "damping_switched", "damping_averaged"]
+    columns += ["p_load_over_speed2_switched", "p_load_over_speed2_averaged"]
+    columns += ["p_rege_switched", "p_rege_averaged", "wall_time_switched"]
     summary = {
         "system": args.system,
         "store": str(store),
@@ -124,6 +133,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "skipped": result.skipped,
         "failed": len(result.errors),
         "wall_time": result.wall_time,
+        "error_definitions": ERROR_DEFINITIONS,
         "units": {c: result.result_units.get(c, "") for c in columns[len(result.grid.names) :]},
         "rows": ok[columns].to_dict(orient="records"),
         "errors": [{"point": e.point, "message": e.message} for e in result.errors],
@@ -136,8 +146,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f"{result.wall_time:.1f} s; store {store}"
         )
         if len(ok):
-            print("averaged-model relative error [%] in d (damping) and P_rege/ω²:")
+            print("averaged-model relative errors [%]:")
+            for name, definition in ERROR_DEFINITIONS.items():
+                print(f"  {name} = {definition}")
             print((100 * error_table(result)).round(2).to_string())
         for e in result.errors:
             print(f"  failed {e.point}: {e.message}")
-    return _finite(summary)
+    return finite(summary)

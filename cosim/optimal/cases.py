@@ -68,7 +68,6 @@ __all__ = [
     "paper_task",
     "optimize",
     "reaching_metrics",
-    "duty_expressions",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -175,29 +174,6 @@ def paper_task(system: System) -> Task:
 # ---------------------------------------------------------------------------------------
 
 
-def duty_expressions(control, u: sp.Symbol) -> tuple[sp.Expr, sp.Expr]:
-    """``(D_r, D_d)`` of a :class:`cosim.control.ControlMap` as sympy expressions of ``u``.
-
-    The same maps as :meth:`cosim.control.ControlMap.duties` (checked against it by the
-    tests), written symbolically so that the optimiser gets exact derivatives.
-    """
-    scheme = control.scheme
-    if scheme == "dynamic":
-        return sp.Integer(1), u
-    if scheme == "regenerative":
-        return u, sp.Integer(0)
-    if scheme == "hybrid":
-        ur = sp.Float(control.u_r)
-        return (
-            sp.Piecewise((u / ur, u <= ur), (1, True)),
-            sp.Piecewise((0, u <= ur), ((u - ur) / (1 - ur), True)),
-        )
-    a = sp.Float(control.alpha)
-    c = sp.Float(control._smooth_steepness(control.alpha))
-    dr = sp.tanh(c * u) / sp.tanh(c)
-    return dr, (u - (1 - a) * dr) / a
-
-
 def _lambdify(args: list, expr) -> Any:
     fn = sp.lambdify(args, expr, modules="numpy", cse=True)
     return fn
@@ -271,15 +247,9 @@ class _CompiledModel:
     @classmethod
     def build(cls, x_syms, v_syms, fjac, cost_all) -> _CompiledModel | None:
         import ctypes
-        import hashlib
-        import os
-        import shutil
-        import subprocess
-        import tempfile
-        from pathlib import Path
 
-        if shutil.which("gcc") is None:
-            return None
+        from cosim.codegen import build_shared_library
+
         n, nv = len(x_syms), len(v_syms)
         src = "\n".join(
             [
@@ -291,22 +261,9 @@ class _CompiledModel:
                 _RK4_C,
             ]
         )
-        digest = hashlib.sha256(src.encode()).hexdigest()[:16]
-        folder = Path(tempfile.gettempdir()) / "cosim-optimal"
-        folder.mkdir(exist_ok=True)
-        lib_path = folder / f"model_{digest}.so"
-        if not lib_path.exists():
-            c_path = folder / f"model_{digest}.{os.getpid()}.c"
-            c_path.write_text(src)
-            tmp = folder / f"model_{digest}.{os.getpid()}.so"
-            proc = subprocess.run(
-                ["gcc", "-O2", "-fPIC", "-shared", "-o", str(tmp), str(c_path), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if proc.returncode != 0:
-                return None
-            tmp.replace(lib_path)  # atomic: parallel builds never load a half-written file
+        lib_path = build_shared_library(src, "optimal_model")
+        if lib_path is None:
+            return None  # no C compiler: the lambdified path serves (tested to agree)
         return cls(ctypes.CDLL(str(lib_path)), n, nv, [np.shape(sp.Matrix(o)) for o in cost_all])
 
     def __init__(self, lib, n: int, nv: int, cost_shapes) -> None:
@@ -396,7 +353,7 @@ class _Model:
         self.input_specs = {i.name: i for i in sysd.inputs}
         v_syms = [sp.Symbol(name, real=True) for name in self.input_names]
         u = v_syms[-1]
-        dr, dd = duty_expressions(sysd.damper.control, u)
+        dr, dd = sysd.damper.control.duty_expressions(u)
         duty_subs = {derived["D_r"]: dr, derived["D_d"]: dd}
         damping = sp.sympify(derived["damping"]).subs(values).subs(duty_subs)
         p_rege = (
@@ -455,6 +412,15 @@ class _Model:
         lx = sp.Matrix([density]).jacobian(x_syms)
         lv = sp.Matrix([density]).jacobian(v_syms)
         self._cost = _lambdify(args, density)
+        # The expressions themselves, for other transcriptions (`cosim.optimal.sensitivity`).
+        self.expressions = {
+            "x": list(x_syms),
+            "v": list(v_syms),
+            "rhs": rhs,
+            "density": density,
+            "actuator": actuator,
+            "p_rege": p_rege,
+        }
         cost_all = [
             sp.Matrix([density]),
             lx,
@@ -851,11 +817,22 @@ class OptimalCase:
             "description": self.system.description,
         }
 
-    def replay_system(self, f_pwm: float | None = None) -> System:
-        """The system whose bridge realises this case's damper map (optionally at ``f_pwm``)."""
+    def replay_system(self, f_pwm: float | None = None, gate_logic: str | None = None) -> System:
+        """The system whose bridge realises this case's damper map.
+
+        Parameters
+        ----------
+        f_pwm : float, optional
+            PWM frequency [Hz] (default: the system's).
+        gate_logic : str, optional
+            Gate logic of the bridge (`cosim.models.dampers.GATE_LOGICS`; default the
+            system's).
+        """
         system = self.system
         if f_pwm is not None:
             system = system.with_parameters({"pwm.frequency": f_pwm})
+        if gate_logic is not None:
+            system = system.with_gate_logic(gate_logic)
         return system
 
     def replay(
@@ -864,6 +841,7 @@ class OptimalCase:
         *,
         f_pwm: float | None = None,
         t_end: float | None = None,
+        gate_logic: str | None = None,
         **simulate_kw: Any,
     ):
         """Run the plan's commands through the full circuit model.
@@ -877,6 +855,8 @@ class OptimalCase:
         t_end : float, optional
             End of the replay [s] (default ``t_f``; shorter spans keep the switched
             engine quick).
+        gate_logic : str, optional
+            Gate logic of the bridge for the replay (default the system's).
         **simulate_kw
             Passed to :func:`cosim.simulate` (``rtol``, ``method``...).
 
@@ -891,7 +871,7 @@ class OptimalCase:
         t_end = self.task.t_final if t_end is None else float(t_end)
         inputs = {k: v for k, v in self.commands.items() if k != "u"}
         res = simulate(
-            self.replay_system(f_pwm),
+            self.replay_system(f_pwm, gate_logic),
             u=self.commands["u"],
             inputs=inputs,
             t_span=(0.0, t_end),
@@ -910,6 +890,7 @@ class OptimalCase:
         out["fidelity"] = fidelity
         out["f_pwm"] = res.parameters.get("pwm.frequency", self.system.pwm.frequency)
         out["residual"] = led.residual
+        out["gate_logic"] = self.replay_system(None, gate_logic).damper.gate_logic_name
         return res, out
 
 
@@ -992,7 +973,7 @@ def optimize(
         The case (see the module docstring).
     control_map : {"paper", "smooth"}
         The hybrid scheme's ``u -> (D_r, D_d)`` map: the paper's piecewise-linear one or
-        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_duties`).
+        the smooth one with the same ``d(u) = d̄3 u`` (:meth:`ControlMap.smooth_steepness`).
     task : Task, optional
         Default :func:`paper_task`.
     max_iterations : int

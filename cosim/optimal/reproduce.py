@@ -27,7 +27,16 @@ import numpy as np
 
 from cosim.optimal.cases import SCHEMES, OptimalCase, optimize
 
-__all__ = ["reproduce", "replay_case", "paper_systems", "PAPER_STATEMENTS", "MACCEPA_U_MAX"]
+__all__ = [
+    "reproduce",
+    "replay_case",
+    "replay_departure",
+    "paper_systems",
+    "PAPER_STATEMENTS",
+    "MACCEPA_U_MAX",
+    "DEPARTURE_Q_FRACTION",
+    "DEPARTURE_ETA",
+]
 
 #: Upper limit of u in the MACCEPA-VD hybrid case as the authors ran it (paper source).
 MACCEPA_U_MAX = 0.8
@@ -39,6 +48,12 @@ PAPER_STATEMENTS = {
 }
 
 ARDUINO_HZ = 490.2
+
+#: A replay departs from its plan when its joint angle leaves the plan by more than this
+#: fraction of the target angle |q*| [1] at any instant ...
+DEPARTURE_Q_FRACTION = 0.1
+#: ... or its regenerated fraction η differs from the plan's by more than this [1].
+DEPARTURE_ETA = 0.05
 
 
 def paper_systems(*, quick: bool = False) -> list[tuple[str, Any]]:
@@ -60,6 +75,7 @@ def replay_case(
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     t_end: float | None = None,
     averaged: bool = True,
+    gate_logic: str | None = None,
 ) -> list[dict[str, Any]]:
     """Replay one plan through the circuit: averaged engine, then switched per frequency.
 
@@ -74,6 +90,8 @@ def replay_case(
         to ``t_f``.
     averaged : bool
         Include the averaged-engine replay first (about a second per plan).
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays (default: the system's).
 
     Returns
     -------
@@ -88,13 +106,54 @@ def replay_case(
     runs += [("switched", float(f), t_end) for f in frequencies]
     for fidelity, f_pwm, span in runs:
         wall = time.perf_counter()
-        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span)
+        _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span, gate_logic=gate_logic)
         m["wall_time"] = time.perf_counter() - wall
         plan = _plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
         m["system"], m["scheme"], m["map"] = case.system.name, case.scheme, case.control_map
+        m.update(replay_departure(m, case.task.target))
         rows.append(m)
     return rows
+
+
+def replay_departure(row: dict[str, Any], target: float) -> dict[str, Any]:
+    """Whether a replay departs from its plan, and by how much.
+
+    Parameters
+    ----------
+    row : dict
+        A replay row: ``max_q_deviation`` [rad], ``eta`` and ``plan_eta`` [1],
+        ``final_error`` [rad].
+    target : float
+        The task's target angle q* [rad].
+
+    Returns
+    -------
+    dict
+        ``replay_departs`` (bool), ``q_deviation_limit`` [rad] (`DEPARTURE_Q_FRACTION`
+        of |q*|), ``eta_deviation`` (replay − plan) [1] and ``departure``: one line
+        saying which limit is exceeded and by how much ("" when none is).
+    """
+    limit = DEPARTURE_Q_FRACTION * abs(target)
+    dq = float(row["max_q_deviation"])
+    d_eta = float(row["eta"]) - float(row["plan_eta"])
+    why = []
+    if not dq <= limit:
+        why.append(f"max |q_replay − q_plan| = {dq:.3g} rad > {limit:.3g} rad")
+    if not abs(d_eta) <= DEPARTURE_ETA:
+        why.append(
+            f"η = {100 * float(row['eta']):.1f} % against the plan's "
+            f"{100 * float(row['plan_eta']):.1f} %"
+        )
+    departs = bool(why)
+    if departs:
+        why.append(f"final error {float(row['final_error']):.3g} rad")
+    return {
+        "replay_departs": departs,
+        "q_deviation_limit": limit,
+        "eta_deviation": d_eta,
+        "departure": "; ".join(why),
+    }
 
 
 def _plan_until(case: OptimalCase, t_end: float) -> dict[str, float]:
@@ -270,6 +329,8 @@ def _md_table(rows: list[dict], columns: list[str]) -> str:
                     if k.startswith("eta")
                     else f"{v:.4g}"
                 )
+            if isinstance(v, bool) and k == "replay_departs":
+                v = "**yes**" if v else "no"
             cells.append("—" if v is None else str(v))
         body += "| " + " | ".join(cells) + " |\n"
     return head + body
@@ -288,6 +349,8 @@ def reproduce(
     replay_t_end: float | None = None,
     frequencies: Sequence[float] = (ARDUINO_HZ, 20e3),
     progress: Callable[[str], None] | None = None,
+    gate_logic: str | None = None,
+    sensitivity: float | None = None,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -306,6 +369,11 @@ def reproduce(
         Switched replay PWM frequencies [Hz].
     progress : callable, optional
         Called with one line per finished step.
+    gate_logic : str, optional
+        Gate logic of the bridge in the replays and the rig experiment (default 'paper').
+    sensitivity : float, optional
+        Relative cost tolerance: for the cases the paper states an η for, also the η range
+        over plans within it of the optimum (`cosim.optimal.sensitivity.eta_range`).
 
     Returns
     -------
@@ -326,6 +394,17 @@ def reproduce(
             c = optimize(system, scheme=scheme, **opts)
             cases.append(c)
             rows.append(_case_row(label, c))
+            if sensitivity is not None and (system.name, scheme) in PAPER_STATEMENTS:
+                from cosim.optimal.sensitivity import eta_range
+
+                sens = eta_range(c, sensitivity)
+                rows[-1].update(
+                    eta_range=sens["eta_range"],
+                    cost_tolerance=sens["cost_tolerance"],
+                    eta_range_verified=sens["verified"],
+                )
+                lo, hi = sens["eta_range"]
+                say(f"{label} {scheme}: eta range {100 * lo:.1f} to {100 * hi:.1f} %")
             say(
                 f"{label} {scheme}: {c.iterations} iterations, eta = {100 * c.metrics['eta']:.1f} %"
             )
@@ -358,7 +437,9 @@ def reproduce(
             say(f"{label} hybrid smooth map: {sm.iterations} iterations")
         sys_rows = []
         for c in cases if replay else ():
-            for r in replay_case(c, frequencies=frequencies, t_end=replay_t_end):
+            for r in replay_case(
+                c, frequencies=frequencies, t_end=replay_t_end, gate_logic=gate_logic
+            ):
                 r["system"] = label
                 sys_rows.append(r)
                 say(f"{label} {c.scheme}: replayed {r['fidelity']} {r['f_pwm']:g} Hz")
@@ -384,7 +465,9 @@ def reproduce(
         "overshoot",
         "max_q_deviation",
         "final_error",
+        "replay_departs",
         "residual",
+        "gate_logic",
         "wall_time",
     ]
     if replay_rows:
@@ -394,10 +477,12 @@ def reproduce(
         _write_csv(out / "smooth_map.csv", smooth_rows, CASE_COLUMNS)
         files.append("smooth_map.csv")
     # The paper's experiment (the damping test rig) at periodic steady state.
+    from cosim.models import paper
     from cosim.studies.rig import rig_experiment
 
     us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-    rig = rig_experiment(f_pwm=tuple(frequencies), us=us)
+    bench = paper.test_rig().with_gate_logic(gate_logic) if gate_logic else None
+    rig = rig_experiment(f_pwm=tuple(frequencies), us=us, system=bench)
     rig_files = rig.write(out)
     files += [Path(f).name for f in rig_files.values()]
     say("test rig experiment written")
@@ -415,6 +500,18 @@ def reproduce(
         "out": str(out),
         "wall_time": time.perf_counter() - start,
     }
+
+
+def _range_text(row: dict) -> str:
+    """`` (η over plans within tol of J*: lo to hi %)`` when the row has a range."""
+    if "eta_range" not in row:
+        return ""
+    lo, hi = row["eta_range"]
+    mark = "" if row.get("eta_range_verified", True) else ", NOT verified"
+    return (
+        f" (η over plans with J ≤ (1 + {row['cost_tolerance']:g}) J*: "
+        f"{100 * lo:.1f} to {100 * hi:.1f} %{mark})"
+    )
 
 
 def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:
@@ -454,7 +551,8 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
     ]
     for (sysname, scheme), (key, value) in PAPER_STATEMENTS.items():
         ours = [r for r in rows if r["system"].startswith(sysname) and r["scheme"] == scheme]
-        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %" for r in ours) or "not run"
+        got = ", ".join(f"{r['system']}: {100 * r[key]:.1f} %{_range_text(r)}" for r in ours)
+        got = got or "not run"
         text.append(f"- {sysname} {scheme}: paper η = {100 * value:.1f} %; ours {got}.")
     text += [
         "",
@@ -496,6 +594,25 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
             "stand beside each replay.",
             "",
             _md_table(replay_rows, replay_cols[:-2]),
+        ]
+        departs = [r for r in replay_rows if r.get("replay_departs")]
+        text += [
+            f"**Replays that depart from their plan** (|q_replay − q_plan| above "
+            f"{100 * DEPARTURE_Q_FRACTION:g} % of |q*| at some instant, or η off the plan's "
+            f"by more than {100 * DEPARTURE_ETA:g} points): "
+            + (
+                f"{len(departs)} of {len(replay_rows)}; their numbers describe the "
+                "circuit's run, not the plan."
+                if departs
+                else "none."
+            ),
+            "",
+            *(
+                f"- {r['system']} {r['scheme']}, {r['fidelity']} {r['f_pwm']:g} Hz: "
+                f"{r['departure']}."
+                for r in departs
+            ),
+            "",
         ]
     if quick:
         text.append("*Quick run: pendulum only, no smooth-map comparison, looser tolerance.*")

@@ -32,8 +32,8 @@ __all__ = [
     "replay",
     "calibrate",
     "Calibration",
-    "write_model_file",
-    "load_model_file",
+    "write_override_file",
+    "load_override_file",
 ]
 
 SENSOR_PREFIX = "sensor."
@@ -358,6 +358,8 @@ class Replay:
         False if an experiment's run is flagged by its engine.
     units : dict
         Signal -> SI unit of its errors.
+    runs : dict
+        Experiment -> {"wall_time": the engine's [s], "trusted": bool}.
     """
 
     experiments: dict[str, dict[str, dict[str, dict[str, float]]]]
@@ -367,6 +369,7 @@ class Replay:
     traces: dict[str, dict[str, tuple]] = field(default_factory=dict, repr=False)
     trusted: bool = True
     units: dict[str, str] = field(default_factory=dict)
+    runs: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -377,6 +380,7 @@ class Replay:
             "baseline_tau": self.baseline_tau,
             "units": self.units,
             "trusted": self.trusted,
+            "runs": self.runs,
         }
 
     def table(self) -> str:
@@ -469,11 +473,14 @@ def replay(
     err_m, err_b = [], []
     trusted = True
     units: dict[str, str] = {}
+    stats: dict[str, dict] = {}
     runs = []
     for e in exps:
         pred, res = simulate_experiment(e, values, fidelity=fidelity, cache=cache)
         runs.append((e, pred, res))
-        trusted &= not res.stats.get("unheld_intervals", 0)
+        ok = not res.stats.get("unheld_intervals", 0)
+        trusted &= ok
+        stats[e.name] = {"wall_time": float(res.stats.get("wall_time", math.nan)), "trusted": ok}
     system = _system_for(exps[0], _split(values or {})[0], cache)
     tau = baseline_tau if baseline_tau is not None else float(fit_baseline(exps, system).values[0])
     for e, pred, _ in runs:
@@ -487,7 +494,7 @@ def replay(
             units[name] = m.unit
         err_m.append(em)
         err_b.append(eb)
-    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units)
+    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units, stats)
 
 
 # -- calibration -----------------------------------------------------------------------
@@ -626,7 +633,7 @@ def calibrate(
     start : mapping, optional
         Start values [SI] (default: the model's values).
     model_file : str or Path, optional
-        Where to write the fitted model (see `write_model_file`).
+        Where to write the fitted model (see `write_override_file`).
     """
     exps = list(data.experiments)
     systems = sorted({e.system for e in exps})
@@ -675,12 +682,12 @@ def calibrate(
         [e.name for e in hold],
     )
     if model_file is not None:
-        cal.model_file = write_model_file(model_file, exps, values, cal)
+        cal.model_file = write_override_file(model_file, exps, values, cal)
     return cal
 
 
 # -- fitted model files ----------------------------------------------------------------
-def write_model_file(
+def write_override_file(
     path: str | Path, experiments: Sequence[Experiment], values: Mapping[str, float], cal=None
 ) -> str:
     """Write the fitted system as an override file that ``cosim simulate`` loads.
@@ -716,7 +723,7 @@ def _toml_str(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def is_model_file(path: str | Path) -> bool:
+def is_override_file(path: str | Path) -> bool:
     """Whether ``path`` is an override file (``system = ...``, no ``format``)."""
     import tomllib
 
@@ -728,7 +735,7 @@ def is_model_file(path: str | Path) -> bool:
     return isinstance(data.get("system"), str) and "format" not in data
 
 
-def load_model_file(path: str | Path):
+def load_override_file(path: str | Path):
     """Build the system of an override file (``system`` and ``[parameters]``)."""
     import tomllib
 

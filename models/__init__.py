@@ -20,10 +20,10 @@ def get_system(name: str, **kw):
             raise ParameterError(
                 f"system {name!r} is a model file; options {', '.join(kw)} are not accepted"
             )
-        from cosim.calibration import is_model_file, load_model_file
+        from cosim.calibration import is_override_file, load_override_file
 
         # A fitted model (cosim calibrate): a base system and parameter values.
-        return load_model_file(name) if is_model_file(name) else load(name)
+        return load_override_file(name) if is_override_file(name) else load(name)
     try:
         factory = SYSTEMS[name]
     except KeyError:

@@ -76,11 +76,13 @@ def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
     file before it is built, so every expression using them follows; other names are the
     system's full parameter names (``damper.resistance``).
     """
+    from cosim.calibration import is_override_file
     from cosim.models import get_system
     from cosim.models.files import declared_parameters, load
 
     params = dict(params or {})
-    if str(name).endswith(".toml") and not kw:
+    # A fitted-model override file (cosim calibrate) is built by get_system.
+    if str(name).endswith(".toml") and not kw and not is_override_file(name):
         declared = declared_parameters(name)
         own = {k: v for k, v in params.items() if k in declared}
         system = load(name, parameters=own) if own else load(name)

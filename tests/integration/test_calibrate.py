@@ -26,6 +26,7 @@ def test_replay_reports_model_and_baseline_errors(capsys, synthetic_dataset):
     assert set(rep["experiments"]) == {"exp00", "exp01", "exp02"}
     e = rep["experiments"]["exp00"]["link.q"]
     assert set(e["model"]) == set(e["baseline"]) == {"rms", "max", "final"}
+    assert rep["trusted"] and all(r["trusted"] for r in rep["runs"].values())
     # The paper's link is lighter and has no offset: its error is well above the noise.
     assert rep["model"]["link.q"] > 3 * NOISE["link.q"]
 

@@ -32,11 +32,13 @@ __all__ = [
     "replay",
     "calibrate",
     "Calibration",
-    "write_model_file",
-    "load_model_file",
+    "write_override_file",
+    "load_override_file",
 ]
 
 SENSOR_PREFIX = "sensor."
+#: Compiled systems kept per replay or calibration (the last ones evaluated).
+CACHE_SIZE = 8
 #: Range of the baseline's lag time constant [s].
 LAG_RANGE = (1e-3, 10.0)
 
@@ -97,7 +99,10 @@ def fit_least_squares(
 
     ``residuals`` must be weighted (each divided by its noise standard deviation). The
     search runs on ``x / scale`` (scale: the start value, or a tenth of a finite range)
-    so that finite differences and the trust region see numbers near one.
+    so that finite differences and the trust region see numbers near one. It stops
+    when the cost changes by less than 1e-6 of itself: with ``n`` noise-weighted
+    residuals the cost is about ``n/2``, and a change far below 1 moves no estimate by
+    a visible part of its interval.
     """
     from scipy import optimize, stats
 
@@ -108,9 +113,15 @@ def fit_least_squares(
     def fun(z: np.ndarray) -> np.ndarray:
         return residuals(z * scale)
 
-    z0 = np.clip(x0 / scale, lo / scale, hi / scale)
+    zlo, zhi = lo / scale, hi / scale
+    # A start on a bound (a structure term that is off, at 0) barely moves: the trust
+    # region's scaling shrinks steps towards a bound. Start a tenth of the scale inside.
+    z0 = np.clip(x0 / scale, zlo, zhi)
+    inner = np.minimum(0.1, (zhi - zlo) / 4)
+    z0 = np.where(z0 - zlo < inner, zlo + inner, z0)
+    z0 = np.where(zhi - z0 < inner, zhi - inner, z0)
     sol = optimize.least_squares(
-        fun, z0, bounds=(lo / scale, hi / scale), diff_step=diff_step, x_scale=1.0
+        fun, z0, bounds=(zlo, zhi), diff_step=diff_step, ftol=1e-6, xtol=1e-6
     )
     J = sol.jac / scale  # d r / d x
     n, p = sol.fun.size, x0.size
@@ -227,11 +238,17 @@ def _system_for(exp: Experiment, overrides: Mapping[str, float], cache: dict) ->
     # Keyed by the values, so experiments that share them share one compiled system.
     merged = {**exp.parameters, **overrides}
     key = (exp.system, tuple(sorted(merged.items())))
-    if key not in cache:
-        base = cache.get((exp.system, ()))
-        if base is None:
-            base = cache[(exp.system, ())] = get_system(exp.system)
-        cache[key] = base.with_parameters(merged) if merged else base
+    if key in cache:
+        cache[key] = cache.pop(key)  # most recently used last
+        return cache[key]
+    base = cache.get((exp.system, ()))
+    if base is None:
+        base = cache[(exp.system, ())] = get_system(exp.system)
+    cache[key] = base.with_parameters(merged) if merged else base
+    # Each entry holds a compiled model: keep the base systems and the last few.
+    fitted = [k for k in cache if k[1]]
+    for k in fitted[: max(len(fitted) - CACHE_SIZE, 0)]:
+        del cache[k]
     return cache[key]
 
 
@@ -339,6 +356,10 @@ class Replay:
         Experiment -> signal -> (t, measured, model, baseline) for figures.
     trusted : bool
         False if an experiment's run is flagged by its engine.
+    units : dict
+        Signal -> SI unit of its errors.
+    runs : dict
+        Experiment -> {"wall_time": the engine's [s], "trusted": bool}.
     """
 
     experiments: dict[str, dict[str, dict[str, dict[str, float]]]]
@@ -348,6 +369,7 @@ class Replay:
     traces: dict[str, dict[str, tuple]] = field(default_factory=dict, repr=False)
     trusted: bool = True
     units: dict[str, str] = field(default_factory=dict)
+    runs: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -358,6 +380,7 @@ class Replay:
             "baseline_tau": self.baseline_tau,
             "units": self.units,
             "trusted": self.trusted,
+            "runs": self.runs,
         }
 
     def table(self) -> str:
@@ -426,6 +449,7 @@ def replay(
     *,
     fidelity: str = "averaged",
     baseline_tau: float | None = None,
+    cache: dict | None = None,
 ) -> Replay:
     """Run every experiment through its model; errors of the model and the baseline.
 
@@ -439,19 +463,24 @@ def replay(
         Engine.
     baseline_tau : float, optional
         The baseline lag's time constant [s]; default: fitted to these experiments.
+    cache : dict, optional
+        Built systems, shared with other replays (see `simulate_experiment`).
     """
     exps = list(data.experiments if isinstance(data, DataSet) else data)
-    cache: dict = {}
+    cache = {} if cache is None else cache
     out: dict[str, dict] = {}
     traces: dict[str, dict] = {}
     err_m, err_b = [], []
     trusted = True
     units: dict[str, str] = {}
+    stats: dict[str, dict] = {}
     runs = []
     for e in exps:
         pred, res = simulate_experiment(e, values, fidelity=fidelity, cache=cache)
         runs.append((e, pred, res))
-        trusted &= not res.stats.get("unheld_intervals", 0)
+        ok = not res.stats.get("unheld_intervals", 0)
+        trusted &= ok
+        stats[e.name] = {"wall_time": float(res.stats.get("wall_time", math.nan)), "trusted": ok}
     system = _system_for(exps[0], _split(values or {})[0], cache)
     tau = baseline_tau if baseline_tau is not None else float(fit_baseline(exps, system).values[0])
     for e, pred, _ in runs:
@@ -465,7 +494,7 @@ def replay(
             units[name] = m.unit
         err_m.append(em)
         err_b.append(eb)
-    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units)
+    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units, stats)
 
 
 # -- calibration -----------------------------------------------------------------------
@@ -486,6 +515,8 @@ class Calibration:
         on the held-out ones if any, else on the training ones) [SI].
     model_file : str or None
         The written model file.
+    train_names, holdout_names : list of str
+        Experiments fitted and held out.
     """
 
     fit: Fit
@@ -564,8 +595,8 @@ def _bounds(names: Sequence[str], system, experiments: Sequence[Experiment]):
             a, b = FITTABLE[fld]
             x0.append(start[fld]), lo.append(a), hi.append(b)
             continue
-        full = system._resolve(name)
-        p = params[full]
+        system.value(name)  # an unknown name fails here, with suggestions
+        p = params[name]
         span = p.upper - p.lower if math.isfinite(p.upper - p.lower) else abs(p.value) or 1.0
         # Open bounds are nudged inside: the model is not defined on them.
         lo.append(p.lower + (1e-9 * span if p.lower_open else 0.0))
@@ -602,7 +633,7 @@ def calibrate(
     start : mapping, optional
         Start values [SI] (default: the model's values).
     model_file : str or Path, optional
-        Where to write the fitted model (see `write_model_file`).
+        Where to write the fitted model (see `write_override_file`).
     """
     exps = list(data.experiments)
     systems = sorted({e.system for e in exps})
@@ -614,6 +645,10 @@ def calibrate(
     system = _system_for(exps[0], {}, cache)
     x0, lo, hi = _bounds(fit, system, exps)
     for n, v in (start or {}).items():
+        if n not in fit:
+            raise ParameterError(
+                f"start value for {n!r}, which is not fitted; fitted: {', '.join(fit)}"
+            )
         x0[list(fit).index(n)] = float(v)
     train, hold = split_holdout(exps, holdout, seed)
     sigma = {
@@ -630,15 +665,12 @@ def calibrate(
             out += [(pred[n] - m.y) / sigma[(e.name, n)] for n, m in e.measured.items()]
         return np.concatenate(out)
 
-    start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity)
+    start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity, cache=cache)
     result = fit_least_squares(residuals, x0, lo, hi, fit)
     values = dict(zip(fit, result.values, strict=True))
-    tr = replay(train, values, fidelity=fidelity, baseline_tau=start_replay.baseline_tau)
-    ho = (
-        replay(hold, values, fidelity=fidelity, baseline_tau=start_replay.baseline_tau)
-        if hold
-        else None
-    )
+    tau = start_replay.baseline_tau
+    tr = replay(train, values, fidelity=fidelity, baseline_tau=tau, cache=cache)
+    ho = replay(hold, values, fidelity=fidelity, baseline_tau=tau, cache=cache) if hold else None
     cal = Calibration(
         result,
         tr,
@@ -650,12 +682,12 @@ def calibrate(
         [e.name for e in hold],
     )
     if model_file is not None:
-        cal.model_file = write_model_file(model_file, exps, values, cal)
+        cal.model_file = write_override_file(model_file, exps, values, cal)
     return cal
 
 
 # -- fitted model files ----------------------------------------------------------------
-def write_model_file(
+def write_override_file(
     path: str | Path, experiments: Sequence[Experiment], values: Mapping[str, float], cal=None
 ) -> str:
     """Write the fitted system as an override file that ``cosim simulate`` loads.
@@ -691,7 +723,7 @@ def _toml_str(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def is_model_file(path: str | Path) -> bool:
+def is_override_file(path: str | Path) -> bool:
     """Whether ``path`` is an override file (``system = ...``, no ``format``)."""
     import tomllib
 
@@ -699,10 +731,11 @@ def is_model_file(path: str | Path) -> bool:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError):
         return False
-    return "system" in data and "format" not in data
+    # A model file has a [system] table; an override file names its base system.
+    return isinstance(data.get("system"), str) and "format" not in data
 
 
-def load_model_file(path: str | Path):
+def load_override_file(path: str | Path):
     """Build the system of an override file (``system`` and ``[parameters]``)."""
     import tomllib
 

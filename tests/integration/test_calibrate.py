@@ -12,6 +12,8 @@ from cosim.experiments import load
 
 from .conftest import NOISE, TRUTH
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 
 def run_cli(capsys, *argv):
     code = main(list(argv))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # left out by `make check`
+
 NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "calibration.ipynb"
 
 

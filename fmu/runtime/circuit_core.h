@@ -224,14 +224,25 @@ static int cc_evaluate(const double *p, const double *u, const double *X, double
         }
         ev->b[CC_NV + k] = value;
     }
-    for (r = 0; r < CC_NZ; r++) {
-        const double *row = ev->minv + r * CC_NZ;
-        double sum = 0.0;
+    {
+        /* z = M^-1 b over the nonzero entries of b only (KCL rows and most branches
+         * have none): a few columns instead of all. */
+        int nz[CC_NZ];
+        int n_nz = 0;
         int c;
-        for (c = 0; c < CC_NZ; c++) {
-            sum += row[c] * ev->b[c];
+        for (c = CC_NV; c < CC_NZ; c++) {
+            if (ev->b[c] != 0.0) {
+                nz[n_nz++] = c;
+            }
         }
-        ev->z[r] = sum;
+        for (r = 0; r < CC_NZ; r++) {
+            const double *row = ev->minv + r * CC_NZ;
+            double sum = 0.0;
+            for (c = 0; c < n_nz; c++) {
+                sum += row[nz[c]] * ev->b[nz[c]];
+            }
+            ev->z[r] = sum;
+        }
     }
     for (k = 0; k < CC_NB; k++) {
         double vp = cc_branch_pos[k] >= 0 ? ev->z[cc_branch_pos[k]] : 0.0;

@@ -675,7 +675,8 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
             const double re = creal(en->lam[a]) * span;
             reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
             if (cabs(en->lam[a]) * span < 1.0) {
-                reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span); /* |expm1(z)| <= 2|z| */
+                /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
+                reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span);
             }
         }
         nc = 0;
@@ -691,8 +692,9 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
                 continue; /* only a guard positive at the start can cross */
             }
             for (a = 0; a < m; a++) {
-                cv[nc * m + a] = en->gV[j * m + a] * c->w[a];
-                bound += cabs(cv[nc * m + a]) * reach[a];
+                const la_cplx term = en->gV[j * m + a] * c->w[a];
+                cv[nc * m + a] = term;
+                bound += (fabs(creal(term)) + fabs(cimag(term))) * reach[a]; /* >= |term| */
             }
             if (bound * (1.0 + 1e-12) >= s) {
                 c->iwork[nc++] = j;

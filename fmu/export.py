@@ -97,6 +97,19 @@ _TOKEN_PLACEHOLDER = "@@INSTANTIATION_TOKEN@@"
 _T = sp.Symbol("t", real=True)
 #: Cache slots of solved configurations per instance (a PWM period meets a handful).
 _CACHE = 48
+#: Switched FMUs: the sampling pitfall, in the model description.
+_STROBE_NOTE = (
+    ". Default communication step: one PWM period (DefaultExperiment stepSize). A step"
+    " equal to the PWM period samples an instantaneous output (torque, current, P_rege) at"
+    " the same phase of every period; the *_avg outputs are means over the last completed"
+    " PWM period."
+)
+#: Switched FMUs: integral states of the period means (name, unit, unit of the rate,
+#: description); their rates are the damper's torque and current outputs.
+_PERIOD_STATES = [
+    ("period.torque_integral", "N.m.s", "N.m", "time integral of the damper torque"),
+    ("period.current_integral", "A.s", "A", "time integral of the damper current"),
+]
 
 
 def _unit(unit: str) -> str:
@@ -516,6 +529,7 @@ _RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
 def _netlist_headers(fidelity: str) -> tuple[str, ...]:
     """The fixed C of a netlist model (fmu/runtime), shipped with the generated file."""
     return (
+        "linalg.h",
         "circuit_core.h",
         "netlist_jacobian.h",
         "netlist_model.h",
@@ -523,7 +537,9 @@ def _netlist_headers(fidelity: str) -> tuple[str, ...]:
     )
 
 
-def _declare_dependencies(table, d, mech, fmu_states, sym_outputs, c_outputs, ledger_powers):
+def _declare_dependencies(
+    table, d, mech, fmu_states, sym_outputs, c_outputs, ledger_powers, period_sources=()
+):
     """Structural dependencies of every derivative and output on the states and inputs.
 
     A symbol's knowns: a state that is an FMU state is itself; the motor currents and EMF
@@ -569,6 +585,8 @@ def _declare_dependencies(table, d, mech, fmu_states, sym_outputs, c_outputs, le
             rows[i] = deps(rhs[j - d.nxc])
     rows += [circuit, circuit | ledger[1], circuit | ledger[0], frozenset()]
     assert len(rows) == e0 + 4
+    sym_deps = [deps(e) for _n, e, _u, _d in sym_outputs]
+    rows += [sym_deps[k] for k in period_sources]  # integrals of symbolic outputs
     # Outputs: the C-side ones read the ledger powers, the energy states, the stored energy.
     p_loss, p_in = ledger_powers
     c_knowns = {s: circuit for s in sp.symbols("P_rege V_store")}
@@ -577,7 +595,9 @@ def _declare_dependencies(table, d, mech, fmu_states, sym_outputs, c_outputs, le
     c_knowns[sp.Symbol("E_st")] = deps(mech["stored"][0])
     for k in range(4):
         c_knowns[sp.Symbol(f"__xE{k}")] = frozenset({state_vr[e0 + k]})
-    outs = [deps(e) for _n, e, _u, _d in sym_outputs]
+    for k, dep in enumerate(sym_deps):
+        c_knowns[sp.Symbol(f"__ys{k}")] = dep
+    outs = list(sym_deps)
     for _n, e, _u, _d in c_outputs:
         outs.append(frozenset().union(*(c_knowns.get(s, frozenset()) for s in e.free_symbols)))
     for pos, v in enumerate(table):
@@ -666,11 +686,24 @@ def generate_system_model(
         variables.state(e0 + k, sname, "J", desc, 0.0, 1.0)
         for k, (sname, desc) in enumerate(ledger_states)
     ]
+    # Switched: integrals of the damper's torque and current, whose increments over a PWM
+    # period the runtime reports as period means (model.h, "Period means").
+    dname = system.damper.motor
+    period_states = _PERIOD_STATES if switched else []
+    pm0 = len(states)
+    states += [
+        variables.state(pm0 + k, sname, unit, desc, 0.0, 1.0)
+        for k, (sname, unit, _rate, desc) in enumerate(period_states)
+    ]
+    rate_units = {sname: rate for sname, _u, rate, _d in period_states}
     nx = len(states)
     for i, st in enumerate(states):
         unit = st.unit
         variables.derivative(
-            i, st, f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")
+            i,
+            st,
+            rate_units.get(st.name)
+            or (f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")),
         )
     # Outputs: symbolic ones (sym) then the ledger ones computed in C.
     sym_outputs: list[tuple[str, sp.Expr, str, str]] = []
@@ -737,17 +770,56 @@ def generate_system_model(
             "voltage across the load or storage",
         ),
     ]
+    # Period means: switched, the runtime fills them from the integral states (the model's
+    # value 0 is a placeholder); averaged, every signal already is a period mean.
+    names = [n for n, *_r in sym_outputs]
+    torque_out = names.index(f"{dname}.torque" if kind == "system" else "torque")
+    current_out = names.index(f"{dname}.current")
+    ys = {k: sp.Symbol(f"__ys{k}") for k in (torque_out, current_out)}
+    mean_note = " over the last completed PWM period (mean since the start until one has completed)"
+    c_outputs += [
+        (
+            f"{dname}.torque_avg",
+            sp.Integer(0) if switched else ys[torque_out],
+            "N.m",
+            f"mean of {names[torque_out]}{mean_note}",
+        ),
+        (
+            f"{dname}.current_avg",
+            sp.Integer(0) if switched else ys[current_out],
+            "A",
+            f"mean of {names[current_out]}{mean_note}",
+        ),
+        ("P_rege_avg", sp.Integer(0) if switched else P_rege, "W", f"mean of P_rege{mean_note}"),
+    ]
+    n_base_outputs = len(sym_outputs) + len(c_outputs) - 3
+    period_means = (
+        [(pm0, n_base_outputs), (pm0 + 1, n_base_outputs + 1), (e0, n_base_outputs + 2)]
+        if switched
+        else []
+    )
     c_out_primal = {sym: str(sym) for sym in (P_rege, P_loss, P_in, E_st, V_store)}
+    c_out_primal.update({v: f"y[{k}]" for k, v in ys.items()})
     c_out_primal.update({xe[k]: f"x[E0 + {k}]" for k in range(4)})
     c_out_seed = {sym: f"d{sym}" for sym in (P_rege, P_loss, P_in, E_st, V_store)}
     c_out_seed.update({xe[k]: f"sx[E0 + {k}]" for k in range(4)})
+    c_out_seed.update({v: f"ty[{k}]" for k, v in ys.items()})
     outputs = [(n, u, desc) for n, _e, u, desc in sym_outputs] + [
         (n, u, desc) for n, _c, u, desc in c_outputs
     ]
     for i, (oname, unit, desc) in enumerate(outputs):
         variables.output(i, oname, unit, desc)
     table = variables.variables
-    _declare_dependencies(table, d, mech, fmu_states, sym_outputs, c_outputs, (P_loss, P_in))
+    _declare_dependencies(
+        table,
+        d,
+        mech,
+        fmu_states,
+        sym_outputs,
+        c_outputs,
+        (P_loss, P_in),
+        [torque_out, current_out][: len(period_states)],
+    )
     # Switches and transitions.
     switch_names = list(d.channel_names) + ["direction"]
     switch_modes = [("off", "on")] * nch + [("reverse", "forward")]
@@ -812,6 +884,8 @@ def generate_system_model(
 #define NX {nx}
 #define NXF (NXC + NM)
 #define E0 {e0}
+#define NPM {len(period_states)}
+#define PM0 {pm0}
 #define NCH {nch}
 #define ND {nd}
 #define NMOT {nmot}
@@ -865,6 +939,9 @@ def generate_system_model(
         f"static const int gate_map[2][{max(ng, 1)}] = {{{rows}}};"
     )
     parts.append(_array("int", "motor_state", [str(v) for v in d.motor_state]))
+    # Symbolic outputs whose integrals are the period states (their rates).
+    pm_sources = [torque_out, current_out][: len(period_states)]
+    parts.append(_array("int", "pm_source", [str(k) for k in pm_sources]))
     parts.append(_array("int", "motor_emf", [str(v) for v in d.motor_emf]))
     parts.append(_array("int", "storage_branches", [str(v) for v in d.storage_branches]))
     parts.append(f"#define N_STORAGE {len(d.storage_branches)}")
@@ -1120,6 +1197,7 @@ static void pwm_interval(double duty, double period, double *on, double *off)
             switched,
             exact=switched and _mechanics_affine(d, mech),
             energy_states=range(e0, e0 + len(ledger_states)),
+            period_means=period_means,
         )
     )
     code = "\n".join(parts)
@@ -1138,7 +1216,8 @@ static void pwm_interval(double duty, double period, double *on, double *off)
     )
     return ExportedModel(
         name=name,
-        description=f"{system.description} ({kind}, {fidelity} fidelity; exported by cosim)",
+        description=f"{system.description} ({kind}, {fidelity} fidelity; exported by cosim)"
+        + (_STROBE_NOTE if switched else ""),
         code=code,
         token=token,
         variables=table,
@@ -1187,6 +1266,7 @@ def _metadata(
     switched,
     exact=False,
     energy_states=(),
+    period_means=(),
 ) -> str:
     rows = []
     for v in table:
@@ -1225,6 +1305,9 @@ def _metadata(
             "const int model_workspace_doubles = CC_WORK_DOUBLES;",
             f"const int model_stiff = {1 if switched else 0};",
             *_exact_tables(exact, nx, energy_states),
+            f"const int model_n_period_means = {len(period_means)};",
+            arr("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
+            arr("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
             f"const ModelVariable model_variables[{len(table)}] = {{",
             *rows,
             "};",

@@ -1038,6 +1038,9 @@ const int model_energy_states[1] = {{0}};
 const int model_n_exact_fractions = 1;
 const double model_exact_fractions[1] = {{1.0}};
 const double model_exact_max_condition = 0.0;
+const int model_n_period_means = 0;
+const int model_period_mean_state[1] = {{0}};
+const int model_period_mean_output[1] = {{0}};
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {{

@@ -28,6 +28,8 @@
 #include <math.h>
 #include <string.h>
 
+#include "linalg.h"
+
 #define CC_NZ (CC_NV + CC_NB)
 
 typedef struct {
@@ -106,58 +108,16 @@ static int cc_invert(const double *p, unsigned long key, double *out)
             a[row * CC_NZ + CC_NV + k] = -(cc_branch_on(key, k) ? r_on[k] : r_off[k]);
         }
     }
-    /* LU with partial pivoting. */
-    for (k = 0; k < CC_NZ; k++) {
-        int best = k;
-        for (i = k + 1; i < CC_NZ; i++) {
-            if (fabs(a[i * CC_NZ + k]) > fabs(a[best * CC_NZ + k])) {
-                best = i;
-            }
-        }
-        piv[k] = best;
-        if (!(fabs(a[best * CC_NZ + k]) > 0.0)) {
-            return 1;
-        }
-        if (best != k) {
-            for (j = 0; j < CC_NZ; j++) {
-                double t = a[k * CC_NZ + j];
-                a[k * CC_NZ + j] = a[best * CC_NZ + j];
-                a[best * CC_NZ + j] = t;
-            }
-        }
-        for (i = k + 1; i < CC_NZ; i++) {
-            double m = a[i * CC_NZ + k] / a[k * CC_NZ + k];
-            a[i * CC_NZ + k] = m;
-            if (m != 0.0) {
-                for (j = k + 1; j < CC_NZ; j++) {
-                    a[i * CC_NZ + j] -= m * a[k * CC_NZ + j];
-                }
-            }
-        }
+    if (la_lu(CC_NZ, a, piv) != 0) {
+        return 1;
     }
-    /* Columns of the inverse: solve for each unit vector (stored transposed, then
-     * transposed back so that out is row major). */
+    /* Columns of the inverse: solve for each unit vector. */
     for (j = 0; j < CC_NZ; j++) {
         double col[CC_NZ];
         for (i = 0; i < CC_NZ; i++) {
             col[i] = i == j ? 1.0 : 0.0;
         }
-        for (i = 0; i < CC_NZ; i++) {
-            double t = col[piv[i]];
-            int m;
-            col[piv[i]] = col[i];
-            col[i] = t;
-            for (m = 0; m < i; m++) {
-                col[i] -= a[i * CC_NZ + m] * col[m];
-            }
-        }
-        for (i = CC_NZ - 1; i >= 0; i--) {
-            int m;
-            for (m = i + 1; m < CC_NZ; m++) {
-                col[i] -= a[i * CC_NZ + m] * col[m];
-            }
-            col[i] /= a[i * CC_NZ + i];
-        }
+        la_lu_solve(CC_NZ, a, piv, col);
         for (i = 0; i < CC_NZ; i++) {
             if (!isfinite(col[i])) {
                 return 1;

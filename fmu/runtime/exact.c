@@ -3,7 +3,6 @@
  */
 #include "exact.h"
 
-#include <complex.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -163,7 +162,7 @@ static la_cplx cexpm1(la_cplx z)
     if (y == 0.0) {
         return expm1(x);
     }
-    return (expm1(x) * cos(y) - 2.0 * s * s) + I * (exp(x) * sin(y));
+    return (expm1(x) * cos(y) - 2.0 * s * s) + LA_I * (exp(x) * sin(y));
 }
 
 /* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */

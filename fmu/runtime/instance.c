@@ -44,7 +44,7 @@ static const int MAX_LOCATE_ITERATIONS = 200;
 
 static const unsigned int SNAPSHOT_MAGIC = 0x53464d43u; /* "CMFS" */
 static const char SERIAL_MAGIC[4] = {'C', 'S', 'F', 'S'};
-static const uint32_t SERIAL_FORMAT = 1u;
+static const uint32_t SERIAL_FORMAT = 2u;
 
 typedef struct {
     unsigned int magic;
@@ -62,8 +62,11 @@ typedef struct {
     double *u_set;
     double *u;
     double *x;
+    double *pm;
     int *mode;
 } CosimSnapshot;
+
+#define PM_DOUBLES (2 * model_n_period_means + 2)
 
 /* ==================================================================================== */
 /* logging                                                                              */
@@ -429,14 +432,52 @@ static CosimStatus indicators_at(CosimInstance *inst, const char *function, doub
     return COSIM_OK;
 }
 
+/* Period means at a sample instant: close the period that ends now, open the next. */
+static void sample_period_means(CosimInstance *inst)
+{
+    const int n = model_n_period_means;
+    double *pm = inst->pm;
+    int k;
+
+    if (n == 0) {
+        return;
+    }
+    if (pm[2 * n + 1] > 0.0 && inst->time > pm[2 * n] + cosim_time_tolerance(inst->time)) {
+        for (k = 0; k < n; k++) {
+            pm[n + k] = (inst->x[model_period_mean_state[k]] - pm[k]) / (inst->time - pm[2 * n]);
+        }
+        pm[2 * n + 1] = 2.0;
+    } else if (pm[2 * n + 1] > 0.0) {
+        return; /* the same instant again (e.g. after Event Mode) */
+    } else {
+        pm[2 * n + 1] = 1.0;
+    }
+    for (k = 0; k < n; k++) {
+        pm[k] = inst->x[model_period_mean_state[k]];
+    }
+    pm[2 * n] = inst->time;
+}
+
 static CosimStatus outputs_now(CosimInstance *inst, const char *function)
 {
+    const int n = model_n_period_means;
+    const double *pm = inst->pm;
     int rc = model_outputs(inst->p, inst->u, inst->mode, inst->time, inst->x, inst->y);
+    int k;
 
     if (rc != 0) {
         cosim_log_error(inst, "%s: model_outputs failed (code %d) at t = %.17g", function, rc,
                         inst->time);
         return fail(inst);
+    }
+    for (k = 0; k < n; k++) {
+        double mean = 0.0;
+        if (pm[2 * n + 1] == 2.0) {
+            mean = pm[n + k];
+        } else if (pm[2 * n + 1] == 1.0 && inst->time > pm[2 * n]) {
+            mean = (inst->x[model_period_mean_state[k]] - pm[k]) / (inst->time - pm[2 * n]);
+        }
+        inst->y[model_period_mean_output[k]] = mean;
     }
     return COSIM_OK;
 }
@@ -517,6 +558,7 @@ static CosimStatus handle_event(CosimInstance *inst, const char *function)
                 inst->u[i] = inst->u_set[i];
             }
         }
+        sample_period_means(inst);
         cosim_log_event(inst, "t = %.17g: held inputs sampled", inst->time);
     }
     status = settle_modes(inst, function, 0);
@@ -629,6 +671,7 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
     inst->u_set = alloc_doubles(inst, nu);
     inst->u = alloc_doubles(inst, nu);
     inst->x = alloc_doubles(inst, nx);
+    inst->pm = alloc_doubles(inst, PM_DOUBLES);
     inst->mode = alloc_ints(inst, ns);
     inst->dx = alloc_doubles(inst, nx);
     inst->y = alloc_doubles(inst, ny);
@@ -673,7 +716,7 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
     }
 
     if (inst->name == NULL || inst->p == NULL || inst->u_set == NULL || inst->u == NULL
-        || inst->x == NULL || inst->mode == NULL || inst->dx == NULL || inst->y == NULL
+        || inst->x == NULL || inst->pm == NULL || inst->mode == NULL || inst->dx == NULL || inst->y == NULL
         || inst->g == NULL || inst->z == NULL || inst->band == NULL || inst->hysteresis == NULL
         || inst->atol == NULL || inst->x_trial == NULL || inst->x_error == NULL
         || inst->x_event == NULL || inst->x_settle == NULL || inst->z_start == NULL
@@ -713,6 +756,7 @@ void cosim_free_instance(CosimInstance *inst)
     release(inst->u_set);
     release(inst->u);
     release(inst->x);
+    release(inst->pm);
     release(inst->mode);
     release(inst->dx);
     release(inst->y);
@@ -854,6 +898,10 @@ CosimStatus cosim_exit_initialization_mode(CosimInstance *inst, const char *func
     }
     refresh_event_times(inst);
     inst->step_proposal = 0.0;
+    inst->pm[2 * model_n_period_means + 1] = 0.0;
+    if (isfinite(inst->next_sample)) {
+        sample_period_means(inst); /* the start is a sampling instant */
+    }
     cosim_log_event(inst, "t = %.17g: initialized, next time event at %.17g", inst->time,
                     next_event_time(inst));
     if (inst->interface_type == COSIM_MODEL_EXCHANGE) {
@@ -1831,7 +1879,8 @@ CosimStatus cosim_do_step_events(CosimInstance *inst, const char *function,
 static size_t snapshot_bytes(void)
 {
     return sizeof(CosimSnapshot)
-           + sizeof(double) * (size_t)(model_n_params + 2 * model_n_inputs + model_n_states + 4)
+           + sizeof(double)
+                 * (size_t)(model_n_params + 2 * model_n_inputs + model_n_states + PM_DOUBLES + 4)
            + sizeof(int) * (size_t)(model_n_switches + 1);
 }
 
@@ -1850,7 +1899,8 @@ static CosimSnapshot *new_snapshot(CosimInstance *inst)
     s->u_set = s->p + model_n_params;
     s->u = s->u_set + model_n_inputs;
     s->x = s->u + model_n_inputs;
-    s->mode = (int *)(s->x + model_n_states + 1);
+    s->pm = s->x + model_n_states + 1;
+    s->mode = (int *)(s->pm + PM_DOUBLES);
     return s;
 }
 
@@ -1860,18 +1910,21 @@ static void copy_arrays(int to_snapshot, CosimSnapshot *s, CosimInstance *inst)
     const size_t nu = sizeof(double) * (size_t)model_n_inputs;
     const size_t nx = sizeof(double) * (size_t)model_n_states;
     const size_t nm = sizeof(int) * (size_t)model_n_switches;
+    const size_t npm = sizeof(double) * (size_t)PM_DOUBLES;
 
     if (to_snapshot) {
         memcpy(s->p, inst->p, np);
         memcpy(s->u_set, inst->u_set, nu);
         memcpy(s->u, inst->u, nu);
         memcpy(s->x, inst->x, nx);
+        memcpy(s->pm, inst->pm, npm);
         memcpy(s->mode, inst->mode, nm);
     } else {
         memcpy(inst->p, s->p, np);
         memcpy(inst->u_set, s->u_set, nu);
         memcpy(inst->u, s->u, nu);
         memcpy(inst->x, s->x, nx);
+        memcpy(inst->pm, s->pm, npm);
         memcpy(inst->mode, s->mode, nm);
     }
 }
@@ -2010,7 +2063,7 @@ static size_t serial_bytes(void)
     return 4 + sizeof(uint32_t) + sizeof(uint64_t) + 6 * sizeof(int32_t) + 7 * sizeof(double)
            + 4 * sizeof(uint64_t)
            + sizeof(double) * (size_t)(model_n_params + 2 * model_n_inputs + model_n_states)
-           + sizeof(int32_t) * (size_t)model_n_switches;
+           + sizeof(double) * (size_t)PM_DOUBLES + sizeof(int32_t) * (size_t)model_n_switches;
 }
 
 typedef struct {
@@ -2113,6 +2166,7 @@ CosimStatus cosim_serialize(CosimInstance *inst, const char *function, const voi
     put(&c, s->u_set, sizeof(double) * (size_t)model_n_inputs);
     put(&c, s->u, sizeof(double) * (size_t)model_n_inputs);
     put(&c, s->x, sizeof(double) * (size_t)model_n_states);
+    put(&c, s->pm, sizeof(double) * (size_t)PM_DOUBLES);
     for (i = 0; i < model_n_switches; i++) {
         put_i32(&c, s->mode[i]);
     }
@@ -2190,6 +2244,7 @@ CosimStatus cosim_deserialize(CosimInstance *inst, const char *function,
     get(&c, s->u_set, sizeof(double) * (size_t)model_n_inputs);
     get(&c, s->u, sizeof(double) * (size_t)model_n_inputs);
     get(&c, s->x, sizeof(double) * (size_t)model_n_states);
+    get(&c, s->pm, sizeof(double) * (size_t)PM_DOUBLES);
     for (i = 0; i < model_n_switches; i++) {
         s->mode[i] = get_i32(&c);
         if (s->mode[i] < 0 || s->mode[i] >= model_switch_n_modes[i]) {

@@ -84,6 +84,10 @@ typedef struct CosimInstance {
     double step_proposal;   /* CS integrator step size proposal (0: none yet) */
     int parameters_changed; /* a tunable parameter was set after initialization */
     int states_reset;       /* model_update_modes changed x since the last report (ME) */
+    /* period means (model.h): [0, n) the integrals at the last sample instant, [n, 2n)
+     * the last completed period's means, [2n] that instant, [2n + 1] 0 before the
+     * first instant, 1 after it, 2 once a period has completed */
+    double *pm;
 
     unsigned long n_steps;
     unsigned long n_rejected;

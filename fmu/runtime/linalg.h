@@ -22,10 +22,22 @@
 #include <math.h>
 #include <string.h>
 
+/* Generated model code names arrays I (motor currents): complex.h's macro I is dropped,
+ * LA_I is the imaginary unit. */
+#undef I
+#define LA_I _Complex_I
+
 typedef double complex la_cplx;
 
+/* Each file that includes this header uses some of these functions. */
+#if defined(__GNUC__)
+#define LA_STATIC static __attribute__((unused))
+#else
+#define LA_STATIC static
+#endif
+
 /* LU with partial pivoting of a (n x n, row major, overwritten); 0, or 1 if singular. */
-static int la_lu(int n, double *a, int *piv)
+LA_STATIC int la_lu(int n, double *a, int *piv)
 {
     int i;
     int j;
@@ -63,7 +75,7 @@ static int la_lu(int n, double *a, int *piv)
 }
 
 /* Solve with the factors of la_lu: b (n) is overwritten by the solution. */
-static void la_lu_solve(int n, const double *lu, const int *piv, double *b)
+LA_STATIC void la_lu_solve(int n, const double *lu, const int *piv, double *b)
 {
     int i;
     int m;
@@ -85,7 +97,7 @@ static void la_lu_solve(int n, const double *lu, const int *piv, double *b)
 }
 
 /* Inverse of the complex matrix a (n x n, overwritten) into inv; 0, or 1 if singular. */
-static int la_cinv(int n, la_cplx *a, la_cplx *inv, int *piv)
+LA_STATIC int la_cinv(int n, la_cplx *a, la_cplx *inv, int *piv)
 {
     int i;
     int j;
@@ -144,7 +156,7 @@ static int la_cinv(int n, la_cplx *a, la_cplx *inv, int *piv)
 }
 
 /* Diagonal balancing: a <- D^-1 a D with D = diag(d), powers of 2 (exact). */
-static void la_balance(int n, la_cplx *a, double *d)
+LA_STATIC void la_balance(int n, la_cplx *a, double *d)
 {
     int done = 0;
     int i;
@@ -195,7 +207,7 @@ static void la_balance(int n, la_cplx *a, double *d)
 }
 
 /* Householder reduction of t to upper Hessenberg form, accumulated in z (t = z h z^H). */
-static void la_hessenberg(int n, la_cplx *t, la_cplx *z, la_cplx *v)
+LA_STATIC void la_hessenberg(int n, la_cplx *t, la_cplx *z, la_cplx *v)
 {
     int i;
     int j;
@@ -261,7 +273,7 @@ static void la_hessenberg(int n, la_cplx *t, la_cplx *z, la_cplx *v)
 }
 
 /* Complex Schur form of the Hessenberg matrix t (in place), accumulated in z; 0 or 1. */
-static int la_schur(int n, la_cplx *t, la_cplx *z, la_cplx *rc, la_cplx *rs)
+LA_STATIC int la_schur(int n, la_cplx *t, la_cplx *z, la_cplx *rc, la_cplx *rs)
 {
     int hi = n - 1;
     int iter = 0;
@@ -352,7 +364,7 @@ static int la_schur(int n, la_cplx *t, la_cplx *z, la_cplx *rc, la_cplx *rs)
  * values; iwork: n ints. Returns cond_1(V), or INFINITY if the QR iteration failed or V
  * is singular.
  */
-static double la_eig(int n, const double *a, la_cplx *lam, la_cplx *V, la_cplx *Vinv,
+LA_STATIC double la_eig(int n, const double *a, la_cplx *lam, la_cplx *V, la_cplx *Vinv,
                      la_cplx *work, int *iwork)
 {
     la_cplx *t = work;

@@ -87,6 +87,15 @@
  * Co-Simulation step then propagates in closed form between events (exact.h), with
  * model_jacobian's df/dx for A; a configuration found not to be so is integrated.
  *
+ * Period means. The held inputs' sample instants (model_next_sample_time) are the PWM
+ * period starts. For k < model_n_period_means the runtime records state
+ * model_period_mean_state[k] (an integral, e.g. of a torque or a power) at every sample
+ * instant and reports output model_period_mean_output[k] as its increment over the last
+ * completed period divided by that period's length: a period mean that a communication
+ * step equal to the PWM period does not strobe at one phase. Until the first period has
+ * completed it is the mean since the start. The model's own value of that output is
+ * ignored.
+ *
  * Initialization. model_initialize() is called once when initialization mode is left,
  * after the inputs are latched and before the modes are settled; it may compute states
  * whose value follows from the others (e.g. the stored energy at the start, for an
@@ -177,6 +186,11 @@ extern const int model_energy_states[];       /* [n_states], nonzero: a ledger s
 extern const int model_n_exact_fractions;
 extern const double model_exact_fractions[];  /* guard sample points, fractions of a span */
 extern const double model_exact_max_condition; /* largest cond(V) accepted */
+/* Period means (see "Period means" above): output model_period_mean_output[k] is the
+ * mean rate of state model_period_mean_state[k] over the last completed period. */
+extern const int model_n_period_means;
+extern const int model_period_mean_state[];
+extern const int model_period_mean_output[];
 
 /* ---- functions (defined by the generated model file) -------------------------------- */
 

@@ -70,6 +70,13 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         dx[E0 + 1] = P_res + lt[1];
         dx[E0 + 2] = P_src + lt[0];
         dx[E0 + 3] = 0.0;
+        if (NPM > 0) {
+            double ys[NZ1(NYS)];
+            sym_outputs(p, u, X, I, Pemf, dirn, ys);
+            for (j = 0; j < NPM; j++) {
+                dx[PM0 + j] = ys[pm_source[j]]; /* integrals of the period means */
+            }
+        }
     }
     if (y != NULL) {
         const double P_loss = P_res + lt[1];
@@ -295,6 +302,9 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
             s[A_P + k] = dp[motor_emf[k]];
         }
         link_tangent(&J, mode, s, sx, dp, dv, tf + NXC, tf + E0, want_y ? ty : NULL);
+        for (k = 0; k < NPM; k++) {
+            tf[PM0 + k] = jac_dot(J.sym, pm_source[k], s);
+        }
         jacobian_column(c, tf, ty, dfdx, dfdu, dydx, dydu);
     }
     return 0;

@@ -35,8 +35,25 @@ __all__ = [
 #: The model-independent C runtime.
 RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
 
-_RUNTIME_SOURCES = ("instance.c", "solver.c", "timing.c", "exact.c")
-_RUNTIME_HEADERS = ("model.h", "instance.h", "solver.h", "exact.h", "linalg.h")
+_RUNTIME_SOURCES = (
+    "instance.c",
+    "variables.c",
+    "model_exchange.c",
+    "cosimulation.c",
+    "fmu_state.c",
+    "derivatives.c",
+    "solver.c",
+    "timing.c",
+    "exact.c",
+)
+_RUNTIME_HEADERS = (
+    "model.h",
+    "instance.h",
+    "instance_internal.h",
+    "solver.h",
+    "exact.h",
+    "linalg.h",
+)
 _FMI_HEADERS = {
     "2.0": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
     "3.0": ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
@@ -93,7 +110,7 @@ def platform_folder(fmi_version: FmiVersion) -> str:
 
 
 #: Object files of unchanged C files, shared by the builds of one process (the runtime's
-#: instance.c alone takes seconds at -O2 and is the same in every FMU of a version).
+#: the instance core takes seconds at -O2 and is the same in every FMU of a version).
 _OBJECT_CACHE: Path | None = None
 
 

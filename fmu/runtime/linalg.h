@@ -1,5 +1,7 @@
 /*
- * linalg.h -- small dense linear algebra for the FMU runtime (static functions only).
+ * linalg.h -- small dense linear algebra for the FMU runtime and the generated models'
+ * circuit tableau (static functions only): the one LU of the runtime (circuit_core.h,
+ * the Rosenbrock-W step in solver.c) and the eigen-decomposition of exact.c.
  *
  * Sizes are a few dozen at most (a configuration's states), so plain O(n^3) loops with
  * row-major arrays are the fastest thing there is. What is here:

@@ -3,6 +3,7 @@
  */
 #include <math.h>
 
+#include "linalg.h"
 #include "solver.h"
 
 /* Butcher tableau of Dormand & Prince (1980). */
@@ -135,67 +136,6 @@ double cosim_rk_step_factor(double err, double min_factor, double max_factor)
 
 /* ---- Rosenbrock-W (ode23s) -------------------------------------------------------- */
 
-/* LU factorization with partial pivoting, in place; returns 0 or 1 if singular. */
-static int lu_factor(int n, double *a, int *pivot)
-{
-    int i;
-    int j;
-    int k;
-
-    for (k = 0; k < n; k++) {
-        int p = k;
-        double best = fabs(a[k * n + k]);
-        for (i = k + 1; i < n; i++) {
-            if (fabs(a[i * n + k]) > best) {
-                best = fabs(a[i * n + k]);
-                p = i;
-            }
-        }
-        pivot[k] = p;
-        if (!(best > 0.0)) {
-            return 1;
-        }
-        if (p != k) {
-            for (j = 0; j < n; j++) {
-                double tmp = a[k * n + j];
-                a[k * n + j] = a[p * n + j];
-                a[p * n + j] = tmp;
-            }
-        }
-        for (i = k + 1; i < n; i++) {
-            double m = a[i * n + k] / a[k * n + k];
-            a[i * n + k] = m;
-            if (m != 0.0) {
-                for (j = k + 1; j < n; j++) {
-                    a[i * n + j] -= m * a[k * n + j];
-                }
-            }
-        }
-    }
-    return 0;
-}
-
-static void lu_solve(int n, const double *a, const int *pivot, double *b)
-{
-    int i;
-    int j;
-
-    for (i = 0; i < n; i++) {
-        double tmp = b[pivot[i]];
-        b[pivot[i]] = b[i];
-        b[i] = tmp;
-        for (j = 0; j < i; j++) {
-            b[i] -= a[i * n + j] * b[j];
-        }
-    }
-    for (i = n - 1; i >= 0; i--) {
-        for (j = i + 1; j < n; j++) {
-            b[i] -= a[i * n + j] * b[j];
-        }
-        b[i] /= a[i * n + i];
-    }
-}
-
 int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, const double *x,
                    const double *f0, const double *J, double h, double *x_new, double *error)
 {
@@ -211,13 +151,13 @@ int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, cons
             work->W[i * n + j] = (i == j ? 1.0 : 0.0) - h * d * J[i * n + j];
         }
     }
-    if (lu_factor(n, work->W, work->pivot) != 0) {
+    if (la_lu(n, work->W, work->pivot) != 0) {
         return 2;
     }
     for (i = 0; i < n; i++) {
         work->k1[i] = f0[i];
     }
-    lu_solve(n, work->W, work->pivot, work->k1);
+    la_lu_solve(n, work->W, work->pivot, work->k1);
     for (i = 0; i < n; i++) {
         work->stage[i] = x[i] + 0.5 * h * work->k1[i];
     }
@@ -228,7 +168,7 @@ int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, cons
     for (i = 0; i < n; i++) {
         work->k2[i] = work->f1[i] - work->k1[i];
     }
-    lu_solve(n, work->W, work->pivot, work->k2);
+    la_lu_solve(n, work->W, work->pivot, work->k2);
     for (i = 0; i < n; i++) {
         work->k2[i] += work->k1[i];
         x_new[i] = x[i] + h * work->k2[i];
@@ -241,7 +181,7 @@ int cosim_ros_step(CosimRhs f, void *context, CosimRosWork *work, double t, cons
         work->k3[i] = work->f2[i] - e32 * (work->k2[i] - work->f1[i])
                       - 2.0 * (work->k1[i] - f0[i]);
     }
-    lu_solve(n, work->W, work->pivot, work->k3);
+    la_lu_solve(n, work->W, work->pivot, work->k3);
     for (i = 0; i < n; i++) {
         error[i] = h / 6.0 * (work->k1[i] - 2.0 * work->k2[i] + work->k3[i]);
     }

@@ -1,0 +1,237 @@
+/*
+ * model_exchange.c -- Model Exchange, and the Event Mode calls of FMI 3.0 Co-Simulation.
+ * See instance.h and model.h.
+ */
+#include <float.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "exact.h"
+#include "solver.h"
+#include "instance_internal.h"
+
+/* ==================================================================================== */
+/* Model Exchange                                                                       */
+/* ==================================================================================== */
+
+/* FMI 3.0 Co-Simulation Event Mode is available only to instances created with
+ * eventModeUsed = true; logs and returns 0 otherwise. */
+int cosim_cs_event_mode(CosimInstance *inst, const char *function)
+{
+    if (inst->event_mode_used) {
+        return 1;
+    }
+    cosim_log_error(inst, "%s: this Co-Simulation instance was instantiated with "
+                    "eventModeUsed = false, so it has no Event Mode: fmi3DoStep handles every "
+                    "event internally (instantiate with eventModeUsed = true to handle them "
+                    "in Event Mode)", function);
+    return 0;
+}
+
+int cosim_is_fmi3_cs(const CosimInstance *inst)
+{
+    return inst->interface_type == COSIM_CO_SIMULATION && inst->fmi_version == 3;
+}
+
+CosimStatus cosim_enter_event_mode(CosimInstance *inst, const char *function)
+{
+    if (cosim_is_fmi3_cs(inst)) {
+        /* FMI 3.0 CS: from Step Mode, after eventHandlingNeeded or when the importer
+         * has an event of its own (e.g. new inputs at a communication point). */
+        if (!cosim_cs_event_mode(inst, function)
+            || !cosim_allowed(inst, function, COSIM_STATE_STEP)) {
+            return COSIM_ERROR;
+        }
+        inst->state = COSIM_STATE_EVENT;
+        cosim_log_event(inst, "t = %.17g: Event Mode entered", inst->time);
+        return COSIM_OK;
+    }
+    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+        return COSIM_ERROR;
+    }
+    inst->state = COSIM_STATE_EVENT;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *function,
+                                         int *discrete_states_need_update,
+                                         int *terminate_simulation,
+                                         int *nominals_changed, int *values_changed,
+                                         int *next_event_time_defined,
+                                         double *next_event_time_out)
+{
+    CosimStatus status;
+    double next;
+
+    if (cosim_is_fmi3_cs(inst)) {
+        if (!cosim_cs_event_mode(inst, function)) {
+            return COSIM_ERROR;
+        }
+    } else if (!cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+        return COSIM_ERROR;
+    }
+    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT)) {
+        return COSIM_ERROR;
+    }
+    /* The pending event at inst->time: held inputs latched if it is a sampling instant
+     * (inputs set in this Event Mode included), modes settled (PWM gates to their right
+     * limits, commutations fired), next time events planned. One call reaches the fixed
+     * point, so discreteStatesNeedUpdate is always false. */
+    if (inst->parameters_changed) {
+        inst->parameters_changed = 0; /* cosim_handle_event replans the time events */
+    }
+    if (cosim_is_fmi3_cs(inst)) {
+        inst->states_reset = 0; /* report only what this event changes */
+    }
+    status = cosim_handle_event(inst, function);
+    if (status != COSIM_OK) {
+        return status;
+    }
+    next = cosim_next_event_time(inst);
+    if (discrete_states_need_update != NULL) {
+        *discrete_states_need_update = 0;
+    }
+    if (terminate_simulation != NULL) {
+        *terminate_simulation = 0;
+    }
+    if (nominals_changed != NULL) {
+        *nominals_changed = 0;
+    }
+    if (values_changed != NULL) {
+        *values_changed = inst->states_reset;
+    }
+    inst->states_reset = 0;
+    if (next_event_time_defined != NULL) {
+        *next_event_time_defined = isfinite(next) ? 1 : 0;
+    }
+    if (next_event_time_out != NULL) {
+        *next_event_time_out = isfinite(next) ? next : 0.0;
+    }
+    return COSIM_OK;
+}
+
+CosimStatus cosim_enter_continuous_time_mode(CosimInstance *inst, const char *function)
+{
+    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+        return COSIM_ERROR;
+    }
+    inst->state = COSIM_STATE_CONTINUOUS;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_completed_integrator_step(CosimInstance *inst, const char *function,
+                                            int *enter_event_mode, int *terminate_simulation)
+{
+    if (!cosim_allowed(inst, function, COSIM_STATE_CONTINUOUS)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+        return COSIM_ERROR;
+    }
+    if (enter_event_mode == NULL || terminate_simulation == NULL) {
+        return cosim_log_error(inst, "%s: output arguments must not be NULL", function);
+    }
+    *enter_event_mode = 0;
+    *terminate_simulation = 0;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_set_time(CosimInstance *inst, const char *function, double time)
+{
+    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+        return COSIM_ERROR;
+    }
+    if (!isfinite(time)) {
+        return cosim_log_error(inst, "%s: time = %g is not finite", function, time);
+    }
+    inst->time = time;
+    return COSIM_OK;
+}
+
+CosimStatus cosim_set_continuous_states(CosimInstance *inst, const char *function,
+                                        const double x[], size_t nx)
+{
+    size_t i;
+
+    if (!cosim_allowed(inst, function, COSIM_STATE_CONTINUOUS)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
+        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
+        || cosim_null_array(inst, function, "x[]", x, nx)) {
+        return COSIM_ERROR;
+    }
+    for (i = 0; i < nx; i++) {
+        if (!isfinite(x[i])) {
+            return cosim_log_error(inst, "%s: state %zu = %g is not finite", function, i,
+                                   x[i]);
+        }
+    }
+    memcpy(inst->x, x, nx * sizeof(double));
+    return COSIM_OK;
+}
+
+CosimStatus cosim_get_continuous_states(CosimInstance *inst, const char *function, double x[],
+                                        size_t nx)
+{
+    if (!cosim_allowed(inst, function, ME_QUERY)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
+        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
+        || cosim_null_array(inst, function, "x[]", x, nx)) {
+        return COSIM_ERROR;
+    }
+    if (nx > 0) {
+        memcpy(x, inst->x, nx * sizeof(double));
+    }
+    return COSIM_OK;
+}
+
+CosimStatus cosim_get_derivatives(CosimInstance *inst, const char *function, double dx[],
+                                  size_t nx)
+{
+    if (!cosim_allowed(inst, function, ME_QUERY)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
+        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
+        || cosim_null_array(inst, function, "derivatives[]", dx, nx)) {
+        return COSIM_ERROR;
+    }
+    if (nx == 0) {
+        return COSIM_OK;
+    }
+    cosim_prepare_initial_values(inst);
+    return cosim_derivatives_at(inst, function, inst->time, inst->x, dx);
+}
+
+CosimStatus cosim_get_event_indicators(CosimInstance *inst, const char *function, double z[],
+                                       size_t nz)
+{
+    if (!cosim_allowed(inst, function, ME_QUERY)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
+        || !cosim_check_length(inst, function, "nz", nz, model_n_indicators)
+        || cosim_null_array(inst, function, "eventIndicators[]", z, nz)) {
+        return COSIM_ERROR;
+    }
+    if (nz == 0) {
+        return COSIM_OK;
+    }
+    cosim_prepare_initial_values(inst);
+    return cosim_indicators_at(inst, function, inst->time, inst->x, z);
+}
+
+CosimStatus cosim_get_nominals(CosimInstance *inst, const char *function, double nominals[],
+                               size_t nx)
+{
+    if (!cosim_allowed(inst, function, ME_QUERY)
+        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
+        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
+        || cosim_null_array(inst, function, "nominals[]", nominals, nx)) {
+        return COSIM_ERROR;
+    }
+    if (nx > 0) {
+        memcpy(nominals, model_state_nominals, nx * sizeof(double));
+    }
+    return COSIM_OK;
+}
+

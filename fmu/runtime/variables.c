@@ -1,0 +1,370 @@
+/*
+ * variables.c -- the variable table, start values, get and set. See instance.h and model.h.
+ */
+#include <float.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "exact.h"
+#include "solver.h"
+#include "instance_internal.h"
+
+/* ==================================================================================== */
+/* variables                                                                            */
+/* ==================================================================================== */
+
+const ModelVariable *cosim_find_variable(unsigned int vr)
+{
+    int i;
+
+    if (vr < (unsigned int)model_n_variables && model_variables[vr].value_reference == vr) {
+        return &model_variables[vr];
+    }
+    for (i = 0; i < model_n_variables; i++) {
+        if (model_variables[i].value_reference == vr) {
+            return &model_variables[i];
+        }
+    }
+    return NULL;
+}
+
+const char *cosim_role_name(ModelRole role)
+{
+    switch (role) {
+    case MODEL_ROLE_TIME:
+        return "independent variable";
+    case MODEL_ROLE_PARAMETER:
+        return "parameter";
+    case MODEL_ROLE_INPUT:
+        return "input";
+    case MODEL_ROLE_OUTPUT:
+        return "output";
+    case MODEL_ROLE_STATE:
+        return "state";
+    case MODEL_ROLE_DERIVATIVE:
+        return "state derivative";
+    case MODEL_ROLE_INDICATOR:
+        return "event indicator";
+    case MODEL_ROLE_MODE:
+        return "discrete mode";
+    default:
+        return "variable";
+    }
+}
+
+static const char *type_name(CosimInstance *inst, ModelType type)
+{
+    if (type == MODEL_TYPE_INTEGER) {
+        return inst->fmi_version == 3 ? "Int32" : "Integer";
+    }
+    return inst->fmi_version == 3 ? "Float64" : "Real";
+}
+
+const ModelVariable *cosim_lookup(CosimInstance *inst, const char *function, unsigned int vr,
+                                   ModelType type)
+{
+    const ModelVariable *v = cosim_find_variable(vr);
+
+    if (v == NULL) {
+        cosim_log_error(inst, "%s: unknown value reference %u (the model has value references "
+                        "0 to %d)", function, vr, model_n_variables - 1);
+        return NULL;
+    }
+    if (v->type != type) {
+        cosim_log_error(inst, "%s: value reference %u is '%s', a variable of type %s, not %s",
+                        function, vr, v->name, type_name(inst, v->type),
+                        type_name(inst, type));
+        return NULL;
+    }
+    return v;
+}
+
+void cosim_load_start_values(CosimInstance *inst)
+{
+    int i;
+
+    for (i = 0; i < model_n_variables; i++) {
+        const ModelVariable *v = &model_variables[i];
+        switch (v->role) {
+        case MODEL_ROLE_PARAMETER:
+            inst->p[v->index] = v->start;
+            break;
+        case MODEL_ROLE_INPUT:
+            inst->u_set[v->index] = v->start;
+            inst->u[v->index] = v->start;
+            break;
+        case MODEL_ROLE_STATE:
+            inst->x[v->index] = v->start;
+            break;
+        default:
+            break;
+        }
+    }
+    for (i = 0; i < model_n_switches; i++) {
+        inst->mode[i] = model_switch_start[i];
+    }
+    inst->time = 0.0;
+    inst->start_time = 0.0;
+    inst->stop_time = INFINITY;
+    inst->stop_time_defined = 0;
+    inst->rtol = DEFAULT_RTOL;
+    inst->next_sample = INFINITY;
+    inst->next_time_event = INFINITY;
+    inst->step_proposal = 0.0;
+    inst->parameters_changed = 0;
+    inst->n_steps = 0;
+    inst->n_rejected = 0;
+    inst->n_time_events = 0;
+    inst->n_state_events = 0;
+}
+
+/* ==================================================================================== */
+/* get and set                                                                          */
+/* ==================================================================================== */
+
+CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsigned int vr[],
+                           size_t nvr, double values[])
+{
+    int have_dx = 0;
+    int have_y = 0;
+    int have_z = 0;
+    size_t i;
+    CosimStatus status;
+
+    if (!cosim_allowed(inst, function, ANY_STATE)) {
+        return COSIM_ERROR;
+    }
+    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
+        || cosim_null_array(inst, function, "value[]", values, nvr)) {
+        return COSIM_ERROR;
+    }
+    for (i = 0; i < nvr; i++) {
+        if (cosim_lookup(inst, function, vr[i], MODEL_TYPE_REAL) == NULL) {
+            return COSIM_ERROR;
+        }
+    }
+    if (nvr > 0) {
+        cosim_prepare_initial_values(inst);
+    }
+    for (i = 0; i < nvr; i++) {
+        const ModelVariable *v = cosim_find_variable(vr[i]);
+        switch (v->role) {
+        case MODEL_ROLE_TIME:
+            values[i] = inst->time;
+            break;
+        case MODEL_ROLE_PARAMETER:
+            values[i] = inst->p[v->index];
+            break;
+        case MODEL_ROLE_INPUT:
+            values[i] = inst->u_set[v->index];
+            break;
+        case MODEL_ROLE_STATE:
+            values[i] = inst->x[v->index];
+            break;
+        case MODEL_ROLE_DERIVATIVE:
+            if (!have_dx) {
+                status = cosim_derivatives_at(inst, function, inst->time, inst->x, inst->dx);
+                if (status != COSIM_OK) {
+                    return status;
+                }
+                have_dx = 1;
+            }
+            values[i] = inst->dx[v->index];
+            break;
+        case MODEL_ROLE_OUTPUT:
+            if (!have_y) {
+                status = cosim_outputs_now(inst, function);
+                if (status != COSIM_OK) {
+                    return status;
+                }
+                have_y = 1;
+            }
+            values[i] = inst->y[v->index];
+            break;
+        case MODEL_ROLE_INDICATOR:
+            if (!have_z) {
+                status = cosim_indicators_at(inst, function, inst->time, inst->x, inst->z);
+                if (status != COSIM_OK) {
+                    return status;
+                }
+                have_z = 1;
+            }
+            values[i] = inst->z[v->index];
+            break;
+        default:
+            return cosim_log_error(inst, "%s: value reference %u cannot be read", function,
+                                   vr[i]);
+        }
+    }
+    return COSIM_OK;
+}
+
+/* Checks that variable v may be set to value now; logs and returns 0 if not. */
+static int settable(CosimInstance *inst, const char *function, const ModelVariable *v,
+                    double value)
+{
+    const char *accepted = NULL;
+    char states[256];
+    int allowed;
+
+    switch (v->role) {
+    case MODEL_ROLE_PARAMETER:
+        /* Tunable parameters also between steps (CS) and in Event Mode (ME). */
+        allowed = v->variability == MODEL_VARIABILITY_TUNABLE
+                      ? BEFORE_INIT_DONE | COSIM_STATE_EVENT | COSIM_STATE_STEP
+                      : BEFORE_INIT_DONE;
+        break;
+    case MODEL_ROLE_STATE:
+        allowed = BEFORE_INIT_DONE;
+        break;
+    case MODEL_ROLE_INPUT:
+        allowed = INPUT_SETTABLE;
+        break;
+    default:
+        cosim_log_error(inst, "%s: '%s' (value reference %u) is a %s and cannot be set",
+                        function, v->name, v->value_reference, cosim_role_name(v->role));
+        return 0;
+    }
+    if (!(inst->state & allowed)) {
+        cosim_describe_states(allowed, states, sizeof states);
+        cosim_log_error(inst, "%s: %s '%s' (value reference %u) cannot be set in state %s "
+                        "(only in: %s)", function, cosim_role_name(v->role), v->name,
+                        v->value_reference, cosim_state_name(inst->state), states);
+        return 0;
+    }
+    if (!isfinite(value)) {
+        cosim_log_error(inst, "%s: %s '%s' (value reference %u) = %g is not finite", function,
+                        cosim_role_name(v->role), v->name, v->value_reference, value);
+        return 0;
+    }
+    if (model_check_parameter((int)v->value_reference, value, &accepted) != 0) {
+        cosim_log_error(inst, "%s: %s '%s' (value reference %u) = %.17g is rejected; "
+                        "accepted: %s", function, cosim_role_name(v->role), v->name,
+                        v->value_reference, value, accepted != NULL ? accepted : "?");
+        return 0;
+    }
+    return 1;
+}
+
+CosimStatus cosim_set_real(CosimInstance *inst, const char *function, const unsigned int vr[],
+                           size_t nvr, const double values[])
+{
+    size_t i;
+
+    if (!cosim_allowed(inst, function, INPUT_SETTABLE)) {
+        return COSIM_ERROR;
+    }
+    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
+        || cosim_null_array(inst, function, "value[]", values, nvr)) {
+        return COSIM_ERROR;
+    }
+    /* Validate everything first: a refused call changes nothing. */
+    for (i = 0; i < nvr; i++) {
+        const ModelVariable *v = cosim_lookup(inst, function, vr[i], MODEL_TYPE_REAL);
+        if (v == NULL || !settable(inst, function, v, values[i])) {
+            return COSIM_ERROR;
+        }
+    }
+    for (i = 0; i < nvr; i++) {
+        const ModelVariable *v = cosim_find_variable(vr[i]);
+        switch (v->role) {
+        case MODEL_ROLE_PARAMETER:
+            inst->p[v->index] = values[i];
+            if (!(inst->state & BEFORE_INIT_DONE)) {
+                inst->parameters_changed = 1;
+            }
+            break;
+        case MODEL_ROLE_STATE:
+            inst->x[v->index] = values[i];
+            break;
+        case MODEL_ROLE_INPUT:
+            inst->u_set[v->index] = values[i];
+            if (!model_input_sampled[v->index] || (inst->state & BEFORE_INIT_DONE)) {
+                inst->u[v->index] = values[i];
+            }
+            break;
+        default:
+            break;
+        }
+    }
+    return COSIM_OK;
+}
+
+CosimStatus cosim_get_integer(CosimInstance *inst, const char *function,
+                              const unsigned int vr[], size_t nvr, int values[])
+{
+    size_t i;
+
+    if (!cosim_allowed(inst, function, ANY_STATE)) {
+        return COSIM_ERROR;
+    }
+    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
+        || cosim_null_array(inst, function, "value[]", values, nvr)) {
+        return COSIM_ERROR;
+    }
+    for (i = 0; i < nvr; i++) {
+        if (cosim_lookup(inst, function, vr[i], MODEL_TYPE_INTEGER) == NULL) {
+            return COSIM_ERROR;
+        }
+    }
+    if (nvr > 0) {
+        cosim_prepare_initial_values(inst);
+    }
+    for (i = 0; i < nvr; i++) {
+        const ModelVariable *v = cosim_find_variable(vr[i]);
+        values[i] = v->role == MODEL_ROLE_MODE ? inst->mode[v->index] : 0;
+    }
+    return COSIM_OK;
+}
+
+CosimStatus cosim_set_integer(CosimInstance *inst, const char *function,
+                              const unsigned int vr[], size_t nvr)
+{
+    size_t i;
+
+    if (!cosim_allowed(inst, function, INPUT_SETTABLE)) {
+        return COSIM_ERROR;
+    }
+    if (cosim_null_array(inst, function, "vr[]", vr, nvr)) {
+        return COSIM_ERROR;
+    }
+    for (i = 0; i < nvr; i++) {
+        const ModelVariable *v = cosim_lookup(inst, function, vr[i], MODEL_TYPE_INTEGER);
+        if (v == NULL) {
+            return COSIM_ERROR;
+        }
+        return cosim_log_error(inst, "%s: '%s' (value reference %u) is a %s and cannot be set",
+                               function, v->name, v->value_reference, cosim_role_name(v->role));
+    }
+    return COSIM_OK;
+}
+
+CosimStatus cosim_no_variables_of_type(CosimInstance *inst, const char *function,
+                                       const unsigned int vr[], size_t nvr,
+                                       const char *type)
+{
+    const ModelVariable *v;
+
+    if (!cosim_allowed(inst, function, ANY_STATE)) {
+        return COSIM_ERROR;
+    }
+    if (nvr == 0) {
+        return COSIM_OK;
+    }
+    if (vr == NULL) {
+        return cosim_log_error(inst, "%s: argument vr[] is NULL but its length is %zu",
+                               function, nvr);
+    }
+    v = cosim_find_variable(vr[0]);
+    if (v == NULL) {
+        return cosim_log_error(inst, "%s: unknown value reference %u (the model has value "
+                               "references 0 to %d)", function, vr[0], model_n_variables - 1);
+    }
+    return cosim_log_error(inst, "%s: value reference %u is '%s', a variable of type %s, not "
+                           "%s (the model has no %s variables)", function, vr[0], v->name,
+                           type_name(inst, v->type), type, type);
+}
+

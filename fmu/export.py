@@ -64,6 +64,7 @@ import os
 import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import sympy as sp
 
@@ -251,12 +252,9 @@ class _Design:
     def __init__(self, system, fidelity: str, kind: str) -> None:
         from cosim.models.components import DCMotor
 
-        from cosim.compiled import CompiledSystem
-
         self.system = system
         self.fidelity = fidelity
         self.kind = kind
-        mech = system.mechanism
         damper_name = system.damper.motor
         if kind == "damper":
             circuit = _damper_part(system.circuit, damper_name)
@@ -273,7 +271,15 @@ class _Design:
                     )
         self.motors = [e for e in circuit.elements if isinstance(e, DCMotor)]
         self.damper = next(m for m in self.motors if m.name == damper_name)
-        # Parameters: of the elements present, the mechanism (system kind), PWM, control.
+        self._parameters()
+        self._inputs()
+        self._states()
+        self._branch_tables()
+
+    def _parameters(self) -> None:
+        """Parameters: of the elements present, the mechanism (system kind), PWM, control."""
+        system, circuit, kind = self.system, self.circuit, self.kind
+        mech = system.mechanism
         all_params = system.parameters
         names = [p.name for e in circuit.elements for p in e.parameters()]
         if kind == "system":
@@ -292,10 +298,14 @@ class _Design:
             for p in e.parameters():
                 if (e.name == storage and p.unit == "Ω") or p.name.endswith(".voltage"):
                     self.tunable.add(p.name)
-        # Inputs.
+
+    def _inputs(self) -> None:
+        """Inputs: the mechanism's (system kind) or the shaft speed (damper), then u."""
+        system, kind = self.system, self.kind
+        mech = system.mechanism
         self.u_sym = sp.Symbol("u", real=True)
         inputs: list[tuple[str, sp.Symbol, float, float, str, str, float, bool]] = []
-        switched = fidelity == "switched"
+        switched = self.fidelity == "switched"
         if kind == "system":
             for spec in mech.inputs:
                 inputs.append(
@@ -330,10 +340,15 @@ class _Design:
         )
         self.inputs = inputs
         self.usym = {s: f"u[{i}]" for i, (_, s, *_rest) in enumerate(inputs)}
-        # States of the full vector X: circuit states, then mechanical states.
-        self.cstates = circuit.state_branches
+
+    def _states(self) -> None:
+        """States of the full vector X (circuit, then mechanical) and the C symbol table."""
+        from cosim.compiled import CompiledSystem
+
+        mech = self.system.mechanism
+        self.cstates = self.circuit.state_branches
         self.nxc = len(self.cstates)
-        self.mstates = list(mech.states) if kind == "system" else []
+        self.mstates = list(mech.states) if self.kind == "system" else []
         self.nm = len(self.mstates)
         self.X_syms = [sp.Symbol(f"__X{j}", real=True) for j in range(self.nxc)]
         self.xsym = {s: f"X[{j}]" for j, s in enumerate(self.X_syms)}
@@ -355,7 +370,11 @@ class _Design:
         for m, s in enumerate(self.Pemf_syms):
             self.symbols[s] = f"Pemf[{m}]"
         self.speed_subs = {m.speed: self.omega for m in self.motors}
-        # Branch tables.
+
+    def _branch_tables(self) -> None:
+        """Switch, diode, gate, motor and ledger-role branch indices."""
+        system, circuit = self.system, self.circuit
+        branches = circuit.branches
         self.node_index = {n: k for k, n in enumerate(circuit.free_nodes)}
         self.switch_index = [k for k, b in enumerate(branches) if b.switchable]
         self.diode_branches = [k for k, b in enumerate(branches) if b.control == "diode"]
@@ -627,6 +646,13 @@ def generate_system_model(
     -------
     ExportedModel
         Code, instantiation token and variables.
+
+    Notes
+    -----
+    The work is done by one function per section, in order: the variable table
+    (`_declare_*`: parameters and inputs, states, outputs, switches), then the C file
+    (`_c_*`: head, netlist tables, circuit, mechanics, Jacobians and outputs, range checks,
+    metadata and token). They share the namespace ``g``: each reads what earlier ones set.
     """
     d = _Design(system, fidelity, kind)
     mech = d.mechanics()
@@ -639,7 +665,41 @@ def generate_system_model(
     nmot = len(d.motors)
     name = f"{system.name}_{kind}_{fidelity}"
     symbols = d.symbols
+    g = SimpleNamespace(
+        branches=branches,
+        circuit=circuit,
+        d=d,
+        fidelity=fidelity,
+        interface=interface,
+        kind=kind,
+        mech=mech,
+        name=name,
+        nb=nb,
+        nch=nch,
+        nd=nd,
+        nmot=nmot,
+        nv=nv,
+        switched=switched,
+        symbols=symbols,
+        system=system,
+    )
+    _declare_parameters_and_inputs(g)
+    _declare_states(g)
+    _declare_symbolic_outputs(g)
+    _declare_c_outputs(g)
+    _declare_switches(g)
+    _c_header(g)
+    _c_netlist_tables(g)
+    _c_circuit(g)
+    _c_mechanics(g)
+    _c_jacobians_and_outputs(g)
+    _c_range_checks(g)
+    return _c_metadata_and_token(g)
 
+
+def _declare_parameters_and_inputs(g: SimpleNamespace) -> None:
+    """Parameters and inputs of the variable table."""
+    d = g.d
     # ---- variables --------------------------------------------------------------------
     variables = VariableTable()
     for i, p in enumerate(d.params):
@@ -657,6 +717,15 @@ def generate_system_model(
     for i, (iname, _s, lo, hi, unit, desc, default, sampled) in enumerate(d.inputs):
         held = "; held: sampled at each PWM period start" if sampled else ""
         variables.input(i, iname, _unit(unit), desc + held, default, lo, hi)
+    g.variables = variables
+
+
+def _declare_states(g: SimpleNamespace) -> None:
+    """FMU states: circuit and mechanics, ledger, period integrals; their derivatives."""
+    d = g.d
+    switched = g.switched
+    system = g.system
+    variables = g.variables
     # FMU states: switched: X (circuit + mechanics); averaged: capacitors + mechanics.
     fmu_states: list[tuple[str, str, str, float, int]] = []  # name, unit, desc, start, X index
     values = system.values
@@ -705,6 +774,21 @@ def generate_system_model(
             rate_units.get(st.name)
             or (f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")),
         )
+    g.dname = dname
+    g.e0 = e0
+    g.fmu_states = fmu_states
+    g.ledger_states = ledger_states
+    g.nx = nx
+    g.period_states = period_states
+    g.pm0 = pm0
+
+
+def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
+    """Outputs computed from sympy expressions."""
+    d = g.d
+    kind = g.kind
+    mech = g.mech
+    system = g.system
     # Outputs: symbolic ones (sym) then the ledger ones computed in C.
     sym_outputs: list[tuple[str, sp.Expr, str, str]] = []
     if kind == "system":
@@ -745,6 +829,23 @@ def generate_system_model(
         )
     sym_outputs.append(("D_r", d.d_r, "", "regenerative duty cycle D_r (held)"))
     sym_outputs.append(("D_d", d.d_d, "", "dynamic duty cycle D_d (held)"))
+    g.sym_outputs = sym_outputs
+
+
+def _declare_c_outputs(g: SimpleNamespace) -> None:
+    """Outputs computed in C (ledger, period means) and every declared dependency."""
+    circuit = g.circuit
+    d = g.d
+    dname = g.dname
+    e0 = g.e0
+    fmu_states = g.fmu_states
+    kind = g.kind
+    mech = g.mech
+    period_states = g.period_states
+    pm0 = g.pm0
+    switched = g.switched
+    sym_outputs = g.sym_outputs
+    variables = g.variables
     # Outputs computed in C from the ledger powers, the energy states, the stored energy
     # and the storage voltage (linear in them; their tangents use the same expressions).
     P_rege, P_loss, P_in, E_st, V_store = sp.symbols("P_rege P_loss P_in E_st V_store")
@@ -820,6 +921,27 @@ def generate_system_model(
         (P_loss, P_in),
         [torque_out, current_out][: len(period_states)],
     )
+    g.c_out_primal = c_out_primal
+    g.c_out_seed = c_out_seed
+    g.c_outputs = c_outputs
+    g.current_out = current_out
+    g.outputs = outputs
+    g.period_means = period_means
+    g.table = table
+    g.torque_out = torque_out
+
+
+def _declare_switches(g: SimpleNamespace) -> None:
+    """Switches, their modes and transitions (diodes, direction, stick/slip), start modes."""
+    branches = g.branches
+    d = g.d
+    fmu_states = g.fmu_states
+    kind = g.kind
+    nch = g.nch
+    nd = g.nd
+    switched = g.switched
+    system = g.system
+    variables = g.variables
     # Switches and transitions.
     switch_names = list(d.channel_names) + ["direction"]
     switch_modes = [("off", "on")] * nch + [("reverse", "forward")]
@@ -859,7 +981,39 @@ def generate_system_model(
         switch_start.append(1 if w0 == 0.0 else 0)  # a shaft starting at rest starts held
     shaft_full = d.nxc + d.mstates.index(d.omega) if stick else 0
     shaft_x = [j for *_r, j in fmu_states].index(shaft_full) if stick else 0
+    g.nz_ind = nz_ind
+    g.shaft_full = shaft_full
+    g.shaft_x = shaft_x
+    g.stick = stick
+    g.switch_modes = switch_modes
+    g.switch_names = switch_names
+    g.switch_start = switch_start
+    g.transitions = transitions
 
+
+def _c_header(g: SimpleNamespace) -> None:
+    """C: the model file's head: includes and sizes."""
+    d = g.d
+    e0 = g.e0
+    fidelity = g.fidelity
+    kind = g.kind
+    name = g.name
+    nb = g.nb
+    nch = g.nch
+    nd = g.nd
+    nmot = g.nmot
+    nv = g.nv
+    nx = g.nx
+    nz_ind = g.nz_ind
+    outputs = g.outputs
+    period_states = g.period_states
+    pm0 = g.pm0
+    shaft_full = g.shaft_full
+    shaft_x = g.shaft_x
+    stick = g.stick
+    switch_names = g.switch_names
+    switched = g.switched
+    system = g.system
     # ---- C code ------------------------------------------------------------------------------
     parts: list[str] = []
     f_index = d.p_index["pwm.frequency"]
@@ -906,6 +1060,23 @@ def generate_system_model(
 {"" if switched else "#define CC_WITH_MEMO 1"}
 """
     )
+    g.parts = parts
+    g.pwm = pwm
+
+
+def _c_netlist_tables(g: SimpleNamespace) -> None:
+    """C: the netlist, switch, diode and motor tables."""
+    branches = g.branches
+    current_out = g.current_out
+    d = g.d
+    fmu_states = g.fmu_states
+    nb = g.nb
+    parts = g.parts
+    period_states = g.period_states
+    switched = g.switched
+    system = g.system
+    torque_out = g.torque_out
+    # Netlist tables: branch nodes, kinds, states and switches; switch, diode, motor maps.
     parts.append(
         _array("int", "cc_branch_pos", [str(d.node_index.get(b.pos, -1)) for b in branches])
     )
@@ -955,6 +1126,16 @@ def generate_system_model(
     store_all = [k for k, b in enumerate(branches) if b.element == system.damper.storage]
     parts.append(_array("int", "store_all_branches", [str(k) for k in store_all]))
     parts.append(f"#define N_STORE_ALL {len(store_all)}")
+
+
+def _c_circuit(g: SimpleNamespace) -> None:
+    """C: branch resistances and EMFs per conduction state, stored energy, powers."""
+    branches = g.branches
+    d = g.d
+    nch = g.nch
+    parts = g.parts
+    pwm = g.pwm
+    symbols = g.symbols
     # Branch resistances and EMFs per conduction state.
     r_t, r_e, e_t, e_e = [], [], [], []
     for k, b in enumerate(branches):
@@ -1038,6 +1219,16 @@ static void pwm_interval(double duty, double period, double *on, double *off)
 }}
 """
     )
+
+
+def _c_mechanics(g: SimpleNamespace) -> None:
+    """C: mechanics, ledger terms and symbolic outputs."""
+    d = g.d
+    kind = g.kind
+    mech = g.mech
+    parts = g.parts
+    sym_outputs = g.sym_outputs
+    symbols = g.symbols
     # Mechanics and ledger terms.
     sig = "(const double *p, const double *u, const double *X, const double *I, const double *Pemf, double dirn"
     unused = "(void)p; (void)u; (void)X; (void)I; (void)Pemf; (void)dirn;"
@@ -1079,6 +1270,24 @@ static void pwm_interval(double duty, double period, double *on, double *off)
     )
     shaft_c = f"X[{d.nxc + d.mstates.index(d.omega)}]" if kind == "system" else f"u[{0}]"
     parts.append(f"#define SHAFT_SPEED(u, X) ({shaft_c})")
+    g.sig = sig
+    g.unused = unused
+
+
+def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
+    """C: Jacobians of the symbolic blocks, the circuit core, outputs and their tangents."""
+    branches = g.branches
+    c_out_primal = g.c_out_primal
+    c_out_seed = g.c_out_seed
+    c_outputs = g.c_outputs
+    d = g.d
+    fidelity = g.fidelity
+    mech = g.mech
+    parts = g.parts
+    sig = g.sig
+    sym_outputs = g.sym_outputs
+    symbols = g.symbols
+    unused = g.unused
     # Jacobians of the symbolic blocks over the arguments a = (X, I, Pemf, u); the
     # directional derivatives chain them with the tableau (see model_jacobian).
     args = d.X_syms + d.mstates + d.I_syms + d.Pemf_syms + [sym for _n, sym, *_r in d.inputs]
@@ -1140,6 +1349,13 @@ static void pwm_interval(double duty, double period, double *on, double *off)
     )
     parts.append('#include "netlist_model.h"\n')
     parts.append(f'#include "netlist_{fidelity}.h"\n')
+
+
+def _c_range_checks(g: SimpleNamespace) -> None:
+    """C: range checks of parameters and inputs."""
+    d = g.d
+    parts = g.parts
+    table = g.table
     # Parameter and input range checks.
     lines = [
         "int model_check_parameter(int vr, double value, const char **message)",
@@ -1179,6 +1395,30 @@ static void pwm_interval(double duty, double period, double *on, double *off)
         "}",
     ]
     parts.append("\n".join(lines) + "\n")
+
+
+def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
+    """C: model.h's metadata tables; the instantiation token; the exported model."""
+    d = g.d
+    e0 = g.e0
+    fidelity = g.fidelity
+    interface = g.interface
+    kind = g.kind
+    ledger_states = g.ledger_states
+    mech = g.mech
+    name = g.name
+    nx = g.nx
+    nz_ind = g.nz_ind
+    outputs = g.outputs
+    parts = g.parts
+    period_means = g.period_means
+    switch_modes = g.switch_modes
+    switch_names = g.switch_names
+    switch_start = g.switch_start
+    switched = g.switched
+    system = g.system
+    table = g.table
+    transitions = g.transitions
     # Metadata tables of model.h.
     parts.append(
         _metadata(

@@ -152,6 +152,19 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c);
 }
 
+/* Re(a b) without the NaN checks of C99 complex multiplication (hot loops). */
+static double re_mul(la_cplx a, la_cplx b)
+{
+    return creal(a) * creal(b) - cimag(a) * cimag(b);
+}
+
+/* a b, likewise. */
+static la_cplx mul(la_cplx a, la_cplx b)
+{
+    return (creal(a) * creal(b) - cimag(a) * cimag(b))
+           + LA_I * (creal(a) * cimag(b) + cimag(a) * creal(b));
+}
+
 /* e^z - 1 without cancellation for small |z|. */
 static la_cplx cexpm1(la_cplx z)
 {
@@ -507,7 +520,7 @@ static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, 
     int a;
 
     for (a = 0; a < m; a++) {
-        sum += creal(cv[a] * cexpm1(lam[a] * s));
+        sum += re_mul(cv[a], cexpm1(lam[a] * s));
     }
     return sum;
 }
@@ -541,7 +554,7 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
             break;
         }
         for (a = 0; a < m; a++) {
-            dg += creal(cv[a] * lam[a] * cexp(lam[a] * x));
+            dg += re_mul(cv[a] * lam[a], cexp(lam[a] * x));
         }
         next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
         if (!(next > lo && next < hi)) {
@@ -578,7 +591,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
             for (a = 0; a < m; a++) {
                 la_cplx iy = 0.0;
                 for (b = 0; b < m; b++) {
-                    iy += en->V[a * m + b] * p1[b] * c->w[b];
+                    iy += mul(en->V[a * m + b], mul(p1[b], c->w[b]));
                 }
                 add += en->minteg[k * m + a] * creal(iy);
             }
@@ -599,9 +612,9 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
             for (a = 0; a < m; a++) {
                 la_cplx row = 0.0;
                 for (b = 0; b < m; b++) {
-                    row += T[a * m + b] * c->w[b] * pair[a * m + b];
+                    row += mul(T[a * m + b], mul(c->w[b], pair[a * m + b]));
                 }
-                sum += c->w[a] * row;
+                sum += mul(c->w[a], row);
             }
             x[en->energy[k]] += creal(sum);
         }
@@ -609,7 +622,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
     for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
         la_cplx d = 0.0;
         for (b = 0; b < m; b++) {
-            d += en->V[a * m + b] * e[b] * c->w[b];
+            d += mul(en->V[a * m + b], mul(e[b], c->w[b]));
         }
         x[en->r[a]] += creal(d);
     }
@@ -662,7 +675,7 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
     for (a = 0; a < m; a++) {
         la_cplx s = 0.0;
         for (i = 0; i < m; i++) {
-            s += en->Vinv[a * m + i] * (i < en->nr ? inst->x[en->r[i]] : 1.0);
+            s += en->Vinv[a * m + i] * (i < en->nr ? inst->x[en->r[i]] : 1.0); /* real factor */
         }
         c->w[a] = s;
     }
@@ -691,7 +704,7 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
                 continue; /* only a guard positive at the start can cross */
             }
             for (a = 0; a < m; a++) {
-                const la_cplx term = en->gV[j * m + a] * c->w[a];
+                const la_cplx term = mul(en->gV[j * m + a], c->w[a]);
                 cv[nc * m + a] = term;
                 bound += (fabs(creal(term)) + fabs(cimag(term))) * reach[a]; /* >= |term| */
             }
@@ -709,7 +722,7 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
             const int jj = c->iwork[k];
             double g = z0[jj];
             for (a = 0; a < m; a++) {
-                g += creal(cv[k * m + a] * c->e[a]);
+                g += re_mul(cv[k * m + a], c->e[a]);
             }
             if (g <= 0.0) {
                 const double root = refine(cv + k * m, z0[jj], en->lam, m, lo, s);

@@ -28,6 +28,8 @@
 #include <math.h>
 #include <string.h>
 
+#include "linalg.h"
+
 #define CC_NZ (CC_NV + CC_NB)
 
 typedef struct {
@@ -106,58 +108,16 @@ static int cc_invert(const double *p, unsigned long key, double *out)
             a[row * CC_NZ + CC_NV + k] = -(cc_branch_on(key, k) ? r_on[k] : r_off[k]);
         }
     }
-    /* LU with partial pivoting. */
-    for (k = 0; k < CC_NZ; k++) {
-        int best = k;
-        for (i = k + 1; i < CC_NZ; i++) {
-            if (fabs(a[i * CC_NZ + k]) > fabs(a[best * CC_NZ + k])) {
-                best = i;
-            }
-        }
-        piv[k] = best;
-        if (!(fabs(a[best * CC_NZ + k]) > 0.0)) {
-            return 1;
-        }
-        if (best != k) {
-            for (j = 0; j < CC_NZ; j++) {
-                double t = a[k * CC_NZ + j];
-                a[k * CC_NZ + j] = a[best * CC_NZ + j];
-                a[best * CC_NZ + j] = t;
-            }
-        }
-        for (i = k + 1; i < CC_NZ; i++) {
-            double m = a[i * CC_NZ + k] / a[k * CC_NZ + k];
-            a[i * CC_NZ + k] = m;
-            if (m != 0.0) {
-                for (j = k + 1; j < CC_NZ; j++) {
-                    a[i * CC_NZ + j] -= m * a[k * CC_NZ + j];
-                }
-            }
-        }
+    if (la_lu(CC_NZ, a, piv) != 0) {
+        return 1;
     }
-    /* Columns of the inverse: solve for each unit vector (stored transposed, then
-     * transposed back so that out is row major). */
+    /* Columns of the inverse: solve for each unit vector. */
     for (j = 0; j < CC_NZ; j++) {
         double col[CC_NZ];
         for (i = 0; i < CC_NZ; i++) {
             col[i] = i == j ? 1.0 : 0.0;
         }
-        for (i = 0; i < CC_NZ; i++) {
-            double t = col[piv[i]];
-            int m;
-            col[piv[i]] = col[i];
-            col[i] = t;
-            for (m = 0; m < i; m++) {
-                col[i] -= a[i * CC_NZ + m] * col[m];
-            }
-        }
-        for (i = CC_NZ - 1; i >= 0; i--) {
-            int m;
-            for (m = i + 1; m < CC_NZ; m++) {
-                col[i] -= a[i * CC_NZ + m] * col[m];
-            }
-            col[i] /= a[i * CC_NZ + i];
-        }
+        la_lu_solve(CC_NZ, a, piv, col);
         for (i = 0; i < CC_NZ; i++) {
             if (!isfinite(col[i])) {
                 return 1;
@@ -224,14 +184,25 @@ static int cc_evaluate(const double *p, const double *u, const double *X, double
         }
         ev->b[CC_NV + k] = value;
     }
-    for (r = 0; r < CC_NZ; r++) {
-        const double *row = ev->minv + r * CC_NZ;
-        double sum = 0.0;
+    {
+        /* z = M^-1 b over the nonzero entries of b only (KCL rows and most branches
+         * have none): a few columns instead of all. */
+        int nz[CC_NZ];
+        int n_nz = 0;
         int c;
-        for (c = 0; c < CC_NZ; c++) {
-            sum += row[c] * ev->b[c];
+        for (c = CC_NV; c < CC_NZ; c++) {
+            if (ev->b[c] != 0.0) {
+                nz[n_nz++] = c;
+            }
         }
-        ev->z[r] = sum;
+        for (r = 0; r < CC_NZ; r++) {
+            const double *row = ev->minv + r * CC_NZ;
+            double sum = 0.0;
+            for (c = 0; c < n_nz; c++) {
+                sum += row[nz[c]] * ev->b[nz[c]];
+            }
+            ev->z[r] = sum;
+        }
     }
     for (k = 0; k < CC_NB; k++) {
         double vp = cc_branch_pos[k] >= 0 ? ev->z[cc_branch_pos[k]] : 0.0;

@@ -246,9 +246,20 @@ REGEN_FLOOR = GateTable(
     },
     dynamic={"short": _gates("S3", "S4")},
 )
+DIODE_S34 = GateTable(
+    "diode_s34",
+    "the paper's hardware: S3 and S4 are never driven and conduct through their body "
+    "diodes only (one direction); otherwise the paper's logic",
+    "the paper's ranges while the body diodes conduct; the load sees the armature "
+    "current only once the back-EMF exceeds two diode drops (a dead zone in speed)",
+    other={"short": _gates("S1", "S2"), "regen": _gates("S1"), "open": _gates()},
+    dynamic={"short": _gates("S1", "S2"), "regen": _gates("S1")},
+    nested=True,
+    mirror_dynamic=False,
+)
 #: The bridge's gate logics by name; ``paper`` is the default.
 GATE_LOGICS: dict[str, GateTable] = {
-    t.name: t for t in (PAPER, ISOLATED_DYNAMIC, FREEWHEEL, REGEN_FLOOR)
+    t.name: t for t in (PAPER, ISOLATED_DYNAMIC, FREEWHEEL, REGEN_FLOOR, DIODE_S34)
 }
 
 

@@ -105,6 +105,13 @@ class CircuitSamples:
             return np.zeros(len(self.X))
         return self._affine(lambda cfg: (inc @ cfg.G[:nv], inc @ cfg.h[:nv]))
 
+    def conducting(self, s: int) -> np.ndarray:
+        """1 where the ``s``-th switchable branch (``switch_index`` order) conducts, else 0."""
+        out = np.empty(len(self.X))
+        for code, idx in self.groups:
+            out[idx] = float(self.cfgs[code].key[s])
+        return out
+
     def power(self, k: int) -> np.ndarray:
         """Power absorbed by branch ``k`` [W]."""
         j = self.cc.nv + k
@@ -347,6 +354,23 @@ class Result:
         return ax
 
 
+def _conduction_signals(data: Signals, units: dict[str, str], circ: CircuitSamples, cc) -> None:
+    """``<branch>.on`` of every switchable branch and ``gate.<name>`` of every gate [1].
+
+    A switched run's rows each lie in one configuration, so what conducts there is known
+    exactly (a gate's signal is its channel's, which follows the gate).
+    """
+    branches = cc.circuit.branches
+    for s, k in enumerate(cc.switch_index):
+        name = f"{branches[k].name}.on"
+        data.lazy(name, lambda s=s: circ.conducting(s))
+        units[name] = "1"
+    for gate in dict.fromkeys(cc.gate_of):
+        s = cc.switch_index.index(cc.gate_index[cc.gate_of.index(gate)])
+        data.lazy(f"gate.{gate}", lambda s=s: circ.conducting(s))
+        units[f"gate.{gate}"] = "1"
+
+
 def build_result(
     system,
     fidelity: str,
@@ -387,6 +411,8 @@ def build_result(
         data.lazy(f"{b.name}.v", lambda k=k: circ.voltage(k))
         data.lazy(f"{b.name}.p", lambda k=k: circ.power(k))
         units.update({f"{b.name}.i": "A", f"{b.name}.v": "V", f"{b.name}.p": "W"})
+    if isinstance(circ, CircuitSamples):
+        _conduction_signals(data, units, circ, cc)
     for c in cs.couplings:
         data.lazy(f"{c.name}.torque", lambda c=c: c.torque_per_amp * X[:, c.state_index])
         units[f"{c.name}.torque"] = "N·m"

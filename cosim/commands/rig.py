@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from contextlib import nullcontext
 from typing import Any
 
 from cosim.commands.common import (
@@ -58,6 +59,7 @@ def run(args) -> dict[str, Any]:
     Exits with status 1 (after printing everything) if any point did not converge.
     """
     from cosim.studies.rig import DEFAULT_US, rig_experiment
+    from cosim.studies.rig_figure import FigureWriter
 
     freqs = [f for item in args.f_pwm for f in parse_frequencies(item)] if args.f_pwm else [490.2]
     us = DEFAULT_US
@@ -68,8 +70,12 @@ def run(args) -> dict[str, Any]:
     folder = check_output_dir(args.out) if args.out else None
     system = with_gate_logic(build_system(args.system, parse_params(args.param)), args)
     many = len(freqs) * len(us) >= PROGRESS_FROM
-    ex = rig_experiment(f_pwm=freqs, us=us, system=system, progress=None if many else False)
-    files = ex.write(folder) if folder else {}
+    files: dict[str, str] = {}
+    # The figure's child process imports matplotlib while the points compute.
+    with FigureWriter() if folder else nullcontext() as figures:
+        ex = rig_experiment(f_pwm=freqs, us=us, system=system, progress=None if many else False)
+        if folder:
+            files = ex.write(folder, figures=figures)
     if not args.json:
         _print_text(ex, files)
     out = ex.to_dict()

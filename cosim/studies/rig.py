@@ -38,6 +38,7 @@ from cosim.errors import ParameterError
 from cosim.parameters import check_value
 from cosim.result import Result
 from cosim.simulation import FIDELITIES
+from cosim.studies.rig_figure import FigureWriter
 from cosim.system import System
 
 __all__ = [
@@ -242,59 +243,19 @@ class RigExperiment:
 
         Switched runs are markers (filled: the paper's formula ``p_rege_norm``; open: the
         true ``p_load_over_speed2``), averaged runs lines; points whose shooting did not
-        converge are crossed out in red. Returns the figure; saved if ``path``.
+        converge are crossed out in red (`cosim.studies.rig_figure.draw`). Returns the
+        figure; saved if ``path``.
         """
-        import matplotlib
+        from cosim.studies.rig_figure import draw
 
-        if path is not None:
-            matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        return draw(self.to_dict(), path)
 
-        fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 6.4))
-        markers = iter("os^vD<>")
-        for r in self.runs:
-            u = [p.u for p in r.points]
-            d = [p.damping for p in r.points]
-            pn = [p.p_rege_norm for p in r.points]
-            pt = [p.p_load_over_speed2 for p in r.points]
-            lab = f"{r.fidelity} {r.f_pwm:g} Hz"
-            if r.fidelity == "averaged":
-                (ln,) = a1.plot(u, d, "-", lw=1.2, label=lab)
-                a2.plot(u, pn, "-", lw=1.2, color=ln.get_color(), label=lab)
-                a2.plot(u, pt, ":", lw=1.0, color=ln.get_color(), label=f"{lab}, true mean")
-            else:
-                mk = next(markers, "o")
-                (ln,) = a1.plot(u, d, mk, ls="none", label=lab)
-                a2.plot(u, pn, mk, ls="none", color=ln.get_color(), label=lab)
-                a2.plot(
-                    u,
-                    pt,
-                    mk,
-                    ls="none",
-                    mfc="none",
-                    color=ln.get_color(),
-                    label=f"{lab}, true mean",
-                )
-            bad = [k for k, p in enumerate(r.points) if not p.converged]
-            if bad:
-                kw = {"color": "red", "ls": "none", "ms": 9, "mew": 1.5}
-                a1.plot([u[k] for k in bad], [d[k] for k in bad], "x", **kw, label="not converged")
-                a2.plot([u[k] for k in bad], [pn[k] for k in bad], "x", **kw)
-                a2.plot([u[k] for k in bad], [pt[k] for k in bad], "x", **kw)
-        a1.set_ylabel("d [N·m·s/rad]")
-        a2.set_ylabel("P_rege / ω² [W·s²/rad²]")
-        a2.set_xlabel("u [1]")
-        a1.set_title(f"{self.system}: the paper's formulas on cycle-average currents")
-        a1.legend(fontsize=7)
-        a2.legend(fontsize=7)
-        fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, dpi=120)
-            plt.close(fig)
-        return fig
+    def write(self, out: str | Path, *, figures: FigureWriter | None = None) -> dict[str, str]:
+        """Write ``rig.csv``, ``rig.json`` (with diagnostics) and ``rig.png`` into ``out``.
 
-    def write(self, out: str | Path) -> dict[str, str]:
-        """Write ``rig.csv``, ``rig.json`` (with diagnostics) and ``rig.png`` into ``out``."""
+        ``figures``: a `FigureWriter` started before the computation, which has imported
+        matplotlib meanwhile (default: draw in this process).
+        """
         import csv
         import json
 
@@ -308,7 +269,10 @@ class RigExperiment:
             w.writeheader()
             w.writerows(rows)
         files["json"].write_text(json.dumps(self.to_dict(diagnostics=True), indent=1))
-        self.plot(files["figure"])
+        if figures is None:
+            self.plot(files["figure"])
+        else:
+            figures.write(self.to_dict(), files["figure"])
         return {k: str(v) for k, v in files.items()}
 
 

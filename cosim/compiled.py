@@ -227,6 +227,40 @@ def _decode(obj, namespace: dict):
     return obj
 
 
+def _global_names(obj) -> set[str]:
+    """Global names read by the lambdified sources in ``obj`` (as `_encode` left it)."""
+    if isinstance(obj, tuple) and len(obj) == 2 and obj[0] == _FN:
+        names: set[str] = set()
+        todo = [compile(obj[1], "<lambdified>", "exec")]
+        while todo:
+            code = todo.pop()
+            names.update(code.co_names)
+            todo.extend(c for c in code.co_consts if hasattr(c, "co_names"))
+        return names
+    if isinstance(obj, dict):
+        obj = list(obj.values())
+    if isinstance(obj, list):
+        return set().union(*(_global_names(v) for v in obj))
+    return set()
+
+
+def _numpy_namespace(state) -> dict:
+    """The namespace the cached sources need: numpy's loaded names when they suffice.
+
+    sympy's own "numpy" namespace runs ``from numpy import *``, which imports numpy's
+    lazy submodules (testing, f2py, random: a third of a second), although the
+    generated code reads only a few numpy functions. Same objects either way.
+    """
+    import builtins
+
+    cheap = {k: v for k, v in vars(np).items() if not k.startswith("_")}
+    cheap.update(numpy=np, builtins=builtins, range=range, I=1j)
+    needed = _global_names(state) - {"_lambdifygenerated"}
+    if needed <= cheap.keys() | vars(builtins).keys():
+        return cheap
+    return sp.lambdify([], 0, "numpy").__globals__
+
+
 def _cache_file(key: str):
     from cosim.engines.kernel import _cache_dir
 
@@ -264,7 +298,7 @@ def _load_topology(key: str) -> Topology | None:
     try:
         with open(target, "rb") as f:
             state = pickle.load(f)  # noqa: S301 - our own cache, keyed by content
-        namespace = sp.lambdify([], 0, "numpy").__globals__
+        namespace = _numpy_namespace(state)
         topo = Topology.__new__(Topology)
         vars(topo).update(_decode(state["topology"], namespace))
         circuit = CircuitTemplate.__new__(CircuitTemplate)

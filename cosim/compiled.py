@@ -174,7 +174,9 @@ def _code_tag() -> str:
     import cosim.models
 
     h = hashlib.sha256()
-    for root in {Path(cosim.__file__).parent, Path(cosim.models.__file__).parent}:
+    # Sorted, not a set: a set's order follows the per-process string hash seed, and
+    # the key must be the same in every process.
+    for root in sorted({Path(cosim.__file__).parent, Path(cosim.models.__file__).parent}):
         for path in sorted(root.rglob("*.py")):
             h.update(path.read_bytes())
     return h.hexdigest()[:16]

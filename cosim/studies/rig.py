@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -439,7 +440,7 @@ def rig_experiment(
     _check_roles(base)
     systems = {f: _at_frequency(base, f) for f in fs}
     bar = None
-    if progress is not False:
+    if progress or progress is None and sys.stderr.isatty():  # tqdm's disable=None rule
         from tqdm import tqdm
 
         bar = tqdm(

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from cosim.models import paper
 
 import cosim
-from cosim.models import paper
 
 
 def test_gate_signals_follow_the_computed_pwm_windows_and_reach_the_csv(tmp_path):

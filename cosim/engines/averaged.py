@@ -44,6 +44,7 @@ __all__ = [
     "HeldPattern",
     "simulate_averaged",
     "derive_symbolic",
+    "held_slow_rhs",
 ]
 
 
@@ -833,6 +834,42 @@ def _modal_form(fused, af: AveragedForm, ns: int, sslow: int, mode: int, diode_g
     quad[:, ns, ns] = l0[ns:]
     z_rows = np.column_stack([af.Za, af.za0])
     return modal_segment(L[:ns], l0[:ns], np.array(guards), quad, z_rows)
+
+
+def held_slow_rhs(cs: CompiledSystem, X: np.ndarray, inputs: dict[str, float], direction: int):
+    """The averaged slow dynamics at ``X`` with every pattern's diodes held as settled there.
+
+    ``dy/dt = L y + l0 + Q (y ⊗ y)`` for the slow states ``y = X[slow]`` (everything but
+    the inductor currents, in state order), the state rows of `_fused_rhs`; valid until
+    a held diode becomes inconsistent (``AveragedForm.margin`` below zero) or the shaft
+    reaches zero speed.
+
+    Parameters
+    ----------
+    cs : CompiledSystem
+        The system's numeric model.
+    X : ndarray
+        Full state [SI].
+    inputs : dict
+        Constant commands: ``u`` [1] and every mechanism input.
+    direction : {1, -1}
+        Direction of the shaft (the sign of its speed).
+
+    Returns
+    -------
+    (L, l0, Q, slow, form) or None
+        ``L`` [1/s], ``l0``, ``Q`` (rows of ``y ⊗ y``), the slow state indices and the
+        held `AveragedForm`; None where the mechanics are not affine or a source is
+        time-dependent.
+    """
+    if not cs.mech_affine or cs.circuit.time_dependent:
+        return None
+    model = _model_of(cs)
+    held = model.hold(X, inputs, direction)
+    af = model.averaged_form(held)
+    L, l0, Q = _fused_rhs(cs, af, cs.input_vector(inputs), direction, model.slow)
+    ns = len(model.slow)
+    return L[:ns], l0[:ns], Q[:ns], model.slow, af
 
 
 @dataclass

@@ -16,6 +16,12 @@ engine's own end state before it is used; where that check fails, or the mechani
 not affine, ``M`` is built by forward differences. States no equation depends on (the
 shaft angle) are left out of the fixed-point problem: they only drift.
 
+The averaged model is time-invariant under a constant command, so its periodic steady
+state is an equilibrium of the slow dynamics: `averaged_equilibrium` finds it by Newton
+on the held right-hand side with its exact Jacobian (no period is simulated for it), and
+the averaged monodromy is ``exp(J T)`` of the same held map (`averaged_monodromy`); one
+period is then run from the equilibrium as the reported result and convergence check.
+
 A point that has not converged is returned with ``converged=False``; callers must mark
 it as such.
 """
@@ -37,7 +43,13 @@ from cosim.parameters import check_value
 from cosim.result import Result
 from cosim.system import System
 
-__all__ = ["PeriodicSteadyState", "periodic_steady_state", "switched_monodromy"]
+__all__ = [
+    "PeriodicSteadyState",
+    "averaged_equilibrium",
+    "averaged_monodromy",
+    "periodic_steady_state",
+    "switched_monodromy",
+]
 
 #: Floor of the per-state scale of the convergence test, by unit: a state near zero is
 #: compared with this absolute size instead of its own magnitude.
@@ -79,8 +91,8 @@ class PeriodicSteadyState:
     wall_time : float
         Wall-clock time of the search [s].
     monodromy : str
-        How ``M`` was obtained: ``"exact"`` (segments and saltation matrices) or
-        ``"finite differences"``.
+        How ``M`` was obtained: ``"exact"`` (switched: segments and saltation matrices;
+        averaged: ``exp(J T)`` of the held slow dynamics) or ``"finite differences"``.
     """
 
     state: dict[str, float]
@@ -114,14 +126,35 @@ class PeriodicSteadyState:
 def _cyclic_states(system: System) -> set[str]:
     """Mechanical states that no derivative and no branch of the circuit depends on."""
     cs = compile_system(system)
-    used: set[sp.Symbol] = set()
-    for e in cs.mech_rhs_exprs:
-        used |= sp.sympify(e).free_symbols
+    used: set[sp.Symbol] = {system.mechanism.shaft_speed}
     for b in system.circuit.branches:
         for e in (*b.resistance, *b.emf):
             used |= sp.sympify(e).free_symbols
-    used.add(system.mechanism.shaft_speed)
-    return {str(s) for s in system.mechanism.states if s not in used}
+    states = set(system.mechanism.states)
+    # The equations with parameters as symbols: substituting numbers can only remove
+    # states (a zero coefficient), so only then are the numeric ones (slow: sympy) read.
+    raw = set().union(*(sp.sympify(e).free_symbols for e in cs.topology.rhs))
+    if (raw & states) - used:
+        for e in cs.mech_rhs_exprs:
+            used |= sp.sympify(e).free_symbols
+    return {str(s) for s in states if s not in used}
+
+
+def _expm(A: np.ndarray) -> np.ndarray:
+    """``exp(A)`` of a small matrix: scaling and squaring of an 18-term Taylor series.
+
+    (SciPy's ``expm`` costs ~15 ms on a 2 x 2 matrix; this, microseconds.)
+    """
+    norm = float(np.max(np.sum(np.abs(A), axis=0))) if A.size else 0.0
+    k = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    B = A / 2.0**k
+    E = term = np.eye(len(A))
+    for j in range(1, 19):
+        term = term @ B / j
+        E = E + term
+    for _ in range(k):
+        E = E @ E
+    return E
 
 
 def _transition(A: np.ndarray, b: np.ndarray, h: float, modal: dict, key) -> tuple:
@@ -271,7 +304,10 @@ def periodic_steady_state(
     halved (up to 4 times); if none does, the search restarts once from the end of a
     plain run of `WARM_UP_PERIODS` periods (far from the fixed point the commutation
     sequence differs and Newton is lost). Under the averaged fidelity the inductor currents are
-    algebraic (L → 0) and are taken from the run, not solved for.
+    algebraic (L → 0) and are taken from the run, not solved for; the search starts at
+    the averaged model's equilibrium (`averaged_equilibrium`, Newton steps counted in
+    ``max_iterations``) and its monodromy is exact (`averaged_monodromy`) where the
+    period holds one set of patterns.
 
     Parameters
     ----------
@@ -366,7 +402,10 @@ def periodic_steady_state(
 
     def exact(res: Result) -> np.ndarray | None:
         if averaged:
-            return None
+            m = averaged_monodromy(cs, res, commands, solved)
+            if m is not None:
+                how["exact"] += 1
+            return m
         m = switched_monodromy(cs, res, commands, modal)
         m = None if m is None else m[np.ix_(solved, solved)]
         if m is None or not np.all(np.isfinite(m)):
@@ -387,11 +426,17 @@ def periodic_steady_state(
         how["fd"] += 1
         return m
 
+    iterations = 0
+    if averaged and solved and max_iterations > 0:
+        # Time-invariant within a constant command: the periodic steady state is an
+        # equilibrium, found by Newton on the held right-hand side (None: shoot).
+        found = averaged_equilibrium(cs, commands, x, solved, floor, max_iterations)
+        if found is not None:
+            x, iterations = found
     fx, res = phi(x)
     M = exact(res) if solved else None
     use_exact = M is not None
     restarted = False
-    iterations = 0
     distance = residual = np.inf
     last_distance = np.inf
     while True:
@@ -441,6 +486,108 @@ def periodic_steady_state(
         wall_time=_time.perf_counter() - t_wall,
         monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
     )
+
+
+def averaged_equilibrium(
+    cs: CompiledSystem,
+    inputs: Mapping[str, float],
+    x: np.ndarray,
+    solved: list[int],
+    floor: np.ndarray,
+    max_iterations: int = 20,
+) -> np.ndarray | None:
+    """Equilibrium ``f(y) = 0`` of the averaged slow dynamics under constant commands.
+
+    Newton with the exact Jacobian of the held right-hand side
+    (`cosim.engines.averaged.held_slow_rhs`, affine in the slow states where the
+    mechanics are: one step lands on the held model's equilibrium); the diodes are
+    settled again at every iterate, so the search ends where the patterns held are the
+    ones settled there. Only the states in ``solved`` are solved for (the others, e.g.
+    the shaft angle, drift; their derivative is not zero).
+
+    Parameters
+    ----------
+    cs : CompiledSystem
+        The system's numeric model.
+    inputs : mapping
+        Constant commands: ``u`` [1] and every mechanism input.
+    x : ndarray
+        Starting state [SI].
+    solved : list of int
+        Indices of the states solved for (no inductor currents: they are algebraic).
+    floor : ndarray
+        Absolute scale floor of those states [SI].
+    max_iterations : int
+        Newton iterations before giving up.
+
+    Returns
+    -------
+    (ndarray, int) or None
+        The full state at the equilibrium (inductor currents as in ``x``: the run
+        settles them) and the Newton steps taken; None where none was found within
+        ``max_iterations`` (shaft at rest, not affine, or the patterns cycle), and the
+        caller shoots instead.
+    """
+    from cosim.engines.averaged import held_slow_rhs
+
+    x = x.astype(float).copy()
+    form = None
+    for k in range(max_iterations):
+        w = x[cs.shaft_index]
+        if w == 0.0:
+            return None
+        held = held_slow_rhs(cs, x, dict(inputs), 1 if w > 0 else -1)
+        if held is None:
+            return None
+        L, l0, Q, slow, af = held
+        pos = [int(np.flatnonzero(slow == j)[0]) for j in solved]
+        y = x[slow]
+        ns = len(y)
+        f = L @ y + l0 + Q @ np.outer(y, y).ravel()
+        Q3 = Q.reshape(ns, ns, ns)
+        J = L + (Q3 + Q3.transpose(0, 2, 1)) @ y
+        try:
+            step = np.linalg.solve(J[np.ix_(pos, pos)], -f[pos])
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(step)):
+            return None
+        small = np.max(np.abs(step) / np.maximum(np.abs(y[pos]), floor)) <= 1e-12
+        if small and af is form:
+            return x, k  # the held patterns are the settled ones and f = 0 there
+        form = af
+        x[np.asarray(solved)] = y[pos] + step
+    return None
+
+
+def averaged_monodromy(
+    cs: CompiledSystem, result: Result, inputs: Mapping[str, float], solved: list[int]
+) -> np.ndarray | None:
+    """Exact ``∂X(T)/∂X(0)`` of an averaged run (``solved`` rows and columns), or ``None``.
+
+    Where the run held one set of patterns throughout (no diode or direction event),
+    its slow dynamics are ``dy/dt = L y + l0 + Q (y ⊗ y)``; with ``Q = 0`` (affine
+    mechanics) the transition is ``exp(L T)``. ``None`` otherwise (the caller then
+    differences).
+    """
+    from cosim.engines.averaged import held_slow_rhs
+
+    st = result.stats
+    if st.get("diode_events", 1) or st.get("direction_events", 1):
+        return None
+    x0 = np.array([result[n][0] for n in cs.state_names], dtype=float)
+    w = x0[cs.shaft_index]
+    if w == 0.0:
+        return None
+    held = held_slow_rhs(cs, x0, dict(inputs), 1 if w > 0 else -1)
+    if held is None or np.any(held[2]):
+        return None
+    L, _, _, slow, _ = held
+    pos = [int(np.flatnonzero(slow == j)[0]) for j in solved]
+    span = float(result.t[-1] - result.t[0])
+    # The solved states depend on no other slow state (the others are cyclic), so their
+    # block propagates alone.
+    return _expm(L[np.ix_(pos, pos)] * span)
 
 
 def _damped_step(phi, x, solved, step, residual, scale):

@@ -22,7 +22,7 @@ from cosim.models import paper
 import cosim.studies.rig as rig
 from cosim.cli import main
 from cosim.compiled import compile_system
-from cosim.engines.pss import periodic_steady_state, switched_monodromy
+from cosim.engines.pss import averaged_monodromy, periodic_steady_state, switched_monodromy
 from cosim.inputs import make_schedule
 from cosim.simulation import simulate
 
@@ -59,6 +59,52 @@ def test_exact_monodromy_equals_central_differences():
         xm[j] -= h
         col = (_period(system, u, xp)[0] - _period(system, u, xm)[0]) / (2 * h)
         np.testing.assert_allclose(M[live, j], col[live], rtol=1e-5, atol=1e-7)
+
+
+def _averaged_period(system, u, x):
+    cs = compile_system(system)
+    r = simulate(
+        system,
+        u=u,
+        t_span=(0.0, system.pwm.period),
+        fidelity="averaged",
+        initial_state=dict(zip(cs.state_names, x, strict=True)),
+    )
+    return np.array([r[n][-1] for n in cs.state_names]), r
+
+
+@pytest.mark.parametrize("u", [0.3, 0.8])
+def test_averaged_monodromy_equals_central_differences(u):
+    system = paper.test_rig(f_pwm=490.2)
+    cs = compile_system(system)
+    x = cs.x0.astype(float).copy()
+    x[cs.shaft_index] = 15.0
+    _, r = _averaged_period(system, u, x)
+    j = cs.shaft_index
+    M = averaged_monodromy(cs, r, make_schedule(system, (0.0, 1.0), u=u).at(0.0), [j])
+    assert M is not None
+    h = 1e-5 * abs(x[j])
+    xp, xm = x.copy(), x.copy()
+    xp[j] += h
+    xm[j] -= h
+    col = (_averaged_period(system, u, xp)[0] - _averaged_period(system, u, xm)[0]) / (2 * h)
+    np.testing.assert_allclose(M[0, 0], col[j], rtol=1e-7)
+    assert M[0, 0] < 1.0  # the shaft's slow pole contracts
+
+
+@pytest.mark.parametrize("u", [0.0, 0.3, 0.8, 1.0])
+def test_averaged_equilibrium_is_a_fixed_point_of_the_period_map(u):
+    # Started at the driver's no-load speed, where other diodes conduct than at the
+    # equilibrium: the period map returns the equilibrium to itself.
+    system = paper.test_rig(f_pwm=490.2)
+    cs = compile_system(system)
+    av = periodic_steady_state(
+        system, u=u, fidelity="averaged", initial_state={"shaft.speed": 24.0}
+    )
+    assert av.converged
+    x = np.array([av.state[n] for n in cs.state_names])
+    fx, _ = _averaged_period(system, u, x)
+    assert fx[cs.shaft_index] == pytest.approx(x[cs.shaft_index], rel=1e-12)
 
 
 def test_shooting_converges_at_100_khz_where_the_averaged_start_is_far():

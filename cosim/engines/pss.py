@@ -210,7 +210,7 @@ def switched_monodromy(
     if any(":" not in k for k in result.events.kinds):
         return None  # a direction or break-away event
     names = [cc.circuit.branches[k].name for k in cc.diode_index]
-    flips = {}
+    flips: dict[float, list[int]] = {}
     for t, kind in zip(result.events.times, result.events.kinds, strict=True):
         name, _ = kind.rsplit(":", 1)
         flips.setdefault(float(t), []).append(names.index(name))
@@ -221,66 +221,109 @@ def switched_monodromy(
         return None
     direction = 1 if w > 0 else -1
     pwm = system.pwm
-    duties = system.damper.gate_duties(inputs["u"], direction)
-    ivs = {g: pwm.on_interval(d) for g, d in duties.items()}
-    uvec = cs.input_vector(dict(inputs))
-    scale = np.maximum(np.abs(X).max(axis=0), [_SCALE_FLOOR.get(s, 1e-3) for s in cs.state_units])
-    dk = np.asarray(cc.diode_index, dtype=int)
-    diodes = tuple([False] * cs.diode_count)
-    live = None
-    M = None
-    prev = None  # (A, b, cfg, diodes) of the segment before
-    t0 = T[0]
-    for k in range(len(T) - 1):
-        ta, tb = T[k], T[k + 1]
-        if tb <= ta:
-            continue
-        tm = ((0.5 * (ta + tb) - t0) % pwm.period) if pwm.period > 0 else 0.0
-        gates = {g: on <= tm < off for g, (on, off) in ivs.items()}
-        d = list(diodes)
-        for j in flips.get(float(ta), []):
-            d[j] = not d[j]
-        diodes, cfg = cs.consistent_diodes(X[k], gates, tuple(d), ta)
-        A, b = cs.full_matrices(cfg, uvec, direction)
-        lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
-        if live is None:
-            # States nothing depends on (zero columns, e.g. the angle) stay out: they
-            # would make the augmented matrix defective, and the rest does not see them.
-            live = lv
-        elif not np.array_equal(lv, live):
-            return None
-        Al, bl = A[np.ix_(live, live)], b[live]
-        Phi, c = _transition(Al, bl, tb - ta, modal, (cfg.key, direction))
-        xl = X[k, live]
-        if np.max(np.abs(Phi @ xl + c - X[k + 1, live]) / scale[live]) > _SEGMENT_CHECK:
-            return None
-        if prev is not None and float(ta) in flips:
-            # A commutation: the saltation matrix of the first diode that flipped.
-            pA, pb, pcfg, pd = prev
-            j = flips[float(ta)][0]
-            if pd[j]:
-                grad = pcfg.G[cc.nv + dk[j]]  # conducting: its current reaches zero
-            else:
-                grad = -(pcfg.v_rows[dk[j]] @ pcfg.G)  # blocking: e_on − v reaches zero
-            grad = grad[live]
-            f_minus, f_plus = pA @ xl + pb, Al @ xl + bl
-            rate = float(grad @ f_minus)
-            if rate == 0.0:
-                return None
-            M = (np.eye(len(live)) + np.outer(f_plus - f_minus, grad) / rate) @ M
-        M = Phi if M is None else Phi @ M
-        prev = (Al, bl, cfg, diodes)
+    ivs = {
+        g: pwm.on_interval(d) for g, d in system.damper.gate_duties(inputs["u"], direction).items()
+    }
+    # Sample intervals of positive length and their gate states (at their midpoints).
+    ks = np.flatnonzero(T[1:] > T[:-1])
+    tm = 0.5 * (T[ks] + T[ks + 1]) - T[0]
+    if pwm.period > 0:
+        tm = tm % pwm.period
+    else:
+        tm = np.zeros_like(tm)
+    on = np.column_stack([(lo <= tm) & (tm < hi) for lo, hi in ivs.values()] or [np.zeros(len(ks))])
+    ctx = _Chain(cs, X, T, flips, dict(zip(ivs, range(len(ivs)), strict=True)), direction)
+    ctx.uvec = cs.input_vector(dict(inputs))
+    # Segments of one configuration span several samples: merged, a segment is one
+    # transition; the per-sample chain (each sample checked) is the fallback.
+    starts = [0] + [
+        i
+        for i in range(1, len(ks))
+        if float(T[ks[i]]) in flips or not np.array_equal(on[i], on[i - 1])
+    ]
+    merged = [
+        (int(ks[i]), int(ks[j - 1]) + 1, on[i])
+        for i, j in zip(starts, [*starts[1:], len(ks)], strict=True)
+    ]
+    M = ctx.chain(merged, modal) if len(merged) < len(ks) else None
+    if M is None:
+        M = ctx.chain([(int(k), int(k) + 1, on[i]) for i, k in enumerate(ks)], modal)
     if M is None:
         return None
+    live = ctx.live
     # Rows of the states left out are not computed (NaN); their columns are unit ones.
     out = np.full((cs.n, cs.n), np.nan)
-    out[:, :] = np.where(np.isin(np.arange(cs.n), live)[None, :], np.nan, 0.0)
     out[np.ix_(live, live)] = M
     for j in np.setdiff1d(np.arange(cs.n), live):
         out[:, j] = 0.0
         out[j, :] = np.nan
         out[j, j] = 1.0
     return out
+
+
+class _Chain:
+    """The product of segment transitions and saltation matrices over a switched run."""
+
+    def __init__(self, cs, X, T, flips, gate_pos, direction):
+        self.cs, self.X, self.T, self.flips = cs, X, T, flips
+        self.gate_pos, self.direction = gate_pos, direction
+        self.scale = np.maximum(
+            np.abs(X).max(axis=0), [_SCALE_FLOOR.get(u, 1e-3) for u in cs.state_units]
+        )
+        self.live = None
+        self.uvec = None
+
+    def chain(self, segments, modal: dict) -> np.ndarray | None:
+        """``M`` over ``segments`` = [(sample a, sample b, gate states)], or None.
+
+        Each segment starts with the diodes made consistent (after the flips logged at
+        its start, as the engine does) and its end is checked against the engine's.
+        """
+        cs, X, T, flips = self.cs, self.X, self.T, self.flips
+        cc = cs.circuit
+        dk = np.asarray(cc.diode_index, dtype=int)
+        diodes = tuple([False] * cs.diode_count)
+        live = None
+        M = None
+        prev = None  # (A, b, cfg, diodes) of the segment before
+        for ka, kb, on in segments:
+            ta = float(T[ka])
+            gates = {g: bool(on[c]) for g, c in self.gate_pos.items()}
+            d = list(diodes)
+            for j in flips.get(ta, []):
+                d[j] = not d[j]
+            diodes, cfg = cs.consistent_diodes(X[ka], gates, tuple(d), ta)
+            A, b = cs.full_matrices(cfg, self.uvec, self.direction)
+            lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
+            if live is None:
+                # States nothing depends on (zero columns, e.g. the angle) stay out: they
+                # would make the augmented matrix defective, and the rest does not see them.
+                live = lv
+            elif not np.array_equal(lv, live):
+                return None
+            Al, bl = A[np.ix_(live, live)], b[live]
+            Phi, c = _transition(Al, bl, float(T[kb]) - ta, modal, (cfg.key, self.direction))
+            xl = X[ka, live]
+            if np.max(np.abs(Phi @ xl + c - X[kb, live]) / self.scale[live]) > _SEGMENT_CHECK:
+                return None
+            if prev is not None and ta in flips:
+                # A commutation: the saltation matrix of the first diode that flipped.
+                pA, pb, pcfg, pd = prev
+                j = flips[ta][0]
+                if pd[j]:
+                    grad = pcfg.G[cc.nv + dk[j]]  # conducting: its current reaches zero
+                else:
+                    grad = -(pcfg.v_rows[dk[j]] @ pcfg.G)  # blocking: e_on − v reaches zero
+                grad = grad[live]
+                f_minus, f_plus = pA @ xl + pb, Al @ xl + bl
+                rate = float(grad @ f_minus)
+                if rate == 0.0:
+                    return None
+                M = (np.eye(len(live)) + np.outer(f_plus - f_minus, grad) / rate) @ M
+            M = Phi if M is None else Phi @ M
+            prev = (Al, bl, cfg, diodes)
+        self.live = live
+        return M
 
 
 def periodic_steady_state(

@@ -106,13 +106,15 @@ def design_point(
     d_sw, d_av, p_norm, aval, speeds = [], [], [], [], []
     converged = True
     for u in us:
+        # The averaged equilibrium (milliseconds) starts the switched shooting; where no
+        # gate switches it is the switched steady state itself (one configuration: zero
+        # inductor voltage at rest, as in the L -> 0 limit), so one period confirms it.
+        av = periodic_steady_state(s, u=u, fidelity="averaged", initial_state=state)
+        sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=av.state)
         if _switching(s, u):
-            av = periodic_steady_state(s, u=u, fidelity="averaged", initial_state=state)
-            sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=av.state)
             converged &= bool(av.converged and sw.converged)
             d_av.append(rig_point(s, av, u).damping)
-        else:  # no gate switches: one configuration, nothing for the average to differ in
-            sw = periodic_steady_state(s, u=u, fidelity="switched", initial_state=state)
+        else:  # one configuration: nothing for the average to differ in
             converged &= bool(sw.converged)
             d_av.append(math.nan)
         state = sw.state

@@ -29,6 +29,7 @@ it as such.
 from __future__ import annotations
 
 import time as _time
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -123,9 +124,19 @@ class PeriodicSteadyState:
         }
 
 
+#: `_cyclic_states` per compiled system.
+_CYCLIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _cyclic_states(system: System) -> set[str]:
     """Mechanical states that no derivative and no branch of the circuit depends on."""
     cs = compile_system(system)
+    if cs not in _CYCLIC:
+        _CYCLIC[cs] = _find_cyclic(system, cs)
+    return set(_CYCLIC[cs])
+
+
+def _find_cyclic(system: System, cs: CompiledSystem) -> set[str]:
     used: set[sp.Symbol] = {system.mechanism.shaft_speed}
     for b in system.circuit.branches:
         for e in (*b.resistance, *b.emf):

@@ -124,6 +124,9 @@ class PeriodicSteadyState:
         }
 
 
+#: Eigen decompositions of the switched configurations per compiled system
+#: (`switched_monodromy`'s cache).
+_MODAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 #: `_cyclic_states` per compiled system.
 _CYCLIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -211,8 +214,8 @@ def switched_monodromy(
     inputs : mapping
         The run's commands by name: ``u`` [1] and every mechanism input.
     modal : dict, optional
-        Cache of the configurations' eigen decompositions, for runs under the same
-        commands.
+        Cache of the configurations' eigen decompositions (keyed by configuration,
+        direction and mechanism inputs), for runs of the same compiled system.
     """
     modal = {} if modal is None else modal
     cc, system = cs.circuit, cs.system
@@ -313,7 +316,8 @@ class _Chain:
             elif not np.array_equal(lv, live):
                 return None
             Al, bl = A[np.ix_(live, live)], b[live]
-            Phi, c = _transition(Al, bl, float(T[kb]) - ta, modal, (cfg.key, self.direction))
+            key = (cfg.key, self.direction, self.uvec.tobytes())
+            Phi, c = _transition(Al, bl, float(T[kb]) - ta, modal, key)
             xl = X[ka, live]
             if np.max(np.abs(Phi @ xl + c - X[kb, live]) / self.scale[live]) > _SEGMENT_CHECK:
                 return None
@@ -415,7 +419,7 @@ def periodic_steady_state(
     commands = make_schedule(system, (0.0, T), u=u, inputs=inputs).at(0.0)
     periods = 0
     how = {"exact": 0, "fd": 0}  # monodromies built each way
-    modal: dict = {}
+    modal = _MODAL.setdefault(cs, {})  # shared by every command of this system
     floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in solved])
 
     def phi(xv: np.ndarray) -> tuple[np.ndarray, Result]:

@@ -261,7 +261,8 @@ class DesignStudy:
         ax.set_ylabel("η at the required damping [1]")
         ax.set_title(f"design points, gate logic {self.gate_logic!r} (dotted: Pareto front)")
         ax.legend(fontsize=6, ncol=2)
-        fig.tight_layout()
+        # Fixed margins: tight_layout measures every label first (a third of the plot's cost).
+        fig.subplots_adjust(left=0.11, right=0.98, bottom=0.12, top=0.93)
         path = Path(path)
         fig.savefig(path, dpi=120)
         return path

@@ -107,6 +107,21 @@ def test_averaged_equilibrium_is_a_fixed_point_of_the_period_map(u):
     assert fx[cs.shaft_index] == pytest.approx(x[cs.shaft_index], rel=1e-12)
 
 
+@pytest.mark.parametrize("u", [0.0, 1.0])
+def test_without_switching_the_averaged_equilibrium_is_the_switched_steady_state(u):
+    # One configuration all period: at rest every inductor voltage is zero, which is
+    # what the L -> 0 limit imposes, so the switched map returns the averaged state.
+    system = paper.test_rig(f_pwm=5000.0)
+    cs = compile_system(system)
+    av = periodic_steady_state(
+        system, u=u, fidelity="averaged", initial_state={"shaft.speed": 24.0}
+    )
+    x = np.array([av.state[n] for n in cs.state_names])
+    fx, _ = _period(system, u, x)
+    live = [cs.state_names.index(n) for n in ("driver.i", "damper.i", "shaft.speed")]
+    np.testing.assert_allclose(fx[live], x[live], rtol=1e-9, atol=1e-12)
+
+
 def test_shooting_converges_at_100_khz_where_the_averaged_start_is_far():
     system = paper.test_rig(f_pwm=1e5)
     cs = compile_system(system)

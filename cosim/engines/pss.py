@@ -16,6 +16,12 @@ engine's own end state before it is used; where that check fails, or the mechani
 not affine, ``M`` is built by forward differences. States no equation depends on (the
 shaft angle) are left out of the fixed-point problem: they only drift.
 
+The averaged model is time-invariant under a constant command, so its periodic steady
+state is an equilibrium of the slow dynamics: `averaged_equilibrium` finds it by Newton
+on the held right-hand side with its exact Jacobian (no period is simulated for it), and
+the averaged monodromy is ``exp(J T)`` of the same held map (`averaged_monodromy`); one
+period is then run from the equilibrium as the reported result and convergence check.
+
 A point that has not converged is returned with ``converged=False``; callers must mark
 it as such.
 """
@@ -23,6 +29,7 @@ it as such.
 from __future__ import annotations
 
 import time as _time
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -37,7 +44,13 @@ from cosim.parameters import check_value
 from cosim.result import Result
 from cosim.system import System
 
-__all__ = ["PeriodicSteadyState", "periodic_steady_state", "switched_monodromy"]
+__all__ = [
+    "PeriodicSteadyState",
+    "averaged_equilibrium",
+    "averaged_monodromy",
+    "periodic_steady_state",
+    "switched_monodromy",
+]
 
 #: Floor of the per-state scale of the convergence test, by unit: a state near zero is
 #: compared with this absolute size instead of its own magnitude.
@@ -79,8 +92,8 @@ class PeriodicSteadyState:
     wall_time : float
         Wall-clock time of the search [s].
     monodromy : str
-        How ``M`` was obtained: ``"exact"`` (segments and saltation matrices) or
-        ``"finite differences"``.
+        How ``M`` was obtained: ``"exact"`` (switched: segments and saltation matrices;
+        averaged: ``exp(J T)`` of the held slow dynamics) or ``"finite differences"``.
     """
 
     state: dict[str, float]
@@ -111,17 +124,51 @@ class PeriodicSteadyState:
         }
 
 
+#: Eigen decompositions of the switched configurations per compiled system
+#: (`switched_monodromy`'s cache).
+_MODAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: `_cyclic_states` per compiled system.
+_CYCLIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _cyclic_states(system: System) -> set[str]:
     """Mechanical states that no derivative and no branch of the circuit depends on."""
     cs = compile_system(system)
-    used: set[sp.Symbol] = set()
-    for e in cs.mech_rhs_exprs:
-        used |= sp.sympify(e).free_symbols
+    if cs not in _CYCLIC:
+        _CYCLIC[cs] = _find_cyclic(system, cs)
+    return set(_CYCLIC[cs])
+
+
+def _find_cyclic(system: System, cs: CompiledSystem) -> set[str]:
+    used: set[sp.Symbol] = {system.mechanism.shaft_speed}
     for b in system.circuit.branches:
         for e in (*b.resistance, *b.emf):
             used |= sp.sympify(e).free_symbols
-    used.add(system.mechanism.shaft_speed)
-    return {str(s) for s in system.mechanism.states if s not in used}
+    states = set(system.mechanism.states)
+    # The equations with parameters as symbols: substituting numbers can only remove
+    # states (a zero coefficient), so only then are the numeric ones (slow: sympy) read.
+    raw = set().union(*(sp.sympify(e).free_symbols for e in cs.topology.rhs))
+    if (raw & states) - used:
+        for e in cs.mech_rhs_exprs:
+            used |= sp.sympify(e).free_symbols
+    return {str(s) for s in states if s not in used}
+
+
+def _expm(A: np.ndarray) -> np.ndarray:
+    """``exp(A)`` of a small matrix: scaling and squaring of an 18-term Taylor series.
+
+    (SciPy's ``expm`` costs ~15 ms on a 2 x 2 matrix; this, microseconds.)
+    """
+    norm = float(np.max(np.sum(np.abs(A), axis=0))) if A.size else 0.0
+    k = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    B = A / 2.0**k
+    E = term = np.eye(len(A))
+    for j in range(1, 19):
+        term = term @ B / j
+        E = E + term
+    for _ in range(k):
+        E = E @ E
+    return E
 
 
 def _transition(A: np.ndarray, b: np.ndarray, h: float, modal: dict, key) -> tuple:
@@ -167,8 +214,8 @@ def switched_monodromy(
     inputs : mapping
         The run's commands by name: ``u`` [1] and every mechanism input.
     modal : dict, optional
-        Cache of the configurations' eigen decompositions, for runs under the same
-        commands.
+        Cache of the configurations' eigen decompositions (keyed by configuration,
+        direction and mechanism inputs), for runs of the same compiled system.
     """
     modal = {} if modal is None else modal
     cc, system = cs.circuit, cs.system
@@ -177,7 +224,7 @@ def switched_monodromy(
     if any(":" not in k for k in result.events.kinds):
         return None  # a direction or break-away event
     names = [cc.circuit.branches[k].name for k in cc.diode_index]
-    flips = {}
+    flips: dict[float, list[int]] = {}
     for t, kind in zip(result.events.times, result.events.kinds, strict=True):
         name, _ = kind.rsplit(":", 1)
         flips.setdefault(float(t), []).append(names.index(name))
@@ -188,66 +235,110 @@ def switched_monodromy(
         return None
     direction = 1 if w > 0 else -1
     pwm = system.pwm
-    duties = system.damper.gate_duties(inputs["u"], direction)
-    ivs = {g: pwm.on_interval(d) for g, d in duties.items()}
-    uvec = cs.input_vector(dict(inputs))
-    scale = np.maximum(np.abs(X).max(axis=0), [_SCALE_FLOOR.get(s, 1e-3) for s in cs.state_units])
-    dk = np.asarray(cc.diode_index, dtype=int)
-    diodes = tuple([False] * cs.diode_count)
-    live = None
-    M = None
-    prev = None  # (A, b, cfg, diodes) of the segment before
-    t0 = T[0]
-    for k in range(len(T) - 1):
-        ta, tb = T[k], T[k + 1]
-        if tb <= ta:
-            continue
-        tm = ((0.5 * (ta + tb) - t0) % pwm.period) if pwm.period > 0 else 0.0
-        gates = {g: on <= tm < off for g, (on, off) in ivs.items()}
-        d = list(diodes)
-        for j in flips.get(float(ta), []):
-            d[j] = not d[j]
-        diodes, cfg = cs.consistent_diodes(X[k], gates, tuple(d), ta)
-        A, b = cs.full_matrices(cfg, uvec, direction)
-        lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
-        if live is None:
-            # States nothing depends on (zero columns, e.g. the angle) stay out: they
-            # would make the augmented matrix defective, and the rest does not see them.
-            live = lv
-        elif not np.array_equal(lv, live):
-            return None
-        Al, bl = A[np.ix_(live, live)], b[live]
-        Phi, c = _transition(Al, bl, tb - ta, modal, (cfg.key, direction))
-        xl = X[k, live]
-        if np.max(np.abs(Phi @ xl + c - X[k + 1, live]) / scale[live]) > _SEGMENT_CHECK:
-            return None
-        if prev is not None and float(ta) in flips:
-            # A commutation: the saltation matrix of the first diode that flipped.
-            pA, pb, pcfg, pd = prev
-            j = flips[float(ta)][0]
-            if pd[j]:
-                grad = pcfg.G[cc.nv + dk[j]]  # conducting: its current reaches zero
-            else:
-                grad = -(pcfg.v_rows[dk[j]] @ pcfg.G)  # blocking: e_on − v reaches zero
-            grad = grad[live]
-            f_minus, f_plus = pA @ xl + pb, Al @ xl + bl
-            rate = float(grad @ f_minus)
-            if rate == 0.0:
-                return None
-            M = (np.eye(len(live)) + np.outer(f_plus - f_minus, grad) / rate) @ M
-        M = Phi if M is None else Phi @ M
-        prev = (Al, bl, cfg, diodes)
+    ivs = {
+        g: pwm.on_interval(d) for g, d in system.damper.gate_duties(inputs["u"], direction).items()
+    }
+    # Sample intervals of positive length and their gate states (at their midpoints).
+    ks = np.flatnonzero(T[1:] > T[:-1])
+    tm = 0.5 * (T[ks] + T[ks + 1]) - T[0]
+    if pwm.period > 0:
+        tm = tm % pwm.period
+    else:
+        tm = np.zeros_like(tm)
+    on = np.column_stack([(lo <= tm) & (tm < hi) for lo, hi in ivs.values()] or [np.zeros(len(ks))])
+    ctx = _Chain(cs, X, T, flips, dict(zip(ivs, range(len(ivs)), strict=True)), direction)
+    ctx.uvec = cs.input_vector(dict(inputs))
+    # Segments of one configuration span several samples: merged, a segment is one
+    # transition; the per-sample chain (each sample checked) is the fallback.
+    starts = [0] + [
+        i
+        for i in range(1, len(ks))
+        if float(T[ks[i]]) in flips or not np.array_equal(on[i], on[i - 1])
+    ]
+    merged = [
+        (int(ks[i]), int(ks[j - 1]) + 1, on[i])
+        for i, j in zip(starts, [*starts[1:], len(ks)], strict=True)
+    ]
+    M = ctx.chain(merged, modal) if len(merged) < len(ks) else None
+    if M is None:
+        M = ctx.chain([(int(k), int(k) + 1, on[i]) for i, k in enumerate(ks)], modal)
     if M is None:
         return None
+    live = ctx.live
     # Rows of the states left out are not computed (NaN); their columns are unit ones.
     out = np.full((cs.n, cs.n), np.nan)
-    out[:, :] = np.where(np.isin(np.arange(cs.n), live)[None, :], np.nan, 0.0)
     out[np.ix_(live, live)] = M
     for j in np.setdiff1d(np.arange(cs.n), live):
         out[:, j] = 0.0
         out[j, :] = np.nan
         out[j, j] = 1.0
     return out
+
+
+class _Chain:
+    """The product of segment transitions and saltation matrices over a switched run."""
+
+    def __init__(self, cs, X, T, flips, gate_pos, direction):
+        self.cs, self.X, self.T, self.flips = cs, X, T, flips
+        self.gate_pos, self.direction = gate_pos, direction
+        self.scale = np.maximum(
+            np.abs(X).max(axis=0), [_SCALE_FLOOR.get(u, 1e-3) for u in cs.state_units]
+        )
+        self.live = None
+        self.uvec = None
+
+    def chain(self, segments, modal: dict) -> np.ndarray | None:
+        """``M`` over ``segments`` = [(sample a, sample b, gate states)], or None.
+
+        Each segment starts with the diodes made consistent (after the flips logged at
+        its start, as the engine does) and its end is checked against the engine's.
+        """
+        cs, X, T, flips = self.cs, self.X, self.T, self.flips
+        cc = cs.circuit
+        dk = np.asarray(cc.diode_index, dtype=int)
+        diodes = tuple([False] * cs.diode_count)
+        live = None
+        M = None
+        prev = None  # (A, b, cfg, diodes) of the segment before
+        for ka, kb, on in segments:
+            ta = float(T[ka])
+            gates = {g: bool(on[c]) for g, c in self.gate_pos.items()}
+            d = list(diodes)
+            for j in flips.get(ta, []):
+                d[j] = not d[j]
+            diodes, cfg = cs.consistent_diodes(X[ka], gates, tuple(d), ta)
+            A, b = cs.full_matrices(cfg, self.uvec, self.direction)
+            lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
+            if live is None:
+                # States nothing depends on (zero columns, e.g. the angle) stay out: they
+                # would make the augmented matrix defective, and the rest does not see them.
+                live = lv
+            elif not np.array_equal(lv, live):
+                return None
+            Al, bl = A[np.ix_(live, live)], b[live]
+            key = (cfg.key, self.direction, self.uvec.tobytes())
+            Phi, c = _transition(Al, bl, float(T[kb]) - ta, modal, key)
+            xl = X[ka, live]
+            if np.max(np.abs(Phi @ xl + c - X[kb, live]) / self.scale[live]) > _SEGMENT_CHECK:
+                return None
+            if prev is not None and ta in flips:
+                # A commutation: the saltation matrix of the first diode that flipped.
+                pA, pb, pcfg, pd = prev
+                j = flips[ta][0]
+                if pd[j]:
+                    grad = pcfg.G[cc.nv + dk[j]]  # conducting: its current reaches zero
+                else:
+                    grad = -(pcfg.v_rows[dk[j]] @ pcfg.G)  # blocking: e_on − v reaches zero
+                grad = grad[live]
+                f_minus, f_plus = pA @ xl + pb, Al @ xl + bl
+                rate = float(grad @ f_minus)
+                if rate == 0.0:
+                    return None
+                M = (np.eye(len(live)) + np.outer(f_plus - f_minus, grad) / rate) @ M
+            M = Phi if M is None else Phi @ M
+            prev = (Al, bl, cfg, diodes)
+        self.live = live
+        return M
 
 
 def periodic_steady_state(
@@ -271,7 +362,10 @@ def periodic_steady_state(
     halved (up to 4 times); if none does, the search restarts once from the end of a
     plain run of `WARM_UP_PERIODS` periods (far from the fixed point the commutation
     sequence differs and Newton is lost). Under the averaged fidelity the inductor currents are
-    algebraic (L → 0) and are taken from the run, not solved for.
+    algebraic (L → 0) and are taken from the run, not solved for; the search starts at
+    the averaged model's equilibrium (`averaged_equilibrium`, Newton steps counted in
+    ``max_iterations``) and its monodromy is exact (`averaged_monodromy`) where the
+    period holds one set of patterns.
 
     Parameters
     ----------
@@ -325,7 +419,7 @@ def periodic_steady_state(
     commands = make_schedule(system, (0.0, T), u=u, inputs=inputs).at(0.0)
     periods = 0
     how = {"exact": 0, "fd": 0}  # monodromies built each way
-    modal: dict = {}
+    modal = _MODAL.setdefault(cs, {})  # shared by every command of this system
     floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in solved])
 
     def phi(xv: np.ndarray) -> tuple[np.ndarray, Result]:
@@ -366,7 +460,10 @@ def periodic_steady_state(
 
     def exact(res: Result) -> np.ndarray | None:
         if averaged:
-            return None
+            m = averaged_monodromy(cs, res, commands, solved)
+            if m is not None:
+                how["exact"] += 1
+            return m
         m = switched_monodromy(cs, res, commands, modal)
         m = None if m is None else m[np.ix_(solved, solved)]
         if m is None or not np.all(np.isfinite(m)):
@@ -387,11 +484,17 @@ def periodic_steady_state(
         how["fd"] += 1
         return m
 
+    iterations = 0
+    if averaged and solved and max_iterations > 0:
+        # Time-invariant within a constant command: the periodic steady state is an
+        # equilibrium, found by Newton on the held right-hand side (None: shoot).
+        found = averaged_equilibrium(cs, commands, x, solved, floor, max_iterations)
+        if found is not None:
+            x, iterations = found
     fx, res = phi(x)
     M = exact(res) if solved else None
     use_exact = M is not None
     restarted = False
-    iterations = 0
     distance = residual = np.inf
     last_distance = np.inf
     while True:
@@ -441,6 +544,108 @@ def periodic_steady_state(
         wall_time=_time.perf_counter() - t_wall,
         monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
     )
+
+
+def averaged_equilibrium(
+    cs: CompiledSystem,
+    inputs: Mapping[str, float],
+    x: np.ndarray,
+    solved: list[int],
+    floor: np.ndarray,
+    max_iterations: int = 20,
+) -> np.ndarray | None:
+    """Equilibrium ``f(y) = 0`` of the averaged slow dynamics under constant commands.
+
+    Newton with the exact Jacobian of the held right-hand side
+    (`cosim.engines.averaged.held_slow_rhs`, affine in the slow states where the
+    mechanics are: one step lands on the held model's equilibrium); the diodes are
+    settled again at every iterate, so the search ends where the patterns held are the
+    ones settled there. Only the states in ``solved`` are solved for (the others, e.g.
+    the shaft angle, drift; their derivative is not zero).
+
+    Parameters
+    ----------
+    cs : CompiledSystem
+        The system's numeric model.
+    inputs : mapping
+        Constant commands: ``u`` [1] and every mechanism input.
+    x : ndarray
+        Starting state [SI].
+    solved : list of int
+        Indices of the states solved for (no inductor currents: they are algebraic).
+    floor : ndarray
+        Absolute scale floor of those states [SI].
+    max_iterations : int
+        Newton iterations before giving up.
+
+    Returns
+    -------
+    (ndarray, int) or None
+        The full state at the equilibrium (inductor currents as in ``x``: the run
+        settles them) and the Newton steps taken; None where none was found within
+        ``max_iterations`` (shaft at rest, not affine, or the patterns cycle), and the
+        caller shoots instead.
+    """
+    from cosim.engines.averaged import held_slow_rhs
+
+    x = x.astype(float).copy()
+    form = None
+    for k in range(max_iterations):
+        w = x[cs.shaft_index]
+        if w == 0.0:
+            return None
+        held = held_slow_rhs(cs, x, dict(inputs), 1 if w > 0 else -1)
+        if held is None:
+            return None
+        L, l0, Q, slow, af = held
+        pos = [int(np.flatnonzero(slow == j)[0]) for j in solved]
+        y = x[slow]
+        ns = len(y)
+        f = L @ y + l0 + Q @ np.outer(y, y).ravel()
+        Q3 = Q.reshape(ns, ns, ns)
+        J = L + (Q3 + Q3.transpose(0, 2, 1)) @ y
+        try:
+            step = np.linalg.solve(J[np.ix_(pos, pos)], -f[pos])
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(step)):
+            return None
+        small = np.max(np.abs(step) / np.maximum(np.abs(y[pos]), floor)) <= 1e-12
+        if small and af is form:
+            return x, k  # the held patterns are the settled ones and f = 0 there
+        form = af
+        x[np.asarray(solved)] = y[pos] + step
+    return None
+
+
+def averaged_monodromy(
+    cs: CompiledSystem, result: Result, inputs: Mapping[str, float], solved: list[int]
+) -> np.ndarray | None:
+    """Exact ``∂X(T)/∂X(0)`` of an averaged run (``solved`` rows and columns), or ``None``.
+
+    Where the run held one set of patterns throughout (no diode or direction event),
+    its slow dynamics are ``dy/dt = L y + l0 + Q (y ⊗ y)``; with ``Q = 0`` (affine
+    mechanics) the transition is ``exp(L T)``. ``None`` otherwise (the caller then
+    differences).
+    """
+    from cosim.engines.averaged import held_slow_rhs
+
+    st = result.stats
+    if st.get("diode_events", 1) or st.get("direction_events", 1):
+        return None
+    x0 = np.array([result[n][0] for n in cs.state_names], dtype=float)
+    w = x0[cs.shaft_index]
+    if w == 0.0:
+        return None
+    held = held_slow_rhs(cs, x0, dict(inputs), 1 if w > 0 else -1)
+    if held is None or np.any(held[2]):
+        return None
+    L, _, _, slow, _ = held
+    pos = [int(np.flatnonzero(slow == j)[0]) for j in solved]
+    span = float(result.t[-1] - result.t[0])
+    # The solved states depend on no other slow state (the others are cyclic), so their
+    # block propagates alone.
+    return _expm(L[np.ix_(pos, pos)] * span)
 
 
 def _damped_step(phi, x, solved, step, residual, scale):

@@ -4,6 +4,8 @@
 library in a per-user cache (``$XDG_CACHE_HOME/cosim`` or ``~/.cache/cosim``), named by
 the hash of the compiler, flags and source, so an edited source is rebuilt, an unchanged
 one is compiled once per machine, and concurrent builders never load half a file.
+`cached_build` is that cache for any artefact (the FMU builds keep their object files in
+it).
 """
 
 from __future__ import annotations
@@ -13,10 +15,10 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
-__all__ = ["c_compiler", "cache_dir", "build_shared_library", "BuildError"]
+__all__ = ["c_compiler", "cache_dir", "cached_build", "build_shared_library", "BuildError"]
 
 #: Flags of every in-process library (the FMU binaries add their own, see cosim.fmu.build).
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
@@ -71,23 +73,58 @@ def build_shared_library(
     if cc is None:
         return None
     text = source.encode() if isinstance(source, str) else source
-    digest = hashlib.sha256()
-    for part in (cc, *DEFAULT_FLAGS, *flags):
-        digest.update(part.encode() + b"\0")
-    digest.update(text)
-    for folder in include:
-        for header in sorted(Path(folder).glob("*.h")):
-            digest.update(header.read_bytes())
-    target = cache_dir() / f"{name}-{digest.hexdigest()[:16]}.so"
-    if target.exists():
-        return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file, out = Path(tmp) / f"{name}.c", Path(tmp) / target.name
+    headers = [h.read_bytes() for f in include for h in sorted(Path(f).glob("*.h"))]
+    key = [*(part.encode() + b"\0" for part in (cc, *DEFAULT_FLAGS, *flags)), text, *headers]
+
+    def compile_to(out: Path) -> None:
+        c_file = out.with_name(f"{name}.c")
         c_file.write_bytes(text)
         cmd = [cc, *DEFAULT_FLAGS, *flags, *(f"-I{f}" for f in include), "-o", str(out)]
         proc = subprocess.run([*cmd, str(c_file), "-lm"], capture_output=True, text=True)
         if proc.returncode != 0:
             raise BuildError(f"compiling {name} failed:\n{proc.stderr.strip()}")
-        os.replace(out, target)  # atomic: concurrent builders never see half a file
+
+    return cached_build(name, ".so", key, compile_to, digits=16)
+
+
+def cached_build(
+    name: str,
+    suffix: str,
+    key: Iterable[bytes],
+    build: Callable[[Path], None],
+    *,
+    digits: int = 24,
+) -> Path:
+    """The artefact ``<cache>/<name>-<hash><suffix>`` of ``key``, built once per machine.
+
+    Parameters
+    ----------
+    name, suffix : str
+        Stem and ending of the file name.
+    key : iterable of bytes
+        Everything the artefact depends on (compiler, flags, source text, headers); its
+        SHA-256 names the file.
+    build : callable
+        ``build(path)`` writes the artefact at ``path`` (a scratch folder beside the cache:
+        it may write other files there); it raises if it fails.
+    digits : int
+        Hex digits of the hash in the name.
+
+    Returns
+    -------
+    Path
+        The artefact, moved into place atomically so that concurrent builders never
+        see half a file.
+    """
+    digest = hashlib.sha256()
+    for part in key:
+        digest.update(part)
+    target = cache_dir() / f"{name}-{digest.hexdigest()[:digits]}{suffix}"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        out = Path(tmp) / target.name
+        build(out)
+        os.replace(out, target)
     return target

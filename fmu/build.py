@@ -19,6 +19,8 @@ import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from cosim.codegen import c_compiler, cached_build
+
 from .generate import Interface, SwitchedModelSpec, generate_model_c
 from .model_description import FmiVersion, build_description_xml, model_description_xml
 
@@ -109,23 +111,11 @@ def platform_folder(fmi_version: FmiVersion) -> str:
     return "aarch64-linux" if machine == "aarch64" else "x86_64-linux"
 
 
-#: Object files of unchanged C files, shared by the builds of one process (the runtime's
-#: the instance core takes seconds at -O2 and is the same in every FMU of a version).
-_OBJECT_CACHE: Path | None = None
-
-
-def _object_cache() -> Path:
-    global _OBJECT_CACHE
-    if _OBJECT_CACHE is None or not _OBJECT_CACHE.is_dir():
-        _OBJECT_CACHE = Path(tempfile.mkdtemp(prefix="cosim-fmu-objects-"))
-    return _OBJECT_CACHE
-
-
 def compile_binary(
     sources: Path,
     output: Path,
     *,
-    cc: str = "gcc",
+    cc: str | None = None,
     extra_flags: Sequence[str] = (),
     reuse_objects: bool = False,
 ) -> Path:
@@ -137,13 +127,13 @@ def compile_binary(
         Folder with the C files and headers (an FMU's ``sources/``).
     output : Path
         The ``.so`` to write (parent folders are created).
-    cc : str
-        C compiler.
+    cc : str, optional
+        C compiler; by default ``$CC``, else ``gcc`` (`cosim.codegen.c_compiler`).
     extra_flags : sequence of str
         Further compiler flags.
     reuse_objects : bool
-        Compile file by file and reuse the object of a C file compiled before in this
-        process with the same compiler, flags, text and headers.
+        Compile file by file and reuse the object of a C file compiled before with the same
+        compiler, flags, text and headers (kept in the cache of `cosim.codegen`).
 
     Returns
     -------
@@ -160,26 +150,23 @@ def compile_binary(
     files = sorted(str(p) for p in sources.glob("*.c"))
     if not files:
         raise FmuBuildError(f"no C files in {sources}")
+    cc = cc or c_compiler() or "gcc"
     if shutil.which(cc) is None:
         raise FmuBuildError(f"C compiler {cc!r} not found")
     output.parent.mkdir(parents=True, exist_ok=True)
     flags = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", f"-I{sources}"]
     flags += list(extra_flags)
     if reuse_objects:
-        import hashlib
-
-        headers = b"".join(p.read_bytes() for p in sorted(sources.glob("*.h")))
+        headers = [p.read_bytes() for p in sorted(sources.glob("*.h"))]
+        setting = "\0".join([cc, *flags[:-1], *extra_flags]).encode()
         objects = []
         for file in files:
-            digest = hashlib.sha256(
-                "\0".join([cc, *flags[:-1], *extra_flags]).encode()
-                + headers
-                + Path(file).read_bytes()
-            ).hexdigest()[:24]
-            obj = _object_cache() / f"{digest}.o"
-            if not obj.is_file():
+
+            def compile_to(obj: Path, file: str = file) -> None:
                 _run([cc, *flags, "-c", "-o", str(obj), file], output.name)
-            objects.append(str(obj))
+
+            key = [setting, *headers, Path(file).read_bytes()]
+            objects.append(str(cached_build("fmu-object", ".o", key, compile_to)))
         _run([cc, "-shared", "-Wl,-z,defs", "-o", str(output), *objects, "-lm"], output.name)
         return output
     _run([cc, *flags, "-shared", "-Wl,-z,defs", "-o", str(output), *files, "-lm"], output.name)
@@ -200,7 +187,7 @@ def build_fmu(
     *,
     fmi_version: FmiVersion = "2.0",
     interface: Interface = "both",
-    cc: str = "gcc",
+    cc: str | None = None,
 ) -> Path:
     """Build the FMU of ``model``.
 
@@ -215,8 +202,8 @@ def build_fmu(
         FMI version.
     interface : {"me", "cs", "both"}
         Model Exchange, Co-Simulation or both (one binary).
-    cc : str
-        C compiler.
+    cc : str, optional
+        C compiler; by default ``$CC``, else ``gcc`` (`cosim.codegen.c_compiler`).
 
     Returns
     -------
@@ -230,50 +217,11 @@ def build_fmu(
     FmuBuildError
         If compiling fails.
     """
-    if fmi_version not in ("2.0", "3.0"):
-        raise ValueError(f"fmi_version = {fmi_version!r}; accepted: '2.0', '3.0'")
-    if interface not in ("me", "cs", "both"):
-        raise ValueError(f"interface = {interface!r}; accepted: 'me', 'cs', 'both'")
-    target = Path(path)
-    if target.is_dir():
-        target = target / f"{model.name}.fmu"
+    _check_options(fmi_version, interface)
     generated = generate_model_c(model, interface=interface)
-    source_files = [_FMI_LAYER[fmi_version], *_RUNTIME_SOURCES, _MODEL_FILE]
-
-    with tempfile.TemporaryDirectory(prefix="cosim-fmu-") as tmp:
-        root = Path(tmp) / "fmu"
-        sources = root / "sources"
-        sources.mkdir(parents=True)
-        for name in (*_RUNTIME_HEADERS, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
-            shutil.copy2(RUNTIME_DIR / name, sources / name)
-        headers = fmi_headers_dir(fmi_version)
-        for name in _FMI_HEADERS[fmi_version]:
-            shutil.copy2(headers / name, sources / name)
-        (sources / _MODEL_FILE).write_text(generated.code, encoding="utf-8")
-        if fmi_version == "3.0":
-            (sources / "buildDescription.xml").write_text(
-                build_description_xml(model.name, source_files), encoding="utf-8"
-            )
-        (root / "modelDescription.xml").write_text(
-            model_description_xml(
-                model,
-                generated,
-                fmi_version=fmi_version,
-                interface=interface,
-                source_files=source_files if fmi_version == "2.0" else (),
-            ),
-            encoding="utf-8",
-        )
-        binary = root / "binaries" / platform_folder(fmi_version) / f"{model.name}.so"
-        compile_binary(sources, binary, cc=cc)
-
-        target.parent.mkdir(parents=True, exist_ok=True)
-        partial = target.with_name(target.name + ".partial")
-        with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            for file in sorted(p for p in root.rglob("*") if p.is_file()):
-                zf.write(file, file.relative_to(root).as_posix())
-        partial.replace(target)
-    return target
+    return _assemble(
+        model.name, model, generated, path, fmi_version, interface, (), cc, reuse_objects=False
+    )
 
 
 def build_generated_fmu(
@@ -283,7 +231,7 @@ def build_generated_fmu(
     fmi_version: FmiVersion = "2.0",
     interface: Interface = "both",
     headers: Sequence[str] = (),
-    cc: str = "gcc",
+    cc: str | None = None,
 ) -> Path:
     """Build an FMU from an already generated model file (see `cosim.fmu.export`).
 
@@ -299,48 +247,78 @@ def build_generated_fmu(
         Declared interfaces.
     headers : sequence of str
         Further headers of ``runtime/`` the model file includes.
-    cc : str
-        C compiler.
+    cc : str, optional
+        C compiler; by default ``$CC``, else ``gcc`` (`cosim.codegen.c_compiler`).
 
     Returns
     -------
     Path
         The written FMU.
     """
+    _check_options(fmi_version, interface)
+    return _assemble(
+        model.name,
+        model.description_spec,
+        model.generated,
+        path,
+        fmi_version,
+        interface,
+        headers,
+        cc,
+        reuse_objects=True,
+    )
+
+
+def _check_options(fmi_version: str, interface: str) -> None:
     if fmi_version not in ("2.0", "3.0"):
         raise ValueError(f"fmi_version = {fmi_version!r}; accepted: '2.0', '3.0'")
     if interface not in ("me", "cs", "both"):
         raise ValueError(f"interface = {interface!r}; accepted: 'me', 'cs', 'both'")
+
+
+def _assemble(
+    name: str,
+    description_spec,
+    generated,
+    path: str | os.PathLike[str],
+    fmi_version: FmiVersion,
+    interface: Interface,
+    headers: Sequence[str],
+    cc: str | None,
+    *,
+    reuse_objects: bool,
+) -> Path:
+    """Write the FMU of one generated model: sources, descriptions, binary, zip."""
     target = Path(path)
     if target.is_dir():
-        target = target / f"{model.name}.fmu"
+        target = target / f"{name}.fmu"
     source_files = [_FMI_LAYER[fmi_version], *_RUNTIME_SOURCES, _MODEL_FILE]
     with tempfile.TemporaryDirectory(prefix="cosim-fmu-") as tmp:
         root = Path(tmp) / "fmu"
         sources = root / "sources"
         sources.mkdir(parents=True)
-        for name in (*_RUNTIME_HEADERS, *headers, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
-            shutil.copy2(RUNTIME_DIR / name, sources / name)
+        for file in (*_RUNTIME_HEADERS, *headers, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
+            shutil.copy2(RUNTIME_DIR / file, sources / file)
         fmi_headers = fmi_headers_dir(fmi_version)
-        for name in _FMI_HEADERS[fmi_version]:
-            shutil.copy2(fmi_headers / name, sources / name)
-        (sources / _MODEL_FILE).write_text(model.code, encoding="utf-8")
+        for file in _FMI_HEADERS[fmi_version]:
+            shutil.copy2(fmi_headers / file, sources / file)
+        (sources / _MODEL_FILE).write_text(generated.code, encoding="utf-8")
         if fmi_version == "3.0":
             (sources / "buildDescription.xml").write_text(
-                build_description_xml(model.name, source_files), encoding="utf-8"
+                build_description_xml(name, source_files), encoding="utf-8"
             )
         (root / "modelDescription.xml").write_text(
             model_description_xml(
-                model.description_spec,
-                model.generated,
+                description_spec,
+                generated,
                 fmi_version=fmi_version,
                 interface=interface,
                 source_files=source_files if fmi_version == "2.0" else (),
             ),
             encoding="utf-8",
         )
-        binary = root / "binaries" / platform_folder(fmi_version) / f"{model.name}.so"
-        compile_binary(sources, binary, cc=cc, reuse_objects=True)
+        binary = root / "binaries" / platform_folder(fmi_version) / f"{name}.so"
+        compile_binary(sources, binary, cc=cc, reuse_objects=reuse_objects)
         target.parent.mkdir(parents=True, exist_ok=True)
         partial = target.with_name(target.name + ".partial")
         with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as zf:

@@ -39,6 +39,10 @@ static fmi2Status status_of(CosimStatus status)
     return (fmi2Status)status;
 }
 
+/* The status of a call of the core on the layer's instance; a NULL instance is an error
+ * (there is no logger to tell). The call is not evaluated then. */
+#define CORE(call) (c == NULL ? fmi2Error : status_of(call))
+
 /* ---- common functions ----------------------------------------------------------------- */
 
 const char *fmi2GetTypesPlatform(void)
@@ -118,11 +122,8 @@ void fmi2FreeInstance(fmi2Component c)
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[])
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_set_debug_logging(as_instance(c), "fmi2SetDebugLogging", loggingOn,
-                                             nCategories, categories));
+    return CORE(cosim_set_debug_logging(as_instance(c), "fmi2SetDebugLogging", loggingOn,
+                                        nCategories, categories));
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
@@ -143,36 +144,22 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_enter_initialization_mode(as_instance(c),
-                                                     "fmi2EnterInitializationMode"));
+    return CORE(cosim_enter_initialization_mode(as_instance(c), "fmi2EnterInitializationMode"));
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_exit_initialization_mode(as_instance(c),
-                                                    "fmi2ExitInitializationMode"));
+    return CORE(cosim_exit_initialization_mode(as_instance(c), "fmi2ExitInitializationMode"));
 }
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_terminate(as_instance(c), "fmi2Terminate"));
+    return CORE(cosim_terminate(as_instance(c), "fmi2Terminate"));
 }
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_reset(as_instance(c), "fmi2Reset"));
+    return CORE(cosim_reset(as_instance(c), "fmi2Reset"));
 }
 
 /* ---- getters and setters ------------------------------------------------------------ */
@@ -180,50 +167,33 @@ fmi2Status fmi2Reset(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[])
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_real(as_instance(c), "fmi2GetReal", vr, nvr, value));
+    return CORE(cosim_get_real(as_instance(c), "fmi2GetReal", vr, nvr, value));
 }
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Integer value[])
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_integer(as_instance(c), "fmi2GetInteger", vr, nvr, value));
+    return CORE(cosim_get_integer(as_instance(c), "fmi2GetInteger", vr, nvr, value));
 }
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Boolean value[])
 {
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_no_variables_of_type(as_instance(c), "fmi2GetBoolean", vr, nvr, "Boolean"));
+    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2GetBoolean", vr, nvr, "Boolean"));
 }
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[])
 {
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_no_variables_of_type(as_instance(c), "fmi2GetString", vr, nvr, "String"));
+    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2GetString", vr, nvr, "String"));
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        const fmi2Real value[])
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_set_real(as_instance(c), "fmi2SetReal", vr, nvr, value));
+    return CORE(cosim_set_real(as_instance(c), "fmi2SetReal", vr, nvr, value));
 }
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
@@ -244,78 +214,51 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
                           const fmi2Boolean value[])
 {
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_no_variables_of_type(as_instance(c), "fmi2SetBoolean", vr, nvr, "Boolean"));
+    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2SetBoolean", vr, nvr, "Boolean"));
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          const fmi2String value[])
 {
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_no_variables_of_type(as_instance(c), "fmi2SetString", vr, nvr, "String"));
+    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2SetString", vr, nvr, "String"));
 }
 
 /* ---- FMU state ------------------------------------------------------------------------ */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_fmu_state(as_instance(c), "fmi2GetFMUstate", FMUstate));
+    return CORE(cosim_get_fmu_state(as_instance(c), "fmi2GetFMUstate", FMUstate));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_set_fmu_state(as_instance(c), "fmi2SetFMUstate", FMUstate));
+    return CORE(cosim_set_fmu_state(as_instance(c), "fmi2SetFMUstate", FMUstate));
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_free_fmu_state(as_instance(c), "fmi2FreeFMUstate", FMUstate));
+    return CORE(cosim_free_fmu_state(as_instance(c), "fmi2FreeFMUstate", FMUstate));
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_serialized_size(as_instance(c), "fmi2SerializedFMUstateSize", FMUstate, size));
+    return CORE(cosim_serialized_size(as_instance(c), "fmi2SerializedFMUstateSize", FMUstate,
+                                      size));
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_serialize(as_instance(c), "fmi2SerializeFMUstate", FMUstate,
-                                     (unsigned char *)serializedState, size));
+    return CORE(cosim_serialize(as_instance(c), "fmi2SerializeFMUstate", FMUstate,
+                                (unsigned char *)serializedState, size));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_deserialize(as_instance(c), "fmi2DeSerializeFMUstate",
-                                       (const unsigned char *)serializedState, size,
-                                       FMUstate));
+    return CORE(cosim_deserialize(as_instance(c), "fmi2DeSerializeFMUstate",
+                                  (const unsigned char *)serializedState, size, FMUstate));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
@@ -323,23 +266,16 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[])
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_directional_derivative(as_instance(c),
-                                                  "fmi2GetDirectionalDerivative", vUnknown_ref,
-                                                  nUnknown, vKnown_ref, nKnown, dvKnown,
-                                                  dvUnknown));
+    return CORE(cosim_directional_derivative(as_instance(c), "fmi2GetDirectionalDerivative",
+                                             vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
+                                             dvUnknown));
 }
 
 /* ---- Model Exchange ------------------------------------------------------------------- */
 
 fmi2Status fmi2EnterEventMode(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_enter_event_mode(as_instance(c), "fmi2EnterEventMode"));
+    return CORE(cosim_enter_event_mode(as_instance(c), "fmi2EnterEventMode"));
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *fmi2eventInfo)
@@ -376,11 +312,7 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *fmi2eventInfo)
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(
-        cosim_enter_continuous_time_mode(as_instance(c), "fmi2EnterContinuousTimeMode"));
+    return CORE(cosim_enter_continuous_time_mode(as_instance(c), "fmi2EnterContinuousTimeMode"));
 }
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
@@ -411,55 +343,34 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_set_time(as_instance(c), "fmi2SetTime", time));
+    return CORE(cosim_set_time(as_instance(c), "fmi2SetTime", time));
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_set_continuous_states(as_instance(c), "fmi2SetContinuousStates", x,
-                                                 nx));
+    return CORE(cosim_set_continuous_states(as_instance(c), "fmi2SetContinuousStates", x, nx));
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_derivatives(as_instance(c), "fmi2GetDerivatives", derivatives,
-                                           nx));
+    return CORE(cosim_get_derivatives(as_instance(c), "fmi2GetDerivatives", derivatives, nx));
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_event_indicators(as_instance(c), "fmi2GetEventIndicators",
-                                                eventIndicators, ni));
+    return CORE(cosim_get_event_indicators(as_instance(c), "fmi2GetEventIndicators",
+                                           eventIndicators, ni));
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_continuous_states(as_instance(c), "fmi2GetContinuousStates", x,
-                                                 nx));
+    return CORE(cosim_get_continuous_states(as_instance(c), "fmi2GetContinuousStates", x, nx));
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_get_nominals(as_instance(c), "fmi2GetNominalsOfContinuousStates",
-                                        x_nominal, nx));
+    return CORE(cosim_get_nominals(as_instance(c), "fmi2GetNominalsOfContinuousStates", x_nominal,
+                                   nx));
 }
 
 /* ---- Co-Simulation -------------------------------------------------------------------- */
@@ -503,20 +414,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_do_step(as_instance(c), "fmi2DoStep", currentCommunicationPoint,
-                                   communicationStepSize));
+    return CORE(cosim_do_step(as_instance(c), "fmi2DoStep", currentCommunicationPoint,
+                              communicationStepSize));
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c)
 {
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    return status_of(cosim_log_error(as_instance(c), "fmi2CancelStep: doStep always completes "
-                                     "synchronously (canRunAsynchronuously=false)"));
+    return CORE(cosim_log_error(as_instance(c), "fmi2CancelStep: doStep always completes "
+                                                "synchronously (canRunAsynchronuously=false)"));
 }
 
 static int status_query_allowed(CosimInstance *inst, const char *function)
@@ -525,80 +430,73 @@ static int status_query_allowed(CosimInstance *inst, const char *function)
            && inst->interface_type == COSIM_CO_SIMULATION;
 }
 
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+/* The part common to the fmi2Get*Status functions. ``provided`` is the one status kind the
+ * function answers (-1: none), ``value`` its output. Returns 1 if the caller is to write
+ * the answer (*status is then fmi2OK), else 0 with *status set. */
+static int status_query(fmi2Component c, const char *function, fmi2StatusKind s, int provided,
+                        const void *value, fmi2Status *status)
 {
     CosimInstance *inst = as_instance(c);
 
-    if (inst == NULL || !status_query_allowed(inst, "fmi2GetStatus")) {
-        return fmi2Error;
+    *status = fmi2Error;
+    if (inst == NULL || !status_query_allowed(inst, function)) {
+        return 0;
     }
-    if (value == NULL) {
-        return status_of(cosim_log_error(inst, "fmi2GetStatus: value is NULL"));
+    if (provided >= 0 && value == NULL) {
+        *status = status_of(cosim_log_error(inst, "%s: value is NULL", function));
+        return 0;
     }
-    if (s == fmi2DoStepStatus) {
+    if ((int)s == provided) {
+        *status = fmi2OK;
+        return 1;
+    }
+    cosim_log_warning(inst, "%s: status kind %d is not provided", function, (int)s);
+    *status = fmi2Discard;
+    return 0;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    fmi2Status status;
+
+    if (status_query(c, "fmi2GetStatus", s, fmi2DoStepStatus, value, &status)) {
         *value = fmi2OK;
-        return fmi2OK;
     }
-    cosim_log_warning(inst, "fmi2GetStatus: status kind %d is not provided", (int)s);
-    return fmi2Discard;
+    return status;
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
 {
-    CosimInstance *inst = as_instance(c);
+    fmi2Status status;
 
-    if (inst == NULL || !status_query_allowed(inst, "fmi2GetRealStatus")) {
-        return fmi2Error;
+    if (status_query(c, "fmi2GetRealStatus", s, fmi2LastSuccessfulTime, value, &status)) {
+        *value = as_instance(c)->time;
     }
-    if (value == NULL) {
-        return status_of(cosim_log_error(inst, "fmi2GetRealStatus: value is NULL"));
-    }
-    if (s == fmi2LastSuccessfulTime) {
-        *value = inst->time;
-        return fmi2OK;
-    }
-    cosim_log_warning(inst, "fmi2GetRealStatus: status kind %d is not provided", (int)s);
-    return fmi2Discard;
+    return status;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
 {
-    CosimInstance *inst = as_instance(c);
+    fmi2Status status;
 
-    (void)value;
-    if (inst == NULL || !status_query_allowed(inst, "fmi2GetIntegerStatus")) {
-        return fmi2Error;
-    }
-    cosim_log_warning(inst, "fmi2GetIntegerStatus: status kind %d is not provided", (int)s);
-    return fmi2Discard;
+    status_query(c, "fmi2GetIntegerStatus", s, -1, value, &status);
+    return status;
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
 {
-    CosimInstance *inst = as_instance(c);
+    fmi2Status status;
 
-    if (inst == NULL || !status_query_allowed(inst, "fmi2GetBooleanStatus")) {
-        return fmi2Error;
-    }
-    if (value == NULL) {
-        return status_of(cosim_log_error(inst, "fmi2GetBooleanStatus: value is NULL"));
-    }
-    if (s == fmi2Terminated) {
+    if (status_query(c, "fmi2GetBooleanStatus", s, fmi2Terminated, value, &status)) {
         *value = fmi2False;
-        return fmi2OK;
     }
-    cosim_log_warning(inst, "fmi2GetBooleanStatus: status kind %d is not provided", (int)s);
-    return fmi2Discard;
+    return status;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
 {
-    CosimInstance *inst = as_instance(c);
+    fmi2Status status;
 
-    (void)value;
-    if (inst == NULL || !status_query_allowed(inst, "fmi2GetStringStatus")) {
-        return fmi2Error;
-    }
-    cosim_log_warning(inst, "fmi2GetStringStatus: status kind %d is not provided", (int)s);
-    return fmi2Discard;
+    status_query(c, "fmi2GetStringStatus", s, -1, value, &status);
+    return status;
 }

@@ -38,12 +38,13 @@ static fmi3Status status_of(CosimStatus status)
     return (fmi3Status)status;
 }
 
+/* The status of a call of the core on the layer's instance; a NULL instance is an error
+ * (there is no logger to tell). The call is not evaluated then. */
+#define CORE(call) (instance == NULL ? fmi3Error : status_of(call))
+
 static fmi3Status refuse(fmi3Instance instance, const char *message)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_log_error(as_instance(instance), "%s", message));
+    return CORE(cosim_log_error(as_instance(instance), "%s", message));
 }
 
 static fmi3Instance instantiate(const char *function, fmi3String instanceName,
@@ -79,11 +80,8 @@ const char *fmi3GetVersion(void)
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn,
                                size_t nCategories, const fmi3String categories[])
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_set_debug_logging(as_instance(instance), "fmi3SetDebugLogging",
-                                             loggingOn ? 1 : 0, nCategories, categories));
+    return CORE(cosim_set_debug_logging(as_instance(instance), "fmi3SetDebugLogging",
+                                        loggingOn ? 1 : 0, nCategories, categories));
 }
 
 /* ---- instantiation ----------------------------------------------------------------- */
@@ -196,35 +194,23 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(
-        cosim_exit_initialization_mode(as_instance(instance), "fmi3ExitInitializationMode"));
+    return CORE(cosim_exit_initialization_mode(as_instance(instance),
+                                               "fmi3ExitInitializationMode"));
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_enter_event_mode(as_instance(instance), "fmi3EnterEventMode"));
+    return CORE(cosim_enter_event_mode(as_instance(instance), "fmi3EnterEventMode"));
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_terminate(as_instance(instance), "fmi3Terminate"));
+    return CORE(cosim_terminate(as_instance(instance), "fmi3Terminate"));
 }
 
 fmi3Status fmi3Reset(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_reset(as_instance(instance), "fmi3Reset"));
+    return CORE(cosim_reset(as_instance(instance), "fmi3Reset"));
 }
 
 /* ---- getters and setters ------------------------------------------------------------ */
@@ -320,98 +306,31 @@ static fmi3Status no_variables(fmi3Instance instance, const char *function,
                                const fmi3ValueReference valueReferences[],
                                size_t nValueReferences, const char *type)
 {
-    if (instance == NULL) {
-        return fmi3Error;
+    return CORE(cosim_no_variables_of_type(as_instance(instance), function, valueReferences,
+                                           nValueReferences, type));
+}
+
+/* fmi3Get<T> and fmi3Set<T> (IO = Get or Set, QUALIFIER empty or const) of a type this FMU
+ * has no variables of: only empty calls succeed. */
+#define NO_VARIABLES(IO, T, QUALIFIER)                                                        \
+    fmi3Status fmi3##IO##T(fmi3Instance instance, const fmi3ValueReference valueReferences[], \
+                           size_t nValueReferences, QUALIFIER fmi3##T values[], size_t nValues) \
+    {                                                                                         \
+        (void)values;                                                                         \
+        (void)nValues;                                                                        \
+        return no_variables(instance, "fmi3" #IO #T, valueReferences, nValueReferences, #T);  \
     }
-    return status_of(cosim_no_variables_of_type(as_instance(instance), function,
-                                                valueReferences, nValueReferences, type));
-}
 
-fmi3Status fmi3GetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, fmi3Float32 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetFloat32", valueReferences, nValueReferences,
-                        "Float32");
-}
-
-fmi3Status fmi3GetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                       size_t nValueReferences, fmi3Int8 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetInt8", valueReferences, nValueReferences, "Int8");
-}
-
-fmi3Status fmi3GetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, fmi3UInt8 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetUInt8", valueReferences, nValueReferences, "UInt8");
-}
-
-fmi3Status fmi3GetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, fmi3Int16 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetInt16", valueReferences, nValueReferences, "Int16");
-}
-
-fmi3Status fmi3GetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, fmi3UInt16 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetUInt16", valueReferences, nValueReferences,
-                        "UInt16");
-}
-
-fmi3Status fmi3GetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, fmi3UInt32 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetUInt32", valueReferences, nValueReferences,
-                        "UInt32");
-}
-
-fmi3Status fmi3GetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, fmi3Int64 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetInt64", valueReferences, nValueReferences, "Int64");
-}
-
-fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, fmi3UInt64 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetUInt64", valueReferences, nValueReferences,
-                        "UInt64");
-}
-
-fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, fmi3Boolean values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetBoolean", valueReferences, nValueReferences,
-                        "Boolean");
-}
-
-fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, fmi3String values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetString", valueReferences, nValueReferences,
-                        "String");
-}
+NO_VARIABLES(Get, Float32, )
+NO_VARIABLES(Get, Int8, )
+NO_VARIABLES(Get, UInt8, )
+NO_VARIABLES(Get, Int16, )
+NO_VARIABLES(Get, UInt16, )
+NO_VARIABLES(Get, UInt32, )
+NO_VARIABLES(Get, Int64, )
+NO_VARIABLES(Get, UInt64, )
+NO_VARIABLES(Get, Boolean, )
+NO_VARIABLES(Get, String, )
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, size_t valueSizes[], fmi3Binary values[],
@@ -431,91 +350,16 @@ fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueRef
     return no_variables(instance, "fmi3GetClock", valueReferences, nValueReferences, "Clock");
 }
 
-fmi3Status fmi3SetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, const fmi3Float32 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetFloat32", valueReferences, nValueReferences,
-                        "Float32");
-}
-
-fmi3Status fmi3SetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                       size_t nValueReferences, const fmi3Int8 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetInt8", valueReferences, nValueReferences, "Int8");
-}
-
-fmi3Status fmi3SetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, const fmi3UInt8 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetUInt8", valueReferences, nValueReferences, "UInt8");
-}
-
-fmi3Status fmi3SetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, const fmi3Int16 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetInt16", valueReferences, nValueReferences, "Int16");
-}
-
-fmi3Status fmi3SetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, const fmi3UInt16 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetUInt16", valueReferences, nValueReferences,
-                        "UInt16");
-}
-
-fmi3Status fmi3SetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, const fmi3UInt32 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetUInt32", valueReferences, nValueReferences,
-                        "UInt32");
-}
-
-fmi3Status fmi3SetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, const fmi3Int64 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetInt64", valueReferences, nValueReferences, "Int64");
-}
-
-fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, const fmi3UInt64 values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetUInt64", valueReferences, nValueReferences,
-                        "UInt64");
-}
-
-fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, const fmi3Boolean values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetBoolean", valueReferences, nValueReferences,
-                        "Boolean");
-}
-
-fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, const fmi3String values[], size_t nValues)
-{
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetString", valueReferences, nValueReferences,
-                        "String");
-}
+NO_VARIABLES(Set, Float32, const)
+NO_VARIABLES(Set, Int8, const)
+NO_VARIABLES(Set, UInt8, const)
+NO_VARIABLES(Set, Int16, const)
+NO_VARIABLES(Set, UInt16, const)
+NO_VARIABLES(Set, UInt32, const)
+NO_VARIABLES(Set, Int64, const)
+NO_VARIABLES(Set, UInt64, const)
+NO_VARIABLES(Set, Boolean, const)
+NO_VARIABLES(Set, String, const)
 
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, const size_t valueSizes[],
@@ -568,56 +412,38 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_get_fmu_state(as_instance(instance), "fmi3GetFMUState", FMUState));
+    return CORE(cosim_get_fmu_state(as_instance(instance), "fmi3GetFMUState", FMUState));
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_set_fmu_state(as_instance(instance), "fmi3SetFMUState", FMUState));
+    return CORE(cosim_set_fmu_state(as_instance(instance), "fmi3SetFMUState", FMUState));
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_free_fmu_state(as_instance(instance), "fmi3FreeFMUState", FMUState));
+    return CORE(cosim_free_fmu_state(as_instance(instance), "fmi3FreeFMUState", FMUState));
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                       size_t *size)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_serialized_size(as_instance(instance), "fmi3SerializedFMUStateSize",
-                                           FMUState, size));
+    return CORE(cosim_serialized_size(as_instance(instance), "fmi3SerializedFMUStateSize", FMUState,
+                                      size));
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
                                  fmi3Byte serializedState[], size_t size)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_serialize(as_instance(instance), "fmi3SerializeFMUState", FMUState,
-                                     serializedState, size));
+    return CORE(cosim_serialize(as_instance(instance), "fmi3SerializeFMUState", FMUState,
+                                serializedState, size));
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
                                    size_t size, fmi3FMUState *FMUState)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_deserialize(as_instance(instance), "fmi3DeserializeFMUState",
-                                       serializedState, size, FMUState));
+    return CORE(cosim_deserialize(as_instance(instance), "fmi3DeserializeFMUState", serializedState,
+                                  size, FMUState));
 }
 
 /* ---- derivatives ---------------------------------------------------------------------- */
@@ -805,11 +631,8 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_enter_continuous_time_mode(as_instance(instance),
-                                                      "fmi3EnterContinuousTimeMode"));
+    return CORE(cosim_enter_continuous_time_mode(as_instance(instance),
+                                                 "fmi3EnterContinuousTimeMode"));
 }
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
@@ -840,64 +663,42 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_set_time(as_instance(instance), "fmi3SetTime", time));
+    return CORE(cosim_set_time(as_instance(instance), "fmi3SetTime", time));
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
                                    size_t nContinuousStates)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_set_continuous_states(as_instance(instance),
-                                                 "fmi3SetContinuousStates", continuousStates,
-                                                 nContinuousStates));
+    return CORE(cosim_set_continuous_states(as_instance(instance), "fmi3SetContinuousStates",
+                                            continuousStates, nContinuousStates));
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
                                              size_t nContinuousStates)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_get_derivatives(as_instance(instance),
-                                           "fmi3GetContinuousStateDerivatives", derivatives,
-                                           nContinuousStates));
+    return CORE(cosim_get_derivatives(as_instance(instance), "fmi3GetContinuousStateDerivatives",
+                                      derivatives, nContinuousStates));
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_get_event_indicators(as_instance(instance), "fmi3GetEventIndicators",
-                                                eventIndicators, nEventIndicators));
+    return CORE(cosim_get_event_indicators(as_instance(instance), "fmi3GetEventIndicators",
+                                           eventIndicators, nEventIndicators));
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
                                    size_t nContinuousStates)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_get_continuous_states(as_instance(instance),
-                                                 "fmi3GetContinuousStates", continuousStates,
-                                                 nContinuousStates));
+    return CORE(cosim_get_continuous_states(as_instance(instance), "fmi3GetContinuousStates",
+                                            continuousStates, nContinuousStates));
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
                                              size_t nContinuousStates)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_get_nominals(as_instance(instance),
-                                        "fmi3GetNominalsOfContinuousStates", nominals,
-                                        nContinuousStates));
+    return CORE(cosim_get_nominals(as_instance(instance), "fmi3GetNominalsOfContinuousStates",
+                                   nominals, nContinuousStates));
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators)
@@ -928,10 +729,7 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nConti
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    return status_of(cosim_enter_step_mode(as_instance(instance), "fmi3EnterStepMode"));
+    return CORE(cosim_enter_step_mode(as_instance(instance), "fmi3EnterStepMode"));
 }
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance,

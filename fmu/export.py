@@ -71,6 +71,7 @@ import sympy as sp
 from cosim.engines.events import A_HYST
 from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
+from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
 
 from .generate import (
@@ -392,17 +393,9 @@ class _Design:
         ]
         self.motor_emf = [branches.index(_branch(circuit, f"{m.name}.emf")) for m in self.motors]
         storage = system.damper.storage
-        self.storage_branches = [
-            k
-            for k, b in enumerate(branches)
-            if b.element == storage and b.role in ("load", "storage")
-        ]
-        self.loss_branches = [
-            k
-            for k, b in enumerate(branches)
-            if b.kind == "resistive" and b.role not in ("source", "emf", "load", "storage")
-        ]
-        self.source_branches = [k for k, b in enumerate(branches) if b.role == "source"]
+        self.storage_branches = delivered_branches(branches, storage)
+        self.loss_branches = branches_in(branches, "dissipated")
+        self.source_branches = branches_in(branches, "input")
 
     # -- PWM channels --------------------------------------------------------------------
 
@@ -411,18 +404,8 @@ class _Design:
         control = self.system.damper.control
         u, ur = self.u_sym, sp.Symbol("control.u_r", real=True)
         scheme = control.scheme
-        if scheme == "dynamic":
-            dr, dd = sp.Integer(1), u
-        elif scheme == "regenerative":
-            dr, dd = u, sp.Integer(0)
-        elif scheme == "hybrid":
-            dr = sp.Piecewise((u / ur, u <= ur), (sp.Integer(1), True))
-            dd = sp.Piecewise((sp.Integer(0), u <= ur), ((u - ur) / (1 - ur), True))
-        else:
-            a = control.alpha
-            c = control.smooth_steepness(a)
-            dr = sp.tanh(c * u) / math.tanh(c)
-            dd = sp.Min(sp.Max((u - (1 - a) * dr) / a, 0), 1)
+        # The map's one home; its pieces stay in [0, 1] and pwm_interval (C) takes any duty.
+        dr, dd = control.duty_expressions(u, u_r=ur)
         self.d_r, self.d_d = dr, dd
         channels: list[sp.Expr] = []
         gate_map: dict[int, list[int]] = {}

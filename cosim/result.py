@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.ledger import account, delivered_branches
+
 __all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
 
 
@@ -247,6 +249,32 @@ class Result:
             return self.t, self.data[name]
         return self.cycle["t"], self.cycle[name]
 
+    def mean(self, name: str, t0: float | None = None, t1: float | None = None) -> float:
+        """Time-weighted mean of one signal over ``[t0, t1]`` [its unit].
+
+        A switched run's PWM periods that lie wholly inside the window are averaged
+        exactly (their cycle averages weighted by their lengths); otherwise, and for
+        averaged runs, the samples are integrated by trapezoids (linear in between).
+
+        Parameters
+        ----------
+        name : str
+            Signal name.
+        t0, t1 : float, optional
+            Window [s] (default: the whole run); ``t1 <= t0`` gives the value at ``t1``.
+        """
+        t = self.t
+        ta = float(t[0]) if t0 is None else float(t0)
+        tb = float(t[-1]) if t1 is None else float(t1)
+        if self.cycle is not None and name in self.cycle:
+            starts = self.cycle["t"]
+            ends = np.append(starts[1:], t[-1])
+            eps = 1e-12 * max(1.0, abs(tb))
+            sel = (starts >= ta - eps) & (ends <= tb + eps)
+            if np.any(sel):
+                return float(np.average(self.cycle[name][sel], weights=(ends - starts)[sel]))
+        return time_mean(t, self[name], ta, tb)
+
     def steady_state(self, fraction: float = 0.2, tolerance: float = 0.01) -> dict[str, Any]:
         """Means over the last ``fraction`` of the run, and whether the run has settled.
 
@@ -347,6 +375,15 @@ class Result:
         return ax
 
 
+def time_mean(t: np.ndarray, y: np.ndarray, ta: float, tb: float) -> float:
+    """Mean of a sampled signal over ``[ta, tb]`` (trapezoids, linear in between)."""
+    if tb <= ta:
+        return float(np.interp(tb, t, y))
+    inner = t[(t > ta) & (t < tb)]
+    grid = np.concatenate([[ta], inner, [tb]])
+    return float(np.trapezoid(np.interp(grid, t, y), grid) / (tb - ta))
+
+
 def build_result(
     system,
     fidelity: str,
@@ -392,11 +429,7 @@ def build_result(
         units[f"{c.name}.torque"] = "N·m"
     dmp = system.damper.motor
     storage = system.damper.storage
-    st_idx = [
-        k
-        for k, b in enumerate(cc.circuit.branches)
-        if b.element == storage and b.role in ("load", "storage")
-    ]
+    st_idx = delivered_branches(cc.circuit.branches, storage)
     data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
     units["p_rege"] = "W"
     # Ledger.
@@ -407,21 +440,21 @@ def build_result(
     inputs, stored, dissipated, delivered = {}, {}, {}, {}
     for k, b in enumerate(br):
         e = float(E_end[k])
-        if b.role == "source":
+        booked = account(b)
+        if booked == "input":
             inputs[b.name] = -e
-        elif b.role in ("load", "storage") and b.kind == "resistive":
+        elif booked == "delivered":
             delivered[b.name] = e
-        elif b.kind != "resistive":
-            pass  # stored energy booked from the states below
-        elif b.role != "emf":
+        elif booked == "dissipated":
             dissipated[f"{b.name}:{b.role}"] = e
+        # "stored": booked from the states below; "converted": on the shaft side
     for j, (name, kind) in enumerate(zip(cs.mech_power_names, cs.mech_power_kinds, strict=True)):
         e = float(E_end[nb + j])
         if kind == "work":
             inputs[name] = e
         else:
             dissipated[f"{name}:friction"] = e
-    emf_energy = {b.element: float(E_end[k]) for k, b in enumerate(br) if b.role == "emf"}
+    emf_energy = {b.element: float(E_end[k]) for k, b in enumerate(br) if account(b) == "converted"}
     for m, c in enumerate(cs.couplings):
         shaft_work = float(E_end[nb + nmp + m])
         dissipated[f"{c.name}.gearhead:gear"] = emf_energy.get(c.name, 0.0) - shaft_work

@@ -60,6 +60,7 @@ from sympy.printing.str import StrPrinter
 
 from cosim.circuit import Branch
 from cosim.errors import CircuitError, ParameterError
+from cosim.ledger import account
 from cosim.system import System
 
 __all__ = [
@@ -738,7 +739,7 @@ class SpiceResult:
     @property
     def supply_power(self) -> np.ndarray:
         """Power delivered by the branches of role ``"source"`` [W]."""
-        srcs = [b.name for b in self.system.circuit.branches if b.role == "source"]
+        srcs = [b.name for b in self.system.circuit.branches if account(b) == "input"]
         return -sum((self.branch_power(b) for b in srcs), np.zeros_like(self.time))
 
     # -- averages and energy ------------------------------------------------------------
@@ -824,6 +825,9 @@ class SpiceResult:
             out[role] = out.get(role, 0.0) + e
 
         for b in self.system.circuit.branches:
+            booked = account(b)
+            if booked == "converted":
+                continue  # converted to mechanical energy: booked below
             i = self.branch_current(b.name)
             if b.kind == "inductor":
                 lval = _value(b.value, values, b.name)
@@ -831,11 +835,9 @@ class SpiceResult:
             elif b.kind == "capacitor":
                 cval = _value(b.value, values, b.name)
                 book(b.role, delta(0.5 * cval * self.branch_voltage(b.name) ** 2))
-            elif b.role == "emf":
-                continue  # converted to mechanical energy: booked below
             elif b.role == "winding":
                 book("winding", integ(_value(b.resistance[0], values, b.name) * i**2))
-            elif b.role == "source":
+            elif booked == "input":
                 book("source", -integ(self.branch_power(b.name)))
             else:
                 book(b.role, integ(self.branch_power(b.name)))

@@ -54,27 +54,6 @@ def relative_error(value: float, reference: float, floor: float = 0.0) -> float:
     return (value - reference) / abs(reference)
 
 
-def _time_mean(t: np.ndarray, y: np.ndarray, ta: float, tb: float) -> float:
-    """Mean of a sampled signal over ``[ta, tb]`` (trapezoids, linear in between)."""
-    if tb <= ta:
-        return float(np.interp(tb, t, y))
-    inner = t[(t > ta) & (t < tb)]
-    grid = np.concatenate([[ta], inner, [tb]])
-    return float(np.trapezoid(np.interp(grid, t, y), grid) / (tb - ta))
-
-
-def _window_mean(result: Result, name: str, ta: float, tb: float) -> float:
-    """Mean of a signal over ``[ta, tb]`` [its unit]; exact cycle averages if switched."""
-    if result.cycle is not None and name in result.cycle:
-        starts = result.cycle["t"]
-        ends = np.append(starts[1:], result.t[-1])
-        eps = 1e-12 * max(1.0, abs(tb))
-        sel = (starts >= ta - eps) & (ends <= tb + eps)
-        if np.any(sel):
-            return float(np.average(result.cycle[name][sel], weights=(ends - starts)[sel]))
-    return _time_mean(result.t, result[name], ta, tb)
-
-
 def _ripple(result: Result, name: str, ta: float, tb: float) -> float:
     """Mean peak-to-peak of a signal per PWM period within ``[ta, tb]`` [its unit].
 
@@ -262,13 +241,13 @@ def compare_results(
     q: dict[str, dict[str, Any]] = {}
     means = {}
     for res, tag in ((switched, "sw"), (averaged, "av")):
-        w = _window_mean(res, ex["speed"], ta, t1)
-        tau = _window_mean(res, ex["damper_torque"], ta, t1)
+        w = res.mean(ex["speed"], ta, t1)
+        tau = res.mean(ex["damper_torque"], ta, t1)
         means[tag] = {
             "speed": w,
-            "damper_current": _window_mean(res, ex["damper_current"], ta, t1),
+            "damper_current": res.mean(ex["damper_current"], ta, t1),
             "damping": -tau / w if w != 0 else 0.0,
-            "p_rege": _window_mean(res, ex["p_rege"], ta, t1),
+            "p_rege": res.mean(ex["p_rege"], ta, t1),
         }
     units = {
         "damping": "N·m·s/rad",

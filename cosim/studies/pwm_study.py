@@ -69,6 +69,7 @@ from numpy.typing import ArrayLike
 
 from cosim.control import check_frequency
 from cosim.errors import ParameterError
+from cosim.ledger import LOSS_KINDS, account, loss_kind
 from cosim.studies.figures import legend_outside, series_colours
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.sweep_engine import (
@@ -92,14 +93,6 @@ __all__ = [
     "error_table",
 ]
 
-#: Dissipation kinds reported, with the branch roles each one sums.
-LOSS_KINDS: dict[str, tuple[str, ...]] = {
-    "winding": ("winding",),
-    "channel": ("channel",),
-    "diode": ("body_diode", "diode"),
-    "avalanche": ("avalanche",),
-    "other": ("resistor",),
-}
 
 _FIDELITY_RESULTS = {
     "speed": "rad/s",
@@ -206,11 +199,10 @@ def _branch_groups(system: System) -> tuple[dict[str, list[str]], str | None]:
     groups: dict[str, list[str]] = {k: [] for k in LOSS_KINDS}
     emf = None
     for b in system.circuit.branches:
-        if b.kind == "resistive":
-            for kind, roles in LOSS_KINDS.items():
-                if b.role in roles:
-                    groups[kind].append(b.name)
-        if b.role == "emf" and b.element == system.damper.motor:
+        kind = loss_kind(b)
+        if kind is not None:
+            groups[kind].append(b.name)
+        if account(b) == "converted" and b.element == system.damper.motor:
             emf = b.name
     return groups, emf
 
@@ -322,7 +314,7 @@ def evaluate_point(
     window = slice(len(sw.cycle["t"]) - average_periods, len(sw.cycle["t"]))
 
     def mean_sw(name: str) -> float:
-        return float(np.mean(sw.cycle[name][window]))
+        return sw.mean(name, float(sw.cycle["t"][window.start]), float(sw.t[-1]))
 
     def mean_av(name: str) -> float:
         return float(av[name][-1])  # steady: the last sample is the cycle average

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.ledger import account
+
 __all__ = ["compare_with_spice"]
 
 
@@ -72,12 +74,9 @@ def compare_with_spice(
     # Zero inductor currents are both engines' default initial values.
     sw0 = {str(system.mechanism.shaft_speed): initial_speed}
     sw = simulate(system, u=u, t_span=(0.0, t_end), fidelity="switched", initial_state=sw0)
-    period = system.pwm.period
-    start = sw.cycle["t"]
-    inside = (start >= t0 - 1e-9 * period) & (start + period <= t1 + 1e-9 * period)
 
     def mine(name: str) -> float:
-        return float(np.mean(sw.cycle[name][inside]))
+        return sw.mean(name, t0, t1)  # the whole PWM periods of the ngspice window
 
     pairs: dict[str, tuple[str, float]] = {"speed": (sw.extra["speed"], ref["speed"])}
     for m in system.motors:
@@ -96,7 +95,7 @@ def compare_with_spice(
             "relative": rel,
             "unit": _unit(label),
         }
-    sources = [b.name for b in system.circuit.branches if b.role == "source"]
+    sources = [b.name for b in system.circuit.branches if account(b) == "input"]
     if sources:
         value = -sum(mine(f"{b}.p") for b in sources)
         theirs = ref["supply_power"]
@@ -122,7 +121,7 @@ def compare_with_spice(
         }
     out = {
         "window": [t0, t1],
-        "periods": int(inside.sum()),
+        "periods": round((t1 - t0) / system.pwm.period),
         "averages": averages,
         "waveforms": waveforms,
         "wall_time": {"switched": sw.stats.get("wall_time", math.nan), "ngspice": spice.runtime},

@@ -116,7 +116,43 @@ class Resistor(_Base):
         return [Branch(self.name, a, b, "resistive", self.role, self.name, resistance=(self.R,))]
 
 
-class Inductor(_Base):
+class _Store(_Base):
+    """A linear two-terminal store: its value parameter, and the state's initial value.
+
+    Subclasses name the branch ``KIND``, the value parameter ``VALUE`` [``UNIT``] (also the
+    branch's ledger role) and the initial state ``INITIAL`` [``INITIAL_UNIT``].
+    """
+
+    KIND: str
+    VALUE: str
+    UNIT: str
+    INITIAL: str
+    INITIAL_UNIT: str
+
+    def __init__(self, name: str, pos: str, neg: str, value: float, initial: float) -> None:
+        super().__init__(name, (pos, neg))
+        self.store = self._param(self.VALUE, value, self.UNIT, self.VALUE)
+        description = self.INITIAL.replace("_", " ")
+        self.initial = self._param(
+            self.INITIAL, initial, self.INITIAL_UNIT, description, lower=-INF
+        )
+
+    def branches(self) -> list[Branch]:
+        a, b = self.nodes
+        branch = Branch(
+            self.name,
+            a,
+            b,
+            self.KIND,
+            self.VALUE,
+            self.name,
+            value=self.store,
+            initial=self.initial,
+        )
+        return [branch]
+
+
+class Inductor(_Store):
     """Linear inductor; its current is a state.
 
     Parameters
@@ -127,25 +163,15 @@ class Inductor(_Base):
         Current at t = 0 [A], from ``pos`` to ``neg``.
     """
 
+    KIND, VALUE, UNIT, INITIAL, INITIAL_UNIT = "inductor", "inductance", "H", "initial_current", "A"
+
     def __init__(
         self, name: str, pos: str, neg: str, inductance: float, *, initial_current: float = 0.0
     ) -> None:
-        super().__init__(name, (pos, neg))
-        self.L = self._param("inductance", inductance, "H", "inductance")
-        self.i0 = self._param(
-            "initial_current", initial_current, "A", "initial current", lower=-INF
-        )
-
-    def branches(self) -> list[Branch]:
-        a, b = self.nodes
-        return [
-            Branch(
-                self.name, a, b, "inductor", "inductance", self.name, value=self.L, initial=self.i0
-            )
-        ]
+        super().__init__(name, pos, neg, inductance, initial_current)
 
 
-class Capacitor(_Base):
+class Capacitor(_Store):
     """Linear capacitor; its voltage is a state.
 
     Parameters
@@ -156,29 +182,18 @@ class Capacitor(_Base):
         Voltage V(pos) - V(neg) at t = 0 [V].
     """
 
+    KIND, VALUE, UNIT, INITIAL, INITIAL_UNIT = (
+        "capacitor",
+        "capacitance",
+        "F",
+        "initial_voltage",
+        "V",
+    )
+
     def __init__(
         self, name: str, pos: str, neg: str, capacitance: float, *, initial_voltage: float = 0.0
     ) -> None:
-        super().__init__(name, (pos, neg))
-        self.C = self._param("capacitance", capacitance, "F", "capacitance")
-        self.v0 = self._param(
-            "initial_voltage", initial_voltage, "V", "initial voltage", lower=-INF
-        )
-
-    def branches(self) -> list[Branch]:
-        a, b = self.nodes
-        return [
-            Branch(
-                self.name,
-                a,
-                b,
-                "capacitor",
-                "capacitance",
-                self.name,
-                value=self.C,
-                initial=self.v0,
-            )
-        ]
+        super().__init__(name, pos, neg, capacitance, initial_voltage)
 
 
 class VoltageSource(_Base):

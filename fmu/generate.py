@@ -578,29 +578,49 @@ def _bound(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+#: FMI attributes of each role: causality, variability, initial, type (tunable parameters
+#: differ in variability only).
+_ROLE_ATTRIBUTES: dict[str, tuple[str, str, str | None, str]] = {
+    "time": ("independent", "continuous", None, "Real"),
+    "parameter": ("parameter", "fixed", "exact", "Real"),
+    "input": ("input", "continuous", None, "Real"),
+    "state": ("local", "continuous", "exact", "Real"),
+    "derivative": ("local", "continuous", "calculated", "Real"),
+    "output": ("output", "continuous", "calculated", "Real"),
+    "indicator": ("local", "continuous", "calculated", "Real"),
+    "mode": ("local", "discrete", "calculated", "Integer"),
+}
+
+
 class VariableTable:
     """Builds the variable table in value-reference order, ``time`` first.
 
-    One method per role, each fixing the FMI attributes of its role (causality,
-    variability, initial, type), so the exports cannot disagree on them.
+    One method per role; the FMI attributes of a role (causality, variability, initial,
+    type) come from one table, ``_ROLE_ATTRIBUTES``, so the exports cannot disagree on
+    them.
     """
 
     def __init__(self) -> None:
         self.variables: list[VariableInfo] = []
-        self._add(
-            name="time",
-            role="time",
-            index=0,
-            causality="independent",
-            variability="continuous",
-            initial=None,
-            type="Real",
-            unit="s",
-            description="Simulation time",
-        )
+        self._add("time", 0, "time", "s", "Simulation time")
 
-    def _add(self, **kw: object) -> VariableInfo:
-        info = VariableInfo(value_reference=len(self.variables), **kw)  # type: ignore[arg-type]
+    def _add(
+        self, role: str, index: int, name: str, unit: str, description: str, **kw: object
+    ) -> VariableInfo:
+        causality, variability, initial, kind = _ROLE_ATTRIBUTES[role]
+        kw.setdefault("variability", variability)
+        info = VariableInfo(  # type: ignore[arg-type]
+            name=name,
+            role=role,
+            index=index,
+            causality=causality,
+            initial=initial,
+            type=kind,
+            unit=unit,
+            description=description,
+            value_reference=len(self.variables),
+            **kw,
+        )
         self.variables.append(info)
         return info
 
@@ -617,19 +637,10 @@ class VariableTable:
         tunable: bool = False,
     ) -> VariableInfo:
         """A parameter (initial exact), ``fixed`` or ``tunable``."""
+        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        variability = "tunable" if tunable else "fixed"
         return self._add(
-            name=name,
-            role="parameter",
-            index=index,
-            causality="parameter",
-            variability="tunable" if tunable else "fixed",
-            initial="exact",
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            min=_bound(lower),
-            max=_bound(upper),
+            "parameter", index, name, unit, description, variability=variability, **bounds
         )
 
     def input(
@@ -643,95 +654,39 @@ class VariableTable:
         upper: float,
     ) -> VariableInfo:
         """A continuous Real input."""
-        return self._add(
-            name=name,
-            role="input",
-            index=index,
-            causality="input",
-            variability="continuous",
-            initial=None,
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            min=_bound(lower),
-            max=_bound(upper),
-        )
+        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        return self._add("input", index, name, unit, description, **bounds)
 
     def state(
         self, index: int, name: str, unit: str, description: str, start: float, nominal: float
     ) -> VariableInfo:
         """A continuous state (initial exact)."""
         return self._add(
-            name=name,
-            role="state",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="exact",
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            nominal=float(nominal),
+            "state", index, name, unit, description, start=float(start), nominal=float(nominal)
         )
 
     def derivative(self, index: int, state: VariableInfo, unit: str) -> VariableInfo:
         """The derivative of ``state``."""
         return self._add(
-            name=f"der({state.name})",
-            role="derivative",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit=unit,
-            description=f"derivative of {state.name}",
+            "derivative",
+            index,
+            f"der({state.name})",
+            unit,
+            f"derivative of {state.name}",
             derivative_of=state.value_reference,
         )
 
     def output(self, index: int, name: str, unit: str, description: str) -> VariableInfo:
         """A continuous output."""
-        return self._add(
-            name=name,
-            role="output",
-            index=index,
-            causality="output",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit=unit,
-            description=description,
-        )
+        return self._add("output", index, name, unit, description)
 
     def indicator(self, index: int, name: str, description: str) -> VariableInfo:
         """An event indicator (a local, dimensionless Real)."""
-        return self._add(
-            name=name,
-            role="indicator",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit="",
-            description=description,
-        )
+        return self._add("indicator", index, name, "", description)
 
     def mode(self, index: int, name: str, description: str) -> VariableInfo:
         """A switch mode (a local discrete Integer)."""
-        return self._add(
-            name=name,
-            role="mode",
-            index=index,
-            causality="local",
-            variability="discrete",
-            initial="calculated",
-            type="Integer",
-            unit="",
-            description=description,
-        )
+        return self._add("mode", index, name, "", description)
 
 
 def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:

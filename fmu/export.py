@@ -705,10 +705,7 @@ def _declare_parameters_and_inputs(g: SimpleNamespace) -> None:
 
 def _declare_states(g: SimpleNamespace) -> None:
     """FMU states: circuit and mechanics, ledger, period integrals; their derivatives."""
-    d = g.d
-    switched = g.switched
-    system = g.system
-    variables = g.variables
+    d, switched, system, variables = g.d, g.switched, g.system, g.variables
     # FMU states: switched: X (circuit + mechanics); averaged: capacitors + mechanics.
     fmu_states: list[tuple[str, str, str, float, int]] = []  # name, unit, desc, start, X index
     values = system.values
@@ -757,21 +754,13 @@ def _declare_states(g: SimpleNamespace) -> None:
             rate_units.get(st.name)
             or (f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")),
         )
-    g.dname = dname
-    g.e0 = e0
-    g.fmu_states = fmu_states
-    g.ledger_states = ledger_states
-    g.nx = nx
-    g.period_states = period_states
-    g.pm0 = pm0
+    g.dname, g.e0, g.fmu_states, g.ledger_states, g.nx = dname, e0, fmu_states, ledger_states, nx
+    g.period_states, g.pm0 = period_states, pm0
 
 
 def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
     """Outputs computed from sympy expressions."""
-    d = g.d
-    kind = g.kind
-    mech = g.mech
-    system = g.system
+    d, kind, mech, system = g.d, g.kind, g.mech, g.system
     # Outputs: symbolic ones (sym) then the ledger ones computed in C.
     sym_outputs: list[tuple[str, sp.Expr, str, str]] = []
     if kind == "system":
@@ -817,18 +806,9 @@ def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
 
 def _declare_c_outputs(g: SimpleNamespace) -> None:
     """Outputs computed in C (ledger, period means) and every declared dependency."""
-    circuit = g.circuit
-    d = g.d
-    dname = g.dname
-    e0 = g.e0
-    fmu_states = g.fmu_states
-    kind = g.kind
-    mech = g.mech
-    period_states = g.period_states
-    pm0 = g.pm0
-    switched = g.switched
-    sym_outputs = g.sym_outputs
-    variables = g.variables
+    circuit, d, dname, e0, fmu_states, kind = g.circuit, g.d, g.dname, g.e0, g.fmu_states, g.kind
+    mech, period_states, pm0, switched = g.mech, g.period_states, g.pm0, g.switched
+    sym_outputs, variables = g.sym_outputs, g.variables
     # Outputs computed in C from the ledger powers, the energy states, the stored energy
     # and the storage voltage (linear in them; their tangents use the same expressions).
     P_rege, P_loss, P_in, E_st, V_store = sp.symbols("P_rege P_loss P_in E_st V_store")
@@ -904,27 +884,15 @@ def _declare_c_outputs(g: SimpleNamespace) -> None:
         (P_loss, P_in),
         [torque_out, current_out][: len(period_states)],
     )
-    g.c_out_primal = c_out_primal
-    g.c_out_seed = c_out_seed
-    g.c_outputs = c_outputs
-    g.current_out = current_out
-    g.outputs = outputs
-    g.period_means = period_means
-    g.table = table
+    g.c_out_primal, g.c_out_seed, g.c_outputs = c_out_primal, c_out_seed, c_outputs
+    g.current_out, g.outputs, g.period_means, g.table = current_out, outputs, period_means, table
     g.torque_out = torque_out
 
 
 def _declare_switches(g: SimpleNamespace) -> None:
     """Switches, their modes and transitions (diodes, direction, stick/slip), start modes."""
-    branches = g.branches
-    d = g.d
-    fmu_states = g.fmu_states
-    kind = g.kind
-    nch = g.nch
-    nd = g.nd
-    switched = g.switched
-    system = g.system
-    variables = g.variables
+    branches, d, fmu_states, kind, nch, nd = g.branches, g.d, g.fmu_states, g.kind, g.nch, g.nd
+    switched, system, variables = g.switched, g.system, g.variables
     # Switches and transitions.
     switch_names = list(d.channel_names) + ["direction"]
     switch_modes = [("off", "on")] * nch + [("reverse", "forward")]
@@ -964,39 +932,17 @@ def _declare_switches(g: SimpleNamespace) -> None:
         switch_start.append(1 if w0 == 0.0 else 0)  # a shaft starting at rest starts held
     shaft_full = d.nxc + d.mstates.index(d.omega) if stick else 0
     shaft_x = [j for *_r, j in fmu_states].index(shaft_full) if stick else 0
-    g.nz_ind = nz_ind
-    g.shaft_full = shaft_full
-    g.shaft_x = shaft_x
-    g.stick = stick
-    g.switch_modes = switch_modes
-    g.switch_names = switch_names
-    g.switch_start = switch_start
+    g.nz_ind, g.shaft_full, g.shaft_x, g.stick = nz_ind, shaft_full, shaft_x, stick
+    g.switch_modes, g.switch_names, g.switch_start = switch_modes, switch_names, switch_start
     g.transitions = transitions
 
 
 def _c_header(g: SimpleNamespace) -> None:
     """C: the model file's head: includes and sizes."""
-    d = g.d
-    e0 = g.e0
-    fidelity = g.fidelity
-    kind = g.kind
-    name = g.name
-    nb = g.nb
-    nch = g.nch
-    nd = g.nd
-    nmot = g.nmot
-    nv = g.nv
-    nx = g.nx
-    nz_ind = g.nz_ind
-    outputs = g.outputs
-    period_states = g.period_states
-    pm0 = g.pm0
-    shaft_full = g.shaft_full
-    shaft_x = g.shaft_x
-    stick = g.stick
-    switch_names = g.switch_names
-    switched = g.switched
-    system = g.system
+    d, e0, fidelity, kind, name, nb, nch = g.d, g.e0, g.fidelity, g.kind, g.name, g.nb, g.nch
+    nd, nmot, nv, nx, nz_ind, outputs = g.nd, g.nmot, g.nv, g.nx, g.nz_ind, g.outputs
+    period_states, pm0, shaft_full, shaft_x = g.period_states, g.pm0, g.shaft_full, g.shaft_x
+    stick, switch_names, switched, system = g.stick, g.switch_names, g.switched, g.system
     # ---- C code ------------------------------------------------------------------------------
     parts: list[str] = []
     f_index = d.p_index["pwm.frequency"]
@@ -1043,21 +989,13 @@ def _c_header(g: SimpleNamespace) -> None:
 {"" if switched else "#define CC_WITH_MEMO 1"}
 """
     )
-    g.parts = parts
-    g.pwm = pwm
+    g.parts, g.pwm = parts, pwm
 
 
 def _c_netlist_tables(g: SimpleNamespace) -> None:
     """C: the netlist, switch, diode and motor tables."""
-    branches = g.branches
-    current_out = g.current_out
-    d = g.d
-    fmu_states = g.fmu_states
-    nb = g.nb
-    parts = g.parts
-    period_states = g.period_states
-    switched = g.switched
-    system = g.system
+    branches, current_out, d, fmu_states, nb = g.branches, g.current_out, g.d, g.fmu_states, g.nb
+    parts, period_states, switched, system = g.parts, g.period_states, g.switched, g.system
     torque_out = g.torque_out
     # Netlist tables: branch nodes, kinds, states and switches; switch, diode, motor maps.
     parts.append(
@@ -1113,12 +1051,7 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
 
 def _c_circuit(g: SimpleNamespace) -> None:
     """C: branch resistances and EMFs per conduction state, stored energy, powers."""
-    branches = g.branches
-    d = g.d
-    nch = g.nch
-    parts = g.parts
-    pwm = g.pwm
-    symbols = g.symbols
+    branches, d, nch, parts, pwm, symbols = g.branches, g.d, g.nch, g.parts, g.pwm, g.symbols
     # Branch resistances and EMFs per conduction state.
     r_t, r_e, e_t, e_e = [], [], [], []
     for k, b in enumerate(branches):
@@ -1206,11 +1139,7 @@ static void pwm_interval(double duty, double period, double *on, double *off)
 
 def _c_mechanics(g: SimpleNamespace) -> None:
     """C: mechanics, ledger terms and symbolic outputs."""
-    d = g.d
-    kind = g.kind
-    mech = g.mech
-    parts = g.parts
-    sym_outputs = g.sym_outputs
+    d, kind, mech, parts, sym_outputs = g.d, g.kind, g.mech, g.parts, g.sym_outputs
     symbols = g.symbols
     # Mechanics and ledger terms.
     sig = "(const double *p, const double *u, const double *X, const double *I, const double *Pemf, double dirn"
@@ -1253,24 +1182,14 @@ def _c_mechanics(g: SimpleNamespace) -> None:
     )
     shaft_c = f"X[{d.nxc + d.mstates.index(d.omega)}]" if kind == "system" else f"u[{0}]"
     parts.append(f"#define SHAFT_SPEED(u, X) ({shaft_c})")
-    g.sig = sig
-    g.unused = unused
+    g.sig, g.unused = sig, unused
 
 
 def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
     """C: Jacobians of the symbolic blocks, the circuit core, outputs and their tangents."""
-    branches = g.branches
-    c_out_primal = g.c_out_primal
-    c_out_seed = g.c_out_seed
-    c_outputs = g.c_outputs
-    d = g.d
-    fidelity = g.fidelity
-    mech = g.mech
-    parts = g.parts
-    sig = g.sig
-    sym_outputs = g.sym_outputs
-    symbols = g.symbols
-    unused = g.unused
+    branches, c_out_primal, c_out_seed = g.branches, g.c_out_primal, g.c_out_seed
+    c_outputs, d, fidelity, mech, parts, sig = g.c_outputs, g.d, g.fidelity, g.mech, g.parts, g.sig
+    sym_outputs, symbols, unused = g.sym_outputs, g.symbols, g.unused
     # Jacobians of the symbolic blocks over the arguments a = (X, I, Pemf, u); the
     # directional derivatives chain them with the tableau (see model_jacobian).
     args = d.X_syms + d.mstates + d.I_syms + d.Pemf_syms + [sym for _n, sym, *_r in d.inputs]
@@ -1336,9 +1255,7 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
 
 def _c_range_checks(g: SimpleNamespace) -> None:
     """C: range checks of parameters and inputs."""
-    d = g.d
-    parts = g.parts
-    table = g.table
+    d, parts, table = g.d, g.parts, g.table
     # Parameter and input range checks.
     lines = [
         "int model_check_parameter(int vr, double value, const char **message)",
@@ -1382,26 +1299,11 @@ def _c_range_checks(g: SimpleNamespace) -> None:
 
 def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
     """C: model.h's metadata tables; the instantiation token; the exported model."""
-    d = g.d
-    e0 = g.e0
-    fidelity = g.fidelity
-    interface = g.interface
-    kind = g.kind
-    ledger_states = g.ledger_states
-    mech = g.mech
-    name = g.name
-    nx = g.nx
-    nz_ind = g.nz_ind
-    outputs = g.outputs
-    parts = g.parts
-    period_means = g.period_means
-    switch_modes = g.switch_modes
-    switch_names = g.switch_names
-    switch_start = g.switch_start
-    switched = g.switched
-    system = g.system
-    table = g.table
-    transitions = g.transitions
+    d, e0, fidelity, interface, kind = g.d, g.e0, g.fidelity, g.interface, g.kind
+    ledger_states, mech, name, nx, nz_ind = g.ledger_states, g.mech, g.name, g.nx, g.nz_ind
+    outputs, parts, period_means, switch_modes = g.outputs, g.parts, g.period_means, g.switch_modes
+    switch_names, switch_start, switched = g.switch_names, g.switch_start, g.switched
+    system, table, transitions = g.system, g.table, g.transitions
     # Metadata tables of model.h.
     parts.append(
         _metadata(

@@ -75,9 +75,6 @@ from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
 
 from .generate import (
-    _CAUSALITY_ENUM,
-    _ROLE_ENUM,
-    _VARIABILITY_ENUM,
     DefaultExperiment,
     GeneratedModel,
     VariableInfo,
@@ -86,7 +83,10 @@ from .generate import (
     _c_double,
     _c_string,
     _range_text,
+    c_array,
     c_assignments,
+    c_switch_tables,
+    c_variable_table,
 )
 
 __all__ = ["export", "ExportedModel", "generate_system_model", "FIDELITIES", "KINDS"]
@@ -491,8 +491,7 @@ def _branch(circuit, name: str):
 
 
 def _array(ctype: str, name: str, values: list[str], dummy: str = "0") -> str:
-    body = ", ".join(values) if values else f"{dummy} /* unused */"
-    return f"static const {ctype} {name}[{max(len(values), 1)}] = {{{body}}};"
+    return c_array(ctype, name, values, dummy, storage="static ")
 
 
 def _function(signature: str, targets: list[str], exprs: list, symbols, unused: str) -> str:
@@ -1393,24 +1392,6 @@ def _metadata(
     energy_states=(),
     period_means=(),
 ) -> str:
-    rows = []
-    for v in table:
-        start = v.start if v.start is not None else 0.0
-        rows.append(
-            f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
-            f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, {_VARIABILITY_ENUM[v.variability]}, "
-            f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
-            f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
-        )
-    offsets, acc = [], 0
-    for modes in switch_modes:
-        offsets.append(str(acc))
-        acc += len(modes)
-
-    def arr(ctype: str, aname: str, values: list[str], dummy: str) -> str:
-        body = ", ".join(values) if values else f"{dummy} /* unused */"
-        return f"const {ctype} {aname}[{max(len(values), 1)}] = {{{body}}};"
-
     nz = len(indicator_names)
     # Guards are currents [A] and voltages [V] (direction: speed [rad/s]); nominal 1
     # gives the Python engine's 1e-9 hysteresis.
@@ -1431,29 +1412,17 @@ def _metadata(
             f"const int model_stiff = {1 if switched else 0};",
             *_exact_tables(exact, nx, energy_states),
             f"const int model_n_period_means = {len(period_means)};",
-            arr("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
-            arr("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
-            f"const ModelVariable model_variables[{len(table)}] = {{",
-            *rows,
-            "};",
-            arr("double", "model_state_nominals", ["1.0"] * nx, "1.0"),
-            arr("double", "model_indicator_nominals", ["1.0"] * nz, "1.0"),
-            arr("int", "model_input_sampled", ["1" if s else "0" for s in sampled], "0"),
-            arr("int", "model_switch_n_modes", [str(len(m)) for m in switch_modes], "2"),
-            arr("int", "model_switch_start", [str(s) for s in switch_start], "0"),
-            arr("char *const", "model_switch_names", [_c_string(s) for s in switch_names], '""'),
-            arr("int", "model_switch_mode_offset", offsets, "0"),
-            arr(
-                "char *const",
-                "model_mode_names",
-                [_c_string(m) for modes in switch_modes for m in modes],
-                '""',
-            ),
-            arr(
-                "char *const",
-                "model_indicator_names",
-                [_c_string(s) for s in indicator_names],
-                '""',
+            c_array("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
+            c_array("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
+            *c_variable_table(table),
+            *c_switch_tables(
+                ["1.0"] * nx,
+                ["1.0"] * nz,
+                sampled,
+                switch_names,
+                switch_modes,
+                switch_start,
+                indicator_names,
             ),
             "",
         ]

@@ -846,6 +846,57 @@ def _c_comment(text: str) -> str:
 # ---- code generation ------------------------------------------------------------------------
 
 
+def c_array(ctype: str, name: str, values: list[str], dummy: str, storage: str = "") -> str:
+    """A C array definition; an empty one holds ``dummy`` (C has no zero-size arrays)."""
+    body = ", ".join(values) if values else f"{dummy} /* unused */"
+    return f"{storage}const {ctype} {name}[{max(len(values), 1)}] = {{{body}}};"
+
+
+def c_variable_table(variables: Sequence[VariableInfo]) -> list[str]:
+    """Lines of the ``model_variables`` table of ``model.h``."""
+    rows = [f"const ModelVariable model_variables[{len(variables)}] = {{"]
+    for v in variables:
+        start = v.start if v.start is not None else 0.0
+        rows.append(
+            f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
+            f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, {_VARIABILITY_ENUM[v.variability]}, "
+            f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
+            f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
+        )
+    return [*rows, "};"]
+
+
+def c_switch_tables(
+    state_nominals: list[str],
+    indicator_nominals: list[str],
+    sampled: Sequence[bool],
+    switch_names: Sequence[str],
+    switch_modes: Sequence[Sequence[str]],
+    switch_start: Sequence[int],
+    indicator_names: Sequence[str],
+) -> list[str]:
+    """Lines of the nominal, sampled-input, switch, mode and indicator tables of ``model.h``."""
+    offsets = [str(sum(len(m) for m in switch_modes[:k])) for k in range(len(switch_modes))]
+    return [
+        c_array("double", "model_state_nominals", state_nominals, "1.0"),
+        c_array("double", "model_indicator_nominals", indicator_nominals, "1.0"),
+        c_array("int", "model_input_sampled", ["1" if s else "0" for s in sampled], "0"),
+        c_array("int", "model_switch_n_modes", [str(len(m)) for m in switch_modes], "2"),
+        c_array("int", "model_switch_start", [str(s) for s in switch_start], "0"),
+        c_array("char *const", "model_switch_names", [_c_string(s) for s in switch_names], '""'),
+        c_array("int", "model_switch_mode_offset", offsets, "0"),
+        c_array(
+            "char *const",
+            "model_mode_names",
+            [_c_string(m) for modes in switch_modes for m in modes],
+            '""',
+        ),
+        c_array(
+            "char *const", "model_indicator_names", [_c_string(s) for s in indicator_names], '""'
+        ),
+    ]
+
+
 @dataclass(frozen=True)
 class GeneratedModel:
     """Result of `generate_model_c`."""
@@ -1006,71 +1057,18 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
 
     def tables(self, variables: list[VariableInfo]) -> str:
         spec = self.spec
-        rows = []
-        for v in variables:
-            start = v.start if v.start is not None else 0.0
-            rows.append(
-                f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
-                f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, "
-                f"{_VARIABILITY_ENUM[v.variability]}, "
-                f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
-                f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
-            )
-
-        def array(ctype: str, name: str, values: list[str], dummy: str) -> str:
-            body = ", ".join(values) if values else f"{dummy} /* unused */"
-            size = len(values) if values else 1
-            return f"const {ctype} {name}[{size}] = {{{body}}};"
-
         parts = [
             f"const int model_n_variables = {len(variables)};",
-            f"const ModelVariable model_variables[{len(variables)}] = {{",
-            *rows,
-            "};",
+            *c_variable_table(variables),
             "",
-            array(
-                "double", "model_state_nominals", [_c_double(x.nominal) for x in spec.states], "1.0"
-            ),
-            array(
-                "double",
-                "model_indicator_nominals",
+            *c_switch_tables(
+                [_c_double(x.nominal) for x in spec.states],
                 [_c_double(t.nominal) for t in spec.transitions],
-                "1.0",
-            ),
-            array(
-                "int",
-                "model_input_sampled",
-                ["1" if u.sampled else "0" for u in spec.inputs],
-                "0",
-            ),
-            array("int", "model_switch_n_modes", [str(len(s.modes)) for s in spec.switches], "2"),
-            array("int", "model_switch_start", [str(s.start) for s in spec.switches], "0"),
-            array(
-                "char *const",
-                "model_switch_names",
-                [_c_string(s.name) for s in spec.switches],
-                '""',
-            ),
-            array(
-                "int",
-                "model_switch_mode_offset",
-                [
-                    str(sum(len(t.modes) for t in spec.switches[:k]))
-                    for k in range(len(spec.switches))
-                ],
-                "0",
-            ),
-            array(
-                "char *const",
-                "model_mode_names",
-                [_c_string(m) for s in spec.switches for m in s.modes],
-                '""',
-            ),
-            array(
-                "char *const",
-                "model_indicator_names",
-                [_c_string(_indicator_name(spec, t)) for t in spec.transitions],
-                '""',
+                [u.sampled for u in spec.inputs],
+                [s.name for s in spec.switches],
+                [s.modes for s in spec.switches],
+                [s.start for s in spec.switches],
+                [_indicator_name(spec, t) for t in spec.transitions],
             ),
         ]
         return "\n".join(parts) + "\n"

@@ -392,68 +392,85 @@ def _free_symbols(expr: object) -> set[sp.Symbol]:
     return set(sp.sympify(expr).free_symbols)
 
 
+class _Claims:
+    """The variable names and symbols of a spec seen so far, and who claimed each."""
+
+    def __init__(self, time: sp.Symbol) -> None:
+        self.names: dict[str, str] = {"time": "the independent variable"}
+        self.symbols: dict[sp.Symbol, str] = {time: "time"}
+
+    def name(self, name: str, what: str) -> None:
+        _check_name(name, what)
+        if name in self.names:
+            raise ValueError(
+                f"variable name {name!r} of {what} is already used by {self.names[name]}"
+            )
+        self.names[name] = what
+
+    def symbol(self, symbol: sp.Symbol, what: str) -> None:
+        if not isinstance(symbol, sp.Symbol):
+            raise ValueError(f"{what}: {symbol!r} is not a sympy Symbol")
+        if symbol in self.symbols:
+            raise ValueError(f"symbol {symbol} of {what} is already used by {self.symbols[symbol]}")
+        self.symbols[symbol] = what
+
+
+def _check_symbols(expr: object, allowed: set[sp.Symbol], what: str) -> None:
+    extra = _free_symbols(expr) - allowed
+    if extra:
+        raise ValueError(f"{what} uses unknown or inadmissible symbols {sorted(map(str, extra))}")
+
+
 def _validate(spec: SwitchedModelSpec) -> None:
     if not _C_IDENTIFIER.match(spec.name):
         raise ValueError(f"model name {spec.name!r} must be a C identifier")
     if len(spec.states) == 0 and len(spec.outputs) == 0:
         raise ValueError(f"model {spec.name!r} has neither states nor outputs")
-    names: dict[str, str] = {"time": "the independent variable"}
-    symbols: dict[sp.Symbol, str] = {spec.time: "time"}
+    claims = _Claims(spec.time)
+    _validate_variables(spec, claims)
+    _validate_switches(spec, claims)
+    everything = set(claims.symbols)
+    _validate_timing(spec)
+    _validate_expressions(spec, everything)
+    _validate_transitions(spec, claims, everything)
 
-    def claim_name(name: str, what: str) -> None:
-        _check_name(name, what)
-        if name in names:
-            raise ValueError(f"variable name {name!r} of {what} is already used by {names[name]}")
-        names[name] = what
 
-    def claim_symbol(symbol: sp.Symbol, what: str) -> None:
-        if not isinstance(symbol, sp.Symbol):
-            raise ValueError(f"{what}: {symbol!r} is not a sympy Symbol")
-        if symbol in symbols:
-            raise ValueError(f"symbol {symbol} of {what} is already used by {symbols[symbol]}")
-        symbols[symbol] = what
-
-    for p in spec.parameters:
-        what = f"parameter {p.variable_name!r}"
-        claim_name(p.variable_name, what)
-        claim_symbol(p.symbol, what)
-        if not math.isfinite(p.start) or not _in_range(
-            p.start, p.lower, p.upper, p.lower_open, p.upper_open
+def _validate_variables(spec: SwitchedModelSpec, claims: _Claims) -> None:
+    """Parameters, inputs, states and outputs: names, symbols, start values, nominals."""
+    ranged = [("parameter", p) for p in spec.parameters] + [("input", u) for u in spec.inputs]
+    for role, v in ranged:
+        what = f"{role} {v.variable_name!r}"
+        claims.name(v.variable_name, what)
+        claims.symbol(v.symbol, what)
+        if not math.isfinite(v.start) or not _in_range(
+            v.start, v.lower, v.upper, v.lower_open, v.upper_open
         ):
             raise ValueError(
-                f"{what}: start value {p.start!r} is outside "
-                f"{_range_text(p.lower, p.upper, p.lower_open, p.upper_open, p.unit)}"
-            )
-    for u in spec.inputs:
-        what = f"input {u.variable_name!r}"
-        claim_name(u.variable_name, what)
-        claim_symbol(u.symbol, what)
-        if not math.isfinite(u.start) or not _in_range(
-            u.start, u.lower, u.upper, u.lower_open, u.upper_open
-        ):
-            raise ValueError(
-                f"{what}: start value {u.start!r} is outside "
-                f"{_range_text(u.lower, u.upper, u.lower_open, u.upper_open, u.unit)}"
+                f"{what}: start value {v.start!r} is outside "
+                f"{_range_text(v.lower, v.upper, v.lower_open, v.upper_open, v.unit)}"
             )
     for x in spec.states:
         what = f"state {x.variable_name!r}"
-        claim_name(x.variable_name, what)
-        names[f"der({x.variable_name})"] = f"derivative of {what}"
-        claim_symbol(x.symbol, what)
+        claims.name(x.variable_name, what)
+        claims.names[f"der({x.variable_name})"] = f"derivative of {what}"
+        claims.symbol(x.symbol, what)
         if not math.isfinite(x.start):
             raise ValueError(f"{what}: start value {x.start!r} is not finite")
         if not (x.nominal > 0 and math.isfinite(x.nominal)):
             raise ValueError(f"{what}: nominal {x.nominal!r} must be positive")
     for y in spec.outputs:
-        claim_name(y.name, f"output {y.name!r}")
+        claims.name(y.name, f"output {y.name!r}")
+
+
+def _validate_switches(spec: SwitchedModelSpec, claims: _Claims) -> None:
     switch_names: set[str] = set()
     for s in spec.switches:
         what = f"switch {s.name!r}"
         if s.name in switch_names:
             raise ValueError(f"{what} is defined twice")
         switch_names.add(s.name)
-        claim_name(f"mode.{s.name}", what)
-        claim_symbol(s.symbol, what)
+        claims.name(f"mode.{s.name}", what)
+        claims.symbol(s.symbol, what)
         if len(s.modes) < 2 or len(set(s.modes)) != len(s.modes):
             raise ValueError(f"{what}: needs at least two distinct modes, got {s.modes!r}")
         if not 0 <= s.start < len(s.modes):
@@ -461,34 +478,31 @@ def _validate(spec: SwitchedModelSpec) -> None:
         if s.gate is not None and len(s.modes) != 2:
             raise ValueError(f"{what}: a PWM gate has exactly two modes (off, on)")
 
+
+def _validate_timing(spec: SwitchedModelSpec) -> None:
+    """The sample period and the PWM gates' times: parameters (and sampled inputs) only."""
     params = {p.symbol for p in spec.parameters}
     sampled = {u.symbol for u in spec.inputs if u.sampled}
-    everything = set(symbols)
-
-    def check_symbols(expr: object, allowed: set[sp.Symbol], what: str) -> None:
-        extra = _free_symbols(expr) - allowed
-        if extra:
-            raise ValueError(
-                f"{what} uses unknown or inadmissible symbols {sorted(map(str, extra))}"
-            )
-
     if any(u.sampled for u in spec.inputs) and spec.sample_period is None:
         raise ValueError("sampled inputs need a sample_period")
     if spec.sample_period is not None:
-        check_symbols(spec.sample_period, params, "sample_period (parameters only)")
-        check_symbols(spec.sample_phase, params, "sample_phase (parameters only)")
+        _check_symbols(spec.sample_period, params, "sample_period (parameters only)")
+        _check_symbols(spec.sample_phase, params, "sample_phase (parameters only)")
     for s in spec.switches:
         if s.gate is None:
             continue
-        check_symbols(s.gate.period, params, f"gate {s.name!r} period (parameters only)")
-        check_symbols(s.gate.phase, params, f"gate {s.name!r} phase (parameters only)")
-        check_symbols(
+        _check_symbols(s.gate.period, params, f"gate {s.name!r} period (parameters only)")
+        _check_symbols(s.gate.phase, params, f"gate {s.name!r} phase (parameters only)")
+        _check_symbols(
             s.gate.on, params | sampled, f"gate {s.name!r} on (parameters, sampled inputs)"
         )
-        check_symbols(
+        _check_symbols(
             s.gate.off, params | sampled, f"gate {s.name!r} off (parameters, sampled inputs)"
         )
 
+
+def _validate_expressions(spec: SwitchedModelSpec, everything: set[sp.Symbol]) -> None:
+    """Derivatives and outputs: one per configuration where given per configuration."""
     configurations = set(spec.configurations)
 
     def check_per_configuration(item: object, length: int | None, what: str) -> None:
@@ -501,20 +515,24 @@ def _validate(spec: SwitchedModelSpec) -> None:
                 if length is not None and len(v) != length:
                     raise ValueError(f"{what}[{k}]: expected {length} expressions, got {len(v)}")
                 for e in v if length is not None else [v]:
-                    check_symbols(e, everything, f"{what}[{k}]")
+                    _check_symbols(e, everything, f"{what}[{k}]")
         else:
             if length is not None:
                 if len(item) != length:
                     raise ValueError(f"{what}: expected {length} expressions, got {len(item)}")
                 for e in item:
-                    check_symbols(e, everything, what)
+                    _check_symbols(e, everything, what)
             else:
-                check_symbols(item, everything, what)
+                _check_symbols(item, everything, what)
 
     check_per_configuration(spec.derivatives, len(spec.states), "derivatives")
     for y in spec.outputs:
         check_per_configuration(y.expr, None, f"output {y.name!r}")
 
+
+def _validate_transitions(
+    spec: SwitchedModelSpec, claims: _Claims, everything: set[sp.Symbol]
+) -> None:
     by_name = {s.name: s for s in spec.switches}
     for tr in spec.transitions:
         if tr.switch not in by_name:
@@ -526,10 +544,10 @@ def _validate(spec: SwitchedModelSpec) -> None:
         dst = spec.mode_index(sw, tr.target)
         if src == dst:
             raise ValueError(f"transition of {sw.name!r} from mode {src} to itself")
-        check_symbols(tr.guard, everything, f"guard of transition {sw.name} {src}->{dst}")
+        _check_symbols(tr.guard, everything, f"guard of transition {sw.name} {src}->{dst}")
         if not (tr.nominal > 0 and math.isfinite(tr.nominal)):
             raise ValueError(f"transition of {sw.name!r}: nominal must be positive")
-        claim_name(_indicator_name(spec, tr), f"event indicator of {sw.name}")
+        claims.name(_indicator_name(spec, tr), f"event indicator of {sw.name}")
 
 
 def _indicator_name(spec: SwitchedModelSpec, tr: Transition) -> str:

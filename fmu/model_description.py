@@ -232,79 +232,17 @@ def model_description_xml(
     variables = generated.variables
     me = interface in ("me", "both")
     cs = interface in ("cs", "both")
-    common = {
-        "modelIdentifier": spec.name,
-        "needsExecutionTool": "false",
-        "canBeInstantiatedOnlyOncePerProcess": "false",
-    }
     attributes = {"fmiVersion": fmi_version}
     attributes.update(_common_attributes(spec))
     if fmi_version == "2.0":
         attributes["guid"] = generated.token
         attributes["numberOfEventIndicators"] = str(len(spec.transitions))
         root = ET.Element("fmiModelDescription", attributes)
-        caps = {
-            **common,
-            "canNotUseMemoryManagementFunctions": "false",
-            "canGetAndSetFMUstate": "true",
-            "canSerializeFMUstate": "true",
-            "providesDirectionalDerivative": "true",
-        }
-        if me:
-            element = ET.SubElement(
-                root, "ModelExchange", {**caps, "completedIntegratorStepNotNeeded": "true"}
-            )
-            _source_files(element, source_files)
-        if cs:
-            element = ET.SubElement(
-                root,
-                "CoSimulation",
-                {
-                    **caps,
-                    "canHandleVariableCommunicationStepSize": "true",
-                    "canInterpolateInputs": "false",
-                    "maxOutputDerivativeOrder": "0",
-                    "canRunAsynchronuously": "false",
-                },
-            )
-            _source_files(element, source_files)
+        _interfaces_fmi2(root, spec.name, me, cs, source_files)
     else:
         attributes["instantiationToken"] = generated.token
         root = ET.Element("fmiModelDescription", attributes)
-        caps = {
-            **common,
-            "canGetAndSetFMUState": "true",
-            "canSerializeFMUState": "true",
-            "providesDirectionalDerivatives": "true",
-            "providesAdjointDerivatives": "false",
-            "providesPerElementDependencies": "false",
-        }
-        if me:
-            ET.SubElement(
-                root,
-                "ModelExchange",
-                {
-                    **caps,
-                    "needsCompletedIntegratorStep": "false",
-                    "providesEvaluateDiscreteStates": "false",
-                },
-            )
-        if cs:
-            ET.SubElement(
-                root,
-                "CoSimulation",
-                {
-                    **caps,
-                    "canHandleVariableCommunicationStepSize": "true",
-                    "maxOutputDerivativeOrder": "0",
-                    "providesIntermediateUpdate": "false",
-                    "mightReturnEarlyFromDoStep": "true",
-                    "canReturnEarlyAfterIntermediateUpdate": "false",
-                    "hasEventMode": "true",
-                    "providesEvaluateDiscreteStates": "false",
-                },
-            )
-
+        _interfaces_fmi3(root, spec.name, me, cs)
     units = _units_element(variables)
     if units is not None:
         root.append(units)
@@ -312,7 +250,89 @@ def model_description_xml(
     experiment = _default_experiment(spec)
     if experiment is not None:
         root.append(experiment)
+    _model_variables(root, variables, fmi_version)
+    if fmi_version == "2.0":
+        _model_structure_fmi2(root, variables)
+    else:
+        _model_structure_fmi3(root, variables, me)
+    ET.indent(root, space="  ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
+
+def _capabilities(model_identifier: str) -> dict[str, str]:
+    """The attributes both versions' interface elements share."""
+    return {
+        "modelIdentifier": model_identifier,
+        "needsExecutionTool": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+    }
+
+
+def _interfaces_fmi2(
+    root: ET.Element, name: str, me: bool, cs: bool, source_files: Sequence[str]
+) -> None:
+    caps = {
+        **_capabilities(name),
+        "canNotUseMemoryManagementFunctions": "false",
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
+        "providesDirectionalDerivative": "true",
+    }
+    if me:
+        element = ET.SubElement(
+            root, "ModelExchange", {**caps, "completedIntegratorStepNotNeeded": "true"}
+        )
+        _source_files(element, source_files)
+    if cs:
+        element = ET.SubElement(
+            root,
+            "CoSimulation",
+            {
+                **caps,
+                "canHandleVariableCommunicationStepSize": "true",
+                "canInterpolateInputs": "false",
+                "maxOutputDerivativeOrder": "0",
+                "canRunAsynchronuously": "false",
+            },
+        )
+        _source_files(element, source_files)
+
+
+def _interfaces_fmi3(root: ET.Element, name: str, me: bool, cs: bool) -> None:
+    caps = {
+        **_capabilities(name),
+        "canGetAndSetFMUState": "true",
+        "canSerializeFMUState": "true",
+        "providesDirectionalDerivatives": "true",
+        "providesAdjointDerivatives": "false",
+        "providesPerElementDependencies": "false",
+    }
+    if me:
+        me_caps = {
+            "needsCompletedIntegratorStep": "false",
+            "providesEvaluateDiscreteStates": "false",
+        }
+        ET.SubElement(root, "ModelExchange", {**caps, **me_caps})
+    if cs:
+        ET.SubElement(
+            root,
+            "CoSimulation",
+            {
+                **caps,
+                "canHandleVariableCommunicationStepSize": "true",
+                "maxOutputDerivativeOrder": "0",
+                "providesIntermediateUpdate": "false",
+                "mightReturnEarlyFromDoStep": "true",
+                "canReturnEarlyAfterIntermediateUpdate": "false",
+                "hasEventMode": "true",
+                "providesEvaluateDiscreteStates": "false",
+            },
+        )
+
+
+def _model_variables(
+    root: ET.Element, variables: Sequence[VariableInfo], fmi_version: FmiVersion
+) -> None:
     model_variables = ET.SubElement(root, "ModelVariables")
     for v in variables:
         attributes = _variable_attributes(v)
@@ -322,47 +342,54 @@ def model_description_xml(
                 ET.SubElement(scalar, "Integer")
             else:
                 ET.SubElement(scalar, "Real", _real_attributes(v, fmi_version))
+        elif v.type == "Integer":
+            ET.SubElement(model_variables, "Int32", attributes)
         else:
-            if v.type == "Integer":
-                ET.SubElement(model_variables, "Int32", attributes)
-            else:
-                attributes.update(_real_attributes(v, fmi_version))
-                ET.SubElement(model_variables, "Float64", attributes)
+            attributes.update(_real_attributes(v, fmi_version))
+            ET.SubElement(model_variables, "Float64", attributes)
 
+
+def _unknowns(variables: Sequence[VariableInfo]):
+    """Outputs, derivatives, event indicators and initial unknowns, in table order."""
     outputs = [v for v in variables if v.role == "output"]
     derivatives = [v for v in variables if v.role == "derivative"]
     indicators = [v for v in variables if v.role == "indicator"]
     initial = sorted(outputs + derivatives, key=lambda v: v.value_reference)
-    structure = ET.SubElement(root, "ModelStructure")
-    if fmi_version == "2.0":
-        for tag, items in (
-            ("Outputs", outputs),
-            ("Derivatives", derivatives),
-            ("InitialUnknowns", initial),
-        ):
-            if items:
-                group = ET.SubElement(structure, tag)
-                for v in items:
-                    attrs = {"index": str(v.value_reference + 1)}
-                    if tag != "InitialUnknowns" and v.dependencies is not None:
-                        # FMI 2.0 counts ScalarVariables from 1.
-                        attrs["dependencies"] = " ".join(str(k + 1) for k in v.dependencies)
-                    ET.SubElement(group, "Unknown", attrs)
-    else:
-        for tag, items in (("Output", outputs), ("ContinuousStateDerivative", derivatives)):
-            for v in items:
-                attrs = {"valueReference": str(v.value_reference)}
-                if v.dependencies is not None:
-                    attrs["dependencies"] = " ".join(str(k) for k in v.dependencies)
-                ET.SubElement(structure, tag, attrs)
-        for v in initial:
-            ET.SubElement(structure, "InitialUnknown", valueReference=str(v.value_reference))
-        if me:
-            for v in indicators:
-                ET.SubElement(structure, "EventIndicator", valueReference=str(v.value_reference))
+    return outputs, derivatives, indicators, initial
 
-    ET.indent(root, space="  ")
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+def _model_structure_fmi2(root: ET.Element, variables: Sequence[VariableInfo]) -> None:
+    outputs, derivatives, _indicators, initial = _unknowns(variables)
+    structure = ET.SubElement(root, "ModelStructure")
+    for tag, items in (
+        ("Outputs", outputs),
+        ("Derivatives", derivatives),
+        ("InitialUnknowns", initial),
+    ):
+        if items:
+            group = ET.SubElement(structure, tag)
+            for v in items:
+                attrs = {"index": str(v.value_reference + 1)}
+                if tag != "InitialUnknowns" and v.dependencies is not None:
+                    # FMI 2.0 counts ScalarVariables from 1.
+                    attrs["dependencies"] = " ".join(str(k + 1) for k in v.dependencies)
+                ET.SubElement(group, "Unknown", attrs)
+
+
+def _model_structure_fmi3(root: ET.Element, variables: Sequence[VariableInfo], me: bool) -> None:
+    outputs, derivatives, indicators, initial = _unknowns(variables)
+    structure = ET.SubElement(root, "ModelStructure")
+    for tag, items in (("Output", outputs), ("ContinuousStateDerivative", derivatives)):
+        for v in items:
+            attrs = {"valueReference": str(v.value_reference)}
+            if v.dependencies is not None:
+                attrs["dependencies"] = " ".join(str(k) for k in v.dependencies)
+            ET.SubElement(structure, tag, attrs)
+    for v in initial:
+        ET.SubElement(structure, "InitialUnknown", valueReference=str(v.value_reference))
+    if me:
+        for v in indicators:
+            ET.SubElement(structure, "EventIndicator", valueReference=str(v.value_reference))
 
 
 def _source_files(element: ET.Element, source_files: Sequence[str]) -> None:

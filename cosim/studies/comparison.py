@@ -189,38 +189,9 @@ def _quantity(unit: str, sw: float, av: float, floor: float = 0.0) -> dict[str, 
     }
 
 
-def compare_results(
-    switched: Result,
-    averaged: Result,
-    *,
-    window: float = 0.2,
-    period: float | None = None,
-    mechanical_states: Sequence[str] | None = None,
-) -> Comparison:
-    """Compare two runs of one system (switched first) on their common time span.
-
-    Parameters
-    ----------
-    switched, averaged : Result
-        Runs of the same system from the same initial state and inputs.
-    window : float
-        Fraction of the run, rounded up to whole PWM periods, over which cycle-average
-        quantities are taken [1], in (0, 1].
-    period : float, optional
-        PWM period [s] (default: from the switched run's cycle starts).
-    mechanical_states : sequence of str, optional
-        States of the link trajectory (default: the states not in A or V).
-    """
-    window = check_value("window", window, 0.0, 1.0, lower_open=True)
-    if switched.system != averaged.system:
-        raise ParameterError(
-            f"averaged.system = {averaged.system!r} differs from switched.system = "
-            f"{switched.system!r}; accepted: runs of one system"
-        )
+def _averaging_window(switched: Result, window: float, period: float) -> tuple[float, float]:
+    """The last ``window`` of the run in whole PWM periods, on the switched run's boundaries."""
     t0, t_last = float(switched.t[0]), float(switched.t[-1])
-    if period is None:
-        ct = switched.cycle["t"] if switched.cycle is not None else np.array([t0])
-        period = float(ct[1] - ct[0]) if len(ct) > 1 else t_last - t0
     # The window is whole PWM periods: it ends at the last complete period.
     t1 = t_last
     if switched.cycle is not None:
@@ -237,6 +208,13 @@ def compare_results(
         ta = float(
             starts[min(np.searchsorted(starts, ta - 1e-12 * max(1.0, abs(ta))), len(starts) - 1)]
         )
+    return ta, t1
+
+
+def _quantities(
+    switched: Result, averaged: Result, ta: float, t1: float
+) -> dict[str, dict[str, Any]]:
+    """The compared quantities: window means, ledger terms, ripple, peaks, losses."""
     ex = switched.extra
     q: dict[str, dict[str, Any]] = {}
     means = {}
@@ -280,6 +258,13 @@ def compare_results(
     e_floor = 1e-9 * max(abs(ls.E), abs(la.E), sum(abs(v) for v in lks.values()))
     for kind in sorted(set(lks) | set(lka)):
         q[f"loss.{kind}"] = _quantity("J", lks.get(kind, 0.0), lka.get(kind, 0.0), e_floor)
+    return q
+
+
+def _trajectory_errors(
+    switched: Result, averaged: Result, mechanical_states: Sequence[str] | None
+) -> dict[str, dict[str, Any]]:
+    """RMS and largest differences of the link trajectory (default: non-electrical states)."""
     traj = {}
     if mechanical_states is None:
         mechanical_states = [
@@ -294,6 +279,45 @@ def compare_results(
             "rms_switched": ref,
             "relative_rms_error": rms / ref if ref > 0 else (0.0 if rms == 0 else math.inf),
         }
+    return traj
+
+
+def compare_results(
+    switched: Result,
+    averaged: Result,
+    *,
+    window: float = 0.2,
+    period: float | None = None,
+    mechanical_states: Sequence[str] | None = None,
+) -> Comparison:
+    """Compare two runs of one system (switched first) on their common time span.
+
+    Parameters
+    ----------
+    switched, averaged : Result
+        Runs of the same system from the same initial state and inputs.
+    window : float
+        Fraction of the run, rounded up to whole PWM periods, over which cycle-average
+        quantities are taken [1], in (0, 1].
+    period : float, optional
+        PWM period [s] (default: from the switched run's cycle starts).
+    mechanical_states : sequence of str, optional
+        States of the link trajectory (default: the states not in A or V).
+    """
+    window = check_value("window", window, 0.0, 1.0, lower_open=True)
+    if switched.system != averaged.system:
+        raise ParameterError(
+            f"averaged.system = {averaged.system!r} differs from switched.system = "
+            f"{switched.system!r}; accepted: runs of one system"
+        )
+    t0, t_last = float(switched.t[0]), float(switched.t[-1])
+    if period is None:
+        ct = switched.cycle["t"] if switched.cycle is not None else np.array([t0])
+        period = float(ct[1] - ct[0]) if len(ct) > 1 else t_last - t0
+    ta, t1 = _averaging_window(switched, window, period)
+    q = _quantities(switched, averaged, ta, t1)
+    traj = _trajectory_errors(switched, averaged, mechanical_states)
+    ls, la = switched.ledger, averaged.ledger
     f_pwm = switched.parameters.get("pwm.frequency", 1.0 / period)
     info = {
         "t_span": [t0, t_last],

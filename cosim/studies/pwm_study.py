@@ -410,6 +410,49 @@ def _write_settings(store: Path, settings: Mapping[str, Any]) -> None:
         path.write_text(json.dumps(settings, indent=2, sort_keys=True) + "\n")
 
 
+def _check_point_settings(settle_time_constants: float, average_periods: int) -> None:
+    if not (settle_time_constants >= 0 and math.isfinite(settle_time_constants)):
+        raise ParameterError(
+            f"settle_time_constants = {settle_time_constants!r}; accepted: >= 0 (finite)"
+        )
+    if isinstance(average_periods, bool) or not isinstance(average_periods, int):
+        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
+    if average_periods < 2:
+        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
+
+
+def _study_grid(
+    system: System,
+    f_pwm: ArrayLike | str | None,
+    u: ArrayLike | str | None,
+    params: Mapping[str, ArrayLike | str] | None,
+) -> tuple[Grid, dict[str, str]]:
+    """The study's grid (every value checked before any run) and its parameter axes."""
+    axes: dict[str, np.ndarray] = {
+        "f_pwm": _axis_values("f_pwm", system.pwm.frequency if f_pwm is None else f_pwm),
+        "u": _axis_values("u", system.u if u is None else u),
+    }
+    for f in axes["f_pwm"]:  # the device models' range, before any run
+        check_frequency(float(f), "f_pwm")
+    bad_u = axes["u"][(axes["u"] < 0) | (axes["u"] > 1)]
+    if bad_u.size:
+        raise ParameterError(f"u = {float(bad_u[0])!r}; accepted: [0, 1]")
+    units = {"f_pwm": "Hz", "u": "1"}
+    axis_params: dict[str, str] = {}
+    for name, values in (params or {}).items():
+        if name == "pwm.frequency":
+            raise ParameterError("params: 'pwm.frequency' is the f_pwm axis; use f_pwm=")
+        axis = _axis_name(name)
+        if axis in axes or axis in axis_params:
+            raise ParameterError(f"params: {name!r} gives axis {axis!r} twice")
+        vals = _axis_values(axis, values)
+        for v in vals:  # name and range checked before any run
+            system.with_parameters({name: float(v)})
+        axes[axis], axis_params[axis] = vals, name
+        units[axis] = system.parameters[name].unit
+    return Grid(axes, units), axis_params
+
+
 def sweep(
     system: System,
     *,
@@ -467,37 +510,8 @@ def sweep(
     """
     if not isinstance(system, System):
         raise ParameterError(f"system = {system!r}; accepted: a cosim.system.System")
-    if not (settle_time_constants >= 0 and math.isfinite(settle_time_constants)):
-        raise ParameterError(
-            f"settle_time_constants = {settle_time_constants!r}; accepted: >= 0 (finite)"
-        )
-    if isinstance(average_periods, bool) or not isinstance(average_periods, int):
-        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
-    if average_periods < 2:
-        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
-    axes: dict[str, np.ndarray] = {
-        "f_pwm": _axis_values("f_pwm", system.pwm.frequency if f_pwm is None else f_pwm),
-        "u": _axis_values("u", system.u if u is None else u),
-    }
-    for f in axes["f_pwm"]:  # the device models' range, before any run
-        check_frequency(float(f), "f_pwm")
-    bad_u = axes["u"][(axes["u"] < 0) | (axes["u"] > 1)]
-    if bad_u.size:
-        raise ParameterError(f"u = {float(bad_u[0])!r}; accepted: [0, 1]")
-    units = {"f_pwm": "Hz", "u": "1"}
-    axis_params: dict[str, str] = {}
-    for name, values in (params or {}).items():
-        if name == "pwm.frequency":
-            raise ParameterError("params: 'pwm.frequency' is the f_pwm axis; use f_pwm=")
-        axis = _axis_name(name)
-        if axis in axes or axis in axis_params:
-            raise ParameterError(f"params: {name!r} gives axis {axis!r} twice")
-        vals = _axis_values(axis, values)
-        for v in vals:  # name and range checked before any run
-            system.with_parameters({name: float(v)})
-        axes[axis], axis_params[axis] = vals, name
-        units[axis] = system.parameters[name].unit
-    grid = Grid(axes, units)
+    _check_point_settings(settle_time_constants, average_periods)
+    grid, axis_params = _study_grid(system, f_pwm, u, params)
     point_settings = {
         "settle_time_constants": float(settle_time_constants),
         "average_periods": int(average_periods),

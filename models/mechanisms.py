@@ -80,6 +80,49 @@ def ideal_via_pendulum(
     )
 
 
+_MACCEPA_SOURCES = {
+    "paper": "paper §MACCEPA-VD, Fig. MACCEPA-VD caption",
+    "hardware": "hardware structure (off by default)",
+}
+_POSITIVE = {"lower": 0, "lower_open": True}
+#: The MACCEPA-VD's parameters in `maccepa_vd`'s order: quantity, unit, description,
+#: source (a key of _MACCEPA_SOURCES), admissible range.
+_MACCEPA_PARAMETERS = [
+    ("lever", "m", "lever length B", "paper", _POSITIVE),
+    ("base", "m", "pivot distance C", "paper", _POSITIVE),
+    ("drum_radius", "m", "pretension drum radius r", "paper", {"lower": 0}),
+    ("spring_constant", "N/m", "spring constant κ", "paper", {"lower": 0}),
+    ("inertia", "kg·m²", "link inertia m", "paper", _POSITIVE),
+    ("friction", "N·m·s/rad", "link viscous friction b", "paper", {"lower": 0}),
+    ("servo_bandwidth", "1/s", "servo bandwidth β", "paper", _POSITIVE),
+    ("servo_dead_time", "s", "servo dead time", "hardware", {"lower": 0, "upper": 0.5}),
+    ("servo_slew_time", "s/rad", "servo slew time 1/ω_max", "hardware", {"lower": 0, "upper": 10}),
+    ("servo_offset", "rad", "equilibrium servo offset", "hardware", {"lower": -0.5, "upper": 0.5}),
+    ("coulomb_friction", "N·m", "link Coulomb friction", "hardware", {"lower": 0, "upper": 1}),
+]
+
+
+def _servo(beta, slew, target, th, thd):
+    """A servo's acceleration: critically damped, its settling speed β e / 2 clipped
+    smoothly at 1/s (g = 1 exactly when the slew time s = 0)."""
+    e = target - th
+    g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
+    return beta**2 * e * g - 2 * beta * thd
+
+
+def _maccepa_inputs(dead_time: str) -> list[InputSpec]:
+    """The servo commands (delayed by the parameter ``dead_time``) and the load torque."""
+    return [
+        InputSpec(
+            "u1", -PI / 3, PI / 3, "rad", "equilibrium servo command θ1*", PI / 4, delay=dead_time
+        ),
+        InputSpec(
+            "u2", 0.0, PI / 3, "rad", "pretension servo command θ2*", PI / 6, delay=dead_time
+        ),
+        InputSpec("tau_ext", -10.0, 10.0, "N·m", "external load torque on the joint", 0.0),
+    ]
+
+
 def maccepa_vd(
     *,
     lever: float = 0.036,
@@ -136,58 +179,22 @@ def maccepa_vd(
     coulomb_friction : float
         τ_c [N·m], in [0, 1]: link friction ``τ_c sign(q̇)`` (sticks below it).
     """
-    src = "paper §MACCEPA-VD, Fig. MACCEPA-VD caption"
-    hw = "hardware structure (off by default)"
+    values = {
+        "lever": lever,
+        "base": base,
+        "drum_radius": drum_radius,
+        "spring_constant": spring_constant,
+        "inertia": inertia,
+        "friction": friction,
+        "servo_bandwidth": servo_bandwidth,
+        "servo_dead_time": servo_dead_time,
+        "servo_slew_time": servo_slew_time,
+        "servo_offset": servo_offset,
+        "coulomb_friction": coulomb_friction,
+    }
     params = [
-        _p(name, "lever", lever, "m", "lever length B", src, lower=0, lower_open=True),
-        _p(name, "base", base, "m", "pivot distance C", src, lower=0, lower_open=True),
-        _p(name, "drum_radius", drum_radius, "m", "pretension drum radius r", src, lower=0),
-        _p(name, "spring_constant", spring_constant, "N/m", "spring constant κ", src, lower=0),
-        _p(name, "inertia", inertia, "kg·m²", "link inertia m", src, lower=0, lower_open=True),
-        _p(name, "friction", friction, "N·m·s/rad", "link viscous friction b", src, lower=0),
-        _p(
-            name,
-            "servo_bandwidth",
-            servo_bandwidth,
-            "1/s",
-            "servo bandwidth β",
-            src,
-            lower=0,
-            lower_open=True,
-        ),
-        _p(
-            name, "servo_dead_time", servo_dead_time, "s", "servo dead time", hw, lower=0, upper=0.5
-        ),
-        _p(
-            name,
-            "servo_slew_time",
-            servo_slew_time,
-            "s/rad",
-            "servo slew time 1/ω_max",
-            hw,
-            lower=0,
-            upper=10,
-        ),  # fmt: skip
-        _p(
-            name,
-            "servo_offset",
-            servo_offset,
-            "rad",
-            "equilibrium servo offset",
-            hw,
-            lower=-0.5,
-            upper=0.5,
-        ),  # fmt: skip
-        _p(
-            name,
-            "coulomb_friction",
-            coulomb_friction,
-            "N·m",
-            "link Coulomb friction",
-            hw,
-            lower=0,
-            upper=1,
-        ),  # fmt: skip
+        _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
+        for quantity, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
     B, C, r, kappa, m, b, beta, dead, slew, offset, tau_c = (
         sp.Symbol(p.name, real=True) for p in params
@@ -202,12 +209,6 @@ def maccepa_vd(
     stiffness = -sp.diff(tau_s, q)
     direction = sp.Symbol(f"{name}.direction", real=True)
 
-    def servo(target, th, thd):
-        # A smooth clip of the settling speed β e / 2 at 1/s; g = 1 exactly when s = 0.
-        e = target - th
-        g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
-        return beta**2 * e * g - 2 * beta * thd
-
     friction = b * qd + tau_c * direction
     return Mechanism(
         name=name,
@@ -220,24 +221,10 @@ def maccepa_vd(
             q: qd,
             th1: th1d,
             th2: th2d,
-            th1d: servo(u1 + offset, th1, th1d),
-            th2d: servo(u2, th2, th2d),
+            th1d: _servo(beta, slew, u1 + offset, th1, th1d),
+            th2d: _servo(beta, slew, u2, th2, th2d),
         },
-        inputs=[
-            InputSpec(
-                "u1",
-                -PI / 3,
-                PI / 3,
-                "rad",
-                "equilibrium servo command θ1*",
-                PI / 4,
-                delay=dead.name,
-            ),  # fmt: skip
-            InputSpec(
-                "u2", 0.0, PI / 3, "rad", "pretension servo command θ2*", PI / 6, delay=dead.name
-            ),  # fmt: skip
-            InputSpec("tau_ext", -10.0, 10.0, "N·m", "external load torque on the joint", 0.0),
-        ],
+        inputs=_maccepa_inputs(dead.name),
         parameters=params,
         work={"actuator": tau_s * qd, "external": -tau_ext * qd},
         dissipation={"friction": friction * qd},

@@ -93,6 +93,155 @@ def _cholesky_lower(a: NDArray[np.float64]) -> NDArray[np.float64] | None:
         return None
 
 
+def _checked_problem(H, g, lower, upper, x0):
+    """``H, g`` as float arrays, the bounds broadcast to ``(n,)`` and the projected start.
+
+    Raises `ParameterError` on inconsistent shapes, non-finite values or crossed bounds.
+    """
+    H = np.asarray(H, dtype=float)
+    g = np.asarray(g, dtype=float)
+    if g.ndim != 1:
+        raise ParameterError(f"g must be one-dimensional, got shape {g.shape}")
+    n = g.shape[0]
+    if H.shape != (n, n):
+        raise ParameterError(f"H must have shape ({n}, {n}) to match g, got {H.shape}")
+    if not np.all(np.isfinite(H)):
+        raise ParameterError(f"H must be finite, got H={' '.join(str(H.tolist()).split())}")
+    if not np.all(np.isfinite(g)):
+        raise ParameterError(f"g must be finite, got g={g.tolist()}")
+    bounds = []
+    for name, value in (("lower", lower), ("upper", upper)):
+        arr = np.asarray(value, dtype=float)
+        if arr.shape not in ((), (n,)):
+            raise ParameterError(f"{name} must be a scalar or of shape ({n},), got {arr.shape}")
+        bounds.append(np.broadcast_to(arr, (n,)))
+    lower, upper = bounds
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)):
+        raise ParameterError(
+            f"lower and upper must not contain NaN, got lower={lower.tolist()}, "
+            f"upper={upper.tolist()}"
+        )
+    if np.any(lower > upper):
+        i = int(np.argmax(lower > upper))
+        raise ParameterError(
+            f"lower must be <= upper, got lower[{i}]={float(lower[i])!r} > "
+            f"upper[{i}]={float(upper[i])!r}"
+        )
+    if x0 is None:
+        x = np.clip(np.zeros(n), lower, upper)
+    else:
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+            raise ParameterError(
+                f"x0 must be a finite array of shape ({n},), got shape {x0.shape}: "
+                + " ".join(np.array2string(x0, separator=", ", threshold=8).split())
+            )
+        x = np.clip(x0, lower, upper)
+    return H, g, lower, upper, x
+
+
+def _armijo_search(objective, x, value, search, slope, lower, upper, armijo, decrease, min_step):
+    """Armijo backtracking along the projected arc: ``(x, objective(x))``, or None if the
+    step falls below ``min_step``."""
+    step = 1.0
+    candidate = np.clip(x + step * search, lower, upper)
+    candidate_value = objective(candidate)
+    while (candidate_value - value) / (step * slope) < armijo:
+        step *= decrease
+        if step < min_step:
+            return None
+        candidate = np.clip(x + step * search, lower, upper)
+        candidate_value = objective(candidate)
+    return candidate, candidate_value
+
+
+def _final_active_set(H, g, x, lower, upper, clamped, chol):
+    """The clamped mask at ``x`` and the Cholesky factor of its free block (refactorised
+    only if the mask changed)."""
+    grad = g + H @ x
+    final_clamped = ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
+    if np.any(final_clamped != clamped):
+        free = ~final_clamped
+        chol = _cholesky_lower(H[np.ix_(free, free)]) if np.any(free) else np.zeros((0, 0))
+        return final_clamped, chol
+    return clamped, chol
+
+
+def _projected_newton(
+    H,
+    g,
+    x,
+    lower,
+    upper,
+    objective,
+    max_iterations,
+    min_gradient,
+    min_relative_improvement,
+    line_search,
+):
+    """The projected-Newton iterations of `box_qp` from ``x``.
+
+    Returns ``(x, value, clamped, chol, status, iterations)``; ``chol`` is None if the
+    free block was not positive definite. ``line_search`` is ``(armijo, decrease,
+    min_step)``.
+    """
+    n = g.shape[0]
+    value = objective(x)
+    old_value = value
+    clamped = np.zeros(n, dtype=bool)
+    empty = np.zeros((0, 0))
+    chol: NDArray[np.float64] | None = empty
+    status: BoxQPStatus | None = None
+    iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        if iteration > 1 and (old_value - value) < min_relative_improvement * abs(old_value):
+            status = BoxQPStatus.SMALL_IMPROVEMENT
+            break
+        old_value = value
+
+        grad = g + H @ x
+        old_clamped = clamped
+        clamped = ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
+        free = ~clamped
+        if np.all(clamped):
+            chol = empty
+            status = BoxQPStatus.ALL_CLAMPED
+            break
+
+        # Refactorise only when the active set changed.
+        if iteration == 1 or np.any(old_clamped != clamped):
+            chol = _cholesky_lower(H[np.ix_(free, free)])
+            if chol is None:
+                status = BoxQPStatus.HESSIAN_NOT_POSITIVE_DEFINITE
+                break
+
+        if np.linalg.norm(grad[free]) < min_gradient:
+            status = BoxQPStatus.SMALL_GRADIENT
+            break
+
+        # Newton step on the free set with the clamped variables held fixed.
+        grad_clamped = g + H[:, clamped] @ x[clamped]
+        search = np.zeros(n)
+        search[free] = (
+            -scipy.linalg.cho_solve((chol, True), grad_clamped[free], check_finite=False) - x[free]
+        )
+        slope = float(search @ grad)
+        if slope >= 0:  # only from round-off once the free gradient is already tiny
+            status = BoxQPStatus.NO_DESCENT_DIRECTION
+            break
+
+        found = _armijo_search(objective, x, value, search, slope, lower, upper, *line_search)
+        if found is None:
+            status = BoxQPStatus.MAX_LINE_SEARCH
+            break
+        x, value = found
+    else:
+        status = BoxQPStatus.MAX_ITERATIONS
+
+    return x, value, clamped, chol, status, iteration
+
+
 def box_qp(
     H: ArrayLike,
     g: ArrayLike,
@@ -144,45 +293,8 @@ def box_qp(
         (a ``ValueError``) On inconsistent shapes, non-finite ``H`` or ``g``, or
         ``lower > upper``.
     """
-    H = np.asarray(H, dtype=float)
-    g = np.asarray(g, dtype=float)
-    if g.ndim != 1:
-        raise ParameterError(f"g must be one-dimensional, got shape {g.shape}")
+    H, g, lower, upper, x = _checked_problem(H, g, lower, upper, x0)
     n = g.shape[0]
-    if H.shape != (n, n):
-        raise ParameterError(f"H must have shape ({n}, {n}) to match g, got {H.shape}")
-    if not np.all(np.isfinite(H)):
-        raise ParameterError(f"H must be finite, got H={' '.join(str(H.tolist()).split())}")
-    if not np.all(np.isfinite(g)):
-        raise ParameterError(f"g must be finite, got g={g.tolist()}")
-    bounds = []
-    for name, value in (("lower", lower), ("upper", upper)):
-        arr = np.asarray(value, dtype=float)
-        if arr.shape not in ((), (n,)):
-            raise ParameterError(f"{name} must be a scalar or of shape ({n},), got {arr.shape}")
-        bounds.append(np.broadcast_to(arr, (n,)))
-    lower, upper = bounds
-    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)):
-        raise ParameterError(
-            f"lower and upper must not contain NaN, got lower={lower.tolist()}, "
-            f"upper={upper.tolist()}"
-        )
-    if np.any(lower > upper):
-        i = int(np.argmax(lower > upper))
-        raise ParameterError(
-            f"lower must be <= upper, got lower[{i}]={float(lower[i])!r} > "
-            f"upper[{i}]={float(upper[i])!r}"
-        )
-    if x0 is None:
-        x = np.clip(np.zeros(n), lower, upper)
-    else:
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise ParameterError(
-                f"x0 must be a finite array of shape ({n},), got shape {x0.shape}: "
-                + " ".join(np.array2string(x0, separator=", ", threshold=8).split())
-            )
-        x = np.clip(x0, lower, upper)
 
     def objective(z: NDArray[np.float64]) -> float:
         return float(z @ g + 0.5 * z @ H @ z)
@@ -200,68 +312,18 @@ def box_qp(
         x = -scipy.linalg.cho_solve((chol, True), g, check_finite=False)
         return BoxQPResult(x, no_clamp, chol, BoxQPStatus.UNCONSTRAINED_NEWTON, 0, objective(x))
 
-    value = objective(x)
-    old_value = value
-    clamped = no_clamp
-    chol: NDArray[np.float64] | None = empty
-    status: BoxQPStatus | None = None
-    iteration = 0
-    while iteration < max_iterations:
-        iteration += 1
-        if iteration > 1 and (old_value - value) < min_relative_improvement * abs(old_value):
-            status = BoxQPStatus.SMALL_IMPROVEMENT
-            break
-        old_value = value
-
-        grad = g + H @ x
-        old_clamped = clamped
-        clamped = ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
-        free = ~clamped
-        if np.all(clamped):
-            chol = empty
-            status = BoxQPStatus.ALL_CLAMPED
-            break
-
-        # Refactorise only when the active set changed.
-        if iteration == 1 or np.any(old_clamped != clamped):
-            chol = _cholesky_lower(H[np.ix_(free, free)])
-            if chol is None:
-                status = BoxQPStatus.HESSIAN_NOT_POSITIVE_DEFINITE
-                break
-
-        if np.linalg.norm(grad[free]) < min_gradient:
-            status = BoxQPStatus.SMALL_GRADIENT
-            break
-
-        # Newton step on the free set with the clamped variables held fixed.
-        grad_clamped = g + H[:, clamped] @ x[clamped]
-        search = np.zeros(n)
-        search[free] = (
-            -scipy.linalg.cho_solve((chol, True), grad_clamped[free], check_finite=False) - x[free]
-        )
-        slope = float(search @ grad)
-        if slope >= 0:  # only from round-off once the free gradient is already tiny
-            status = BoxQPStatus.NO_DESCENT_DIRECTION
-            break
-
-        # Armijo backtracking along the projected arc.
-        step = 1.0
-        candidate = np.clip(x + step * search, lower, upper)
-        candidate_value = objective(candidate)
-        while (candidate_value - value) / (step * slope) < armijo:
-            step *= step_decrease
-            if step < min_step:
-                status = BoxQPStatus.MAX_LINE_SEARCH
-                break
-            candidate = np.clip(x + step * search, lower, upper)
-            candidate_value = objective(candidate)
-        if status is not None:
-            break
-        x = candidate
-        value = candidate_value
-    else:
-        status = BoxQPStatus.MAX_ITERATIONS
-
+    x, value, clamped, chol, status, iteration = _projected_newton(
+        H,
+        g,
+        x,
+        lower,
+        upper,
+        objective,
+        max_iterations,
+        min_gradient,
+        min_relative_improvement,
+        (armijo, step_decrease, min_step),
+    )
     if status in (
         BoxQPStatus.SMALL_IMPROVEMENT,
         BoxQPStatus.MAX_ITERATIONS,
@@ -269,12 +331,7 @@ def box_qp(
     ):
         # The last step may have moved x onto or off a bound: report the active set
         # (and factor) that belong to the returned x.
-        grad = g + H @ x
-        final_clamped = ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
-        if np.any(final_clamped != clamped):
-            clamped = final_clamped
-            free = ~clamped
-            chol = _cholesky_lower(H[np.ix_(free, free)]) if np.any(free) else empty
+        clamped, chol = _final_active_set(H, g, x, lower, upper, clamped, chol)
     if chol is None:
         chol = empty
         status = BoxQPStatus.HESSIAN_NOT_POSITIVE_DEFINITE

@@ -666,6 +666,37 @@ def _run_dask(
 # Entry point
 
 
+def _check_run_options(
+    grid: Grid, executor: str, workers: int | None, scheduler: Any
+) -> tuple[str, int]:
+    """The executor and worker count of a sweep, checked before the store is touched."""
+    if not isinstance(grid, Grid):
+        raise ParameterError(f"grid must be a cosim.studies.grid.Grid, got {type(grid).__name__}")
+    if scheduler is not None:
+        executor = "dask"
+    if executor not in ("serial", "processes", "dask"):
+        raise ParameterError(f"executor {executor!r} is not one of 'serial', 'processes', 'dask'")
+    if executor == "dask" and scheduler is None:
+        raise ParameterError("executor 'dask' needs scheduler= (an address or a Client)")
+    if scheduler is not None:
+        _check_scheduler(scheduler)
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"workers {workers!r} must be a positive integer")
+    clash = sorted(set(grid.names) & set(RESERVED_COLUMNS))
+    if clash:
+        raise ParameterError(f"axis names {clash} are reserved columns of the store")
+    script = _unguarded_main_script() if executor == "processes" else None
+    if script is not None:  # before the store is touched: nothing is half-written
+        raise SweepAborted(
+            f"{script} starts a sweep with worker processes at its top level; put that code "
+            'under `if __name__ == "__main__":` (worker processes import the script again) '
+            "or use executor='serial'"
+        )
+    return executor, workers
+
+
 def run_sweep(
     function: Callable[..., Mapping[str, float]],
     grid: Grid,
@@ -723,31 +754,8 @@ def run_sweep(
         Some points raised; the sweep went on and ``result.errors`` has the messages.
     """
     started = time.perf_counter()
-    if not isinstance(grid, Grid):
-        raise ParameterError(f"grid must be a cosim.studies.grid.Grid, got {type(grid).__name__}")
-    if scheduler is not None:
-        executor = "dask"
-    if executor not in ("serial", "processes", "dask"):
-        raise ParameterError(f"executor {executor!r} is not one of 'serial', 'processes', 'dask'")
-    if executor == "dask" and scheduler is None:
-        raise ParameterError("executor 'dask' needs scheduler= (an address or a Client)")
-    if scheduler is not None:
-        _check_scheduler(scheduler)
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ParameterError(f"workers {workers!r} must be a positive integer")
-    clash = sorted(set(grid.names) & set(RESERVED_COLUMNS))
-    if clash:
-        raise ParameterError(f"axis names {clash} are reserved columns of the store")
+    executor, workers = _check_run_options(grid, executor, workers, scheduler)
     units = dict(units or {})
-    script = _unguarded_main_script() if executor == "processes" else None
-    if script is not None:  # before the store is touched: nothing is half-written
-        raise SweepAborted(
-            f"{script} starts a sweep with worker processes at its top level; put that code "
-            'under `if __name__ == "__main__":` (worker processes import the script again) '
-            "or use executor='serial'"
-        )
 
     store = Path(store)
     grid, result_units = _open_store(store, grid, units, function)

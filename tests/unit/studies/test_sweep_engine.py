@@ -76,6 +76,12 @@ def counted(
     return analytic(a, b)
 
 
+def run_counted(calls, grid, store, *, interrupt_after=None, **options):
+    """`run_sweep` of `counted` (calls recorded in ``calls``), without a progress bar."""
+    function = functools.partial(counted, calls=str(calls), interrupt_after=interrupt_after)
+    return run_sweep(function, grid, store, progress=False, **options)
+
+
 def calls_per_point(calls: Path) -> dict[tuple[float, float], int]:
     counts: dict[tuple[float, float], int] = {}
     for name in os.listdir(calls):
@@ -204,13 +210,7 @@ def test_interrupt_then_resume_computes_only_the_missing_points(tmp_path):
     store, grid = tmp_path / "s", make_grid()
     first = calls_dir(tmp_path, "first")
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(
-            functools.partial(counted, calls=str(first), interrupt_after=5),
-            grid,
-            store,
-            executor="serial",
-            progress=False,
-        )
+        run_counted(first, grid, store, interrupt_after=5, executor="serial")
     assert len(stored_ids(store)) == 5  # every finished point is on disk
     partial = load_sweep(store)
     assert partial.missing == 7 and len(partial.records) == 5
@@ -218,13 +218,7 @@ def test_interrupt_then_resume_computes_only_the_missing_points(tmp_path):
     done = {(r["a"], r["b"]) for r in partial.records}
 
     second = calls_dir(tmp_path, "second")
-    result = run_sweep(
-        functools.partial(counted, calls=str(second)),
-        grid,
-        store,
-        executor="serial",
-        progress=False,
-    )
+    result = run_counted(second, grid, store, executor="serial")
     assert (result.skipped, result.computed) == (5, 7)
     counts = calls_per_point(second)
     assert set(counts).isdisjoint(done)  # finished points were not recomputed
@@ -237,26 +231,12 @@ def test_interrupt_in_worker_processes_then_resume(tmp_path):
     store, grid = tmp_path / "s", make_grid()
     first = calls_dir(tmp_path, "first")
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(
-            functools.partial(counted, calls=str(first), interrupt_after=4),
-            grid,
-            store,
-            executor="processes",
-            workers=2,
-            progress=False,
-        )
+        run_counted(first, grid, store, interrupt_after=4, executor="processes", workers=2)
     done = {(r["a"], r["b"]) for r in load_sweep(store).records}
     assert 0 < len(done) < grid.size
 
     second = calls_dir(tmp_path, "second")
-    result = run_sweep(
-        functools.partial(counted, calls=str(second)),
-        grid,
-        store,
-        executor="processes",
-        workers=2,
-        progress=False,
-    )
+    result = run_counted(second, grid, store, executor="processes", workers=2)
     counts = calls_per_point(second)
     assert set(counts).isdisjoint(done)
     assert len(counts) == grid.size - len(done) and all(n == 1 for n in counts.values())
@@ -268,25 +248,11 @@ def test_partial_grid_then_superset_grid_reuses_the_stored_points(tmp_path):
     store = tmp_path / "s"
     first, second = calls_dir(tmp_path, "first"), calls_dir(tmp_path, "second")
     small = make_grid(a=[2.0, 1.0])
-    run_sweep(
-        functools.partial(counted, calls=str(first)),
-        small,
-        store,
-        executor="processes",
-        workers=2,
-        progress=False,
-    )
+    run_counted(first, small, store, executor="processes", workers=2)
     assert len(calls_per_point(first)) == 8
 
     grid = make_grid()
-    result = run_sweep(
-        functools.partial(counted, calls=str(second)),
-        grid,
-        store,
-        executor="processes",
-        workers=2,
-        progress=False,
-    )
+    result = run_counted(second, grid, store, executor="processes", workers=2)
     assert (result.skipped, result.computed) == (8, 4)
     assert set(calls_per_point(second)) == {(3.0, b) for b in B_VALUES}
     assert_analytic(result, grid)
@@ -305,13 +271,7 @@ def test_temporary_and_corrupt_point_files_are_ignored_and_recomputed(tmp_path):
     assert partial.missing == 1
     calls = calls_dir(tmp_path, "calls")
     with pytest.warns(RuntimeWarning, match="unreadable point file"):
-        result = run_sweep(
-            functools.partial(counted, calls=str(calls)),
-            grid,
-            store,
-            executor="serial",
-            progress=False,
-        )
+        result = run_counted(calls, grid, store, executor="serial")
     assert calls_per_point(calls) == {(1.0, 0.5): 1}
     assert_analytic(result, grid)
 
@@ -349,9 +309,7 @@ def test_an_error_in_one_point_is_recorded_and_the_others_finish(tmp_path, execu
 
     # Failed points are not "done": a re-run retries exactly them.
     retry = calls_dir(tmp_path, "retry")
-    fixed = run_sweep(
-        functools.partial(counted, calls=str(retry)), grid, store, executor="serial", progress=False
-    )
+    fixed = run_counted(retry, grid, store, executor="serial")
     assert calls_per_point(retry) == {(2.0, 10.0): 1}
     assert fixed.errors == () and (fixed.skipped, fixed.computed) == (11, 1)
     assert_analytic(fixed, grid)

@@ -36,7 +36,7 @@ import ast
 import math
 import random
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -710,47 +710,8 @@ class _Loader:
         if not isinstance(states, list) or not states:
             raise self.err(f"{f}.states", "must be a non-empty array of {name, unit, initial}")
         sym: dict[str, sp.Basic] = {}
-        order: list[sp.Symbol] = []
-        units: dict[sp.Symbol, str] = {}
-        initial: dict[sp.Symbol, float] = {}
-        for k, st in enumerate(states):
-            sf = f"{f}.states[{k}]"
-            self.table(st, sf, ("name", "unit", "initial"), ("name", "unit"))
-            sname = self.fresh(st["name"], f"{sf}.name", {*sym, *self.values})
-            s = sp.Symbol(f"{mname}.{sname}", real=True)
-            sym[sname] = s
-            order.append(s)
-            units[s] = self.text(st["unit"], f"{sf}.unit")
-            initial[s] = float(self.number(st.get("initial", 0.0), f"{sf}.initial"))
-        inputs: list[InputSpec] = []
-        if not isinstance(section.get("inputs", []), list):
-            raise self.err(f"{f}.inputs", "must be an array of {name, range, unit, default}")
-        for k, spec in enumerate(section.get("inputs", [])):
-            inf = f"{f}.inputs[{k}]"
-            self.table(
-                spec, inf, ("name", "range", "unit", "description", "default"), ("name", "range")
-            )
-            iname = self.fresh(spec["name"], f"{inf}.name", {*sym, *self.values})
-            rng = spec["range"]
-            if not isinstance(rng, list) or len(rng) != 2:
-                raise self.err(f"{inf}.range", f"{rng!r} must be [lower, upper]")
-            lo, hi = (float(self.number(r, f"{inf}.range")) for r in rng)
-            if not lo <= hi:
-                raise self.err(f"{inf}.range", f"[{lo:g}, {hi:g}] is empty")
-            default = float(self.number(spec.get("default", lo), f"{inf}.default"))
-            if not lo <= default <= hi:
-                raise self.err(f"{inf}.default", f"{default:g} is outside [{lo:g}, {hi:g}]")
-            inputs.append(
-                InputSpec(
-                    iname,
-                    lo,
-                    hi,
-                    self.text(spec.get("unit", "1"), f"{inf}.unit"),
-                    self.text(spec.get("description", ""), f"{inf}.description"),
-                    default,
-                )
-            )
-            sym[iname] = inputs[-1].symbol
+        order, units, initial = self._mechanism_states(states, f, mname, sym)
+        inputs = self._mechanism_inputs(section, f, sym)
         # Parameters become mechanism parameters "<mechanism>.<name>" so they can be
         # overridden like any other; `parameters` adds ones no equation mentions.
         used: list[str] = []
@@ -806,6 +767,82 @@ class _Loader:
             if inertia.free_symbols - set(psym.values()):
                 raise self.err(f"{f}.shaft_inertia", "must depend on parameters only")
             torque = expr(section["shaft_torque"], self.where(f"{f}.shaft_torque"))
+        terms, signals = self._mechanism_terms(section, f, expr)
+        parameters = self._mechanism_parameters(mname, used)
+        mech = Mechanism(
+            name=mname,
+            states=order,
+            units=units,
+            shaft_speed=shaft,
+            shaft_inertia=inertia,
+            shaft_torque=torque,
+            rhs=rhs,
+            inputs=inputs,
+            parameters=parameters,
+            work=terms["work"],
+            dissipation=terms["dissipation"],
+            stored=terms["stored"],
+            signals=signals,
+            initial=initial,
+        )
+        self._check_ledger(mech, f)
+        return mech
+
+    def _mechanism_states(
+        self, states: list, f: str, mname: str, sym: dict[str, sp.Basic]
+    ) -> tuple[list[sp.Symbol], dict[sp.Symbol, str], dict[sp.Symbol, float]]:
+        """The states in order, their units and initial values (``sym`` gains their names)."""
+        order: list[sp.Symbol] = []
+        units: dict[sp.Symbol, str] = {}
+        initial: dict[sp.Symbol, float] = {}
+        for k, st in enumerate(states):
+            sf = f"{f}.states[{k}]"
+            self.table(st, sf, ("name", "unit", "initial"), ("name", "unit"))
+            sname = self.fresh(st["name"], f"{sf}.name", {*sym, *self.values})
+            s = sp.Symbol(f"{mname}.{sname}", real=True)
+            sym[sname] = s
+            order.append(s)
+            units[s] = self.text(st["unit"], f"{sf}.unit")
+            initial[s] = float(self.number(st.get("initial", 0.0), f"{sf}.initial"))
+        return order, units, initial
+
+    def _mechanism_inputs(self, section: Any, f: str, sym: dict[str, sp.Basic]) -> list[InputSpec]:
+        """The mechanism's inputs with checked ranges and defaults (``sym`` gains them)."""
+        inputs: list[InputSpec] = []
+        if not isinstance(section.get("inputs", []), list):
+            raise self.err(f"{f}.inputs", "must be an array of {name, range, unit, default}")
+        for k, spec in enumerate(section.get("inputs", [])):
+            inf = f"{f}.inputs[{k}]"
+            self.table(
+                spec, inf, ("name", "range", "unit", "description", "default"), ("name", "range")
+            )
+            iname = self.fresh(spec["name"], f"{inf}.name", {*sym, *self.values})
+            rng = spec["range"]
+            if not isinstance(rng, list) or len(rng) != 2:
+                raise self.err(f"{inf}.range", f"{rng!r} must be [lower, upper]")
+            lo, hi = (float(self.number(r, f"{inf}.range")) for r in rng)
+            if not lo <= hi:
+                raise self.err(f"{inf}.range", f"[{lo:g}, {hi:g}] is empty")
+            default = float(self.number(spec.get("default", lo), f"{inf}.default"))
+            if not lo <= default <= hi:
+                raise self.err(f"{inf}.default", f"{default:g} is outside [{lo:g}, {hi:g}]")
+            inputs.append(
+                InputSpec(
+                    iname,
+                    lo,
+                    hi,
+                    self.text(spec.get("unit", "1"), f"{inf}.unit"),
+                    self.text(spec.get("description", ""), f"{inf}.description"),
+                    default,
+                )
+            )
+            sym[iname] = inputs[-1].symbol
+        return inputs
+
+    def _mechanism_terms(
+        self, section: Any, f: str, expr: Callable[..., sp.Expr]
+    ) -> tuple[dict[str, dict[str, sp.Expr]], dict[str, tuple[sp.Expr, str]]]:
+        """The ledger terms (work, dissipation, stored) and the extra signals."""
         terms: dict[str, dict[str, sp.Expr]] = {}
         for part in ("work", "dissipation", "stored"):
             sec = section.get(part, {})
@@ -825,6 +862,10 @@ class _Loader:
                 expr(spec["expression"], self.where(f"{sf}.expression")),
                 self.text(spec.get("unit", "1"), f"{sf}.unit"),
             )
+        return terms, signals
+
+    def _mechanism_parameters(self, mname: str, used: list[str]) -> list[Parameter]:
+        """The file's parameters the mechanism uses, as ``<mechanism>.<name>``, file order."""
         parameters = []
         for pn in (p for p in self.values if p in used):
             meta = self.params[pn]
@@ -839,24 +880,7 @@ class _Loader:
                     meta["upper"],
                 )
             )
-        mech = Mechanism(
-            name=mname,
-            states=order,
-            units=units,
-            shaft_speed=shaft,
-            shaft_inertia=inertia,
-            shaft_torque=torque,
-            rhs=rhs,
-            inputs=inputs,
-            parameters=parameters,
-            work=terms["work"],
-            dissipation=terms["dissipation"],
-            stored=terms["stored"],
-            signals=signals,
-            initial=initial,
-        )
-        self._check_ledger(mech, f)
-        return mech
+        return parameters
 
     def _split_shaft(self, e: sp.Expr, field: str, params: set) -> tuple[sp.Expr, sp.Expr]:
         # f = (τ_own + τ_damper) / I: I = 1 / (∂f/∂τ_damper), τ_own = f(τ_damper = 0) · I.

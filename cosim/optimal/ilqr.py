@@ -24,6 +24,7 @@ The problem is described by two objects, whose contract is defined here once:
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -575,6 +576,98 @@ def _frozen(a: ArrayLike) -> FloatArray:
     return arr
 
 
+def _checked_options(
+    dynamics,
+    max_iterations,
+    alphas,
+    *,
+    tolerance,
+    tol_grad,
+    regularization_init,
+    regularization_min,
+    regularization_max,
+    regularization_factor,
+    min_reduction_ratio,
+) -> np.ndarray:
+    """Check `ilqr`'s options; return the line-search step sizes."""
+    if not callable(dynamics):
+        raise ParameterError(f"dynamics must be callable, got {type(dynamics).__name__}")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
+        raise ParameterError(f"max_iterations must be an int, got {max_iterations!r}")
+    if max_iterations < 1:
+        raise ParameterError(f"max_iterations must be >= 1, got {max_iterations!r}")
+    for name, value in (
+        ("tolerance", tolerance),
+        ("tol_grad", tol_grad),
+        ("regularization_init", regularization_init),
+        ("regularization_min", regularization_min),
+        ("regularization_max", regularization_max),
+    ):
+        if not (np.isfinite(value) and value >= 0):
+            raise ParameterError(f"{name} must be finite and >= 0, got {value!r}")
+    if not (np.isfinite(regularization_factor) and regularization_factor > 1):
+        raise ParameterError(f"regularization_factor must be > 1, got {regularization_factor!r}")
+    if not np.isfinite(min_reduction_ratio):
+        raise ParameterError(f"min_reduction_ratio must be finite, got {min_reduction_ratio!r}")
+    alpha_list = (
+        10.0 ** np.linspace(0.0, -3.0, 11) if alphas is None else np.asarray(alphas, dtype=float)
+    )
+    if alpha_list.ndim != 1 or alpha_list.size == 0 or np.any(~(alpha_list > 0)):
+        raise ParameterError(
+            f"alphas must be a non-empty 1-D array of positive steps, got {alphas!r}"
+        )
+    return alpha_list
+
+
+class _Regularization:
+    """The ``mu`` added to ``Q_uu`` and its increase/decrease schedule (factor ``> 1``)."""
+
+    def __init__(self, mu: float, factor: float, minimum: float) -> None:
+        self.mu, self.dmu, self.factor, self.minimum = mu, 1.0, factor, minimum
+
+    def increase(self) -> float:
+        self.dmu = max(self.dmu * self.factor, self.factor)
+        self.mu = max(self.mu * self.dmu, self.minimum)
+        return self.mu
+
+    def decrease(self) -> float:
+        self.dmu = min(self.dmu / self.factor, 1.0 / self.factor)
+        mu = self.mu * self.dmu
+        self.mu = mu if mu > self.minimum else 0.0
+        return self.mu
+
+
+def _expansion(cost, traj, lower, upper, *, check: bool):
+    """Cost expansions along ``traj``, the adjoint gradient and its projected norm."""
+    running, final = _expand(cost, traj, check=check)
+    gradient = _adjoint_gradient(traj, running, final)
+    return running, final, gradient, _projected_gradient_norm(traj.u, gradient, lower, upper)
+
+
+def _regularized_backward_pass(traj, running, final, lower, upper, reg, feedforward, mu_max):
+    """`_backward_pass`, raising ``reg.mu`` until it succeeds or ``mu`` exceeds ``mu_max``."""
+    while True:
+        ok, ff_new, gains_new, dv = _backward_pass(
+            traj, running, final, lower, upper, reg.mu, feedforward
+        )
+        if ok or reg.increase() > mu_max:
+            return ok, ff_new, gains_new, dv
+
+
+def _line_search(rollout, current_cost, alphas, expected_terms, min_reduction_ratio):
+    """The first ``rollout(alpha)`` whose actual / expected reduction exceeds the ratio."""
+    dv1, dv2 = expected_terms
+    for alpha in alphas:
+        trial = rollout(alpha)
+        actual = current_cost - trial.cost
+        expected = -alpha * (dv1 + alpha * dv2)
+        # A non-positive prediction (round-off near the optimum) falls back to the sign.
+        ratio = actual / expected if expected > 0 else float(np.sign(actual))
+        if ratio > min_reduction_ratio:
+            return trial
+    return None
+
+
 def ilqr(
     dynamics: Dynamics,
     cost: QuadraticizedCost,
@@ -643,45 +736,29 @@ def ilqr(
     start = time.perf_counter()
     x0_arr, u_arr, lower, upper = _validate_problem(x0, u_init, u_lower, u_upper)
     _check_cost(cost)
-    if not callable(dynamics):
-        raise ParameterError(f"dynamics must be callable, got {type(dynamics).__name__}")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
-        raise ParameterError(f"max_iterations must be an int, got {max_iterations!r}")
-    if max_iterations < 1:
-        raise ParameterError(f"max_iterations must be >= 1, got {max_iterations!r}")
-    for name, value in (
-        ("tolerance", tolerance),
-        ("tol_grad", tol_grad),
-        ("regularization_init", regularization_init),
-        ("regularization_min", regularization_min),
-        ("regularization_max", regularization_max),
-    ):
-        if not (np.isfinite(value) and value >= 0):
-            raise ParameterError(f"{name} must be finite and >= 0, got {value!r}")
-    if not (np.isfinite(regularization_factor) and regularization_factor > 1):
-        raise ParameterError(f"regularization_factor must be > 1, got {regularization_factor!r}")
-    if not np.isfinite(min_reduction_ratio):
-        raise ParameterError(f"min_reduction_ratio must be finite, got {min_reduction_ratio!r}")
-    alpha_list = (
-        10.0 ** np.linspace(0.0, -3.0, 11) if alphas is None else np.asarray(alphas, dtype=float)
+    alpha_list = _checked_options(
+        dynamics,
+        max_iterations,
+        alphas,
+        tolerance=tolerance,
+        tol_grad=tol_grad,
+        regularization_init=regularization_init,
+        regularization_min=regularization_min,
+        regularization_max=regularization_max,
+        regularization_factor=regularization_factor,
+        min_reduction_ratio=min_reduction_ratio,
     )
-    if alpha_list.ndim != 1 or alpha_list.size == 0 or np.any(~(alpha_list > 0)):
-        raise ParameterError(
-            f"alphas must be a non-empty 1-D array of positive steps, got {alphas!r}"
-        )
 
     horizon, m = u_arr.shape
     n = x0_arr.shape[0]
     traj = _rollout(dynamics, cost, x0_arr, u_arr, lower, upper)
     if not np.isfinite(traj.cost):
         raise ParameterError("u_init gives a non-finite trajectory or cost from x0")
-    running, final = _expand(cost, traj, check=True)
-    gradient = _adjoint_gradient(traj, running, final)
-    grad_norm = _projected_gradient_norm(traj.u, gradient, lower, upper)
+    running, final, gradient, grad_norm = _expansion(cost, traj, lower, upper, check=True)
 
-    mu = float(regularization_init)
-    dmu = 1.0
-    factor = float(regularization_factor)
+    reg = _Regularization(
+        float(regularization_init), float(regularization_factor), regularization_min
+    )
     history = [traj.cost]
     feedforward = np.zeros((horizon, m))
     gains = np.zeros((horizon, m, n))
@@ -691,28 +768,13 @@ def ilqr(
     if grad_norm < tol_grad:
         converged, reason = True, REASON_GRADIENT
 
-    def increase(mu: float, dmu: float) -> tuple[float, float]:
-        dmu = max(dmu * factor, factor)
-        return max(mu * dmu, regularization_min), dmu
-
-    def decrease(mu: float, dmu: float) -> tuple[float, float]:
-        dmu = min(dmu / factor, 1.0 / factor)
-        mu = mu * dmu
-        return (mu if mu > regularization_min else 0.0), dmu
-
     # The initial guess may already be optimal (e.g. every control clamped).
     budget = 0 if converged else max_iterations
     for iteration in range(1, budget + 1):
         # Backward pass, raising mu until every Q_uu block is positive definite.
-        while True:
-            ok, ff_new, gains_new, (dv1, dv2) = _backward_pass(
-                traj, running, final, lower, upper, mu, feedforward
-            )
-            if ok:
-                break
-            mu, dmu = increase(mu, dmu)
-            if mu > regularization_max:
-                break
+        ok, ff_new, gains_new, (dv1, dv2) = _regularized_backward_pass(
+            traj, running, final, lower, upper, reg, feedforward, regularization_max
+        )
         if not ok:
             reason = REASON_REGULARIZATION
             break
@@ -720,34 +782,27 @@ def ilqr(
         feedforward, gains = ff_new, gains_new
 
         # Backtracking line search on the feedforward step.
-        accepted: _Trajectory | None = None
-        for alpha in alpha_list:
-            trial = _rollout(
-                dynamics, cost, x0_arr, traj.u, lower, upper, traj, gains, feedforward, alpha
-            )
-            actual = traj.cost - trial.cost
-            expected = -alpha * (dv1 + alpha * dv2)
-            # A non-positive prediction (round-off near the optimum) falls back to the sign.
-            ratio = actual / expected if expected > 0 else float(np.sign(actual))
-            if ratio > min_reduction_ratio:
-                accepted = trial
-                break
-
+        accepted = _line_search(
+            functools.partial(
+                _rollout, dynamics, cost, x0_arr, traj.u, lower, upper, traj, gains, feedforward
+            ),
+            traj.cost,
+            alpha_list,
+            (dv1, dv2),
+            min_reduction_ratio,
+        )
         if accepted is None:
-            mu, dmu = increase(mu, dmu)
-            if mu > regularization_max:
+            if reg.increase() > regularization_max:
                 reason = REASON_REGULARIZATION
                 break
             continue
 
-        mu, dmu = decrease(mu, dmu)
+        reg.decrease()
         decrease_abs = traj.cost - accepted.cost
         previous_cost = traj.cost
         traj = accepted
         history.append(traj.cost)
-        running, final = _expand(cost, traj, check=False)
-        gradient = _adjoint_gradient(traj, running, final)
-        grad_norm = _projected_gradient_norm(traj.u, gradient, lower, upper)
+        running, final, gradient, grad_norm = _expansion(cost, traj, lower, upper, check=False)
         if grad_norm < tol_grad:
             converged, reason = True, REASON_GRADIENT
             break
@@ -765,7 +820,7 @@ def ilqr(
         cost_history=_frozen(history),
         gradient=_frozen(gradient),
         gradient_norm=grad_norm,
-        regularization=mu,
+        regularization=reg.mu,
         wall_time=time.perf_counter() - start,
         gains=_frozen(gains),
     )

@@ -167,24 +167,16 @@ def _final_active_set(H, g, x, lower, upper, clamped, chol):
     return clamped, chol
 
 
-def _projected_newton(
-    H,
-    g,
-    x,
-    lower,
-    upper,
-    objective,
-    max_iterations,
-    min_gradient,
-    min_relative_improvement,
-    line_search,
-):
+def _projected_newton(problem, x, objective, stops, line_search):
     """The projected-Newton iterations of `box_qp` from ``x``.
 
     Returns ``(x, value, clamped, chol, status, iterations)``; ``chol`` is None if the
     free block was not positive definite. ``line_search`` is ``(armijo, decrease,
-    min_step)``.
+    min_step)``, ``problem`` ``(H, g, lower, upper)`` and ``stops`` ``(max_iterations,
+    min_gradient, min_relative_improvement)``.
     """
+    H, g, lower, upper = problem
+    max_iterations, min_gradient, min_relative_improvement = stops
     n = g.shape[0]
     value = objective(x)
     old_value = value
@@ -312,17 +304,9 @@ def box_qp(
         x = -scipy.linalg.cho_solve((chol, True), g, check_finite=False)
         return BoxQPResult(x, no_clamp, chol, BoxQPStatus.UNCONSTRAINED_NEWTON, 0, objective(x))
 
+    stops = (max_iterations, min_gradient, min_relative_improvement)
     x, value, clamped, chol, status, iteration = _projected_newton(
-        H,
-        g,
-        x,
-        lower,
-        upper,
-        objective,
-        max_iterations,
-        min_gradient,
-        min_relative_improvement,
-        (armijo, step_decrease, min_step),
+        (H, g, lower, upper), x, objective, stops, (armijo, step_decrease, min_step)
     )
     if status in (
         BoxQPStatus.SMALL_IMPROVEMENT,

@@ -38,64 +38,77 @@ typedef double complex la_cplx;
 #define LA_STATIC static
 #endif
 
-/* LU with partial pivoting of a (n x n, row major, overwritten); 0, or 1 if singular. */
-LA_STATIC int la_lu(int n, double *a, int *piv)
-{
-    int i;
-    int j;
-    int k;
-
-    for (k = 0; k < n; k++) {
-        int best = k;
-        for (i = k + 1; i < n; i++) {
-            if (fabs(a[i * n + k]) > fabs(a[best * n + k])) {
-                best = i;
-            }
-        }
-        piv[k] = best;
-        if (!(fabs(a[best * n + k]) > 0.0)) {
-            return 1;
-        }
-        if (best != k) {
-            for (j = 0; j < n; j++) {
-                double t = a[k * n + j];
-                a[k * n + j] = a[best * n + j];
-                a[best * n + j] = t;
-            }
-        }
-        for (i = k + 1; i < n; i++) {
-            double m = a[i * n + k] / a[k * n + k];
-            a[i * n + k] = m;
-            if (m != 0.0) {
-                for (j = k + 1; j < n; j++) {
-                    a[i * n + j] -= m * a[k * n + j];
-                }
-            }
-        }
+/* LU with partial pivoting of a (n x n, row major, overwritten); 0, or 1 if singular.
+ * One template for the real and the complex matrices (ABS: fabs or cabs). */
+#define LA_DEFINE_LU(NAME, T, ABS)                                                            \
+    LA_STATIC int NAME(int n, T *a, int *piv)                                                 \
+    {                                                                                         \
+        int i;                                                                                \
+        int j;                                                                                \
+        int k;                                                                                \
+        for (k = 0; k < n; k++) {                                                             \
+            int best = k;                                                                     \
+            for (i = k + 1; i < n; i++) {                                                     \
+                if (ABS(a[i * n + k]) > ABS(a[best * n + k])) {                               \
+                    best = i;                                                                 \
+                }                                                                             \
+            }                                                                                 \
+            piv[k] = best;                                                                    \
+            if (!(ABS(a[best * n + k]) > 0.0)) {                                              \
+                return 1;                                                                     \
+            }                                                                                 \
+            if (best != k) {                                                                  \
+                for (j = 0; j < n; j++) {                                                     \
+                    T t = a[k * n + j];                                                       \
+                    a[k * n + j] = a[best * n + j];                                           \
+                    a[best * n + j] = t;                                                      \
+                }                                                                             \
+            }                                                                                 \
+            for (i = k + 1; i < n; i++) {                                                     \
+                T m = a[i * n + k] / a[k * n + k];                                            \
+                a[i * n + k] = m;                                                             \
+                if (m != 0.0) {                                                               \
+                    for (j = k + 1; j < n; j++) {                                             \
+                        a[i * n + j] -= m * a[k * n + j];                                     \
+                    }                                                                         \
+                }                                                                             \
+            }                                                                                 \
+        }                                                                                     \
+        return 0;                                                                             \
     }
-    return 0;
-}
+
+/* Solve with the factors of NAME's LU: b (n entries, stride apart) is overwritten by the
+ * solution. */
+#define LA_DEFINE_LU_SOLVE(NAME, T)                                                           \
+    LA_STATIC void NAME(int n, const T *lu, const int *piv, T *b, int stride)                 \
+    {                                                                                         \
+        int i;                                                                                \
+        int m;                                                                                \
+        for (i = 0; i < n; i++) {                                                             \
+            T t = b[piv[i] * stride];                                                         \
+            b[piv[i] * stride] = b[i * stride];                                               \
+            b[i * stride] = t;                                                                \
+            for (m = 0; m < i; m++) {                                                         \
+                b[i * stride] -= lu[i * n + m] * b[m * stride];                               \
+            }                                                                                 \
+        }                                                                                     \
+        for (i = n - 1; i >= 0; i--) {                                                        \
+            for (m = i + 1; m < n; m++) {                                                     \
+                b[i * stride] -= lu[i * n + m] * b[m * stride];                               \
+            }                                                                                 \
+            b[i * stride] /= lu[i * n + i];                                                   \
+        }                                                                                     \
+    }
+
+LA_DEFINE_LU(la_lu, double, fabs)
+LA_DEFINE_LU_SOLVE(la_lu_solve_strided, double)
+LA_DEFINE_LU(la_clu, la_cplx, cabs)
+LA_DEFINE_LU_SOLVE(la_clu_solve_strided, la_cplx)
 
 /* Solve with the factors of la_lu: b (n) is overwritten by the solution. */
 LA_STATIC void la_lu_solve(int n, const double *lu, const int *piv, double *b)
 {
-    int i;
-    int m;
-
-    for (i = 0; i < n; i++) {
-        double t = b[piv[i]];
-        b[piv[i]] = b[i];
-        b[i] = t;
-        for (m = 0; m < i; m++) {
-            b[i] -= lu[i * n + m] * b[m];
-        }
-    }
-    for (i = n - 1; i >= 0; i--) {
-        for (m = i + 1; m < n; m++) {
-            b[i] -= lu[i * n + m] * b[m];
-        }
-        b[i] /= lu[i * n + i];
-    }
+    la_lu_solve_strided(n, lu, piv, b, 1);
 }
 
 /* Inverse of the complex matrix a (n x n, overwritten) into inv; 0, or 1 if singular. */
@@ -103,33 +116,9 @@ LA_STATIC int la_cinv(int n, la_cplx *a, la_cplx *inv, int *piv)
 {
     int i;
     int j;
-    int k;
 
-    for (k = 0; k < n; k++) {
-        int best = k;
-        for (i = k + 1; i < n; i++) {
-            if (cabs(a[i * n + k]) > cabs(a[best * n + k])) {
-                best = i;
-            }
-        }
-        piv[k] = best;
-        if (!(cabs(a[best * n + k]) > 0.0)) {
-            return 1;
-        }
-        if (best != k) {
-            for (j = 0; j < n; j++) {
-                la_cplx t = a[k * n + j];
-                a[k * n + j] = a[best * n + j];
-                a[best * n + j] = t;
-            }
-        }
-        for (i = k + 1; i < n; i++) {
-            la_cplx m = a[i * n + k] / a[k * n + k];
-            a[i * n + k] = m;
-            for (j = k + 1; j < n; j++) {
-                a[i * n + j] -= m * a[k * n + j];
-            }
-        }
+    if (la_clu(n, a, piv) != 0) {
+        return 1;
     }
     for (j = 0; j < n; j++) {
         for (i = 0; i < n; i++) {
@@ -137,22 +126,7 @@ LA_STATIC int la_cinv(int n, la_cplx *a, la_cplx *inv, int *piv)
         }
     }
     for (j = 0; j < n; j++) { /* column j of the inverse, in place in column j of inv */
-        for (i = 0; i < n; i++) {
-            la_cplx t = inv[piv[i] * n + j];
-            int m;
-            inv[piv[i] * n + j] = inv[i * n + j];
-            inv[i * n + j] = t;
-            for (m = 0; m < i; m++) {
-                inv[i * n + j] -= a[i * n + m] * inv[m * n + j];
-            }
-        }
-        for (i = n - 1; i >= 0; i--) {
-            int m;
-            for (m = i + 1; m < n; m++) {
-                inv[i * n + j] -= a[i * n + m] * inv[m * n + j];
-            }
-            inv[i * n + j] /= a[i * n + i];
-        }
+        la_clu_solve_strided(n, a, piv, inv + j, n);
     }
     return 0;
 }

@@ -100,7 +100,27 @@ def _in_range(value: float, lower: float, upper: float, lower_open: bool, upper_
 
 
 @dataclass(frozen=True)
-class Parameter:
+class _Ranged:
+    """The fields of a variable with an admissible range (parameters and inputs)."""
+
+    symbol: sp.Symbol
+    start: float
+    unit: str = ""
+    description: str = ""
+    lower: float = -math.inf
+    upper: float = math.inf
+    lower_open: bool = False
+    upper_open: bool = False
+    name: str | None = None
+
+    @property
+    def variable_name(self) -> str:
+        """FMI variable name."""
+        return self.name or self.symbol.name
+
+
+@dataclass(frozen=True)
+class Parameter(_Ranged):
     """A parameter (``causality="parameter"``, ``variability="fixed"``).
 
     Parameters
@@ -122,24 +142,9 @@ class Parameter:
         FMI variable name (default: the symbol name).
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
-    lower: float = -math.inf
-    upper: float = math.inf
-    lower_open: bool = False
-    upper_open: bool = False
-    name: str | None = None
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
-
 
 @dataclass(frozen=True)
-class Input:
+class Input(_Ranged):
     """A continuous input (``causality="input"``).
 
     Parameters
@@ -152,21 +157,7 @@ class Input:
         each period start). PWM gate timing may depend on sampled inputs only.
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
-    lower: float = -math.inf
-    upper: float = math.inf
-    lower_open: bool = False
-    upper_open: bool = False
-    name: str | None = None
     sampled: bool = False
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
 
 
 @dataclass(frozen=True)

@@ -120,16 +120,6 @@ def event_instants(result: np.ndarray) -> np.ndarray:
     return t[1:][np.diff(t) == 0.0]
 
 
-def cycle_means(result: np.ndarray, name: str, n: int) -> np.ndarray:
-    """Per-PWM-period means of a finely sampled output (trapezoid) over distinct times."""
-    t = result["time"]
-    out = []
-    for k in range(n):
-        sel = (t >= k * PERIOD - 1e-12) & (t <= (k + 1) * PERIOD + 1e-12)
-        out.append(np.trapezoid(result[name][sel], t[sel]) / PERIOD)
-    return np.array(out)
-
-
 def carrier_events(system, u: float, span: float) -> np.ndarray:
     """Time events in (0, span] from the carrier alone: period starts (held command
     sampled) and every gate edge of the duties of command ``u``."""
@@ -209,12 +199,14 @@ def test_rig_with_event_mode_equals_the_run_without(rig_runs) -> None:
             assert np.max(np.abs(run[name][rows] - step[name])) < 1e-6 * scale, (key, name)
 
 
-def test_rig_with_event_mode_matches_the_python_engine(rig_runs, rig_reference) -> None:
+def test_rig_with_event_mode_matches_the_python_engine(
+    rig_runs, rig_reference, cycle_means
+) -> None:
     n = int(round(SPAN / PERIOD))
     run = rig_runs["early"]
     for ours, theirs in (("damper.current", "damper.i"), ("q_dot", "shaft.speed")):
         _, ref = rig_reference.cycle_average(theirs)
-        got = cycle_means(run, ours, n)
+        got = cycle_means(run, ours, PERIOD, n)
         assert np.max(np.abs(got - ref[:n])) < 0.01 * np.max(np.abs(ref)), ours
     assert run["E_rege"][-1] == pytest.approx(rig_reference.ledger.E_rege, rel=1e-2)
 

@@ -78,16 +78,6 @@ def rig_switched():
     )
 
 
-def cycle_means(result: np.ndarray, name: str, n: int) -> np.ndarray:
-    """Per-PWM-period means of a finely sampled output (trapezoid)."""
-    t = result["time"]
-    out = []
-    for k in range(n):
-        sel = (t >= k * PERIOD - 1e-12) & (t <= (k + 1) * PERIOD + 1e-12)
-        out.append(np.trapezoid(result[name][sel], t[sel]) / PERIOD)
-    return np.array(out)
-
-
 # ---- packaging and standard conformance -----------------------------------------------------
 
 
@@ -152,7 +142,9 @@ def test_binary_is_self_contained_and_rebuilds(fmus, build_dir: Path) -> None:
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
-def test_switched_rig_matches_the_python_engine(fmus, rig_switched, kind, version) -> None:
+def test_switched_rig_matches_the_python_engine(
+    fmus, rig_switched, kind, version, cycle_means
+) -> None:
     n = int(round(SPAN / PERIOD))
     r = simulate_fmu(
         str(fmus[("test_rig", "switched", version)]),
@@ -165,7 +157,7 @@ def test_switched_rig_matches_the_python_engine(fmus, rig_switched, kind, versio
     )
     for ours, theirs in (("damper.current", "damper.i"), ("q_dot", "shaft.speed")):
         _, ref = rig_switched.cycle_average(theirs)
-        got = cycle_means(r, ours, n)
+        got = cycle_means(r, ours, PERIOD, n)
         scale = np.max(np.abs(ref))
         assert np.max(np.abs(got - ref[:n])) < 0.01 * scale, ours
     # P_rege per period from the integrated energy (exact, unlike sampling its jumps).

@@ -63,16 +63,6 @@ def run(path: Path, kind: str, stop: float, interval: float, start: dict, rtol: 
     )
 
 
-def cycle_means(r: np.ndarray, name: str, period: float, n: int) -> np.ndarray:
-    """Per-PWM-period means of a finely sampled output [its unit] (trapezoid)."""
-    t = r["time"]
-    out = []
-    for k in range(n):
-        sel = (t >= k * period - 1e-12) & (t <= (k + 1) * period + 1e-12)
-        out.append(np.trapezoid(r[name][sel], t[sel]) / period)
-    return np.array(out)
-
-
 def stop_interval(t: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """Samples [s] around the stop: last with the speed [rad/s] nonzero, first of the
     exactly zero speed that lasts to the end."""
@@ -101,7 +91,9 @@ def switched_from_rest():
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_switched_rig_from_rest_breaks_away_once(rig_fmus, switched_from_rest, kind) -> None:
+def test_switched_rig_from_rest_breaks_away_once(
+    rig_fmus, switched_from_rest, kind, cycle_means
+) -> None:
     # CS samples only the communication points: fine enough for the current's PWM jumps.
     per_period = 1000 if kind == "CoSimulation" else 100
     r = run(rig_fmus["switched"], kind, SPAN, PERIOD / per_period, {"u": 0.3}, 1e-9)
@@ -153,7 +145,9 @@ def test_averaged_coasting_shaft_stops_and_stays_stopped(rig_fmus, kind) -> None
 
 @pytest.mark.parametrize("fmu", ["switched", "switched3"])
 @pytest.mark.parametrize("kind", KINDS)
-def test_switched_coasting_shaft_stops_like_the_python_engine(rig_fmus, kind, fmu) -> None:
+def test_switched_coasting_shaft_stops_like_the_python_engine(
+    rig_fmus, kind, fmu, cycle_means
+) -> None:
     period = 1.0 / F_COAST
     rig = paper.test_rig(f_pwm=F_COAST, supply_voltage=0.0)
     ref = simulate(

@@ -1,0 +1,23 @@
+"""Helpers shared by the FMU tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+def _cycle_means(result: np.ndarray, name: str, period: float, n: int) -> np.ndarray:
+    """Per-PWM-period means of a finely sampled output [its unit] (trapezoid) over the
+    first ``n`` periods of length ``period`` [s]."""
+    t = result["time"]
+    out = []
+    for k in range(n):
+        sel = (t >= k * period - 1e-12) & (t <= (k + 1) * period + 1e-12)
+        out.append(np.trapezoid(result[name][sel], t[sel]) / period)
+    return np.array(out)
+
+
+@pytest.fixture(scope="session")
+def cycle_means():
+    """``cycle_means(result, name, period, n)``: per-period means of an fmpy result."""
+    return _cycle_means

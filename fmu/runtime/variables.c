@@ -125,6 +125,31 @@ void cosim_load_start_values(CosimInstance *inst)
 /* get and set                                                                          */
 /* ==================================================================================== */
 
+/* The checks of a get (state, arrays, every reference of the type), then the initial
+ * values are brought up to date; 1 if the get may go on. */
+static int get_allowed(CosimInstance *inst, const char *function, const unsigned int vr[],
+                       size_t nvr, const void *values, ModelType type)
+{
+    size_t i;
+
+    if (!cosim_allowed(inst, function, ANY_STATE)) {
+        return 0;
+    }
+    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
+        || cosim_null_array(inst, function, "value[]", values, nvr)) {
+        return 0;
+    }
+    for (i = 0; i < nvr; i++) {
+        if (cosim_lookup(inst, function, vr[i], type) == NULL) {
+            return 0;
+        }
+    }
+    if (nvr > 0) {
+        cosim_prepare_initial_values(inst);
+    }
+    return 1;
+}
+
 CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsigned int vr[],
                            size_t nvr, double values[])
 {
@@ -134,20 +159,8 @@ CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsi
     size_t i;
     CosimStatus status;
 
-    if (!cosim_allowed(inst, function, ANY_STATE)) {
+    if (!get_allowed(inst, function, vr, nvr, values, MODEL_TYPE_REAL)) {
         return COSIM_ERROR;
-    }
-    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
-        || cosim_null_array(inst, function, "value[]", values, nvr)) {
-        return COSIM_ERROR;
-    }
-    for (i = 0; i < nvr; i++) {
-        if (cosim_lookup(inst, function, vr[i], MODEL_TYPE_REAL) == NULL) {
-            return COSIM_ERROR;
-        }
-    }
-    if (nvr > 0) {
-        cosim_prepare_initial_values(inst);
     }
     for (i = 0; i < nvr; i++) {
         const ModelVariable *v = cosim_find_variable(vr[i]);
@@ -298,20 +311,8 @@ CosimStatus cosim_get_integer(CosimInstance *inst, const char *function,
 {
     size_t i;
 
-    if (!cosim_allowed(inst, function, ANY_STATE)) {
+    if (!get_allowed(inst, function, vr, nvr, values, MODEL_TYPE_INTEGER)) {
         return COSIM_ERROR;
-    }
-    if (cosim_null_array(inst, function, "vr[]", vr, nvr)
-        || cosim_null_array(inst, function, "value[]", values, nvr)) {
-        return COSIM_ERROR;
-    }
-    for (i = 0; i < nvr; i++) {
-        if (cosim_lookup(inst, function, vr[i], MODEL_TYPE_INTEGER) == NULL) {
-            return COSIM_ERROR;
-        }
-    }
-    if (nvr > 0) {
-        cosim_prepare_initial_values(inst);
     }
     for (i = 0; i < nvr; i++) {
         const ModelVariable *v = cosim_find_variable(vr[i]);

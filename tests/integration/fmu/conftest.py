@@ -1,4 +1,5 @@
-"""Helpers shared by the FMU tests."""
+"""Fixtures shared by the FMU tests (the gcc skip is the ``requires_gcc`` marker that
+``tests/conftest.py`` puts on every test of this folder)."""
 
 from __future__ import annotations
 
@@ -21,3 +22,9 @@ def _cycle_means(result: np.ndarray, name: str, period: float, n: int) -> np.nda
 def cycle_means():
     """``cycle_means(result, name, period, n)``: per-period means of an fmpy result."""
     return _cycle_means
+
+
+@pytest.fixture(scope="module")
+def build_dir(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """A folder for the FMUs one test module builds."""
+    return tmp_path_factory.mktemp(request.module.__name__.rsplit(".", 1)[-1])

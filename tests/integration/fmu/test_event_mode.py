@@ -19,7 +19,6 @@ Spans are short (1 ms at 20 kHz for the rig, a few periods of the RL model).
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import cosim.models.paper as paper
@@ -58,13 +57,6 @@ def rl_current(t: float, duties: list[float]) -> float:
 
 
 # ---- fixtures ----------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    return tmp_path_factory.mktemp("event_mode")
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ slow; each FMU is built once per module.
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 import zipfile
 from pathlib import Path
@@ -33,13 +32,6 @@ PERIOD = 1.0 / F_PWM
 SPAN = 2e-3
 RIG_START = {"shaft.speed": 18.0, "u": 0.3}
 _KEEP_ALIVE: list = []
-
-
-@pytest.fixture(scope="module")
-def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    return tmp_path_factory.mktemp("exported")
 
 
 @pytest.fixture(scope="module")

@@ -172,13 +172,6 @@ def chatter_spec() -> SwitchedModelSpec:
 
 
 @pytest.fixture(scope="module")
-def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    return tmp_path_factory.mktemp("fmus")
-
-
-@pytest.fixture(scope="module")
 def fmus(build_dir: Path) -> dict[tuple[str, str], Path]:
     """FMUs with both interfaces: keys (model, version)."""
     built = {}

@@ -384,55 +384,11 @@ def time_mean(t: np.ndarray, y: np.ndarray, ta: float, tb: float) -> float:
     return float(np.trapezoid(np.interp(grid, t, y), grid) / (tb - ta))
 
 
-def build_result(
-    system,
-    fidelity: str,
-    T: np.ndarray,
-    X: np.ndarray,
-    Z: np.ndarray | CircuitSamples,
-    P: np.ndarray | None,
-    energy_integrals: np.ndarray,
-    schedule,
-    stats: dict[str, Any],
-    *,
-    cycle: dict[str, np.ndarray] | None,
-    events: EventLog | None,
-    ends: tuple[tuple[float, np.ndarray], tuple[float, np.ndarray]] | None = None,
-) -> Result:
-    """Assemble a `Result` from sampled states and the energy integrals.
-
-    ``Z`` and ``P``: tableau solutions and branch powers of every row, or ``Z`` a
-    `CircuitSamples` (``P`` None) that derives them per signal when first read.
-    ``energy_integrals`` columns: absorbed power of every branch, then the mechanism's
-    work and dissipation terms, then the shaft power ``τ ω`` of every motor; only its
-    first and last rows are read (the ledger is their difference). ``ends``: ``((t0,
-    X0), (t1, X1))``, the run's first and last instant [s] and state [SI], when the
-    output rows need not include them (default: the first and last row).
-    """
-    from cosim.compiled import compile_system
-
-    cs = compile_system(system)
+def _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends) -> Ledger:
+    """The run's energy ledger: branch energies booked by `cosim.ledger.account`, the
+    mechanical work and friction, the gearhead loss, and the changes of stored energy."""
     cc = cs.circuit
-    circ = Z if isinstance(Z, CircuitSamples) else _DenseCircuit(Z, P, cc)
-    data = Signals()
-    units: dict[str, str] = {}
-    for j, (n, u) in enumerate(zip(cs.state_names, cs.state_units, strict=True)):
-        data.put(n, X[:, j])
-        units[n] = u
-    for k, b in enumerate(cc.circuit.branches):
-        data.lazy(f"{b.name}.i", lambda k=k: circ.current(k))
-        data.lazy(f"{b.name}.v", lambda k=k: circ.voltage(k))
-        data.lazy(f"{b.name}.p", lambda k=k: circ.power(k))
-        units.update({f"{b.name}.i": "A", f"{b.name}.v": "V", f"{b.name}.p": "W"})
-    for c in cs.couplings:
-        data.lazy(f"{c.name}.torque", lambda c=c: c.torque_per_amp * X[:, c.state_index])
-        units[f"{c.name}.torque"] = "N·m"
     dmp = system.damper.motor
-    storage = system.damper.storage
-    st_idx = delivered_branches(cc.circuit.branches, storage)
-    data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
-    units["p_rege"] = "W"
-    # Ledger.
     E_end = energy_integrals[-1] - energy_integrals[0]
     nb = cc.nb
     nmp = len(cs.mech_power_names)
@@ -486,7 +442,58 @@ def build_result(
     else:
         E = sum(float(E_end[nb + nmp + m]) for m, c in enumerate(cs.couplings) if c.name != dmp)
     E_rege = sum(delivered.values())
-    ledger = Ledger(inputs, stored, dissipated, delivered, E, E_rege)
+    return Ledger(inputs, stored, dissipated, delivered, E, E_rege)
+
+
+def build_result(
+    system,
+    fidelity: str,
+    T: np.ndarray,
+    X: np.ndarray,
+    Z: np.ndarray | CircuitSamples,
+    P: np.ndarray | None,
+    energy_integrals: np.ndarray,
+    schedule,
+    stats: dict[str, Any],
+    *,
+    cycle: dict[str, np.ndarray] | None,
+    events: EventLog | None,
+    ends: tuple[tuple[float, np.ndarray], tuple[float, np.ndarray]] | None = None,
+) -> Result:
+    """Assemble a `Result` from sampled states and the energy integrals.
+
+    ``Z`` and ``P``: tableau solutions and branch powers of every row, or ``Z`` a
+    `CircuitSamples` (``P`` None) that derives them per signal when first read.
+    ``energy_integrals`` columns: absorbed power of every branch, then the mechanism's
+    work and dissipation terms, then the shaft power ``τ ω`` of every motor; only its
+    first and last rows are read (the ledger is their difference). ``ends``: ``((t0,
+    X0), (t1, X1))``, the run's first and last instant [s] and state [SI], when the
+    output rows need not include them (default: the first and last row).
+    """
+    from cosim.compiled import compile_system
+
+    cs = compile_system(system)
+    cc = cs.circuit
+    circ = Z if isinstance(Z, CircuitSamples) else _DenseCircuit(Z, P, cc)
+    data = Signals()
+    units: dict[str, str] = {}
+    for j, (n, u) in enumerate(zip(cs.state_names, cs.state_units, strict=True)):
+        data.put(n, X[:, j])
+        units[n] = u
+    for k, b in enumerate(cc.circuit.branches):
+        data.lazy(f"{b.name}.i", lambda k=k: circ.current(k))
+        data.lazy(f"{b.name}.v", lambda k=k: circ.voltage(k))
+        data.lazy(f"{b.name}.p", lambda k=k: circ.power(k))
+        units.update({f"{b.name}.i": "A", f"{b.name}.v": "V", f"{b.name}.p": "W"})
+    for c in cs.couplings:
+        data.lazy(f"{c.name}.torque", lambda c=c: c.torque_per_amp * X[:, c.state_index])
+        units[f"{c.name}.torque"] = "N·m"
+    dmp = system.damper.motor
+    storage = system.damper.storage
+    st_idx = delivered_branches(cc.circuit.branches, storage)
+    data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
+    units["p_rege"] = "W"
+    ledger = _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends)
     # Signals of the mechanism.
     at = schedule.values_at(T)
     u_arr = (

@@ -14,14 +14,15 @@ slow
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
 import pytest
 
+from cosim.codegen import c_compiler
+
 _TOOLS = {
-    "requires_gcc": (lambda: shutil.which(os.environ.get("CC", "gcc")) is not None, "a C compiler"),
+    "requires_gcc": (lambda: c_compiler() is not None, "a C compiler"),
     "requires_ngspice": (lambda: shutil.which("ngspice") is not None, "ngspice"),
 }
 

@@ -1102,42 +1102,32 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
         )
 
     def derivatives(self) -> str:
-        lists = self.derivative_lists()
         names = [f"der({x.variable_name})" for x in self.spec.states]
-
-        def body(exprs: list[sp.Expr], indent: str) -> str:
-            return c_assignments(
-                [f"dx[{i}]" for i in range(len(exprs))],
-                exprs,
-                self.symbols,
-                indent=indent,
-                comments=names,
-            )
-
-        return (
-            "int model_derivatives(const double *p, const double *u, const int *mode, double t,\n"
-            "                      const double *x, double *dx)\n{\n"
-            "    (void)p; (void)u; (void)mode; (void)t; (void)x; (void)dx;\n"
-            f"{self.dispatch(lists, body)}\n}}\n"
-        )
+        return self._vector_function("model_derivatives", "dx", self.derivative_lists(), names)
 
     def outputs(self) -> str:
         lists = self.per_configuration([y.expr for y in self.spec.outputs])
-        names = [y.name for y in self.spec.outputs]
+        return self._vector_function(
+            "model_outputs", "y", lists, [y.name for y in self.spec.outputs]
+        )
+
+    def _vector_function(self, function: str, target: str, lists, names: list[str]) -> str:
+        """``int function(p, u, mode, t, x, target)`` filling ``target[i]`` per configuration."""
 
         def body(exprs: list[sp.Expr], indent: str) -> str:
             return c_assignments(
-                [f"y[{i}]" for i in range(len(exprs))],
+                [f"{target}[{i}]" for i in range(len(exprs))],
                 exprs,
                 self.symbols,
                 indent=indent,
                 comments=names,
             )
 
+        align = " " * len(f"int {function}(")
         return (
-            "int model_outputs(const double *p, const double *u, const int *mode, double t,\n"
-            "                  const double *x, double *y)\n{\n"
-            "    (void)p; (void)u; (void)mode; (void)t; (void)x; (void)y;\n"
+            f"int {function}(const double *p, const double *u, const int *mode, double t,\n"
+            f"{align}const double *x, double *{target})\n{{\n"
+            f"    (void)p; (void)u; (void)mode; (void)t; (void)x; (void){target};\n"
             f"{self.dispatch(lists, body)}\n}}\n"
         )
 

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.ledger import account, delivered_branches
+
 __all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
 
 
@@ -254,6 +256,32 @@ class Result:
             return self.t, self.data[name]
         return self.cycle["t"], self.cycle[name]
 
+    def mean(self, name: str, t0: float | None = None, t1: float | None = None) -> float:
+        """Time-weighted mean of one signal over ``[t0, t1]`` [its unit].
+
+        A switched run's PWM periods that lie wholly inside the window are averaged
+        exactly (their cycle averages weighted by their lengths); otherwise, and for
+        averaged runs, the samples are integrated by trapezoids (linear in between).
+
+        Parameters
+        ----------
+        name : str
+            Signal name.
+        t0, t1 : float, optional
+            Window [s] (default: the whole run); ``t1 <= t0`` gives the value at ``t1``.
+        """
+        t = self.t
+        ta = float(t[0]) if t0 is None else float(t0)
+        tb = float(t[-1]) if t1 is None else float(t1)
+        if self.cycle is not None and name in self.cycle:
+            starts = self.cycle["t"]
+            ends = np.append(starts[1:], t[-1])
+            eps = 1e-12 * max(1.0, abs(tb))
+            sel = (starts >= ta - eps) & (ends <= tb + eps)
+            if np.any(sel):
+                return float(np.average(self.cycle[name][sel], weights=(ends - starts)[sel]))
+        return time_mean(t, self[name], ta, tb)
+
     def steady_state(self, fraction: float = 0.2, tolerance: float = 0.01) -> dict[str, Any]:
         """Means over the last ``fraction`` of the run, and whether the run has settled.
 
@@ -371,6 +399,76 @@ def _conduction_signals(data: Signals, units: dict[str, str], circ: CircuitSampl
         units[f"gate.{gate}"] = "1"
 
 
+def time_mean(t: np.ndarray, y: np.ndarray, ta: float, tb: float) -> float:
+    """Mean of a sampled signal over ``[ta, tb]`` (trapezoids, linear in between)."""
+    if tb <= ta:
+        return float(np.interp(tb, t, y))
+    inner = t[(t > ta) & (t < tb)]
+    grid = np.concatenate([[ta], inner, [tb]])
+    return float(np.trapezoid(np.interp(grid, t, y), grid) / (tb - ta))
+
+
+def _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends) -> Ledger:
+    """The run's energy ledger: branch energies booked by `cosim.ledger.account`, the
+    mechanical work and friction, the gearhead loss, and the changes of stored energy."""
+    cc = cs.circuit
+    dmp = system.damper.motor
+    E_end = energy_integrals[-1] - energy_integrals[0]
+    nb = cc.nb
+    nmp = len(cs.mech_power_names)
+    br = cc.circuit.branches
+    inputs, stored, dissipated, delivered = {}, {}, {}, {}
+    for k, b in enumerate(br):
+        e = float(E_end[k])
+        booked = account(b)
+        if booked == "input":
+            inputs[b.name] = -e
+        elif booked == "delivered":
+            delivered[b.name] = e
+        elif booked == "dissipated":
+            dissipated[f"{b.name}:{b.role}"] = e
+        # "stored": booked from the states below; "converted": on the shaft side
+    for j, (name, kind) in enumerate(zip(cs.mech_power_names, cs.mech_power_kinds, strict=True)):
+        e = float(E_end[nb + j])
+        if kind == "work":
+            inputs[name] = e
+        else:
+            dissipated[f"{name}:friction"] = e
+    emf_energy = {b.element: float(E_end[k]) for k, b in enumerate(br) if account(b) == "converted"}
+    for m, c in enumerate(cs.couplings):
+        shaft_work = float(E_end[nb + nmp + m])
+        dissipated[f"{c.name}.gearhead:gear"] = emf_energy.get(c.name, 0.0) - shaft_work
+    # The ledger runs from the run's start to its end, whatever instants are output.
+    (ta, xa), (tb, xb) = ends if ends is not None else ((T[0], X[0]), (T[-1], X[-1]))
+    Ee0 = cs.stored_electrical(xa)
+    Ee1 = cs.stored_electrical(xb)
+    for j, b in enumerate(cc.states):
+        key = b.name
+        if fidelity == "averaged" and b.kind == "inductor":
+            continue  # L -> 0: inductors hold no energy in the averaged model
+        if b.role == "storage":
+            delivered[key] = float(Ee1[j] - Ee0[j])
+        else:
+            stored[key] = float(Ee1[j] - Ee0[j])
+    u0 = cs.input_vector(schedule.at(ta))
+    u1 = cs.input_vector(schedule.at(tb))
+    d0 = 1 if xa[cs.shaft_index] >= 0 else -1
+    Em0 = cs.mech_energies(xa[cs.ns :], u0, d0)
+    Em1 = cs.mech_energies(xb[cs.ns :], u1, d0)
+    for name, a, b in zip(cs.mech_stored, Em0, Em1, strict=True):
+        stored[name] = float(b - a)
+    work_names = [
+        n for n, k in zip(cs.mech_power_names, cs.mech_power_kinds, strict=True) if k == "work"
+    ]
+    actuator = [n for n in work_names if n.endswith(".actuator")]
+    if actuator:
+        E = sum(inputs[n] for n in actuator)
+    else:
+        E = sum(float(E_end[nb + nmp + m]) for m, c in enumerate(cs.couplings) if c.name != dmp)
+    E_rege = sum(delivered.values())
+    return Ledger(inputs, stored, dissipated, delivered, E, E_rege)
+
+
 def build_result(
     system,
     fidelity: str,
@@ -418,68 +516,10 @@ def build_result(
         units[f"{c.name}.torque"] = "N·m"
     dmp = system.damper.motor
     storage = system.damper.storage
-    st_idx = [
-        k
-        for k, b in enumerate(cc.circuit.branches)
-        if b.element == storage and b.role in ("load", "storage")
-    ]
+    st_idx = delivered_branches(cc.circuit.branches, storage)
     data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
     units["p_rege"] = "W"
-    # Ledger.
-    E_end = energy_integrals[-1] - energy_integrals[0]
-    nb = cc.nb
-    nmp = len(cs.mech_power_names)
-    br = cc.circuit.branches
-    inputs, stored, dissipated, delivered = {}, {}, {}, {}
-    for k, b in enumerate(br):
-        e = float(E_end[k])
-        if b.role == "source":
-            inputs[b.name] = -e
-        elif b.role in ("load", "storage") and b.kind == "resistive":
-            delivered[b.name] = e
-        elif b.kind != "resistive":
-            pass  # stored energy booked from the states below
-        elif b.role != "emf":
-            dissipated[f"{b.name}:{b.role}"] = e
-    for j, (name, kind) in enumerate(zip(cs.mech_power_names, cs.mech_power_kinds, strict=True)):
-        e = float(E_end[nb + j])
-        if kind == "work":
-            inputs[name] = e
-        else:
-            dissipated[f"{name}:friction"] = e
-    emf_energy = {b.element: float(E_end[k]) for k, b in enumerate(br) if b.role == "emf"}
-    for m, c in enumerate(cs.couplings):
-        shaft_work = float(E_end[nb + nmp + m])
-        dissipated[f"{c.name}.gearhead:gear"] = emf_energy.get(c.name, 0.0) - shaft_work
-    # The ledger runs from the run's start to its end, whatever instants are output.
-    (ta, xa), (tb, xb) = ends if ends is not None else ((T[0], X[0]), (T[-1], X[-1]))
-    Ee0 = cs.stored_electrical(xa)
-    Ee1 = cs.stored_electrical(xb)
-    for j, b in enumerate(cc.states):
-        key = b.name
-        if fidelity == "averaged" and b.kind == "inductor":
-            continue  # L -> 0: inductors hold no energy in the averaged model
-        if b.role == "storage":
-            delivered[key] = float(Ee1[j] - Ee0[j])
-        else:
-            stored[key] = float(Ee1[j] - Ee0[j])
-    u0 = cs.input_vector(schedule.at(ta))
-    u1 = cs.input_vector(schedule.at(tb))
-    d0 = 1 if xa[cs.shaft_index] >= 0 else -1
-    Em0 = cs.mech_energies(xa[cs.ns :], u0, d0)
-    Em1 = cs.mech_energies(xb[cs.ns :], u1, d0)
-    for name, a, b in zip(cs.mech_stored, Em0, Em1, strict=True):
-        stored[name] = float(b - a)
-    work_names = [
-        n for n, k in zip(cs.mech_power_names, cs.mech_power_kinds, strict=True) if k == "work"
-    ]
-    actuator = [n for n in work_names if n.endswith(".actuator")]
-    if actuator:
-        E = sum(inputs[n] for n in actuator)
-    else:
-        E = sum(float(E_end[nb + nmp + m]) for m, c in enumerate(cs.couplings) if c.name != dmp)
-    E_rege = sum(delivered.values())
-    ledger = Ledger(inputs, stored, dissipated, delivered, E, E_rege)
+    ledger = _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends)
     # Signals of the mechanism.
     at = schedule.values_at(T)
     u_arr = (

@@ -71,12 +71,10 @@ import sympy as sp
 from cosim.engines.events import A_HYST
 from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
+from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
 
 from .generate import (
-    _CAUSALITY_ENUM,
-    _ROLE_ENUM,
-    _VARIABILITY_ENUM,
     DefaultExperiment,
     GeneratedModel,
     VariableInfo,
@@ -85,7 +83,10 @@ from .generate import (
     _c_double,
     _c_string,
     _range_text,
+    c_array,
     c_assignments,
+    c_switch_tables,
+    c_variable_table,
 )
 
 __all__ = ["export", "ExportedModel", "generate_system_model", "FIDELITIES", "KINDS"]
@@ -392,17 +393,9 @@ class _Design:
         ]
         self.motor_emf = [branches.index(_branch(circuit, f"{m.name}.emf")) for m in self.motors]
         storage = system.damper.storage
-        self.storage_branches = [
-            k
-            for k, b in enumerate(branches)
-            if b.element == storage and b.role in ("load", "storage")
-        ]
-        self.loss_branches = [
-            k
-            for k, b in enumerate(branches)
-            if b.kind == "resistive" and b.role not in ("source", "emf", "load", "storage")
-        ]
-        self.source_branches = [k for k, b in enumerate(branches) if b.role == "source"]
+        self.storage_branches = delivered_branches(branches, storage)
+        self.loss_branches = branches_in(branches, "dissipated")
+        self.source_branches = branches_in(branches, "input")
 
     # -- PWM channels --------------------------------------------------------------------
 
@@ -411,18 +404,8 @@ class _Design:
         control = self.system.damper.control
         u, ur = self.u_sym, sp.Symbol("control.u_r", real=True)
         scheme = control.scheme
-        if scheme == "dynamic":
-            dr, dd = sp.Integer(1), u
-        elif scheme == "regenerative":
-            dr, dd = u, sp.Integer(0)
-        elif scheme == "hybrid":
-            dr = sp.Piecewise((u / ur, u <= ur), (sp.Integer(1), True))
-            dd = sp.Piecewise((sp.Integer(0), u <= ur), ((u - ur) / (1 - ur), True))
-        else:
-            a = control.alpha
-            c = control.smooth_steepness(a)
-            dr = sp.tanh(c * u) / math.tanh(c)
-            dd = sp.Min(sp.Max((u - (1 - a) * dr) / a, 0), 1)
+        # The map's one home; its pieces stay in [0, 1] and pwm_interval (C) takes any duty.
+        dr, dd = control.duty_expressions(u, u_r=ur)
         self.d_r, self.d_d = dr, dd
         channels: list[sp.Expr] = []
         gate_map: dict[int, list[int]] = {}
@@ -508,8 +491,7 @@ def _branch(circuit, name: str):
 
 
 def _array(ctype: str, name: str, values: list[str], dummy: str = "0") -> str:
-    body = ", ".join(values) if values else f"{dummy} /* unused */"
-    return f"static const {ctype} {name}[{max(len(values), 1)}] = {{{body}}};"
+    return c_array(ctype, name, values, dummy, storage="static ")
 
 
 def _function(signature: str, targets: list[str], exprs: list, symbols, unused: str) -> str:
@@ -722,10 +704,7 @@ def _declare_parameters_and_inputs(g: SimpleNamespace) -> None:
 
 def _declare_states(g: SimpleNamespace) -> None:
     """FMU states: circuit and mechanics, ledger, period integrals; their derivatives."""
-    d = g.d
-    switched = g.switched
-    system = g.system
-    variables = g.variables
+    d, switched, system, variables = g.d, g.switched, g.system, g.variables
     # FMU states: switched: X (circuit + mechanics); averaged: capacitors + mechanics.
     fmu_states: list[tuple[str, str, str, float, int]] = []  # name, unit, desc, start, X index
     values = system.values
@@ -774,21 +753,13 @@ def _declare_states(g: SimpleNamespace) -> None:
             rate_units.get(st.name)
             or (f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")),
         )
-    g.dname = dname
-    g.e0 = e0
-    g.fmu_states = fmu_states
-    g.ledger_states = ledger_states
-    g.nx = nx
-    g.period_states = period_states
-    g.pm0 = pm0
+    g.dname, g.e0, g.fmu_states, g.ledger_states, g.nx = dname, e0, fmu_states, ledger_states, nx
+    g.period_states, g.pm0 = period_states, pm0
 
 
 def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
     """Outputs computed from sympy expressions."""
-    d = g.d
-    kind = g.kind
-    mech = g.mech
-    system = g.system
+    d, kind, mech, system = g.d, g.kind, g.mech, g.system
     # Outputs: symbolic ones (sym) then the ledger ones computed in C.
     sym_outputs: list[tuple[str, sp.Expr, str, str]] = []
     if kind == "system":
@@ -834,18 +805,9 @@ def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
 
 def _declare_c_outputs(g: SimpleNamespace) -> None:
     """Outputs computed in C (ledger, period means) and every declared dependency."""
-    circuit = g.circuit
-    d = g.d
-    dname = g.dname
-    e0 = g.e0
-    fmu_states = g.fmu_states
-    kind = g.kind
-    mech = g.mech
-    period_states = g.period_states
-    pm0 = g.pm0
-    switched = g.switched
-    sym_outputs = g.sym_outputs
-    variables = g.variables
+    circuit, d, dname, e0, fmu_states, kind = g.circuit, g.d, g.dname, g.e0, g.fmu_states, g.kind
+    mech, period_states, pm0, switched = g.mech, g.period_states, g.pm0, g.switched
+    sym_outputs, variables = g.sym_outputs, g.variables
     # Outputs computed in C from the ledger powers, the energy states, the stored energy
     # and the storage voltage (linear in them; their tangents use the same expressions).
     P_rege, P_loss, P_in, E_st, V_store = sp.symbols("P_rege P_loss P_in E_st V_store")
@@ -921,27 +883,15 @@ def _declare_c_outputs(g: SimpleNamespace) -> None:
         (P_loss, P_in),
         [torque_out, current_out][: len(period_states)],
     )
-    g.c_out_primal = c_out_primal
-    g.c_out_seed = c_out_seed
-    g.c_outputs = c_outputs
-    g.current_out = current_out
-    g.outputs = outputs
-    g.period_means = period_means
-    g.table = table
+    g.c_out_primal, g.c_out_seed, g.c_outputs = c_out_primal, c_out_seed, c_outputs
+    g.current_out, g.outputs, g.period_means, g.table = current_out, outputs, period_means, table
     g.torque_out = torque_out
 
 
 def _declare_switches(g: SimpleNamespace) -> None:
     """Switches, their modes and transitions (diodes, direction, stick/slip), start modes."""
-    branches = g.branches
-    d = g.d
-    fmu_states = g.fmu_states
-    kind = g.kind
-    nch = g.nch
-    nd = g.nd
-    switched = g.switched
-    system = g.system
-    variables = g.variables
+    branches, d, fmu_states, kind, nch, nd = g.branches, g.d, g.fmu_states, g.kind, g.nch, g.nd
+    switched, system, variables = g.switched, g.system, g.variables
     # Switches and transitions.
     switch_names = list(d.channel_names) + ["direction"]
     switch_modes = [("off", "on")] * nch + [("reverse", "forward")]
@@ -981,39 +931,17 @@ def _declare_switches(g: SimpleNamespace) -> None:
         switch_start.append(1 if w0 == 0.0 else 0)  # a shaft starting at rest starts held
     shaft_full = d.nxc + d.mstates.index(d.omega) if stick else 0
     shaft_x = [j for *_r, j in fmu_states].index(shaft_full) if stick else 0
-    g.nz_ind = nz_ind
-    g.shaft_full = shaft_full
-    g.shaft_x = shaft_x
-    g.stick = stick
-    g.switch_modes = switch_modes
-    g.switch_names = switch_names
-    g.switch_start = switch_start
+    g.nz_ind, g.shaft_full, g.shaft_x, g.stick = nz_ind, shaft_full, shaft_x, stick
+    g.switch_modes, g.switch_names, g.switch_start = switch_modes, switch_names, switch_start
     g.transitions = transitions
 
 
 def _c_header(g: SimpleNamespace) -> None:
     """C: the model file's head: includes and sizes."""
-    d = g.d
-    e0 = g.e0
-    fidelity = g.fidelity
-    kind = g.kind
-    name = g.name
-    nb = g.nb
-    nch = g.nch
-    nd = g.nd
-    nmot = g.nmot
-    nv = g.nv
-    nx = g.nx
-    nz_ind = g.nz_ind
-    outputs = g.outputs
-    period_states = g.period_states
-    pm0 = g.pm0
-    shaft_full = g.shaft_full
-    shaft_x = g.shaft_x
-    stick = g.stick
-    switch_names = g.switch_names
-    switched = g.switched
-    system = g.system
+    d, e0, fidelity, kind, name, nb, nch = g.d, g.e0, g.fidelity, g.kind, g.name, g.nb, g.nch
+    nd, nmot, nv, nx, nz_ind, outputs = g.nd, g.nmot, g.nv, g.nx, g.nz_ind, g.outputs
+    period_states, pm0, shaft_full, shaft_x = g.period_states, g.pm0, g.shaft_full, g.shaft_x
+    stick, switch_names, switched, system = g.stick, g.switch_names, g.switched, g.system
     # ---- C code ------------------------------------------------------------------------------
     parts: list[str] = []
     f_index = d.p_index["pwm.frequency"]
@@ -1060,21 +988,13 @@ def _c_header(g: SimpleNamespace) -> None:
 {"" if switched else "#define CC_WITH_MEMO 1"}
 """
     )
-    g.parts = parts
-    g.pwm = pwm
+    g.parts, g.pwm = parts, pwm
 
 
 def _c_netlist_tables(g: SimpleNamespace) -> None:
     """C: the netlist, switch, diode and motor tables."""
-    branches = g.branches
-    current_out = g.current_out
-    d = g.d
-    fmu_states = g.fmu_states
-    nb = g.nb
-    parts = g.parts
-    period_states = g.period_states
-    switched = g.switched
-    system = g.system
+    branches, current_out, d, fmu_states, nb = g.branches, g.current_out, g.d, g.fmu_states, g.nb
+    parts, period_states, switched, system = g.parts, g.period_states, g.switched, g.system
     torque_out = g.torque_out
     # Netlist tables: branch nodes, kinds, states and switches; switch, diode, motor maps.
     parts.append(
@@ -1130,12 +1050,7 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
 
 def _c_circuit(g: SimpleNamespace) -> None:
     """C: branch resistances and EMFs per conduction state, stored energy, powers."""
-    branches = g.branches
-    d = g.d
-    nch = g.nch
-    parts = g.parts
-    pwm = g.pwm
-    symbols = g.symbols
+    branches, d, nch, parts, pwm, symbols = g.branches, g.d, g.nch, g.parts, g.pwm, g.symbols
     # Branch resistances and EMFs per conduction state.
     r_t, r_e, e_t, e_e = [], [], [], []
     for k, b in enumerate(branches):
@@ -1223,11 +1138,7 @@ static void pwm_interval(double duty, double period, double *on, double *off)
 
 def _c_mechanics(g: SimpleNamespace) -> None:
     """C: mechanics, ledger terms and symbolic outputs."""
-    d = g.d
-    kind = g.kind
-    mech = g.mech
-    parts = g.parts
-    sym_outputs = g.sym_outputs
+    d, kind, mech, parts, sym_outputs = g.d, g.kind, g.mech, g.parts, g.sym_outputs
     symbols = g.symbols
     # Mechanics and ledger terms.
     sig = "(const double *p, const double *u, const double *X, const double *I, const double *Pemf, double dirn"
@@ -1270,24 +1181,14 @@ def _c_mechanics(g: SimpleNamespace) -> None:
     )
     shaft_c = f"X[{d.nxc + d.mstates.index(d.omega)}]" if kind == "system" else f"u[{0}]"
     parts.append(f"#define SHAFT_SPEED(u, X) ({shaft_c})")
-    g.sig = sig
-    g.unused = unused
+    g.sig, g.unused = sig, unused
 
 
 def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
     """C: Jacobians of the symbolic blocks, the circuit core, outputs and their tangents."""
-    branches = g.branches
-    c_out_primal = g.c_out_primal
-    c_out_seed = g.c_out_seed
-    c_outputs = g.c_outputs
-    d = g.d
-    fidelity = g.fidelity
-    mech = g.mech
-    parts = g.parts
-    sig = g.sig
-    sym_outputs = g.sym_outputs
-    symbols = g.symbols
-    unused = g.unused
+    branches, c_out_primal, c_out_seed = g.branches, g.c_out_primal, g.c_out_seed
+    c_outputs, d, fidelity, mech, parts, sig = g.c_outputs, g.d, g.fidelity, g.mech, g.parts, g.sig
+    sym_outputs, symbols, unused = g.sym_outputs, g.symbols, g.unused
     # Jacobians of the symbolic blocks over the arguments a = (X, I, Pemf, u); the
     # directional derivatives chain them with the tableau (see model_jacobian).
     args = d.X_syms + d.mstates + d.I_syms + d.Pemf_syms + [sym for _n, sym, *_r in d.inputs]
@@ -1353,9 +1254,7 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
 
 def _c_range_checks(g: SimpleNamespace) -> None:
     """C: range checks of parameters and inputs."""
-    d = g.d
-    parts = g.parts
-    table = g.table
+    d, parts, table = g.d, g.parts, g.table
     # Parameter and input range checks.
     lines = [
         "int model_check_parameter(int vr, double value, const char **message)",
@@ -1399,26 +1298,11 @@ def _c_range_checks(g: SimpleNamespace) -> None:
 
 def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
     """C: model.h's metadata tables; the instantiation token; the exported model."""
-    d = g.d
-    e0 = g.e0
-    fidelity = g.fidelity
-    interface = g.interface
-    kind = g.kind
-    ledger_states = g.ledger_states
-    mech = g.mech
-    name = g.name
-    nx = g.nx
-    nz_ind = g.nz_ind
-    outputs = g.outputs
-    parts = g.parts
-    period_means = g.period_means
-    switch_modes = g.switch_modes
-    switch_names = g.switch_names
-    switch_start = g.switch_start
-    switched = g.switched
-    system = g.system
-    table = g.table
-    transitions = g.transitions
+    d, e0, fidelity, interface, kind = g.d, g.e0, g.fidelity, g.interface, g.kind
+    ledger_states, mech, name, nx, nz_ind = g.ledger_states, g.mech, g.name, g.nx, g.nz_ind
+    outputs, parts, period_means, switch_modes = g.outputs, g.parts, g.period_means, g.switch_modes
+    switch_names, switch_start, switched = g.switch_names, g.switch_start, g.switched
+    system, table, transitions = g.system, g.table, g.transitions
     # Metadata tables of model.h.
     parts.append(
         _metadata(
@@ -1508,24 +1392,6 @@ def _metadata(
     energy_states=(),
     period_means=(),
 ) -> str:
-    rows = []
-    for v in table:
-        start = v.start if v.start is not None else 0.0
-        rows.append(
-            f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
-            f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, {_VARIABILITY_ENUM[v.variability]}, "
-            f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
-            f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
-        )
-    offsets, acc = [], 0
-    for modes in switch_modes:
-        offsets.append(str(acc))
-        acc += len(modes)
-
-    def arr(ctype: str, aname: str, values: list[str], dummy: str) -> str:
-        body = ", ".join(values) if values else f"{dummy} /* unused */"
-        return f"const {ctype} {aname}[{max(len(values), 1)}] = {{{body}}};"
-
     nz = len(indicator_names)
     # Guards are currents [A] and voltages [V] (direction: speed [rad/s]); nominal 1
     # gives the Python engine's 1e-9 hysteresis.
@@ -1546,29 +1412,17 @@ def _metadata(
             f"const int model_stiff = {1 if switched else 0};",
             *_exact_tables(exact, nx, energy_states),
             f"const int model_n_period_means = {len(period_means)};",
-            arr("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
-            arr("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
-            f"const ModelVariable model_variables[{len(table)}] = {{",
-            *rows,
-            "};",
-            arr("double", "model_state_nominals", ["1.0"] * nx, "1.0"),
-            arr("double", "model_indicator_nominals", ["1.0"] * nz, "1.0"),
-            arr("int", "model_input_sampled", ["1" if s else "0" for s in sampled], "0"),
-            arr("int", "model_switch_n_modes", [str(len(m)) for m in switch_modes], "2"),
-            arr("int", "model_switch_start", [str(s) for s in switch_start], "0"),
-            arr("char *const", "model_switch_names", [_c_string(s) for s in switch_names], '""'),
-            arr("int", "model_switch_mode_offset", offsets, "0"),
-            arr(
-                "char *const",
-                "model_mode_names",
-                [_c_string(m) for modes in switch_modes for m in modes],
-                '""',
-            ),
-            arr(
-                "char *const",
-                "model_indicator_names",
-                [_c_string(s) for s in indicator_names],
-                '""',
+            c_array("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
+            c_array("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
+            *c_variable_table(table),
+            *c_switch_tables(
+                ["1.0"] * nx,
+                ["1.0"] * nz,
+                sampled,
+                switch_names,
+                switch_modes,
+                switch_start,
+                indicator_names,
             ),
             "",
         ]

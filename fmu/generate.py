@@ -100,7 +100,27 @@ def _in_range(value: float, lower: float, upper: float, lower_open: bool, upper_
 
 
 @dataclass(frozen=True)
-class Parameter:
+class _Ranged:
+    """The fields of a variable with an admissible range (parameters and inputs)."""
+
+    symbol: sp.Symbol
+    start: float
+    unit: str = ""
+    description: str = ""
+    lower: float = -math.inf
+    upper: float = math.inf
+    lower_open: bool = False
+    upper_open: bool = False
+    name: str | None = None
+
+    @property
+    def variable_name(self) -> str:
+        """FMI variable name."""
+        return self.name or self.symbol.name
+
+
+@dataclass(frozen=True)
+class Parameter(_Ranged):
     """A parameter (``causality="parameter"``, ``variability="fixed"``).
 
     Parameters
@@ -122,24 +142,9 @@ class Parameter:
         FMI variable name (default: the symbol name).
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
-    lower: float = -math.inf
-    upper: float = math.inf
-    lower_open: bool = False
-    upper_open: bool = False
-    name: str | None = None
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
-
 
 @dataclass(frozen=True)
-class Input:
+class Input(_Ranged):
     """A continuous input (``causality="input"``).
 
     Parameters
@@ -152,21 +157,7 @@ class Input:
         each period start). PWM gate timing may depend on sampled inputs only.
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
-    lower: float = -math.inf
-    upper: float = math.inf
-    lower_open: bool = False
-    upper_open: bool = False
-    name: str | None = None
     sampled: bool = False
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
 
 
 @dataclass(frozen=True)
@@ -392,68 +383,85 @@ def _free_symbols(expr: object) -> set[sp.Symbol]:
     return set(sp.sympify(expr).free_symbols)
 
 
+class _Claims:
+    """The variable names and symbols of a spec seen so far, and who claimed each."""
+
+    def __init__(self, time: sp.Symbol) -> None:
+        self.names: dict[str, str] = {"time": "the independent variable"}
+        self.symbols: dict[sp.Symbol, str] = {time: "time"}
+
+    def name(self, name: str, what: str) -> None:
+        _check_name(name, what)
+        if name in self.names:
+            raise ValueError(
+                f"variable name {name!r} of {what} is already used by {self.names[name]}"
+            )
+        self.names[name] = what
+
+    def symbol(self, symbol: sp.Symbol, what: str) -> None:
+        if not isinstance(symbol, sp.Symbol):
+            raise ValueError(f"{what}: {symbol!r} is not a sympy Symbol")
+        if symbol in self.symbols:
+            raise ValueError(f"symbol {symbol} of {what} is already used by {self.symbols[symbol]}")
+        self.symbols[symbol] = what
+
+
+def _check_symbols(expr: object, allowed: set[sp.Symbol], what: str) -> None:
+    extra = _free_symbols(expr) - allowed
+    if extra:
+        raise ValueError(f"{what} uses unknown or inadmissible symbols {sorted(map(str, extra))}")
+
+
 def _validate(spec: SwitchedModelSpec) -> None:
     if not _C_IDENTIFIER.match(spec.name):
         raise ValueError(f"model name {spec.name!r} must be a C identifier")
     if len(spec.states) == 0 and len(spec.outputs) == 0:
         raise ValueError(f"model {spec.name!r} has neither states nor outputs")
-    names: dict[str, str] = {"time": "the independent variable"}
-    symbols: dict[sp.Symbol, str] = {spec.time: "time"}
+    claims = _Claims(spec.time)
+    _validate_variables(spec, claims)
+    _validate_switches(spec, claims)
+    everything = set(claims.symbols)
+    _validate_timing(spec)
+    _validate_expressions(spec, everything)
+    _validate_transitions(spec, claims, everything)
 
-    def claim_name(name: str, what: str) -> None:
-        _check_name(name, what)
-        if name in names:
-            raise ValueError(f"variable name {name!r} of {what} is already used by {names[name]}")
-        names[name] = what
 
-    def claim_symbol(symbol: sp.Symbol, what: str) -> None:
-        if not isinstance(symbol, sp.Symbol):
-            raise ValueError(f"{what}: {symbol!r} is not a sympy Symbol")
-        if symbol in symbols:
-            raise ValueError(f"symbol {symbol} of {what} is already used by {symbols[symbol]}")
-        symbols[symbol] = what
-
-    for p in spec.parameters:
-        what = f"parameter {p.variable_name!r}"
-        claim_name(p.variable_name, what)
-        claim_symbol(p.symbol, what)
-        if not math.isfinite(p.start) or not _in_range(
-            p.start, p.lower, p.upper, p.lower_open, p.upper_open
+def _validate_variables(spec: SwitchedModelSpec, claims: _Claims) -> None:
+    """Parameters, inputs, states and outputs: names, symbols, start values, nominals."""
+    ranged = [("parameter", p) for p in spec.parameters] + [("input", u) for u in spec.inputs]
+    for role, v in ranged:
+        what = f"{role} {v.variable_name!r}"
+        claims.name(v.variable_name, what)
+        claims.symbol(v.symbol, what)
+        if not math.isfinite(v.start) or not _in_range(
+            v.start, v.lower, v.upper, v.lower_open, v.upper_open
         ):
             raise ValueError(
-                f"{what}: start value {p.start!r} is outside "
-                f"{_range_text(p.lower, p.upper, p.lower_open, p.upper_open, p.unit)}"
-            )
-    for u in spec.inputs:
-        what = f"input {u.variable_name!r}"
-        claim_name(u.variable_name, what)
-        claim_symbol(u.symbol, what)
-        if not math.isfinite(u.start) or not _in_range(
-            u.start, u.lower, u.upper, u.lower_open, u.upper_open
-        ):
-            raise ValueError(
-                f"{what}: start value {u.start!r} is outside "
-                f"{_range_text(u.lower, u.upper, u.lower_open, u.upper_open, u.unit)}"
+                f"{what}: start value {v.start!r} is outside "
+                f"{_range_text(v.lower, v.upper, v.lower_open, v.upper_open, v.unit)}"
             )
     for x in spec.states:
         what = f"state {x.variable_name!r}"
-        claim_name(x.variable_name, what)
-        names[f"der({x.variable_name})"] = f"derivative of {what}"
-        claim_symbol(x.symbol, what)
+        claims.name(x.variable_name, what)
+        claims.names[f"der({x.variable_name})"] = f"derivative of {what}"
+        claims.symbol(x.symbol, what)
         if not math.isfinite(x.start):
             raise ValueError(f"{what}: start value {x.start!r} is not finite")
         if not (x.nominal > 0 and math.isfinite(x.nominal)):
             raise ValueError(f"{what}: nominal {x.nominal!r} must be positive")
     for y in spec.outputs:
-        claim_name(y.name, f"output {y.name!r}")
+        claims.name(y.name, f"output {y.name!r}")
+
+
+def _validate_switches(spec: SwitchedModelSpec, claims: _Claims) -> None:
     switch_names: set[str] = set()
     for s in spec.switches:
         what = f"switch {s.name!r}"
         if s.name in switch_names:
             raise ValueError(f"{what} is defined twice")
         switch_names.add(s.name)
-        claim_name(f"mode.{s.name}", what)
-        claim_symbol(s.symbol, what)
+        claims.name(f"mode.{s.name}", what)
+        claims.symbol(s.symbol, what)
         if len(s.modes) < 2 or len(set(s.modes)) != len(s.modes):
             raise ValueError(f"{what}: needs at least two distinct modes, got {s.modes!r}")
         if not 0 <= s.start < len(s.modes):
@@ -461,34 +469,31 @@ def _validate(spec: SwitchedModelSpec) -> None:
         if s.gate is not None and len(s.modes) != 2:
             raise ValueError(f"{what}: a PWM gate has exactly two modes (off, on)")
 
+
+def _validate_timing(spec: SwitchedModelSpec) -> None:
+    """The sample period and the PWM gates' times: parameters (and sampled inputs) only."""
     params = {p.symbol for p in spec.parameters}
     sampled = {u.symbol for u in spec.inputs if u.sampled}
-    everything = set(symbols)
-
-    def check_symbols(expr: object, allowed: set[sp.Symbol], what: str) -> None:
-        extra = _free_symbols(expr) - allowed
-        if extra:
-            raise ValueError(
-                f"{what} uses unknown or inadmissible symbols {sorted(map(str, extra))}"
-            )
-
     if any(u.sampled for u in spec.inputs) and spec.sample_period is None:
         raise ValueError("sampled inputs need a sample_period")
     if spec.sample_period is not None:
-        check_symbols(spec.sample_period, params, "sample_period (parameters only)")
-        check_symbols(spec.sample_phase, params, "sample_phase (parameters only)")
+        _check_symbols(spec.sample_period, params, "sample_period (parameters only)")
+        _check_symbols(spec.sample_phase, params, "sample_phase (parameters only)")
     for s in spec.switches:
         if s.gate is None:
             continue
-        check_symbols(s.gate.period, params, f"gate {s.name!r} period (parameters only)")
-        check_symbols(s.gate.phase, params, f"gate {s.name!r} phase (parameters only)")
-        check_symbols(
+        _check_symbols(s.gate.period, params, f"gate {s.name!r} period (parameters only)")
+        _check_symbols(s.gate.phase, params, f"gate {s.name!r} phase (parameters only)")
+        _check_symbols(
             s.gate.on, params | sampled, f"gate {s.name!r} on (parameters, sampled inputs)"
         )
-        check_symbols(
+        _check_symbols(
             s.gate.off, params | sampled, f"gate {s.name!r} off (parameters, sampled inputs)"
         )
 
+
+def _validate_expressions(spec: SwitchedModelSpec, everything: set[sp.Symbol]) -> None:
+    """Derivatives and outputs: one per configuration where given per configuration."""
     configurations = set(spec.configurations)
 
     def check_per_configuration(item: object, length: int | None, what: str) -> None:
@@ -501,20 +506,24 @@ def _validate(spec: SwitchedModelSpec) -> None:
                 if length is not None and len(v) != length:
                     raise ValueError(f"{what}[{k}]: expected {length} expressions, got {len(v)}")
                 for e in v if length is not None else [v]:
-                    check_symbols(e, everything, f"{what}[{k}]")
+                    _check_symbols(e, everything, f"{what}[{k}]")
         else:
             if length is not None:
                 if len(item) != length:
                     raise ValueError(f"{what}: expected {length} expressions, got {len(item)}")
                 for e in item:
-                    check_symbols(e, everything, what)
+                    _check_symbols(e, everything, what)
             else:
-                check_symbols(item, everything, what)
+                _check_symbols(item, everything, what)
 
     check_per_configuration(spec.derivatives, len(spec.states), "derivatives")
     for y in spec.outputs:
         check_per_configuration(y.expr, None, f"output {y.name!r}")
 
+
+def _validate_transitions(
+    spec: SwitchedModelSpec, claims: _Claims, everything: set[sp.Symbol]
+) -> None:
     by_name = {s.name: s for s in spec.switches}
     for tr in spec.transitions:
         if tr.switch not in by_name:
@@ -526,10 +535,10 @@ def _validate(spec: SwitchedModelSpec) -> None:
         dst = spec.mode_index(sw, tr.target)
         if src == dst:
             raise ValueError(f"transition of {sw.name!r} from mode {src} to itself")
-        check_symbols(tr.guard, everything, f"guard of transition {sw.name} {src}->{dst}")
+        _check_symbols(tr.guard, everything, f"guard of transition {sw.name} {src}->{dst}")
         if not (tr.nominal > 0 and math.isfinite(tr.nominal)):
             raise ValueError(f"transition of {sw.name!r}: nominal must be positive")
-        claim_name(_indicator_name(spec, tr), f"event indicator of {sw.name}")
+        claims.name(_indicator_name(spec, tr), f"event indicator of {sw.name}")
 
 
 def _indicator_name(spec: SwitchedModelSpec, tr: Transition) -> str:
@@ -578,29 +587,49 @@ def _bound(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+#: FMI attributes of each role: causality, variability, initial, type (tunable parameters
+#: differ in variability only).
+_ROLE_ATTRIBUTES: dict[str, tuple[str, str, str | None, str]] = {
+    "time": ("independent", "continuous", None, "Real"),
+    "parameter": ("parameter", "fixed", "exact", "Real"),
+    "input": ("input", "continuous", None, "Real"),
+    "state": ("local", "continuous", "exact", "Real"),
+    "derivative": ("local", "continuous", "calculated", "Real"),
+    "output": ("output", "continuous", "calculated", "Real"),
+    "indicator": ("local", "continuous", "calculated", "Real"),
+    "mode": ("local", "discrete", "calculated", "Integer"),
+}
+
+
 class VariableTable:
     """Builds the variable table in value-reference order, ``time`` first.
 
-    One method per role, each fixing the FMI attributes of its role (causality,
-    variability, initial, type), so the exports cannot disagree on them.
+    One method per role; the FMI attributes of a role (causality, variability, initial,
+    type) come from one table, ``_ROLE_ATTRIBUTES``, so the exports cannot disagree on
+    them.
     """
 
     def __init__(self) -> None:
         self.variables: list[VariableInfo] = []
-        self._add(
-            name="time",
-            role="time",
-            index=0,
-            causality="independent",
-            variability="continuous",
-            initial=None,
-            type="Real",
-            unit="s",
-            description="Simulation time",
-        )
+        self._add("time", 0, "time", "s", "Simulation time")
 
-    def _add(self, **kw: object) -> VariableInfo:
-        info = VariableInfo(value_reference=len(self.variables), **kw)  # type: ignore[arg-type]
+    def _add(
+        self, role: str, index: int, name: str, unit: str, description: str, **kw: object
+    ) -> VariableInfo:
+        causality, variability, initial, kind = _ROLE_ATTRIBUTES[role]
+        kw.setdefault("variability", variability)
+        info = VariableInfo(  # type: ignore[arg-type]
+            name=name,
+            role=role,
+            index=index,
+            causality=causality,
+            initial=initial,
+            type=kind,
+            unit=unit,
+            description=description,
+            value_reference=len(self.variables),
+            **kw,
+        )
         self.variables.append(info)
         return info
 
@@ -617,19 +646,10 @@ class VariableTable:
         tunable: bool = False,
     ) -> VariableInfo:
         """A parameter (initial exact), ``fixed`` or ``tunable``."""
+        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        variability = "tunable" if tunable else "fixed"
         return self._add(
-            name=name,
-            role="parameter",
-            index=index,
-            causality="parameter",
-            variability="tunable" if tunable else "fixed",
-            initial="exact",
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            min=_bound(lower),
-            max=_bound(upper),
+            "parameter", index, name, unit, description, variability=variability, **bounds
         )
 
     def input(
@@ -643,95 +663,39 @@ class VariableTable:
         upper: float,
     ) -> VariableInfo:
         """A continuous Real input."""
-        return self._add(
-            name=name,
-            role="input",
-            index=index,
-            causality="input",
-            variability="continuous",
-            initial=None,
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            min=_bound(lower),
-            max=_bound(upper),
-        )
+        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        return self._add("input", index, name, unit, description, **bounds)
 
     def state(
         self, index: int, name: str, unit: str, description: str, start: float, nominal: float
     ) -> VariableInfo:
         """A continuous state (initial exact)."""
         return self._add(
-            name=name,
-            role="state",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="exact",
-            type="Real",
-            unit=unit,
-            description=description,
-            start=float(start),
-            nominal=float(nominal),
+            "state", index, name, unit, description, start=float(start), nominal=float(nominal)
         )
 
     def derivative(self, index: int, state: VariableInfo, unit: str) -> VariableInfo:
         """The derivative of ``state``."""
         return self._add(
-            name=f"der({state.name})",
-            role="derivative",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit=unit,
-            description=f"derivative of {state.name}",
+            "derivative",
+            index,
+            f"der({state.name})",
+            unit,
+            f"derivative of {state.name}",
             derivative_of=state.value_reference,
         )
 
     def output(self, index: int, name: str, unit: str, description: str) -> VariableInfo:
         """A continuous output."""
-        return self._add(
-            name=name,
-            role="output",
-            index=index,
-            causality="output",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit=unit,
-            description=description,
-        )
+        return self._add("output", index, name, unit, description)
 
     def indicator(self, index: int, name: str, description: str) -> VariableInfo:
         """An event indicator (a local, dimensionless Real)."""
-        return self._add(
-            name=name,
-            role="indicator",
-            index=index,
-            causality="local",
-            variability="continuous",
-            initial="calculated",
-            type="Real",
-            unit="",
-            description=description,
-        )
+        return self._add("indicator", index, name, "", description)
 
     def mode(self, index: int, name: str, description: str) -> VariableInfo:
         """A switch mode (a local discrete Integer)."""
-        return self._add(
-            name=name,
-            role="mode",
-            index=index,
-            causality="local",
-            variability="discrete",
-            initial="calculated",
-            type="Integer",
-            unit="",
-            description=description,
-        )
+        return self._add("mode", index, name, "", description)
 
 
 def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
@@ -889,6 +853,57 @@ def _c_comment(text: str) -> str:
 
 
 # ---- code generation ------------------------------------------------------------------------
+
+
+def c_array(ctype: str, name: str, values: list[str], dummy: str, storage: str = "") -> str:
+    """A C array definition; an empty one holds ``dummy`` (C has no zero-size arrays)."""
+    body = ", ".join(values) if values else f"{dummy} /* unused */"
+    return f"{storage}const {ctype} {name}[{max(len(values), 1)}] = {{{body}}};"
+
+
+def c_variable_table(variables: Sequence[VariableInfo]) -> list[str]:
+    """Lines of the ``model_variables`` table of ``model.h``."""
+    rows = [f"const ModelVariable model_variables[{len(variables)}] = {{"]
+    for v in variables:
+        start = v.start if v.start is not None else 0.0
+        rows.append(
+            f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
+            f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, {_VARIABILITY_ENUM[v.variability]}, "
+            f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
+            f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
+        )
+    return [*rows, "};"]
+
+
+def c_switch_tables(
+    state_nominals: list[str],
+    indicator_nominals: list[str],
+    sampled: Sequence[bool],
+    switch_names: Sequence[str],
+    switch_modes: Sequence[Sequence[str]],
+    switch_start: Sequence[int],
+    indicator_names: Sequence[str],
+) -> list[str]:
+    """Lines of the nominal, sampled-input, switch, mode and indicator tables of ``model.h``."""
+    offsets = [str(sum(len(m) for m in switch_modes[:k])) for k in range(len(switch_modes))]
+    return [
+        c_array("double", "model_state_nominals", state_nominals, "1.0"),
+        c_array("double", "model_indicator_nominals", indicator_nominals, "1.0"),
+        c_array("int", "model_input_sampled", ["1" if s else "0" for s in sampled], "0"),
+        c_array("int", "model_switch_n_modes", [str(len(m)) for m in switch_modes], "2"),
+        c_array("int", "model_switch_start", [str(s) for s in switch_start], "0"),
+        c_array("char *const", "model_switch_names", [_c_string(s) for s in switch_names], '""'),
+        c_array("int", "model_switch_mode_offset", offsets, "0"),
+        c_array(
+            "char *const",
+            "model_mode_names",
+            [_c_string(m) for modes in switch_modes for m in modes],
+            '""',
+        ),
+        c_array(
+            "char *const", "model_indicator_names", [_c_string(s) for s in indicator_names], '""'
+        ),
+    ]
 
 
 @dataclass(frozen=True)
@@ -1051,71 +1066,18 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
 
     def tables(self, variables: list[VariableInfo]) -> str:
         spec = self.spec
-        rows = []
-        for v in variables:
-            start = v.start if v.start is not None else 0.0
-            rows.append(
-                f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
-                f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, "
-                f"{_VARIABILITY_ENUM[v.variability]}, "
-                f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
-                f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
-            )
-
-        def array(ctype: str, name: str, values: list[str], dummy: str) -> str:
-            body = ", ".join(values) if values else f"{dummy} /* unused */"
-            size = len(values) if values else 1
-            return f"const {ctype} {name}[{size}] = {{{body}}};"
-
         parts = [
             f"const int model_n_variables = {len(variables)};",
-            f"const ModelVariable model_variables[{len(variables)}] = {{",
-            *rows,
-            "};",
+            *c_variable_table(variables),
             "",
-            array(
-                "double", "model_state_nominals", [_c_double(x.nominal) for x in spec.states], "1.0"
-            ),
-            array(
-                "double",
-                "model_indicator_nominals",
+            *c_switch_tables(
+                [_c_double(x.nominal) for x in spec.states],
                 [_c_double(t.nominal) for t in spec.transitions],
-                "1.0",
-            ),
-            array(
-                "int",
-                "model_input_sampled",
-                ["1" if u.sampled else "0" for u in spec.inputs],
-                "0",
-            ),
-            array("int", "model_switch_n_modes", [str(len(s.modes)) for s in spec.switches], "2"),
-            array("int", "model_switch_start", [str(s.start) for s in spec.switches], "0"),
-            array(
-                "char *const",
-                "model_switch_names",
-                [_c_string(s.name) for s in spec.switches],
-                '""',
-            ),
-            array(
-                "int",
-                "model_switch_mode_offset",
-                [
-                    str(sum(len(t.modes) for t in spec.switches[:k]))
-                    for k in range(len(spec.switches))
-                ],
-                "0",
-            ),
-            array(
-                "char *const",
-                "model_mode_names",
-                [_c_string(m) for s in spec.switches for m in s.modes],
-                '""',
-            ),
-            array(
-                "char *const",
-                "model_indicator_names",
-                [_c_string(_indicator_name(spec, t)) for t in spec.transitions],
-                '""',
+                [u.sampled for u in spec.inputs],
+                [s.name for s in spec.switches],
+                [s.modes for s in spec.switches],
+                [s.start for s in spec.switches],
+                [_indicator_name(spec, t) for t in spec.transitions],
             ),
         ]
         return "\n".join(parts) + "\n"
@@ -1140,42 +1102,32 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
         )
 
     def derivatives(self) -> str:
-        lists = self.derivative_lists()
         names = [f"der({x.variable_name})" for x in self.spec.states]
-
-        def body(exprs: list[sp.Expr], indent: str) -> str:
-            return c_assignments(
-                [f"dx[{i}]" for i in range(len(exprs))],
-                exprs,
-                self.symbols,
-                indent=indent,
-                comments=names,
-            )
-
-        return (
-            "int model_derivatives(const double *p, const double *u, const int *mode, double t,\n"
-            "                      const double *x, double *dx)\n{\n"
-            "    (void)p; (void)u; (void)mode; (void)t; (void)x; (void)dx;\n"
-            f"{self.dispatch(lists, body)}\n}}\n"
-        )
+        return self._vector_function("model_derivatives", "dx", self.derivative_lists(), names)
 
     def outputs(self) -> str:
         lists = self.per_configuration([y.expr for y in self.spec.outputs])
-        names = [y.name for y in self.spec.outputs]
+        return self._vector_function(
+            "model_outputs", "y", lists, [y.name for y in self.spec.outputs]
+        )
+
+    def _vector_function(self, function: str, target: str, lists, names: list[str]) -> str:
+        """``int function(p, u, mode, t, x, target)`` filling ``target[i]`` per configuration."""
 
         def body(exprs: list[sp.Expr], indent: str) -> str:
             return c_assignments(
-                [f"y[{i}]" for i in range(len(exprs))],
+                [f"{target}[{i}]" for i in range(len(exprs))],
                 exprs,
                 self.symbols,
                 indent=indent,
                 comments=names,
             )
 
+        align = " " * len(f"int {function}(")
         return (
-            "int model_outputs(const double *p, const double *u, const int *mode, double t,\n"
-            "                  const double *x, double *y)\n{\n"
-            "    (void)p; (void)u; (void)mode; (void)t; (void)x; (void)y;\n"
+            f"int {function}(const double *p, const double *u, const int *mode, double t,\n"
+            f"{align}const double *x, double *{target})\n{{\n"
+            f"    (void)p; (void)u; (void)mode; (void)t; (void)x; (void){target};\n"
             f"{self.dispatch(lists, body)}\n}}\n"
         )
 

@@ -69,6 +69,7 @@ from numpy.typing import ArrayLike
 
 from cosim.control import check_frequency
 from cosim.errors import ParameterError
+from cosim.ledger import LOSS_KINDS, account, loss_kind
 from cosim.studies.figures import legend_outside, series_colours
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.sweep_engine import (
@@ -92,14 +93,6 @@ __all__ = [
     "error_table",
 ]
 
-#: Dissipation kinds reported, with the branch roles each one sums.
-LOSS_KINDS: dict[str, tuple[str, ...]] = {
-    "winding": ("winding",),
-    "channel": ("channel",),
-    "diode": ("body_diode", "diode"),
-    "avalanche": ("avalanche",),
-    "other": ("resistor",),
-}
 
 _FIDELITY_RESULTS = {
     "speed": "rad/s",
@@ -206,11 +199,10 @@ def _branch_groups(system: System) -> tuple[dict[str, list[str]], str | None]:
     groups: dict[str, list[str]] = {k: [] for k in LOSS_KINDS}
     emf = None
     for b in system.circuit.branches:
-        if b.kind == "resistive":
-            for kind, roles in LOSS_KINDS.items():
-                if b.role in roles:
-                    groups[kind].append(b.name)
-        if b.role == "emf" and b.element == system.damper.motor:
+        kind = loss_kind(b)
+        if kind is not None:
+            groups[kind].append(b.name)
+        if account(b) == "converted" and b.element == system.damper.motor:
             emf = b.name
     return groups, emf
 
@@ -322,7 +314,7 @@ def evaluate_point(
     window = slice(len(sw.cycle["t"]) - average_periods, len(sw.cycle["t"]))
 
     def mean_sw(name: str) -> float:
-        return float(np.mean(sw.cycle[name][window]))
+        return sw.mean(name, float(sw.cycle["t"][window.start]), float(sw.t[-1]))
 
     def mean_av(name: str) -> float:
         return float(av[name][-1])  # steady: the last sample is the cycle average
@@ -418,6 +410,49 @@ def _write_settings(store: Path, settings: Mapping[str, Any]) -> None:
         path.write_text(json.dumps(settings, indent=2, sort_keys=True) + "\n")
 
 
+def _check_point_settings(settle_time_constants: float, average_periods: int) -> None:
+    if not (settle_time_constants >= 0 and math.isfinite(settle_time_constants)):
+        raise ParameterError(
+            f"settle_time_constants = {settle_time_constants!r}; accepted: >= 0 (finite)"
+        )
+    if isinstance(average_periods, bool) or not isinstance(average_periods, int):
+        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
+    if average_periods < 2:
+        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
+
+
+def _study_grid(
+    system: System,
+    f_pwm: ArrayLike | str | None,
+    u: ArrayLike | str | None,
+    params: Mapping[str, ArrayLike | str] | None,
+) -> tuple[Grid, dict[str, str]]:
+    """The study's grid (every value checked before any run) and its parameter axes."""
+    axes: dict[str, np.ndarray] = {
+        "f_pwm": _axis_values("f_pwm", system.pwm.frequency if f_pwm is None else f_pwm),
+        "u": _axis_values("u", system.u if u is None else u),
+    }
+    for f in axes["f_pwm"]:  # the device models' range, before any run
+        check_frequency(float(f), "f_pwm")
+    bad_u = axes["u"][(axes["u"] < 0) | (axes["u"] > 1)]
+    if bad_u.size:
+        raise ParameterError(f"u = {float(bad_u[0])!r}; accepted: [0, 1]")
+    units = {"f_pwm": "Hz", "u": "1"}
+    axis_params: dict[str, str] = {}
+    for name, values in (params or {}).items():
+        if name == "pwm.frequency":
+            raise ParameterError("params: 'pwm.frequency' is the f_pwm axis; use f_pwm=")
+        axis = _axis_name(name)
+        if axis in axes or axis in axis_params:
+            raise ParameterError(f"params: {name!r} gives axis {axis!r} twice")
+        vals = _axis_values(axis, values)
+        for v in vals:  # name and range checked before any run
+            system.with_parameters({name: float(v)})
+        axes[axis], axis_params[axis] = vals, name
+        units[axis] = system.parameters[name].unit
+    return Grid(axes, units), axis_params
+
+
 def sweep(
     system: System,
     *,
@@ -475,37 +510,8 @@ def sweep(
     """
     if not isinstance(system, System):
         raise ParameterError(f"system = {system!r}; accepted: a cosim.system.System")
-    if not (settle_time_constants >= 0 and math.isfinite(settle_time_constants)):
-        raise ParameterError(
-            f"settle_time_constants = {settle_time_constants!r}; accepted: >= 0 (finite)"
-        )
-    if isinstance(average_periods, bool) or not isinstance(average_periods, int):
-        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
-    if average_periods < 2:
-        raise ParameterError(f"average_periods = {average_periods!r}; accepted: an integer >= 2")
-    axes: dict[str, np.ndarray] = {
-        "f_pwm": _axis_values("f_pwm", system.pwm.frequency if f_pwm is None else f_pwm),
-        "u": _axis_values("u", system.u if u is None else u),
-    }
-    for f in axes["f_pwm"]:  # the device models' range, before any run
-        check_frequency(float(f), "f_pwm")
-    bad_u = axes["u"][(axes["u"] < 0) | (axes["u"] > 1)]
-    if bad_u.size:
-        raise ParameterError(f"u = {float(bad_u[0])!r}; accepted: [0, 1]")
-    units = {"f_pwm": "Hz", "u": "1"}
-    axis_params: dict[str, str] = {}
-    for name, values in (params or {}).items():
-        if name == "pwm.frequency":
-            raise ParameterError("params: 'pwm.frequency' is the f_pwm axis; use f_pwm=")
-        axis = _axis_name(name)
-        if axis in axes or axis in axis_params:
-            raise ParameterError(f"params: {name!r} gives axis {axis!r} twice")
-        vals = _axis_values(axis, values)
-        for v in vals:  # name and range checked before any run
-            system.with_parameters({name: float(v)})
-        axes[axis], axis_params[axis] = vals, name
-        units[axis] = system.parameters[name].unit
-    grid = Grid(axes, units)
+    _check_point_settings(settle_time_constants, average_periods)
+    grid, axis_params = _study_grid(system, f_pwm, u, params)
     point_settings = {
         "settle_time_constants": float(settle_time_constants),
         "average_periods": int(average_periods),

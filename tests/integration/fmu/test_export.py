@@ -8,7 +8,6 @@ slow; each FMU is built once per module.
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 import zipfile
 from pathlib import Path
@@ -33,13 +32,6 @@ PERIOD = 1.0 / F_PWM
 SPAN = 2e-3
 RIG_START = {"shaft.speed": 18.0, "u": 0.3}
 _KEEP_ALIVE: list = []
-
-
-@pytest.fixture(scope="module")
-def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    return tmp_path_factory.mktemp("exported")
 
 
 @pytest.fixture(scope="module")
@@ -76,16 +68,6 @@ def rig_switched():
         fidelity="switched",
         initial_state={"shaft.speed": 18.0},
     )
-
-
-def cycle_means(result: np.ndarray, name: str, n: int) -> np.ndarray:
-    """Per-PWM-period means of a finely sampled output (trapezoid)."""
-    t = result["time"]
-    out = []
-    for k in range(n):
-        sel = (t >= k * PERIOD - 1e-12) & (t <= (k + 1) * PERIOD + 1e-12)
-        out.append(np.trapezoid(result[name][sel], t[sel]) / PERIOD)
-    return np.array(out)
 
 
 # ---- packaging and standard conformance -----------------------------------------------------
@@ -152,7 +134,9 @@ def test_binary_is_self_contained_and_rebuilds(fmus, build_dir: Path) -> None:
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
-def test_switched_rig_matches_the_python_engine(fmus, rig_switched, kind, version) -> None:
+def test_switched_rig_matches_the_python_engine(
+    fmus, rig_switched, kind, version, cycle_means
+) -> None:
     n = int(round(SPAN / PERIOD))
     r = simulate_fmu(
         str(fmus[("test_rig", "switched", version)]),
@@ -165,7 +149,7 @@ def test_switched_rig_matches_the_python_engine(fmus, rig_switched, kind, versio
     )
     for ours, theirs in (("damper.current", "damper.i"), ("q_dot", "shaft.speed")):
         _, ref = rig_switched.cycle_average(theirs)
-        got = cycle_means(r, ours, n)
+        got = cycle_means(r, ours, PERIOD, n)
         scale = np.max(np.abs(ref))
         assert np.max(np.abs(got - ref[:n])) < 0.01 * scale, ours
     # P_rege per period from the integrated energy (exact, unlike sampling its jumps).

@@ -24,6 +24,7 @@ defective, or when a quadratic form or guard touches an integrator state.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,8 +110,6 @@ class ModalSegment:
     guards_Y : ndarray
         Guard rows on ``Y`` (their value ``g_j(0)`` at a segment's start, free of the
         rounding error that large cancelling modal coordinates carry).
-    guards_dV : ndarray
-        ``guards_V * λ`` (time derivative of the guards).
     energy_T : ndarray
         ``(n_energy, m*m)``: the flattened ``VᵀQV`` of each power.
     energy_Q : ndarray
@@ -127,10 +126,8 @@ class ModalSegment:
     Vinv: np.ndarray
     m_integ: np.ndarray
     guards_V: np.ndarray
-    guards_dV: np.ndarray
     energy_T: np.ndarray
     z_rows: np.ndarray
-    lam_pair: np.ndarray
     sample_fractions: np.ndarray
     inv_lam: np.ndarray
     lam_zero: np.ndarray | None
@@ -141,6 +138,17 @@ class ModalSegment:
     guards_Y: np.ndarray
     energy_Q: np.ndarray | None = None
     split: bool = False
+
+    # Only the NumPy path reads these (the compiled kernel forms its own): built on demand.
+    @functools.cached_property
+    def guards_dV(self) -> np.ndarray:
+        """``guards_V * λ`` (time derivative of the guards)."""
+        return self.guards_V * self.lam
+
+    @functools.cached_property
+    def lam_pair(self) -> np.ndarray:
+        """``λ_i + λ_j`` for every pair [1/s]."""
+        return np.add.outer(self.lam, self.lam)
 
     # -- evaluation --------------------------------------------------------------------
     def modal(self, X: np.ndarray) -> np.ndarray:
@@ -278,6 +286,25 @@ class ModalSegment:
         return hi
 
 
+def _modes(M: np.ndarray):
+    """``(λ, V, V⁻¹)`` of ``M``, or ``None`` if ``V`` is too ill-conditioned to use.
+
+    The condition test takes ``‖V‖_F ‖V⁻¹‖_F``, an upper bound of the 2-norm condition
+    number (at most ``m`` times it) that needs no SVD: it errs towards splitting.
+    """
+    lam, V = np.linalg.eig(M)
+    if not np.isfinite(lam).all():
+        return None
+    try:
+        Vinv = np.linalg.inv(V)
+    except np.linalg.LinAlgError:
+        return None
+    cond2 = np.vdot(V, V).real * np.vdot(Vinv, Vinv).real  # (‖V‖_F ‖V⁻¹‖_F)²
+    if not cond2 <= MAX_CONDITION**2:  # also refuses NaN
+        return None
+    return lam, V, Vinv
+
+
 def modal_segment(
     A: np.ndarray,
     b: np.ndarray,
@@ -335,8 +362,8 @@ def modal_segment(
     M[:-1, :-1] = A if full else A[np.ix_(r, r)]
     M[:-1, -1] = b if full else b[r]
     was_split = split
-    lam, V = np.linalg.eig(M) if not split else (None, None)
-    if split or not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MAX_CONDITION:
+    modes = None if split else _modes(M)
+    if modes is None:
         was_split = True
         # Defective (e.g. a critically damped servo: a double pole with one eigenvector).
         # Split the repeated eigenvalues: shift each diagonal entry by a relative 1e-9
@@ -344,16 +371,17 @@ def modal_segment(
         # that much, far below every tolerance, and V becomes usable.
         d = np.abs(np.diag(M))[:-1]
         scale = np.where(d > 0, d, 1.0)
-        spread = 1.0 + np.arange(m - 1) / max(m - 1, 1)
+        shift = scale * (1.0 + np.arange(m - 1) / max(m - 1, 1))
+        diag = np.arange(m - 1)
         for rel in (1e-9, 1e-8, 1e-7):  # the smallest split that works
             Mp = M.copy()
-            Mp[np.arange(m - 1), np.arange(m - 1)] -= rel * scale * spread
-            lam, V = np.linalg.eig(Mp)
-            if np.all(np.isfinite(lam)) and np.linalg.cond(V) <= MAX_CONDITION:
+            Mp[diag, diag] -= rel * shift
+            modes = _modes(Mp)
+            if modes is not None:
                 break
         else:
             return None
-    Vinv = np.linalg.inv(V)
+    lam, V, Vinv = modes
     m_integ = np.zeros((len(integ), m))
     if len(integ):
         m_integ[:, :-1] = A[np.ix_(integ, r)]
@@ -366,6 +394,7 @@ def modal_segment(
     T = np.swapaxes((np.swapaxes(QV, 1, 2).reshape(nq * m, m) @ V).reshape(nq, m, m), 1, 2)
     T = T.reshape(nq, m * m)
     pair = np.add.outer(lam, lam)
+    lam_z, pair_z = lam == 0, pair == 0
     fr = SAMPLE_FRACTIONS
     seg = ModalSegment(
         r=r,
@@ -375,19 +404,17 @@ def modal_segment(
         Vinv=Vinv,
         m_integ=m_integ,
         guards_V=gV,
-        guards_dV=gV * lam,
         guards_Y=guards if full else guards[:, cols],
         energy_Q=Q + np.swapaxes(Q, 1, 2),
         held=held,
         g_held=g_held,
         energy_T=T,
         z_rows=z_rows if full else z_rows[:, cols],
-        lam_pair=pair,
         sample_fractions=fr,
-        inv_lam=np.where(lam == 0, 0.0, 1.0 / np.where(lam == 0, 1.0, lam)),
-        lam_zero=np.flatnonzero(lam == 0) if np.any(lam == 0) else None,
-        inv_pair=np.where(pair == 0, 0.0, 1.0 / np.where(pair == 0, 1.0, pair)),
-        pair_zero=(pair == 0) if np.any(pair == 0) else None,
+        inv_lam=np.divide(1.0, lam, out=np.zeros_like(lam), where=~lam_z),
+        lam_zero=np.flatnonzero(lam_z) if lam_z.any() else None,
+        inv_pair=np.divide(1.0, pair, out=np.zeros_like(pair), where=~pair_z),
+        pair_zero=pair_z if pair_z.any() else None,
         split=was_split,
     )
     return seg

@@ -844,47 +844,66 @@ def _as_ptr(a: np.ndarray, ctype):
 
 
 def _pack_modal(seg, keep: list):
-    """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``)."""
-    from cosim.engines.kernel import Modal
+    """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``).
 
-    def c(a, dtype):
-        a = np.ascontiguousarray(a, dtype=dtype)
-        keep.append(a)
-        return a.ctypes.data  # the address: much cheaper than data_as
+    The arrays go into one buffer per element type (three copies, not one per field):
+    building a form is on the path of every relinearisation.
+    """
+    from cosim.engines.kernel import Modal
 
     m = len(seg.lam)
     ng = seg.guards_V.shape[0]
+    has_held = seg.g_held is not None
     lam_zero = np.zeros(m)
     if seg.lam_zero is not None:
         lam_zero[seg.lam_zero] = 1.0
-    pair_zero = np.zeros((m, m)) if seg.pair_zero is None else seg.pair_zero.astype(float)
-    has_held = seg.g_held is not None
-    g_held = seg.g_held if has_held else np.zeros((ng, 1))
-    cd, ci = np.complex128, np.int32
+    pair_zero = np.zeros(m * m) if seg.pair_zero is None else seg.pair_zero.astype(float)
+    ni = len(seg.integ)
+    ints = (seg.r, seg.integ if ni else (0,), seg.held if has_held else (0,))
+    cplx = (seg.lam, seg.V, seg.Vinv, seg.guards_V, seg.energy_T, seg.inv_lam, seg.inv_pair)
+    reals = (
+        seg.m_integ if ni else np.zeros(m),
+        seg.z_rows,
+        seg.g_held if has_held else np.zeros(ng),
+        lam_zero,
+        pair_zero,
+        seg.guards_Y,
+        seg.energy_Q,
+    )
+    addresses = []
+    for parts, dtype in ((ints, np.int32), (cplx, np.complex128), (reals, float)):
+        buf = np.concatenate(parts, axis=None, dtype=dtype)
+        keep.append(buf)
+        at, size = buf.ctypes.data, buf.itemsize
+        for p in parts:
+            addresses.append(at)
+            at += np.size(p) * size
+    r, integ, held, lam, V, Vinv, gV, T, inv_lam, inv_pair, *rest = addresses
+    m_integ, zr, g_held, lz, pz, gY, Q2 = rest
     md = Modal(
         m=m,
         nr=len(seg.r),
-        ni=len(seg.integ),
+        ni=ni,
         nh=len(seg.held) if has_held else 0,
         ng=ng,
         has_held=int(has_held),
-        r=c(seg.r, ci),
-        integ=c(seg.integ if len(seg.integ) else [0], ci),
-        held=c(seg.held if len(seg.held) else [0], ci),
-        lam=c(seg.lam, cd),
-        V=c(seg.V, cd),
-        Vinv=c(seg.Vinv, cd),
-        gV=c(seg.guards_V, cd),
-        T=c(seg.energy_T, cd),
-        inv_lam=c(seg.inv_lam, cd),
-        inv_pair=c(seg.inv_pair, cd),
-        m_integ=c(seg.m_integ if len(seg.integ) else np.zeros((1, m)), float),
-        zr=c(seg.z_rows, float),
-        g_held=c(g_held, float),
-        lam_zero=c(lam_zero, float),
-        pair_zero=c(pair_zero, float),
-        gY=c(seg.guards_Y, float),
-        Q2=c(seg.energy_Q, float),
+        r=r,
+        integ=integ,
+        held=held,
+        lam=lam,
+        V=V,
+        Vinv=Vinv,
+        gV=gV,
+        T=T,
+        inv_lam=inv_lam,
+        inv_pair=inv_pair,
+        m_integ=m_integ,
+        zr=zr,
+        g_held=g_held,
+        lam_zero=lz,
+        pair_zero=pz,
+        gY=gY,
+        Q2=Q2,
     )
     keep.append(md)
     return md

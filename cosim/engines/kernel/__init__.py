@@ -172,6 +172,11 @@ class Ctx(C.Structure):
     ]
 
 
+#: Compiler flags (part of the cache key). -fcx-limited-range: complex products without
+#: the C99 NaN/infinity recovery, which costs a branch in every inner loop (the kernel
+#: never multiplies infinities; a non-finite state is reported as diverged).
+CFLAGS = ("-O3", "-fno-math-errno", "-fcx-limited-range")
+
 _LIB: C.CDLL | None | bool = False  # False: not tried yet
 
 
@@ -190,7 +195,7 @@ def load() -> C.CDLL | None:
         return None
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     src = SOURCE.read_bytes()
-    tag = hashlib.sha256(src).hexdigest()[:16]
+    tag = hashlib.sha256(src + " ".join(CFLAGS).encode()).hexdigest()[:16]
     target = _cache_dir() / f"exact_kernel-{tag}.so"
     if not target.exists():
         if cc is None:
@@ -198,7 +203,7 @@ def load() -> C.CDLL | None:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
             out = Path(tmp) / target.name
-            cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"]
+            cmd = [cc, *CFLAGS, "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"]
             if subprocess.run(cmd, capture_output=True).returncode != 0:
                 return None
             os.replace(out, target)  # atomic: concurrent builders never see half a file

@@ -19,6 +19,7 @@
 #define MAX_G 40
 #define MAX_CUTS 80
 #define MAX_F 64
+#define MAX_PSI 16 /* terms of the increment integrals' double series */
 
 enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
        INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7, DIVERGED = 8 };
@@ -416,25 +417,28 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
     double complex W[MAX_M * MAX_M], xs[MAX_M];
     int small[MAX_M];
     int P = c->psi_order;
+    /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
+       S^T xp_i once per mode, then P products per pair (not P^2). */
+    double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
     for (int i = 0; i < m; i++) {
         xs[i] = md->lam[i] * h;
         small[i] = cabs(xs[i]) < c->series_limit;
+        if (!small[i]) continue;
+        double complex xk = 1;
+        for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
+        for (int l = 0; l < P; l++) {
+            double complex a = 0;
+            for (int k = 0; k < P; k++) a += c->psi_series[k * P + l] * xp[i][k];
+            sx[i][l] = a;
+        }
     }
     for (int i = 0; i < m; i++)
         for (int j = 0; j < m; j++) {
             int ij = i * m + j;
             double complex psi;
             if (small[i] && small[j]) {
-                double complex acc = 0, xk = 1;
-                for (int k = 0; k < P; k++) {
-                    xk *= xs[i];
-                    double complex yl = 1, row = 0;
-                    for (int l = 0; l < P; l++) {
-                        yl *= xs[j];
-                        row += c->psi_series[k * P + l] * yl;
-                    }
-                    acc += xk * row;
-                }
+                double complex acc = 0;
+                for (int l = 0; l < P; l++) acc += sx[i][l] * xp[j][l];
                 psi = h * acc;
             } else {
                 double complex lp = md->lam[i] + md->lam[j];
@@ -477,7 +481,7 @@ static void record_row(Ctx *c, int cfg_index) {
 }
 
 int run(Ctx *c) {
-    if (c->n + 1 > MAX_M || c->nd > 30 || c->ngb > 20) return TOO_BIG;
+    if (c->n + 1 > MAX_M || c->nd > 30 || c->ngb > 20 || c->psi_order > MAX_PSI) return TOO_BIG;
     for (;;) {
         if (!c->in_period) {
             if (c->t0 + c->k_period * c->T >= c->t1 - 1e-9 * c->T) return DONE;

@@ -54,12 +54,15 @@ def outside_kernel(t_end: float = 1.0) -> dict[str, float]:
 
 
 def maccepa_reach(t_end: float = 2.0) -> dict[str, float]:
-    """Wall time of the MACCEPA-VD reach at 20 kHz [s] and its ledger residual [J]."""
+    """Wall and CPU time of the MACCEPA-VD reach at 20 kHz [s], ledger residual [J], relinearisations."""
     mac = paper.maccepa_vd(f_pwm=20e3)
     _timed(mac, 1e-3, **MACCEPA_KW)
+    cpu = time.process_time()
     wall, r = _timed(mac, t_end, **MACCEPA_KW)
     return {
         "wall": wall,
+        "cpu": time.process_time() - cpu,  # less sensitive than wall to a busy machine
+        "linearisations": r.stats.get("linearisations", 0),
         "residual": r.ledger.residual,
         "E": r.ledger.E,
         "method": r.stats["method"],
@@ -132,7 +135,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     mac = maccepa_reach()
     print(
-        f"MACCEPA-VD 2 s reach at 20 kHz: {mac['wall']:.2f} s ({mac['method']}, residual "
+        f"MACCEPA-VD 2 s reach at 20 kHz: {mac['wall']:.2f} s (CPU {mac['cpu']:.2f} s; "
+        f"{mac['method']}, {mac['linearisations']} linearisations, residual "
         f"{mac['residual'] / mac['E']:.1e} of E); target <= {TARGET_MACCEPA_WALL} s "
         f"({mac['wall'] / TARGET_MACCEPA_WALL:.1f} x the target)"
     )

@@ -843,6 +843,10 @@ def _as_ptr(a: np.ndarray, ctype):
     return a.ctypes.data_as(ctypes.POINTER(ctype))
 
 
+#: Offsets of the arrays in `_pack_modal`'s buffers, by the sizes that fix them.
+_PACK_LAYOUT: dict = {}
+
+
 def _pack_modal(seg, keep: list):
     """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``).
 
@@ -870,41 +874,27 @@ def _pack_modal(seg, keep: list):
         seg.guards_Y,
         seg.energy_Q,
     )
-    addresses = []
-    for parts, dtype in ((ints, np.int32), (cplx, np.complex128), (reals, float)):
-        buf = np.concatenate(parts, axis=None, dtype=dtype)
-        keep.append(buf)
-        at, size = buf.ctypes.data, buf.itemsize
-        for p in parts:
-            addresses.append(at)
-            at += np.size(p) * size
-    r, integ, held, lam, V, Vinv, gV, T, inv_lam, inv_pair, *rest = addresses
-    m_integ, zr, g_held, lz, pz, gY, Q2 = rest
-    md = Modal(
-        m=m,
-        nr=len(seg.r),
-        ni=ni,
-        nh=len(seg.held) if has_held else 0,
-        ng=ng,
-        has_held=int(has_held),
-        r=r,
-        integ=integ,
-        held=held,
-        lam=lam,
-        V=V,
-        Vinv=Vinv,
-        gV=gV,
-        T=T,
-        inv_lam=inv_lam,
-        inv_pair=inv_pair,
-        m_integ=m_integ,
-        zr=zr,
-        g_held=g_held,
-        lam_zero=lz,
-        pair_zero=pz,
-        gY=gY,
-        Q2=Q2,
-    )
+    # The struct itself on a NumPy buffer: six ints, then the 17 addresses in field order
+    # (each a buffer's start plus an offset that depends on the sizes only: cached).
+    counts = (m, len(seg.r), ni, len(seg.held) if has_held else 0, ng, has_held)
+    shape = (*counts, seg.z_rows.shape[0], seg.energy_T.shape[0])
+    layout = _PACK_LAYOUT.get(shape)
+    if layout is None:
+        offsets = []
+        for parts, size in ((ints, 4), (cplx, 16), (reals, 8)):
+            offsets.extend(size * np.cumsum([0] + [np.size(p) for p in parts[:-1]]))
+        layout = _PACK_LAYOUT[shape] = (np.array(offsets, dtype=np.int64), (3, 7, 7))
+    offsets, groups = layout
+    bufs = [
+        np.concatenate(parts, axis=None, dtype=dtype)
+        for parts, dtype in ((ints, np.int32), (cplx, np.complex128), (reals, float))
+    ]
+    keep.extend(bufs)
+    head = np.empty(20, dtype=np.int64)  # addresses fit: user space is below 2**47
+    head[:3].view(np.int32)[:] = counts
+    head[3:] = offsets + np.repeat([bf.ctypes.data for bf in bufs], groups)
+    keep.append(head)
+    md = Modal.from_buffer(head)
     keep.append(md)
     return md
 

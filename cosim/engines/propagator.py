@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ModalSegment", "modal_segment", "phi1", "phi2"]
+__all__ = ["ModalSegment", "modal_segment", "modal_segments", "phi1", "phi2"]
 
 #: Where guards are sampled, as fractions of a segment: geometric near 0 for the fast
 #: modes, uniform over the segment.
@@ -418,3 +418,79 @@ def modal_segment(
         split=was_split,
     )
     return seg
+
+
+def modal_segments(
+    A: np.ndarray,
+    b: np.ndarray,
+    guards: np.ndarray,
+    quadratics: np.ndarray,
+    z_rows: np.ndarray,
+    split: bool = False,
+) -> list[ModalSegment | None]:
+    """`modal_segment` of several systems of one shape at once (stacked along axis 0).
+
+    The same forms as one call each (stacked LAPACK calls), for far less overhead: the
+    switched engine rebuilds every configuration's form whenever it relinearises
+    nonlinear mechanics. A system with integrator states, or one whose eigenvectors are
+    too ill-conditioned at the first attempt, takes `modal_segment` alone.
+    """
+    k, n = A.shape[0], A.shape[1]
+    m = n + 1
+    simple = A.any(axis=1).all(axis=1)  # no integrator states (every column used)
+    out: list[ModalSegment | None] = [None] * k
+    M = np.zeros((k, m, m))
+    M[:, :-1, :-1] = A
+    M[:, :-1, -1] = b
+    if split:  # the shift of `modal_segment`'s first split attempt
+        d = np.abs(np.diagonal(M, axis1=1, axis2=2))[:, :-1]
+        shift = np.where(d > 0, d, 1.0) * (1.0 + np.arange(m - 1) / max(m - 1, 1))
+        diag = np.arange(m - 1)
+        M[:, diag, diag] -= 1e-9 * shift
+    lam, V = np.linalg.eig(M)
+    ok = simple & np.isfinite(lam).all(axis=1)
+    Vinv = np.zeros_like(V)
+    for j in np.flatnonzero(ok):  # an exactly singular V must not fail the others
+        try:
+            Vinv[j] = np.linalg.inv(V[j])
+        except np.linalg.LinAlgError:
+            ok[j] = False
+    cond2 = (
+        np.einsum("kij,kij->k", V.conj(), V).real * np.einsum("kij,kij->k", Vinv.conj(), Vinv).real
+    )
+    ok &= cond2 <= MAX_CONDITION**2
+    gV = guards @ V
+    nq = quadratics.shape[1]
+    T = (np.swapaxes(V, 1, 2)[:, None] @ (quadratics @ V[:, None])).reshape(k, nq, m * m)
+    Q2 = quadratics + np.swapaxes(quadratics, 2, 3)
+    pair = lam[:, :, None] + lam[:, None, :]
+    lam_z, pair_z = lam == 0, pair == 0
+    inv_lam = np.divide(1.0, lam, out=np.zeros_like(lam), where=~lam_z)
+    inv_pair = np.divide(1.0, pair, out=np.zeros_like(pair), where=~pair_z)
+    r, integ, m_integ = np.arange(n), np.zeros(0, dtype=int), np.zeros((0, m))
+    for j in range(k):
+        if not ok[j]:
+            out[j] = modal_segment(A[j], b[j], guards[j], quadratics[j], z_rows[j], split=split)
+            continue
+        out[j] = ModalSegment(
+            r=r,
+            integ=integ,
+            lam=lam[j],
+            V=V[j],
+            Vinv=Vinv[j],
+            m_integ=m_integ,
+            guards_V=gV[j],
+            guards_Y=guards[j],
+            energy_Q=Q2[j],
+            held=integ,
+            g_held=None,
+            energy_T=T[j],
+            z_rows=z_rows[j],
+            sample_fractions=SAMPLE_FRACTIONS,
+            inv_lam=inv_lam[j],
+            lam_zero=np.flatnonzero(lam_z[j]) if lam_z[j].any() else None,
+            inv_pair=inv_pair[j],
+            pair_zero=pair_z[j] if pair_z[j].any() else None,
+            split=split,
+        )
+    return out

@@ -546,12 +546,14 @@ def _segment_data(
     split=False,
     mech_cache=None,
     static=None,
+    inputs_only=False,
 ):
     """Guards, power quadratics and tableau rows of one configuration, on ``[X, 1]``.
 
     ``about``: for nonlinear mechanics, the state [SI] about which they are linearised;
     ``mech_cache``: a dict kept for as long as ``about`` is (see `_mech_linearisation`);
-    ``static``: a dict kept for the run (see `_static_rows`).
+    ``static``: a dict kept for the run (see `_static_rows`); ``inputs_only``: return
+    ``(A, b, guards, quads, Gy)``, the arguments of the modal form, not the form.
     """
     from cosim.engines.propagator import modal_segment
 
@@ -607,13 +609,44 @@ def _segment_data(
     if dirn == 0:  # every term with the speed vanishes while the shaft is held
         quads[:, sidx, :] = 0.0
         quads[:, :, sidx] = 0.0
-    seg = modal_segment(A, b, guards, quads, Gy, split=split)
+    if inputs_only:
+        return A, b, guards, quads, Gy
+    return _checked(cs, cfg, modal_segment(A, b, guards, quads, Gy, split=split))
+
+
+def _checked(cs: CompiledSystem, cfg, seg):
+    """``seg``, or `_NotModal` naming the configuration when it has no modal form."""
     if seg is None:
+        cc = cs.circuit
         on = [
             cc.circuit.branches[k].name for k, s in zip(cc.switch_index, cfg.key, strict=True) if s
         ]
         raise _NotModal(f"configuration with {', '.join(on) or 'nothing'} on is (nearly) defective")
     return seg
+
+
+def _segments_data(cs: CompiledSystem, items, uvec, about, mech_cache, static):
+    """`_segment_data` of several configurations, ``items = [(cfg, diodes, dirn, split)]``.
+
+    Those of one shaft mode and split flag share one stacked `modal_segments` call.
+    """
+    from cosim.engines.propagator import modal_segments
+
+    out: list = [None] * len(items)
+    groups: dict = {}
+    for j, (_, _, dirn, split) in enumerate(items):
+        groups.setdefault((dirn, split), []).append(j)
+    for (dirn, split), idx in groups.items():
+        rows = [
+            _segment_data(
+                cs, items[j][0], items[j][1], uvec, dirn, about, split, mech_cache, static, True
+            )
+            for j in idx
+        ]
+        stacked = [np.stack(parts) for parts in zip(*rows, strict=True)]
+        for j, seg in zip(idx, modal_segments(*stacked, split=split), strict=True):
+            out[j] = _checked(cs, items[j][0], seg)
+    return out
 
 
 class _DiodeCheck:
@@ -874,7 +907,8 @@ def _pack_modal(seg, keep: list):
         seg.guards_Y,
         seg.energy_Q,
     )
-    # The struct itself on a NumPy buffer: six ints, then the 17 addresses in field order
+    # The struct itself on a NumPy buffer: six ints, the 17 addresses in field order and
+    # the kernel's use flag
     # (each a buffer's start plus an offset that depends on the sizes only: cached).
     counts = (m, len(seg.r), ni, len(seg.held) if has_held else 0, ng, has_held)
     shape = (*counts, seg.z_rows.shape[0], seg.energy_T.shape[0])
@@ -890,9 +924,10 @@ def _pack_modal(seg, keep: list):
         for parts, dtype in ((ints, np.int32), (cplx, np.complex128), (reals, float))
     ]
     keep.extend(bufs)
-    head = np.empty(20, dtype=np.int64)  # addresses fit: user space is below 2**47
+    head = np.empty(21, dtype=np.int64)  # addresses fit: user space is below 2**47
     head[:3].view(np.int32)[:] = counts
-    head[3:] = offsets + np.repeat([bf.ctypes.data for bf in bufs], groups)
+    head[3:20] = offsets + np.repeat([bf.ctypes.data for bf in bufs], groups)
+    head[20] = 0  # `used`: the kernel sets it
     keep.append(head)
     md = Modal.from_buffer(head)
     keep.append(md)
@@ -1040,6 +1075,37 @@ def _run_kernel(
     last: list = [None, None]  # state and shaft mode at the last linearisation
     mech_cache: dict = {}  # the mechanics' linearisation about `about`, per shaft mode
     static: dict = {}  # configuration-only rows of the modal forms
+    forms: dict = {}  # nonlinear mechanics: the forms about `about`, by (gates, diodes, mode)
+    store = {"forms": forms}  # where new forms go (affine systems: the cache per input)
+    used: list = []  # the configurations met in the last linearisation interval
+    built = [0]  # modal forms built
+
+    def register(key, seg):
+        if seg.split:
+            defective.add(key)  # skip the plain attempt next time
+        md = _pack_modal(seg, keep)
+        store["forms"][key] = md
+        built[0] += 1
+        if lib.add_modal(ctypes.byref(ctx), *key, ctypes.byref(md)) != 0:
+            raise _NoKernel("modal table full")
+
+    def prefetch(uvec):
+        # The next interval meets the configurations of the last one (PWM on and off,
+        # the same diodes): their forms in one stacked build, not one request each.
+        keys = [k for k in used if k[2] == ctx.direction]
+        if not keys:
+            return
+        items = []
+        for g, d, dr in keys:
+            cfg, d_on, _, _ = check.entry(g, gate_arrays[g], d)
+            items.append((cfg, d_on, dr, (g, d, dr) in defective))
+        try:
+            segs = _segments_data(cs, items, uvec, about, mech_cache, static)
+        except _NotModal:
+            return  # a configuration that is met again raises when it is requested
+        for key, seg in zip(keys, segs, strict=True):
+            register(key, seg)
+
     for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
         inputs = schedule.at(float(starts[ga]))
         uvec = cs.input_vector(inputs)
@@ -1052,13 +1118,15 @@ def _run_kernel(
         about = None
 
         def relinearize(ukey=ukey, last=last, uvec=uvec):
-            nonlocal about, forms
+            nonlocal about
             lib.clear_modals(ctypes.byref(ctx))
             if linear:
-                forms = modal_cache.setdefault(ukey, {})
-                for (g, d, dr), md in forms.items():
+                cached = store["forms"] = modal_cache.setdefault(ukey, {})
+                for (g, d, dr), md in cached.items():
                     lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
             else:
+                if forms:
+                    used[:] = [k for k, md in forms.items() if md.used]
                 about = Xc.copy()
                 # Centre the next interval: linearise half a drift ahead, where the
                 # last interval's drift points (not across a change of shaft mode).
@@ -1082,9 +1150,9 @@ def _run_kernel(
                 now = ctx.t if ctx.in_period else float(t0 + ctx.k_period * T)
                 ctx.t_lin, ctx.h_min = now, RELIN_MIN
                 ctx.t_check = now + ctx.h_check
-                forms = {}
+                forms.clear()
+                prefetch(uvec)
 
-        forms: dict = {}
         relinearize()
         while True:
             tk = _time.perf_counter()
@@ -1114,12 +1182,7 @@ def _run_kernel(
                 seg = _segment_data(
                     cs, cfg, d_on, uvec, ctx.req_dir, about, mk in defective, mech_cache, static
                 )
-                if seg.split:
-                    defective.add(mk)  # skip the plain attempt next time
-                md = _pack_modal(seg, keep)
-                forms[(g, d, ctx.req_dir)] = md
-                if lib.add_modal(ctypes.byref(ctx), g, d, ctx.req_dir, ctypes.byref(md)) != 0:
-                    raise _NoKernel("modal table full")
+                register(mk, seg)
             elif rc == 3:
                 rows = max(ctx.rows_cap, ctx.rows_need) if ctx.rows_need > ctx.rows_cap else 0
                 ctx.rows_need = 0
@@ -1164,6 +1227,7 @@ def _run_kernel(
     }
     if not linear:
         stats["method"] = "exact (mechanics linearised)"
+        stats["modal_forms"] = built[0]  # over all linearisations
         stats["linearisations"] = relins + len(bounds) - 1
     Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
     if out_t is not None and ctx.out_j < len(out_t):

@@ -13,7 +13,7 @@ from cosim.models import paper
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
-from cosim.engines.propagator import modal_segment
+from cosim.engines.propagator import modal_segment, modal_segments
 from cosim.simulation import simulate
 
 
@@ -54,6 +54,45 @@ def test_modal_advance_matches_expm_and_quadrature(seed):
     assert np.allclose(iX, iY_ref[:n], rtol=1e-9, atol=1e-11)
     e_ref, _ = quad_vec(lambda s: np.array([Y(s) @ Q @ Y(s) for Q in quads]), 0.0, h)
     assert np.allclose(energies, e_ref, rtol=1e-9, atol=1e-11)
+
+
+def _check_against_expm(seg, A, b, quads, X0, h=0.7, rtol=1e-10):
+    n = len(X0)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, b
+    Y0 = np.append(X0, 1.0)
+
+    def Y(s):
+        return expm(M * s) @ Y0
+
+    w = seg.modal(X0)
+    Xn, iX, energies, _ = seg.advance(X0, w, h)
+    assert np.allclose(Xn, Y(h)[:n], rtol=rtol, atol=1e-12)
+    iY_ref, _ = quad_vec(Y, 0.0, h, epsabs=1e-13, epsrel=1e-12)
+    assert np.allclose(iX, iY_ref[:n], rtol=10 * rtol, atol=1e-11)
+    e_ref, _ = quad_vec(lambda s: np.array([Y(s) @ Q @ Y(s) for Q in quads]), 0.0, h)
+    assert np.allclose(energies, e_ref, rtol=10 * rtol, atol=1e-11)
+
+
+def test_stacked_modal_forms_match_expm_and_quadrature():
+    # The stacked build takes two general systems at once; one with an integrator state
+    # and a critically damped one (a double pole: split) go their own way inside it.
+    systems = [list(_random_system(seed)) for seed in (4, 5, 6, 7)]
+    rng = np.random.default_rng(8)
+    for k in (0, 1):  # every state feeds some derivative
+        systems[k][0][:, 3] = rng.normal(size=4)
+    beta = 30.0
+    servo = np.zeros((4, 4))
+    servo[:2, :2] = systems[3][0][:2, :2]
+    servo[2:, 2:] = [[0.0, 1.0], [-(beta**2), -2 * beta]]
+    servo[0, 2] = 1.0
+    systems[3][0] = servo
+    stacked = [np.stack([s[j] for s in systems]) for j in range(5)]
+    segs = modal_segments(*stacked)
+    assert [s.split for s in segs] == [False, False, False, True]
+    for seg, (A, b, _, quads, _, X0) in zip(segs, systems, strict=True):
+        # a split changes the model by a relative 1e-9 (see modal_segment)
+        _check_against_expm(seg, A, b, quads, X0, rtol=1e-7 if seg.split else 1e-10)
 
 
 def test_first_crossing_is_the_earliest_root():

@@ -76,6 +76,7 @@ class Modal(C.Structure):
         ("pair_zero", C.c_void_p),
         ("gY", C.c_void_p),
         ("Q2", C.c_void_p),
+        ("used", C.c_long),
     ]
 
 

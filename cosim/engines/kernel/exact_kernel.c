@@ -31,6 +31,7 @@ typedef struct {
     const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
     const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
     const double *Q2; /* ne x m x m: Q + Q^T of each power on Y (increment form) */
+    long used;        /* set when a segment is propagated with it (Python reads it) */
 } Modal;
 
 typedef struct {
@@ -533,6 +534,7 @@ int run(Ctx *c) {
                     c->req_dir = c->direction;
                     return NEED_MODAL;
                 }
+                ((Modal *)md)->used = 1;
                 double h_used, t_end = tb;
                 if (c->n_drift > 0 && c->t_check > c->t && c->t_check < tb) t_end = c->t_check;
                 long need = samples_within(c, t_end);

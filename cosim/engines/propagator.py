@@ -449,19 +449,25 @@ def modal_segments(
         M[:, diag, diag] -= 1e-9 * shift
     lam, V = np.linalg.eig(M)
     ok = simple & np.isfinite(lam).all(axis=1)
-    Vinv = np.zeros_like(V)
-    for j in np.flatnonzero(ok):  # an exactly singular V must not fail the others
-        try:
-            Vinv[j] = np.linalg.inv(V[j])
-        except np.linalg.LinAlgError:
-            ok[j] = False
+    try:
+        Vinv = np.linalg.inv(np.where(ok[:, None, None], V, np.eye(m)))
+    except np.linalg.LinAlgError:  # an exactly singular V must not fail the others
+        Vinv = np.zeros_like(V)
+        for j in np.flatnonzero(ok):
+            try:
+                Vinv[j] = np.linalg.inv(V[j])
+            except np.linalg.LinAlgError:
+                ok[j] = False
     cond2 = (
         np.einsum("kij,kij->k", V.conj(), V).real * np.einsum("kij,kij->k", Vinv.conj(), Vinv).real
     )
     ok &= cond2 <= MAX_CONDITION**2
     gV = guards @ V
     nq = quadratics.shape[1]
-    T = (np.swapaxes(V, 1, 2)[:, None] @ (quadratics @ V[:, None])).reshape(k, nq, m * m)
+    # VᵀQV as two products per system over all its powers at once (as `modal_segment`)
+    QV = (quadratics.reshape(k, nq * m, m) @ V).reshape(k, nq, m, m)
+    T = (np.swapaxes(QV, 2, 3).reshape(k, nq * m, m) @ V).reshape(k, nq, m, m)
+    T = np.swapaxes(T, 2, 3).reshape(k, nq, m * m)
     Q2 = quadratics + np.swapaxes(quadratics, 2, 3)
     pair = lam[:, :, None] + lam[:, None, :]
     lam_z, pair_z = lam == 0, pair == 0

@@ -926,7 +926,8 @@ def _pack_modal(seg, keep: list):
     keep.extend(bufs)
     head = np.empty(21, dtype=np.int64)  # addresses fit: user space is below 2**47
     head[:3].view(np.int32)[:] = counts
-    head[3:20] = offsets + np.repeat([bf.ctypes.data for bf in bufs], groups)
+    starts = [bf.__array_interface__["data"][0] for bf in bufs]  # (ndarray.ctypes is slow)
+    head[3:20] = offsets + np.repeat(starts, groups)
     head[20] = 0  # `used`: the kernel sets it
     keep.append(head)
     md = Modal.from_buffer(head)

@@ -637,16 +637,47 @@ def _segments_data(cs: CompiledSystem, items, uvec, about, mech_cache, static):
     for j, (_, _, dirn, split) in enumerate(items):
         groups.setdefault((dirn, split), []).append(j)
     for (dirn, split), idx in groups.items():
-        rows = [
-            _segment_data(
-                cs, items[j][0], items[j][1], uvec, dirn, about, split, mech_cache, static, True
+        if dirn != 0:  # a moving shaft: the mechanical rows are shared, set them once
+            stacked = _stacked_inputs(
+                cs, [items[j][:2] for j in idx], uvec, dirn, about, mech_cache, static
             )
-            for j in idx
-        ]
-        stacked = [np.stack(parts) for parts in zip(*rows, strict=True)]
+        else:
+            rows = [
+                _segment_data(
+                    cs, items[j][0], items[j][1], uvec, dirn, about, split, mech_cache, static, True
+                )
+                for j in idx
+            ]
+            stacked = [np.stack(parts) for parts in zip(*rows, strict=True)]
         for j, seg in zip(idx, modal_segments(*stacked, split=split), strict=True):
             out[j] = _checked(cs, items[j][0], seg)
     return out
+
+
+def _stacked_inputs(cs: CompiledSystem, items, uvec, dirn, about, mech_cache, static):
+    """`_segment_data`'s ``(A, b, guards, quads, Gy)`` for ``items = [(cfg, diodes)]``, stacked.
+
+    Linearised mechanics, a moving shaft (``dirn`` = ±1): the same values, with the rows
+    that all configurations share (mechanics, mechanical powers) set once.
+    """
+    lin = mech_cache.get(dirn)
+    if lin is None:
+        lin = mech_cache[dirn] = _mech_linearisation(cs, uvec, dirn, about)
+    (Am, bm), power_forms = lin[dirn]
+    n, ns, k = cs.n, cs.ns, len(items)
+    A, b = np.empty((k, n, n)), np.empty((k, n))
+    A[:, ns:], b[:, ns:] = Am, bm
+    rows = []
+    for q, (cfg, diodes) in enumerate(items):
+        A[q, :ns], b[q, :ns] = cfg.Ae, cfg.be
+        rows.append(_static_rows(cs, cfg, diodes, dirn, static))
+    guards, quads, Gy = (np.stack(parts) for parts in zip(*rows, strict=True))
+    mech = slice(ns, n)
+    for r, (H, g, c) in enumerate(power_forms, start=cs.circuit.nb):
+        quads[:, r, mech, mech] = H
+        quads[:, r, mech, n] = g
+        quads[:, r, n, n] = c
+    return A, b, guards, quads, Gy
 
 
 class _DiodeCheck:

@@ -546,12 +546,14 @@ def _segment_data(
     split=False,
     mech_cache=None,
     static=None,
+    inputs_only=False,
 ):
     """Guards, power quadratics and tableau rows of one configuration, on ``[X, 1]``.
 
     ``about``: for nonlinear mechanics, the state [SI] about which they are linearised;
     ``mech_cache``: a dict kept for as long as ``about`` is (see `_mech_linearisation`);
-    ``static``: a dict kept for the run (see `_static_rows`).
+    ``static``: a dict kept for the run (see `_static_rows`); ``inputs_only``: return
+    ``(A, b, guards, quads, Gy)``, the arguments of the modal form, not the form.
     """
     from cosim.engines.propagator import modal_segment
 
@@ -607,13 +609,75 @@ def _segment_data(
     if dirn == 0:  # every term with the speed vanishes while the shaft is held
         quads[:, sidx, :] = 0.0
         quads[:, :, sidx] = 0.0
-    seg = modal_segment(A, b, guards, quads, Gy, split=split)
+    if inputs_only:
+        return A, b, guards, quads, Gy
+    return _checked(cs, cfg, modal_segment(A, b, guards, quads, Gy, split=split))
+
+
+def _checked(cs: CompiledSystem, cfg, seg):
+    """``seg``, or `_NotModal` naming the configuration when it has no modal form."""
     if seg is None:
+        cc = cs.circuit
         on = [
             cc.circuit.branches[k].name for k, s in zip(cc.switch_index, cfg.key, strict=True) if s
         ]
         raise _NotModal(f"configuration with {', '.join(on) or 'nothing'} on is (nearly) defective")
     return seg
+
+
+def _segments_data(cs: CompiledSystem, items, uvec, about, mech_cache, static):
+    """`_segment_data` of several configurations, ``items = [(cfg, diodes, dirn, split)]``.
+
+    Those of one shaft mode and split flag share one stacked `modal_segments` call.
+    """
+    from cosim.engines.propagator import modal_segments
+
+    out: list = [None] * len(items)
+    groups: dict = {}
+    for j, (_, _, dirn, split) in enumerate(items):
+        groups.setdefault((dirn, split), []).append(j)
+    for (dirn, split), idx in groups.items():
+        if dirn != 0:  # a moving shaft: the mechanical rows are shared, set them once
+            stacked = _stacked_inputs(
+                cs, [items[j][:2] for j in idx], uvec, dirn, about, mech_cache, static
+            )
+        else:
+            rows = [
+                _segment_data(
+                    cs, items[j][0], items[j][1], uvec, dirn, about, split, mech_cache, static, True
+                )
+                for j in idx
+            ]
+            stacked = [np.stack(parts) for parts in zip(*rows, strict=True)]
+        for j, seg in zip(idx, modal_segments(*stacked, split=split), strict=True):
+            out[j] = _checked(cs, items[j][0], seg)
+    return out
+
+
+def _stacked_inputs(cs: CompiledSystem, items, uvec, dirn, about, mech_cache, static):
+    """`_segment_data`'s ``(A, b, guards, quads, Gy)`` for ``items = [(cfg, diodes)]``, stacked.
+
+    Linearised mechanics, a moving shaft (``dirn`` = ±1): the same values, with the rows
+    that all configurations share (mechanics, mechanical powers) set once.
+    """
+    lin = mech_cache.get(dirn)
+    if lin is None:
+        lin = mech_cache[dirn] = _mech_linearisation(cs, uvec, dirn, about)
+    (Am, bm), power_forms = lin[dirn]
+    n, ns, k = cs.n, cs.ns, len(items)
+    A, b = np.empty((k, n, n)), np.empty((k, n))
+    A[:, ns:], b[:, ns:] = Am, bm
+    rows = []
+    for q, (cfg, diodes) in enumerate(items):
+        A[q, :ns], b[q, :ns] = cfg.Ae, cfg.be
+        rows.append(_static_rows(cs, cfg, diodes, dirn, static))
+    guards, quads, Gy = (np.stack(parts) for parts in zip(*rows, strict=True))
+    mech = slice(ns, n)
+    for r, (H, g, c) in enumerate(power_forms, start=cs.circuit.nb):
+        quads[:, r, mech, mech] = H
+        quads[:, r, mech, n] = g
+        quads[:, r, n, n] = c
+    return A, b, guards, quads, Gy
 
 
 class _DiodeCheck:
@@ -843,49 +907,61 @@ def _as_ptr(a: np.ndarray, ctype):
     return a.ctypes.data_as(ctypes.POINTER(ctype))
 
 
-def _pack_modal(seg, keep: list):
-    """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``)."""
-    from cosim.engines.kernel import Modal
+#: Offsets of the arrays in `_pack_modal`'s buffers, by the sizes that fix them.
+_PACK_LAYOUT: dict = {}
 
-    def c(a, dtype):
-        a = np.ascontiguousarray(a, dtype=dtype)
-        keep.append(a)
-        return a.ctypes.data  # the address: much cheaper than data_as
+
+def _pack_modal(seg, keep: list):
+    """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``).
+
+    The arrays go into one buffer per element type (three copies, not one per field):
+    building a form is on the path of every relinearisation.
+    """
+    from cosim.engines.kernel import Modal
 
     m = len(seg.lam)
     ng = seg.guards_V.shape[0]
+    has_held = seg.g_held is not None
     lam_zero = np.zeros(m)
     if seg.lam_zero is not None:
         lam_zero[seg.lam_zero] = 1.0
-    pair_zero = np.zeros((m, m)) if seg.pair_zero is None else seg.pair_zero.astype(float)
-    has_held = seg.g_held is not None
-    g_held = seg.g_held if has_held else np.zeros((ng, 1))
-    cd, ci = np.complex128, np.int32
-    md = Modal(
-        m=m,
-        nr=len(seg.r),
-        ni=len(seg.integ),
-        nh=len(seg.held) if has_held else 0,
-        ng=ng,
-        has_held=int(has_held),
-        r=c(seg.r, ci),
-        integ=c(seg.integ if len(seg.integ) else [0], ci),
-        held=c(seg.held if len(seg.held) else [0], ci),
-        lam=c(seg.lam, cd),
-        V=c(seg.V, cd),
-        Vinv=c(seg.Vinv, cd),
-        gV=c(seg.guards_V, cd),
-        T=c(seg.energy_T, cd),
-        inv_lam=c(seg.inv_lam, cd),
-        inv_pair=c(seg.inv_pair, cd),
-        m_integ=c(seg.m_integ if len(seg.integ) else np.zeros((1, m)), float),
-        zr=c(seg.z_rows, float),
-        g_held=c(g_held, float),
-        lam_zero=c(lam_zero, float),
-        pair_zero=c(pair_zero, float),
-        gY=c(seg.guards_Y, float),
-        Q2=c(seg.energy_Q, float),
+    pair_zero = np.zeros(m * m) if seg.pair_zero is None else seg.pair_zero.astype(float)
+    ni = len(seg.integ)
+    ints = (seg.r, seg.integ if ni else (0,), seg.held if has_held else (0,))
+    cplx = (seg.lam, seg.V, seg.Vinv, seg.guards_V, seg.energy_T, seg.inv_lam, seg.inv_pair)
+    reals = (
+        seg.m_integ if ni else np.zeros(m),
+        seg.z_rows,
+        seg.g_held if has_held else np.zeros(ng),
+        lam_zero,
+        pair_zero,
+        seg.guards_Y,
+        seg.energy_Q,
     )
+    # The struct itself on a NumPy buffer: six ints, the 17 addresses in field order and
+    # the kernel's use flag
+    # (each a buffer's start plus an offset that depends on the sizes only: cached).
+    counts = (m, len(seg.r), ni, len(seg.held) if has_held else 0, ng, has_held)
+    shape = (*counts, seg.z_rows.shape[0], seg.energy_T.shape[0])
+    layout = _PACK_LAYOUT.get(shape)
+    if layout is None:
+        offsets = []
+        for parts, size in ((ints, 4), (cplx, 16), (reals, 8)):
+            offsets.extend(size * np.cumsum([0] + [np.size(p) for p in parts[:-1]]))
+        layout = _PACK_LAYOUT[shape] = (np.array(offsets, dtype=np.int64), (3, 7, 7))
+    offsets, groups = layout
+    bufs = [
+        np.concatenate(parts, axis=None, dtype=dtype)
+        for parts, dtype in ((ints, np.int32), (cplx, np.complex128), (reals, float))
+    ]
+    keep.extend(bufs)
+    head = np.empty(21, dtype=np.int64)  # addresses fit: user space is below 2**47
+    head[:3].view(np.int32)[:] = counts
+    starts = [bf.__array_interface__["data"][0] for bf in bufs]  # (ndarray.ctypes is slow)
+    head[3:20] = offsets + np.repeat(starts, groups)
+    head[20] = 0  # `used`: the kernel sets it
+    keep.append(head)
+    md = Modal.from_buffer(head)
     keep.append(md)
     return md
 
@@ -1031,6 +1107,37 @@ def _run_kernel(
     last: list = [None, None]  # state and shaft mode at the last linearisation
     mech_cache: dict = {}  # the mechanics' linearisation about `about`, per shaft mode
     static: dict = {}  # configuration-only rows of the modal forms
+    forms: dict = {}  # nonlinear mechanics: the forms about `about`, by (gates, diodes, mode)
+    store = {"forms": forms}  # where new forms go (affine systems: the cache per input)
+    used: list = []  # the configurations met in the last linearisation interval
+    built = [0]  # modal forms built
+
+    def register(key, seg):
+        if seg.split:
+            defective.add(key)  # skip the plain attempt next time
+        md = _pack_modal(seg, keep)
+        store["forms"][key] = md
+        built[0] += 1
+        if lib.add_modal(ctypes.byref(ctx), *key, ctypes.byref(md)) != 0:
+            raise _NoKernel("modal table full")
+
+    def prefetch(uvec):
+        # The next interval meets the configurations of the last one (PWM on and off,
+        # the same diodes): their forms in one stacked build, not one request each.
+        keys = [k for k in used if k[2] == ctx.direction]
+        if not keys:
+            return
+        items = []
+        for g, d, dr in keys:
+            cfg, d_on, _, _ = check.entry(g, gate_arrays[g], d)
+            items.append((cfg, d_on, dr, (g, d, dr) in defective))
+        try:
+            segs = _segments_data(cs, items, uvec, about, mech_cache, static)
+        except _NotModal:
+            return  # a configuration that is met again raises when it is requested
+        for key, seg in zip(keys, segs, strict=True):
+            register(key, seg)
+
     for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
         inputs = schedule.at(float(starts[ga]))
         uvec = cs.input_vector(inputs)
@@ -1043,13 +1150,15 @@ def _run_kernel(
         about = None
 
         def relinearize(ukey=ukey, last=last, uvec=uvec):
-            nonlocal about, forms
+            nonlocal about
             lib.clear_modals(ctypes.byref(ctx))
             if linear:
-                forms = modal_cache.setdefault(ukey, {})
-                for (g, d, dr), md in forms.items():
+                cached = store["forms"] = modal_cache.setdefault(ukey, {})
+                for (g, d, dr), md in cached.items():
                     lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
             else:
+                if forms:
+                    used[:] = [k for k, md in forms.items() if md.used]
                 about = Xc.copy()
                 # Centre the next interval: linearise half a drift ahead, where the
                 # last interval's drift points (not across a change of shaft mode).
@@ -1073,9 +1182,9 @@ def _run_kernel(
                 now = ctx.t if ctx.in_period else float(t0 + ctx.k_period * T)
                 ctx.t_lin, ctx.h_min = now, RELIN_MIN
                 ctx.t_check = now + ctx.h_check
-                forms = {}
+                forms.clear()
+                prefetch(uvec)
 
-        forms: dict = {}
         relinearize()
         while True:
             tk = _time.perf_counter()
@@ -1105,12 +1214,7 @@ def _run_kernel(
                 seg = _segment_data(
                     cs, cfg, d_on, uvec, ctx.req_dir, about, mk in defective, mech_cache, static
                 )
-                if seg.split:
-                    defective.add(mk)  # skip the plain attempt next time
-                md = _pack_modal(seg, keep)
-                forms[(g, d, ctx.req_dir)] = md
-                if lib.add_modal(ctypes.byref(ctx), g, d, ctx.req_dir, ctypes.byref(md)) != 0:
-                    raise _NoKernel("modal table full")
+                register(mk, seg)
             elif rc == 3:
                 rows = max(ctx.rows_cap, ctx.rows_need) if ctx.rows_need > ctx.rows_cap else 0
                 ctx.rows_need = 0
@@ -1155,6 +1259,7 @@ def _run_kernel(
     }
     if not linear:
         stats["method"] = "exact (mechanics linearised)"
+        stats["modal_forms"] = built[0]  # over all linearisations
         stats["linearisations"] = relins + len(bounds) - 1
     Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
     if out_t is not None and ctx.out_j < len(out_t):

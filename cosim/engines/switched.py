@@ -14,7 +14,6 @@ from __future__ import annotations
 import time as _time
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from cosim.compiled import CompiledSystem
 from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST
@@ -49,6 +48,9 @@ def _run_solve_ivp(
     atol: float,
 ):
     """The general path: SciPy ``solve_ivp`` (Radau) between edges and events."""
+    # Imported here: the exact path (most runs) never needs it, and it costs ~0.5 s.
+    from scipy.integrate import solve_ivp
+
     t_wall = _time.perf_counter()
     system, schedule, t_span = run.system, run.schedule, run.t_span
     cs: CompiledSystem = run.compiled

@@ -2,28 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 pytestmark = pytest.mark.slow  # left out by `make check`
 
-NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "design_study.ipynb"
 
-
-def test_design_study_notebook_runs(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    pytest.importorskip("ipykernel")
+def test_design_study_notebook_runs(run_notebook):
     pytest.importorskip("casadi")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
-    )
-    client.execute()
-    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.outputs]
-    assert not [o for o in outputs if o.output_type == "error"]
-    images = [o for o in outputs if "image/png" in o.get("data", {})]
-    assert len(images) >= 4  # replay, 20 kHz rig, Pareto, eta range
-    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
-    assert "isolated_dynamic" in text and "verified: True" in text
+    nb = run_notebook("design_study.ipynb", timeout=900)
+    assert nb.images >= 4  # replay, 20 kHz rig, Pareto, eta range
+    assert "isolated_dynamic" in nb.text and "verified: True" in nb.text

@@ -15,21 +15,8 @@ pytestmark = pytest.mark.slow  # left out by `make check`
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_notebook_executes(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(ROOT / "notebooks" / "paper_evaluation.ipynb", as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
-    )
-    client.execute()
-    text = "".join(
-        o.get("text", "")
-        for c in nb.cells
-        if c.cell_type == "code"
-        for o in c.get("outputs", [])
-        if o.get("output_type") == "stream"
-    )
+def test_notebook_executes(run_notebook):
+    text = run_notebook("paper_evaluation.ipynb", timeout=300).text
     # One energy-balance line per damping case: the plan's work equals the kinetic
     # energy left plus what the damper and friction took, and eta stays below its bound.
     lines = re.findall(

@@ -51,6 +51,7 @@ def test_command_line_is_valid_as_written(line):
     build_parser().parse_args(shlex.split(line)[1:])  # exits (status 2) on a bad option
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("line", [c for c in COMMANDS if shlex.split(c)[1] in QUICK])
 def test_quick_command_runs_as_written(line, tmp_path):
     if "export-fmu" in line and shutil.which("gcc") is None:

@@ -73,6 +73,7 @@ def test_t_eval_inside_the_span_keeps_the_ledger_of_the_whole_run():
     assert abs(part.ledger.residual) <= 1e-9 * part.ledger.E
 
 
+@pytest.mark.slow
 def test_default_output_resolves_every_period_and_passes_through_every_event():
     rig = paper.test_rig(f_pwm=20e3)
     r = cosim.simulate(rig, u=0.3, t_span=(0.0, 2e-3), initial_state={"shaft.speed": 18.0})

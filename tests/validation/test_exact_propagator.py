@@ -95,6 +95,7 @@ def test_stacked_modal_forms_match_expm_and_quadrature():
         _check_against_expm(seg, A, b, quads, X0, rtol=1e-7 if seg.split else 1e-10)
 
 
+@pytest.mark.slow
 def test_first_crossing_is_the_earliest_root():
     A, b, guards, quads, zrows, X0 = _random_system(3)
     n = len(X0)
@@ -135,6 +136,7 @@ def test_rig_cycle_averages_match_tight_solve_ivp(u):
     assert abs(fast.ledger.residual) <= 1e-9 * fast.ledger.E
 
 
+@pytest.mark.slow
 def test_pendulum_reversal_matches_solve_ivp():
     # The link reverses (shaft direction event, bridge role swap) inside the window.
     p = paper.pendulum_ideal_via(f_pwm=2e3)
@@ -169,6 +171,7 @@ def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
     assert compiled.ledger.E == pytest.approx(numpy_path.ledger.E, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_maccepa_linearised_mechanics_match_tight_solve_ivp():
     # Nonlinear mechanics: the circuit stays exact, the MACCEPA's equations are
     # linearised about the state every RELINEARIZE seconds.

@@ -41,6 +41,7 @@ def test_smoothed_kink_departs_by_the_smoothing_width():
         assert err < 2 * eps / 0.5 and err > 0
 
 
+@pytest.mark.slow
 def test_eta_range_of_the_pendulum_hybrid_plans():
     import cosim.models.paper as paper
 

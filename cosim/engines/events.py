@@ -7,7 +7,12 @@ them from here.
 
 from __future__ import annotations
 
-__all__ = ["I_HYST", "V_HYST", "A_HYST", "W_HYST", "PILE_WINDOW", "PILE_LIMIT"]
+import numpy as np
+
+from cosim.errors import ChatteringError
+from cosim.result import EventLog
+
+__all__ = ["I_HYST", "V_HYST", "A_HYST", "W_HYST", "PILE_WINDOW", "PILE_LIMIT", "EventBook"]
 
 #: Hysteresis of diode commutation: current [A] and voltage [V] margins.
 I_HYST = 1e-9
@@ -19,3 +24,41 @@ W_HYST = 1e-12
 #: Events closer together than this fraction of a PWM period count as piling up.
 PILE_WINDOW = 1e-9
 PILE_LIMIT = 60
+
+
+class EventBook:
+    """The events located in one run, with the chattering guard over them.
+
+    Parameters
+    ----------
+    system : str
+        Name of the system, for the error message.
+    period : float
+        PWM period [s]; events closer than ``PILE_WINDOW * period`` pile up.
+    """
+
+    def __init__(self, system: str, period: float) -> None:
+        self.times: list[float] = []
+        self.kinds: list[str] = []
+        self.counts: dict[str, int] = {}
+        self._system, self._window = system, PILE_WINDOW * period
+        self._last, self._chain = -np.inf, 0
+
+    def record(self, t: float, kind: str) -> None:
+        """Book one event at ``t`` [s]; raise `ChatteringError` past `PILE_LIMIT` in a pile."""
+        self.times.append(t)
+        self.kinds.append(kind)
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        # A pile is a chain of events, each close to the last.
+        self._chain = self._chain + 1 if t - self._last < self._window else 0
+        self._last = t
+        if self._chain > PILE_LIMIT:
+            raise ChatteringError(
+                f"{self._system}: {self._chain} commutations, each within "
+                f"{self._window:.3g} s of the last, at t = {t:.9g} s ({kind}); "
+                "the circuit chatters"
+            )
+
+    def log(self) -> EventLog:
+        """The events as the result's `EventLog`."""
+        return EventLog(np.array(self.times), self.kinds, self.counts)

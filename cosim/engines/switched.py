@@ -16,7 +16,7 @@ import time as _time
 import numpy as np
 
 from cosim.compiled import CompiledSystem
-from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST
+from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST, EventBook
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.result import CircuitSamples, EventLog, build_result
@@ -67,9 +67,7 @@ def _run_solve_ivp(
     direction = 1 if X[cs.shaft_index] >= 0 else -1
     out = _Sampler(run)
     key = None
-    event_times: list[float] = []
-    event_kinds: list[str] = []
-    counts: dict[str, int] = {}
+    book = EventBook(system.name, T)
     stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
     # Cycle-average accumulators.
     cyc_t, cyc_int_X, cyc_int_z, cyc_E = [], [], [], []
@@ -160,7 +158,6 @@ def _run_solve_ivp(
         return evs
 
     t_period = t0
-    pile_t, pile_n = -np.inf, 0
     k_period = 0
     # Period starts as t0 + k T (no accumulated rounding); a remainder shorter than
     # 1e-9 T at the end is rounding, not a period.
@@ -215,11 +212,7 @@ def _run_solve_ivp(
                             f"{cc.circuit.branches[diode_k[j]].name}:{'off' if diodes[j] else 'on'}"
                         )
                     )
-                    event_times.append(te)
-                    event_kinds.append(kind)
-                    counts[kind.split(":")[0] if kind == "direction" else kind] = (
-                        counts.get(kind, 0) + 1
-                    )
+                    book.record(te, kind)
                     stats["events"] += 1
                     if kind == "direction":
                         direction = -direction
@@ -230,16 +223,6 @@ def _run_solve_ivp(
                         d = list(diodes)
                         d[j] = not d[j]
                         diodes = tuple(d)
-                    if te - pile_t < PILE_WINDOW * T:
-                        pile_n += 1
-                        if pile_n > PILE_LIMIT:
-                            raise ChatteringError(
-                                f"{system.name}: {pile_n} commutations, each within "
-                                f"{PILE_WINDOW * T:.3g} s of the last, at t = {te:.9g} s ({kind}); the circuit chatters"
-                            )
-                    else:
-                        pile_n = 0
-                    pile_t = te  # a pile is a chain of events, each close to the last
                     t_new = te
                 else:
                     y = sol.y[:, -1].copy()
@@ -274,7 +257,7 @@ def _run_solve_ivp(
         stats,
         t_wall,
         (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
-        EventLog(np.array(event_times), event_kinds, counts),
+        book.log(),
     )
 
 
@@ -776,9 +759,7 @@ def _run_exact(run: Run):
     sidx = cs.shaft_index
     out = _Sampler(run)
     key = None
-    event_times: list[float] = []
-    event_kinds: list[str] = []
-    counts: dict[str, int] = {}
+    book = EventBook(system.name, T)
     stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
     cyc_t, cyc_int_X, cyc_int_z, cyc_E = [], [], [], []
     dk = cc.diode_index
@@ -786,7 +767,6 @@ def _run_exact(run: Run):
     cache: dict = {}
     check = _DiodeCheck(cs)
     gate_names = cs.gate_names
-    pile_t, pile_n = -np.inf, 0
     t_period = t0
     last_u = None
     k_period = 0
@@ -843,9 +823,7 @@ def _run_exact(run: Run):
                         kind = "breakaway"
                     else:
                         kind = "direction"
-                    event_times.append(t_new)
-                    event_kinds.append(kind)
-                    counts[kind] = counts.get(kind, 0) + 1
+                    book.record(t_new, kind)
                     stats["events"] += 1
                     if kind == "direction":
                         # Speed reached zero: hold the shaft; the break-away guards decide
@@ -860,17 +838,6 @@ def _run_exact(run: Run):
                             _, ivs = _period_edges(system, duties, t_period)
                     else:
                         dbits ^= 1 << j
-                    if t_new - pile_t < PILE_WINDOW * T:
-                        pile_n += 1
-                        if pile_n > PILE_LIMIT:
-                            raise ChatteringError(
-                                f"{system.name}: {pile_n} commutations, each within "
-                                f"{PILE_WINDOW * T:.3g} s of the last, at t = {t_new:.9g} s ({kind}); "
-                                "the circuit chatters"
-                            )
-                    else:
-                        pile_n = 0
-                    pile_t = t_new  # a pile is a chain of events, each close to the last
                 out.end(t_new, X, cfg.key)
                 key = cfg.key
                 t = t_new
@@ -895,7 +862,7 @@ def _run_exact(run: Run):
         stats,
         t_wall,
         (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
-        EventLog(np.array(event_times), event_kinds, counts),
+        book.log(),
     )
 
 

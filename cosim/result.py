@@ -81,12 +81,22 @@ class CircuitSamples:
     def __init__(self, X: np.ndarray, codes: np.ndarray, configurations: list, circuit) -> None:
         self.X, self.cc = X, circuit
         self.cfgs = configurations
-        order = np.argsort(codes, kind="stable")
-        used, starts = np.unique(codes[order], return_index=True)
-        bounds = np.append(starts, len(codes))
-        self.groups = [
-            (int(c), order[a:b]) for c, a, b in zip(used, bounds[:-1], bounds[1:], strict=True)
-        ]
+        self.codes = codes
+
+    @functools.cached_property
+    def groups(self) -> list[tuple[int, np.ndarray]]:
+        """``(configuration index, its rows in increasing order)`` of every index met.
+
+        Sorted when the first signal is read, not when the run ends: a run whose circuit
+        signals are never read never pays for it.
+        """
+        codes = np.asarray(self.codes)
+        counts = np.bincount(codes, minlength=len(self.cfgs))
+        # Stable sort of a narrow integer type is a radix sort: linear in the rows.
+        narrow = codes.astype(np.uint16) if len(counts) <= 1 << 16 else codes
+        order = np.argsort(narrow, kind="stable")
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        return [(int(c), order[bounds[c] : bounds[c + 1]]) for c in np.flatnonzero(counts)]
 
     def _affine(self, rows: Callable) -> np.ndarray:
         out = np.empty(len(self.X))
@@ -520,25 +530,21 @@ def build_result(
     data.lazy("p_rege", lambda: sum((circ.power(k) for k in st_idx), np.zeros(len(T))))
     units["p_rege"] = "W"
     ledger = _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends)
-    # Signals of the mechanism.
-    at = schedule.values_at(T)
-    u_arr = (
-        np.column_stack([at[i.name] for i in cs.mech.inputs])
-        if len(cs.mech.inputs)
-        else np.zeros((len(T), 0))
-    )
+    # The inputs at every row, looked up when a signal that needs them is first read.
+    at = functools.cache(lambda: schedule.values_at(T))
     if cs.signals:
         # The lambdified signals broadcast over samples (constants come back as scalars);
         # all of them come from one call, made when the first is read.
         @functools.cache
         def mech_signals():
-            vals = cs._mech_signals(list(X[:, cs.ns :].T), list(u_arr.T), 1)
+            u_rows = [at()[i.name] for i in cs.mech.inputs]
+            vals = cs._mech_signals(list(X[:, cs.ns :].T), u_rows, 1)
             return [np.broadcast_to(np.asarray(v, dtype=float), (len(T),)).copy() for v in vals]
 
         for j, name in enumerate(cs.signals):
             data.lazy(name, lambda j=j: mech_signals()[j])
             units[name] = cs.signals[name][1]
-    data.put("u", at["u"])
+    data.lazy("u", lambda: at()["u"])
     units["u"] = "1"
     extra = {
         "speed": cs.state_names[cs.shaft_index],

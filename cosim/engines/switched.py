@@ -19,6 +19,7 @@ from cosim.compiled import CompiledSystem
 from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST, EventBook
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
+from cosim.ledger import delivered_branches
 from cosim.result import CircuitSamples, EventLog, build_result
 from cosim.system import System
 
@@ -423,11 +424,7 @@ def _finish(run: Run, Tm, Xs, codes, key_list, E_end, X_end, stats, t_wall, cycl
         cycle[f"{b.name}.p"] = CE[:, k]
     for c in cs.couplings:
         cycle[f"{c.name}.torque"] = c.torque_per_amp * CX[:, c.state_index]
-    st_idx = [
-        k
-        for k, b in enumerate(cc.circuit.branches)
-        if b.element == system.damper.storage and b.role in ("load", "storage")
-    ]
+    st_idx = delivered_branches(cc.circuit.branches, system.damper.storage)
     cycle["p_rege"] = CE[:, st_idx].sum(axis=1)
     E = np.vstack([np.zeros(len(E_end)), E_end])
     result = build_result(

@@ -1,12 +1,13 @@
 """The switched engine: the circuit at PWM resolution, coupled to the link.
 
 Between two known instants (PWM edges, computed in advance from the carrier; command
-updates) the configuration of the gates is fixed and SciPy ``solve_ivp`` integrates the
-full state — circuit and mechanism in one vector — with state events for every diode and
-avalanche clamp that could commute and for the shaft direction (which drives the
-bridge's role swap). Each event is located to solver tolerance, the diode states are
-made consistent again, and integration restarts. Energies are integrated alongside as
-extra states, so every result carries a ledger whose residual measures the error.
+updates) the configuration of the gates and diodes is fixed and the state is affine in
+time-invariant linear dynamics, so it is propagated in closed form (`cosim.engines.propagator`)
+up to the first diode, clamp or shaft guard that crosses, located exactly. Energies are
+integrated alongside, so every result carries a ledger whose residual measures the error.
+The loop runs compiled (`_run_kernel`, `cosim.engines.kernel`), or in NumPy where no C
+compiler is found (`_run_exact`). Systems that are not affine take the ``solve_ivp``
+path (`cosim.engines.switched_ivp`), which is also the exact paths' reference.
 """
 
 from __future__ import annotations
@@ -18,248 +19,30 @@ import numpy as np
 from cosim.compiled import CompiledSystem
 from cosim.engines.events import A_HYST, I_HYST, PILE_LIMIT, PILE_WINDOW, V_HYST, W_HYST, EventBook
 from cosim.engines.run import Run
+from cosim.engines.switched_common import (
+    SAMPLES_PER_PERIOD,
+    CycleSums,
+    Sampler,
+    period_cuts,
+    period_edges,
+    periods,
+)
+from cosim.engines.switched_common import finish as _finish
 from cosim.errors import ChatteringError
-from cosim.ledger import delivered_branches
-from cosim.result import CircuitSamples, EventLog, build_result
-from cosim.system import System
+from cosim.result import EventLog, Result
 
 __all__ = ["simulate_switched"]
 
 
-def _period_edges(system: System, duties: dict[str, float], t_start: float):
-    """On/off instants of every gate in the period starting at ``t_start`` [s]."""
-    pwm = system.pwm
-    cuts = {t_start, t_start + pwm.period}
-    ivs = {}
-    for g, d in duties.items():
-        on, off = pwm.on_interval(d)
-        ivs[g] = (t_start + on, t_start + off)
-        cuts.update(ivs[g])
-    return sorted(cuts), ivs
+def _run_solve_ivp(run: Run, *, rtol: float, atol: float) -> Result:
+    """The general path, `cosim.engines.switched_ivp`.
 
+    Imported only when taken: it needs SciPy's integrators (~0.5 s to import), which the
+    exact path (most runs) never does.
+    """
+    from cosim.engines.switched_ivp import run_solve_ivp
 
-def _gates_at(ivs: dict[str, tuple[float, float]], t_mid: float) -> dict[str, bool]:
-    return {g: on <= t_mid < off for g, (on, off) in ivs.items()}
-
-
-def _run_solve_ivp(
-    run: Run,
-    *,
-    rtol: float,
-    atol: float,
-):
-    """The general path: SciPy ``solve_ivp`` (Radau) between edges and events."""
-    # Imported here: the exact path (most runs) never needs it, and it costs ~0.5 s.
-    from scipy.integrate import solve_ivp
-
-    t_wall = _time.perf_counter()
-    system, schedule, t_span = run.system, run.schedule, run.t_span
-    cs: CompiledSystem = run.compiled
-    cc = cs.circuit
-    n, nb = cs.n, cc.nb
-    nmp = len(cs.mech_power_names)
-    ncp = len(cs.couplings)
-    n_e = nb + nmp + ncp  # energy integrals
-    X = run.x0.copy()
-    y = np.concatenate([X, np.zeros(n_e), np.zeros(n)])  # state, energies, ∫X dt
-    t0, t1 = t_span
-    T = system.pwm.period
-    diodes = tuple([False] * cs.diode_count)
-    direction = 1 if X[cs.shaft_index] >= 0 else -1
-    out = _Sampler(run)
-    key = None
-    book = EventBook(system.name, T)
-    stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
-    # Cycle-average accumulators.
-    cyc_t, cyc_int_X, cyc_int_z, cyc_E = [], [], [], []
-    diode_k = cc.diode_index
-    nv = cc.nv
-    sidx = cs.shaft_index
-    tq = np.array([c.torque_per_amp for c in cs.couplings])
-    ci = np.array([c.state_index for c in cs.couplings], dtype=int)
-
-    N = n + n_e + n
-    affine = cs.mech_affine
-
-    def make_jac(cfg, uvec, dirn):
-        if not affine:
-            return None
-        A, _ = cs.full_matrices(cfg, uvec, dirn)
-        G, h, vr = cfg.G, cfg.h, cfg.v_rows
-        VG, Vh = vr @ G, vr @ h
-        Gi, hi = G[nv:], h[nv:]
-        quads = cs.mech_power_quadratics(uvec, dirn)
-        J = np.zeros((N, N))
-        J[:n, :n] = A
-        J[n + n_e :, :n] = np.eye(n)
-
-        def jac(t, yy):
-            Xc = yy[:n]
-            v = VG @ Xc + Vh
-            i = Gi @ Xc + hi
-            J[n : n + nb, :n] = v[:, None] * Gi + i[:, None] * VG
-            xm = Xc[cs.ns :]
-            for r, (H, g, _c) in enumerate(quads):
-                J[n + nb + r, :] = 0.0
-                J[n + nb + r, cs.ns : n] = (H + H.T) @ xm + g
-            for m, c in enumerate(cs.couplings):
-                row = n + nb + nmp + m
-                J[row, :] = 0.0
-                J[row, c.state_index] += tq[m] * Xc[sidx]
-                J[row, sidx] += tq[m] * Xc[c.state_index]
-            return J
-
-        return jac
-
-    def make_rhs(cfg, uvec, dirn):
-        G, h, Ae, be, vr = cfg.G, cfg.h, cfg.Ae, cfg.be, cfg.v_rows
-
-        def rhs(t, yy):
-            stats["rhs_calls"] += 1
-            Xc = yy[:n]
-            z = G @ Xc + h
-            dX = np.empty(n)
-            dX[: cs.ns] = Ae @ Xc + be
-            xm = Xc[cs.ns :]
-            dX[cs.ns :] = cs.mech_rhs(xm, Xc[ci], uvec, dirn)
-            pb = (vr @ z) * z[nv:]
-            pm = cs.mech_powers(xm, uvec, dirn)
-            ps = tq * Xc[ci] * Xc[sidx]
-            return np.concatenate([dX, pb, pm, ps, Xc])
-
-        return rhs
-
-    def make_events(cfg, diodes_now, dirn):
-        evs = []
-        G, h, vr = cfg.G, cfg.h, cfg.v_rows
-        for j, k in enumerate(diode_k):
-            if diodes_now[j]:
-                gi, hi = G[nv + k], h[nv + k]
-
-                def ev(t, yy, gi=gi, hi=hi):
-                    return gi @ yy[:n] + hi + I_HYST
-
-                ev.direction = -1
-            else:
-                gv, hv = vr[k] @ G, vr[k] @ h - cc.e_states[k, 1]
-
-                def ev(t, yy, gv=gv, hv=hv):
-                    return gv @ yy[:n] + hv - V_HYST
-
-                ev.direction = 1
-            ev.terminal = True
-            evs.append(ev)
-
-        def flip(t, yy):
-            return yy[sidx]
-
-        flip.terminal = True
-        flip.direction = -dirn
-        evs.append(flip)
-        return evs
-
-    t_period = t0
-    k_period = 0
-    # Period starts as t0 + k T (no accumulated rounding); a remainder shorter than
-    # 1e-9 T at the end is rounding, not a period.
-    while t_period < t1 - 1e-9 * T:
-        inputs = schedule.at(t_period)
-        uvec = cs.input_vector(inputs)
-        duties = system.damper.gate_duties(inputs["u"], direction)
-        cuts, ivs = _period_edges(system, duties, t_period)
-        p_end = t0 + (k_period + 1) * T
-        if p_end > t1 - 1e-9 * T:
-            p_end = t1
-        cuts = [c for c in cuts if c < p_end] + [p_end]
-        y_start = y.copy()
-        int_z = np.zeros(nv + nb)
-        for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
-            if tb <= ta:
-                continue
-            t = ta
-            while t < tb:
-                gates = _gates_at(ivs, 0.5 * (t + tb))
-                diodes, cfg = cs.consistent_diodes(y[:n], gates, diodes, t)
-                rhs = make_rhs(cfg, uvec, direction)
-                evs = make_events(cfg, diodes, direction)
-                # The leakage of blocking switches makes some configurations very
-                # stiff (L / R_off ~ ns): an implicit method with the exact Jacobian.
-                sol = solve_ivp(
-                    rhs,
-                    (t, tb),
-                    y,
-                    method="Radau",
-                    jac=make_jac(cfg, uvec, direction),
-                    rtol=rtol,
-                    atol=atol,
-                    events=evs,
-                    dense_output=out.pending(tb),
-                )
-                stats["segments"] += 1
-                if sol.status == -1:
-                    raise RuntimeError(
-                        f"switched integration failed at t = {t:.9g} s: {sol.message}"
-                    )
-                fired = [j for j, te in enumerate(sol.t_events) if len(te)]
-                y_prev = y
-                if sol.status == 1 and fired:
-                    j = min(fired, key=lambda jj: sol.t_events[jj][0])
-                    te = float(sol.t_events[j][0])
-                    y = sol.y_events[j][0].copy()
-                    kind = (
-                        "direction"
-                        if j == len(evs) - 1
-                        else (
-                            f"{cc.circuit.branches[diode_k[j]].name}:{'off' if diodes[j] else 'on'}"
-                        )
-                    )
-                    book.record(te, kind)
-                    stats["events"] += 1
-                    if kind == "direction":
-                        direction = -direction
-                        y[sidx] = direction * 1e-12
-                        duties = system.damper.gate_duties(inputs["u"], direction)
-                        _, ivs = _period_edges(system, duties, t_period)
-                    else:
-                        d = list(diodes)
-                        d[j] = not d[j]
-                        diodes = tuple(d)
-                    t_new = te
-                else:
-                    y = sol.y[:, -1].copy()
-                    t_new = tb
-                # ∫z over the piece: affine in X within one configuration.
-                dIX = y[n + n_e :] - y_prev[n + n_e :]
-                int_z += cfg.G @ dIX + cfg.h * (t_new - t)
-                ts = out.take(t_new)
-                if len(ts):  # the solver's dense output (at its tolerance)
-                    Xs = sol.sol(ts)[:n].T
-                    Xs[ts == t] = y_prev[:n]
-                    out.add(ts, Xs, cfg.key)
-                out.end(t_new, y[:n], cfg.key)
-                key = cfg.key
-                t = t_new
-        stats["pwm_periods"] += 1
-        dt = p_end - t_period
-        cyc_t.append(t_period)
-        cyc_int_X.append((y[n + n_e :] - y_start[n + n_e :]) / dt)
-        cyc_int_z.append(int_z / dt)
-        cyc_E.append((y[n : n + n_e] - y_start[n : n + n_e]) / dt)
-        t_period = p_end
-        k_period += 1
-    stats["method"] = "solve_ivp"
-    if key is None:
-        key = cs.key({g: False for g in cs.gate_names}, diodes)
-    return _finish(
-        run,
-        *out.result(y[:n], key),
-        y[n : n + n_e].copy(),
-        y[:n].copy(),
-        stats,
-        t_wall,
-        (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
-        book.log(),
-    )
+    return run_solve_ivp(run, rtol=rtol, atol=atol)
 
 
 class _NotModal(Exception):
@@ -329,123 +112,6 @@ def simulate_switched(
             result.stats["method"] = f"solve_ivp (fallback: {exc})"
             return result
     return _run_solve_ivp(run, rtol=rtol, atol=atol)
-
-
-#: Output rows per PWM period of a switched run by default (besides every edge and event).
-SAMPLES_PER_PERIOD = 20
-
-
-class _Sampler:
-    """Output rows of the Python paths, as the compiled kernel writes them.
-
-    ``run.t_eval``: exactly those instants; otherwise a regular grid from ``t0`` with
-    spacing ``run.max_step`` (default: a PWM period over `SAMPLES_PER_PERIOD`) and the
-    end of every segment. Rows strictly increase in time; each carries the configuration
-    key of the segment that covers it.
-    """
-
-    def __init__(self, run: Run) -> None:
-        self.t0 = run.t_span[0]
-        self.times = run.t_eval
-        self.dt = run.max_step or run.system.pwm.period / SAMPLES_PER_PERIOD
-        self.ends = run.t_eval is None
-        self.j = 0
-        self.last = -np.inf
-        self.rows_t: list = []
-        self.rows_X: list = []
-        self.keys: list = []
-
-    def _at(self, j: int) -> float:
-        if self.times is not None:
-            return float(self.times[j]) if j < len(self.times) else np.inf
-        return self.t0 + j * self.dt
-
-    def pending(self, t_end: float) -> bool:
-        """Whether an output instant falls before ``t_end`` [s]."""
-        return self._at(self.j) < t_end
-
-    def take(self, t_new: float) -> np.ndarray:
-        """The output instants before ``t_new`` [s] not yet written (and moves past them)."""
-        out = []
-        while (ts := self._at(self.j)) < t_new:
-            if ts > self.last:
-                out.append(ts)
-            self.j += 1
-        if out:
-            self.last = out[-1]
-        return np.array(out)
-
-    def add(self, ts: np.ndarray, X: np.ndarray, key) -> None:
-        """Rows ``X`` (one per instant in ``ts``) in configuration ``key``."""
-        self.rows_t.extend(ts.tolist())
-        self.rows_X.extend(X)
-        self.keys.extend([key] * len(ts))
-
-    def end(self, t: float, X: np.ndarray, key) -> None:
-        """A segment ends at ``t`` [s] in state ``X``."""
-        if self.ends and t > self.last:
-            self.add(np.array([t]), X[None, :], key)
-            self.last = t
-
-    def result(self, X: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
-        """``(t, X, codes, keys)``: instants left at the very end take the end state."""
-        rest = self.take(np.inf) if self.times is not None else np.zeros(0)
-        self.add(rest, np.repeat(X[None, :], len(rest), axis=0), key)
-        key_list = list(dict.fromkeys(self.keys))
-        pos = {k: i for i, k in enumerate(key_list)}
-        codes = np.array([pos[k] for k in self.keys], dtype=np.intp)
-        return np.array(self.rows_t), np.array(self.rows_X), codes, key_list
-
-
-def _finish(run: Run, Tm, Xs, codes, key_list, E_end, X_end, stats, t_wall, cycles, events):
-    """Signals at the output rows, cycle averages and the ledger.
-
-    ``codes``: the configuration index (into ``key_list``) in force at each row;
-    ``E_end``, ``X_end``: the energy integrals [J] (they start at 0) and the state [SI]
-    at the end of the run.
-    Circuit signals are derived when first read (`cosim.result.CircuitSamples`).
-    """
-    t_asm = _time.perf_counter()
-    system, cs = run.system, run.compiled
-    cc = cs.circuit
-    nv = cc.nv
-    circuit = CircuitSamples(Xs, codes, [cc.configuration(k) for k in key_list], cc)
-    stats["configurations"] = cc.cache_size
-    stats["rows"] = len(Tm)
-    cyc_t, cyc_int_X, cyc_int_z, cyc_E = cycles
-    cycle = {"t": np.asarray(cyc_t, dtype=float)}
-    CX = np.asarray(cyc_int_X, dtype=float).reshape(len(cyc_t), -1)
-    CZ = np.asarray(cyc_int_z, dtype=float).reshape(len(cyc_t), -1)
-    CE = np.asarray(cyc_E, dtype=float).reshape(len(cyc_t), -1)
-    for j, name in enumerate(cs.state_names):
-        cycle[name] = CX[:, j]
-    for k, b in enumerate(cc.circuit.branches):
-        cycle[f"{b.name}.i"] = CZ[:, nv + k]
-        cycle[f"{b.name}.p"] = CE[:, k]
-    for c in cs.couplings:
-        cycle[f"{c.name}.torque"] = c.torque_per_amp * CX[:, c.state_index]
-    st_idx = delivered_branches(cc.circuit.branches, system.damper.storage)
-    cycle["p_rege"] = CE[:, st_idx].sum(axis=1)
-    E = np.vstack([np.zeros(len(E_end)), E_end])
-    result = build_result(
-        system,
-        "switched",
-        Tm,
-        Xs,
-        circuit,
-        None,
-        E,
-        run.schedule,
-        stats,
-        cycle=cycle,
-        events=events,
-        ends=((run.t_span[0], run.x0), (run.t_span[1], X_end)),
-    )
-    now = _time.perf_counter()
-    stats["assembly_time"] = now - t_asm  # result assembly, after the propagation
-    stats["wall_time"] = now - t_wall
-    stats["periods_per_second"] = stats["pwm_periods"] / stats["wall_time"]
-    return result
 
 
 def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about):
@@ -738,129 +404,141 @@ class _DiodeCheck:
 
 def _run_exact(run: Run):
     """The fast path: closed-form propagation between edges and located commutations."""
-    t_wall = _time.perf_counter()
-    system, schedule, t_span = run.system, run.schedule, run.t_span
-    cs: CompiledSystem = run.compiled
-    cc = cs.circuit
-    n, nb, nv = cs.n, cc.nb, cc.nv
-    n_e = nb + len(cs.mech_power_names) + len(cs.couplings)
-    X = run.x0.copy()
-    E = np.zeros(n_e)
-    t0, t1 = t_span
-    T = system.pwm.period
-    dbits = 0  # diode / clamp states as a bit mask (bit j: diode j conducts)
-    # Shaft mode: +1 / -1 moving, 0 held by friction (starts held when at rest).
-    w0 = X[cs.shaft_index]
-    direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
-    gate_dir = direction or 1  # the bridge logic needs a direction even when held
-    sidx = cs.shaft_index
-    out = _Sampler(run)
-    key = None
-    book = EventBook(system.name, T)
-    stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
-    cyc_t, cyc_int_X, cyc_int_z, cyc_E = [], [], [], []
-    dk = cc.diode_index
-    names = [cc.circuit.branches[k].name for k in dk]
-    cache: dict = {}
-    check = _DiodeCheck(cs)
-    gate_names = cs.gate_names
-    t_period = t0
-    last_u = None
-    k_period = 0
-    # Period starts as t0 + k T (no accumulated rounding); a remainder shorter than
-    # 1e-9 T at the end is rounding, not a period.
-    while t_period < t1 - 1e-9 * T:
-        inputs = schedule.at(t_period)
+    return _ExactRun(run).result()
+
+
+class _ExactRun:
+    """The state of one run on the NumPy exact path: state, energies, diodes, shaft mode.
+
+    Diode and clamp states are a bit mask (bit ``j``: diode ``j`` conducts); the shaft
+    mode is +1 / -1 moving, 0 held by friction (a shaft at rest starts held). Modal forms
+    are cached by gate and diode pattern, input vector and shaft mode.
+    """
+
+    def __init__(self, run: Run) -> None:
+        self.t_wall = _time.perf_counter()
+        self.run = run
+        cs = self.cs = run.compiled
+        cc = cs.circuit
+        self.X = run.x0.copy()
+        self.E = np.zeros(cc.nb + len(cs.mech_power_names) + len(cs.couplings))
+        self.dbits = 0
+        w0 = self.X[cs.shaft_index]
+        self.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        self.gate_dir = self.direction or 1  # the bridge logic needs a direction even when held
+        self.out = Sampler(run)
+        self.key = None
+        self.book = EventBook(run.system.name, run.system.pwm.period)
+        self.stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
+        self.cycles = CycleSums()
+        self.names = [cc.circuit.branches[k].name for k in cc.diode_index]
+        self.cache: dict = {}
+        self.check = _DiodeCheck(cs)
+        self.ivs: dict[str, tuple[float, float]] = {}
+        self.iX_sum = np.zeros(cs.n)
+        self.iz_sum = np.zeros(cc.nv + cc.nb)
+
+    def period(self, t_period: float, p_end: float) -> None:
+        """Propagate one PWM period ``[t_period, p_end]`` [s] and book its cycle averages."""
+        system, cs = self.run.system, self.cs
+        inputs = self.run.schedule.at(t_period)
         uvec = cs.input_vector(inputs)
         ukey = uvec.tobytes()
-        if ukey != last_u:
-            last_u = ukey
-        duties = system.damper.gate_duties(inputs["u"], gate_dir)
-        cuts, ivs = _period_edges(system, duties, t_period)
-        p_end = t0 + (k_period + 1) * T
-        if p_end > t1 - 1e-9 * T:
-            p_end = t1
-        cuts = [c for c in cuts if c < p_end] + [p_end]
-        E_start = E.copy()
-        iX_sum = np.zeros(n)
-        iz_sum = np.zeros(nv + nb)
-        for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
-            if tb <= ta:
-                continue
+        duties = system.damper.gate_duties(inputs["u"], self.gate_dir)
+        cuts, self.ivs = period_edges(system, duties, t_period)
+        E_start = self.E.copy()
+        self.iX_sum = np.zeros(cs.n)
+        self.iz_sum = np.zeros(cs.circuit.nv + cs.circuit.nb)
+        for ta, tb in period_cuts(cuts, p_end):
             t = ta
             while t < tb:
-                tm = 0.5 * (t + tb)
-                gl = [ivs[g][0] <= tm < ivs[g][1] for g in gate_names]
-                gbits = sum(1 << i for i, on in enumerate(gl) if on)
-                dbits, (cfg, d_on, _, _) = check(X, gbits, np.array(gl), dbits, t)
-                ck = (gbits, dbits, ukey, direction)
-                seg = cache.get(ck)
-                if seg is None:
-                    seg = _segment_data(cs, cfg, d_on, uvec, direction)
-                    cache[ck] = seg
-                w = seg.modal(X)
-                hit = seg.first_crossing(w, tb - t)
-                h = tb - t if hit is None else hit[0]
-                t_new = tb if hit is None else t + h
-                ts = out.take(t_new)
-                if len(ts):
-                    Xs = np.array([seg.advance(X, w, s)[0] for s in ts - t])
-                    out.add(ts, Xs, cfg.key)
-                Xn, iX, dE, iY = seg.advance(X, w, h)
-                stats["segments"] += 1
-                E = E + dE
-                iX_sum += iX
-                iz_sum += seg.z_rows @ iY
-                X = Xn
-                if hit is not None:
-                    j = hit[1]
-                    if j < len(dk):
-                        kind = f"{names[j]}:{'off' if d_on[j] else 'on'}"
-                    elif direction == 0:
-                        kind = "breakaway"
-                    else:
-                        kind = "direction"
-                    book.record(t_new, kind)
-                    stats["events"] += 1
-                    if kind == "direction":
-                        # Speed reached zero: hold the shaft; the break-away guards decide
-                        # at once whether it reverses or sticks.
-                        direction = 0
-                        X[sidx] = 0.0
-                    elif kind == "breakaway":
-                        direction = 1 if j == len(dk) else -1
-                        if direction != gate_dir:
-                            gate_dir = direction
-                            duties = system.damper.gate_duties(inputs["u"], gate_dir)
-                            _, ivs = _period_edges(system, duties, t_period)
-                    else:
-                        dbits ^= 1 << j
-                out.end(t_new, X, cfg.key)
-                key = cfg.key
-                t = t_new
-        stats["pwm_periods"] += 1
-        dt = p_end - t_period
-        cyc_t.append(t_period)
-        cyc_int_X.append(iX_sum / dt)
-        cyc_int_z.append(iz_sum / dt)
-        cyc_E.append((E - E_start) / dt)
-        t_period = p_end
-        k_period += 1
-    stats["method"] = "exact"
-    stats["modal_forms"] = len(cache)
-    if key is None:
-        final = tuple(bool((dbits >> j) & 1) for j in range(cs.diode_count))
-        key = cs.key({g: False for g in cs.gate_names}, final)
-    return _finish(
-        run,
-        *out.result(X, key),
-        E,
-        X.copy(),
-        stats,
-        t_wall,
-        (cyc_t, cyc_int_X, cyc_int_z, cyc_E),
-        book.log(),
-    )
+                t = self.piece(t, tb, uvec, ukey, inputs, t_period)
+        self.stats["pwm_periods"] += 1
+        self.cycles.add(t_period, p_end - t_period, self.iX_sum, self.iz_sum, self.E - E_start)
+
+    def piece(self, t: float, tb: float, uvec, ukey: bytes, inputs, t_period: float) -> float:
+        """Propagate from ``t`` to the edge ``tb`` or the first commutation before it [s];
+        its end."""
+        cs, X = self.cs, self.X
+        tm = 0.5 * (t + tb)
+        gl = [self.ivs[g][0] <= tm < self.ivs[g][1] for g in cs.gate_names]
+        gbits = sum(1 << i for i, on in enumerate(gl) if on)
+        self.dbits, (cfg, d_on, _, _) = self.check(X, gbits, np.array(gl), self.dbits, t)
+        ck = (gbits, self.dbits, ukey, self.direction)
+        seg = self.cache.get(ck)
+        if seg is None:
+            seg = self.cache[ck] = _segment_data(cs, cfg, d_on, uvec, self.direction)
+        w = seg.modal(X)
+        hit = seg.first_crossing(w, tb - t)
+        h = tb - t if hit is None else hit[0]
+        t_new = tb if hit is None else t + h
+        ts = self.out.take(t_new)
+        if len(ts):
+            Xs = np.array([seg.advance(X, w, s)[0] for s in ts - t])
+            self.out.add(ts, Xs, cfg.key)
+        Xn, iX, dE, iY = seg.advance(X, w, h)
+        self.stats["segments"] += 1
+        self.E = self.E + dE
+        self.iX_sum += iX
+        self.iz_sum += seg.z_rows @ iY
+        self.X = Xn
+        if hit is not None:
+            self.commute(hit[1], d_on, t_new, inputs, t_period)
+        self.out.end(t_new, self.X, cfg.key)
+        self.key = cfg.key
+        return t_new
+
+    def commute(self, j: int, d_on, t_new: float, inputs, t_period: float) -> None:
+        """Guard ``j`` crossed at ``t_new`` [s]: book it and flip its diode or shaft mode.
+
+        Guards ``0 .. nd-1`` are the diodes and clamps; then the shaft's direction (moving)
+        or its two break-away guards, forwards and backwards (held).
+        """
+        nd = len(self.names)
+        if j < nd:
+            kind = f"{self.names[j]}:{'off' if d_on[j] else 'on'}"
+        elif self.direction == 0:
+            kind = "breakaway"
+        else:
+            kind = "direction"
+        self.book.record(t_new, kind)
+        self.stats["events"] += 1
+        if kind == "direction":
+            # Speed reached zero: hold the shaft; the break-away guards decide
+            # at once whether it reverses or sticks.
+            self.direction = 0
+            self.X[self.cs.shaft_index] = 0.0
+        elif kind == "breakaway":
+            self.direction = 1 if j == nd else -1
+            if self.direction != self.gate_dir:
+                self.gate_dir = self.direction
+                system = self.run.system
+                duties = system.damper.gate_duties(inputs["u"], self.gate_dir)
+                _, self.ivs = period_edges(system, duties, t_period)
+        else:
+            self.dbits ^= 1 << j
+
+    def result(self) -> Result:
+        """Propagate every period of the run and assemble its `Result`."""
+        for t_period, p_end in periods(self.run):
+            self.period(t_period, p_end)
+        cs = self.cs
+        self.stats["method"] = "exact"
+        self.stats["modal_forms"] = len(self.cache)
+        key = self.key
+        if key is None:
+            final = tuple(bool((self.dbits >> j) & 1) for j in range(cs.diode_count))
+            key = cs.key({g: False for g in cs.gate_names}, final)
+        return _finish(
+            self.run,
+            *self.out.result(self.X, key),
+            self.E,
+            self.X.copy(),
+            self.stats,
+            self.t_wall,
+            self.cycles.lists(),
+            self.book.log(),
+        )
 
 
 class _NoKernel(Exception):

@@ -1,0 +1,278 @@
+"""The switched engine's general path: SciPy ``solve_ivp`` between edges and events.
+
+Between two known instants (PWM edges, computed in advance from the carrier; command
+updates) the configuration of the gates is fixed and Radau integrates the full state —
+circuit and mechanism in one vector — with state events for every diode and avalanche
+clamp that could commute and for the shaft direction (which drives the bridge's role
+swap). Each event is located to solver tolerance, the diode states are made consistent
+again, and integration restarts. Energies are integrated alongside as extra states, so
+every result carries a ledger whose residual measures the error.
+
+Any system takes this path (nonlinear mechanics, time-dependent sources); the exact
+propagator of `cosim.engines.switched` falls back to it, and it is its reference.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from cosim.engines.events import I_HYST, V_HYST, EventBook
+from cosim.engines.run import Run
+from cosim.engines.switched_common import (
+    CycleSums,
+    Sampler,
+    finish,
+    gates_at,
+    period_cuts,
+    period_edges,
+    periods,
+)
+from cosim.result import Result
+
+__all__ = ["run_solve_ivp"]
+
+
+def run_solve_ivp(run: Run, *, rtol: float, atol: float) -> Result:
+    """Simulate ``run`` with ``solve_ivp`` (Radau, exact Jacobian) between edges and events.
+
+    Parameters
+    ----------
+    run : Run
+        System, schedule, ``t_span`` [s] and initial state.
+    rtol, atol : float
+        Relative [1] and absolute [SI] tolerances of ``solve_ivp``.
+    """
+    return _IvpRun(run, rtol, atol).result()
+
+
+class _IvpRun:
+    """The state of one run on this path: the extended state, diodes, shaft direction.
+
+    The integrated vector ``y`` is the state ``X`` (``n``), the energy integrals
+    (``n_e``: every branch's absorbed power, the mechanism's power terms, every motor's
+    shaft power) and ``∫X dt`` (``n``, for the cycle averages).
+    """
+
+    def __init__(self, run: Run, rtol: float, atol: float) -> None:
+        self.t_wall = _time.perf_counter()
+        self.run, self.rtol, self.atol = run, rtol, atol
+        cs = self.cs = run.compiled
+        cc = self.cc = cs.circuit
+        n = self.n = cs.n
+        self.nb, self.nv = cc.nb, cc.nv
+        self.nmp = len(cs.mech_power_names)
+        self.n_e = self.nb + self.nmp + len(cs.couplings)
+        X = run.x0.copy()
+        self.y = np.concatenate([X, np.zeros(self.n_e), np.zeros(n)])
+        self.diodes = tuple([False] * cs.diode_count)
+        self.direction = 1 if X[cs.shaft_index] >= 0 else -1
+        self.out = Sampler(run)
+        self.key = None
+        self.book = EventBook(run.system.name, run.system.pwm.period)
+        self.stats = {"segments": 0, "events": 0, "rhs_calls": 0, "pwm_periods": 0}
+        self.cycles = CycleSums()
+        self.tq = np.array([c.torque_per_amp for c in cs.couplings])
+        self.ci = np.array([c.state_index for c in cs.couplings], dtype=int)
+        self.ivs: dict[str, tuple[float, float]] = {}
+        self.int_z = np.zeros(self.nv + self.nb)
+
+    def jacobian(self, cfg, uvec, dirn):
+        """``jac(t, y)`` of `rhs` in configuration ``cfg`` (None: nonlinear mechanics)."""
+        cs = self.cs
+        if not cs.mech_affine:
+            return None
+        n, nb, nv, nmp, n_e = self.n, self.nb, self.nv, self.nmp, self.n_e
+        tq, sidx = self.tq, cs.shaft_index
+        N = n + n_e + n
+        A, _ = cs.full_matrices(cfg, uvec, dirn)
+        G, h, vr = cfg.G, cfg.h, cfg.v_rows
+        VG, Vh = vr @ G, vr @ h
+        Gi, hi = G[nv:], h[nv:]
+        quads = cs.mech_power_quadratics(uvec, dirn)
+        J = np.zeros((N, N))
+        J[:n, :n] = A
+        J[n + n_e :, :n] = np.eye(n)
+
+        def jac(t, yy):
+            Xc = yy[:n]
+            v = VG @ Xc + Vh
+            i = Gi @ Xc + hi
+            J[n : n + nb, :n] = v[:, None] * Gi + i[:, None] * VG
+            xm = Xc[cs.ns :]
+            for r, (H, g, _c) in enumerate(quads):
+                J[n + nb + r, :] = 0.0
+                J[n + nb + r, cs.ns : n] = (H + H.T) @ xm + g
+            for m, c in enumerate(cs.couplings):
+                row = n + nb + nmp + m
+                J[row, :] = 0.0
+                J[row, c.state_index] += tq[m] * Xc[sidx]
+                J[row, sidx] += tq[m] * Xc[c.state_index]
+            return J
+
+        return jac
+
+    def rhs(self, cfg, uvec, dirn):
+        """``rhs(t, y)``: the extended state's derivative in configuration ``cfg``."""
+        cs, n, nv, stats = self.cs, self.n, self.nv, self.stats
+        tq, ci, sidx = self.tq, self.ci, cs.shaft_index
+        G, h, Ae, be, vr = cfg.G, cfg.h, cfg.Ae, cfg.be, cfg.v_rows
+
+        def rhs(t, yy):
+            stats["rhs_calls"] += 1
+            Xc = yy[:n]
+            z = G @ Xc + h
+            dX = np.empty(n)
+            dX[: cs.ns] = Ae @ Xc + be
+            xm = Xc[cs.ns :]
+            dX[cs.ns :] = cs.mech_rhs(xm, Xc[ci], uvec, dirn)
+            pb = (vr @ z) * z[nv:]
+            pm = cs.mech_powers(xm, uvec, dirn)
+            ps = tq * Xc[ci] * Xc[sidx]
+            return np.concatenate([dX, pb, pm, ps, Xc])
+
+        return rhs
+
+    def events(self, cfg, diodes_now, dirn) -> list:
+        """Terminal events: every diode / clamp that could commute, then the shaft direction."""
+        n, nv, cc = self.n, self.nv, self.cc
+        evs = []
+        G, h, vr = cfg.G, cfg.h, cfg.v_rows
+        for j, k in enumerate(cc.diode_index):
+            if diodes_now[j]:
+                gi, hi = G[nv + k], h[nv + k]
+
+                def ev(t, yy, gi=gi, hi=hi):
+                    return gi @ yy[:n] + hi + I_HYST
+
+                ev.direction = -1
+            else:
+                gv, hv = vr[k] @ G, vr[k] @ h - cc.e_states[k, 1]
+
+                def ev(t, yy, gv=gv, hv=hv):
+                    return gv @ yy[:n] + hv - V_HYST
+
+                ev.direction = 1
+            ev.terminal = True
+            evs.append(ev)
+        sidx = self.cs.shaft_index
+
+        def flip(t, yy):
+            return yy[sidx]
+
+        flip.terminal = True
+        flip.direction = -dirn
+        evs.append(flip)
+        return evs
+
+    def period(self, t_period: float, p_end: float) -> None:
+        """Integrate one PWM period ``[t_period, p_end]`` [s] and book its cycle averages."""
+        system, cs, n, n_e = self.run.system, self.cs, self.n, self.n_e
+        inputs = self.run.schedule.at(t_period)
+        uvec = cs.input_vector(inputs)
+        duties = system.damper.gate_duties(inputs["u"], self.direction)
+        cuts, self.ivs = period_edges(system, duties, t_period)
+        y_start = self.y.copy()
+        self.int_z = np.zeros(self.nv + self.nb)
+        for ta, tb in period_cuts(cuts, p_end):
+            t = ta
+            while t < tb:
+                t = self.piece(t, tb, uvec, inputs, t_period)
+        self.stats["pwm_periods"] += 1
+        y = self.y
+        self.cycles.add(
+            t_period,
+            p_end - t_period,
+            y[n + n_e :] - y_start[n + n_e :],
+            self.int_z,
+            y[n : n + n_e] - y_start[n : n + n_e],
+        )
+
+    def piece(self, t: float, tb: float, uvec, inputs, t_period: float) -> float:
+        """Integrate from ``t`` to the edge ``tb`` or the first event before it [s]; its end."""
+        cs, n, n_e = self.cs, self.n, self.n_e
+        gates = gates_at(self.ivs, 0.5 * (t + tb))
+        self.diodes, cfg = cs.consistent_diodes(self.y[:n], gates, self.diodes, t)
+        evs = self.events(cfg, self.diodes, self.direction)
+        # The leakage of blocking switches makes some configurations very
+        # stiff (L / R_off ~ ns): an implicit method with the exact Jacobian.
+        sol = solve_ivp(
+            self.rhs(cfg, uvec, self.direction),
+            (t, tb),
+            self.y,
+            method="Radau",
+            jac=self.jacobian(cfg, uvec, self.direction),
+            rtol=self.rtol,
+            atol=self.atol,
+            events=evs,
+            dense_output=self.out.pending(tb),
+        )
+        self.stats["segments"] += 1
+        if sol.status == -1:
+            raise RuntimeError(f"switched integration failed at t = {t:.9g} s: {sol.message}")
+        fired = [j for j, te in enumerate(sol.t_events) if len(te)]
+        y_prev = self.y
+        if sol.status == 1 and fired:
+            t_new = self.commute(sol, fired, len(evs), inputs, t_period)
+        else:
+            self.y = sol.y[:, -1].copy()
+            t_new = tb
+        # ∫z over the piece: affine in X within one configuration.
+        dIX = self.y[n + n_e :] - y_prev[n + n_e :]
+        self.int_z += cfg.G @ dIX + cfg.h * (t_new - t)
+        ts = self.out.take(t_new)
+        if len(ts):  # the solver's dense output (at its tolerance)
+            Xs = sol.sol(ts)[:n].T
+            Xs[ts == t] = y_prev[:n]
+            self.out.add(ts, Xs, cfg.key)
+        self.out.end(t_new, self.y[:n], cfg.key)
+        self.key = cfg.key
+        return t_new
+
+    def commute(self, sol, fired: list[int], n_events: int, inputs, t_period: float) -> float:
+        """Take the earliest of the ``fired`` events: book it, flip its diode or the
+        shaft's direction (and the bridge's gate pattern); its instant [s]."""
+        system = self.run.system
+        j = min(fired, key=lambda jj: sol.t_events[jj][0])
+        te = float(sol.t_events[j][0])
+        y = sol.y_events[j][0].copy()
+        if j == n_events - 1:
+            kind = "direction"
+        else:
+            name = self.cc.circuit.branches[self.cc.diode_index[j]].name
+            kind = f"{name}:{'off' if self.diodes[j] else 'on'}"
+        self.book.record(te, kind)
+        self.stats["events"] += 1
+        if kind == "direction":
+            self.direction = -self.direction
+            y[self.cs.shaft_index] = self.direction * 1e-12
+            duties = system.damper.gate_duties(inputs["u"], self.direction)
+            _, self.ivs = period_edges(system, duties, t_period)
+        else:
+            d = list(self.diodes)
+            d[j] = not d[j]
+            self.diodes = tuple(d)
+        self.y = y
+        return te
+
+    def result(self) -> Result:
+        """Integrate every period of the run and assemble its `Result`."""
+        for t_period, p_end in periods(self.run):
+            self.period(t_period, p_end)
+        cs, n, n_e, y = self.cs, self.n, self.n_e, self.y
+        self.stats["method"] = "solve_ivp"
+        key = self.key
+        if key is None:
+            key = cs.key({g: False for g in cs.gate_names}, self.diodes)
+        return finish(
+            self.run,
+            *self.out.result(y[:n], key),
+            y[n : n + n_e].copy(),
+            y[:n].copy(),
+            self.stats,
+            self.t_wall,
+            self.cycles.lists(),
+            self.book.log(),
+        )

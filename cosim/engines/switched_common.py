@@ -24,6 +24,7 @@ __all__ = [
     "Sampler",
     "finish",
     "gates_at",
+    "kernel_events",
     "period_cuts",
     "period_edges",
     "periods",
@@ -159,6 +160,33 @@ class Sampler:
         pos = {k: i for i, k in enumerate(key_list)}
         codes = np.array([pos[k] for k in self.keys], dtype=np.intp)
         return np.array(self.rows_t), np.array(self.rows_X), codes, key_list
+
+
+def kernel_events(times: np.ndarray, codes: np.ndarray, diode_names: list[str]) -> EventLog:
+    """The compiled kernel's events as an `EventLog`, its codes decoded by one table lookup.
+
+    Parameters
+    ----------
+    times : numpy.ndarray
+        Event instants [s].
+    codes : numpy.ndarray
+        The kernel's event codes: ``2 j`` (``2 j + 1``), diode or clamp ``j`` turned on
+        (off); -1, the shaft stopped (``direction``); -2 / -3, it broke away forwards /
+        backwards (``breakaway``).
+    diode_names : list of str
+        Branch name of every diode and clamp, in guard order.
+    """
+    table = ["breakaway", "breakaway", "direction"]
+    table += [f"{name}:{state}" for name in diode_names for state in ("on", "off")]
+    idx = np.asarray(codes, dtype=np.intp) + 3
+    kinds = np.array(table, dtype=object)[idx].tolist()
+    # Counts by kind in order of first occurrence, as the Python paths book them.
+    used, first, count = np.unique(idx, return_index=True, return_counts=True)
+    counts: dict[str, int] = {}
+    for j in np.argsort(first, kind="stable"):
+        kind = table[used[j]]
+        counts[kind] = counts.get(kind, 0) + int(count[j])
+    return EventLog(times, kinds, counts)
 
 
 def _cycle_signals(run: Run, cycles) -> dict[str, np.ndarray]:

@@ -53,3 +53,26 @@ def test_cut_pieces_cover_the_period_between_the_gate_edges():
     for a, b in pieces:
         for on, off in ivs.values():
             assert not (a < on < b) and not (a < off < b)
+
+
+def test_kernel_event_codes_decode_as_the_event_book_books_them():
+    from cosim.engines.events import EventBook
+    from cosim.engines.switched_common import kernel_events
+
+    names = ["S1_Q2.body_diode", "S3.avalanche"]
+    rng = np.random.default_rng(5)
+    codes = rng.integers(-3, 2 * len(names), size=500)
+    times = np.arange(len(codes)) * 1e-3  # far apart: no pile
+    book = EventBook("test", 1e-6)
+    for t, code in zip(times, codes.tolist(), strict=True):
+        if code >= 0:  # the kernel's convention: odd codes were conducting
+            book.record(t, f"{names[code // 2]}:{'off' if code % 2 else 'on'}")
+        else:
+            book.record(t, "direction" if code == -1 else "breakaway")
+    want = book.log()
+    got = kernel_events(times, codes.astype(np.int32), names)
+    assert got.kinds == want.kinds
+    assert list(got.counts.items()) == list(want.counts.items())
+    assert np.array_equal(got.times, want.times)
+    empty = kernel_events(np.zeros(0), np.zeros(0, dtype=np.int32), names)
+    assert empty.kinds == [] and empty.counts == {}

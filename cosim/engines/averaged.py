@@ -498,230 +498,304 @@ def simulate_averaged(
         ``unheld_intervals`` (command intervals finished without holding, see
         `MAX_DIODE_EVENTS`) and ``exact_pieces`` (pieces propagated in closed form).
     """
-    from cosim.engines.events import A_HYST, W_HYST
-    from cosim.result import build_result
-
     t_wall = _time.perf_counter()
-    system, schedule, t_span = run.system, run.schedule, run.t_span
-    cs = run.compiled
-    model = _model_of(cs)
-    fallbacks0 = dict(model.fallbacks)
-    cc = cs.circuit
-    slow = model.slow
-    nslow = len(slow)
-    n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
-    X0 = run.x0.copy()
-    nfev = [0]
-    cap = [(j, cc.state_branch_index[j]) for j, b in enumerate(cc.states) if b.kind == "capacitor"]
-    cap_s = np.array([list(slow).index(j) for j, _ in cap], dtype=int)
-    cap_z = np.array([cc.nv + k for _, k in cap], dtype=int)
-    cap_c = np.array([cc.dyn_values[j] for j, _ in cap])
-    coup = np.array([c.state_index for c in cs.couplings], dtype=int)
-    tpa = np.array([c.torque_per_amp for c in cs.couplings])
-    src = cc.source_emf_at
-    #: The held patterns' compiled averages (None: settle at every evaluation).
-    form: list[AveragedForm | None] = [None]
-    #: With affine mechanics: the whole right-hand side as one affine + quadratic map.
-    fused: list[tuple | None] = [None]
-    fused_memo: dict = {}
-    modal_memo: dict = {}  # closed-form propagation of a fused map (None: not modal)
-    n_exact = [0]
-    sslow = list(slow).index(cs.shaft_index)
-    sidx_m = cs.shaft_index - cs.ns
+    averaged = _AveragedRun(run, hold_diodes=hold_diodes, exact=exact)
+    averaged.integrate(dict(rtol=rtol, atol=atol, max_step=max_step), n_samples)
+    return averaged.result(t_wall)
 
-    def direction_of(X: np.ndarray) -> int:
-        return 1 if X[cs.shaft_index] >= 0 else -1
 
-    def accel(t: float, y: np.ndarray, inputs, uvec, dirn: int) -> float:
+class _AveragedRun:
+    """The state of one `simulate_averaged` run, from its first instant to its result.
+
+    Holds the integrated vector ``y`` (slow states, then energy integrals), the shaft
+    mode (1 or -1 while moving, 0 while Coulomb friction holds it), the held patterns'
+    compiled forms, the output pieces and the counters that become ``stats``.
+    """
+
+    def __init__(self, run: Run, *, hold_diodes: bool, exact: bool) -> None:
+        self.run, self.hold_diodes, self.exact = run, hold_diodes, exact
+        cs = self.cs = run.compiled
+        self.model = _model_of(cs)
+        self.fallbacks0 = dict(self.model.fallbacks)
+        cc = cs.circuit
+        self.slow = slow = self.model.slow
+        self.nslow = len(slow)
+        self.X0 = run.x0.copy()
+        cap = [
+            (j, cc.state_branch_index[j]) for j, b in enumerate(cc.states) if b.kind == "capacitor"
+        ]
+        self.cap_s = np.array([list(slow).index(j) for j, _ in cap], dtype=int)
+        self.cap_z = np.array([cc.nv + k for _, k in cap], dtype=int)
+        self.cap_c = np.array([cc.dyn_values[j] for j, _ in cap])
+        self.coup = np.array([c.state_index for c in cs.couplings], dtype=int)
+        self.tpa = np.array([c.torque_per_amp for c in cs.couplings])
+        self.sslow = list(slow).index(cs.shaft_index)
+        self.sidx_m = cs.shaft_index - cs.ns
+        self.src = cc.source_emf_at
+        #: The held patterns' compiled averages (None: settle at every evaluation).
+        self.form: AveragedForm | None = None
+        #: With affine mechanics: the whole right-hand side as one affine + quadratic map.
+        self.fused: tuple | None = None
+        self.fused_memo: dict = {}
+        self.modal_memo: dict = {}  # closed-form propagation of a fused map (None: not modal)
+        n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
+        self.y = np.concatenate([self.X0[slow], np.zeros(n_pow)])
+        self.ta = run.t_span[0]
+        w0 = self.X0[cs.shaft_index]
+        self.mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        self.gate_dir = self.mode or 1  # the direction the gate patterns are averaged for
+        #: Output pieces: (times, states, the held form or None, command inputs).
+        self.pieces: list[tuple[np.ndarray, np.ndarray, AveragedForm | None, dict]] = []
+        self.nfev = self.n_exact = self.n_events = self.n_diode = 0
+        self.diode_times: list[float] = []
+        self.stalled = 0  # consecutive pattern events that did not advance time
+        self.unheld = 0  # command intervals finished unheld
+        self.seg_diode = 0  # pattern events in the current command interval
+        self.gave_up = False  # the current command interval is finished unheld
+
+    def accel(self, t: float, y: np.ndarray, inputs, uvec, dirn: int) -> float:
         """Shaft acceleration [rad/s²] if friction acted for direction ``dirn``."""
-        X = _full(X0, slow, y)
-        Xa = model.average(X, inputs, dirn, t)[0]
-        return float(cs.mech_rhs(X[cs.ns :], Xa[coup], uvec, dirn)[sidx_m])
+        cs = self.cs
+        X = _full(self.X0, self.slow, y)
+        Xa = self.model.average(X, inputs, dirn, t)[0]
+        return float(cs.mech_rhs(X[cs.ns :], Xa[self.coup], uvec, dirn)[self.sidx_m])
 
-    def rhs(t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
-        nfev[0] += 1
+    def rhs(self, t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
+        """Derivatives of ``y``: slow states, then the ledger powers [SI]."""
+        self.nfev += 1
+        cs, nslow = self.cs, self.nslow
         ys = y[:nslow]
-        if fused[0] is not None:
-            L, l0, Q = fused[0]
+        if self.fused is not None:
+            L, l0, Q = self.fused
             return L @ ys + l0 + Q @ np.outer(ys, ys).ravel()
-        af = form[0]
+        af = self.form
         if af is None:
             # mode 0: the shaft is held by Coulomb friction (speed 0, no acceleration).
-            X = _full(X0, slow, ys)
-            Xa, za, pa, _ = model.average(X, inputs, mode if mode != 0 else gate_dir[0], t)
-            im, ic = Xa[coup], za[cap_z]
+            X = _full(self.X0, self.slow, ys)
+            Xa, za, pa, _ = self.model.average(X, inputs, mode if mode != 0 else self.gate_dir, t)
+            im, ic = Xa[self.coup], za[self.cap_z]
         else:
-            (im, ic), pa = af.selected(ys, coup, cap_z), af.powers(ys)
+            (im, ic), pa = af.selected(ys, self.coup, self.cap_z), af.powers(ys)
         dy = np.empty(nslow)
         # Capacitor states: mean capacitor current over C.
-        dy[cap_s] = ic / cap_c
+        dy[self.cap_s] = ic / self.cap_c
         xm = ys[nslow - cs.nm :]
         dy[nslow - cs.nm :] = cs.mech_rhs(xm, im, uvec, mode)
         if mode == 0:
-            dy[sslow] = 0.0
+            dy[self.sslow] = 0.0
         mp = cs.mech_powers(xm, uvec, mode)
-        return np.concatenate([dy, pa, mp, tpa * im * ys[sslow]])
+        return np.concatenate([dy, pa, mp, self.tpa * im * ys[self.sslow]])
 
-    def ev_diode(t, yy, *_args):
-        return form[0].margin(yy[:nslow], t, src) + DIODE_HYST
+    def shaft_events(self) -> list:
+        """Terminal events of the shaft: speed reaching zero, or friction overcome."""
+        from cosim.engines.events import A_HYST, W_HYST
 
-    ev_diode.direction = -1
-    ev_diode.terminal = True
+        if self.mode != 0:
 
-    t0, t1 = t_span
-    breaks = [t for t in schedule.times if t0 < t < t1] + [t1]
-    y = np.concatenate([X0[slow], np.zeros(n_pow)])
-    #: Output pieces: (times, states, the held form or None, command inputs).
-    pieces: list[tuple[np.ndarray, np.ndarray, AveragedForm | None, dict]] = []
-    ta = t0
-    n_events = 0
-    n_diode = 0
-    diode_times: list[float] = []
-    stalled = 0  # consecutive pattern events that did not advance time
-    unheld = 0  # command intervals finished unheld
-    w0 = X0[cs.shaft_index]
-    mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
-    gate_dir = [mode or 1]
+            def ev(t, yy, *_args, m=self.mode):
+                # Offset by W_HYST: a shaft that broke away at zero speed starts on
+                # the root, and a step that carries it forward and back again would
+                # otherwise put the root at the segment's start, for ever.
+                return m * yy[self.sslow] + W_HYST
 
-    for tb in breaks:
-        inputs = schedule.at(ta)
-        uvec = cs.input_vector(inputs)
-        seg_diode = 0
-        gave_up = False
-        while ta < tb:
-            if mode == 0:
-                # Break away at once if the net torque already overcomes friction.
-                if accel(ta, y, inputs, uvec, 1) > A_HYST:
-                    mode = gate_dir[0] = 1
-                elif accel(ta, y, inputs, uvec, -1) < -A_HYST:
-                    mode = gate_dir[0] = -1
-            if mode != 0:
+            ev.direction = -1
+            events = [ev]
+        else:
 
-                def ev(t, yy, *_args, m=mode):
-                    # Offset by W_HYST: a shaft that broke away at zero speed starts on
-                    # the root, and a step that carries it forward and back again would
-                    # otherwise put the root at the segment's start, for ever.
-                    return m * yy[sslow] + W_HYST
+            def ev_p(t, yy, inp, uv, _m):
+                return self.accel(t, yy, inp, uv, 1) - A_HYST
 
-                ev.direction = -1
-                events = [ev]
-            else:
+            def ev_m(t, yy, inp, uv, _m):
+                return self.accel(t, yy, inp, uv, -1) + A_HYST
 
-                def ev_p(t, yy, inp, uv, _m):
-                    return accel(t, yy, inp, uv, 1) - A_HYST
+            ev_p.direction, ev_m.direction = 1, -1
+            events = [ev_p, ev_m]
+        for e in events:
+            e.terminal = True
+        return events
 
-                def ev_m(t, yy, inp, uv, _m):
-                    return accel(t, yy, inp, uv, -1) + A_HYST
+    def diode_event(self):
+        """Terminal event where a held diode would become inconsistent."""
 
-                ev_p.direction, ev_m.direction = 1, -1
-                events = [ev_p, ev_m]
-            for e in events:
-                e.terminal = True
-            # Settle every gate pattern here and hold its diodes until the next event.
-            use_hold = (
-                hold_diodes and cs.diode_count > 0 and stalled < 20 and seg_diode < MAX_DIODE_EVENTS
+        def ev_diode(t, yy, *_args):
+            return self.form.margin(yy[: self.nslow], t, self.src) + DIODE_HYST
+
+        ev_diode.direction = -1
+        ev_diode.terminal = True
+        return ev_diode
+
+    def integrate(self, tolerances: dict, n_samples: int) -> None:
+        """Integrate over ``t_span``, split at every command change."""
+        t0, t1 = self.run.t_span
+        schedule = self.run.schedule
+        breaks = [t for t in schedule.times if t0 < t < t1] + [t1]
+        self.ev_diode = self.diode_event()
+        for tb in breaks:
+            inputs = schedule.at(self.ta)
+            uvec = self.cs.input_vector(inputs)
+            self.seg_diode, self.gave_up = 0, False
+            while self.ta < tb:
+                te = np.linspace(self.ta, tb, max(int(n_samples * (tb - self.ta) / (t1 - t0)), 2))
+                self.piece(tb, te, inputs, uvec, tolerances)
+
+    def piece(
+        self, tb: float, te: np.ndarray, inputs: dict, uvec: np.ndarray, tolerances: dict
+    ) -> None:
+        """Advance from ``ta`` towards ``tb`` under one held set, up to the first event."""
+        from cosim.engines.events import A_HYST
+
+        if self.mode == 0:
+            # Break away at once if the net torque already overcomes friction.
+            if self.accel(self.ta, self.y, inputs, uvec, 1) > A_HYST:
+                self.mode = self.gate_dir = 1
+            elif self.accel(self.ta, self.y, inputs, uvec, -1) < -A_HYST:
+                self.mode = self.gate_dir = -1
+        events = self.shaft_events()
+        use_hold = self.hold(inputs, uvec)
+        if use_hold:
+            events.append(self.ev_diode)
+        seg = self.modal(use_hold)
+        if seg is not None:
+            sol = _exact_piece(seg, self.y, self.ta, tb, te, self.nslow, len(events))
+            self.n_exact += 1
+        else:
+            # Imported here: scipy.integrate is slow to import, and closed-form runs
+            # never need it.
+            from scipy.integrate import solve_ivp
+
+            sol = solve_ivp(
+                self.rhs,
+                (self.ta, tb),
+                self.y,
+                method="DOP853",
+                t_eval=te,
+                events=events,
+                args=(inputs, uvec, self.mode),
+                **tolerances,
             )
-            if hold_diodes and cs.diode_count > 0 and not use_hold and not gave_up:
-                gave_up = True
-                unheld += 1
-            if use_hold or (hold_diodes and cs.diode_count == 0):
-                held = model.hold(_full(X0, slow, y), inputs, mode or gate_dir[0], ta)
-                form[0] = model.averaged_form(held)
-                if use_hold:
-                    events.append(ev_diode)
-            else:
-                form[0] = None
-            fused[0] = None
-            if form[0] is not None and cs.mech_affine and not cc.time_dependent:
-                fkey = (id(form[0]), uvec.tobytes(), mode)
-                fused[0] = fused_memo.get(fkey)
-                if fused[0] is None:
-                    fused[0] = fused_memo[fkey] = _fused_rhs(cs, form[0], uvec, mode, slow)
-            te = np.linspace(ta, tb, max(int(n_samples * (tb - ta) / (t1 - t0)), 2))
-            seg = None
-            if exact and fused[0] is not None and mode != 0:
-                mkey = (id(fused[0]), use_hold)
-                if mkey not in modal_memo:
-                    modal_memo[mkey] = _modal_form(fused[0], form[0], nslow, sslow, mode, use_hold)
-                seg = modal_memo[mkey]
-            if seg is not None:
-                sol = _exact_piece(seg, y, ta, tb, te, nslow, len(events))
-                n_exact[0] += 1
-            else:
-                # Imported here: scipy.integrate is slow to import, and closed-form runs
-                # never need it.
-                from scipy.integrate import solve_ivp
+        if sol.status == -1:
+            raise RuntimeError(f"averaged integration failed: {sol.message}")
+        first = 0 if not self.pieces else 1
+        self.pieces.append((sol.t[first:], sol.y.T[first:], self.form, inputs))
+        self.y = sol.y[:, -1]
+        if sol.status == 1:
+            self.on_event(sol, diode=use_hold and self._event_index(sol) == len(events) - 1)
+        else:
+            self.ta = tb
+            self.stalled = 0
 
-                sol = solve_ivp(
-                    rhs,
-                    (ta, tb),
-                    y,
-                    method="DOP853",
-                    rtol=rtol,
-                    atol=atol,
-                    max_step=max_step,
-                    t_eval=te,
-                    events=events,
-                    args=(inputs, uvec, mode),
+    def hold(self, inputs: dict, uvec: np.ndarray) -> bool:
+        """Settle every gate pattern at ``ta`` and compile the held set; True if diodes are held.
+
+        Holding stops for the rest of a command interval after 20 pattern events that
+        do not advance time or `MAX_DIODE_EVENTS` in all; the form is then None (settle
+        at every evaluation).
+        """
+        cs, cc = self.cs, self.cs.circuit
+        has_diodes = cs.diode_count > 0
+        use_hold = (
+            self.hold_diodes
+            and has_diodes
+            and self.stalled < 20
+            and self.seg_diode < MAX_DIODE_EVENTS
+        )
+        if self.hold_diodes and has_diodes and not use_hold and not self.gave_up:
+            self.gave_up = True
+            self.unheld += 1
+        if use_hold or (self.hold_diodes and not has_diodes):
+            X = _full(self.X0, self.slow, self.y)
+            held = self.model.hold(X, inputs, self.mode or self.gate_dir, self.ta)
+            self.form = self.model.averaged_form(held)
+        else:
+            self.form = None
+        self.fused = None
+        if self.form is not None and cs.mech_affine and not cc.time_dependent:
+            fkey = (id(self.form), uvec.tobytes(), self.mode)
+            self.fused = self.fused_memo.get(fkey)
+            if self.fused is None:
+                self.fused = self.fused_memo[fkey] = _fused_rhs(
+                    cs, self.form, uvec, self.mode, self.slow
                 )
-            if sol.status == -1:
-                raise RuntimeError(f"averaged integration failed: {sol.message}")
-            first = 0 if not pieces else 1
-            pieces.append((sol.t[first:], sol.y.T[first:], form[0], inputs))
-            y = sol.y[:, -1]
-            if sol.status == 1:
-                j = next(k for k, e in enumerate(sol.t_events) if len(e))
-                t_ev = float(sol.t_events[j][0])
-                y = sol.y_events[j][0].copy()
-                if use_hold and j == len(events) - 1:
-                    # A held diode became inconsistent: settle again from here.
-                    n_diode += 1
-                    seg_diode += 1
-                    diode_times.append(t_ev)
-                    stalled = stalled + 1 if t_ev <= ta + 1e-15 * max(1.0, abs(ta)) else 0
-                    ta = t_ev
-                    continue
-                n_events += 1
-                stalled = 0
-                ta = t_ev
-                if mode != 0:  # the speed reached zero: hold, then decide at once
-                    y[sslow] = 0.0
-                    mode = 0
-                else:  # broke away
-                    mode = gate_dir[0] = 1 if j == 0 else -1
-                if n_events > 10000:
-                    raise ChatteringError(
-                        f"{system.name}: the shaft direction flipped more than 10000 times "
-                        f"before t = {ta:.6g} s (sticking?)"
-                    )
-            else:
-                ta = tb
-                stalled = 0
-    T, X, Z, P, energy_integrals = _samples(model, X0, pieces, direction_of)
-    stats = {
-        "wall_time": _time.perf_counter() - t_wall,
-        "rhs_calls": nfev[0],
-        "direction_events": n_events,
-        "diode_events": n_diode,
-        "diode_event_times": diode_times,
-        "settle_fallbacks": model.fallbacks["settle"] - fallbacks0["settle"],
-        "unheld_intervals": unheld,
-        "exact_pieces": n_exact[0],
-        "configurations": cc.cache_size,
-    }
-    return build_result(
-        system,
-        "averaged",
-        T,
-        X,
-        Z,
-        P,
-        energy_integrals,
-        schedule,
-        stats,
-        cycle=None,
-        events=None,
-    )
+        return use_hold
+
+    def modal(self, use_hold: bool):
+        """The closed-form propagation of the held set, or None (integrate instead)."""
+        if not (self.exact and self.fused is not None and self.mode != 0):
+            return None
+        mkey = (id(self.fused), use_hold)
+        if mkey not in self.modal_memo:
+            self.modal_memo[mkey] = _modal_form(
+                self.fused, self.form, self.nslow, self.sslow, self.mode, use_hold
+            )
+        return self.modal_memo[mkey]
+
+    @staticmethod
+    def _event_index(sol) -> int:
+        return next(k for k, e in enumerate(sol.t_events) if len(e))
+
+    def on_event(self, sol, *, diode: bool) -> None:
+        """Restart at the event that stopped a piece: settle again, stick or break away."""
+        j = self._event_index(sol)
+        t_ev = float(sol.t_events[j][0])
+        self.y = sol.y_events[j][0].copy()
+        if diode:
+            # A held diode became inconsistent: settle again from here.
+            self.n_diode += 1
+            self.seg_diode += 1
+            self.diode_times.append(t_ev)
+            ta = self.ta
+            self.stalled = self.stalled + 1 if t_ev <= ta + 1e-15 * max(1.0, abs(ta)) else 0
+            self.ta = t_ev
+            return
+        self.n_events += 1
+        self.stalled = 0
+        self.ta = t_ev
+        if self.mode != 0:  # the speed reached zero: hold, then decide at once
+            self.y[self.sslow] = 0.0
+            self.mode = 0
+        else:  # broke away
+            self.mode = self.gate_dir = 1 if j == 0 else -1
+        if self.n_events > 10000:
+            raise ChatteringError(
+                f"{self.run.system.name}: the shaft direction flipped more than 10000 times "
+                f"before t = {self.ta:.6g} s (sticking?)"
+            )
+
+    def result(self, t_wall: float):
+        """The run's `Result`; ``t_wall``: its start on `time.perf_counter` [s]."""
+        from cosim.result import build_result
+
+        cs, model = self.cs, self.model
+
+        def direction_of(X: np.ndarray) -> int:
+            return 1 if X[cs.shaft_index] >= 0 else -1
+
+        T, X, Z, P, energy_integrals = _samples(model, self.X0, self.pieces, direction_of)
+        stats = {
+            "wall_time": _time.perf_counter() - t_wall,
+            "rhs_calls": self.nfev,
+            "direction_events": self.n_events,
+            "diode_events": self.n_diode,
+            "diode_event_times": self.diode_times,
+            "settle_fallbacks": model.fallbacks["settle"] - self.fallbacks0["settle"],
+            "unheld_intervals": self.unheld,
+            "exact_pieces": self.n_exact,
+            "configurations": cs.circuit.cache_size,
+        }
+        run = self.run
+        return build_result(
+            run.system,
+            "averaged",
+            T,
+            X,
+            Z,
+            P,
+            energy_integrals,
+            run.schedule,
+            stats,
+            cycle=None,
+            events=None,
+        )
 
 
 def _samples(model: AveragedModel, X0: np.ndarray, pieces, direction_of):

@@ -390,7 +390,52 @@ def periodic_steady_state(
     -------
     PeriodicSteadyState
     """
-    from cosim.simulation import FIDELITIES, simulate
+    tolerance, max_iterations = _check_search(fidelity, tolerance, max_iterations)
+    t_wall = _time.perf_counter()
+    shoot = _Shooting(
+        system,
+        u=u,
+        inputs=inputs,
+        fidelity=fidelity,
+        initial_state=initial_state,
+        rtol=rtol,
+        atol=atol,
+    )
+    x, iterations = shoot.x0, 0
+    if shoot.averaged and shoot.solved and max_iterations > 0:
+        # Time-invariant within a constant command: the periodic steady state is an
+        # equilibrium, found by Newton on the held right-hand side (None: shoot).
+        found = averaged_equilibrium(
+            shoot.cs, shoot.commands, x, shoot.solved, shoot.floor, max_iterations
+        )
+        if found is not None:
+            x, iterations = found
+    x, res, iterations, residual, distance = _newton(
+        shoot, x, iterations, tolerance, max_iterations
+    )
+    names = shoot.names
+    if shoot.averaged:
+        # The averaged run settles the inductor currents: report them at the start.
+        x[shoot.inductors_idx] = np.array([res[names[j]][0] for j in shoot.inductors_idx])
+    how = shoot.how
+    return PeriodicSteadyState(
+        state=dict(zip(names, map(float, x), strict=True)),
+        result=res,
+        periodic_states=[names[j] for j in shoot.solved],
+        iterations=iterations,
+        residual=residual,
+        distance=distance,
+        tolerance=tolerance,
+        converged=bool(distance <= tolerance),
+        periods=shoot.periods,
+        wall_time=_time.perf_counter() - t_wall,
+        monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
+    )
+
+
+def _check_search(fidelity: str, tolerance: float, max_iterations: int) -> tuple[float, int]:
+    """The checked ``(tolerance, max_iterations)``; `ParameterError` names a bad one."""
+    from cosim.simulation import FIDELITIES
 
     if fidelity not in FIDELITIES:
         raise ParameterError(
@@ -399,151 +444,160 @@ def periodic_steady_state(
     tolerance = check_value("tolerance", tolerance, 0.0, 1.0, lower_open=True)
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
         raise ParameterError(f"max_iterations = {max_iterations!r}; accepted: an integer >= 0")
-    max_iterations = int(check_value("max_iterations", max_iterations, 0.0))
-    t_wall = _time.perf_counter()
-    cs = compile_system(system)
-    names, units = list(cs.state_names), list(cs.state_units)
-    cyclic = _cyclic_states(system)
-    inductors = {n for n, b in zip(names, cs.circuit.states, strict=False) if b.kind == "inductor"}
-    inductors_idx = [names.index(n) for n in sorted(inductors)]
-    averaged = fidelity == "averaged"
-    solved = [
-        j for j, n in enumerate(names) if n not in cyclic and not (averaged and n in inductors)
-    ]
-    x = cs.x0.astype(float).copy()
-    for k, v in (initial_state or {}).items():
-        if k not in names:
-            raise ParameterError(f"initial_state {k!r} is unknown; accepted: {', '.join(names)}")
-        x[names.index(k)] = check_value(f"initial_state[{k}]", v)
-    T = system.pwm.period
-    commands = make_schedule(system, (0.0, T), u=u, inputs=inputs).at(0.0)
-    periods = 0
-    how = {"exact": 0, "fd": 0}  # monodromies built each way
-    modal = _MODAL.setdefault(cs, {})  # shared by every command of this system
-    floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in solved])
+    return tolerance, int(check_value("max_iterations", max_iterations, 0.0))
 
-    def phi(xv: np.ndarray) -> tuple[np.ndarray, Result]:
-        nonlocal periods
-        periods += 1
-        r = simulate(
-            system,
-            u=u,
-            inputs=inputs,
-            t_span=(0.0, T),
-            fidelity=fidelity,
-            initial_state=dict(zip(names, map(float, xv), strict=True)),
-            rtol=rtol,
-            atol=atol,
+
+class _Shooting:
+    """The one-PWM-period map ``Φ`` of a system under constant commands.
+
+    Knows which states the fixed-point problem solves for (not the cyclic ones, nor,
+    averaged, the algebraic inductor currents), their scale, and counts the periods
+    simulated and the monodromies built each way.
+    """
+
+    def __init__(self, system: System, *, u, inputs, fidelity, initial_state, rtol, atol):
+        self.system, self.u, self.inputs, self.fidelity = system, u, inputs, fidelity
+        self.rtol, self.atol = rtol, atol
+        cs = self.cs = compile_system(system)
+        names = self.names = list(cs.state_names)
+        units = list(cs.state_units)
+        cyclic = _cyclic_states(system)
+        inductors = {
+            n for n, b in zip(names, cs.circuit.states, strict=False) if b.kind == "inductor"
+        }
+        self.inductors_idx = [names.index(n) for n in sorted(inductors)]
+        self.averaged = averaged = fidelity == "averaged"
+        self.solved = [
+            j for j, n in enumerate(names) if n not in cyclic and not (averaged and n in inductors)
+        ]
+        x = cs.x0.astype(float).copy()
+        for k, v in (initial_state or {}).items():
+            if k not in names:
+                raise ParameterError(
+                    f"initial_state {k!r} is unknown; accepted: {', '.join(names)}"
+                )
+            x[names.index(k)] = check_value(f"initial_state[{k}]", v)
+        self.x0 = x
+        self.T = system.pwm.period
+        self.commands = make_schedule(system, (0.0, self.T), u=u, inputs=inputs).at(0.0)
+        self.periods = 0
+        self.how = {"exact": 0, "fd": 0}  # monodromies built each way
+        self.modal = _MODAL.setdefault(cs, {})  # shared by every command of this system
+        self.floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in self.solved])
+
+    def _run(self, xv: np.ndarray, k: int) -> Result:
+        """``k`` periods simulated from ``xv``."""
+        from cosim.simulation import simulate
+
+        self.periods += k
+        return simulate(
+            self.system,
+            u=self.u,
+            inputs=self.inputs,
+            t_span=(0.0, k * self.T),
+            fidelity=self.fidelity,
+            initial_state=dict(zip(self.names, map(float, xv), strict=True)),
+            rtol=self.rtol,
+            atol=self.atol,
         )
-        fx = np.array([r[n][-1] for n in names], dtype=float)
-        if averaged:  # the run settles the inductor currents
-            xv[inductors_idx] = fx[inductors_idx]
+
+    def _end(self, r: Result) -> np.ndarray:
+        return np.array([r[n][-1] for n in self.names], dtype=float)
+
+    def phi(self, xv: np.ndarray) -> tuple[np.ndarray, Result]:
+        """``(Φ(xv), its run)``; averaged, ``xv``'s inductor currents become the run's."""
+        r = self._run(xv, 1)
+        fx = self._end(r)
+        if self.averaged:  # the run settles the inductor currents
+            xv[self.inductors_idx] = fx[self.inductors_idx]
         return fx, r
 
-    def advance(xv: np.ndarray, k: int) -> np.ndarray:
-        nonlocal periods
-        periods += k
-        r = simulate(
-            system,
-            u=u,
-            inputs=inputs,
-            t_span=(0.0, k * T),
-            fidelity=fidelity,
-            initial_state=dict(zip(names, map(float, xv), strict=True)),
-            rtol=rtol,
-            atol=atol,
-        )
-        return np.array([r[n][-1] for n in names], dtype=float)
+    def advance(self, xv: np.ndarray, k: int) -> np.ndarray:
+        """The state ``k`` periods after ``xv``."""
+        return self._end(self._run(xv, k))
 
-    def scale(xv: np.ndarray) -> np.ndarray:
-        return np.maximum(np.abs(xv[solved]), floor)
+    def scale(self, xv: np.ndarray) -> np.ndarray:
+        """Per-state scale of the convergence test [SI]."""
+        return np.maximum(np.abs(xv[self.solved]), self.floor)
 
-    def exact(res: Result) -> np.ndarray | None:
-        if averaged:
-            m = averaged_monodromy(cs, res, commands, solved)
+    def exact(self, res: Result) -> np.ndarray | None:
+        """The exact monodromy of the period ``res`` (solved rows and columns), or None."""
+        solved = self.solved
+        if self.averaged:
+            m = averaged_monodromy(self.cs, res, self.commands, solved)
             if m is not None:
-                how["exact"] += 1
+                self.how["exact"] += 1
             return m
-        m = switched_monodromy(cs, res, commands, modal)
+        m = switched_monodromy(self.cs, res, self.commands, self.modal)
         m = None if m is None else m[np.ix_(solved, solved)]
         if m is None or not np.all(np.isfinite(m)):
             return None
-        how["exact"] += 1
+        self.how["exact"] += 1
         return m
 
-    def finite_differences(xv: np.ndarray, fx: np.ndarray) -> np.ndarray:
-        # Forward differences; the map is close to affine (piecewise-affine circuit,
-        # linear shaft), so a relative step of 1e-5 balances truncation and solver noise.
+    def finite_differences(self, xv: np.ndarray, fx: np.ndarray) -> np.ndarray:
+        """The monodromy at ``xv`` by forward differences (one period per state)."""
+        # The map is close to affine (piecewise-affine circuit, linear shaft), so a
+        # relative step of 1e-5 balances truncation and solver noise.
+        solved = self.solved
         m = np.empty((len(solved), len(solved)))
-        s = scale(xv)
+        s = self.scale(xv)
         for c, j in enumerate(solved):
             xh = xv.copy()
             h = 1e-5 * s[c]
             xh[j] += h
-            m[:, c] = (phi(xh)[0][solved] - fx[solved]) / h
-        how["fd"] += 1
+            m[:, c] = (self.phi(xh)[0][solved] - fx[solved]) / h
+        self.how["fd"] += 1
         return m
 
-    iterations = 0
-    if averaged and solved and max_iterations > 0:
-        # Time-invariant within a constant command: the periodic steady state is an
-        # equilibrium, found by Newton on the held right-hand side (None: shoot).
-        found = averaged_equilibrium(cs, commands, x, solved, floor, max_iterations)
-        if found is not None:
-            x, iterations = found
-    fx, res = phi(x)
-    M = exact(res) if solved else None
+
+def _newton(
+    shoot: _Shooting, x: np.ndarray, iterations: int, tolerance: float, max_iterations: int
+):
+    """Damped Newton on ``Φ(x) − x`` from ``x``, ``iterations`` already taken.
+
+    Returns ``(x, its period's run, iterations, residual, distance)``; stops at
+    ``distance <= tolerance`` or ``max_iterations``.
+    """
+    solved = shoot.solved
+    fx, res = shoot.phi(x)
+    M = shoot.exact(res) if solved else None
     use_exact = M is not None
     restarted = False
     distance = residual = np.inf
     last_distance = np.inf
     while True:
-        s = scale(x)
+        s = shoot.scale(x)
         F = fx[solved] - x[solved]
         residual = float(np.max(np.abs(F) / s)) if solved else 0.0
         if not solved:
             distance = 0.0
             break
         if M is None:
-            M = finite_differences(x, fx)
+            M = shoot.finite_differences(x, fx)
         step = np.linalg.solve(M - np.eye(len(solved)), -F)
         distance = float(np.max(np.abs(step) / s))
         if distance <= tolerance or iterations >= max_iterations:
             break
         if not use_exact and distance > 0.2 * last_distance:
-            M = finite_differences(x, fx)  # slow contraction: the chord matrix is stale
+            M = shoot.finite_differences(x, fx)  # slow contraction: the chord matrix is stale
             step = np.linalg.solve(M - np.eye(len(solved)), -F)
         last_distance = distance
         iterations += 1
-        x, fx, res, ok = _damped_step(phi, x, solved, step, residual, scale)
+        x, fx, res, ok = _damped_step(shoot.phi, x, solved, step, residual, shoot.scale)
         if not ok and not restarted:
             # Newton is lost (far from the fixed point the event sequence differs):
             # let a plain run settle the fast states, then shoot again from there.
             restarted = True
-            x = advance(x, WARM_UP_PERIODS)
-            fx, res = phi(x)
-            M = exact(res) if use_exact else finite_differences(x, fx)
+            x = shoot.advance(x, WARM_UP_PERIODS)
+            fx, res = shoot.phi(x)
+            M = shoot.exact(res) if use_exact else shoot.finite_differences(x, fx)
             use_exact = M is not None
             continue
         if use_exact:
-            M = exact(res)  # the new period's own segments (None: differences from here)
+            M = shoot.exact(res)  # the new period's own segments (None: differences from here)
             use_exact = M is not None
-    if averaged:
-        # The averaged run settles the inductor currents: report them at the start.
-        x[inductors_idx] = np.array([res[names[j]][0] for j in inductors_idx])
-    return PeriodicSteadyState(
-        state=dict(zip(names, map(float, x), strict=True)),
-        result=res,
-        periodic_states=[names[j] for j in solved],
-        iterations=iterations,
-        residual=residual,
-        distance=distance,
-        tolerance=tolerance,
-        converged=bool(distance <= tolerance),
-        periods=periods,
-        wall_time=_time.perf_counter() - t_wall,
-        monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
-    )
+    return x, res, iterations, residual, distance
 
 
 def averaged_equilibrium(

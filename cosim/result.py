@@ -285,11 +285,13 @@ class Result:
     def steady_state(self, fraction: float = 0.2, tolerance: float = 0.01) -> dict[str, Any]:
         """Means over the last ``fraction`` of the run, and whether the run has settled.
 
+        The means are `Result.mean`'s: weighted by time, over the whole PWM periods in
+        the window if switched.
+
         Parameters
         ----------
         fraction : float
-            Length of the averaging window as a fraction of the run [1] (whole PWM
-            periods if switched: the means are over cycle averages).
+            Length of the averaging window as a fraction of the run, in (0, 1] [1].
         tolerance : float
             Largest accepted drift [1]: the change of the speed, current and torque means
             from the window before the last to the last, relative to the larger of the
@@ -301,25 +303,30 @@ class Result:
         dict
             ``speed`` [rad/s], ``damper_current`` [A], ``damper_torque`` [N·m],
             ``p_rege`` [W], ``damping`` [N·m·s/rad]; ``drift`` [1], the largest relative
-            drift (NaN when the run is too short for two windows), and ``settled``,
-            ``drift <= tolerance``. An unsettled result is a transient, not the steady
-            state.
+            drift (NaN when two windows do not fit in the run: ``fraction > 0.5``), and
+            ``settled``, ``drift <= tolerance``. An unsettled result is a transient, not
+            the steady state.
         """
-        src = self.cycle if self.cycle is not None else self.data
-        t = src["t"] if self.cycle is not None else self.t
-        width = fraction * (t[-1] - t[0])
-        last = t >= t[-1] - width
-        before = (t >= t[-1] - 2 * width) & ~last
+        from cosim.parameters import check_value
+
+        fraction = check_value("fraction", fraction, 0.0, 1.0, lower_open=True)
+        tolerance = check_value("tolerance", tolerance, 0.0)
+        t0, t1 = float(self.t[0]), float(self.t[-1])
+        width = fraction * (t1 - t0)
+        # The window before the last must lie inside the run to measure a drift.
+        two_windows = width > 0 and t1 - 2 * width >= t0 - 1e-12 * max(1.0, abs(t1))
         out: dict[str, Any] = {}
         drifts = []
         for k in ("speed", "damper_current", "damper_torque", "p_rege"):
             if k not in self.extra:
                 continue
-            arr = np.asarray(src[self.extra[k]], dtype=float)
-            out[k] = float(np.mean(arr[last]))
-            if k != "p_rege" and before.any():
-                prev = float(np.mean(arr[before]))
-                scale = max(abs(out[k]), abs(prev), 1e-3 * float(np.max(np.abs(arr))))
+            name = self.extra[k]
+            out[k] = self.mean(name, t1 - width, t1)
+            if k != "p_rege" and two_windows:
+                prev = self.mean(name, t1 - 2 * width, t1 - width)
+                src = self.cycle if self.cycle is not None and name in self.cycle else self.data
+                peak = float(np.max(np.abs(np.asarray(src[name], dtype=float))))
+                scale = max(abs(out[k]), abs(prev), 1e-3 * peak)
                 drifts.append(abs(out[k] - prev) / scale if scale > 0 else 0.0)
         if "speed" in out and "damper_torque" in out:
             w = out["speed"]

@@ -37,7 +37,6 @@ from cosim.compiled import compile_system
 from cosim.engines.pss import PeriodicSteadyState, periodic_steady_state
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
-from cosim.result import Result
 from cosim.simulation import FIDELITIES
 from cosim.studies.rig_figure import FigureWriter
 from cosim.system import System
@@ -277,16 +276,6 @@ class RigExperiment:
         return {k: str(v) for k, v in files.items()}
 
 
-def _period_mean(result: Result, name: str) -> float:
-    """Time average of one signal over a run [its unit]: exact cycle averages if switched."""
-    if result.cycle is not None and name in result.cycle:
-        t = np.append(result.cycle["t"], result.t[-1])
-        return float(np.average(result.cycle[name], weights=np.diff(t)))
-    y = result[name]
-    span = result.t[-1] - result.t[0]
-    return float(np.trapezoid(y, result.t) / span) if span > 0 else float(y[-1])
-
-
 def rig_point(system: System, pss: PeriodicSteadyState, u: float) -> RigPoint:
     """The paper's formulas on the cycle-average currents of a periodic steady state."""
     r = pss.result
@@ -298,12 +287,12 @@ def rig_point(system: System, pss: PeriodicSteadyState, u: float) -> RigPoint:
     v_bb = system.value("supply.voltage")
     r_m = system.value(f"{driver.name}.resistance")
     r_l = system.value(f"{storage}.resistance")
-    i1 = _period_mean(r, f"{driver.name}.i")
-    speed = _period_mean(r, r.extra["speed"])
+    i1 = r.mean(f"{driver.name}.i")
+    speed = r.mean(r.extra["speed"])
     direction = 1.0 if speed >= 0 else -1.0
-    i2 = -direction * _period_mean(r, f"{damper}.i")  # braking current counted positive
-    i_r = _period_mean(r, f"{storage}.i")
-    p_load = _period_mean(r, r.extra["p_rege"])
+    i2 = -direction * r.mean(f"{damper}.i")  # braking current counted positive
+    i_r = r.mean(f"{storage}.i")
+    p_load = r.mean(r.extra["p_rege"])
     # The paper's n_d k_t (ideal gearhead): the back-EMF constant at the shaft.
     nk_driver, nk_damper = driver.emf_per_speed, dmp.emf_per_speed
     emf = v_bb - i1 * r_m  # = n k ω of the driver

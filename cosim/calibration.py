@@ -13,6 +13,7 @@ of every measured signal, each weighted by its noise as estimated from the data
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -372,15 +373,9 @@ class Replay:
     runs: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary."""
+        """JSON-ready summary: every attribute but the traces (arrays for figures)."""
         return {
-            "experiments": self.experiments,
-            "model": self.model,
-            "baseline": self.baseline,
-            "baseline_tau": self.baseline_tau,
-            "units": self.units,
-            "trusted": self.trusted,
-            "runs": self.runs,
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "traces"
         }
 
     def table(self) -> str:

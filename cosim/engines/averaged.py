@@ -438,10 +438,11 @@ class AveragedModel:
 #: event fires once a margin is this far below zero, so that the re-settled pattern sees
 #: the violation and a pattern settled exactly at a boundary does not fire at once.
 DIODE_HYST = 1e-9
-#: Pattern-change events allowed between two command changes; beyond (or after 20
-#: events that do not advance time) the rest of that interval is integrated unheld,
-#: settling at every evaluation, which is slow at kinks but cannot stall.
+#: Pattern-change events allowed between two command changes; beyond (or after
+#: `MAX_STALLED_EVENTS` in a row that do not advance time) the rest of that interval is
+#: integrated unheld, settling at every evaluation, which is slow at kinks but cannot stall.
 MAX_DIODE_EVENTS = 200
+MAX_STALLED_EVENTS = 20
 
 
 def simulate_averaged(
@@ -552,6 +553,7 @@ class _AveragedRun:
         self.unheld = 0  # command intervals finished unheld
         self.seg_diode = 0  # pattern events in the current command interval
         self.gave_up = False  # the current command interval is finished unheld
+        self.ev_diode = self.diode_event()
 
     def accel(self, t: float, y: np.ndarray, inputs, uvec, dirn: int) -> float:
         """Shaft acceleration [rad/s²] if friction acted for direction ``dirn``."""
@@ -629,7 +631,6 @@ class _AveragedRun:
         t0, t1 = self.run.t_span
         schedule = self.run.schedule
         breaks = [t for t in schedule.times if t0 < t < t1] + [t1]
-        self.ev_diode = self.diode_event()
         for tb in breaks:
             inputs = schedule.at(self.ta)
             uvec = self.cs.input_vector(inputs)
@@ -687,16 +688,17 @@ class _AveragedRun:
     def hold(self, inputs: dict, uvec: np.ndarray) -> bool:
         """Settle every gate pattern at ``ta`` and compile the held set; True if diodes are held.
 
-        Holding stops for the rest of a command interval after 20 pattern events that
-        do not advance time or `MAX_DIODE_EVENTS` in all; the form is then None (settle
-        at every evaluation).
+        Holding stops for the rest of a command interval after `MAX_STALLED_EVENTS`
+        pattern events in a row that do not advance time, or `MAX_DIODE_EVENTS` in all;
+        the form is then None (every evaluation settles), as with ``hold_diodes`` False.
+        A circuit without diodes has nothing to hold and keeps its compiled form.
         """
         cs, cc = self.cs, self.cs.circuit
         has_diodes = cs.diode_count > 0
         use_hold = (
             self.hold_diodes
             and has_diodes
-            and self.stalled < 20
+            and self.stalled < MAX_STALLED_EVENTS
             and self.seg_diode < MAX_DIODE_EVENTS
         )
         if self.hold_diodes and has_diodes and not use_hold and not self.gave_up:
@@ -838,7 +840,7 @@ def _fused_rhs(cs: CompiledSystem, af: AveragedForm, uvec: np.ndarray, mode: int
     """``(L, l0, Q)``: the averaged right-hand side ``L y + l0 + Q (y ⊗ y)`` of the slow
     states ``y`` and the ledger powers, for affine mechanics under fixed commands.
 
-    Rows as `simulate_averaged`'s: slow-state derivatives (capacitor current over C, the
+    Rows as `_AveragedRun.rhs`'s: slow-state derivatives (capacitor current over C, the
     mechanics `CompiledSystem.mech_linear` with the mean motor currents), then the mean
     branch powers, the mechanical powers (`CompiledSystem.mech_power_quadratics`) and
     each motor's shaft power ``τ ω``.

@@ -5,37 +5,36 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import check_output_file
+from cosim.commands.common import add_command, arg, check_output_file, shared
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``calibrate`` parser."""
-    p = subparsers.add_parser(
-        "calibrate",
-        help="fit parameters to recorded experiments (least squares, 95 %% intervals, "
-        "held-out error) and write the fitted model file",
-    )
-    p.add_argument("dataset", help="experiment folder, or a folder of experiment folders")
-    p.add_argument(
+    fit = arg(
         "--fit",
         required=True,
         metavar="NAME[,NAME...]",
         help="parameters to fit (system parameters, or sensor.<signal>.<field>)",
     )
-    p.add_argument(
+    holdout = arg(
         "--holdout", type=float, default=0.0, help="fraction of experiments kept out of the fit"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the hold-out split")
-    p.add_argument("--fidelity", default="averaged", choices=["averaged", "switched"])
-    p.add_argument(
+    seed = arg("--seed", type=int, default=0, help="seed of the hold-out split")
+    model_file = arg(
         "--model-file",
         default=None,
         help="where to write the fitted model (default: DATASET/fitted.toml)",
     )
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
+    add_command(
+        subparsers,
+        "calibrate",
+        run,
+        ["dataset", fit, holdout, seed, "data-fidelity", model_file, shared("json", help=None)],
+        help="fit parameters to recorded experiments (least squares, 95 %% intervals, "
+        "held-out error) and write the fitted model file",
+    )
 
 
 def run(args) -> dict[str, Any]:

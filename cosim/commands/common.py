@@ -1,16 +1,19 @@
 """Argument helpers shared by the ``cosim`` commands (one home, imported by every command).
 
-Parsing ``--param NAME=VALUE``, looking up a system by name or model file, JSON-safe
-numbers, PWM frequency lists, the replay options of ``optimize``/``reproduce``, and
-checking output paths before any computation. Nothing here imports a command module.
+The arguments several commands share, declared once (`shared`, added by `add_command`,
+so each command module states only its own), parsing ``--param NAME=VALUE``, looking up
+a system by name or model file, JSON-safe numbers, PWM frequency lists, and checking
+output paths before any computation. Nothing here imports a command module.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import tempfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,14 +23,16 @@ from cosim.errors import ParameterError
 
 __all__ = [
     "HelpFormatter",
+    "Argument",
+    "arg",
+    "shared",
+    "add_command",
     "parse_params",
     "build_system",
+    "system_from_args",
+    "check_workers",
     "finite",
     "parse_frequencies",
-    "add_replay_arguments",
-    "add_param_argument",
-    "add_json_argument",
-    "add_gate_logic_argument",
     "with_gate_logic",
     "sensitivity_tolerance",
     "check_output_dir",
@@ -53,6 +58,146 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         ):
             return text
         return f"{text} (default: %(default)s)"
+
+
+#: One command-line argument: its flags and the keywords of ``add_argument``.
+Argument = tuple[tuple[str, ...], dict[str, Any]]
+#: What `add_command` takes: an `Argument`, or the name of a `shared` group.
+ArgumentSpec = Argument | str
+
+
+def arg(*flags: str, **options: Any) -> Argument:
+    """One argument of a command, in ``argparse.ArgumentParser.add_argument``'s words."""
+    return flags, options
+
+
+@functools.cache
+def _shared_groups() -> dict[str, tuple[Argument, ...]]:
+    """The arguments of several commands, by name (built on first use: GATE_LOGICS)."""
+    from cosim.models.dampers import GATE_LOGICS
+
+    groups: dict[str, tuple[Argument, ...]] = {
+        "system": (arg("system", help="system name (`cosim models`) or a model file (.toml)"),),
+        "dataset": (arg("dataset", help="experiment folder, or a folder of experiment folders"),),
+        "data-fidelity": (arg("--fidelity", default="averaged", choices=["averaged", "switched"]),),
+        "f-pwm": (arg("--f-pwm", type=float, default=None, help="PWM frequency [Hz]"),),
+        "u": (arg("--u", type=float, help="damper command in [0, 1] [1]"),),
+        "t-end": (arg("--t-end", type=float, help="end time [s]"),),
+        "param": (
+            arg(
+                "--param",
+                action="append",
+                metavar="NAME=VALUE",
+                help="set a parameter [its unit, SI]: a full name (`cosim models`) or a name "
+                "the model file declares (`cosim models FILE`); repeatable",
+            ),
+        ),
+        "workers": (arg("--workers", type=int, default=None, help="local worker processes"),),
+        "scheduler": (arg("--scheduler", default=None, help="Dask scheduler address"),),
+        "no-progress": (arg("--no-progress", action="store_true", help="no progress bar"),),
+        "json": (arg("--json", action="store_true", help="print one JSON object instead of text"),),
+        "gate-logic": (
+            arg(
+                "--gate-logic",
+                default=None,
+                choices=list(GATE_LOGICS),
+                help="gate logic of the damper bridge (default: the system's, 'paper')",
+            ),
+        ),
+    }
+    groups["replay"] = (
+        arg(
+            "--replay",
+            action="store_true",
+            help="also replay through the averaged and switched engines",
+        ),
+        arg(
+            "--replay-t-end",
+            type=float,
+            default=None,
+            help="end of the switched replays [s] (default: the plan's horizon)",
+        ),
+        arg(
+            "--f-pwm",
+            type=float,
+            action="append",
+            default=None,
+            help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
+        ),
+        *groups["gate-logic"],
+        arg(
+            "--sensitivity",
+            action="store_true",
+            help="also the η range over plans within --cost-tolerance of the optimum (CasADi/IPOPT)",
+        ),
+        arg(
+            "--cost-tolerance",
+            type=float,
+            default=None,
+            help="relative cost tolerance of --sensitivity [1] (default 0.001)",
+        ),
+    )
+    return groups
+
+
+def shared(name: str, **overrides: Any) -> Argument:
+    """The one-argument `shared` group ``name`` with some of its keywords replaced.
+
+    ``help=None`` removes the help text. Used where a command's default or help is its own.
+    """
+    (flags, options), *rest = _shared_groups()[name]
+    if rest:
+        raise ValueError(f"shared group {name!r} has several arguments; name it as it is")
+    options = {**options, **overrides}
+    return flags, {k: v for k, v in options.items() if not (k == "help" and v is None)}
+
+
+def add_command(
+    subparsers: Any,
+    name: str,
+    run: Callable[[argparse.Namespace], Any],
+    arguments: Sequence[ArgumentSpec],
+    **parser_options: Any,
+) -> argparse.ArgumentParser:
+    """Add the parser of command ``name``: its ``arguments`` in order, then ``func=run``.
+
+    Parameters
+    ----------
+    subparsers
+        The ``cosim`` parser's subparsers action.
+    name
+        The command as typed (``export-fmu``).
+    run
+        ``run(args) -> dict``: the command itself (its result is printed by ``--json``).
+    arguments
+        Each an `arg(...)` of the command's own, a `shared` one with its own default or
+        help, or the name of a shared group (``"param"``, ``"json"``, ``"replay"``, ...).
+    **parser_options
+        ``help``, ``description``: as ``subparsers.add_parser`` takes them.
+    """
+    p = subparsers.add_parser(name, **parser_options)
+    groups = _shared_groups()
+    for spec in arguments:
+        for flags, options in groups[spec] if isinstance(spec, str) else (spec,):
+            p.add_argument(*flags, **options)
+    p.set_defaults(func=run)
+    return p
+
+
+def system_from_args(args: argparse.Namespace, params: dict[str, float] | None = None):
+    """The system of ``args.system`` with ``--param`` and ``--gate-logic`` applied.
+
+    ``params`` [SI], when given, replaces ``--param`` (already parsed, or amended).
+    """
+    if params is None:
+        params = parse_params(getattr(args, "param", None))
+    return with_gate_logic(build_system(args.system, params), args)
+
+
+def check_workers(args: argparse.Namespace) -> None:
+    """Refuse ``--workers`` below 1 (None: the executor's default)."""
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
 
 
 def parse_params(items: list[str] | None, option: str = "--param") -> dict[str, float]:
@@ -122,72 +267,10 @@ def parse_frequencies(text: str, option: str = "--f-pwm") -> list[float]:
     return [check_frequency(f, option) for f in parse_axis(option, text)]
 
 
-def add_param_argument(p: argparse.ArgumentParser) -> None:
-    """``--param NAME=VALUE`` (repeatable), read by `parse_params` and `build_system`."""
-    p.add_argument(
-        "--param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="set a parameter [its unit, SI]: a full name (`cosim models`) or a name the "
-        "model file declares (`cosim models FILE`); repeatable",
-    )
-
-
-def add_gate_logic_argument(p: argparse.ArgumentParser) -> None:
-    """``--gate-logic NAME``: the bridge's gate logic (`cosim models` lists them)."""
-    from cosim.models.dampers import GATE_LOGICS
-
-    p.add_argument(
-        "--gate-logic",
-        default=None,
-        choices=list(GATE_LOGICS),
-        help="gate logic of the damper bridge (default: the system's, 'paper')",
-    )
-
-
 def with_gate_logic(system, args: argparse.Namespace):
     """``system`` with the gate logic of ``--gate-logic`` if one was given."""
     name = getattr(args, "gate_logic", None)
     return system.with_gate_logic(name) if name else system
-
-
-def add_json_argument(p: argparse.ArgumentParser) -> None:
-    """``--json``: print one JSON object instead of text."""
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-
-
-def add_replay_arguments(p: argparse.ArgumentParser) -> None:
-    """``--replay``, ``--replay-t-end`` and ``--f-pwm`` of `cosim optimize` and `cosim reproduce`."""
-    p.add_argument(
-        "--replay",
-        action="store_true",
-        help="also replay through the averaged and switched engines",
-    )
-    p.add_argument(
-        "--replay-t-end",
-        type=float,
-        default=None,
-        help="end of the switched replays [s] (default: the plan's horizon)",
-    )
-    p.add_argument(
-        "--f-pwm",
-        type=float,
-        action="append",
-        default=None,
-        help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
-    )
-    add_gate_logic_argument(p)
-    p.add_argument(
-        "--sensitivity",
-        action="store_true",
-        help="also the η range over plans within --cost-tolerance of the optimum (CasADi/IPOPT)",
-    )
-    p.add_argument(
-        "--cost-tolerance",
-        type=float,
-        default=None,
-        help="relative cost tolerance of --sensitivity [1] (default 0.001)",
-    )
 
 
 def sensitivity_tolerance(args: argparse.Namespace, scheme: str | None = None) -> float | None:

@@ -7,15 +7,14 @@ import math
 from typing import Any
 
 from cosim.commands.common import (
-    add_gate_logic_argument,
-    add_json_argument,
-    add_param_argument,
-    build_system,
+    add_command,
+    arg,
     check_output_dir,
     finite,
     parse_frequencies,
     parse_params,
-    with_gate_logic,
+    shared,
+    system_from_args,
 )
 
 __all__ = ["register", "run"]
@@ -23,32 +22,37 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> None:
     """Add the ``compare`` parser."""
-    p = subparsers.add_parser(
-        "compare", help="run a system switched and averaged on identical inputs and compare"
-    )
-    p.add_argument("system")
-    p.add_argument(
+    own_f_pwm = arg(
         "--f-pwm",
         default=None,
         metavar="HZ[,HZ...]",
         help="PWM frequencies [Hz] (default: the system's)",
     )
-    p.add_argument(
-        "--u", type=float, default=None, help="damper command in [0, 1] [1] (default: the system's)"
-    )
-    p.add_argument("--t-end", type=float, default=0.02, help="end time [s]")
-    add_param_argument(p)
-    p.add_argument(
+    init = arg(
         "--init",
         action="append",
         metavar="STATE=VALUE",
         help="initial state [SI], e.g. shaft.speed=18 (the same for both runs)",
     )
-    p.add_argument("--window", type=float, default=0.2, help="final fraction for averages [1]")
-    p.add_argument("--out", default=None, help="folder for the figures, CSV and JSON")
-    add_json_argument(p)
-    add_gate_logic_argument(p)
-    p.set_defaults(func=run)
+    window = arg("--window", type=float, default=0.2, help="final fraction for averages [1]")
+    add_command(
+        subparsers,
+        "compare",
+        run,
+        [
+            arg("system"),
+            own_f_pwm,
+            shared("u", default=None, help="damper command in [0, 1] [1] (default: the system's)"),
+            shared("t-end", default=0.02),
+            "param",
+            init,
+            window,
+            arg("--out", default=None, help="folder for the figures, CSV and JSON"),
+            "json",
+            "gate-logic",
+        ],
+        help="run a system switched and averaged on identical inputs and compare",
+    )
 
 
 def run(args) -> dict[str, Any]:
@@ -59,7 +63,7 @@ def run(args) -> dict[str, Any]:
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
     init = parse_params(args.init) if args.init else None
-    system = with_gate_logic(build_system(args.system, params), args)
+    system = system_from_args(args, params)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:
         check_value("--u", args.u, 0.0, 1.0)

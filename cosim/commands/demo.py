@@ -4,20 +4,24 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import check_output_dir
+from cosim.commands.common import add_command, arg, check_output_dir, shared
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``demo`` parser."""
-    d = subparsers.add_parser(
-        "demo", help="the main job: the rig's d(u), P_rege(u) and averaged vs switched"
+    add_command(
+        subparsers,
+        "demo",
+        run,
+        [
+            arg("--out", default="report", help="report folder"),
+            arg("--quick", action="store_true", help="fewer points (for tests)"),
+            shared("json", help="print one JSON object"),
+        ],
+        help="the main job: the rig's d(u), P_rege(u) and averaged vs switched",
     )
-    d.add_argument("--out", default="report", help="report folder")
-    d.add_argument("--quick", action="store_true", help="fewer points (for tests)")
-    d.add_argument("--json", action="store_true", help="print one JSON object")
-    d.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:

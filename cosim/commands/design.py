@@ -6,12 +6,13 @@ from pathlib import Path
 from typing import Any
 
 from cosim.commands.common import (
-    add_gate_logic_argument,
-    add_json_argument,
-    build_system,
+    add_command,
+    arg,
     check_output_dir,
+    check_workers,
     finite,
-    with_gate_logic,
+    shared,
+    system_from_args,
 )
 
 __all__ = ["register", "run"]
@@ -19,27 +20,28 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> None:
     """Add the ``design`` parser."""
-    p = subparsers.add_parser(
-        "design",
-        help="design curves of the damper: damping range, recovery, averaged-model error",
-    )
-    p.add_argument("system", help="test_rig or a copy of its model file")
-    p.add_argument("--gear-ratio", default="10,20,40", help="gear ratios [1] (axis spec)")
-    p.add_argument("--load-resistance", default="10,25,50", help="load resistances [Ω]")
-    p.add_argument("--f-pwm", default="490.2,5000,20000", help="PWM frequencies [Hz]")
-    p.add_argument(
+    grid = [
+        arg("--gear-ratio", default="10,20,40", help="gear ratios [1] (axis spec)"),
+        arg("--load-resistance", default="10,25,50", help="load resistances [Ω]"),
+        arg("--f-pwm", default="490.2,5000,20000", help="PWM frequencies [Hz]"),
+    ]
+    motor = arg(
         "--motor",
         action="append",
         metavar="FILE",
         help="model file whose damper motor is tried too (repeatable; the rig's is always in)",
     )
-    p.add_argument("--damping", type=float, default=None, help="required damping [N·m·s/rad]")
-    p.add_argument("--workers", type=int, default=None, help="local worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address")
-    p.add_argument("--out", default="design", help="folder for design.csv, .png, .json, store")
-    add_json_argument(p)
-    add_gate_logic_argument(p)
-    p.set_defaults(func=run)
+    damping = arg("--damping", type=float, default=None, help="required damping [N·m·s/rad]")
+    out = arg("--out", default="design", help="folder for design.csv, .png, .json, store")
+    system = shared("system", help="test_rig or a copy of its model file")
+    executor = ["workers", "scheduler"]
+    add_command(
+        subparsers,
+        "design",
+        run,
+        [system, *grid, motor, damping, *executor, out, "json", "gate-logic"],
+        help="design curves of the damper: damping range, recovery, averaged-model error",
+    )
 
 
 def run(args) -> dict[str, Any]:
@@ -47,15 +49,14 @@ def run(args) -> dict[str, Any]:
     from cosim.errors import ParameterError
     from cosim.studies.design import design
 
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
+    check_workers(args)
     motors: dict[str, str | None] = {"rig": None}
     for f in args.motor or ():
         if not Path(f).is_file():
             raise ParameterError(f"--motor {f!r}: no such model file")
         motors[Path(f).stem] = f
     out = check_output_dir(args.out)
-    system = with_gate_logic(build_system(args.system), args)
+    system = system_from_args(args, {})
     study = design(
         system,
         gear_ratio=args.gear_ratio,

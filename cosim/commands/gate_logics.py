@@ -4,23 +4,26 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_json_argument, check_output_dir, parse_frequencies
+from cosim.commands.common import add_command, arg, check_output_dir, parse_frequencies
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``gate-logics`` parser."""
-    p = subparsers.add_parser(
+    add_command(
+        subparsers,
         "gate-logics",
+        run,
+        [
+            arg("--f-pwm", default="490.2,20000", metavar="HZ[,HZ...]", help="[Hz]"),
+            arg("--no-replays", action="store_true", help="the rig experiment only"),
+            arg("--no-maccepa", action="store_true", help="replay the pendulum's plans only"),
+            arg("--out", default="gate_logics", help="folder for the tables and figures"),
+            "json",
+        ],
         help="evaluate the bridge's gate logics: rig experiment and switched plan replays",
     )
-    p.add_argument("--f-pwm", default="490.2,20000", metavar="HZ[,HZ...]", help="[Hz]")
-    p.add_argument("--no-replays", action="store_true", help="the rig experiment only")
-    p.add_argument("--no-maccepa", action="store_true", help="replay the pendulum's plans only")
-    p.add_argument("--out", default="gate_logics", help="folder for the tables and figures")
-    add_json_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:

@@ -4,23 +4,26 @@ from __future__ import annotations
 
 from typing import Any
 
+from cosim.commands.common import add_command, arg, shared
+
 __all__ = ["register", "run", "describe"]
 
 
 def register(subparsers) -> None:
     """Add the ``models`` parser."""
-    p = subparsers.add_parser(
-        "models",
-        help="list the systems (or a model file's parameters) with units, ranges and sources",
-    )
-    p.add_argument(
+    file = arg(
         "file",
         nargs="?",
         default=None,
         help="a model file (.toml): list the parameters it declares (names for --param)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=run)
+    add_command(
+        subparsers,
+        "models",
+        run,
+        [file, shared("json", help="print one JSON object")],
+        help="list the systems (or a model file's parameters) with units, ranges and sources",
+    )
 
 
 def describe(system) -> dict[str, Any]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 from typing import Any
 
 from cosim.commands.common import (
-    add_json_argument,
-    add_param_argument,
-    add_replay_arguments,
+    add_command,
+    arg,
     build_system,
     parse_params,
     sensitivity_tolerance,
+    shared,
 )
 
 __all__ = ["register", "run"]
@@ -21,31 +21,37 @@ VARIANTS = ("test_rig_damper", "strong")
 
 def register(subparsers) -> None:
     """Add the ``optimize`` parser."""
-    p = subparsers.add_parser(
-        "optimize",
-        help="iLQR optimal reaching of the paper's evaluation, one damping case",
-        description="Optimise the paper's reaching task (pendulum_ideal_via: q* = π/3, "
-        "t_f = 1 s; maccepa_vd: q* = π/4, t_f = 2 s) for one damping case and print its "
-        "convergence, cost, energies and accuracy.",
-    )
-    p.add_argument("system", help="pendulum_ideal_via or maccepa_vd")
-    p.add_argument("--scheme", required=True, choices=SCHEMES, help="damping case")
-    p.add_argument(
-        "--map", default="paper", choices=("paper", "smooth"), help="hybrid u -> duty map"
-    )
-    p.add_argument("--variant", default=None, choices=VARIANTS, help="maccepa_vd damper variant")
-    add_param_argument(p)
-    p.add_argument("--max-iterations", type=int, default=300, help="iLQR iterations at most")
-    p.add_argument(
+    case = [
+        arg("--scheme", required=True, choices=SCHEMES, help="damping case"),
+        arg("--map", default="paper", choices=("paper", "smooth"), help="hybrid u -> duty map"),
+        arg("--variant", default=None, choices=VARIANTS, help="maccepa_vd damper variant"),
+    ]
+    iterations = arg("--max-iterations", type=int, default=300, help="iLQR iterations at most")
+    u_max = arg(
         "--u-max",
         type=float,
         default=None,
         help="upper limit of the damper command u [1] (the paper's MACCEPA-VD hybrid "
         "case: 0.8; default: 1)",
     )
-    add_replay_arguments(p)
-    add_json_argument(p)
-    p.set_defaults(func=run)
+    add_command(
+        subparsers,
+        "optimize",
+        run,
+        [
+            shared("system", help="pendulum_ideal_via or maccepa_vd"),
+            *case,
+            "param",
+            iterations,
+            u_max,
+            "replay",
+            "json",
+        ],
+        help="iLQR optimal reaching of the paper's evaluation, one damping case",
+        description="Optimise the paper's reaching task (pendulum_ideal_via: q* = π/3, "
+        "t_f = 1 s; maccepa_vd: q* = π/4, t_f = 2 s) for one damping case and print its "
+        "convergence, cost, energies and accuracy.",
+    )
 
 
 def _build(args):

@@ -4,29 +4,22 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import (
-    add_json_argument,
-    add_param_argument,
-    check_output_dir,
-    parse_params,
-)
+from cosim.commands.common import add_command, arg, check_output_dir, parse_params
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``replay`` parser."""
-    p = subparsers.add_parser(
+    out = arg("--out", default=None, help="folder for overlay figures (none if omitted)")
+    add_command(
+        subparsers,
         "replay",
+        run,
+        ["dataset", "data-fidelity", "param", out, "json"],
         help="replay recorded experiments: per-signal RMS, max and final error of the model "
         "and of a first-order-lag baseline",
     )
-    p.add_argument("dataset", help="experiment folder, or a folder of experiment folders")
-    p.add_argument("--fidelity", default="averaged", choices=["averaged", "switched"])
-    add_param_argument(p)
-    p.add_argument("--out", default=None, help="folder for overlay figures (none if omitted)")
-    add_json_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:

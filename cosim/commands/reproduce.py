@@ -4,20 +4,32 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import (
-    add_json_argument,
-    add_replay_arguments,
-    check_output_dir,
-    sensitivity_tolerance,
-)
+from cosim.commands.common import add_command, arg, check_output_dir, sensitivity_tolerance
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``reproduce`` parser."""
-    p = subparsers.add_parser(
+    quick = arg(
+        "--quick",
+        action="store_true",
+        help="the pendulum only, looser iLQR tolerance (1e-6, at most 80 iterations), no "
+        "smooth-map comparison, five rig commands: a first look in minutes (and the tests')",
+    )
+    fresh = arg("--fresh", action="store_true", help="ignore the cases a previous run finished")
+    add_command(
+        subparsers,
         "reproduce",
+        run,
+        [
+            arg("--out", default="report/evaluation", help="report folder"),
+            quick,
+            fresh,
+            "no-progress",
+            "replay",
+            "json",
+        ],
         help="the paper's evaluation: five damping cases per system, figures, tables",
         description="Optimise the five damping cases on the ideal-VIA pendulum and the "
         "MACCEPA-VD (both damper variants), replay them through the circuit and write "
@@ -26,18 +38,6 @@ def register(subparsers) -> None:
         "Ctrl-C, say) resumes where it stopped. The full run takes tens of minutes; "
         "--quick gives a first look in a few.",
     )
-    p.add_argument("--out", default="report/evaluation", help="report folder")
-    p.add_argument(
-        "--quick",
-        action="store_true",
-        help="the pendulum only, looser iLQR tolerance (1e-6, at most 80 iterations), no "
-        "smooth-map comparison, five rig commands: a first look in minutes (and the tests')",
-    )
-    p.add_argument("--fresh", action="store_true", help="ignore the cases a previous run finished")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_replay_arguments(p)
-    add_json_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> dict[str, Any]:

@@ -8,15 +8,13 @@ from contextlib import nullcontext
 from typing import Any
 
 from cosim.commands.common import (
-    add_gate_logic_argument,
-    add_json_argument,
-    add_param_argument,
-    build_system,
+    add_command,
+    arg,
     check_output_dir,
     finite,
     parse_frequencies,
-    parse_params,
-    with_gate_logic,
+    shared,
+    system_from_args,
 )
 
 __all__ = ["register", "run"]
@@ -27,30 +25,30 @@ PROGRESS_FROM = 8
 
 def register(subparsers) -> None:
     """Add the ``rig`` parser."""
-    p = subparsers.add_parser(
-        "rig", help="the paper's test-rig experiment: d(u) and P_rege(u) at periodic steady state"
-    )
-    p.add_argument(
+    system = shared(
         "system",
         nargs="?",
         default="test_rig",
         help="system name or model file (.toml) with the rig's roles: a driver fed from "
         "supply.voltage, the damper, a resistive storage (default test_rig)",
     )
-    p.add_argument(
+    frequencies = arg(
         "--f-pwm",
         nargs="+",
         metavar="HZ",
         help="PWM frequencies [Hz], also as HZ,HZ or START:STOP:log:N (default 490.2)",
     )
-    p.add_argument("--u", default=None, metavar="U[,U...]", help="commands (default 0:1:0.1)")
-    add_param_argument(p)
-    p.add_argument(
+    commands = arg("--u", default=None, metavar="U[,U...]", help="commands (default 0:1:0.1)")
+    out = arg(
         "--out", default="report", help="folder for rig.csv, rig.json, rig.png (default report)"
     )
-    add_json_argument(p)
-    add_gate_logic_argument(p)
-    p.set_defaults(func=run)
+    add_command(
+        subparsers,
+        "rig",
+        run,
+        [system, frequencies, commands, "param", out, "json", "gate-logic"],
+        help="the paper's test-rig experiment: d(u) and P_rege(u) at periodic steady state",
+    )
 
 
 def run(args) -> dict[str, Any]:
@@ -68,7 +66,7 @@ def run(args) -> dict[str, Any]:
 
         us = tuple(float(u) for u in parse_axis("--u", args.u))
     folder = check_output_dir(args.out) if args.out else None
-    system = with_gate_logic(build_system(args.system, parse_params(args.param)), args)
+    system = system_from_args(args)
     many = len(freqs) * len(us) >= PROGRESS_FROM
     files: dict[str, str] = {}
     # The figure's child process imports matplotlib while the points compute.

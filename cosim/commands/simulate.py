@@ -8,12 +8,13 @@ from pathlib import Path
 from typing import Any
 
 from cosim.commands.common import (
-    add_gate_logic_argument,
-    build_system,
+    add_command,
+    arg,
     check_output_dir,
     finite,
     parse_params,
-    with_gate_logic,
+    shared,
+    system_from_args,
 )
 
 __all__ = ["register", "run", "summary", "write_timeseries", "STEADY_KEYS"]
@@ -41,29 +42,31 @@ def register(subparsers) -> None:
     """Add the ``simulate`` parser."""
     from cosim.simulation import FIDELITIES
 
-    s = subparsers.add_parser("simulate", help="simulate one system at one fidelity")
-    s.add_argument("system", help="system name (`cosim models`) or a model file (.toml)")
-    s.add_argument(
+    fidelity = arg(
         "--fidelity",
         default=_default_fidelity(),
         choices=FIDELITIES,
         help="PWM-resolved circuit or the duty-cycle averaged (L -> 0) model",
     )
-    s.add_argument("--u", type=float, default=0.5, help="damper command in [0, 1] [1]")
-    s.add_argument("--t-end", type=float, default=0.5, help="end time [s]")
-    s.add_argument(
-        "--f-pwm", type=float, default=None, help="PWM frequency [Hz] (default: the system's)"
+    add_command(
+        subparsers,
+        "simulate",
+        run,
+        [
+            "system",
+            fidelity,
+            shared("u", default=0.5),
+            shared("t-end", default=0.5),
+            shared("f-pwm", help="PWM frequency [Hz] (default: the system's)"),
+            shared(
+                "param", help="set a parameter [SI]: a full name or a name the model file declares"
+            ),
+            arg("--out", default=None, help="folder for CSV, .mat and figure"),
+            shared("json", help="print one JSON object"),
+            "gate-logic",
+        ],
+        help="simulate one system at one fidelity",
     )
-    s.add_argument(
-        "--param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="set a parameter [SI]: a full name or a name the model file declares",
-    )
-    s.add_argument("--out", default=None, help="folder for CSV, .mat and figure")
-    s.add_argument("--json", action="store_true", help="print one JSON object")
-    add_gate_logic_argument(s)
-    s.set_defaults(func=run)
 
 
 def summary(result) -> dict[str, Any]:
@@ -148,7 +151,7 @@ def run(args) -> dict[str, Any]:
         params["pwm.frequency"] = check_frequency(args.f_pwm, "--f-pwm")
     check_value("--u", args.u, 0.0, 1.0)
     t_end = check_value("--t-end", args.t_end, 0.0, math.inf, lower_open=True, unit="s")
-    system = with_gate_logic(build_system(args.system, params), args)
+    system = system_from_args(args, params)
     result = simulate(system, u=args.u, t_span=(0.0, t_end), fidelity=args.fidelity)
     out = summary(result)
     if out_dir is not None:

@@ -14,7 +14,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_json_argument, add_param_argument
+from cosim.commands.common import add_command, arg, shared
 from cosim.errors import CosimError, ParameterError
 from cosim.studies.spice_check import compare_with_spice
 
@@ -23,29 +23,29 @@ __all__ = ["register", "run", "compare_with_spice"]
 
 def register(subparsers: Any) -> None:
     """Add the ``spice`` parser to the ``cosim`` command line."""
-    p = subparsers.add_parser(
-        "spice",
-        help="cross-check the switched engine against ngspice on the same netlist",
-        description=__doc__.splitlines()[0],
-    )
-    p.add_argument("system", help="system name (`cosim models` lists them)")
-    p.add_argument(
-        "--f-pwm", type=float, default=None, help="PWM frequency [Hz] (default: the system's)"
-    )
-    p.add_argument("--u", type=float, default=0.2, help="damper command in [0, 1] [1]")
-    p.add_argument(
-        "--t-end", type=float, default=None, help="simulated time [s] (default 20 PWM periods)"
-    )
-    p.add_argument(
+    initial_speed = arg(
         "--initial-speed",
         type=float,
         default=None,
         help="shaft speed at t = 0 [rad/s] (default: the averaged steady speed)",
     )
-    add_param_argument(p)
-    p.add_argument("--out", default=None, help="folder for the netlist, table and figure")
-    add_json_argument(p)
-    p.set_defaults(func=run)
+    add_command(
+        subparsers,
+        "spice",
+        run,
+        [
+            shared("system", help="system name (`cosim models` lists them)"),
+            shared("f-pwm", help="PWM frequency [Hz] (default: the system's)"),
+            shared("u", default=0.2),
+            shared("t-end", default=None, help="simulated time [s] (default 20 PWM periods)"),
+            initial_speed,
+            "param",
+            arg("--out", default=None, help="folder for the netlist, table and figure"),
+            "json",
+        ],
+        help="cross-check the switched engine against ngspice on the same netlist",
+        description=__doc__.splitlines()[0],
+    )
 
 
 def _figure(system, sw, spice, window: list[float], path: Path) -> None:

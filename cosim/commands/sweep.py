@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_gate_logic_argument, add_json_argument, with_gate_logic
+from cosim.commands.common import add_command, arg, check_workers, shared, system_from_args
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -24,34 +24,33 @@ __all__ = ["register", "run"]
 
 def register(subparsers: Any) -> None:
     """Add the ``sweep`` parser to the ``cosim`` command line."""
-    p = subparsers.add_parser(
+    axes = [
+        arg("--f-pwm", default="100:100000:log:13", help="PWM frequencies [Hz] (axis spec)"),
+        arg("--u", default="0:1:0.1", help="damper commands [1] (axis spec)"),
+        arg(
+            "--param",
+            action="append",
+            metavar="NAME=VALUES",
+            help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
+        ),
+    ]
+    executor = [
+        shared("workers", help="local worker processes (default: one per core)"),
+        shared(
+            "scheduler", help="Dask scheduler address (tcp://host:port; default: local processes)"
+        ),
+    ]
+    out = arg("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")
+    no_figures = arg("--no-figures", action="store_true", help="do not write the figures")
+    system = shared("system", help="system name (`cosim models` lists them)")
+    add_command(
+        subparsers,
         "sweep",
+        run,
+        [system, *axes, *executor, out, no_figures, "no-progress", "json", "gate-logic"],
         help="PWM-frequency study: switched vs averaged over a grid (resumable)",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument("system", help="system name (`cosim models` lists them)")
-    p.add_argument("--f-pwm", default="100:100000:log:13", help="PWM frequencies [Hz] (axis spec)")
-    p.add_argument("--u", default="0:1:0.1", help="damper commands [1] (axis spec)")
-    p.add_argument(
-        "--param",
-        action="append",
-        metavar="NAME=VALUES",
-        help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
-    )
-    p.add_argument(
-        "--workers", type=int, default=None, help="local worker processes (default: one per core)"
-    )
-    p.add_argument(
-        "--scheduler",
-        default=None,
-        help="Dask scheduler address (tcp://host:port; default: local processes)",
-    )
-    p.add_argument("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")
-    p.add_argument("--no-figures", action="store_true", help="do not write the figures")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_json_argument(p)
-    add_gate_logic_argument(p)
-    p.set_defaults(func=run)
 
 
 def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, float]]:
@@ -74,14 +73,13 @@ def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, floa
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the sweep; returns the JSON summary."""
-    from cosim.commands.common import build_system, check_output_dir, finite
+    from cosim.commands.common import check_output_dir, finite
     from cosim.studies.pwm_study import ERROR_DEFINITIONS, error_table, plot_study, sweep
 
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers}; accepted: an integer >= 1")
+    check_workers(args)
     out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
     axes, fixed = _param_axes(args.param)
-    system = with_gate_logic(build_system(args.system, fixed), args)
+    system = system_from_args(args, fixed)
     if str(args.system).endswith(".toml"):
         from cosim.models.files import declared_parameters
 

@@ -1037,11 +1037,8 @@ def optimize(
     task = paper_task(system) if task is None else task
     model = _model(system, damper_scheme, task, compiled)
     problem = _Problem(model, task, scheme)
-    if u_max is not None and problem.u_index in problem.controls:
-        j = problem.controls.index(problem.u_index)
-        problem.upper[j] = min(problem.upper[j], float(u_max))
+    _cap_damper_command(problem, u_max)
     x0 = np.array([float(system.mechanism.initial.get(s, 0.0)) for s in model.states])
-    N = task.steps
     names = model.input_names
     warm = None
     if continuation and scheme == "hybrid" and control_map == "paper" and u_init is None:
@@ -1057,34 +1054,37 @@ def optimize(
             u_max=u_max,
         )
         u_init = np.column_stack([warm.commands[names[i]] for i in problem.controls])
-    if problem.m:
-        if u_init is None:
-            guess = np.array([task.initial_guess[names[i]] for i in problem.controls])
-            u_init = np.tile(guess, (N, 1))
-        u_init = np.clip(u_init, problem.lower, problem.upper)
-        sol = ilqr(
-            problem.dynamics,
-            problem,
-            x0,
-            u_init,
-            u_lower=problem.lower,
-            u_upper=problem.upper,
-            max_iterations=max_iterations,
-            tolerance=tolerance,
-            tol_grad=tol_grad,
+    z, record = _solve(problem, x0, u_init, max_iterations, tolerance, tol_grad)
+    if warm is not None:
+        record["wall_time"] += warm.wall_time
+        record["reason"] += (
+            f" (started from the smooth map's optimum, {warm.iterations} iterations)"
         )
-        z = np.array(sol.u)
-        record = {
-            "converged": sol.converged,
-            "iterations": sol.iterations,
-            "reason": sol.reason,
-            "gradient_norm": sol.gradient_norm,
-            "cost_history": np.array(sol.cost_history),
-            "wall_time": sol.wall_time,
-        }
-    else:
-        z = np.zeros((N, 0))
-        record = {
+    return _case(problem, control_map, x0, z, record)
+
+
+def _cap_damper_command(problem: _Problem, u_max: float | None) -> None:
+    """Lower the upper bound of the damper command ``u`` to ``u_max`` [1] (None: keep)."""
+    if u_max is not None and problem.u_index in problem.controls:
+        j = problem.controls.index(problem.u_index)
+        problem.upper[j] = min(problem.upper[j], float(u_max))
+
+
+def _solve(
+    problem: _Problem,
+    x0: FloatArray,
+    u_init: FloatArray | None,
+    max_iterations: int,
+    tolerance: float,
+    tol_grad: float,
+) -> tuple[FloatArray, dict[str, Any]]:
+    """The optimised controls ``(N, m)`` and the iLQR record (nothing to do when m = 0).
+
+    ``u_init`` None starts from the task's constant guess; it is clipped to the bounds.
+    """
+    N = problem.task.steps
+    if not problem.m:
+        return np.zeros((N, 0)), {
             "converged": True,
             "iterations": 0,
             "reason": "prescribed commands (nothing optimised)",
@@ -1092,14 +1092,71 @@ def optimize(
             "cost_history": np.zeros(0),
             "wall_time": 0.0,
         }
-    if warm is not None:
-        record["wall_time"] += warm.wall_time
-        record["reason"] += (
-            f" (started from the smooth map's optimum, {warm.iterations} iterations)"
-        )
+    names = problem.model.input_names
+    if u_init is None:
+        guess = np.array([problem.task.initial_guess[names[i]] for i in problem.controls])
+        u_init = np.tile(guess, (N, 1))
+    u_init = np.clip(u_init, problem.lower, problem.upper)
+    sol = ilqr(
+        problem.dynamics,
+        problem,
+        x0,
+        u_init,
+        u_lower=problem.lower,
+        u_upper=problem.upper,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        tol_grad=tol_grad,
+    )
+    return np.array(sol.u), {
+        "converged": sol.converged,
+        "iterations": sol.iterations,
+        "reason": sol.reason,
+        "gradient_norm": sol.gradient_norm,
+        "cost_history": np.array(sol.cost_history),
+        "wall_time": sol.wall_time,
+    }
+
+
+def _case(
+    problem: _Problem,
+    control_map: str,
+    x0: FloatArray,
+    z: FloatArray,
+    record: dict[str, Any],
+) -> OptimalCase:
+    """The `OptimalCase` of controls ``z`` from ``x0``: rollout, metrics and ``record``.
+
+    The record's last cost becomes the rollout's (the optimiser's own may differ by
+    round-off).
+    """
+    model, task = problem.model, problem.task
     x, V, cost = problem.rollout(x0, z)
     if problem.m:
         record["cost_history"] = np.append(record["cost_history"][:-1], cost)
+    return OptimalCase(
+        system=model.system,
+        scheme=problem.scheme,
+        control_map=control_map,
+        task=task,
+        t=np.arange(task.steps + 1) * task.dt,
+        x=x,
+        commands={name: V[:, i].copy() for i, name in enumerate(model.input_names)},
+        cost=float(cost),
+        optimised=bool(problem.m),
+        **_plan_metrics(problem, x, V),
+        state_names=[str(s) for s in model.states],
+        q_index=model.q_index,
+        **record,
+    )
+
+
+def _plan_metrics(problem: _Problem, x: FloatArray, V: FloatArray) -> dict[str, Any]:
+    """The plan's dense evaluation, energies [J], efficiency, reaching metrics and d̄'s.
+
+    The keywords ``dense``, ``metrics``, ``eta_bound`` and ``d_bar`` of `OptimalCase`.
+    """
+    model, task = problem.model, problem.task
     dense = _evaluate(problem, x, V)
     E, E_rege = float(dense["E"][-1]), float(dense["E_rege"][-1])
     metrics: dict[str, Any] = {
@@ -1117,21 +1174,9 @@ def optimize(
         "alpha": model.alpha,
         "friction": b,
     }
-    return OptimalCase(
-        system=model.system,
-        scheme=scheme,
-        control_map=control_map,
-        task=task,
-        t=np.arange(N + 1) * task.dt,
-        x=x,
-        commands={name: V[:, i].copy() for i, name in enumerate(names)},
-        cost=float(cost),
-        optimised=bool(problem.m),
-        dense=dense,
-        metrics=metrics,
-        eta_bound=model.alpha * model.d_bar2 / (model.d_bar2 + b),
-        d_bar=d_bar,
-        state_names=[str(s) for s in model.states],
-        q_index=model.q_index,
-        **record,
-    )
+    return {
+        "dense": dense,
+        "metrics": metrics,
+        "eta_bound": model.alpha * model.d_bar2 / (model.d_bar2 + b),
+        "d_bar": d_bar,
+    }

@@ -26,11 +26,10 @@ from cosim.errors import ParameterError
 from cosim.optimal.ilqr import (
     Dynamics,
     QuadraticizedCost,
-    _check_cost,
+    _checked_inputs,
     _first_step,
     _frozen,
     _projected_gradient_norm,
-    _validate_problem,
 )
 
 __all__ = ["ShootingResult", "direct_shooting", "rk4_discretize"]
@@ -222,14 +221,9 @@ def direct_shooting(
         or a non-finite initial rollout.
     """
     start = time.perf_counter()
-    x0_arr, u_arr, lower, upper = _validate_problem(x0, u_init, u_lower, u_upper)
-    _check_cost(cost)
-    if not callable(dynamics):
-        raise ParameterError(f"dynamics must be callable, got {type(dynamics).__name__}")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
-        raise ParameterError(f"max_iterations must be an int, got {max_iterations!r}")
-    if max_iterations < 1:
-        raise ParameterError(f"max_iterations must be >= 1, got {max_iterations!r}")
+    x0_arr, u_arr, lower, upper = _checked_inputs(
+        dynamics, cost, x0, u_init, u_lower, u_upper, max_iterations
+    )
     horizon, m = u_arr.shape
     _first_step(dynamics, x0_arr, u_arr[0])
     initial_cost, _, _ = _cost_and_gradient(dynamics, cost, x0_arr, u_arr)

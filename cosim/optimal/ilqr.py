@@ -576,9 +576,22 @@ def _frozen(a: ArrayLike) -> FloatArray:
     return arr
 
 
+def _checked_inputs(
+    dynamics, cost, x0, u_init, u_lower, u_upper, max_iterations
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The checks `ilqr` and `direct_shooting` share; ``x0, u_init, lower, upper`` as arrays."""
+    x0_arr, u_arr, lower, upper = _validate_problem(x0, u_init, u_lower, u_upper)
+    _check_cost(cost)
+    if not callable(dynamics):
+        raise ParameterError(f"dynamics must be callable, got {type(dynamics).__name__}")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
+        raise ParameterError(f"max_iterations must be an int, got {max_iterations!r}")
+    if max_iterations < 1:
+        raise ParameterError(f"max_iterations must be >= 1, got {max_iterations!r}")
+    return x0_arr, u_arr, lower, upper
+
+
 def _checked_options(
-    dynamics,
-    max_iterations,
     alphas,
     *,
     tolerance,
@@ -589,13 +602,7 @@ def _checked_options(
     regularization_factor,
     min_reduction_ratio,
 ) -> np.ndarray:
-    """Check `ilqr`'s options; return the line-search step sizes."""
-    if not callable(dynamics):
-        raise ParameterError(f"dynamics must be callable, got {type(dynamics).__name__}")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
-        raise ParameterError(f"max_iterations must be an int, got {max_iterations!r}")
-    if max_iterations < 1:
-        raise ParameterError(f"max_iterations must be >= 1, got {max_iterations!r}")
+    """Check `ilqr`'s own options; return the line-search step sizes."""
     for name, value in (
         ("tolerance", tolerance),
         ("tol_grad", tol_grad),
@@ -668,6 +675,105 @@ def _line_search(rollout, current_cost, alphas, expected_terms, min_reduction_ra
     return None
 
 
+@dataclass
+class _Progress:
+    """Where the iteration stands: the trajectory, its expansions, the gains, the record."""
+
+    traj: _Trajectory
+    running: list
+    final: FinalCostExpansion
+    gradient: FloatArray
+    grad_norm: float
+    feedforward: FloatArray
+    gains: FloatArray
+    history: list[float]
+    iterations: int = 0
+    converged: bool = False
+    reason: str = REASON_MAX_ITERATIONS
+
+    @classmethod
+    def initial(cls, dynamics, cost, x0, u_init, lower, upper) -> _Progress:
+        """The start from ``u_init``, with zero gains; refuses a non-finite rollout."""
+        traj = _rollout(dynamics, cost, x0, u_init, lower, upper)
+        if not np.isfinite(traj.cost):
+            raise ParameterError("u_init gives a non-finite trajectory or cost from x0")
+        expansion = _expansion(cost, traj, lower, upper, check=True)
+        horizon, m = u_init.shape
+        zeros = np.zeros((horizon, m)), np.zeros((horizon, m, x0.shape[0]))
+        return cls(traj, *expansion, *zeros, history=[traj.cost])
+
+    def result(self, regularization: float, wall_time: float) -> ILQRResult:
+        """The solver's answer from here (``wall_time`` [s])."""
+        return ILQRResult(
+            x=_frozen(self.traj.x),
+            u=_frozen(self.traj.u),
+            cost=float(self.traj.cost),
+            iterations=self.iterations,
+            converged=self.converged,
+            reason=self.reason,
+            cost_history=_frozen(self.history),
+            gradient=_frozen(self.gradient),
+            gradient_norm=self.grad_norm,
+            regularization=regularization,
+            wall_time=wall_time,
+            gains=_frozen(self.gains),
+        )
+
+    def accept(self, traj: _Trajectory, cost, lower: FloatArray, upper: FloatArray) -> None:
+        """Move to the accepted trajectory ``traj`` and expand the cost along it."""
+        self.traj = traj
+        self.history.append(traj.cost)
+        self.running, self.final, self.gradient, self.grad_norm = _expansion(
+            cost, traj, lower, upper, check=False
+        )
+
+
+def _iterate(dynamics, cost, x0, bounds, state: _Progress, reg: _Regularization, options):
+    """Run `ilqr`'s outer iterations from ``state`` until a stop; ``state`` records why.
+
+    ``options``: max_iterations, tolerance, tol_grad, alphas, min_reduction_ratio and
+    regularization_max, as `ilqr` takes them.
+    """
+    lower, upper = bounds
+    mu_max = options["regularization_max"]
+    for iteration in range(1, options["max_iterations"] + 1):
+        # Backward pass, raising mu until every Q_uu block is positive definite.
+        ok, ff_new, gains_new, expected_terms = _regularized_backward_pass(
+            state.traj, state.running, state.final, lower, upper, reg, state.feedforward, mu_max
+        )
+        if not ok:
+            state.reason = REASON_REGULARIZATION
+            return
+        state.iterations = iteration
+        state.feedforward, state.gains = ff_new, gains_new
+
+        # Backtracking line search on the feedforward step.
+        traj = state.traj
+        accepted = _line_search(
+            functools.partial(
+                _rollout, dynamics, cost, x0, traj.u, lower, upper, traj, state.gains, ff_new
+            ),
+            traj.cost,
+            options["alphas"],
+            expected_terms,
+            options["min_reduction_ratio"],
+        )
+        if accepted is None:
+            if reg.increase() > mu_max:
+                state.reason = REASON_REGULARIZATION
+                return
+            continue
+
+        reg.decrease()
+        state.accept(accepted, cost, lower, upper)
+        if state.grad_norm < options["tol_grad"]:
+            state.converged, state.reason = True, REASON_GRADIENT
+            return
+        if traj.cost - accepted.cost < options["tolerance"] * abs(traj.cost):
+            state.converged, state.reason = True, REASON_COST
+            return
+
+
 def ilqr(
     dynamics: Dynamics,
     cost: QuadraticizedCost,
@@ -734,11 +840,10 @@ def ilqr(
         rollout.
     """
     start = time.perf_counter()
-    x0_arr, u_arr, lower, upper = _validate_problem(x0, u_init, u_lower, u_upper)
-    _check_cost(cost)
+    x0_arr, u_arr, lower, upper = _checked_inputs(
+        dynamics, cost, x0, u_init, u_lower, u_upper, max_iterations
+    )
     alpha_list = _checked_options(
-        dynamics,
-        max_iterations,
         alphas,
         tolerance=tolerance,
         tol_grad=tol_grad,
@@ -749,78 +854,21 @@ def ilqr(
         min_reduction_ratio=min_reduction_ratio,
     )
 
-    horizon, m = u_arr.shape
-    n = x0_arr.shape[0]
-    traj = _rollout(dynamics, cost, x0_arr, u_arr, lower, upper)
-    if not np.isfinite(traj.cost):
-        raise ParameterError("u_init gives a non-finite trajectory or cost from x0")
-    running, final, gradient, grad_norm = _expansion(cost, traj, lower, upper, check=True)
-
+    state = _Progress.initial(dynamics, cost, x0_arr, u_arr, lower, upper)
     reg = _Regularization(
         float(regularization_init), float(regularization_factor), regularization_min
     )
-    history = [traj.cost]
-    feedforward = np.zeros((horizon, m))
-    gains = np.zeros((horizon, m, n))
-    converged = False
-    reason = REASON_MAX_ITERATIONS
-    iterations = 0
-    if grad_norm < tol_grad:
-        converged, reason = True, REASON_GRADIENT
-
-    # The initial guess may already be optimal (e.g. every control clamped).
-    budget = 0 if converged else max_iterations
-    for iteration in range(1, budget + 1):
-        # Backward pass, raising mu until every Q_uu block is positive definite.
-        ok, ff_new, gains_new, (dv1, dv2) = _regularized_backward_pass(
-            traj, running, final, lower, upper, reg, feedforward, regularization_max
-        )
-        if not ok:
-            reason = REASON_REGULARIZATION
-            break
-        iterations = iteration
-        feedforward, gains = ff_new, gains_new
-
-        # Backtracking line search on the feedforward step.
-        accepted = _line_search(
-            functools.partial(
-                _rollout, dynamics, cost, x0_arr, traj.u, lower, upper, traj, gains, feedforward
-            ),
-            traj.cost,
-            alpha_list,
-            (dv1, dv2),
-            min_reduction_ratio,
-        )
-        if accepted is None:
-            if reg.increase() > regularization_max:
-                reason = REASON_REGULARIZATION
-                break
-            continue
-
-        reg.decrease()
-        decrease_abs = traj.cost - accepted.cost
-        previous_cost = traj.cost
-        traj = accepted
-        history.append(traj.cost)
-        running, final, gradient, grad_norm = _expansion(cost, traj, lower, upper, check=False)
-        if grad_norm < tol_grad:
-            converged, reason = True, REASON_GRADIENT
-            break
-        if decrease_abs < tolerance * abs(previous_cost):
-            converged, reason = True, REASON_COST
-            break
-
-    return ILQRResult(
-        x=_frozen(traj.x),
-        u=_frozen(traj.u),
-        cost=float(traj.cost),
-        iterations=iterations,
-        converged=converged,
-        reason=reason,
-        cost_history=_frozen(history),
-        gradient=_frozen(gradient),
-        gradient_norm=grad_norm,
-        regularization=reg.mu,
-        wall_time=time.perf_counter() - start,
-        gains=_frozen(gains),
-    )
+    if state.grad_norm < tol_grad:
+        # The initial guess may already be optimal (e.g. every control clamped).
+        state.converged, state.reason = True, REASON_GRADIENT
+    else:
+        options = {
+            "max_iterations": max_iterations,
+            "tolerance": tolerance,
+            "tol_grad": tol_grad,
+            "alphas": alpha_list,
+            "min_reduction_ratio": min_reduction_ratio,
+            "regularization_max": regularization_max,
+        }
+        _iterate(dynamics, cost, x0_arr, (lower, upper), state, reg, options)
+    return state.result(reg.mu, time.perf_counter() - start)

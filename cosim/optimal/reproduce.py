@@ -23,7 +23,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -520,53 +520,22 @@ def reproduce(
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    opts = {"tolerance": 1e-6, "max_iterations": 80} if quick else {}
-    settings = {
-        "opts": opts,
-        "replay": replay,
-        "t_end": replay_t_end,
-        "f": list(frequencies),
-        "gate_logic": gate_logic,
-        "sensitivity": sensitivity,
-    }
-    store = CaseCache(out / CACHE_DIR, settings, enabled=cache)
-    bar = tqdm(
+    job = _Job(out, quick, replay, replay_t_end, frequencies, gate_logic, sensitivity)
+    job.store = CaseCache(out / CACHE_DIR, job.settings(), enabled=cache)
+    job.bar = tqdm(
         total=_steps(quick), unit="case", disable=None if progress_bar else True, leave=False
     )
-    say = _reporter(progress, bar)
-    state = {"rows": [], "smooth": [], "replay": [], "files": [], "resumed": 0}
+    job.say = _reporter(progress, job.bar)
     try:
-        job = SimpleNamespace(
-            out=out,
-            quick=quick,
-            opts=opts,
-            replay=replay,
-            t_end=replay_t_end,
-            frequencies=frequencies,
-            gate_logic=gate_logic,
-            sensitivity=sensitivity,
-            store=store,
-            bar=bar,
-            say=say,
-            state=state,
-        )
         for label, system in paper_systems(quick=quick):
             _one_system(job, label, system)
-        rows, smooth_rows, replay_rows, files = _write_tables(out, state)
-        # The paper's experiment (the damping test rig) at periodic steady state.
-        from cosim.models import paper
-        from cosim.studies.rig import rig_experiment
-
-        bar.set_postfix_str("test rig experiment")
-        us = (0.0, 0.2, 0.5, 0.8, 1.0) if quick else tuple(round(0.1 * k, 10) for k in range(11))
-        bench = paper.test_rig().with_gate_logic(gate_logic) if gate_logic else None
-        rig = rig_experiment(f_pwm=tuple(frequencies), us=us, system=bench)
-        rig_files = rig.write(out)
-        files += [Path(f).name for f in rig_files.values()]
-        bar.update()
-        say("test rig experiment written")
+        rows, smooth_rows, replay_rows, files = _write_tables(out, job.state)
+        rig = _rig_experiment(job)
+        files += [Path(f).name for f in rig.write(out).values()]
+        job.bar.update()
+        job.say("test rig experiment written")
     finally:
-        bar.close()
+        job.bar.close()
     summary = out / "summary.md"
     text = _summary_text(rows, smooth_rows, replay_rows, REPLAY_COLUMNS, quick, files)
     text += "\n## The damping test rig (paper's experiment)\n\n```\n" + rig.summary() + "\n```\n"
@@ -579,9 +548,56 @@ def reproduce(
         "files": files,
         "summary": str(summary),
         "out": str(out),
-        "resumed": state["resumed"],
+        "resumed": job.state["resumed"],
         "wall_time": time.perf_counter() - start,
     }
+
+
+@dataclass
+class _Job:
+    """One `reproduce` run: its settings, case cache, progress and the rows gathered."""
+
+    out: Path
+    quick: bool
+    replay: bool
+    t_end: float | None
+    frequencies: Sequence[float]
+    gate_logic: str | None
+    sensitivity: float | None
+    store: Any = None
+    bar: Any = None
+    say: Callable[[str], None] = print
+    state: dict[str, Any] = field(
+        default_factory=lambda: {"rows": [], "smooth": [], "replay": [], "files": [], "resumed": 0}
+    )
+
+    @property
+    def opts(self) -> dict[str, Any]:
+        """iLQR options of every case: looser and shorter for a quick run."""
+        return {"tolerance": 1e-6, "max_iterations": 80} if self.quick else {}
+
+    def settings(self) -> dict[str, Any]:
+        """Everything a cached case depends on beyond its key (see `CaseCache`)."""
+        return {
+            "opts": self.opts,
+            "replay": self.replay,
+            "t_end": self.t_end,
+            "f": list(self.frequencies),
+            "gate_logic": self.gate_logic,
+            "sensitivity": self.sensitivity,
+        }
+
+
+def _rig_experiment(job: _Job):
+    """The paper's experiment (the damping test rig) at periodic steady state."""
+    from cosim.models import paper
+    from cosim.studies.rig import rig_experiment
+
+    job.bar.set_postfix_str("test rig experiment")
+    quick_us = (0.0, 0.2, 0.5, 0.8, 1.0)
+    us = quick_us if job.quick else tuple(round(0.1 * k, 10) for k in range(11))
+    bench = paper.test_rig().with_gate_logic(job.gate_logic) if job.gate_logic else None
+    return rig_experiment(f_pwm=tuple(job.frequencies), us=us, system=bench)
 
 
 def _range_text(row: dict) -> str:
@@ -643,7 +659,7 @@ def _reporter(progress: Callable[[str], None] | None, bar: Any) -> Callable[[str
     return bar.write
 
 
-def _case(job: SimpleNamespace, key: str, compute: Callable, replay_of: Callable):
+def _case(job: _Job, key: str, compute: Callable, replay_of: Callable):
     """A case from the cache, or computed (then its replays) and stored; advances the bar."""
     job.bar.set_postfix_str(key)
     hit = job.store.load(key)
@@ -663,7 +679,7 @@ def _case(job: SimpleNamespace, key: str, compute: Callable, replay_of: Callable
     return case, rows
 
 
-def _add_eta_range(job: SimpleNamespace, label: str, scheme: str, case: Any) -> None:
+def _add_eta_range(job: _Job, label: str, scheme: str, case: Any) -> None:
     """The η range over plans within ``job.sensitivity`` of the optimum, on its row."""
     from cosim.optimal.sensitivity import eta_range
 
@@ -677,7 +693,7 @@ def _add_eta_range(job: SimpleNamespace, label: str, scheme: str, case: Any) -> 
     job.say(f"{label} {scheme}: eta range {100 * lo:.1f} to {100 * hi:.1f} %")
 
 
-def _one_system(job: SimpleNamespace, label: str, system: Any) -> None:
+def _one_system(job: _Job, label: str, system: Any) -> None:
     """The five cases of one system (and its extras): rows, figures, replays."""
 
     def replays(case):
@@ -748,22 +764,43 @@ def _one_system(job: SimpleNamespace, label: str, system: Any) -> None:
         job.state["files"].append(png.name)
 
 
+#: The columns of ``cases.csv`` that the summary's table of cases shows.
+SUMMARY_COLUMNS = [
+    c for c in CASE_COLUMNS if c not in ("map", "optimised", "reason", "gradient_norm", "wall_time")
+]
+#: The columns of ``smooth_map.csv`` that the summary shows.
+SMOOTH_COLUMNS = [
+    "system",
+    "map",
+    "converged",
+    "iterations",
+    "gradient_norm",
+    "cost",
+    "eta",
+    "overshoot",
+    "wall_time",
+]
+
+
 def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> str:
-    cols = [
-        "system",
-        "scheme",
-        "converged",
-        "iterations",
-        "cost",
-        "E",
-        "E_rege",
-        "E_net",
-        "eta",
-        "eta_bound",
-        "overshoot",
-        "time_to_target",
-        "final_error",
-    ]
+    """``summary.md`` but its rig section: the cases, the paper's η, smooth map, replays."""
+    text = _cases_section(rows)
+    if smooth_rows:
+        text += [
+            "## Smooth u → (D_r, D_d) map (hybrid)",
+            "",
+            _md_table(smooth_rows, SMOOTH_COLUMNS),
+        ]
+    if replay_rows:
+        text += _replay_section(replay_rows, replay_cols)
+    if quick:
+        text.append("*Quick run: pendulum only, no smooth-map comparison, looser tolerance.*")
+    text += ["", "Files: " + ", ".join(files), ""]
+    return "\n".join(text)
+
+
+def _cases_section(rows: list[dict[str, Any]]) -> list[str]:
+    """The table of cases and the paper's η statements beside ours, as markdown lines."""
     text = [
         "# Optimal reaching with the five damping cases (paper §Evaluation)",
         "",
@@ -779,7 +816,7 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
         "α·d̄2/(d̄2 + b). Overshoot [rad] beyond q*; time to target = entering the 2 % band "
         "for good.",
         "",
-        _md_table(rows, cols),
+        _md_table(rows, SUMMARY_COLUMNS),
         "## Beside the paper's statements",
         "",
     ]
@@ -799,56 +836,34 @@ def _summary_text(rows, smooth_rows, replay_rows, replay_cols, quick, files) -> 
         "authors did (a note in the paper's source).",
         "",
     ]
-    if smooth_rows:
-        text += [
-            "## Smooth u → (D_r, D_d) map (hybrid)",
-            "",
-            _md_table(
-                smooth_rows,
-                [
-                    "system",
-                    "map",
-                    "converged",
-                    "iterations",
-                    "gradient_norm",
-                    "cost",
-                    "eta",
-                    "overshoot",
-                    "wall_time",
-                ],
-            ),
-        ]
-    if replay_rows:
-        text += [
-            "## Replay of the plans through the circuit",
-            "",
-            "Switched: the full netlist (switch resistances, body diodes, avalanche "
-            "clamps, inductance) PWM-resolved at each frequency; averaged rows, when "
-            "present, are its duty-cycle average. The plan's values over the same span "
-            "stand beside each replay.",
-            "",
-            _md_table(replay_rows, replay_cols[:-2]),
-        ]
-        departs = [r for r in replay_rows if r.get("replay_departs")]
-        text += [
-            f"**Replays that depart from their plan** (|q_replay − q_plan| above "
-            f"{100 * DEPARTURE_Q_FRACTION:g} % of |q*| at some instant, or η off the plan's "
-            f"by more than {100 * DEPARTURE_ETA:g} points): "
-            + (
-                f"{len(departs)} of {len(replay_rows)}; their numbers describe the "
-                "circuit's run, not the plan."
-                if departs
-                else "none."
-            ),
-            "",
-            *(
-                f"- {r['system']} {r['scheme']}, {r['fidelity']} {r['f_pwm']:g} Hz: "
-                f"{r['departure']}."
-                for r in departs
-            ),
-            "",
-        ]
-    if quick:
-        text.append("*Quick run: pendulum only, no smooth-map comparison, looser tolerance.*")
-    text += ["", "Files: " + ", ".join(files), ""]
-    return "\n".join(text)
+    return text
+
+
+def _replay_section(replay_rows: list[dict[str, Any]], replay_cols: list[str]) -> list[str]:
+    """The replays' table and the ones that depart from their plan, as markdown lines."""
+    departs = [r for r in replay_rows if r.get("replay_departs")]
+    return [
+        "## Replay of the plans through the circuit",
+        "",
+        "Switched: the full netlist (switch resistances, body diodes, avalanche "
+        "clamps, inductance) PWM-resolved at each frequency; averaged rows, when "
+        "present, are its duty-cycle average. The plan's values over the same span "
+        "stand beside each replay.",
+        "",
+        _md_table(replay_rows, replay_cols[:-2]),
+        f"**Replays that depart from their plan** (|q_replay − q_plan| above "
+        f"{100 * DEPARTURE_Q_FRACTION:g} % of |q*| at some instant, or η off the plan's "
+        f"by more than {100 * DEPARTURE_ETA:g} points): "
+        + (
+            f"{len(departs)} of {len(replay_rows)}; their numbers describe the "
+            "circuit's run, not the plan."
+            if departs
+            else "none."
+        ),
+        "",
+        *(
+            f"- {r['system']} {r['scheme']}, {r['fidelity']} {r['f_pwm']:g} Hz: {r['departure']}."
+            for r in departs
+        ),
+        "",
+    ]

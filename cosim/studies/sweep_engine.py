@@ -766,16 +766,56 @@ def run_sweep(
     # Resume: points stored as ok are done; failed and missing ones are (re)computed.
     todo = [(pid, p) for p in grid.points() if (pid := grid.point_id(p)) not in records]
     skipped = grid.size - len(todo)
+    computed = _run_points(
+        function,
+        todo,
+        (points_dir, records),
+        (executor, workers, scheduler),
+        _progress_bar(grid.size, skipped, progress),
+    )
+    result = _collect(
+        store,
+        grid,
+        result_units,
+        records,
+        wall_time=time.perf_counter() - started,
+        skipped=skipped,
+        computed=computed,
+    )
+    errors = result.errors
+    if errors:
+        first = errors[0]
+        warnings.warn(
+            f"{len(errors)} of {grid.size} sweep points failed (first {first.point}: "
+            f"{first.message}); see SweepResult.errors",
+            PointErrorWarning,
+            stacklevel=2,
+        )
+    return result
 
+
+def _progress_bar(total: int, done: int, shown: bool):
+    """A tqdm bar over ``total`` points starting at ``done`` (hidden unless ``shown``)."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(
-        total=grid.size,
-        initial=skipped,
-        unit="pt",
-        desc="sweep",
-        disable=None if progress else True,
-    )
+    return tqdm(total=total, initial=done, unit="pt", desc="sweep", disable=None if shown else True)
+
+
+def _run_points(
+    function: Callable[..., Any],
+    todo: _Todo,
+    store: tuple[Path, dict[str, dict[str, Any]]],
+    where: tuple[str, int, Any],
+    bar: Any,
+) -> int:
+    """Evaluate ``todo`` and store each point as it finishes; returns how many were.
+
+    ``store`` is the points folder and the records by point id (updated); ``where`` the
+    checked executor, worker count and scheduler. The bar advances per point and is
+    closed at the end, also when the sweep is stopped.
+    """
+    points_dir, records = store
+    executor, workers, scheduler = where
     computed = 0
 
     def on_record(record: dict[str, Any]) -> None:
@@ -796,23 +836,4 @@ def run_sweep(
             _run_dask(function, todo, on_record, scheduler)
     finally:
         bar.close()
-
-    result = _collect(
-        store,
-        grid,
-        result_units,
-        records,
-        wall_time=time.perf_counter() - started,
-        skipped=skipped,
-        computed=computed,
-    )
-    errors = result.errors
-    if errors:
-        first = errors[0]
-        warnings.warn(
-            f"{len(errors)} of {grid.size} sweep points failed (first {first.point}: "
-            f"{first.message}); see SweepResult.errors",
-            PointErrorWarning,
-            stacklevel=2,
-        )
-    return result
+    return computed

@@ -61,6 +61,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -616,16 +617,47 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         Figure name to `matplotlib.figure.Figure`, and ``"files"`` (name to path) when
         `out` is given.
     """
-    import matplotlib.pyplot as plt
-
     frame = _frame(data).sort_values("f_pwm")
     others = _series_columns(frame)
     groups = list(frame.groupby(others)) if others else [((), frame)]
-    colours = series_colours(len(groups))
+    series = _Series(groups, series_colours(len(groups)), others)
+    figs: dict[str, Any] = _error_figures(series)
+    figs["losses_vs_f_pwm"] = _loss_figure(series)
+    figs["regen_fraction_vs_f_pwm"] = _regen_figure(series)
+    figs["wall_time_vs_f_pwm"] = _wall_time_figure(series, frame)
+    if out is not None:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        files = {}
+        for name, fig in figs.items():
+            path = folder / f"{name}.png"
+            fig.savefig(path, dpi=110, bbox_inches="tight")
+            files[name] = str(path)
+        figs["files"] = files
+    return figs
 
-    def label(key: Any) -> str:
+
+@dataclass(frozen=True)
+class _Series:
+    """The study's series (one per value of the axes beside f_pwm), their colours, names."""
+
+    groups: list[tuple[Any, Any]]
+    colours: list[Any]
+    others: list[str]
+
+    def label(self, key: Any) -> str:
+        """``"u = 0.5, load.resistance = 25"`` for a group key."""
         key = key if isinstance(key, tuple) else (key,)
-        return ", ".join(f"{n} = {v:g}" for n, v in zip(others, key, strict=True))
+        return ", ".join(f"{n} = {v:g}" for n, v in zip(self.others, key, strict=True))
+
+    def coloured(self):
+        """``((key, group), colour)`` pairs."""
+        return zip(self.groups, self.colours, strict=True)
+
+
+def _error_figures(series: _Series) -> dict[str, Any]:
+    """The averaged model's errors in d and in P_load/ω² against f_pwm and f_pwm·L/R."""
+    import matplotlib.pyplot as plt
 
     figs: dict[str, Any] = {}
     for name, x, xlabel in (
@@ -633,9 +665,10 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         ("errors_vs_f_L_over_R", "f_pwm_L_over_R", "f_pwm · L/R [1]"),
     ):
         fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-        for (key, g), c in zip(groups, colours, strict=True):
-            axes[0].plot(g[x], 100 * g["err_damping"], "o-", color=c, label=label(key))
-            axes[1].plot(g[x], 100 * g["err_p_load_over_speed2"], "o-", color=c, label=label(key))
+        for (key, g), c in series.coloured():
+            label = series.label(key)
+            axes[0].plot(g[x], 100 * g["err_damping"], "o-", color=c, label=label)
+            axes[1].plot(g[x], 100 * g["err_p_load_over_speed2"], "o-", color=c, label=label)
         for ax, what in zip(axes, ("d", "mean(P_load)/mean(ω)²"), strict=True):
             ax.set_xscale("log")
             # Errors span 0.1 % to 10⁴ %: linear within ±1 %, logarithmic beyond.
@@ -648,10 +681,17 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         axes[0].set_title("averaged model vs switched circuit (grey: ±5 %)")
         fig.tight_layout()
         figs[name] = fig
+    return figs
 
-    fig, axes = plt.subplots(1, len(groups), sharey=True, figsize=(4 * len(groups), 3.6))
+
+def _loss_figure(series: _Series):
+    """Mean loss power by kind against f_pwm, one panel per series (dashed: averaged)."""
+    import matplotlib.pyplot as plt
+
+    n = len(series.groups)
+    fig, axes = plt.subplots(1, n, sharey=True, figsize=(4 * n, 3.6))
     axes = np.atleast_1d(axes)
-    for ax, (key, g) in zip(axes, groups, strict=True):
+    for ax, (key, g) in zip(axes, series.groups, strict=True):
         for kind in LOSS_KINDS:
             col = f"loss_{kind}_switched"
             if np.nanmax(np.abs(g[col])) > 0:
@@ -660,26 +700,37 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=1e-4)
         ax.set_xlabel("f_pwm [Hz]")
-        ax.set_title(label(key) or "losses", fontsize=9)
+        ax.set_title(series.label(key) or "losses", fontsize=9)
     axes[0].set_ylabel("mean loss power [W] (dashed: averaged)")
     legend_outside(axes[-1])
     fig.tight_layout()
-    figs["losses_vs_f_pwm"] = fig
+    return fig
+
+
+def _regen_figure(series: _Series):
+    """The regenerated fraction of the generated power against f_pwm."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for (key, g), c in zip(groups, colours, strict=True):
-        ax.plot(g["f_pwm"], g["regen_fraction_switched"], "o-", color=c, label=label(key))
+    for (key, g), c in series.coloured():
+        ax.plot(g["f_pwm"], g["regen_fraction_switched"], "o-", color=c, label=series.label(key))
         ax.plot(g["f_pwm"], g["regen_fraction_averaged"], "--", color=c)
     ax.set_xscale("log")
     ax.set_xlabel("f_pwm [Hz]")
     ax.set_ylabel("P_rege / P_generated [1] (dashed: averaged)")
     legend_outside(ax)
     fig.tight_layout()
-    figs["regen_fraction_vs_f_pwm"] = fig
+    return fig
+
+
+def _wall_time_figure(series: _Series, frame: Any):
+    """Wall time per point [s] against f_pwm: switched per series, averaged and whole."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for (key, g), c in zip(groups, colours, strict=True):
-        ax.plot(g["f_pwm"], g["wall_time_switched"], "o-", color=c, label=f"switched, {label(key)}")
+    for (key, g), c in series.coloured():
+        label = f"switched, {series.label(key)}"
+        ax.plot(g["f_pwm"], g["wall_time_switched"], "o-", color=c, label=label)
     ax.plot(frame["f_pwm"], frame["wall_time_averaged"], "k.", label="averaged (all points)")
     if "wall_time" in frame:
         ax.plot(frame["f_pwm"], frame["wall_time"], "kx", label="whole point (all points)")
@@ -689,15 +740,4 @@ def plot_study(data: Any, out: str | os.PathLike[str] | None = None) -> dict[str
     ax.set_ylabel("wall time per point [s]")
     legend_outside(ax)
     fig.tight_layout()
-    figs["wall_time_vs_f_pwm"] = fig
-
-    if out is not None:
-        folder = Path(out)
-        folder.mkdir(parents=True, exist_ok=True)
-        files = {}
-        for name, fig in figs.items():
-            path = folder / f"{name}.png"
-            fig.savefig(path, dpi=110, bbox_inches="tight")
-            files[name] = str(path)
-        figs["files"] = files
-    return figs
+    return fig

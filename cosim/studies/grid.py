@@ -76,24 +76,14 @@ def _key(value: Any) -> str:
     return f"{float(value) + 0.0:.{_SIGNIFICANT_DIGITS}g}"
 
 
-def _parse_float(name: str, spec: str, text: str, what: str) -> float:
+def _parse_number(name: str, spec: str, text: str, what: str, number: type = float) -> Any:
+    """``text`` as a finite ``number`` (float, or Decimal for exact steps)."""
     text = text.strip()
     try:
-        value = float(text)
-    except ValueError:
+        value = number(text)
+    except (ValueError, InvalidOperation):
         raise _fail(name, spec, f"{what} {text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise _fail(name, spec, f"{what} {text!r} is not finite")
-    return value
-
-
-def _parse_decimal(name: str, spec: str, text: str, what: str) -> Decimal:
-    text = text.strip()
-    try:
-        value = Decimal(text)
-    except InvalidOperation:
-        raise _fail(name, spec, f"{what} {text!r} is not a number") from None
-    if not value.is_finite():
+    if not (value.is_finite() if isinstance(value, Decimal) else math.isfinite(value)):
         raise _fail(name, spec, f"{what} {text!r} is not finite")
     return value
 
@@ -120,9 +110,9 @@ def _check_unique(name: str, spec: str, values: np.ndarray) -> np.ndarray:
 def _parse_step(name: str, spec: str, parts: list[str]) -> np.ndarray:
     # Decimal arithmetic: 0:1:0.1 must give 1.0 as its last value and 0.3 as float("0.3"),
     # which float arithmetic (numpy.arange) does not guarantee.
-    start = _parse_decimal(name, spec, parts[0], "start")
-    stop = _parse_decimal(name, spec, parts[1], "stop")
-    step = _parse_decimal(name, spec, parts[2], "step")
+    start = _parse_number(name, spec, parts[0], "start", Decimal)
+    stop = _parse_number(name, spec, parts[1], "stop", Decimal)
+    step = _parse_number(name, spec, parts[2], "step", Decimal)
     if step <= 0:
         raise _fail(name, spec, "step must be > 0")
     if stop < start:
@@ -135,8 +125,8 @@ def _parse_step(name: str, spec: str, parts: list[str]) -> np.ndarray:
 
 
 def _parse_spaced(name: str, spec: str, parts: list[str]) -> np.ndarray:
-    start = _parse_float(name, spec, parts[0], "start")
-    stop = _parse_float(name, spec, parts[1], "stop")
+    start = _parse_number(name, spec, parts[0], "start")
+    stop = _parse_number(name, spec, parts[1], "stop")
     kind = parts[2].strip().lower()
     count = _parse_count(name, spec, parts[3])
     if stop < start:
@@ -185,7 +175,7 @@ def parse_axis(name: str, spec: str) -> np.ndarray:
         items = text.split(",")
         if any(not item.strip() for item in items):
             raise _fail(name, spec, "empty list item")
-        values = np.array([_parse_float(name, spec, item, "value") for item in items])
+        values = np.array([_parse_number(name, spec, item, "value") for item in items])
         return _check_unique(name, spec, values)
     if ":" in text:
         parts = text.split(":")
@@ -194,7 +184,7 @@ def parse_axis(name: str, spec: str) -> np.ndarray:
         if len(parts) == 4 and parts[2].strip().lower() in ("lin", "log"):
             return _parse_spaced(name, spec, parts)
         raise _fail(name, spec, "not a known range form")
-    return np.array([_parse_float(name, spec, text, "value")])
+    return np.array([_parse_number(name, spec, text, "value")])
 
 
 def point_id(point: Mapping[str, Any]) -> str:

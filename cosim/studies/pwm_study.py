@@ -164,9 +164,9 @@ def averaged_steady_state(
     Parameters
     ----------
     system : System
-        The system.
+        The system, run at the averaged fidelity; its shaft must settle.
     u : float
-        Damper command [1].
+        Damper command [1], held.
     span : float
         Length of each run [s]; a run that is not steady is continued from its end.
     tol : float

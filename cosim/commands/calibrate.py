@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_file, shared
+from cosim.commands.common import add_command, arg, check_output_file, options_of, shared
 
 __all__ = ["register", "run"]
 
@@ -47,12 +47,7 @@ def run(args) -> dict[str, Any]:
     target = Path(args.model_file) if args.model_file else data.path / "fitted.toml"
     check_output_file(target, "--model-file")
     cal = calibrate(
-        data,
-        names,
-        holdout=args.holdout,
-        seed=args.seed,
-        fidelity=args.fidelity,
-        model_file=target,
+        data, names, model_file=target, **options_of(args, "holdout", "seed", "fidelity")
     )
     out = cal.to_dict()
     if not args.json:

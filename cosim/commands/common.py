@@ -31,6 +31,7 @@ __all__ = [
     "build_system",
     "system_from_args",
     "check_workers",
+    "options_of",
     "finite",
     "parse_frequencies",
     "with_gate_logic",
@@ -192,6 +193,11 @@ def system_from_args(args: argparse.Namespace, params: dict[str, float] | None =
     if params is None:
         params = parse_params(getattr(args, "param", None))
     return with_gate_logic(build_system(args.system, params), args)
+
+
+def options_of(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """``{name: args.name}``: the options a command passes on under their own names."""
+    return {name: getattr(args, name) for name in names}
 
 
 def check_workers(args: argparse.Namespace) -> None:

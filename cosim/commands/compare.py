@@ -22,6 +22,7 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> None:
     """Add the ``compare`` parser."""
+    window = arg("--window", type=float, default=0.2, help="final fraction for averages [1]")
     own_f_pwm = arg(
         "--f-pwm",
         default=None,
@@ -34,7 +35,6 @@ def register(subparsers) -> None:
         metavar="STATE=VALUE",
         help="initial state [SI], e.g. shaft.speed=18 (the same for both runs)",
     )
-    window = arg("--window", type=float, default=0.2, help="final fraction for averages [1]")
     add_command(
         subparsers,
         "compare",

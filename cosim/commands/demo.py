@@ -11,15 +11,13 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> None:
     """Add the ``demo`` parser."""
+    out = arg("--out", default="report", help="report folder")
+    quick = arg("--quick", action="store_true", help="fewer points (for tests)")
     add_command(
         subparsers,
         "demo",
         run,
-        [
-            arg("--out", default="report", help="report folder"),
-            arg("--quick", action="store_true", help="fewer points (for tests)"),
-            shared("json", help="print one JSON object"),
-        ],
+        [out, quick, shared("json", help="print one JSON object")],
         help="the main job: the rig's d(u), P_rege(u) and averaged vs switched",
     )
 

@@ -5,15 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import (
-    add_command,
-    arg,
-    check_output_dir,
-    check_workers,
-    finite,
-    shared,
-    system_from_args,
-)
+from cosim.commands.common import add_command, arg, shared
 
 __all__ = ["register", "run"]
 
@@ -46,6 +38,7 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Run (or resume) the study; returns the recommendations and the files."""
+    from cosim.commands.common import check_output_dir, check_workers, finite, system_from_args
     from cosim.errors import ParameterError
     from cosim.studies.design import design
 

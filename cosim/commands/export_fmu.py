@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_command, arg, system_from_args
+from cosim.commands.common import add_command, arg, options_of, system_from_args
 
 __all__ = ["register", "run"]
 
@@ -42,14 +42,7 @@ def run(args) -> dict[str, Any]:
 
     output = check_output_file(args.output, "--output")
     system = system_from_args(args)
-    path = export(
-        system,
-        output,
-        fidelity=args.fidelity,
-        fmi=args.fmi,
-        interface=args.interface,
-        kind=args.kind,
-    )
+    path = export(system, output, **options_of(args, "fidelity", "fmi", "interface", "kind"))
     out = {
         "fmu": str(path),
         "bytes": path.stat().st_size,

@@ -39,6 +39,7 @@ Control = Literal["fixed", "gate", "diode"]
 Role = Literal[
     "winding",
     "channel",
+    "limiter",
     "body_diode",
     "avalanche",
     "diode",

@@ -32,7 +32,7 @@ DELIVERED_ROLES: tuple[str, ...] = ("load", "storage")
 #: Dissipation kinds reported by the studies, with the branch roles each one sums.
 LOSS_KINDS: dict[str, tuple[str, ...]] = {
     "winding": ("winding",),
-    "channel": ("channel",),
+    "channel": ("channel", "limiter"),  # a MOSFET's conduction limit is its channel's
     "diode": ("body_diode", "diode"),
     "avalanche": ("avalanche",),
 }

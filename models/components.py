@@ -27,6 +27,7 @@ __all__ = [
     "Battery",
     "Supercapacitor",
     "MosfetRatings",
+    "SATURATION_RESISTANCE_FRACTION",
 ]
 
 INF = math.inf
@@ -300,6 +301,11 @@ class MosfetRatings:
         Leakage of channel, diode and clamp when blocking [Ω].
     source : str
         Datasheet reference.
+    saturation_current : float, optional
+        Conduction limit of the channel set by the gate drive [A] (see `Mosfet`); None:
+        fully enhanced, no limit.
+    saturation_resistance : float, optional
+        Output resistance of the channel while limited [Ω] (see `Mosfet`).
     """
 
     def __init__(
@@ -311,6 +317,8 @@ class MosfetRatings:
         avalanche_resistance: float = 1.0,
         off_resistance: float = 1e6,
         source: str = "",
+        saturation_current: float | None = None,
+        saturation_resistance: float | None = None,
     ) -> None:
         self.on_resistance = on_resistance
         self.breakdown_voltage = breakdown_voltage
@@ -319,6 +327,36 @@ class MosfetRatings:
         self.avalanche_resistance = avalanche_resistance
         self.off_resistance = off_resistance
         self.source = source
+        self.saturation_current = saturation_current
+        self.saturation_resistance = saturation_resistance
+
+    def with_limit(
+        self, saturation_current: float | None, saturation_resistance: float | None = None
+    ) -> MosfetRatings:
+        """A copy of these ratings with a conduction limit (None: without one).
+
+        Parameters
+        ----------
+        saturation_current : float or None
+            I_sat [A].
+        saturation_resistance : float, optional
+            Output resistance while limited [Ω]; default: see `Mosfet`.
+        """
+        return MosfetRatings(
+            self.on_resistance,
+            self.breakdown_voltage,
+            self.body_diode_voltage,
+            self.body_diode_resistance,
+            self.avalanche_resistance,
+            self.off_resistance,
+            self.source,
+            saturation_current,
+            saturation_resistance,
+        )
+
+
+#: Default output resistance of a limited channel, as a fraction of its leakage R_off.
+SATURATION_RESISTANCE_FRACTION = 1e-2
 
 
 class Mosfet(_Base):
@@ -328,6 +366,30 @@ class Mosfet(_Base):
     conducts from source to drain (N-channel) or drain to source (P-channel). The
     avalanche clamp conducts the other way once |V_DS| exceeds V_(BR)DSS, through its
     dynamic resistance.
+
+    **Conduction limit** (``saturation_current`` set): a gate drive that leaves the
+    channel short of full enhancement caps its forward current (drain to source for
+    N-channel, source to drain for P-channel) at I_sat = K (V_GS − V_th)² / 2, beyond
+    which it has the output resistance R_s. The limit is made of the netlist's own
+    primitives, so every engine, the ledger, the FMU and the ngspice export derive it
+    with no rule of its own: in series with the channel, through an internal node, a
+    Norton source (a resistive branch ``R_s`` with EMF ``−R_s I_0``) in parallel with an
+    ideal-diode branch against the forward current. Below I_sat the diode carries
+    the difference and the limiter is a resistance ρ = r_d ‖ R_s (r_d = R_DS(on) / 2, the
+    diode's slope; its EMF −r_d I_0 makes it passive), which the channel's own resistance
+    gives back (R_DS(on) − ρ), so the MOSFET conducts exactly as without the limit. At
+    I_sat (``I_0 = I_sat R_s / (R_s + r_d)`` puts the knee there) the diode blocks and the
+    current rises only as ``v / R_s`` (plus the blocking diode's leakage ``v / R_off``).
+    Both limiter branches have the role ``"limiter"``: the ledger books their power
+    with the channel's dissipation.
+
+    The default ``R_s = R_off / 100`` (10 kΩ for the 1 MΩ leakage of the presets) keeps
+    the plateau flat (0.1 mA per volt across the limiter) and the leakage's share of
+    its slope at 1 %; its fast mode, ``L / R_s`` (0.14 µs with the A-max 22's 1.37 mH),
+    is a hundred times slower than the nanosecond modes the blocking leakages already
+    put in every configuration, which the exact propagator solves in closed form and the
+    averaged engine (L → 0) does not see. Real power MOSFETs near threshold have output
+    resistances of kΩ to tens of kΩ at milliamperes (1 / (λ I_D), λ ≈ 0.01 /V).
 
     Parameters
     ----------
@@ -339,6 +401,10 @@ class Mosfet(_Base):
         Datasheet figures.
     polarity : {"n", "p"}
         Channel type.
+    saturation_current : float, optional
+        I_sat [A], > 0 (default: the ratings'; None there: no limit).
+    saturation_resistance : float, optional
+        R_s [Ω], in (R_DS(on), R_off] (default: the ratings', else ``R_off / 100``).
     """
 
     def __init__(
@@ -350,6 +416,8 @@ class Mosfet(_Base):
         ratings: MosfetRatings,
         *,
         polarity: str = "n",
+        saturation_current: float | None = None,
+        saturation_resistance: float | None = None,
     ) -> None:
         super().__init__(name, (drain, source))
         if polarity not in ("n", "p"):
@@ -357,6 +425,7 @@ class Mosfet(_Base):
         src = ratings.source
         self.gate = gate
         self.polarity = polarity
+        self.ratings = ratings
         self.Ron = self._param("on_resistance", ratings.on_resistance, "Ω", "R_DS(on)", src)
         self.Roff = self._param(
             "off_resistance", ratings.off_resistance, "Ω", "blocking leakage resistance", src
@@ -378,25 +447,20 @@ class Mosfet(_Base):
         self.Rsd = self._param(
             "body_diode_resistance", ratings.body_diode_resistance, "Ω", "body-diode slope", src
         )
+        if saturation_current is None and saturation_resistance is None:
+            saturation_current = ratings.saturation_current
+            saturation_resistance = ratings.saturation_resistance
+        #: ``(I_sat, R_s)`` symbols of the conduction limit, or None (fully enhanced).
+        self.limit = _declare_limit(self, ratings, saturation_current, saturation_resistance)
 
     def branches(self) -> list[Branch]:
         d, s = self.nodes
         # N-channel: body diode source -> drain, clamp drain -> source; P-channel mirrored.
         fwd, rev = ((s, d), (d, s)) if self.polarity == "n" else ((d, s), (s, d))
         n = self.name
+        zero = sp.Integer(0)
         return [
-            Branch(
-                f"{n}.channel",
-                d,
-                s,
-                "resistive",
-                "channel",
-                n,
-                control="gate",
-                resistance=(self.Roff, self.Ron),
-                emf=(sp.Integer(0), sp.Integer(0)),
-                gate=self.gate,
-            ),
+            *self._channel(),
             Branch(
                 f"{n}.body_diode",
                 fwd[0],
@@ -406,7 +470,7 @@ class Mosfet(_Base):
                 n,
                 control="diode",
                 resistance=(self.Roff, self.Rsd),
-                emf=(sp.Integer(0), self.Vsd),
+                emf=(zero, self.Vsd),
             ),
             Branch(
                 f"{n}.avalanche",
@@ -417,13 +481,106 @@ class Mosfet(_Base):
                 n,
                 control="diode",
                 resistance=(self.Roff, self.Rav),
-                emf=(sp.Integer(0), self.Vbr),
+                emf=(zero, self.Vbr),
             ),
         ]
+
+    def _channel(self) -> list[Branch]:
+        """The channel (branch drain -> source) and, with a conduction limit, its limiter."""
+        (d, s), n, zero = self.nodes, self.name, sp.Integer(0)
+        if self.limit is None:
+            ends, r_on, e_on, limiter = (d, s), self.Ron, zero, []
+        else:
+            i_sat, r_s = self.limit
+            r_d = self.Ron / 2
+            rho = r_d * r_s / (r_d + r_s)
+            m = f"{n}.limiter"
+            # The limiter sits at the end the forward current leaves by (N: the source);
+            # the channel's EMF cancels the limiter's offset -rho I_sat, in either gate
+            # state, along the forward current.
+            if self.polarity == "n":
+                ends, far, e_on = (d, m), s, rho * i_sat
+            else:
+                ends, far, e_on = (m, s), d, -rho * i_sat
+            r_on = self.Ron - rho
+            limiter = [
+                Branch(
+                    f"{n}.saturation",
+                    m,
+                    far,
+                    "resistive",
+                    "limiter",
+                    n,
+                    resistance=(r_s,),
+                    emf=(-r_s * i_sat,),
+                ),
+                Branch(
+                    f"{n}.limit_diode",
+                    far,
+                    m,
+                    "resistive",
+                    "limiter",
+                    n,
+                    control="diode",
+                    resistance=(self.Roff, r_d),
+                    emf=(zero, zero),
+                ),
+            ]
+        channel = Branch(
+            f"{n}.channel",
+            *ends,
+            "resistive",
+            "channel",
+            n,
+            control="gate",
+            resistance=(self.Roff, r_on),
+            emf=(e_on, e_on),
+            gate=self.gate,
+        )
+        return [channel, *limiter]
+
+
+def _declare_limit(
+    part: _Base,
+    ratings: MosfetRatings,
+    saturation_current: float | None,
+    saturation_resistance: float | None,
+) -> tuple[sp.Symbol, sp.Symbol] | None:
+    """Declare I_sat [A] and R_s [Ω] on ``part``; None when it has no conduction limit."""
+    if saturation_current is None:
+        if saturation_resistance is not None:
+            raise ParameterError(
+                f"{part.name}.saturation_resistance = {saturation_resistance!r} needs a "
+                "saturation_current (the conduction limit it is the slope of)"
+            )
+        return None
+    src = ratings.source
+    r_s = (
+        SATURATION_RESISTANCE_FRACTION * ratings.off_resistance
+        if saturation_resistance is None
+        else saturation_resistance
+    )
+    i_sat = part._param(
+        "saturation_current", saturation_current, "A", "channel conduction limit (gate drive)", src
+    )
+    r_sym = part._param(
+        "saturation_resistance",
+        r_s,
+        "Ω",
+        "channel output resistance while limited",
+        src if saturation_resistance is not None else "cosim choice: R_off / 100",
+        lower=ratings.on_resistance,
+        upper=ratings.off_resistance,
+    )
+    return i_sat, r_sym
 
 
 class BidirectionalSwitch(_Base):
     """Two N-channel MOSFETs back to back (common source): blocks both polarities.
+
+    Both MOSFETs share the gate drive, hence one conduction limit
+    (``<name>.saturation_current``, ``<name>.saturation_resistance``): the one carrying
+    forward (drain-to-source) current limits it.
 
     Parameters
     ----------
@@ -432,21 +589,27 @@ class BidirectionalSwitch(_Base):
     gate : str
         Gate signal driving both MOSFETs.
     ratings : MosfetRatings
-        Datasheet figures of each MOSFET.
+        Datasheet figures of each MOSFET (with its conduction limit, if any).
     """
 
     def __init__(self, name: str, a: str, b: str, gate: str, ratings: MosfetRatings) -> None:
         super().__init__(name, (a, b))
         mid = f"{name}.common_source"
-        self.q1 = Mosfet(f"{name}_Q1", a, mid, gate, ratings)
-        self.q2 = Mosfet(f"{name}_Q2", b, mid, gate, ratings)
+        bare = ratings.with_limit(None)
+        self.q1 = Mosfet(f"{name}_Q1", a, mid, gate, bare)
+        self.q2 = Mosfet(f"{name}_Q2", b, mid, gate, bare)
         self.gate = gate
+        self.ratings = ratings
+        limit = _declare_limit(
+            self, ratings, ratings.saturation_current, ratings.saturation_resistance
+        )
+        self.q1.limit = self.q2.limit = limit
 
     def branches(self) -> list[Branch]:
         return self.q1.branches() + self.q2.branches()
 
     def parameters(self) -> list[Parameter]:
-        return self.q1.parameters() + self.q2.parameters()
+        return self.q1.parameters() + self.q2.parameters() + list(self._params.values())
 
 
 class DCMotor(_Base):

@@ -10,17 +10,19 @@ are P-channel MOSFETs whose body diodes form the low side of a rectifier bridge
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import sympy as sp
 from cosim.models.components import BidirectionalSwitch, DCMotor, Mosfet, MosfetRatings
 
-from cosim.circuit import Element
+from cosim.circuit import Circuit, Element
 from cosim.control import Window
 from cosim.errors import ParameterError
+from cosim.system import System
 
 __all__ = [
     "hybrid_bridge",
+    "limit_conduction",
     "bridge_gate_logic",
     "GateTable",
     "GATE_LOGICS",
@@ -95,6 +97,57 @@ def hybrid_bridge(
         Mosfet("S4", "Y", "B", "S4", s34, polarity="p"),
         storage,
     ]
+
+
+def limit_conduction(
+    system: System,
+    saturation_current: float,
+    saturation_resistance: float | None = None,
+    *,
+    switches: tuple[str, ...] = ("S1", "S2"),
+) -> System:
+    """A copy of ``system`` whose bridge switches ``switches`` have a conduction limit.
+
+    An under-driven gate caps a MOSFET's forward current at I_sat (see `Mosfet`). By
+    default the limit goes on S1 and S2, the switches the regenerated current passes
+    through in every gate logic (S3, S4 carry it in their body-diode direction).
+
+    Parameters
+    ----------
+    system : System
+        A system on the hybrid bridge (or any with MOSFET elements of these names).
+    saturation_current : float
+        I_sat of each switch [A], > 0 (parameters ``<switch>.saturation_current``).
+    saturation_resistance : float, optional
+        Output resistance while limited [Ω] (default: see `Mosfet`).
+    switches : tuple of str
+        Names of the `BidirectionalSwitch` or `Mosfet` elements to limit.
+
+    Returns
+    -------
+    System
+        The same system (parameters, overrides, control) with the limited switches.
+    """
+    by_name = {e.name: e for e in system.circuit.elements}
+    for name in switches:
+        if not isinstance(by_name.get(name), BidirectionalSwitch | Mosfet):
+            raise ParameterError(
+                f"switches: {name!r} is not a MOSFET element of {system.name!r}; accepted: "
+                + ", ".join(
+                    n for n, e in by_name.items() if isinstance(e, BidirectionalSwitch | Mosfet)
+                )
+            )
+
+    def limited(e: Element) -> Element:
+        if e.name not in switches:
+            return e
+        ratings = e.ratings.with_limit(saturation_current, saturation_resistance)
+        if isinstance(e, BidirectionalSwitch):
+            return BidirectionalSwitch(e.name, *e.nodes, e.gate, ratings)
+        return Mosfet(e.name, *e.nodes, e.gate, ratings, polarity=e.polarity)
+
+    circuit = Circuit([limited(e) for e in system.circuit.elements], ground=system.circuit.ground)
+    return replace(system, circuit=circuit)
 
 
 # -- gate tables ---------------------------------------------------------------------------

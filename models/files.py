@@ -270,6 +270,8 @@ _RATING_FIELDS = (
     "body_diode_resistance",
     "avalanche_resistance",
     "off_resistance",
+    "saturation_current",  # optional conduction limit [A] (gate drive), see `Mosfet`
+    "saturation_resistance",  # its output resistance [Ω]
 )
 
 #: Element type -> (class, node names, numeric fields, text fields). Numeric fields take a

@@ -6,7 +6,9 @@ model cannot drift from the definition the cosim engines use. Mapping of the pri
 
 - **resistive, fixed**: a voltage source carrying the branch EMF (zero-volt when none; it
   doubles as the branch ammeter) in series with ``R``. A back-EMF or time-dependent EMF
-  becomes a behavioural source ``B ... V=k*n*v(speed)`` behind a zero-volt ammeter.
+  becomes a behavioural source ``B ... V=k*n*v(speed)`` behind a zero-volt ammeter. A
+  branch with both ``R`` and a constant EMF ``e`` (a MOSFET's conduction limit) is its
+  Norton equivalent, ``R`` beside a current source ``−e / R``.
 - **inductor / capacitor**: a zero-volt ammeter in series with ``L`` / ``C`` with ``IC``.
 - **gate** (MOSFET channel): a voltage-controlled switch ``S`` with
   ``.model SW(Ron=r_on Roff=r_off Vt=0.5 Vh=0.1)`` driven by a 0/1 V ``PULSE`` built from
@@ -400,6 +402,16 @@ class _DeckBuilder:
             return
         r = _value(b.resistance[0], values, f"{b.name} resistance")
         const, e = self._emf_text(b.emf[0])
+        if const and r != 0 and float(e) != 0:
+            # Norton form: a large EMF against a large R i (a conduction limit's
+            # -R_s I_sat) would cancel only to the solver's relative tolerance.
+            mid = names.new("x_", b.name)
+            lines += [
+                f"{ammeter} {p} {mid} DC 0",
+                f"{names.new('r_', b.name)} {mid} {q} {_num(r)}",
+                f"{names.new('i_', b.name)} {mid} {q} DC {_num(-float(e) / r)}",
+            ]
+            return
         mid = names.new("x_", b.name) if r != 0 else q
         if const:
             lines.append(f"{ammeter} {p} {mid} DC {e}")

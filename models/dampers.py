@@ -265,14 +265,23 @@ PAPER = GateTable(
     nested=True,
     mirror_dynamic=False,
 )
+#: Dynamic braking through S3+S4 with S1, S2 open: the armature shorted away from the load.
+_S34_SHORT = {"short": _gates("S3", "S4")}
+
+
+def _undriven(rows: Mapping[str, frozenset[str]], gates: set[str]) -> dict[str, frozenset[str]]:
+    """``rows`` with ``gates`` never driven."""
+    return {m: on - gates for m, on in rows.items()}
+
+
 ISOLATED_DYNAMIC = GateTable(
     "isolated_dynamic",
     "dynamic braking shorts the armature through S3+S4 with S1, S2 open, so no "
     "body-diode path reaches the load",
     "the paper's [0, d3] at the paper's averaged damping; the off intervals still "
     "avalanche at high PWM frequency",
-    other={"short": _gates("S3", "S4"), "regen": _gates("S1", "S4"), "open": _gates("S4")},
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, **_S34_SHORT},
+    dynamic=_S34_SHORT,
 )
 FREEWHEEL = GateTable(
     "freewheel",
@@ -280,24 +289,16 @@ FREEWHEEL = GateTable(
     "an avalanche clamp: no open interval, no avalanche at any PWM frequency",
     "keeps [d2, d3]; loses [0, d2): the D_r-off interval brakes dynamically, so below "
     "u_r the damping falls from d3 to d2 as u rises (d = D_r d2 + (1 - D_r) d3)",
-    other={
-        "short": _gates("S1", "S2", "S4"),
-        "regen": _gates("S1", "S4"),
-        "open": _gates("S3", "S4"),
-    },
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, "open": _gates("S3", "S4")},
+    dynamic=_S34_SHORT,
 )
 REGEN_FLOOR = GateTable(
     "regen_floor",
     "the regenerating switch never opens: below u_r the load stays connected, above it "
     "the paper's hybrid map (S2 shorts the armature); no open interval, no avalanche",
     "keeps [d2, d3] with d = d3 u above u_r; loses [0, d2): below u_r the damping is d2",
-    other={
-        "short": _gates("S1", "S2", "S4"),
-        "regen": _gates("S1", "S4"),
-        "open": _gates("S1", "S4"),
-    },
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, "open": _gates("S1", "S4")},
+    dynamic=_S34_SHORT,
 )
 DIODE_S34 = GateTable(
     "diode_s34",
@@ -305,10 +306,10 @@ DIODE_S34 = GateTable(
     "diodes only (one direction); otherwise the paper's logic",
     "the paper's ranges while the body diodes conduct; the load sees the armature "
     "current only once the back-EMF exceeds two diode drops (a dead zone in speed)",
-    other={"short": _gates("S1", "S2"), "regen": _gates("S1"), "open": _gates()},
-    dynamic={"short": _gates("S1", "S2"), "regen": _gates("S1")},
-    nested=True,
-    mirror_dynamic=False,
+    other=_undriven(PAPER.other, {"S3", "S4"}),
+    dynamic=_undriven(PAPER.dynamic, {"S3", "S4"}),
+    nested=PAPER.nested,
+    mirror_dynamic=PAPER.mirror_dynamic,
 )
 #: The bridge's gate logics by name; ``paper`` is the default.
 GATE_LOGICS: dict[str, GateTable] = {

@@ -1,5 +1,6 @@
-"""An FMU of the test rig with a MOSFET conduction limit: it loads, its ledger closes, and
-its Co-Simulation step (exact between events) gives the in-process engine's energies."""
+"""FMUs of the test rig with a MOSFET conduction limit (switched and averaged): they load,
+their ledgers close, and the Co-Simulation step (exact between events) gives the
+in-process engine's energies."""
 
 from __future__ import annotations
 
@@ -20,19 +21,23 @@ SPAN = 2e-3  # [s]: 40 PWM periods at 20 kHz
 START = {"shaft.speed": 18.0, "u": 0.3}
 
 
-def test_limited_rig_fmu_closes_its_ledger_and_matches_the_engine(tmp_path):
+@pytest.mark.parametrize(("fidelity", "fmi"), [("switched", "2"), ("averaged", "3")])
+def test_limited_rig_fmu_closes_its_ledger_and_matches_the_engine(tmp_path, fidelity, fmi):
     rig = limit_conduction(paper.test_rig(f_pwm=20e3), I_SAT)
-    path = export(rig, tmp_path / "limited_rig.fmu", fidelity="switched", fmi="2")
+    path = export(rig, tmp_path / "limited_rig.fmu", fidelity=fidelity, fmi=fmi)
     assert validate_fmu(str(path)) == []
     ref = simulate(
         rig,
         u=START["u"],
         t_span=(0.0, SPAN),
-        fidelity="switched",
+        fidelity=fidelity,
         initial_state={"shaft.speed": 18.0},
     )
-    # The limit binds: S1 holds the armature current at I_sat (plus at most E / R_s).
-    assert np.max(np.abs(ref["damper.i"])) == pytest.approx(I_SAT, rel=0.05)
+    # The limit binds: S1 holds the armature current at I_sat (plus at most E / R_s),
+    # for the D_r share of the period on average.
+    d_r, _ = rig.damper.control.duties(START["u"])
+    peak = np.max(np.abs(ref["damper.i"]))
+    assert peak == pytest.approx(I_SAT if fidelity == "switched" else d_r * I_SAT, rel=0.05)
     out = ["E_rege", "E_in", "ledger.residual"]
     # CS propagates exactly between events; ME is integrated by fmpy's solver.
     for kind, rel in (("CoSimulation", 1e-9), ("ModelExchange", 1e-4)):

@@ -372,16 +372,19 @@ class Mosfet(_Base):
     N-channel, source to drain for P-channel) at I_sat = K (V_GS − V_th)² / 2, beyond
     which it has the output resistance R_s. The limit is made of the netlist's own
     primitives, so every engine, the ledger, the FMU and the ngspice export derive it
-    with no rule of its own: in series with the channel, through an internal node, a
-    Norton source (a resistive branch ``R_s`` with EMF ``−R_s I_0``) in parallel with an
-    ideal-diode branch against the forward current. Below I_sat the diode carries
-    the difference and the limiter is a resistance ρ = r_d ‖ R_s (r_d = R_DS(on) / 2, the
-    diode's slope; its EMF −r_d I_0 makes it passive), which the channel's own resistance
-    gives back (R_DS(on) − ρ), so the MOSFET conducts exactly as without the limit. At
-    I_sat (``I_0 = I_sat R_s / (R_s + r_d)`` puts the knee there) the diode blocks and the
-    current rises only as ``v / R_s`` (plus the blocking diode's leakage ``v / R_off``).
-    Both limiter branches have the role ``"limiter"``: the ledger books their power
-    with the channel's dissipation.
+    with no rule of its own. In series with the channel, through internal nodes: a
+    Norton source (a resistive branch ``R_s`` with EMF ``−R_s I_sat``) in parallel with
+    an ideal-diode branch (no threshold, slope r_d = R_DS(on) / 10) against the forward
+    current, and an EMF ``ρ I_sat`` (ρ = r_d ‖ R_s) that cancels the pair's offset.
+    Below I_sat the diode carries the difference and the limiter is the resistance ρ,
+    which the channel gives back (R_DS(on) − ρ): the MOSFET conducts exactly as without
+    the limit. At I_sat the diode blocks (its conducting and blocking states meet there
+    with no gap between them; a threshold would leave one, which the engines'
+    commutation would chatter in) and the current rises only as ``v / R_s`` (plus the
+    blocking diode's leakage ``v / R_off``). The limiter's branches have the role
+    ``"limiter"``, a passive two-terminal whose power is booked as dissipation with the
+    channel's (`cosim.ledger.LOSS_KINDS`): ρ i² while it does not limit, and what the
+    limit drops across it when it does.
 
     The default ``R_s = R_off / 100`` (10 kΩ for the 1 MΩ leakage of the presets) keeps
     the plateau flat (0.1 mA per volt across the limiter) and the leakage's share of
@@ -489,42 +492,31 @@ class Mosfet(_Base):
         """The channel (branch drain -> source) and, with a conduction limit, its limiter."""
         (d, s), n, zero = self.nodes, self.name, sp.Integer(0)
         if self.limit is None:
-            ends, r_on, e_on, limiter = (d, s), self.Ron, zero, []
+            ends, r_on, limiter = (d, s), self.Ron, []
         else:
             i_sat, r_s = self.limit
-            r_d = self.Ron / 2
+            r_d = self.Ron / 10
             rho = r_d * r_s / (r_d + r_s)
-            m = f"{n}.limiter"
-            # The limiter sits at the end the forward current leaves by (N: the source);
-            # the channel's EMF cancels the limiter's offset -rho I_sat, in either gate
-            # state, along the forward current.
-            if self.polarity == "n":
-                ends, far, e_on = (d, m), s, rho * i_sat
-            else:
-                ends, far, e_on = (m, s), d, -rho * i_sat
+            m, x = f"{n}.limiter", f"{n}.limiter_emf"
+            # The limiter sits at the end the forward current leaves by (N: the source).
+            ends, far = ((d, m), s) if self.polarity == "n" else ((m, s), d)
             r_on = self.Ron - rho
+
+            def part(name: str, a: str, b: str, **kw) -> Branch:
+                return Branch(f"{n}.{name}", a, b, "resistive", "limiter", n, **kw)
+
             limiter = [
-                Branch(
-                    f"{n}.saturation",
+                part("saturation", m, x, resistance=(r_s,), emf=(-r_s * i_sat,)),
+                part(
+                    "limit_diode",
+                    x,
                     m,
-                    far,
-                    "resistive",
-                    "limiter",
-                    n,
-                    resistance=(r_s,),
-                    emf=(-r_s * i_sat,),
-                ),
-                Branch(
-                    f"{n}.limit_diode",
-                    far,
-                    m,
-                    "resistive",
-                    "limiter",
-                    n,
                     control="diode",
                     resistance=(self.Roff, r_d),
                     emf=(zero, zero),
                 ),
+                # Cancels the offset -rho I_sat of the pair above: a passive limiter.
+                part("limit_offset", x, far, resistance=(zero,), emf=(rho * i_sat,)),
             ]
         channel = Branch(
             f"{n}.channel",
@@ -534,7 +526,7 @@ class Mosfet(_Base):
             n,
             control="gate",
             resistance=(self.Roff, r_on),
-            emf=(e_on, e_on),
+            emf=(zero, zero),
             gate=self.gate,
         )
         return [channel, *limiter]

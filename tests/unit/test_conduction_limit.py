@@ -47,7 +47,7 @@ def test_the_pair_shares_one_limit_and_the_ledger_books_it_as_a_channel_loss():
     names = [p.name for p in pair.parameters()]
     assert names.count("S.saturation_current") == 1 and "S_Q1.saturation_current" not in names
     limiter = [b for b in pair.branches() if b.role == "limiter"]
-    assert len(limiter) == 4  # a Norton branch and a diode per MOSFET
+    assert len(limiter) == 6  # per MOSFET: a Norton branch, a diode and an offset EMF
     assert {loss_kind(b) for b in limiter} == {"channel"}
     # Without a limit the MOSFET's branches are unchanged: three, drain to source.
     bare = Mosfet("Q", "d", "s", "g", IRF520)

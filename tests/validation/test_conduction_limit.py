@@ -115,6 +115,10 @@ def test_ledger_closes_and_books_the_limit_as_dissipation(u):
         led = r.ledger
         assert abs(led.residual) < 1e-9 * abs(led.E), fidelity
         assert led.losses_by_kind()["limiter"] > 0.0
+        # Each limiter is passive at every instant, whether it limits or not.
+        for q in ("S1_Q1", "S1_Q2", "S2_Q1", "S2_Q2"):
+            p = sum(r[f"{q}.{b}.p"] for b in ("saturation", "limit_diode", "limit_offset"))
+            assert np.min(p) > -1e-12, (fidelity, q)
         bound = I_SAT + _emf(s, float(np.max(r["shaft.speed"]))) / s.value(
             "S1.saturation_resistance"
         )

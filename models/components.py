@@ -450,8 +450,9 @@ class Mosfet(_Base):
         self.Rsd = self._param(
             "body_diode_resistance", ratings.body_diode_resistance, "Ω", "body-diode slope", src
         )
-        if saturation_current is None and saturation_resistance is None:
+        if saturation_current is None:
             saturation_current = ratings.saturation_current
+        if saturation_resistance is None:
             saturation_resistance = ratings.saturation_resistance
         #: ``(I_sat, R_s)`` symbols of the conduction limit, or None (fully enhanced).
         self.limit = _declare_limit(self, ratings, saturation_current, saturation_resistance)

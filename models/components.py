@@ -357,6 +357,9 @@ class MosfetRatings:
 
 #: Default output resistance of a limited channel, as a fraction of its leakage R_off.
 SATURATION_RESISTANCE_FRACTION = 1e-2
+#: Slope of a conduction limit's diode branch, as a fraction of R_DS(on): the limiter's
+#: share of the on-state resistance while it does not limit.
+_LIMIT_DIODE_SLOPE = 0.1
 
 
 class Mosfet(_Base):
@@ -496,7 +499,7 @@ class Mosfet(_Base):
             ends, r_on, limiter = (d, s), self.Ron, []
         else:
             i_sat, r_s = self.limit
-            r_d = self.Ron / 10
+            r_d = _LIMIT_DIODE_SLOPE * self.Ron
             rho = r_d * r_s / (r_d + r_s)
             m, x = f"{n}.limiter", f"{n}.limiter_emf"
             # The limiter sits at the end the forward current leaves by (N: the source).
@@ -561,7 +564,9 @@ def _declare_limit(
         r_s,
         "Ω",
         "channel output resistance while limited",
-        src if saturation_resistance is not None else "cosim choice: R_off / 100",
+        src
+        if saturation_resistance is not None
+        else f"cosim choice: {r_s / ratings.off_resistance:g} R_off",
         lower=ratings.on_resistance,
         upper=ratings.off_resistance,
     )

@@ -125,13 +125,14 @@ def test_ledger_closes_and_books_the_limit_as_dissipation(u):
         assert np.max(np.abs(r["damper.i"])) < bound
 
 
-def test_a_limit_above_every_current_changes_nothing():
+@pytest.mark.parametrize(("fidelity", "span"), [("switched", 0.005), ("averaged", 0.1)])
+def test_a_limit_above_every_current_changes_nothing(fidelity, span):
     # I_sat = 10 A against currents below 0.3 A: the limiter never blocks and the channel
     # keeps its R_DS(on), so the limited rig is the unlimited one.
     rig = paper.test_rig(f_pwm=20e3)
     start = {"shaft.speed": 18.0}
     ref, lim = (
-        simulate(s, u=0.3, t_span=(0.0, 0.005), fidelity="switched", initial_state=start)
+        simulate(s, u=0.3, t_span=(0.0, span), fidelity=fidelity, initial_state=start)
         for s in (rig, limit_conduction(rig, 10.0))
     )
     for name in ("shaft.speed", "damper.i", "load.i"):

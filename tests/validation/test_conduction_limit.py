@@ -5,7 +5,8 @@ With S1 held on (u = u_r: D_r = 1, D_d = 0) the load loop is the back-EMF E = n 
 R_m, S1's two channels, R_l and S4's body diode, so the load current is
 I_lin = (E − V_sd) / (R_m + 2 R_on + R_l + R_sd) until the limit binds, then I_sat
 (rising at most E / R_s above it): min(I_lin, I_sat) as R_s → ∞. Both fidelities, the
-ledger, the unlimited model (I_sat far above every current) and ngspice are checked.
+ledger, the unlimited model (I_sat far above every current), the implicit integrator and
+ngspice are checked.
 """
 
 from __future__ import annotations
@@ -140,6 +141,20 @@ def test_a_limit_above_every_current_changes_nothing(fidelity, span):
         assert np.max(np.abs(np.interp(ref.t, lim.t, lim[name]) - ref[name])) < 1e-8 * scale
     assert lim.ledger.E == pytest.approx(ref.ledger.E, rel=1e-9)
     assert lim.ledger.E_rege == pytest.approx(ref.ledger.E_rege, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_implicit_integration_agrees_with_the_exact_propagator_through_the_limit():
+    # The limiter's fast mode (L / R_s = 0.14 us) is stiff for an integrator: Radau with
+    # the exact Jacobian must still track the closed-form propagation.
+    s = limit_conduction(paper.test_rig(f_pwm=20e3), I_SAT)
+    kw = dict(u=0.3, t_span=(0.0, 0.002), fidelity="switched", initial_state={"shaft.speed": 18.0})
+    exact, radau = simulate(s, method="exact", **kw), simulate(s, method="solve_ivp", **kw)
+    assert radau.stats["method"] == "solve_ivp"
+    for name in ("damper.i", "shaft.speed"):
+        scale = np.max(np.abs(exact[name]))
+        assert np.max(np.abs(np.interp(exact.t, radau.t, radau[name]) - exact[name])) < 1e-6 * scale
+    assert abs(radau.ledger.residual) < 1e-6 * radau.ledger.E
 
 
 @pytest.mark.slow

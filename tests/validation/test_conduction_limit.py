@@ -1,5 +1,5 @@
 """A MOSFET's conduction limit (an under-driven gate: saturation current I_sat, output
-resistance R_s) on the test rig with the paper's hardware bridge (S3/S4 as body diodes).
+resistance R_s) on the test rig, mostly with the paper's hardware bridge (S3/S4 as body diodes).
 
 With S1 held on (u = u_r: D_r = 1, D_d = 0) the load loop is the back-EMF E = n k ω behind
 R_m, S1's two channels, R_l and S4's body diode, so the load current is

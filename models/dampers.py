@@ -10,17 +10,19 @@ are P-channel MOSFETs whose body diodes form the low side of a rectifier bridge
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import sympy as sp
 from cosim.models.components import BidirectionalSwitch, DCMotor, Mosfet, MosfetRatings
 
-from cosim.circuit import Element
+from cosim.circuit import Circuit, Element
 from cosim.control import Window
 from cosim.errors import ParameterError
+from cosim.system import System
 
 __all__ = [
     "hybrid_bridge",
+    "limit_conduction",
     "bridge_gate_logic",
     "GateTable",
     "GATE_LOGICS",
@@ -95,6 +97,57 @@ def hybrid_bridge(
         Mosfet("S4", "Y", "B", "S4", s34, polarity="p"),
         storage,
     ]
+
+
+def limit_conduction(
+    system: System,
+    saturation_current: float,
+    saturation_resistance: float | None = None,
+    *,
+    switches: tuple[str, ...] = ("S1", "S2"),
+) -> System:
+    """A copy of ``system`` whose bridge switches ``switches`` have a conduction limit.
+
+    An under-driven gate caps a MOSFET's forward current at I_sat (see `Mosfet`). By
+    default the limit goes on S1 and S2, the switches the regenerated current passes
+    through in every gate logic (S3, S4 carry it in their body-diode direction).
+
+    Parameters
+    ----------
+    system : System
+        A system on the hybrid bridge (or any with MOSFET elements of these names).
+    saturation_current : float
+        I_sat of each switch [A], > 0 (parameters ``<switch>.saturation_current``).
+    saturation_resistance : float, optional
+        Output resistance while limited [Ω] (default: see `Mosfet`).
+    switches : tuple of str
+        Names of the `BidirectionalSwitch` or `Mosfet` elements to limit.
+
+    Returns
+    -------
+    System
+        The same system (parameters, overrides, control) with the limited switches.
+    """
+    by_name = {e.name: e for e in system.circuit.elements}
+    for name in switches:
+        if not isinstance(by_name.get(name), BidirectionalSwitch | Mosfet):
+            raise ParameterError(
+                f"switches: {name!r} is not a MOSFET element of {system.name!r}; accepted: "
+                + ", ".join(
+                    n for n, e in by_name.items() if isinstance(e, BidirectionalSwitch | Mosfet)
+                )
+            )
+
+    def limited(e: Element) -> Element:
+        if e.name not in switches:
+            return e
+        ratings = e.ratings.with_limit(saturation_current, saturation_resistance)
+        if isinstance(e, BidirectionalSwitch):
+            return BidirectionalSwitch(e.name, *e.nodes, e.gate, ratings)
+        return Mosfet(e.name, *e.nodes, e.gate, ratings, polarity=e.polarity)
+
+    circuit = Circuit([limited(e) for e in system.circuit.elements], ground=system.circuit.ground)
+    return replace(system, circuit=circuit)
 
 
 # -- gate tables ---------------------------------------------------------------------------
@@ -212,14 +265,23 @@ PAPER = GateTable(
     nested=True,
     mirror_dynamic=False,
 )
+#: Dynamic braking through S3+S4 with S1, S2 open: the armature shorted away from the load.
+_S34_SHORT = {"short": _gates("S3", "S4")}
+
+
+def _undriven(rows: Mapping[str, frozenset[str]], gates: set[str]) -> dict[str, frozenset[str]]:
+    """``rows`` with ``gates`` never driven."""
+    return {m: on - gates for m, on in rows.items()}
+
+
 ISOLATED_DYNAMIC = GateTable(
     "isolated_dynamic",
     "dynamic braking shorts the armature through S3+S4 with S1, S2 open, so no "
     "body-diode path reaches the load",
     "the paper's [0, d3] at the paper's averaged damping; the off intervals still "
     "avalanche at high PWM frequency",
-    other={"short": _gates("S3", "S4"), "regen": _gates("S1", "S4"), "open": _gates("S4")},
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, **_S34_SHORT},
+    dynamic=_S34_SHORT,
 )
 FREEWHEEL = GateTable(
     "freewheel",
@@ -227,24 +289,16 @@ FREEWHEEL = GateTable(
     "an avalanche clamp: no open interval, no avalanche at any PWM frequency",
     "keeps [d2, d3]; loses [0, d2): the D_r-off interval brakes dynamically, so below "
     "u_r the damping falls from d3 to d2 as u rises (d = D_r d2 + (1 - D_r) d3)",
-    other={
-        "short": _gates("S1", "S2", "S4"),
-        "regen": _gates("S1", "S4"),
-        "open": _gates("S3", "S4"),
-    },
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, "open": _gates("S3", "S4")},
+    dynamic=_S34_SHORT,
 )
 REGEN_FLOOR = GateTable(
     "regen_floor",
     "the regenerating switch never opens: below u_r the load stays connected, above it "
     "the paper's hybrid map (S2 shorts the armature); no open interval, no avalanche",
     "keeps [d2, d3] with d = d3 u above u_r; loses [0, d2): below u_r the damping is d2",
-    other={
-        "short": _gates("S1", "S2", "S4"),
-        "regen": _gates("S1", "S4"),
-        "open": _gates("S1", "S4"),
-    },
-    dynamic={"short": _gates("S3", "S4")},
+    other={**PAPER.other, "open": _gates("S1", "S4")},
+    dynamic=_S34_SHORT,
 )
 DIODE_S34 = GateTable(
     "diode_s34",
@@ -252,10 +306,10 @@ DIODE_S34 = GateTable(
     "diodes only (one direction); otherwise the paper's logic",
     "the paper's ranges while the body diodes conduct; the load sees the armature "
     "current only once the back-EMF exceeds two diode drops (a dead zone in speed)",
-    other={"short": _gates("S1", "S2"), "regen": _gates("S1"), "open": _gates()},
-    dynamic={"short": _gates("S1", "S2"), "regen": _gates("S1")},
-    nested=True,
-    mirror_dynamic=False,
+    other=_undriven(PAPER.other, {"S3", "S4"}),
+    dynamic=_undriven(PAPER.dynamic, {"S3", "S4"}),
+    nested=PAPER.nested,
+    mirror_dynamic=PAPER.mirror_dynamic,
 )
 #: The bridge's gate logics by name; ``paper`` is the default.
 GATE_LOGICS: dict[str, GateTable] = {

@@ -8,7 +8,6 @@ every 20 ms; fmpy takes a repeated time stamp as a step of the input.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,6 @@ from cosim.optimal import optimize
 
 @pytest.fixture(scope="module")
 def plan_and_fmu(tmp_path_factory: pytest.TempPathFactory):
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
     case = optimize(paper.pendulum_ideal_via(), scheme="regenerative")
     path = export(
         case.replay_system(),

@@ -24,18 +24,10 @@ from pathlib import Path
 import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import (
-    SwitchedModelSpec,
-    build_fmu,
-    export,
-)
 from cosim.fmu.examples import RL_PWM, rl_pwm_current, rl_pwm_spec
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.simulation import instantiate_fmu
 from fmpy.validation import validate_fmu
-
-from cosim.simulation import simulate
 
 F_PWM = 20e3
 PERIOD = 1.0 / F_PWM
@@ -47,10 +39,6 @@ OUTPUT_STEP = PERIOD / 100
 RL = RL_PWM
 
 
-def rl_spec() -> SwitchedModelSpec:
-    return rl_pwm_spec("rl_pwm_events")
-
-
 def rl_current(t: float, duties: list[float]) -> float:
     """Closed-form inductor current at time ``t`` [s] for per-period duties, from i = 0 [A]."""
     return rl_pwm_current(t, duties)
@@ -60,14 +48,14 @@ def rl_current(t: float, duties: list[float]) -> float:
 
 
 @pytest.fixture(scope="module")
-def rig_fmu(build_dir: Path) -> Path:
+def rig_fmu(fmu_builds) -> Path:
     """The switched test rig at 20 kHz as an FMI 3.0 FMU (ME + CS)."""
-    return export(paper.test_rig(f_pwm=F_PWM), build_dir / "rig3.fmu", fidelity="switched", fmi="3")
+    return fmu_builds.system("test_rig", f_pwm=F_PWM, fmi="3")
 
 
 @pytest.fixture(scope="module")
-def rl_fmu(build_dir: Path) -> Path:
-    return build_fmu(rl_spec(), build_dir / "rl3.fmu", fmi_version="3.0")
+def rl_fmu(fmu_builds) -> Path:
+    return fmu_builds.spec(rl_pwm_spec(), "3.0")
 
 
 @pytest.fixture(scope="module")
@@ -94,15 +82,9 @@ def rig_runs(rig_fmu: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def rig_reference():
+def rig_reference(rig_switched_run):
     """The in-process switched engine on the same run."""
-    return simulate(
-        paper.test_rig(f_pwm=F_PWM),
-        u=0.3,
-        t_span=(0.0, SPAN),
-        fidelity="switched",
-        initial_state={"shaft.speed": 18.0},
-    )
+    return rig_switched_run(SPAN, F_PWM, RIG_START["u"], RIG_START["shaft.speed"])
 
 
 def event_instants(result: np.ndarray) -> np.ndarray:
@@ -127,38 +109,15 @@ def carrier_events(system, u: float, span: float) -> np.ndarray:
     return times[(times > 0.0) & (times <= span * (1 + 1e-12))]
 
 
-class Instance:
-    """One FMI 3.0 CS instance driven by hand through fmpy, with its log."""
+@pytest.fixture
+def instance(fmu_session):
+    """``instance(path, event_mode=..., early=...)``: an FMI 3.0 CS `Session` with or
+    without Event Mode and early return."""
 
-    def __init__(self, path: Path, folder: Path, *, event_mode: bool, early: bool) -> None:
-        self.md = read_model_description(path)
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.log: list[str] = []
-        self.fmu = instantiate_fmu(
-            str(folder),
-            self.md,
-            fmi_type="CoSimulation",
-            logger=self._logger,
-            early_return_allowed=early,
-            event_mode_used=event_mode,
-        )
+    def make(path: Path, *, event_mode: bool, early: bool):
+        return fmu_session(path, event_mode_used=event_mode, early_return_allowed=early)
 
-    def _logger(self, *args: object) -> None:
-        message = args[-1]
-        self.log.append(message.decode() if isinstance(message, bytes) else str(message))
-
-    def set(self, **values: float) -> None:
-        self.fmu.setFloat64([self.vr[n] for n in values], list(values.values()))
-
-    def get(self, *names: str) -> list[float]:
-        return list(self.fmu.getFloat64([self.vr[n] for n in names]))
-
-    def initialize(self) -> None:
-        self.fmu.enterInitializationMode(tolerance=1e-10, startTime=0.0)
-        self.fmu.exitInitializationMode()
-
-    def logged(self, text: str) -> bool:
-        return any(text in m for m in self.log)
+    return make
 
 
 # ---- capability flags ---------------------------------------------------------------------
@@ -254,18 +213,15 @@ def test_rl_pwm_with_event_mode_matches_closed_form(rl_fmu: Path, early: bool) -
 # ---- commands set in Event Mode ---------------------------------------------------------------
 
 
-def test_duty_set_in_event_mode_is_latched_at_the_sampling_instant(
-    rl_fmu: Path, build_dir: Path
-) -> None:
+def test_duty_set_in_event_mode_is_latched_at_the_sampling_instant(rl_fmu: Path, instance) -> None:
     """A duty set in Event Mode at a period start acts from that instant; one set at a
     mid-period edge waits for the next period start. Getters in Event Mode give the
     values at the event instant (closed form)."""
-    folder = Path(extract(rl_fmu, build_dir / "rl_command"))
-    s = Instance(rl_fmu, folder, event_mode=True, early=True)
+    s = instance(rl_fmu, event_mode=True, early=True)
     T = RL["T"]
     duties = [0.5, 0.5, 0.5, 0.8, 0.8, 0.8, 0.2, 0.2]
     try:
-        s.initialize()
+        s.initialize(1e-10)
         s.fmu.updateDiscreteStates()
         s.fmu.enterStepMode()
         t = 0.0
@@ -305,7 +261,7 @@ def test_duty_set_in_event_mode_is_latched_at_the_sampling_instant(
         s.fmu.freeInstance()
 
 
-def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, build_dir: Path) -> None:
+def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, instance) -> None:
     """The rig's command u set in Event Mode at a period start moves that period's edges
     (the next time event is the new switch-on edge); set at any other event it waits for
     the next period start."""
@@ -313,11 +269,10 @@ def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, build
     on_new = rig.pwm.on_interval(rig.damper.control.duties(0.45)[0])[0]
     on_old = rig.pwm.on_interval(rig.damper.control.duties(0.3)[0])[0]
     assert on_new != pytest.approx(on_old)
-    folder = Path(extract(rig_fmu, build_dir / "rig_command"))
-    s = Instance(rig_fmu, folder, event_mode=True, early=True)
+    s = instance(rig_fmu, event_mode=True, early=True)
     try:
         s.set(**RIG_START)
-        s.initialize()
+        s.initialize(1e-10)
         s.fmu.updateDiscreteStates()
         s.fmu.enterStepMode()
         t = 0.0
@@ -351,11 +306,10 @@ def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, build
 # ---- state machine --------------------------------------------------------------------------------
 
 
-def test_wrong_state_calls_are_refused(rl_fmu: Path, build_dir: Path) -> None:
-    folder = Path(extract(rl_fmu, build_dir / "rl_states"))
-    plain = Instance(rl_fmu, folder, event_mode=False, early=False)
+def test_wrong_state_calls_are_refused(rl_fmu: Path, instance) -> None:
+    plain = instance(rl_fmu, event_mode=False, early=False)
     try:
-        plain.initialize()  # straight into Step Mode
+        plain.initialize(1e-10)  # straight into Step Mode
         for call in (
             plain.fmu.enterEventMode,
             plain.fmu.updateDiscreteStates,
@@ -372,12 +326,12 @@ def test_wrong_state_calls_are_refused(rl_fmu: Path, build_dir: Path) -> None:
     finally:
         plain.fmu.freeInstance()
 
-    s = Instance(rl_fmu, folder, event_mode=True, early=True)
+    s = instance(rl_fmu, event_mode=True, early=True)
     try:
         with pytest.raises(FMICallException):  # before initialization
             s.fmu.enterEventMode()
         assert s.logged("not allowed in state Instantiated")
-        s.initialize()  # into Event Mode
+        s.initialize(1e-10)  # into Event Mode
         with pytest.raises(FMICallException):
             s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-4)
         assert s.logged("fmi3DoStep: not allowed in state Event Mode")
@@ -403,12 +357,11 @@ def test_wrong_state_calls_are_refused(rl_fmu: Path, build_dir: Path) -> None:
         s.fmu.freeInstance()
 
 
-def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, build_dir: Path) -> None:
+def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, instance) -> None:
     """A state saved at an event (Event Mode, before the update) replays identically; an
     instance without Event Mode refuses it."""
-    folder = Path(extract(rl_fmu, build_dir / "rl_state"))
-    s = Instance(rl_fmu, folder, event_mode=True, early=True)
-    plain = Instance(rl_fmu, folder, event_mode=False, early=False)
+    s = instance(rl_fmu, event_mode=True, early=True)
+    plain = instance(rl_fmu, event_mode=False, early=False)
     T = RL["T"]
 
     def finish_period() -> float:
@@ -418,7 +371,7 @@ def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, build_dir: Path
         return s.get("current")[0]
 
     try:
-        s.initialize()
+        s.initialize(1e-10)
         s.fmu.updateDiscreteStates()
         s.fmu.enterStepMode()
         _, _, early, t_last = s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=T)
@@ -432,7 +385,7 @@ def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, build_dir: Path
         assert finish_period() == first
         s.fmu.freeFMUState(state)
 
-        plain.initialize()
+        plain.initialize(1e-10)
         foreign = plain.fmu.deserializeFMUState(blob)
         with pytest.raises(FMICallException):
             plain.fmu.setFMUState(foreign)

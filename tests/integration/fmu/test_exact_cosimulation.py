@@ -9,16 +9,11 @@ the same closed form, from cosim.compiled's MNA matrices) to 1e-9.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
-import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import export
-from fmpy import read_model_description, simulate_fmu
-
-from cosim.simulation import simulate
+from fmpy import simulate_fmu
 
 F_PWM = 20e3
 SPAN = 0.204  # [s]: 204 steps of 1 ms, 100 of 2.04 ms
@@ -28,27 +23,20 @@ U = 0.3
 # FMU output -> in-process signal, compared at the end of the run.
 STATES = {"q_dot": "shaft.speed", "driver.current": "driver.i", "damper.current": "damper.i"}
 REL = 1e-9
+START = {"shaft.speed": SPEED0, "u": U}
+NAMES = ["E_rege", *STATES]
 
 
 @pytest.fixture(scope="module")
-def rig_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    out = tmp_path_factory.mktemp("exact")
-    rig = paper.test_rig(f_pwm=F_PWM)
-    return {v: export(rig, out / f"rig_{v}.fmu", fidelity="switched", fmi=v) for v in "23"}
+def rig_fmus(fmu_builds) -> dict[str, Path]:
+    """The switched test rig as FMI 2.0 and 3.0 FMUs (ME + CS)."""
+    return {v: fmu_builds.system("test_rig", f_pwm=F_PWM, fmi=v) for v in "23"}
 
 
 @pytest.fixture(scope="module")
-def reference():
+def reference(rig_switched_run):
     """The in-process exact engine over the same span, from the same start."""
-    return simulate(
-        paper.test_rig(f_pwm=F_PWM),
-        u=U,
-        t_span=(0.0, SPAN),
-        fidelity="switched",
-        initial_state={"shaft.speed": SPEED0},
-    )
+    return rig_switched_run(SPAN, F_PWM, U, SPEED0)
 
 
 def fmpy_run(path: Path, step: float, rtol: float | None, u: float = U, span: float = SPAN):
@@ -58,45 +46,9 @@ def fmpy_run(path: Path, step: float, rtol: float | None, u: float = U, span: fl
         stop_time=span,
         output_interval=step,
         relative_tolerance=rtol,
-        start_values={"shaft.speed": SPEED0, "u": u},
+        start_values={**START, "u": u},
         output=["E_rege", "E_in", "ledger.residual", *STATES],
     )
-
-
-def libcosim_run(path: Path, step: float) -> dict[str, float]:
-    execution_module = pytest.importorskip("libcosimpy.CosimExecution")
-    from libcosimpy.CosimObserver import CosimObserver
-    from libcosimpy.CosimSlave import CosimLocalSlave
-
-    names = ["E_rege", *STATES]
-    vr = {v.name: v.valueReference for v in read_model_description(path).modelVariables}
-    ns = 1_000_000_000
-    execution = execution_module.CosimExecution.from_step_size(step_size=round(step * ns))
-    slave = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="rig"))
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    assert execution.real_initial_value(slave, vr["shaft.speed"], SPEED0)
-    assert execution.real_initial_value(slave, vr["u"], U)
-    assert execution.simulate_until(target_time=round(SPAN * ns))
-    values = observer.last_real_values(slave, [vr[n] for n in names])
-    return dict(zip(names, values, strict=True))
-
-
-def ecos_run(path: Path, step: float) -> dict[str, float]:
-    try:
-        from ecospy import EcosSimulation, EcosSimulationStructure
-    except (ImportError, OSError) as exc:  # libtbb12 missing
-        pytest.skip(f"ecospy unavailable: {exc}")
-    structure = EcosSimulationStructure()
-    structure.add_model("rig", str(path))
-    structure.add_parameter_set("start", {"rig::shaft.speed": SPEED0, "rig::u": U})
-    with EcosSimulation(structure=structure, step_size=step) as sim:
-        sim.init(parameter_set="start")
-        # ecos accumulates its time by addition and stops one step early if the sum
-        # overshoots the target by rounding: aim half a step beyond.
-        sim.step_until(SPAN + 0.5 * step)
-        assert sim.get_time() == pytest.approx(SPAN, abs=1e-12)
-        return {n: sim.get_real(f"rig::{n}") for n in ["E_rege", *STATES]}
 
 
 def assert_matches(got: dict[str, float], ref, what: str) -> None:
@@ -117,13 +69,14 @@ def test_fmpy_equals_the_engine_whatever_the_tolerance(rig_fmus, reference, step
 
 
 @pytest.mark.parametrize("step", STEPS)
-def test_libcosim_equals_the_engine(rig_fmus, reference, step) -> None:
-    assert_matches(libcosim_run(rig_fmus["2"], step), reference, "libcosim")
+def test_libcosim_equals_the_engine(rig_fmus, reference, libcosim_run, step) -> None:
+    got = libcosim_run(rig_fmus["2"], step, SPAN, START, NAMES)
+    assert_matches(got, reference, "libcosim")
 
 
 @pytest.mark.parametrize("step", STEPS)
-def test_ecos_equals_the_engine(rig_fmus, reference, step) -> None:
-    assert_matches(ecos_run(rig_fmus["3"], step), reference, "ecos")
+def test_ecos_equals_the_engine(rig_fmus, reference, ecos_run, step) -> None:
+    assert_matches(ecos_run(rig_fmus["3"], step, SPAN, START, NAMES), reference, "ecos")
 
 
 def test_fmi3_fmu_in_fmpy_equals_the_fmi2_fmu(rig_fmus) -> None:

@@ -15,11 +15,9 @@ from pathlib import Path
 import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import compile_binary, export
+from cosim.fmu import compile_binary
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
-from fmpy.simulation import instantiate_fmu
 from fmpy.validation import validate_fmu
 
 from cosim.simulation import simulate
@@ -31,43 +29,28 @@ F_PWM = 20e3
 PERIOD = 1.0 / F_PWM
 SPAN = 2e-3
 RIG_START = {"shaft.speed": 18.0, "u": 0.3}
-_KEEP_ALIVE: list = []
 
 
 @pytest.fixture(scope="module")
-def fmus(build_dir: Path) -> dict[tuple[str, str, str], Path]:
+def fmus(fmu_builds) -> dict[tuple[str, str, str], Path]:
     """Whole-system FMUs (ME + CS): keys (system, fidelity, FMI version)."""
-    from concurrent.futures import ThreadPoolExecutor
-
     keys = [(n, f, v) for n in SYSTEMS for f in FIDELITIES for v in VERSIONS]
-
-    def build(key: tuple[str, str, str]) -> Path:
-        name, fidelity, version = key
-        system = paper.test_rig(f_pwm=F_PWM) if name == "test_rig" else name
-        return export(
-            system, build_dir / f"{name}_{fidelity}_{version}.fmu", fidelity=fidelity, fmi=version
-        )
-
-    # gcc runs outside the GIL: two builds at a time.
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(zip(keys, pool.map(build, keys), strict=True))
+    requests = [
+        {"name": n, "fidelity": f, "fmi": v, "f_pwm": F_PWM if n == "test_rig" else None}
+        for n, f, v in keys
+    ]
+    return dict(zip(keys, fmu_builds.many(requests), strict=True))
 
 
 @pytest.fixture(scope="module")
-def damper_fmu(build_dir: Path) -> Path:
-    return export(paper.test_rig(f_pwm=F_PWM), build_dir / "rig_damper.fmu", kind="damper", fmi="2")
+def damper_fmu(fmu_builds) -> Path:
+    return fmu_builds.system("test_rig", f_pwm=F_PWM, kind="damper")
 
 
 @pytest.fixture(scope="module")
-def rig_switched():
+def rig_switched(rig_switched_run):
     """The in-process switched test rig at 20 kHz, u = 0.3, from 18 rad/s."""
-    return simulate(
-        paper.test_rig(f_pwm=F_PWM),
-        u=0.3,
-        t_span=(0.0, SPAN),
-        fidelity="switched",
-        initial_state={"shaft.speed": 18.0},
-    )
+    return rig_switched_run(SPAN, F_PWM, RIG_START["u"], RIG_START["shaft.speed"])
 
 
 # ---- packaging and standard conformance -----------------------------------------------------
@@ -199,98 +182,38 @@ def test_averaged_rig_matches_the_python_engine(fmus, kind) -> None:
 # ---- other importers ---------------------------------------------------------------------------
 
 
-def test_libcosimpy_steps_the_fmi2_cs_fmu(fmus) -> None:
-    execution_module = pytest.importorskip("libcosimpy.CosimExecution")
-    from libcosimpy.CosimObserver import CosimObserver
-    from libcosimpy.CosimSlave import CosimLocalSlave
+def fmpy_e_rege(path: Path) -> float:
+    """E_rege [J] at the end of fmpy's run: the importers below leave the tolerance
+    undefined, the runtime then uses 1e-9."""
+    r = simulate_fmu(
+        str(path),
+        fmi_type="CoSimulation",
+        stop_time=SPAN,
+        relative_tolerance=1e-9,
+        start_values=RIG_START,
+    )
+    return r["E_rege"][-1]
 
+
+def test_libcosimpy_steps_the_fmi2_cs_fmu(fmus, libcosim_run) -> None:
     path = fmus[("test_rig", "switched", "2")]
-    vr = {v.name: v.valueReference for v in read_model_description(path).modelVariables}
-    ns = 1_000_000_000
-    execution = execution_module.CosimExecution.from_step_size(step_size=int(PERIOD * ns))
-    slave = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="rig"))
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    assert execution.real_initial_value(slave, vr["shaft.speed"], 18.0)
-    assert execution.real_initial_value(slave, vr["u"], 0.3)
-    assert execution.simulate_until(target_time=int(SPAN * ns))
-    e_rege = observer.last_real_values(slave, [vr["E_rege"]])[0]
-    # The importer leaves the tolerance undefined: the runtime then uses 1e-9.
-    reference = simulate_fmu(
-        str(path),
-        fmi_type="CoSimulation",
-        stop_time=SPAN,
-        relative_tolerance=1e-9,
-        start_values=RIG_START,
-    )["E_rege"][-1]
-    assert e_rege == pytest.approx(reference, rel=1e-3)
+    got = libcosim_run(path, PERIOD, SPAN, RIG_START, ["E_rege"])
+    assert got["E_rege"] == pytest.approx(fmpy_e_rege(path), rel=1e-3)
 
 
-def test_ecospy_runs_the_fmi3_cs_fmu(fmus) -> None:
-    try:
-        from ecospy import EcosSimulation, EcosSimulationStructure
-    except (ImportError, OSError) as exc:  # libtbb12 missing
-        pytest.skip(f"ecospy unavailable: {exc}")
+def test_ecospy_runs_the_fmi3_cs_fmu(fmus, ecos_run) -> None:
     path = fmus[("test_rig", "switched", "3")]
-    structure = EcosSimulationStructure()
-    structure.add_model("rig", str(path))
-    structure.add_parameter_set("start", {"rig::shaft.speed": 18.0, "rig::u": 0.3})
-    with EcosSimulation(structure=structure, step_size=PERIOD) as sim:
-        sim.init(parameter_set="start")
-        sim.step_until(SPAN)
-        e_rege = sim.get_real("rig::E_rege")
-    # The importer leaves the tolerance undefined: the runtime then uses 1e-9.
-    reference = simulate_fmu(
-        str(path),
-        fmi_type="CoSimulation",
-        stop_time=SPAN,
-        relative_tolerance=1e-9,
-        start_values=RIG_START,
-    )["E_rege"][-1]
-    assert e_rege == pytest.approx(reference, rel=1e-3)
+    got = ecos_run(path, PERIOD, SPAN, RIG_START, ["E_rege"])
+    assert got["E_rege"] == pytest.approx(fmpy_e_rege(path), rel=1e-3)
 
 
 # ---- the damper module in a co-simulation loop ------------------------------------------------
 
 
-class Slave:
-    """An FMI 2.0 CS instance driven by hand through fmpy."""
-
-    def __init__(self, path: Path, folder: Path, name: str = "damper") -> None:
-        self.md = read_model_description(path)
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.log: list[str] = []
-        self.fmu = FMU2Slave(
-            guid=self.md.guid,
-            unzipDirectory=str(folder),
-            modelIdentifier=self.md.coSimulation.modelIdentifier,
-            instanceName=name,
-        )
-        self.fmu.instantiate(loggingOn=False, callbacks=None)
-        self.time = 0.0
-
-    def set(self, **values: float) -> None:
-        self.fmu.setReal([self.vr[n] for n in values], list(values.values()))
-
-    def get(self, *names: str) -> list[float]:
-        return list(self.fmu.getReal([self.vr[n] for n in names]))
-
-    def initialize(self) -> None:
-        self.fmu.setupExperiment(tolerance=1e-9, startTime=0.0)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-        self.time = 0.0
-
-    def step(self, h: float) -> None:
-        self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
-        self.time += h
-
-
-def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, build_dir, rig_switched) -> None:
+def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, fmu_session, rig_switched) -> None:
     """Driver motor and shafts in Python, the damper as an FMU: the rig within 2 %."""
     assert validate_fmu(str(damper_fmu)) == []
-    folder = Path(extract(damper_fmu, build_dir / "damper_unzipped"))
-    damper = Slave(damper_fmu, folder)
+    damper = fmu_session(damper_fmu)
     rig = paper.test_rig(f_pwm=F_PWM)
     v = {name: rig.value(name) for name in rig.parameters}
     R, L, k, n = (
@@ -299,7 +222,7 @@ def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, build_dir, rig_s
     eta, tau_c = v["driver.gear_efficiency"], v["driver.coulomb_friction"]
     supply = v["supply.voltage"]
     damper.set(u=0.3, shaft_speed=18.0)
-    damper.initialize()
+    damper.initialize(1e-9)
     inertia = n**2 * v["driver.rotor_inertia"] + damper.get("reflected_inertia")[0]
     w, i = 18.0, 0.0
     h = PERIOD / 20
@@ -323,7 +246,7 @@ def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, build_dir, rig_s
             i, w = i + dt * k2[0], w + dt * k2[1]
     e_rege, residual, e_in = damper.get("E_rege", "ledger.residual", "E_in")
     damper.fmu.terminate()
-    damper.fmu.freeInstance()
+    damper.free()
     speed = rig_switched["shaft.speed"]
     # The speed change integrates driver torque minus damper torque over the span.
     assert (w - 18.0) == pytest.approx(speed[-1] - 18.0, rel=0.02)
@@ -335,15 +258,14 @@ def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, build_dir, rig_s
 # ---- instances, state, errors -------------------------------------------------------------------
 
 
-def test_two_instances_reset_and_state_round_trips(fmus, build_dir) -> None:
+def test_two_instances_reset_and_state_round_trips(fmus, fmu_session) -> None:
     path = fmus[("test_rig", "switched", "2")]
-    folder = Path(extract(path, build_dir / "state_unzipped"))
-    a, b = Slave(path, folder, "a"), Slave(path, folder, "b")
+    a, b = fmu_session(path), fmu_session(path)
     try:
         a.set(**RIG_START)
         b.set(**{**RIG_START, "u": 0.8})
-        a.initialize()
-        b.initialize()
+        a.initialize(1e-9)
+        b.initialize(1e-9)
         for _ in range(10):
             a.step(PERIOD)
             b.step(PERIOD)
@@ -370,41 +292,25 @@ def test_two_instances_reset_and_state_round_trips(fmus, build_dir) -> None:
         a.fmu.freeFMUstate(restored)
         a.fmu.reset()
         a.set(**RIG_START)
-        a.initialize()
+        a.initialize(1e-9)
         for _ in range(10):
             a.step(PERIOD)
         assert a.get("E_rege")[0] == ea
     finally:
-        a.fmu.freeInstance()
-        b.fmu.freeInstance()
+        a.free()
+        b.free()
 
 
-def test_out_of_range_parameter_is_refused_with_its_name(fmus, build_dir) -> None:
-    path = fmus[("test_rig", "switched", "2")]
-    folder = Path(extract(path, build_dir / "range_unzipped"))
-    md = read_model_description(path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    log: list[str] = []
-
-    def logger(*args) -> None:
-        message = args[-1]
-        log.append(message.decode() if isinstance(message, bytes) else str(message))
-
-    fmu = instantiate_fmu(str(folder), md, fmi_type="CoSimulation", logger=logger)
-    # fmpy's logger proxy keeps the last logger in a C global: keep it alive for later
-    # FMUs of this process that log through the proxy.
-    _KEEP_ALIVE.append(fmu.callbacks)
-    try:
+def test_out_of_range_parameter_is_refused_with_its_name(fmus, fmu_session) -> None:
+    with fmu_session(fmus[("test_rig", "switched", "2")]) as s:
         with pytest.raises(FMICallException):
-            fmu.setReal([vr["load.resistance"]], [-1.0])
-        assert any("load.resistance" in m and "accepted" in m for m in log), log
+            s.set(**{"load.resistance": -1.0})
+        assert any("load.resistance" in m and "accepted" in m for m in s.log), s.log
         # Refused: the value is unchanged and the instance still works.
-        assert fmu.getReal([vr["load.resistance"]]) == [25.0]
-    finally:
-        fmu.freeInstance()
+        assert s.get("load.resistance") == [25.0]
 
 
-def test_tunable_load_resistance_between_steps(fmus, build_dir) -> None:
+def test_tunable_load_resistance_between_steps(fmus, fmu_session) -> None:
     """R_l is tunable: a step change mid-run keeps the energy ledger balanced; the
     inductance is fixed and refused after initialization."""
     path = fmus[("test_rig", "switched", "2")]
@@ -412,12 +318,11 @@ def test_tunable_load_resistance_between_steps(fmus, build_dir) -> None:
     variability = {v.name: v.variability for v in md.modelVariables}
     assert variability["load.resistance"] == "tunable"
     assert variability["damper.inductance"] == "fixed"
-    folder = Path(extract(path, build_dir / "tunable_unzipped"))
-    a, b = Slave(path, folder, "a"), Slave(path, folder, "b")
+    a, b = fmu_session(path), fmu_session(path)
     try:
         for s in (a, b):
             s.set(**RIG_START)
-            s.initialize()
+            s.initialize(1e-9)
             for _ in range(20):
                 s.step(PERIOD)
         a.set(**{"load.resistance": 50.0})
@@ -432,8 +337,8 @@ def test_tunable_load_resistance_between_steps(fmus, build_dir) -> None:
         assert abs(residual) < 1e-5 * abs(e_in)
         assert a.get("load.resistance")[0] == 50.0
     finally:
-        a.fmu.freeInstance()
-        b.fmu.freeInstance()
+        a.free()
+        b.free()
 
 
 def test_cli_exports_and_refuses_bad_input(tmp_path: Path, capsys) -> None:
@@ -456,7 +361,7 @@ def test_cli_exports_and_refuses_bad_input(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.parametrize("fidelity", FIDELITIES)
-def test_pendulum_damper_module_gives_the_paper_damping(build_dir, fidelity) -> None:
+def test_pendulum_damper_module_gives_the_paper_damping(fmu_builds, fidelity) -> None:
     """Closed form (paper): with u_r = 1 - alpha the hybrid map gives d(u) = d3 u, with
     d3 = n^2 k^2 / R_m = 50 N.m.s/rad for the pendulum's damper. The averaged module
     reproduces it for every u; the switched one where no gate is modulated (u = u_r
@@ -464,9 +369,7 @@ def test_pendulum_damper_module_gives_the_paper_damping(build_dir, fidelity) -> 
     system = paper.pendulum_ideal_via()
     d3 = system.value("damper.gear_ratio") ** 2 * system.value("damper.torque_constant") ** 2
     d3 /= system.value("damper.resistance")
-    path = export(
-        system, build_dir / f"pendulum_damper_{fidelity}.fmu", kind="damper", fidelity=fidelity
-    )
+    path = fmu_builds.system("pendulum_ideal_via", kind="damper", fidelity=fidelity)
     w = 10.0
     commands = (0.2, 0.5, 0.9, 1.0) if fidelity == "averaged" else (0.5, 1.0)
     for u in commands:

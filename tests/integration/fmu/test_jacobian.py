@@ -8,15 +8,12 @@ an independent assembly (cosim.circuit's modified nodal analysis and cosim.compi
 
 from __future__ import annotations
 
-import shutil
-from concurrent.futures import ThreadPoolExecutor
 from ctypes import c_double
 from pathlib import Path
 
 import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import export
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Model
 
@@ -25,56 +22,36 @@ from cosim.compiled import compile_system
 F_PWM = 20e3
 
 
-def _rig(unquantised: bool = False):
-    rig = paper.test_rig(f_pwm=F_PWM)
-    return rig.with_pwm(resolution_bits=None) if unquantised else rig
-
-
-# (label, system factory, fidelity, kind, start values): states away from commutations.
+RIG = {"name": "test_rig", "f_pwm": F_PWM}
+# label -> (the FMU's build as `fmu_builds.system` arguments, start values): states away
+# from commutations.
 CASES = {
-    "rig_switched": (_rig, "switched", "system", {"shaft.speed": 18.0, "u": 0.3}),
-    "rig_switched_damper": (_rig, "switched", "damper", {"shaft_speed": 18.0, "u": 0.3}),
-    "rig_averaged": (_rig, "averaged", "system", {"shaft.speed": 18.0, "u": 0.3}),
+    "rig_switched": (RIG, {"shaft.speed": 18.0, "u": 0.3}),
+    "rig_switched_damper": ({**RIG, "kind": "damper"}, {"shaft_speed": 18.0, "u": 0.3}),
+    "rig_averaged": ({**RIG, "fidelity": "averaged"}, {"shaft.speed": 18.0, "u": 0.3}),
     # Unquantised centre-aligned PWM: the duty's tangent moves the pattern boundaries.
     "rig_averaged_damper": (
-        lambda: _rig(unquantised=True),
-        "averaged",
-        "damper",
+        {**RIG, "fidelity": "averaged", "kind": "damper", "resolution_bits": None},
         {"shaft_speed": 18.0, "u": 0.3},
     ),
     "pendulum_averaged": (
-        paper.pendulum_ideal_via,
-        "averaged",
-        "system",
+        {"name": "pendulum_ideal_via", "fidelity": "averaged"},
         {"link.q_dot": 2.0, "u": 0.6, "u1": 1.0, "u2": 0.5},
     ),
     "maccepa_switched": (
-        paper.maccepa_vd,
-        "switched",
-        "system",
+        {"name": "maccepa_vd"},
         {"link.q_dot": 0.5, "u": 0.4, "u1": 0.7, "u2": 0.5},
     ),
     "maccepa_averaged": (
-        paper.maccepa_vd,
-        "averaged",
-        "system",
+        {"name": "maccepa_vd", "fidelity": "averaged"},
         {"link.q_dot": 0.5, "link.theta1_dot": 0.2, "u": 0.4, "u1": 0.7, "u2": 0.5},
     ),
 }
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    folder = tmp_path_factory.mktemp("jacobian")
-
-    def build(label: str) -> Path:
-        factory, fidelity, kind, _start = CASES[label]
-        return export(factory(), folder / f"{label}.fmu", fidelity=fidelity, kind=kind, fmi="2")
-
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(zip(CASES, pool.map(build, CASES), strict=True))
+def fmus(fmu_builds) -> dict[str, Path]:
+    return dict(zip(CASES, fmu_builds.many(build for build, _ in CASES.values()), strict=True))
 
 
 class Probe:
@@ -158,7 +135,7 @@ class Probe:
 @pytest.mark.parametrize("label", list(CASES))
 def test_directional_derivatives_match_central_differences(fmus, tmp_path, label) -> None:
     """All four blocks, to the accuracy of central differences (relative 1e-7)."""
-    probe = Probe(fmus[label], CASES[label][3], tmp_path / label)
+    probe = Probe(fmus[label], CASES[label][1], tmp_path / label)
     try:
         analytic = probe.jacobian()
         numeric = probe.central_differences()
@@ -177,7 +154,7 @@ def test_directional_derivatives_match_central_differences(fmus, tmp_path, label
 
 def test_held_inputs_have_zero_partial_derivatives(fmus, tmp_path) -> None:
     """A switched FMU samples u at PWM period starts: between samples it does not act."""
-    probe = Probe(fmus["rig_switched_damper"], CASES["rig_switched_damper"][3], tmp_path / "held")
+    probe = Probe(fmus["rig_switched_damper"], CASES["rig_switched_damper"][1], tmp_path / "held")
     try:
         jac = probe.jacobian()
         u_col = probe.nx + [v.name for v in probe.inputs].index("u")
@@ -194,8 +171,9 @@ def test_switched_jacobian_equals_the_engine_configuration_matrix(fmus, tmp_path
     """df/dx over circuit and mechanical states equals cosim.compiled's A of the same
     configuration (the FMU solves its tableau at run time; the engine assembles it by MNA
     and linearises the mechanism symbolically)."""
-    factory, _fidelity, _kind, start = CASES[label]
-    system = factory()
+    build, start = CASES[label]
+    factory = paper.SYSTEMS[build["name"]]
+    system = factory(f_pwm=build["f_pwm"]) if "f_pwm" in build else factory()
     cs = compile_system(system)
     probe = Probe(fmus[label], start, tmp_path / f"a_{label}")
     try:
@@ -244,7 +222,7 @@ def test_declared_dependencies_cover_the_jacobian(fmus, tmp_path, label) -> None
     """ModelStructure lists, per derivative and output, the states and inputs it depends on:
     every nonzero of the exact Jacobian is declared, and the list is sparse where the
     physics is (an angle's derivative is its speed alone)."""
-    probe = Probe(fmus[label], CASES[label][3], tmp_path / f"deps_{label}")
+    probe = Probe(fmus[label], CASES[label][1], tmp_path / f"deps_{label}")
     try:
         jac = probe.jacobian()
     finally:
@@ -263,7 +241,7 @@ def test_declared_dependencies_cover_the_jacobian(fmus, tmp_path, label) -> None
     assert sum(map(len, declared.values())) < 0.5 * len(unknowns) * len(knowns)
     names = {v.valueReference: v.name for v in md.modelVariables}
     by_name = {names[u]: {names[k] for k in ks} for u, ks in declared.items()}
-    if CASES[label][2] == "system":
+    if CASES[label][0].get("kind", "system") == "system":
         angle, speed = (
             ("shaft.angle", "shaft.speed") if "rig" in label else ("link.q", "link.q_dot")
         )
@@ -271,18 +249,16 @@ def test_declared_dependencies_cover_the_jacobian(fmus, tmp_path, label) -> None
         assert by_name["q"] == {angle}
 
 
-def test_damping_coefficient_from_the_directional_derivatives(tmp_path) -> None:
+def test_damping_coefficient_from_the_directional_derivatives(fmu_builds, tmp_path) -> None:
     """The paper's closed form through the Jacobian of the averaged damper module: with
     u_r = 1 - alpha the hybrid map gives d(u) = d3 u, d3 = n^2 k^2 / R_m, so the torque
     -d3 u w has d(torque)/d(w) = -d3 u and d(torque)/du = -d3 w (the duty's tangent moving
     the PWM pattern boundaries). Not at u = u_r, the map's kink, where a duty is exactly 0
     or 1 and the derivative is the saturated side's."""
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
     system = paper.pendulum_ideal_via()
     d3 = system.value("damper.gear_ratio") ** 2 * system.value("damper.torque_constant") ** 2
     d3 /= system.value("damper.resistance")
-    path = export(system, tmp_path / "damper.fmu", kind="damper", fidelity="averaged", fmi="2")
+    path = fmu_builds.system("pendulum_ideal_via", kind="damper", fidelity="averaged")
     w = 10.0
     for u in (0.2, 0.7, 0.9):
         probe = Probe(path, {"shaft_speed": w, "u": u}, tmp_path / f"d{u}")

@@ -8,13 +8,11 @@ sampled run of the same FMU.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import export
 from fmpy import simulate_fmu
 
 from cosim.simulation import simulate
@@ -26,20 +24,14 @@ START = {"shaft.speed": 18.0, "u": 0.3}
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    out = tmp_path_factory.mktemp("period_means")
-    rig = paper.test_rig(f_pwm=F_PWM)
+def fmus(fmu_builds) -> dict[str, Path]:
+    """The test rig at 20 kHz as FMI 2.0 FMUs: switched system, damper module, averaged."""
     builds = {
-        "system": ("switched", "system"),
-        "damper": ("switched", "damper"),
-        "averaged": ("averaged", "system"),
+        "system": {"fidelity": "switched", "kind": "system"},
+        "damper": {"fidelity": "switched", "kind": "damper"},
+        "averaged": {"fidelity": "averaged", "kind": "system"},
     }
-    return {
-        key: export(rig, out / f"{key}.fmu", fidelity=fid, kind=kind, fmi="2")
-        for key, (fid, kind) in builds.items()
-    }
+    return {key: fmu_builds.system("test_rig", f_pwm=F_PWM, **b) for key, b in builds.items()}
 
 
 def run(path: Path, interval: float, start: dict, outputs: list[str], periods: int = N):

@@ -35,7 +35,6 @@ from cosim.fmu import (
     Switch,
     SwitchedModelSpec,
     Transition,
-    build_fmu,
     compile_binary,
 )
 from cosim.fmu.examples import RL_PWM, rl_pwm_current, rl_pwm_spec
@@ -44,7 +43,6 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
-from fmpy.simulation import instantiate_fmu
 from fmpy.validation import validate_fmu
 from scipy.optimize import brentq
 
@@ -172,70 +170,10 @@ def chatter_spec() -> SwitchedModelSpec:
 
 
 @pytest.fixture(scope="module")
-def fmus(build_dir: Path) -> dict[tuple[str, str], Path]:
+def fmus(fmu_builds) -> dict[tuple[str, str], Path]:
     """FMUs with both interfaces: keys (model, version)."""
-    built = {}
-    for spec in (rl_spec(), rectifier_spec()):
-        for version in VERSIONS:
-            built[(spec.name, version)] = build_fmu(
-                spec, build_dir / f"{spec.name}_{version}.fmu", fmi_version=version
-            )
-    return built
-
-
-def unzipped(path: Path) -> Path:
-    """The FMU extracted next to itself (once)."""
-    folder = path.with_name(path.stem + "_unzipped")
-    if not folder.is_dir():
-        extract(path, folder)
-    return folder
-
-
-class Session:
-    """One FMU instance driven through fmpy, with its log."""
-
-    def __init__(self, path: Path, kind: str) -> None:
-        self.md = read_model_description(path)
-        self.v3 = self.md.fmiVersion.startswith("3")
-        self.kind = kind
-        self.log: list[str] = []
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.fmu = instantiate_fmu(str(unzipped(path)), self.md, fmi_type=kind, logger=self._logger)
-        self.time = 0.0
-
-    def _logger(self, *args: object) -> None:
-        message = args[-1]
-        self.log.append(message.decode() if isinstance(message, bytes) else str(message))
-
-    def set(self, **values: float) -> None:
-        refs = [self.vr[n] for n in values]
-        if self.v3:
-            self.fmu.setFloat64(refs, list(values.values()))
-        else:
-            self.fmu.setReal(refs, list(values.values()))
-
-    def get(self, *names: str) -> list[float]:
-        refs = [self.vr[n] for n in names]
-        return list(self.fmu.getFloat64(refs) if self.v3 else self.fmu.getReal(refs))
-
-    def initialize(self, tolerance: float | None = None) -> None:
-        if self.v3:
-            self.fmu.enterInitializationMode(tolerance=tolerance, startTime=0.0)
-        else:
-            self.fmu.setupExperiment(tolerance=tolerance, startTime=0.0)
-            self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-        self.time = 0.0
-
-    def step(self, h: float) -> None:
-        self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
-        self.time += h
-
-    def free(self) -> None:
-        self.fmu.freeInstance()
-
-    def logged(self, text: str) -> bool:
-        return any(text in m for m in self.log)
+    specs = (rl_spec(), rectifier_spec())
+    return {(m.name, v): fmu_builds.spec(m, v) for m in specs for v in VERSIONS}
 
 
 def period_end_samples(result: np.ndarray, name: str, n: int, period: float) -> np.ndarray:
@@ -281,13 +219,8 @@ def test_generated_code_uses_cse_and_contract_symbols() -> None:
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("interface", ["me", "cs", "both"])
-def test_validate_fmu(build_dir: Path, version: str, interface: str) -> None:
-    path = build_fmu(
-        rectifier_spec(),
-        build_dir / f"val_{interface}_{version}.fmu",
-        fmi_version=version,
-        interface=interface,
-    )
+def test_validate_fmu(fmu_builds, version: str, interface: str) -> None:
+    path = fmu_builds.spec(rectifier_spec(), version, interface)
     assert validate_fmu(str(path)) == []
     md = read_model_description(path)
     assert (md.modelExchange is not None) == (interface in ("me", "both"))
@@ -314,7 +247,7 @@ def test_validate_fmu(build_dir: Path, version: str, interface: str) -> None:
         slave_class = FMU2Slave if version == "2.0" else FMU3Slave
         slave = slave_class(
             guid=md.guid,
-            unzipDirectory=str(unzipped(path)),
+            unzipDirectory=str(fmu_builds.unzipped(path)),
             modelIdentifier=md.modelExchange.modelIdentifier,
             instanceName="refused",
         )
@@ -431,9 +364,9 @@ def test_rl_pwm_me_cvode_matches_closed_form(fmus: dict, version: str) -> None:
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_rl_pwm_duty_is_latched_at_period_start(fmus: dict, version: str) -> None:
+def test_rl_pwm_duty_is_latched_at_period_start(fmu_session, fmus: dict, version: str) -> None:
     """A duty set mid-period takes effect at the next period start (command update)."""
-    s = Session(fmus[("rl_pwm", version)], "CoSimulation")
+    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
     try:
         s.initialize()
         quarter = RL["T"] / 4
@@ -451,9 +384,9 @@ def test_rl_pwm_duty_is_latched_at_period_start(fmus: dict, version: str) -> Non
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_two_instances_are_independent(fmus: dict, version: str) -> None:
-    a = Session(fmus[("rl_pwm", version)], "CoSimulation")
-    b = Session(fmus[("rl_pwm", version)], "CoSimulation")
+def test_two_instances_are_independent(fmu_session, fmus: dict, version: str) -> None:
+    a = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
+    b = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
     try:
         b.set(R=5.0)
         a.initialize()
@@ -474,8 +407,8 @@ def test_two_instances_are_independent(fmus: dict, version: str) -> None:
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_reset_restores_start_values(fmus: dict, version: str) -> None:
-    s = Session(fmus[("rl_pwm", version)], "CoSimulation")
+def test_reset_restores_start_values(fmu_session, fmus: dict, version: str) -> None:
+    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
     try:
         s.set(R=7.0)
         s.initialize()
@@ -538,8 +471,8 @@ def test_rectifier_me_cvode_matches_analytic(
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_rectifier_event_indicators_carry_hysteresis(fmus: dict, version: str) -> None:
-    s = Session(fmus[("rectifier", version)], "ModelExchange")
+def test_rectifier_event_indicators_carry_hysteresis(fmu_session, fmus: dict, version: str) -> None:
+    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
     try:
         s.initialize()
         z = np.zeros(2)
@@ -556,9 +489,11 @@ def test_rectifier_event_indicators_carry_hysteresis(fmus: dict, version: str) -
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("model", ["rl_pwm", "rectifier"])
-def test_fmu_state_and_serialization_round_trip(fmus: dict, model: str, version: str) -> None:
-    s = Session(fmus[(model, version)], "CoSimulation")
-    other = Session(fmus[(model, version)], "CoSimulation")
+def test_fmu_state_and_serialization_round_trip(
+    fmu_session, fmus: dict, model: str, version: str
+) -> None:
+    s = fmu_session(fmus[(model, version)], "CoSimulation")
+    other = fmu_session(fmus[(model, version)], "CoSimulation")
     h = 2.5e-4 if model == "rl_pwm" else 1e-3
     try:
         s.initialize()
@@ -568,7 +503,7 @@ def test_fmu_state_and_serialization_round_trip(fmus: dict, model: str, version:
         state = s.fmu.getFMUState()
         blob = s.fmu.serializeFMUState(state)
 
-        def continuation(session: Session) -> np.ndarray:
+        def continuation(session) -> np.ndarray:
             session.time = start
             values = []
             for _ in range(25):
@@ -601,8 +536,8 @@ def test_fmu_state_and_serialization_round_trip(fmus: dict, model: str, version:
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_me_state_round_trip(fmus: dict, version: str) -> None:
-    s = Session(fmus[("rectifier", version)], "ModelExchange")
+def test_me_state_round_trip(fmu_session, fmus: dict, version: str) -> None:
+    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
     try:
         s.initialize()
         s.fmu.enterContinuousTimeMode()
@@ -622,8 +557,8 @@ def test_me_state_round_trip(fmus: dict, version: str) -> None:
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_directional_derivatives(fmus: dict, version: str) -> None:
-    s = Session(fmus[("rectifier", version)], "ModelExchange")
+def test_directional_derivatives(fmu_session, fmus: dict, version: str) -> None:
+    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
     try:
         s.initialize()
         unknowns = [s.vr["der(i)"], s.vr["v_diode"], s.vr["current"]]
@@ -643,9 +578,9 @@ def test_directional_derivatives(fmus: dict, version: str) -> None:
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
 def test_out_of_range_parameter_is_refused_with_its_name(
-    fmus: dict, version: str, kind: str
+    fmu_session, fmus: dict, version: str, kind: str
 ) -> None:
-    s = Session(fmus[("rl_pwm", version)], kind)
+    s = fmu_session(fmus[("rl_pwm", version)], kind)
     try:
         with pytest.raises(FMICallException):
             s.set(L=-1.0)
@@ -672,8 +607,10 @@ def test_out_of_range_parameter_is_refused_with_its_name(
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_bad_value_references_and_wrong_states_are_refused(fmus: dict, version: str) -> None:
-    s = Session(fmus[("rl_pwm", version)], "CoSimulation")
+def test_bad_value_references_and_wrong_states_are_refused(
+    fmu_session, fmus: dict, version: str
+) -> None:
+    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
     try:
         with pytest.raises(FMICallException):
             s.fmu.getFloat64([9999]) if s.v3 else s.fmu.getReal([9999])
@@ -702,7 +639,7 @@ def test_bad_value_references_and_wrong_states_are_refused(fmus: dict, version: 
         assert s.logged("unknown log category 'logEverything'")
     finally:
         s.free()
-    m = Session(fmus[("rl_pwm", version)], "ModelExchange")
+    m = fmu_session(fmus[("rl_pwm", version)], "ModelExchange")
     try:
         m.initialize()
         x = np.zeros(2)
@@ -717,9 +654,8 @@ def test_bad_value_references_and_wrong_states_are_refused(fmus: dict, version: 
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_chattering_is_an_error(build_dir: Path, version: str) -> None:
-    path = build_fmu(chatter_spec(), build_dir / f"chatter_{version}.fmu", fmi_version=version)
-    s = Session(path, "CoSimulation")
+def test_chattering_is_an_error(fmu_builds, fmu_session, version: str) -> None:
+    s = fmu_session(fmu_builds.spec(chatter_spec(), version), "CoSimulation")
     try:
         with pytest.raises(FMICallException):
             s.initialize()

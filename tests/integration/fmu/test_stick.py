@@ -9,13 +9,11 @@ switched engine is slow; each FMU is built once per module.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cosim.models.paper as paper
 import numpy as np
 import pytest
-from cosim.fmu import export
 from fmpy import simulate_fmu
 
 from cosim.simulation import simulate
@@ -30,16 +28,13 @@ KINDS = ("CoSimulation", "ModelExchange")
 
 
 @pytest.fixture(scope="module")
-def rig_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def rig_fmus(fmu_builds) -> dict[str, Path]:
     """The whole test rig at 20 kHz as FMUs (ME + CS): FMI 2.0 per fidelity, and FMI 3.0
     switched (key ``"switched3"``)."""
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is needed to build FMUs")
-    out = tmp_path_factory.mktemp("stick")
     builds = {"switched": ("switched", "2"), "averaged": ("averaged", "2")}
     builds["switched3"] = ("switched", "3")
     return {
-        key: export(paper.test_rig(f_pwm=F_PWM), out / f"rig_{key}.fmu", fidelity=fid, fmi=v)
+        key: fmu_builds.system("test_rig", f_pwm=F_PWM, fidelity=fid, fmi=v)
         for key, (fid, v) in builds.items()
     }
 

@@ -49,36 +49,12 @@ J = {{ value = {J}, unit = "kg·m²", range = [0.0, inf], source = "test", descr
 
 [circuit]
 ground = ["B"]
-
-[[circuit.elements]]
-type = "DCMotor"
-name = "damper"
-nodes = ["A", "B"]
-resistance = "R_m"
-inductance = 1e-3
-torque_constant = "k_m"
-gear_ratio = 1.0
-
-[[circuit.elements]]
-type = "Resistor"
-name = "bleed"
-nodes = ["A", "B"]
-resistance = "R_p"
-
-[[circuit.elements]]
-type = "Diode"
-name = "D1"
-nodes = ["A", "X"]
-forward_voltage = {V_F}
-on_resistance = 0.01
-off_resistance = 1e6
-
-[[circuit.elements]]
-type = "Battery"
-name = "store"
-nodes = ["X", "B"]
-open_circuit_voltage = "V_oc"
-internal_resistance = "R_i"
+elements = [
+    {{ type = "DCMotor", name = "damper", nodes = ["A", "B"], resistance = "R_m", inductance = 1e-3, torque_constant = "k_m", gear_ratio = 1.0 }},
+    {{ type = "Resistor", name = "bleed", nodes = ["A", "B"], resistance = "R_p" }},
+    {{ type = "Diode", name = "D1", nodes = ["A", "X"], forward_voltage = {V_F}, on_resistance = 0.01, off_resistance = 1e6 }},
+    {{ type = "Battery", name = "store", nodes = ["X", "B"], open_circuit_voltage = "V_oc", internal_resistance = "R_i" }},
+]
 
 [mechanism]
 name = "shaft"

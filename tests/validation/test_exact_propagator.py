@@ -33,30 +33,9 @@ def _random_system(seed: int):
     return A, b, guards, quads, zrows, rng.normal(size=n)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_modal_advance_matches_expm_and_quadrature(seed):
-    A, b, guards, quads, zrows, X0 = _random_system(seed)
-    n = len(X0)
-    seg = modal_segment(A, b, guards, quads, zrows)
-    assert seg is not None
-    h = 0.7
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n], M[:n, n] = A, b
-    Y0 = np.append(X0, 1.0)
-
-    def Y(s):
-        return expm(M * s) @ Y0
-
-    w = seg.modal(X0)
-    Xn, iX, energies, _ = seg.advance(X0, w, h)
-    assert np.allclose(Xn, Y(h)[:n], rtol=1e-10, atol=1e-12)
-    iY_ref, _ = quad_vec(Y, 0.0, h, epsabs=1e-13, epsrel=1e-12)
-    assert np.allclose(iX, iY_ref[:n], rtol=1e-9, atol=1e-11)
-    e_ref, _ = quad_vec(lambda s: np.array([Y(s) @ Q @ Y(s) for Q in quads]), 0.0, h)
-    assert np.allclose(energies, e_ref, rtol=1e-9, atol=1e-11)
-
-
 def _check_against_expm(seg, A, b, quads, X0, h=0.7, rtol=1e-10):
+    """The segment's advance over ``h``: the state against `expm` of the augmented
+    matrix, its integral and the quadratic energies against adaptive quadrature."""
     n = len(X0)
     M = np.zeros((n + 1, n + 1))
     M[:n, :n], M[:n, n] = A, b
@@ -72,6 +51,14 @@ def _check_against_expm(seg, A, b, quads, X0, h=0.7, rtol=1e-10):
     assert np.allclose(iX, iY_ref[:n], rtol=10 * rtol, atol=1e-11)
     e_ref, _ = quad_vec(lambda s: np.array([Y(s) @ Q @ Y(s) for Q in quads]), 0.0, h)
     assert np.allclose(energies, e_ref, rtol=10 * rtol, atol=1e-11)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_modal_advance_matches_expm_and_quadrature(seed):
+    A, b, guards, quads, zrows, X0 = _random_system(seed)
+    seg = modal_segment(A, b, guards, quads, zrows)
+    assert seg is not None
+    _check_against_expm(seg, A, b, quads, X0)
 
 
 def test_stacked_modal_forms_match_expm_and_quadrature():

@@ -39,6 +39,18 @@ def steady_speeds() -> dict[float, float]:
     return out
 
 
+def _switched(rig, u: float, t_end: float, w0: float):
+    """The switched engine from ngspice's start: shaft speed ``w0`` [rad/s], both armature
+    currents at zero, over (0, t_end) [s]."""
+    return simulate(
+        rig,
+        u=u,
+        t_span=(0.0, t_end),
+        fidelity="switched",
+        initial_state={"shaft.speed": w0, "driver.i": 0.0, "damper.i": 0.0},
+    )
+
+
 def _window_mean(result, name: str, t0: float, t1: float, period: float) -> float:
     """Mean of a switched run's per-period averages over the periods inside [t0, t1]."""
     start = result.cycle["t"]
@@ -58,13 +70,7 @@ def test_cycle_averages_agree_with_ngspice(f_pwm, periods, u, steady_speeds):
     spice = simulate_spice(rig, u=u, t_stop=t_end, initial_speed=w0)
     ref = spice.cycle_averages(t_end / 2)
     t0, t1 = ref["t0"], ref["t1"]
-    sw = simulate(
-        rig,
-        u=u,
-        t_span=(0.0, t_end),
-        fidelity="switched",
-        initial_state={"shaft.speed": w0, "driver.i": 0.0, "damper.i": 0.0},
-    )
+    sw = _switched(rig, u, t_end, w0)
     pairs = {
         "I1 (driver)": ("driver.i", "driver.current"),
         "I2 (damper)": ("damper.i", "damper.current"),
@@ -94,13 +100,7 @@ def test_damper_current_waveform_agrees_with_ngspice_at_490_hz(u, steady_speeds)
     t_end = 4 * period
     w0 = steady_speeds[u]
     spice = simulate_spice(rig, u=u, t_stop=t_end, initial_speed=w0, t_step=period / 400)
-    sw = simulate(
-        rig,
-        u=u,
-        t_span=(0.0, t_end),
-        fidelity="switched",
-        initial_state={"shaft.speed": w0, "driver.i": 0.0, "damper.i": 0.0},
-    )
+    sw = _switched(rig, u, t_end, w0)
     keep = sw.t >= 2 * period
     assert keep.sum() >= 2 * 2  # at least the two gate edges of each period
     mine = sw["damper.i"][keep]

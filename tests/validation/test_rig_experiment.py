@@ -23,6 +23,13 @@ def _no_load(system):
     return {"shaft.speed": system.value("supply.voltage") / driver.emf_per_speed}
 
 
+def _one_period(system, u: float, state: dict[str, float]):
+    """One PWM period of the switched engine from ``state``."""
+    return simulate(
+        system, u=u, t_span=(0.0, system.pwm.period), fidelity="switched", initial_state=state
+    )
+
+
 def _rel(state, names):
     return np.array([max(abs(state[n]), 1e-3) for n in names])
 
@@ -46,24 +53,12 @@ def test_shooting_returns_a_periodic_state(pss_pairs, key):
     names = sw.periodic_states
     assert set(names) == {"driver.i", "damper.i", "shaft.speed"}  # the angle only drifts
     # One more period from the reported state comes back to it.
-    r = simulate(
-        system,
-        u=key[1],
-        t_span=(0.0, system.pwm.period),
-        fidelity="switched",
-        initial_state=sw.state,
-    )
+    r = _one_period(system, key[1], sw.state)
     x0 = np.array([sw.state[n] for n in names])
     x1 = np.array([r[n][-1] for n in names])
     assert np.all(np.abs(x1 - x0) / _rel(sw.state, names) < 1e-7)
     # ... and the averaged start was not periodic for the switched map: shooting moved it.
-    r0 = simulate(
-        system,
-        u=key[1],
-        t_span=(0.0, system.pwm.period),
-        fidelity="switched",
-        initial_state=av.state,
-    )
+    r0 = _one_period(system, key[1], av.state)
     start_mismatch = max(abs(r0[n][-1] - av.state[n]) / _rel(av.state, [n])[0] for n in names)
     assert start_mismatch > 1e3 * np.max(np.abs(x1 - x0) / _rel(sw.state, names))
     # Newton needs a handful of periods, where period-by-period iteration would need

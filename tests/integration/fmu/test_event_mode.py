@@ -217,10 +217,9 @@ def test_duty_set_in_event_mode_is_latched_at_the_sampling_instant(rl_fmu: Path,
     """A duty set in Event Mode at a period start acts from that instant; one set at a
     mid-period edge waits for the next period start. Getters in Event Mode give the
     values at the event instant (closed form)."""
-    s = instance(rl_fmu, event_mode=True, early=True)
     T = RL["T"]
     duties = [0.5, 0.5, 0.5, 0.8, 0.8, 0.8, 0.2, 0.2]
-    try:
+    with instance(rl_fmu, event_mode=True, early=True) as s:
         s.initialize(1e-10)
         s.fmu.updateDiscreteStates()
         s.fmu.enterStepMode()
@@ -257,8 +256,6 @@ def test_duty_set_in_event_mode_is_latched_at_the_sampling_instant(rl_fmu: Path,
         assert len(events) == 2 * len(duties)
         expected = [rl_current((k + 1) * T, duties) for k in range(len(duties))]
         assert np.max(np.abs(np.array(ends) - expected)) < 1e-6
-    finally:
-        s.fmu.freeInstance()
 
 
 def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, instance) -> None:
@@ -269,8 +266,7 @@ def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, insta
     on_new = rig.pwm.on_interval(rig.damper.control.duties(0.45)[0])[0]
     on_old = rig.pwm.on_interval(rig.damper.control.duties(0.3)[0])[0]
     assert on_new != pytest.approx(on_old)
-    s = instance(rig_fmu, event_mode=True, early=True)
-    try:
+    with instance(rig_fmu, event_mode=True, early=True) as s:
         s.set(**RIG_START)
         s.initialize(1e-10)
         s.fmu.updateDiscreteStates()
@@ -299,16 +295,13 @@ def test_damper_command_set_in_event_mode_retimes_the_gates(rig_fmu: Path, insta
         assert starts[3] == pytest.approx(3 * PERIOD + on_old, abs=1e-12)
         off_new = rig.pwm.on_interval(rig.damper.control.duties(0.45)[0])[1]
         assert any(abs(t_ - (2 * PERIOD + off_new)) < 1e-12 for t_ in plan)  # 0.45 acted
-    finally:
-        s.fmu.freeInstance()
 
 
 # ---- state machine --------------------------------------------------------------------------------
 
 
 def test_wrong_state_calls_are_refused(rl_fmu: Path, instance) -> None:
-    plain = instance(rl_fmu, event_mode=False, early=False)
-    try:
+    with instance(rl_fmu, event_mode=False, early=False) as plain:
         plain.initialize(1e-10)  # straight into Step Mode
         for call in (
             plain.fmu.enterEventMode,
@@ -323,11 +316,8 @@ def test_wrong_state_calls_are_refused(rl_fmu: Path, instance) -> None:
         )
         assert not needed and not early and t_last == 2.5 * RL["T"]  # events inside
         assert plain.get("current")[0] == pytest.approx(rl_current(2.5 * RL["T"], [0.5] * 3))
-    finally:
-        plain.fmu.freeInstance()
 
-    s = instance(rl_fmu, event_mode=True, early=True)
-    try:
+    with instance(rl_fmu, event_mode=True, early=True) as s:
         with pytest.raises(FMICallException):  # before initialization
             s.fmu.enterEventMode()
         assert s.logged("not allowed in state Instantiated")
@@ -353,8 +343,6 @@ def test_wrong_state_calls_are_refused(rl_fmu: Path, instance) -> None:
         assert needed and early and t_last == pytest.approx(0.5 * RL["T"], abs=1e-15)
         s.fmu.enterEventMode()
         s.fmu.terminate()  # allowed in Event Mode
-    finally:
-        s.fmu.freeInstance()
 
 
 def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, instance) -> None:
@@ -392,5 +380,5 @@ def test_fmu_state_taken_in_event_mode_round_trips(rl_fmu: Path, instance) -> No
         assert plain.logged("taken in Event Mode")
         plain.fmu.freeFMUState(foreign)
     finally:
-        s.fmu.freeInstance()
-        plain.fmu.freeInstance()
+        s.free()
+        plain.free()

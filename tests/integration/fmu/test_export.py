@@ -260,8 +260,7 @@ def test_damper_fmu_cosimulated_with_the_rig_shafts(damper_fmu, fmu_session, rig
 
 def test_two_instances_reset_and_state_round_trips(fmus, fmu_session) -> None:
     path = fmus[("test_rig", "switched", "2")]
-    a, b = fmu_session(path), fmu_session(path)
-    try:
+    with fmu_session(path) as a, fmu_session(path) as b:
         a.set(**RIG_START)
         b.set(**{**RIG_START, "u": 0.8})
         a.initialize(1e-9)
@@ -296,9 +295,6 @@ def test_two_instances_reset_and_state_round_trips(fmus, fmu_session) -> None:
         for _ in range(10):
             a.step(PERIOD)
         assert a.get("E_rege")[0] == ea
-    finally:
-        a.free()
-        b.free()
 
 
 def test_out_of_range_parameter_is_refused_with_its_name(fmus, fmu_session) -> None:
@@ -318,8 +314,7 @@ def test_tunable_load_resistance_between_steps(fmus, fmu_session) -> None:
     variability = {v.name: v.variability for v in md.modelVariables}
     assert variability["load.resistance"] == "tunable"
     assert variability["damper.inductance"] == "fixed"
-    a, b = fmu_session(path), fmu_session(path)
-    try:
+    with fmu_session(path) as a, fmu_session(path) as b:
         for s in (a, b):
             s.set(**RIG_START)
             s.initialize(1e-9)
@@ -336,9 +331,6 @@ def test_tunable_load_resistance_between_steps(fmus, fmu_session) -> None:
         assert abs(e_a - e_b) > 0.01 * e_b  # the change acts
         assert abs(residual) < 1e-5 * abs(e_in)
         assert a.get("load.resistance")[0] == 50.0
-    finally:
-        a.free()
-        b.free()
 
 
 def test_cli_exports_and_refuses_bad_input(tmp_path: Path, capsys) -> None:

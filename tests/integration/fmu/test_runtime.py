@@ -366,8 +366,7 @@ def test_rl_pwm_me_cvode_matches_closed_form(fmus: dict, version: str) -> None:
 @pytest.mark.parametrize("version", VERSIONS)
 def test_rl_pwm_duty_is_latched_at_period_start(fmu_session, fmus: dict, version: str) -> None:
     """A duty set mid-period takes effect at the next period start (command update)."""
-    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
-    try:
+    with fmu_session(fmus[("rl_pwm", version)], "CoSimulation") as s:
         s.initialize()
         quarter = RL["T"] / 4
         ends = []
@@ -379,15 +378,14 @@ def test_rl_pwm_duty_is_latched_at_period_start(fmu_session, fmus: dict, version
                 ends.append(s.get("current")[0])
         expected = rl_period_ends([0.5, 0.5, 0.5] + [0.8] * 5)[1:]
         assert np.max(np.abs(np.array(ends) - expected)) < 1e-6
-    finally:
-        s.free()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_two_instances_are_independent(fmu_session, fmus: dict, version: str) -> None:
-    a = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
-    b = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
-    try:
+    with (
+        fmu_session(fmus[("rl_pwm", version)], "CoSimulation") as a,
+        fmu_session(fmus[("rl_pwm", version)], "CoSimulation") as b,
+    ):
         b.set(R=5.0)
         a.initialize()
         b.initialize()
@@ -401,15 +399,11 @@ def test_two_instances_are_independent(fmu_session, fmus: dict, version: str) ->
         assert np.max(np.abs(np.array(ends_a) - rl_period_ends([0.5] * 10)[1:])) < 1e-6
         assert np.max(np.abs(np.array(ends_b) - rl_period_ends([0.5] * 10, R=5.0)[1:])) < 1e-6
         assert a.get("R") == [RL["R"]] and b.get("R") == [5.0]
-    finally:
-        a.free()
-        b.free()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_reset_restores_start_values(fmu_session, fmus: dict, version: str) -> None:
-    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
-    try:
+    with fmu_session(fmus[("rl_pwm", version)], "CoSimulation") as s:
         s.set(R=7.0)
         s.initialize()
         for _ in range(5):
@@ -423,8 +417,6 @@ def test_reset_restores_start_values(fmu_session, fmus: dict, version: str) -> N
         for _ in range(5):
             s.step(RL["T"])
         assert s.get("current")[0] == first
-    finally:
-        s.free()
 
 
 # ---- model (b): rectifier with state events ------------------------------------------------
@@ -472,8 +464,7 @@ def test_rectifier_me_cvode_matches_analytic(
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_rectifier_event_indicators_carry_hysteresis(fmu_session, fmus: dict, version: str) -> None:
-    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
-    try:
+    with fmu_session(fmus[("rectifier", version)], "ModelExchange") as s:
         s.initialize()
         z = np.zeros(2)
         s.fmu.getEventIndicators(np.ctypeslib.as_ctypes(z), 2)
@@ -483,8 +474,6 @@ def test_rectifier_event_indicators_carry_hysteresis(fmu_session, fmus: dict, ve
         assert s.get("indicator.D.off_to_on")[0] == z[0]
         modes = s.fmu.getInt32([s.vr["mode.D"]]) if s.v3 else s.fmu.getInteger([s.vr["mode.D"]])
         assert list(modes) == [0]
-    finally:
-        s.free()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -537,8 +526,7 @@ def test_fmu_state_and_serialization_round_trip(
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_me_state_round_trip(fmu_session, fmus: dict, version: str) -> None:
-    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
-    try:
+    with fmu_session(fmus[("rectifier", version)], "ModelExchange") as s:
         s.initialize()
         s.fmu.enterContinuousTimeMode()
         x = np.array([0.05])
@@ -552,14 +540,11 @@ def test_me_state_round_trip(fmu_session, fmus: dict, version: str) -> None:
         assert s.get("der(i)") != der_before
         s.fmu.setFMUState(s.fmu.deserializeFMUState(blob))
         assert s.get("i", "der(i)", "time") == [0.05, der_before[0], 0.004]
-    finally:
-        s.free()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_directional_derivatives(fmu_session, fmus: dict, version: str) -> None:
-    s = fmu_session(fmus[("rectifier", version)], "ModelExchange")
-    try:
+    with fmu_session(fmus[("rectifier", version)], "ModelExchange") as s:
         s.initialize()
         unknowns = [s.vr["der(i)"], s.vr["v_diode"], s.vr["current"]]
         derivative = s.fmu.getDirectionalDerivative(unknowns, [s.vr["i"]], [1.0])
@@ -568,8 +553,6 @@ def test_directional_derivatives(fmu_session, fmus: dict, version: str) -> None:
         with pytest.raises(FMICallException):
             s.fmu.getDirectionalDerivative([s.vr["der(i)"]], [s.vr["R"]], [1.0])
         assert s.logged("known 'R' is a parameter")
-    finally:
-        s.free()
 
 
 # ---- errors -------------------------------------------------------------------------------
@@ -580,8 +563,7 @@ def test_directional_derivatives(fmu_session, fmus: dict, version: str) -> None:
 def test_out_of_range_parameter_is_refused_with_its_name(
     fmu_session, fmus: dict, version: str, kind: str
 ) -> None:
-    s = fmu_session(fmus[("rl_pwm", version)], kind)
-    try:
+    with fmu_session(fmus[("rl_pwm", version)], kind) as s:
         with pytest.raises(FMICallException):
             s.set(L=-1.0)
         assert s.logged("parameter 'L'") and s.logged("(0, inf) H")
@@ -590,8 +572,6 @@ def test_out_of_range_parameter_is_refused_with_its_name(
         assert s.logged("input 'duty'")
         s.set(L=2e-2)  # a refused call changed nothing; a valid value is accepted
         assert s.get("L") == [2e-2]
-    finally:
-        s.free()
     log: list[str] = []
     with pytest.raises(FMICallException):
         simulate_fmu(
@@ -610,8 +590,7 @@ def test_out_of_range_parameter_is_refused_with_its_name(
 def test_bad_value_references_and_wrong_states_are_refused(
     fmu_session, fmus: dict, version: str
 ) -> None:
-    s = fmu_session(fmus[("rl_pwm", version)], "CoSimulation")
-    try:
+    with fmu_session(fmus[("rl_pwm", version)], "CoSimulation") as s:
         with pytest.raises(FMICallException):
             s.fmu.getFloat64([9999]) if s.v3 else s.fmu.getReal([9999])
         assert s.logged("unknown value reference 9999")
@@ -637,10 +616,7 @@ def test_bad_value_references_and_wrong_states_are_refused(
         with pytest.raises(FMICallException):
             s.fmu.setDebugLogging(True, ["logEverything"])
         assert s.logged("unknown log category 'logEverything'")
-    finally:
-        s.free()
-    m = fmu_session(fmus[("rl_pwm", version)], "ModelExchange")
-    try:
+    with fmu_session(fmus[("rl_pwm", version)], "ModelExchange") as m:
         m.initialize()
         x = np.zeros(2)
         with pytest.raises(FMICallException):  # wrong array length
@@ -649,19 +625,14 @@ def test_bad_value_references_and_wrong_states_are_refused(
         with pytest.raises(FMICallException):  # setContinuousStates in event mode
             m.fmu.setContinuousStates(np.ctypeslib.as_ctypes(x), 1)
         assert m.logged("not allowed in state Event Mode")
-    finally:
-        m.free()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_chattering_is_an_error(fmu_builds, fmu_session, version: str) -> None:
-    s = fmu_session(fmu_builds.spec(chatter_spec(), version), "CoSimulation")
-    try:
+    with fmu_session(fmu_builds.spec(chatter_spec(), version), "CoSimulation") as s:
         with pytest.raises(FMICallException):
             s.initialize()
         assert s.logged("chattering")
-    finally:
-        s.free()
 
 
 # ---- libcosimpy ---------------------------------------------------------------------------

@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 import pytest
-from cosim.models.components import Diode, Inductor, Mosfet, MosfetRatings, Resistor, VoltageSource
+from cosim.models.components import Diode, Inductor, Mosfet, Resistor, VoltageSource
+from cosim.models.dampers import IRF520
 from cosim.models.mechanisms import coupled_shafts
 from cosim.models.paper import test_rig as make_test_rig
 
@@ -21,13 +22,8 @@ from cosim.control import PWM, ControlMap
 from cosim.spice import NGSPICE_MISSING, run_ngspice, simulate_spice, to_netlist
 from cosim.system import Damper, System
 
-SWITCH = MosfetRatings(
-    on_resistance=0.05,
-    breakdown_voltage=100.0,
-    body_diode_voltage=0.7,
-    body_diode_resistance=0.05,
-    off_resistance=1e6,
-)
+#: The bridge's IRF520 ratings (cosim.models.dampers): the closed forms read its values.
+SWITCH = IRF520
 
 
 def _bare_system(elements, *, f_pwm: float = 1e3, alignment: str = "edge") -> System:

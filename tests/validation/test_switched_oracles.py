@@ -21,10 +21,10 @@ from cosim.models.components import (
     Diode,
     Inductor,
     Mosfet,
-    MosfetRatings,
     Resistor,
     VoltageSource,
 )
+from cosim.models.dampers import IRF520
 
 from cosim.circuit import Circuit
 from cosim.control import PWM, ControlMap
@@ -33,15 +33,9 @@ from cosim.mechanism import Mechanism
 from cosim.simulation import simulate
 from cosim.system import Damper, System
 
-R_OFF = 1e6  # leakage of every blocking channel, diode and clamp [Ω]
-FET = MosfetRatings(
-    on_resistance=0.1,
-    breakdown_voltage=100.0,
-    body_diode_voltage=0.7,
-    body_diode_resistance=0.05,
-    avalanche_resistance=1.0,
-    off_resistance=R_OFF,
-)
+#: The bridge's IRF520 ratings (cosim.models.dampers): the closed forms read its values.
+FET = IRF520
+R_OFF = FET.off_resistance  # leakage of every blocking channel, diode and clamp [Ω]
 
 
 def shaft(*, inertia: float = 1e30, speed: float = 0.0, torque: float = 0.0) -> Mechanism:
@@ -273,6 +267,27 @@ def test_avalanche_takes_the_inductive_energy_plus_the_source_share():
             ("0",),
             "inductor 'l'",
         ),
+        (  # two inductors whose only link is each other: KCL fixes one current by the
+            # other, so the two currents cannot both be states (an inductor cut-set)
+            [
+                VoltageSource("v", "a", "0", 5.0),
+                Resistor("r", "a", "b", 1.0),
+                Inductor("l1", "b", "m", 1e-3),
+                Inductor("l2", "m", "0", 1e-3),
+            ],
+            ("0",),
+            "inductors l1, l2 form a cut-set",
+        ),
+        (  # a loop of a source, a capacitor and a second source: only those are named
+            [
+                VoltageSource("v", "a", "0", 5.0),
+                Resistor("r", "a", "b", 1.0),
+                Capacitor("c1", "b", "0", 1e-3),
+                VoltageSource("v2", "b", "0", 1.0),
+            ],
+            ("0",),
+            "loop of voltage sources and capacitors: c1, v2 ",
+        ),
     ],
 )
 def test_ill_posed_circuit_gets_one_clear_line(elements, ground, needle):
@@ -280,35 +295,6 @@ def test_ill_posed_circuit_gets_one_clear_line(elements, ground, needle):
         Circuit(elements, ground=ground)
     msg = str(info.value)
     assert needle in msg and "\n" not in msg
-
-
-def test_inductors_in_series_alone_are_refused_by_name():
-    # Two inductors whose only link is each other: KCL fixes one current by the other, so
-    # the two currents cannot both be states (an inductor cut-set).
-    with pytest.raises(CircuitError) as info:
-        Circuit(
-            [
-                VoltageSource("v", "a", "0", 5.0),
-                Resistor("r", "a", "b", 1.0),
-                Inductor("l1", "b", "m", 1e-3),
-                Inductor("l2", "m", "0", 1e-3),
-            ]
-        )
-    msg = str(info.value)
-    assert "l1" in msg and "l2" in msg and "\n" not in msg
-
-
-def test_source_capacitor_loop_names_only_the_loop():
-    with pytest.raises(CircuitError) as info:
-        Circuit(
-            [
-                VoltageSource("v", "a", "0", 5.0),
-                Resistor("r", "a", "b", 1.0),
-                Capacitor("c1", "b", "0", 1e-3),
-                VoltageSource("v2", "b", "0", 1.0),
-            ]
-        )
-    assert str(info.value).startswith("loop of voltage sources and capacitors: c1, v2 ")
 
 
 # -- (g) the chattering guard ----------------------------------------------------------------

@@ -144,6 +144,9 @@ class Sensor:
 class Measured:
     """One measured signal of an experiment, in SI units.
 
+    The readings ``y`` at the times ``t`` of a `Sensor` on the model signal ``name``,
+    converted from the CSV column's unit.
+
     Parameters
     ----------
     name : str
@@ -175,6 +178,10 @@ class Measured:
 @dataclass(frozen=True)
 class Experiment:
     """One recorded experiment.
+
+    What `load_experiment` reads from one folder: the system and its overrides, the
+    commands held between the update instants, the measured signals and the known
+    initial state.
 
     Parameters
     ----------

@@ -60,20 +60,12 @@ __all__ = [
     "MAX_DEPTH",
 ]
 
-#: The only functions an expression may call, with their accepted numbers of arguments.
+#: The only functions an expression may call (sympy's of the same name), with their
+#: accepted numbers of arguments.
+_CALLABLE = "sin cos tan exp log sqrt tanh atan2 Abs sign Min Max".split()
+_ARITIES = {"atan2": (2, 2), "Min": (2, 8), "Max": (2, 8)}  # the others take one
 FUNCTIONS: dict[str, tuple[Any, int, int]] = {
-    "sin": (sp.sin, 1, 1),
-    "cos": (sp.cos, 1, 1),
-    "tan": (sp.tan, 1, 1),
-    "exp": (sp.exp, 1, 1),
-    "log": (sp.log, 1, 1),
-    "sqrt": (sp.sqrt, 1, 1),
-    "tanh": (sp.tanh, 1, 1),
-    "atan2": (sp.atan2, 2, 2),
-    "Abs": (sp.Abs, 1, 1),
-    "sign": (sp.sign, 1, 1),
-    "Min": (sp.Min, 2, 8),
-    "Max": (sp.Max, 2, 8),
+    name: (getattr(sp, name), *_ARITIES.get(name, (1, 1))) for name in _CALLABLE
 }
 CONSTANTS = {"pi": sp.pi}
 #: Longest expression accepted [characters]; deepest tree and bracket nesting accepted.
@@ -714,14 +706,7 @@ class _Loader:
         inputs = self._mechanism_inputs(section, f, sym)
         # Parameters become mechanism parameters "<mechanism>.<name>" so they can be
         # overridden like any other; `parameters` adds ones no equation mentions.
-        used: list[str] = []
-        extra = section.get("parameters", [])
-        if not isinstance(extra, list):
-            raise self.err(f"{f}.parameters", "must be a list of parameter names")
-        for pn in extra:
-            if self.text(pn, f"{f}.parameters") not in self.values:
-                raise self.err(f"{f}.parameters", f"{pn!r} is not a parameter of this file")
-            used.append(pn)
+        used = self._listed_parameters(section, f)
         psym = {p: sp.Symbol(f"{mname}.{p}", real=True) for p in self.values}
         direction = sp.Symbol(f"{mname}.direction", real=True)
         names = {**psym, **sym, "direction": direction}
@@ -745,28 +730,9 @@ class _Loader:
             if sname not in eqs:
                 raise self.err(f"{f}.equations", f"missing the equation of state {sname!r}")
             rhs[sym[sname]] = expr(eqs[sname], self.where(f"{f}.equations.{sname}"))
-        if shaft_name in eqs:
-            if "shaft_inertia" in section or "shaft_torque" in section:
-                raise self.err(
-                    f"{f}.equations.{shaft_name}",
-                    "give either the shaft equation or shaft_inertia and shaft_torque, not both",
-                )
-            inertia, torque = self._split_shaft(
-                expr(eqs[shaft_name], self.where(f"{f}.equations.{shaft_name}"), tau=True),
-                f"{f}.equations.{shaft_name}",
-                set(psym.values()),
-            )
-        else:
-            if "shaft_inertia" not in section or "shaft_torque" not in section:
-                raise self.err(
-                    f"{f}.equations",
-                    f"missing the equation of the shaft state {shaft_name!r} (or "
-                    "shaft_inertia and shaft_torque)",
-                )
-            inertia = expr(section["shaft_inertia"], self.where(f"{f}.shaft_inertia"))
-            if inertia.free_symbols - set(psym.values()):
-                raise self.err(f"{f}.shaft_inertia", "must depend on parameters only")
-            torque = expr(section["shaft_torque"], self.where(f"{f}.shaft_torque"))
+        inertia, torque = self._mechanism_shaft(
+            section, f, eqs.get(shaft_name), shaft_name, expr, set(psym.values())
+        )
         terms, signals = self._mechanism_terms(section, f, expr)
         parameters = self._mechanism_parameters(mname, used)
         mech = Mechanism(
@@ -787,6 +753,44 @@ class _Loader:
         )
         self._check_ledger(mech, f)
         return mech
+
+    def _listed_parameters(self, section: Any, f: str) -> list[str]:
+        """The file's parameters that ``parameters`` names for the mechanism (ones no
+        equation mentions)."""
+        listed = section.get("parameters", [])
+        if not isinstance(listed, list):
+            raise self.err(f"{f}.parameters", "must be a list of parameter names")
+        for pn in listed:
+            if self.text(pn, f"{f}.parameters") not in self.values:
+                raise self.err(f"{f}.parameters", f"{pn!r} is not a parameter of this file")
+        return list(listed)
+
+    def _mechanism_shaft(
+        self, section: Any, f: str, equation: Any, shaft_name: str, expr, parameters: set
+    ) -> tuple[sp.Expr, sp.Expr]:
+        """Inertia [kg·m²] and torque [N·m] of the shaft: split from its equation, or as
+        ``shaft_inertia`` and ``shaft_torque`` (either, not both)."""
+        if equation is not None:
+            if "shaft_inertia" in section or "shaft_torque" in section:
+                raise self.err(
+                    f"{f}.equations.{shaft_name}",
+                    "give either the shaft equation or shaft_inertia and shaft_torque, not both",
+                )
+            return self._split_shaft(
+                expr(equation, self.where(f"{f}.equations.{shaft_name}"), tau=True),
+                f"{f}.equations.{shaft_name}",
+                parameters,
+            )
+        if "shaft_inertia" not in section or "shaft_torque" not in section:
+            raise self.err(
+                f"{f}.equations",
+                f"missing the equation of the shaft state {shaft_name!r} (or "
+                "shaft_inertia and shaft_torque)",
+            )
+        inertia = expr(section["shaft_inertia"], self.where(f"{f}.shaft_inertia"))
+        if inertia.free_symbols - parameters:
+            raise self.err(f"{f}.shaft_inertia", "must depend on parameters only")
+        return inertia, expr(section["shaft_torque"], self.where(f"{f}.shaft_torque"))
 
     def _mechanism_states(
         self, states: list, f: str, mname: str, sym: dict[str, sp.Basic]

@@ -11,6 +11,7 @@ import math
 
 import sympy as sp
 
+from cosim.errors import ParameterError
 from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
 
@@ -85,20 +86,34 @@ _MACCEPA_SOURCES = {
     "hardware": "hardware structure (off by default)",
 }
 _POSITIVE = {"lower": 0, "lower_open": True}
-#: The MACCEPA-VD's parameters in `maccepa_vd`'s order: quantity, unit, description,
-#: source (a key of _MACCEPA_SOURCES), admissible range.
+#: The MACCEPA-VD's parameters in `maccepa_vd`'s order: quantity, default value [unit],
+#: unit, description, source (a key of _MACCEPA_SOURCES), admissible range.
 _MACCEPA_PARAMETERS = [
-    ("lever", "m", "lever length B", "paper", _POSITIVE),
-    ("base", "m", "pivot distance C", "paper", _POSITIVE),
-    ("drum_radius", "m", "pretension drum radius r", "paper", {"lower": 0}),
-    ("spring_constant", "N/m", "spring constant κ", "paper", {"lower": 0}),
-    ("inertia", "kg·m²", "link inertia m", "paper", _POSITIVE),
-    ("friction", "N·m·s/rad", "link viscous friction b", "paper", {"lower": 0}),
-    ("servo_bandwidth", "1/s", "servo bandwidth β", "paper", _POSITIVE),
-    ("servo_dead_time", "s", "servo dead time", "hardware", {"lower": 0, "upper": 0.5}),
-    ("servo_slew_time", "s/rad", "servo slew time 1/ω_max", "hardware", {"lower": 0, "upper": 10}),
-    ("servo_offset", "rad", "equilibrium servo offset", "hardware", {"lower": -0.5, "upper": 0.5}),
-    ("coulomb_friction", "N·m", "link Coulomb friction", "hardware", {"lower": 0, "upper": 1}),
+    ("lever", 0.036, "m", "lever length B", "paper", _POSITIVE),
+    ("base", 0.135, "m", "pivot distance C", "paper", _POSITIVE),
+    ("drum_radius", 0.015, "m", "pretension drum radius r", "paper", {"lower": 0}),
+    ("spring_constant", 394.0, "N/m", "spring constant κ", "paper", {"lower": 0}),
+    ("inertia", 0.0015, "kg·m²", "link inertia m", "paper", _POSITIVE),
+    ("friction", 0.0023, "N·m·s/rad", "link viscous friction b", "paper", {"lower": 0}),
+    ("servo_bandwidth", 30.0, "1/s", "servo bandwidth β", "paper", _POSITIVE),
+    ("servo_dead_time", 0.0, "s", "servo dead time", "hardware", {"lower": 0, "upper": 0.5}),
+    (
+        "servo_slew_time",
+        0.0,
+        "s/rad",
+        "servo slew time 1/ω_max",
+        "hardware",
+        {"lower": 0, "upper": 10},
+    ),
+    (
+        "servo_offset",
+        0.0,
+        "rad",
+        "equilibrium servo offset",
+        "hardware",
+        {"lower": -0.5, "upper": 0.5},
+    ),
+    ("coulomb_friction", 0.0, "N·m", "link Coulomb friction", "hardware", {"lower": 0, "upper": 1}),
 ]
 
 
@@ -108,6 +123,13 @@ def _servo(beta, slew, target, th, thd):
     e = target - th
     g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
     return beta**2 * e * g - 2 * beta * thd
+
+
+def _maccepa_spring_torque(B, C, r, kappa, phi, th2):
+    """τ_s = κ B C sin φ (1 + (r θ2 − |C − B|) / A), A = sqrt(B² + C² − 2 B C cos φ), of
+    the lever angle φ = θ1 − q [rad] and the pretension servo angle θ2 [rad]."""
+    A = sp.sqrt(B**2 + C**2 - 2 * B * C * sp.cos(phi))
+    return kappa * B * C * sp.sin(phi) * (1 + (r * th2 - sp.Abs(C - B)) / A)
 
 
 def _maccepa_inputs(dead_time: str) -> list[InputSpec]:
@@ -123,21 +145,7 @@ def _maccepa_inputs(dead_time: str) -> list[InputSpec]:
     ]
 
 
-def maccepa_vd(
-    *,
-    lever: float = 0.036,
-    base: float = 0.135,
-    drum_radius: float = 0.015,
-    spring_constant: float = 394.0,
-    inertia: float = 0.0015,
-    friction: float = 0.0023,
-    servo_bandwidth: float = 30.0,
-    servo_dead_time: float = 0.0,
-    servo_slew_time: float = 0.0,
-    servo_offset: float = 0.0,
-    coulomb_friction: float = 0.0,
-    name: str = "link",
-) -> Mechanism:
+def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     """MACCEPA with variable damping: the paper's six-state model.
 
     States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are critically damped second-order
@@ -156,6 +164,11 @@ def maccepa_vd(
 
     Parameters
     ----------
+    name : str
+        The mechanism's name (prefix of its states and parameters).
+    **values : float
+        Parameter values by quantity, each defaulting to the paper's (or to 0, off, for
+        the hardware additions); an unknown quantity is refused:
     lever : float
         B [m] (paper: 3.6 cm).
     base : float
@@ -179,22 +192,17 @@ def maccepa_vd(
     coulomb_friction : float
         τ_c [N·m], in [0, 1]: link friction ``τ_c sign(q̇)`` (sticks below it).
     """
-    values = {
-        "lever": lever,
-        "base": base,
-        "drum_radius": drum_radius,
-        "spring_constant": spring_constant,
-        "inertia": inertia,
-        "friction": friction,
-        "servo_bandwidth": servo_bandwidth,
-        "servo_dead_time": servo_dead_time,
-        "servo_slew_time": servo_slew_time,
-        "servo_offset": servo_offset,
-        "coulomb_friction": coulomb_friction,
-    }
+    defaults = {row[0]: row[1] for row in _MACCEPA_PARAMETERS}
+    unknown = sorted(set(values) - set(defaults))
+    if unknown:
+        raise ParameterError(
+            f"maccepa_vd: unknown parameter(s) {', '.join(unknown)}; accepted: "
+            f"{', '.join(defaults)}"
+        )
+    values = {**defaults, **values}
     params = [
         _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
-        for quantity, unit, description, src, bounds in _MACCEPA_PARAMETERS
+        for quantity, _default, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
     B, C, r, kappa, m, b, beta, dead, slew, offset, tau_c = (
         sp.Symbol(p.name, real=True) for p in params
@@ -204,8 +212,7 @@ def maccepa_vd(
         real=True,
     )
     u1, u2, tau_ext = sp.symbols("u1 u2 tau_ext", real=True)
-    A = sp.sqrt(B**2 + C**2 - 2 * B * C * sp.cos(th1 - q))
-    tau_s = kappa * B * C * sp.sin(th1 - q) * (1 + (r * th2 - sp.Abs(C - B)) / A)
+    tau_s = _maccepa_spring_torque(B, C, r, kappa, th1 - q, th2)
     stiffness = -sp.diff(tau_s, q)
     direction = sp.Symbol(f"{name}.direction", real=True)
 

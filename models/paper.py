@@ -10,8 +10,6 @@ Copy one of these functions to build your own variant: another motor, other MOSF
 
 from __future__ import annotations
 
-import math
-
 from cosim.models import mechanisms
 from cosim.models.components import DCMotor, Resistor, VoltageSource
 from cosim.models.dampers import (
@@ -24,6 +22,7 @@ from cosim.models.dampers import (
 
 from cosim.circuit import Circuit
 from cosim.control import PWM, ControlMap
+from cosim.mechanism import Mechanism
 from cosim.system import Damper, System
 
 __all__ = ["test_rig", "pendulum_ideal_via", "maccepa_vd", "amax22", "ARDUINO_PWM_HZ"]
@@ -32,6 +31,7 @@ __all__ = ["test_rig", "pendulum_ideal_via", "maccepa_vd", "amax22", "ARDUINO_PW
 ARDUINO_PWM_HZ = 490.2
 
 AMAX22 = "maxon A-max 22 110125 datasheet (24 V winding)"
+AMAX22_RESISTANCE = 21.2  # terminal resistance [Ω]
 #: No-load current 8.81 mA at the torque constant 21.2 mN·m/A: 0.187 mN·m of friction.
 AMAX22_FRICTION = 0.0212 * 8.81e-3
 
@@ -57,7 +57,7 @@ def amax22(
         name,
         pos,
         neg,
-        resistance=21.2,
+        resistance=AMAX22_RESISTANCE,
         inductance=1.37e-3,
         torque_constant=0.0212,
         gear_ratio=gear_ratio,
@@ -66,6 +66,30 @@ def amax22(
         coulomb_friction=AMAX22_FRICTION if friction else 0.0,
         mode=mode,
         source=AMAX22,
+    )
+
+
+def _on_hybrid_bridge(
+    name: str,
+    description: str,
+    circuit: Circuit,
+    mechanism: Mechanism,
+    *,
+    alpha: float,
+    pwm: PWM,
+    u: float,
+) -> System:
+    """A system whose motor ``damper`` sits on the hybrid H-bridge into ``load``, under
+    the paper's hybrid map with u_r = 0.5 and ``alpha`` = R_l / (R_m + R_l) [1]."""
+    control = ControlMap("hybrid", 0.5, alpha)
+    return System(
+        name=name,
+        description=description,
+        circuit=circuit,
+        mechanism=mechanism,
+        damper=Damper("damper", "load", control, bridge_gate_logic),
+        pwm=pwm,
+        u=u,
     )
 
 
@@ -92,13 +116,13 @@ def test_rig(
     circuit = Circuit(
         [supply, driver, *hybrid_bridge(damper, load, s12=IRF520, s34=IRF9520)], ground=("0", "Y")
     )
-    return System(
-        name="test_rig",
-        description="Damping test rig of the paper's experiment: driver motor on 10 V "
-        "turning the damper motor (A-max 22, n = 20) on the hybrid H-bridge with R_l = 25 Ω.",
-        circuit=circuit,
-        mechanism=mechanisms.coupled_shafts(),
-        damper=Damper("damper", "load", ControlMap("hybrid", 0.5, 25.0 / 46.2), bridge_gate_logic),
+    return _on_hybrid_bridge(
+        "test_rig",
+        "Damping test rig of the paper's experiment: driver motor on 10 V turning the damper "
+        "motor (A-max 22, n = 20) on the hybrid H-bridge with R_l = 25 Ω.",
+        circuit,
+        mechanisms.coupled_shafts(),
+        alpha=load_resistance / (AMAX22_RESISTANCE + load_resistance),
         pwm=PWM(f_pwm, resolution_bits=resolution_bits, alignment="center"),
         u=u,
     )
@@ -113,27 +137,28 @@ def pendulum_ideal_via(*, f_pwm: float = 20e3, u: float = 0.5) -> System:
     0.5 mH (L/R = 0.25 ms), no rotor inertia or friction, and 1 mΩ switches.
     """
     choice = "cosim choice realising the paper's d̄3 = 50, α = 0.5"
+    r_m = r_l = 2.0  # [Ω]
     damper = DCMotor(
         "damper",
         "A",
         "B",
-        resistance=2.0,
+        resistance=r_m,
         inductance=0.5e-3,
         torque_constant=0.1,
         gear_ratio=100.0,
         source=choice,
     )
-    load = Resistor("load", "X", "Y", 2.0, role="load", source=choice)
+    load = Resistor("load", "X", "Y", r_l, role="load", source=choice)
     circuit = Circuit(
         hybrid_bridge(damper, load, s12=NEAR_IDEAL_SWITCH, s34=NEAR_IDEAL_SWITCH), ground=("Y",)
     )
-    return System(
-        name="pendulum_ideal_via",
-        description="Simple pendulum (m = 1 kg, l = 1 m) with an ideal VIA, k = 200 u2, and "
-        "a hybrid damper realising d̄3 = 50, d̄2 = 25 N·m·s/rad, α = 0.5.",
-        circuit=circuit,
-        mechanism=mechanisms.ideal_via_pendulum(),
-        damper=Damper("damper", "load", ControlMap("hybrid", 0.5, 0.5), bridge_gate_logic),
+    return _on_hybrid_bridge(
+        "pendulum_ideal_via",
+        "Simple pendulum (m = 1 kg, l = 1 m) with an ideal VIA, k = 200 u2, and a hybrid "
+        "damper realising d̄3 = 50, d̄2 = 25 N·m·s/rad, α = 0.5.",
+        circuit,
+        mechanisms.ideal_via_pendulum(),
+        alpha=r_l / (r_m + r_l),
         pwm=PWM(f_pwm),
         u=u,
     )
@@ -151,7 +176,7 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
     if variant == "test_rig_damper":
         n, rl = 20.0, 25.0
     elif variant == "strong":
-        n, rl = 50.0, 21.2
+        n, rl = 50.0, AMAX22_RESISTANCE
     else:
         from cosim.errors import ParameterError
 
@@ -162,7 +187,7 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
         "damper",
         "A",
         "B",
-        resistance=21.2,
+        resistance=AMAX22_RESISTANCE,
         inductance=1.37e-3,
         torque_constant=0.0212,
         gear_ratio=n,
@@ -170,15 +195,13 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
     )
     load = Resistor("load", "X", "Y", rl, role="load", source=f"variant {variant}")
     circuit = Circuit(hybrid_bridge(damper, load), ground=("Y",))
-    return System(
-        name="maccepa_vd",
-        description=f"MACCEPA with variable damping (paper §MACCEPA-VD), damper variant "
-        f"{variant!r}: A-max 22, n = {n:g}, R_l = {rl:g} Ω on the hybrid H-bridge.",
-        circuit=circuit,
-        mechanism=mechanisms.maccepa_vd(),
-        damper=Damper(
-            "damper", "load", ControlMap("hybrid", 0.5, rl / (21.2 + rl)), bridge_gate_logic
-        ),
+    return _on_hybrid_bridge(
+        "maccepa_vd",
+        f"MACCEPA with variable damping (paper §MACCEPA-VD), damper variant {variant!r}: "
+        f"A-max 22, n = {n:g}, R_l = {rl:g} Ω on the hybrid H-bridge.",
+        circuit,
+        mechanisms.maccepa_vd(),
+        alpha=rl / (AMAX22_RESISTANCE + rl),
         pwm=PWM(f_pwm),
         u=u,
     )
@@ -186,4 +209,3 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
 
 #: Registry used by the CLI: name -> factory.
 SYSTEMS = {"test_rig": test_rig, "pendulum_ideal_via": pendulum_ideal_via, "maccepa_vd": maccepa_vd}
-_ = math

@@ -331,36 +331,30 @@ def test_fmpy_rebuilds_the_binary_from_the_sources(
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_rl_pwm_cs_matches_closed_form(fmus: dict, version: str) -> None:
+@pytest.mark.parametrize(
+    ("kind", "rtol", "tolerance"),
+    [("CoSimulation", None, 1e-6), ("ModelExchange", 1e-6, 1e-4)],
+)
+def test_rl_pwm_matches_closed_form(
+    fmus: dict, version: str, kind: str, rtol: float | None, tolerance: float
+) -> None:
+    """The current at every period end [A]: Co-Simulation to 1e-6, Model Exchange under
+    fmpy's CVODE at rtol 1e-6 to 1e-4."""
     n = 20
     result = simulate_fmu(
         str(fmus[("rl_pwm", version)]),
-        fmi_type="CoSimulation",
+        fmi_type=kind,
         stop_time=n * RL["T"],
         output_interval=RL["T"],
-        output=["current"],
-    )
-    simulated = period_end_samples(result, "current", n, RL["T"])
-    expected = rl_period_ends([0.5] * n)[1:]
-    assert np.max(np.abs(simulated - expected)) < 1e-6
-
-
-@pytest.mark.parametrize("version", VERSIONS)
-def test_rl_pwm_me_cvode_matches_closed_form(fmus: dict, version: str) -> None:
-    n = 20
-    result = simulate_fmu(
-        str(fmus[("rl_pwm", version)]),
-        fmi_type="ModelExchange",
-        stop_time=n * RL["T"],
-        output_interval=RL["T"],
-        relative_tolerance=1e-6,
+        relative_tolerance=rtol,
         output=["current", "v_source"],
     )
     simulated = period_end_samples(result, "current", n, RL["T"])
     expected = rl_period_ends([0.5] * n)[1:]
-    assert np.max(np.abs(simulated - expected)) < 1e-4
-    # the PWM edges are time events: the source voltage takes both levels
-    assert set(np.unique(result["v_source"])) == {0.0, RL["V"]}
+    assert np.max(np.abs(simulated - expected)) < tolerance
+    if kind == "ModelExchange":
+        # the PWM edges are time events: the source voltage takes both levels
+        assert set(np.unique(result["v_source"])) == {0.0, RL["V"]}
 
 
 @pytest.mark.parametrize("version", VERSIONS)

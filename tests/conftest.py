@@ -1,5 +1,10 @@
 """Markers and shared fixtures of the test suite.
 
+Fixtures
+--------
+compiled_system
+    A paper system compiled once per session.
+
 Markers
 -------
 requires_gcc
@@ -15,11 +20,14 @@ slow
 from __future__ import annotations
 
 import shutil
+from functools import cache
 from pathlib import Path
 
 import pytest
+from cosim.models import paper
 
 from cosim.codegen import c_compiler
+from cosim.compiled import CompiledSystem, compile_system
 
 _TOOLS = {
     "requires_gcc": (lambda: c_compiler() is not None, "a C compiler"),
@@ -45,3 +53,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         for name, what in missing.items():
             if item.get_closest_marker(name):
                 item.add_marker(pytest.mark.skip(reason=f"{what} is not installed"))
+
+
+@pytest.fixture(scope="session")
+def compiled_system():
+    """``compiled_system(name, **options)``: the compiled paper system ``name`` of
+    `cosim.models.paper.SYSTEMS`, built by its factory with ``options``, once per session
+    (its ``.system`` is the system). Shared: do not change it."""
+
+    @cache
+    def compiled(name: str, **options: object) -> CompiledSystem:
+        return compile_system(paper.SYSTEMS[name](**options))
+
+    return compiled

@@ -4,7 +4,7 @@ import math
 
 import pytest
 import sympy as sp
-from cosim.models import get_system, paper
+from cosim.models import get_system, mechanisms, paper
 from cosim.models.components import Diode, Inductor, Mosfet, Resistor, VoltageSource
 from cosim.models.dampers import IRF520
 
@@ -28,6 +28,8 @@ from cosim.simulation import simulate
         (lambda: paper.test_rig().with_parameters({"damper.resistanse": 2}), "did you mean"),
         (lambda: simulate(paper.test_rig(), u=0.3, t_span=(0, 0)), "t_end = 0"),
         (lambda: simulate(paper.test_rig(), u=math.inf, t_span=(0, 1)), "u = inf"),
+        (lambda: mechanisms.maccepa_vd(levr=0.04), "unknown parameter(s) levr"),
+        (lambda: mechanisms.maccepa_vd(lever=-0.04), "link.lever = -0.04"),
     ],
 )
 def test_parameter_errors_are_one_line(make, needle):

@@ -6,16 +6,13 @@ import itertools
 
 import numpy as np
 import pytest
-from cosim.models import paper
-
-from cosim.compiled import compile_system
 
 RNG = np.random.default_rng(7)
 
 
 @pytest.fixture(scope="module")
-def rig():
-    return compile_system(paper.test_rig(f_pwm=20e3))
+def rig(compiled_system):
+    return compiled_system("test_rig", f_pwm=20e3)
 
 
 def _configurations(cc, limit=64):

@@ -8,21 +8,19 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
-from cosim.models import paper
 
 import cosim
-from cosim.compiled import compile_system
 
 BETA = 30.0  # the paper's servo bandwidth [1/s]
 
 
 @pytest.fixture(scope="module")
-def system():
-    return paper.maccepa_vd()
+def system(compiled_system):
+    return compiled_system("maccepa_vd").system
 
 
-def test_defaults_reduce_to_the_papers_servo_and_link(system):
-    cs = compile_system(system)
+def test_defaults_reduce_to_the_papers_servo_and_link(compiled_system, system):
+    cs = compiled_system("maccepa_vd")
     th1, th1d, u1 = sp.symbols("link.theta1 link.theta1_dot u1", real=True)
     assert cs.mech_rhs_exprs[4] == BETA**2 * (u1 - th1) - 2 * BETA * th1d
     qd = sp.Symbol("link.q_dot", real=True)

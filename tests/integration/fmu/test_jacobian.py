@@ -17,8 +17,6 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Model
 
-from cosim.compiled import compile_system
-
 F_PWM = 20e3
 
 
@@ -167,14 +165,16 @@ def test_held_inputs_have_zero_partial_derivatives(fmus, tmp_path) -> None:
 
 
 @pytest.mark.parametrize("label", ["rig_switched", "maccepa_switched"])
-def test_switched_jacobian_equals_the_engine_configuration_matrix(fmus, tmp_path, label) -> None:
+def test_switched_jacobian_equals_the_engine_configuration_matrix(
+    fmus, compiled_system, tmp_path, label
+) -> None:
     """df/dx over circuit and mechanical states equals cosim.compiled's A of the same
     configuration (the FMU solves its tableau at run time; the engine assembles it by MNA
     and linearises the mechanism symbolically)."""
     build, start = CASES[label]
-    factory = paper.SYSTEMS[build["name"]]
-    system = factory(f_pwm=build["f_pwm"]) if "f_pwm" in build else factory()
-    cs = compile_system(system)
+    options = {"f_pwm": build["f_pwm"]} if "f_pwm" in build else {}
+    cs = compiled_system(build["name"], **options)
+    system = cs.system
     probe = Probe(fmus[label], start, tmp_path / f"a_{label}")
     try:
         x0 = probe.x()

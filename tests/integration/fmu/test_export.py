@@ -2,7 +2,7 @@
 in-process engines.
 
 Spans are kept short (2 ms of switched simulation) while the Python switched engine is
-slow; each FMU is built once per module.
+slow; the FMUs are built once per run (`fmu_builds`).
 """
 
 from __future__ import annotations

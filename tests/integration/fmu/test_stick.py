@@ -4,7 +4,7 @@ The FMUs carry the shaft mode of the Python engines (``mode.shaft``: 0 moving, 1
 Coulomb friction; ``mode.direction`` keeps the last moving direction). Started from rest
 they break away once instead of chattering, and a coasting shaft stops and stays
 stopped, as `cosim.simulate` does. Switched spans are short while the Python
-switched engine is slow; each FMU is built once per module.
+switched engine is slow; the FMUs are built once per run (`fmu_builds`).
 """
 
 from __future__ import annotations

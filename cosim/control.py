@@ -150,6 +150,61 @@ class PWM:
         on = min(on + self.dead_time, off)
         return (on, off)
 
+    def edges(
+        self, duties: dict[str, float], t_start: float = 0.0
+    ) -> tuple[list[float], dict[str, tuple[float, float]]]:
+        """Switching instants of one period and every gate's on interval [s].
+
+        Parameters
+        ----------
+        duties : dict
+            Gate name -> duty in [0, 1] (or a `Window`).
+        t_start : float
+            Start of the period [s].
+
+        Returns
+        -------
+        cuts : list of float
+            Sorted distinct instants in ``[t_start, t_start + period]`` [s] where some gate
+            switches, with both period bounds.
+        intervals : dict
+            Gate name -> ``(t_on, t_off)`` [s], absolute.
+        """
+        intervals = {}
+        for g, d in duties.items():
+            on, off = self.on_interval(d)
+            intervals[g] = (t_start + on, t_start + off)
+        cuts = {t_start, t_start + self.period}
+        for iv in intervals.values():
+            cuts.update(iv)
+        return sorted(cuts), intervals
+
+    @staticmethod
+    def gates_at(intervals: dict[str, tuple[float, float]], t: float) -> dict[str, bool]:
+        """Which gates are on at ``t`` [s], from their on ``intervals`` [s] (see `edges`)."""
+        return {g: on <= t < off for g, (on, off) in intervals.items()}
+
+    def pattern(self, duties: dict[str, float]) -> list[tuple[dict[str, bool], float]]:
+        """Gate patterns of one period and the fraction of the period each lasts.
+
+        Parameters
+        ----------
+        duties : dict
+            Gate name -> duty in [0, 1] (or a `Window`).
+
+        Returns
+        -------
+        list of (dict, float)
+            ``(gate states, fraction)``, one entry per distinct pattern; fractions sum to one.
+        """
+        cuts, intervals = self.edges(duties)
+        out: dict[tuple, float] = {}
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            if b > a:
+                key = tuple(self.gates_at(intervals, 0.5 * (a + b)).items())
+                out[key] = out.get(key, 0.0) + (b - a) / self.period
+        return [(dict(k), f) for k, f in out.items()]
+
 
 @dataclass(frozen=True)
 class ControlMap:

@@ -49,31 +49,8 @@ __all__ = [
 
 
 def pattern_fractions(pwm: PWM, duties: dict[str, float]) -> list[tuple[dict[str, bool], float]]:
-    """Gate patterns of one PWM period and the fraction of the period each lasts.
-
-    Parameters
-    ----------
-    pwm : PWM
-        The carrier.
-    duties : dict
-        Gate name -> duty in [0, 1].
-
-    Returns
-    -------
-    list of (dict, float)
-        ``(gate states, fraction)``; fractions sum to one.
-    """
-    T = pwm.period
-    intervals = {g: pwm.on_interval(d) for g, d in duties.items()}
-    cuts = sorted({0.0, T, *(x for iv in intervals.values() for x in iv)})
-    out: dict[tuple, float] = {}
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        if b - a <= 0:
-            continue
-        mid = 0.5 * (a + b)
-        pat = tuple((g, on <= mid < off) for g, (on, off) in intervals.items())
-        out[pat] = out.get(pat, 0.0) + (b - a) / T
-    return [(dict(p), f) for p, f in out.items()]
+    """Gate patterns of one PWM period and the fraction each lasts (`PWM.pattern`)."""
+    return pwm.pattern(duties)
 
 
 @dataclass

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from cosim.control import PWM
 from cosim.engines.run import Run
 from cosim.ledger import delivered_branches
 from cosim.result import CircuitSamples, EventLog, Result, build_result
@@ -35,20 +36,11 @@ SAMPLES_PER_PERIOD = 20
 
 
 def period_edges(system: System, duties: dict[str, float], t_start: float):
-    """On/off instants of every gate in the period starting at ``t_start`` [s]."""
-    pwm = system.pwm
-    cuts = {t_start, t_start + pwm.period}
-    ivs = {}
-    for g, d in duties.items():
-        on, off = pwm.on_interval(d)
-        ivs[g] = (t_start + on, t_start + off)
-        cuts.update(ivs[g])
-    return sorted(cuts), ivs
+    """On/off instants of every gate in the period starting at ``t_start`` [s] (`PWM.edges`)."""
+    return system.pwm.edges(duties, t_start)
 
 
-def gates_at(ivs: dict[str, tuple[float, float]], t_mid: float) -> dict[str, bool]:
-    """Which gates are on at ``t_mid`` [s], from their on intervals ``ivs`` [s]."""
-    return {g: on <= t_mid < off for g, (on, off) in ivs.items()}
+gates_at = PWM.gates_at
 
 
 def periods(run: Run) -> Iterator[tuple[float, float]]:

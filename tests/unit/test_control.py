@@ -28,6 +28,35 @@ def test_dead_time_delays_the_switch_on_edge_only(alignment):
     assert on1 - on0 == pytest.approx(20e-6)
 
 
+@pytest.mark.parametrize("alignment", ["edge", "center"])
+@pytest.mark.parametrize("d1, d2", [(0.3, 0.7), (0.7, 0.3), (0.0, 1.0), (0.45, 0.45)])
+def test_period_patterns_give_each_gate_its_duty_less_the_dead_time(alignment, d1, d2):
+    """Summed over the patterns of one period, a gate is on for its duty minus the dead
+    time (one switch-on edge a period), and exactly the two gates' joint on time."""
+    dead = 5e-6
+    pwm = PWM(20e3, alignment=alignment, dead_time=dead)
+    patterns = pwm.pattern({"a": d1, "b": d2})
+    assert sum(f for _, f in patterns) == pytest.approx(1.0)
+    assert len({tuple(g.items()) for g, _ in patterns}) == len(patterns)
+    for gate, d in (("a", d1), ("b", d2)):
+        on = sum(f for g, f in patterns if g[gate])
+        expected = 0.0 if d == 0.0 else (1.0 if d == 1.0 else max(d - dead / pwm.period, 0.0))
+        assert on == pytest.approx(expected)
+    (a_on, a_off), (b_on, b_off) = pwm.on_interval(d1), pwm.on_interval(d2)
+    both = max(0.0, min(a_off, b_off) - max(a_on, b_on)) / pwm.period
+    assert sum(f for g, f in patterns if g["a"] and g["b"]) == pytest.approx(both)
+
+
+def test_period_edges_are_the_on_intervals_shifted_to_the_period_start():
+    pwm = PWM(1000.0, alignment="center")
+    cuts, intervals = pwm.edges({"a": 0.4}, t_start=2.0)
+    on, off = pwm.on_interval(0.4)
+    assert intervals["a"] == (2.0 + on, 2.0 + off)
+    assert cuts == sorted({2.0, 2.0 + on, 2.0 + off, 2.0 + pwm.period})
+    assert PWM.gates_at(intervals, 2.0 + 0.5 * pwm.period) == {"a": True}
+    assert PWM.gates_at(intervals, 2.0 + 0.01 * pwm.period) == {"a": False}
+
+
 def test_dead_time_longer_than_the_pulse_leaves_the_gate_off():
     on, off = PWM(2000.0, dead_time=100e-6).on_interval(0.1)  # pulse 50 µs
     assert on == off

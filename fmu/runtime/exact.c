@@ -25,6 +25,8 @@ typedef struct {
     double *gY;     /* ng x m: indicator rows (hysteresis included) on Y */
     double *minteg; /* ni x m */
     la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
+    la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
+    int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
 struct CosimExact {
@@ -36,6 +38,15 @@ struct CosimExact {
     double *J, *Jp, *f0, *fp, *xp, *g0, *gp, *G, *H, *M;
     la_cplx *work, *w, *e, *vy, *cv;
     int *iwork;
+    /* event search of one segment: guard samples e^{lam s_i} - 1 at the grid points
+     * s_0 = 0, s_i = fraction i-1 of the span (row i valid when seen[i] == stamp), the
+     * open guards' start values, and the guards whose first negative sample is the
+     * earliest */
+    la_cplx *grid_e;
+    unsigned long *seen;
+    unsigned long stamp;
+    double *grid_s, *zk;
+    int *tied;
 };
 
 static int n_energy(void)
@@ -57,6 +68,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     const int ne = n_energy() > 0 ? n_energy() : 1;
     const int ns = model_n_switches > 0 ? model_n_switches : 1;
     const int nu = model_n_inputs > 0 ? model_n_inputs : 1;
+    const int ngrid = model_n_exact_fractions + 1;
     CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
     int k;
 
@@ -80,8 +92,14 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
     c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
+    c->grid_e = (la_cplx *)allocate((size_t)(ngrid * m), sizeof(la_cplx));
+    c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
+    c->grid_s = (double *)allocate((size_t)ngrid, sizeof(double));
+    c->zk = (double *)allocate((size_t)ng, sizeof(double));
+    c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork) {
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork
+        || !c->grid_e || !c->seen || !c->grid_s || !c->zk || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -97,8 +115,12 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->Vinv = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
         en->gV = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
         en->T = (la_cplx *)allocate((size_t)(ne * m * m), sizeof(la_cplx));
+        en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+        en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
+        en->live = (int *)allocate((size_t)ng, sizeof(int));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
-            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T) {
+            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
+            || !en->inv_pair || !en->live) {
             return NULL;
         }
         en->integ = en->r + m;
@@ -108,6 +130,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     }
     c->p_valid = 0;
     c->next = 0;
+    c->stamp = 0;
     return c;
 }
 
@@ -131,6 +154,9 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->Vinv);
         release(en->gV);
         release(en->T);
+        release(en->inv_lam);
+        release(en->inv_pair);
+        release(en->live);
     }
     release(c->p_copy);
     release(c->J);
@@ -149,6 +175,11 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->vy);
     release(c->cv);
     release(c->iwork);
+    release(c->grid_e);
+    release(c->seen);
+    release(c->grid_s);
+    release(c->zk);
+    release(c->tied);
     release(c);
 }
 
@@ -365,6 +396,91 @@ static int integrators_free(const CosimExact *c, const Entry *en, const double *
     return 1;
 }
 
+/* Ledger rates as quadratic forms on Y = [x_r, 1], T_e = V^T Q_e V (after la_eig: c->M is
+ * free again). */
+static void ledger_forms(CosimExact *c, Entry *en, const double *x)
+{
+    const int n = model_n_states;
+    const int m = en->m;
+    double *Qy = c->M;
+    int a;
+    int b;
+    int e;
+    int i;
+
+    for (e = 0; e < en->ne; e++) {
+        const int row = en->energy[e];
+        const double *He = c->H + e * n * n;
+        double cst = c->f0[row];
+        la_cplx *T = en->T + e * m * m;
+        /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
+         * cst from the value and gradient at x. */
+        for (a = 0; a < en->nr; a++) {
+            double q = c->J[row * n + en->r[a]];
+            for (b = 0; b < en->nr; b++) {
+                const double qs = 0.25 * (He[en->r[a] * n + en->r[b]]
+                                          + He[en->r[b] * n + en->r[a]]);
+                Qy[a * m + b] = qs;
+                q -= 2.0 * qs * x[en->r[b]];
+            }
+            Qy[a * m + m - 1] = 0.5 * q;
+            Qy[(m - 1) * m + a] = 0.5 * q;
+        }
+        for (a = 0; a < en->nr; a++) {
+            cst -= 2.0 * Qy[a * m + m - 1] * x[en->r[a]];
+            for (b = 0; b < en->nr; b++) {
+                cst -= Qy[a * m + b] * x[en->r[a]] * x[en->r[b]];
+            }
+        }
+        Qy[(m - 1) * m + m - 1] = cst;
+        for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
+            for (b = 0; b < m; b++) {
+                la_cplx s = 0.0;
+                for (i = 0; i < m; i++) {
+                    s += Qy[a * m + i] * en->V[i * m + b];
+                }
+                c->vy[a * m + b] = s;
+            }
+        }
+        for (a = 0; a < m; a++) {
+            for (b = 0; b < m; b++) {
+                la_cplx s = 0.0;
+                for (i = 0; i < m; i++) {
+                    s += en->V[i * m + a] * c->vy[i * m + b];
+                }
+                T[a * m + b] = s;
+            }
+        }
+    }
+}
+
+/* 1 / lam, 1 / (lam_a + lam_b) for the closed form, and the guards a modal state moves
+ * (any other is constant in this configuration and never crosses). */
+static void fast_tables(Entry *en)
+{
+    const int m = en->m;
+    int a;
+    int b;
+
+    for (a = 0; a < m; a++) {
+        en->inv_lam[a] = en->lam[a] == 0.0 ? 0.0 : 1.0 / en->lam[a];
+        for (b = 0; b < m; b++) {
+            const la_cplx mu = en->lam[a] + en->lam[b];
+            en->inv_pair[a * m + b] = mu == 0.0 ? 0.0 : 1.0 / mu;
+        }
+    }
+    en->nlive = 0;
+    for (a = 0; a < model_n_indicators; a++) {
+        int moves = 0;
+        for (b = 0; b < en->nr; b++) {
+            moves |= en->gY[a * m + b] != 0.0;
+        }
+        if (moves) {
+            en->live[en->nlive++] = a;
+        }
+    }
+}
+
 /* Modal form of the configuration met at (t, inst->x): 0 (en->exact says whether it has
  * one) or -1 if a model function failed. */
 static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
@@ -372,10 +488,8 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
     const int n = model_n_states;
     const int ng = model_n_indicators;
     const double *x = inst->x;
-    double *Qy = c->M + 0; /* reused after the eigen-decomposition */
     int a;
     int b;
-    int e;
     int i;
     int rc;
 
@@ -444,50 +558,8 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
                 row[m - 1] -= row[a] * x[en->r[a]];
             }
         }
-        for (e = 0; e < en->ne; e++) {
-            const int row = en->energy[e];
-            const double *He = c->H + e * n * n;
-            double cst = c->f0[row];
-            la_cplx *T = en->T + e * m * m;
-            /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
-             * cst from the value and gradient at x. */
-            for (a = 0; a < en->nr; a++) {
-                double q = c->J[row * n + en->r[a]];
-                for (b = 0; b < en->nr; b++) {
-                    const double qs = 0.25 * (He[en->r[a] * n + en->r[b]]
-                                              + He[en->r[b] * n + en->r[a]]);
-                    Qy[a * m + b] = qs;
-                    q -= 2.0 * qs * x[en->r[b]];
-                }
-                Qy[a * m + m - 1] = 0.5 * q;
-                Qy[(m - 1) * m + a] = 0.5 * q;
-            }
-            for (a = 0; a < en->nr; a++) {
-                cst -= 2.0 * Qy[a * m + m - 1] * x[en->r[a]];
-                for (b = 0; b < en->nr; b++) {
-                    cst -= Qy[a * m + b] * x[en->r[a]] * x[en->r[b]];
-                }
-            }
-            Qy[(m - 1) * m + m - 1] = cst;
-            for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
-                for (b = 0; b < m; b++) {
-                    la_cplx s = 0.0;
-                    for (i = 0; i < m; i++) {
-                        s += Qy[a * m + i] * en->V[i * m + b];
-                    }
-                    c->vy[a * m + b] = s;
-                }
-            }
-            for (a = 0; a < m; a++) {
-                for (b = 0; b < m; b++) {
-                    la_cplx s = 0.0;
-                    for (i = 0; i < m; i++) {
-                        s += en->V[i * m + a] * c->vy[i * m + b];
-                    }
-                    T[a * m + b] = s;
-                }
-            }
-        }
+        ledger_forms(c, en, x);
+        fast_tables(en);
     }
     en->exact = 1;
     return 0;
@@ -513,27 +585,117 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
     return NULL;
 }
 
-/* Indicator value at offset s from its modal coefficients cv = gV_j o w. */
-static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s)
+/* ---- event search ----------------------------------------------------------------------
+ * The rule is the in-process engine's: a guard positive at the segment's start fires at
+ * its first grid sample (model_exact_fractions of the span) that is <= 0, refined in the
+ * grid interval before it. Instead of evaluating every guard at every grid point, a
+ * window of grid points is skipped as a whole when a lower bound of the guard over it is
+ * positive: a mode with a real eigenvalue is monotone in s, so its term's minimum over a
+ * window is at one of its ends; a complex one is bounded from both ends by its largest
+ * rate. The windows halve the grid, so a segment without an event costs the samples at
+ * its end only, and one with an event about two per halving; the event found is the one
+ * the full grid would find (a window is skipped only when no sample in it is <= 0). */
+
+/* e^{lam s_i} - 1 at grid point i of this segment, computed at its first use. */
+static const la_cplx *grid_sample(CosimExact *c, const Entry *en, int i)
+{
+    la_cplx *e = c->grid_e + i * en->m;
+    int a;
+
+    if (c->seen[i] != c->stamp) {
+        const double s = c->grid_s[i];
+        for (a = 0; a < en->m; a++) {
+            e[a] = decayed_expm1(en->lam[a] * s);
+        }
+        c->seen[i] = c->stamp;
+    }
+    return e;
+}
+
+/* Open guard k (start value c->zk[k], modal coefficients cv) at grid point i. */
+static double guard_sample(CosimExact *c, const Entry *en, int k, int i)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    const la_cplx *e = grid_sample(c, en, i);
+    double g = c->zk[k];
+    int a;
+
+    for (a = 0; a < en->m; a++) {
+        g += re_mul(cv[a], e[a]);
+    }
+    return g;
+}
+
+/* Whether open guard k stays positive between grid points lo and hi (a lower bound of it
+ * there exceeds its rounding). */
+static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    const la_cplx *e1 = grid_sample(c, en, lo);
+    const la_cplx *e2 = grid_sample(c, en, hi);
+    const double s1 = c->grid_s[lo];
+    const double s2 = c->grid_s[hi];
+    double low = c->zk[k];
+    double size = fabs(low);
+    int a;
+
+    for (a = 0; a < en->m; a++) {
+        const double t1 = re_mul(cv[a], e1[a]);
+        const double t2 = re_mul(cv[a], e2[a]);
+        size += fabs(t1) + fabs(t2);
+        if (cimag(en->lam[a]) == 0.0) {
+            low += fmin(t1, t2); /* monotone */
+        } else {
+            /* |d/ds Re(cv e^{lam s})| <= |cv lam| e^{Re lam s}: down from both ends */
+            const double re = creal(en->lam[a]);
+            const double rate = cabs(cv[a]) * cabs(en->lam[a]) * exp(fmax(re * s1, re * s2));
+            low += fmin(fmin(t1, t2), 0.5 * (t1 + t2 - rate * (s2 - s1)));
+        }
+    }
+    return low > 1e-12 * size;
+}
+
+/* First grid point in (lo, hi] where open guard k is <= 0, or -1. */
+static int first_negative(CosimExact *c, const Entry *en, int k, int lo, int hi)
+{
+    int mid;
+    int r;
+
+    if (window_positive(c, en, k, lo, hi)) {
+        return -1;
+    }
+    if (hi == lo + 1) {
+        return guard_sample(c, en, k, hi) <= 0.0 ? hi : -1;
+    }
+    mid = lo + (hi - lo) / 2;
+    r = first_negative(c, en, k, lo, mid);
+    return r >= 0 ? r : first_negative(c, en, k, mid, hi);
+}
+
+/* Indicator at offset s (value, and its rate into *rate) from its modal coefficients. */
+static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s,
+                       double *rate)
 {
     double sum = z0;
+    double d = 0.0;
     int a;
 
     for (a = 0; a < m; a++) {
-        sum += re_mul(cv[a], cexpm1(lam[a] * s));
+        const la_cplx em1 = cexpm1(lam[a] * s);
+        sum += re_mul(cv[a], em1);
+        d += re_mul(mul(cv[a], lam[a]), 1.0 + em1);
     }
+    *rate = d;
     return sum;
 }
 
-/* Zero of a guard in [lo, hi] (positive at lo, <= 0 at hi): safeguarded Newton steps on
- * the sum of exponentials; returns a time where the guard is <= 0, within tol of the
- * zero. */
+/* Zero of a guard in [lo, hi] (g_lo > 0 at lo, g_hi <= 0 at hi): safeguarded Newton
+ * steps on the sum of exponentials; returns a time where the guard is <= 0, within tol
+ * of the zero. */
 static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, double lo,
-                     double hi)
+                     double hi, double g_lo, double g_hi)
 {
     const double tol = 1e-12 * hi + 1e-18;
-    const double g_lo = guard_at(cv, z0, lam, m, lo);
-    const double g_hi = guard_at(cv, z0, lam, m, hi);
     double x = g_hi != g_lo ? hi - g_hi * (hi - lo) / (g_hi - g_lo) : 0.5 * (lo + hi);
     int it;
 
@@ -541,10 +703,9 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
         x = 0.5 * (lo + hi);
     }
     for (it = 0; it < 200 && hi - lo > tol; it++) {
-        const double g = guard_at(cv, z0, lam, m, x);
-        double dg = 0.0;
+        double dg;
+        const double g = guard_at(cv, z0, lam, m, x, &dg);
         double next;
-        int a;
         if (g <= 0.0) {
             hi = x;
         } else {
@@ -552,9 +713,6 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
         }
         if (hi - lo <= tol) {
             break;
-        }
-        for (a = 0; a < m; a++) {
-            dg += re_mul(cv[a] * lam[a], cexp(lam[a] * x));
         }
         next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
         if (!(next > lo && next < hi)) {
@@ -569,31 +727,80 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
     return hi;
 }
 
+/* Offset of the first event among the nc open guards over the span (the grid rule
+ * above), or a negative value if none fires. */
+static double first_event(CosimExact *c, const Entry *en, int nc, double span)
+{
+    const int last = model_n_exact_fractions;
+    int best = last + 1;
+    int n_tied = 0;
+    double s_event = -1.0;
+    int i;
+    int k;
+
+    c->stamp++;
+    c->grid_s[0] = 0.0;
+    for (i = 1; i <= last; i++) {
+        c->grid_s[i] = model_exact_fractions[i - 1] * span;
+    }
+    for (i = 0; i < en->m; i++) {
+        c->grid_e[i] = 0.0;
+    }
+    c->seen[0] = c->stamp;
+    for (k = 0; k < nc; k++) {
+        const int r = first_negative(c, en, k, 0, best <= last ? best : last);
+        if (r < 0) {
+            continue;
+        }
+        if (r < best) {
+            best = r;
+            n_tied = 0;
+        }
+        c->tied[n_tied++] = k;
+    }
+    for (i = 0; i < n_tied; i++) {
+        const int k2 = c->tied[i];
+        const double root = refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m,
+                                   c->grid_s[best - 1], c->grid_s[best],
+                                   guard_sample(c, en, k2, best - 1),
+                                   guard_sample(c, en, k2, best));
+        if (s_event < 0.0 || root < s_event) {
+            s_event = root;
+        }
+    }
+    return s_event;
+}
+
 /* Closed-form state, quadratures and ledger over [0, s] from the modal coordinates. */
 static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
 {
     const int m = en->m;
-    la_cplx *e = c->e;
-    la_cplx *p1 = c->vy;      /* m values */
-    la_cplx *pair = c->vy + m; /* m x m: phi1(lam_a + lam_b, s) */
+    la_cplx *ew = c->e;        /* m values: (e^{lam s} - 1) o w */
+    la_cplx *pw = c->vy;       /* m values: phi1(lam, s) o w */
+    la_cplx *W = c->vy + m;    /* m x m: w_a w_b phi1(lam_a + lam_b, s) */
     double *x = inst->x;
     int a;
     int b;
     int k;
 
     for (a = 0; a < m; a++) {
-        e[a] = cexpm1(en->lam[a] * s);
-        p1[a] = en->lam[a] == 0.0 ? (la_cplx)s : e[a] / en->lam[a];
+        const la_cplx e = cexpm1(en->lam[a] * s);
+        ew[a] = mul(e, c->w[a]);
+        pw[a] = mul(en->lam[a] == 0.0 ? (la_cplx)s : mul(e, en->inv_lam[a]), c->w[a]);
     }
     if (en->ni > 0) {
+        double *iy = c->xp; /* m values: the integral of Y over [0, s] */
+        for (a = 0; a < m; a++) {
+            double sum = 0.0;
+            for (b = 0; b < m; b++) {
+                sum += re_mul(en->V[a * m + b], pw[b]);
+            }
+            iy[a] = sum;
+        }
         for (k = 0; k < en->ni; k++) {
             double add = 0.0;
             for (a = 0; a < m; a++) {
-                la_cplx iy = 0.0;
-                for (b = 0; b < m; b++) {
-                    iy += mul(en->V[a * m + b], mul(p1[b], c->w[b]));
-                }
-                add += en->minteg[k * m + a] * creal(iy);
+                add += en->minteg[k * m + a] * iy[a];
             }
             x[en->integ[k]] += add;
         }
@@ -602,54 +809,37 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
         for (a = 0; a < m; a++) {
             for (b = a; b < m; b++) {
                 const la_cplx mu = en->lam[a] + en->lam[b];
-                pair[a * m + b] = mu == 0.0 ? (la_cplx)s : cexpm1(mu * s) / mu;
-                pair[b * m + a] = pair[a * m + b];
+                const la_cplx pair = mu == 0.0 ? (la_cplx)s
+                                               : mul(cexpm1(mu * s), en->inv_pair[a * m + b]);
+                W[a * m + b] = mul(mul(c->w[a], c->w[b]), pair);
+                W[b * m + a] = W[a * m + b];
             }
         }
         for (k = 0; k < en->ne; k++) {
             const la_cplx *T = en->T + k * m * m;
-            la_cplx sum = 0.0;
-            for (a = 0; a < m; a++) {
-                la_cplx row = 0.0;
-                for (b = 0; b < m; b++) {
-                    row += mul(T[a * m + b], mul(c->w[b], pair[a * m + b]));
-                }
-                sum += mul(c->w[a], row);
+            double sum = 0.0;
+            for (a = 0; a < m * m; a++) {
+                sum += re_mul(T[a], W[a]);
             }
-            x[en->energy[k]] += creal(sum);
+            x[en->energy[k]] += sum;
         }
     }
     for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
-        la_cplx d = 0.0;
+        double d = 0.0;
         for (b = 0; b < m; b++) {
-            d += mul(en->V[a * m + b], mul(e[b], c->w[b]));
+            d += re_mul(en->V[a * m + b], ew[b]);
         }
-        x[en->r[a]] += creal(d);
+        x[en->r[a]] += d;
     }
 }
 
-int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function,
-                        double t_target, int *state_event)
+/* The cached configuration at (inst->time, inst->x), built at its first use; NULL if a
+ * model function failed (logged). */
+static Entry *current_entry(CosimInstance *inst, CosimExact *c, const char *function)
 {
-    const double t = inst->time;
-    const double span = t_target - t;
-    const int ng = model_n_indicators;
-    la_cplx *cv = c->cv; /* ng x m: gV o w */
-    double *z0 = c->gp;
-    double lo = 0.0;
-    double s_end = span;
     Entry *en;
-    int m;
-    int a;
     int i;
-    int j;
-    int k;
-    int nc; /* guards that may cross, indices in c->iwork */
 
-    *state_event = 0;
-    if (!(span > 0.0)) {
-        return 0;
-    }
     if (!c->p_valid || memcmp(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params)) {
         memcpy(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params);
         for (i = 0; i < EXACT_CACHE; i++) {
@@ -661,17 +851,26 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
     if (en == NULL) {
         en = &c->entry[c->next];
         c->next = (c->next + 1) % EXACT_CACHE;
-        if (build(inst, c, en, t) != 0) {
+        if (build(inst, c, en, inst->time) != 0) {
             en->used = 0;
             cosim_log_error(inst, "%s: a model function failed while building the exact form "
-                            "of the configuration at t = %.17g", function, t);
-            return -1;
+                            "of the configuration at t = %.17g", function, inst->time);
+            return NULL;
         }
     }
-    if (!en->exact) {
-        return 1;
-    }
-    m = en->m;
+    return en;
+}
+
+/* Modal coordinates c->w of inst->x, and the guards that may cross within the span: their
+ * start values c->zk and modal coefficients c->cv (gV o w); returns their number. */
+static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en, double span)
+{
+    const int m = en->m;
+    double *reach = c->fp; /* m values */
+    int nc = 0;
+    int a;
+    int i;
+
     for (a = 0; a < m; a++) {
         la_cplx s = 0.0;
         for (i = 0; i < m; i++) {
@@ -679,60 +878,65 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
         }
         c->w[a] = s;
     }
-    {
-        /* Largest |e^{lam s} - 1| over the span, per mode: a guard further from 0 than its
-         * modal terms can move it cannot cross, and is not sampled. */
-        double *reach = c->fp; /* m values */
-        for (a = 0; a < m; a++) {
-            const double re = creal(en->lam[a]) * span;
-            reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
-            if (cabs(en->lam[a]) * span < 1.0) {
-                /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
-                reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span);
-            }
-        }
-        nc = 0;
-        for (j = 0; j < ng; j++) {
-            const double *row = en->gY + j * m;
-            double s = row[m - 1];
-            double bound = 0.0;
-            for (a = 0; a < en->nr; a++) {
-                s += row[a] * inst->x[en->r[a]];
-            }
-            z0[j] = s;
-            if (!(s > 0.0)) {
-                continue; /* only a guard positive at the start can cross */
-            }
-            for (a = 0; a < m; a++) {
-                const la_cplx term = mul(en->gV[j * m + a], c->w[a]);
-                cv[nc * m + a] = term;
-                bound += (fabs(creal(term)) + fabs(cimag(term))) * reach[a]; /* >= |term| */
-            }
-            if (bound * (1.0 + 1e-12) >= s) {
-                c->iwork[nc++] = j;
-            }
+    /* Largest |e^{lam s} - 1| over the span, per mode: a guard further from 0 than its
+     * modal terms can move it cannot cross, and is not searched. */
+    for (a = 0; a < m; a++) {
+        const double re = creal(en->lam[a]) * span;
+        reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
+        if (cabs(en->lam[a]) * span < 1.0) {
+            /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
+            reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span);
         }
     }
-    for (i = 0; i < model_n_exact_fractions && nc > 0 && !*state_event; i++) {
-        const double s = model_exact_fractions[i] * span;
+    for (i = 0; i < en->nlive; i++) {
+        const int j = en->live[i];
+        const double *row = en->gY + j * m;
+        la_cplx *cv = c->cv + nc * m;
+        double s = row[m - 1];
+        double bound = 0.0;
+        for (a = 0; a < en->nr; a++) {
+            s += row[a] * inst->x[en->r[a]];
+        }
+        if (!(s > 0.0)) {
+            continue; /* only a guard positive at the start can cross */
+        }
+        c->zk[nc] = s;
         for (a = 0; a < m; a++) {
-            c->e[a] = decayed_expm1(en->lam[a] * s);
+            cv[a] = mul(en->gV[j * m + a], c->w[a]);
+            bound += (fabs(creal(cv[a])) + fabs(cimag(cv[a]))) * reach[a]; /* >= |term| */
         }
-        for (k = 0; k < nc; k++) {
-            const int jj = c->iwork[k];
-            double g = z0[jj];
-            for (a = 0; a < m; a++) {
-                g += re_mul(cv[k * m + a], c->e[a]);
-            }
-            if (g <= 0.0) {
-                const double root = refine(cv + k * m, z0[jj], en->lam, m, lo, s);
-                if (!*state_event || root < s_end) {
-                    s_end = root;
-                }
-                *state_event = 1;
-            }
+        nc += bound * (1.0 + 1e-12) >= s;
+    }
+    return nc;
+}
+
+int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function,
+                        double t_target, int *state_event)
+{
+    const double t = inst->time;
+    const double span = t_target - t;
+    double s_end = span;
+    Entry *en;
+    int nc;
+
+    *state_event = 0;
+    if (!(span > 0.0)) {
+        return 0;
+    }
+    en = current_entry(inst, c, function);
+    if (en == NULL) {
+        return -1;
+    }
+    if (!en->exact) {
+        return 1;
+    }
+    nc = open_guards(inst, c, en, span);
+    if (nc > 0) {
+        const double s_event = first_event(c, en, nc, span);
+        if (s_event >= 0.0) {
+            s_end = s_event;
+            *state_event = 1;
         }
-        lo = s;
     }
     apply(inst, c, en, s_end);
     inst->time = *state_event ? t + s_end : t_target;

@@ -26,6 +26,7 @@ typedef struct {
     double *minteg; /* ni x m */
     la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
     la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
+    double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
     int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
@@ -36,7 +37,7 @@ struct CosimExact {
     Entry entry[EXACT_CACHE];
     /* scratch */
     double *J, *Jp, *f0, *fp, *xp, *g0, *gp, *G, *H, *M;
-    la_cplx *work, *w, *e, *vy, *cv;
+    la_cplx *work, *w, *e, *em, *vy, *cv;
     int *iwork;
     /* event search of one segment: guard samples e^{lam s_i} - 1 at the grid points
      * s_0 = 0, s_i = fraction i-1 of the span (row i valid when seen[i] == stamp), the
@@ -45,7 +46,7 @@ struct CosimExact {
     la_cplx *grid_e;
     unsigned long *seen;
     unsigned long stamp;
-    double *grid_s, *zk;
+    double span, *zk, *roots;
     int *tied;
 };
 
@@ -89,17 +90,18 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->work = (la_cplx *)allocate((size_t)(4 * m * m + 5 * m), sizeof(la_cplx));
     c->w = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
     c->e = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+    c->em = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
     c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
     c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
     c->grid_e = (la_cplx *)allocate((size_t)(ngrid * m), sizeof(la_cplx));
     c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
-    c->grid_s = (double *)allocate((size_t)ngrid, sizeof(double));
     c->zk = (double *)allocate((size_t)ng, sizeof(double));
+    c->roots = (double *)allocate((size_t)ng, sizeof(double));
     c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork
-        || !c->grid_e || !c->seen || !c->grid_s || !c->zk || !c->tied) {
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv || !c->iwork
+        || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -118,9 +120,11 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
         en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
         en->live = (int *)allocate((size_t)ng, sizeof(int));
+        en->abs_lam = (double *)allocate((size_t)m, sizeof(double));
+        en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
             || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
-            || !en->inv_pair || !en->live) {
+            || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV) {
             return NULL;
         }
         en->integ = en->r + m;
@@ -157,6 +161,8 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->inv_lam);
         release(en->inv_pair);
         release(en->live);
+        release(en->abs_lam);
+        release(en->abs_gV);
     }
     release(c->p_copy);
     release(c->J);
@@ -172,13 +178,14 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->work);
     release(c->w);
     release(c->e);
+    release(c->em);
     release(c->vy);
     release(c->cv);
     release(c->iwork);
     release(c->grid_e);
     release(c->seen);
-    release(c->grid_s);
     release(c->zk);
+    release(c->roots);
     release(c->tied);
     release(c);
 }
@@ -201,11 +208,12 @@ static la_cplx cexpm1(la_cplx z)
 {
     const double x = creal(z);
     const double y = cimag(z);
-    const double s = sin(0.5 * y);
+    double s;
 
     if (y == 0.0) {
-        return expm1(x);
+        return x == 0.0 ? 0.0 : expm1(x);
     }
+    s = sin(0.5 * y);
     return (expm1(x) * cos(y) - 2.0 * s * s) + LA_I * (exp(x) * sin(y));
 }
 
@@ -463,6 +471,7 @@ static void fast_tables(Entry *en)
     int b;
 
     for (a = 0; a < m; a++) {
+        en->abs_lam[a] = cabs(en->lam[a]);
         en->inv_lam[a] = en->lam[a] == 0.0 ? 0.0 : 1.0 / en->lam[a];
         for (b = 0; b < m; b++) {
             const la_cplx mu = en->lam[a] + en->lam[b];
@@ -477,6 +486,9 @@ static void fast_tables(Entry *en)
         }
         if (moves) {
             en->live[en->nlive++] = a;
+        }
+        for (b = 0; b < m; b++) {
+            en->abs_gV[a * m + b] = cabs(en->gV[a * m + b]);
         }
     }
 }
@@ -596,6 +608,12 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
  * its end only, and one with an event about two per halving; the event found is the one
  * the full grid would find (a window is skipped only when no sample in it is <= 0). */
 
+/* Offset of grid point i in this segment [s]. */
+static double grid_at(const CosimExact *c, int i)
+{
+    return i == 0 ? 0.0 : model_exact_fractions[i - 1] * c->span;
+}
+
 /* e^{lam s_i} - 1 at grid point i of this segment, computed at its first use. */
 static const la_cplx *grid_sample(CosimExact *c, const Entry *en, int i)
 {
@@ -603,7 +621,7 @@ static const la_cplx *grid_sample(CosimExact *c, const Entry *en, int i)
     int a;
 
     if (c->seen[i] != c->stamp) {
-        const double s = c->grid_s[i];
+        const double s = grid_at(c, i);
         for (a = 0; a < en->m; a++) {
             e[a] = decayed_expm1(en->lam[a] * s);
         }
@@ -633,8 +651,8 @@ static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi
     const la_cplx *cv = c->cv + k * en->m;
     const la_cplx *e1 = grid_sample(c, en, lo);
     const la_cplx *e2 = grid_sample(c, en, hi);
-    const double s1 = c->grid_s[lo];
-    const double s2 = c->grid_s[hi];
+    const double s1 = grid_at(c, lo);
+    const double s2 = grid_at(c, hi);
     double low = c->zk[k];
     double size = fabs(low);
     int a;
@@ -644,11 +662,11 @@ static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi
         const double t2 = re_mul(cv[a], e2[a]);
         size += fabs(t1) + fabs(t2);
         if (cimag(en->lam[a]) == 0.0) {
-            low += fmin(t1, t2); /* monotone */
+            low += t1 < t2 ? t1 : t2; /* monotone */
         } else {
             /* |d/ds Re(cv e^{lam s})| <= |cv lam| e^{Re lam s}: down from both ends */
             const double re = creal(en->lam[a]);
-            const double rate = cabs(cv[a]) * cabs(en->lam[a]) * exp(fmax(re * s1, re * s2));
+            const double rate = cabs(cv[a]) * en->abs_lam[a] * exp(fmax(re * s1, re * s2));
             low += fmin(fmin(t1, t2), 0.5 * (t1 + t2 - rate * (s2 - s1)));
         }
     }
@@ -727,6 +745,43 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
     return hi;
 }
 
+/* first_negative over (0, hi] with a shortcut for the usual case, one zero of the guard
+ * in the window: its root r found from the whole bracket [0, s_hi], the grid point i at
+ * or after r is the first negative one if the guard is <= 0 there and provably positive
+ * on [0, s_{i-1}]; then *root = r, else the halving search runs (*root < 0). */
+static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, double *root)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    double g_hi;
+    double r;
+    int lo;
+    int i;
+
+    *root = -1.0;
+    if (window_positive(c, en, k, 0, hi)) {
+        return -1;
+    }
+    g_hi = guard_sample(c, en, k, hi);
+    if (g_hi <= 0.0) {
+        r = refine(cv, c->zk[k], en->lam, en->m, 0.0, grid_at(c, hi), c->zk[k], g_hi);
+        lo = 0; /* grid_at(lo) < r <= grid_at(i) */
+        i = hi;
+        while (i - lo > 1) {
+            const int mid = lo + (i - lo) / 2;
+            if (grid_at(c, mid) < r) {
+                lo = mid;
+            } else {
+                i = mid;
+            }
+        }
+        if (guard_sample(c, en, k, i) <= 0.0 && (lo == 0 || window_positive(c, en, k, 0, lo))) {
+            *root = r;
+            return i;
+        }
+    }
+    return first_negative(c, en, k, 0, hi);
+}
+
 /* Offset of the first event among the nc open guards over the span (the grid rule
  * above), or a negative value if none fires. */
 static double first_event(CosimExact *c, const Entry *en, int nc, double span)
@@ -739,16 +794,13 @@ static double first_event(CosimExact *c, const Entry *en, int nc, double span)
     int k;
 
     c->stamp++;
-    c->grid_s[0] = 0.0;
-    for (i = 1; i <= last; i++) {
-        c->grid_s[i] = model_exact_fractions[i - 1] * span;
-    }
+    c->span = span;
     for (i = 0; i < en->m; i++) {
         c->grid_e[i] = 0.0;
     }
     c->seen[0] = c->stamp;
     for (k = 0; k < nc; k++) {
-        const int r = first_negative(c, en, k, 0, best <= last ? best : last);
+        const int r = first_negative_root(c, en, k, best <= last ? best : last, c->roots + k);
         if (r < 0) {
             continue;
         }
@@ -760,10 +812,12 @@ static double first_event(CosimExact *c, const Entry *en, int nc, double span)
     }
     for (i = 0; i < n_tied; i++) {
         const int k2 = c->tied[i];
-        const double root = refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m,
-                                   c->grid_s[best - 1], c->grid_s[best],
-                                   guard_sample(c, en, k2, best - 1),
-                                   guard_sample(c, en, k2, best));
+        double root = c->roots[k2];
+        if (root < 0.0) {
+            root = refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m, grid_at(c, best - 1),
+                          grid_at(c, best), guard_sample(c, en, k2, best - 1),
+                          guard_sample(c, en, k2, best));
+        }
         if (s_event < 0.0 || root < s_event) {
             s_event = root;
         }
@@ -771,10 +825,18 @@ static double first_event(CosimExact *c, const Entry *en, int nc, double span)
     return s_event;
 }
 
+/* Mode a has a real eigenvalue <= 0: e^{lam s} - 1 in [-1, 0], so e^{(lam_a + lam_b) s} - 1
+ * of two such modes is e_a + e_b + e_a e_b without cancellation. */
+static int decaying(const Entry *en, int a)
+{
+    return cimag(en->lam[a]) == 0.0 && creal(en->lam[a]) <= 0.0;
+}
+
 /* Closed-form state, quadratures and ledger over [0, s] from the modal coordinates. */
 static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
 {
     const int m = en->m;
+    la_cplx *em = c->em;       /* m values: e^{lam s} - 1 */
     la_cplx *ew = c->e;        /* m values: (e^{lam s} - 1) o w */
     la_cplx *pw = c->vy;       /* m values: phi1(lam, s) o w */
     la_cplx *W = c->vy + m;    /* m x m: w_a w_b phi1(lam_a + lam_b, s) */
@@ -785,6 +847,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
 
     for (a = 0; a < m; a++) {
         const la_cplx e = cexpm1(en->lam[a] * s);
+        em[a] = e;
         ew[a] = mul(e, c->w[a]);
         pw[a] = mul(en->lam[a] == 0.0 ? (la_cplx)s : mul(e, en->inv_lam[a]), c->w[a]);
     }
@@ -809,8 +872,13 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
         for (a = 0; a < m; a++) {
             for (b = a; b < m; b++) {
                 const la_cplx mu = en->lam[a] + en->lam[b];
-                const la_cplx pair = mu == 0.0 ? (la_cplx)s
-                                               : mul(cexpm1(mu * s), en->inv_pair[a * m + b]);
+                la_cplx pair = s;
+                if (mu != 0.0) {
+                    pair = mul(decaying(en, a) && decaying(en, b)
+                                   ? em[a] + em[b] + mul(em[a], em[b]) /* 3 eps relative */
+                                   : cexpm1(mu * s),
+                               en->inv_pair[a * m + b]);
+                }
                 W[a * m + b] = mul(mul(c->w[a], c->w[b]), pair);
                 W[b * m + a] = W[a * m + b];
             }
@@ -878,20 +946,21 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         }
         c->w[a] = s;
     }
-    /* Largest |e^{lam s} - 1| over the span, per mode: a guard further from 0 than its
-     * modal terms can move it cannot cross, and is not searched. */
+    /* Largest |w_a (e^{lam s} - 1)| over the span, per mode: a guard further from 0 than
+     * its modal terms can move it cannot cross, and is not searched. */
     for (a = 0; a < m; a++) {
         const double re = creal(en->lam[a]) * span;
         reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
-        if (cabs(en->lam[a]) * span < 1.0) {
+        if (en->abs_lam[a] * span < 1.0) {
             /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
-            reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span);
+            reach[a] = fmin(reach[a], 2.0 * en->abs_lam[a] * span);
         }
+        reach[a] *= cabs(c->w[a]);
     }
     for (i = 0; i < en->nlive; i++) {
         const int j = en->live[i];
         const double *row = en->gY + j * m;
-        la_cplx *cv = c->cv + nc * m;
+        const double *size = en->abs_gV + j * m;
         double s = row[m - 1];
         double bound = 0.0;
         for (a = 0; a < en->nr; a++) {
@@ -900,12 +969,16 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         if (!(s > 0.0)) {
             continue; /* only a guard positive at the start can cross */
         }
-        c->zk[nc] = s;
         for (a = 0; a < m; a++) {
-            cv[a] = mul(en->gV[j * m + a], c->w[a]);
-            bound += (fabs(creal(cv[a])) + fabs(cimag(cv[a]))) * reach[a]; /* >= |term| */
+            bound += size[a] * reach[a]; /* >= |gV_ja w_a (e^{lam_a s} - 1)| */
         }
-        nc += bound * (1.0 + 1e-12) >= s;
+        if (bound * (1.0 + 1e-12) >= s) {
+            la_cplx *cv = c->cv + nc * m;
+            for (a = 0; a < m; a++) {
+                cv[a] = mul(en->gV[j * m + a], c->w[a]);
+            }
+            c->zk[nc++] = s;
+        }
     }
     return nc;
 }

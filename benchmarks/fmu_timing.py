@@ -60,6 +60,11 @@ RUNS = [
     ("averaged FMI 2.0", "ModelExchange"),
 ]
 AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
+# The switched CS runs and their in-process reference take about a second: best of three
+# too (a shared machine's load spikes would otherwise decide the ratio); switched ME
+# (fmpy's CVODE, tens of seconds) runs once.
+SWITCHED_CS_REPEATS = 3
+TARGET_SWITCHED_CS = 0.5  # [s], switched CS over 1 s of the rig in fmpy
 
 
 @dataclass
@@ -169,6 +174,13 @@ def run_fmu(built: Built, interface: str, t_end: float, rtol: float | None, repe
     return best, result
 
 
+def repeats_of(fidelity: str, interface: str = "CoSimulation") -> int:
+    """Timed runs of a fidelity and fmpy interface (the best one counts) [1]."""
+    if fidelity == "averaged":
+        return AVERAGED_REPEATS
+    return SWITCHED_CS_REPEATS if interface == "CoSimulation" else 1
+
+
 def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) -> dict:
     """Export, time and compare; returns the figures (also printed by `report`).
 
@@ -194,17 +206,14 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     try:
         builds = build(system, folder)
         references = {
-            fidelity: in_process(
-                system, fidelity, t_end, repeats=AVERAGED_REPEATS if fidelity == "averaged" else 1
-            )
+            fidelity: in_process(system, fidelity, t_end, repeats=repeats_of(fidelity))
             for fidelity in ("switched", "averaged")
         }
         runs = []
         for label, interface in RUNS:
             b = builds[label]
             ref_wall, ref = references[b.fidelity]
-            repeats = AVERAGED_REPEATS if b.fidelity == "averaged" else 1
-            wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats)
+            wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats_of(b.fidelity, interface))
             runs.append(
                 Timed(
                     label=label,
@@ -266,9 +275,18 @@ def report(figures: dict) -> None:
         "  ratio: FMU / in-process wall time; P_rege: E_rege(t_end)/t_end, the regenerated\n"
         "  power averaged over every PWM period; ω(t_end): shaft speed at the end;\n"
         "  ME: fmpy's CVODE, stopping at every PWM edge; switched CS: exact propagation\n"
-        "  between events (no tolerance); target for switched CS over 1 s: wall <= 0.5 s,\n"
-        "  P_rege rel.diff <= 1e-9"
+        "  between events (no tolerance); target for switched CS over 1 s: wall <= "
+        f"{TARGET_SWITCHED_CS:g} s,\n"
+        "  P_rege rel.diff <= 1e-9; switched CS and in-process: best of "
+        f"{SWITCHED_CS_REPEATS} runs"
     )
+    for r in figures["runs"]:
+        if r.label.startswith("switched") and r.interface == "CoSimulation" and t_end == 1.0:
+            met = r.wall <= TARGET_SWITCHED_CS and abs(r.p_rege_error) <= 1e-9
+            print(
+                f"  {r.label} CS: {r.wall:.2f} s ({r.ratio:.2f}x in-process), P_rege "
+                f"rel.diff {r.p_rege_error:.1e}: target {'met' if met else 'NOT met'}"
+            )
     print(f"FMU benchmark wall time (exports included): {figures['wall']:.0f} s")
 
 

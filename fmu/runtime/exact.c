@@ -196,11 +196,22 @@ static double re_mul(la_cplx a, la_cplx b)
     return creal(a) * creal(b) - cimag(a) * cimag(b);
 }
 
-/* a b, likewise. */
+/* re + i im without arithmetic (x + LA_I * y multiplies by the complex unit, and without
+ * -ffast-math 0 * y is not folded away). C99 lays a complex out as two doubles. */
+static la_cplx cplx(double re, double im)
+{
+    la_cplx z;
+
+    ((double *)(void *)&z)[0] = re;
+    ((double *)(void *)&z)[1] = im;
+    return z;
+}
+
+/* a b without the NaN checks of C99 complex multiplication. */
 static la_cplx mul(la_cplx a, la_cplx b)
 {
-    return (creal(a) * creal(b) - cimag(a) * cimag(b))
-           + LA_I * (creal(a) * cimag(b) + cimag(a) * creal(b));
+    return cplx(creal(a) * creal(b) - cimag(a) * cimag(b),
+                creal(a) * cimag(b) + cimag(a) * creal(b));
 }
 
 /* e^z - 1 without cancellation for small |z|. */
@@ -214,7 +225,7 @@ static la_cplx cexpm1(la_cplx z)
         return x == 0.0 ? 0.0 : expm1(x);
     }
     s = sin(0.5 * y);
-    return (expm1(x) * cos(y) - 2.0 * s * s) + LA_I * (exp(x) * sin(y));
+    return cplx(expm1(x) * cos(y) - 2.0 * s * s, exp(x) * sin(y));
 }
 
 /* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */

@@ -27,6 +27,8 @@ typedef struct {
     la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
     la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
     double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
+    la_cplx *Tp;                      /* ne x m(m+1)/2: T_aa, T_ab + T_ba (a < b) */
+    int *e_live;                      /* ledger rows with a nonzero form */
     int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
@@ -122,9 +124,12 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->live = (int *)allocate((size_t)ng, sizeof(int));
         en->abs_lam = (double *)allocate((size_t)m, sizeof(double));
         en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
+        en->Tp = (la_cplx *)allocate((size_t)(ne * m * (m + 1) / 2), sizeof(la_cplx));
+        en->e_live = (int *)allocate((size_t)ne, sizeof(int));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
             || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
-            || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV) {
+            || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV
+            || !en->Tp || !en->e_live) {
             return NULL;
         }
         en->integ = en->r + m;
@@ -163,6 +168,8 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->live);
         release(en->abs_lam);
         release(en->abs_gV);
+        release(en->Tp);
+        release(en->e_live);
     }
     release(c->p_copy);
     release(c->J);
@@ -480,6 +487,19 @@ static void fast_tables(Entry *en)
     const int m = en->m;
     int a;
     int b;
+    int e;
+
+    for (e = 0; e < en->ne; e++) { /* W is symmetric: sum T_ab W_ab over a <= b */
+        const la_cplx *T = en->T + e * m * m;
+        la_cplx *Tp = en->Tp + e * m * (m + 1) / 2;
+        en->e_live[e] = 0;
+        for (a = 0; a < m; a++) {
+            for (b = a; b < m; b++) {
+                *Tp = a == b ? T[a * m + a] : T[a * m + b] + T[b * m + a];
+                en->e_live[e] |= *Tp++ != 0.0;
+            }
+        }
+    }
 
     for (a = 0; a < m; a++) {
         en->abs_lam[a] = cabs(en->lam[a]);
@@ -850,7 +870,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
     la_cplx *em = c->em;       /* m values: e^{lam s} - 1 */
     la_cplx *ew = c->e;        /* m values: (e^{lam s} - 1) o w */
     la_cplx *pw = c->vy;       /* m values: phi1(lam, s) o w */
-    la_cplx *W = c->vy + m;    /* m x m: w_a w_b phi1(lam_a + lam_b, s) */
+    la_cplx *W = c->vy + m;    /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
     double *x = inst->x;
     int a;
     int b;
@@ -880,6 +900,8 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
         }
     }
     if (en->ne > 0) {
+        const int np = m * (m + 1) / 2;
+        la_cplx *wp = W;
         for (a = 0; a < m; a++) {
             for (b = a; b < m; b++) {
                 const la_cplx mu = en->lam[a] + en->lam[b];
@@ -890,15 +912,17 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
                                    : cexpm1(mu * s),
                                en->inv_pair[a * m + b]);
                 }
-                W[a * m + b] = mul(mul(c->w[a], c->w[b]), pair);
-                W[b * m + a] = W[a * m + b];
+                *wp++ = mul(mul(c->w[a], c->w[b]), pair);
             }
         }
         for (k = 0; k < en->ne; k++) {
-            const la_cplx *T = en->T + k * m * m;
+            const la_cplx *Tp = en->Tp + k * np;
             double sum = 0.0;
-            for (a = 0; a < m * m; a++) {
-                sum += re_mul(T[a], W[a]);
+            if (!en->e_live[k]) {
+                continue;
+            }
+            for (a = 0; a < np; a++) {
+                sum += re_mul(Tp[a], W[a]);
             }
             x[en->energy[k]] += sum;
         }
@@ -966,7 +990,7 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
             /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
             reach[a] = fmin(reach[a], 2.0 * en->abs_lam[a] * span);
         }
-        reach[a] *= cabs(c->w[a]);
+        reach[a] *= fabs(creal(c->w[a])) + fabs(cimag(c->w[a])); /* >= |w_a| */
     }
     for (i = 0; i < en->nlive; i++) {
         const int j = en->live[i];

@@ -970,14 +970,19 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
 {
     const int m = en->m;
     double *reach = c->fp; /* m values */
+    double *y = c->xp;     /* Y = [x_r, 1] */
     int nc = 0;
     int a;
     int i;
 
+    for (a = 0; a < en->nr; a++) {
+        y[a] = inst->x[en->r[a]];
+    }
+    y[m - 1] = 1.0;
     for (a = 0; a < m; a++) {
         la_cplx s = 0.0;
         for (i = 0; i < m; i++) {
-            s += en->Vinv[a * m + i] * (i < en->nr ? inst->x[en->r[i]] : 1.0); /* real factor */
+            s += en->Vinv[a * m + i] * y[i]; /* real factor */
         }
         c->w[a] = s;
     }
@@ -996,10 +1001,10 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         const int j = en->live[i];
         const double *row = en->gY + j * m;
         const double *size = en->abs_gV + j * m;
-        double s = row[m - 1];
+        double s = 0.0;
         double bound = 0.0;
-        for (a = 0; a < en->nr; a++) {
-            s += row[a] * inst->x[en->r[a]];
+        for (a = 0; a < m; a++) {
+            s += row[a] * y[a];
         }
         if (!(s > 0.0)) {
             continue; /* only a guard positive at the start can cross */

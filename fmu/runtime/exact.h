@@ -10,7 +10,10 @@
  * of exponentials (events are their roots), integrator states (e.g. a shaft angle) are
  * quadratures of Y, and every ledger rate Y^T Q Y integrates to
  * sum_ij (V^T Q V)_ij w_i w_j phi1(lam_i + lam_j, s). No step-size control: the result
- * does not depend on the importer's tolerance.
+ * does not depend on the importer's tolerance. An event is the in-process engine's: the
+ * first sample of the grid model_exact_fractions where a guard is <= 0, refined in the
+ * grid interval before it; windows of the grid that a lower bound of the guard clears
+ * are not sampled (see exact.c, "event search").
  *
  * A, b, the guard rows and the quadratic forms are read from the model's own functions
  * (model_jacobian, model_derivatives, model_event_indicators) at the configuration's

@@ -29,6 +29,7 @@ typedef struct {
     double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
     la_cplx *Tp;                      /* ne x m(m+1)/2: T_aa, T_ab + T_ba (a < b) */
     int *e_live;                      /* ledger rows with a nonzero form */
+    int real;                         /* lam, V, V^-1 all real: apply_real */
     int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
@@ -49,6 +50,7 @@ struct CosimExact {
     unsigned long *seen;
     unsigned long stamp;
     double span, *zk, *roots;
+    double *rs; /* real scratch of apply_real */
     int *tied;
 };
 
@@ -100,10 +102,11 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
     c->zk = (double *)allocate((size_t)ng, sizeof(double));
     c->roots = (double *)allocate((size_t)ng, sizeof(double));
+    c->rs = (double *)allocate((size_t)(6 * m + m * m), sizeof(double));
     c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
         || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv || !c->iwork
-        || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->tied) {
+        || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->rs || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -193,6 +196,7 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->seen);
     release(c->zk);
     release(c->roots);
+    release(c->rs);
     release(c->tied);
     release(c);
 }
@@ -507,6 +511,13 @@ static void fast_tables(Entry *en)
         for (b = 0; b < m; b++) {
             const la_cplx mu = en->lam[a] + en->lam[b];
             en->inv_pair[a * m + b] = mu == 0.0 ? 0.0 : 1.0 / mu;
+        }
+    }
+    en->real = 1;
+    for (a = 0; a < m; a++) {
+        en->real &= cimag(en->lam[a]) == 0.0;
+        for (b = 0; b < m; b++) {
+            en->real &= cimag(en->V[a * m + b]) == 0.0 && cimag(en->Vinv[a * m + b]) == 0.0;
         }
     }
     en->nlive = 0;
@@ -936,6 +947,78 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
     }
 }
 
+/* apply for a configuration whose modal form is real (every eigenvalue real, as in an
+ * RL network): the same sums in real arithmetic, so the same numbers. */
+static void apply_real(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
+{
+    const int m = en->m;
+    double *w = c->rs;  /* m: modal coordinates */
+    double *em = w + m; /* m: e^{lam s} - 1 */
+    double *ew = em + m;
+    double *pw = ew + m; /* m: phi1(lam, s) w */
+    double *iy = pw + m; /* m: the integral of Y over [0, s] */
+    double *W = iy + m;  /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
+    double *x = inst->x;
+    int a;
+    int b;
+    int k;
+
+    for (a = 0; a < m; a++) {
+        const double lam = creal(en->lam[a]);
+        w[a] = creal(c->w[a]);
+        em[a] = lam == 0.0 ? 0.0 : expm1(lam * s);
+        ew[a] = em[a] * w[a];
+        pw[a] = (lam == 0.0 ? s : em[a] * creal(en->inv_lam[a])) * w[a];
+    }
+    for (k = 0; k < en->ni; k++) {
+        double add = 0.0;
+        if (k == 0) {
+            for (a = 0; a < m; a++) {
+                double sum = 0.0;
+                for (b = 0; b < m; b++) {
+                    sum += creal(en->V[a * m + b]) * pw[b];
+                }
+                iy[a] = sum;
+            }
+        }
+        for (a = 0; a < m; a++) {
+            add += en->minteg[k * m + a] * iy[a];
+        }
+        x[en->integ[k]] += add;
+    }
+    if (en->ne > 0) {
+        const int np = m * (m + 1) / 2;
+        double *wp = W;
+        for (a = 0; a < m; a++) {
+            for (b = a; b < m; b++) {
+                const double mu = creal(en->lam[a]) + creal(en->lam[b]);
+                double pair = s;
+                if (mu != 0.0) {
+                    pair = (decaying(en, a) && decaying(en, b) ? em[a] + em[b] + em[a] * em[b]
+                                                               : expm1(mu * s))
+                           * creal(en->inv_pair[a * m + b]);
+                }
+                *wp++ = w[a] * w[b] * pair;
+            }
+        }
+        for (k = 0; k < en->ne; k++) {
+            const la_cplx *Tp = en->Tp + k * np;
+            double sum = 0.0;
+            for (a = 0; a < np && en->e_live[k]; a++) {
+                sum += creal(Tp[a]) * W[a];
+            }
+            x[en->energy[k]] += sum;
+        }
+    }
+    for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
+        double d = 0.0;
+        for (b = 0; b < m; b++) {
+            d += creal(en->V[a * m + b]) * ew[b];
+        }
+        x[en->r[a]] += d;
+    }
+}
+
 /* The cached configuration at (inst->time, inst->x), built at its first use; NULL if a
  * model function failed (logged). */
 static Entry *current_entry(CosimInstance *inst, CosimExact *c, const char *function)
@@ -1051,7 +1134,11 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
             *state_event = 1;
         }
     }
-    apply(inst, c, en, s_end);
+    if (en->real) {
+        apply_real(inst, c, en, s_end);
+    } else {
+        apply(inst, c, en, s_end);
+    }
     inst->time = *state_event ? t + s_end : t_target;
     inst->n_steps++;
     return 0;

@@ -741,9 +741,16 @@ static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, 
     int a;
 
     for (a = 0; a < m; a++) {
-        const la_cplx em1 = cexpm1(lam[a] * s);
-        sum += re_mul(cv[a], em1);
-        d += re_mul(mul(cv[a], lam[a]), 1.0 + em1);
+        if (cimag(lam[a]) == 0.0) { /* the same sums without the zero imaginary parts */
+            const double lr = creal(lam[a]);
+            const double em1 = lr == 0.0 ? 0.0 : expm1(lr * s);
+            sum += creal(cv[a]) * em1;
+            d += creal(cv[a]) * lr * (1.0 + em1);
+        } else {
+            const la_cplx em1 = cexpm1(lam[a] * s);
+            sum += re_mul(cv[a], em1);
+            d += re_mul(mul(cv[a], lam[a]), 1.0 + em1);
+        }
     }
     *rate = d;
     return sum;

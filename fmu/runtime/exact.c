@@ -105,8 +105,8 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->rs = (double *)allocate((size_t)(6 * m + m * m), sizeof(double));
     c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv || !c->iwork
-        || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->rs || !c->tied) {
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv
+        || !c->iwork || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->rs || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -143,6 +143,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->p_valid = 0;
     c->next = 0;
     c->stamp = 0;
+    memset(c->seen, 0, sizeof(unsigned long) * (size_t)ngrid); /* no grid row valid yet */
     return c;
 }
 
@@ -484,8 +485,10 @@ static void ledger_forms(CosimExact *c, Entry *en, const double *x)
     }
 }
 
-/* 1 / lam, 1 / (lam_a + lam_b) for the closed form, and the guards a modal state moves
- * (any other is constant in this configuration and never crosses). */
+/* Tables of the hot loops, from the modal form: the ledger forms over a <= b, 1 / lam and
+ * 1 / (lam_a + lam_b), |lam| and |gV| for the guard bounds, whether everything is real,
+ * and the guards a modal state moves (any other is constant in this configuration and
+ * never crosses). */
 static void fast_tables(Entry *en)
 {
     const int m = en->m;
@@ -646,9 +649,11 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
  * window of grid points is skipped as a whole when a lower bound of the guard over it is
  * positive: a mode with a real eigenvalue is monotone in s, so its term's minimum over a
  * window is at one of its ends; a complex one is bounded from both ends by its largest
- * rate. The windows halve the grid, so a segment without an event costs the samples at
- * its end only, and one with an event about two per halving; the event found is the one
- * the full grid would find (a window is skipped only when no sample in it is <= 0). */
+ * rate. A segment without an event then costs the samples at its end only. At an event
+ * the guard's root is found from the whole segment and the grid point at or after it
+ * confirmed as the first negative sample (the window before it cleared); only when that
+ * fails do the windows halve the grid. The event found is the one the full grid would
+ * find: a window is skipped only when no sample in it is <= 0. */
 
 /* Offset of grid point i in this segment [s]. */
 static double grid_at(const CosimExact *c, int i)

@@ -61,8 +61,8 @@ RUNS = [
 ]
 AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
 # The switched CS runs and their in-process reference take about a second: best of three
-# too (a shared machine's load spikes would otherwise decide the ratio); switched ME
-# (fmpy's CVODE, tens of seconds) runs once.
+# rounds, each timing all of them in turn (a shared machine's load spikes would otherwise
+# decide the ratio); switched ME (fmpy's CVODE, a minute or more) runs once.
 SWITCHED_CS_REPEATS = 3
 TARGET_SWITCHED_CS = 0.5  # [s], switched CS over 1 s of the rig in fmpy
 
@@ -174,11 +174,25 @@ def run_fmu(built: Built, interface: str, t_end: float, rtol: float | None, repe
     return best, result
 
 
-def repeats_of(fidelity: str, interface: str = "CoSimulation") -> int:
-    """Timed runs of a fidelity and fmpy interface (the best one counts) [1]."""
-    if fidelity == "averaged":
-        return AVERAGED_REPEATS
-    return SWITCHED_CS_REPEATS if interface == "CoSimulation" else 1
+def interleaved(system, builds: dict[str, Built], t_end: float, rtol: float | None):
+    """The in-process switched engine and every switched CS FMU, timed in turn for
+    `SWITCHED_CS_REPEATS` rounds, so that a change of the machine's load meets all of
+    them alike: (best wall time [s], result) of the engine, and of each FMU by label."""
+    labels = [label for label, kind in RUNS if is_switched_cs(label, kind)]
+    reference = (np.inf, None)
+    fmus = {label: (np.inf, None) for label in labels}
+    for _ in range(SWITCHED_CS_REPEATS):
+        wall, result = in_process(system, "switched", t_end)
+        reference = min(reference, (wall, result), key=lambda timed: timed[0])
+        for label in labels:
+            wall, result = run_fmu(builds[label], "CoSimulation", t_end, rtol)
+            fmus[label] = min(fmus[label], (wall, result), key=lambda timed: timed[0])
+    return reference, fmus
+
+
+def is_switched_cs(label: str, interface: str) -> bool:
+    """Whether a timed run is a switched FMU in Co-Simulation (the target's runs)."""
+    return EXPORTS[label][0] == "switched" and interface == "CoSimulation"
 
 
 def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) -> dict:
@@ -205,15 +219,20 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     folder = Path(tempfile.mkdtemp(prefix="cosim_fmu_bench_"))
     try:
         builds = build(system, folder)
+        switched, cs_runs = interleaved(system, builds, t_end, rtol)
         references = {
-            fidelity: in_process(system, fidelity, t_end, repeats=repeats_of(fidelity))
-            for fidelity in ("switched", "averaged")
+            "switched": switched,
+            "averaged": in_process(system, "averaged", t_end, repeats=AVERAGED_REPEATS),
         }
         runs = []
         for label, interface in RUNS:
             b = builds[label]
             ref_wall, ref = references[b.fidelity]
-            wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats_of(b.fidelity, interface))
+            if is_switched_cs(label, interface):
+                wall, r = cs_runs[label]
+            else:
+                repeats = AVERAGED_REPEATS if b.fidelity == "averaged" else 1
+                wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats)
             runs.append(
                 Timed(
                     label=label,
@@ -278,10 +297,10 @@ def report(figures: dict) -> None:
         "  between events (no tolerance); target for switched CS over 1 s: wall <= "
         f"{TARGET_SWITCHED_CS:g} s,\n"
         "  P_rege rel.diff <= 1e-9; switched CS and in-process: best of "
-        f"{SWITCHED_CS_REPEATS} runs"
+        f"{SWITCHED_CS_REPEATS} rounds that time each in turn"
     )
     for r in figures["runs"]:
-        if r.label.startswith("switched") and r.interface == "CoSimulation" and t_end == 1.0:
+        if is_switched_cs(r.label, r.interface) and t_end == 1.0:
             met = r.wall <= TARGET_SWITCHED_CS and abs(r.p_rege_error) <= 1e-9
             print(
                 f"  {r.label} CS: {r.wall:.2f} s ({r.ratio:.2f}x in-process), P_rege "

@@ -25,6 +25,12 @@ typedef struct {
     double *gY;     /* ng x m: indicator rows (hysteresis included) on Y */
     double *minteg; /* ni x m */
     la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
+    la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
+    double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
+    la_cplx *Tp;                      /* ne x m(m+1)/2: T_aa, T_ab + T_ba (a < b) */
+    int *e_live;                      /* ledger rows with a nonzero form */
+    int real;                         /* lam, V, V^-1 all real: apply_real */
+    int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
 struct CosimExact {
@@ -34,8 +40,18 @@ struct CosimExact {
     Entry entry[EXACT_CACHE];
     /* scratch */
     double *J, *Jp, *f0, *fp, *xp, *g0, *gp, *G, *H, *M;
-    la_cplx *work, *w, *e, *vy, *cv;
+    la_cplx *work, *w, *e, *em, *vy, *cv;
     int *iwork;
+    /* event search of one segment: guard samples e^{lam s_i} - 1 at the grid points
+     * s_0 = 0, s_i = fraction i-1 of the span (row i valid when seen[i] == stamp), the
+     * open guards' start values, and the guards whose first negative sample is the
+     * earliest */
+    la_cplx *grid_e;
+    unsigned long *seen;
+    unsigned long stamp;
+    double span, *zk, *roots;
+    double *rs; /* real scratch of apply_real */
+    int *tied;
 };
 
 static int n_energy(void)
@@ -57,6 +73,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     const int ne = n_energy() > 0 ? n_energy() : 1;
     const int ns = model_n_switches > 0 ? model_n_switches : 1;
     const int nu = model_n_inputs > 0 ? model_n_inputs : 1;
+    const int ngrid = model_n_exact_fractions + 1;
     CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
     int k;
 
@@ -77,11 +94,19 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->work = (la_cplx *)allocate((size_t)(4 * m * m + 5 * m), sizeof(la_cplx));
     c->w = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
     c->e = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+    c->em = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
     c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
     c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
+    c->grid_e = (la_cplx *)allocate((size_t)(ngrid * m), sizeof(la_cplx));
+    c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
+    c->zk = (double *)allocate((size_t)ng, sizeof(double));
+    c->roots = (double *)allocate((size_t)ng, sizeof(double));
+    c->rs = (double *)allocate((size_t)(6 * m + m * m), sizeof(double));
+    c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->vy || !c->cv || !c->iwork) {
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv
+        || !c->iwork || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->rs || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -97,8 +122,17 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->Vinv = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
         en->gV = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
         en->T = (la_cplx *)allocate((size_t)(ne * m * m), sizeof(la_cplx));
+        en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
+        en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
+        en->live = (int *)allocate((size_t)ng, sizeof(int));
+        en->abs_lam = (double *)allocate((size_t)m, sizeof(double));
+        en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
+        en->Tp = (la_cplx *)allocate((size_t)(ne * m * (m + 1) / 2), sizeof(la_cplx));
+        en->e_live = (int *)allocate((size_t)ne, sizeof(int));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
-            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T) {
+            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
+            || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV
+            || !en->Tp || !en->e_live) {
             return NULL;
         }
         en->integ = en->r + m;
@@ -108,6 +142,8 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     }
     c->p_valid = 0;
     c->next = 0;
+    c->stamp = 0;
+    memset(c->seen, 0, sizeof(unsigned long) * (size_t)ngrid); /* no grid row valid yet */
     return c;
 }
 
@@ -131,6 +167,13 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->Vinv);
         release(en->gV);
         release(en->T);
+        release(en->inv_lam);
+        release(en->inv_pair);
+        release(en->live);
+        release(en->abs_lam);
+        release(en->abs_gV);
+        release(en->Tp);
+        release(en->e_live);
     }
     release(c->p_copy);
     release(c->J);
@@ -146,9 +189,16 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->work);
     release(c->w);
     release(c->e);
+    release(c->em);
     release(c->vy);
     release(c->cv);
     release(c->iwork);
+    release(c->grid_e);
+    release(c->seen);
+    release(c->zk);
+    release(c->roots);
+    release(c->rs);
+    release(c->tied);
     release(c);
 }
 
@@ -158,11 +208,22 @@ static double re_mul(la_cplx a, la_cplx b)
     return creal(a) * creal(b) - cimag(a) * cimag(b);
 }
 
-/* a b, likewise. */
+/* re + i im without arithmetic (x + LA_I * y multiplies by the complex unit, and without
+ * -ffast-math 0 * y is not folded away). C99 lays a complex out as two doubles. */
+static la_cplx cplx(double re, double im)
+{
+    la_cplx z;
+
+    ((double *)(void *)&z)[0] = re;
+    ((double *)(void *)&z)[1] = im;
+    return z;
+}
+
+/* a b without the NaN checks of C99 complex multiplication. */
 static la_cplx mul(la_cplx a, la_cplx b)
 {
-    return (creal(a) * creal(b) - cimag(a) * cimag(b))
-           + LA_I * (creal(a) * cimag(b) + cimag(a) * creal(b));
+    return cplx(creal(a) * creal(b) - cimag(a) * cimag(b),
+                creal(a) * cimag(b) + cimag(a) * creal(b));
 }
 
 /* e^z - 1 without cancellation for small |z|. */
@@ -170,12 +231,13 @@ static la_cplx cexpm1(la_cplx z)
 {
     const double x = creal(z);
     const double y = cimag(z);
-    const double s = sin(0.5 * y);
+    double s;
 
     if (y == 0.0) {
-        return expm1(x);
+        return x == 0.0 ? 0.0 : expm1(x);
     }
-    return (expm1(x) * cos(y) - 2.0 * s * s) + LA_I * (exp(x) * sin(y));
+    s = sin(0.5 * y);
+    return cplx(expm1(x) * cos(y) - 2.0 * s * s, exp(x) * sin(y));
 }
 
 /* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */
@@ -365,6 +427,117 @@ static int integrators_free(const CosimExact *c, const Entry *en, const double *
     return 1;
 }
 
+/* Ledger rates as quadratic forms on Y = [x_r, 1], T_e = V^T Q_e V (after la_eig: c->M is
+ * free again). */
+static void ledger_forms(CosimExact *c, Entry *en, const double *x)
+{
+    const int n = model_n_states;
+    const int m = en->m;
+    double *Qy = c->M;
+    int a;
+    int b;
+    int e;
+    int i;
+
+    for (e = 0; e < en->ne; e++) {
+        const int row = en->energy[e];
+        const double *He = c->H + e * n * n;
+        double cst = c->f0[row];
+        la_cplx *T = en->T + e * m * m;
+        /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
+         * cst from the value and gradient at x. */
+        for (a = 0; a < en->nr; a++) {
+            double q = c->J[row * n + en->r[a]];
+            for (b = 0; b < en->nr; b++) {
+                const double qs = 0.25 * (He[en->r[a] * n + en->r[b]]
+                                          + He[en->r[b] * n + en->r[a]]);
+                Qy[a * m + b] = qs;
+                q -= 2.0 * qs * x[en->r[b]];
+            }
+            Qy[a * m + m - 1] = 0.5 * q;
+            Qy[(m - 1) * m + a] = 0.5 * q;
+        }
+        for (a = 0; a < en->nr; a++) {
+            cst -= 2.0 * Qy[a * m + m - 1] * x[en->r[a]];
+            for (b = 0; b < en->nr; b++) {
+                cst -= Qy[a * m + b] * x[en->r[a]] * x[en->r[b]];
+            }
+        }
+        Qy[(m - 1) * m + m - 1] = cst;
+        for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
+            for (b = 0; b < m; b++) {
+                la_cplx s = 0.0;
+                for (i = 0; i < m; i++) {
+                    s += Qy[a * m + i] * en->V[i * m + b];
+                }
+                c->vy[a * m + b] = s;
+            }
+        }
+        for (a = 0; a < m; a++) {
+            for (b = 0; b < m; b++) {
+                la_cplx s = 0.0;
+                for (i = 0; i < m; i++) {
+                    s += en->V[i * m + a] * c->vy[i * m + b];
+                }
+                T[a * m + b] = s;
+            }
+        }
+    }
+}
+
+/* Tables of the hot loops, from the modal form: the ledger forms over a <= b, 1 / lam and
+ * 1 / (lam_a + lam_b), |lam| and |gV| for the guard bounds, whether everything is real,
+ * and the guards a modal state moves (any other is constant in this configuration and
+ * never crosses). */
+static void fast_tables(Entry *en)
+{
+    const int m = en->m;
+    int a;
+    int b;
+    int e;
+
+    for (e = 0; e < en->ne; e++) { /* W is symmetric: sum T_ab W_ab over a <= b */
+        const la_cplx *T = en->T + e * m * m;
+        la_cplx *Tp = en->Tp + e * m * (m + 1) / 2;
+        en->e_live[e] = 0;
+        for (a = 0; a < m; a++) {
+            for (b = a; b < m; b++) {
+                *Tp = a == b ? T[a * m + a] : T[a * m + b] + T[b * m + a];
+                en->e_live[e] |= *Tp++ != 0.0;
+            }
+        }
+    }
+
+    for (a = 0; a < m; a++) {
+        en->abs_lam[a] = cabs(en->lam[a]);
+        en->inv_lam[a] = en->lam[a] == 0.0 ? 0.0 : 1.0 / en->lam[a];
+        for (b = 0; b < m; b++) {
+            const la_cplx mu = en->lam[a] + en->lam[b];
+            en->inv_pair[a * m + b] = mu == 0.0 ? 0.0 : 1.0 / mu;
+        }
+    }
+    en->real = 1;
+    for (a = 0; a < m; a++) {
+        en->real &= cimag(en->lam[a]) == 0.0;
+        for (b = 0; b < m; b++) {
+            en->real &= cimag(en->V[a * m + b]) == 0.0 && cimag(en->Vinv[a * m + b]) == 0.0;
+        }
+    }
+    en->nlive = 0;
+    for (a = 0; a < model_n_indicators; a++) {
+        int moves = 0;
+        for (b = 0; b < en->nr; b++) {
+            moves |= en->gY[a * m + b] != 0.0;
+        }
+        if (moves) {
+            en->live[en->nlive++] = a;
+        }
+        for (b = 0; b < m; b++) {
+            en->abs_gV[a * m + b] = cabs(en->gV[a * m + b]);
+        }
+    }
+}
+
 /* Modal form of the configuration met at (t, inst->x): 0 (en->exact says whether it has
  * one) or -1 if a model function failed. */
 static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
@@ -372,10 +545,8 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
     const int n = model_n_states;
     const int ng = model_n_indicators;
     const double *x = inst->x;
-    double *Qy = c->M + 0; /* reused after the eigen-decomposition */
     int a;
     int b;
-    int e;
     int i;
     int rc;
 
@@ -444,50 +615,8 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
                 row[m - 1] -= row[a] * x[en->r[a]];
             }
         }
-        for (e = 0; e < en->ne; e++) {
-            const int row = en->energy[e];
-            const double *He = c->H + e * n * n;
-            double cst = c->f0[row];
-            la_cplx *T = en->T + e * m * m;
-            /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
-             * cst from the value and gradient at x. */
-            for (a = 0; a < en->nr; a++) {
-                double q = c->J[row * n + en->r[a]];
-                for (b = 0; b < en->nr; b++) {
-                    const double qs = 0.25 * (He[en->r[a] * n + en->r[b]]
-                                              + He[en->r[b] * n + en->r[a]]);
-                    Qy[a * m + b] = qs;
-                    q -= 2.0 * qs * x[en->r[b]];
-                }
-                Qy[a * m + m - 1] = 0.5 * q;
-                Qy[(m - 1) * m + a] = 0.5 * q;
-            }
-            for (a = 0; a < en->nr; a++) {
-                cst -= 2.0 * Qy[a * m + m - 1] * x[en->r[a]];
-                for (b = 0; b < en->nr; b++) {
-                    cst -= Qy[a * m + b] * x[en->r[a]] * x[en->r[b]];
-                }
-            }
-            Qy[(m - 1) * m + m - 1] = cst;
-            for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
-                for (b = 0; b < m; b++) {
-                    la_cplx s = 0.0;
-                    for (i = 0; i < m; i++) {
-                        s += Qy[a * m + i] * en->V[i * m + b];
-                    }
-                    c->vy[a * m + b] = s;
-                }
-            }
-            for (a = 0; a < m; a++) {
-                for (b = 0; b < m; b++) {
-                    la_cplx s = 0.0;
-                    for (i = 0; i < m; i++) {
-                        s += en->V[i * m + a] * c->vy[i * m + b];
-                    }
-                    T[a * m + b] = s;
-                }
-            }
-        }
+        ledger_forms(c, en, x);
+        fast_tables(en);
     }
     en->exact = 1;
     return 0;
@@ -513,27 +642,132 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
     return NULL;
 }
 
-/* Indicator value at offset s from its modal coefficients cv = gV_j o w. */
-static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s)
+/* ---- event search ----------------------------------------------------------------------
+ * The rule is the in-process engine's: a guard positive at the segment's start fires at
+ * its first grid sample (model_exact_fractions of the span) that is <= 0, refined in the
+ * grid interval before it. Instead of evaluating every guard at every grid point, a
+ * window of grid points is skipped as a whole when a lower bound of the guard over it is
+ * positive: a mode with a real eigenvalue is monotone in s, so its term's minimum over a
+ * window is at one of its ends; a complex one is bounded from both ends by its largest
+ * rate. A segment without an event then costs the samples at its end only. At an event
+ * the guard's root is found from the whole segment and the grid point at or after it
+ * confirmed as the first negative sample (the window before it cleared); only when that
+ * fails do the windows halve the grid. The event found is the one the full grid would
+ * find: a window is skipped only when no sample in it is <= 0. */
+
+/* Offset of grid point i in this segment [s]. */
+static double grid_at(const CosimExact *c, int i)
+{
+    return i == 0 ? 0.0 : model_exact_fractions[i - 1] * c->span;
+}
+
+/* e^{lam s_i} - 1 at grid point i of this segment, computed at its first use. */
+static const la_cplx *grid_sample(CosimExact *c, const Entry *en, int i)
+{
+    la_cplx *e = c->grid_e + i * en->m;
+    int a;
+
+    if (c->seen[i] != c->stamp) {
+        const double s = grid_at(c, i);
+        for (a = 0; a < en->m; a++) {
+            e[a] = decayed_expm1(en->lam[a] * s);
+        }
+        c->seen[i] = c->stamp;
+    }
+    return e;
+}
+
+/* Open guard k (start value c->zk[k], modal coefficients cv) at grid point i. */
+static double guard_sample(CosimExact *c, const Entry *en, int k, int i)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    const la_cplx *e = grid_sample(c, en, i);
+    double g = c->zk[k];
+    int a;
+
+    for (a = 0; a < en->m; a++) {
+        g += re_mul(cv[a], e[a]);
+    }
+    return g;
+}
+
+/* Whether open guard k stays positive between grid points lo and hi (a lower bound of it
+ * there exceeds its rounding). */
+static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    const la_cplx *e1 = grid_sample(c, en, lo);
+    const la_cplx *e2 = grid_sample(c, en, hi);
+    const double s1 = grid_at(c, lo);
+    const double s2 = grid_at(c, hi);
+    double low = c->zk[k];
+    double size = fabs(low);
+    int a;
+
+    for (a = 0; a < en->m; a++) {
+        const double t1 = re_mul(cv[a], e1[a]);
+        const double t2 = re_mul(cv[a], e2[a]);
+        size += fabs(t1) + fabs(t2);
+        if (cimag(en->lam[a]) == 0.0) {
+            low += t1 < t2 ? t1 : t2; /* monotone */
+        } else {
+            /* |d/ds Re(cv e^{lam s})| <= |cv lam| e^{Re lam s}: down from both ends */
+            const double re = creal(en->lam[a]);
+            const double rate = cabs(cv[a]) * en->abs_lam[a] * exp(fmax(re * s1, re * s2));
+            low += fmin(fmin(t1, t2), 0.5 * (t1 + t2 - rate * (s2 - s1)));
+        }
+    }
+    return low > 1e-12 * size;
+}
+
+/* First grid point in (lo, hi] where open guard k is <= 0, or -1. */
+static int first_negative(CosimExact *c, const Entry *en, int k, int lo, int hi)
+{
+    int mid;
+    int r;
+
+    if (window_positive(c, en, k, lo, hi)) {
+        return -1;
+    }
+    if (hi == lo + 1) {
+        return guard_sample(c, en, k, hi) <= 0.0 ? hi : -1;
+    }
+    mid = lo + (hi - lo) / 2;
+    r = first_negative(c, en, k, lo, mid);
+    return r >= 0 ? r : first_negative(c, en, k, mid, hi);
+}
+
+/* Indicator at offset s (value, and its rate into *rate) from its modal coefficients. */
+static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s,
+                       double *rate)
 {
     double sum = z0;
+    double d = 0.0;
     int a;
 
     for (a = 0; a < m; a++) {
-        sum += re_mul(cv[a], cexpm1(lam[a] * s));
+        if (cimag(lam[a]) == 0.0) { /* the same sums without the zero imaginary parts */
+            const double lr = creal(lam[a]);
+            const double em1 = lr == 0.0 ? 0.0 : expm1(lr * s);
+            sum += creal(cv[a]) * em1;
+            d += creal(cv[a]) * lr * (1.0 + em1);
+        } else {
+            const la_cplx em1 = cexpm1(lam[a] * s);
+            sum += re_mul(cv[a], em1);
+            d += re_mul(mul(cv[a], lam[a]), 1.0 + em1);
+        }
     }
+    *rate = d;
     return sum;
 }
 
-/* Zero of a guard in [lo, hi] (positive at lo, <= 0 at hi): safeguarded Newton steps on
- * the sum of exponentials; returns a time where the guard is <= 0, within tol of the
- * zero. */
+/* Zero of a guard in [lo, hi] (g_lo > 0 at lo, g_hi <= 0 at hi): safeguarded Newton
+ * steps on the sum of exponentials; returns a time where the guard is <= 0, within tol
+ * of the zero. */
 static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, double lo,
-                     double hi)
+                     double hi, double g_lo, double g_hi)
 {
     const double tol = 1e-12 * hi + 1e-18;
-    const double g_lo = guard_at(cv, z0, lam, m, lo);
-    const double g_hi = guard_at(cv, z0, lam, m, hi);
     double x = g_hi != g_lo ? hi - g_hi * (hi - lo) / (g_hi - g_lo) : 0.5 * (lo + hi);
     int it;
 
@@ -541,10 +775,9 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
         x = 0.5 * (lo + hi);
     }
     for (it = 0; it < 200 && hi - lo > tol; it++) {
-        const double g = guard_at(cv, z0, lam, m, x);
-        double dg = 0.0;
+        double dg;
+        const double g = guard_at(cv, z0, lam, m, x, &dg);
         double next;
-        int a;
         if (g <= 0.0) {
             hi = x;
         } else {
@@ -552,9 +785,6 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
         }
         if (hi - lo <= tol) {
             break;
-        }
-        for (a = 0; a < m; a++) {
-            dg += re_mul(cv[a] * lam[a], cexp(lam[a] * x));
         }
         next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
         if (!(next > lo && next < hi)) {
@@ -569,87 +799,245 @@ static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, do
     return hi;
 }
 
+/* first_negative over (0, hi] with a shortcut for the usual case, one zero of the guard
+ * in the window: its root r found from the whole bracket [0, s_hi], the grid point i at
+ * or after r is the first negative one if the guard is <= 0 there and provably positive
+ * on [0, s_{i-1}]; then *root = r, else the halving search runs (*root < 0). */
+static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, double *root)
+{
+    const la_cplx *cv = c->cv + k * en->m;
+    double g_hi;
+    double r;
+    int lo;
+    int i;
+
+    *root = -1.0;
+    if (window_positive(c, en, k, 0, hi)) {
+        return -1;
+    }
+    g_hi = guard_sample(c, en, k, hi);
+    if (g_hi <= 0.0) {
+        r = refine(cv, c->zk[k], en->lam, en->m, 0.0, grid_at(c, hi), c->zk[k], g_hi);
+        lo = 0; /* grid_at(lo) < r <= grid_at(i) */
+        i = hi;
+        while (i - lo > 1) {
+            const int mid = lo + (i - lo) / 2;
+            if (grid_at(c, mid) < r) {
+                lo = mid;
+            } else {
+                i = mid;
+            }
+        }
+        if (guard_sample(c, en, k, i) <= 0.0 && (lo == 0 || window_positive(c, en, k, 0, lo))) {
+            *root = r;
+            return i;
+        }
+    }
+    return first_negative(c, en, k, 0, hi);
+}
+
+/* Offset of the first event among the nc open guards over the span (the grid rule
+ * above), or a negative value if none fires. */
+static double first_event(CosimExact *c, const Entry *en, int nc, double span)
+{
+    const int last = model_n_exact_fractions;
+    int best = last + 1;
+    int n_tied = 0;
+    double s_event = -1.0;
+    int i;
+    int k;
+
+    c->stamp++;
+    c->span = span;
+    for (i = 0; i < en->m; i++) {
+        c->grid_e[i] = 0.0;
+    }
+    c->seen[0] = c->stamp;
+    for (k = 0; k < nc; k++) {
+        const int r = first_negative_root(c, en, k, best <= last ? best : last, c->roots + k);
+        if (r < 0) {
+            continue;
+        }
+        if (r < best) {
+            best = r;
+            n_tied = 0;
+        }
+        c->tied[n_tied++] = k;
+    }
+    for (i = 0; i < n_tied; i++) {
+        const int k2 = c->tied[i];
+        double root = c->roots[k2];
+        if (root < 0.0) {
+            root = refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m, grid_at(c, best - 1),
+                          grid_at(c, best), guard_sample(c, en, k2, best - 1),
+                          guard_sample(c, en, k2, best));
+        }
+        if (s_event < 0.0 || root < s_event) {
+            s_event = root;
+        }
+    }
+    return s_event;
+}
+
+/* Mode a has a real eigenvalue <= 0: e^{lam s} - 1 in [-1, 0], so e^{(lam_a + lam_b) s} - 1
+ * of two such modes is e_a + e_b + e_a e_b without cancellation. */
+static int decaying(const Entry *en, int a)
+{
+    return cimag(en->lam[a]) == 0.0 && creal(en->lam[a]) <= 0.0;
+}
+
 /* Closed-form state, quadratures and ledger over [0, s] from the modal coordinates. */
 static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
 {
     const int m = en->m;
-    la_cplx *e = c->e;
-    la_cplx *p1 = c->vy;      /* m values */
-    la_cplx *pair = c->vy + m; /* m x m: phi1(lam_a + lam_b, s) */
+    la_cplx *em = c->em;       /* m values: e^{lam s} - 1 */
+    la_cplx *ew = c->e;        /* m values: (e^{lam s} - 1) o w */
+    la_cplx *pw = c->vy;       /* m values: phi1(lam, s) o w */
+    la_cplx *W = c->vy + m;    /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
     double *x = inst->x;
     int a;
     int b;
     int k;
 
     for (a = 0; a < m; a++) {
-        e[a] = cexpm1(en->lam[a] * s);
-        p1[a] = en->lam[a] == 0.0 ? (la_cplx)s : e[a] / en->lam[a];
+        const la_cplx e = cexpm1(en->lam[a] * s);
+        em[a] = e;
+        ew[a] = mul(e, c->w[a]);
+        pw[a] = mul(en->lam[a] == 0.0 ? (la_cplx)s : mul(e, en->inv_lam[a]), c->w[a]);
     }
     if (en->ni > 0) {
+        double *iy = c->xp; /* m values: the integral of Y over [0, s] */
+        for (a = 0; a < m; a++) {
+            double sum = 0.0;
+            for (b = 0; b < m; b++) {
+                sum += re_mul(en->V[a * m + b], pw[b]);
+            }
+            iy[a] = sum;
+        }
         for (k = 0; k < en->ni; k++) {
             double add = 0.0;
             for (a = 0; a < m; a++) {
-                la_cplx iy = 0.0;
-                for (b = 0; b < m; b++) {
-                    iy += mul(en->V[a * m + b], mul(p1[b], c->w[b]));
-                }
-                add += en->minteg[k * m + a] * creal(iy);
+                add += en->minteg[k * m + a] * iy[a];
             }
             x[en->integ[k]] += add;
         }
     }
     if (en->ne > 0) {
+        const int np = m * (m + 1) / 2;
+        la_cplx *wp = W;
         for (a = 0; a < m; a++) {
             for (b = a; b < m; b++) {
                 const la_cplx mu = en->lam[a] + en->lam[b];
-                pair[a * m + b] = mu == 0.0 ? (la_cplx)s : cexpm1(mu * s) / mu;
-                pair[b * m + a] = pair[a * m + b];
+                la_cplx pair = s;
+                if (mu != 0.0) {
+                    pair = mul(decaying(en, a) && decaying(en, b)
+                                   ? em[a] + em[b] + mul(em[a], em[b]) /* 3 eps relative */
+                                   : cexpm1(mu * s),
+                               en->inv_pair[a * m + b]);
+                }
+                *wp++ = mul(mul(c->w[a], c->w[b]), pair);
             }
         }
         for (k = 0; k < en->ne; k++) {
-            const la_cplx *T = en->T + k * m * m;
-            la_cplx sum = 0.0;
-            for (a = 0; a < m; a++) {
-                la_cplx row = 0.0;
-                for (b = 0; b < m; b++) {
-                    row += mul(T[a * m + b], mul(c->w[b], pair[a * m + b]));
-                }
-                sum += mul(c->w[a], row);
+            const la_cplx *Tp = en->Tp + k * np;
+            double sum = 0.0;
+            if (!en->e_live[k]) {
+                continue;
             }
-            x[en->energy[k]] += creal(sum);
+            for (a = 0; a < np; a++) {
+                sum += re_mul(Tp[a], W[a]);
+            }
+            x[en->energy[k]] += sum;
         }
     }
     for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
-        la_cplx d = 0.0;
+        double d = 0.0;
         for (b = 0; b < m; b++) {
-            d += mul(en->V[a * m + b], mul(e[b], c->w[b]));
+            d += re_mul(en->V[a * m + b], ew[b]);
         }
-        x[en->r[a]] += creal(d);
+        x[en->r[a]] += d;
     }
 }
 
-int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function,
-                        double t_target, int *state_event)
+/* apply for a configuration whose modal form is real (every eigenvalue real, as in an
+ * RL network): the same sums in real arithmetic, so the same numbers. */
+static void apply_real(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
 {
-    const double t = inst->time;
-    const double span = t_target - t;
-    const int ng = model_n_indicators;
-    la_cplx *cv = c->cv; /* ng x m: gV o w */
-    double *z0 = c->gp;
-    double lo = 0.0;
-    double s_end = span;
-    Entry *en;
-    int m;
+    const int m = en->m;
+    double *w = c->rs;  /* m: modal coordinates */
+    double *em = w + m; /* m: e^{lam s} - 1 */
+    double *ew = em + m;
+    double *pw = ew + m; /* m: phi1(lam, s) w */
+    double *iy = pw + m; /* m: the integral of Y over [0, s] */
+    double *W = iy + m;  /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
+    double *x = inst->x;
     int a;
-    int i;
-    int j;
+    int b;
     int k;
-    int nc; /* guards that may cross, indices in c->iwork */
 
-    *state_event = 0;
-    if (!(span > 0.0)) {
-        return 0;
+    for (a = 0; a < m; a++) {
+        const double lam = creal(en->lam[a]);
+        w[a] = creal(c->w[a]);
+        em[a] = lam == 0.0 ? 0.0 : expm1(lam * s);
+        ew[a] = em[a] * w[a];
+        pw[a] = (lam == 0.0 ? s : em[a] * creal(en->inv_lam[a])) * w[a];
     }
+    for (k = 0; k < en->ni; k++) {
+        double add = 0.0;
+        if (k == 0) {
+            for (a = 0; a < m; a++) {
+                double sum = 0.0;
+                for (b = 0; b < m; b++) {
+                    sum += creal(en->V[a * m + b]) * pw[b];
+                }
+                iy[a] = sum;
+            }
+        }
+        for (a = 0; a < m; a++) {
+            add += en->minteg[k * m + a] * iy[a];
+        }
+        x[en->integ[k]] += add;
+    }
+    if (en->ne > 0) {
+        const int np = m * (m + 1) / 2;
+        double *wp = W;
+        for (a = 0; a < m; a++) {
+            for (b = a; b < m; b++) {
+                const double mu = creal(en->lam[a]) + creal(en->lam[b]);
+                double pair = s;
+                if (mu != 0.0) {
+                    pair = (decaying(en, a) && decaying(en, b) ? em[a] + em[b] + em[a] * em[b]
+                                                               : expm1(mu * s))
+                           * creal(en->inv_pair[a * m + b]);
+                }
+                *wp++ = w[a] * w[b] * pair;
+            }
+        }
+        for (k = 0; k < en->ne; k++) {
+            const la_cplx *Tp = en->Tp + k * np;
+            double sum = 0.0;
+            for (a = 0; a < np && en->e_live[k]; a++) {
+                sum += creal(Tp[a]) * W[a];
+            }
+            x[en->energy[k]] += sum;
+        }
+    }
+    for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
+        double d = 0.0;
+        for (b = 0; b < m; b++) {
+            d += creal(en->V[a * m + b]) * ew[b];
+        }
+        x[en->r[a]] += d;
+    }
+}
+
+/* The cached configuration at (inst->time, inst->x), built at its first use; NULL if a
+ * model function failed (logged). */
+static Entry *current_entry(CosimInstance *inst, CosimExact *c, const char *function)
+{
+    Entry *en;
+    int i;
+
     if (!c->p_valid || memcmp(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params)) {
         memcpy(c->p_copy, inst->p, sizeof(double) * (size_t)model_n_params);
         for (i = 0; i < EXACT_CACHE; i++) {
@@ -661,80 +1049,108 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
     if (en == NULL) {
         en = &c->entry[c->next];
         c->next = (c->next + 1) % EXACT_CACHE;
-        if (build(inst, c, en, t) != 0) {
+        if (build(inst, c, en, inst->time) != 0) {
             en->used = 0;
             cosim_log_error(inst, "%s: a model function failed while building the exact form "
-                            "of the configuration at t = %.17g", function, t);
-            return -1;
+                            "of the configuration at t = %.17g", function, inst->time);
+            return NULL;
         }
+    }
+    return en;
+}
+
+/* Modal coordinates c->w of inst->x, and the guards that may cross within the span: their
+ * start values c->zk and modal coefficients c->cv (gV o w); returns their number. */
+static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en, double span)
+{
+    const int m = en->m;
+    double *reach = c->fp; /* m values */
+    double *y = c->xp;     /* Y = [x_r, 1] */
+    int nc = 0;
+    int a;
+    int i;
+
+    for (a = 0; a < en->nr; a++) {
+        y[a] = inst->x[en->r[a]];
+    }
+    y[m - 1] = 1.0;
+    for (a = 0; a < m; a++) {
+        la_cplx s = 0.0;
+        for (i = 0; i < m; i++) {
+            s += en->Vinv[a * m + i] * y[i]; /* real factor */
+        }
+        c->w[a] = s;
+    }
+    /* Largest |w_a (e^{lam s} - 1)| over the span, per mode: a guard further from 0 than
+     * its modal terms can move it cannot cross, and is not searched. */
+    for (a = 0; a < m; a++) {
+        const double re = creal(en->lam[a]) * span;
+        reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
+        if (en->abs_lam[a] * span < 1.0) {
+            /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
+            reach[a] = fmin(reach[a], 2.0 * en->abs_lam[a] * span);
+        }
+        reach[a] *= fabs(creal(c->w[a])) + fabs(cimag(c->w[a])); /* >= |w_a| */
+    }
+    for (i = 0; i < en->nlive; i++) {
+        const int j = en->live[i];
+        const double *row = en->gY + j * m;
+        const double *size = en->abs_gV + j * m;
+        double s = 0.0;
+        double bound = 0.0;
+        for (a = 0; a < m; a++) {
+            s += row[a] * y[a];
+        }
+        if (!(s > 0.0)) {
+            continue; /* only a guard positive at the start can cross */
+        }
+        for (a = 0; a < m; a++) {
+            bound += size[a] * reach[a]; /* >= |gV_ja w_a (e^{lam_a s} - 1)| */
+        }
+        if (bound * (1.0 + 1e-12) >= s) {
+            la_cplx *cv = c->cv + nc * m;
+            for (a = 0; a < m; a++) {
+                cv[a] = mul(en->gV[j * m + a], c->w[a]);
+            }
+            c->zk[nc++] = s;
+        }
+    }
+    return nc;
+}
+
+int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function,
+                        double t_target, int *state_event)
+{
+    const double t = inst->time;
+    const double span = t_target - t;
+    double s_end = span;
+    Entry *en;
+    int nc;
+
+    *state_event = 0;
+    if (!(span > 0.0)) {
+        return 0;
+    }
+    en = current_entry(inst, c, function);
+    if (en == NULL) {
+        return -1;
     }
     if (!en->exact) {
         return 1;
     }
-    m = en->m;
-    for (a = 0; a < m; a++) {
-        la_cplx s = 0.0;
-        for (i = 0; i < m; i++) {
-            s += en->Vinv[a * m + i] * (i < en->nr ? inst->x[en->r[i]] : 1.0); /* real factor */
-        }
-        c->w[a] = s;
-    }
-    {
-        /* Largest |e^{lam s} - 1| over the span, per mode: a guard further from 0 than its
-         * modal terms can move it cannot cross, and is not sampled. */
-        double *reach = c->fp; /* m values */
-        for (a = 0; a < m; a++) {
-            const double re = creal(en->lam[a]) * span;
-            reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
-            if (cabs(en->lam[a]) * span < 1.0) {
-                /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
-                reach[a] = fmin(reach[a], 2.0 * cabs(en->lam[a]) * span);
-            }
-        }
-        nc = 0;
-        for (j = 0; j < ng; j++) {
-            const double *row = en->gY + j * m;
-            double s = row[m - 1];
-            double bound = 0.0;
-            for (a = 0; a < en->nr; a++) {
-                s += row[a] * inst->x[en->r[a]];
-            }
-            z0[j] = s;
-            if (!(s > 0.0)) {
-                continue; /* only a guard positive at the start can cross */
-            }
-            for (a = 0; a < m; a++) {
-                const la_cplx term = mul(en->gV[j * m + a], c->w[a]);
-                cv[nc * m + a] = term;
-                bound += (fabs(creal(term)) + fabs(cimag(term))) * reach[a]; /* >= |term| */
-            }
-            if (bound * (1.0 + 1e-12) >= s) {
-                c->iwork[nc++] = j;
-            }
+    nc = open_guards(inst, c, en, span);
+    if (nc > 0) {
+        const double s_event = first_event(c, en, nc, span);
+        if (s_event >= 0.0) {
+            s_end = s_event;
+            *state_event = 1;
         }
     }
-    for (i = 0; i < model_n_exact_fractions && nc > 0 && !*state_event; i++) {
-        const double s = model_exact_fractions[i] * span;
-        for (a = 0; a < m; a++) {
-            c->e[a] = decayed_expm1(en->lam[a] * s);
-        }
-        for (k = 0; k < nc; k++) {
-            const int jj = c->iwork[k];
-            double g = z0[jj];
-            for (a = 0; a < m; a++) {
-                g += re_mul(cv[k * m + a], c->e[a]);
-            }
-            if (g <= 0.0) {
-                const double root = refine(cv + k * m, z0[jj], en->lam, m, lo, s);
-                if (!*state_event || root < s_end) {
-                    s_end = root;
-                }
-                *state_event = 1;
-            }
-        }
-        lo = s;
+    if (en->real) {
+        apply_real(inst, c, en, s_end);
+    } else {
+        apply(inst, c, en, s_end);
     }
-    apply(inst, c, en, s_end);
     inst->time = *state_event ? t + s_end : t_target;
     inst->n_steps++;
     return 0;

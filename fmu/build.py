@@ -55,6 +55,7 @@ _RUNTIME_HEADERS = (
     "solver.h",
     "exact.h",
     "linalg.h",
+    "fmi_layer.h",
 )
 _FMI_HEADERS = {
     "2.0": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),

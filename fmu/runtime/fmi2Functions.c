@@ -29,19 +29,14 @@ static void layer_logger(void *environment, const char *instance_name, CosimStat
                             (fmi2Status)status, category, "%s", message);
 }
 
-static CosimInstance *as_instance(fmi2Component c)
-{
-    return (CosimInstance *)c;
-}
-
-static fmi2Status status_of(CosimStatus status)
-{
-    return (fmi2Status)status;
-}
-
-/* The status of a call of the core on the layer's instance; a NULL instance is an error
- * (there is no logger to tell). The call is not evaluated then. */
-#define CORE(call) (c == NULL ? fmi2Error : status_of(call))
+/* What fmi_layer.h, the part shared with FMI 3.0, needs to know of FMI 2.0. */
+typedef fmi2Status FmiStatus;
+typedef fmi2Boolean FmiBoolean;
+typedef fmi2Byte FmiByte;
+#define FMI_FN(Name) fmi2##Name
+#define FMI_STATE_FN(Verb, Rest) fmi2##Verb##FMUstate##Rest
+#define FMI_DESERIALIZE_FN fmi2DeSerializeFMUstate
+#include "fmi_layer.h"
 
 /* ---- common functions ----------------------------------------------------------------- */
 
@@ -104,9 +99,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return inst;
 }
 
-void fmi2FreeInstance(fmi2Component c)
+void fmi2FreeInstance(fmi2Component instance)
 {
-    CosimInstance *inst = as_instance(c);
+    CosimInstance *inst = as_instance(instance);
     CosimRelease release;
     void *layer;
 
@@ -119,18 +114,18 @@ void fmi2FreeInstance(fmi2Component c)
     release(layer);
 }
 
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
-                               const fmi2String categories[])
+fmi2Status fmi2SetDebugLogging(fmi2Component instance, fmi2Boolean loggingOn,
+                               size_t nCategories, const fmi2String categories[])
 {
-    return CORE(cosim_set_debug_logging(as_instance(c), "fmi2SetDebugLogging", loggingOn,
-                                        nCategories, categories));
+    return CORE(cosim_set_debug_logging(as_instance(instance), "fmi2SetDebugLogging",
+                                        loggingOn, nCategories, categories));
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+fmi2Status fmi2SetupExperiment(fmi2Component instance, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
-    CosimInstance *inst = as_instance(c);
+    CosimInstance *inst = as_instance(instance);
 
     if (inst == NULL) {
         return fmi2Error;
@@ -142,64 +137,32 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                             tolerance, startTime, stopTimeDefined, stopTime));
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c)
-{
-    return CORE(cosim_enter_initialization_mode(as_instance(c), "fmi2EnterInitializationMode"));
-}
-
-fmi2Status fmi2ExitInitializationMode(fmi2Component c)
-{
-    return CORE(cosim_exit_initialization_mode(as_instance(c), "fmi2ExitInitializationMode"));
-}
-
-fmi2Status fmi2Terminate(fmi2Component c)
-{
-    return CORE(cosim_terminate(as_instance(c), "fmi2Terminate"));
-}
-
-fmi2Status fmi2Reset(fmi2Component c)
-{
-    return CORE(cosim_reset(as_instance(c), "fmi2Reset"));
-}
+FMI_FORWARD(EnterInitializationMode, cosim_enter_initialization_mode)
 
 /* ---- getters and setters ------------------------------------------------------------ */
 
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status fmi2GetReal(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[])
 {
-    return CORE(cosim_get_real(as_instance(c), "fmi2GetReal", vr, nvr, value));
+    return CORE(cosim_get_real(as_instance(instance), "fmi2GetReal", vr, nvr, value));
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status fmi2GetInteger(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Integer value[])
 {
-    return CORE(cosim_get_integer(as_instance(c), "fmi2GetInteger", vr, nvr, value));
+    return CORE(cosim_get_integer(as_instance(instance), "fmi2GetInteger", vr, nvr, value));
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Boolean value[])
-{
-    (void)value;
-    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2GetBoolean", vr, nvr, "Boolean"));
-}
-
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                         fmi2String value[])
-{
-    (void)value;
-    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2GetString", vr, nvr, "String"));
-}
-
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status fmi2SetReal(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                        const fmi2Real value[])
 {
-    return CORE(cosim_set_real(as_instance(c), "fmi2SetReal", vr, nvr, value));
+    return CORE(cosim_set_real(as_instance(instance), "fmi2SetReal", vr, nvr, value));
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status fmi2SetInteger(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Integer value[])
 {
-    CosimInstance *inst = as_instance(c);
+    CosimInstance *inst = as_instance(instance);
 
     if (inst == NULL) {
         return fmi2Error;
@@ -210,218 +173,103 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     return status_of(cosim_set_integer(inst, "fmi2SetInteger", vr, nvr));
 }
 
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Boolean value[])
-{
-    (void)value;
-    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2SetBoolean", vr, nvr, "Boolean"));
-}
+/* fmi2Get<T> and fmi2Set<T> (IO = Get or Set, QUALIFIER empty or const) of a type this FMU
+ * has no variables of: only empty calls succeed. */
+#define NO_VARIABLES(IO, T, QUALIFIER)                                                        \
+    fmi2Status fmi2##IO##T(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, \
+                           QUALIFIER fmi2##T value[])                                         \
+    {                                                                                         \
+        (void)value;                                                                          \
+        return CORE(cosim_no_variables_of_type(as_instance(instance), "fmi2" #IO #T, vr, nvr, \
+                                               #T));                                          \
+    }
 
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                         const fmi2String value[])
-{
-    (void)value;
-    return CORE(cosim_no_variables_of_type(as_instance(c), "fmi2SetString", vr, nvr, "String"));
-}
+NO_VARIABLES(Get, Boolean, )
+NO_VARIABLES(Get, String, )
+NO_VARIABLES(Set, Boolean, const)
+NO_VARIABLES(Set, String, const)
 
-/* ---- FMU state ------------------------------------------------------------------------ */
+/* ---- derivatives ---------------------------------------------------------------------- */
 
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    return CORE(cosim_get_fmu_state(as_instance(c), "fmi2GetFMUstate", FMUstate));
-}
-
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
-{
-    return CORE(cosim_set_fmu_state(as_instance(c), "fmi2SetFMUstate", FMUstate));
-}
-
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    return CORE(cosim_free_fmu_state(as_instance(c), "fmi2FreeFMUstate", FMUstate));
-}
-
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
-{
-    return CORE(cosim_serialized_size(as_instance(c), "fmi2SerializedFMUstateSize", FMUstate,
-                                      size));
-}
-
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
-                                 fmi2Byte serializedState[], size_t size)
-{
-    return CORE(cosim_serialize(as_instance(c), "fmi2SerializeFMUstate", FMUstate,
-                                (unsigned char *)serializedState, size));
-}
-
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
-                                   size_t size, fmi2FMUstate *FMUstate)
-{
-    return CORE(cosim_deserialize(as_instance(c), "fmi2DeSerializeFMUstate",
-                                  (const unsigned char *)serializedState, size, FMUstate));
-}
-
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component instance,
+                                        const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[],
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[])
 {
-    return CORE(cosim_directional_derivative(as_instance(c), "fmi2GetDirectionalDerivative",
-                                             vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
-                                             dvUnknown));
+    return CORE(cosim_directional_derivative(as_instance(instance),
+                                             "fmi2GetDirectionalDerivative", vUnknown_ref,
+                                             nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown));
 }
 
 /* ---- Model Exchange ------------------------------------------------------------------- */
 
-fmi2Status fmi2EnterEventMode(fmi2Component c)
+fmi2Status fmi2NewDiscreteStates(fmi2Component instance, fmi2EventInfo *fmi2eventInfo)
 {
-    return CORE(cosim_enter_event_mode(as_instance(c), "fmi2EnterEventMode"));
-}
+    fmi2EventInfo *info = fmi2eventInfo;
 
-fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *fmi2eventInfo)
-{
-    CosimInstance *inst = as_instance(c);
-    int need_update = 0;
-    int terminate = 0;
-    int nominals_changed = 0;
-    int values_changed = 0;
-    int next_defined = 0;
-    double next_time = 0.0;
-    CosimStatus status;
-
-    if (inst == NULL) {
+    if (instance == NULL) {
         return fmi2Error;
     }
-    if (fmi2eventInfo == NULL) {
-        return status_of(cosim_log_error(inst, "fmi2NewDiscreteStates: eventInfo is NULL"));
+    if (info == NULL) {
+        return status_of(cosim_log_error(as_instance(instance),
+                                         "fmi2NewDiscreteStates: eventInfo is NULL"));
     }
-    status = cosim_update_discrete_states(inst, "fmi2NewDiscreteStates", &need_update,
-                                          &terminate, &nominals_changed, &values_changed,
-                                          &next_defined, &next_time);
-    if (status != COSIM_OK) {
-        return status_of(status);
-    }
-    fmi2eventInfo->newDiscreteStatesNeeded = need_update ? fmi2True : fmi2False;
-    fmi2eventInfo->terminateSimulation = terminate ? fmi2True : fmi2False;
-    fmi2eventInfo->nominalsOfContinuousStatesChanged = nominals_changed ? fmi2True : fmi2False;
-    fmi2eventInfo->valuesOfContinuousStatesChanged = values_changed ? fmi2True : fmi2False;
-    fmi2eventInfo->nextEventTimeDefined = next_defined ? fmi2True : fmi2False;
-    fmi2eventInfo->nextEventTime = next_time;
-    return fmi2OK;
+    return update_discrete_states(instance, "fmi2NewDiscreteStates",
+                                  &info->newDiscreteStatesNeeded, &info->terminateSimulation,
+                                  &info->nominalsOfContinuousStatesChanged,
+                                  &info->valuesOfContinuousStatesChanged,
+                                  &info->nextEventTimeDefined, &info->nextEventTime);
 }
 
-fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
-{
-    return CORE(cosim_enter_continuous_time_mode(as_instance(c), "fmi2EnterContinuousTimeMode"));
-}
-
-fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
-                                       fmi2Boolean noSetFMUStatePriorToCurrentPoint,
-                                       fmi2Boolean *enterEventMode,
-                                       fmi2Boolean *terminateSimulation)
-{
-    int enter = 0;
-    int terminate = 0;
-    CosimStatus status;
-
-    (void)noSetFMUStatePriorToCurrentPoint;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    if (enterEventMode == NULL || terminateSimulation == NULL) {
-        return status_of(cosim_log_error(as_instance(c), "fmi2CompletedIntegratorStep: "
-                                         "output arguments must not be NULL"));
-    }
-    status = cosim_completed_integrator_step(as_instance(c), "fmi2CompletedIntegratorStep",
-                                             &enter, &terminate);
-    if (status == COSIM_OK) {
-        *enterEventMode = enter ? fmi2True : fmi2False;
-        *terminateSimulation = terminate ? fmi2True : fmi2False;
-    }
-    return status_of(status);
-}
-
-fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
-{
-    return CORE(cosim_set_time(as_instance(c), "fmi2SetTime", time));
-}
-
-fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
-{
-    return CORE(cosim_set_continuous_states(as_instance(c), "fmi2SetContinuousStates", x, nx));
-}
-
-fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
-{
-    return CORE(cosim_get_derivatives(as_instance(c), "fmi2GetDerivatives", derivatives, nx));
-}
-
-fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
-{
-    return CORE(cosim_get_event_indicators(as_instance(c), "fmi2GetEventIndicators",
-                                           eventIndicators, ni));
-}
-
-fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
-{
-    return CORE(cosim_get_continuous_states(as_instance(c), "fmi2GetContinuousStates", x, nx));
-}
-
-fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
-{
-    return CORE(cosim_get_nominals(as_instance(c), "fmi2GetNominalsOfContinuousStates", x_nominal,
-                                   nx));
-}
+FMI_FORWARD_VECTOR(GetDerivatives, cosim_get_derivatives, )
 
 /* ---- Co-Simulation -------------------------------------------------------------------- */
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+/* The fmi2SetRealInputDerivatives / fmi2GetRealOutputDerivatives this FMU does not
+ * provide: an empty call succeeds, any other is refused with `message`. */
+static fmi2Status no_derivatives(fmi2Component instance, size_t nvr, const char *message)
+{
+    if (instance == NULL) {
+        return fmi2Error;
+    }
+    return nvr == 0 ? fmi2OK : refuse(instance, message);
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component instance, const fmi2ValueReference vr[],
                                        size_t nvr, const fmi2Integer order[],
                                        const fmi2Real value[])
 {
     (void)vr;
     (void)order;
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    if (nvr == 0) {
-        return fmi2OK;
-    }
-    return status_of(cosim_log_error(as_instance(c), "fmi2SetRealInputDerivatives: this FMU "
-                                     "cannot interpolate inputs (canInterpolateInputs=false)"));
+    return no_derivatives(instance, nvr, "fmi2SetRealInputDerivatives: this FMU cannot "
+                                         "interpolate inputs (canInterpolateInputs=false)");
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component instance, const fmi2ValueReference vr[],
                                         size_t nvr, const fmi2Integer order[],
                                         fmi2Real value[])
 {
     (void)vr;
     (void)order;
     (void)value;
-    if (c == NULL) {
-        return fmi2Error;
-    }
-    if (nvr == 0) {
-        return fmi2OK;
-    }
-    return status_of(cosim_log_error(as_instance(c), "fmi2GetRealOutputDerivatives: this FMU "
-                                     "provides no output derivatives "
-                                     "(maxOutputDerivativeOrder=0)"));
+    return no_derivatives(instance, nvr, "fmi2GetRealOutputDerivatives: this FMU provides "
+                                         "no output derivatives (maxOutputDerivativeOrder=0)");
 }
 
-fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+fmi2Status fmi2DoStep(fmi2Component instance, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     (void)noSetFMUStatePriorToCurrentPoint;
-    return CORE(cosim_do_step(as_instance(c), "fmi2DoStep", currentCommunicationPoint,
+    return CORE(cosim_do_step(as_instance(instance), "fmi2DoStep", currentCommunicationPoint,
                               communicationStepSize));
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c)
+fmi2Status fmi2CancelStep(fmi2Component instance)
 {
-    return CORE(cosim_log_error(as_instance(c), "fmi2CancelStep: doStep always completes "
-                                                "synchronously (canRunAsynchronuously=false)"));
+    return refuse(instance, "fmi2CancelStep: doStep always completes synchronously "
+                            "(canRunAsynchronuously=false)");
 }
 
 static int status_query_allowed(CosimInstance *inst, const char *function)
@@ -455,48 +303,21 @@ static int status_query(fmi2Component c, const char *function, fmi2StatusKind s,
     return 0;
 }
 
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
-{
-    fmi2Status status;
-
-    if (status_query(c, "fmi2GetStatus", s, fmi2DoStepStatus, value, &status)) {
-        *value = fmi2OK;
+/* fmi2Get<Kind>Status(c, s, value) of value type T: answers ANSWER to the status kind
+ * PROVIDED (-1: to none). */
+#define STATUS_QUERY(Kind, T, PROVIDED, ANSWER)                                              \
+    fmi2Status fmi2Get##Kind##Status(fmi2Component c, const fmi2StatusKind s, T *value)      \
+    {                                                                                        \
+        fmi2Status status;                                                                   \
+                                                                                             \
+        if (status_query(c, "fmi2Get" #Kind "Status", s, PROVIDED, value, &status)) {        \
+            *value = ANSWER;                                                                 \
+        }                                                                                    \
+        return status;                                                                       \
     }
-    return status;
-}
 
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
-{
-    fmi2Status status;
-
-    if (status_query(c, "fmi2GetRealStatus", s, fmi2LastSuccessfulTime, value, &status)) {
-        *value = as_instance(c)->time;
-    }
-    return status;
-}
-
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
-{
-    fmi2Status status;
-
-    status_query(c, "fmi2GetIntegerStatus", s, -1, value, &status);
-    return status;
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
-{
-    fmi2Status status;
-
-    if (status_query(c, "fmi2GetBooleanStatus", s, fmi2Terminated, value, &status)) {
-        *value = fmi2False;
-    }
-    return status;
-}
-
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
-{
-    fmi2Status status;
-
-    status_query(c, "fmi2GetStringStatus", s, -1, value, &status);
-    return status;
-}
+STATUS_QUERY(, fmi2Status, fmi2DoStepStatus, fmi2OK)
+STATUS_QUERY(Real, fmi2Real, fmi2LastSuccessfulTime, as_instance(c)->time)
+STATUS_QUERY(Integer, fmi2Integer, -1, 0)
+STATUS_QUERY(Boolean, fmi2Boolean, fmi2Terminated, fmi2False)
+STATUS_QUERY(String, fmi2String, -1, NULL)

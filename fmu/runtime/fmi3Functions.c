@@ -28,24 +28,14 @@ static void layer_logger(void *environment, const char *instance_name, CosimStat
     layer->log_message(layer->environment, (fmi3Status)status, category, message);
 }
 
-static CosimInstance *as_instance(fmi3Instance instance)
-{
-    return (CosimInstance *)instance;
-}
-
-static fmi3Status status_of(CosimStatus status)
-{
-    return (fmi3Status)status;
-}
-
-/* The status of a call of the core on the layer's instance; a NULL instance is an error
- * (there is no logger to tell). The call is not evaluated then. */
-#define CORE(call) (instance == NULL ? fmi3Error : status_of(call))
-
-static fmi3Status refuse(fmi3Instance instance, const char *message)
-{
-    return CORE(cosim_log_error(as_instance(instance), "%s", message));
-}
+/* What fmi_layer.h, the part shared with FMI 2.0, needs to know of FMI 3.0. */
+typedef fmi3Status FmiStatus;
+typedef fmi3Boolean FmiBoolean;
+typedef fmi3Byte FmiByte;
+#define FMI_FN(Name) fmi3##Name
+#define FMI_STATE_FN(Verb, Rest) fmi3##Verb##FMUState##Rest
+#define FMI_DESERIALIZE_FN fmi3DeserializeFMUState
+#include "fmi_layer.h"
 
 static fmi3Instance instantiate(const char *function, fmi3String instanceName,
                                 CosimInterface interface_type, fmi3String instantiationToken,
@@ -192,32 +182,16 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
     return status_of(cosim_enter_initialization_mode(inst, "fmi3EnterInitializationMode"));
 }
 
-fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
-{
-    return CORE(cosim_exit_initialization_mode(as_instance(instance),
-                                               "fmi3ExitInitializationMode"));
-}
-
-fmi3Status fmi3EnterEventMode(fmi3Instance instance)
-{
-    return CORE(cosim_enter_event_mode(as_instance(instance), "fmi3EnterEventMode"));
-}
-
-fmi3Status fmi3Terminate(fmi3Instance instance)
-{
-    return CORE(cosim_terminate(as_instance(instance), "fmi3Terminate"));
-}
-
-fmi3Status fmi3Reset(fmi3Instance instance)
-{
-    return CORE(cosim_reset(as_instance(instance), "fmi3Reset"));
-}
-
 /* ---- getters and setters ------------------------------------------------------------ */
 
+/* 1 if `inst` is an instance and `nValues` matches `nvr` (all variables of this FMU are
+ * scalars), else 0 (the mismatch is logged). */
 static int value_count_ok(CosimInstance *inst, const char *function, size_t nvr,
                           size_t nValues)
 {
+    if (inst == NULL) {
+        return 0;
+    }
     if (nValues != nvr) {
         cosim_log_error(inst, "%s: nValues = %zu but nValueReferences = %zu (all variables "
                         "of this FMU are scalars)", function, nValues, nvr);
@@ -229,31 +203,21 @@ static int value_count_ok(CosimInstance *inst, const char *function, size_t nvr,
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, fmi3Float64 values[], size_t nValues)
 {
-    CosimInstance *inst = as_instance(instance);
-
-    if (inst == NULL) {
+    if (!value_count_ok(as_instance(instance), "fmi3GetFloat64", nValueReferences, nValues)) {
         return fmi3Error;
     }
-    if (!value_count_ok(inst, "fmi3GetFloat64", nValueReferences, nValues)) {
-        return fmi3Error;
-    }
-    return status_of(
-        cosim_get_real(inst, "fmi3GetFloat64", valueReferences, nValueReferences, values));
+    return status_of(cosim_get_real(as_instance(instance), "fmi3GetFloat64", valueReferences,
+                                    nValueReferences, values));
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, const fmi3Float64 values[], size_t nValues)
 {
-    CosimInstance *inst = as_instance(instance);
-
-    if (inst == NULL) {
+    if (!value_count_ok(as_instance(instance), "fmi3SetFloat64", nValueReferences, nValues)) {
         return fmi3Error;
     }
-    if (!value_count_ok(inst, "fmi3SetFloat64", nValueReferences, nValues)) {
-        return fmi3Error;
-    }
-    return status_of(
-        cosim_set_real(inst, "fmi3SetFloat64", valueReferences, nValueReferences, values));
+    return status_of(cosim_set_real(as_instance(instance), "fmi3SetFloat64", valueReferences,
+                                    nValueReferences, values));
 }
 
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
@@ -310,16 +274,19 @@ static fmi3Status no_variables(fmi3Instance instance, const char *function,
                                            nValueReferences, type));
 }
 
-/* fmi3Get<T> and fmi3Set<T> (IO = Get or Set, QUALIFIER empty or const) of a type this FMU
- * has no variables of: only empty calls succeed. */
-#define NO_VARIABLES(IO, T, QUALIFIER)                                                        \
-    fmi3Status fmi3##IO##T(fmi3Instance instance, const fmi3ValueReference valueReferences[], \
-                           size_t nValueReferences, QUALIFIER fmi3##T values[], size_t nValues) \
+/* fmi3<Name>(instance, valueReferences, nValueReferences, <the further arguments>) of a
+ * type this FMU has no variables of (Type: "Float32", ..., "Clock"): only empty calls
+ * succeed. */
+#define EMPTY_ONLY(Type, Name, ...)                                                           \
+    fmi3Status fmi3##Name(fmi3Instance instance, const fmi3ValueReference valueReferences[], \
+                          size_t nValueReferences, __VA_ARGS__)                             \
     {                                                                                         \
-        (void)values;                                                                         \
-        (void)nValues;                                                                        \
-        return no_variables(instance, "fmi3" #IO #T, valueReferences, nValueReferences, #T);  \
+        return no_variables(instance, "fmi3" #Name, valueReferences, nValueReferences, Type); \
     }
+
+/* fmi3Get<T> and fmi3Set<T> (IO = Get or Set, QUALIFIER empty or const) of a scalar type. */
+#define NO_VARIABLES(IO, T, QUALIFIER) \
+    EMPTY_ONLY(#T, IO##T, QUALIFIER fmi3##T values[], size_t nValues)
 
 NO_VARIABLES(Get, Float32, )
 NO_VARIABLES(Get, Int8, )
@@ -331,25 +298,6 @@ NO_VARIABLES(Get, Int64, )
 NO_VARIABLES(Get, UInt64, )
 NO_VARIABLES(Get, Boolean, )
 NO_VARIABLES(Get, String, )
-
-fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, size_t valueSizes[], fmi3Binary values[],
-                         size_t nValues)
-{
-    (void)valueSizes;
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3GetBinary", valueReferences, nValueReferences,
-                        "Binary");
-}
-
-fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, fmi3Clock values[])
-{
-    (void)values;
-    return no_variables(instance, "fmi3GetClock", valueReferences, nValueReferences, "Clock");
-}
-
 NO_VARIABLES(Set, Float32, const)
 NO_VARIABLES(Set, Int8, const)
 NO_VARIABLES(Set, UInt8, const)
@@ -360,24 +308,11 @@ NO_VARIABLES(Set, Int64, const)
 NO_VARIABLES(Set, UInt64, const)
 NO_VARIABLES(Set, Boolean, const)
 NO_VARIABLES(Set, String, const)
-
-fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                         size_t nValueReferences, const size_t valueSizes[],
-                         const fmi3Binary values[], size_t nValues)
-{
-    (void)valueSizes;
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, "fmi3SetBinary", valueReferences, nValueReferences,
-                        "Binary");
-}
-
-fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                        size_t nValueReferences, const fmi3Clock values[])
-{
-    (void)values;
-    return no_variables(instance, "fmi3SetClock", valueReferences, nValueReferences, "Clock");
-}
+EMPTY_ONLY("Binary", GetBinary, size_t valueSizes[], fmi3Binary values[], size_t nValues)
+EMPTY_ONLY("Binary", SetBinary, const size_t valueSizes[], const fmi3Binary values[],
+           size_t nValues)
+EMPTY_ONLY("Clock", GetClock, fmi3Clock values[])
+EMPTY_ONLY("Clock", SetClock, const fmi3Clock values[])
 
 /* ---- dependencies --------------------------------------------------------------------- */
 
@@ -406,44 +341,6 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
     (void)nDependencies;
     return refuse(instance, "fmi3GetVariableDependencies: not provided "
                             "(providesPerElementDependencies=false)");
-}
-
-/* ---- FMU state ------------------------------------------------------------------------ */
-
-fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    return CORE(cosim_get_fmu_state(as_instance(instance), "fmi3GetFMUState", FMUState));
-}
-
-fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
-{
-    return CORE(cosim_set_fmu_state(as_instance(instance), "fmi3SetFMUState", FMUState));
-}
-
-fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    return CORE(cosim_free_fmu_state(as_instance(instance), "fmi3FreeFMUState", FMUState));
-}
-
-fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
-                                      size_t *size)
-{
-    return CORE(cosim_serialized_size(as_instance(instance), "fmi3SerializedFMUStateSize", FMUState,
-                                      size));
-}
-
-fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
-                                 fmi3Byte serializedState[], size_t size)
-{
-    return CORE(cosim_serialize(as_instance(instance), "fmi3SerializeFMUState", FMUState,
-                                serializedState, size));
-}
-
-fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
-                                   size_t size, fmi3FMUState *FMUState)
-{
-    return CORE(cosim_deserialize(as_instance(instance), "fmi3DeserializeFMUState", serializedState,
-                                  size, FMUState));
 }
 
 /* ---- derivatives ---------------------------------------------------------------------- */
@@ -500,86 +397,18 @@ fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance)
                             "parameters");
 }
 
-fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance,
-                                  const fmi3ValueReference valueReferences[],
-                                  size_t nValueReferences, fmi3Float64 intervals[],
-                                  fmi3IntervalQualifier qualifiers[])
-{
-    (void)intervals;
-    (void)qualifiers;
-    return no_variables(instance, "fmi3GetIntervalDecimal", valueReferences, nValueReferences,
-                        "Clock");
-}
-
-fmi3Status fmi3GetIntervalFraction(fmi3Instance instance,
-                                   const fmi3ValueReference valueReferences[],
-                                   size_t nValueReferences, fmi3UInt64 counters[],
-                                   fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[])
-{
-    (void)counters;
-    (void)resolutions;
-    (void)qualifiers;
-    return no_variables(instance, "fmi3GetIntervalFraction", valueReferences,
-                        nValueReferences, "Clock");
-}
-
-fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                               size_t nValueReferences, fmi3Float64 shifts[])
-{
-    (void)shifts;
-    return no_variables(instance, "fmi3GetShiftDecimal", valueReferences, nValueReferences,
-                        "Clock");
-}
-
-fmi3Status fmi3GetShiftFraction(fmi3Instance instance,
-                                const fmi3ValueReference valueReferences[],
-                                size_t nValueReferences, fmi3UInt64 counters[],
-                                fmi3UInt64 resolutions[])
-{
-    (void)counters;
-    (void)resolutions;
-    return no_variables(instance, "fmi3GetShiftFraction", valueReferences, nValueReferences,
-                        "Clock");
-}
-
-fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance,
-                                  const fmi3ValueReference valueReferences[],
-                                  size_t nValueReferences, const fmi3Float64 intervals[])
-{
-    (void)intervals;
-    return no_variables(instance, "fmi3SetIntervalDecimal", valueReferences, nValueReferences,
-                        "Clock");
-}
-
-fmi3Status fmi3SetIntervalFraction(fmi3Instance instance,
-                                   const fmi3ValueReference valueReferences[],
-                                   size_t nValueReferences, const fmi3UInt64 counters[],
-                                   const fmi3UInt64 resolutions[])
-{
-    (void)counters;
-    (void)resolutions;
-    return no_variables(instance, "fmi3SetIntervalFraction", valueReferences,
-                        nValueReferences, "Clock");
-}
-
-fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                               size_t nValueReferences, const fmi3Float64 shifts[])
-{
-    (void)shifts;
-    return no_variables(instance, "fmi3SetShiftDecimal", valueReferences, nValueReferences,
-                        "Clock");
-}
-
-fmi3Status fmi3SetShiftFraction(fmi3Instance instance,
-                                const fmi3ValueReference valueReferences[],
-                                size_t nValueReferences, const fmi3UInt64 counters[],
-                                const fmi3UInt64 resolutions[])
-{
-    (void)counters;
-    (void)resolutions;
-    return no_variables(instance, "fmi3SetShiftFraction", valueReferences, nValueReferences,
-                        "Clock");
-}
+EMPTY_ONLY("Clock", GetIntervalDecimal, fmi3Float64 intervals[],
+           fmi3IntervalQualifier qualifiers[])
+EMPTY_ONLY("Clock", GetIntervalFraction, fmi3UInt64 counters[], fmi3UInt64 resolutions[],
+           fmi3IntervalQualifier qualifiers[])
+EMPTY_ONLY("Clock", GetShiftDecimal, fmi3Float64 shifts[])
+EMPTY_ONLY("Clock", GetShiftFraction, fmi3UInt64 counters[], fmi3UInt64 resolutions[])
+EMPTY_ONLY("Clock", SetIntervalDecimal, const fmi3Float64 intervals[])
+EMPTY_ONLY("Clock", SetIntervalFraction, const fmi3UInt64 counters[],
+           const fmi3UInt64 resolutions[])
+EMPTY_ONLY("Clock", SetShiftDecimal, const fmi3Float64 shifts[])
+EMPTY_ONLY("Clock", SetShiftFraction, const fmi3UInt64 counters[],
+           const fmi3UInt64 resolutions[])
 
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance)
 {
@@ -594,143 +423,46 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime)
 {
-    CosimInstance *inst = as_instance(instance);
-    int need_update = 0;
-    int terminate = 0;
-    int nominals_changed = 0;
-    int values_changed = 0;
-    int next_defined = 0;
-    double next_time = 0.0;
-    CosimStatus status;
-
-    if (inst == NULL) {
-        return fmi3Error;
-    }
-    if (discreteStatesNeedUpdate == NULL || terminateSimulation == NULL
-        || nominalsOfContinuousStatesChanged == NULL || valuesOfContinuousStatesChanged == NULL
-        || nextEventTimeDefined == NULL || nextEventTime == NULL) {
-        return status_of(cosim_log_error(inst, "fmi3UpdateDiscreteStates: output arguments "
-                                         "must not be NULL"));
-    }
-    status = cosim_update_discrete_states(inst, "fmi3UpdateDiscreteStates", &need_update,
-                                          &terminate, &nominals_changed, &values_changed,
-                                          &next_defined, &next_time);
-    if (status != COSIM_OK) {
-        return status_of(status);
-    }
-    *discreteStatesNeedUpdate = need_update ? fmi3True : fmi3False;
-    *terminateSimulation = terminate ? fmi3True : fmi3False;
-    *nominalsOfContinuousStatesChanged = nominals_changed ? fmi3True : fmi3False;
-    *valuesOfContinuousStatesChanged = values_changed ? fmi3True : fmi3False;
-    *nextEventTimeDefined = next_defined ? fmi3True : fmi3False;
-    *nextEventTime = next_time;
-    return fmi3OK;
+    return update_discrete_states(instance, "fmi3UpdateDiscreteStates", discreteStatesNeedUpdate,
+                                  terminateSimulation, nominalsOfContinuousStatesChanged,
+                                  valuesOfContinuousStatesChanged, nextEventTimeDefined,
+                                  nextEventTime);
 }
 
 /* ---- Model Exchange ------------------------------------------------------------------- */
 
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
-{
-    return CORE(cosim_enter_continuous_time_mode(as_instance(instance),
-                                                 "fmi3EnterContinuousTimeMode"));
-}
+FMI_FORWARD_VECTOR(GetContinuousStateDerivatives, cosim_get_derivatives, )
 
-fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
-                                       fmi3Boolean noSetFMUStatePriorToCurrentPoint,
-                                       fmi3Boolean *enterEventMode,
-                                       fmi3Boolean *terminateSimulation)
+/* Writes the count `value` to `*count` (the output argument `argument` of `function`). */
+static fmi3Status answer_count(fmi3Instance instance, const char *function,
+                               const char *argument, size_t *count, int value)
 {
-    int enter = 0;
-    int terminate = 0;
-    CosimStatus status;
-
-    (void)noSetFMUStatePriorToCurrentPoint;
     if (instance == NULL) {
         return fmi3Error;
     }
-    if (enterEventMode == NULL || terminateSimulation == NULL) {
-        return status_of(cosim_log_error(as_instance(instance), "fmi3CompletedIntegratorStep: "
-                                         "output arguments must not be NULL"));
+    if (count == NULL) {
+        return status_of(
+            cosim_log_error(as_instance(instance), "%s: %s is NULL", function, argument));
     }
-    status = cosim_completed_integrator_step(as_instance(instance),
-                                             "fmi3CompletedIntegratorStep", &enter, &terminate);
-    if (status == COSIM_OK) {
-        *enterEventMode = enter ? fmi3True : fmi3False;
-        *terminateSimulation = terminate ? fmi3True : fmi3False;
-    }
-    return status_of(status);
-}
-
-fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
-{
-    return CORE(cosim_set_time(as_instance(instance), "fmi3SetTime", time));
-}
-
-fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
-                                   size_t nContinuousStates)
-{
-    return CORE(cosim_set_continuous_states(as_instance(instance), "fmi3SetContinuousStates",
-                                            continuousStates, nContinuousStates));
-}
-
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
-                                             size_t nContinuousStates)
-{
-    return CORE(cosim_get_derivatives(as_instance(instance), "fmi3GetContinuousStateDerivatives",
-                                      derivatives, nContinuousStates));
-}
-
-fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
-                                  size_t nEventIndicators)
-{
-    return CORE(cosim_get_event_indicators(as_instance(instance), "fmi3GetEventIndicators",
-                                           eventIndicators, nEventIndicators));
-}
-
-fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
-                                   size_t nContinuousStates)
-{
-    return CORE(cosim_get_continuous_states(as_instance(instance), "fmi3GetContinuousStates",
-                                            continuousStates, nContinuousStates));
-}
-
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
-                                             size_t nContinuousStates)
-{
-    return CORE(cosim_get_nominals(as_instance(instance), "fmi3GetNominalsOfContinuousStates",
-                                   nominals, nContinuousStates));
+    *count = (size_t)value;
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    if (nEventIndicators == NULL) {
-        return refuse(instance, "fmi3GetNumberOfEventIndicators: nEventIndicators is NULL");
-    }
-    *nEventIndicators = (size_t)model_n_indicators;
-    return fmi3OK;
+    return answer_count(instance, "fmi3GetNumberOfEventIndicators", "nEventIndicators",
+                        nEventIndicators, model_n_indicators);
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates)
 {
-    if (instance == NULL) {
-        return fmi3Error;
-    }
-    if (nContinuousStates == NULL) {
-        return refuse(instance, "fmi3GetNumberOfContinuousStates: nContinuousStates is NULL");
-    }
-    *nContinuousStates = (size_t)model_n_states;
-    return fmi3OK;
+    return answer_count(instance, "fmi3GetNumberOfContinuousStates", "nContinuousStates",
+                        nContinuousStates, model_n_states);
 }
 
 /* ---- Co-Simulation -------------------------------------------------------------------- */
 
-fmi3Status fmi3EnterStepMode(fmi3Instance instance)
-{
-    return CORE(cosim_enter_step_mode(as_instance(instance), "fmi3EnterStepMode"));
-}
+FMI_FORWARD(EnterStepMode, cosim_enter_step_mode)
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance,
                                     const fmi3ValueReference valueReferences[],

@@ -18,25 +18,56 @@ static const unsigned int SNAPSHOT_MAGIC = 0x53464d43u; /* "CMFS" */
 static const char SERIAL_MAGIC[4] = {'C', 'S', 'F', 'S'};
 static const uint32_t SERIAL_FORMAT = 2u;
 
+/* The scalars of the FMU state, in snapshot and serialization order: doubles and counters
+ * as offsets in CosimInstance. */
+enum { N_SCALARS = 7, N_COUNTERS = 4, N_ARRAYS = 5 };
+static const size_t SCALAR_FIELDS[N_SCALARS] = {
+    offsetof(CosimInstance, time),        offsetof(CosimInstance, start_time),
+    offsetof(CosimInstance, stop_time),   offsetof(CosimInstance, rtol),
+    offsetof(CosimInstance, next_sample), offsetof(CosimInstance, next_time_event),
+    offsetof(CosimInstance, step_proposal),
+};
+static const size_t COUNTER_FIELDS[N_COUNTERS] = {
+    offsetof(CosimInstance, n_steps),
+    offsetof(CosimInstance, n_rejected),
+    offsetof(CosimInstance, n_time_events),
+    offsetof(CosimInstance, n_state_events),
+};
+
 typedef struct {
     unsigned int magic;
     int state;
     int stop_time_defined;
-    double time;
-    double start_time;
-    double stop_time;
-    double rtol;
-    double next_sample;
-    double next_time_event;
-    double step_proposal;
-    unsigned long counters[4];
-    double *p;
-    double *u_set;
-    double *u;
-    double *x;
-    double *pm;
+    double scalars[N_SCALARS];
+    unsigned long counters[N_COUNTERS];
+    double *doubles; /* the arrays of state_arrays, one after the other */
     int *mode;
 } CosimSnapshot;
+
+/* The double arrays of the FMU state, in snapshot and serialization order. */
+typedef struct {
+    double *data;
+    size_t n;
+} StateArray;
+
+static void state_arrays(const CosimInstance *inst, StateArray arrays[N_ARRAYS])
+{
+    arrays[0].data = inst->p;
+    arrays[0].n = (size_t)model_n_params;
+    arrays[1].data = inst->u_set;
+    arrays[1].n = (size_t)model_n_inputs;
+    arrays[2].data = inst->u;
+    arrays[2].n = (size_t)model_n_inputs;
+    arrays[3].data = inst->x;
+    arrays[3].n = (size_t)model_n_states;
+    arrays[4].data = inst->pm;
+    arrays[4].n = (size_t)PM_DOUBLES;
+}
+
+static size_t n_state_doubles(void)
+{
+    return (size_t)(model_n_params + 2 * model_n_inputs + model_n_states) + (size_t)PM_DOUBLES;
+}
 
 /* ==================================================================================== */
 /* FMU state                                                                            */
@@ -44,9 +75,7 @@ typedef struct {
 
 static size_t snapshot_bytes(void)
 {
-    return sizeof(CosimSnapshot)
-           + sizeof(double)
-                 * (size_t)(model_n_params + 2 * model_n_inputs + model_n_states + PM_DOUBLES + 4)
+    return sizeof(CosimSnapshot) + sizeof(double) * n_state_doubles()
            + sizeof(int) * (size_t)(model_n_switches + 1);
 }
 
@@ -54,63 +83,48 @@ static CosimSnapshot *new_snapshot(CosimInstance *inst)
 {
     unsigned char *block = (unsigned char *)inst->allocate(1, snapshot_bytes());
     CosimSnapshot *s = (CosimSnapshot *)block;
-    double *d;
 
     if (block == NULL) {
         return NULL;
     }
-    d = (double *)(block + sizeof(CosimSnapshot));
     s->magic = SNAPSHOT_MAGIC;
-    s->p = d;
-    s->u_set = s->p + model_n_params;
-    s->u = s->u_set + model_n_inputs;
-    s->x = s->u + model_n_inputs;
-    s->pm = s->x + model_n_states + 1;
-    s->mode = (int *)(s->pm + PM_DOUBLES);
+    s->doubles = (double *)(block + sizeof(CosimSnapshot));
+    s->mode = (int *)(s->doubles + n_state_doubles());
     return s;
 }
 
-static void copy_arrays(int to_snapshot, CosimSnapshot *s, CosimInstance *inst)
+/* Copies n bytes between the snapshot side and the instance side of one field. */
+static void transfer(int to_snapshot, void *snapshot_side, void *instance_side, size_t n)
 {
-    const size_t np = sizeof(double) * (size_t)model_n_params;
-    const size_t nu = sizeof(double) * (size_t)model_n_inputs;
-    const size_t nx = sizeof(double) * (size_t)model_n_states;
-    const size_t nm = sizeof(int) * (size_t)model_n_switches;
-    const size_t npm = sizeof(double) * (size_t)PM_DOUBLES;
-
-    if (to_snapshot) {
-        memcpy(s->p, inst->p, np);
-        memcpy(s->u_set, inst->u_set, nu);
-        memcpy(s->u, inst->u, nu);
-        memcpy(s->x, inst->x, nx);
-        memcpy(s->pm, inst->pm, npm);
-        memcpy(s->mode, inst->mode, nm);
-    } else {
-        memcpy(inst->p, s->p, np);
-        memcpy(inst->u_set, s->u_set, nu);
-        memcpy(inst->u, s->u, nu);
-        memcpy(inst->x, s->x, nx);
-        memcpy(inst->pm, s->pm, npm);
-        memcpy(inst->mode, s->mode, nm);
-    }
+    memcpy(to_snapshot ? snapshot_side : instance_side,
+           to_snapshot ? instance_side : snapshot_side, n);
 }
 
-static void take_snapshot(CosimInstance *inst, CosimSnapshot *s)
+/* The one copy between an instance and a snapshot, in either direction. */
+static void copy_state(int to_snapshot, CosimSnapshot *s, CosimInstance *inst)
 {
-    s->state = (int)inst->state;
-    s->stop_time_defined = inst->stop_time_defined;
-    s->time = inst->time;
-    s->start_time = inst->start_time;
-    s->stop_time = inst->stop_time;
-    s->rtol = inst->rtol;
-    s->next_sample = inst->next_sample;
-    s->next_time_event = inst->next_time_event;
-    s->step_proposal = inst->step_proposal;
-    s->counters[0] = inst->n_steps;
-    s->counters[1] = inst->n_rejected;
-    s->counters[2] = inst->n_time_events;
-    s->counters[3] = inst->n_state_events;
-    copy_arrays(1, s, inst);
+    unsigned char *base = (unsigned char *)inst;
+    StateArray arrays[N_ARRAYS];
+    double *d = s->doubles;
+    int k;
+
+    for (k = 0; k < N_SCALARS; k++) {
+        transfer(to_snapshot, &s->scalars[k], base + SCALAR_FIELDS[k], sizeof(double));
+    }
+    for (k = 0; k < N_COUNTERS; k++) {
+        transfer(to_snapshot, &s->counters[k], base + COUNTER_FIELDS[k], sizeof(unsigned long));
+    }
+    state_arrays(inst, arrays);
+    for (k = 0; k < N_ARRAYS; d += arrays[k].n, k++) {
+        transfer(to_snapshot, d, arrays[k].data, sizeof(double) * arrays[k].n);
+    }
+    transfer(to_snapshot, s->mode, inst->mode, sizeof(int) * (size_t)model_n_switches);
+    transfer(to_snapshot, &s->stop_time_defined, &inst->stop_time_defined, sizeof(int));
+    if (to_snapshot) {
+        s->state = (int)inst->state;
+    } else {
+        inst->state = (CosimState)s->state;
+    }
 }
 
 static int valid_snapshot(CosimInstance *inst, const char *function, const void *state)
@@ -148,7 +162,7 @@ CosimStatus cosim_get_fmu_state(CosimInstance *inst, const char *function, void 
             return cosim_log_error(inst, "%s: out of memory", function);
         }
     }
-    take_snapshot(inst, s);
+    copy_state(1, s, inst);
     *state = s;
     return COSIM_OK;
 }
@@ -165,20 +179,7 @@ CosimStatus cosim_set_fmu_state(CosimInstance *inst, const char *function, const
                                "instance was instantiated with eventModeUsed = false",
                                function);
     }
-    inst->state = (CosimState)s->state;
-    inst->stop_time_defined = s->stop_time_defined;
-    inst->time = s->time;
-    inst->start_time = s->start_time;
-    inst->stop_time = s->stop_time;
-    inst->rtol = s->rtol;
-    inst->next_sample = s->next_sample;
-    inst->next_time_event = s->next_time_event;
-    inst->step_proposal = s->step_proposal;
-    inst->n_steps = s->counters[0];
-    inst->n_rejected = s->counters[1];
-    inst->n_time_events = s->counters[2];
-    inst->n_state_events = s->counters[3];
-    copy_arrays(0, (CosimSnapshot *)s, inst);
+    copy_state(0, (CosimSnapshot *)s, inst);
     {
         int i;
         for (i = 0; i < model_n_states; i++) {
@@ -224,55 +225,88 @@ static uint64_t token_hash(void)
     return h;
 }
 
-static size_t serial_bytes(void)
-{
-    return 4 + sizeof(uint32_t) + sizeof(uint64_t) + 6 * sizeof(int32_t) + 7 * sizeof(double)
-           + 4 * sizeof(uint64_t)
-           + sizeof(double) * (size_t)(model_n_params + 2 * model_n_inputs + model_n_states)
-           + sizeof(double) * (size_t)PM_DOUBLES + sizeof(int32_t) * (size_t)model_n_switches;
-}
-
+/* A position in a serialized state; it writes (out) or reads (in), so that one routine
+ * serves both directions. */
 typedef struct {
     unsigned char *out;
     const unsigned char *in;
     size_t pos;
 } Cursor;
 
-static void put(Cursor *c, const void *data, size_t n)
+static void move_bytes(Cursor *c, void *data, size_t n)
 {
-    memcpy(c->out + c->pos, data, n);
+    if (c->out != NULL) {
+        memcpy(c->out + c->pos, data, n);
+    } else {
+        memcpy(data, c->in + c->pos, n);
+    }
     c->pos += n;
 }
 
-static void get(Cursor *c, void *data, size_t n)
+static void move_i32(Cursor *c, int *value)
 {
-    memcpy(data, c->in + c->pos, n);
-    c->pos += n;
+    int32_t v = (int32_t)*value;
+    move_bytes(c, &v, sizeof v);
+    *value = (int)v;
 }
 
-static void put_i32(Cursor *c, int value)
+static void move_u64(Cursor *c, unsigned long *value)
 {
-    int32_t v = (int32_t)value;
-    put(c, &v, sizeof v);
+    uint64_t v = (uint64_t)*value;
+    move_bytes(c, &v, sizeof v);
+    *value = (unsigned long)v;
 }
 
-static int get_i32(Cursor *c)
+/* The sizes of this model, which a serialized state must have. */
+static void model_dims(int dims[4])
 {
-    int32_t v;
-    get(c, &v, sizeof v);
-    return (int)v;
+    dims[0] = model_n_params;
+    dims[1] = model_n_inputs;
+    dims[2] = model_n_states;
+    dims[3] = model_n_switches;
 }
 
-static void put_u64(Cursor *c, uint64_t value)
+/* The header: format, model (token hash) and dimensions. */
+static void write_header(Cursor *c)
 {
-    put(c, &value, sizeof value);
+    char magic[4];
+    uint32_t format = SERIAL_FORMAT;
+    uint64_t hash = token_hash();
+    int dims[4];
+    int k;
+
+    model_dims(dims);
+    memcpy(magic, SERIAL_MAGIC, 4);
+    move_bytes(c, magic, 4);
+    move_bytes(c, &format, sizeof format);
+    move_bytes(c, &hash, sizeof hash);
+    for (k = 0; k < 4; k++) {
+        move_i32(c, &dims[k]);
+    }
 }
 
-static uint64_t get_u64(Cursor *c)
+/* The snapshot after the header, in either direction. */
+static void move_snapshot(Cursor *c, CosimSnapshot *s)
 {
-    uint64_t v;
-    get(c, &v, sizeof v);
-    return v;
+    int k;
+
+    move_i32(c, &s->state);
+    move_i32(c, &s->stop_time_defined);
+    move_bytes(c, s->scalars, sizeof s->scalars);
+    for (k = 0; k < N_COUNTERS; k++) {
+        move_u64(c, &s->counters[k]);
+    }
+    move_bytes(c, s->doubles, sizeof(double) * n_state_doubles());
+    for (k = 0; k < model_n_switches; k++) {
+        move_i32(c, &s->mode[k]);
+    }
+}
+
+static size_t serial_bytes(void)
+{
+    return 4 + sizeof(uint32_t) + sizeof(uint64_t) + 6 * sizeof(int32_t)
+           + sizeof(double) * (N_SCALARS + n_state_doubles()) + N_COUNTERS * sizeof(uint64_t)
+           + sizeof(int32_t) * (size_t)model_n_switches;
 }
 
 CosimStatus cosim_serialized_size(CosimInstance *inst, const char *function, const void *state,
@@ -291,10 +325,7 @@ CosimStatus cosim_serialized_size(CosimInstance *inst, const char *function, con
 CosimStatus cosim_serialize(CosimInstance *inst, const char *function, const void *state,
                             unsigned char buffer[], size_t size)
 {
-    const CosimSnapshot *s = (const CosimSnapshot *)state;
-    const uint32_t format = SERIAL_FORMAT;
-    Cursor c;
-    int i;
+    Cursor c = {NULL, NULL, 0};
 
     if (!cosim_allowed(inst, function, ANY_STATE) || !valid_snapshot(inst, function, state)) {
         return COSIM_ERROR;
@@ -307,48 +338,75 @@ CosimStatus cosim_serialize(CosimInstance *inst, const char *function, const voi
                                function, size, serial_bytes());
     }
     c.out = buffer;
-    c.in = NULL;
-    c.pos = 0;
-    put(&c, SERIAL_MAGIC, 4);
-    put(&c, &format, sizeof format);
-    put_u64(&c, token_hash());
-    put_i32(&c, model_n_params);
-    put_i32(&c, model_n_inputs);
-    put_i32(&c, model_n_states);
-    put_i32(&c, model_n_switches);
-    put_i32(&c, s->state);
-    put_i32(&c, s->stop_time_defined);
-    put(&c, &s->time, sizeof(double));
-    put(&c, &s->start_time, sizeof(double));
-    put(&c, &s->stop_time, sizeof(double));
-    put(&c, &s->rtol, sizeof(double));
-    put(&c, &s->next_sample, sizeof(double));
-    put(&c, &s->next_time_event, sizeof(double));
-    put(&c, &s->step_proposal, sizeof(double));
-    for (i = 0; i < 4; i++) {
-        put_u64(&c, (uint64_t)s->counters[i]);
-    }
-    put(&c, s->p, sizeof(double) * (size_t)model_n_params);
-    put(&c, s->u_set, sizeof(double) * (size_t)model_n_inputs);
-    put(&c, s->u, sizeof(double) * (size_t)model_n_inputs);
-    put(&c, s->x, sizeof(double) * (size_t)model_n_states);
-    put(&c, s->pm, sizeof(double) * (size_t)PM_DOUBLES);
-    for (i = 0; i < model_n_switches; i++) {
-        put_i32(&c, s->mode[i]);
-    }
+    write_header(&c);
+    /* writing, move_snapshot only reads the snapshot */
+    move_snapshot(&c, (CosimSnapshot *)state);
     return COSIM_OK;
+}
+
+/* Checks the header of `buffer` against this model (0 and logged if it does not match);
+ * *body is then the first byte after it. */
+static int check_header(CosimInstance *inst, const char *function, const unsigned char *buffer,
+                        size_t *body)
+{
+    Cursor c = {NULL, NULL, 0};
+    char magic[4];
+    uint32_t format;
+    uint64_t hash;
+    int dims[4];
+    int k;
+
+    c.in = buffer;
+    move_bytes(&c, magic, 4);
+    move_bytes(&c, &format, sizeof format);
+    if (memcmp(magic, SERIAL_MAGIC, 4) != 0 || format != SERIAL_FORMAT) {
+        cosim_log_error(inst, "%s: not a serialized state of this runtime (format %u)",
+                        function, (unsigned int)format);
+        return 0;
+    }
+    move_bytes(&c, &hash, sizeof hash);
+    if (hash != token_hash()) {
+        cosim_log_error(inst, "%s: the serialized state belongs to another model", function);
+        return 0;
+    }
+    model_dims(dims);
+    for (k = 0; k < 4; k++) {
+        int n = 0;
+        move_i32(&c, &n);
+        if (n != dims[k]) {
+            cosim_log_error(inst, "%s: the serialized state has other dimensions", function);
+            return 0;
+        }
+    }
+    *body = c.pos;
+    return 1;
+}
+
+/* Checks a read snapshot: one state of the state machine, every mode in range. */
+static int check_snapshot(CosimInstance *inst, const char *function, const CosimSnapshot *s)
+{
+    int i;
+
+    if (!(s->state & ANY_STATE) || (s->state & (s->state - 1)) != 0) {
+        cosim_log_error(inst, "%s: corrupt serialized state (state %d)", function, s->state);
+        return 0;
+    }
+    for (i = 0; i < model_n_switches; i++) {
+        if (s->mode[i] < 0 || s->mode[i] >= model_switch_n_modes[i]) {
+            cosim_log_error(inst, "%s: corrupt serialized state (mode of %s = %d)", function,
+                            model_switch_names[i], s->mode[i]);
+            return 0;
+        }
+    }
+    return 1;
 }
 
 CosimStatus cosim_deserialize(CosimInstance *inst, const char *function,
                               const unsigned char buffer[], size_t size, void **state)
 {
-    CosimSnapshot *s;
-    char magic[4];
-    uint32_t format;
-    Cursor c;
-    int i;
-    int allocated = 0;
-    int st;
+    Cursor c = {NULL, NULL, 0};
+    size_t body = 0;
+    CosimSnapshot *read;
 
     if (!cosim_allowed(inst, function, ANY_STATE)) {
         return COSIM_ERROR;
@@ -361,67 +419,28 @@ CosimStatus cosim_deserialize(CosimInstance *inst, const char *function,
         return cosim_log_error(inst, "%s: size = %zu but a serialized state of this model "
                                "takes %zu bytes", function, size, serial_bytes());
     }
-    c.out = NULL;
-    c.in = buffer;
-    c.pos = 0;
-    get(&c, magic, 4);
-    get(&c, &format, sizeof format);
-    if (memcmp(magic, SERIAL_MAGIC, 4) != 0 || format != SERIAL_FORMAT) {
-        return cosim_log_error(inst, "%s: not a serialized state of this runtime (format %u)",
-                               function, (unsigned int)format);
-    }
-    if (get_u64(&c) != token_hash()) {
-        return cosim_log_error(inst, "%s: the serialized state belongs to another model",
-                               function);
-    }
-    if (get_i32(&c) != model_n_params || get_i32(&c) != model_n_inputs
-        || get_i32(&c) != model_n_states || get_i32(&c) != model_n_switches) {
-        return cosim_log_error(inst, "%s: the serialized state has other dimensions",
-                               function);
-    }
-    st = get_i32(&c);
-    if (!(st & ANY_STATE) || (st & (st - 1)) != 0) {
-        return cosim_log_error(inst, "%s: corrupt serialized state (state %d)", function, st);
-    }
-    s = (CosimSnapshot *)*state;
-    if (s != NULL && !valid_snapshot(inst, function, s)) {
+    if (!check_header(inst, function, buffer, &body)
+        || (*state != NULL && !valid_snapshot(inst, function, *state))) {
         return COSIM_ERROR;
     }
-    if (s == NULL) {
-        s = new_snapshot(inst);
-        if (s == NULL) {
-            return cosim_log_error(inst, "%s: out of memory", function);
-        }
-        allocated = 1;
+    /* Read into a fresh snapshot first: an existing one is overwritten only by a valid state. */
+    read = new_snapshot(inst);
+    if (read == NULL) {
+        return cosim_log_error(inst, "%s: out of memory", function);
     }
-    s->state = st;
-    s->stop_time_defined = get_i32(&c);
-    get(&c, &s->time, sizeof(double));
-    get(&c, &s->start_time, sizeof(double));
-    get(&c, &s->stop_time, sizeof(double));
-    get(&c, &s->rtol, sizeof(double));
-    get(&c, &s->next_sample, sizeof(double));
-    get(&c, &s->next_time_event, sizeof(double));
-    get(&c, &s->step_proposal, sizeof(double));
-    for (i = 0; i < 4; i++) {
-        s->counters[i] = (unsigned long)get_u64(&c);
+    c.in = buffer;
+    c.pos = body;
+    move_snapshot(&c, read);
+    if (!check_snapshot(inst, function, read)) {
+        inst->release(read);
+        return COSIM_ERROR;
     }
-    get(&c, s->p, sizeof(double) * (size_t)model_n_params);
-    get(&c, s->u_set, sizeof(double) * (size_t)model_n_inputs);
-    get(&c, s->u, sizeof(double) * (size_t)model_n_inputs);
-    get(&c, s->x, sizeof(double) * (size_t)model_n_states);
-    get(&c, s->pm, sizeof(double) * (size_t)PM_DOUBLES);
-    for (i = 0; i < model_n_switches; i++) {
-        s->mode[i] = get_i32(&c);
-        if (s->mode[i] < 0 || s->mode[i] >= model_switch_n_modes[i]) {
-            if (allocated) {
-                inst->release(s);
-            }
-            return cosim_log_error(inst, "%s: corrupt serialized state (mode of %s = %d)",
-                                   function, model_switch_names[i], s->mode[i]);
-        }
+    if (*state == NULL) {
+        *state = read;
+        return COSIM_OK;
     }
-    *state = s;
+    c.pos = body;
+    move_snapshot(&c, (CosimSnapshot *)*state);
+    inst->release(read);
     return COSIM_OK;
 }
-

@@ -8,17 +8,49 @@ range in one line.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 from cosim.errors import ParameterError
 
-__all__ = ["Parameter", "check_value"]
+__all__ = ["Parameter", "check_value", "in_range", "range_text"]
 
 
-def _fmt_range(lower: float, upper: float, lower_open: bool, upper_open: bool) -> str:
+def range_text(
+    lower: float,
+    upper: float,
+    lower_open: bool = False,
+    upper_open: bool = False,
+    unit: str = "",
+) -> str:
+    """An admissible range as text, e.g. ``"(0, inf] Ω"`` (no unit shown for ``"1"``).
+
+    Parameters
+    ----------
+    lower, upper : float
+        Bounds of the range.
+    lower_open, upper_open : bool
+        Whether the bound itself is excluded.
+    unit : str
+        Unit symbol appended to the range.
+    """
     left = "(" if lower_open else "["
     right = ")" if upper_open else "]"
-    return f"{left}{lower:g}, {upper:g}{right}"
+    text = f"{left}{lower:g}, {upper:g}{right}"
+    return f"{text} {unit}" if unit and unit != "1" else text
+
+
+def in_range(
+    value: float,
+    lower: float,
+    upper: float,
+    lower_open: bool = False,
+    upper_open: bool = False,
+) -> bool:
+    """Whether ``value`` lies in the range ``lower``..``upper`` (bounds as `range_text`)."""
+    below = value <= lower if lower_open else value < lower
+    above = value >= upper if upper_open else value > upper
+    return not (below or above)
 
 
 def check_value(
@@ -51,20 +83,15 @@ def check_value(
     ParameterError
         If the value is not a real number, is NaN or infinite, or is out of range.
     """
-    rng = _fmt_range(lower, upper, lower_open, upper_open)
-    suffix = f" {unit}" if unit else ""
+    rng = range_text(lower, upper, lower_open, upper_open, unit)
     try:
         x = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise ParameterError(
-            f"{name} = {value!r} is not a number; accepted: {rng}{suffix}"
-        ) from None
+        raise ParameterError(f"{name} = {value!r} is not a number; accepted: {rng}") from None
     if not math.isfinite(x):
-        raise ParameterError(f"{name} = {x} is not finite; accepted: {rng}{suffix}")
-    below = x <= lower if lower_open else x < lower
-    above = x >= upper if upper_open else x > upper
-    if below or above:
-        raise ParameterError(f"{name} = {x:g} is out of range; accepted: {rng}{suffix}")
+        raise ParameterError(f"{name} = {x} is not finite; accepted: {rng}")
+    if not in_range(x, lower, upper, lower_open, upper_open):
+        raise ParameterError(f"{name} = {x:g} is out of range; accepted: {rng}")
     return x
 
 
@@ -88,6 +115,9 @@ class Parameter:
         Admissible range.
     lower_open, upper_open : bool
         Whether the bounds are excluded.
+    symbol : sympy.Symbol or None
+        The symbol that stands for the parameter in a model's expressions, where the model
+        names it (an FMU model spec, `fmu.Parameter`); None otherwise.
     """
 
     name: str
@@ -99,6 +129,7 @@ class Parameter:
     upper: float = math.inf
     lower_open: bool = False
     upper_open: bool = False
+    symbol: Any = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "value", self.check(self.value))
@@ -117,19 +148,9 @@ class Parameter:
 
     def with_value(self, value: object) -> Parameter:
         """Return a copy with another (validated) value."""
-        return Parameter(
-            self.name,
-            self.check(value),
-            self.unit,
-            self.description,
-            self.source,
-            self.lower,
-            self.upper,
-            self.lower_open,
-            self.upper_open,
-        )
+        return replace(self, value=self.check(value))
 
     @property
     def range_text(self) -> str:
         """The admissible range as text, e.g. ``"(0, inf)"``."""
-        return _fmt_range(self.lower, self.upper, self.lower_open, self.upper_open)
+        return range_text(self.lower, self.upper, self.lower_open, self.upper_open)

@@ -82,9 +82,9 @@ from .generate import (
     _c_comment,
     _c_double,
     _c_string,
-    _range_text,
     c_array,
     c_assignments,
+    c_check_parameter,
     c_switch_tables,
     c_variable_table,
 )
@@ -1254,46 +1254,19 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
 
 def _c_range_checks(g: SimpleNamespace) -> None:
     """C: range checks of parameters and inputs."""
-    d, parts, table = g.d, g.parts, g.table
-    # Parameter and input range checks.
-    lines = [
-        "int model_check_parameter(int vr, double value, const char **message)",
-        "{",
-        "    switch (vr) {",
-    ]
-    for v in table:
+    d = g.d
+    ranges = []
+    for v in g.table:
         if v.role == "parameter":
             p = d.params[v.index]
-            lo, hi, lo_open, hi_open, unit = p.lower, p.upper, p.lower_open, p.upper_open, p.unit
+            bounds = (p.lower, p.upper, p.lower_open, p.upper_open, _unit(p.unit))
         elif v.role == "input":
             _n, _s, lo, hi, unit, *_rest = d.inputs[v.index]
-            lo_open = hi_open = False
+            bounds = (lo, hi, False, False, _unit(unit))
         else:
             continue
-        conds = []
-        if math.isfinite(lo):
-            conds.append(f"value {'>' if lo_open else '>='} {_c_double(lo)}")
-        if math.isfinite(hi):
-            conds.append(f"value {'<' if hi_open else '<='} {_c_double(hi)}")
-        if not conds:
-            continue
-        text = _range_text(lo, hi, lo_open, hi_open, _unit(unit))
-        lines += [
-            f"    case {v.value_reference}: /* {_c_comment(v.name)} */",
-            f"        if (!({' && '.join(conds)})) {{",
-            f"            *message = {_c_string(text)};",
-            "            return 1;",
-            "        }",
-            "        return 0;",
-        ]
-    lines += [
-        "    default:",
-        "        (void)value; (void)message;",
-        "        return 0;",
-        "    }",
-        "}",
-    ]
-    parts.append("\n".join(lines) + "\n")
+        ranges.append((v.value_reference, v.name, *bounds))
+    g.parts.append(c_check_parameter(ranges))
 
 
 def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:

@@ -43,6 +43,9 @@ from typing import Literal
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from cosim.parameters import Parameter as _Parameter
+from cosim.parameters import in_range, range_text
+
 __all__ = [
     "Parameter",
     "Input",
@@ -58,6 +61,7 @@ __all__ = [
     "Interface",
     "variable_table",
     "generate_model_c",
+    "c_check_parameter",
     "c_expression",
     "c_assignments",
 ]
@@ -83,45 +87,24 @@ def _check_name(name: str, what: str) -> None:
         )
 
 
-def _range_text(lower: float, upper: float, lower_open: bool, upper_open: bool, unit: str) -> str:
-    left = "(" if lower_open or math.isinf(lower) else "["
-    right = ")" if upper_open or math.isinf(upper) else "]"
-    text = f"{left}{lower:g}, {upper:g}{right}"
-    return f"{text} {unit}" if unit and unit != "1" else text
-
-
-def _in_range(value: float, lower: float, upper: float, lower_open: bool, upper_open: bool) -> bool:
-    below = value <= lower if lower_open else value < lower
-    above = value >= upper if upper_open else value > upper
-    return not (below or above)
-
-
 # ---- model description dataclasses ------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Ranged:
-    """The fields of a variable with an admissible range (parameters and inputs)."""
+def Parameter(
+    symbol: sp.Symbol,
+    start: float,
+    unit: str = "",
+    description: str = "",
+    lower: float = -math.inf,
+    upper: float = math.inf,
+    lower_open: bool = False,
+    upper_open: bool = False,
+    name: str | None = None,
+) -> _Parameter:
+    """A parameter (``causality="parameter"``, ``variability="fixed"``) of a model spec.
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
-    lower: float = -math.inf
-    upper: float = math.inf
-    lower_open: bool = False
-    upper_open: bool = False
-    name: str | None = None
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
-
-
-@dataclass(frozen=True)
-class Parameter(_Ranged):
-    """A parameter (``causality="parameter"``, ``variability="fixed"``).
+    It is the `cosim.parameters.Parameter` of the symbol: named, ranged and checked as
+    every parameter of cosim.
 
     Parameters
     ----------
@@ -140,11 +123,27 @@ class Parameter(_Ranged):
         Whether the bound itself is excluded.
     name : str or None
         FMI variable name (default: the symbol name).
+
+    Raises
+    ------
+    cosim.errors.ParameterError
+        If ``start`` is not finite or outside the range.
     """
+    return _Parameter(
+        name or symbol.name,
+        start,
+        unit,
+        description,
+        lower=lower,
+        upper=upper,
+        lower_open=lower_open,
+        upper_open=upper_open,
+        symbol=symbol,
+    )
 
 
 @dataclass(frozen=True)
-class Input(_Ranged):
+class Input:
     """A continuous input (``causality="input"``).
 
     Parameters
@@ -157,7 +156,21 @@ class Input(_Ranged):
         each period start). PWM gate timing may depend on sampled inputs only.
     """
 
+    symbol: sp.Symbol
+    start: float
+    unit: str = ""
+    description: str = ""
+    lower: float = -math.inf
+    upper: float = math.inf
+    lower_open: bool = False
+    upper_open: bool = False
+    name: str | None = None
     sampled: bool = False
+
+    @property
+    def variable_name(self) -> str:
+        """FMI variable name."""
+        return self.name or self.symbol.name
 
 
 @dataclass(frozen=True)
@@ -428,17 +441,20 @@ def _validate(spec: SwitchedModelSpec) -> None:
 
 def _validate_variables(spec: SwitchedModelSpec, claims: _Claims) -> None:
     """Parameters, inputs, states and outputs: names, symbols, start values, nominals."""
-    ranged = [("parameter", p) for p in spec.parameters] + [("input", u) for u in spec.inputs]
-    for role, v in ranged:
-        what = f"{role} {v.variable_name!r}"
-        claims.name(v.variable_name, what)
-        claims.symbol(v.symbol, what)
-        if not math.isfinite(v.start) or not _in_range(
-            v.start, v.lower, v.upper, v.lower_open, v.upper_open
+    for p in spec.parameters:  # a Parameter checks its value itself
+        what = f"parameter {p.name!r}"
+        claims.name(p.name, what)
+        claims.symbol(p.symbol, what)
+    for u in spec.inputs:
+        what = f"input {u.variable_name!r}"
+        claims.name(u.variable_name, what)
+        claims.symbol(u.symbol, what)
+        if not math.isfinite(u.start) or not in_range(
+            u.start, u.lower, u.upper, u.lower_open, u.upper_open
         ):
             raise ValueError(
-                f"{what}: start value {v.start!r} is outside "
-                f"{_range_text(v.lower, v.upper, v.lower_open, v.upper_open, v.unit)}"
+                f"{what}: start value {u.start!r} is outside "
+                f"{range_text(u.lower, u.upper, u.lower_open, u.upper_open, u.unit)}"
             )
     for x in spec.states:
         what = f"state {x.variable_name!r}"
@@ -706,7 +722,7 @@ def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
     """
     table = VariableTable()
     for i, p in enumerate(spec.parameters):
-        table.parameter(i, p.variable_name, p.unit, p.description, p.start, p.lower, p.upper)
+        table.parameter(i, p.name, p.unit, p.description, p.value, p.lower, p.upper)
     for i, u in enumerate(spec.inputs):
         desc = u.description
         if u.sampled:
@@ -1327,43 +1343,60 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
 
     def check_parameter(self, variables: list[VariableInfo]) -> str:
         spec = self.spec
-        lines = [
-            "int model_check_parameter(int vr, double value, const char **message)",
-            "{",
-            "    switch (vr) {",
-        ]
-        bounded = {}
+        ranges = []
         for v in variables:
-            if v.role == "parameter":
-                bounded[v.value_reference] = spec.parameters[v.index]
-            elif v.role == "input":
-                bounded[v.value_reference] = spec.inputs[v.index]
-        for vr, item in bounded.items():
-            conditions = []
-            if math.isfinite(item.lower):
-                op = ">" if item.lower_open else ">="
-                conditions.append(f"value {op} {_c_double(item.lower)}")
-            if math.isfinite(item.upper):
-                op = "<" if item.upper_open else "<="
-                conditions.append(f"value {op} {_c_double(item.upper)}")
-            if not conditions:
-                continue
-            text = _range_text(item.lower, item.upper, item.lower_open, item.upper_open, item.unit)
-            lines.append(f"    case {vr}: /* {_c_comment(item.variable_name)} */")
-            lines.append(f"        if (!({' && '.join(conditions)})) {{")
-            lines.append(f"            *message = {_c_string(text)};")
-            lines.append("            return 1;")
-            lines.append("        }")
-            lines.append("        return 0;")
+            if v.role in ("parameter", "input"):
+                item = (spec.parameters if v.role == "parameter" else spec.inputs)[v.index]
+                bounds = (item.lower, item.upper, item.lower_open, item.upper_open)
+                ranges.append((v.value_reference, v.name, *bounds, item.unit))
+        return c_check_parameter(ranges)
+
+
+def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool, str]]) -> str:
+    """C: ``model_check_parameter`` (model.h), the range check of settable variables.
+
+    Parameters
+    ----------
+    ranges : sequence of tuple
+        ``(value reference, name, lower, upper, lower_open, upper_open, unit)`` of each
+        parameter and input; one without a finite bound is not checked.
+
+    Returns
+    -------
+    str
+        The C function; a refused value gets the range as text (`range_text`).
+    """
+    lines = [
+        "int model_check_parameter(int vr, double value, const char **message)",
+        "{",
+        "    switch (vr) {",
+    ]
+    for vr, name, lower, upper, lower_open, upper_open, unit in ranges:
+        conditions = []
+        if math.isfinite(lower):
+            conditions.append(f"value {'>' if lower_open else '>='} {_c_double(lower)}")
+        if math.isfinite(upper):
+            conditions.append(f"value {'<' if upper_open else '<='} {_c_double(upper)}")
+        if not conditions:
+            continue
+        text = range_text(lower, upper, lower_open, upper_open, unit)
         lines += [
-            "    default:",
-            "        (void)value;",
-            "        (void)message;",
+            f"    case {vr}: /* {_c_comment(name)} */",
+            f"        if (!({' && '.join(conditions)})) {{",
+            f"            *message = {_c_string(text)};",
+            "            return 1;",
+            "        }",
             "        return 0;",
-            "    }",
-            "}",
         ]
-        return "\n".join(lines) + "\n"
+    lines += [
+        "    default:",
+        "        (void)value;",
+        "        (void)message;",
+        "        return 0;",
+        "    }",
+        "}",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def generate_model_c(spec: SwitchedModelSpec, *, interface: Interface = "both") -> GeneratedModel:

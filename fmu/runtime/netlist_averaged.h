@@ -316,6 +316,17 @@ static void pwm_interval_tangent(double duty, double dduty, double period, doubl
 
 #define NSEED (NX + NIN)
 
+/* The full state X (zero where the FMU keeps no state) of the FMU's states x. */
+static void full_state(const double *x, double *X)
+{
+    int k;
+
+    memset(X, 0, sizeof(double) * NZ1(NXF));
+    for (k = 0; k < (int)(sizeof fmu_state_x / sizeof fmu_state_x[0]) && k < E0; k++) {
+        X[fmu_state_x[k]] = x[k];
+    }
+}
+
 /* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
  * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
  * (ns x NXF), dva, dia, dpa (ns x CC_NB). */
@@ -339,10 +350,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
     int k;
     int q;
 
-    memset(X, 0, sizeof X);
-    for (k = 0; k < (int)(sizeof fmu_state_x / sizeof fmu_state_x[0]) && k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     memset(Xa, 0, sizeof(double) * NZ1(NXF));
     memset(va, 0, sizeof(double) * CC_NB);
     memset(ia, 0, sizeof(double) * CC_NB);
@@ -450,9 +458,7 @@ static void average_powers(const double *Xa, const double *pa, double *I, double
     for (k = 0; k < CC_NB; k++) {
         ones[k] = 1.0; /* pa already holds the mean power v i of each branch */
     }
-    for (k = 0; k < NMOT; k++) {
-        I[k] = Xa[motor_state[k]];
-    }
+    motor_currents(Xa, I);
     branch_powers(pa, ones, P_rege, P_res, P_src, Pemf);
 }
 
@@ -497,55 +503,39 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         for (k = 0; k < E0; k++) {
             dx[k] = dX[fmu_state_x[k]];
         }
-        dx[E0] = P_rege;
-        dx[E0 + 1] = P_res + lt[1];
-        dx[E0 + 2] = P_src + lt[0];
-        dx[E0 + 3] = 0.0;
+        ledger_rates(P_rege, P_res, P_src, lt, dx);
     }
     if (y != NULL) {
-        const double P_loss = P_res + lt[1];
-        const double P_in = P_src + lt[0];
-        fill_outputs(p, u, X, I, Pemf, dirn, x, va, P_rege, P_loss, P_in, y);
+        fill_outputs(p, u, X, I, Pemf, dirn, x, va, P_rege, P_res + lt[1], P_src + lt[0], y);
     }
     return 0;
 }
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {
-    double X[NXF > 0 ? NXF : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
-    double es;
+    double X[NZ1(NXF)];
+    double I[NZ1(NMOT)];
     int k;
 
     (void)mode;
     (void)t;
-    memset(X, 0, sizeof X);
-    for (k = 0; k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     for (k = 0; k < NMOT; k++) {
         I[k] = 0.0;
-        Pemf[k] = 0.0;
     }
-    stored_energy(p, u, X, I, Pemf, 1.0, &es);
-    x[E0 + 3] = es;
+    store_initial_energy(p, u, X, I, x);
     return 0;
 }
 
 int model_event_indicators(const double *p, const double *u, const int *mode, double t,
                            const double *x, double *g)
 {
-    double X[NXF > 0 ? NXF : 1];
+    double X[NZ1(NXF)];
     double w;
-    int k;
 
     (void)p;
     (void)t;
-    memset(X, 0, sizeof X);
-    for (k = 0; k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     w = SHAFT_SPEED(u, X);
     g[0] = !IS_HELD(mode) && mode[MODE_DIR] == 1 ? w : 1.0;
     g[1] = !IS_HELD(mode) && mode[MODE_DIR] == 0 ? -w : 1.0;
@@ -590,12 +580,9 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     double g[NZI];
     int total = 0;
     int pass;
-    int k;
 
-    for (k = 0; k < model_n_switches; k++) {
-        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
-            return -2;
-        }
+    if (!modes_valid(mode)) {
+        return -2;
     }
     total += shaft_unpin(mode, x);
     for (pass = 0; pass < max_passes; pass++) {

@@ -55,6 +55,56 @@ static void branch_powers(const double *v, const double *i, double *P_rege, doub
     }
 }
 
+/* The motor currents I of the full state X. */
+static void motor_currents(const double *X, double *I)
+{
+    int k;
+
+    for (k = 0; k < NMOT; k++) {
+        I[k] = X[motor_state[k]];
+    }
+}
+
+/* The ledger rows of the derivatives: regenerated, lost and supplied power; the stored
+ * energy's row is 0 (it is a start value). */
+static void ledger_rates(double P_rege, double P_res, double P_src, const double *lt,
+                         double *dx)
+{
+    dx[E0] = P_rege;
+    dx[E0 + 1] = P_res + lt[1];
+    dx[E0 + 2] = P_src + lt[0];
+    dx[E0 + 3] = 0.0;
+}
+
+/* model_initialize: the stored energy at the start (no EMF power), of the full state X
+ * with motor currents I, into x. */
+static void store_initial_energy(const double *p, const double *u, const double *X,
+                                 const double *I, double *x)
+{
+    double Pemf[NZ1(NMOT)];
+    double es;
+    int k;
+
+    for (k = 0; k < NMOT; k++) {
+        Pemf[k] = 0.0;
+    }
+    stored_energy(p, u, X, I, Pemf, 1.0, &es);
+    x[E0 + 3] = es;
+}
+
+/* 1 if every switch is in one of its modes. */
+static int modes_valid(const int *mode)
+{
+    int k;
+
+    for (k = 0; k < model_n_switches; k++) {
+        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 /* A held shaft has speed exactly 0; a nonzero speed there was set by the importer (a
  * start value or a state it set): the shaft moves that way. Returns the mode changes. */
 static int shaft_unpin(int *mode, const double *x)

@@ -49,9 +49,7 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    for (j = 0; j < NMOT; j++) {
-        I[j] = X[motor_state[j]];
-    }
+    motor_currents(X, I);
     branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
     ledger_terms(p, u, X, I, Pemf, dirn, lt);
     if (dx != NULL) {
@@ -66,10 +64,7 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         if (IS_HELD(mode)) {
             dx[SHAFT_X] = 0.0; /* held by friction: no acceleration */
         }
-        dx[E0] = P_rege;
-        dx[E0 + 1] = P_res + lt[1];
-        dx[E0 + 2] = P_src + lt[0];
-        dx[E0 + 3] = 0.0;
+        ledger_rates(P_rege, P_res, P_src, lt, dx);
         if (NPM > 0) {
             double ys[NZ1(NYS)];
             sym_outputs(p, u, X, I, Pemf, dirn, ys);
@@ -79,28 +74,19 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         }
     }
     if (y != NULL) {
-        const double P_loss = P_res + lt[1];
-        const double P_in = P_src + lt[0];
-        fill_outputs(p, u, X, I, Pemf, dirn, x, ev.v, P_rege, P_loss, P_in, y);
+        fill_outputs(p, u, X, I, Pemf, dirn, x, ev.v, P_rege, P_res + lt[1], P_src + lt[0], y);
     }
     return 0;
 }
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
-    double es;
-    int j;
+    double I[NZ1(NMOT)];
 
     (void)mode;
     (void)t;
-    for (j = 0; j < NMOT; j++) {
-        I[j] = x[motor_state[j]];
-        Pemf[j] = 0.0;
-    }
-    stored_energy(p, u, x, I, Pemf, 1.0, &es);
-    x[E0 + 3] = es;
+    motor_currents(x, I);
+    store_initial_energy(p, u, x, I, x);
     return 0;
 }
 
@@ -161,10 +147,8 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     int flips;
     int k;
 
-    for (k = 0; k < model_n_switches; k++) {
-        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
-            return -2;
-        }
+    if (!modes_valid(mode)) {
+        return -2;
     }
     channel_duties(p, u, duty);
     for (k = 0; k < NCH; k++) {
@@ -261,9 +245,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    for (k = 0; k < NMOT; k++) {
-        I[k] = x[motor_state[k]];
-    }
+    motor_currents(x, I);
     branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
     circuit_jacobians(p, u, x, &J);
     link_jacobians(p, u, x, I, Pemf, dirn, &J);

@@ -6,93 +6,59 @@
 #include "linalg.h"
 #include "solver.h"
 
-/* Butcher tableau of Dormand & Prince (1980). */
-static const double C2 = 1.0 / 5.0;
-static const double C3 = 3.0 / 10.0;
-static const double C4 = 4.0 / 5.0;
-static const double C5 = 8.0 / 9.0;
+/* Butcher tableau of Dormand & Prince (1980): the nodes C, the stage rows A (row s weighs
+ * k[0..s-1] for stage s; the last row holds the fifth-order weights, so that stage 6 is
+ * the new point and its slope the first of the next step: FSAL) and the fifth- minus
+ * fourth-order weights E. */
+#define RK_STAGES 7
+static const double C[RK_STAGES] = {0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0};
+static const double A[RK_STAGES][RK_STAGES - 1] = {
+    {0.0},
+    {1.0 / 5.0},
+    {3.0 / 40.0, 9.0 / 40.0},
+    {44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0},
+    {19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0},
+    {9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0},
+    {35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0},
+};
+static const double E[RK_STAGES] = {71.0 / 57600.0,      0.0,          -71.0 / 16695.0,
+                                    71.0 / 1920.0,       -17253.0 / 339200.0,
+                                    22.0 / 525.0,        -1.0 / 40.0};
 
-static const double A21 = 1.0 / 5.0;
-static const double A31 = 3.0 / 40.0;
-static const double A32 = 9.0 / 40.0;
-static const double A41 = 44.0 / 45.0;
-static const double A42 = -56.0 / 15.0;
-static const double A43 = 32.0 / 9.0;
-static const double A51 = 19372.0 / 6561.0;
-static const double A52 = -25360.0 / 2187.0;
-static const double A53 = 64448.0 / 6561.0;
-static const double A54 = -212.0 / 729.0;
-static const double A61 = 9017.0 / 3168.0;
-static const double A62 = -355.0 / 33.0;
-static const double A63 = 46732.0 / 5247.0;
-static const double A64 = 49.0 / 176.0;
-static const double A65 = -5103.0 / 18656.0;
+/* sum_j w[j] k[j][i] over the nonzero weights, in stage order. */
+static double weighted(const double *w, int stages, double *const *k, int i)
+{
+    double sum = 0.0;
+    int j;
 
-/* Fifth-order weights (also the last stage row: FSAL). */
-static const double B1 = 35.0 / 384.0;
-static const double B3 = 500.0 / 1113.0;
-static const double B4 = 125.0 / 192.0;
-static const double B5 = -2187.0 / 6784.0;
-static const double B6 = 11.0 / 84.0;
-
-/* Fifth- minus fourth-order weights. */
-static const double E1 = 71.0 / 57600.0;
-static const double E3 = -71.0 / 16695.0;
-static const double E4 = 71.0 / 1920.0;
-static const double E5 = -17253.0 / 339200.0;
-static const double E6 = 22.0 / 525.0;
-static const double E7 = -1.0 / 40.0;
+    for (j = 0; j < stages; j++) {
+        if (w[j] != 0.0) {
+            sum += w[j] * k[j][i];
+        }
+    }
+    return sum;
+}
 
 int cosim_rk_step(CosimRhs f, void *context, CosimRkWork *work, double t, const double *x,
                   double h, double *x_new, double *error)
 {
     const int n = work->n;
     double **k = work->k;
-    double *s = work->stage;
+    int stage;
     int i;
     int rc;
 
-    for (i = 0; i < n; i++) {
-        s[i] = x[i] + h * A21 * k[0][i];
-    }
-    if ((rc = f(context, t + C2 * h, s, k[1])) != 0) {
-        return rc;
-    }
-    for (i = 0; i < n; i++) {
-        s[i] = x[i] + h * (A31 * k[0][i] + A32 * k[1][i]);
-    }
-    if ((rc = f(context, t + C3 * h, s, k[2])) != 0) {
-        return rc;
+    for (stage = 1; stage < RK_STAGES; stage++) {
+        double *point = stage == RK_STAGES - 1 ? x_new : work->stage;
+        for (i = 0; i < n; i++) {
+            point[i] = x[i] + h * weighted(A[stage], stage, k, i);
+        }
+        if ((rc = f(context, t + C[stage] * h, point, k[stage])) != 0) {
+            return rc;
+        }
     }
     for (i = 0; i < n; i++) {
-        s[i] = x[i] + h * (A41 * k[0][i] + A42 * k[1][i] + A43 * k[2][i]);
-    }
-    if ((rc = f(context, t + C4 * h, s, k[3])) != 0) {
-        return rc;
-    }
-    for (i = 0; i < n; i++) {
-        s[i] = x[i] + h * (A51 * k[0][i] + A52 * k[1][i] + A53 * k[2][i] + A54 * k[3][i]);
-    }
-    if ((rc = f(context, t + C5 * h, s, k[4])) != 0) {
-        return rc;
-    }
-    for (i = 0; i < n; i++) {
-        s[i] = x[i] + h * (A61 * k[0][i] + A62 * k[1][i] + A63 * k[2][i] + A64 * k[3][i]
-                           + A65 * k[4][i]);
-    }
-    if ((rc = f(context, t + h, s, k[5])) != 0) {
-        return rc;
-    }
-    for (i = 0; i < n; i++) {
-        x_new[i] = x[i] + h * (B1 * k[0][i] + B3 * k[2][i] + B4 * k[3][i] + B5 * k[4][i]
-                               + B6 * k[5][i]);
-    }
-    if ((rc = f(context, t + h, x_new, k[6])) != 0) {
-        return rc;
-    }
-    for (i = 0; i < n; i++) {
-        error[i] = h * (E1 * k[0][i] + E3 * k[2][i] + E4 * k[3][i] + E5 * k[4][i]
-                        + E6 * k[5][i] + E7 * k[6][i]);
+        error[i] = h * weighted(E, RK_STAGES, k, i);
     }
     return 0;
 }

@@ -31,39 +31,43 @@ static void emit(CosimInstance *inst, CosimStatus status, const char *category,
     inst->logger(inst->logger_environment, inst->name, status, category, message);
 }
 
+/* Logs at `status` if the instance logs that kind of message (events only with logging
+ * on); the category is the FMI one of the status. */
+static void log_at(CosimInstance *inst, CosimStatus status, const char *format, va_list args)
+{
+    if (inst == NULL) {
+        return;
+    }
+    if (status == COSIM_OK && inst->logging_on && inst->log_events) {
+        emit(inst, status, "logEvents", format, args);
+    } else if (status == COSIM_WARNING && inst->log_warnings) {
+        emit(inst, status, "logStatusWarning", format, args);
+    } else if (status == COSIM_ERROR && inst->log_errors) {
+        emit(inst, status, "logStatusError", format, args);
+    }
+}
+
 void cosim_log_event(CosimInstance *inst, const char *format, ...)
 {
     va_list args;
-
-    if (inst == NULL || !inst->logging_on || !inst->log_events) {
-        return;
-    }
     va_start(args, format);
-    emit(inst, COSIM_OK, "logEvents", format, args);
+    log_at(inst, COSIM_OK, format, args);
     va_end(args);
 }
 
 void cosim_log_warning(CosimInstance *inst, const char *format, ...)
 {
     va_list args;
-
-    if (inst == NULL || !inst->log_warnings) {
-        return;
-    }
     va_start(args, format);
-    emit(inst, COSIM_WARNING, "logStatusWarning", format, args);
+    log_at(inst, COSIM_WARNING, format, args);
     va_end(args);
 }
 
 CosimStatus cosim_log_error(CosimInstance *inst, const char *format, ...)
 {
     va_list args;
-
-    if (inst == NULL || !inst->log_errors) {
-        return COSIM_ERROR;
-    }
     va_start(args, format);
-    emit(inst, COSIM_ERROR, "logStatusError", format, args);
+    log_at(inst, COSIM_ERROR, format, args);
     va_end(args);
     return COSIM_ERROR;
 }
@@ -75,42 +79,38 @@ CosimStatus cosim_fail(CosimInstance *inst)
     return COSIM_ERROR;
 }
 
+/* The states of the state machine, in their order, and their names. */
+static const int ALL_STATES[] = {COSIM_STATE_INSTANTIATED, COSIM_STATE_INITIALIZATION,
+                                 COSIM_STATE_EVENT,        COSIM_STATE_CONTINUOUS,
+                                 COSIM_STATE_STEP,         COSIM_STATE_TERMINATED,
+                                 COSIM_STATE_ERROR};
+static const char *const STATE_NAMES[] = {"Instantiated", "Initialization Mode", "Event Mode",
+                                          "Continuous-Time Mode", "Step Mode", "Terminated",
+                                          "Error"};
+#define N_STATES ((int)(sizeof ALL_STATES / sizeof ALL_STATES[0]))
+
 const char *cosim_state_name(int state)
 {
-    switch (state) {
-    case COSIM_STATE_INSTANTIATED:
-        return "Instantiated";
-    case COSIM_STATE_INITIALIZATION:
-        return "Initialization Mode";
-    case COSIM_STATE_EVENT:
-        return "Event Mode";
-    case COSIM_STATE_CONTINUOUS:
-        return "Continuous-Time Mode";
-    case COSIM_STATE_STEP:
-        return "Step Mode";
-    case COSIM_STATE_TERMINATED:
-        return "Terminated";
-    case COSIM_STATE_ERROR:
-        return "Error";
-    default:
-        return "unknown";
+    int i;
+
+    for (i = 0; i < N_STATES; i++) {
+        if (ALL_STATES[i] == state) {
+            return STATE_NAMES[i];
+        }
     }
+    return "unknown";
 }
 
 void cosim_describe_states(int states, char *buffer, size_t size)
 {
-    static const int all[] = {COSIM_STATE_INSTANTIATED, COSIM_STATE_INITIALIZATION,
-                              COSIM_STATE_EVENT,        COSIM_STATE_CONTINUOUS,
-                              COSIM_STATE_STEP,         COSIM_STATE_TERMINATED,
-                              COSIM_STATE_ERROR};
     size_t used = 0;
-    size_t i;
+    int i;
 
     buffer[0] = '\0';
-    for (i = 0; i < sizeof all / sizeof all[0]; i++) {
-        if (states & all[i]) {
+    for (i = 0; i < N_STATES; i++) {
+        if (states & ALL_STATES[i]) {
             int written = snprintf(buffer + used, size - used, "%s%s", used ? ", " : "",
-                                   cosim_state_name(all[i]));
+                                   STATE_NAMES[i]);
             if (written < 0 || (size_t)written >= size - used) {
                 return;
             }

@@ -36,6 +36,23 @@ int cosim_is_fmi3_cs(const CosimInstance *inst)
     return inst->interface_type == COSIM_CO_SIMULATION && inst->fmi_version == 3;
 }
 
+/* 1 if a Model Exchange call is allowed now (in one of `states`), else 0 (logged). */
+static int me_call(CosimInstance *inst, const char *function, int states)
+{
+    return cosim_allowed(inst, function, states)
+           && cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE);
+}
+
+/* me_call, and the vector argument `array` has the length `expected`. */
+static int me_vector_call(CosimInstance *inst, const char *function, int states,
+                          const char *length_name, size_t n, int expected,
+                          const char *array_name, const void *array)
+{
+    return me_call(inst, function, states)
+           && cosim_check_length(inst, function, length_name, n, expected)
+           && !cosim_null_array(inst, function, array_name, array, n);
+}
+
 CosimStatus cosim_enter_event_mode(CosimInstance *inst, const char *function)
 {
     if (cosim_is_fmi3_cs(inst)) {
@@ -49,8 +66,7 @@ CosimStatus cosim_enter_event_mode(CosimInstance *inst, const char *function)
         cosim_log_event(inst, "t = %.17g: Event Mode entered", inst->time);
         return COSIM_OK;
     }
-    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+    if (!me_call(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)) {
         return COSIM_ERROR;
     }
     inst->state = COSIM_STATE_EVENT;
@@ -116,8 +132,7 @@ CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *functi
 
 CosimStatus cosim_enter_continuous_time_mode(CosimInstance *inst, const char *function)
 {
-    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+    if (!me_call(inst, function, COSIM_STATE_EVENT)) {
         return COSIM_ERROR;
     }
     inst->state = COSIM_STATE_CONTINUOUS;
@@ -127,8 +142,7 @@ CosimStatus cosim_enter_continuous_time_mode(CosimInstance *inst, const char *fu
 CosimStatus cosim_completed_integrator_step(CosimInstance *inst, const char *function,
                                             int *enter_event_mode, int *terminate_simulation)
 {
-    if (!cosim_allowed(inst, function, COSIM_STATE_CONTINUOUS)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+    if (!me_call(inst, function, COSIM_STATE_CONTINUOUS)) {
         return COSIM_ERROR;
     }
     if (enter_event_mode == NULL || terminate_simulation == NULL) {
@@ -141,8 +155,7 @@ CosimStatus cosim_completed_integrator_step(CosimInstance *inst, const char *fun
 
 CosimStatus cosim_set_time(CosimInstance *inst, const char *function, double time)
 {
-    if (!cosim_allowed(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)) {
+    if (!me_call(inst, function, COSIM_STATE_EVENT | COSIM_STATE_CONTINUOUS)) {
         return COSIM_ERROR;
     }
     if (!isfinite(time)) {
@@ -157,10 +170,8 @@ CosimStatus cosim_set_continuous_states(CosimInstance *inst, const char *functio
 {
     size_t i;
 
-    if (!cosim_allowed(inst, function, COSIM_STATE_CONTINUOUS)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
-        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
-        || cosim_null_array(inst, function, "x[]", x, nx)) {
+    if (!me_vector_call(inst, function, COSIM_STATE_CONTINUOUS, "nx", nx, model_n_states,
+                        "x[]", x)) {
         return COSIM_ERROR;
     }
     for (i = 0; i < nx; i++) {
@@ -173,65 +184,59 @@ CosimStatus cosim_set_continuous_states(CosimInstance *inst, const char *functio
     return COSIM_OK;
 }
 
-CosimStatus cosim_get_continuous_states(CosimInstance *inst, const char *function, double x[],
-                                        size_t nx)
+/* A copy of `source` (the states or their nominals) into the importer's x[]. */
+static CosimStatus copy_out_states(CosimInstance *inst, const char *function,
+                                   const char *array_name, double x[], size_t nx,
+                                   const double *source)
 {
-    if (!cosim_allowed(inst, function, ME_QUERY)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
-        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
-        || cosim_null_array(inst, function, "x[]", x, nx)) {
+    if (!me_vector_call(inst, function, ME_QUERY, "nx", nx, model_n_states, array_name, x)) {
         return COSIM_ERROR;
     }
     if (nx > 0) {
-        memcpy(x, inst->x, nx * sizeof(double));
+        memcpy(x, source, nx * sizeof(double));
     }
     return COSIM_OK;
+}
+
+/* The derivatives (indicators = 0) or the event indicators (1) at the current point. */
+static CosimStatus point_values(CosimInstance *inst, const char *function, int indicators,
+                                double values[], size_t n)
+{
+    if (!me_vector_call(inst, function, ME_QUERY, indicators ? "nz" : "nx", n,
+                        indicators ? model_n_indicators : model_n_states,
+                        indicators ? "eventIndicators[]" : "derivatives[]", values)) {
+        return COSIM_ERROR;
+    }
+    if (n == 0) {
+        return COSIM_OK;
+    }
+    cosim_prepare_initial_values(inst);
+    if (indicators) {
+        return cosim_indicators_at(inst, function, inst->time, inst->x, values);
+    }
+    return cosim_derivatives_at(inst, function, inst->time, inst->x, values);
+}
+
+CosimStatus cosim_get_continuous_states(CosimInstance *inst, const char *function, double x[],
+                                        size_t nx)
+{
+    return copy_out_states(inst, function, "x[]", x, nx, inst->x);
 }
 
 CosimStatus cosim_get_derivatives(CosimInstance *inst, const char *function, double dx[],
                                   size_t nx)
 {
-    if (!cosim_allowed(inst, function, ME_QUERY)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
-        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
-        || cosim_null_array(inst, function, "derivatives[]", dx, nx)) {
-        return COSIM_ERROR;
-    }
-    if (nx == 0) {
-        return COSIM_OK;
-    }
-    cosim_prepare_initial_values(inst);
-    return cosim_derivatives_at(inst, function, inst->time, inst->x, dx);
+    return point_values(inst, function, 0, dx, nx);
 }
 
 CosimStatus cosim_get_event_indicators(CosimInstance *inst, const char *function, double z[],
                                        size_t nz)
 {
-    if (!cosim_allowed(inst, function, ME_QUERY)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
-        || !cosim_check_length(inst, function, "nz", nz, model_n_indicators)
-        || cosim_null_array(inst, function, "eventIndicators[]", z, nz)) {
-        return COSIM_ERROR;
-    }
-    if (nz == 0) {
-        return COSIM_OK;
-    }
-    cosim_prepare_initial_values(inst);
-    return cosim_indicators_at(inst, function, inst->time, inst->x, z);
+    return point_values(inst, function, 1, z, nz);
 }
 
 CosimStatus cosim_get_nominals(CosimInstance *inst, const char *function, double nominals[],
                                size_t nx)
 {
-    if (!cosim_allowed(inst, function, ME_QUERY)
-        || !cosim_require_interface(inst, function, COSIM_MODEL_EXCHANGE)
-        || !cosim_check_length(inst, function, "nx", nx, model_n_states)
-        || cosim_null_array(inst, function, "nominals[]", nominals, nx)) {
-        return COSIM_ERROR;
-    }
-    if (nx > 0) {
-        memcpy(nominals, model_state_nominals, nx * sizeof(double));
-    }
-    return COSIM_OK;
+    return copy_out_states(inst, function, "nominals[]", nominals, nx, model_state_nominals);
 }
-

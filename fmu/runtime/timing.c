@@ -13,11 +13,17 @@ double cosim_time_tolerance(double t)
     return 1e-12 * (1.0 + fabs(t));
 }
 
-/* Clip the on/off offsets into the period; returns 0 if the gate never changes. */
+/* Clip the on/off offsets into the period; returns 0 if the gate never changes (its
+ * value is then *constant_value; 0 for a period that is not positive and finite). */
 static int normalize_pulse(double period, double *on, double *off, int *constant_value)
 {
     double a = *on;
     double b = *off;
+
+    if (!(period > 0.0) || !isfinite(period)) {
+        *constant_value = 0;
+        return 0;
+    }
     if (!(a > 0.0)) {
         a = 0.0;
     }
@@ -50,9 +56,6 @@ int cosim_pwm_gate(double t, double period, double phase, double on, double off)
     double k;
     double s;
 
-    if (!(period > 0.0) || !isfinite(period)) {
-        return 0;
-    }
     if (!normalize_pulse(period, &on, &off, &constant_value)) {
         return constant_value;
     }
@@ -74,9 +77,6 @@ double cosim_pwm_next_edge(double t, double period, double phase, double on, dou
     double k;
     int j;
 
-    if (!(period > 0.0) || !isfinite(period)) {
-        return INFINITY;
-    }
     if (!normalize_pulse(period, &on, &off, &constant_value)) {
         return INFINITY;
     }

@@ -33,26 +33,15 @@ const ModelVariable *cosim_find_variable(unsigned int vr)
 
 const char *cosim_role_name(ModelRole role)
 {
-    switch (role) {
-    case MODEL_ROLE_TIME:
-        return "independent variable";
-    case MODEL_ROLE_PARAMETER:
-        return "parameter";
-    case MODEL_ROLE_INPUT:
-        return "input";
-    case MODEL_ROLE_OUTPUT:
-        return "output";
-    case MODEL_ROLE_STATE:
-        return "state";
-    case MODEL_ROLE_DERIVATIVE:
-        return "state derivative";
-    case MODEL_ROLE_INDICATOR:
-        return "event indicator";
-    case MODEL_ROLE_MODE:
-        return "discrete mode";
-    default:
+    /* in the order of ModelRole (model.h) */
+    static const char *const names[] = {"independent variable", "parameter", "input",
+                                        "output", "state", "state derivative",
+                                        "event indicator", "discrete mode"};
+
+    if ((int)role < 0 || (int)role >= (int)(sizeof names / sizeof names[0])) {
         return "variable";
     }
+    return names[role];
 }
 
 static const char *type_name(CosimInstance *inst, ModelType type)
@@ -150,12 +139,33 @@ static int get_allowed(CosimInstance *inst, const char *function, const unsigned
     return 1;
 }
 
+/* The derived values a role reads (state derivatives, outputs, event indicators) at the
+ * current point, computed once per call of cosim_get_real (*computed marks it). */
+static const double *derived(CosimInstance *inst, const char *function, ModelRole role,
+                             int *computed, CosimStatus *status)
+{
+    double *values = role == MODEL_ROLE_DERIVATIVE ? inst->dx
+                     : role == MODEL_ROLE_OUTPUT   ? inst->y
+                                                   : inst->z;
+
+    *status = COSIM_OK;
+    if (!*computed) {
+        if (role == MODEL_ROLE_DERIVATIVE) {
+            *status = cosim_derivatives_at(inst, function, inst->time, inst->x, values);
+        } else if (role == MODEL_ROLE_OUTPUT) {
+            *status = cosim_outputs_now(inst, function);
+        } else {
+            *status = cosim_indicators_at(inst, function, inst->time, inst->x, values);
+        }
+        *computed = *status == COSIM_OK;
+    }
+    return *status == COSIM_OK ? values : NULL;
+}
+
 CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsigned int vr[],
                            size_t nvr, double values[])
 {
-    int have_dx = 0;
-    int have_y = 0;
-    int have_z = 0;
+    int computed[MODEL_ROLE_MODE + 1] = {0};
     size_t i;
     CosimStatus status;
 
@@ -164,6 +174,7 @@ CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsi
     }
     for (i = 0; i < nvr; i++) {
         const ModelVariable *v = cosim_find_variable(vr[i]);
+        const double *source;
         switch (v->role) {
         case MODEL_ROLE_TIME:
             values[i] = inst->time;
@@ -178,34 +189,13 @@ CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsi
             values[i] = inst->x[v->index];
             break;
         case MODEL_ROLE_DERIVATIVE:
-            if (!have_dx) {
-                status = cosim_derivatives_at(inst, function, inst->time, inst->x, inst->dx);
-                if (status != COSIM_OK) {
-                    return status;
-                }
-                have_dx = 1;
-            }
-            values[i] = inst->dx[v->index];
-            break;
         case MODEL_ROLE_OUTPUT:
-            if (!have_y) {
-                status = cosim_outputs_now(inst, function);
-                if (status != COSIM_OK) {
-                    return status;
-                }
-                have_y = 1;
-            }
-            values[i] = inst->y[v->index];
-            break;
         case MODEL_ROLE_INDICATOR:
-            if (!have_z) {
-                status = cosim_indicators_at(inst, function, inst->time, inst->x, inst->z);
-                if (status != COSIM_OK) {
-                    return status;
-                }
-                have_z = 1;
+            source = derived(inst, function, v->role, &computed[v->role], &status);
+            if (source == NULL) {
+                return status;
             }
-            values[i] = inst->z[v->index];
+            values[i] = source[v->index];
             break;
         default:
             return cosim_log_error(inst, "%s: value reference %u cannot be read", function,

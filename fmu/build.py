@@ -240,16 +240,10 @@ def build_generated_fmu(
     ----------
     model : cosim.fmu.export.ExportedModel
         Name, C code, token, variables and description of the model.
-    path : path-like
-        The ``.fmu`` to write, or an existing folder.
-    fmi_version : {"2.0", "3.0"}
-        FMI version.
-    interface : {"me", "cs", "both"}
-        Declared interfaces.
+    path, fmi_version, interface, cc
+        As for `build_fmu`.
     headers : sequence of str
         Further headers of ``runtime/`` the model file includes.
-    cc : str, optional
-        C compiler; by default ``$CC``, else ``gcc`` (`cosim.codegen.c_compiler`).
 
     Returns
     -------

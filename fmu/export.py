@@ -637,32 +637,24 @@ def generate_system_model(
     metadata and token). They share the namespace ``g``: each reads what earlier ones set.
     """
     d = _Design(system, fidelity, kind)
-    mech = d.mechanics()
-    switched = fidelity == "switched"
     circuit = d.circuit
-    branches = circuit.branches
-    nb, nv = len(branches), len(circuit.free_nodes)
-    nch = len(d.channels)
-    nd = len(d.diode_branches)
-    nmot = len(d.motors)
-    name = f"{system.name}_{kind}_{fidelity}"
-    symbols = d.symbols
     g = SimpleNamespace(
-        branches=branches,
+        branches=circuit.branches,
         circuit=circuit,
         d=d,
         fidelity=fidelity,
         interface=interface,
         kind=kind,
-        mech=mech,
-        name=name,
-        nb=nb,
-        nch=nch,
-        nd=nd,
-        nmot=nmot,
-        nv=nv,
-        switched=switched,
-        symbols=symbols,
+        mech=d.mechanics(),
+        name=f"{system.name}_{kind}_{fidelity}",
+        # sizes: branches, free nodes, PWM channels, diodes, motors
+        nb=len(circuit.branches),
+        nv=len(circuit.free_nodes),
+        nch=len(d.channels),
+        nd=len(d.diode_branches),
+        nmot=len(d.motors),
+        switched=fidelity == "switched",
+        symbols=d.symbols,
         system=system,
     )
     _declare_parameters_and_inputs(g)

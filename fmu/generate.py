@@ -143,7 +143,23 @@ def Parameter(
 
 
 @dataclass(frozen=True)
-class Input:
+class _Variable:
+    """What inputs and states share: symbol, start value, unit, description; the subclass
+    adds its fields and ``name`` (the FMI variable name, default: the symbol name)."""
+
+    symbol: sp.Symbol
+    start: float
+    unit: str = ""
+    description: str = ""
+
+    @property
+    def variable_name(self) -> str:
+        """FMI variable name."""
+        return self.name or self.symbol.name  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class Input(_Variable):
     """A continuous input (``causality="input"``).
 
     Parameters
@@ -156,10 +172,6 @@ class Input:
         each period start). PWM gate timing may depend on sampled inputs only.
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
     lower: float = -math.inf
     upper: float = math.inf
     lower_open: bool = False
@@ -167,14 +179,9 @@ class Input:
     name: str | None = None
     sampled: bool = False
 
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
-
 
 @dataclass(frozen=True)
-class State:
+class State(_Variable):
     """A continuous state (local variable with a ``der(...)`` companion).
 
     Parameters
@@ -191,17 +198,8 @@ class State:
         FMI variable name (default: the symbol name).
     """
 
-    symbol: sp.Symbol
-    start: float
-    unit: str = ""
-    description: str = ""
     nominal: float = 1.0
     name: str | None = None
-
-    @property
-    def variable_name(self) -> str:
-        """FMI variable name."""
-        return self.name or self.symbol.name
 
 
 @dataclass(frozen=True)

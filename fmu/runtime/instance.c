@@ -420,14 +420,108 @@ void cosim_prepare_initial_values(CosimInstance *inst)
 /* life cycle                                                                           */
 /* ==================================================================================== */
 
-static double *alloc_doubles(CosimInstance *inst, int n)
+/* Work arrays of at least one element; a failed allocation clears *ok. */
+static double *alloc_doubles(CosimInstance *inst, int n, int *ok)
 {
-    return (double *)inst->allocate((size_t)(n > 0 ? n : 1), sizeof(double));
+    double *a = (double *)inst->allocate((size_t)(n > 0 ? n : 1), sizeof(double));
+    *ok = *ok && a != NULL;
+    return a;
 }
 
-static int *alloc_ints(CosimInstance *inst, int n)
+static int *alloc_ints(CosimInstance *inst, int n, int *ok)
 {
-    return (int *)inst->allocate((size_t)(n > 0 ? n : 1), sizeof(int));
+    int *a = (int *)inst->allocate((size_t)(n > 0 ? n : 1), sizeof(int));
+    *ok = *ok && a != NULL;
+    return a;
+}
+
+/* The instance's arrays (the state and the work arrays); 0 if one could not be had. */
+static int allocate_arrays(CosimInstance *inst)
+{
+    const int nx = model_n_states;
+    const int nu = model_n_inputs;
+    const int ny = model_n_outputs;
+    const int nz = model_n_indicators;
+    const int ns = model_n_switches;
+    int ok = 1;
+    int i;
+
+    /* The model's workspace follows the parameters in the same block (model.h). */
+    inst->p = alloc_doubles(inst, model_n_params + model_workspace_doubles, &ok);
+    inst->u_set = alloc_doubles(inst, nu, &ok);
+    inst->u = alloc_doubles(inst, nu, &ok);
+    inst->x = alloc_doubles(inst, nx, &ok);
+    inst->pm = alloc_doubles(inst, PM_DOUBLES, &ok);
+    inst->mode = alloc_ints(inst, ns, &ok);
+    inst->dx = alloc_doubles(inst, nx, &ok);
+    inst->y = alloc_doubles(inst, ny, &ok);
+    inst->g = alloc_doubles(inst, nz, &ok);
+    inst->z = alloc_doubles(inst, nz, &ok);
+    inst->band = alloc_doubles(inst, nz, &ok);
+    inst->hysteresis = alloc_doubles(inst, nz, &ok);
+    inst->atol = alloc_doubles(inst, nx, &ok);
+    inst->x_trial = alloc_doubles(inst, nx, &ok);
+    inst->x_error = alloc_doubles(inst, nx, &ok);
+    inst->x_event = alloc_doubles(inst, nx, &ok);
+    inst->x_settle = alloc_doubles(inst, nx, &ok);
+    inst->z_start = alloc_doubles(inst, nz, &ok);
+    inst->z_end = alloc_doubles(inst, nz, &ok);
+    inst->crossed = alloc_ints(inst, ns > nz ? ns : nz, &ok);
+    inst->jac_fx = alloc_doubles(inst, nx * nx, &ok);
+    inst->jac_fu = alloc_doubles(inst, nx * nu, &ok);
+    inst->jac_yx = alloc_doubles(inst, ny * nx, &ok);
+    inst->jac_yu = alloc_doubles(inst, ny * nu, &ok);
+    inst->rk.n = nx;
+    for (i = 0; i < 7; i++) {
+        inst->rk.k[i] = alloc_doubles(inst, nx, &ok);
+    }
+    inst->rk.stage = alloc_doubles(inst, nx, &ok);
+    inst->ros.n = nx;
+    inst->ros.W = alloc_doubles(inst, nx * nx, &ok);
+    inst->ros.pivot = alloc_ints(inst, nx, &ok);
+    inst->ros.k1 = alloc_doubles(inst, nx, &ok);
+    inst->ros.k2 = alloc_doubles(inst, nx, &ok);
+    inst->ros.k3 = alloc_doubles(inst, nx, &ok);
+    inst->ros.f1 = alloc_doubles(inst, nx, &ok);
+    inst->ros.f2 = alloc_doubles(inst, nx, &ok);
+    inst->ros.stage = alloc_doubles(inst, nx, &ok);
+    return ok;
+}
+
+/* The checks before an instance is made: name, token, interface, variable table. Logs
+ * through `probe` and returns 0 on the first that fails. */
+static int instantiation_allowed(CosimInstance *probe, const char *function,
+                                 const char *instance_name, CosimInterface interface_type,
+                                 const char *token)
+{
+    int i;
+
+    if (instance_name == NULL || instance_name[0] == '\0') {
+        cosim_log_error(probe, "%s: the instance name must be a non-empty string", function);
+        return 0;
+    }
+    if (token == NULL || strcmp(token, model_instantiation_token) != 0) {
+        cosim_log_error(probe, "%s: instantiation token '%s' does not match the model's '%s' "
+                        "(modelDescription.xml and binary from different builds?)", function,
+                        token != NULL ? token : "(null)", model_instantiation_token);
+        return 0;
+    }
+    if (interface_type == COSIM_MODEL_EXCHANGE && !model_provides_model_exchange) {
+        cosim_log_error(probe, "%s: this FMU does not provide Model Exchange", function);
+        return 0;
+    }
+    if (interface_type == COSIM_CO_SIMULATION && !model_provides_co_simulation) {
+        cosim_log_error(probe, "%s: this FMU does not provide Co-Simulation", function);
+        return 0;
+    }
+    for (i = 0; i < model_n_variables; i++) {
+        if (model_variables[i].value_reference != (unsigned int)i) {
+            cosim_log_error(probe, "%s: corrupt model: variable table not ordered by value "
+                            "reference at entry %d", function, i);
+            return 0;
+        }
+    }
+    return 1;
 }
 
 CosimInstance *cosim_instantiate(const char *function, const char *instance_name,
@@ -437,11 +531,8 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
 {
     CosimInstance probe;
     CosimInstance *inst;
-    const int nx = model_n_states;
-    const int nu = model_n_inputs;
-    const int ny = model_n_outputs;
     const int nz = model_n_indicators;
-    const int ns = model_n_switches;
+    int arrays_ok;
     int i;
 
     /* A stack instance to log through before allocation succeeded. */
@@ -456,30 +547,8 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         allocate = calloc;
         release = free;
     }
-    if (instance_name == NULL || instance_name[0] == '\0') {
-        cosim_log_error(&probe, "%s: the instance name must be a non-empty string", function);
+    if (!instantiation_allowed(&probe, function, instance_name, interface_type, token)) {
         return NULL;
-    }
-    if (token == NULL || strcmp(token, model_instantiation_token) != 0) {
-        cosim_log_error(&probe, "%s: instantiation token '%s' does not match the model's '%s' "
-                        "(modelDescription.xml and binary from different builds?)", function,
-                        token != NULL ? token : "(null)", model_instantiation_token);
-        return NULL;
-    }
-    if (interface_type == COSIM_MODEL_EXCHANGE && !model_provides_model_exchange) {
-        cosim_log_error(&probe, "%s: this FMU does not provide Model Exchange", function);
-        return NULL;
-    }
-    if (interface_type == COSIM_CO_SIMULATION && !model_provides_co_simulation) {
-        cosim_log_error(&probe, "%s: this FMU does not provide Co-Simulation", function);
-        return NULL;
-    }
-    for (i = 0; i < model_n_variables; i++) {
-        if (model_variables[i].value_reference != (unsigned int)i) {
-            cosim_log_error(&probe, "%s: corrupt model: variable table not ordered by value "
-                            "reference at entry %d", function, i);
-            return NULL;
-        }
     }
 
     inst = (CosimInstance *)allocate(1, sizeof(CosimInstance));
@@ -503,46 +572,8 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
     if (inst->name != NULL) {
         memcpy(inst->name, instance_name, strlen(instance_name) + 1);
     }
+    arrays_ok = allocate_arrays(inst);
 
-    /* The model's workspace follows the parameters in the same block (model.h). */
-    inst->p = alloc_doubles(inst, model_n_params + model_workspace_doubles);
-    inst->u_set = alloc_doubles(inst, nu);
-    inst->u = alloc_doubles(inst, nu);
-    inst->x = alloc_doubles(inst, nx);
-    inst->pm = alloc_doubles(inst, PM_DOUBLES);
-    inst->mode = alloc_ints(inst, ns);
-    inst->dx = alloc_doubles(inst, nx);
-    inst->y = alloc_doubles(inst, ny);
-    inst->g = alloc_doubles(inst, nz);
-    inst->z = alloc_doubles(inst, nz);
-    inst->band = alloc_doubles(inst, nz);
-    inst->hysteresis = alloc_doubles(inst, nz);
-    inst->atol = alloc_doubles(inst, nx);
-    inst->x_trial = alloc_doubles(inst, nx);
-    inst->x_error = alloc_doubles(inst, nx);
-    inst->x_event = alloc_doubles(inst, nx);
-    inst->x_settle = alloc_doubles(inst, nx);
-    inst->z_start = alloc_doubles(inst, nz);
-    inst->z_end = alloc_doubles(inst, nz);
-    inst->crossed = alloc_ints(inst, ns > nz ? ns : nz);
-    inst->jac_fx = alloc_doubles(inst, nx * nx);
-    inst->jac_fu = alloc_doubles(inst, nx * nu);
-    inst->jac_yx = alloc_doubles(inst, ny * nx);
-    inst->jac_yu = alloc_doubles(inst, ny * nu);
-    inst->rk.n = nx;
-    for (i = 0; i < 7; i++) {
-        inst->rk.k[i] = alloc_doubles(inst, nx);
-    }
-    inst->rk.stage = alloc_doubles(inst, nx);
-    inst->ros.n = nx;
-    inst->ros.W = alloc_doubles(inst, nx * nx);
-    inst->ros.pivot = alloc_ints(inst, nx);
-    inst->ros.k1 = alloc_doubles(inst, nx);
-    inst->ros.k2 = alloc_doubles(inst, nx);
-    inst->ros.k3 = alloc_doubles(inst, nx);
-    inst->ros.f1 = alloc_doubles(inst, nx);
-    inst->ros.f2 = alloc_doubles(inst, nx);
-    inst->ros.stage = alloc_doubles(inst, nx);
     inst->exact = NULL;
     if (model_exact && interface_type == COSIM_CO_SIMULATION) {
         inst->exact = cosim_exact_new(allocate);
@@ -553,20 +584,7 @@ CosimInstance *cosim_instantiate(const char *function, const char *instance_name
         }
     }
 
-    if (inst->name == NULL || inst->p == NULL || inst->u_set == NULL || inst->u == NULL
-        || inst->x == NULL || inst->pm == NULL || inst->mode == NULL || inst->dx == NULL
-        || inst->y == NULL
-        || inst->g == NULL || inst->z == NULL || inst->band == NULL || inst->hysteresis == NULL
-        || inst->atol == NULL || inst->x_trial == NULL || inst->x_error == NULL
-        || inst->x_event == NULL || inst->x_settle == NULL || inst->z_start == NULL
-        || inst->z_end == NULL
-        || inst->crossed == NULL || inst->jac_fx == NULL || inst->jac_fu == NULL
-        || inst->jac_yx == NULL || inst->jac_yu == NULL || inst->rk.stage == NULL
-        || inst->rk.k[0] == NULL || inst->rk.k[1] == NULL || inst->rk.k[2] == NULL
-        || inst->rk.k[3] == NULL || inst->rk.k[4] == NULL || inst->rk.k[5] == NULL
-        || inst->rk.k[6] == NULL || inst->ros.W == NULL || inst->ros.pivot == NULL
-        || inst->ros.k1 == NULL || inst->ros.k2 == NULL || inst->ros.k3 == NULL
-        || inst->ros.f1 == NULL || inst->ros.f2 == NULL || inst->ros.stage == NULL) {
+    if (!arrays_ok || inst->name == NULL) {
         cosim_log_error(&probe, "%s: out of memory", function);
         cosim_free_instance(inst);
         return NULL;

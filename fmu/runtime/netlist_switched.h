@@ -136,11 +136,24 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
     return 0;
 }
 
+/* The on and off offsets within the PWM period of every channel, from its duty. */
+static void channel_pulses(const double *p, const double *u, double *on, double *off)
+{
+    double duty[NZ1(NCH)];
+    int k;
+
+    channel_duties(p, u, duty);
+    for (k = 0; k < NCH; k++) {
+        pwm_interval(duty[k], PWM_PERIOD(p), &on[k], &off[k]);
+    }
+}
+
 int model_update_modes(const double *p, const double *u, int *mode, double t,
                        double *x, const double *band, int max_passes)
 {
     double g[NZI];
-    double duty[NCH > 0 ? NCH : 1];
+    double on[NZ1(NCH)];
+    double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
     const int max_flips = max_passes > 400 ? max_passes : 400;
     int total = 0;
@@ -150,13 +163,9 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     if (!modes_valid(mode)) {
         return -2;
     }
-    channel_duties(p, u, duty);
+    channel_pulses(p, u, on, off);
     for (k = 0; k < NCH; k++) {
-        double on;
-        double off;
-        int next;
-        pwm_interval(duty[k], period, &on, &off);
-        next = cosim_pwm_gate(t, period, 0.0, on, off);
+        const int next = cosim_pwm_gate(t, period, 0.0, on[k], off[k]);
         if (next != mode[k]) {
             mode[k] = next;
             total++;
@@ -200,18 +209,15 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
 
 double model_next_time_event(const double *p, const double *u, double t)
 {
-    double duty[NCH > 0 ? NCH : 1];
+    double on[NZ1(NCH)];
+    double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
     double next = INFINITY;
     int c;
 
-    channel_duties(p, u, duty);
+    channel_pulses(p, u, on, off);
     for (c = 0; c < NCH; c++) {
-        double on;
-        double off;
-        double edge;
-        pwm_interval(duty[c], period, &on, &off);
-        edge = cosim_pwm_next_edge(t, period, 0.0, on, off);
+        const double edge = cosim_pwm_next_edge(t, period, 0.0, on[c], off[c]);
         if (edge < next) {
             next = edge;
         }

@@ -22,6 +22,8 @@ def range_text(
     lower_open: bool = False,
     upper_open: bool = False,
     unit: str = "",
+    *,
+    open_at_infinity: bool = False,
 ) -> str:
     """An admissible range as text, e.g. ``"(0, inf] Ω"`` (no unit shown for ``"1"``).
 
@@ -33,9 +35,12 @@ def range_text(
         Whether the bound itself is excluded.
     unit : str
         Unit symbol appended to the range.
+    open_at_infinity : bool
+        Write an infinite bound as excluded (``"(0, inf)"``), as the FMU's messages do;
+        by default a bound is written as given.
     """
-    left = "(" if lower_open else "["
-    right = ")" if upper_open else "]"
+    left = "(" if lower_open or (open_at_infinity and math.isinf(lower)) else "["
+    right = ")" if upper_open or (open_at_infinity and math.isinf(upper)) else "]"
     text = f"{left}{lower:g}, {upper:g}{right}"
     return f"{text} {unit}" if unit and unit != "1" else text
 

@@ -447,13 +447,10 @@ def _validate_variables(spec: SwitchedModelSpec, claims: _Claims) -> None:
         what = f"input {u.variable_name!r}"
         claims.name(u.variable_name, what)
         claims.symbol(u.symbol, what)
-        if not math.isfinite(u.start) or not in_range(
-            u.start, u.lower, u.upper, u.lower_open, u.upper_open
-        ):
-            raise ValueError(
-                f"{what}: start value {u.start!r} is outside "
-                f"{range_text(u.lower, u.upper, u.lower_open, u.upper_open, u.unit)}"
-            )
+        bounds = (u.lower, u.upper, u.lower_open, u.upper_open)
+        if not math.isfinite(u.start) or not in_range(u.start, *bounds):
+            accepted = range_text(*bounds, u.unit, open_at_infinity=True)
+            raise ValueError(f"{what}: start value {u.start!r} is outside {accepted}")
     for x in spec.states:
         what = f"state {x.variable_name!r}"
         claims.name(x.variable_name, what)
@@ -1362,7 +1359,8 @@ def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool,
     Returns
     -------
     str
-        The C function; a refused value gets the range as text (`range_text`).
+        The C function; a refused value gets the range as text (`range_text`, infinite
+        bounds open).
     """
     lines = [
         "int model_check_parameter(int vr, double value, const char **message)",
@@ -1377,7 +1375,7 @@ def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool,
             conditions.append(f"value {'<' if upper_open else '<='} {_c_double(upper)}")
         if not conditions:
             continue
-        text = range_text(lower, upper, lower_open, upper_open, unit)
+        text = range_text(lower, upper, lower_open, upper_open, unit, open_at_infinity=True)
         lines += [
             f"    case {vr}: /* {_c_comment(name)} */",
             f"        if (!({' && '.join(conditions)})) {{",

@@ -449,8 +449,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
 }
 
 /* Motor currents, EMF powers and ledger powers of cycle averages (Xa, pa). */
-static void average_powers(const double *Xa, const double *pa, double *I, double *Pemf,
-                           double *P_rege, double *P_res, double *P_src)
+static void average_powers(const double *Xa, const double *pa, LinkPowers *w)
 {
     double ones[CC_NB];
     int k;
@@ -458,8 +457,8 @@ static void average_powers(const double *Xa, const double *pa, double *I, double
     for (k = 0; k < CC_NB; k++) {
         ones[k] = 1.0; /* pa already holds the mean power v i of each branch */
     }
-    motor_currents(Xa, I);
-    branch_powers(pa, ones, P_rege, P_res, P_src, Pemf);
+    motor_currents(Xa, w->I);
+    branch_powers(pa, ones, w);
 }
 
 static int evaluate(const double *p, const double *u, const int *mode, double t,
@@ -469,13 +468,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NXC > 0 ? NXC : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
+    double val[NZ1(NXC)];
+    LinkPowers w;
     double lt[2];
-    double P_rege;
-    double P_res;
-    double P_src;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     const double *X = Xa;
     int k;
@@ -485,8 +480,8 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-    ledger_terms(p, u, Xa, I, Pemf, dirn, lt);
+    average_powers(Xa, pa, &w);
+    ledger_terms(p, u, Xa, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         double dX[NXF > 0 ? NXF : 1];
         memset(dX, 0, sizeof dX);
@@ -496,17 +491,17 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                 dX[s] = ia[k] / val[s];
             }
         }
-        mech_rhs(p, u, Xa, I, Pemf, dirn, dX + NXC);
+        mech_rhs(p, u, Xa, w.I, w.Pemf, dirn, dX + NXC);
         if (IS_HELD(mode)) {
             dX[NXC + SHAFT_M] = 0.0; /* held by friction: no acceleration */
         }
         for (k = 0; k < E0; k++) {
             dx[k] = dX[fmu_state_x[k]];
         }
-        ledger_rates(P_rege, P_res, P_src, lt, dx);
+        ledger_rates(&w, lt, dx);
     }
     if (y != NULL) {
-        fill_outputs(p, u, X, I, Pemf, dirn, x, va, P_rege, P_res + lt[1], P_src + lt[0], y);
+        fill_outputs(p, u, X, w.I, w.Pemf, dirn, x, va, w.rege, w.res + lt[1], w.src + lt[0], y);
     }
     return 0;
 }
@@ -552,12 +547,8 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
             double va[CC_NB];
             double ia[CC_NB];
             double pa[CC_NB];
-            double I[NMOT > 0 ? NMOT : 1];
-            double Pemf[NMOT > 0 ? NMOT : 1];
-            double dm[NM > 0 ? NM : 1];
-            double P_rege;
-            double P_res;
-            double P_src;
+            LinkPowers lw;
+            double dm[NZ1(NM)];
             int rc;
             memcpy(md, mode, sizeof md);
             md[MODE_DIR] = s == 0 ? 1 : 0;
@@ -565,8 +556,8 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
             if (rc != 0) {
                 return rc;
             }
-            average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-            mech_rhs(p, u, Xa, I, Pemf, s == 0 ? 1.0 : -1.0, dm);
+            average_powers(Xa, pa, &lw);
+            mech_rhs(p, u, Xa, lw.I, lw.Pemf, s == 0 ? 1.0 : -1.0, dm);
             g[NZI - 2 + s] = s == 0 ? A_HYST - dm[SHAFT_M] : dm[SHAFT_M] + A_HYST;
         }
     }
@@ -621,11 +612,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     double ia[CC_NB];
     double pa[CC_NB];
     double val[NZ1(NXC)];
-    double I[NZ1(NMOT)];
-    double Pemf[NZ1(NMOT)];
-    double P_rege;
-    double P_res;
-    double P_src;
+    LinkPowers w;
     SymJac J;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     int c;
@@ -651,8 +638,8 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-    link_jacobians(p, u, Xa, I, Pemf, dirn, &J);
+    average_powers(Xa, pa, &w);
+    link_jacobians(p, u, Xa, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NSEED; c++) {
         double sx[NZ1(NX)];
         double s[NA];

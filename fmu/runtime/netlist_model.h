@@ -32,26 +32,35 @@ static unsigned long make_key(int dir, const int *channel_on, unsigned long diod
     return key;
 }
 
-/* Branch powers summed by ledger role, and the EMF power of each motor. */
-static void branch_powers(const double *v, const double *i, double *P_rege, double *P_res,
-                          double *P_src, double *Pemf)
+/* What the mechanics and the ledger take of one circuit solution: the motor currents I
+ * and EMF powers Pemf, the branch powers summed by ledger role. */
+typedef struct {
+    double I[NZ1(NMOT)];
+    double Pemf[NZ1(NMOT)];
+    double rege;
+    double res;
+    double src;
+} LinkPowers;
+
+/* Branch powers summed by ledger role, and the EMF power of each motor, into w. */
+static void branch_powers(const double *v, const double *i, LinkPowers *w)
 {
     int k;
 
-    *P_rege = 0.0;
-    *P_res = 0.0;
-    *P_src = 0.0;
+    w->rege = 0.0;
+    w->res = 0.0;
+    w->src = 0.0;
     for (k = 0; k < N_STORAGE; k++) {
-        *P_rege += v[storage_branches[k]] * i[storage_branches[k]];
+        w->rege += v[storage_branches[k]] * i[storage_branches[k]];
     }
     for (k = 0; k < N_LOSS; k++) {
-        *P_res += v[loss_branches[k]] * i[loss_branches[k]];
+        w->res += v[loss_branches[k]] * i[loss_branches[k]];
     }
     for (k = 0; k < N_SOURCE; k++) {
-        *P_src -= v[source_branches[k]] * i[source_branches[k]];
+        w->src -= v[source_branches[k]] * i[source_branches[k]];
     }
     for (k = 0; k < NMOT; k++) {
-        Pemf[k] = v[motor_emf[k]] * i[motor_emf[k]];
+        w->Pemf[k] = v[motor_emf[k]] * i[motor_emf[k]];
     }
 }
 
@@ -67,12 +76,11 @@ static void motor_currents(const double *X, double *I)
 
 /* The ledger rows of the derivatives: regenerated, lost and supplied power; the stored
  * energy's row is 0 (it is a start value). */
-static void ledger_rates(double P_rege, double P_res, double P_src, const double *lt,
-                         double *dx)
+static void ledger_rates(const LinkPowers *w, const double *lt, double *dx)
 {
-    dx[E0] = P_rege;
-    dx[E0 + 1] = P_res + lt[1];
-    dx[E0 + 2] = P_src + lt[0];
+    dx[E0] = w->rege;
+    dx[E0 + 1] = w->res + lt[1];
+    dx[E0 + 2] = w->src + lt[0];
     dx[E0 + 3] = 0.0;
 }
 

@@ -33,13 +33,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                     const double *x, double *dx, double *y)
 {
     CcEval ev;
-    double val[NXC > 0 ? NXC : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
+    double val[NZ1(NXC)];
+    LinkPowers w;
     double lt[2];
-    double P_rege;
-    double P_res;
-    double P_src;
     const double *X = x; /* the full state leads the state vector */
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     int j;
@@ -49,9 +45,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    motor_currents(X, I);
-    branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
-    ledger_terms(p, u, X, I, Pemf, dirn, lt);
+    motor_currents(X, w.I);
+    branch_powers(ev.v, ev.i, &w);
+    ledger_terms(p, u, X, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         int k;
         for (k = 0; k < CC_NB; k++) {
@@ -60,21 +56,22 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                 dx[s] = cc_branch_kind[k] == 1 ? ev.v[k] / val[s] : ev.i[k] / val[s];
             }
         }
-        mech_rhs(p, u, X, I, Pemf, dirn, dx + NXC);
+        mech_rhs(p, u, X, w.I, w.Pemf, dirn, dx + NXC);
         if (IS_HELD(mode)) {
             dx[SHAFT_X] = 0.0; /* held by friction: no acceleration */
         }
-        ledger_rates(P_rege, P_res, P_src, lt, dx);
+        ledger_rates(&w, lt, dx);
         if (NPM > 0) {
             double ys[NZ1(NYS)];
-            sym_outputs(p, u, X, I, Pemf, dirn, ys);
+            sym_outputs(p, u, X, w.I, w.Pemf, dirn, ys);
             for (j = 0; j < NPM; j++) {
                 dx[PM0 + j] = ys[pm_source[j]]; /* integrals of the period means */
             }
         }
     }
     if (y != NULL) {
-        fill_outputs(p, u, X, I, Pemf, dirn, x, ev.v, P_rege, P_res + lt[1], P_src + lt[0], y);
+        fill_outputs(p, u, X, w.I, w.Pemf, dirn, x, ev.v, w.rege, w.res + lt[1], w.src + lt[0],
+                     y);
     }
     return 0;
 }
@@ -114,19 +111,13 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
     }
 #if HAS_STICK
     if (IS_HELD(mode)) {
-        double I[NMOT > 0 ? NMOT : 1];
-        double Pemf[NMOT > 0 ? NMOT : 1];
-        double dm[NM > 0 ? NM : 1];
-        double P_rege;
-        double P_res;
-        double P_src;
-        for (d = 0; d < NMOT; d++) {
-            I[d] = x[motor_state[d]];
-        }
-        branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
-        mech_rhs(p, u, x, I, Pemf, 1.0, dm); /* friction opposing forward motion */
+        LinkPowers lw;
+        double dm[NZ1(NM)];
+        motor_currents(x, lw.I);
+        branch_powers(ev.v, ev.i, &lw);
+        mech_rhs(p, u, x, lw.I, lw.Pemf, 1.0, dm); /* friction opposing forward motion */
         g[NZI - 2] = A_HYST - dm[SHAFT_M];
-        mech_rhs(p, u, x, I, Pemf, -1.0, dm); /* friction opposing reverse motion */
+        mech_rhs(p, u, x, lw.I, lw.Pemf, -1.0, dm); /* friction opposing reverse motion */
         g[NZI - 1] = dm[SHAFT_M] + A_HYST;
     } else {
         g[NZI - 2] = 1.0;
@@ -232,11 +223,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     SymJac J;
     CcEval ev;
     double val[NZ1(NXC)];
-    double I[NZ1(NMOT)];
-    double Pemf[NZ1(NMOT)];
-    double P_rege;
-    double P_res;
-    double P_src;
+    LinkPowers w;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     const unsigned long key = mode_key(mode);
     int c;
@@ -251,10 +238,10 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    motor_currents(x, I);
-    branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
+    motor_currents(x, w.I);
+    branch_powers(ev.v, ev.i, &w);
     circuit_jacobians(p, u, x, &J);
-    link_jacobians(p, u, x, I, Pemf, dirn, &J);
+    link_jacobians(p, u, x, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NX + NIN; c++) {
         double sx[NZ1(NX)];
         double s[NA];

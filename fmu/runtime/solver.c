@@ -25,7 +25,8 @@ static const double E[RK_STAGES] = {71.0 / 57600.0,      0.0,          -71.0 / 1
                                     71.0 / 1920.0,       -17253.0 / 339200.0,
                                     22.0 / 525.0,        -1.0 / 40.0};
 
-/* sum_j w[j] k[j][i] over the nonzero weights, in stage order. */
+/* sum_j w[j] k[j][i] over the nonzero weights, in stage order (the sums of the written-out
+ * stages, to the bit). */
 static double weighted(const double *w, int stages, double *const *k, int i)
 {
     double sum = 0.0;

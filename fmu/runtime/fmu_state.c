@@ -180,15 +180,7 @@ CosimStatus cosim_set_fmu_state(CosimInstance *inst, const char *function, const
                                function);
     }
     copy_state(0, (CosimSnapshot *)s, inst);
-    {
-        int i;
-        for (i = 0; i < model_n_states; i++) {
-            inst->atol[i] = inst->rtol * fabs(model_state_nominals[i]);
-            if (!(inst->atol[i] > 0.0)) {
-                inst->atol[i] = inst->rtol;
-            }
-        }
-    }
+    cosim_set_absolute_tolerances(inst);
     return COSIM_OK;
 }
 

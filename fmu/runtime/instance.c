@@ -727,6 +727,18 @@ CosimStatus cosim_enter_initialization_mode(CosimInstance *inst, const char *fun
     return COSIM_OK;
 }
 
+void cosim_set_absolute_tolerances(CosimInstance *inst)
+{
+    int i;
+
+    for (i = 0; i < model_n_states; i++) {
+        inst->atol[i] = inst->rtol * fabs(model_state_nominals[i]);
+        if (!(inst->atol[i] > 0.0)) {
+            inst->atol[i] = inst->rtol;
+        }
+    }
+}
+
 CosimStatus cosim_exit_initialization_mode(CosimInstance *inst, const char *function)
 {
     CosimStatus status;
@@ -739,12 +751,7 @@ CosimStatus cosim_exit_initialization_mode(CosimInstance *inst, const char *func
     for (i = 0; i < model_n_inputs; i++) {
         inst->u[i] = inst->u_set[i];
     }
-    for (i = 0; i < model_n_states; i++) {
-        inst->atol[i] = inst->rtol * fabs(model_state_nominals[i]);
-        if (!(inst->atol[i] > 0.0)) {
-            inst->atol[i] = inst->rtol;
-        }
-    }
+    cosim_set_absolute_tolerances(inst);
     if (model_initialize(inst->p, inst->u, inst->mode, inst->time, inst->x) != 0) {
         cosim_log_error(inst, "%s: model_initialize failed at t = %.17g", function, inst->time);
         return cosim_fail(inst);

@@ -40,6 +40,9 @@ static const int MAX_LOCATE_ITERATIONS = 200;
 
 
 CosimStatus cosim_fail(CosimInstance *inst);
+/* The integrator's absolute tolerances from rtol and the state nominals (rtol where a
+ * nominal is 0). */
+void cosim_set_absolute_tolerances(CosimInstance *inst);
 const char *cosim_state_name(int state);
 void cosim_describe_states(int states, char *buffer, size_t size);
 int cosim_require_interface(CosimInstance *inst, const char *function, CosimInterface wanted);

@@ -323,7 +323,7 @@ class SwitchedModelSpec:
     derivatives : sequence of sympy.Expr, or mapping
         ``dx/dt`` per state, either one list valid in every configuration (using the
         switch symbols) or a mapping from configuration tuple to such a list.
-    inputs, parameters : sequences of Input, Parameter
+    inputs, parameters : sequences of Input, cosim.parameters.Parameter (see `Parameter`)
         Inputs and parameters.
     outputs : sequence of Output
         Outputs.
@@ -345,7 +345,7 @@ class SwitchedModelSpec:
     states: Sequence[State]
     derivatives: Sequence[sp.Expr] | Mapping[tuple, Sequence[sp.Expr]]
     inputs: Sequence[Input] = ()
-    parameters: Sequence[Parameter] = ()
+    parameters: Sequence[_Parameter] = ()
     outputs: Sequence[Output] = ()
     switches: Sequence[Switch] = ()
     transitions: Sequence[Transition] = ()

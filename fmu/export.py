@@ -1022,9 +1022,10 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
         f"static const int gate_map[2][{max(ng, 1)}] = {{{rows}}};"
     )
     parts.append(_array("int", "motor_state", [str(v) for v in d.motor_state]))
-    # Symbolic outputs whose integrals are the period states (their rates).
-    pm_sources = [torque_out, current_out][: len(period_states)]
-    parts.append(_array("int", "pm_source", [str(k) for k in pm_sources]))
+    if g.switched:  # only a switched FMU has period states (netlist_switched.h)
+        # Symbolic outputs whose integrals are the period states (their rates).
+        pm_sources = [torque_out, current_out][: len(period_states)]
+        parts.append(_array("int", "pm_source", [str(k) for k in pm_sources]))
     parts.append(_array("int", "motor_emf", [str(v) for v in d.motor_emf]))
     parts.append(_array("int", "storage_branches", [str(v) for v in d.storage_branches]))
     parts.append(f"#define N_STORAGE {len(d.storage_branches)}")

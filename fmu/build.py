@@ -55,6 +55,7 @@ _RUNTIME_HEADERS = (
     "solver.h",
     "exact.h",
     "linalg.h",
+    "fmi_layer.h",
 )
 _FMI_HEADERS = {
     "2.0": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
@@ -239,16 +240,10 @@ def build_generated_fmu(
     ----------
     model : cosim.fmu.export.ExportedModel
         Name, C code, token, variables and description of the model.
-    path : path-like
-        The ``.fmu`` to write, or an existing folder.
-    fmi_version : {"2.0", "3.0"}
-        FMI version.
-    interface : {"me", "cs", "both"}
-        Declared interfaces.
+    path, fmi_version, interface, cc
+        As for `build_fmu`.
     headers : sequence of str
         Further headers of ``runtime/`` the model file includes.
-    cc : str, optional
-        C compiler; by default ``$CC``, else ``gcc`` (`cosim.codegen.c_compiler`).
 
     Returns
     -------

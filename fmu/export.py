@@ -82,9 +82,9 @@ from .generate import (
     _c_comment,
     _c_double,
     _c_string,
-    _range_text,
     c_array,
     c_assignments,
+    c_check_parameter,
     c_switch_tables,
     c_variable_table,
 )
@@ -637,32 +637,24 @@ def generate_system_model(
     metadata and token). They share the namespace ``g``: each reads what earlier ones set.
     """
     d = _Design(system, fidelity, kind)
-    mech = d.mechanics()
-    switched = fidelity == "switched"
     circuit = d.circuit
-    branches = circuit.branches
-    nb, nv = len(branches), len(circuit.free_nodes)
-    nch = len(d.channels)
-    nd = len(d.diode_branches)
-    nmot = len(d.motors)
-    name = f"{system.name}_{kind}_{fidelity}"
-    symbols = d.symbols
     g = SimpleNamespace(
-        branches=branches,
+        branches=circuit.branches,
         circuit=circuit,
         d=d,
         fidelity=fidelity,
         interface=interface,
         kind=kind,
-        mech=mech,
-        name=name,
-        nb=nb,
-        nch=nch,
-        nd=nd,
-        nmot=nmot,
-        nv=nv,
-        switched=switched,
-        symbols=symbols,
+        mech=d.mechanics(),
+        name=f"{system.name}_{kind}_{fidelity}",
+        # sizes: branches, free nodes, PWM channels, diodes, motors
+        nb=len(circuit.branches),
+        nv=len(circuit.free_nodes),
+        nch=len(d.channels),
+        nd=len(d.diode_branches),
+        nmot=len(d.motors),
+        switched=fidelity == "switched",
+        symbols=d.symbols,
         system=system,
     )
     _declare_parameters_and_inputs(g)
@@ -1030,9 +1022,10 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
         f"static const int gate_map[2][{max(ng, 1)}] = {{{rows}}};"
     )
     parts.append(_array("int", "motor_state", [str(v) for v in d.motor_state]))
-    # Symbolic outputs whose integrals are the period states (their rates).
-    pm_sources = [torque_out, current_out][: len(period_states)]
-    parts.append(_array("int", "pm_source", [str(k) for k in pm_sources]))
+    if g.switched:  # only a switched FMU has period states (netlist_switched.h)
+        # Symbolic outputs whose integrals are the period states (their rates).
+        pm_sources = [torque_out, current_out][: len(period_states)]
+        parts.append(_array("int", "pm_source", [str(k) for k in pm_sources]))
     parts.append(_array("int", "motor_emf", [str(v) for v in d.motor_emf]))
     parts.append(_array("int", "storage_branches", [str(v) for v in d.storage_branches]))
     parts.append(f"#define N_STORAGE {len(d.storage_branches)}")
@@ -1254,46 +1247,19 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
 
 def _c_range_checks(g: SimpleNamespace) -> None:
     """C: range checks of parameters and inputs."""
-    d, parts, table = g.d, g.parts, g.table
-    # Parameter and input range checks.
-    lines = [
-        "int model_check_parameter(int vr, double value, const char **message)",
-        "{",
-        "    switch (vr) {",
-    ]
-    for v in table:
+    d = g.d
+    ranges = []
+    for v in g.table:
         if v.role == "parameter":
             p = d.params[v.index]
-            lo, hi, lo_open, hi_open, unit = p.lower, p.upper, p.lower_open, p.upper_open, p.unit
+            bounds = (p.lower, p.upper, p.lower_open, p.upper_open, _unit(p.unit))
         elif v.role == "input":
             _n, _s, lo, hi, unit, *_rest = d.inputs[v.index]
-            lo_open = hi_open = False
+            bounds = (lo, hi, False, False, _unit(unit))
         else:
             continue
-        conds = []
-        if math.isfinite(lo):
-            conds.append(f"value {'>' if lo_open else '>='} {_c_double(lo)}")
-        if math.isfinite(hi):
-            conds.append(f"value {'<' if hi_open else '<='} {_c_double(hi)}")
-        if not conds:
-            continue
-        text = _range_text(lo, hi, lo_open, hi_open, _unit(unit))
-        lines += [
-            f"    case {v.value_reference}: /* {_c_comment(v.name)} */",
-            f"        if (!({' && '.join(conds)})) {{",
-            f"            *message = {_c_string(text)};",
-            "            return 1;",
-            "        }",
-            "        return 0;",
-        ]
-    lines += [
-        "    default:",
-        "        (void)value; (void)message;",
-        "        return 0;",
-        "    }",
-        "}",
-    ]
-    parts.append("\n".join(lines) + "\n")
+        ranges.append((v.value_reference, v.name, *bounds))
+    g.parts.append(c_check_parameter(ranges))
 
 
 def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:

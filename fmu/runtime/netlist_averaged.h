@@ -316,6 +316,17 @@ static void pwm_interval_tangent(double duty, double dduty, double period, doubl
 
 #define NSEED (NX + NIN)
 
+/* The full state X (zero where the FMU keeps no state) of the FMU's states x. */
+static void full_state(const double *x, double *X)
+{
+    int k;
+
+    memset(X, 0, sizeof(double) * NZ1(NXF));
+    for (k = 0; k < (int)(sizeof fmu_state_x / sizeof fmu_state_x[0]) && k < E0; k++) {
+        X[fmu_state_x[k]] = x[k];
+    }
+}
+
 /* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
  * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
  * (ns x NXF), dva, dia, dpa (ns x CC_NB). */
@@ -339,10 +350,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
     int k;
     int q;
 
-    memset(X, 0, sizeof X);
-    for (k = 0; k < (int)(sizeof fmu_state_x / sizeof fmu_state_x[0]) && k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     memset(Xa, 0, sizeof(double) * NZ1(NXF));
     memset(va, 0, sizeof(double) * CC_NB);
     memset(ia, 0, sizeof(double) * CC_NB);
@@ -441,8 +449,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
 }
 
 /* Motor currents, EMF powers and ledger powers of cycle averages (Xa, pa). */
-static void average_powers(const double *Xa, const double *pa, double *I, double *Pemf,
-                           double *P_rege, double *P_res, double *P_src)
+static void average_powers(const double *Xa, const double *pa, LinkPowers *w)
 {
     double ones[CC_NB];
     int k;
@@ -450,10 +457,8 @@ static void average_powers(const double *Xa, const double *pa, double *I, double
     for (k = 0; k < CC_NB; k++) {
         ones[k] = 1.0; /* pa already holds the mean power v i of each branch */
     }
-    for (k = 0; k < NMOT; k++) {
-        I[k] = Xa[motor_state[k]];
-    }
-    branch_powers(pa, ones, P_rege, P_res, P_src, Pemf);
+    motor_currents(Xa, w->I);
+    branch_powers(pa, ones, w);
 }
 
 static int evaluate(const double *p, const double *u, const int *mode, double t,
@@ -463,13 +468,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NXC > 0 ? NXC : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
+    double val[NZ1(NXC)];
+    LinkPowers w;
     double lt[2];
-    double P_rege;
-    double P_res;
-    double P_src;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     const double *X = Xa;
     int k;
@@ -479,8 +480,8 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-    ledger_terms(p, u, Xa, I, Pemf, dirn, lt);
+    average_powers(Xa, pa, &w);
+    ledger_terms(p, u, Xa, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         double dX[NXF > 0 ? NXF : 1];
         memset(dX, 0, sizeof dX);
@@ -490,62 +491,46 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                 dX[s] = ia[k] / val[s];
             }
         }
-        mech_rhs(p, u, Xa, I, Pemf, dirn, dX + NXC);
+        mech_rhs(p, u, Xa, w.I, w.Pemf, dirn, dX + NXC);
         if (IS_HELD(mode)) {
             dX[NXC + SHAFT_M] = 0.0; /* held by friction: no acceleration */
         }
         for (k = 0; k < E0; k++) {
             dx[k] = dX[fmu_state_x[k]];
         }
-        dx[E0] = P_rege;
-        dx[E0 + 1] = P_res + lt[1];
-        dx[E0 + 2] = P_src + lt[0];
-        dx[E0 + 3] = 0.0;
+        ledger_rates(&w, lt, dx);
     }
     if (y != NULL) {
-        const double P_loss = P_res + lt[1];
-        const double P_in = P_src + lt[0];
-        fill_outputs(p, u, X, I, Pemf, dirn, x, va, P_rege, P_loss, P_in, y);
+        fill_outputs(p, u, X, w.I, w.Pemf, dirn, x, va, w.rege, w.res + lt[1], w.src + lt[0], y);
     }
     return 0;
 }
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {
-    double X[NXF > 0 ? NXF : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
-    double es;
+    double X[NZ1(NXF)];
+    double I[NZ1(NMOT)];
     int k;
 
     (void)mode;
     (void)t;
-    memset(X, 0, sizeof X);
-    for (k = 0; k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     for (k = 0; k < NMOT; k++) {
         I[k] = 0.0;
-        Pemf[k] = 0.0;
     }
-    stored_energy(p, u, X, I, Pemf, 1.0, &es);
-    x[E0 + 3] = es;
+    store_initial_energy(p, u, X, I, x);
     return 0;
 }
 
 int model_event_indicators(const double *p, const double *u, const int *mode, double t,
                            const double *x, double *g)
 {
-    double X[NXF > 0 ? NXF : 1];
+    double X[NZ1(NXF)];
     double w;
-    int k;
 
     (void)p;
     (void)t;
-    memset(X, 0, sizeof X);
-    for (k = 0; k < E0; k++) {
-        X[fmu_state_x[k]] = x[k];
-    }
+    full_state(x, X);
     w = SHAFT_SPEED(u, X);
     g[0] = !IS_HELD(mode) && mode[MODE_DIR] == 1 ? w : 1.0;
     g[1] = !IS_HELD(mode) && mode[MODE_DIR] == 0 ? -w : 1.0;
@@ -562,12 +547,8 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
             double va[CC_NB];
             double ia[CC_NB];
             double pa[CC_NB];
-            double I[NMOT > 0 ? NMOT : 1];
-            double Pemf[NMOT > 0 ? NMOT : 1];
-            double dm[NM > 0 ? NM : 1];
-            double P_rege;
-            double P_res;
-            double P_src;
+            LinkPowers lw;
+            double dm[NZ1(NM)];
             int rc;
             memcpy(md, mode, sizeof md);
             md[MODE_DIR] = s == 0 ? 1 : 0;
@@ -575,8 +556,8 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
             if (rc != 0) {
                 return rc;
             }
-            average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-            mech_rhs(p, u, Xa, I, Pemf, s == 0 ? 1.0 : -1.0, dm);
+            average_powers(Xa, pa, &lw);
+            mech_rhs(p, u, Xa, lw.I, lw.Pemf, s == 0 ? 1.0 : -1.0, dm);
             g[NZI - 2 + s] = s == 0 ? A_HYST - dm[SHAFT_M] : dm[SHAFT_M] + A_HYST;
         }
     }
@@ -590,12 +571,9 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     double g[NZI];
     int total = 0;
     int pass;
-    int k;
 
-    for (k = 0; k < model_n_switches; k++) {
-        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
-            return -2;
-        }
+    if (!modes_valid(mode)) {
+        return -2;
     }
     total += shaft_unpin(mode, x);
     for (pass = 0; pass < max_passes; pass++) {
@@ -634,11 +612,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     double ia[CC_NB];
     double pa[CC_NB];
     double val[NZ1(NXC)];
-    double I[NZ1(NMOT)];
-    double Pemf[NZ1(NMOT)];
-    double P_rege;
-    double P_res;
-    double P_src;
+    LinkPowers w;
     SymJac J;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     int c;
@@ -664,8 +638,8 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    average_powers(Xa, pa, I, Pemf, &P_rege, &P_res, &P_src);
-    link_jacobians(p, u, Xa, I, Pemf, dirn, &J);
+    average_powers(Xa, pa, &w);
+    link_jacobians(p, u, Xa, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NSEED; c++) {
         double sx[NZ1(NX)];
         double s[NA];

@@ -33,13 +33,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                     const double *x, double *dx, double *y)
 {
     CcEval ev;
-    double val[NXC > 0 ? NXC : 1];
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
+    double val[NZ1(NXC)];
+    LinkPowers w;
     double lt[2];
-    double P_rege;
-    double P_res;
-    double P_src;
     const double *X = x; /* the full state leads the state vector */
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     int j;
@@ -49,11 +45,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    for (j = 0; j < NMOT; j++) {
-        I[j] = X[motor_state[j]];
-    }
-    branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
-    ledger_terms(p, u, X, I, Pemf, dirn, lt);
+    motor_currents(X, w.I);
+    branch_powers(ev.v, ev.i, &w);
+    ledger_terms(p, u, X, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         int k;
         for (k = 0; k < CC_NB; k++) {
@@ -62,45 +56,34 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                 dx[s] = cc_branch_kind[k] == 1 ? ev.v[k] / val[s] : ev.i[k] / val[s];
             }
         }
-        mech_rhs(p, u, X, I, Pemf, dirn, dx + NXC);
+        mech_rhs(p, u, X, w.I, w.Pemf, dirn, dx + NXC);
         if (IS_HELD(mode)) {
             dx[SHAFT_X] = 0.0; /* held by friction: no acceleration */
         }
-        dx[E0] = P_rege;
-        dx[E0 + 1] = P_res + lt[1];
-        dx[E0 + 2] = P_src + lt[0];
-        dx[E0 + 3] = 0.0;
+        ledger_rates(&w, lt, dx);
         if (NPM > 0) {
             double ys[NZ1(NYS)];
-            sym_outputs(p, u, X, I, Pemf, dirn, ys);
+            sym_outputs(p, u, X, w.I, w.Pemf, dirn, ys);
             for (j = 0; j < NPM; j++) {
                 dx[PM0 + j] = ys[pm_source[j]]; /* integrals of the period means */
             }
         }
     }
     if (y != NULL) {
-        const double P_loss = P_res + lt[1];
-        const double P_in = P_src + lt[0];
-        fill_outputs(p, u, X, I, Pemf, dirn, x, ev.v, P_rege, P_loss, P_in, y);
+        fill_outputs(p, u, X, w.I, w.Pemf, dirn, x, ev.v, w.rege, w.res + lt[1], w.src + lt[0],
+                     y);
     }
     return 0;
 }
 
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x)
 {
-    double I[NMOT > 0 ? NMOT : 1];
-    double Pemf[NMOT > 0 ? NMOT : 1];
-    double es;
-    int j;
+    double I[NZ1(NMOT)];
 
     (void)mode;
     (void)t;
-    for (j = 0; j < NMOT; j++) {
-        I[j] = x[motor_state[j]];
-        Pemf[j] = 0.0;
-    }
-    stored_energy(p, u, x, I, Pemf, 1.0, &es);
-    x[E0 + 3] = es;
+    motor_currents(x, I);
+    store_initial_energy(p, u, x, I, x);
     return 0;
 }
 
@@ -128,19 +111,13 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
     }
 #if HAS_STICK
     if (IS_HELD(mode)) {
-        double I[NMOT > 0 ? NMOT : 1];
-        double Pemf[NMOT > 0 ? NMOT : 1];
-        double dm[NM > 0 ? NM : 1];
-        double P_rege;
-        double P_res;
-        double P_src;
-        for (d = 0; d < NMOT; d++) {
-            I[d] = x[motor_state[d]];
-        }
-        branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
-        mech_rhs(p, u, x, I, Pemf, 1.0, dm); /* friction opposing forward motion */
+        LinkPowers lw;
+        double dm[NZ1(NM)];
+        motor_currents(x, lw.I);
+        branch_powers(ev.v, ev.i, &lw);
+        mech_rhs(p, u, x, lw.I, lw.Pemf, 1.0, dm); /* friction opposing forward motion */
         g[NZI - 2] = A_HYST - dm[SHAFT_M];
-        mech_rhs(p, u, x, I, Pemf, -1.0, dm); /* friction opposing reverse motion */
+        mech_rhs(p, u, x, lw.I, lw.Pemf, -1.0, dm); /* friction opposing reverse motion */
         g[NZI - 1] = dm[SHAFT_M] + A_HYST;
     } else {
         g[NZI - 2] = 1.0;
@@ -150,29 +127,36 @@ int model_event_indicators(const double *p, const double *u, const int *mode, do
     return 0;
 }
 
+/* The on and off offsets within the PWM period of every channel, from its duty. */
+static void channel_pulses(const double *p, const double *u, double *on, double *off)
+{
+    double duty[NZ1(NCH)];
+    int k;
+
+    channel_duties(p, u, duty);
+    for (k = 0; k < NCH; k++) {
+        pwm_interval(duty[k], PWM_PERIOD(p), &on[k], &off[k]);
+    }
+}
+
 int model_update_modes(const double *p, const double *u, int *mode, double t,
                        double *x, const double *band, int max_passes)
 {
     double g[NZI];
-    double duty[NCH > 0 ? NCH : 1];
+    double on[NZ1(NCH)];
+    double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
     const int max_flips = max_passes > 400 ? max_passes : 400;
     int total = 0;
     int flips;
     int k;
 
-    for (k = 0; k < model_n_switches; k++) {
-        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
-            return -2;
-        }
+    if (!modes_valid(mode)) {
+        return -2;
     }
-    channel_duties(p, u, duty);
+    channel_pulses(p, u, on, off);
     for (k = 0; k < NCH; k++) {
-        double on;
-        double off;
-        int next;
-        pwm_interval(duty[k], period, &on, &off);
-        next = cosim_pwm_gate(t, period, 0.0, on, off);
+        const int next = cosim_pwm_gate(t, period, 0.0, on[k], off[k]);
         if (next != mode[k]) {
             mode[k] = next;
             total++;
@@ -216,18 +200,15 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
 
 double model_next_time_event(const double *p, const double *u, double t)
 {
-    double duty[NCH > 0 ? NCH : 1];
+    double on[NZ1(NCH)];
+    double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
     double next = INFINITY;
     int c;
 
-    channel_duties(p, u, duty);
+    channel_pulses(p, u, on, off);
     for (c = 0; c < NCH; c++) {
-        double on;
-        double off;
-        double edge;
-        pwm_interval(duty[c], period, &on, &off);
-        edge = cosim_pwm_next_edge(t, period, 0.0, on, off);
+        const double edge = cosim_pwm_next_edge(t, period, 0.0, on[c], off[c]);
         if (edge < next) {
             next = edge;
         }
@@ -242,11 +223,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     SymJac J;
     CcEval ev;
     double val[NZ1(NXC)];
-    double I[NZ1(NMOT)];
-    double Pemf[NZ1(NMOT)];
-    double P_rege;
-    double P_res;
-    double P_src;
+    LinkPowers w;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     const unsigned long key = mode_key(mode);
     int c;
@@ -261,12 +238,10 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         return rc;
     }
     state_values(p, val);
-    for (k = 0; k < NMOT; k++) {
-        I[k] = x[motor_state[k]];
-    }
-    branch_powers(ev.v, ev.i, &P_rege, &P_res, &P_src, Pemf);
+    motor_currents(x, w.I);
+    branch_powers(ev.v, ev.i, &w);
     circuit_jacobians(p, u, x, &J);
-    link_jacobians(p, u, x, I, Pemf, dirn, &J);
+    link_jacobians(p, u, x, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NX + NIN; c++) {
         double sx[NZ1(NX)];
         double s[NA];

@@ -15,6 +15,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.circuit import CircuitTemplate, CompiledCircuit, Configuration
+from cosim.engines.events import DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
 from cosim.errors import ChatteringError
 from cosim.mechanism import shaft_equation
 from cosim.system import System
@@ -441,14 +442,16 @@ class CompiledSystem:
     def diode_margins(self, z: np.ndarray, cfg: Configuration, diodes) -> np.ndarray:
         """Consistency margin of every diode/clamp at the circuit solution ``z``.
 
-        A conducting one must carry forward current (margin ``i / 1 mA``), a blocking one
+        A conducting one must carry forward current (margin ``i / DIODE_CURRENT_UNIT``), a blocking one
         see less than its threshold (margin ``e_on - v`` [V]); all >= 0: consistent.
         """
         cc = self.circuit
         k = np.asarray(cc.diode_index, dtype=int)
         i = z[cc.nv + k]
         v = cfg.v_rows[k] @ z
-        return np.where(np.asarray(diodes, dtype=bool), i / 1e-3, cc.e_states[k, 1] - v)
+        return np.where(
+            np.asarray(diodes, dtype=bool), i / DIODE_CURRENT_UNIT, cc.e_states[k, 1] - v
+        )
 
     def consistent_diodes(
         self,
@@ -458,7 +461,7 @@ class CompiledSystem:
         t: float = 0.0,
         *,
         hysteresis: float = 0.0,
-        max_flips: int = 200,
+        max_flips: int = MAX_DIODE_FLIPS,
     ) -> tuple[tuple[bool, ...], Configuration]:
         """Diode states consistent with the state ``X`` under the given gates.
 
@@ -476,7 +479,9 @@ class CompiledSystem:
             if cc.time_dependent:
                 z = z + cfg.emf_response @ cc.source_emf_at(t)
             # Violations scaled as the margins (1 mA of current weighs as 1 V).
-            viol = -self.diode_margins(z, cfg, d) - hysteresis / np.where(d, 1e-3, 1.0)
+            viol = -self.diode_margins(z, cfg, d) - hysteresis / np.where(
+                d, DIODE_CURRENT_UNIT, 1.0
+            )
             worst_j = int(np.argmax(viol)) if len(viol) else -1
             if worst_j < 0 or not viol[worst_j] > 0.0:
                 return tuple(d), cfg

@@ -68,7 +68,7 @@ from types import SimpleNamespace
 
 import sympy as sp
 
-from cosim.engines.events import A_HYST
+from cosim.engines.events import A_HYST, DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
 from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
 from cosim.ledger import branches_in, delivered_branches
@@ -974,6 +974,8 @@ def _c_header(g: SimpleNamespace) -> None:
 #define SHAFT_X {shaft_x}
 #define SHAFT_M {shaft_full - d.nxc if stick else 0}
 #define A_HYST {_c_double(A_HYST)}
+#define DIODE_CURRENT_UNIT {_c_double(DIODE_CURRENT_UNIT)}
+#define MAX_DIODE_FLIPS {MAX_DIODE_FLIPS}
 #define IS_HELD(mode) (HAS_STICK && (mode)[MODE_HELD] == 1)
 #define PWM_PERIOD(p) (1.0 / (p)[{f_index}])
 #define MODEL_SAMPLED {1 if switched else 0}

@@ -12,7 +12,17 @@ import numpy as np
 from cosim.errors import ChatteringError
 from cosim.result import EventLog
 
-__all__ = ["I_HYST", "V_HYST", "A_HYST", "W_HYST", "PILE_WINDOW", "PILE_LIMIT", "EventBook"]
+__all__ = [
+    "I_HYST",
+    "V_HYST",
+    "A_HYST",
+    "W_HYST",
+    "PILE_WINDOW",
+    "PILE_LIMIT",
+    "DIODE_CURRENT_UNIT",
+    "MAX_DIODE_FLIPS",
+    "EventBook",
+]
 
 #: Hysteresis of diode commutation: current [A] and voltage [V] margins.
 I_HYST = 1e-9
@@ -24,6 +34,12 @@ W_HYST = 1e-12
 #: Events closer together than this fraction of a PWM period count as piling up.
 PILE_WINDOW = 1e-9
 PILE_LIMIT = 60
+#: Diode-consistency search, in every engine and the FMU: the most violated diode flips
+#: first, a conducting diode's reverse current counted in units of DIODE_CURRENT_UNIT [A]
+#: against a blocking one's overvoltage in volts (1 mA weighs as 1 V), for at most
+#: MAX_DIODE_FLIPS flips before the circuit is declared chattering.
+DIODE_CURRENT_UNIT = 1e-3
+MAX_DIODE_FLIPS = 200
 
 
 class EventBook:

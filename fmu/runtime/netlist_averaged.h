@@ -132,7 +132,7 @@ static int worst_diode(const double *p, const double *u, const double *X, double
     cc_branch_emf(p, u, X, t, e_off, e_on);
     for (dd = 0; dd < ND; dd++) {
         const int kb = diode_branch[dd];
-        const double violation = ((diodes >> dd) & 1UL) ? -ev->i[kb] / 1e-3 : ev->v[kb] - e_on[kb];
+        const double violation = ((diodes >> dd) & 1UL) ? -ev->i[kb] / DIODE_CURRENT_UNIT : ev->v[kb] - e_on[kb];
         if (violation > *worst) {
             *worst = violation;
             worst_d = dd;
@@ -230,7 +230,7 @@ static int settle(const double *p, const double *u, double t, int dir, const int
             return rc;
         }
         /* Consistent diodes at the settled currents (cosim.compiled.consistent_diodes). */
-        for (flips = 0; flips < 200; flips++) {
+        for (flips = 0; flips < MAX_DIODE_FLIPS; flips++) {
             double worst;
             int j;
             rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, diodes), ev);
@@ -243,7 +243,7 @@ static int settle(const double *p, const double *u, double t, int dir, const int
             }
             diodes ^= 1UL << j;
         }
-        if (flips >= 200) {
+        if (flips >= MAX_DIODE_FLIPS) {
             break; /* chattering */
         }
         if (diodes == start) {

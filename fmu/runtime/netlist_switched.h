@@ -146,7 +146,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     double on[NZ1(NCH)];
     double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
-    const int max_flips = max_passes > 400 ? max_passes : 400;
+    const int max_flips = max_passes > MAX_DIODE_FLIPS ? max_passes : MAX_DIODE_FLIPS;
     int total = 0;
     int flips;
     int k;
@@ -180,7 +180,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
         for (d = 0; d < ND; d++) {
             double violation;
             if (mode[MODE_D0 + d]) {
-                violation = (-g[3 + 2 * d] - band[3 + 2 * d]) / 1e-3;
+                violation = (-g[3 + 2 * d] - band[3 + 2 * d]) / DIODE_CURRENT_UNIT;
             } else {
                 violation = -g[2 + 2 * d] - band[2 + 2 * d];
             }

@@ -286,6 +286,26 @@ class ModalSegment:
         return hi
 
 
+#: Relative shifts tried in turn to split the repeated eigenvalues of a defective matrix.
+SPLIT_STEPS = (1e-9, 1e-8, 1e-7)
+
+
+def split_modes(M: np.ndarray, rel: float) -> np.ndarray:
+    """``M`` (or a stack of them) with its diagonal shifted apart by ``rel`` (relative).
+
+    Each diagonal entry but the last (the constant row) moves by ``rel`` times its size
+    (1 where it is 0), distinct per row, so that repeated eigenvalues separate and ``V``
+    becomes usable; the model changes by that much, far below every tolerance.
+    """
+    m = M.shape[-1]
+    d = np.abs(np.diagonal(M, axis1=-2, axis2=-1))[..., :-1]
+    shift = np.where(d > 0, d, 1.0) * (1.0 + np.arange(m - 1) / max(m - 1, 1))
+    out = M.copy()
+    diag = np.arange(m - 1)
+    out[..., diag, diag] -= rel * shift
+    return out
+
+
 def _modes(M: np.ndarray):
     """``(λ, V, V⁻¹)`` of ``M``, or ``None`` if ``V`` is too ill-conditioned to use.
 
@@ -369,14 +389,8 @@ def modal_segment(
         # Split the repeated eigenvalues: shift each diagonal entry by a relative 1e-9
         # (distinct per row; up to 1e-7 if that is not enough); the model changes by
         # that much, far below every tolerance, and V becomes usable.
-        d = np.abs(np.diag(M))[:-1]
-        scale = np.where(d > 0, d, 1.0)
-        shift = scale * (1.0 + np.arange(m - 1) / max(m - 1, 1))
-        diag = np.arange(m - 1)
-        for rel in (1e-9, 1e-8, 1e-7):  # the smallest split that works
-            Mp = M.copy()
-            Mp[diag, diag] -= rel * shift
-            modes = _modes(Mp)
+        for rel in SPLIT_STEPS:  # the smallest split that works
+            modes = _modes(split_modes(M, rel))
             if modes is not None:
                 break
         else:
@@ -443,10 +457,7 @@ def modal_segments(
     M[:, :-1, :-1] = A
     M[:, :-1, -1] = b
     if split:  # the shift of `modal_segment`'s first split attempt
-        d = np.abs(np.diagonal(M, axis1=1, axis2=2))[:, :-1]
-        shift = np.where(d > 0, d, 1.0) * (1.0 + np.arange(m - 1) / max(m - 1, 1))
-        diag = np.arange(m - 1)
-        M[:, diag, diag] -= 1e-9 * shift
+        M = split_modes(M, SPLIT_STEPS[0])
     lam, V = np.linalg.eig(M)
     ok = simple & np.isfinite(lam).all(axis=1)
     try:

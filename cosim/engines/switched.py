@@ -451,7 +451,7 @@ def _finish(run: Run, Tm, Xs, codes, key_list, E_end, X_end, stats, t_wall, cycl
     return result
 
 
-def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about):
+def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about, span=None):
     """Mechanical rows and power forms about ``about`` [SI], per shaft direction used.
 
     The same in every circuit configuration, so the kernel computes them once per
@@ -471,10 +471,32 @@ def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about):
         about = about + 1e-9 * (1.0 + np.abs(about))
     else:
         raise _NotModal("the mechanism has no derivative at this state")
+    if span is not None and dirn != 0:
+        rows[dirn] = _mean_corrected(cs, uvec, dirn, about, span, *rows[dirn])
     out = {d: (rows[d], cs.mech_power_quadratics_at(uvec, d, about[cs.ns :])) for d in dirs}
     if dirn == 0:  # the held shaft's powers (its speed terms are dropped anyway)
         out[0] = (None, cs.mech_power_quadratics_at(uvec, 0, about[cs.ns :]))
     return out
+
+
+def _mean_corrected(cs: CompiledSystem, uvec, dirn, about, span, A_m, b_m):
+    """``(A_m, b_m)`` shifted so that the model's error has zero mean over the interval.
+
+    The tangent model about the interval's centre ``about`` errs by ``½ s² DᵀHD`` at
+    ``about + s D`` (``D``: the expected drift ``span`` over the interval, s in [-½, ½]),
+    always of one sign: a bias that the trajectory integrates. Its mean over the interval,
+    ``(f(about + D/2) + f(about - D/2) - 2 f(about)) / 6``, is moved into ``b_m``: what is
+    left changes sign within the interval and mostly cancels.
+    """
+    ns = cs.ns
+    f = [
+        cs.mech_rhs(x[ns:], cs.motor_currents(x), uvec, dirn)
+        for x in (about + 0.5 * span, about - 0.5 * span)
+    ]
+    shift = (f[0] + f[1] - 2.0 * (A_m @ about + b_m)) / 6.0
+    if not np.all(np.isfinite(shift)):
+        return A_m, b_m
+    return A_m, b_m + shift
 
 
 def _static_rows(cs: CompiledSystem, cfg, diodes, dirn, cache=None):
@@ -555,7 +577,8 @@ def _segment_data(
     else:
         lin = None if mech_cache is None else mech_cache.get(dirn)
         if lin is None:
-            lin = _mech_linearisation(cs, uvec, dirn, about)
+            span = None if mech_cache is None else mech_cache.get("span")
+            lin = _mech_linearisation(cs, uvec, dirn, about, span)
             if mech_cache is not None:
                 mech_cache[dirn] = lin
 
@@ -647,7 +670,8 @@ def _stacked_inputs(cs: CompiledSystem, items, uvec, dirn, about, mech_cache, st
     """
     lin = mech_cache.get(dirn)
     if lin is None:
-        lin = mech_cache[dirn] = _mech_linearisation(cs, uvec, dirn, about)
+        span = mech_cache.get("span")
+        lin = mech_cache[dirn] = _mech_linearisation(cs, uvec, dirn, about, span)
     (Am, bm), power_forms = lin[dirn]
     n, ns, k = cs.n, cs.ns, len(items)
     A, b = np.empty((k, n, n)), np.empty((k, n))
@@ -663,6 +687,56 @@ def _stacked_inputs(cs: CompiledSystem, items, uvec, dirn, about, mech_cache, st
         quads[:, r, mech, n] = g
         quads[:, r, n, n] = c
     return A, b, guards, quads, Gy
+
+
+def _kernel_forms(lib, cs: CompiledSystem, items, uvec, about, mech_cache, static, keep: list):
+    """Modal forms of ``items = [(cfg, diodes, dirn, split)]`` built by the compiled kernel.
+
+    Linearised mechanics and a moving shaft, no integrator states: the kernel's
+    ``build_modal`` (the decomposition in C) from `_stacked_inputs`, split as
+    `cosim.engines.propagator.modal_segments` splits, as ``Modal`` structs whose arrays
+    live in ``keep``. ``None`` for every other item and for a form the kernel refuses
+    (ill-conditioned): the caller takes the NumPy path.
+    """
+    import ctypes
+
+    from cosim.engines.kernel import Modal
+    from cosim.engines.propagator import MAX_CONDITION, SPLIT_STEPS, split_modes
+
+    out: list = [None] * len(items)
+    for dirn in (1, -1):
+        sel = [j for j, it in enumerate(items) if it[2] == dirn]
+        if not sel:
+            continue
+        A, b, guards, quads, Gy = _stacked_inputs(
+            cs, [items[j][:2] for j in sel], uvec, dirn, about, mech_cache, static
+        )
+        k, n = A.shape[0], A.shape[1]
+        m = n + 1
+        M = np.zeros((k, m, m))
+        M[:, :-1, :-1], M[:, :-1, -1] = A, b
+        split = np.array([items[j][3] for j in sel])
+        if split.any():
+            M[split] = split_modes(M[split], SPLIT_STEPS[0])
+        ng, nq, nz = guards.shape[1], quads.shape[1], Gy.shape[1]
+        size = lib.modal_size(m, ng, nq, nz)
+        simple = A.any(axis=1).all(axis=1)  # every state feeds some derivative
+        ptr = [a.__array_interface__["data"][0] for a in (M, guards, quads, Gy)]
+        steps = [a.strides[0] for a in (M, guards, quads, Gy)]
+        for q, j in enumerate(sel):
+            if not simple[q]:
+                continue
+            buf = np.empty(size)
+            md = Modal()
+            args = [p + q * st for p, st in zip(ptr, steps, strict=True)]
+            rc = lib.build_modal(
+                m, args[0], ng, args[1], nq, args[2], nz, args[3], MAX_CONDITION**2,
+                buf.__array_interface__["data"][0], ctypes.byref(md),
+            )  # fmt: skip
+            if rc == 0:
+                keep.extend((buf, md))
+                out[j] = md
+    return out
 
 
 class _DiodeCheck:
@@ -948,13 +1022,10 @@ RELIN_TOL = 2e-3
 RELIN_FLOOR = 0.05
 RELIN_MAX = 5e-3
 RELIN_MIN = 5e-5
+MEAN_CORRECTION = True
 
 
-def _run_kernel(
-    run: Run,
-    lib,
-    relin_tol: float = RELIN_TOL,
-):
+def _run_kernel(run: Run, lib, relin_tol: float = RELIN_TOL):
     """The exact propagator with its inner loop compiled (`cosim.engines.kernel`).
 
     Nonlinear mechanics are linearised about the current state whenever a mechanical
@@ -964,234 +1035,27 @@ def _run_kernel(
     """
     import ctypes
 
-    from cosim.engines.kernel import OUT_GRID, Check, Ctx
-    from cosim.engines.propagator import PSI_SERIES, SAMPLE_FRACTIONS, SERIES_LIMIT
-
-    t_wall = _time.perf_counter()
-    system, schedule, t_span = run.system, run.schedule, run.t_span
-    cs: CompiledSystem = run.compiled
-    cc = cs.circuit
-    n, nb, nv = cs.n, cc.nb, cc.nv
-    nz = nv + nb
-    ne = nb + len(cs.mech_power_names) + len(cs.couplings)
-    nd = cs.diode_count
-    X = run.x0.copy()
-    t0, t1 = t_span
-    T = system.pwm.period
-    check = _DiodeCheck(cs)
-    gate_names = list(cs.gate_names)
-    gates_u = list(dict.fromkeys(gate_names))
-    ngb = len(gate_names)
-    if n + 1 > 16 or nd > 30 or ngb > 20 or 4 * len(gates_u) + 2 > 80:
-        raise _NoKernel("system too large for the compiled kernel")
-    dbl, it = ctypes.c_double, ctypes.c_int
-    keep: list = []
-
-    def arr(size, dtype=float):
-        a = np.zeros(size, dtype=dtype)
-        keep.append(a)
-        return a
-
-    ctx = Ctx()
-    ctx.n, ctx.nd, ctx.ne, ctx.nz, ctx.ngb, ctx.sidx = n, nd, ne, nz, ngb, cs.shaft_index
-    fr = np.ascontiguousarray(SAMPLE_FRACTIONS, dtype=float)
-    ctx.nf, ctx.fractions = len(fr), _as_ptr(fr, dbl)
-    psi = np.ascontiguousarray(PSI_SERIES, dtype=float)
-    keep.append(psi)
-    ctx.psi_series, ctx.psi_order, ctx.series_limit = _as_ptr(psi, dbl), len(psi), SERIES_LIMIT
-    ctx.T, ctx.t0, ctx.t1 = T, t0, t0
-    ctx.pile_window, ctx.pile_limit, ctx.i_hyst = PILE_WINDOW * T, PILE_LIMIT, I_HYST
-    gob = np.array([gates_u.index(g) for g in gate_names], dtype=np.int32)
-    ctx.gate_of_branch = _as_ptr(gob, it)
-    offs = {name: arr(len(gates_u)) for name in ("on_p", "off_p", "on_m", "off_m")}
-    for name, a in offs.items():
-        setattr(ctx, name, _as_ptr(a, dbl))
-    Xc = np.ascontiguousarray(X)
-    work = {k: arr(size) for k, size in (("E", ne), ("E_start", ne), ("iX", n), ("iz", nz))}
-    ctx.X, ctx.E, ctx.E_start = (
-        _as_ptr(Xc, dbl),
-        _as_ptr(work["E"], dbl),
-        _as_ptr(work["E_start"], dbl),
-    )
-    ctx.iX_sum, ctx.iz_sum = _as_ptr(work["iX"], dbl), _as_ptr(work["iz"], dbl)
-    w0 = Xc[cs.shaft_index]
-    ctx.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
-    ctx.gate_dir = ctx.direction or 1
-    ctx.pile_t = -np.inf
-    K = max(int(np.ceil((t1 - t0) / T - 1e-9)), 1)
-    bufs: dict[str, np.ndarray] = {}
-
-    def alloc(rows_cap, ev_cap, cyc_cap):
-        old = dict(bufs)
-        spec = {
-            "rows_t": (rows_cap,),
-            "rows_X": (rows_cap, n),
-            "rows_cfg": (rows_cap,),
-            "ev_t": (ev_cap,),
-            "ev_code": (ev_cap,),
-            "cyc_t": (cyc_cap,),
-            "cyc_X": (cyc_cap, n),
-            "cyc_z": (cyc_cap, nz),
-            "cyc_E": (cyc_cap, ne),
-        }
-        for name, shape in spec.items():
-            dtype = np.int32 if name in ("rows_cfg", "ev_code") else float
-            a = np.zeros(shape, dtype=dtype)
-            if name in old:
-                a[: len(old[name])] = old[name]
-            bufs[name] = a
-            setattr(ctx, name, _as_ptr(a, it if dtype is np.int32 else dbl))
-        ctx.rows_cap, ctx.ev_cap, ctx.cyc_cap = rows_cap, ev_cap, cyc_cap
-
-    out_t = _set_output(ctx, run)
-    if out_t is not None:
-        keep.append(out_t)
-        rows0 = len(out_t) + 16
-    else:
-        per_period = int(min(T / ctx.out_dt, 1e6)) if ctx.out_mode & OUT_GRID else 0
-        rows0 = min(K * (per_period + 6) + 16, 1 << 22)
-    alloc(rows0, K * 4 + 16, K + 2)
-    entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
-    modal_cache: dict = {}
-    defective: set = set()
-    gate_arrays: dict[int, np.ndarray] = {}
-    starts = t0 + np.arange(K) * T
-    idx = np.maximum(np.searchsorted(schedule.times, starts, side="right") - 1, 0)
-    bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
-    linear = cs.mech_affine
-    if not linear:
-        step = max(1, int(round(RELIN_MAX / T)))
-        bounds = sorted(set(bounds) | set(range(0, K, step)))
-        about_arr = arr(n)
-        scale_arr = arr(n)
-        drift_idx = np.array(cs.nonlinear_states or range(cs.ns, n), dtype=np.int32)
-        ctx.about, ctx.drift_scale = _as_ptr(about_arr, dbl), _as_ptr(scale_arr, dbl)
-        ctx.drift_index, ctx.n_drift, ctx.drift_tol = (
-            _as_ptr(drift_idx, it),
-            len(drift_idx),
-            relin_tol,
-        )
-        relins = 0
-    kernel_time = 0.0  # [s] inside the compiled loop
-    last: list = [None, None]  # state and shaft mode at the last linearisation
-    mech_cache: dict = {}  # the mechanics' linearisation about `about`, per shaft mode
-    static: dict = {}  # configuration-only rows of the modal forms
-    forms: dict = {}  # nonlinear mechanics: the forms about `about`, by (gates, diodes, mode)
-    store = {"forms": forms}  # where new forms go (affine systems: the cache per input)
-    used: list = []  # the configurations met in the last linearisation interval
-    built = [0]  # modal forms built
-
-    def register(key, seg):
-        if seg.split:
-            defective.add(key)  # skip the plain attempt next time
-        md = _pack_modal(seg, keep)
-        store["forms"][key] = md
-        built[0] += 1
-        if lib.add_modal(ctypes.byref(ctx), *key, ctypes.byref(md)) != 0:
-            raise _NoKernel("modal table full")
-
-    def prefetch(uvec):
-        # The next interval meets the configurations of the last one (PWM on and off,
-        # the same diodes): their forms in one stacked build, not one request each.
-        keys = [k for k in used if k[2] == ctx.direction]
-        if not keys:
-            return
-        items = []
-        for g, d, dr in keys:
-            cfg, d_on, _, _ = check.entry(g, gate_arrays[g], d)
-            items.append((cfg, d_on, dr, (g, d, dr) in defective))
-        try:
-            segs = _segments_data(cs, items, uvec, about, mech_cache, static)
-        except _NotModal:
-            return  # a configuration that is met again raises when it is requested
-        for key, seg in zip(keys, segs, strict=True):
-            register(key, seg)
-
-    for ga, gb in zip(bounds[:-1], bounds[1:], strict=True):
-        inputs = schedule.at(float(starts[ga]))
-        uvec = cs.input_vector(inputs)
-        ukey = uvec.tobytes()
-        for sign, (on_name, off_name) in ((1, ("on_p", "off_p")), (-1, ("on_m", "off_m"))):
-            duties = system.damper.gate_duties(inputs["u"], sign)
-            for gi, g in enumerate(gates_u):
-                offs[on_name][gi], offs[off_name][gi] = system.pwm.on_interval(duties[g])
-        ctx.t1 = t1 if gb == K else float(t0 + gb * T)
-        about = None
-
-        def relinearize(ukey=ukey, last=last, uvec=uvec):
-            nonlocal about
-            lib.clear_modals(ctypes.byref(ctx))
-            if linear:
-                cached = store["forms"] = modal_cache.setdefault(ukey, {})
-                for (g, d, dr), md in cached.items():
-                    lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
-            else:
-                if forms:
-                    used[:] = [k for k, md in forms.items() if md.used]
-                about = Xc.copy()
-                # Centre the next interval: linearise half a drift ahead, where the
-                # last interval's drift points (not across a change of shaft mode).
-                if last[0] is not None and ctx.direction == last[1]:
-                    about[cs.ns :] += 0.5 * (Xc[cs.ns :] - last[0][cs.ns :])
-                last[0], last[1] = Xc.copy(), ctx.direction
-                about_arr[:] = about
-                scale_arr[:] = np.maximum(np.abs(about), RELIN_FLOOR)
-                mech_cache.clear()
-                # The kernel checks the drift after every segment (from RELIN_MIN on)
-                # and ends one where the state is expected to leave the band: a PWM
-                # period at 490 Hz is several times that for a fast link.
-                xm = Xc[cs.ns :]
-                rate = cs.mech_rhs(xm, cs.motor_currents(Xc), uvec, ctx.direction or 1)
-                rate = np.abs(rate[drift_idx - cs.ns])
-                room = relin_tol * scale_arr[drift_idx] + np.abs(about - Xc)[drift_idx]
-                moving = rate > 0.0
-                h = float(np.min(room[moving] / rate[moving], initial=RELIN_MAX))
-                ctx.h_check = min(RELIN_MAX, max(RELIN_MIN, h))
-                # (between periods the kernel resumes at the next period's start)
-                now = ctx.t if ctx.in_period else float(t0 + ctx.k_period * T)
-                ctx.t_lin, ctx.h_min = now, RELIN_MIN
-                ctx.t_check = now + ctx.h_check
-                forms.clear()
-                prefetch(uvec)
-
-        relinearize()
+    k = _KernelRun(run, lib, relin_tol)
+    system, cs, ctx = run.system, run.compiled, k.ctx
+    for ga, gb in zip(k.bounds[:-1], k.bounds[1:], strict=True):
+        k.start_interval(ga, gb)
         while True:
             tk = _time.perf_counter()
             rc = lib.run(ctypes.byref(ctx))
-            kernel_time += _time.perf_counter() - tk
+            k.kernel_time += _time.perf_counter() - tk
             if rc == 0:
                 break
             if rc == 7:
-                relinearize()
-                relins += 1
-                continue
-            g, d = ctx.req_gbits, ctx.req_dbits
-            gates = gate_arrays.get(g)
-            if gates is None:
-                gates = gate_arrays[g] = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
-            if rc == 1:
-                cfg, d_on, Cm, c0 = check.entry(g, gates, d)
-                a = [np.ascontiguousarray(Cm), np.ascontiguousarray(c0)]
-                a.append(np.ascontiguousarray(d_on, dtype=np.int32))
-                e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(entries))
-                entries.append((cfg.key, e, a))
-                if lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
-                    raise _NoKernel("configuration table full")
+                k.relinearize()
+                k.relins += 1
+            elif rc == 1:
+                k.add_check()
             elif rc == 2:
-                cfg, d_on, _, _ = check.entry(g, gates, d)
-                mk = (g, d, ctx.req_dir)
-                seg = _segment_data(
-                    cs, cfg, d_on, uvec, ctx.req_dir, about, mk in defective, mech_cache, static
-                )
-                register(mk, seg)
+                k.add_requested_form()
             elif rc == 3:
-                rows = max(ctx.rows_cap, ctx.rows_need) if ctx.rows_need > ctx.rows_cap else 0
-                ctx.rows_need = 0
-                if rows:  # only the rows ran out: grow those alone
-                    alloc(2 * rows, ctx.ev_cap, ctx.cyc_cap)
-                else:
-                    alloc(2 * ctx.rows_cap, 2 * ctx.ev_cap, 2 * ctx.cyc_cap)
+                k.grow()
             elif rc in (4, 5):
+                T = system.pwm.period
                 what = (
                     f"{ctx.pile_n} commutations, each within {PILE_WINDOW * T:.3g} s of the last"
                     if rc == 4
@@ -1206,50 +1070,352 @@ def _run_kernel(
                 raise _NotModal(f"the linearised propagation diverged at t = {ctx.t:.9g} s")
             else:
                 raise _NoKernel("system too large for the compiled kernel")
-    rn, en, cn = ctx.rows_n, ctx.ev_n, ctx.cyc_n
-    names = [cc.circuit.branches[k].name for k in cc.diode_index]
-    kinds, counts = [], {}
-    for code in bufs["ev_code"][:en].tolist():
-        if code >= 0:
-            kind = f"{names[code // 2]}:{'off' if code % 2 else 'on'}"
+    return k.finish(cs)
+
+
+class _KernelRun:
+    """The state of one compiled-kernel run: its ctypes context, buffers and tables.
+
+    The kernel asks for what it lacks (a diode check, a modal form, room); the methods
+    here answer, and `relinearize` replaces the modal forms when nonlinear mechanics
+    have drifted (or the inputs change).
+    """
+
+    def __init__(self, run: Run, lib, relin_tol: float) -> None:
+        from cosim.engines.kernel import Ctx
+
+        self.t_wall = _time.perf_counter()
+        self.run, self.lib, self.relin_tol = run, lib, relin_tol
+        cs = self.cs = run.compiled
+        n, nd = cs.n, cs.diode_count
+        self.check = _DiodeCheck(cs)
+        self.gates_u = list(dict.fromkeys(cs.gate_names))
+        ngb = len(cs.gate_names)
+        if n + 1 > 16 or nd > 30 or ngb > 20 or 4 * len(self.gates_u) + 2 > 80:
+            raise _NoKernel("system too large for the compiled kernel")
+        self.keep: list = []  # arrays the kernel points into
+        self.ctx = ctx = Ctx()
+        self._set_context()
+        t0, t1 = run.t_span
+        T = run.system.pwm.period
+        self.K = K = max(int(np.ceil((t1 - t0) / T - 1e-9)), 1)
+        self.bufs: dict[str, np.ndarray] = {}
+        self.out_t = _set_output(ctx, run)
+        if self.out_t is not None:
+            self.keep.append(self.out_t)
+            rows0 = len(self.out_t) + 16
         else:
-            kind = "direction" if code == -1 else "breakaway"
-        kinds.append(kind)
-        counts[kind] = counts.get(kind, 0) + 1
-    stats = {
-        "segments": int(ctx.segments),
-        "events": int(en),
-        "rhs_calls": 0,
-        "pwm_periods": int(cn),
-        "method": "exact",
-        "kernel": "compiled",
-        "kernel_time": kernel_time,
-        "modal_forms": sum(len(v) for v in modal_cache.values()),
-    }
-    if not linear:
-        stats["method"] = "exact (mechanics linearised)"
-        stats["modal_forms"] = built[0]  # over all linearisations
-        stats["linearisations"] = relins + len(bounds) - 1
-    Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
-    if out_t is not None and ctx.out_j < len(out_t):
-        # Instants at the very end (within the last period's rounding) take the end state.
-        rest = len(out_t) - ctx.out_j
-        Tm = np.concatenate([Tm, out_t[ctx.out_j :]])
-        Xs = np.vstack([Xs, np.repeat(Xc[None, :], rest, axis=0)])
-        codes = np.concatenate([codes, np.full(rest, ctx.last_cfg, dtype=np.int32)])
-    return _finish(
-        run,
-        Tm.copy(),
-        Xs.copy(),
-        codes.astype(np.intp),
-        [e[0] for e in entries],
-        work["E"].copy(),
-        Xc.copy(),
-        stats,
-        t_wall,
-        (bufs["cyc_t"][:cn], bufs["cyc_X"][:cn], bufs["cyc_z"][:cn], bufs["cyc_E"][:cn]),
-        EventLog(bufs["ev_t"][:en].copy(), kinds, counts),
-    )
+            from cosim.engines.kernel import OUT_GRID
+
+            per_period = int(min(T / ctx.out_dt, 1e6)) if ctx.out_mode & OUT_GRID else 0
+            rows0 = min(K * (per_period + 6) + 16, 1 << 22)
+        self.alloc(rows0, K * 4 + 16, K + 2)
+        self.entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
+        self.modal_cache: dict = {}  # affine systems: the forms per input vector
+        self.defective: set = set()
+        self.gate_arrays: dict[int, np.ndarray] = {}
+        self.starts = t0 + np.arange(K) * T
+        sched = run.schedule
+        idx = np.maximum(np.searchsorted(sched.times, self.starts, side="right") - 1, 0)
+        self.bounds = [0, *(np.flatnonzero(np.diff(idx)) + 1).tolist(), K]
+        self.linear = cs.mech_affine
+        self.relins = 0
+        if not self.linear:
+            self._set_drift()
+        self.kernel_time = 0.0  # [s] inside the compiled loop
+        self.last: list = [None, None]  # state and shaft mode at the last linearisation
+        self.mech_cache: dict = {}  # the mechanics' linearisation about `about`, per shaft mode
+        self.static: dict = {}  # configuration-only rows of the modal forms
+        self.forms: dict = {}  # nonlinear mechanics: the forms about `about`, by key
+        self.store = self.forms  # where new forms go (affine systems: the cache per input)
+        self.used: list = []  # the configurations met in the last linearisation interval
+        self.built = 0  # modal forms built
+        self.about = None
+
+    def _arr(self, size, dtype=float) -> np.ndarray:
+        a = np.zeros(size, dtype=dtype)
+        self.keep.append(a)
+        return a
+
+    def _set_context(self) -> None:
+        """Sizes, constants, the PWM offsets and the state arrays of the context."""
+        import ctypes
+
+        from cosim.engines.propagator import PSI_SERIES, SAMPLE_FRACTIONS, SERIES_LIMIT
+
+        run, cs, ctx = self.run, self.cs, self.ctx
+        cc = cs.circuit
+        dbl, it = ctypes.c_double, ctypes.c_int
+        n = cs.n
+        ne = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
+        nz = cc.nv + cc.nb
+        ctx.n, ctx.nd, ctx.ne, ctx.nz = n, cs.diode_count, ne, nz
+        ctx.ngb, ctx.sidx = len(cs.gate_names), cs.shaft_index
+        fr = np.ascontiguousarray(SAMPLE_FRACTIONS, dtype=float)
+        psi = np.ascontiguousarray(PSI_SERIES, dtype=float)
+        self.keep.extend((fr, psi))
+        ctx.nf, ctx.fractions = len(fr), _as_ptr(fr, dbl)
+        ctx.psi_series, ctx.psi_order, ctx.series_limit = _as_ptr(psi, dbl), len(psi), SERIES_LIMIT
+        T = run.system.pwm.period
+        ctx.T, ctx.t0, ctx.t1 = T, run.t_span[0], run.t_span[0]
+        ctx.pile_window, ctx.pile_limit, ctx.i_hyst = PILE_WINDOW * T, PILE_LIMIT, I_HYST
+        gob = np.array([self.gates_u.index(g) for g in cs.gate_names], dtype=np.int32)
+        self.keep.append(gob)
+        ctx.gate_of_branch = _as_ptr(gob, it)
+        self.offs = {k: self._arr(len(self.gates_u)) for k in ("on_p", "off_p", "on_m", "off_m")}
+        for name, a in self.offs.items():
+            setattr(ctx, name, _as_ptr(a, dbl))
+        self.Xc = Xc = np.ascontiguousarray(run.x0.copy())
+        self.work = {k: self._arr(size) for k, size in (("E", ne), ("E_start", ne))}
+        self.work.update(iX=self._arr(n), iz=self._arr(nz))
+        ctx.X, ctx.E = _as_ptr(Xc, dbl), _as_ptr(self.work["E"], dbl)
+        ctx.E_start = _as_ptr(self.work["E_start"], dbl)
+        ctx.iX_sum, ctx.iz_sum = _as_ptr(self.work["iX"], dbl), _as_ptr(self.work["iz"], dbl)
+        w0 = Xc[cs.shaft_index]
+        ctx.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        ctx.gate_dir = ctx.direction or 1
+        ctx.pile_t = -np.inf
+
+    def _set_drift(self) -> None:
+        """Nonlinear mechanics: the drift band of the kernel, and a bound at every RELIN_MAX."""
+        import ctypes
+
+        cs, ctx = self.cs, self.ctx
+        step = max(1, int(round(RELIN_MAX / self.run.system.pwm.period)))
+        self.bounds = sorted(set(self.bounds) | set(range(0, self.K, step)))
+        self.about_arr, self.scale_arr = self._arr(cs.n), self._arr(cs.n)
+        self.drift_idx = np.array(cs.nonlinear_states or range(cs.ns, cs.n), dtype=np.int32)
+        self.keep.append(self.drift_idx)
+        ctx.about = _as_ptr(self.about_arr, ctypes.c_double)
+        ctx.drift_scale = _as_ptr(self.scale_arr, ctypes.c_double)
+        ctx.drift_index = _as_ptr(self.drift_idx, ctypes.c_int)
+        ctx.n_drift, ctx.drift_tol = len(self.drift_idx), self.relin_tol
+
+    def alloc(self, rows_cap: int, ev_cap: int, cyc_cap: int) -> None:
+        """(Re)allocate the output buffers, keeping what they hold."""
+        import ctypes
+
+        n, ctx = self.cs.n, self.ctx
+        old = dict(self.bufs)
+        spec = {
+            "rows_t": (rows_cap,),
+            "rows_X": (rows_cap, n),
+            "rows_cfg": (rows_cap,),
+            "ev_t": (ev_cap,),
+            "ev_code": (ev_cap,),
+            "cyc_t": (cyc_cap,),
+            "cyc_X": (cyc_cap, n),
+            "cyc_z": (cyc_cap, ctx.nz),
+            "cyc_E": (cyc_cap, ctx.ne),
+        }
+        for name, shape in spec.items():
+            dtype = np.int32 if name in ("rows_cfg", "ev_code") else float
+            a = np.zeros(shape, dtype=dtype)
+            if name in old:
+                a[: len(old[name])] = old[name]
+            self.bufs[name] = a
+            setattr(ctx, name, _as_ptr(a, ctypes.c_int if dtype is np.int32 else ctypes.c_double))
+        ctx.rows_cap, ctx.ev_cap, ctx.cyc_cap = rows_cap, ev_cap, cyc_cap
+
+    def grow(self) -> None:
+        """More room: the rows alone when only they ran out, else every buffer."""
+        ctx = self.ctx
+        rows = max(ctx.rows_cap, ctx.rows_need) if ctx.rows_need > ctx.rows_cap else 0
+        ctx.rows_need = 0
+        if rows:
+            self.alloc(2 * rows, ctx.ev_cap, ctx.cyc_cap)
+        else:
+            self.alloc(2 * ctx.rows_cap, 2 * ctx.ev_cap, 2 * ctx.cyc_cap)
+
+    def start_interval(self, ga: int, gb: int) -> None:
+        """Inputs, PWM offsets and end of the periods ``ga`` to ``gb``; then linearise."""
+        system, ctx = self.run.system, self.ctx
+        inputs = self.run.schedule.at(float(self.starts[ga]))
+        self.uvec = self.cs.input_vector(inputs)
+        self.ukey = self.uvec.tobytes()
+        for sign, (on_name, off_name) in ((1, ("on_p", "off_p")), (-1, ("on_m", "off_m"))):
+            duties = system.damper.gate_duties(inputs["u"], sign)
+            for gi, g in enumerate(self.gates_u):
+                self.offs[on_name][gi], self.offs[off_name][gi] = system.pwm.on_interval(duties[g])
+        t0, t1 = self.run.t_span
+        ctx.t1 = t1 if gb == self.K else float(t0 + gb * system.pwm.period)
+        self.about = None
+        self.relinearize()
+
+    def relinearize(self) -> None:
+        """Replace the kernel's modal forms: cached ones (affine), or new ones about the state."""
+        import ctypes
+
+        lib, ctx = self.lib, self.ctx
+        lib.clear_modals(ctypes.byref(ctx))
+        if self.linear:
+            cached = self.store = self.modal_cache.setdefault(self.ukey, {})
+            for (g, d, dr), md in cached.items():
+                lib.add_modal(ctypes.byref(ctx), g, d, dr, ctypes.byref(md))
+            return
+        if self.forms:
+            self.used[:] = [k for k, md in self.forms.items() if md.used]
+        self._new_point()
+        self.forms.clear()
+        self.prefetch()
+
+    def _new_point(self) -> None:
+        """The point of the next linearisation, its drift band and the first drift check."""
+        cs, ctx, Xc, last = self.cs, self.ctx, self.Xc, self.last
+        self.mech_cache.clear()
+        about = self.about = Xc.copy()
+        # Centre the next interval: linearise half a drift ahead, where the last
+        # interval's drift points (not across a change of shaft mode).
+        if last[0] is not None and ctx.direction == last[1]:
+            span = np.zeros(cs.n)
+            span[cs.ns :] = Xc[cs.ns :] - last[0][cs.ns :]
+            about += 0.5 * span
+            if MEAN_CORRECTION:
+                self.mech_cache["span"] = span
+        last[0], last[1] = Xc.copy(), ctx.direction
+        self.about_arr[:] = about
+        self.scale_arr[:] = np.maximum(np.abs(about), RELIN_FLOOR)
+        # The kernel checks the drift after every segment (from RELIN_MIN on) and ends
+        # one where the state is expected to leave the band: a PWM period at 490 Hz is
+        # several times that for a fast link.
+        di = self.drift_idx
+        rate = cs.mech_rhs(Xc[cs.ns :], cs.motor_currents(Xc), self.uvec, ctx.direction or 1)
+        rate = np.abs(rate[di - cs.ns])
+        room = self.relin_tol * self.scale_arr[di] + np.abs(about - Xc)[di]
+        moving = rate > 0.0
+        h = float(np.min(room[moving] / rate[moving], initial=RELIN_MAX))
+        ctx.h_check = min(RELIN_MAX, max(RELIN_MIN, h))
+        # (between periods the kernel resumes at the next period's start)
+        T = self.run.system.pwm.period
+        now = ctx.t if ctx.in_period else float(self.run.t_span[0] + ctx.k_period * T)
+        ctx.t_lin, ctx.h_min = now, RELIN_MIN
+        ctx.t_check = now + ctx.h_check
+
+    def register(self, key, md, split: bool = False) -> None:
+        """Hand the kernel the modal form ``md`` (a ``Modal``) of configuration ``key``."""
+        import ctypes
+
+        if split:
+            self.defective.add(key)  # skip the plain attempt next time
+        self.store[key] = md
+        self.built += 1
+        if self.lib.add_modal(ctypes.byref(self.ctx), *key, ctypes.byref(md)) != 0:
+            raise _NoKernel("modal table full")
+
+    def _forms(self, keys) -> None:
+        """Build and register the forms of ``keys = [(gbits, dbits, dir)]``."""
+        items = []
+        for g, d, dr in keys:
+            cfg, d_on, _, _ = self.check.entry(g, self.gate_arrays[g], d)
+            items.append((cfg, d_on, dr, (g, d, dr) in self.defective))
+        args = (self.cs, items, self.uvec, self.about, self.mech_cache, self.static)
+        mds = _kernel_forms(self.lib, *args, self.keep) if not self.linear else [None] * len(items)
+        rest = [j for j, md in enumerate(mds) if md is None]
+        if rest:
+            sub = [items[j] for j in rest]
+            if self.linear:  # one form at a time, as the kernel requests them
+                ((cfg, d_on, dr, split),) = sub
+                segs = [
+                    _segment_data(self.cs, cfg, d_on, self.uvec, dr, None, split, None, self.static)
+                ]
+            else:
+                segs = _segments_data(self.cs, sub, *args[2:])
+            for j, seg in zip(rest, segs, strict=True):
+                mds[j] = _pack_modal(seg, self.keep)
+                items[j] = (*items[j][:3], seg.split)
+        for key, md, item in zip(keys, mds, items, strict=True):
+            self.register(key, md, item[3])
+
+    def prefetch(self) -> None:
+        """The next interval meets the configurations of the last one (PWM on and off,
+        the same diodes): their forms in one stacked build, not one request each."""
+        keys = [k for k in self.used if k[2] == self.ctx.direction]
+        if keys:
+            try:
+                self._forms(keys)
+            except _NotModal:
+                pass  # a configuration that is met again raises when it is requested
+
+    def _gates(self, g: int) -> np.ndarray:
+        gates = self.gate_arrays.get(g)
+        if gates is None:
+            ngb = len(self.cs.gate_names)
+            gates = np.array([(g >> b) & 1 for b in range(ngb)], dtype=bool)
+            self.gate_arrays[g] = gates
+        return gates
+
+    def add_check(self) -> None:
+        """The diode check of the requested gate and diode pattern."""
+        import ctypes
+
+        from cosim.engines.kernel import Check
+
+        ctx = self.ctx
+        g, d = ctx.req_gbits, ctx.req_dbits
+        cfg, d_on, Cm, c0 = self.check.entry(g, self._gates(g), d)
+        a = [np.ascontiguousarray(Cm), np.ascontiguousarray(c0)]
+        a.append(np.ascontiguousarray(d_on, dtype=np.int32))
+        dbl, it = ctypes.c_double, ctypes.c_int
+        e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(self.entries))
+        self.entries.append((cfg.key, e, a))
+        if self.lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
+            raise _NoKernel("configuration table full")
+
+    def add_requested_form(self) -> None:
+        """The modal form the kernel asks for."""
+        ctx = self.ctx
+        g = ctx.req_gbits
+        self._gates(g)
+        self._forms([(g, ctx.req_dbits, ctx.req_dir)])
+
+    def finish(self, cs: CompiledSystem):
+        """The result (`_finish`) from the kernel's buffers."""
+        ctx, bufs = self.ctx, self.bufs
+        rn, en, cn = ctx.rows_n, ctx.ev_n, ctx.cyc_n
+        names = [cs.circuit.circuit.branches[k].name for k in cs.circuit.diode_index]
+        kinds, counts = [], {}
+        for code in bufs["ev_code"][:en].tolist():
+            if code >= 0:
+                kind = f"{names[code // 2]}:{'off' if code % 2 else 'on'}"
+            else:
+                kind = "direction" if code == -1 else "breakaway"
+            kinds.append(kind)
+            counts[kind] = counts.get(kind, 0) + 1
+        stats = {
+            "segments": int(ctx.segments),
+            "events": int(en),
+            "rhs_calls": 0,
+            "pwm_periods": int(cn),
+            "method": "exact",
+            "kernel": "compiled",
+            "kernel_time": self.kernel_time,
+            "modal_forms": sum(len(v) for v in self.modal_cache.values()),
+        }
+        if not self.linear:
+            stats["method"] = "exact (mechanics linearised)"
+            stats["modal_forms"] = self.built  # over all linearisations
+            stats["linearisations"] = self.relins + len(self.bounds) - 1
+        Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
+        out_t, Xc = self.out_t, self.Xc
+        if out_t is not None and ctx.out_j < len(out_t):
+            # Instants at the very end (within the last period's rounding) take the end state.
+            rest = len(out_t) - ctx.out_j
+            Tm = np.concatenate([Tm, out_t[ctx.out_j :]])
+            Xs = np.vstack([Xs, np.repeat(Xc[None, :], rest, axis=0)])
+            codes = np.concatenate([codes, np.full(rest, ctx.last_cfg, dtype=np.int32)])
+        return _finish(
+            self.run,
+            Tm.copy(),
+            Xs.copy(),
+            codes.astype(np.intp),
+            [e[0] for e in self.entries],
+            self.work["E"].copy(),
+            Xc.copy(),
+            stats,
+            self.t_wall,
+            (bufs["cyc_t"][:cn], bufs["cyc_X"][:cn], bufs["cyc_z"][:cn], bufs["cyc_E"][:cn]),
+            EventLog(bufs["ev_t"][:en].copy(), kinds, counts),
+        )
 
 
 def _set_output(ctx, run: Run) -> np.ndarray | None:

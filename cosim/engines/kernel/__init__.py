@@ -30,6 +30,17 @@ __all__ = [
 ]
 
 SOURCE = Path(__file__).with_name("exact_kernel.c")
+
+
+def _runtime_dir() -> Path:
+    """The FMU runtime's C folder (``cosim.fmu``'s ``runtime/``): the kernel includes its
+    ``linalg.h`` (one eigen-decomposition for both)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("cosim.fmu")
+    return Path(next(iter(spec.submodule_search_locations))) / "runtime"
+
+
 HASH_SIZE = 4096
 #: Output sample modes (``Ctx.out_mode`` bits): a regular grid, given instants, segment ends.
 OUT_GRID, OUT_TIMES, OUT_ENDS = 1, 2, 4
@@ -195,7 +206,8 @@ def load() -> C.CDLL | None:
     if os.environ.get("COSIM_NO_KERNEL"):
         return None
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    src = SOURCE.read_bytes()
+    include = _runtime_dir()
+    src = SOURCE.read_bytes() + (include / "linalg.h").read_bytes()
     tag = hashlib.sha256(src + " ".join(CFLAGS).encode()).hexdigest()[:16]
     target = _cache_dir() / f"exact_kernel-{tag}.so"
     if not target.exists():
@@ -204,7 +216,8 @@ def load() -> C.CDLL | None:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
             out = Path(tmp) / target.name
-            cmd = [cc, *CFLAGS, "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"]
+            cmd = [cc, *CFLAGS, "-shared", "-fPIC", f"-I{include}", "-o", str(out), str(SOURCE)]
+            cmd.append("-lm")
             if subprocess.run(cmd, capture_output=True).returncode != 0:
                 return None
             os.replace(out, target)  # atomic: concurrent builders never see half a file
@@ -216,5 +229,10 @@ def load() -> C.CDLL | None:
     lib.add_modal.argtypes = [_p(Ctx), _i, _i, _i, _p(Modal)]
     lib.add_modal.restype = _i
     lib.clear_modals.argtypes = [_p(Ctx)]
+    lib.modal_size.argtypes = [_i, _i, _i, _i]
+    lib.modal_size.restype = C.c_long
+    vp = C.c_void_p
+    lib.build_modal.argtypes = [_i, vp, _i, vp, _i, vp, _i, vp, _d, vp, _p(Modal)]
+    lib.build_modal.restype = _i
     _LIB = lib
     return lib

@@ -14,6 +14,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "linalg.h" /* the FMU runtime's eigen-decomposition (fmu/runtime), shared */
+
 #define HASH_SIZE 4096
 #define MAX_M 16
 #define MAX_G 40
@@ -146,10 +148,95 @@ int add_modal(Ctx *c, int g, int d, int dir, const Modal *e) {
 }
 void clear_modals(Ctx *c) { memset(c->modal_keys, 0, sizeof(c->modal_keys)); }
 
+/* Doubles that build_modal needs in its buffer for these sizes (complex parts first,
+   then the real ones, then the ints). */
+long modal_size(int m, int ng, int nq, int nz) {
+    long cplx = 2L * m + 3L * m * m + (long)ng * m + (long)nq * m * m;
+    long real = 2L * m + (long)nz * m + ng + (long)m * m + (long)ng * m + (long)nq * m * m;
+    return 2 * cplx + real + (m + 2) / 2 + 1;
+}
+
+/* The modal form of dY/dt = M Y (m x m, row major, last row zero) for a system with no
+   integrator states, as cosim/engines/propagator.py `modal_segments` builds it: guards
+   (ng x m) and the tableau rows zr (nz x m) on Y, the power forms quads (nq x m x m).
+   Everything goes into buf (modal_size doubles) and md points into it. Returns 0, or 1
+   when the eigenvectors are unusable: (|V|_F |V^-1|_F)^2 above max_cond2 (the caller
+   splits or falls back, as the NumPy path does). */
+int build_modal(int m, const double *M, int ng, const double *guards, int nq,
+                const double *quads, int nz, const double *zr, double max_cond2, double *buf,
+                Modal *md) {
+    if (m > MAX_M || ng > MAX_G) return 1;
+    double complex *lam = (double complex *)buf, *V = lam + m, *Vinv = V + m * m;
+    double complex *inv_lam = Vinv + m * m, *inv_pair = inv_lam + m, *gV = inv_pair + m * m;
+    double complex *T = gV + ng * m;
+    double *m_integ = (double *)(T + (long)nq * m * m), *zr_out = m_integ + m;
+    double *g_held = zr_out + nz * m, *lam_zero = g_held + ng, *pair_zero = lam_zero + m;
+    double *gY = pair_zero + m * m, *Q2 = gY + ng * m;
+    int *ints = (int *)(Q2 + (long)nq * m * m);
+    double complex work[4 * MAX_M * MAX_M + 4 * MAX_M];
+    int iwork[MAX_M];
+    if (!isfinite(la_eig(m, M, lam, V, Vinv, work, iwork))) return 1;
+    double fv = 0.0, fi = 0.0;
+    for (int i = 0; i < m * m; i++) {
+        fv += creal(V[i] * conj(V[i]));
+        fi += creal(Vinv[i] * conj(Vinv[i]));
+    }
+    if (!(fv * fi <= max_cond2)) return 1; /* also refuses NaN */
+    for (int i = 0; i < m; i++) {
+        if (!isfinite(creal(lam[i])) || !isfinite(cimag(lam[i]))) return 1;
+        lam_zero[i] = lam[i] == 0.0;
+        inv_lam[i] = lam[i] == 0.0 ? 0.0 : 1.0 / lam[i];
+        m_integ[i] = 0.0;
+        for (int j = 0; j < m; j++) {
+            double complex p = lam[i] + lam[j];
+            pair_zero[i * m + j] = p == 0.0;
+            inv_pair[i * m + j] = p == 0.0 ? 0.0 : 1.0 / p;
+        }
+    }
+    for (int j = 0; j < ng; j++) {
+        g_held[j] = 0.0;
+        for (int i = 0; i < m; i++) {
+            double complex a = 0;
+            for (int k = 0; k < m; k++) a += guards[j * m + k] * V[k * m + i];
+            gV[j * m + i] = a;
+        }
+    }
+    memcpy(gY, guards, sizeof(double) * ng * m);
+    memcpy(zr_out, zr, sizeof(double) * nz * m);
+    /* T_k = V^T Q_k V (zero entries of Q skipped: most forms are sparse) */
+    double complex QV[MAX_M * MAX_M];
+    for (int q = 0; q < nq; q++) {
+        const double *Q = quads + (long)q * m * m;
+        double complex *Tq = T + (long)q * m * m;
+        memset(QV, 0, sizeof(double complex) * m * m);
+        for (int a = 0; a < m; a++)
+            for (int b = 0; b < m; b++) {
+                double v = Q[a * m + b];
+                Q2[(long)q * m * m + a * m + b] = v + Q[b * m + a];
+                if (v == 0.0) continue;
+                for (int j = 0; j < m; j++) QV[a * m + j] += v * V[b * m + j];
+            }
+        for (int i = 0; i < m; i++)
+            for (int j = 0; j < m; j++) {
+                double complex acc = 0;
+                for (int a = 0; a < m; a++) acc += V[a * m + i] * QV[a * m + j];
+                Tq[i * m + j] = acc;
+            }
+    }
+    for (int k = 0; k < m - 1; k++) ints[k] = k;
+    ints[m - 1] = ints[m] = 0;
+    *md = (Modal){.m = m, .nr = m - 1, .ni = 0, .nh = 0, .ng = ng, .has_held = 0,
+                  .r = ints, .integ = ints + m - 1, .held = ints + m, .lam = lam, .V = V,
+                  .Vinv = Vinv, .gV = gV, .T = T, .inv_lam = inv_lam, .inv_pair = inv_pair,
+                  .m_integ = m_integ, .zr = zr_out, .g_held = g_held, .lam_zero = lam_zero,
+                  .pair_zero = pair_zero, .gY = gY, .Q2 = Q2, .used = 0};
+    return 0;
+}
+
 /* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
 static double complex cexpm1(double complex x) {
     double a = creal(x), b = cimag(x), sh = sin(0.5 * b);
-    return (expm1(a) * cos(b) - 2.0 * sh * sh) + I * (exp(a) * sin(b));
+    return (expm1(a) * cos(b) - 2.0 * sh * sh) + LA_I * (exp(a) * sin(b));
 }
 
 static int cmp_double(const void *a, const void *b) {
@@ -261,17 +348,23 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
     int m = md->m, n = c->n;
     double ts = next_sample(c);
     if (!(ts < t_new)) return;
-    double complex vw[MAX_M * MAX_M];
+    double complex vw[MAX_M * MAX_M], e[MAX_M], q[MAX_M], step[MAX_M];
     for (int k = 0; k < m; k++)
         for (int i = 0; i < m; i++) vw[k * m + i] = md->V[k * m + i] * w[i];
+    /* On the regular grid, e^{lam s} - 1 from the previous sample's by one factor
+       e^{lam dt}: (1 + e)(1 + step) - 1 (no cancellation, a rounding per sample), instead
+       of a complex exponential per mode and sample. */
+    int grid = !(c->out_mode & OUT_TIMES), have_e = 0;
+    if (grid)
+        for (int i = 0; i < m; i++) step[i] = cexpm1(md->lam[i] * c->out_dt);
     for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
-        if (!(ts > c->last_row_t)) continue; /* a row at this instant exists already */
+        if (!(ts > c->last_row_t)) { have_e = 0; continue; } /* a row exists already */
         double s = ts - c->t;
-        double complex e[MAX_M], q[MAX_M];
         for (int i = 0; i < m; i++) {
-            e[i] = cexpm1(md->lam[i] * s);
+            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : cexpm1(md->lam[i] * s);
             q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
+        have_e = grid;
         long r = c->rows_n++;
         double *row = c->rows_X + r * n;
         memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */

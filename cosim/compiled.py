@@ -567,12 +567,14 @@ class CompiledSystem:
         """
         ns = self.ns
         xm, i = X[ns:], self.motor_currents(X)
+        # Python floats in: the generated code's scalar arithmetic runs on floats, not
+        # NumPy scalars (several times faster at one state).
+        args = (xm.tolist(), i.tolist(), u.tolist(), direction)
         jx = (
-            np.asarray(self._mech_jx_at(xm, i, u, direction), dtype=float).reshape(self.nm, self.nm)
-            + 0.0
+            np.asarray(self._mech_jx_at(*args), dtype=float).reshape(self.nm, self.nm) + 0.0
         )  # no -0.0 (see mech_linear)
-        ji = np.asarray(self._mech_ji_at(xm, i, u, direction), dtype=float).reshape(self.nm, -1)
-        f = self.mech_rhs(xm, i, u, direction)
+        ji = np.asarray(self._mech_ji_at(*args), dtype=float).reshape(self.nm, -1)
+        f = np.asarray(self._mech_rhs(*args), dtype=float)
         A = np.zeros((self.nm, self.n))
         A[:, ns:] = jx
         for col, c in enumerate(self.couplings):
@@ -581,14 +583,17 @@ class CompiledSystem:
 
     def mech_power_quadratics_at(self, u: np.ndarray, direction: float, xm0: np.ndarray):
         """Second-order Taylor forms ``(H, g, c)`` of the mechanical powers about ``xm0``."""
-        p0 = self.mech_powers(xm0, u, direction)
-        out = []
-        for (grad, hess), c0 in zip(self._mech_power_taylor(xm0, u, direction), p0, strict=True):
-            gr = np.asarray(grad, dtype=float).reshape(self.nm)
-            H = np.asarray(hess, dtype=float).reshape(self.nm, self.nm) / 2
-            # p ≈ c0 + gr·(x − x0) + (x − x0)ᵀ H (x − x0)
-            out.append((H, gr - 2 * H @ xm0, float(c0 - gr @ xm0 + xm0 @ H @ xm0)))
-        return out
+        args = (xm0.tolist(), u.tolist(), direction)  # floats: see mech_linearized
+        p0 = np.asarray(self._mech_power(*args), dtype=float)
+        taylor = self._mech_power_taylor(*args)
+        nm, k = self.nm, len(p0)
+        gr = np.array([t[0] for t in taylor], dtype=float).reshape(k, nm)
+        H = np.array([t[1] for t in taylor], dtype=float).reshape(k, nm, nm) / 2
+        # p ≈ c0 + gr·(x − x0) + (x − x0)ᵀ H (x − x0)
+        Hx = H @ xm0
+        g = gr - 2 * Hx
+        c = p0 - gr @ xm0 + Hx @ xm0
+        return [(H[j], g[j], float(c[j])) for j in range(k)]
 
     def motor_currents(self, X: np.ndarray) -> np.ndarray:
         """Armature current of every coupled motor [A]."""

@@ -689,14 +689,15 @@ def _stacked_inputs(cs: CompiledSystem, items, uvec, dirn, about, mech_cache, st
     return A, b, guards, quads, Gy
 
 
-def _kernel_forms(lib, cs: CompiledSystem, items, uvec, about, mech_cache, static, keep: list):
+def _kernel_forms(lib, cs: CompiledSystem, items, uvec, about, mech_cache, static, pool: list):
     """Modal forms of ``items = [(cfg, diodes, dirn, split)]`` built by the compiled kernel.
 
     Linearised mechanics and a moving shaft, no integrator states: the kernel's
-    ``build_modal`` (the decomposition in C) from `_stacked_inputs`, split as
-    `cosim.engines.propagator.modal_segments` splits, as ``Modal`` structs whose arrays
-    live in ``keep``. ``None`` for every other item and for a form the kernel refuses
-    (ill-conditioned): the caller takes the NumPy path.
+    ``build_modal`` (the decomposition in C) on the inputs `_stacked_inputs` gives the
+    NumPy path, split as `cosim.engines.propagator.modal_segments` splits, as ``Modal``
+    structs that hold their buffer (``md.buf``; taken from ``pool``, the buffers of
+    forms no longer in use, when it has one). ``None`` for every other item and for a
+    form the kernel refuses (ill-conditioned): the caller takes the NumPy path.
     """
     import ctypes
 
@@ -704,38 +705,63 @@ def _kernel_forms(lib, cs: CompiledSystem, items, uvec, about, mech_cache, stati
     from cosim.engines.propagator import MAX_CONDITION, SPLIT_STEPS, split_modes
 
     out: list = [None] * len(items)
-    for dirn in (1, -1):
-        sel = [j for j, it in enumerate(items) if it[2] == dirn]
-        if not sel:
+    n, ns = cs.n, cs.ns
+    addr = _address
+    for j, (cfg, diodes, dirn, split) in enumerate(items):
+        if dirn == 0:
             continue
-        A, b, guards, quads, Gy = _stacked_inputs(
-            cs, [items[j][:2] for j in sel], uvec, dirn, about, mech_cache, static
-        )
-        k, n = A.shape[0], A.shape[1]
-        m = n + 1
-        M = np.zeros((k, m, m))
-        M[:, :-1, :-1], M[:, :-1, -1] = A, b
-        split = np.array([items[j][3] for j in sel])
-        if split.any():
-            M[split] = split_modes(M[split], SPLIT_STEPS[0])
-        ng, nq, nz = guards.shape[1], quads.shape[1], Gy.shape[1]
-        size = lib.modal_size(m, ng, nq, nz)
-        simple = A.any(axis=1).all(axis=1)  # every state feeds some derivative
-        ptr = [a.__array_interface__["data"][0] for a in (M, guards, quads, Gy)]
-        steps = [a.strides[0] for a in (M, guards, quads, Gy)]
-        for q, j in enumerate(sel):
-            if not simple[q]:
-                continue
-            buf = np.empty(size)
-            md = Modal()
-            args = [p + q * st for p, st in zip(ptr, steps, strict=True)]
-            rc = lib.build_modal(
-                m, args[0], ng, args[1], nq, args[2], nz, args[3], MAX_CONDITION**2,
-                buf.__array_interface__["data"][0], ctypes.byref(md),
-            )  # fmt: skip
-            if rc == 0:
-                keep.extend((buf, md))
-                out[j] = md
+        Mm, Qm = _mech_parts(cs, uvec, dirn, about, mech_cache)
+        M = Mm.copy()  # the mechanical rows are shared, the circuit's are the configuration's
+        M[:ns, :n], M[:ns, n] = cfg.Ae, cfg.be
+        if not M[:n, :n].any(axis=0).all():
+            continue  # an integrator state: the NumPy path sorts it out
+        if split:
+            M = split_modes(M, SPLIT_STEPS[0])
+        guards, quads, Gy = _static_rows(cs, cfg, diodes, dirn, static)
+        ng, nq, nz = len(guards), len(quads), len(Gy)
+        size = lib.modal_size(n + 1, ng, nq, nz)
+        buf = pool.pop() if pool and len(pool[-1]) == size else np.empty(size)
+        md = Modal()
+        rc = lib.build_modal(
+            n + 1, addr(M), ng, addr(guards), nq, addr(quads), addr(Qm), nz, addr(Gy),
+            MAX_CONDITION**2, addr(buf), ctypes.byref(md),
+        )  # fmt: skip
+        if rc == 0:
+            md.buf = buf  # alive as long as the form is
+            out[j] = md
+        else:
+            pool.append(buf)
+    return out
+
+
+def _address(a: np.ndarray) -> int:
+    """Address of a C-contiguous array's data (``ndarray.ctypes`` is slow)."""
+    return a.__array_interface__["data"][0]
+
+
+def _mech_parts(cs: CompiledSystem, uvec, dirn, about, mech_cache):
+    """The rows of the modal forms' inputs that linearised mechanics give, per shaft mode.
+
+    ``(Mm, Qm)``: ``M = [[A, b], [0, 1]]`` with only the mechanical rows set, and the
+    power forms on ``[X, 1]`` with only the mechanical powers' rows set (the rest are the
+    configuration's, `_static_rows`); cached in ``mech_cache`` with the linearisation.
+    """
+    hit = mech_cache.get(("parts", dirn))
+    if hit is not None:
+        return hit
+    lin = mech_cache.get(dirn)
+    if lin is None:
+        span = mech_cache.get("span")
+        lin = mech_cache[dirn] = _mech_linearisation(cs, uvec, dirn, about, span)
+    (Am, bm), power_forms = lin[dirn]
+    n, ns, nb = cs.n, cs.ns, cs.circuit.nb
+    Mm = np.zeros((n + 1, n + 1))
+    Mm[ns:n, :n], Mm[ns:n, n] = Am, bm
+    nq = nb + len(cs.mech_power_names) + len(cs.couplings)
+    Qm = np.zeros((nq, n + 1, n + 1))
+    for r, (H, g, c) in enumerate(power_forms, start=nb):
+        Qm[r, ns:n, ns:n], Qm[r, ns:n, n], Qm[r, n, n] = H, g, c
+    out = mech_cache[("parts", dirn)] = (Mm, Qm)
     return out
 
 
@@ -1018,7 +1044,7 @@ def _pack_modal(seg, keep: list):
 #: period, the granularity the tolerance was validated at) unless the shaft changes mode.
 #: Validated against a tight solve_ivp reference in tests/validation/test_exact_propagator.py
 #: and tests/validation/test_maccepa_linearised_replay.py.
-RELIN_TOL = 2e-3
+RELIN_TOL = 2.5e-3
 RELIN_FLOOR = 0.05
 RELIN_MAX = 5e-3
 RELIN_MIN = 5e-5
@@ -1129,6 +1155,7 @@ class _KernelRun:
         self.forms: dict = {}  # nonlinear mechanics: the forms about `about`, by key
         self.store = self.forms  # where new forms go (affine systems: the cache per input)
         self.used: list = []  # the configurations met in the last linearisation interval
+        self.pool: list = []  # buffers of forms no longer in use (`_kernel_forms`)
         self.built = 0  # modal forms built
         self.about = None
 
@@ -1255,6 +1282,8 @@ class _KernelRun:
             return
         if self.forms:
             self.used[:] = [k for k, md in self.forms.items() if md.used]
+            # The kernel has forgotten these forms: their buffers serve the next ones.
+            self.pool.extend(md.buf for md in self.forms.values() if hasattr(md, "buf"))
         self._new_point()
         self.forms.clear()
         self.prefetch()
@@ -1309,7 +1338,7 @@ class _KernelRun:
             cfg, d_on, _, _ = self.check.entry(g, self.gate_arrays[g], d)
             items.append((cfg, d_on, dr, (g, d, dr) in self.defective))
         args = (self.cs, items, self.uvec, self.about, self.mech_cache, self.static)
-        mds = _kernel_forms(self.lib, *args, self.keep) if not self.linear else [None] * len(items)
+        mds = _kernel_forms(self.lib, *args, self.pool) if not self.linear else [None] * len(items)
         rest = [j for j, md in enumerate(mds) if md is None]
         if rest:
             sub = [items[j] for j in rest]
@@ -1321,7 +1350,9 @@ class _KernelRun:
             else:
                 segs = _segments_data(self.cs, sub, *args[2:])
             for j, seg in zip(rest, segs, strict=True):
-                mds[j] = _pack_modal(seg, self.keep)
+                owned: list = []
+                mds[j] = _pack_modal(seg, owned)
+                mds[j].owned = owned  # its arrays, alive as long as the form is
                 items[j] = (*items[j][:3], seg.split)
         for key, md, item in zip(keys, mds, items, strict=True):
             self.register(key, md, item[3])

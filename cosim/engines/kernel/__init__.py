@@ -232,7 +232,7 @@ def load() -> C.CDLL | None:
     lib.modal_size.argtypes = [_i, _i, _i, _i]
     lib.modal_size.restype = C.c_long
     vp = C.c_void_p
-    lib.build_modal.argtypes = [_i, vp, _i, vp, _i, vp, _i, vp, _d, vp, _p(Modal)]
+    lib.build_modal.argtypes = [_i, vp, _i, vp, _i, vp, vp, _i, vp, _d, vp, _p(Modal)]
     lib.build_modal.restype = _i
     _LIB = lib
     return lib

@@ -158,13 +158,14 @@ long modal_size(int m, int ng, int nq, int nz) {
 
 /* The modal form of dY/dt = M Y (m x m, row major, last row zero) for a system with no
    integrator states, as cosim/engines/propagator.py `modal_segments` builds it: guards
-   (ng x m) and the tableau rows zr (nz x m) on Y, the power forms quads (nq x m x m).
+   (ng x m) and the tableau rows zr (nz x m) on Y, the power forms quads + more (each
+   nq x m x m; more may be NULL: the rows that the mechanics add to a configuration's).
    Everything goes into buf (modal_size doubles) and md points into it. Returns 0, or 1
    when the eigenvectors are unusable: (|V|_F |V^-1|_F)^2 above max_cond2 (the caller
    splits or falls back, as the NumPy path does). */
 int build_modal(int m, const double *M, int ng, const double *guards, int nq,
-                const double *quads, int nz, const double *zr, double max_cond2, double *buf,
-                Modal *md) {
+                const double *quads, const double *more, int nz, const double *zr,
+                double max_cond2, double *buf, Modal *md) {
     if (m > MAX_M || ng > MAX_G) return 1;
     double complex *lam = (double complex *)buf, *V = lam + m, *Vinv = V + m * m;
     double complex *inv_lam = Vinv + m * m, *inv_pair = inv_lam + m, *gV = inv_pair + m * m;
@@ -205,21 +206,28 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
     memcpy(zr_out, zr, sizeof(double) * nz * m);
     /* T_k = V^T Q_k V (zero entries of Q skipped: most forms are sparse) */
     double complex QV[MAX_M * MAX_M];
+    double Q[MAX_M * MAX_M];
     for (int q = 0; q < nq; q++) {
-        const double *Q = quads + (long)q * m * m;
+        const double *Qs = quads + (long)q * m * m, *Qa = more ? more + (long)q * m * m : NULL;
+        for (int i = 0; i < m * m; i++) Q[i] = Qa ? Qs[i] + Qa[i] : Qs[i];
         double complex *Tq = T + (long)q * m * m;
+        int rows[MAX_M], nrow = 0;
         memset(QV, 0, sizeof(double complex) * m * m);
-        for (int a = 0; a < m; a++)
+        for (int a = 0; a < m; a++) {
+            int nonzero = 0;
             for (int b = 0; b < m; b++) {
                 double v = Q[a * m + b];
                 Q2[(long)q * m * m + a * m + b] = v + Q[b * m + a];
                 if (v == 0.0) continue;
+                nonzero = 1;
                 for (int j = 0; j < m; j++) QV[a * m + j] += v * V[b * m + j];
             }
+            if (nonzero) rows[nrow++] = a;
+        }
         for (int i = 0; i < m; i++)
             for (int j = 0; j < m; j++) {
                 double complex acc = 0;
-                for (int a = 0; a < m; a++) acc += V[a * m + i] * QV[a * m + j];
+                for (int r = 0; r < nrow; r++) acc += V[rows[r] * m + i] * QV[rows[r] * m + j];
                 Tq[i * m + j] = acc;
             }
     }
@@ -235,7 +243,13 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
 
 /* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
 static double complex cexpm1(double complex x) {
-    double a = creal(x), b = cimag(x), sh = sin(0.5 * b);
+    double a = creal(x), b = cimag(x);
+    /* Small |x| (the slow modes over a PWM piece: most calls): the series to x^8/8!,
+       relative error below |x|^8 / 9! < 3e-22 here, with no transcendental call. */
+    if (fabs(a) + fabs(b) < 1e-2)
+        return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0 *
+               (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0))))))); /* fmt: nested */
+    double sh = sin(0.5 * b);
     return (expm1(a) * cos(b) - 2.0 * sh * sh) + LA_I * (exp(a) * sin(b));
 }
 
@@ -285,21 +299,28 @@ static double complex em1(double complex x) {
     return cexpm1(x);
 }
 
+/* Re(a b) and |z| without the full complex product or hypot's overflow guard (the
+   kernel's magnitudes are far from overflow). */
+static inline double re_mul(double complex a, double complex b) {
+    return creal(a) * creal(b) - cimag(a) * cimag(b);
+}
+static inline double mag(double complex z) { return sqrt(creal(z) * creal(z) + cimag(z) * cimag(z)); }
+
 /* Guard at s in increment form, g0 + Re sum cv_i (e^{lam_i s} - 1): exactly g0 at s = 0.
    The plain sum cv_i e^{lam_i s} carries a rounding error of eps |cv|, and |cv| is large
    where split (nearly defective) modes cancel: enough to cross a hysteresis of 1e-12
    right after an event and fire it again at once. */
 static double guard_at(const double complex *cv, double g0, const double complex *lam, int m,
                        double s) {
-    double complex acc = 0;
-    for (int i = 0; i < m; i++) acc += cv[i] * em1(lam[i] * s);
-    return g0 + creal(acc);
+    double acc = g0;
+    for (int i = 0; i < m; i++) acc += re_mul(cv[i], em1(lam[i] * s));
+    return acc;
 }
 
 static double guard_rate(const double complex *cdv, const double complex *lam, int m, double s) {
-    double complex acc = 0;
-    for (int i = 0; i < m; i++) acc += cdv[i] * cexp(lam[i] * s);
-    return creal(acc);
+    double acc = 0;
+    for (int i = 0; i < m; i++) acc += re_mul(cdv[i], cexp(lam[i] * s));
+    return acc;
 }
 
 static double refine(const double complex *cv, double g0, const double complex *lam, int m,
@@ -330,7 +351,7 @@ static double refine(const double complex *cv, double g0, const double complex *
 static double complex phi1_minus_h(double complex lam, double complex inv_lam, double s,
                                    double complex xm1) {
     double complex x = lam * s;
-    if (cabs(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+    if (mag(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
     return (xm1 - x) * inv_lam;
 }
 
@@ -369,16 +390,16 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
         double *row = c->rows_X + r * n;
         memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */
         for (int k = 0; k < md->nr; k++) {
-            double complex a = 0;
-            for (int i = 0; i < m; i++) a += vw[k * m + i] * e[i];
-            row[md->r[k]] = y[k] + creal(a);
+            double a = y[k];
+            for (int i = 0; i < m; i++) a += re_mul(vw[k * m + i], e[i]);
+            row[md->r[k]] = a;
         }
         if (md->ni) {
             double iY[MAX_M];
             for (int k = 0; k < m; k++) {
-                double complex b = 0;
-                for (int i = 0; i < m; i++) b += vw[k * m + i] * q[i];
-                iY[k] = y[k] * s + creal(b);
+                double b = y[k] * s;
+                for (int i = 0; i < m; i++) b += re_mul(vw[k * m + i], q[i]);
+                iY[k] = b;
             }
             for (int q = 0; q < md->ni; q++) {
                 double a = 0;
@@ -403,120 +424,62 @@ static long samples_within(const Ctx *c, double t_end) {
     return k;
 }
 
-/* One segment ending at t_end or at an event before it: returns the event guard index
-   or -1; the output samples inside it are written as rows of configuration cfg. */
-static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cfg) {
-    double h = t_end - c->t;
-    int m = md->m, n = c->n, ng = md->ng;
-    double complex w[MAX_M], cv[MAX_G * MAX_M];
-    double y[MAX_M], g0[MAX_G];
-    for (int i = 0; i < md->nr; i++) y[i] = c->X[md->r[i]];
-    y[m - 1] = 1.0;
-    for (int i = 0; i < m; i++) {
-        double complex a = 0;
-        for (int k = 0; k < m; k++) a += md->Vinv[i * m + k] * y[k];
-        w[i] = a;
-    }
-    /* guard coefficients on the modes, with held states folded in */
-    for (int j = 0; j < ng; j++) {
-        double shift = 0.0;
-        if (md->has_held)
-            for (int q = 0; q < md->nh; q++) shift += md->g_held[j * md->nh + q] * c->X[md->held[q]];
-        for (int i = 0; i < m; i++)
-            cv[j * m + i] = (md->gV[j * m + i] + shift * md->V[(m - 1) * m + i]) * w[i];
-        double a = shift;
-        for (int k = 0; k < m; k++) a += md->gY[j * m + k] * y[k];
-        g0[j] = a;
-    }
-    /* A guard that cannot reach zero within h needs no sampling: on [0, h],
-       |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
-       g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled
-       (the result is the same: a guard it excludes has no negative sample). */
+/* The first guard to go negative within [0, h] (its index, or -1) and when (*s_hit).
+   cv: guard coefficients on the modes, g0: their values at s = 0. A guard that cannot
+   reach zero within h needs no sampling: on [0, h],
+   |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
+   g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled (the
+   result is the same: a guard it excludes has no negative sample). */
+static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, const double *g0,
+                     double h, double *s_hit) {
+    int m = md->m, ng = md->ng;
     double B[MAX_M];
     for (int i = 0; i < m; i++) {
         double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
-        B[i] = fmin(1.0 + grow, cabs(md->lam[i]) * h * grow);
+        B[i] = fmin(1.0 + grow, mag(md->lam[i]) * h * grow);
     }
     int open[MAX_G], nopen = 0;
     for (int j = 0; j < ng; j++) {
         double reach = 0.0;
-        for (int i = 0; i < m; i++) reach += cabs(cv[j * m + i]) * B[i];
+        for (int i = 0; i < m; i++) reach += mag(cv[j * m + i]) * B[i];
         if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
     }
     /* sample for the first sign change, then refine it */
     int hit = -1;
-    double s_hit = h, prev = 0.0;
+    double prev = 0.0;
+    *s_hit = h;
     for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
         double s = c->fractions[f] * h;
         double complex e[MAX_M];
         for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
         for (int q = 0; q < nopen; q++) {
             int j = open[q];
-            double complex acc = 0;
-            for (int i = 0; i < m; i++) acc += cv[j * m + i] * e[i];
-            if (g0[j] + creal(acc) < 0.0) {
+            double acc = g0[j];
+            for (int i = 0; i < m; i++) acc += re_mul(cv[j * m + i], e[i]);
+            if (acc < 0.0) {
                 double root = refine(cv + j * m, g0[j], md->lam, m, prev, s);
-                if (hit < 0 || root < s_hit) { hit = j; s_hit = root; }
+                if (hit < 0 || root < *s_hit) { hit = j; *s_hit = root; }
             }
         }
         prev = s;
     }
-    if (hit >= 0) h = s_hit;
-    *h_used = h;
-    emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
-    /* closed-form advance */
-    /* Everything in increment form, Y(s) = Y0 + D(s), D = V ((e^{lam s} - 1) w): a far
-       equilibrium (a slow mode, w huge, lam tiny) then cancels to no rounding of w. */
-    double complex e[MAX_M], q[MAX_M], p2[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double complex x = md->lam[i] * h;
-        double complex xm1 = cexpm1(x);
-        e[i] = xm1; /* the state in increment form, as the guards */
-        q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
-        if (cabs(x) < 1e-3)
-            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
-        else
-            p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
-    }
-    double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
-    for (int k = 0; k < m; k++) {
-        double complex a = 0, b = 0, d = 0;
-        for (int i = 0; i < m; i++) {
-            double complex v = md->V[k * m + i] * w[i];
-            a += v * e[i];
-            b += v * q[i];
-            d += v * p2[i];
-        }
-        Xr[k] = y[k] + creal(a);
-        iY[k] = y[k] * h + creal(b);
-        iiY[k] = creal(d);
-    }
-    double Xold_int[MAX_M];
-    for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
-    for (int i = 0; i < md->nr; i++) {
-        c->X[md->r[i]] = Xr[i];
-        c->iX_sum[md->r[i]] += iY[i];
-    }
-    for (int q = 0; q < md->ni; q++) {
-        double a = 0, b = 0;
-        for (int k = 0; k < m; k++) {
-            a += md->m_integ[q * m + k] * iY[k];
-            b += md->m_integ[q * m + k] * iiY[k];
-        }
-        c->X[md->integ[q]] = Xold_int[q] + a;
-        c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
-    }
-    /* energies: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T) int D + int D^T Q D, the last
-       as T (ne x m*m) against w_i w_j psi_ij, psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1) */
+    return hit;
+}
+
+/* Energy increments over [0, h] into c->E: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T)
+   int D + int D^T Q D, the last as T (ne x m*m) against w_i w_j psi_ij,
+   psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1). q: phi1 - h per mode, iD = int D. */
+static void add_energies(Ctx *c, const Modal *md, const double complex *w, const double *y,
+                         const double complex *q, const double *iD, double h) {
+    int m = md->m, P = c->psi_order;
     double complex W[MAX_M * MAX_M], xs[MAX_M];
     int small[MAX_M];
-    int P = c->psi_order;
     /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
        S^T xp_i once per mode, then P products per pair (not P^2). */
     double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
     for (int i = 0; i < m; i++) {
         xs[i] = md->lam[i] * h;
-        small[i] = cabs(xs[i]) < c->series_limit;
+        small[i] = mag(xs[i]) < c->series_limit;
         if (!small[i]) continue;
         double complex xk = 1;
         for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
@@ -541,27 +504,102 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
             }
             W[ij] = w[i] * w[j] * psi;
         }
-    double iD[MAX_M];
-    for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
+    double u[MAX_M]; /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD */
+    for (int j = 0; j < m; j++) u[j] = 0.5 * h * y[j] + iD[j];
     for (int k = 0; k < c->ne; k++) {
-        double complex a = 0;
+        double a = 0.0;
         const double complex *Tk = md->T + (long)k * m * m;
-        for (int ij = 0; ij < m * m; ij++) a += Tk[ij] * W[ij];
+        for (int ij = 0; ij < m * m; ij++) a += re_mul(Tk[ij], W[ij]);
         const double *Qk = md->Q2 + (long)k * m * m;
-        double lin = 0.0;
         for (int i = 0; i < m; i++) {
             double r = 0.0;
-            for (int j = 0; j < m; j++) r += Qk[i * m + j] * (0.5 * h * y[j] + iD[j]);
-            lin += y[i] * r;
+            for (int j = 0; j < m; j++) r += Qk[i * m + j] * u[j];
+            a += y[i] * r;
         }
-        c->E[k] += creal(a) + lin;
+        c->E[k] += a;
     }
+}
+
+/* One segment ending at t_end or at an event before it: returns the event guard index
+   or -1; the output samples inside it are written as rows of configuration cfg. */
+static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cfg) {
+    double h = t_end - c->t;
+    int m = md->m, ng = md->ng;
+    double complex w[MAX_M], cv[MAX_G * MAX_M];
+    double y[MAX_M], g0[MAX_G];
+    for (int i = 0; i < md->nr; i++) y[i] = c->X[md->r[i]];
+    y[m - 1] = 1.0;
+    for (int i = 0; i < m; i++) {
+        double complex a = 0;
+        for (int k = 0; k < m; k++) a += md->Vinv[i * m + k] * y[k];
+        w[i] = a;
+    }
+    /* guard coefficients on the modes, with held states folded in */
+    for (int j = 0; j < ng; j++) {
+        double shift = 0.0;
+        if (md->has_held)
+            for (int q = 0; q < md->nh; q++) shift += md->g_held[j * md->nh + q] * c->X[md->held[q]];
+        for (int i = 0; i < m; i++)
+            cv[j * m + i] = (md->gV[j * m + i] + shift * md->V[(m - 1) * m + i]) * w[i];
+        double a = shift;
+        for (int k = 0; k < m; k++) a += md->gY[j * m + k] * y[k];
+        g0[j] = a;
+    }
+    double s_hit;
+    int hit = first_hit(c, md, cv, g0, h, &s_hit);
+    if (hit >= 0) h = s_hit;
+    *h_used = h;
+    emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
+    /* closed-form advance */
+    /* Everything in increment form, Y(s) = Y0 + D(s), D = V ((e^{lam s} - 1) w): a far
+       equilibrium (a slow mode, w huge, lam tiny) then cancels to no rounding of w. */
+    double complex e[MAX_M], q[MAX_M], p2[MAX_M];
+    for (int i = 0; i < m; i++) {
+        double complex x = md->lam[i] * h;
+        double complex xm1 = cexpm1(x);
+        e[i] = xm1; /* the state in increment form, as the guards */
+        q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
+        if (mag(x) < 1e-3)
+            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+        else
+            p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
+    }
+    double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
+    for (int k = 0; k < m; k++) {
+        double a = 0, b = 0, d = 0;
+        for (int i = 0; i < m; i++) {
+            double complex v = md->V[k * m + i] * w[i];
+            a += re_mul(v, e[i]);
+            b += re_mul(v, q[i]);
+            d += re_mul(v, p2[i]);
+        }
+        Xr[k] = y[k] + a;
+        iY[k] = y[k] * h + b;
+        iiY[k] = d;
+    }
+    double Xold_int[MAX_M];
+    for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
+    for (int i = 0; i < md->nr; i++) {
+        c->X[md->r[i]] = Xr[i];
+        c->iX_sum[md->r[i]] += iY[i];
+    }
+    for (int q = 0; q < md->ni; q++) {
+        double a = 0, b = 0;
+        for (int k = 0; k < m; k++) {
+            a += md->m_integ[q * m + k] * iY[k];
+            b += md->m_integ[q * m + k] * iiY[k];
+        }
+        c->X[md->integ[q]] = Xold_int[q] + a;
+        c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
+    }
+    double iD[MAX_M];
+    for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
+    add_energies(c, md, w, y, q, iD, h);
     for (int z = 0; z < c->nz; z++) {
         double a = 0;
         for (int k = 0; k < m; k++) a += md->zr[z * m + k] * iY[k];
         c->iz_sum[z] += a;
     }
-    (void)n;
     return hit;
 }
 

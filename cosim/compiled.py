@@ -491,8 +491,11 @@ class CompiledSystem:
 
     # -- mechanics -----------------------------------------------------------------
     def mech_rhs(self, xm: np.ndarray, currents: np.ndarray, u: np.ndarray, direction: float):
-        """Mechanical state derivatives."""
-        return np.asarray(self._mech_rhs(xm, currents, u, direction), dtype=float)
+        """Mechanical state derivatives (at one state: 1-D arrays in, Python floats to the
+        generated code, see `mech_linearized`)."""
+        return np.asarray(
+            self._mech_rhs(_floats(xm), _floats(currents), _floats(u), direction), dtype=float
+        )
 
     def mech_linear(self, u: np.ndarray, direction: float):
         """``(J_x, J_i, b)`` with ``dxm/dt = J_x xm + J_i i_motors + b`` (affine mechanisms)."""
@@ -598,6 +601,12 @@ class CompiledSystem:
     def motor_currents(self, X: np.ndarray) -> np.ndarray:
         """Armature current of every coupled motor [A]."""
         return np.array([X[c.state_index] for c in self.couplings])
+
+
+def _floats(a):
+    """A 1-D array as a list of Python floats (the generated code's scalar arithmetic is
+    several times faster on floats than on NumPy scalars); anything else as it is."""
+    return a.tolist() if isinstance(a, np.ndarray) and a.ndim == 1 else a
 
 
 def compile_system(system: System) -> CompiledSystem:

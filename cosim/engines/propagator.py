@@ -298,12 +298,19 @@ def split_modes(M: np.ndarray, rel: float) -> np.ndarray:
     becomes usable; the model changes by that much, far below every tolerance.
     """
     m = M.shape[-1]
-    d = np.abs(np.diagonal(M, axis1=-2, axis2=-1))[..., :-1]
-    shift = np.where(d > 0, d, 1.0) * (1.0 + np.arange(m - 1) / max(m - 1, 1))
     out = M.copy()
-    diag = np.arange(m - 1)
-    out[..., diag, diag] -= rel * shift
+    # The diagonal but its last entry, as a view of the flattened matrices.
+    diag = out.reshape(*M.shape[:-2], m * m)[..., : (m - 1) * (m + 1) : m + 1]
+    d = np.abs(diag)
+    d[d == 0] = 1.0
+    diag -= rel * d * _split_weights(m)
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _split_weights(m: int) -> np.ndarray:
+    """Distinct factors 1 … 2 of each row's split (`split_modes`)."""
+    return 1.0 + np.arange(m - 1) / max(m - 1, 1)
 
 
 def _modes(M: np.ndarray):
@@ -323,6 +330,38 @@ def _modes(M: np.ndarray):
     if not cond2 <= MAX_CONDITION**2:  # also refuses NaN
         return None
     return lam, V, Vinv
+
+
+def _sort_states(A, b, guards, quadratics, z_rows):
+    """``(r, integ, cols, held, g_held)``: modal, integrator and held states of ``dX/dt =
+    A X + b`` (see `modal_segment`), or ``None`` if an integrator state that moves enters
+    a guard, a power or a tableau row."""
+    n = A.shape[0]
+    integ = np.flatnonzero(~A.any(axis=0))
+    if not len(integ):
+        # Every state feeds some derivative (the common case): nothing to sort out.
+        return np.arange(n), integ, np.arange(n + 1), integ, None
+    # Held states (integrators with zero derivative, e.g. the angle of a stuck shaft)
+    # may enter the guards: their constant value is folded in when a segment starts.
+    # If a power or a tableau row needs one, it stays a modal state (zero row:
+    # eigenvalue 0).
+    held_mask = ~A[integ].any(axis=1) & (b[integ] == 0.0)
+    aq = np.abs(quadratics)
+    touched = (aq.max(axis=(0, 2)) > 0) | (aq.max(axis=(0, 1)) > 0)
+    touched |= np.abs(z_rows).max(axis=0) > 0
+    free = integ[~held_mask]
+    if len(free) and (np.abs(guards[:, free]).max() > 0 or touched[free].any()):
+        return None
+    held = integ[held_mask]
+    keep = held[touched[held]]
+    if len(keep):
+        integ = integ[~np.isin(integ, keep)]
+        held = held[~touched[held]]
+    is_r = np.ones(n, dtype=bool)
+    is_r[integ] = False
+    r = np.flatnonzero(is_r)
+    g_held = guards[:, held] if len(held) and np.abs(guards[:, held]).max() > 0 else None
+    return r, integ, np.append(r, n), held, g_held
 
 
 def modal_segment(
@@ -350,32 +389,10 @@ def modal_segment(
         Split repeated eigenvalues at once (the caller knows the matrix is defective).
     """
     n = A.shape[0]
-    integ = np.flatnonzero(~A.any(axis=0))
-    if not len(integ):
-        # Every state feeds some derivative (the common case): nothing to sort out.
-        r, cols, held, g_held = np.arange(n), np.arange(n + 1), integ, None
-    else:
-        # Held states (integrators with zero derivative, e.g. the angle of a stuck shaft)
-        # may enter the guards: their constant value is folded in when a segment starts.
-        # If a power or a tableau row needs one, it stays a modal state (zero row:
-        # eigenvalue 0).
-        held_mask = ~A[integ].any(axis=1) & (b[integ] == 0.0)
-        aq = np.abs(quadratics)
-        touched = (aq.max(axis=(0, 2)) > 0) | (aq.max(axis=(0, 1)) > 0)
-        touched |= np.abs(z_rows).max(axis=0) > 0
-        free = integ[~held_mask]
-        if len(free) and (np.abs(guards[:, free]).max() > 0 or touched[free].any()):
-            return None
-        held = integ[held_mask]
-        keep = held[touched[held]]
-        if len(keep):
-            integ = integ[~np.isin(integ, keep)]
-            held = held[~touched[held]]
-        is_r = np.ones(n, dtype=bool)
-        is_r[integ] = False
-        r = np.flatnonzero(is_r)
-        cols = np.append(r, n)
-        g_held = guards[:, held] if len(held) and np.abs(guards[:, held]).max() > 0 else None
+    sorted_states = _sort_states(A, b, guards, quadratics, z_rows)
+    if sorted_states is None:
+        return None
+    r, integ, cols, held, g_held = sorted_states
     m = len(r) + 1
     full = m == n + 1  # no integrator states: use the rows as they are
     M = np.zeros((m, m))

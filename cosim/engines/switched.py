@@ -1037,16 +1037,21 @@ def _pack_modal(seg, keep: list):
 
 #: Nonlinear mechanics: the mechanical states may drift from the point their equations
 #: were linearised about by RELIN_TOL times max(|x|, RELIN_FLOOR) [SI] before they are
-#: linearised again, and at least every RELIN_MAX [s]. The drift is checked after every
-#: segment (and a segment ends where the drift is expected to leave the band), not only
-#: at the end of a PWM period, which at 490 Hz (2 ms) is several drift times of a fast
-#: link; but not sooner than RELIN_MIN [s] after the last linearisation (a 20 kHz
-#: period, the granularity the tolerance was validated at) unless the shaft changes mode.
-#: Validated against a tight solve_ivp reference in tests/validation/test_exact_propagator.py
-#: and tests/validation/test_maccepa_linearised_replay.py.
-RELIN_TOL = 2.5e-3
+#: linearised again, and at least every RELIN_EVERY [s]. The drift is checked after every
+#: segment, and at least every RELIN_MAX [s] (a segment ends where the drift is expected
+#: to leave the band), not only at the end of a PWM period, which at 490 Hz (2 ms) is
+#: several drift times of a fast link; but not sooner than RELIN_MIN [s] after the last
+#: linearisation (a 20 kHz period, the granularity the tolerance was validated at) unless
+#: the shaft changes mode. With MEAN_CORRECTION (see `_mean_corrected`) the reach is
+#: closer to a RELIN_TOL = 1e-4 reference at these settings than it was at 2e-3 without
+#: it, refreshed every 5 ms (cycle signals 2.2e-6 against 3.1e-6 of their range over
+#: 0.5 s; ledger residual 1e-8 against 4e-7 of E). Validated against a tight solve_ivp
+#: reference in tests/validation/test_exact_propagator.py and
+#: tests/validation/test_maccepa_linearised_replay.py.
+RELIN_TOL = 3e-3
 RELIN_FLOOR = 0.05
 RELIN_MAX = 5e-3
+RELIN_EVERY = 0.05
 RELIN_MIN = 5e-5
 MEAN_CORRECTION = True
 
@@ -1204,11 +1209,11 @@ class _KernelRun:
         ctx.pile_t = -np.inf
 
     def _set_drift(self) -> None:
-        """Nonlinear mechanics: the drift band of the kernel, and a bound at every RELIN_MAX."""
+        """Nonlinear mechanics: the drift band of the kernel, and a bound every RELIN_EVERY."""
         import ctypes
 
         cs, ctx = self.cs, self.ctx
-        step = max(1, int(round(RELIN_MAX / self.run.system.pwm.period)))
+        step = max(1, int(round(RELIN_EVERY / self.run.system.pwm.period)))
         self.bounds = sorted(set(self.bounds) | set(range(0, self.K, step)))
         self.about_arr, self.scale_arr = self._arr(cs.n), self._arr(cs.n)
         self.drift_idx = np.array(cs.nonlinear_states or range(cs.ns, cs.n), dtype=np.int32)

@@ -612,6 +612,48 @@ static void record_row(Ctx *c, int cfg_index) {
     c->last_row_t = c->t;
 }
 
+/* Gate bits at offset tm [s] into the period (the bridge's roles by c->gate_dir). */
+static int gates_at(const Ctx *c, double tm) {
+    const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
+    const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
+    int gbits = 0;
+    for (int b = 0; b < c->ngb; b++) {
+        int g = c->gate_of_branch[b];
+        if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
+    }
+    return gbits;
+}
+
+/* Diode / clamp states consistent with X under gbits (c->dbits updated, *ce its check):
+   DONE, or NEED_CHECK (a pattern without its check) or INCONSISTENT. */
+static int consistent(Ctx *c, int gbits, const Check **ce_out) {
+    for (;;) {
+        const Check *ce = lookup(c->check_keys, (const void *const *)c->checks,
+                                 check_key(gbits, c->dbits));
+        if (!ce) {
+            c->req_gbits = gbits;
+            c->req_dbits = c->dbits;
+            return NEED_CHECK;
+        }
+        int nd = c->nd, worst = -1;
+        double wv = 0.0;
+        for (int j = 0; j < nd; j++) {
+            int row = ce->d_on[j] ? j : nd + j;
+            double v = ce->c0[row];
+            for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
+            double viol = ce->d_on[j] ? -1e3 * v : v;
+            if (viol > wv) { wv = viol; worst = j; }
+        }
+        if (worst < 0) {
+            c->flips = 0;
+            *ce_out = ce;
+            return DONE;
+        }
+        if (++c->flips > 4 * nd + 8) return INCONSISTENT;
+        c->dbits ^= 1 << worst;
+    }
+}
+
 int run(Ctx *c) {
     if (c->n + 1 > MAX_M || c->nd > 30 || c->ngb > 20 || c->psi_order > MAX_PSI) return TOO_BIG;
     for (;;) {
@@ -626,37 +668,10 @@ int run(Ctx *c) {
             if (c->t < ta) c->t = ta;
             while (c->t < tb) {
                 if (c->ev_n >= c->ev_cap) return BUFFER_FULL;
-                double tm = 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T);
-                const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
-                const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
-                int gbits = 0;
-                for (int b = 0; b < c->ngb; b++) {
-                    int g = c->gate_of_branch[b];
-                    if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
-                }
-                /* diode / clamp states consistent with X */
+                int gbits = gates_at(c, 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T));
                 const Check *ce = NULL;
-                for (;;) {
-                    ce = lookup(c->check_keys, (const void *const *)c->checks,
-                                check_key(gbits, c->dbits));
-                    if (!ce) {
-                        c->req_gbits = gbits;
-                        c->req_dbits = c->dbits;
-                        return NEED_CHECK;
-                    }
-                    int nd = c->nd, worst = -1;
-                    double wv = 0.0;
-                    for (int j = 0; j < nd; j++) {
-                        int row = ce->d_on[j] ? j : nd + j;
-                        double v = ce->c0[row];
-                        for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
-                        double viol = ce->d_on[j] ? -1e3 * v : v;
-                        if (viol > wv) { wv = viol; worst = j; }
-                    }
-                    if (worst < 0) { c->flips = 0; break; }
-                    if (++c->flips > 4 * nd + 8) return INCONSISTENT;
-                    c->dbits ^= 1 << worst;
-                }
+                int rc = consistent(c, gbits, &ce);
+                if (rc != DONE) return rc;
                 const Modal *md = lookup(c->modal_keys, (const void *const *)c->modals,
                                          modal_key(gbits, c->dbits, c->direction));
                 if (!md) {

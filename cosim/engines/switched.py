@@ -980,6 +980,14 @@ def _as_ptr(a: np.ndarray, ctype):
 _PACK_LAYOUT: dict = {}
 
 
+def _folded(T: np.ndarray, m: int) -> np.ndarray:
+    """``(ne, m*m)`` forms ``VᵀQV`` folded onto their upper triangles, as the kernel reads
+    them (``T_ij + T_ji`` above the diagonal, ``T_ii`` on it, zero below: they meet the
+    symmetric ``w_i w_j ψ_ij``)."""
+    T = T.reshape(-1, m, m)
+    return np.triu(T + np.swapaxes(T, 1, 2), 1) + T * np.eye(m)
+
+
 def _pack_modal(seg, keep: list):
     """A `ModalSegment` as the C struct ``Modal`` (its arrays kept alive in ``keep``).
 
@@ -997,7 +1005,8 @@ def _pack_modal(seg, keep: list):
     pair_zero = np.zeros(m * m) if seg.pair_zero is None else seg.pair_zero.astype(float)
     ni = len(seg.integ)
     ints = (seg.r, seg.integ if ni else (0,), seg.held if has_held else (0,))
-    cplx = (seg.lam, seg.V, seg.Vinv, seg.guards_V, seg.energy_T, seg.inv_lam, seg.inv_pair)
+    cplx = (seg.lam, seg.V, seg.Vinv, seg.guards_V, _folded(seg.energy_T, m), seg.inv_lam)
+    cplx = (*cplx, seg.inv_pair)
     reals = (
         seg.m_integ if ni else np.zeros(m),
         seg.z_rows,

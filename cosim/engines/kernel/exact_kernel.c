@@ -29,6 +29,8 @@ enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
 typedef struct {
     int m, nr, ni, nh, ng, has_held;
     const int *r, *integ, *held;
+    /* T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji
+       above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij */
     const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
     const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
     const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
@@ -229,6 +231,11 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
                 double complex acc = 0;
                 for (int r = 0; r < nrow; r++) acc += V[rows[r] * m + i] * QV[rows[r] * m + j];
                 Tq[i * m + j] = acc;
+            }
+        for (int i = 0; i < m; i++) /* folded onto the upper triangle (see Modal) */
+            for (int j = 0; j < i; j++) {
+                Tq[j * m + i] += Tq[i * m + j];
+                Tq[i * m + j] = 0.0;
             }
     }
     for (int k = 0; k < m - 1; k++) ints[k] = k;
@@ -490,7 +497,7 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
         }
     }
     for (int i = 0; i < m; i++)
-        for (int j = 0; j < m; j++) {
+        for (int j = i; j < m; j++) { /* psi is symmetric: the upper triangle (see T) */
             int ij = i * m + j;
             double complex psi;
             if (small[i] && small[j]) {
@@ -509,7 +516,8 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
     for (int k = 0; k < c->ne; k++) {
         double a = 0.0;
         const double complex *Tk = md->T + (long)k * m * m;
-        for (int ij = 0; ij < m * m; ij++) a += re_mul(Tk[ij], W[ij]);
+        for (int i = 0; i < m; i++)
+            for (int j = i; j < m; j++) a += re_mul(Tk[i * m + j], W[i * m + j]);
         const double *Qk = md->Q2 + (long)k * m * m;
         for (int i = 0; i < m; i++) {
             double r = 0.0;

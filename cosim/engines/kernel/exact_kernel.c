@@ -390,7 +390,7 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
         double s = ts - c->t;
         for (int i = 0; i < m; i++) {
             e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : cexpm1(md->lam[i] * s);
-            q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
+            if (md->ni) q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
         have_e = grid;
         long r = c->rows_n++;
@@ -511,19 +511,19 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
             }
             W[ij] = w[i] * w[j] * psi;
         }
-    double u[MAX_M]; /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD */
+    /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
+       triangle of the symmetric Q + Q^T: yu_ij = y_i u_j + y_j u_i (i < j), y_i u_i */
+    double u[MAX_M], yu[MAX_M * MAX_M];
     for (int j = 0; j < m; j++) u[j] = 0.5 * h * y[j] + iD[j];
+    for (int i = 0; i < m; i++)
+        for (int j = i; j < m; j++) yu[i * m + j] = i == j ? y[i] * u[i] : y[i] * u[j] + y[j] * u[i];
     for (int k = 0; k < c->ne; k++) {
         double a = 0.0;
         const double complex *Tk = md->T + (long)k * m * m;
-        for (int i = 0; i < m; i++)
-            for (int j = i; j < m; j++) a += re_mul(Tk[i * m + j], W[i * m + j]);
         const double *Qk = md->Q2 + (long)k * m * m;
-        for (int i = 0; i < m; i++) {
-            double r = 0.0;
-            for (int j = 0; j < m; j++) r += Qk[i * m + j] * u[j];
-            a += y[i] * r;
-        }
+        for (int i = 0; i < m; i++)
+            for (int j = i; j < m; j++)
+                a += re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
         c->E[k] += a;
     }
 }

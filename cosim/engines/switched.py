@@ -1321,13 +1321,14 @@ class _KernelRun:
         # The kernel checks the drift after every segment (from RELIN_MIN on) and ends
         # one where the state is expected to leave the band: a PWM period at 490 Hz is
         # several times that for a fast link.
-        di = self.drift_idx
         rate = cs.mech_rhs(Xc[cs.ns :], cs.motor_currents(Xc), self.uvec, ctx.direction or 1)
-        rate = np.abs(rate[di - cs.ns])
-        room = self.relin_tol * self.scale_arr[di] + np.abs(about - Xc)[di]
-        moving = rate > 0.0
-        h = float(np.min(room[moving] / rate[moving], initial=RELIN_MAX))
-        ctx.h_check = min(RELIN_MAX, max(RELIN_MIN, h))
+        rate, a, x = rate.tolist(), about.tolist(), Xc.tolist()  # a few states: floats
+        h = RELIN_MAX
+        for k in self.drift_idx.tolist():
+            r = abs(rate[k - cs.ns])
+            if r > 0.0:  # time to the band's edge at this rate
+                h = min(h, (self.relin_tol * max(abs(a[k]), RELIN_FLOOR) + abs(a[k] - x[k])) / r)
+        ctx.h_check = max(RELIN_MIN, h)
         # (between periods the kernel resumes at the next period's start)
         T = self.run.system.pwm.period
         now = ctx.t if ctx.in_period else float(self.run.t_span[0] + ctx.k_period * T)

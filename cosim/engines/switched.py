@@ -457,6 +457,8 @@ def _mech_linearisation(cs: CompiledSystem, uvec, dirn, about, span=None):
     The same in every circuit configuration, so the kernel computes them once per
     linearisation: ``{d: ((A_m, b_m), power forms)}`` for ``d`` in the directions that
     the shaft mode ``dirn`` needs (both for a held shaft, and its power forms at 0).
+    ``span``: the drift expected over the interval [SI], if known; a moving shaft's rows
+    then take the mean of their curvature error over it (`_mean_corrected`).
     """
     if dirn == 0:
         about = about.copy()

@@ -171,6 +171,29 @@ def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
     assert compiled.ledger.E == pytest.approx(numpy_path.ledger.E, rel=1e-12)
 
 
+def test_linearised_forms_built_in_c_match_the_numpy_forms(monkeypatch):
+    # Each relinearisation's modal forms come from the kernel's own eigen-decomposition;
+    # with them replaced by the NumPy (LAPACK) forms the run must be the same.
+    import cosim.engines.kernel
+    import cosim.engines.switched as sw
+
+    if cosim.engines.kernel.load() is None:
+        pytest.skip("the linearised path needs the compiled kernel")
+    mac = paper.maccepa_vd(f_pwm=20e3)
+    kw = dict(u=0.6, inputs={"u1": 0.785, "u2": 0.5}, fidelity="switched")
+    kw["initial_state"] = {"link.q": 0.2, "link.q_dot": 2.0, "link.theta1": 0.5}
+    kw["t_span"] = (0.0, 0.005)
+    in_c = simulate(mac, **kw)
+    monkeypatch.setattr(sw, "_kernel_forms", lambda lib, cs, items, *a: [None] * len(items))
+    in_numpy = simulate(mac, **kw)
+    assert in_c.stats["linearisations"] == in_numpy.stats["linearisations"] > 5
+    assert in_c.events.summary() == in_numpy.events.summary()
+    for name in ("link.q", "link.q_dot", "damper.i", "p_rege"):
+        a, b = in_c.cycle[name], in_numpy.cycle[name]
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-12 * np.max(np.abs(b))), name
+    assert in_c.ledger.E == pytest.approx(in_numpy.ledger.E, rel=1e-10)
+
+
 @pytest.mark.slow
 def test_maccepa_linearised_mechanics_match_tight_solve_ivp():
     # Nonlinear mechanics: the circuit stays exact, the MACCEPA's equations are

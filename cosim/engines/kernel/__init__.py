@@ -1,8 +1,9 @@
 """The compiled inner loop of the exact propagator (``exact_kernel.c``), through ctypes.
 
-The C file is compiled with the system's C compiler on first use into a per-user cache
-(``$XDG_CACHE_HOME/cosim`` or ``~/.cache/cosim``), named by the hash of its source, so an
-edited kernel is rebuilt and no build step is needed at install time. Without a
+The C file, with the FMU runtime's ``linalg.h`` (its eigen-decomposition, included from
+``cosim.fmu``'s ``runtime/``), is compiled with the system's C compiler on first use into
+the `cosim.codegen` cache, named by the hash of the compiler, flags, source and headers,
+so an edited kernel is rebuilt and no build step is needed at install time. Without a
 compiler, `load` returns ``None`` and the engine keeps the NumPy path of
 `cosim.engines.propagator` (same results, slower).
 """
@@ -10,11 +11,7 @@ compiler, `load` returns ``None`` and the engine keeps the NumPy path of
 from __future__ import annotations
 
 import ctypes as C
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 __all__ = [
@@ -193,34 +190,32 @@ _LIB: C.CDLL | None | bool = False  # False: not tried yet
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "cosim"
+    """The per-user cache of compiled artefacts (`cosim.codegen.cache_dir`)."""
+    from cosim.codegen import cache_dir
+
+    return cache_dir()
 
 
 def load() -> C.CDLL | None:
-    """The compiled kernel, building it on first use; ``None`` without a C compiler."""
+    """The compiled kernel, building it on first use; ``None`` without a C compiler (or
+    without the FMU runtime's ``linalg.h``, or if the build fails)."""
     global _LIB
     if _LIB is not False:
         return _LIB  # type: ignore[return-value]
     _LIB = None
     if os.environ.get("COSIM_NO_KERNEL"):
         return None
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    include = _runtime_dir()
-    src = SOURCE.read_bytes() + (include / "linalg.h").read_bytes()
-    tag = hashlib.sha256(src + " ".join(CFLAGS).encode()).hexdigest()[:16]
-    target = _cache_dir() / f"exact_kernel-{tag}.so"
-    if not target.exists():
-        if cc is None:
-            return None
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            out = Path(tmp) / target.name
-            cmd = [cc, *CFLAGS, "-shared", "-fPIC", f"-I{include}", "-o", str(out), str(SOURCE)]
-            cmd.append("-lm")
-            if subprocess.run(cmd, capture_output=True).returncode != 0:
-                return None
-            os.replace(out, target)  # atomic: concurrent builders never see half a file
+    from cosim.codegen import BuildError, build_shared_library
+
+    try:
+        include = _runtime_dir()
+        target = build_shared_library(
+            SOURCE.read_bytes(), "exact_kernel", flags=CFLAGS, include=(include,)
+        )
+    except (BuildError, OSError, AttributeError, TypeError, StopIteration):
+        return None
+    if target is None:
+        return None
     lib = C.CDLL(str(target))
     lib.run.argtypes = [_p(Ctx)]
     lib.run.restype = _i

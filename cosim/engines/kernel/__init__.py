@@ -1,8 +1,9 @@
 """The compiled inner loop of the exact propagator (``exact_kernel.c``), through ctypes.
 
-The C file is compiled with the system's C compiler on first use into a per-user cache
-(``$XDG_CACHE_HOME/cosim`` or ``~/.cache/cosim``), named by the hash of its source, so an
-edited kernel is rebuilt and no build step is needed at install time. Without a
+The C file, with the FMU runtime's ``linalg.h`` (its eigen-decomposition, included from
+``cosim.fmu``'s ``runtime/``), is compiled with the system's C compiler on first use into
+the `cosim.codegen` cache, named by the hash of the compiler, flags, source and headers,
+so an edited kernel is rebuilt and no build step is needed at install time. Without a
 compiler, `load` returns ``None`` and the engine keeps the NumPy path of
 `cosim.engines.propagator` (same results, slower).
 """
@@ -10,11 +11,7 @@ compiler, `load` returns ``None`` and the engine keeps the NumPy path of
 from __future__ import annotations
 
 import ctypes as C
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 __all__ = [
@@ -30,6 +27,17 @@ __all__ = [
 ]
 
 SOURCE = Path(__file__).with_name("exact_kernel.c")
+
+
+def _runtime_dir() -> Path:
+    """The FMU runtime's C folder (``cosim.fmu``'s ``runtime/``): the kernel includes its
+    ``linalg.h`` (one eigen-decomposition for both)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("cosim.fmu")
+    return Path(next(iter(spec.submodule_search_locations))) / "runtime"
+
+
 HASH_SIZE = 4096
 #: Output sample modes (``Ctx.out_mode`` bits): a regular grid, given instants, segment ends.
 OUT_GRID, OUT_TIMES, OUT_ENDS = 1, 2, 4
@@ -102,6 +110,7 @@ class Ctx(C.Structure):
         ("t1", _d),
         ("pile_window", _d),
         ("i_hyst", _d),
+        ("i_unit", _d),
         ("pile_limit", _i),
         ("gate_of_branch", _p(_i)),
         ("on_p", _p(_d)),
@@ -182,32 +191,32 @@ _LIB: C.CDLL | None | bool = False  # False: not tried yet
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "cosim"
+    """The per-user cache of compiled artefacts (`cosim.codegen.cache_dir`)."""
+    from cosim.codegen import cache_dir
+
+    return cache_dir()
 
 
 def load() -> C.CDLL | None:
-    """The compiled kernel, building it on first use; ``None`` without a C compiler."""
+    """The compiled kernel, building it on first use; ``None`` without a C compiler (or
+    without the FMU runtime's ``linalg.h``, or if the build fails)."""
     global _LIB
     if _LIB is not False:
         return _LIB  # type: ignore[return-value]
     _LIB = None
     if os.environ.get("COSIM_NO_KERNEL"):
         return None
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    src = SOURCE.read_bytes()
-    tag = hashlib.sha256(src + " ".join(CFLAGS).encode()).hexdigest()[:16]
-    target = _cache_dir() / f"exact_kernel-{tag}.so"
-    if not target.exists():
-        if cc is None:
-            return None
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            out = Path(tmp) / target.name
-            cmd = [cc, *CFLAGS, "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"]
-            if subprocess.run(cmd, capture_output=True).returncode != 0:
-                return None
-            os.replace(out, target)  # atomic: concurrent builders never see half a file
+    from cosim.codegen import BuildError, build_shared_library
+
+    try:
+        include = _runtime_dir()
+        target = build_shared_library(
+            SOURCE.read_bytes(), "exact_kernel", flags=CFLAGS, include=(include,)
+        )
+    except (BuildError, OSError, AttributeError, TypeError, StopIteration):
+        return None
+    if target is None:
+        return None
     lib = C.CDLL(str(target))
     lib.run.argtypes = [_p(Ctx)]
     lib.run.restype = _i
@@ -216,5 +225,10 @@ def load() -> C.CDLL | None:
     lib.add_modal.argtypes = [_p(Ctx), _i, _i, _i, _p(Modal)]
     lib.add_modal.restype = _i
     lib.clear_modals.argtypes = [_p(Ctx)]
+    lib.modal_size.argtypes = [_i, _i, _i, _i]
+    lib.modal_size.restype = C.c_long
+    vp = C.c_void_p
+    lib.build_modal.argtypes = [_i, vp, _i, vp, _i, vp, vp, _i, vp, _d, vp, _p(Modal)]
+    lib.build_modal.restype = _i
     _LIB = lib
     return lib

@@ -14,6 +14,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "linalg.h" /* the FMU runtime's eigen-decomposition (fmu/runtime), shared */
+
 #define HASH_SIZE 4096
 #define MAX_M 16
 #define MAX_G 40
@@ -27,6 +29,8 @@ enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
 typedef struct {
     int m, nr, ni, nh, ng, has_held;
     const int *r, *integ, *held;
+    /* T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji
+       above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij */
     const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
     const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
     const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
@@ -43,7 +47,7 @@ typedef struct {
 typedef struct {
     /* sizes */
     int n, nd, ne, nz, ngb, sidx, nf;
-    double T, t0, t1, pile_window, i_hyst;
+    double T, t0, t1, pile_window, i_hyst, i_unit; /* i_unit: diode current margin unit [A] */
     int pile_limit;
     const int *gate_of_branch;       /* ngb: gate index of each gated branch */
     const double *on_p, *off_p, *on_m, *off_m; /* per gate, offsets in the period [s] */
@@ -146,10 +150,114 @@ int add_modal(Ctx *c, int g, int d, int dir, const Modal *e) {
 }
 void clear_modals(Ctx *c) { memset(c->modal_keys, 0, sizeof(c->modal_keys)); }
 
+/* Doubles that build_modal needs in its buffer for these sizes (complex parts first,
+   then the real ones, then the ints). */
+long modal_size(int m, int ng, int nq, int nz) {
+    long cplx = 2L * m + 3L * m * m + (long)ng * m + (long)nq * m * m;
+    long real = 2L * m + (long)nz * m + ng + (long)m * m + (long)ng * m + (long)nq * m * m;
+    return 2 * cplx + real + (m + 2) / 2 + 1;
+}
+
+/* The modal form of dY/dt = M Y (m x m, row major, last row zero) for a system with no
+   integrator states, as cosim/engines/propagator.py `modal_segments` builds it: guards
+   (ng x m) and the tableau rows zr (nz x m) on Y, the power forms quads + more (each
+   nq x m x m; more may be NULL: the rows that the mechanics add to a configuration's).
+   Everything goes into buf (modal_size doubles) and md points into it. Returns 0, or 1
+   when the eigenvectors are unusable: (|V|_F |V^-1|_F)^2 above max_cond2 (the caller
+   splits or falls back, as the NumPy path does). */
+int build_modal(int m, const double *M, int ng, const double *guards, int nq,
+                const double *quads, const double *more, int nz, const double *zr,
+                double max_cond2, double *buf, Modal *md) {
+    if (m > MAX_M || ng > MAX_G) return 1;
+    double complex *lam = (double complex *)buf, *V = lam + m, *Vinv = V + m * m;
+    double complex *inv_lam = Vinv + m * m, *inv_pair = inv_lam + m, *gV = inv_pair + m * m;
+    double complex *T = gV + ng * m;
+    double *m_integ = (double *)(T + (long)nq * m * m), *zr_out = m_integ + m;
+    double *g_held = zr_out + nz * m, *lam_zero = g_held + ng, *pair_zero = lam_zero + m;
+    double *gY = pair_zero + m * m, *Q2 = gY + ng * m;
+    int *ints = (int *)(Q2 + (long)nq * m * m);
+    double complex work[4 * MAX_M * MAX_M + 4 * MAX_M];
+    int iwork[MAX_M];
+    if (!isfinite(la_eig(m, M, lam, V, Vinv, work, iwork))) return 1;
+    double fv = 0.0, fi = 0.0;
+    for (int i = 0; i < m * m; i++) {
+        fv += creal(V[i] * conj(V[i]));
+        fi += creal(Vinv[i] * conj(Vinv[i]));
+    }
+    if (!(fv * fi <= max_cond2)) return 1; /* also refuses NaN */
+    for (int i = 0; i < m; i++) {
+        if (!isfinite(creal(lam[i])) || !isfinite(cimag(lam[i]))) return 1;
+        lam_zero[i] = lam[i] == 0.0;
+        inv_lam[i] = lam[i] == 0.0 ? 0.0 : 1.0 / lam[i];
+        m_integ[i] = 0.0;
+        for (int j = 0; j < m; j++) {
+            double complex p = lam[i] + lam[j];
+            pair_zero[i * m + j] = p == 0.0;
+            inv_pair[i * m + j] = p == 0.0 ? 0.0 : 1.0 / p;
+        }
+    }
+    for (int j = 0; j < ng; j++) {
+        g_held[j] = 0.0;
+        for (int i = 0; i < m; i++) {
+            double complex a = 0;
+            for (int k = 0; k < m; k++) a += guards[j * m + k] * V[k * m + i];
+            gV[j * m + i] = a;
+        }
+    }
+    memcpy(gY, guards, sizeof(double) * ng * m);
+    memcpy(zr_out, zr, sizeof(double) * nz * m);
+    /* T_k = V^T Q_k V (zero entries of Q skipped: most forms are sparse) */
+    double complex QV[MAX_M * MAX_M];
+    double Q[MAX_M * MAX_M];
+    for (int q = 0; q < nq; q++) {
+        const double *Qs = quads + (long)q * m * m, *Qa = more ? more + (long)q * m * m : NULL;
+        for (int i = 0; i < m * m; i++) Q[i] = Qa ? Qs[i] + Qa[i] : Qs[i];
+        double complex *Tq = T + (long)q * m * m;
+        int rows[MAX_M], nrow = 0;
+        memset(QV, 0, sizeof(double complex) * m * m);
+        for (int a = 0; a < m; a++) {
+            int nonzero = 0;
+            for (int b = 0; b < m; b++) {
+                double v = Q[a * m + b];
+                Q2[(long)q * m * m + a * m + b] = v + Q[b * m + a];
+                if (v == 0.0) continue;
+                nonzero = 1;
+                for (int j = 0; j < m; j++) QV[a * m + j] += v * V[b * m + j];
+            }
+            if (nonzero) rows[nrow++] = a;
+        }
+        for (int i = 0; i < m; i++)
+            for (int j = 0; j < m; j++) {
+                double complex acc = 0;
+                for (int r = 0; r < nrow; r++) acc += V[rows[r] * m + i] * QV[rows[r] * m + j];
+                Tq[i * m + j] = acc;
+            }
+        for (int i = 0; i < m; i++) /* folded onto the upper triangle (see Modal) */
+            for (int j = 0; j < i; j++) {
+                Tq[j * m + i] += Tq[i * m + j];
+                Tq[i * m + j] = 0.0;
+            }
+    }
+    for (int k = 0; k < m - 1; k++) ints[k] = k;
+    ints[m - 1] = ints[m] = 0;
+    *md = (Modal){.m = m, .nr = m - 1, .ni = 0, .nh = 0, .ng = ng, .has_held = 0,
+                  .r = ints, .integ = ints + m - 1, .held = ints + m, .lam = lam, .V = V,
+                  .Vinv = Vinv, .gV = gV, .T = T, .inv_lam = inv_lam, .inv_pair = inv_pair,
+                  .m_integ = m_integ, .zr = zr_out, .g_held = g_held, .lam_zero = lam_zero,
+                  .pair_zero = pair_zero, .gY = gY, .Q2 = Q2, .used = 0};
+    return 0;
+}
+
 /* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
 static double complex cexpm1(double complex x) {
-    double a = creal(x), b = cimag(x), sh = sin(0.5 * b);
-    return (expm1(a) * cos(b) - 2.0 * sh * sh) + I * (exp(a) * sin(b));
+    double a = creal(x), b = cimag(x);
+    /* Small |x| (the slow modes over a PWM piece: most calls): the series to x^8/8!,
+       relative error below |x|^8 / 9! < 3e-22 here, with no transcendental call. */
+    if (fabs(a) + fabs(b) < 1e-2)
+        return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0 *
+               (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0))))))); /* fmt: nested */
+    double sh = sin(0.5 * b);
+    return (expm1(a) * cos(b) - 2.0 * sh * sh) + LA_I * (exp(a) * sin(b));
 }
 
 static int cmp_double(const void *a, const void *b) {
@@ -198,21 +306,28 @@ static double complex em1(double complex x) {
     return cexpm1(x);
 }
 
+/* Re(a b) and |z| without the full complex product or hypot's overflow guard (the
+   kernel's magnitudes are far from overflow). */
+static inline double re_mul(double complex a, double complex b) {
+    return creal(a) * creal(b) - cimag(a) * cimag(b);
+}
+static inline double mag(double complex z) { return sqrt(creal(z) * creal(z) + cimag(z) * cimag(z)); }
+
 /* Guard at s in increment form, g0 + Re sum cv_i (e^{lam_i s} - 1): exactly g0 at s = 0.
    The plain sum cv_i e^{lam_i s} carries a rounding error of eps |cv|, and |cv| is large
    where split (nearly defective) modes cancel: enough to cross a hysteresis of 1e-12
    right after an event and fire it again at once. */
 static double guard_at(const double complex *cv, double g0, const double complex *lam, int m,
                        double s) {
-    double complex acc = 0;
-    for (int i = 0; i < m; i++) acc += cv[i] * em1(lam[i] * s);
-    return g0 + creal(acc);
+    double acc = g0;
+    for (int i = 0; i < m; i++) acc += re_mul(cv[i], em1(lam[i] * s));
+    return acc;
 }
 
 static double guard_rate(const double complex *cdv, const double complex *lam, int m, double s) {
-    double complex acc = 0;
-    for (int i = 0; i < m; i++) acc += cdv[i] * cexp(lam[i] * s);
-    return creal(acc);
+    double acc = 0;
+    for (int i = 0; i < m; i++) acc += re_mul(cdv[i], cexp(lam[i] * s));
+    return acc;
 }
 
 static double refine(const double complex *cv, double g0, const double complex *lam, int m,
@@ -243,7 +358,7 @@ static double refine(const double complex *cv, double g0, const double complex *
 static double complex phi1_minus_h(double complex lam, double complex inv_lam, double s,
                                    double complex xm1) {
     double complex x = lam * s;
-    if (cabs(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+    if (mag(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
     return (xm1 - x) * inv_lam;
 }
 
@@ -261,31 +376,37 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
     int m = md->m, n = c->n;
     double ts = next_sample(c);
     if (!(ts < t_new)) return;
-    double complex vw[MAX_M * MAX_M];
+    double complex vw[MAX_M * MAX_M], e[MAX_M], q[MAX_M], step[MAX_M];
     for (int k = 0; k < m; k++)
         for (int i = 0; i < m; i++) vw[k * m + i] = md->V[k * m + i] * w[i];
+    /* On the regular grid, e^{lam s} - 1 from the previous sample's by one factor
+       e^{lam dt}: (1 + e)(1 + step) - 1 (no cancellation, a rounding per sample), instead
+       of a complex exponential per mode and sample. */
+    int grid = !(c->out_mode & OUT_TIMES), have_e = 0;
+    if (grid)
+        for (int i = 0; i < m; i++) step[i] = cexpm1(md->lam[i] * c->out_dt);
     for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
-        if (!(ts > c->last_row_t)) continue; /* a row at this instant exists already */
+        if (!(ts > c->last_row_t)) { have_e = 0; continue; } /* a row exists already */
         double s = ts - c->t;
-        double complex e[MAX_M], q[MAX_M];
         for (int i = 0; i < m; i++) {
-            e[i] = cexpm1(md->lam[i] * s);
-            q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
+            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : cexpm1(md->lam[i] * s);
+            if (md->ni) q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
+        have_e = grid;
         long r = c->rows_n++;
         double *row = c->rows_X + r * n;
         memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */
         for (int k = 0; k < md->nr; k++) {
-            double complex a = 0;
-            for (int i = 0; i < m; i++) a += vw[k * m + i] * e[i];
-            row[md->r[k]] = y[k] + creal(a);
+            double a = y[k];
+            for (int i = 0; i < m; i++) a += re_mul(vw[k * m + i], e[i]);
+            row[md->r[k]] = a;
         }
         if (md->ni) {
             double iY[MAX_M];
             for (int k = 0; k < m; k++) {
-                double complex b = 0;
-                for (int i = 0; i < m; i++) b += vw[k * m + i] * q[i];
-                iY[k] = y[k] * s + creal(b);
+                double b = y[k] * s;
+                for (int i = 0; i < m; i++) b += re_mul(vw[k * m + i], q[i]);
+                iY[k] = b;
             }
             for (int q = 0; q < md->ni; q++) {
                 double a = 0;
@@ -310,11 +431,108 @@ static long samples_within(const Ctx *c, double t_end) {
     return k;
 }
 
+/* The first guard to go negative within [0, h] (its index, or -1) and when (*s_hit).
+   cv: guard coefficients on the modes, g0: their values at s = 0. A guard that cannot
+   reach zero within h needs no sampling: on [0, h],
+   |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
+   g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled (the
+   result is the same: a guard it excludes has no negative sample). */
+static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, const double *g0,
+                     double h, double *s_hit) {
+    int m = md->m, ng = md->ng;
+    double B[MAX_M];
+    for (int i = 0; i < m; i++) {
+        double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
+        B[i] = fmin(1.0 + grow, mag(md->lam[i]) * h * grow);
+    }
+    int open[MAX_G], nopen = 0;
+    for (int j = 0; j < ng; j++) {
+        double reach = 0.0;
+        for (int i = 0; i < m; i++) reach += mag(cv[j * m + i]) * B[i];
+        if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
+    }
+    /* sample for the first sign change, then refine it */
+    int hit = -1;
+    double prev = 0.0;
+    *s_hit = h;
+    for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
+        double s = c->fractions[f] * h;
+        double complex e[MAX_M];
+        for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
+        for (int q = 0; q < nopen; q++) {
+            int j = open[q];
+            double acc = g0[j];
+            for (int i = 0; i < m; i++) acc += re_mul(cv[j * m + i], e[i]);
+            if (acc < 0.0) {
+                double root = refine(cv + j * m, g0[j], md->lam, m, prev, s);
+                if (hit < 0 || root < *s_hit) { hit = j; *s_hit = root; }
+            }
+        }
+        prev = s;
+    }
+    return hit;
+}
+
+/* Energy increments over [0, h] into c->E: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T)
+   int D + int D^T Q D, the last as T (ne x m*m) against w_i w_j psi_ij,
+   psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1). q: phi1 - h per mode, iD = int D. */
+static void add_energies(Ctx *c, const Modal *md, const double complex *w, const double *y,
+                         const double complex *q, const double *iD, double h) {
+    int m = md->m, P = c->psi_order;
+    double complex W[MAX_M * MAX_M], xs[MAX_M];
+    int small[MAX_M];
+    /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
+       S^T xp_i once per mode, then P products per pair (not P^2). */
+    double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
+    for (int i = 0; i < m; i++) {
+        xs[i] = md->lam[i] * h;
+        small[i] = mag(xs[i]) < c->series_limit;
+        if (!small[i]) continue;
+        double complex xk = 1;
+        for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
+        for (int l = 0; l < P; l++) {
+            double complex a = 0;
+            for (int k = 0; k < P; k++) a += c->psi_series[k * P + l] * xp[i][k];
+            sx[i][l] = a;
+        }
+    }
+    for (int i = 0; i < m; i++)
+        for (int j = i; j < m; j++) { /* psi is symmetric: the upper triangle (see T) */
+            int ij = i * m + j;
+            double complex psi;
+            if (small[i] && small[j]) {
+                double complex acc = 0;
+                for (int l = 0; l < P; l++) acc += sx[i][l] * xp[j][l];
+                psi = h * acc;
+            } else {
+                double complex lp = md->lam[i] + md->lam[j];
+                double complex pp = md->pair_zero[ij] != 0.0 ? h : cexpm1(lp * h) * md->inv_pair[ij];
+                psi = pp - (q[i] + h) - q[j];
+            }
+            W[ij] = w[i] * w[j] * psi;
+        }
+    /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
+       triangle of the symmetric Q + Q^T: yu_ij = y_i u_j + y_j u_i (i < j), y_i u_i */
+    double u[MAX_M], yu[MAX_M * MAX_M];
+    for (int j = 0; j < m; j++) u[j] = 0.5 * h * y[j] + iD[j];
+    for (int i = 0; i < m; i++)
+        for (int j = i; j < m; j++) yu[i * m + j] = i == j ? y[i] * u[i] : y[i] * u[j] + y[j] * u[i];
+    for (int k = 0; k < c->ne; k++) {
+        double a = 0.0;
+        const double complex *Tk = md->T + (long)k * m * m;
+        const double *Qk = md->Q2 + (long)k * m * m;
+        for (int i = 0; i < m; i++)
+            for (int j = i; j < m; j++)
+                a += re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
+        c->E[k] += a;
+    }
+}
+
 /* One segment ending at t_end or at an event before it: returns the event guard index
    or -1; the output samples inside it are written as rows of configuration cfg. */
 static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cfg) {
     double h = t_end - c->t;
-    int m = md->m, n = c->n, ng = md->ng;
+    int m = md->m, ng = md->ng;
     double complex w[MAX_M], cv[MAX_G * MAX_M];
     double y[MAX_M], g0[MAX_G];
     for (int i = 0; i < md->nr; i++) y[i] = c->X[md->r[i]];
@@ -335,39 +553,8 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         for (int k = 0; k < m; k++) a += md->gY[j * m + k] * y[k];
         g0[j] = a;
     }
-    /* A guard that cannot reach zero within h needs no sampling: on [0, h],
-       |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
-       g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled
-       (the result is the same: a guard it excludes has no negative sample). */
-    double B[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
-        B[i] = fmin(1.0 + grow, cabs(md->lam[i]) * h * grow);
-    }
-    int open[MAX_G], nopen = 0;
-    for (int j = 0; j < ng; j++) {
-        double reach = 0.0;
-        for (int i = 0; i < m; i++) reach += cabs(cv[j * m + i]) * B[i];
-        if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
-    }
-    /* sample for the first sign change, then refine it */
-    int hit = -1;
-    double s_hit = h, prev = 0.0;
-    for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
-        double s = c->fractions[f] * h;
-        double complex e[MAX_M];
-        for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
-        for (int q = 0; q < nopen; q++) {
-            int j = open[q];
-            double complex acc = 0;
-            for (int i = 0; i < m; i++) acc += cv[j * m + i] * e[i];
-            if (g0[j] + creal(acc) < 0.0) {
-                double root = refine(cv + j * m, g0[j], md->lam, m, prev, s);
-                if (hit < 0 || root < s_hit) { hit = j; s_hit = root; }
-            }
-        }
-        prev = s;
-    }
+    double s_hit;
+    int hit = first_hit(c, md, cv, g0, h, &s_hit);
     if (hit >= 0) h = s_hit;
     *h_used = h;
     emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
@@ -380,23 +567,23 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         double complex xm1 = cexpm1(x);
         e[i] = xm1; /* the state in increment form, as the guards */
         q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
-        if (cabs(x) < 1e-3)
+        if (mag(x) < 1e-3)
             p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
         else
             p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
     }
     double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
     for (int k = 0; k < m; k++) {
-        double complex a = 0, b = 0, d = 0;
+        double a = 0, b = 0, d = 0;
         for (int i = 0; i < m; i++) {
             double complex v = md->V[k * m + i] * w[i];
-            a += v * e[i];
-            b += v * q[i];
-            d += v * p2[i];
+            a += re_mul(v, e[i]);
+            b += re_mul(v, q[i]);
+            d += re_mul(v, p2[i]);
         }
-        Xr[k] = y[k] + creal(a);
-        iY[k] = y[k] * h + creal(b);
-        iiY[k] = creal(d);
+        Xr[k] = y[k] + a;
+        iY[k] = y[k] * h + b;
+        iiY[k] = d;
     }
     double Xold_int[MAX_M];
     for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
@@ -413,62 +600,14 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         c->X[md->integ[q]] = Xold_int[q] + a;
         c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
     }
-    /* energies: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T) int D + int D^T Q D, the last
-       as T (ne x m*m) against w_i w_j psi_ij, psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1) */
-    double complex W[MAX_M * MAX_M], xs[MAX_M];
-    int small[MAX_M];
-    int P = c->psi_order;
-    /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
-       S^T xp_i once per mode, then P products per pair (not P^2). */
-    double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
-    for (int i = 0; i < m; i++) {
-        xs[i] = md->lam[i] * h;
-        small[i] = cabs(xs[i]) < c->series_limit;
-        if (!small[i]) continue;
-        double complex xk = 1;
-        for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
-        for (int l = 0; l < P; l++) {
-            double complex a = 0;
-            for (int k = 0; k < P; k++) a += c->psi_series[k * P + l] * xp[i][k];
-            sx[i][l] = a;
-        }
-    }
-    for (int i = 0; i < m; i++)
-        for (int j = 0; j < m; j++) {
-            int ij = i * m + j;
-            double complex psi;
-            if (small[i] && small[j]) {
-                double complex acc = 0;
-                for (int l = 0; l < P; l++) acc += sx[i][l] * xp[j][l];
-                psi = h * acc;
-            } else {
-                double complex lp = md->lam[i] + md->lam[j];
-                double complex pp = md->pair_zero[ij] != 0.0 ? h : cexpm1(lp * h) * md->inv_pair[ij];
-                psi = pp - (q[i] + h) - q[j];
-            }
-            W[ij] = w[i] * w[j] * psi;
-        }
     double iD[MAX_M];
     for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
-    for (int k = 0; k < c->ne; k++) {
-        double complex a = 0;
-        const double complex *Tk = md->T + (long)k * m * m;
-        for (int ij = 0; ij < m * m; ij++) a += Tk[ij] * W[ij];
-        const double *Qk = md->Q2 + (long)k * m * m;
-        double lin = 0.0;
-        for (int i = 0; i < m; i++) {
-            double r = 0.0;
-            for (int j = 0; j < m; j++) r += Qk[i * m + j] * (0.5 * h * y[j] + iD[j]);
-            lin += y[i] * r;
-        }
-        c->E[k] += creal(a) + lin;
-    }
+    add_energies(c, md, w, y, q, iD, h);
     for (int z = 0; z < c->nz; z++) {
         double a = 0;
         for (int k = 0; k < m; k++) a += md->zr[z * m + k] * iY[k];
         c->iz_sum[z] += a;
     }
-    (void)n;
     return hit;
 }
 
@@ -479,6 +618,48 @@ static void record_row(Ctx *c, int cfg_index) {
     memcpy(c->rows_X + r * c->n, c->X, sizeof(double) * c->n);
     c->rows_cfg[r] = cfg_index;
     c->last_row_t = c->t;
+}
+
+/* Gate bits at offset tm [s] into the period (the bridge's roles by c->gate_dir). */
+static int gates_at(const Ctx *c, double tm) {
+    const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
+    const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
+    int gbits = 0;
+    for (int b = 0; b < c->ngb; b++) {
+        int g = c->gate_of_branch[b];
+        if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
+    }
+    return gbits;
+}
+
+/* Diode / clamp states consistent with X under gbits (c->dbits updated, *ce its check):
+   DONE, or NEED_CHECK (a pattern without its check) or INCONSISTENT. */
+static int consistent(Ctx *c, int gbits, const Check **ce_out) {
+    for (;;) {
+        const Check *ce = lookup(c->check_keys, (const void *const *)c->checks,
+                                 check_key(gbits, c->dbits));
+        if (!ce) {
+            c->req_gbits = gbits;
+            c->req_dbits = c->dbits;
+            return NEED_CHECK;
+        }
+        int nd = c->nd, worst = -1;
+        double wv = 0.0;
+        for (int j = 0; j < nd; j++) {
+            int row = ce->d_on[j] ? j : nd + j;
+            double v = ce->c0[row];
+            for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
+            double viol = ce->d_on[j] ? -v / c->i_unit : v;
+            if (viol > wv) { wv = viol; worst = j; }
+        }
+        if (worst < 0) {
+            c->flips = 0;
+            *ce_out = ce;
+            return DONE;
+        }
+        if (++c->flips > 4 * nd + 8) return INCONSISTENT;
+        c->dbits ^= 1 << worst;
+    }
 }
 
 int run(Ctx *c) {
@@ -495,37 +676,10 @@ int run(Ctx *c) {
             if (c->t < ta) c->t = ta;
             while (c->t < tb) {
                 if (c->ev_n >= c->ev_cap) return BUFFER_FULL;
-                double tm = 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T);
-                const double *on = c->gate_dir >= 0 ? c->on_p : c->on_m;
-                const double *off = c->gate_dir >= 0 ? c->off_p : c->off_m;
-                int gbits = 0;
-                for (int b = 0; b < c->ngb; b++) {
-                    int g = c->gate_of_branch[b];
-                    if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
-                }
-                /* diode / clamp states consistent with X */
+                int gbits = gates_at(c, 0.5 * (c->t + tb) - (c->t0 + c->k_period * c->T));
                 const Check *ce = NULL;
-                for (;;) {
-                    ce = lookup(c->check_keys, (const void *const *)c->checks,
-                                check_key(gbits, c->dbits));
-                    if (!ce) {
-                        c->req_gbits = gbits;
-                        c->req_dbits = c->dbits;
-                        return NEED_CHECK;
-                    }
-                    int nd = c->nd, worst = -1;
-                    double wv = 0.0;
-                    for (int j = 0; j < nd; j++) {
-                        int row = ce->d_on[j] ? j : nd + j;
-                        double v = ce->c0[row];
-                        for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
-                        double viol = ce->d_on[j] ? -1e3 * v : v;
-                        if (viol > wv) { wv = viol; worst = j; }
-                    }
-                    if (worst < 0) { c->flips = 0; break; }
-                    if (++c->flips > 4 * nd + 8) return INCONSISTENT;
-                    c->dbits ^= 1 << worst;
-                }
+                int rc = consistent(c, gbits, &ce);
+                if (rc != DONE) return rc;
                 const Modal *md = lookup(c->modal_keys, (const void *const *)c->modals,
                                          modal_key(gbits, c->dbits, c->direction));
                 if (!md) {

@@ -142,7 +142,10 @@ def _cli(*args: str) -> list[str]:
 
 def test_cli_sweep_is_interruptible_and_resumes(tmp_path):
     out = tmp_path / "run"
-    args = ["sweep", "test_rig", "--f-pwm", "100,200", "--u", "0.2,0.8", "--workers", "1"]
+    # Enough points that the sweep cannot finish between the first stored point and the
+    # interrupt, even on a loaded machine.
+    n_points = 2 * 7
+    args = ["sweep", "test_rig", "--f-pwm", "100,200", "--u", "0.2:0.8:0.1", "--workers", "1"]
     args += ["--out", str(out), "--no-progress", "--no-figures"]
     points = out / "store" / "points"
     proc = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -157,12 +160,12 @@ def test_cli_sweep_is_interruptible_and_resumes(tmp_path):
     assert proc.returncode == 130
     assert b"interrupted" in err and b"Traceback" not in err
     stored = len(list(points.glob("*.parquet")))
-    assert 1 <= stored < 4
+    assert 1 <= stored < n_points
     done = subprocess.run(_cli(*args, "--json"), capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
-    assert summary["skipped"] == stored and summary["computed"] == 4 - stored
-    assert summary["points"] == 4 and len(summary["rows"]) == 4
+    assert summary["skipped"] == stored and summary["computed"] == n_points - stored
+    assert summary["points"] == n_points and len(summary["rows"]) == n_points
     assert Path(summary["files"]["table"]).exists()
 
 

@@ -10,15 +10,23 @@ it).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
-__all__ = ["c_compiler", "cache_dir", "cached_build", "build_shared_library", "BuildError"]
+__all__ = [
+    "c_compiler",
+    "cache_dir",
+    "cached_build",
+    "build_shared_library",
+    "c_expression",
+    "BuildError",
+]
 
 #: Flags of every in-process library (the FMU binaries add their own, see cosim.fmu.build).
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
@@ -128,3 +136,47 @@ def cached_build(
         build(out)
         os.replace(out, target)
     return target
+
+
+@functools.cache
+def _printer():
+    """The one sympy -> C99 printer (sympy imported on first use: builds need none of it)."""
+    import sympy as sp
+    from sympy.printing.c import C99CodePrinter
+
+    class _Printer(C99CodePrinter):
+        """C99 printer that writes numeric constants instead of M_PI-style macros, so the
+        text compiles the same without <math.h>'s optional macros."""
+
+        def _print_NumberSymbol(self, expr):  # noqa: N802 - sympy API
+            return self._print(sp.Float(expr.evalf(20), 20))
+
+        _print_Exp1 = _print_NumberSymbol
+        _print_Pi = _print_NumberSymbol
+        _print_GoldenRatio = _print_NumberSymbol
+        _print_EulerGamma = _print_NumberSymbol
+
+    return _Printer({"math_macros": {}})
+
+
+def c_expression(expr: object, symbols: Mapping[object, str] | None = None) -> str:
+    """C99 text of a sympy expression: the one printer of the kernel, optimiser and FMU.
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+        Expression.
+    symbols : mapping of sympy.Symbol to str, optional
+        C text for each symbol (e.g. ``{x: "x[0]"}``).
+
+    Returns
+    -------
+    str
+        The C expression.
+    """
+    import sympy as sp
+
+    e = sp.sympify(expr)
+    if symbols:
+        e = e.xreplace({s: sp.Symbol(c) for s, c in symbols.items()})
+    return _printer().doprint(e)

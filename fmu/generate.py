@@ -7,7 +7,7 @@ expressions (one list for all configurations, possibly using the switch symbols,
 list per configuration), PWM gates whose edges are time events, and transitions whose
 guards are event indicators.
 
-The C code comes from `sympy.printing.c.C99CodePrinter` after common-subexpression
+The C code comes from the one printer, `cosim.codegen.c_expression`, after common-subexpression
 elimination (`sympy.cse`); Jacobians for directional derivatives are differentiated
 symbolically.
 
@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import sympy as sp
-from sympy.printing.c import C99CodePrinter
 
+from cosim.codegen import c_expression
 from cosim.parameters import Parameter as _Parameter
 from cosim.parameters import in_range, range_text
 
@@ -751,45 +751,6 @@ def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
 # ---- C printing ------------------------------------------------------------------------------
 
 
-class _Printer(C99CodePrinter):
-    """C99 printer that writes numeric constants instead of M_PI-style macros."""
-
-    def __init__(self) -> None:
-        super().__init__({"math_macros": {}})
-
-    def _print_NumberSymbol(self, expr: sp.NumberSymbol) -> str:  # noqa: N802 - sympy API
-        return self._print(sp.Float(expr.evalf(20), 20))
-
-    _print_Exp1 = _print_NumberSymbol
-    _print_Pi = _print_NumberSymbol
-    _print_GoldenRatio = _print_NumberSymbol
-    _print_EulerGamma = _print_NumberSymbol
-
-
-_PRINTER = _Printer()
-
-
-def c_expression(expr: object, symbols: Mapping[sp.Symbol, str] | None = None) -> str:
-    """C99 text of a sympy expression.
-
-    Parameters
-    ----------
-    expr : sympy.Expr
-        Expression.
-    symbols : mapping of sympy.Symbol to str, optional
-        C text for each symbol (e.g. ``{x: "x[0]"}``).
-
-    Returns
-    -------
-    str
-        The C expression.
-    """
-    e = sp.sympify(expr)
-    if symbols:
-        e = e.xreplace({s: sp.Symbol(c) for s, c in symbols.items()})
-    return _PRINTER.doprint(e)
-
-
 def c_assignments(
     targets: Sequence[str],
     exprs: Sequence[object],
@@ -828,12 +789,11 @@ def c_assignments(
     mapped = [sp.sympify(e).xreplace({s: sp.Symbol(c) for s, c in symbols.items()}) for e in exprs]
     replacements, reduced = sp.cse(mapped, symbols=sp.numbered_symbols(temp_prefix))
     lines = [
-        f"{indent}const double {_PRINTER.doprint(t)} = {_PRINTER.doprint(v)};"
-        for t, v in replacements
+        f"{indent}const double {c_expression(t)} = {c_expression(v)};" for t, v in replacements
     ]
     for k, (target, value) in enumerate(zip(targets, reduced, strict=True)):
         comment = f" /* {comments[k]} */" if comments else ""
-        lines.append(f"{indent}{target} = {_PRINTER.doprint(value)};{comment}")
+        lines.append(f"{indent}{target} = {c_expression(value)};{comment}")
     return "\n".join(lines)
 
 
@@ -1299,12 +1259,12 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
             mapped = [e.xreplace({s: sp.Symbol(v) for s, v in self.symbols.items()}) for e in exprs]
             replacements, reduced = sp.cse(mapped, symbols=sp.numbered_symbols("w"))
             lines = [
-                f"{indent}const double {_PRINTER.doprint(t)} = {_PRINTER.doprint(v)};"
+                f"{indent}const double {c_expression(t)} = {c_expression(v)};"
                 for t, v in replacements
             ]
             for target, value in zip(targets, reduced, strict=True):
                 array = target.split("[", 1)[0]
-                lines.append(f"{indent}if ({array} != NULL) {target} = {_PRINTER.doprint(value)};")
+                lines.append(f"{indent}if ({array} != NULL) {target} = {c_expression(value)};")
             return "\n".join(lines)
 
         lines = [

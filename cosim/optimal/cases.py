@@ -54,6 +54,7 @@ import sympy as sp
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
+from cosim.codegen import c_expression
 from cosim.errors import ParameterError
 from cosim.optimal.discretize import rk4_discretize
 from cosim.optimal.ilqr import FinalCostExpansion, RunningCostExpansion, ilqr
@@ -228,11 +229,11 @@ def _c_function(name: str, x_syms: list, v_syms: list, outputs: list) -> str:
     temps, reduced = sp.cse([e for block in flat for e in block], symbols=sp.numbered_symbols("t"))
     args = ", ".join(f"double *o{j}" for j in range(len(outputs)))
     lines = [f"void {name}(const double *x, const double *v, {args})", "{"]
-    lines += [f"    const double {t} = {sp.ccode(e)};" for t, e in temps]
+    lines += [f"    const double {t} = {c_expression(e)};" for t, e in temps]
     it = iter(reduced)
     for j, block in enumerate(flat):
         for i in range(len(block)):
-            lines.append(f"    o{j}[{i}] = {sp.ccode(next(it))};")
+            lines.append(f"    o{j}[{i}] = {c_expression(next(it))};")
     lines.append("}")
     return "\n".join(lines)
 

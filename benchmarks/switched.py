@@ -69,10 +69,10 @@ def maccepa_reach(t_end: float = 2.0) -> dict[str, float]:
     }
 
 
-def cost_growth(system, spans=(0.25, 0.5, 1.0, 2.0), **kw) -> dict[str, object]:
-    """Log-log slope of wall time against simulated span."""
+def cost_growth(system, spans=(0.25, 0.5, 1.0, 2.0), repeats: int = 3, **kw) -> dict[str, object]:
+    """Log-log slope of wall time against simulated span (best of ``repeats`` per span)."""
     _timed(system, 1e-3, **kw)
-    walls = [_timed(system, t, **kw)[0] for t in spans]
+    walls = [min(_timed(system, t, **kw)[0] for _ in range(repeats)) for t in spans]
     slope = float(np.polyfit(np.log(spans), np.log(walls), 1)[0])
     return {"spans": spans, "walls": walls, "exponent": slope}
 
@@ -149,9 +149,10 @@ def main(argv: list[str] | None = None) -> None:
         lo, hi = TARGET_EXPONENT
         # The reach is a transient: most relinearisations fall in its first 0.25 s, so
         # its exponent is below 1 whatever the engine; the rig's steady run is the test.
+        target = f"target {lo}..{hi}" if name == "rig" else "a transient, no target"
         print(
             f"cost growth {name} 0.25 -> 2 s: exponent {g['exponent']:.2f} (walls {walls} s); "
-            f"target {lo}..{hi}"
+            f"{target}"
         )
     if not args.no_spice:
         sp = against_ngspice(args.spice_t_end)

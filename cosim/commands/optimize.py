@@ -71,6 +71,7 @@ def _build(args):
 def run(args) -> dict[str, Any]:
     """Optimise one case; returns the JSON object (see `cosim.optimal.cases.OptimalCase`)."""
     from cosim.errors import ParameterError
+    from cosim.models.paper import ARDUINO_PWM_HZ
     from cosim.optimal.cases import optimize
 
     if args.max_iterations < 1:
@@ -99,7 +100,7 @@ def run(args) -> dict[str, Any]:
 
         out["replay"] = replay_case(
             case,
-            frequencies=args.f_pwm or (490.2, 20e3),
+            frequencies=args.f_pwm or (ARDUINO_PWM_HZ, 20e3),
             t_end=args.replay_t_end,
             gate_logic=args.gate_logic,
         )

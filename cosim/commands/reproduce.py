@@ -44,6 +44,7 @@ def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
     from cosim.control import check_frequency
     from cosim.errors import ParameterError
+    from cosim.models.paper import ARDUINO_PWM_HZ
     from cosim.optimal.reproduce import reproduce
 
     if args.replay_t_end is not None and not args.replay_t_end > 0:
@@ -56,7 +57,7 @@ def run(args) -> dict[str, Any]:
         quick=args.quick,
         replay=args.replay,
         replay_t_end=args.replay_t_end,
-        frequencies=args.f_pwm or (490.2, 20e3),
+        frequencies=args.f_pwm or (ARDUINO_PWM_HZ, 20e3),
         progress=None if args.json else print,
         gate_logic=args.gate_logic,
         sensitivity=sensitivity_tolerance(args),

@@ -56,10 +56,13 @@ def run(args) -> dict[str, Any]:
 
     Exits with status 1 (after printing everything) if any point did not converge.
     """
+    from cosim.models.paper import ARDUINO_PWM_HZ
     from cosim.studies.rig import DEFAULT_US, rig_experiment
     from cosim.studies.rig_figure import FigureWriter
 
-    freqs = [f for item in args.f_pwm for f in parse_frequencies(item)] if args.f_pwm else [490.2]
+    freqs = [ARDUINO_PWM_HZ]
+    if args.f_pwm:
+        freqs = [f for item in args.f_pwm for f in parse_frequencies(item)]
     us = DEFAULT_US
     if args.u:
         from cosim.studies.grid import parse_axis

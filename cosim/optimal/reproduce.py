@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.optimal.cases import SCHEMES, OptimalCase, optimize
 
 __all__ = [
@@ -52,7 +53,7 @@ PAPER_STATEMENTS = {
     ("maccepa_vd", "regenerative"): ("eta", 0.410),
 }
 
-ARDUINO_HZ = 490.2
+ARDUINO_HZ = ARDUINO_PWM_HZ  # the paper's hardware PWM
 
 #: A replay departs from its plan when its joint angle leaves the plan by more than this
 #: fraction of the target angle |q*| [1] at any instant ...

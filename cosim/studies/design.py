@@ -35,6 +35,7 @@ import numpy as np
 from cosim.compiled import compile_system
 from cosim.engines.pss import periodic_steady_state
 from cosim.errors import ParameterError
+from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.rig import rig_point
 from cosim.studies.sweep_engine import load_sweep, run_sweep
@@ -301,7 +302,7 @@ def design(
     *,
     gear_ratio: Sequence[float] | str = (10.0, 20.0, 40.0),
     load_resistance: Sequence[float] | str = (10.0, 25.0, 50.0),
-    f_pwm: Sequence[float] | str = (490.2, 5000.0, 20000.0),
+    f_pwm: Sequence[float] | str = (ARDUINO_PWM_HZ, 5000.0, 20000.0),
     motors: Mapping[str, str | None] | None = None,
     d_req: float | None = None,
     us: Sequence[float] = DESIGN_US,

@@ -25,6 +25,7 @@ from typing import Any
 from cosim.compiled import compile_system
 from cosim.engines.pss import periodic_steady_state
 from cosim.models.dampers import GATE_LOGICS
+from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.studies.rig import rig_point
 
 __all__ = ["rig_by_gate_logic", "replays_by_gate_logic", "evaluate_gate_logics"]
@@ -59,7 +60,7 @@ REPLAY_COLUMNS = [
 
 def rig_by_gate_logic(
     logics: Sequence[str] = tuple(GATE_LOGICS),
-    frequencies: Sequence[float] = (490.2, 20e3),
+    frequencies: Sequence[float] = (ARDUINO_PWM_HZ, 20e3),
     us: Sequence[float] = tuple(round(0.1 * k, 10) for k in range(11)),
 ) -> list[dict[str, Any]]:
     """The rig experiment per gate logic, frequency and command (see the module docstring).
@@ -107,7 +108,7 @@ def rig_by_gate_logic(
 
 def replays_by_gate_logic(
     logics: Sequence[str] = tuple(GATE_LOGICS),
-    frequencies: Sequence[float] = (490.2, 20e3),
+    frequencies: Sequence[float] = (ARDUINO_PWM_HZ, 20e3),
     *,
     maccepa: bool = True,
     say: Callable[[str], None] | None = None,
@@ -209,7 +210,7 @@ def evaluate_gate_logics(
     out: str | os.PathLike[str],
     *,
     logics: Sequence[str] = tuple(GATE_LOGICS),
-    frequencies: Sequence[float] = (490.2, 20e3),
+    frequencies: Sequence[float] = (ARDUINO_PWM_HZ, 20e3),
     maccepa: bool = True,
     replays: bool = True,
     say: Callable[[str], None] | None = None,

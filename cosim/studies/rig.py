@@ -36,6 +36,7 @@ from cosim.comparison import relative_error
 from cosim.compiled import compile_system
 from cosim.engines.pss import PeriodicSteadyState, periodic_steady_state
 from cosim.errors import ParameterError
+from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.parameters import check_value
 from cosim.simulation import FIDELITIES
 from cosim.studies.rig_figure import FigureWriter
@@ -373,7 +374,7 @@ def _at_frequency(base: System, f: float) -> System:
 
 def rig_experiment(
     *,
-    f_pwm: float | Sequence[float] = (490.2,),
+    f_pwm: float | Sequence[float] = (ARDUINO_PWM_HZ,),
     us: Sequence[float] = DEFAULT_US,
     params: Mapping[str, float] | None = None,
     fidelities: Sequence[str] = ("switched", "averaged"),

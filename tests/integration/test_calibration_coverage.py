@@ -1,8 +1,11 @@
 """`cosim.calibration.calibrate` on the simulator itself: 20 seeded synthetic data sets of
 the test rig (the damper command stepping at random, shaft speed and load current
 recorded with white noise), each fitted from the shipped parameter values. The 95 %
-intervals must contain the truth for at least 19 of 20 trials (pooled over the fitted
-parameters), and the rig's MOSFET conduction limit is fitted like any parameter.
+intervals must contain the truth for at least 19 of 20 trials, pooled over the fitted
+parameters and, per trial, for both parameters at once (the fit's 95 % confidence
+ellipse, chi-squared with two degrees of freedom); and the rig's MOSFET conduction limit
+is fitted like any parameter. (Even an exact interval passes a 19-of-20 test with
+probability 0.74 only: a change of engine or seed can flip it without a bug.)
 
 The rig's mechanics are affine and its speed never reverses, so the averaged engine
 propagates each held command in closed form: a fit costs about a second.
@@ -15,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cosim.models import get_system
+from scipy import stats
 
 from cosim.calibration import calibrate
 from cosim.experiments import load
@@ -62,7 +66,7 @@ def _record(folder: Path, system: str, truth: dict[str, float], seed: int) -> Pa
 
 def test_intervals_contain_the_truth_in_19_of_20_simulator_fits(tmp_path):
     truth = {"load.resistance": 30.0, "driver.resistance": 20.0}  # shipped: 25, 21.2 Ω
-    hits = []
+    hits, joint = [], []
     for seed in range(20):
         _record(tmp_path / f"trial{seed:02d}" / "exp", "test_rig", truth, seed)
         cal = calibrate(load(tmp_path / f"trial{seed:02d}"), list(truth))
@@ -71,7 +75,11 @@ def test_intervals_contain_the_truth_in_19_of_20_simulator_fits(tmp_path):
             f = cal.fitted[name]
             assert f["ci95"] < 0.01 * value  # the intervals say something
             hits.append(abs(f["value"] - value) <= f["ci95"])
+        # Per trial, both parameters at once: the 95 % confidence ellipse of the fit.
+        err = cal.fit.values - np.array([truth[n] for n in cal.fit.names])
+        joint.append(err @ np.linalg.solve(cal.fit.covariance, err) <= stats.chi2.ppf(0.95, 2))
     assert np.mean(hits) >= 19 / 20, np.reshape(hits, (20, -1)).sum(axis=0)
+    assert sum(joint) >= 19, joint
 
 
 def test_the_conduction_limit_is_fitted_like_any_parameter(tmp_path):

@@ -15,7 +15,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.circuit import CircuitTemplate, CompiledCircuit, Configuration
-from cosim.engines.events import DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
+from cosim.engines.events import DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS, diode_violation
 from cosim.errors import ChatteringError
 from cosim.mechanism import shaft_equation
 from cosim.system import System
@@ -442,16 +442,14 @@ class CompiledSystem:
     def diode_margins(self, z: np.ndarray, cfg: Configuration, diodes) -> np.ndarray:
         """Consistency margin of every diode/clamp at the circuit solution ``z``.
 
-        A conducting one must carry forward current (margin ``i / DIODE_CURRENT_UNIT``), a blocking one
-        see less than its threshold (margin ``e_on - v`` [V]); all >= 0: consistent.
+        Minus `cosim.engines.events.diode_violation`: a conducting one must carry forward
+        current, a blocking one see less than its threshold; all >= 0: consistent.
         """
         cc = self.circuit
         k = np.asarray(cc.diode_index, dtype=int)
         i = z[cc.nv + k]
         v = cfg.v_rows[k] @ z
-        return np.where(
-            np.asarray(diodes, dtype=bool), i / DIODE_CURRENT_UNIT, cc.e_states[k, 1] - v
-        )
+        return -diode_violation(np.asarray(diodes, dtype=bool), i, v - cc.e_states[k, 1])
 
     def consistent_diodes(
         self,

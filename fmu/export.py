@@ -534,6 +534,7 @@ def _netlist_headers(fidelity: str) -> tuple[str, ...]:
         "circuit_core.h",
         "netlist_jacobian.h",
         "netlist_model.h",
+        "diode_rule.h",
         f"netlist_{fidelity}.h",
     )
 
@@ -1244,6 +1245,7 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
         )
     )
     parts.append('#include "netlist_model.h"\n')
+    parts.append('#include "diode_rule.h"\n')
     parts.append(f'#include "netlist_{fidelity}.h"\n')
 
 

@@ -34,7 +34,7 @@ import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
 from cosim.control import PWM
-from cosim.engines.events import DIODE_CURRENT_UNIT
+from cosim.engines.events import diode_violation
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.system import System
@@ -224,16 +224,13 @@ class AveragedModel:
         V, v0 = cfg.v_rows @ Z, cfg.v_rows @ z0
         k = np.asarray(cc.diode_index, dtype=int)
         on = np.asarray(diodes, dtype=bool)
-        # As `CompiledSystem.diode_margins`: i / 1 mA if conducting, e_on - v if blocking.
-        D = np.where(on[:, None], Z[cc.nv + k] / DIODE_CURRENT_UNIT, -V[k])
-        d0 = np.where(on, z0[cc.nv + k] / DIODE_CURRENT_UNIT, cc.e_states[k, 1] - v0[k])
+        # The margins of `CompiledSystem.diode_margins` (minus the violations), affine in X.
+        D = -diode_violation(on[:, None], Z[cc.nv + k], V[k])
+        d0 = -diode_violation(on, z0[cc.nv + k], v0[k] - cc.e_states[k, 1])
         E = None
         if cc.time_dependent:
-            E = np.where(
-                on[:, None],
-                cfg.emf_response[cc.nv + k] / DIODE_CURRENT_UNIT,
-                -(cfg.v_rows[k] @ cfg.emf_response),
-            )
+            emf = cfg.emf_response
+            E = -diode_violation(on[:, None], emf[cc.nv + k], cfg.v_rows[k] @ emf)
         pf = PatternForm(tuple(diodes), P, q, Z, z0, V, v0, D, d0, E)
         self._forms[key] = pf
         return pf

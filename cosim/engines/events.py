@@ -21,6 +21,7 @@ __all__ = [
     "PILE_LIMIT",
     "DIODE_CURRENT_UNIT",
     "MAX_DIODE_FLIPS",
+    "diode_violation",
     "EventBook",
 ]
 
@@ -40,6 +41,31 @@ PILE_LIMIT = 60
 #: MAX_DIODE_FLIPS flips before the circuit is declared chattering.
 DIODE_CURRENT_UNIT = 1e-3
 MAX_DIODE_FLIPS = 200
+
+
+def diode_violation(on, forward_current, overvoltage):
+    """How far diodes are from consistency: positive, inconsistent; the largest flips first.
+
+    The one rule of every engine (the C kernel and the FMUs include it as
+    ``fmu/runtime/diode_rule.h``): a conducting diode or clamp is violated by reverse
+    current, counted in units of `DIODE_CURRENT_UNIT`; a blocking one by the voltage above
+    its threshold [V].
+
+    Parameters
+    ----------
+    on : array_like of bool
+        Conducting.
+    forward_current : array_like
+        Current through each, forwards [A] (read where ``on``).
+    overvoltage : array_like
+        Voltage above each one's threshold [V] (read where not ``on``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The violations, in the units above (broadcast of the arguments).
+    """
+    return np.where(on, -np.asarray(forward_current) / DIODE_CURRENT_UNIT, overvoltage)
 
 
 class EventBook:

@@ -27,6 +27,7 @@ from cosim.engines.events import (
     V_HYST,
     W_HYST,
     EventBook,
+    diode_violation,
 )
 from cosim.engines.run import Run
 from cosim.engines.switched_common import (
@@ -493,8 +494,7 @@ class _DiodeCheck:
             entry = self.entry(gbits, gates, dbits)
             cfg, d, C, c0 = entry
             y = C @ X + c0
-            # Conducting backwards [A, in DIODE_CURRENT_UNIT] or blocking above threshold [V].
-            viol = np.where(d, -y[:nd] / DIODE_CURRENT_UNIT, y[nd:])
+            viol = diode_violation(d, y[:nd], y[nd:])  # rows: currents, then overvoltages
             j = int(np.argmax(viol))
             if viol[j] <= 0.0:
                 return dbits, entry

@@ -132,7 +132,8 @@ static int worst_diode(const double *p, const double *u, const double *X, double
     cc_branch_emf(p, u, X, t, e_off, e_on);
     for (dd = 0; dd < ND; dd++) {
         const int kb = diode_branch[dd];
-        const double violation = ((diodes >> dd) & 1UL) ? -ev->i[kb] / DIODE_CURRENT_UNIT : ev->v[kb] - e_on[kb];
+        const double violation = diode_violation((int)((diodes >> dd) & 1UL), ev->i[kb],
+                                                  ev->v[kb] - e_on[kb], DIODE_CURRENT_UNIT);
         if (violation > *worst) {
             *worst = violation;
             worst_d = dd;

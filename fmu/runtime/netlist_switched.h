@@ -179,11 +179,8 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
         }
         for (d = 0; d < ND; d++) {
             double violation;
-            if (mode[MODE_D0 + d]) {
-                violation = (-g[3 + 2 * d] - band[3 + 2 * d]) / DIODE_CURRENT_UNIT;
-            } else {
-                violation = -g[2 + 2 * d] - band[2 + 2 * d];
-            }
+            violation = diode_violation(mode[MODE_D0 + d], g[3 + 2 * d] + band[3 + 2 * d],
+                                        -g[2 + 2 * d] - band[2 + 2 * d], DIODE_CURRENT_UNIT);
             if (violation > worst) {
                 worst = violation;
                 worst_d = d;

@@ -15,6 +15,7 @@
 #include <string.h>
 
 #include "linalg.h" /* the FMU runtime's eigen-decomposition (fmu/runtime), shared */
+#include "diode_rule.h" /* the diode-consistency rule, shared with the FMU */
 
 #define HASH_SIZE 4096
 #define MAX_M 16
@@ -649,7 +650,7 @@ static int consistent(Ctx *c, int gbits, const Check **ce_out) {
             int row = ce->d_on[j] ? j : nd + j;
             double v = ce->c0[row];
             for (int k = 0; k < c->n; k++) v += ce->C[row * c->n + k] * c->X[k];
-            double viol = ce->d_on[j] ? -v / c->i_unit : v;
+            double viol = diode_violation(ce->d_on[j], v, v, c->i_unit);
             if (viol > wv) { wv = viol; worst = j; }
         }
         if (worst < 0) {

@@ -21,6 +21,7 @@ __all__ = [
     "account",
     "branches_in",
     "delivered_branches",
+    "kind_of_role",
     "loss_kind",
 ]
 
@@ -64,8 +65,13 @@ def delivered_branches(branches: Sequence, storage: str) -> list[int]:
     return [k for k, b in enumerate(branches) if b.element == storage and b.role in DELIVERED_ROLES]
 
 
+def kind_of_role(role: str) -> str | None:
+    """The `LOSS_KINDS` kind a dissipating role is reported under, or None if unlisted."""
+    return next((kind for kind, roles in LOSS_KINDS.items() if role in roles), None)
+
+
 def loss_kind(branch) -> str | None:
     """The `LOSS_KINDS` kind a dissipating branch is reported under, or None."""
     if account(branch) != "dissipated":
         return None
-    return next((kind for kind, roles in LOSS_KINDS.items() if branch.role in roles), None)
+    return kind_of_role(branch.role)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from cosim.ledger import account, delivered_branches
+from cosim.ledger import account, delivered_branches, kind_of_role
 
 __all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
 
@@ -192,10 +192,12 @@ class Ledger:
         return self.E_rege / self.E if self.E != 0 else 0.0
 
     def losses_by_kind(self) -> dict[str, float]:
-        """Dissipation summed by kind (winding, channel, body_diode, avalanche, ...)."""
+        """Dissipation summed by kind: the `cosim.ledger.LOSS_KINDS` kinds (winding, channel
+        with its conduction limit, diode, avalanche), other roles (friction, ...) by role."""
         out: dict[str, float] = {}
         for name, val in self.dissipated.items():
-            kind = name.rsplit(":", 1)[-1]
+            role = name.rsplit(":", 1)[-1]
+            kind = kind_of_role(role) or role
             out[kind] = out.get(kind, 0.0) + val
         return out
 

@@ -99,7 +99,7 @@ def rig_by_gate_logic(
                         else float("nan"),
                         "p_load": ps.p_load_over_speed2 * ps.speed**2,
                         "p_avalanche": losses.get("avalanche", 0.0) / T,
-                        "p_body_diode": losses.get("body_diode", 0.0) / T,
+                        "p_body_diode": losses.get("diode", 0.0) / T,
                         "converged": bool(av.converged and sw.converged),
                     }
                 )

@@ -115,7 +115,11 @@ def test_ledger_closes_and_books_the_limit_as_dissipation(u):
         )
         led = r.ledger
         assert abs(led.residual) < 1e-9 * abs(led.E), fidelity
-        assert led.losses_by_kind()["limiter"] > 0.0
+        limiter = sum(v for k, v in led.dissipated.items() if k.endswith(":limiter"))
+        assert limiter > 0.0
+        # ... reported as a loss of the channel it limits (cosim.ledger.LOSS_KINDS).
+        assert "limiter" not in led.losses_by_kind()
+        assert led.losses_by_kind()["channel"] > limiter
         # Each limiter is passive at every instant, whether it limits or not.
         for q in ("S1_Q1", "S1_Q2", "S2_Q1", "S2_Q2"):
             p = sum(r[f"{q}.{b}.p"] for b in ("saturation", "limit_diode", "limit_offset"))

@@ -15,6 +15,8 @@ from cosim.commands.common import (
 
 __all__ = ["register", "run"]
 
+#: `cosim.optimal.cases.SCHEMES`, kept here so that `cosim` starts without importing the
+#: optimiser (a test checks the two agree).
 SCHEMES = ("dynamic", "regenerative", "hybrid", "fixed", "critical")
 VARIANTS = ("test_rig_damper", "strong")
 

@@ -125,3 +125,12 @@ def test_models_lists_a_files_parameters(capsys):
     assert main(["models", RIG]) == 0
     text = capsys.readouterr().out
     assert "R_l = 25 Ω" in text and "range [0, inf]" in text
+
+
+def test_optimize_offers_exactly_the_cases_the_optimiser_knows():
+    # The command keeps its own tuple so that `cosim` starts without importing the
+    # optimiser (SciPy, SymPy: about 1 s); it must list the cases `optimize` accepts.
+    from cosim.commands.optimize import SCHEMES as offered
+    from cosim.optimal.cases import SCHEMES as known
+
+    assert offered == known

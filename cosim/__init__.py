@@ -5,7 +5,7 @@ from typing import Any
 
 from cosim.errors import ChatteringError, CircuitError, CosimError, ParameterError
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # Studies are imported on first use: `import cosim` stays light.
 _LAZY = {

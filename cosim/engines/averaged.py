@@ -197,6 +197,7 @@ class AveragedModel:
         self._not_ind = ~np.isin(np.arange(cs.n), self.ind)
         self.slow = np.flatnonzero(self._not_ind)
         self._diodes_memo: dict[tuple, tuple[bool, ...]] = {}
+        self._last_diodes: tuple[bool, ...] = (False,) * cs.diode_count
         self._forms: dict[tuple, PatternForm] = {}
         self._averaged_forms: dict[tuple, AveragedForm] = {}
         self._fractions_memo: dict[tuple, list] = {}
@@ -283,7 +284,9 @@ class AveragedModel:
         """
         cs, cc = self.cs, self.cs.circuit
         memo_key = tuple(sorted(gates.items())) + (X[cs.shaft_index] >= 0,)
-        seed = self._diodes_memo.get(memo_key, tuple([False] * cs.diode_count))
+        # A pattern not met yet starts from the last one settled: diodes that conduct in
+        # every gate pattern (a conduction limiter's, a clamp held on) need no search.
+        seed = self._diodes_memo.get(memo_key, self._last_diodes)
         pf = self.form(gates, seed)
         if np.all(pf.margins(X, t, cc.source_emf_at) >= 0.0):
             return pf.pattern_state(X, cc.nv)
@@ -308,7 +311,7 @@ class AveragedModel:
         if not settled:
             self.fallbacks["settle"] += 1
             diodes, Xs, cfg = self._settle_limit(X, gates, seed, t)
-        self._diodes_memo[memo_key] = diodes
+        self._diodes_memo[memo_key] = self._last_diodes = diodes
         return self._state(Xs, cfg, diodes)
 
     def _settle_limit(

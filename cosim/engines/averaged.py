@@ -33,25 +33,18 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.control import PWM
 from cosim.engines.events import diode_violation
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.system import System
 
 __all__ = [
-    "pattern_fractions",
     "AveragedModel",
     "HeldPattern",
     "simulate_averaged",
     "derive_symbolic",
     "held_slow_rhs",
 ]
-
-
-def pattern_fractions(pwm: PWM, duties: dict[str, float]) -> list[tuple[dict[str, bool], float]]:
-    """Gate patterns of one PWM period and the fraction each lasts (`PWM.pattern`)."""
-    return pwm.pattern(duties)
 
 
 @dataclass
@@ -404,12 +397,12 @@ class AveragedModel:
         return af.margin(X[self.slow], t, self.cs.circuit.source_emf_at)
 
     def patterns(self, u: float, direction: int) -> list[tuple[dict[str, bool], float]]:
-        """`pattern_fractions` of the damper's gate duties at command ``u`` (memoised)."""
+        """`PWM.pattern` of the damper's gate duties at command ``u`` (memoised)."""
         key = (float(u), int(direction))
         out = self._fractions_memo.get(key)
         if out is None:
             system = self.cs.system
-            out = pattern_fractions(system.pwm, system.damper.gate_duties(u, direction))
+            out = system.pwm.pattern(system.damper.gate_duties(u, direction))
             self._fractions_memo[key] = out
         return out
 

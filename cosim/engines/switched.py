@@ -36,7 +36,6 @@ from cosim.engines.switched_common import (
     Sampler,
     kernel_events,
     period_cuts,
-    period_edges,
     periods,
 )
 from cosim.engines.switched_common import finish as _finish
@@ -551,7 +550,7 @@ class _ExactRun:
         uvec = cs.input_vector(inputs)
         ukey = uvec.tobytes()
         duties = system.damper.gate_duties(inputs["u"], self.gate_dir)
-        cuts, self.ivs = period_edges(system, duties, t_period)
+        cuts, self.ivs = system.pwm.edges(duties, t_period)
         E_start = self.E.copy()
         self.iX_sum = np.zeros(cs.n)
         self.iz_sum = np.zeros(cs.circuit.nv + cs.circuit.nb)
@@ -620,7 +619,7 @@ class _ExactRun:
                 self.gate_dir = self.direction
                 system = self.run.system
                 duties = system.damper.gate_duties(inputs["u"], self.gate_dir)
-                _, self.ivs = period_edges(system, duties, t_period)
+                _, self.ivs = system.pwm.edges(duties, t_period)
         else:
             self.dbits ^= 1 << j
 

@@ -13,34 +13,22 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from cosim.control import PWM
 from cosim.engines.run import Run
 from cosim.ledger import delivered_branches
 from cosim.result import CircuitSamples, EventLog, Result, build_result
-from cosim.system import System
 
 __all__ = [
     "SAMPLES_PER_PERIOD",
     "CycleSums",
     "Sampler",
     "finish",
-    "gates_at",
     "kernel_events",
     "period_cuts",
-    "period_edges",
     "periods",
 ]
 
 #: Output rows per PWM period of a switched run by default (besides every edge and event).
 SAMPLES_PER_PERIOD = 20
-
-
-def period_edges(system: System, duties: dict[str, float], t_start: float):
-    """On/off instants of every gate in the period starting at ``t_start`` [s] (`PWM.edges`)."""
-    return system.pwm.edges(duties, t_start)
-
-
-gates_at = PWM.gates_at
 
 
 def periods(run: Run) -> Iterator[tuple[float, float]]:

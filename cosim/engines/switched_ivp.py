@@ -19,15 +19,14 @@ import time as _time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from cosim.control import PWM
 from cosim.engines.events import I_HYST, V_HYST, EventBook
 from cosim.engines.run import Run
 from cosim.engines.switched_common import (
     CycleSums,
     Sampler,
     finish,
-    gates_at,
     period_cuts,
-    period_edges,
     periods,
 )
 from cosim.result import Result
@@ -173,7 +172,7 @@ class _IvpRun:
         inputs = self.run.schedule.at(t_period)
         uvec = cs.input_vector(inputs)
         duties = system.damper.gate_duties(inputs["u"], self.direction)
-        cuts, self.ivs = period_edges(system, duties, t_period)
+        cuts, self.ivs = system.pwm.edges(duties, t_period)
         y_start = self.y.copy()
         self.int_z = np.zeros(self.nv + self.nb)
         for ta, tb in period_cuts(cuts, p_end):
@@ -193,7 +192,7 @@ class _IvpRun:
     def piece(self, t: float, tb: float, uvec, inputs, t_period: float) -> float:
         """Integrate from ``t`` to the edge ``tb`` or the first event before it [s]; its end."""
         cs, n, n_e = self.cs, self.n, self.n_e
-        gates = gates_at(self.ivs, 0.5 * (t + tb))
+        gates = PWM.gates_at(self.ivs, 0.5 * (t + tb))
         self.diodes, cfg = cs.consistent_diodes(self.y[:n], gates, self.diodes, t)
         evs = self.events(cfg, self.diodes, self.direction)
         # The leakage of blocking switches makes some configurations very
@@ -249,7 +248,7 @@ class _IvpRun:
             self.direction = -self.direction
             y[self.cs.shaft_index] = self.direction * 1e-12
             duties = system.damper.gate_duties(inputs["u"], self.direction)
-            _, self.ivs = period_edges(system, duties, t_period)
+            _, self.ivs = system.pwm.edges(duties, t_period)
         else:
             d = list(self.diodes)
             d[j] = not d[j]

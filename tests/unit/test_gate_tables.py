@@ -11,7 +11,6 @@ import pytest
 from cosim.models.dampers import GATE_LOGICS, MODES, GateTable
 
 from cosim.control import PWM, Window
-from cosim.engines.averaged import pattern_fractions
 
 
 @pytest.mark.parametrize("alignment", ["edge", "center"])
@@ -25,7 +24,7 @@ def test_windows_realise_the_table(name, scheme, alignment):
         modes = table.modes(scheme, direction)
         want = {"short": d_d, "regen": d_r - d_d, "open": 1.0 - d_r}
         got: dict[str, float] = {}
-        for gates, frac in pattern_fractions(pwm, table(d_r, d_d, direction, scheme)):
+        for gates, frac in pwm.pattern(table(d_r, d_d, direction, scheme)):
             on = frozenset(g for g, v in gates.items() if v)
             match = [m for m in MODES if modes[m] == on and want[m] > 0]
             assert match, f"pattern {sorted(on)} is none of the table's modes"

@@ -10,7 +10,7 @@ import pytest
 from cosim.models.dampers import GATE_LOGICS
 
 from cosim.compiled import compile_system
-from cosim.engines.averaged import AveragedModel, pattern_fractions
+from cosim.engines.averaged import AveragedModel
 from cosim.simulation import simulate
 from cosim.studies.rig import periodic_steady_state, rig_point
 
@@ -68,7 +68,7 @@ def _load_share(system, u: float, direction: int, intervals) -> list[float]:
     X = cs.x0.copy()
     X[cs.shaft_index] = direction * 20.0
     out = []
-    for gates, _frac in pattern_fractions(system.pwm, system.damper.gate_duties(u, direction)):
+    for gates, _frac in system.pwm.pattern(system.damper.gate_duties(u, direction)):
         if intervals(gates):
             ps = model.settle(X, gates)
             out.append(float(np.sum(ps.power[load])) / abs(float(ps.power[emf])))

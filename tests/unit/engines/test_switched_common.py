@@ -7,7 +7,7 @@ import pytest
 from cosim.models import paper
 
 from cosim.engines.run import make_run
-from cosim.engines.switched_common import period_cuts, period_edges, periods
+from cosim.engines.switched_common import period_cuts, periods
 from cosim.inputs import make_schedule
 
 
@@ -41,7 +41,7 @@ def test_cut_pieces_cover_the_period_between_the_gate_edges():
     rig = paper.test_rig(f_pwm=20e3)
     T = rig.pwm.period
     duties = rig.damper.gate_duties(0.3, 1)
-    cuts, ivs = period_edges(rig, duties, 2 * T)
+    cuts, ivs = rig.pwm.edges(duties, 2 * T)
     p_end = 2.5 * T  # a run that ends inside the period
     pieces = period_cuts(cuts, p_end)
     assert pieces[0][0] == 2 * T and pieces[-1][1] == p_end

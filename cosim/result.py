@@ -463,8 +463,10 @@ def _ledger(cs, system, fidelity, schedule, energy_integrals, T, X, ends) -> Led
     Ee1 = cs.stored_electrical(xb)
     for j, b in enumerate(cc.states):
         key = b.name
-        if fidelity == "averaged" and b.kind == "inductor":
-            continue  # L -> 0: inductors hold no energy in the averaged model
+        if fidelity in ("averaged", "cycle") and b.kind == "inductor":
+            # L -> 0, or the cycle average: a periodic current's energy returns every
+            # period, so the slow models book none.
+            continue
         if b.role == "storage":
             delivered[key] = float(Ee1[j] - Ee0[j])
         else:

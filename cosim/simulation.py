@@ -15,7 +15,7 @@ from cosim.system import System
 
 __all__ = ["simulate", "FIDELITIES"]
 
-FIDELITIES = ("switched", "averaged")
+FIDELITIES = ("switched", "averaged", "cycle")
 
 
 def simulate(
@@ -45,8 +45,10 @@ def simulate(
         Mechanism inputs by name (``u1``, ``u2``, ``tau_ext``).
     t_span : tuple of float
         ``(t0, t_end)`` [s], ``t_end > t0``.
-    fidelity : {"switched", "averaged"}
-        PWM-resolved circuit or the duty-cycle averaged (L -> 0) model.
+    fidelity : {"switched", "averaged", "cycle"}
+        PWM-resolved circuit, the duty-cycle averaged (L -> 0) model of the paper, or
+        the slow states driven by the switched circuit's exact cycle averages
+        (`cosim.engines.cycle`; its ``stats["error_estimate"]`` says how far to trust it).
     control_rate : float
         Update rate of sequence / callable commands [Hz].
     initial_state : mapping, optional
@@ -80,6 +82,12 @@ def simulate(
             raise ParameterError("t_eval is not available for fidelity = 'averaged' yet")
         kw = {} if max_step is None else {"max_step": run.max_step}
         return simulate_averaged(run, rtol=rtol or 1e-9, atol=atol or 1e-12, **kw)
+    if fidelity == "cycle":
+        from cosim.engines.cycle import simulate_cycle
+
+        if run.t_eval is not None:
+            raise ParameterError("t_eval is not available for fidelity = 'cycle' yet")
+        return simulate_cycle(run, rtol=rtol or 1e-7, atol=atol or 1e-10)
     from cosim.engines.switched import simulate_switched
 
     return simulate_switched(run, rtol=rtol or 1e-8, atol=atol or 1e-11, method=method)

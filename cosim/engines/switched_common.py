@@ -169,16 +169,21 @@ def kernel_events(times: np.ndarray, codes: np.ndarray, diode_names: list[str]) 
     return EventLog(times, kinds, counts)
 
 
+def cycle_means(cycles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(X, z, powers)`` means per PWM period, one row each, from the engine's sums."""
+    cyc_t, cyc_int_X, cyc_int_z, cyc_E = cycles
+    k = len(cyc_t)
+    return tuple(np.asarray(a, dtype=float).reshape(k, -1) for a in (cyc_int_X, cyc_int_z, cyc_E))
+
+
 def _cycle_signals(run: Run, cycles) -> dict[str, np.ndarray]:
     """Cycle averages by signal name from ``(starts, X means, z means, power means)``."""
     cs = run.compiled
     cc = cs.circuit
     nv = cc.nv
-    cyc_t, cyc_int_X, cyc_int_z, cyc_E = cycles
+    cyc_t = cycles[0]
     cycle = {"t": np.asarray(cyc_t, dtype=float)}
-    CX = np.asarray(cyc_int_X, dtype=float).reshape(len(cyc_t), -1)
-    CZ = np.asarray(cyc_int_z, dtype=float).reshape(len(cyc_t), -1)
-    CE = np.asarray(cyc_E, dtype=float).reshape(len(cyc_t), -1)
+    CX, CZ, CE = cycle_means(cycles)
     for j, name in enumerate(cs.state_names):
         cycle[name] = CX[:, j]
     for k, b in enumerate(cc.circuit.branches):
@@ -233,6 +238,8 @@ def finish(
         events=events,
         ends=((run.t_span[0], run.x0), (run.t_span[1], X_end)),
     )
+    # The raw means, for what derives from whole periods (`cosim.engines.frozen`).
+    result.extra["cycle_means"] = cycle_means(cycles)
     now = _time.perf_counter()
     stats["assembly_time"] = now - t_asm  # result assembly, after the propagation
     stats["wall_time"] = now - t_wall

@@ -1,0 +1,523 @@
+"""The cycle fidelity: the slow dynamics driven by the switched circuit's exact cycle averages.
+
+At a frozen slow state (shaft speed, capacitor voltages) and a held command the switched
+circuit settles into a periodic steady state within a few armature time constants; its
+cycle averages — motor currents, capacitor currents, every branch power — are exact
+functions of that state (`cosim.engines.frozen`: the same compiled system and switched
+engine with the slow rows zeroed). `CycleModel` tabulates them adaptively per shaft
+direction (`cosim.engines.cycle_table`) and keeps the tables on disk; `simulate_cycle`
+integrates the slow states with them, through the averaged engine's slow integrator
+(the same stick/slip events and command splitting), so that the only difference from the
+paper's averaged model is where the circuit's averages come from.
+
+Every cycle run reports ``stats["error_estimate"]``, an estimate of its relative error
+against the switched model (`error_estimate`): the tables' interpolation error, the
+speed ripple the frozen model leaves out, and the circuit's lag behind a moving slow
+state or a command step. Above `ERROR_LIMIT` the run is marked ``trusted = False``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import pickle
+import tempfile
+import time as _time
+from typing import Any
+
+import numpy as np
+
+from cosim.compiled import CompiledSystem, compile_system
+from cosim.engines.cycle_table import Axis, CycleTable, hermite_weights, relative_miss, table_key
+from cosim.engines.frozen import MAX_PERIODS, MIN_PERIODS, SETTLE_TOL, frozen_run, frozen_system
+from cosim.engines.frozen import slow_indices as _slow_indices
+from cosim.errors import ParameterError
+from cosim.system import System
+
+__all__ = ["CycleModel", "ERROR_LIMIT", "cycle_model", "simulate_cycle"]
+
+#: Estimated relative error above which a cycle run is not to be trusted [1].
+ERROR_LIMIT = 0.01
+#: Refinement target of the tables' interpolation error [1].
+TABLE_TOLERANCE = 5e-4
+#: Refinement rounds per axis before a table is accepted as it is (its error then says).
+MAX_ROUNDS = 8
+#: Command nodes of a new table, before refinement.
+U_NODES = 11
+#: Speed nodes of a new table, as fractions of its range.
+SPEED_FRACTIONS = (0.0, 0.125, 0.25, 0.5, 0.75, 1.0)
+#: The speed of the "zero" node, as a fraction of the range: the direction must be known.
+ZERO_SPEED = 1e-9
+
+
+class CycleModel:
+    """Cycle averages of one system's switched circuit, tabulated on demand.
+
+    Parameters
+    ----------
+    system : System
+        The system; only its circuit, PWM carrier and damper control matter here.
+    tolerance : float
+        Interpolation error the tables are refined to [1].
+    """
+
+    def __init__(self, system: System, tolerance: float = TABLE_TOLERANCE) -> None:
+        self.system = system
+        self.cs = compile_system(system)
+        cc = self.cs.circuit
+        if cc.time_dependent:
+            raise ParameterError(
+                f"fidelity = 'cycle' needs constant sources; {system.name} has "
+                "time-dependent ones (use 'switched' or 'averaged')"
+            )
+        self.fs = frozen_system(system)
+        self.tolerance = tolerance
+        self.slow = _slow_indices(self.cs)
+        self.caps = [j for j in self.slow if j < self.cs.ns]
+        fcs = compile_system(self.fs)
+        n, nz, nb = fcs.n, cc.nv + cc.nb, cc.nb
+        self.layout = {
+            "X": slice(0, n),
+            "z": slice(n, n + nz),
+            "p": slice(n + nz, n + nz + nb),
+            "ripple": slice(n + nz + nb, n + nz + nb + 1),
+        }
+        self.tables: dict[int, CycleTable] = {}
+        self.builds = 0  # frozen runs made
+        self.build_time = 0.0  # [s]
+        self._periods: int | None = None
+        self._u_eff: dict[tuple[float, int], tuple[float, float]] = {}
+        self.key = _content_key(system, self.cs)
+
+    # -- the frozen runs -------------------------------------------------------------
+    def periods(self) -> int:
+        """Periods each command is held to settle: from the circuit's slowest fast mode."""
+        if self._periods is None:
+            fr = frozen_run(self.fs, self._slow_at(1.0), np.linspace(0.05, 1, 6), periods=3)
+            tau = _slowest_fast_mode(compile_system(self.fs), self.caps)
+            T = self.system.pwm.period
+            need = math.ceil(tau / T * math.log(1.0 / SETTLE_TOL)) + 2 if tau > 0 else 0
+            self._periods = int(min(max(need, MIN_PERIODS), MAX_PERIODS))
+            del fr
+        return self._periods
+
+    def _slow_at(self, speed: float, caps=()) -> np.ndarray:
+        cs = self.cs
+        x = cs.x0[self.slow].astype(float).copy()
+        x[list(self.slow).index(cs.shaft_index)] = speed
+        for j, v in zip(range(len(self.caps)), caps, strict=False):
+            x[j] = v
+        return x
+
+    def _columns(self, speed: float, caps, us: np.ndarray) -> np.ndarray:
+        """Exact columns at one slow point for every command of ``us``: ``(len(us), m)``."""
+        t = _time.perf_counter()
+        fr = frozen_run(self.fs, self._slow_at(speed, caps), us, periods=self.periods())
+        self.builds += 1
+        self.build_time += _time.perf_counter() - t
+        return np.column_stack([fr.X, fr.z, fr.p, fr.ripple[:, None]])
+
+    # -- building and extending the tables ---------------------------------------------
+    def table(self, sign: int, speed: float) -> CycleTable:
+        """The table of direction ``sign`` covering ``|speed|`` (built or extended)."""
+        tab = self.tables.get(sign)
+        reach = abs(speed)
+        if tab is not None and abs(tab.axes[0].nodes[-1 if sign > 0 else 0]) >= reach:
+            return tab
+        top = max(reach * 1.25, 1.0)
+        if tab is not None:
+            top = max(top, 2.0 * abs(tab.axes[0].nodes[-1 if sign > 0 else 0]))
+        loaded = _load(self._file(sign, top))
+        if loaded is None:
+            loaded = self._build(sign, top)
+            _save(self._file(sign, top), loaded)
+        self.tables[sign] = loaded
+        return loaded
+
+    def _file(self, sign: int, top: float):
+        from cosim.codegen import cache_dir
+
+        # Ranges snap to powers of two so that runs of similar reach share a table.
+        top = 2.0 ** math.ceil(math.log2(top))
+        tag = f"{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
+        return cache_dir() / f"cycle-{tag}.pkl"
+
+    def _build(self, sign: int, top: float) -> CycleTable:
+        top = 2.0 ** math.ceil(math.log2(top))
+        t0, b0 = _time.perf_counter(), self.builds
+        kinks = duty_kinks(self.system, sign)
+        u_nodes = np.union1d(np.linspace(0.0, 1.0, U_NODES), sorted(kinks))
+        speeds = sign * top * np.array(SPEED_FRACTIONS)
+        speeds[0] = sign * top * ZERO_SPEED
+        axes = [Axis(np.sort(speeds))]
+        axes += [Axis(np.linspace(*self._cap_range(j), 5)) for j in range(len(self.caps))]
+        axes.append(Axis(u_nodes, frozenset(float(k) for k in kinks)))
+        grid = np.stack(
+            [self._columns(*self._point(axes, idx), u_nodes) for idx in _combos(axes[:-1])]
+        )
+        values = grid.reshape([len(a.nodes) for a in axes[:-1]] + [len(u_nodes), -1])
+        tab = CycleTable(axes, values, self.layout, self.tolerance)
+        tab.scales = self._scales(values)
+        misses = self._refine(tab)
+        tab.error = float(max(misses)) if misses else 0.0
+        tab.stats = {
+            "frozen_runs": self.builds - b0,
+            "build_time": _time.perf_counter() - t0,
+            "nodes": int(np.prod(values.shape[:-1])),
+            "shape": [len(a.nodes) for a in tab.axes],
+        }
+        return tab
+
+    def _point(self, axes, idx) -> tuple[float, list[float]]:
+        return float(axes[0].nodes[idx[0]]), [float(axes[k].nodes[i]) for k, i in enumerate(idx) if k]
+
+    def _cap_range(self, j: int) -> tuple[float, float]:
+        v0 = float(self.cs.x0[self.caps[j]])
+        hi = max(abs(v0) * 1.5, 1.0)
+        return (min(0.0, v0), hi)
+
+    @functools.cached_property
+    def checked(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(W, kinds)``: the quantities refinement checks, ``W @ columns``, and their units.
+
+        What the slow dynamics and the reports read: the inductor currents (motor
+        torques), the capacitor currents, the regenerated power, each loss kind and the
+        input power — not every branch, whose commutation kinks matter to nobody.
+        """
+        from cosim.ledger import account, delivered_branches, loss_kind
+
+        cs, cc = self.cs, self.cs.circuit
+        L, m = self.layout, self.layout["ripple"].stop
+        rows, kinds = [], []
+
+        def add(cols, unit):
+            w = np.zeros(m)
+            w[cols] = 1.0
+            rows.append(w)
+            kinds.append(unit)
+
+        for j in self.fast:
+            add([L["X"].start + j], "A")
+        for j in self.caps:
+            add([L["z"].start + cc.nv + cc.state_branch_index[j]], "A")
+        br = cc.circuit.branches
+        p0 = L["p"].start
+        groups: dict[str, list[int]] = {"p_rege": delivered_branches(br, self.system.damper.storage)}
+        for k, b in enumerate(br):
+            kind = loss_kind(b)
+            if kind is not None:
+                groups.setdefault(kind, []).append(k)
+            if account(b) == "input":
+                groups.setdefault("input", []).append(k)
+        for ks in groups.values():
+            if ks:
+                add([p0 + k for k in ks], "W")
+        return np.array(rows), np.array(kinds)
+
+    def _scales(self, values: np.ndarray) -> np.ndarray:
+        """Scale of each checked quantity: the largest of its unit over ``values``."""
+        W, kinds = self.checked
+        flat = np.abs(values.reshape(-1, values.shape[-1]) @ W.T).max(axis=0)
+        scales = np.ones(len(kinds))
+        for unit in set(kinds.tolist()):
+            sel = kinds == unit
+            scales[sel] = max(float(flat[sel].max()), 1e-12)
+        return scales
+
+    def _refine(self, tab: CycleTable) -> list[float]:
+        """Split every axis until its midpoints are met to the tolerance.
+
+        Returns the last miss of every interval checked: those that passed, and those
+        still above the tolerance after `MAX_ROUNDS` (the table's error then says so).
+        """
+        passed: list[float] = []
+        failing: dict[int, list[float]] = {}
+        active = {k: set(range(len(a.nodes) - 1)) for k, a in enumerate(tab.axes)}
+        for _ in range(MAX_ROUNDS):
+            if not any(active.values()):
+                break
+            for k in range(len(tab.axes)):
+                if active[k]:
+                    active[k], ok, bad = self._split(tab, k, sorted(active[k]))
+                    passed += ok
+                    failing[k] = bad
+        return passed + [m for k, ms in failing.items() if active[k] for m in ms]
+
+    def _split(self, tab: CycleTable, k: int, cells: list[int]):
+        """Compute the midpoints of ``cells`` on axis ``k``; insert them; the cells to split."""
+        ax = tab.axes[k]
+        mids = 0.5 * (ax.nodes[cells] + ax.nodes[np.array(cells) + 1])
+        truth = self._hyperplane(tab, k, mids)  # axis k replaced by the midpoints
+        guess = np.stack([self._hyperplane_guess(tab, k, m) for m in mids], axis=k)
+        W = self.checked[0]
+        miss = relative_miss(guess @ W.T, truth @ W.T, tab.scales)
+        per_cell = np.moveaxis(miss, k, 0).reshape(len(mids), -1).max(axis=1)
+        where = ax.insert(mids)
+        shape = list(tab.values.shape)
+        shape[k] = len(ax.nodes)
+        merged = np.empty(shape)
+        new = np.setdiff1d(np.arange(len(ax.nodes)), where)
+        np.moveaxis(merged, k, 0)[where] = np.moveaxis(tab.values, k, 0)
+        np.moveaxis(merged, k, 0)[new] = np.moveaxis(truth, k, 0)
+        tab.values = merged
+        tab.scales = np.maximum(tab.scales, self._scales(truth))
+        split = set()
+        for c, m in zip(cells, per_cell, strict=True):
+            if m > tab.tolerance:
+                split.update((int(where[c]), int(where[c]) + 1))
+        return split, [float(m) for m in per_cell if m <= tab.tolerance], [
+            float(m) for m in per_cell if m > tab.tolerance
+        ]
+
+    def _hyperplane(self, tab: CycleTable, k: int, xs: np.ndarray) -> np.ndarray:
+        """Exact values on the grid with axis ``k``'s nodes replaced by ``xs``."""
+        axes = [Axis(xs) if j == k else a for j, a in enumerate(tab.axes)]
+        u_nodes = axes[-1].nodes
+        cols = [self._columns(*self._point(axes, idx), u_nodes) for idx in _combos(axes[:-1])]
+        return np.stack(cols).reshape([len(a.nodes) for a in axes] + [-1])
+
+    def _hyperplane_guess(self, tab: CycleTable, k: int, x: float) -> np.ndarray:
+        """The interpolant on the grid's other nodes with axis ``k`` at ``x``."""
+        idx, w = hermite_weights(tab.axes[k], float(x))
+        return np.tensordot(w, np.take(tab.values, idx, axis=k), axes=(0, k))
+
+    # -- reading the tables ---------------------------------------------------------------
+    def effective_command(self, u: float, sign: int) -> tuple[float, float]:
+        """``(u_eff, mismatch)``: the continuous command whose gate edges are ``u``'s as
+        the modulator rounds them (the tables are built without rounding), and how far
+        the best match misses [fraction of a period]."""
+        key = (float(u), sign)
+        hit = self._u_eff.get(key)
+        if hit is None:
+            hit = self._u_eff[key] = _effective_command(self.system, float(u), sign)
+        return hit
+
+    def columns(self, X: np.ndarray, u: float, sign: int) -> np.ndarray:
+        """Interpolated columns at the full state ``X`` and command ``u``."""
+        speed = float(X[self.cs.shaft_index])
+        tab = self.table(sign, speed)
+        u_eff, _ = self.effective_command(u, sign)
+        point = [speed] + [float(X[j]) for j in self.caps] + [u_eff]
+        if sign * speed < 0:  # held shaft about to move the other way: the zero node
+            point[0] = float(tab.axes[0].nodes[0 if sign > 0 else -1])
+        return tab(np.array(point))
+
+    def average(self, X: np.ndarray, inputs: dict[str, float], direction: int, t: float = 0.0):
+        """``(X with mean currents, mean z, mean branch powers, None)``, as the averaged
+        model's `AveragedModel.average` (the slow integrator reads either)."""
+        col = self.columns(X, float(inputs["u"]), 1 if direction >= 0 else -1)
+        L = self.layout
+        Xa = X.copy()
+        fast = self.fast
+        Xa[fast] = col[L["X"]][fast]
+        return Xa, col[L["z"]], col[L["p"]], None
+
+    @property
+    def fast(self) -> np.ndarray:
+        return np.setdiff1d(np.arange(self.cs.n), self.slow)
+
+
+# -- helpers -------------------------------------------------------------------------------
+def _combos(axes):
+    return list(np.ndindex(*[len(a.nodes) for a in axes]))
+
+
+def _slowest_fast_mode(fcs: CompiledSystem, caps: list[int]) -> float:
+    """Largest time constant of the inductor currents over the configurations met [s]."""
+    cc = fcs.circuit
+    ind = [j for j, b in enumerate(cc.states) if b.kind == "inductor"]
+    if not ind:
+        return 0.0
+    tau = 0.0
+    for cfg in list(cc._cache.values()):
+        A = cfg.Ae[np.ix_(ind, ind)]
+        re = np.linalg.eigvals(A).real
+        slow = re[re < 0]
+        if len(slow):
+            tau = max(tau, -1.0 / float(slow.max()))
+    return tau
+
+
+def duty_kinks(system: System, sign: int, n: int = 4001) -> list[float]:
+    """Commands where a gate edge's slope in ``u`` jumps (the duty map's kinks) [1]."""
+    us = np.linspace(0.0, 1.0, n)
+    # Each gate's on time: continuous in u (its edges jump where a duty reaches 0).
+    edges = np.array([_edges(system, u, sign, rounded=False) for u in us])
+    edges = edges[:, 1::2] - edges[:, 0::2]
+    d2 = np.abs(edges[2:] - 2 * edges[1:-1] + edges[:-2]).max(axis=1)
+    typical = np.median(d2) if len(d2) else 0.0
+    hits = np.flatnonzero((d2 > 1e-9) & (d2 > 50 * typical)) + 1
+    kinks: list[float] = []
+    for i in hits:
+        if i < 2 or i > n - 3:
+            continue
+        j = int(np.argmax(np.abs(edges[i + 1] - 2 * edges[i] + edges[i - 1])))
+        s0 = (edges[i - 1, j] - edges[i - 2, j]) / (us[i - 1] - us[i - 2])
+        s1 = (edges[i + 2, j] - edges[i + 1, j]) / (us[i + 2] - us[i + 1])
+        if s0 == s1:
+            continue
+        # The two lines' intersection: exact for a piecewise-affine duty map.
+        uk = (edges[i + 1, j] - edges[i - 1, j] + s0 * us[i - 1] - s1 * us[i + 1]) / (s0 - s1)
+        uk = round(float(uk), 9)  # 0.5, not 0.5000000000000002: kinks are nodes
+        if 0.0 < uk < 1.0 and all(abs(uk - k) > 2.0 / n for k in kinks):
+            kinks.append(uk)
+    return kinks
+
+
+def _edges(system: System, u: float, sign: int, *, rounded: bool) -> np.ndarray:
+    """Every gate's on interval at command ``u`` as fractions of the period."""
+    pwm = system.pwm if rounded else _continuous(system.pwm)
+    duties = system.damper.gate_duties(u, sign)
+    T = pwm.period
+    return np.array([v / T for g in sorted(duties) for v in pwm.on_interval(duties[g])])
+
+
+def _continuous(pwm):
+    import dataclasses
+
+    return dataclasses.replace(pwm, resolution_bits=None)
+
+
+def _effective_command(system: System, u: float, sign: int) -> tuple[float, float]:
+    """The continuous command nearest ``u`` with ``u``'s rounded gate edges (see
+    `CycleModel.effective_command`)."""
+    if system.pwm.resolution_bits is None:
+        return u, 0.0
+    target = _edges(system, u, sign, rounded=True)
+    step = 2.0 / (2**system.pwm.resolution_bits - 1)
+
+    def miss(v: float) -> float:
+        return float(np.abs(_edges(system, v, sign, rounded=False) - target).max())
+
+    lo, hi = max(0.0, u - 2 * step), min(1.0, u + 2 * step)
+    grid = np.linspace(lo, hi, 41)
+    best = float(grid[int(np.argmin([miss(v) for v in grid]))])
+    # Golden-section polish: the miss is piecewise affine in v, its minimum a kink.
+    a, b = max(lo, best - (hi - lo) / 40), min(hi, best + (hi - lo) / 40)
+    g = (math.sqrt(5) - 1) / 2
+    for _ in range(60):
+        c, d = b - g * (b - a), a + g * (b - a)
+        if miss(c) < miss(d):
+            b = d
+        else:
+            a = c
+    v = 0.5 * (a + b)
+    return v, miss(v)
+
+
+def _content_key(system: System, cs: CompiledSystem) -> str:
+    """What the tables depend on: the circuit's numbers, the carrier and the control."""
+    import dataclasses
+
+    from cosim.compiled import topology_key
+
+    cc = cs.circuit
+    pwm = dataclasses.replace(system.pwm, resolution_bits=None)
+    coup = np.array([[c.emf_per_speed, c.torque_per_amp, c.state_index] for c in cs.couplings])
+    return table_key(
+        topology_key(system),
+        cc.r_states,
+        cc.e_states,
+        cc.K,
+        cc.dyn_values,
+        coup,
+        (pwm.frequency, pwm.alignment, pwm.dead_time),
+        system.damper.control,
+        getattr(system.damper.gate_logic, "name", repr(system.damper.gate_logic)),
+    )
+
+
+def _load(path) -> CycleTable | None:
+    try:
+        with open(path, "rb") as f:
+            tab = pickle.load(f)
+        return tab if isinstance(tab, CycleTable) else None
+    except Exception:  # absent, stale or unreadable: build again
+        return None
+
+
+def _save(path, tab: CycleTable) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:
+            pickle.dump(tab, f)
+        os.replace(f.name, path)  # concurrent writers never leave half a file
+    except Exception:  # noqa: S110 - a cache that cannot be written is only slower
+        pass
+
+
+_MODELS: dict[int, CycleModel] = {}
+
+
+def cycle_model(system: System) -> CycleModel:
+    """The `CycleModel` of ``system`` (one per system object)."""
+    model = system.__dict__.get("_cycle_model")
+    if model is None:
+        model = CycleModel(system)
+        object.__setattr__(system, "_cycle_model", model)
+    return model
+
+
+def simulate_cycle(run, *, rtol: float = 1e-7, atol: float = 1e-10, n_samples: int = 400):
+    """Integrate the slow states with the switched circuit's exact cycle averages.
+
+    Parameters
+    ----------
+    run : Run
+        System, schedule, ``t_span`` [s] and initial state (`cosim.engines.run.make_run`);
+        the fast (inductor) states start at their cycle averages whatever ``run.x0`` says.
+    rtol, atol : float
+        Tolerances of the slow integrator (DOP853).
+    n_samples : int
+        Output samples over ``t_span``.
+
+    Returns
+    -------
+    Result
+        ``fidelity == "cycle"``; ``stats`` has ``error_estimate`` [1] and its parts
+        (`error_estimate`), ``trusted`` (estimate <= `ERROR_LIMIT`) and the tables' sizes.
+    """
+    from cosim.engines.cycle_run import CycleRun
+
+    t_wall = _time.perf_counter()
+    model = cycle_model(run.system)
+    b0, bt0 = model.builds, model.build_time
+    cr = CycleRun(run, model)
+    cr.integrate(dict(rtol=rtol, atol=atol, max_step=np.inf), n_samples)
+    result = cr.result(t_wall)
+    result.stats["table_runs"] = model.builds - b0
+    result.stats["table_time"] = model.build_time - bt0
+    return result
+
+
+def error_estimate(model: CycleModel, result, schedule) -> dict[str, Any]:
+    """Estimated relative error of a cycle run against the switched model [1].
+
+    Parts: ``table`` (the interpolation error of the tables read), ``ripple`` (half
+    the speed ripple over a period relative to the speed, ``ΔΩ = ∫(τ − τ̄)dt / J``: the
+    frozen model's first neglected term), ``lag`` (the circuit's slowest fast time
+    constant times the relative rate of change of the speed) and ``steps`` (that time
+    constant over the shortest command hold: the circuit does not settle at once).
+    Speeds are floored at a tenth of the run's largest, so a reversal is not divided by
+    zero.
+    """
+    cs = model.cs
+    w = np.asarray(result[cs.state_names[cs.shaft_index]], dtype=float)
+    t = np.asarray(result.t, dtype=float)
+    floor = max(0.1 * float(np.max(np.abs(w))) if len(w) else 0.0, 1e-9)
+    wref = np.maximum(np.abs(w), floor)
+    ripple = np.asarray(result["cycle.ripple"], dtype=float) / cs.inertia
+    r_part = float(np.max(0.5 * ripple / wref)) if len(w) else 0.0
+    tau = _slowest_fast_mode(compile_system(model.fs), model.caps)
+    dw = np.gradient(w, t) if len(t) > 2 else np.zeros_like(w)
+    lag = float(np.max(tau * np.abs(dw) / wref)) if len(w) else 0.0
+    times = np.asarray(schedule.times, dtype=float)
+    t0, t1 = float(t[0]), float(t[-1])
+    inner = times[(times > t0) & (times < t1)]
+    holds = np.diff(np.concatenate([[t0], inner, [t1]]))
+    steps = float(tau / holds.min()) if len(inner) and holds.min() > 0 else 0.0
+    tables = [tab.error for tab in model.tables.values()]
+    parts = {"table": max(tables) if tables else 0.0, "ripple": r_part, "lag": lag, "steps": steps}
+    total = float(sum(parts.values()))
+    return {"error_estimate": total, "error_parts": parts, "trusted": total <= ERROR_LIMIT}

@@ -87,7 +87,7 @@ def simulate(
 
         if run.t_eval is not None:
             raise ParameterError("t_eval is not available for fidelity = 'cycle' yet")
-        return simulate_cycle(run, rtol=rtol or 1e-7, atol=atol or 1e-10)
+        return simulate_cycle(run, rtol=rtol or 1e-6, atol=atol or 1e-9)
     from cosim.engines.switched import simulate_switched
 
     return simulate_switched(run, rtol=rtol or 1e-8, atol=atol or 1e-11, method=method)

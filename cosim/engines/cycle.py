@@ -29,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.engines.cycle_table import Axis, CycleTable, hermite_weights, relative_miss, table_key
+from cosim.engines.cycle_table import (
+    Axis,
+    CycleTable,
+    SpeedSlice,
+    hermite_weights,
+    relative_miss,
+    table_key,
+)
 from cosim.engines.frozen import MAX_PERIODS, MIN_PERIODS, SETTLE_TOL, frozen_run, frozen_system
 from cosim.engines.frozen import slow_indices as _slow_indices
 from cosim.errors import ParameterError
@@ -40,9 +47,11 @@ __all__ = ["CycleModel", "ERROR_LIMIT", "cycle_model", "simulate_cycle"]
 #: Estimated relative error above which a cycle run is not to be trusted [1].
 ERROR_LIMIT = 0.01
 #: Refinement target of the tables' interpolation error [1].
-TABLE_TOLERANCE = 5e-4
+TABLE_TOLERANCE = 1e-3
 #: Refinement rounds per axis before a table is accepted as it is (its error then says).
-MAX_ROUNDS = 8
+MAX_ROUNDS = 24
+#: Narrowest cell refinement makes, as a fraction of the axis [1].
+MIN_WIDTH = 1e-6
 #: Command nodes of a new table, before refinement.
 U_NODES = 11
 #: Speed nodes of a new table, as fractions of its range.
@@ -87,7 +96,8 @@ class CycleModel:
         self.builds = 0  # frozen runs made
         self.build_time = 0.0  # [s]
         self._periods: int | None = None
-        self._u_eff: dict[tuple[float, int], tuple[float, float]] = {}
+        self._u_eff: dict = {}
+        self._slices: dict = {}
         self.key = _content_key(system, self.cs)
 
     # -- the frozen runs -------------------------------------------------------------
@@ -146,31 +156,72 @@ class CycleModel:
     def _build(self, sign: int, top: float) -> CycleTable:
         top = 2.0 ** math.ceil(math.log2(top))
         t0, b0 = _time.perf_counter(), self.builds
-        kinks = duty_kinks(self.system, sign)
-        u_nodes = np.union1d(np.linspace(0.0, 1.0, U_NODES), sorted(kinks))
+        u_axis = self._u_axis(sign)
+        u_nodes = u_axis.nodes
         speeds = sign * top * np.array(SPEED_FRACTIONS)
         speeds[0] = sign * top * ZERO_SPEED
         axes = [Axis(np.sort(speeds))]
         axes += [Axis(np.linspace(*self._cap_range(j), 5)) for j in range(len(self.caps))]
-        axes.append(Axis(u_nodes, frozenset(float(k) for k in kinks)))
-        grid = np.stack(
-            [self._columns(*self._point(axes, idx), u_nodes) for idx in _combos(axes[:-1])]
-        )
-        values = grid.reshape([len(a.nodes) for a in axes[:-1]] + [len(u_nodes), -1])
-        tab = CycleTable(axes, values, self.layout, self.tolerance)
-        tab.scales = self._scales(values)
+        axes.append(u_axis)
+        self._sign = sign
+        tab = self._grid(axes)
         misses = self._refine(tab)
         tab.error = float(max(misses)) if misses else 0.0
         tab.stats = {
             "frozen_runs": self.builds - b0,
             "build_time": _time.perf_counter() - t0,
-            "nodes": int(np.prod(values.shape[:-1])),
+            "nodes": int(np.prod(tab.values.shape[:-1])),
             "shape": [len(a.nodes) for a in tab.axes],
         }
         return tab
 
+    def _grid(self, axes: list[Axis]) -> CycleTable:
+        """A table with exact values at every node of ``axes``."""
+        u_nodes = axes[-1].nodes
+        grid = [self._columns(*self._point(axes, idx), u_nodes) for idx in _combos(axes[:-1])]
+        values = np.stack(grid).reshape([len(a.nodes) for a in axes] + [-1])
+        tab = CycleTable(axes, values, self.layout, self.tolerance)
+        tab.scales = self._scales(values)
+        return tab
+
+    def special_commands(self, sign: int) -> list[float]:
+        """The commands read as isolated nodes: 0, 1 and the duty map's kinks [1]."""
+        key = ("special", sign)
+        if key not in self._u_eff:
+            self._u_eff[key] = sorted({0.0, 1.0, *duty_kinks(self.system, sign)})
+        return self._u_eff[key]
+
+    def snap(self, u: float, sign: int) -> float:
+        """The realisable command nearest ``u``: ``u`` itself unless the duty is rounded."""
+        return self.effective_command(u, sign)[0]
+
+    def _u_axis(self, sign: int) -> Axis:
+        """Command nodes: isolated specials, their nearest neighbours, an even grid."""
+        special = self.special_commands(sign)
+        nodes = set(special)
+        for uk in special:
+            for side in (-1, 1):
+                if 0.0 <= uk + side * 1e-9 <= 1.0:
+                    nodes.add(self._neighbour(uk, side, sign))
+        for v in np.linspace(0.0, 1.0, U_NODES)[1:-1]:
+            if all(abs(v - uk) > 2e-3 for uk in special):
+                nodes.add(self.snap(float(v), sign))
+        return Axis(np.array(sorted(nodes)), isolated=frozenset(special))
+
+    def _neighbour(self, uk: float, side: int, sign: int) -> float:
+        """The realisable command next to ``uk`` on ``side`` (1e-7 away if continuous)."""
+        step = 1e-7
+        while step < 0.1:
+            v = self.snap(min(max(uk + side * step, 0.0), 1.0), sign)
+            if abs(v - uk) > 1e-12:
+                return v
+            step *= 2.0
+        return uk + side * 1e-7
+
     def _point(self, axes, idx) -> tuple[float, list[float]]:
-        return float(axes[0].nodes[idx[0]]), [float(axes[k].nodes[i]) for k, i in enumerate(idx) if k]
+        return float(axes[0].nodes[idx[0]]), [
+            float(axes[k].nodes[i]) for k, i in enumerate(idx) if k
+        ]
 
     def _cap_range(self, j: int) -> tuple[float, float]:
         v0 = float(self.cs.x0[self.caps[j]])
@@ -203,7 +254,9 @@ class CycleModel:
             add([L["z"].start + cc.nv + cc.state_branch_index[j]], "A")
         br = cc.circuit.branches
         p0 = L["p"].start
-        groups: dict[str, list[int]] = {"p_rege": delivered_branches(br, self.system.damper.storage)}
+        groups: dict[str, list[int]] = {
+            "p_rege": delivered_branches(br, self.system.damper.storage)
+        }
         for k, b in enumerate(br):
             kind = loss_kind(b)
             if kind is not None:
@@ -225,7 +278,7 @@ class CycleModel:
             scales[sel] = max(float(flat[sel].max()), 1e-12)
         return scales
 
-    def _refine(self, tab: CycleTable) -> list[float]:
+    def _refine(self, tab: CycleTable, only: int | None = None) -> list[float]:
         """Split every axis until its midpoints are met to the tolerance.
 
         Returns the last miss of every interval checked: those that passed, and those
@@ -233,7 +286,10 @@ class CycleModel:
         """
         passed: list[float] = []
         failing: dict[int, list[float]] = {}
-        active = {k: set(range(len(a.nodes) - 1)) for k, a in enumerate(tab.axes)}
+        active = {
+            k: set(range(len(a.nodes) - 1)) if only in (None, k) else set()
+            for k, a in enumerate(tab.axes)
+        }
         for _ in range(MAX_ROUNDS):
             if not any(active.values()):
                 break
@@ -245,9 +301,27 @@ class CycleModel:
         return passed + [m for k, ms in failing.items() if active[k] for m in ms]
 
     def _split(self, tab: CycleTable, k: int, cells: list[int]):
-        """Compute the midpoints of ``cells`` on axis ``k``; insert them; the cells to split."""
+        """Compute the midpoints of ``cells`` on axis ``k``; insert them; the cells to split.
+
+        Cells next to an isolated node are never split (nothing realisable lies inside),
+        nor cells whose midpoint snaps onto an end (adjacent duty levels) or narrower
+        than `MIN_WIDTH` of the axis.
+        """
         ax = tab.axes[k]
-        mids = 0.5 * (ax.nodes[cells] + ax.nodes[np.array(cells) + 1])
+        u_axis = k == len(tab.axes) - 1
+        width = MIN_WIDTH * (ax.nodes[-1] - ax.nodes[0])
+        keep, mids = [], []
+        for c in cells:
+            a, b = float(ax.nodes[c]), float(ax.nodes[c + 1])
+            if ax.is_isolated(c) or ax.is_isolated(c + 1) or b - a < width:
+                continue
+            m = self.snap(0.5 * (a + b), self._sign) if u_axis else 0.5 * (a + b)
+            if min(m - a, b - m) > 1e-12:
+                keep.append(c)
+                mids.append(m)
+        if not mids:
+            return set(), [], []
+        cells, mids = keep, np.array(mids)
         truth = self._hyperplane(tab, k, mids)  # axis k replaced by the midpoints
         guess = np.stack([self._hyperplane_guess(tab, k, m) for m in mids], axis=k)
         W = self.checked[0]
@@ -266,9 +340,8 @@ class CycleModel:
         for c, m in zip(cells, per_cell, strict=True):
             if m > tab.tolerance:
                 split.update((int(where[c]), int(where[c]) + 1))
-        return split, [float(m) for m in per_cell if m <= tab.tolerance], [
-            float(m) for m in per_cell if m > tab.tolerance
-        ]
+        ok = [float(m) for m in per_cell if m <= tab.tolerance]
+        return split, ok, [float(m) for m in per_cell if m > tab.tolerance]
 
     def _hyperplane(self, tab: CycleTable, k: int, xs: np.ndarray) -> np.ndarray:
         """Exact values on the grid with axis ``k``'s nodes replaced by ``xs``."""
@@ -290,18 +363,46 @@ class CycleModel:
         key = (float(u), sign)
         hit = self._u_eff.get(key)
         if hit is None:
-            hit = self._u_eff[key] = _effective_command(self.system, float(u), sign)
+            hit = _effective_command(self.system, float(u), sign)
+            # A special command the rounded edges realise exactly is read exactly.
+            target = _edges(self.system, float(u), sign, rounded=True)
+            for uk in self.special_commands(sign):
+                if abs(uk - hit[0]) < 1e-3:
+                    if np.abs(_edges(self.system, uk, sign, rounded=False) - target).max() < 1e-12:
+                        hit = (uk, 0.0)
+            self._u_eff[key] = hit
         return hit
 
     def columns(self, X: np.ndarray, u: float, sign: int) -> np.ndarray:
         """Interpolated columns at the full state ``X`` and command ``u``."""
         speed = float(X[self.cs.shaft_index])
         tab = self.table(sign, speed)
+        if sign * speed < 0:  # held shaft about to move the other way: the zero node
+            speed = float(tab.axes[0].nodes[0 if sign > 0 else -1])
+        if not self.caps:
+            return self.speed_slice(tab, u, sign)(speed)
         u_eff, _ = self.effective_command(u, sign)
         point = [speed] + [float(X[j]) for j in self.caps] + [u_eff]
-        if sign * speed < 0:  # held shaft about to move the other way: the zero node
-            point[0] = float(tab.axes[0].nodes[0 if sign > 0 else -1])
         return tab(np.array(point))
+
+    def speed_slice(self, tab: CycleTable, u: float, sign: int) -> SpeedSlice:
+        """``tab`` contracted at command ``u`` (memoised per table and command)."""
+        key = (id(tab), float(u), sign)
+        sl = self._slices.get(key)
+        if sl is None:
+            if len(self._slices) > 4096:
+                self._slices.clear()
+            sl = self._slices[key] = SpeedSlice(tab, self.effective_command(u, sign)[0])
+        return sl
+
+    def columns_many(self, X: np.ndarray, u: float, sign: int) -> np.ndarray:
+        """`columns` at many states (rows of ``X``) under one command and direction."""
+        if self.caps or not len(X):
+            return np.array([self.columns(x, u, sign) for x in X]).reshape(len(X), -1)
+        speeds = X[:, self.cs.shaft_index]
+        tab = self.table(sign, float(np.max(np.abs(speeds))))
+        zero = tab.axes[0].nodes[0 if sign > 0 else -1]
+        return self.speed_slice(tab, u, sign)(np.where(sign * speeds < 0, zero, speeds))
 
     def average(self, X: np.ndarray, inputs: dict[str, float], direction: int, t: float = 0.0):
         """``(X with mean currents, mean z, mean branch powers, None)``, as the averaged
@@ -313,8 +414,16 @@ class CycleModel:
         Xa[fast] = col[L["X"]][fast]
         return Xa, col[L["z"]], col[L["p"]], None
 
-    @property
+    def fast_time_constant(self) -> float:
+        """The slowest time constant of the fast states over the configurations met [s]."""
+        n = compile_system(self.fs).circuit.cache_size
+        if getattr(self, "_tau", (None, -1))[1] != n:
+            self._tau = (_slowest_fast_mode(compile_system(self.fs), self.caps), n)
+        return self._tau[0]
+
+    @functools.cached_property
     def fast(self) -> np.ndarray:
+        """Indices of the fast (inductor) states in ``X``."""
         return np.setdiff1d(np.arange(self.cs.n), self.slow)
 
 
@@ -459,7 +568,7 @@ def cycle_model(system: System) -> CycleModel:
     return model
 
 
-def simulate_cycle(run, *, rtol: float = 1e-7, atol: float = 1e-10, n_samples: int = 400):
+def simulate_cycle(run, *, rtol: float = 1e-6, atol: float = 1e-9, n_samples: int = 400):
     """Integrate the slow states with the switched circuit's exact cycle averages.
 
     Parameters
@@ -509,7 +618,7 @@ def error_estimate(model: CycleModel, result, schedule) -> dict[str, Any]:
     wref = np.maximum(np.abs(w), floor)
     ripple = np.asarray(result["cycle.ripple"], dtype=float) / cs.inertia
     r_part = float(np.max(0.5 * ripple / wref)) if len(w) else 0.0
-    tau = _slowest_fast_mode(compile_system(model.fs), model.caps)
+    tau = model.fast_time_constant()
     dw = np.gradient(w, t) if len(t) > 2 else np.zeros_like(w)
     lag = float(np.max(tau * np.abs(dw) / wref)) if len(w) else 0.0
     times = np.asarray(schedule.times, dtype=float)

@@ -28,6 +28,18 @@ class CycleRun(_AveragedRun):
         self.model = model  # type: ignore[assignment]
         self._memo: dict = {}
 
+    def rhs(self, t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
+        """Derivatives of ``y``; with affine mechanics and no capacitor, from matrices
+        fixed per command (the same rows as `_AveragedRun.rhs`, without its lookups)."""
+        if not self.cs.mech_affine or self.model.caps:
+            return super().rhs(t, y, inputs, uvec, mode)
+        self.nfev += 1
+        key = (float(inputs["u"]), uvec.tobytes(), mode, self.gate_dir)
+        fn = self._memo.get(key)
+        if fn is None or not fn.covers(y):
+            fn = self._memo[key] = _AffineRhs(self, float(inputs["u"]), uvec, mode, y)
+        return fn(y)
+
     def result(self, t_wall: float):
         """The run's `Result` (``fidelity == "cycle"``) with its error estimate."""
         from cosim.result import build_result
@@ -65,10 +77,57 @@ class CycleRun(_AveragedRun):
         cols = np.empty((len(T), L["ripple"].stop))
         r = 0
         for t, _y, _form, inputs in self.pieces:
-            for k in range(len(t)):
-                sign = 1 if X[r + k, cs.shaft_index] >= 0 else -1
-                cols[r + k] = model.columns(X[r + k], float(inputs["u"]), sign)
+            rows = slice(r, r + len(t))
+            sign = np.where(X[rows, cs.shaft_index] >= 0, 1, -1)
+            for sg in (1, -1):
+                sel = np.flatnonzero(sign == sg) + r
+                if len(sel):
+                    cols[sel] = model.columns_many(X[sel], float(inputs["u"]), sg)
             r += len(t)
         fast = model.fast
         X[:, fast] = cols[:, L["X"]][:, fast]
         return T, X, cols[:, L["z"]], cols[:, L["p"]], cols[:, L["ripple"]][:, 0], Y[:, nslow:]
+
+
+class _AffineRhs:
+    """The cycle right-hand side of affine mechanics under one command and shaft mode."""
+
+    def __init__(self, run: CycleRun, u: float, uvec: np.ndarray, mode: int, y: np.ndarray):
+        cs, model = run.cs, run.model
+        nslow, L = run.nslow, model.layout
+        sign = mode if mode != 0 else run.gate_dir
+        self.sslow = run.sslow
+        speed = float(y[self.sslow])
+        self.table = model.table(sign, speed)
+        self.top = float(np.max(np.abs(self.table.axes[0].nodes)))
+        self.slice = model.speed_slice(self.table, u, sign)
+        self.zero = float(self.table.axes[0].nodes[0 if sign > 0 else -1])
+        self.sign, self.mode = sign, mode
+        self.coup = L["X"].start + np.array([c.state_index for c in cs.couplings], dtype=int)
+        self.p = L["p"]
+        self.mrows = np.arange(nslow - cs.nm, nslow)
+        self.jx, self.ji, self.bm = cs.mech_linear(uvec, mode)
+        quads = cs.mech_power_quadratics(uvec, mode)
+        self.H = np.array([q[0] for q in quads]).reshape(len(quads), cs.nm, cs.nm)
+        self.g = np.array([q[1] for q in quads]).reshape(len(quads), cs.nm)
+        self.c = np.array([q[2] for q in quads])
+        self.tpa = np.array([c.torque_per_amp for c in cs.couplings])
+        self.shaft_m = cs.shaft_index - cs.ns
+        self.nslow = nslow
+
+    def covers(self, y: np.ndarray) -> bool:
+        return abs(float(y[self.sslow])) <= self.top
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        w = float(y[self.sslow])
+        col = self.slice.at(self.zero if self.sign * w < 0 else w)
+        im = col[self.coup]
+        xm = y[self.mrows]
+        dm = self.jx @ xm + self.ji @ im + self.bm
+        if self.mode == 0:
+            dm[self.shaft_m] = 0.0
+        parts = [dm, col[self.p]]
+        if len(self.c):
+            parts.append((self.H @ xm) @ xm + self.g @ xm + self.c)
+        parts.append(self.tpa * im * w)
+        return np.concatenate(parts)

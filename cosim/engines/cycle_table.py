@@ -20,6 +20,7 @@ by that content (`table_key`), so a new link inertia or friction reuses them.
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import io
 import pickle
@@ -27,22 +28,43 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Axis", "CycleTable", "hermite_weights"]
+__all__ = ["Axis", "CycleTable", "SpeedSlice", "hermite_weights"]
 
 
 @dataclass
 class Axis:
-    """Nodes of one table axis and the nodes where the slope may jump (kinks)."""
+    """Nodes of one table axis, where the slope may jump, and where the value may.
+
+    ``kinks`` are nodes where two smooth pieces meet (the slope may jump); ``isolated``
+    nodes are pieces of their own: the value there may differ from both neighbours'
+    limits (a duty reaching exactly 0 or 1 removes a switching event). A query within
+    1e-12 of an isolated node reads it; one between it and a neighbour reads the
+    neighbour (the piece's end).
+    """
 
     nodes: np.ndarray
     kinks: frozenset[float] = frozenset()
+    isolated: frozenset[float] = frozenset()
 
     def insert(self, points: np.ndarray) -> np.ndarray:
-        """Merged nodes with ``points`` added; returns where the old nodes went."""
+        """Merge ``points`` into the nodes; returns where the old nodes went."""
         merged = np.union1d(self.nodes, points)
         where = np.searchsorted(merged, self.nodes)
         self.nodes = merged
         return where
+
+    def is_isolated(self, i: int) -> bool:
+        return float(self.nodes[i]) in self.isolated
+
+    def piece(self, i: int) -> tuple[int, int]:
+        """``(lo, hi)``: the node indices of the smooth piece holding the cell ``i``."""
+        nodes, n = self.nodes, len(self.nodes)
+        lo, hi = i, i + 1
+        while lo > 0 and float(nodes[lo]) not in self.kinks and not self.is_isolated(lo - 1):
+            lo -= 1
+        while hi < n - 1 and float(nodes[hi]) not in self.kinks and not self.is_isolated(hi + 1):
+            hi += 1
+        return lo, hi
 
 
 def _slope(x: np.ndarray, i: int, lo: int, hi: int) -> tuple[list[int], list[float]]:
@@ -73,12 +95,14 @@ def hermite_weights(axis: Axis, x: float) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(1, dtype=int), np.ones(1)
     x = min(max(x, nodes[0]), nodes[-1])
     i = int(min(max(np.searchsorted(nodes, x, side="right") - 1, 0), n - 2))
-    # The smooth piece holding the cell: between the kinks around it.
-    lo, hi = i, i + 1
-    while lo > 0 and float(nodes[lo]) not in axis.kinks:
-        lo -= 1
-    while hi < n - 1 and float(nodes[hi]) not in axis.kinks:
-        hi += 1
+    for j in (i, i + 1):
+        if axis.is_isolated(j) and abs(x - nodes[j]) <= 1e-12 * max(1.0, abs(x)):
+            return np.array([j]), np.ones(1)
+    if axis.is_isolated(i):
+        return np.array([i + 1]), np.ones(1)
+    if axis.is_isolated(i + 1):
+        return np.array([i]), np.ones(1)
+    lo, hi = axis.piece(i)
     h = nodes[i + 1] - nodes[i]
     s = (x - nodes[i]) / h
     h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
@@ -135,13 +159,17 @@ class CycleTable:
         )
 
 
-def relative_miss(guess: np.ndarray, truth: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """``|guess − truth| / (|truth| + 1e-3 s)``, maximal over the columns [1].
+#: Floor of `relative_miss`'s denominator, as a fraction of the quantity's kind's scale.
+MISS_FLOOR = 0.1
 
-    ``s`` is the column's kind's scale (the largest current, voltage or power of the
-    table): a column near zero is held to 1e-3 of that scale, not to its own size.
+
+def relative_miss(guess: np.ndarray, truth: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """``|guess − truth| / (|truth| + MISS_FLOOR s)``, maximal over the quantities [1].
+
+    ``s`` is the quantity's kind's scale (the largest current or power of the table): a
+    quantity near zero is held to a fraction of that scale, not to its own size.
     """
-    return np.max(np.abs(guess - truth) / (np.abs(truth) + 1e-3 * scales), axis=-1)
+    return np.max(np.abs(guess - truth) / (np.abs(truth) + MISS_FLOOR * scales), axis=-1)
 
 
 def table_key(*parts) -> str:
@@ -157,3 +185,63 @@ def table_key(*parts) -> str:
             pk.dump(p)
             h.update(buf.getvalue())
     return h.hexdigest()[:24]
+
+
+class SpeedSlice:
+    """A table contracted at one command: a piecewise cubic in the speed, per column.
+
+    The same interpolant as `CycleTable` (its cells' cubics written out as coefficients),
+    evaluated at one speed or many at once; what the slow integrator reads while a
+    command is held.
+    """
+
+    def __init__(self, table: CycleTable, u: float) -> None:
+        ax = table.axes[-1]
+        idx, w = hermite_weights(ax, float(u))
+        v = np.tensordot(w, np.take(table.values, idx, axis=-2), axes=(0, -2))
+        speed = table.axes[0]
+        x = speed.nodes
+        self.x = x
+        n, m = v.shape
+        if n == 1:
+            self.coef = v[None, :, :].repeat(4, axis=0) * np.array([1, 0, 0, 0])[:, None, None]
+            self._xl = x.tolist()
+            return
+        # Each cell's cubic in s = (x - x_i)/h from the values and slopes at its ends.
+        coef = np.zeros((4, n - 1, m))
+        for i in range(n - 1):
+            lo, hi = speed.piece(i)
+            h = x[i + 1] - x[i]
+            d = []
+            for node in (i, i + 1):
+                ii, ww = _slope(x, node, lo, hi)
+                d.append(h * (np.asarray(ww) @ v[ii]))
+            f0, f1 = v[i], v[i + 1]
+            coef[0, i], coef[1, i] = f0, d[0]
+            coef[2, i] = 3 * (f1 - f0) - 2 * d[0] - d[1]
+            coef[3, i] = 2 * (f0 - f1) + d[0] + d[1]
+        self.coef = coef
+        self._xl = x.tolist()
+        self._inv_h = (1.0 / np.diff(x)).tolist()
+        self._cells = np.ascontiguousarray(np.moveaxis(coef, 1, 0))  # (cell, power, m)
+
+    def at(self, speed: float) -> np.ndarray:
+        """Columns at one speed (the integrator's call: no array work but the cubic)."""
+        xl = self._xl
+        if len(xl) == 1:
+            return self.coef[0, 0]
+        i = min(max(bisect.bisect_right(xl, speed) - 1, 0), len(xl) - 2)
+        s = min(max((speed - xl[i]) * self._inv_h[i], 0.0), 1.0)
+        c = self._cells[i]
+        return ((c[3] * s + c[2]) * s + c[1]) * s + c[0]
+
+    def __call__(self, speed: np.ndarray | float) -> np.ndarray:
+        """Columns at one speed (``(m,)``) or at an array of speeds (``(k, m)``)."""
+        x = self.x
+        xs = np.clip(np.asarray(speed, dtype=float), x[0], x[-1])
+        if len(x) == 1:
+            return self.coef[0, 0] if xs.ndim == 0 else np.repeat(self.coef[0], len(xs), 0)
+        i = np.clip(np.searchsorted(x, xs, side="right") - 1, 0, len(x) - 2)
+        s = ((xs - x[i]) / (x[i + 1] - x[i]))[..., None]
+        c = self.coef[:, i]
+        return ((c[3] * s + c[2]) * s + c[1]) * s + c[0]

@@ -157,7 +157,6 @@ class CycleModel:
         top = 2.0 ** math.ceil(math.log2(top))
         t0, b0 = _time.perf_counter(), self.builds
         u_axis = self._u_axis(sign)
-        u_nodes = u_axis.nodes
         speeds = sign * top * np.array(SPEED_FRACTIONS)
         speeds[0] = sign * top * ZERO_SPEED
         axes = [Axis(np.sort(speeds))]
@@ -238,7 +237,7 @@ class CycleModel:
         """
         from cosim.ledger import account, delivered_branches, loss_kind
 
-        cs, cc = self.cs, self.cs.circuit
+        _cs, cc = self.cs, self.cs.circuit
         L, m = self.layout, self.layout["ripple"].stop
         rows, kinds = [], []
 

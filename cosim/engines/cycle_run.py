@@ -44,7 +44,7 @@ class CycleRun(_AveragedRun):
         """The run's `Result` (``fidelity == "cycle"``) with its error estimate."""
         from cosim.result import build_result
 
-        cs, model = self.cs, self.model
+        _cs, model = self.cs, self.model
         T, X, Z, P, ripple, energy = self._samples()
         stats = {
             "wall_time": 0.0,

@@ -42,7 +42,14 @@ from cosim.engines.frozen import slow_indices as _slow_indices
 from cosim.errors import ParameterError
 from cosim.system import System
 
-__all__ = ["CycleModel", "ERROR_LIMIT", "cycle_model", "simulate_cycle"]
+__all__ = [
+    "CycleModel",
+    "ERROR_LIMIT",
+    "cycle_equilibrium",
+    "cycle_model",
+    "simulate_cycle",
+    "slow_rhs",
+]
 
 #: Estimated relative error above which a cycle run is not to be trusted [1].
 ERROR_LIMIT = 0.01
@@ -530,10 +537,14 @@ def _content_key(system: System, cs: CompiledSystem) -> str:
         cc.K,
         cc.dyn_values,
         coup,
-        (pwm.frequency, pwm.alignment, pwm.dead_time),
-        system.damper.control,
-        getattr(system.damper.gate_logic, "name", repr(system.damper.gate_logic)),
+        np.array([pwm.frequency, pwm.dead_time]),
+        # The control as the gates see it: every gate's edges over a grid of commands.
+        np.array([_edges(system, u, sg, rounded=False) for sg in (1, -1) for u in _KEY_US]),
     )
+
+
+#: Commands at which the gate edges enter a table's key.
+_KEY_US = np.linspace(0.0, 1.0, 257)
 
 
 def _load(path) -> CycleTable | None:
@@ -597,6 +608,73 @@ def simulate_cycle(run, *, rtol: float = 1e-6, atol: float = 1e-9, n_samples: in
     result.stats["table_runs"] = model.builds - b0
     result.stats["table_time"] = model.build_time - bt0
     return result
+
+
+def slow_rhs(model: CycleModel, X: np.ndarray, inputs: dict[str, float]) -> np.ndarray:
+    """Derivatives of every state at ``X`` [SI/s]: the slow ones from the cycle
+    averages (capacitor current over C, the mechanics with the mean motor currents), the
+    fast ones zero (they are at their cycle average)."""
+    cs, cc = model.cs, model.cs.circuit
+    w = float(X[cs.shaft_index])
+    mode = 1 if w > 0 else (-1 if w < 0 else 0)
+    Xa, za, _, _ = model.average(X, inputs, mode or 1)
+    d = np.zeros(cs.n)
+    for j in model.caps:
+        d[j] = za[cc.nv + cc.state_branch_index[j]] / cc.dyn_values[j]
+    im = np.array([Xa[c.state_index] for c in cs.couplings])
+    d[cs.ns :] = cs.mech_rhs(X[cs.ns :], im, cs.input_vector(inputs), mode)
+    return d
+
+
+def cycle_equilibrium(
+    model: CycleModel,
+    inputs: dict[str, float],
+    x: np.ndarray,
+    solved: list[int],
+    floor: np.ndarray,
+    tolerance: float,
+    max_iterations: int = 30,
+) -> tuple[np.ndarray, int, float]:
+    """Equilibrium of the cycle model's slow dynamics under constant commands.
+
+    Newton with a forward-difference Jacobian on the ``solved`` states (the others, as
+    the shaft angle, drift); steps are halved while they do not lower the residual.
+    Returns ``(state, iterations, distance)``, ``distance`` the last step relative to
+    ``max(|x|, floor)`` [1] (converged where ``distance <= tolerance``).
+    """
+    x = x.astype(float).copy()
+    idx = np.asarray(solved, dtype=int)
+
+    def f(xv):
+        return slow_rhs(model, xv, inputs)[idx]
+
+    fx = f(x)
+    distance = np.inf
+    for k in range(max_iterations):
+        scale = np.maximum(np.abs(x[idx]), floor)
+        J = np.empty((len(idx), len(idx)))
+        for c, j in enumerate(idx):
+            h = 1e-6 * scale[c]
+            xp = x.copy()
+            xp[j] += h
+            J[:, c] = (f(xp) - fx) / h
+        try:
+            step = np.linalg.solve(J, -fx)
+        except np.linalg.LinAlgError:
+            return x, k, np.inf
+        distance = float(np.max(np.abs(step) / scale))
+        lam, base = 1.0, float(np.max(np.abs(fx)))
+        for _ in range(8):
+            xn = x.copy()
+            xn[idx] += lam * step
+            fn = f(xn)
+            if float(np.max(np.abs(fn))) < base or lam < 1e-2:
+                break
+            lam *= 0.5
+        x, fx = xn, fn
+        if distance <= tolerance:
+            return x, k + 1, distance
+    return x, max_iterations, distance
 
 
 def error_estimate(model: CycleModel, result, schedule) -> dict[str, Any]:

@@ -375,8 +375,9 @@ def periodic_steady_state(
         Constant damper command in [0, 1] (default: the system's).
     inputs : mapping, optional
         Constant mechanism inputs by name.
-    fidelity : {"switched", "averaged"}
-        Engine of the state map.
+    fidelity : {"switched", "averaged", "cycle"}
+        Engine of the state map (cycle: the equilibrium of its slow dynamics, which are
+        time-invariant under constant commands).
     initial_state : mapping, optional
         Starting guess by state name [SI] (default: the system's initial state).
     tolerance : float
@@ -402,6 +403,8 @@ def periodic_steady_state(
         atol=atol,
     )
     x, iterations = shoot.x0, 0
+    if fidelity == "cycle":
+        return _cycle_steady_state(shoot, tolerance, max_iterations, t_wall)
     if shoot.averaged and shoot.solved and max_iterations > 0:
         # Time-invariant within a constant command: the periodic steady state is an
         # equilibrium, found by Newton on the held right-hand side (None: shoot).
@@ -430,6 +433,41 @@ def periodic_steady_state(
         periods=shoot.periods,
         wall_time=_time.perf_counter() - t_wall,
         monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
+    )
+
+
+def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int, t_wall: float):
+    """The cycle model's steady state: the equilibrium of its slow dynamics (time-invariant
+    under constant commands), then one period from there as the result and check."""
+    from cosim.engines.cycle import cycle_equilibrium, cycle_model
+
+    model = cycle_model(shoot.system)
+    x, iterations, distance = cycle_equilibrium(
+        model,
+        dict(shoot.commands),
+        shoot.x0,
+        shoot.solved,
+        shoot.floor,
+        tolerance,
+        max(max_iterations, 1),
+    )
+    fx, res = shoot.phi(x)
+    solved = shoot.solved
+    residual = float(np.max(np.abs(fx[solved] - x[solved]) / shoot.scale(x))) if solved else 0.0
+    names = shoot.names
+    x[shoot.inductors_idx] = np.array([res[names[j]][0] for j in shoot.inductors_idx])
+    return PeriodicSteadyState(
+        state=dict(zip(names, map(float, x), strict=True)),
+        result=res,
+        periodic_states=[names[j] for j in solved],
+        iterations=iterations,
+        residual=residual,
+        distance=distance,
+        tolerance=tolerance,
+        converged=bool(distance <= tolerance),
+        periods=shoot.periods,
+        wall_time=_time.perf_counter() - t_wall,
+        monodromy="cycle equilibrium (forward differences)",
     )
 
 
@@ -466,7 +504,8 @@ class _Shooting:
             n for n, b in zip(names, cs.circuit.states, strict=False) if b.kind == "inductor"
         }
         self.inductors_idx = [names.index(n) for n in sorted(inductors)]
-        self.averaged = averaged = fidelity == "averaged"
+        # Averaged and cycle: the inductor currents are not states of the slow model.
+        self.averaged = averaged = fidelity in ("averaged", "cycle")
         self.solved = [
             j for j, n in enumerate(names) if n not in cyclic and not (averaged and n in inductors)
         ]

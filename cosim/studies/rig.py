@@ -455,6 +455,11 @@ def rig_experiment(
             )
             if "averaged" in fids:
                 runs[(f, "averaged")].append(rig_point(sys_f, av, u))
+            if "cycle" in fids:
+                cy = periodic_steady_state(
+                    sys_f, u=u, fidelity="cycle", initial_state=av.state, tolerance=tolerance
+                )
+                runs[(f, "cycle")].append(rig_point(sys_f, cy, u))
             if "switched" in fids:
                 sw = periodic_steady_state(
                     sys_f, u=u, fidelity="switched", initial_state=av.state, tolerance=tolerance

@@ -677,33 +677,39 @@ def cycle_equilibrium(
     return x, max_iterations, distance
 
 
-def error_estimate(model: CycleModel, result, schedule) -> dict[str, Any]:
+def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[str, Any]:
     """Estimated relative error of a cycle run against the switched model [1].
 
-    Parts: ``table`` (the interpolation error of the tables read), ``ripple`` (half
-    the speed ripple over a period relative to the speed, ``ΔΩ = ∫(τ − τ̄)dt / J``: the
-    frozen model's first neglected term), ``lag`` (the circuit's slowest fast time
-    constant times the relative rate of change of the speed) and ``steps`` (that time
-    constant over the shortest command hold: the circuit does not settle at once).
-    Speeds are floored at a tenth of the run's largest, so a reversal is not divided by
-    zero.
+    The sum of three parts, each a relative error the frozen, settled circuit of the
+    cycle model leaves out:
+
+    - ``table``: the interpolation error of the tables read (`CycleTable.error`);
+    - ``ripple``: half the speed ripple over a PWM period relative to the speed,
+      ``ΔΩ / (2|ω|)`` with ``ΔΩ = ∫(τ − τ̄)dt / J`` from the frozen period's torque (the
+      largest over the run, speeds floored at a tenth of the run's largest): how far the
+      switched trajectory departs from the cycle model's within a period;
+    - ``lag``: the circuit does not follow the slow state and the command at once but
+      within its slowest fast time constant ``τ_c``: ``τ_c`` times the total variation
+      of the motors' shaft power (command steps, and the start from ``x0``'s currents,
+      included) over the run's energy ``∫|P| dt``.
     """
     cs = model.cs
     w = np.asarray(result[cs.state_names[cs.shaft_index]], dtype=float)
     t = np.asarray(result.t, dtype=float)
-    floor = max(0.1 * float(np.max(np.abs(w))) if len(w) else 0.0, 1e-9)
-    wref = np.maximum(np.abs(w), floor)
+    if len(t) < 2:
+        return {"error_estimate": 0.0, "error_parts": {}, "trusted": True}
+    floor = max(0.1 * float(np.max(np.abs(w))), 1e-9)
     ripple = np.asarray(result["cycle.ripple"], dtype=float) / cs.inertia
-    r_part = float(np.max(0.5 * ripple / wref)) if len(w) else 0.0
-    tau = model.fast_time_constant()
-    dw = np.gradient(w, t) if len(t) > 2 else np.zeros_like(w)
-    lag = float(np.max(tau * np.abs(dw) / wref)) if len(w) else 0.0
-    times = np.asarray(schedule.times, dtype=float)
-    t0, t1 = float(t[0]), float(t[-1])
-    inner = times[(times > t0) & (times < t1)]
-    holds = np.diff(np.concatenate([[t0], inner, [t1]]))
-    steps = float(tau / holds.min()) if len(inner) and holds.min() > 0 else 0.0
+    r_part = float(np.max(0.5 * ripple / np.maximum(np.abs(w), floor)))
+    tau_c = model.fast_time_constant()
+    P = np.abs(sum(result[f"{c.name}.torque"] for c in cs.couplings) * w)
+    energy = float(np.trapezoid(P, t))
+    # The start: the switched run begins with x0's currents, the cycle model settled.
+    X_first = np.array([result[n][0] for n in cs.state_names])
+    p0 = abs(sum(c.torque_per_amp * (X_first - x0)[c.state_index] for c in cs.couplings) * w[0])
+    variation = float(np.sum(np.abs(np.diff(P)))) + p0
+    lag = tau_c * variation / energy if energy > 0 else 0.0
     tables = [tab.error for tab in model.tables.values()]
-    parts = {"table": max(tables) if tables else 0.0, "ripple": r_part, "lag": lag, "steps": steps}
+    parts = {"table": max(tables) if tables else 0.0, "ripple": r_part, "lag": lag}
     total = float(sum(parts.values()))
     return {"error_estimate": total, "error_parts": parts, "trusted": total <= ERROR_LIMIT}

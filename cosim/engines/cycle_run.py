@@ -61,7 +61,7 @@ class CycleRun(_AveragedRun):
         )
         result.data.put("cycle.ripple", ripple)
         result.signals["cycle.ripple"] = "N·m·s"
-        stats.update(error_estimate(model, result, run.schedule))
+        stats.update(error_estimate(model, result, run.schedule, run.x0))
         stats["wall_time"] = _time.perf_counter() - t_wall
         return result
 

@@ -1,9 +1,11 @@
-"""Averaged against switched: both fidelities on identical inputs, quantity by quantity.
+"""The fast models against the switched circuit: three fidelities on identical inputs.
 
-`compare` runs `cosim.simulate` twice — the PWM-resolved circuit and the
-duty-cycle averaged (L → 0) model — from the same initial state with the same commands,
-and reports for every quantity the switched value, the averaged value and the averaged
-model's relative error ``(averaged − switched) / |switched|``:
+`compare` runs `cosim.simulate` three times — the PWM-resolved circuit, the paper's
+duty-cycle averaged (L → 0) model and the cycle model (the slow states driven by the
+switched circuit's exact cycle averages) — from the same initial state with the same
+commands, and reports for every quantity each value and each fast model's relative
+error ``(fast − switched) / |switched|`` (``relative_error`` for the averaged model,
+``relative_error_cycle`` for the cycle model):
 
 - cycle-average quantities over a final window of whole PWM periods: effective damping
   ``d = −⟨τ_damper⟩ / ⟨ω⟩`` [N·m·s/rad], regenerated power ``P_rege`` [W], mean shaft
@@ -36,7 +38,10 @@ from cosim.system import System
 __all__ = ["Comparison", "compare", "compare_results", "relative_error", "ERROR_DEFINITION"]
 
 #: How every ``relative_error`` of a comparison is defined (printed beside the numbers).
-ERROR_DEFINITION = "relative_error = (averaged − switched)/|switched| of each quantity"
+ERROR_DEFINITION = (
+    "relative_error = (averaged − switched)/|switched|, "
+    "relative_error_cycle = (cycle − switched)/|switched| of each quantity"
+)
 
 
 def relative_error(value: float, reference: float, floor: float = 0.0) -> float:
@@ -101,12 +106,17 @@ class Comparison:
         ``(t_a, t_end)`` [s]: whole PWM periods over which cycle-average quantities
         are taken.
     quantities : dict
-        name -> ``{"unit", "switched", "averaged", "relative_error"}``.
+        name -> ``{"unit", "switched", "averaged", "relative_error"}``, with
+        ``"cycle"`` and ``"relative_error_cycle"`` where a cycle run was compared.
     trajectory : dict
         mechanical state -> ``{"unit", "rms_error", "max_error", "rms_switched",
-        "relative_rms_error"}``.
+        "relative_rms_error"}`` (averaged), with ``"cycle": {...}`` the same for the
+        cycle run.
     switched, averaged : Result
         The two runs.
+    cycle : Result or None
+        The cycle run (its ``stats["error_estimate"]`` and ``trusted`` say how far the
+        cycle model trusts itself).
     """
 
     system: str
@@ -117,10 +127,12 @@ class Comparison:
     switched: Result
     averaged: Result
     info: dict[str, Any] = field(default_factory=dict)
+    cycle: Result | None = None
 
-    def relative_errors(self) -> dict[str, float]:
-        """Quantity -> the averaged model's relative error [1]."""
-        return {k: v["relative_error"] for k, v in self.quantities.items()}
+    def relative_errors(self, fidelity: str = "averaged") -> dict[str, float]:
+        """Quantity -> the relative error of ``fidelity`` ("averaged" or "cycle") [1]."""
+        key = "relative_error" if fidelity == "averaged" else f"relative_error_{fidelity}"
+        return {k: v[key] for k, v in self.quantities.items() if key in v}
 
     def table(self):
         """The quantities as a pandas DataFrame (index: quantity)."""
@@ -128,7 +140,11 @@ class Comparison:
 
         df = pd.DataFrame.from_dict(self.quantities, orient="index")
         df.index.name = "quantity"
-        return df[["unit", "switched", "averaged", "relative_error"]]
+        cols = ["unit", "switched", "averaged", "relative_error"]
+        if self.cycle is not None:
+            cols[3:3] = ["cycle"]
+            cols.append("relative_error_cycle")
+        return df[cols]
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for JSON (SI units)."""
@@ -139,11 +155,13 @@ class Comparison:
             "quantities": self.quantities,
             "trajectory": self.trajectory,
             **self.info,
+            **({"cycle": _cycle_info(self.cycle)} if self.cycle is not None else {}),
         }
 
-    def over_threshold(self, threshold: float = 0.05) -> dict[str, float]:
-        """Quantities whose relative error exceeds ``threshold`` [1] in magnitude."""
-        return {k: e for k, e in self.relative_errors().items() if not (abs(e) <= threshold)}
+    def over_threshold(self, threshold: float = 0.05, fidelity: str = "averaged") -> dict:
+        """Quantities whose relative error (of ``fidelity``) exceeds ``threshold`` [1]."""
+        errors = self.relative_errors(fidelity)
+        return {k: e for k, e in errors.items() if not (abs(e) <= threshold)}
 
     def plot(self, path: str | Path | None = None):
         """Switched waveforms (current, torque, speed) over the averaged ones.
@@ -168,6 +186,9 @@ class Comparison:
                 cv = np.append(sw.cycle[name], sw.cycle[name][-1])
                 ax.step(ct, cv, where="post", lw=1.2, color="C0", label="switched, cycle average")
             ax.plot(av.t, av[name], "--", lw=1.2, color="C3", label="averaged (L → 0)")
+            if self.cycle is not None:
+                cy = self.cycle
+                ax.plot(cy.t, cy[name], ":", lw=1.6, color="C1", label="cycle (exact averages)")
             ax.set_ylabel(f"{name} [{sw.signals.get(name, '')}]")
         axes[0].axvspan(*self.window, color="C2", alpha=0.08, lw=0)
         axes[0].legend(fontsize=7, loc="best")
@@ -180,12 +201,26 @@ class Comparison:
         return fig
 
 
-def _quantity(unit: str, sw: float, av: float, floor: float = 0.0) -> dict[str, Any]:
-    return {
+def _quantity(unit: str, sw: float, av: float, floor: float = 0.0, cy=None) -> dict[str, Any]:
+    q = {
         "unit": unit,
         "switched": float(sw),
         "averaged": float(av),
         "relative_error": relative_error(float(av), float(sw), floor),
+    }
+    if cy is not None:
+        q["cycle"] = float(cy)
+        q["relative_error_cycle"] = relative_error(float(cy), float(sw), floor)
+    return q
+
+
+def _cycle_info(cycle: Result) -> dict[str, Any]:
+    """The cycle run's own error estimate and whether it trusts itself."""
+    st = cycle.stats
+    return {
+        "error_estimate": st.get("error_estimate"),
+        "error_parts": st.get("error_parts"),
+        "trusted": st.get("trusted"),
     }
 
 
@@ -212,13 +247,13 @@ def _averaging_window(switched: Result, window: float, period: float) -> tuple[f
 
 
 def _quantities(
-    switched: Result, averaged: Result, ta: float, t1: float
+    switched: Result, averaged: Result, ta: float, t1: float, cycle: Result | None = None
 ) -> dict[str, dict[str, Any]]:
     """The compared quantities: window means, ledger terms, ripple, peaks, losses."""
     ex = switched.extra
-    q: dict[str, dict[str, Any]] = {}
+    runs = {"sw": switched, "av": averaged, **({"cy": cycle} if cycle is not None else {})}
     means = {}
-    for res, tag in ((switched, "sw"), (averaged, "av")):
+    for tag, res in runs.items():
         w = res.mean(ex["speed"], ta, t1)
         tau = res.mean(ex["damper_torque"], ta, t1)
         means[tag] = {
@@ -227,42 +262,48 @@ def _quantities(
             "damping": -tau / w if w != 0 else 0.0,
             "p_rege": res.mean(ex["p_rege"], ta, t1),
         }
-    units = {
-        "damping": "N·m·s/rad",
-        "p_rege": "W",
-        "speed": "rad/s",
-        "damper_current": "A",
-    }
+
+    def q3(unit, fn, floor=0.0):
+        vals = {tag: fn(res) for tag, res in runs.items()}
+        return _quantity(unit, vals["sw"], vals["av"], floor, vals.get("cy"))
+
+    units = {"damping": "N·m·s/rad", "p_rege": "W", "speed": "rad/s", "damper_current": "A"}
+    q: dict[str, dict[str, Any]] = {}
     for k, unit in units.items():
-        q[k] = _quantity(unit, means["sw"][k], means["av"][k])
-    ls, la = switched.ledger, averaged.ledger
+        q[k] = q3(unit, lambda res, k=k: means[next(t for t, r in runs.items() if r is res)][k])
     for k in ("E", "E_rege", "E_net"):
-        q[k] = _quantity("J", getattr(ls, k), getattr(la, k))
-    q["eta"] = _quantity("1", ls.eta, la.eta)
+        q[k] = q3("J", lambda res, k=k: getattr(res.ledger, k))
+    q["eta"] = q3("1", lambda res: res.ledger.eta)
     name_i = ex["damper_current"]
-    q["current_ripple"] = _quantity(
-        "A", _ripple(switched, name_i, ta, t1), _ripple(averaged, name_i, ta, t1)
-    )
-    q["peak_current"] = _quantity(
-        "A", np.max(np.abs(switched[name_i])), np.max(np.abs(averaged[name_i]))
-    )
+    q["current_ripple"] = q3("A", lambda res: _ripple(res, name_i, ta, t1))
+    q["peak_current"] = q3("A", lambda res: np.max(np.abs(res[name_i])))
     switch_v = [n for n in switched.data if n.endswith(".channel.v")]
     if switch_v:
-        q["peak_voltage"] = _quantity(
-            "V",
-            max(float(np.max(np.abs(switched[n]))) for n in switch_v),
-            max(float(np.max(np.abs(averaged[n]))) for n in switch_v),
+        q["peak_voltage"] = q3(
+            "V", lambda res: max(float(np.max(np.abs(res[n]))) for n in switch_v)
         )
-    lks, lka = ls.losses_by_kind(), la.losses_by_kind()
+    losses = {tag: res.ledger.losses_by_kind() for tag, res in runs.items()}
+    ls = switched.ledger
     # Losses below 1e-9 of the energy turned over are rounding (an ideal gearhead's).
-    e_floor = 1e-9 * max(abs(ls.E), abs(la.E), sum(abs(v) for v in lks.values()))
-    for kind in sorted(set(lks) | set(lka)):
-        q[f"loss.{kind}"] = _quantity("J", lks.get(kind, 0.0), lka.get(kind, 0.0), e_floor)
+    e_floor = 1e-9 * max(
+        abs(ls.E), abs(averaged.ledger.E), sum(abs(v) for v in losses["sw"].values())
+    )
+    for kind in sorted(set().union(*losses.values())):
+        q[f"loss.{kind}"] = q3(
+            "J",
+            lambda res, kind=kind: losses[next(t for t, r in runs.items() if r is res)].get(
+                kind, 0.0
+            ),
+            e_floor,
+        )
     return q
 
 
 def _trajectory_errors(
-    switched: Result, averaged: Result, mechanical_states: Sequence[str] | None
+    switched: Result,
+    averaged: Result,
+    mechanical_states: Sequence[str] | None,
+    cycle: Result | None = None,
 ) -> dict[str, dict[str, Any]]:
     """RMS and largest differences of the link trajectory (default: non-electrical states)."""
     traj = {}
@@ -271,20 +312,26 @@ def _trajectory_errors(
             n for n in switched.state_names if switched.signals.get(n) not in ("A", "V")
         ]
     for n in mechanical_states:
-        rms, mx, ref = _rms_error(switched.t, switched[n], averaged.t, averaged[n])
-        traj[n] = {
-            "unit": switched.signals.get(n, ""),
-            "rms_error": rms,
-            "max_error": mx,
-            "rms_switched": ref,
-            "relative_rms_error": rms / ref if ref > 0 else (0.0 if rms == 0 else math.inf),
-        }
+        traj[n] = {"unit": switched.signals.get(n, ""), **_state_error(switched, averaged, n)}
+        if cycle is not None:
+            traj[n]["cycle"] = _state_error(switched, cycle, n)
     return traj
+
+
+def _state_error(switched: Result, other: Result, n: str) -> dict[str, float]:
+    rms, mx, ref = _rms_error(switched.t, switched[n], other.t, other[n])
+    return {
+        "rms_error": rms,
+        "max_error": mx,
+        "rms_switched": ref,
+        "relative_rms_error": rms / ref if ref > 0 else (0.0 if rms == 0 else math.inf),
+    }
 
 
 def compare_results(
     switched: Result,
     averaged: Result,
+    cycle: Result | None = None,
     *,
     window: float = 0.2,
     period: float | None = None,
@@ -296,6 +343,8 @@ def compare_results(
     ----------
     switched, averaged : Result
         Runs of the same system from the same initial state and inputs.
+    cycle : Result, optional
+        The cycle run of the same inputs: a third column.
     window : float
         Fraction of the run, rounded up to whole PWM periods, over which cycle-average
         quantities are taken [1], in (0, 1].
@@ -315,8 +364,8 @@ def compare_results(
         ct = switched.cycle["t"] if switched.cycle is not None else np.array([t0])
         period = float(ct[1] - ct[0]) if len(ct) > 1 else t_last - t0
     ta, t1 = _averaging_window(switched, window, period)
-    q = _quantities(switched, averaged, ta, t1)
-    traj = _trajectory_errors(switched, averaged, mechanical_states)
+    q = _quantities(switched, averaged, ta, t1, cycle)
+    traj = _trajectory_errors(switched, averaged, mechanical_states, cycle)
     ls, la = switched.ledger, averaged.ledger
     f_pwm = switched.parameters.get("pwm.frequency", 1.0 / period)
     info = {
@@ -326,6 +375,7 @@ def compare_results(
         "wall_time": {
             "switched": switched.stats.get("wall_time"),
             "averaged": averaged.stats.get("wall_time"),
+            **({"cycle": cycle.stats.get("wall_time")} if cycle is not None else {}),
         },
     }
     return Comparison(
@@ -337,6 +387,7 @@ def compare_results(
         switched=switched,
         averaged=averaged,
         info=info,
+        cycle=cycle,
     )
 
 
@@ -352,8 +403,9 @@ def compare(
     window: float = 0.2,
     rtol: float | None = None,
     atol: float | None = None,
+    cycle: bool = True,
 ) -> Comparison | list[Comparison]:
-    """Run a system switched and averaged on identical inputs and compare, quantity by quantity.
+    """Run a system switched, averaged and cycle on identical inputs; compare them.
 
     Parameters
     ----------
@@ -377,6 +429,8 @@ def compare(
         quantities [1].
     rtol, atol : float, optional
         Integrator tolerances.
+    cycle : bool
+        Run the cycle fidelity too (a third column).
 
     Returns
     -------
@@ -410,9 +464,14 @@ def compare(
         )
         sw = simulate(sys_f, fidelity="switched", **kw)
         av = simulate(sys_f, fidelity="averaged", **kw)
+        cy = None
+        if cycle:
+            cy = simulate(sys_f, fidelity="cycle", **{**kw, "rtol": None, "atol": None})
         cs = compile_system(sys_f)
         mech = cs.state_names[cs.ns :]
         out.append(
-            compare_results(sw, av, window=window, period=sys_f.pwm.period, mechanical_states=mech)
+            compare_results(
+                sw, av, cy, window=window, period=sys_f.pwm.period, mechanical_states=mech
+            )
         )
     return out if many else out[0]

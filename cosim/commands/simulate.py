@@ -46,7 +46,8 @@ def register(subparsers) -> None:
         "--fidelity",
         default=_default_fidelity(),
         choices=FIDELITIES,
-        help="PWM-resolved circuit or the duty-cycle averaged (L -> 0) model",
+        help="PWM-resolved circuit, the paper's duty-cycle averaged (L -> 0) model, or the "
+        "cycle model (slow states driven by the switched circuit's exact cycle averages)",
     )
     add_command(
         subparsers,
@@ -131,6 +132,13 @@ def _print_text(args, out: dict[str, Any]) -> None:
         print(
             "warning: not settled: the cycle averages still change between the last two "
             f"windows ({how}, tolerance 1 %); this is a transient, run longer (--t-end)"
+        )
+    st = out["stats"]
+    if out["fidelity"] == "cycle" and not st.get("trusted", True):
+        parts = ", ".join(f"{k} {100 * v:.2g} %" for k, v in st.get("error_parts", {}).items())
+        print(
+            f"warning: not trusted: the cycle model's estimated error is "
+            f"{100 * st['error_estimate']:.3g} % (limit 1 %: {parts}); use --fidelity switched"
         )
     e = out["energy"]
     print(

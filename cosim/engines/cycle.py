@@ -57,6 +57,8 @@ ERROR_LIMIT = 0.01
 TABLE_TOLERANCE = 1e-3
 #: Refinement rounds per axis before a table is accepted as it is (its error then says).
 MAX_ROUNDS = 24
+#: Version of the tables' columns and attributes (part of their file names).
+TABLE_FORMAT = "v2"
 #: Narrowest cell refinement makes, as a fraction of the axis [1].
 MIN_WIDTH = 1e-6
 #: Command nodes of a new table, before refinement.
@@ -98,6 +100,7 @@ class CycleModel:
             "z": slice(n, n + nz),
             "p": slice(n + nz, n + nz + nb),
             "ripple": slice(n + nz + nb, n + nz + nb + 1),
+            "ripple_rege": slice(n + nz + nb + 1, n + nz + nb + 2),
         }
         self.tables: dict[int, CycleTable] = {}
         self.builds = 0  # frozen runs made
@@ -133,7 +136,7 @@ class CycleModel:
         fr = frozen_run(self.fs, self._slow_at(speed, caps), us, periods=self.periods())
         self.builds += 1
         self.build_time += _time.perf_counter() - t
-        return np.column_stack([fr.X, fr.z, fr.p, fr.ripple[:, None]])
+        return np.column_stack([fr.X, fr.z, fr.p, fr.ripple, fr.ripple_rege])
 
     # -- building and extending the tables ---------------------------------------------
     def table(self, sign: int, speed: float) -> CycleTable:
@@ -157,7 +160,7 @@ class CycleModel:
 
         # Ranges snap to powers of two so that runs of similar reach share a table.
         top = 2.0 ** math.ceil(math.log2(top))
-        tag = f"{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
+        tag = f"{TABLE_FORMAT}-{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
         return cache_dir() / f"cycle-{tag}.pkl"
 
     def _build(self, sign: int, top: float) -> CycleTable:
@@ -173,6 +176,7 @@ class CycleModel:
         tab = self._grid(axes)
         misses = self._refine(tab)
         tab.error = float(max(misses)) if misses else 0.0
+        tab.time_constant = _slowest_fast_mode(compile_system(self.fs), self.caps)
         tab.stats = {
             "frozen_runs": self.builds - b0,
             "build_time": _time.perf_counter() - t0,
@@ -245,7 +249,7 @@ class CycleModel:
         from cosim.ledger import account, delivered_branches, loss_kind
 
         _cs, cc = self.cs, self.cs.circuit
-        L, m = self.layout, self.layout["ripple"].stop
+        L, m = self.layout, self.layout["ripple_rege"].stop
         rows, kinds = [], []
 
         def add(cols, unit):
@@ -421,11 +425,8 @@ class CycleModel:
         return Xa, col[L["z"]], col[L["p"]], None
 
     def fast_time_constant(self) -> float:
-        """The slowest time constant of the fast states over the configurations met [s]."""
-        n = compile_system(self.fs).circuit.cache_size
-        if getattr(self, "_tau", (None, -1))[1] != n:
-            self._tau = (_slowest_fast_mode(compile_system(self.fs), self.caps), n)
-        return self._tau[0]
+        """The slowest time constant of the fast states over the tables' configurations [s]."""
+        return max((tab.time_constant for tab in self.tables.values()), default=0.0)
 
     @functools.cached_property
     def fast(self) -> np.ndarray:
@@ -691,7 +692,10 @@ def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[
     - ``lag``: the circuit does not follow the slow state and the command at once but
       within its slowest fast time constant ``τ_c``: ``τ_c`` times the total variation
       of the motors' shaft power (command steps, and the start from ``x0``'s currents,
-      included) over the run's energy ``∫|P| dt``.
+      included) over the run's energy ``∫|P| dt``;
+    - ``phase``: energies read at an instant inside a PWM period depart from the mean
+      rate's by up to the period's swing of ``∫(p_rege − p̄_rege) dt``; at the run's end,
+      over the energy regenerated.
     """
     cs = model.cs
     w = np.asarray(result[cs.state_names[cs.shaft_index]], dtype=float)
@@ -709,7 +713,17 @@ def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[
     p0 = abs(sum(c.torque_per_amp * (X_first - x0)[c.state_index] for c in cs.couplings) * w[0])
     variation = float(np.sum(np.abs(np.diff(P)))) + p0
     lag = tau_c * variation / energy if energy > 0 else 0.0
+    # Energies read at an instant inside a period: the within-period swing of the
+    # regenerated energy about its mean rate, at the end, over what was regenerated.
+    e_rege = abs(float(result.ledger.E_rege))
+    swing = float(np.asarray(result["cycle.ripple_rege"])[-1])
+    phase = swing / e_rege if e_rege > 0 else 0.0
     tables = [tab.error for tab in model.tables.values()]
-    parts = {"table": max(tables) if tables else 0.0, "ripple": r_part, "lag": lag}
+    parts = {
+        "table": max(tables) if tables else 0.0,
+        "ripple": r_part,
+        "lag": float(lag),
+        "phase": phase,
+    }
     total = float(sum(parts.values()))
     return {"error_estimate": total, "error_parts": parts, "trusted": total <= ERROR_LIMIT}

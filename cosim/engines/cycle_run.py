@@ -19,6 +19,9 @@ from cosim.engines.cycle import CycleModel, error_estimate
 
 __all__ = ["CycleRun"]
 
+#: The within-period swings the frozen periods measured, as output signals.
+_RIPPLES = (("cycle.ripple", "N·m·s"), ("cycle.ripple_rege", "J"))
+
 
 class CycleRun(_AveragedRun):
     """`_AveragedRun` with the cycle tables as its circuit average (no held patterns)."""
@@ -45,7 +48,7 @@ class CycleRun(_AveragedRun):
         from cosim.result import build_result
 
         _cs, model = self.cs, self.model
-        T, X, Z, P, ripple, energy = self._samples()
+        T, X, Z, P, ripples, energy = self._samples()
         stats = {
             "wall_time": 0.0,
             "rhs_calls": self.nfev,
@@ -59,8 +62,9 @@ class CycleRun(_AveragedRun):
         result = build_result(
             run.system, "cycle", T, X, Z, P, energy, run.schedule, stats, cycle=None, events=None
         )
-        result.data.put("cycle.ripple", ripple)
-        result.signals["cycle.ripple"] = "N·m·s"
+        for (name, unit), col in zip(_RIPPLES, ripples.T, strict=True):
+            result.data.put(name, col)
+            result.signals[name] = unit
         stats.update(error_estimate(model, result, run.schedule, run.x0))
         stats["wall_time"] = _time.perf_counter() - t_wall
         return result
@@ -74,7 +78,7 @@ class CycleRun(_AveragedRun):
         Y = np.vstack([p[1] for p in self.pieces])
         X = np.repeat(self.X0[None, :], len(T), axis=0)
         X[:, slow] = Y[:, :nslow]
-        cols = np.empty((len(T), L["ripple"].stop))
+        cols = np.empty((len(T), L["ripple_rege"].stop))
         r = 0
         for t, _y, _form, inputs in self.pieces:
             rows = slice(r, r + len(t))
@@ -86,7 +90,8 @@ class CycleRun(_AveragedRun):
             r += len(t)
         fast = model.fast
         X[:, fast] = cols[:, L["X"]][:, fast]
-        return T, X, cols[:, L["z"]], cols[:, L["p"]], cols[:, L["ripple"]][:, 0], Y[:, nslow:]
+        ripples = cols[:, L["ripple"].start : L["ripple_rege"].stop]
+        return T, X, cols[:, L["z"]], cols[:, L["p"]], ripples, Y[:, nslow:]
 
 
 class _AffineRhs:

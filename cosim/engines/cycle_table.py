@@ -133,6 +133,8 @@ class CycleTable:
         every interval, scaled per kind of column (`relative_miss`) [1].
     tolerance : float
         Refinement target of ``error`` [1].
+    time_constant : float
+        Slowest time constant of the fast states over the configurations met [s].
     """
 
     axes: list[Axis]
@@ -140,6 +142,7 @@ class CycleTable:
     layout: dict[str, slice]
     tolerance: float
     error: float = 0.0
+    time_constant: float = 0.0
     scales: np.ndarray | None = None
     stats: dict = field(default_factory=dict)
 

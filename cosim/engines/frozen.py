@@ -118,6 +118,9 @@ class FrozenCycles:
         ``(k,)`` peak-to-peak of ``∫(τ − τ̄) dt`` over the last period, ``τ`` the motors'
         total shaft torque [N·m·s]: divided by the shaft inertia, the speed ripple the
         frozen model leaves out.
+    ripple_rege : numpy.ndarray
+        ``(k,)`` the same of the regenerated power [J]: how far the regenerated energy
+        at an instant inside a period departs from the mean rate's.
     unsettled : numpy.ndarray
         ``(k,)`` extrapolated distance of the last period's averages from the periodic
         steady state, relative to their scale [1].
@@ -128,6 +131,7 @@ class FrozenCycles:
     p: np.ndarray
     x_start: np.ndarray
     ripple: np.ndarray
+    ripple_rege: np.ndarray
     unsettled: np.ndarray
 
 
@@ -189,7 +193,8 @@ def frozen_run(
         z=CZ[last],
         p=CE[last][:, :nb],
         x_start=_period_starts(res, starts[last]),
-        ripple=_ripples(res, cs, starts, last, T),
+        ripple=_ripples(res.t, _torque(res, cs), starts, last, T),
+        ripple_rege=_ripples(res.t, np.asarray(res["p_rege"]), starts, last, T),
         unsettled=unsettled,
     )
 
@@ -206,14 +211,20 @@ def _period_starts(res, t_starts: np.ndarray) -> np.ndarray:
     return np.column_stack([res[n][idx] for n in res.state_names])
 
 
-def _ripples(res, cs: CompiledSystem, starts, last, T) -> np.ndarray:
-    """Peak-to-peak of the integrated torque deviation over each listed period [N·m·s]."""
-    t = res.t
-    tau = sum(c.torque_per_amp * res[cs.state_names[c.state_index]] for c in cs.couplings)
+def _torque(res, cs: CompiledSystem) -> np.ndarray:
+    """The motors' total shaft torque at every output row [N·m]."""
+    return np.asarray(
+        sum(c.torque_per_amp * res[cs.state_names[c.state_index]] for c in cs.couplings)
+    )
+
+
+def _ripples(t: np.ndarray, y: np.ndarray, starts, last, T) -> np.ndarray:
+    """Peak-to-peak of ``∫(y − ȳ) dt`` over each listed period [y's unit · s]."""
     out = np.zeros(len(last))
-    for r, j in enumerate(last):
-        sel = (t >= starts[j] - 1e-12 * T) & (t <= starts[j] + T * (1 + 1e-12))
-        tt, yy = t[sel], np.asarray(tau)[sel]
+    lo = np.searchsorted(t, starts[last] - 1e-12 * T)
+    hi = np.searchsorted(t, starts[last] + T * (1 + 1e-12), side="right")
+    for r in range(len(last)):
+        tt, yy = t[lo[r] : hi[r]], y[lo[r] : hi[r]]
         if len(tt) < 2:
             continue
         q = np.concatenate([[0.0], np.cumsum(0.5 * (yy[1:] + yy[:-1]) * np.diff(tt))])

@@ -451,6 +451,9 @@ def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int,
         tolerance,
         max(max_iterations, 1),
     )
+    # The fast states at their cycle averages: the period run starts settled.
+    w = x[shoot.cs.shaft_index]
+    x[model.fast] = model.average(x, dict(shoot.commands), 1 if w >= 0 else -1)[0][model.fast]
     fx, res = shoot.phi(x)
     solved = shoot.solved
     residual = float(np.max(np.abs(fx[solved] - x[solved]) / shoot.scale(x))) if solved else 0.0

@@ -29,14 +29,17 @@ period) tells how periodic the measured window is.
 
 Results (`RESULT_UNITS` has every name and unit)
 ------------------------------------------------
-Per fidelity (suffix ``_switched`` / ``_averaged``): shaft speed [rad/s], damping
+Per fidelity (suffix ``_switched`` / ``_averaged`` / ``_cycle``): shaft speed [rad/s], damping
 ``d`` [N·m·s/rad], ``P_rege`` [W] and ``p_load_over_speed2`` [W·s²/rad²], mean damper
 current [A],
 the damper motor's generated electrical power ``P_generated = -mean(e i)`` of its back-EMF
 branch [W], the regenerated fraction ``P_rege / P_generated`` [1] and the mean loss power
 by kind [W]: ``winding`` (all motor windings), ``channel`` (MOSFET channels), ``diode``
 (body and other diodes), ``avalanche`` (avalanche clamps), ``other`` (plain resistors
-other than the load). Errors ``err_*`` are ``(averaged - switched) / |switched|`` [1].
+other than the load). Errors ``err_*`` are ``(averaged - switched) / |switched|`` [1],
+``err_cycle_*`` the same of the cycle model (run from the same state over the same
+span; ``cycle_error_estimate`` [1] is its own estimate, ``cycle_trusted`` 1 where that is
+within 1 %).
 ``f_pwm_L_over_R`` is f_pwm times the damper winding's ``L/R``.
 
 Storage
@@ -108,10 +111,19 @@ _FIDELITY_RESULTS = {
 
 #: Every result of a point and its unit.
 RESULT_UNITS: dict[str, str] = {
-    **{f"{n}_{fid}": u for n, u in _FIDELITY_RESULTS.items() for fid in ("switched", "averaged")},
+    **{
+        f"{n}_{fid}": u
+        for n, u in _FIDELITY_RESULTS.items()
+        for fid in ("switched", "averaged", "cycle")
+    },
     "err_damping": "1",
     "err_p_load_over_speed2": "1",
     "err_i_damper": "1",
+    "err_cycle_damping": "1",
+    "err_cycle_p_load_over_speed2": "1",
+    "err_cycle_i_damper": "1",
+    "cycle_error_estimate": "1",
+    "cycle_trusted": "1",
     "i_damper_ripple": "A",
     "f_pwm_L_over_R": "1",
     "tau_electrical": "s",
@@ -121,12 +133,16 @@ RESULT_UNITS: dict[str, str] = {
     "ledger_residual_switched": "1",
     "wall_time_switched": "s",
     "wall_time_averaged": "s",
+    "wall_time_cycle": "s",
 }
 
 #: The relative errors a study reports, each with its definition (printed beside it).
 ERROR_DEFINITIONS: dict[str, str] = {
     "err_damping": "(averaged − switched)/|switched| of d = −mean(τ_damper)/mean(ω)",
     "err_p_load_over_speed2": "(averaged − switched)/|switched| of "
+    "p_load_over_speed2 = mean(P_load)/mean(ω)²",
+    "err_cycle_damping": "(cycle − switched)/|switched| of d = −mean(τ_damper)/mean(ω)",
+    "err_cycle_p_load_over_speed2": "(cycle − switched)/|switched| of "
     "p_load_over_speed2 = mean(P_load)/mean(ω)²",
 }
 
@@ -320,16 +336,30 @@ def evaluate_point(
     def mean_av(name: str) -> float:
         return float(av[name][-1])  # steady: the last sample is the cycle average
 
+    # The cycle model on the same inputs and span as the switched run (its fast states
+    # are settled at once, its last sample is the cycle average there).
+    started = time.perf_counter()
+    cy = simulate(sys_p, u=u, t_span=(0.0, n_total * period), fidelity="cycle", initial_state=x0)
+    wall_cy = time.perf_counter() - started
+
+    def mean_cy(name: str) -> float:
+        return float(cy[name][-1])
+
     speed = sw.extra["speed"]
-    q_sw = _quantities(mean_sw, sys_p, speed)
-    q_av = _quantities(mean_av, sys_p, speed)
+    q = {
+        fid: _quantities(mean, sys_p, speed)
+        for fid, mean in (("switched", mean_sw), ("averaged", mean_av), ("cycle", mean_cy))
+    }
+    q_sw = q["switched"]
     out: dict[str, float] = {}
     for name in _FIDELITY_RESULTS:
-        out[f"{name}_switched"] = q_sw[name]
-        out[f"{name}_averaged"] = q_av[name]
-    out["err_damping"] = _rel(q_av["damping"], q_sw["damping"])
-    out["err_p_load_over_speed2"] = _rel(q_av["p_load_over_speed2"], q_sw["p_load_over_speed2"])
-    out["err_i_damper"] = _rel(q_av["i_damper"], q_sw["i_damper"])
+        for fid in q:
+            out[f"{name}_{fid}"] = q[fid][name]
+    for fid, tag in (("averaged", "err_"), ("cycle", "err_cycle_")):
+        for name in ("damping", "p_load_over_speed2", "i_damper"):
+            out[tag + name] = _rel(q[fid][name], q_sw[name])
+    out["cycle_error_estimate"] = float(cy.stats["error_estimate"])
+    out["cycle_trusted"] = float(cy.stats["trusted"])
 
     # Ripple and periodicity from the waveform of the averaging window.
     i_d = sw[sw.extra["damper_current"]]
@@ -349,6 +379,7 @@ def evaluate_point(
     out["ledger_residual_switched"] = led.residual / led.E if led.E else math.nan
     out["wall_time_switched"] = wall_sw
     out["wall_time_averaged"] = wall_av
+    out["wall_time_cycle"] = wall_cy
     return out
 
 

@@ -94,8 +94,11 @@ class RigPoint:
 
     @property
     def converged(self) -> bool:
-        """Whether the point's shooting converged (if not, its values are not valid)."""
-        return bool(self.shooting.get("converged", False))
+        """Whether the point's shooting converged and, for the cycle model, its error
+        estimate is within `cosim.engines.cycle.ERROR_LIMIT` (if not, not valid)."""
+        return bool(self.shooting.get("converged", False)) and bool(
+            self.shooting.get("trusted", True)
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The point in the JSON shape of ``cosim rig``, with ``converged``."""
@@ -185,35 +188,33 @@ class RigExperiment:
         ]
 
     def errors(self) -> list[dict[str, Any]]:
-        """Averaged model's relative error against the switched run, per f_pwm and u.
+        """The fast models' relative errors against the switched run, per f_pwm and u.
 
         ``(averaged − switched) / |switched|`` [1] of ``damping`` (the paper's d),
         ``p_rege_norm`` (the paper's formula on cycle-average currents) and
-        ``p_load_over_speed2`` (true mean load power over mean speed squared), wherever
-        both fidelities have the point; ``converged`` is False unless both converged.
+        ``p_load_over_speed2`` (true mean load power over mean speed squared), and the
+        same of the cycle model as ``damping_cycle``, ... where it ran; ``converged`` is
+        False unless every point of the row converged (and the cycle one is trusted).
         """
         out = []
         by_key = {(r.f_pwm, r.fidelity): r for r in self.runs}
+        keys = ("damping", "p_rege_norm", "p_load_over_speed2")
         for (f, fid), run in by_key.items():
-            if fid != "switched" or (f, "averaged") not in by_key:
+            fast = [m for m in ("averaged", "cycle") if (f, m) in by_key]
+            if fid != "switched" or not fast:
                 continue
-            av = {round(p.u, 9): p for p in by_key[(f, "averaged")].points}
+            pts = {m: {round(p.u, 9): p for p in by_key[(f, m)].points} for m in fast}
             for p in run.points:
-                a = av.get(round(p.u, 9))
-                if a is None:
+                others = {m: pts[m].get(round(p.u, 9)) for m in fast}
+                if any(o is None for o in others.values()):
                     continue
-                out.append(
-                    {
-                        "f_pwm": f,
-                        "u": p.u,
-                        "damping": relative_error(a.damping, p.damping),
-                        "p_rege_norm": relative_error(a.p_rege_norm, p.p_rege_norm),
-                        "p_load_over_speed2": relative_error(
-                            a.p_load_over_speed2, p.p_load_over_speed2
-                        ),
-                        "converged": a.converged and p.converged,
-                    }
-                )
+                row: dict[str, Any] = {"f_pwm": f, "u": p.u}
+                for m, o in others.items():
+                    tag = "" if m == "averaged" else f"_{m}"
+                    for k in keys:
+                        row[k + tag] = relative_error(getattr(o, k), getattr(p, k))
+                row["converged"] = p.converged and all(o.converged for o in others.values())
+                out.append(row)
         return out
 
     def summary(self, threshold: float = 0.05) -> str:
@@ -224,14 +225,22 @@ class RigExperiment:
             "and of p_rege_norm (the paper's P_rege/ω² formula on cycle-average currents)"
         ]
         for e in self.errors():
+            if "damping" not in e:
+                continue
             worst = max(abs(e["damping"]), abs(e["p_rege_norm"]))
             flag = f"OFF BY > {100 * threshold:g} %" if worst > threshold else "within"
             if not e["converged"]:
                 flag = "NOT CONVERGED: not valid"
+            cyc = ""
+            if "damping_cycle" in e:
+                cyc = (
+                    f"; cycle model: d {100 * e['damping_cycle']:+7.3f} %, p_rege_norm "
+                    f"{100 * e['p_rege_norm_cycle']:+7.3f} %"
+                )
             lines.append(
                 f"  f_pwm = {e['f_pwm']:8.1f} Hz, u = {e['u']:.2f}: d error "
                 f"{100 * e['damping']:+7.2f} %, p_rege_norm error "
-                f"{100 * e['p_rege_norm']:+7.2f} %  [{flag}]"
+                f"{100 * e['p_rege_norm']:+7.2f} %  [{flag}]{cyc}"
             )
         for f in self.failed():
             lines.append(
@@ -306,8 +315,16 @@ def rig_point(system: System, pss: PeriodicSteadyState, u: float) -> RigPoint:
         i1=i1,
         i2=i2,
         i_r=i_r,
-        shooting=pss.diagnostics(),
+        shooting={**pss.diagnostics(), **_trust(r)},
     )
+
+
+def _trust(result) -> dict[str, Any]:
+    """A cycle run's error estimate and mark (nothing for the other fidelities)."""
+    st = result.stats
+    if "error_estimate" not in st:
+        return {}
+    return {"error_estimate": st["error_estimate"], "trusted": bool(st["trusted"])}
 
 
 def _check_frequencies(f_pwm: float | Sequence[float]) -> list[float]:
@@ -377,7 +394,7 @@ def rig_experiment(
     f_pwm: float | Sequence[float] = (ARDUINO_PWM_HZ,),
     us: Sequence[float] = DEFAULT_US,
     params: Mapping[str, float] | None = None,
-    fidelities: Sequence[str] = ("switched", "averaged"),
+    fidelities: Sequence[str] = ("switched", "averaged", "cycle"),
     tolerance: float = 1e-7,
     progress: bool | None = False,
     system: System | None = None,
@@ -397,8 +414,8 @@ def rig_experiment(
         Damper commands in [0, 1] (default 0, 0.1, ..., 1).
     params : mapping, optional
         Parameter overrides (``cosim models`` lists them) [SI].
-    fidelities : sequence of {"switched", "averaged"}
-        Engines to run.
+    fidelities : sequence of {"switched", "averaged", "cycle"}
+        Engines to run (the averaged steady state is always found: it starts the others).
     tolerance : float
         Shooting tolerance (see `periodic_steady_state`) [1].
     progress : bool or None

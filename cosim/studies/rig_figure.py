@@ -47,9 +47,11 @@ def draw(data: dict[str, Any], path: str | Path | None = None):
         pn = [p["p_rege_norm"] for p in pts]
         pt = [p["p_load_over_speed2"] for p in pts]
         lab = f"{r['fidelity']} {r['f_pwm']:g} Hz"
-        if r["fidelity"] == "averaged":
-            (ln,) = a1.plot(u, d, "-", lw=1.2, label=lab)
-            a2.plot(u, pn, "-", lw=1.2, color=ln.get_color(), label=lab)
+        if r["fidelity"] in ("averaged", "cycle"):
+            # Fast models as lines (cycle dashed, over the switched markers it matches).
+            style = "-" if r["fidelity"] == "averaged" else "--"
+            (ln,) = a1.plot(u, d, style, lw=1.2, label=lab)
+            a2.plot(u, pn, style, lw=1.2, color=ln.get_color(), label=lab)
             a2.plot(u, pt, ":", lw=1.0, color=ln.get_color(), label=f"{lab}, true mean")
         else:
             mk = next(markers, "o")

@@ -153,6 +153,7 @@ def test_cli_rig_json(tmp_path):
     assert [(r["f_pwm"], r["fidelity"]) for r in out["runs"]] == [
         (490.2, "switched"),
         (490.2, "averaged"),
+        (490.2, "cycle"),
     ]
     assert (tmp_path / "rig.png").exists() and (tmp_path / "rig.csv").exists()
 

@@ -439,7 +439,7 @@ def periodic_steady_state(
 def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int, t_wall: float):
     """The cycle model's steady state: the equilibrium of its slow dynamics (time-invariant
     under constant commands), then one period from there as the result and check."""
-    from cosim.engines.cycle import cycle_equilibrium, cycle_model
+    from cosim.engines.cycle import ERROR_LIMIT, cycle_equilibrium, cycle_model
 
     model = cycle_model(shoot.system)
     x, iterations, distance = cycle_equilibrium(
@@ -455,6 +455,11 @@ def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int,
     w = x[shoot.cs.shaft_index]
     x[model.fast] = model.average(x, dict(shoot.commands), 1 if w >= 0 else -1)[0][model.fast]
     fx, res = shoot.phi(x)
+    # A steady state reads period means: no lag, no phase within the period.
+    parts = {k: v for k, v in res.stats["error_parts"].items() if k in ("table", "ripple")}
+    res.stats["error_parts"] = parts
+    res.stats["error_estimate"] = est = float(sum(parts.values()))
+    res.stats["trusted"] = est <= ERROR_LIMIT
     solved = shoot.solved
     residual = float(np.max(np.abs(fx[solved] - x[solved]) / shoot.scale(x))) if solved else 0.0
     names = shoot.names

@@ -3,8 +3,8 @@
 1. The test rig's damping d(u) and normalised regeneration P_rege(u)/ω² for
    u = 0, 0.1, ..., 1 at periodic steady state (shooting on the PWM period), switched at
    the Arduino's 490.2 Hz and at 20 kHz, with the averaged (L → 0) prediction beside
-   each: `cosim.studies.rig`.
-2. A comparison of both fidelities on identical inputs (a step of the command from the
+   each, and the cycle model (the switched circuit's exact cycle averages): `cosim.studies.rig`.
+2. A comparison of the three fidelities on identical inputs (a step of the command from the
    averaged steady state at u = 0.2 to u = 0.8) at the same two frequencies:
    `cosim.studies.comparison`.
 3. A short text of where the averaged model is off by more than 5 %.
@@ -79,6 +79,7 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
                 f"({100 * tr['relative_rms_error']:.2f} % of its RMS), max "
                 f"{tr['max_error']:.3g} {tr['unit']} (averaged − switched)"
             )
+        lines.append(_cycle_line(c))
     text = "\n".join(lines)
     (out / "summary.txt").write_text(text + "\n")
     rows = [
@@ -98,6 +99,29 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
     report = _finite(report)
     (out / "summary.json").write_text(json.dumps(report, indent=1))
     return report
+
+
+def _cycle_line(c) -> str:
+    """The cycle model's errors in the same quantities, and whether it trusts itself."""
+    if c.cycle is None:
+        return ""
+    # Waveform quantities (ripple, peaks) are not the slow models' to give.
+    errs = {
+        k: e
+        for k, e in c.relative_errors("cycle").items()
+        if not k.startswith(("current_ripple", "peak_")) and e == e
+    }
+    worst = max(errs, key=lambda k: abs(errs[k]))
+    st = c.cycle.stats
+    mark = "trusted" if st["trusted"] else "NOT TRUSTED (estimate above 1 %)"
+    speed = c.trajectory[c.switched.extra["speed"]]["cycle"]["relative_rms_error"]
+    return (
+        f"    cycle model (cycle − switched)/|switched|: E_rege "
+        f"{100 * errs['E_rege']:+.2f} %, eta {100 * errs['eta']:+.2f} %, damping "
+        f"{100 * errs['damping']:+.2f} %, largest {worst} {100 * errs[worst]:+.2f} %; speed "
+        f"RMS error {100 * speed:.2f} %; own estimate {100 * st['error_estimate']:.2g} % "
+        f"[{mark}]"
+    )
 
 
 def _no_load(system) -> dict[str, float]:

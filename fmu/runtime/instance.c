@@ -335,7 +335,7 @@ CosimStatus cosim_settle_modes(CosimInstance *inst, const char *function, int qu
     rc = model_update_modes(inst->p, inst->u, inst->mode, inst->time, inst->x, inst->band,
                             max_passes);
     if (memcmp(inst->x_settle, inst->x, sizeof(double) * (size_t)model_n_states) != 0) {
-        inst->states_reset = 1; /* e.g. a shaft caught by friction set exactly to rest */
+        inst->restart_needed = 1; /* e.g. a shaft caught by friction set exactly to rest */
     }
     if (rc < 0) {
         char modes[512];
@@ -358,6 +358,7 @@ CosimStatus cosim_settle_modes(CosimInstance *inst, const char *function, int qu
         return cosim_fail(inst);
     }
     if (!quiet && rc > 0) {
+        inst->restart_needed = 1; /* a PWM edge, a commutation, stick or slip */
         for (k = 0; k < model_n_switches; k++) {
             if (before[k] != inst->mode[k]) {
                 cosim_log_event(inst, "t = %.17g: switch %s: %s -> %s", inst->time,
@@ -393,6 +394,9 @@ CosimStatus cosim_handle_event(CosimInstance *inst, const char *function)
     if (inst->next_sample <= inst->time + tol) {
         for (i = 0; i < model_n_inputs; i++) {
             if (model_input_sampled[i]) {
+                if (inst->u[i] != inst->u_set[i]) {
+                    inst->restart_needed = 1; /* a held input steps the right-hand side */
+                }
                 inst->u[i] = inst->u_set[i];
             }
         }

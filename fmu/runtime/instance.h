@@ -83,7 +83,10 @@ typedef struct CosimInstance {
     double next_time_event; /* next PWM edge (INFINITY: none) */
     double step_proposal;   /* CS integrator step size proposal (0: none yet) */
     int parameters_changed; /* a tunable parameter was set after initialization */
-    int states_reset;       /* model_update_modes changed x since the last report (ME) */
+    /* The configuration (modes, latched inputs) or x changed since the last report: the
+     * right-hand side jumped, so an importer's integrator must restart (FMI
+     * valuesOfContinuousStatesChanged, reported by cosim_update_discrete_states) */
+    int restart_needed;
     /* period means (model.h): [0, n) the integrals at the last sample instant, [n, 2n)
      * the last completed period's means, [2n] that instant, [2n + 1] 0 before the
      * first instant, 1 after it, 2 once a period has completed */

@@ -101,7 +101,7 @@ CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *functi
         inst->parameters_changed = 0; /* cosim_handle_event replans the time events */
     }
     if (cosim_is_fmi3_cs(inst)) {
-        inst->states_reset = 0; /* report only what this event changes */
+        inst->restart_needed = 0; /* report only what this event changes */
     }
     status = cosim_handle_event(inst, function);
     if (status != COSIM_OK) {
@@ -117,10 +117,14 @@ CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *functi
     if (nominals_changed != NULL) {
         *nominals_changed = 0;
     }
+    /* valuesOfContinuousStatesChanged at every configuration change, not only when x was
+     * set: the right-hand side jumps there, and importers (e.g. CVODE in fmusim) restart
+     * their integrator only on this flag; integrating on with the old history across the
+     * jump gives wrong trajectories. */
     if (values_changed != NULL) {
-        *values_changed = inst->states_reset;
+        *values_changed = inst->restart_needed;
     }
-    inst->states_reset = 0;
+    inst->restart_needed = 0;
     if (next_event_time_defined != NULL) {
         *next_event_time_defined = isfinite(next) ? 1 : 0;
     }

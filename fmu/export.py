@@ -106,18 +106,40 @@ _STROBE_NOTE = (
     " the same phase of every period; the *_avg outputs are means over the last completed"
     " PWM period."
 )
-#: Switched FMUs: integral states of the period means (name, unit, unit of the rate,
-#: description); their rates are the damper's torque and current outputs.
-_PERIOD_STATES = [
-    ("period.torque_integral", "N.m.s", "N.m", "time integral of the damper torque"),
-    ("period.current_integral", "A.s", "A", "time integral of the damper current"),
-]
+#: Switched FMUs: integral states of the period means (unit, unit of the rate); their
+#: rates are the damper's torque and current outputs, whose names they carry
+#: (``period.<output>_integral``; the means are ``<output>_avg``).
+_PERIOD_STATES = [("N.m.s", "N.m"), ("A.s", "A")]
 
 
 def _unit(unit: str) -> str:
-    """cosim's unit text in the spelling of the model description (``N.m``, ``Ohm``)."""
-    text = unit.replace("·", ".").replace("²", "2").replace("Ω", "Ohm")
-    return "" if text == "1" else text
+    """cosim's unit text in the spelling of the model description (``N.m``, ``Ohm``);
+    dimensionless is ``"1"`` (declared in UnitDefinitions like every other unit)."""
+    return unit.replace("·", ".").replace("²", "2").replace("Ω", "Ohm")
+
+
+def _torque_and_current_outputs(kind: str, dname: str) -> tuple[str, str]:
+    """Names of the damper's torque and current outputs: the system's electromagnetic
+    torque ``<damper>.torque``, or the damper module's net torque on its port ``torque``
+    (friction included). A name means one quantity in every FMU."""
+    return (f"{dname}.torque" if kind == "system" else "torque", f"{dname}.current")
+
+
+def _state_nominals(d: _Design) -> dict[str, float]:
+    """Nominal [unit] of the FMU states by unit: the scale floor of the engines' own
+    convergence test (`cosim.engines.pss.scale_floor`) for currents, voltages, speeds and
+    angles, and for the integrals the floors' power, current and damper torque over one
+    PWM period. Importers take ``abstol = rtol * nominal``."""
+    from cosim.engines.pss import scale_floor
+
+    period = 1.0 / d.system.parameters["pwm.frequency"].value
+    i_floor = scale_floor("A")
+    torque_per_ampere = float(sp.sympify(d.damper.torque(1)).subs(d.system.values))
+    return {
+        "J": scale_floor("V") * i_floor * period,
+        "A.s": i_floor * period,
+        "N.m.s": abs(torque_per_ampere) * i_floor * period,
+    }
 
 
 @dataclass(frozen=True)
@@ -688,6 +710,8 @@ def _declare_parameters_and_inputs(g: SimpleNamespace) -> None:
             p.lower,
             p.upper,
             tunable=p.name in d.tunable,
+            lower_open=p.lower_open,
+            upper_open=p.upper_open,
         )
     for i, (iname, _s, lo, hi, unit, desc, default, sampled) in enumerate(d.inputs):
         held = "; held: sampled at each PWM period start" if sampled else ""
@@ -718,22 +742,37 @@ def _declare_states(g: SimpleNamespace) -> None:
         ("ledger.E_in", "energy supplied: sources and work done on the mechanism or shaft"),
         ("ledger.E_stored_start", "stored energy at the start (computed at initialization)"),
     ]
+    from cosim.engines.pss import scale_floor
+
+    nominals = _state_nominals(d)
     e0 = len(fmu_states)
     states = [
-        variables.state(i, sname, unit, desc, start, 1.0)
+        variables.state(i, sname, unit, desc, start, nominals.get(unit) or scale_floor(unit))
         for i, (sname, unit, desc, start, _j) in enumerate(fmu_states)
     ]
+    # The stored energy at the start is computed when initialization ends (initial
+    # "calculated", no start value); the other ledger states start at 0.
     states += [
-        variables.state(e0 + k, sname, "J", desc, 0.0, 1.0)
+        variables.state(
+            e0 + k, sname, "J", desc, 0.0, nominals["J"], calculated=sname.endswith("_start")
+        )
         for k, (sname, desc) in enumerate(ledger_states)
     ]
     # Switched: integrals of the damper's torque and current, whose increments over a PWM
     # period the runtime reports as period means (model.h, "Period means").
     dname = system.damper.motor
-    period_states = _PERIOD_STATES if switched else []
+    sources = _torque_and_current_outputs(g.kind, dname)
+    period_states = (
+        [
+            (f"period.{out}_integral", unit, rate, f"time integral of {out}")
+            for out, (unit, rate) in zip(sources, _PERIOD_STATES, strict=True)
+        ]
+        if switched
+        else []
+    )
     pm0 = len(states)
     states += [
-        variables.state(pm0 + k, sname, unit, desc, 0.0, 1.0)
+        variables.state(pm0 + k, sname, unit, desc, 0.0, nominals[unit])
         for k, (sname, unit, _rate, desc) in enumerate(period_states)
     ]
     rate_units = {sname: rate for sname, _u, rate, _d in period_states}
@@ -743,8 +782,7 @@ def _declare_states(g: SimpleNamespace) -> None:
         variables.derivative(
             i,
             st,
-            rate_units.get(st.name)
-            or (f"{unit}/s" if unit not in ("", "J") else ("W" if unit == "J" else "1/s")),
+            rate_units.get(st.name) or ("W" if unit == "J" else f"{unit}/s"),
         )
     g.dname, g.e0, g.fmu_states, g.ledger_states, g.nx = dname, e0, fmu_states, ledger_states, nx
     g.period_states, g.pm0 = period_states, pm0
@@ -774,15 +812,16 @@ def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
                 (f"{system.mechanism.name}.{sig}", sp.sympify(expr), _unit(unit), sig)
             )
     else:
+        torque_name, current_name = _torque_and_current_outputs(kind, d.damper.name)
         sym_outputs.append(
             (
-                "torque",
+                torque_name,
                 mech["torque_net"][0],
                 "N.m",
                 "torque of the damper on the shaft (friction included)",
             )
         )
-        sym_outputs.append(("damper.current", d.I_syms[0], "A", "armature current"))
+        sym_outputs.append((current_name, d.I_syms[0], "A", "armature current"))
         sym_outputs.append(
             (
                 "reflected_inertia",
@@ -791,8 +830,8 @@ def _declare_symbolic_outputs(g: SimpleNamespace) -> None:
                 "rotor inertia seen at the shaft, for the mechanism to add",
             )
         )
-    sym_outputs.append(("D_r", d.d_r, "", "regenerative duty cycle D_r (held)"))
-    sym_outputs.append(("D_d", d.d_d, "", "dynamic duty cycle D_d (held)"))
+    sym_outputs.append(("D_r", d.d_r, "1", "regenerative duty cycle D_r (held)"))
+    sym_outputs.append(("D_d", d.d_d, "1", "dynamic duty cycle D_d (held)"))
     g.sym_outputs = sym_outputs
 
 
@@ -829,19 +868,19 @@ def _declare_c_outputs(g: SimpleNamespace) -> None:
     # Period means: switched, the runtime fills them from the integral states (the model's
     # value 0 is a placeholder); averaged, every signal already is a period mean.
     names = [n for n, *_r in sym_outputs]
-    torque_out = names.index(f"{dname}.torque" if kind == "system" else "torque")
-    current_out = names.index(f"{dname}.current")
+    torque_name, current_name = _torque_and_current_outputs(kind, dname)
+    torque_out, current_out = names.index(torque_name), names.index(current_name)
     ys = {k: sp.Symbol(f"__ys{k}") for k in (torque_out, current_out)}
     mean_note = " over the last completed PWM period (mean since the start until one has completed)"
     c_outputs += [
         (
-            f"{dname}.torque_avg",
+            f"{torque_name}_avg",
             sp.Integer(0) if switched else ys[torque_out],
             "N.m",
             f"mean of {names[torque_out]}{mean_note}",
         ),
         (
-            f"{dname}.current_avg",
+            f"{current_name}_avg",
             sp.Integer(0) if switched else ys[current_out],
             "A",
             f"mean of {names[current_out]}{mean_note}",
@@ -876,9 +915,21 @@ def _declare_c_outputs(g: SimpleNamespace) -> None:
         (P_loss, P_in),
         [torque_out, current_out][: len(period_states)],
     )
+    _declare_period_mean_dependencies(table, period_means)
     g.c_out_primal, g.c_out_seed, g.c_outputs = c_out_primal, c_out_seed, c_outputs
     g.current_out, g.outputs, g.period_means, g.table = current_out, outputs, period_means, table
     g.torque_out = torque_out
+
+
+def _declare_period_mean_dependencies(table, period_means) -> None:
+    """Switched: a period mean is (integral now - integral at the period start) / elapsed
+    time until the first period completes, so it depends on its integral state (and then
+    stays constant between sampling instants); the model's placeholder 0 reads nothing."""
+    state_vr = {v.index: v.value_reference for v in table if v.role == "state"}
+    sources = dict((output, state) for state, output in period_means)
+    for pos, v in enumerate(table):
+        if v.role == "output" and v.index in sources:
+            table[pos] = replace(v, dependencies=(state_vr[sources[v.index]],))
 
 
 def _declare_switches(g: SimpleNamespace) -> None:

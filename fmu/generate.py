@@ -598,6 +598,19 @@ def _bound(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _bounds(
+    start: float, lower: float, upper: float, lower_open: bool, upper_open: bool
+) -> dict[str, float | None]:
+    """``start``, ``min`` and ``max`` of a settable variable. FMI's min and max are
+    inclusive: an open bound is declared as the next double inside it, so that the
+    values in [min, max] are exactly those the FMU accepts."""
+    if lower_open:
+        lower = math.nextafter(lower, math.inf)
+    if upper_open:
+        upper = math.nextafter(upper, -math.inf)
+    return {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+
+
 #: FMI attributes of each role: causality, variability, initial, type (tunable parameters
 #: differ in variability only).
 _ROLE_ATTRIBUTES: dict[str, tuple[str, str, str | None, str]] = {
@@ -629,12 +642,12 @@ class VariableTable:
     ) -> VariableInfo:
         causality, variability, initial, kind = _ROLE_ATTRIBUTES[role]
         kw.setdefault("variability", variability)
+        kw.setdefault("initial", initial)
         info = VariableInfo(  # type: ignore[arg-type]
             name=name,
             role=role,
             index=index,
             causality=causality,
-            initial=initial,
             type=kind,
             unit=unit,
             description=description,
@@ -655,9 +668,11 @@ class VariableTable:
         upper: float,
         *,
         tunable: bool = False,
+        lower_open: bool = False,
+        upper_open: bool = False,
     ) -> VariableInfo:
-        """A parameter (initial exact), ``fixed`` or ``tunable``."""
-        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        """A parameter (initial exact), ``fixed`` or ``tunable`` (bounds: `_bounds`)."""
+        bounds = _bounds(start, lower, upper, lower_open, upper_open)
         variability = "tunable" if tunable else "fixed"
         return self._add(
             "parameter", index, name, unit, description, variability=variability, **bounds
@@ -672,15 +687,37 @@ class VariableTable:
         start: float,
         lower: float,
         upper: float,
+        *,
+        lower_open: bool = False,
+        upper_open: bool = False,
     ) -> VariableInfo:
-        """A continuous Real input."""
-        bounds = {"start": float(start), "min": _bound(lower), "max": _bound(upper)}
+        """A continuous Real input (bounds: `_bounds`)."""
+        bounds = _bounds(start, lower, upper, lower_open, upper_open)
         return self._add("input", index, name, unit, description, **bounds)
 
     def state(
-        self, index: int, name: str, unit: str, description: str, start: float, nominal: float
+        self,
+        index: int,
+        name: str,
+        unit: str,
+        description: str,
+        start: float,
+        nominal: float,
+        *,
+        calculated: bool = False,
     ) -> VariableInfo:
-        """A continuous state (initial exact)."""
+        """A continuous state: initial exact from ``start``, or (``calculated``) computed
+        by the FMU when initialization ends (no start value; an initial unknown)."""
+        if calculated:
+            return self._add(
+                "state",
+                index,
+                name,
+                unit,
+                description,
+                nominal=float(nominal),
+                initial="calculated",
+            )
         return self._add(
             "state", index, name, unit, description, start=float(start), nominal=float(nominal)
         )
@@ -717,12 +754,32 @@ def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
     """
     table = VariableTable()
     for i, p in enumerate(spec.parameters):
-        table.parameter(i, p.name, p.unit, p.description, p.value, p.lower, p.upper)
+        table.parameter(
+            i,
+            p.name,
+            p.unit,
+            p.description,
+            p.value,
+            p.lower,
+            p.upper,
+            lower_open=p.lower_open,
+            upper_open=p.upper_open,
+        )
     for i, u in enumerate(spec.inputs):
         desc = u.description
         if u.sampled:
             desc = (desc + "; " if desc else "") + "held: sampled at each sample instant"
-        table.input(i, u.variable_name, u.unit, desc, u.start, u.lower, u.upper)
+        table.input(
+            i,
+            u.variable_name,
+            u.unit,
+            desc,
+            u.start,
+            u.lower,
+            u.upper,
+            lower_open=u.lower_open,
+            upper_open=u.upper_open,
+        )
     states = [
         table.state(i, x.variable_name, x.unit, x.description, x.start, x.nominal)
         for i, x in enumerate(spec.states)

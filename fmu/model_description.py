@@ -350,11 +350,13 @@ def _model_variables(
 
 
 def _unknowns(variables: Sequence[VariableInfo]):
-    """Outputs, derivatives, event indicators and initial unknowns, in table order."""
+    """Outputs, derivatives, event indicators and initial unknowns (these and the states
+    the FMU calculates at initialization), in table order."""
     outputs = [v for v in variables if v.role == "output"]
     derivatives = [v for v in variables if v.role == "derivative"]
     indicators = [v for v in variables if v.role == "indicator"]
-    initial = sorted(outputs + derivatives, key=lambda v: v.value_reference)
+    calculated = [v for v in variables if v.role == "state" and v.initial == "calculated"]
+    initial = sorted(outputs + derivatives + calculated, key=lambda v: v.value_reference)
     return outputs, derivatives, indicators, initial
 
 

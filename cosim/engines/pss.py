@@ -49,12 +49,21 @@ __all__ = [
     "averaged_equilibrium",
     "averaged_monodromy",
     "periodic_steady_state",
+    "scale_floor",
     "switched_monodromy",
 ]
 
 #: Floor of the per-state scale of the convergence test, by unit: a state near zero is
-#: compared with this absolute size instead of its own magnitude.
+#: compared with this absolute size instead of its own magnitude (`scale_floor`; the
+#: exported FMUs declare it as the states' nominal).
 _SCALE_FLOOR = {"A": 1e-3, "V": 1e-3, "rad/s": 1e-2, "rad": 1e-3}
+
+
+def scale_floor(unit: str) -> float:
+    """The absolute scale [unit] below which a state of ``unit`` counts as near zero."""
+    return _SCALE_FLOOR.get(unit, 1e-3)
+
+
 #: Largest scaled mismatch between a reconstructed segment and the engine's end state
 #: for the exact monodromy to be used [1].
 _SEGMENT_CHECK = 1e-6
@@ -281,9 +290,7 @@ class _Chain:
     def __init__(self, cs, X, T, flips, gate_pos, direction):
         self.cs, self.X, self.T, self.flips = cs, X, T, flips
         self.gate_pos, self.direction = gate_pos, direction
-        self.scale = np.maximum(
-            np.abs(X).max(axis=0), [_SCALE_FLOOR.get(u, 1e-3) for u in cs.state_units]
-        )
+        self.scale = np.maximum(np.abs(X).max(axis=0), [scale_floor(u) for u in cs.state_units])
         self.live = None
         self.uvec = None
 
@@ -483,7 +490,7 @@ class _Shooting:
         self.periods = 0
         self.how = {"exact": 0, "fd": 0}  # monodromies built each way
         self.modal = _MODAL.setdefault(cs, {})  # shared by every command of this system
-        self.floor = np.array([_SCALE_FLOOR.get(units[j], 1e-3) for j in self.solved])
+        self.floor = np.array([scale_floor(units[j]) for j in self.solved])
 
     def _run(self, xv: np.ndarray, k: int) -> Result:
         """``k`` periods simulated from ``xv``."""

@@ -80,7 +80,7 @@ def test_damper_module_mean_torque_equals_the_finely_sampled_mean(fmus) -> None:
     period (trapezoid error only)."""
     start = {"shaft_speed": 18.0, "u": 0.3}
     fine = run(fmus["damper"], PERIOD / 400, start, ["torque", "damper.current"], periods=20)
-    torque_avg = "damper.torque_avg"
+    torque_avg = "torque_avg"
     coarse = run(fmus["damper"], PERIOD, start, ["torque", torque_avg, "damper.current_avg"], 20)
     t = fine["time"]
     for k in (5, 19):  # period k ends at row k + 1 of the coarse run

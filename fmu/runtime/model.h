@@ -18,8 +18,10 @@
  * change only at events. The states are continuous across events, with one exception:
  * model_update_modes() may set a state to the value a new mode pins it to (a shaft
  * caught by Coulomb friction is set exactly to rest, removing the event location's
- * overshoot of the hysteresis band); the runtime detects the change and reports it
- * (FMI valuesOfContinuousStatesChanged). No other impulsive re-initialization.
+ * overshoot of the hysteresis band). No other impulsive re-initialization. The runtime
+ * reports FMI valuesOfContinuousStatesChanged after such a reset and after every mode
+ * change or latched input change, where f jumps and an importer's integrator must
+ * restart.
  *
  * Two kinds of switches:
  *   - time-driven switches (PWM gates): their mode is a function of time, parameters

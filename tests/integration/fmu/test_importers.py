@@ -21,6 +21,7 @@ import cosim.models.paper as paper
 import pytest
 from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Model
+from fmpy.fmi3 import FMU3Model
 from fmpy.simulation import simulate_fmu
 from fmpy.sundials import CVodeSolver
 
@@ -56,35 +57,42 @@ class _NoInput:
 
 
 def _fake_importer(path: Path, folder: Path, span: float) -> tuple[float, int, int]:
-    """Model Exchange of the FMI 2.0 FMU ``path`` with CVODE (fmpy's wrapper, rtol
-    1e-6), restarted after an event only if the FMU says so, as fmusim does. Asserts at
-    every event that the flag is set exactly when a mode changed (a PWM edge, a
+    """Model Exchange of the FMI 2.0 or 3.0 FMU ``path`` with CVODE (fmpy's wrapper,
+    rtol 1e-6), restarted after an event only if the FMU says so, as fmusim does. Asserts
+    at every event that the flag is set exactly when a mode changed (a PWM edge, a
     commutation, stick or slip). Returns the shaft speed [rad/s] at ``span`` [s], the PWM
     edges and the solver restarts."""
     md = read_model_description(path)
+    v3 = md.fmiVersion.startswith("3")
     vr = {v.name: v.valueReference for v in md.modelVariables}
     modes = [v.valueReference for v in md.modelVariables if v.name.startswith("mode.")]
     pwm = [vr[n] for n in vr if n.startswith("mode.pwm_")]
-    fmu = FMU2Model(
+    fmu = (FMU3Model if v3 else FMU2Model)(
         guid=md.guid,
         unzipDirectory=str(folder),
         modelIdentifier=md.modelExchange.modelIdentifier,
         instanceName="fake_importer",
     )
+    integers = fmu.getInt32 if v3 else fmu.getInteger
+    update = fmu.updateDiscreteStates if v3 else fmu.newDiscreteStates
     fmu.instantiate()
     try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.setReal([vr["u"]], [U])
-        fmu.enterInitializationMode()
+        if v3:
+            fmu.setFloat64([vr["u"]], [U])
+            fmu.enterInitializationMode(startTime=0.0)
+        else:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.setReal([vr["u"]], [U])
+            fmu.enterInitializationMode()
         fmu.exitInitializationMode()
-        info = fmu.newDiscreteStates()
+        info = update()
         fmu.enterContinuousTimeMode()
         solver = CVodeSolver(
             nx=md.numberOfContinuousStates,
             nz=md.numberOfEventIndicators,
             get_x=fmu.getContinuousStates,
             set_x=fmu.setContinuousStates,
-            get_dx=fmu.getDerivatives,
+            get_dx=fmu.getContinuousStateDerivatives if v3 else fmu.getDerivatives,
             get_z=fmu.getEventIndicators,
             get_nominals=fmu.getNominalsOfContinuousStates,
             set_time=fmu.setTime,
@@ -102,30 +110,32 @@ def _fake_importer(path: Path, folder: Path, span: float) -> tuple[float, int, i
             time_event = next_defined and math.isclose(time, next_time, abs_tol=1e-12)
             if not (state_event or time_event):
                 continue
-            before = list(fmu.getInteger(modes))
-            gates = list(fmu.getInteger(pwm))
+            before = list(integers(modes))
+            gates = list(integers(pwm))
             fmu.enterEventMode()
-            info = fmu.newDiscreteStates()
+            info = update()
             assert not info[0]  # one call settles every mode
             fmu.enterContinuousTimeMode()
-            changed = list(fmu.getInteger(modes)) != before
+            changed = list(integers(modes)) != before
             assert bool(info[3]) == changed, f"t = {time}: modes changed {changed}"
-            edges += list(fmu.getInteger(pwm)) != gates
+            edges += list(integers(pwm)) != gates
             if info[3]:
                 solver.reset(time)
                 restarts += 1
-        (speed,) = fmu.getReal([vr["shaft.speed"]])
+        (speed,) = (fmu.getFloat64 if v3 else fmu.getReal)([vr["shaft.speed"]])
         fmu.terminate()
     finally:
         fmu.freeInstance()
     return speed, edges, restarts
 
 
-def test_fake_importer_restarts_at_every_pwm_edge(rig, fmu_builds) -> None:
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_fake_importer_restarts_at_every_pwm_edge(rig, fmu_builds, version: str) -> None:
     """Driven as fmusim drives it, the rig FMU flags every PWM edge; restarted there,
     CVODE ends where the in-process engine does."""
     span = 0.05
-    speed, edges, restarts = _fake_importer(rig["2"], fmu_builds.unzipped(rig["2"]), span)
+    path = rig[version]
+    speed, edges, restarts = _fake_importer(path, fmu_builds.unzipped(path), span)
     # Two edges per PWM period at u = 0.3 (0 < D < 1), a flag at each.
     assert edges >= 2 * math.floor(span * F_PWM) - 1
     assert restarts >= edges

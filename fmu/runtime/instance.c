@@ -795,6 +795,11 @@ CosimStatus cosim_terminate(CosimInstance *inst, const char *function)
     if (!cosim_allowed(inst, function, RUNNING)) {
         return COSIM_ERROR;
     }
+    if (inst->n_late_events > 0) {
+        cosim_log_warning(inst, "%s: %lu time events were handled late, by up to %.3g s: the "
+                          "result is not the model's", function, inst->n_late_events,
+                          inst->max_lateness);
+    }
     inst->state = COSIM_STATE_TERMINATED;
     return COSIM_OK;
 }

@@ -87,6 +87,8 @@ typedef struct CosimInstance {
      * right-hand side jumped, so an importer's integrator must restart (FMI
      * valuesOfContinuousStatesChanged, reported by cosim_update_discrete_states) */
     int restart_needed;
+    unsigned long n_late_events; /* ME: time events the importer handled after their time */
+    double max_lateness;         /* ME: the largest such delay [s] */
     /* period means (model.h): [0, n) the integrals at the last sample instant, [n, 2n)
      * the last completed period's means, [2n] that instant, [2n + 1] 0 before the
      * first instant, 1 after it, 2 once a period has completed */

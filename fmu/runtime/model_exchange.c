@@ -73,6 +73,28 @@ CosimStatus cosim_enter_event_mode(CosimInstance *inst, const char *function)
     return COSIM_OK;
 }
 
+/* Model Exchange: an importer that enters Event Mode after the time event it was given
+ * (e.g. one that takes times closer than its own resolution as equal and steps past a
+ * PWM edge to an output point) switches the configuration late, and its trajectory is
+ * no longer the model's. Said at the first one, counted for cosim_terminate. */
+static void note_late_time_event(CosimInstance *inst, const char *function)
+{
+    const double planned = cosim_next_event_time(inst);
+    const double late = inst->time - planned;
+
+    if (!isfinite(planned) || late <= cosim_time_tolerance(planned)) {
+        return;
+    }
+    if (inst->n_late_events++ == 0) {
+        cosim_log_warning(inst, "%s: t = %.17g: the time event at t = %.17g (nextEventTime) "
+                          "is handled %.3g s late, so the result is not the model's: enter "
+                          "Event Mode at nextEventTime", function, inst->time, planned, late);
+    }
+    if (late > inst->max_lateness) {
+        inst->max_lateness = late;
+    }
+}
+
 CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *function,
                                          int *discrete_states_need_update,
                                          int *terminate_simulation,
@@ -102,6 +124,8 @@ CosimStatus cosim_update_discrete_states(CosimInstance *inst, const char *functi
     }
     if (cosim_is_fmi3_cs(inst)) {
         inst->restart_needed = 0; /* report only what this event changes */
+    } else {
+        note_late_time_event(inst, function);
     }
     status = cosim_handle_event(inst, function);
     if (status != COSIM_OK) {

@@ -108,6 +108,8 @@ void cosim_load_start_values(CosimInstance *inst)
     inst->n_rejected = 0;
     inst->n_time_events = 0;
     inst->n_state_events = 0;
+    inst->n_late_events = 0;
+    inst->max_lateness = 0.0;
 }
 
 /* ==================================================================================== */

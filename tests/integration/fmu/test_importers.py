@@ -196,3 +196,27 @@ def test_fmusim_damper_module_regenerates_what_co_simulation_does(rig, fmusim, t
     )
     assert exact["E_rege"][-1] > 0.0
     assert out["E_rege"] == pytest.approx(exact["E_rege"][-1], rel=1e-3)
+
+
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_an_importer_late_at_a_time_event_is_told(rig, fmu_session, version: str) -> None:
+    """Entering Event Mode after nextEventTime (as fmusim does when an output point lies
+    within its 1e-5 s time resolution of a PWM edge) switches the gates late: the FMU
+    warns at the first such event and counts them at fmi*Terminate; entering on time
+    stays silent."""
+    with fmu_session(rig[version], "ModelExchange") as s:
+        s.set(u=U)
+        s.initialize()
+        fmu = s.fmu
+        update = fmu.updateDiscreteStates if s.v3 else fmu.newDiscreteStates
+        info = update()
+        for lateness in (0.0, 1e-6, 2e-6):
+            fmu.enterContinuousTimeMode()
+            assert info[4]
+            fmu.setTime(info[5] + lateness)
+            fmu.enterEventMode()
+            info = update()
+            assert s.logged("late") == (lateness > 0.0)
+        assert sum("late" in m for m in s.log) == 1  # one warning, not one per event
+        fmu.terminate()
+        assert s.logged("2 time events were handled late, by up to 2e-06 s")

@@ -70,6 +70,7 @@ import sympy as sp
 
 from cosim.engines.events import A_HYST, DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
 from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
+from cosim.engines.pss import scale_floor
 from cosim.errors import ParameterError
 from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
@@ -125,21 +126,21 @@ def _torque_and_current_outputs(kind: str, dname: str) -> tuple[str, str]:
     return (f"{dname}.torque" if kind == "system" else "torque", f"{dname}.current")
 
 
-def _state_nominals(d: _Design) -> dict[str, float]:
-    """Nominal [unit] of the FMU states by unit: the scale floor of the engines' own
+def _state_nominal(d: _Design, unit: str) -> float:
+    """Nominal [unit] of an FMU state of ``unit``: the scale floor of the engines' own
     convergence test (`cosim.engines.pss.scale_floor`) for currents, voltages, speeds and
-    angles, and for the integrals the floors' power, current and damper torque over one
-    PWM period. Importers take ``abstol = rtol * nominal``."""
-    from cosim.engines.pss import scale_floor
-
+    angles, and for the integrals (energies, period integrals) the floors' power, current
+    or damper torque over one PWM period. Importers take ``abstol = rtol * nominal``."""
     period = 1.0 / d.system.parameters["pwm.frequency"].value
     i_floor = scale_floor("A")
-    torque_per_ampere = float(sp.sympify(d.damper.torque(1)).subs(d.system.values))
-    return {
-        "J": scale_floor("V") * i_floor * period,
-        "A.s": i_floor * period,
-        "N.m.s": abs(torque_per_ampere) * i_floor * period,
-    }
+    if unit == "J":
+        return scale_floor("V") * i_floor * period
+    if unit == "A.s":
+        return i_floor * period
+    if unit == "N.m.s":
+        torque_per_ampere = float(sp.sympify(d.damper.torque(1)).subs(d.system.values))
+        return abs(torque_per_ampere) * i_floor * period
+    return scale_floor(unit)
 
 
 @dataclass(frozen=True)
@@ -742,19 +743,22 @@ def _declare_states(g: SimpleNamespace) -> None:
         ("ledger.E_in", "energy supplied: sources and work done on the mechanism or shaft"),
         ("ledger.E_stored_start", "stored energy at the start (computed at initialization)"),
     ]
-    from cosim.engines.pss import scale_floor
-
-    nominals = _state_nominals(d)
     e0 = len(fmu_states)
     states = [
-        variables.state(i, sname, unit, desc, start, nominals.get(unit) or scale_floor(unit))
+        variables.state(i, sname, unit, desc, start, _state_nominal(d, unit))
         for i, (sname, unit, desc, start, _j) in enumerate(fmu_states)
     ]
     # The stored energy at the start is computed when initialization ends (initial
     # "calculated", no start value); the other ledger states start at 0.
     states += [
         variables.state(
-            e0 + k, sname, "J", desc, 0.0, nominals["J"], calculated=sname.endswith("_start")
+            e0 + k,
+            sname,
+            "J",
+            desc,
+            0.0,
+            _state_nominal(d, "J"),
+            calculated=sname.endswith("_start"),
         )
         for k, (sname, desc) in enumerate(ledger_states)
     ]
@@ -772,7 +776,7 @@ def _declare_states(g: SimpleNamespace) -> None:
     )
     pm0 = len(states)
     states += [
-        variables.state(pm0 + k, sname, unit, desc, 0.0, nominals[unit])
+        variables.state(pm0 + k, sname, unit, desc, 0.0, _state_nominal(d, unit))
         for k, (sname, unit, _rate, desc) in enumerate(period_states)
     ]
     rate_units = {sname: rate for sname, _u, rate, _d in period_states}
@@ -926,7 +930,7 @@ def _declare_period_mean_dependencies(table, period_means) -> None:
     time until the first period completes, so it depends on its integral state (and then
     stays constant between sampling instants); the model's placeholder 0 reads nothing."""
     state_vr = {v.index: v.value_reference for v in table if v.role == "state"}
-    sources = dict((output, state) for state, output in period_means)
+    sources = {output: state for state, output in period_means}
     for pos, v in enumerate(table):
         if v.role == "output" and v.index in sources:
             table[pos] = replace(v, dependencies=(state_vr[sources[v.index]],))

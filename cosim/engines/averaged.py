@@ -486,6 +486,9 @@ class _AveragedRun:
     compiled forms, the output pieces and the counters that become ``stats``.
     """
 
+    #: The integrator between events (SciPy's name).
+    method = "DOP853"
+
     def __init__(self, run: Run, *, hold_diodes: bool, exact: bool) -> None:
         self.run, self.hold_diodes, self.exact = run, hold_diodes, exact
         cs = self.cs = run.compiled
@@ -641,7 +644,7 @@ class _AveragedRun:
                 self.rhs,
                 (self.ta, tb),
                 self.y,
-                method="DOP853",
+                method=self.method,
                 t_eval=te,
                 events=events,
                 args=(inputs, uvec, self.mode),

@@ -140,28 +140,77 @@ class CycleModel:
 
     # -- building and extending the tables ---------------------------------------------
     def table(self, sign: int, speed: float) -> CycleTable:
-        """The table of direction ``sign`` covering ``|speed|`` (built or extended)."""
+        """The table of direction ``sign`` covering ``|speed|`` (loaded, built or extended).
+
+        Ranges are powers of two [rad/s]; a table that falls short is extended (new
+        speed slices, refined alone), never rebuilt, and kept on disk under its new
+        range, where any later run whose reach it covers finds it.
+        """
         tab = self.tables.get(sign)
         reach = abs(speed)
-        if tab is not None and abs(tab.axes[0].nodes[-1 if sign > 0 else 0]) >= reach:
+        if tab is not None and _top(tab) >= reach:
             return tab
-        top = max(reach * 1.25, 1.0)
-        if tab is not None:
-            top = max(top, 2.0 * abs(tab.axes[0].nodes[-1 if sign > 0 else 0]))
-        loaded = _load(self._file(sign, top))
-        if loaded is None:
-            loaded = self._build(sign, top)
-            _save(self._file(sign, top), loaded)
-        self.tables[sign] = loaded
-        return loaded
+        need = 2.0 ** math.ceil(math.log2(max(reach * 1.25, 1.0)))
+        if tab is None:
+            tab = self._find(sign, need)
+        if tab is None:
+            tab = self._build(sign, need)
+        elif _top(tab) < reach:
+            self._extend(tab, sign, max(need, 2.0 * _top(tab)))
+        else:
+            self.tables[sign] = tab
+            return tab
+        _save(self._file(sign, _top(tab)), tab)
+        self.tables[sign] = tab
+        return tab
 
     def _file(self, sign: int, top: float):
         from cosim.codegen import cache_dir
 
-        # Ranges snap to powers of two so that runs of similar reach share a table.
-        top = 2.0 ** math.ceil(math.log2(top))
         tag = f"{TABLE_FORMAT}-{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
         return cache_dir() / f"cycle-{tag}.pkl"
+
+    def _find(self, sign: int, need: float) -> CycleTable | None:
+        """The smallest table on disk that covers ``need`` [rad/s], if any."""
+        from cosim.codegen import cache_dir
+
+        side = "p" if sign > 0 else "m"
+        stem = f"cycle-{TABLE_FORMAT}-{self.key}-{side}"
+        tops = []
+        for path in cache_dir().glob(f"{stem}*-{self.tolerance:g}.pkl"):
+            try:
+                tops.append((float(path.name[len(stem) :].split("-")[0]), path))
+            except ValueError:
+                continue
+        for top, path in sorted(tops):
+            if top >= need:
+                found = _load(path)
+                if found is not None:
+                    return found
+        return None
+
+    def _extend(self, tab: CycleTable, sign: int, top: float) -> None:
+        """Add speed slices up to ``top`` [rad/s] and refine the new cells alone."""
+        ax = tab.axes[0]
+        old = _top(tab)
+        new = sign * np.linspace(old, top, 5)[1:]
+        t0, b0 = _time.perf_counter(), self.builds
+        self._sign = sign
+        truth = self._hyperplane(tab, 0, np.sort(new))
+        where = ax.insert(new)
+        fresh = np.setdiff1d(np.arange(len(ax.nodes)), where)
+        merged = np.empty((len(ax.nodes),) + tab.values.shape[1:])
+        merged[where], merged[fresh] = tab.values, truth
+        tab.values = merged
+        tab.scales = np.maximum(tab.scales, self._scales(truth))
+        cells = {int(min(c, len(ax.nodes) - 2)) for c in fresh} | {int(c) - 1 for c in fresh}
+        cells = {c for c in cells if 0 <= c < len(ax.nodes) - 1}
+        misses = self._refine(tab, only=0, cells=cells)
+        tab.error = max([tab.error, *misses])
+        tab.stats["frozen_runs"] += self.builds - b0
+        tab.stats["build_time"] += _time.perf_counter() - t0
+        tab.stats["shape"] = [len(a.nodes) for a in tab.axes]
+        tab.stats["nodes"] = int(np.prod(tab.values.shape[:-1]))
 
     def _build(self, sign: int, top: float) -> CycleTable:
         top = 2.0 ** math.ceil(math.log2(top))
@@ -288,7 +337,9 @@ class CycleModel:
             scales[sel] = max(float(flat[sel].max()), 1e-12)
         return scales
 
-    def _refine(self, tab: CycleTable, only: int | None = None) -> list[float]:
+    def _refine(
+        self, tab: CycleTable, only: int | None = None, cells: set[int] | None = None
+    ) -> list[float]:
         """Split every axis until its midpoints are met to the tolerance.
 
         Returns the last miss of every interval checked: those that passed, and those
@@ -297,7 +348,9 @@ class CycleModel:
         passed: list[float] = []
         failing: dict[int, list[float]] = {}
         active = {
-            k: set(range(len(a.nodes) - 1)) if only in (None, k) else set()
+            k: (set(cells) if cells is not None else set(range(len(a.nodes) - 1)))
+            if only in (None, k)
+            else set()
             for k, a in enumerate(tab.axes)
         }
         for _ in range(MAX_ROUNDS):
@@ -435,6 +488,11 @@ class CycleModel:
 
 
 # -- helpers -------------------------------------------------------------------------------
+def _top(tab: CycleTable) -> float:
+    """The largest |speed| a table covers [rad/s]."""
+    return float(np.max(np.abs(tab.axes[0].nodes)))
+
+
 def _combos(axes):
     return list(np.ndindex(*[len(a.nodes) for a in axes]))
 
@@ -603,6 +661,8 @@ def simulate_cycle(run, *, rtol: float = 1e-6, atol: float = 1e-9, n_samples: in
     t_wall = _time.perf_counter()
     model = cycle_model(run.system)
     b0, bt0 = model.builds, model.build_time
+    if not model.tables:
+        _reach(model, run)
     cr = CycleRun(run, model)
     cr.integrate(dict(rtol=rtol, atol=atol, max_step=np.inf), n_samples)
     result = cr.result(t_wall)
@@ -676,6 +736,23 @@ def cycle_equilibrium(
         if distance <= tolerance:
             return x, k + 1, distance
     return x, max_iterations, distance
+
+
+def _reach(model: CycleModel, run) -> None:
+    """Load or build the tables a run will read, over the speeds the averaged model
+    reaches on the same run (a cheap forecast; a table that falls short is extended)."""
+    from cosim.engines.averaged import simulate_averaged
+
+    cs = model.cs
+    w0 = float(run.x0[cs.shaft_index])
+    try:
+        w = np.asarray(simulate_averaged(run)[cs.state_names[cs.shaft_index]], dtype=float)
+    except Exception:  # noqa: BLE001 - only a forecast: the run extends what it needs
+        w = np.array([w0])
+    for sign in (1, -1):
+        reach = float(np.max(sign * np.append(w, w0), initial=0.0))
+        if reach > 0.0 or (sign > 0 and w0 == 0.0):
+            model.table(sign, reach)
 
 
 def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[str, Any]:

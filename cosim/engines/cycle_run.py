@@ -26,21 +26,25 @@ _RIPPLES = (("cycle.ripple", "N·m·s"), ("cycle.ripple_rege", "J"))
 class CycleRun(_AveragedRun):
     """`_AveragedRun` with the cycle tables as its circuit average (no held patterns)."""
 
+    #: Fifth order: the tables are 1e-3 accurate, the integrator need not be 1e-9 (on
+    #: the MACCEPA-VD reach half the evaluations of DOP853 for the same result to 1e-6).
+    method = "RK45"
+
     def __init__(self, run, model: CycleModel) -> None:
         super().__init__(run, hold_diodes=False, exact=False)
         self.model = model  # type: ignore[assignment]
         self._memo: dict = {}
 
     def rhs(self, t: float, y: np.ndarray, inputs: dict[str, float], uvec: np.ndarray, mode: int):
-        """Derivatives of ``y``; with affine mechanics and no capacitor, from matrices
-        fixed per command (the same rows as `_AveragedRun.rhs`, without its lookups)."""
-        if not self.cs.mech_affine or self.model.caps:
+        """Derivatives of ``y``; without capacitors, from a form fixed per command
+        (`_SlowRhs`: the same rows as `_AveragedRun.rhs`, without its lookups)."""
+        if self.model.caps:
             return super().rhs(t, y, inputs, uvec, mode)
         self.nfev += 1
         key = (float(inputs["u"]), uvec.tobytes(), mode, self.gate_dir)
         fn = self._memo.get(key)
         if fn is None or not fn.covers(y):
-            fn = self._memo[key] = _AffineRhs(self, float(inputs["u"]), uvec, mode, y)
+            fn = self._memo[key] = _SlowRhs(self, float(inputs["u"]), uvec, mode, y)
         return fn(y)
 
     def result(self, t_wall: float):
@@ -94,8 +98,12 @@ class CycleRun(_AveragedRun):
         return T, X, cols[:, L["z"]], cols[:, L["p"]], ripples, Y[:, nslow:]
 
 
-class _AffineRhs:
-    """The cycle right-hand side of affine mechanics under one command and shaft mode."""
+class _SlowRhs:
+    """The cycle right-hand side under one command and shaft mode (no capacitors).
+
+    Affine mechanics as matrices (`CompiledSystem.mech_linear`), others through their
+    compiled right-hand side; the circuit's averages from the table's speed slice.
+    """
 
     def __init__(self, run: CycleRun, u: float, uvec: np.ndarray, mode: int, y: np.ndarray):
         cs, model = run.cs, run.model
@@ -111,6 +119,13 @@ class _AffineRhs:
         self.coup = L["X"].start + np.array([c.state_index for c in cs.couplings], dtype=int)
         self.p = L["p"]
         self.mrows = np.arange(nslow - cs.nm, nslow)
+        self.cs, self.uvec = cs, uvec
+        self.affine = cs.mech_affine
+        if not self.affine:
+            self.shaft_m = cs.shaft_index - cs.ns
+            self.tpa = np.array([c.torque_per_amp for c in cs.couplings])
+            self.nslow = nslow
+            return
         self.jx, self.ji, self.bm = cs.mech_linear(uvec, mode)
         quads = cs.mech_power_quadratics(uvec, mode)
         self.H = np.array([q[0] for q in quads]).reshape(len(quads), cs.nm, cs.nm)
@@ -128,11 +143,13 @@ class _AffineRhs:
         col = self.slice.at(self.zero if self.sign * w < 0 else w)
         im = col[self.coup]
         xm = y[self.mrows]
-        dm = self.jx @ xm + self.ji @ im + self.bm
+        if not self.affine:
+            cs = self.cs
+            dm = cs.mech_rhs(xm, im, self.uvec, self.mode)
+            mp = cs.mech_powers(xm, self.uvec, self.mode)
+        else:
+            dm = self.jx @ xm + self.ji @ im + self.bm
+            mp = (self.H @ xm) @ xm + self.g @ xm + self.c if len(self.c) else np.zeros(0)
         if self.mode == 0:
             dm[self.shaft_m] = 0.0
-        parts = [dm, col[self.p]]
-        if len(self.c):
-            parts.append((self.H @ xm) @ xm + self.g @ xm + self.c)
-        parts.append(self.tpa * im * w)
-        return np.concatenate(parts)
+        return np.concatenate([dm, col[self.p], mp, self.tpa * im * w])

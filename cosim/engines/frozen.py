@@ -81,6 +81,12 @@ def _frozen_compiled(cs: CompiledSystem) -> CompiledSystem:
     fz.mech_rhs = lambda xm, i, u, d: np.zeros(nm)
     fz.mech_affine = True
     fz.nonlinear_states = []
+    # A frozen mechanism does no work: its ledger rows are zero (only the circuit's are
+    # read), whatever its own power expressions (nonlinear ones have no quadratic form).
+    npw = len(cs.mech_power_names)
+    fz.mech_power_quadratics = lambda u, d: [(np.zeros((nm, nm)), np.zeros(nm), 0.0)] * npw
+    fz.mech_powers = lambda xm, u, d: np.zeros(npw)
+    fz.mech_energies = lambda xm, u, d: np.zeros(len(cs.mech_stored))
     caps = [j for j, b in enumerate(cs.circuit.states) if b.kind == "capacitor"]
     if caps:
         fz.circuit = _FrozenCircuit(cs.circuit, caps)

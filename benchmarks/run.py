@@ -7,7 +7,8 @@ and the averaged engine on the same scenario.
 
 Then, each figure printed beside its target: ``switched`` (share of a run outside the
 compiled loop, the MACCEPA-VD reach, cost growth, against ngspice, compilations of a
-sweep), ``averaged`` (averaged against switched, the whole ``cosim rig`` command) and
+sweep), ``averaged`` (averaged against switched, the whole ``cosim rig`` command),
+``cycle`` (its table from nothing, the rig and MACCEPA-VD against switched) and
 ``fmu_timing``: the exported test rig FMUs simulated by fmpy for 1 s (CS and ME,
 switched and averaged) against the in-process engines, with the FMU sizes (about a
 minute, most of it fmpy's CVODE on the switched ME FMU; ``--no-fmu`` leaves it out).
@@ -19,6 +20,7 @@ import argparse
 import time
 
 import averaged as averaged_bench  # benchmarks/averaged.py, beside this script
+import cycle as cycle_bench  # benchmarks/cycle.py, beside this script
 import fmu_timing  # benchmarks/fmu_timing.py, beside this script
 import switched as switched_bench  # benchmarks/switched.py, beside this script
 from cosim.models import paper
@@ -87,6 +89,8 @@ def main(argv: list[str] | None = None) -> None:
             )
         )
     )
+    print()
+    cycle_bench.main()
     print()
     if not args.no_fmu:
         fmu_timing.main(["--t-end", str(args.fmu_t_end), "--f-pwm", "20000"])

@@ -54,7 +54,7 @@ __all__ = [
 #: Estimated relative error above which a cycle run is not to be trusted [1].
 ERROR_LIMIT = 0.01
 #: Refinement target of the tables' interpolation error [1].
-TABLE_TOLERANCE = 1e-3
+TABLE_TOLERANCE = 2e-3
 #: Refinement rounds per axis before a table is accepted as it is (its error then says).
 MAX_ROUNDS = 24
 #: Version of the tables' columns and attributes (part of their file names).
@@ -430,7 +430,7 @@ class CycleModel:
             # A special command the rounded edges realise exactly is read exactly.
             target = _edges(self.system, float(u), sign, rounded=True)
             for uk in self.special_commands(sign):
-                if abs(uk - hit[0]) < 1e-3:
+                if abs(uk - float(u)) < 0.02:
                     if np.abs(_edges(self.system, uk, sign, rounded=False) - target).max() < 1e-12:
                         hit = (uk, 0.0)
             self._u_eff[key] = hit
@@ -544,40 +544,57 @@ def _edges(system: System, u: float, sign: int, *, rounded: bool) -> np.ndarray:
     pwm = system.pwm if rounded else _continuous(system.pwm)
     duties = system.damper.gate_duties(u, sign)
     T = pwm.period
-    return np.array([v / T for g in sorted(duties) for v in pwm.on_interval(duties[g])])
+    out = []
+    for g in sorted(duties):
+        on, off = pwm.on_interval(duties[g])
+        out += [on / T, off / T] if off > on else [0.0, 0.0]  # never on: one spelling
+    return np.array(out)
+
+
+_CONTINUOUS: dict = {}
 
 
 def _continuous(pwm):
+    """``pwm`` without its duty resolution (memoised: it is asked for at every edge)."""
     import dataclasses
 
-    return dataclasses.replace(pwm, resolution_bits=None)
+    hit = _CONTINUOUS.get(id(pwm))
+    if hit is None or hit[0] is not pwm:
+        if len(_CONTINUOUS) > 64:
+            _CONTINUOUS.clear()
+        hit = _CONTINUOUS[id(pwm)] = (pwm, dataclasses.replace(pwm, resolution_bits=None))
+    return hit[1]
 
 
 def _effective_command(system: System, u: float, sign: int) -> tuple[float, float]:
     """The continuous command nearest ``u`` with ``u``'s rounded gate edges (see
-    `CycleModel.effective_command`)."""
+    `CycleModel.effective_command`).
+
+    The edges are piecewise affine in the command: secant steps on the edge that moves
+    fastest land on the rounded one; the others follow where the duty map is one
+    duty at a time (the paper's hybrid map, the gate logics), and the miss says where
+    they do not.
+    """
     if system.pwm.resolution_bits is None:
         return u, 0.0
     target = _edges(system, u, sign, rounded=True)
-    step = 2.0 / (2**system.pwm.resolution_bits - 1)
 
-    def miss(v: float) -> float:
-        return float(np.abs(_edges(system, v, sign, rounded=False) - target).max())
+    def lengths(v: float, rounded: bool = False) -> np.ndarray:
+        e = _edges(system, v, sign, rounded=rounded)
+        return e[1::2] - e[0::2]  # on times: continuous in v, where edges may jump
 
-    lo, hi = max(0.0, u - 2 * step), min(1.0, u + 2 * step)
-    grid = np.linspace(lo, hi, 41)
-    best = float(grid[int(np.argmin([miss(v) for v in grid]))])
-    # Golden-section polish: the miss is piecewise affine in v, its minimum a kink.
-    a, b = max(lo, best - (hi - lo) / 40), min(hi, best + (hi - lo) / 40)
-    g = (math.sqrt(5) - 1) / 2
-    for _ in range(60):
-        c, d = b - g * (b - a), a + g * (b - a)
-        if miss(c) < miss(d):
-            b = d
-        else:
-            a = c
-    v = 0.5 * (a + b)
-    return v, miss(v)
+    want = lengths(u, rounded=True)
+    h = 1e-7 if u < 0.5 else -1e-7
+    slope = (lengths(u + h) - lengths(u)) / h
+    v = u
+    if np.any(slope):
+        j = int(np.argmax(np.abs(slope)))
+        for _ in range(4):
+            got = lengths(v)[j]
+            if abs(got - want[j]) <= 1e-15:
+                break
+            v = min(max(v + (want[j] - got) / slope[j], 0.0), 1.0)
+    return v, float(np.abs(_edges(system, v, sign, rounded=False) - target).max())
 
 
 def _content_key(system: System, cs: CompiledSystem) -> str:

@@ -30,7 +30,7 @@ __all__ = ["FrozenCycles", "frozen_run", "frozen_system", "slow_indices"]
 
 #: Settling target of the fast states: the extrapolated distance of the last period's
 #: averages from the periodic steady state, relative to their scale [1].
-SETTLE_TOL = 1e-7
+SETTLE_TOL = 1e-6
 #: Periods held per command when the circuit's slowest time constant is unknown.
 MIN_PERIODS = 3
 #: Most periods held per command (a circuit slower than this is not "fast").

@@ -831,7 +831,9 @@ class _KernelRun:
             rows0 = min(K * (per_period + 6) + 16, 1 << 22)
         self.alloc(rows0, K * 4 + 16, K + 2)
         self.entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
-        self.modal_cache: dict = {}  # affine systems: the forms per input vector
+        # Affine systems: the forms per input vector, shared by every run of this
+        # compiled system (a sweep or a shooting meets the same configurations again).
+        self.modal_cache: dict = _shared_forms(cs)
         self.defective: set = set()
         self.gate_arrays: dict[int, np.ndarray] = {}
         self.starts = t0 + np.arange(K) * T
@@ -1135,6 +1137,18 @@ class _KernelRun:
             (bufs["cyc_t"][:cn], bufs["cyc_X"][:cn], bufs["cyc_z"][:cn], bufs["cyc_E"][:cn]),
             kernel_events(bufs["ev_t"][:en].copy(), bufs["ev_code"][:en], names),
         )
+
+
+#: Input vectors whose forms a compiled system keeps across runs (then it starts over).
+SHARED_FORM_INPUTS = 64
+
+
+def _shared_forms(cs: CompiledSystem) -> dict:
+    """The modal forms of an affine compiled system by input vector, kept on it."""
+    cache = cs.__dict__.setdefault("_kernel_forms", {})
+    if len(cache) > SHARED_FORM_INPUTS:
+        cache.clear()
+    return cache
 
 
 def _set_output(ctx, run: Run) -> np.ndarray | None:

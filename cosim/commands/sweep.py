@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f"{result.wall_time:.1f} s; store {store}"
         )
         if len(ok):
-            print("averaged-model relative errors [%]:")
+            print("relative errors of the fast models [%] (err_*: averaged, err_cycle_*: cycle):")
             for name, definition in ERROR_DEFINITIONS.items():
                 print(f"  {name} = {definition}")
             print((100 * error_table(result)).round(2).to_string())

@@ -612,7 +612,7 @@ def _series_columns(frame) -> list[str]:
 
 
 def error_table(data: Any) -> Any:
-    """The averaged model's relative errors by f_pwm (rows) and the other axes (columns).
+    """The fast models' relative errors by f_pwm (rows) and the other axes (columns).
 
     Parameters
     ----------
@@ -623,8 +623,9 @@ def error_table(data: Any) -> Any:
     -------
     pandas.DataFrame
         Columns ``(quantity, other axes...)`` with ``quantity`` in ``err_damping``,
-        ``err_p_load_over_speed2``; values are relative errors
-        ``(averaged − switched) / |switched|`` [1] (see `ERROR_DEFINITIONS`).
+        ``err_p_load_over_speed2`` (averaged) and ``err_cycle_damping``,
+        ``err_cycle_p_load_over_speed2`` (cycle); values are relative errors
+        ``(fast − switched) / |switched|`` [1] (see `ERROR_DEFINITIONS`).
     """
     frame = _frame(data)
     others = _series_columns(frame)

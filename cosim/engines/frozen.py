@@ -101,8 +101,10 @@ def frozen_system(system: System) -> System:
     """
     pwm = dataclasses.replace(system.pwm, resolution_bits=None)
     fs = dataclasses.replace(system, pwm=pwm)
-    cs = compile_system(dataclasses.replace(system, pwm=pwm))
-    object.__setattr__(fs, "_compiled", _frozen_compiled(cs))
+    # The compiled tables do not depend on the carrier: the system's own serve.
+    fz = _frozen_compiled(compile_system(system))
+    fz.system = fs
+    object.__setattr__(fs, "_compiled", fz)
     return fs
 
 

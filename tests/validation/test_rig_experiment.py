@@ -144,6 +144,7 @@ def test_json_shape(experiment):
     assert {(r["f_pwm"], r["fidelity"]) for r in out["runs"]} == {
         (F_ARDUINO, "switched"),
         (F_ARDUINO, "averaged"),
+        (F_ARDUINO, "cycle"),
     }
     keys = {"u", "damping", "p_rege_norm", "p_load_over_speed2", "speed", "i1", "i2", "i_r"}
     for r in out["runs"]:
@@ -153,7 +154,7 @@ def test_json_shape(experiment):
             assert set(p) == keys | {"converged"} and p["converged"] is True
             assert all(isinstance(p[k], float) for k in keys)
     diag = experiment.to_dict(diagnostics=True)["shooting"]
-    assert len(diag) == 10 and all(d["converged"] for d in diag)
+    assert len(diag) == 15 and all(d["converged"] for d in diag)
 
 
 def test_report_files(experiment, tmp_path):

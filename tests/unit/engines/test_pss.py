@@ -185,7 +185,8 @@ def test_cli_rig_takes_a_model_file(tmp_path, capsys):
     )
     assert code == 0
     out = json.loads(capsys.readouterr().out)
-    (p_sw,), (p_av,) = (r["points"] for r in out["runs"])
+    runs = {r["fidelity"]: r["points"] for r in out["runs"]}
+    (p_sw,), (p_av,) = runs["switched"], runs["averaged"]
     assert p_sw["converged"] and p_av["converged"]
     # The file is the built-in rig: the same point as the built-in system.
     ref = rig.rig_experiment(f_pwm=(490.2,), us=(0.3,))

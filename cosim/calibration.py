@@ -24,6 +24,8 @@ import numpy as np
 
 from cosim.errors import ParameterError
 from cosim.experiments import FITTABLE, DataSet, Experiment, Measured, noise_level
+from cosim.models import load_override_file
+from cosim.models.files import is_override_file
 
 __all__ = [
     "Fit",
@@ -35,6 +37,7 @@ __all__ = [
     "Calibration",
     "write_override_file",
     "load_override_file",
+    "is_override_file",
 ]
 
 SENSOR_PREFIX = "sensor."
@@ -716,38 +719,3 @@ def write_override_file(
 
 def _toml_str(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def is_override_file(path: str | Path) -> bool:
-    """Whether ``path`` is an override file (``system = ...``, no ``format``)."""
-    import tomllib
-
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError):
-        return False
-    # A model file has a [system] table; an override file names its base system.
-    return isinstance(data.get("system"), str) and "format" not in data
-
-
-def load_override_file(path: str | Path):
-    """Build the system of an override file (``system`` and ``[parameters]``)."""
-    import tomllib
-
-    from cosim.models import get_system
-
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError(f"{p}: cannot be read as TOML ({exc})") from None
-    unknown = sorted(set(data) - {"system", "parameters"})
-    if unknown or not isinstance(data.get("system"), str):
-        raise ParameterError(f"{p}: an override file has system = NAME and [parameters] only")
-    base = data["system"]
-    if base.endswith(".toml") and not Path(base).is_absolute():
-        base = str(p.parent / base)
-    params = data.get("parameters", {})
-    if not isinstance(params, dict):
-        raise ParameterError(f"{p}: parameters must be a table")
-    return get_system(base).with_parameters(params)

@@ -24,7 +24,7 @@ form; resistive networks are eliminated exactly.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import sympy as sp
@@ -119,6 +119,8 @@ class Element:
     """
 
     name: str
+    #: A motor coupling the circuit to the mechanism's shaft (`System.motors`).
+    is_motor: ClassVar[bool] = False
 
     def branches(self) -> list[Branch]:  # pragma: no cover - interface
         raise NotImplementedError

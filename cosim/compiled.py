@@ -15,8 +15,6 @@ import numpy as np
 import sympy as sp
 
 from cosim.circuit import CircuitTemplate, CompiledCircuit, Configuration
-from cosim.engines.events import DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS, diode_violation
-from cosim.errors import ChatteringError
 from cosim.mechanism import shaft_equation
 from cosim.system import System
 
@@ -152,14 +150,13 @@ def topology_key(system: System) -> str:
     import io
     import pickle
 
-    import cosim
-
     buf = io.BytesIO()
     pickler = pickle.Pickler(buf, protocol=4)
     pickler.fast = True  # no memo: equal content pickles equally whatever shares objects
     pickler.dump((system.circuit, system.mechanism))
     names = "|".join(str(s) for s in system.values)
-    tag = f"{names}|{sp.__version__}|{cosim.__version__}|{_code_tag()}".encode()
+    # The library's version is in its sources, which `_code_tag` hashes.
+    tag = f"{names}|{sp.__version__}|{_code_tag()}".encode()
     return hashlib.sha256(buf.getvalue() + tag).hexdigest()[:24]
 
 
@@ -169,15 +166,17 @@ def _code_tag() -> str:
     torque method, that a pickle of the objects does not contain): an edited library
     never loads a topology cached by another version of it."""
     import hashlib
+    import importlib.util
     from pathlib import Path
 
-    import cosim
-    import cosim.models
-
+    # The model library's folder is found, not imported: the core imports no model.
+    models = importlib.util.find_spec("cosim.models")
+    roots = {Path(__file__).resolve().parent}
+    roots.update(Path(p).resolve() for p in models.submodule_search_locations or ())
     h = hashlib.sha256()
     # Sorted, not a set: a set's order follows the per-process string hash seed, and
     # the key must be the same in every process.
-    for root in sorted({Path(cosim.__file__).parent, Path(cosim.models.__file__).parent}):
+    for root in sorted(roots):
         for path in sorted(root.rglob("*.py")):
             h.update(path.read_bytes())
     return h.hexdigest()[:16]
@@ -186,7 +185,7 @@ def _code_tag() -> str:
 def topology_of(system: System) -> Topology:
     """The compiled `Topology` of ``system``, shared by every system of the same content
     (`topology_key`): the systems `System.with_parameters` makes, or a factory's; kept
-    on disk too (`cosim.engines.kernel` cache directory), so another process loads it."""
+    on disk too (`cosim.codegen.cache_dir`), so another process loads it."""
     try:
         key = topology_key(system)
     except Exception:  # something unpicklable in a user's model: no sharing
@@ -265,9 +264,9 @@ def _numpy_namespace(state) -> dict:
 
 
 def _cache_file(key: str):
-    from cosim.engines.kernel import _cache_dir
+    from cosim.codegen import cache_dir
 
-    return _cache_dir() / f"topology-{key}.pkl"
+    return cache_dir() / f"topology-{key}.pkl"
 
 
 def _save_topology(key: str, topo: Topology) -> None:
@@ -438,59 +437,6 @@ class CompiledSystem:
             b = cc.circuit.branches[k]
             out.append(bool(gates[b.gate]) if b.control == "gate" else next(d))
         return tuple(out)
-
-    def diode_margins(self, z: np.ndarray, cfg: Configuration, diodes) -> np.ndarray:
-        """Consistency margin of every diode/clamp at the circuit solution ``z``.
-
-        Minus `cosim.engines.events.diode_violation`: a conducting one must carry forward
-        current, a blocking one see less than its threshold; all >= 0: consistent.
-        """
-        cc = self.circuit
-        k = np.asarray(cc.diode_index, dtype=int)
-        i = z[cc.nv + k]
-        v = cfg.v_rows[k] @ z
-        return -diode_violation(np.asarray(diodes, dtype=bool), i, v - cc.e_states[k, 1])
-
-    def consistent_diodes(
-        self,
-        X: np.ndarray,
-        gates: dict[str, bool],
-        diodes: tuple[bool, ...],
-        t: float = 0.0,
-        *,
-        hysteresis: float = 0.0,
-        max_flips: int = MAX_DIODE_FLIPS,
-    ) -> tuple[tuple[bool, ...], Configuration]:
-        """Diode states consistent with the state ``X`` under the given gates.
-
-        A conducting diode must carry forward current; a blocking one must see less than
-        its threshold. Flips the most violated diode until none is, and raises
-        `ChatteringError` if the search cycles.
-        """
-        cc = self.circuit
-        d = list(diodes)
-        seen = set()
-        for _ in range(max_flips):
-            key = self.key(gates, tuple(d))
-            cfg = cc.configuration(key)
-            z = cfg.G @ X + cfg.h
-            if cc.time_dependent:
-                z = z + cfg.emf_response @ cc.source_emf_at(t)
-            # Violations scaled as the margins (1 mA of current weighs as 1 V).
-            viol = -self.diode_margins(z, cfg, d) - hysteresis / np.where(
-                d, DIODE_CURRENT_UNIT, 1.0
-            )
-            worst_j = int(np.argmax(viol)) if len(viol) else -1
-            if worst_j < 0 or not viol[worst_j] > 0.0:
-                return tuple(d), cfg
-            if key in seen and len(seen) > 2 * len(d):
-                break
-            seen.add(key)
-            d[worst_j] = not d[worst_j]
-        raise ChatteringError(
-            f"{self.system.name}: no consistent diode/clamp state at t = {t:.9g} s after "
-            f"{max_flips} flips (the circuit chatters)"
-        )
 
     # -- mechanics -----------------------------------------------------------------
     def mech_rhs(self, xm: np.ndarray, currents: np.ndarray, u: np.ndarray, direction: float):

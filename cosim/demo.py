@@ -16,9 +16,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import finite as _finite
 from cosim.engines.pss import periodic_steady_state
 from cosim.models import paper
+from cosim.result import finite as _finite
 from cosim.studies.comparison import compare
 from cosim.studies.rig import DEFAULT_US, rig_experiment
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -11,7 +12,27 @@ import numpy as np
 
 from cosim.ledger import account, delivered_branches, kind_of_role
 
-__all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
+__all__ = [
+    "Result",
+    "Ledger",
+    "EventLog",
+    "Signals",
+    "CircuitSamples",
+    "build_result",
+    "finite",
+]
+
+
+def finite(x: Any) -> Any:
+    """JSON-safe copy: non-finite floats become None, NumPy scalars plain floats."""
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [finite(v) for v in x]
+    if isinstance(x, float | np.floating):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
 
 
 class Signals(Mapping):

@@ -97,9 +97,8 @@ class System:
     @property
     def motors(self) -> list:
         """The DC motor elements of the circuit, in netlist order."""
-        from cosim.models.components import DCMotor
-
-        return [e for e in self.circuit.elements if isinstance(e, DCMotor)]
+        # Marked by the element class (`Element.is_motor`): the core knows no model library.
+        return [e for e in self.circuit.elements if getattr(e, "is_motor", False)]
 
     def _system_parameters(self) -> list[Parameter]:
         src_pwm = "paper §Experiment (Arduino Mega 2560 pins 5, 6: 490.2 Hz)"
@@ -191,18 +190,30 @@ class System:
         ctrl = replace(self.damper.control, scheme=scheme)
         return replace(self, damper=replace(self.damper, control=ctrl))
 
-    def with_gate_logic(self, name: str) -> System:
+    def with_gate_logic(self, name: str | GateLogic) -> System:
         """A copy whose damper bridge uses the gate logic ``name``.
 
         Parameters
         ----------
-        name : str
-            One of `cosim.models.dampers.GATE_LOGICS` (``paper``, ``isolated_dynamic``,
-            ``freewheel``, ``regen_floor``); the netlist is unchanged.
+        name : str or callable
+            A gate logic, or the name of a variant of the current one (for the model
+            library's bridges one of `cosim.models.dampers.GATE_LOGICS`: ``paper``,
+            ``isolated_dynamic``, ``freewheel``, ``regen_floor``, ``diode_s34``); the
+            netlist is unchanged.
         """
-        from cosim.models.dampers import gate_table
-
-        return replace(self, damper=replace(self.damper, gate_logic=gate_table(name)))
+        if callable(name):
+            logic = name
+        else:
+            # The current logic names its siblings (`GateTable.variant`): the core does
+            # not import the model library that defines them.
+            variant = getattr(self.damper.gate_logic, "variant", None)
+            if variant is None:
+                raise ParameterError(
+                    f"gate logic {name!r}: the damper's gate logic "
+                    f"({self.damper.gate_logic_name}) has no named variants"
+                )
+            logic = variant(name)
+        return replace(self, damper=replace(self.damper, gate_logic=logic))
 
     def with_pwm(self, **kw: object) -> System:
         """A copy with other PWM settings (frequency [Hz], resolution_bits, alignment, ...)."""

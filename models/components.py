@@ -644,6 +644,8 @@ class DCMotor(_Base):
         Datasheet reference.
     """
 
+    is_motor = True
+
     def __init__(
         self,
         name: str,

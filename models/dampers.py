@@ -222,6 +222,11 @@ class GateTable:
             return {m: frozenset(table.get(m, ())) for m in MODES}
         return {m: frozenset(_MIRROR[g] for g in table.get(m, ())) for m in MODES}
 
+    @staticmethod
+    def variant(name: str) -> GateTable:
+        """The gate logic called ``name`` (`gate_table`; `System.with_gate_logic` asks here)."""
+        return gate_table(name)
+
     def __call__(self, d_r: float, d_d: float, direction: int, scheme: str) -> dict[str, float]:
         """Gate duties (or windows) for duties ``D_r``, ``D_d`` [1]."""
         modes = self.modes(scheme, direction)

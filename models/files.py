@@ -999,3 +999,16 @@ def _bound(loader: _Loader, obj: Any, field: str) -> float:
     if isinstance(obj, float) and math.isinf(obj):
         return obj
     return float(loader.number(obj, field))
+
+
+def is_override_file(path: str | Path) -> bool:
+    """Whether ``path`` is an override file (``system = ...``, no ``format``): a fitted
+    model, as `cosim calibrate` writes it (`cosim.models.load_override_file` reads it)."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    # A model file has a [system] table; an override file names its base system.
+    return isinstance(data.get("system"), str) and "format" not in data

@@ -10,16 +10,14 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from cosim.errors import ParameterError
+from cosim.result import finite
 
 __all__ = [
     "HelpFormatter",
@@ -227,9 +225,8 @@ def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
     file before it is built, so every expression using them follows; other names are the
     system's full parameter names (``damper.resistance``).
     """
-    from cosim.calibration import is_override_file
     from cosim.models import get_system
-    from cosim.models.files import declared_parameters, load
+    from cosim.models.files import declared_parameters, is_override_file, load
 
     params = dict(params or {})
     # A fitted-model override file (cosim calibrate) is built by get_system.
@@ -248,18 +245,6 @@ def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
     else:
         system = get_system(name, **kw)
     return system.with_parameters(params) if params else system
-
-
-def finite(x: Any) -> Any:
-    """JSON-safe copy: non-finite floats become None, NumPy scalars plain floats."""
-    if isinstance(x, dict):
-        return {k: finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [finite(v) for v in x]
-    if isinstance(x, float | np.floating):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
 
 
 def parse_frequencies(text: str, option: str = "--f-pwm") -> list[float]:

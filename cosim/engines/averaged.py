@@ -33,7 +33,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.engines.events import diode_violation
+from cosim.engines.events import consistent_diodes, diode_margins, diode_violation
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.system import System
@@ -82,7 +82,7 @@ class PatternForm:
     the tableau solution ``z = Z X + z0`` (node voltages [V], branch currents [A]),
     the branch voltages ``V X + v0`` [V] (branch powers are their products with the
     currents) and the diode/clamp margins ``D X + d0`` of
-    `CompiledSystem.diode_margins`, plus ``E e(t)`` for time-dependent source EMFs
+    `cosim.engines.events.diode_margins`, plus ``E e(t)`` for time-dependent source EMFs
     ``e(t)``. Columns of inductor currents are zero: the settled solution does not
     depend on them. Built once per configuration, so no right-hand side solves again.
     """
@@ -218,7 +218,7 @@ class AveragedModel:
         V, v0 = cfg.v_rows @ Z, cfg.v_rows @ z0
         k = np.asarray(cc.diode_index, dtype=int)
         on = np.asarray(diodes, dtype=bool)
-        # The margins of `CompiledSystem.diode_margins` (minus the violations), affine in X.
+        # The margins of `cosim.engines.events.diode_margins` (minus the violations), affine in X.
         D = -diode_violation(on[:, None], Z[cc.nv + k], V[k])
         d0 = -diode_violation(on, z0[cc.nv + k], v0[k] - cc.e_states[k, 1])
         E = None
@@ -255,12 +255,12 @@ class AveragedModel:
         return PatternState(0.0, Xs, z, v * i, diodes)
 
     def _margins(self, Xs: np.ndarray, cfg, diodes: tuple[bool, ...], t: float) -> np.ndarray:
-        """`CompiledSystem.diode_margins` at the settled state ``Xs``."""
+        """`cosim.engines.events.diode_margins` at the settled state ``Xs``."""
         cc = self.cs.circuit
         z = cfg.G @ Xs + cfg.h
         if cc.time_dependent:
             z = z + cfg.emf_response @ cc.source_emf_at(t)
-        return self.cs.diode_margins(z, cfg, diodes)
+        return diode_margins(self.cs, z, cfg, diodes)
 
     # -- settling ------------------------------------------------------------------------
     def settle(self, X: np.ndarray, gates: dict[str, bool], t: float = 0.0) -> PatternState:
@@ -269,7 +269,7 @@ class AveragedModel:
         First the pattern last found for these gates is checked by its compiled form
         (consistent with its own settled solution: done). Otherwise the search
         alternates settling the currents and making the diodes consistent with them
-        (`CompiledSystem.consistent_diodes`, which holds the inductor currents). That
+        (`cosim.engines.events.consistent_diodes`, which holds the inductor currents). That
         search can cycle: holding a current that the next pattern cannot carry forces an
         avalanche clamp on, whose settled current then forces the first pattern back
         (seen on the pendulum at speed reversal). A repeated pattern is a cycle; the
@@ -291,7 +291,7 @@ class AveragedModel:
             for _ in range(50):
                 cfg = cc.configuration(cs.key(gates, diodes))
                 self._settle_currents(Xs, cfg)
-                new, cfg = cs.consistent_diodes(Xs, gates, diodes, t)
+                new, cfg = consistent_diodes(cs, Xs, gates, diodes, t)
                 if new == diodes:
                     settled = True
                     break

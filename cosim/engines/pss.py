@@ -38,6 +38,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
+from cosim.engines.events import consistent_diodes
 from cosim.errors import ParameterError
 from cosim.inputs import make_schedule
 from cosim.parameters import check_value
@@ -306,7 +307,7 @@ class _Chain:
             d = list(diodes)
             for j in flips.get(ta, []):
                 d[j] = not d[j]
-            diodes, cfg = cs.consistent_diodes(X[ka], gates, tuple(d), ta)
+            diodes, cfg = consistent_diodes(cs, X[ka], gates, tuple(d), ta)
             A, b = cs.full_matrices(cfg, self.uvec, self.direction)
             lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
             if live is None:
@@ -435,12 +436,9 @@ def periodic_steady_state(
 
 def _check_search(fidelity: str, tolerance: float, max_iterations: int) -> tuple[float, int]:
     """The checked ``(tolerance, max_iterations)``; `ParameterError` names a bad one."""
-    from cosim.simulation import FIDELITIES
+    from cosim.engines.dispatch import check_fidelity
 
-    if fidelity not in FIDELITIES:
-        raise ParameterError(
-            f"fidelity = {fidelity!r} is unknown; accepted: {', '.join(FIDELITIES)}"
-        )
+    check_fidelity(fidelity)
     tolerance = check_value("tolerance", tolerance, 0.0, 1.0, lower_open=True)
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
         raise ParameterError(f"max_iterations = {max_iterations!r}; accepted: an integer >= 0")
@@ -487,7 +485,7 @@ class _Shooting:
 
     def _run(self, xv: np.ndarray, k: int) -> Result:
         """``k`` periods simulated from ``xv``."""
-        from cosim.simulation import simulate
+        from cosim.engines.dispatch import simulate
 
         self.periods += k
         return simulate(

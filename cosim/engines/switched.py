@@ -21,13 +21,14 @@ from cosim.engines.events import (
     A_HYST,
     DIODE_CURRENT_UNIT,
     I_HYST,
-    MAX_DIODE_FLIPS,
     PILE_LIMIT,
     PILE_WINDOW,
     V_HYST,
     W_HYST,
     EventBook,
     diode_violation,
+    search_diodes,
+    shaft_mode,
 )
 from cosim.engines.run import Run
 from cosim.engines.switched_common import (
@@ -442,7 +443,8 @@ def _mech_parts(cs: CompiledSystem, uvec, dirn, about, mech_cache):
 
 
 class _DiodeCheck:
-    """Vectorised diode-state consistency (`CompiledSystem.consistent_diodes`, fast form)."""
+    """Vectorised diode-state consistency: `cosim.engines.events.search_diodes` over cached
+    rows of every pattern met (the fast form of `events.consistent_diodes`)."""
 
     def __init__(self, cs: CompiledSystem) -> None:
         cc = cs.circuit
@@ -488,23 +490,14 @@ class _DiodeCheck:
                 cfg = cc.configuration(self.key(gates, np.zeros(0, dtype=bool)))
                 entry = self.rows[(gbits, 0)] = (cfg, np.zeros(0, dtype=bool), None, None)
             return 0, entry
-        seen = 0
-        for _ in range(MAX_DIODE_FLIPS):
-            entry = self.entry(gbits, gates, dbits)
-            cfg, d, C, c0 = entry
+
+        def violations(bits: int):
+            entry = self.entry(gbits, gates, bits)
+            _, d, C, c0 = entry
             y = C @ X + c0
-            viol = diode_violation(d, y[:nd], y[nd:])  # rows: currents, then overvoltages
-            j = int(np.argmax(viol))
-            if viol[j] <= 0.0:
-                return dbits, entry
-            seen += 1
-            if seen > 4 * nd + 8:
-                break
-            dbits ^= 1 << j
-        raise ChatteringError(
-            f"{self.cs.system.name}: no consistent diode/clamp state at t = {t:.9g} s (the "
-            "circuit chatters)"
-        )
+            return diode_violation(d, y[:nd], y[nd:]), entry  # rows: currents, overvoltages
+
+        return search_diodes(violations, dbits, nd, self.cs.system.name, t)
 
 
 def _run_exact(run: Run):
@@ -528,8 +521,7 @@ class _ExactRun:
         self.X = run.x0.copy()
         self.E = np.zeros(cc.nb + len(cs.mech_power_names) + len(cs.couplings))
         self.dbits = 0
-        w0 = self.X[cs.shaft_index]
-        self.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        self.direction = shaft_mode(self.X[cs.shaft_index])
         self.gate_dir = self.direction or 1  # the bridge logic needs a direction even when held
         self.out = Sampler(run)
         self.key = None
@@ -893,8 +885,7 @@ class _KernelRun:
         ctx.X, ctx.E = _as_ptr(Xc, dbl), _as_ptr(self.work["E"], dbl)
         ctx.E_start = _as_ptr(self.work["E_start"], dbl)
         ctx.iX_sum, ctx.iz_sum = _as_ptr(self.work["iX"], dbl), _as_ptr(self.work["iz"], dbl)
-        w0 = Xc[cs.shaft_index]
-        ctx.direction = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        ctx.direction = shaft_mode(Xc[cs.shaft_index])
         ctx.gate_dir = ctx.direction or 1
         ctx.pile_t = -np.inf
 

@@ -3,8 +3,9 @@
 Between two known instants (PWM edges, computed in advance from the carrier; command
 updates) the configuration of the gates is fixed and Radau integrates the full state —
 circuit and mechanism in one vector — with state events for every diode and avalanche
-clamp that could commute and for the shaft direction (which drives the bridge's role
-swap). Each event is located to solver tolerance, the diode states are made consistent
+clamp that could commute and for the shaft's stick / slip (`cosim.engines.events`:
+a moving shaft stops where its speed reaches zero, a held one breaks away where the net
+torque overcomes friction; the direction drives the bridge's role swap). Each event is located to solver tolerance, the diode states are made consistent
 again, and integration restarts. Energies are integrated alongside as extra states, so
 every result carries a ledger whose residual measures the error.
 
@@ -20,7 +21,16 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from cosim.control import PWM
-from cosim.engines.events import I_HYST, V_HYST, EventBook
+from cosim.engines.events import (
+    I_HYST,
+    V_HYST,
+    EventBook,
+    breakaway,
+    breakaway_margins,
+    consistent_diodes,
+    shaft_mode,
+    stop_margin,
+)
 from cosim.engines.run import Run
 from cosim.engines.switched_common import (
     CycleSums,
@@ -48,7 +58,10 @@ def run_solve_ivp(run: Run, *, rtol: float, atol: float) -> Result:
 
 
 class _IvpRun:
-    """The state of one run on this path: the extended state, diodes, shaft direction.
+    """The state of one run on this path: the extended state, diodes, shaft mode.
+
+    The shaft mode is +1 / -1 moving, 0 held by friction (a shaft at rest starts held);
+    ``gate_dir`` is the direction the bridge's gates are laid for (the last one moved).
 
     The integrated vector ``y`` is the state ``X`` (``n``), the energy integrals
     (``n_e``: every branch's absorbed power, the mechanism's power terms, every motor's
@@ -67,7 +80,8 @@ class _IvpRun:
         X = run.x0.copy()
         self.y = np.concatenate([X, np.zeros(self.n_e), np.zeros(n)])
         self.diodes = tuple([False] * cs.diode_count)
-        self.direction = 1 if X[cs.shaft_index] >= 0 else -1
+        self.direction = shaft_mode(X[cs.shaft_index])
+        self.gate_dir = self.direction or 1  # the bridge logic needs a direction when held
         self.out = Sampler(run)
         self.key = None
         self.book = EventBook(run.system.name, run.system.pwm.period)
@@ -87,6 +101,8 @@ class _IvpRun:
         tq, sidx = self.tq, cs.shaft_index
         N = n + n_e + n
         A, _ = cs.full_matrices(cfg, uvec, dirn)
+        if dirn == 0:  # held: the speed is exactly zero, and stays so
+            A[sidx], A[:, sidx] = 0.0, 0.0
         G, h, vr = cfg.G, cfg.h, cfg.v_rows
         VG, Vh = vr @ G, vr @ h
         Gi, hi = G[nv:], h[nv:]
@@ -127,6 +143,8 @@ class _IvpRun:
             dX[: cs.ns] = Ae @ Xc + be
             xm = Xc[cs.ns :]
             dX[cs.ns :] = cs.mech_rhs(xm, Xc[ci], uvec, dirn)
+            if dirn == 0:
+                dX[sidx] = 0.0  # held by friction
             pb = (vr @ z) * z[nv:]
             pm = cs.mech_powers(xm, uvec, dirn)
             ps = tq * Xc[ci] * Xc[sidx]
@@ -134,8 +152,15 @@ class _IvpRun:
 
         return rhs
 
-    def events(self, cfg, diodes_now, dirn) -> list:
-        """Terminal events: every diode / clamp that could commute, then the shaft direction."""
+    def accel(self, y: np.ndarray, uvec, dirn: int) -> float:
+        """Shaft acceleration [rad/s²] at ``y`` were friction acting for direction ``dirn``."""
+        cs, n = self.cs, self.n
+        rhs = cs.mech_rhs(y[cs.ns : n], y[self.ci], uvec, dirn)
+        return float(rhs[cs.shaft_index - cs.ns])
+
+    def events(self, cfg, diodes_now, dirn, uvec) -> list:
+        """Terminal events: every diode / clamp that could commute, then the shaft's:
+        its stop (moving) or its two break-aways, forwards and backwards (held)."""
         n, nv, cc = self.n, self.nv, self.cc
         evs = []
         G, h, vr = cfg.G, cfg.h, cfg.v_rows
@@ -157,21 +182,33 @@ class _IvpRun:
             ev.terminal = True
             evs.append(ev)
         sidx = self.cs.shaft_index
+        if dirn != 0:
 
-        def flip(t, yy):
-            return yy[sidx]
+            def stop(t, yy):
+                return stop_margin(dirn, yy[sidx])
 
-        flip.terminal = True
-        flip.direction = -dirn
-        evs.append(flip)
-        return evs
+            stop.direction = -1
+            shaft = [stop]
+        else:
+
+            def ahead(t, yy):
+                return breakaway_margins(self.accel(yy, uvec, 1), 0.0)[0]
+
+            def back(t, yy):
+                return breakaway_margins(0.0, self.accel(yy, uvec, -1))[1]
+
+            ahead.direction, back.direction = 1, -1
+            shaft = [ahead, back]
+        for ev in shaft:
+            ev.terminal = True
+        return evs + shaft
 
     def period(self, t_period: float, p_end: float) -> None:
         """Integrate one PWM period ``[t_period, p_end]`` [s] and book its cycle averages."""
         system, cs, n, n_e = self.run.system, self.cs, self.n, self.n_e
         inputs = self.run.schedule.at(t_period)
         uvec = cs.input_vector(inputs)
-        duties = system.damper.gate_duties(inputs["u"], self.direction)
+        duties = system.damper.gate_duties(inputs["u"], self.gate_dir)
         cuts, self.ivs = system.pwm.edges(duties, t_period)
         y_start = self.y.copy()
         self.int_z = np.zeros(self.nv + self.nb)
@@ -192,9 +229,15 @@ class _IvpRun:
     def piece(self, t: float, tb: float, uvec, inputs, t_period: float) -> float:
         """Integrate from ``t`` to the edge ``tb`` or the first event before it [s]; its end."""
         cs, n, n_e = self.cs, self.n, self.n_e
+        if self.direction == 0:
+            mode = breakaway(self.accel(self.y, uvec, 1), self.accel(self.y, uvec, -1))
+            if mode:  # the net torque overcomes friction already: break away at once
+                self.book.record(t, "breakaway")
+                self.stats["events"] += 1
+                self.set_mode(mode, inputs, t_period)
         gates = PWM.gates_at(self.ivs, 0.5 * (t + tb))
-        self.diodes, cfg = cs.consistent_diodes(self.y[:n], gates, self.diodes, t)
-        evs = self.events(cfg, self.diodes, self.direction)
+        self.diodes, cfg = consistent_diodes(cs, self.y[:n], gates, self.diodes, t)
+        evs = self.events(cfg, self.diodes, self.direction, uvec)
         # The leakage of blocking switches makes some configurations very
         # stiff (L / R_off ~ ns): an implicit method with the exact Jacobian.
         sol = solve_ivp(
@@ -230,25 +273,35 @@ class _IvpRun:
         self.key = cfg.key
         return t_new
 
+    def set_mode(self, mode: int, inputs, t_period: float) -> None:
+        """Shaft mode ``mode``; a new direction lays the bridge's gates for it."""
+        self.direction = mode
+        if mode and mode != self.gate_dir:
+            self.gate_dir = mode
+            duties = self.run.system.damper.gate_duties(inputs["u"], mode)
+            _, self.ivs = self.run.system.pwm.edges(duties, t_period)
+
     def commute(self, sol, fired: list[int], n_events: int, inputs, t_period: float) -> float:
         """Take the earliest of the ``fired`` events: book it, flip its diode or the
-        shaft's direction (and the bridge's gate pattern); its instant [s]."""
-        system = self.run.system
+        shaft's mode (and the bridge's gate pattern); its instant [s]."""
         j = min(fired, key=lambda jj: sol.t_events[jj][0])
         te = float(sol.t_events[j][0])
         y = sol.y_events[j][0].copy()
-        if j == n_events - 1:
-            kind = "direction"
+        nd = len(self.diodes)
+        if j >= nd:
+            kind = "direction" if self.direction != 0 else "breakaway"
         else:
             name = self.cc.circuit.branches[self.cc.diode_index[j]].name
             kind = f"{name}:{'off' if self.diodes[j] else 'on'}"
         self.book.record(te, kind)
         self.stats["events"] += 1
         if kind == "direction":
-            self.direction = -self.direction
-            y[self.cs.shaft_index] = self.direction * 1e-12
-            duties = system.damper.gate_duties(inputs["u"], self.direction)
-            _, self.ivs = system.pwm.edges(duties, t_period)
+            # Speed reached zero: hold the shaft; the break-away rule decides at the
+            # start of the next piece whether it reverses or sticks.
+            self.direction = 0
+            y[self.cs.shaft_index] = 0.0
+        elif kind == "breakaway":
+            self.set_mode(1 if j == nd else -1, inputs, t_period)
         else:
             d = list(self.diodes)
             d[j] = not d[j]

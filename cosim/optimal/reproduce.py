@@ -114,7 +114,7 @@ def replay_case(
         wall = time.perf_counter()
         _, m = case.replay(fidelity, f_pwm=f_pwm, t_end=span, gate_logic=gate_logic)
         m["wall_time"] = time.perf_counter() - wall
-        plan = _plan_until(case, m["t_end"])
+        plan = plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
         m["system"], m["scheme"], m["map"] = case.system.name, case.scheme, case.control_map
         m.update(replay_departure(m, case.task.target))
@@ -162,7 +162,7 @@ def replay_departure(row: dict[str, Any], target: float) -> dict[str, Any]:
     }
 
 
-def _plan_until(case: OptimalCase, t_end: float) -> dict[str, float]:
+def plan_until(case: OptimalCase, t_end: float) -> dict[str, float]:
     """The plan's energies and overshoot over ``[0, t_end]``."""
     from cosim.optimal.cases import reaching_metrics
 

@@ -122,7 +122,7 @@ def replays_by_gate_logic(
     """
     from cosim.models import paper
     from cosim.optimal.cases import SCHEMES, optimize
-    from cosim.optimal.reproduce import _plan_until
+    from cosim.optimal.reproduce import plan_until
 
     systems = [("pendulum_ideal_via", paper.pendulum_ideal_via())]
     if maccepa:
@@ -136,7 +136,7 @@ def replays_by_gate_logic(
             for name in logics:
                 for f in frequencies:
                     _, m = case.replay("switched", f_pwm=f, gate_logic=name)
-                    plan = _plan_until(case, m["t_end"])
+                    plan = plan_until(case, m["t_end"])
                     rows.append(
                         {
                             "system": label,

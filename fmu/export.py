@@ -68,7 +68,7 @@ from types import SimpleNamespace
 
 import sympy as sp
 
-from cosim.engines.events import A_HYST, DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
+from cosim.engines.events import A_HYST, DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS, shaft_mode
 from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
 from cosim.ledger import branches_in, delivered_branches
@@ -919,9 +919,10 @@ def _declare_switches(g: SimpleNamespace) -> None:
     w0 = 0.0
     if kind == "system":
         w0 = float(system.mechanism.initial.get(system.mechanism.shaft_speed, 0.0))
-    switch_start = [0] * nch + [0 if w0 < 0 else 1] + ([0] * nd if switched else [])
+    mode0 = shaft_mode(w0)  # the engines' rule: a shaft starting at rest starts held
+    switch_start = [0] * nch + [0 if mode0 < 0 else 1] + ([0] * nd if switched else [])
     if stick:
-        switch_start.append(1 if w0 == 0.0 else 0)  # a shaft starting at rest starts held
+        switch_start.append(1 if mode0 == 0 else 0)
     shaft_full = d.nxc + d.mstates.index(d.omega) if stick else 0
     shaft_x = [j for *_r, j in fmu_states].index(shaft_full) if stick else 0
     g.nz_ind, g.shaft_full, g.shaft_x, g.stick = nz_ind, shaft_full, shaft_x, stick

@@ -33,7 +33,15 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.engines.events import consistent_diodes, diode_margins, diode_violation
+from cosim.engines.events import (
+    breakaway,
+    breakaway_margins,
+    consistent_diodes,
+    diode_margins,
+    diode_violation,
+    shaft_mode,
+    stop_margin,
+)
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.system import System
@@ -515,8 +523,7 @@ class _AveragedRun:
         n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
         self.y = np.concatenate([self.X0[slow], np.zeros(n_pow)])
         self.ta = run.t_span[0]
-        w0 = self.X0[cs.shaft_index]
-        self.mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        self.mode = shaft_mode(self.X0[cs.shaft_index])
         self.gate_dir = self.mode or 1  # the direction the gate patterns are averaged for
         #: Output pieces: (times, states, the held form or None, command inputs).
         self.pieces: list[tuple[np.ndarray, np.ndarray, AveragedForm | None, dict]] = []
@@ -563,25 +570,23 @@ class _AveragedRun:
 
     def shaft_events(self) -> list:
         """Terminal events of the shaft: speed reaching zero, or friction overcome."""
-        from cosim.engines.events import A_HYST, W_HYST
-
         if self.mode != 0:
 
             def ev(t, yy, *_args, m=self.mode):
-                # Offset by W_HYST: a shaft that broke away at zero speed starts on
-                # the root, and a step that carries it forward and back again would
+                # `stop_margin` is offset: a shaft that broke away at zero speed starts
+                # on the root, and a step that carries it forward and back again would
                 # otherwise put the root at the segment's start, for ever.
-                return m * yy[self.sslow] + W_HYST
+                return stop_margin(m, yy[self.sslow])
 
             ev.direction = -1
             events = [ev]
         else:
 
             def ev_p(t, yy, inp, uv, _m):
-                return self.accel(t, yy, inp, uv, 1) - A_HYST
+                return breakaway_margins(self.accel(t, yy, inp, uv, 1), 0.0)[0]
 
             def ev_m(t, yy, inp, uv, _m):
-                return self.accel(t, yy, inp, uv, -1) + A_HYST
+                return breakaway_margins(0.0, self.accel(t, yy, inp, uv, -1))[1]
 
             ev_p.direction, ev_m.direction = 1, -1
             events = [ev_p, ev_m]
@@ -616,14 +621,12 @@ class _AveragedRun:
         self, tb: float, te: np.ndarray, inputs: dict, uvec: np.ndarray, tolerances: dict
     ) -> None:
         """Advance from ``ta`` towards ``tb`` under one held set, up to the first event."""
-        from cosim.engines.events import A_HYST
-
         if self.mode == 0:
             # Break away at once if the net torque already overcomes friction.
-            if self.accel(self.ta, self.y, inputs, uvec, 1) > A_HYST:
-                self.mode = self.gate_dir = 1
-            elif self.accel(self.ta, self.y, inputs, uvec, -1) < -A_HYST:
-                self.mode = self.gate_dir = -1
+            a_fwd = self.accel(self.ta, self.y, inputs, uvec, 1)
+            mode = breakaway(a_fwd, self.accel(self.ta, self.y, inputs, uvec, -1))
+            if mode:
+                self.mode = self.gate_dir = mode
         events = self.shaft_events()
         use_hold = self.hold(inputs, uvec)
         if use_hold:

@@ -17,6 +17,7 @@ import time as _time
 import numpy as np
 
 from cosim.compiled import CompiledSystem
+from cosim.control import PWM
 from cosim.engines.events import (
     A_HYST,
     DIODE_CURRENT_UNIT,
@@ -558,7 +559,8 @@ class _ExactRun:
         its end."""
         cs, X = self.cs, self.X
         tm = 0.5 * (t + tb)
-        gl = [self.ivs[g][0] <= tm < self.ivs[g][1] for g in cs.gate_names]
+        on = PWM.gates_at(self.ivs, tm)  # the carrier's one rule
+        gl = [on[g] for g in cs.gate_names]
         gbits = sum(1 << i for i, on in enumerate(gl) if on)
         self.dbits, (cfg, d_on, _, _) = self.check(X, gbits, np.array(gl), self.dbits, t)
         ck = (gbits, self.dbits, ukey, self.direction)

@@ -108,3 +108,33 @@ def test_cli_exit_status_2(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("system", ["test_rig", "pendulum_ideal_via", "maccepa_vd"])
+def test_zero_inductance_and_resistance_are_refused_in_one_line(system):
+    # An inductor or resistor of zero value has no branch equation the tableau can hold
+    # (L = 0 would be a different circuit, the averaged model's L -> 0 limit): refused
+    # before any work, naming the parameter and the accepted range. Near-zero values are
+    # simulated (tests/validation/test_ledger_fuzz.py closes their ledgers).
+    base = get_system(system)
+    names = [
+        n
+        for n, p in base.parameters.items()
+        if p.unit in ("H", "Ω") and p.lower == 0.0 and p.lower_open
+    ]
+    assert any(n.endswith(".inductance") for n in names)
+    for name in names:
+        with pytest.raises(ParameterError) as info:
+            base.with_parameters({name: 0.0})
+        msg = str(info.value)
+        assert "\n" not in msg and msg.startswith(f"{name} = 0") and "(0," in msg
+        assert base.with_parameters({name: 1e-12}).value(name) == 1e-12
+
+
+def test_a_shaft_without_inertia_is_refused_in_one_line():
+    system = paper.test_rig().with_parameters(
+        {"driver.rotor_inertia": 0.0, "damper.rotor_inertia": 0.0}
+    )
+    with pytest.raises(ParameterError) as info:
+        simulate(system, u=0.3, t_span=(0, 1e-3))
+    assert "inertia" in str(info.value) and "\n" not in str(info.value)

@@ -8,7 +8,6 @@ circuits, written out here from the element values, independent of the engine's 
 
 import math
 import signal
-import time
 from contextlib import contextmanager
 
 import numpy as np
@@ -28,7 +27,7 @@ from cosim.models.dampers import IRF520
 
 from cosim.circuit import Circuit
 from cosim.control import PWM, ControlMap
-from cosim.errors import ChatteringError, CircuitError
+from cosim.errors import CircuitError
 from cosim.mechanism import Mechanism
 from cosim.simulation import simulate
 from cosim.system import Damper, System
@@ -341,18 +340,22 @@ def coasting_motor(
 
 
 @pytest.mark.parametrize("friction", [1e-2, 1e-3], ids=["hard", "soft"])
-def test_chattering_guard_fires_quickly_on_a_sticking_motor(friction):
-    # The solve_ivp propagator has no stick state: once Coulomb friction (a torque whose
-    # sign is the direction of motion) stops the shaft, it reverses at every zero
-    # crossing and direction events pile up at one instant, a sliding mode that
-    # propagator cannot advance. The guard must stop it at once.
+def test_solve_ivp_path_sticks_a_coasting_motor(friction):
+    # The solve_ivp propagator applies the engines' stick/slip rule
+    # (cosim.engines.events): once Coulomb friction stops the shaft it is held, no
+    # sliding mode of direction events, and it agrees with the exact path.
     system = coasting_motor(friction, speed=0.05)
-    start = time.perf_counter()
-    with deadline(5), pytest.raises(ChatteringError) as info:
-        simulate(system, u=0.0, t_span=(0.0, 0.01), fidelity="switched", method="solve_ivp")
-    assert time.perf_counter() - start < 4.0
-    msg = str(info.value)
-    assert "chatter" in msg and "\n" not in msg
+    with deadline(20):
+        r = simulate(system, u=0.0, t_span=(0.0, 0.01), fidelity="switched", method="solve_ivp")
+        ref = simulate(system, u=0.0, t_span=(0.0, 0.01), fidelity="switched", method="exact")
+    assert r.events.counts.get("direction") == 1 == ref.events.counts.get("direction")
+    assert "breakaway" not in r.events.summary()
+    (t_stop,) = [t for t, k in zip(r.events.times, r.events.kinds, strict=True) if k == "direction"]
+    (t_ref,) = [
+        t for t, k in zip(ref.events.times, ref.events.kinds, strict=True) if k == "direction"
+    ]
+    assert t_stop == pytest.approx(t_ref, rel=1e-6)
+    assert np.all(r["shaft.speed"][r.t > t_stop * (1 + 1e-6)] == 0.0)
 
 
 def test_coulomb_friction_stops_the_shaft_at_the_closed_form_instant_and_holds_it():

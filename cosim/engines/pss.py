@@ -38,7 +38,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.engines.events import consistent_diodes
+from cosim.engines.events import consistent_diodes, shaft_mode
 from cosim.errors import ParameterError
 from cosim.inputs import make_schedule
 from cosim.parameters import check_value
@@ -231,10 +231,9 @@ def switched_monodromy(
         flips.setdefault(float(t), []).append(names.index(name))
     T = np.asarray(result.t, dtype=float)
     X = np.column_stack([np.asarray(result[n], dtype=float) for n in cs.state_names])
-    w = X[0, cs.shaft_index]
-    if w == 0.0:
+    direction = shaft_mode(X[0, cs.shaft_index])
+    if direction == 0:
         return None
-    direction = 1 if w > 0 else -1
     pwm = system.pwm
     ivs = {
         g: pwm.on_interval(d) for g, d in system.damper.gate_duties(inputs["u"], direction).items()
@@ -643,10 +642,10 @@ def averaged_equilibrium(
     x = x.astype(float).copy()
     form = None
     for k in range(max_iterations):
-        w = x[cs.shaft_index]
-        if w == 0.0:
+        mode = shaft_mode(x[cs.shaft_index])
+        if mode == 0:  # held: no moving equilibrium to solve for
             return None
-        held = held_slow_rhs(cs, x, dict(inputs), 1 if w > 0 else -1)
+        held = held_slow_rhs(cs, x, dict(inputs), mode)
         if held is None:
             return None
         L, l0, Q, slow, af = held
@@ -686,10 +685,10 @@ def averaged_monodromy(
     if st.get("diode_events", 1) or st.get("direction_events", 1):
         return None
     x0 = np.array([result[n][0] for n in cs.state_names], dtype=float)
-    w = x0[cs.shaft_index]
-    if w == 0.0:
+    mode = shaft_mode(x0[cs.shaft_index])
+    if mode == 0:
         return None
-    held = held_slow_rhs(cs, x0, dict(inputs), 1 if w > 0 else -1)
+    held = held_slow_rhs(cs, x0, dict(inputs), mode)
     if held is None or np.any(held[2]):
         return None
     L, _, _, slow, _ = held

@@ -5,8 +5,9 @@ updates) the configuration of the gates is fixed and Radau integrates the full s
 circuit and mechanism in one vector — with state events for every diode and avalanche
 clamp that could commute and for the shaft's stick / slip (`cosim.engines.events`:
 a moving shaft stops where its speed reaches zero, a held one breaks away where the net
-torque overcomes friction; the direction drives the bridge's role swap). Each event is located to solver tolerance, the diode states are made consistent
-again, and integration restarts. Energies are integrated alongside as extra states, so
+torque overcomes friction; the direction drives the bridge's role swap). Each event is
+located to solver tolerance, the diode states are made consistent again, and
+integration restarts. Energies are integrated alongside as extra states, so
 every result carries a ledger whose residual measures the error.
 
 Any system takes this path (nonlinear mechanics, time-dependent sources); the exact
@@ -257,7 +258,7 @@ class _IvpRun:
         fired = [j for j, te in enumerate(sol.t_events) if len(te)]
         y_prev = self.y
         if sol.status == 1 and fired:
-            t_new = self.commute(sol, fired, len(evs), inputs, t_period)
+            t_new = self.commute(sol, fired, inputs, t_period)
         else:
             self.y = sol.y[:, -1].copy()
             t_new = tb
@@ -281,7 +282,7 @@ class _IvpRun:
             duties = self.run.system.damper.gate_duties(inputs["u"], mode)
             _, self.ivs = self.run.system.pwm.edges(duties, t_period)
 
-    def commute(self, sol, fired: list[int], n_events: int, inputs, t_period: float) -> float:
+    def commute(self, sol, fired: list[int], inputs, t_period: float) -> float:
         """Take the earliest of the ``fired`` events: book it, flip its diode or the
         shaft's mode (and the bridge's gate pattern); its instant [s]."""
         j = min(fired, key=lambda jj: sol.t_events[jj][0])

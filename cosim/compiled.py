@@ -141,6 +141,28 @@ class Topology:
 
 _TOPOLOGIES: dict[str, Topology] = {}
 
+#: Smallest inductance of a circuit state [H]. Below it a winding's current settles
+#: within femtoseconds (L/R), faster than commutations can be told apart (events closer
+#: than 1e-9 of a PWM period pile up): the test rig's damper winding at 1e-15 H chatters
+#: at 490 Hz and 20 kHz, at 1e-14 H it runs and closes its ledger to 5e-10; the floor
+#: keeps two decades above that. So small an inductance is a resistive branch.
+MIN_INDUCTANCE = 1e-12
+
+
+def _check_inductances(name: str, cc: CompiledCircuit) -> None:
+    """`ParameterError` (one line, naming the parameter and why) for an inductor state
+    below `MIN_INDUCTANCE`."""
+    for branch, value in zip(cc.states, cc.dyn_values, strict=True):
+        if branch.kind == "inductor" and not value >= MIN_INDUCTANCE:
+            from cosim.errors import ParameterError
+
+            what = branch.value if isinstance(branch.value, sp.Symbol) else branch.name
+            raise ParameterError(
+                f"{what} = {value:g} H is below {MIN_INDUCTANCE:g} H ({name}): its current "
+                "would settle faster than commutations can be resolved; model so small an "
+                "inductance as a resistive branch"
+            )
+
 
 def topology_key(system: System) -> str:
     """Content hash of what a `Topology` is compiled from: the circuit and mechanism
@@ -360,6 +382,7 @@ class CompiledSystem:
                 f"{system.name}: the shaft has zero inertia (mechanism and motors); "
                 "accepted: > 0 kg·m²"
             )
+        _check_inductances(system.name, cc)
         self.input_symbols = topo.input_symbols
         self.mech_affine = topo.mech_affine
         self.nonlinear_states = [self.ns + j for j in topo.nonlinear_states]

@@ -131,6 +131,20 @@ def test_zero_inductance_and_resistance_are_refused_in_one_line(system):
         assert base.with_parameters({name: 1e-12}).value(name) == 1e-12
 
 
+@pytest.mark.parametrize("name", ["damper.inductance", "driver.inductance"])
+def test_an_inductance_below_the_floor_is_refused_with_its_reason(name):
+    # Accepted by its range (> 0) but below cosim.compiled.MIN_INDUCTANCE: refused before
+    # any work, naming the parameter and why (the fuzz test shows what runs above it).
+    from cosim.compiled import MIN_INDUCTANCE
+
+    system = paper.test_rig().with_parameters({name: MIN_INDUCTANCE / 1e3})
+    with pytest.raises(ParameterError) as info:
+        simulate(system, u=0.3, t_span=(0, 1e-3))
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(f"{name} = ") and "commutations" in msg
+    simulate(system.with_parameters({name: MIN_INDUCTANCE}), u=0.3, t_span=(0, 1e-3))
+
+
 def test_a_shaft_without_inertia_is_refused_in_one_line():
     system = paper.test_rig().with_parameters(
         {"driver.rotor_inertia": 0.0, "damper.rotor_inertia": 0.0}

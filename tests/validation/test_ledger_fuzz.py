@@ -23,8 +23,8 @@ LEDGER_TOL = 1e-6
 #: Parameters drawn at or near their floor (zero: refused where the range is open), each
 #: with the values a draw picks among besides its wide range.
 FLOORS = {
-    "damper.inductance": [0.0, 1e-12, 1e-9, 1e-7],
-    "driver.inductance": [0.0, 1e-12, 1e-9],
+    "damper.inductance": [0.0, 1e-15, 1e-12, 1e-9, 1e-7],
+    "driver.inductance": [0.0, 1e-15, 1e-12, 1e-9],
     "damper.rotor_inertia": [0.0, 1e-15, 1e-12],
     "driver.rotor_inertia": [0.0, 1e-15, 1e-12],
     "damper.resistance": [0.0, 1e-9, 1e-6],

@@ -51,6 +51,9 @@ def _draw(rng: np.random.Generator) -> tuple[dict, float, float, float]:
     }
     for name in rng.choice(list(FLOORS), size=int(rng.integers(0, 3)), replace=False):
         over[str(name)] = float(rng.choice(FLOORS[str(name)]))
+    if rng.uniform() < 0.1:  # a shaft with (almost) no inertia at all
+        j = float(rng.choice([0.0, 1e-21, 1e-18, 1e-15]))
+        over["driver.rotor_inertia"] = over["damper.rotor_inertia"] = j
     if rng.uniform() < 0.15:  # an invalid value: refused before any work
         name = str(rng.choice(list(over)))
         over[name] = float(rng.choice([-1.0, 0.0, np.nan])) if name != "supply.voltage" else np.nan

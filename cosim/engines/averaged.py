@@ -33,7 +33,15 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
-from cosim.engines.events import diode_violation
+from cosim.engines.events import (
+    breakaway,
+    breakaway_margins,
+    consistent_diodes,
+    diode_margins,
+    diode_violation,
+    shaft_mode,
+    stop_margin,
+)
 from cosim.engines.run import Run
 from cosim.errors import ChatteringError
 from cosim.system import System
@@ -82,7 +90,7 @@ class PatternForm:
     the tableau solution ``z = Z X + z0`` (node voltages [V], branch currents [A]),
     the branch voltages ``V X + v0`` [V] (branch powers are their products with the
     currents) and the diode/clamp margins ``D X + d0`` of
-    `CompiledSystem.diode_margins`, plus ``E e(t)`` for time-dependent source EMFs
+    `cosim.engines.events.diode_margins`, plus ``E e(t)`` for time-dependent source EMFs
     ``e(t)``. Columns of inductor currents are zero: the settled solution does not
     depend on them. Built once per configuration, so no right-hand side solves again.
     """
@@ -218,7 +226,7 @@ class AveragedModel:
         V, v0 = cfg.v_rows @ Z, cfg.v_rows @ z0
         k = np.asarray(cc.diode_index, dtype=int)
         on = np.asarray(diodes, dtype=bool)
-        # The margins of `CompiledSystem.diode_margins` (minus the violations), affine in X.
+        # The margins of `cosim.engines.events.diode_margins` (minus the violations), affine in X.
         D = -diode_violation(on[:, None], Z[cc.nv + k], V[k])
         d0 = -diode_violation(on, z0[cc.nv + k], v0[k] - cc.e_states[k, 1])
         E = None
@@ -255,12 +263,12 @@ class AveragedModel:
         return PatternState(0.0, Xs, z, v * i, diodes)
 
     def _margins(self, Xs: np.ndarray, cfg, diodes: tuple[bool, ...], t: float) -> np.ndarray:
-        """`CompiledSystem.diode_margins` at the settled state ``Xs``."""
+        """`cosim.engines.events.diode_margins` at the settled state ``Xs``."""
         cc = self.cs.circuit
         z = cfg.G @ Xs + cfg.h
         if cc.time_dependent:
             z = z + cfg.emf_response @ cc.source_emf_at(t)
-        return self.cs.diode_margins(z, cfg, diodes)
+        return diode_margins(self.cs, z, cfg, diodes)
 
     # -- settling ------------------------------------------------------------------------
     def settle(self, X: np.ndarray, gates: dict[str, bool], t: float = 0.0) -> PatternState:
@@ -269,7 +277,7 @@ class AveragedModel:
         First the pattern last found for these gates is checked by its compiled form
         (consistent with its own settled solution: done). Otherwise the search
         alternates settling the currents and making the diodes consistent with them
-        (`CompiledSystem.consistent_diodes`, which holds the inductor currents). That
+        (`cosim.engines.events.consistent_diodes`, which holds the inductor currents). That
         search can cycle: holding a current that the next pattern cannot carry forces an
         avalanche clamp on, whose settled current then forces the first pattern back
         (seen on the pendulum at speed reversal). A repeated pattern is a cycle; the
@@ -291,7 +299,7 @@ class AveragedModel:
             for _ in range(50):
                 cfg = cc.configuration(cs.key(gates, diodes))
                 self._settle_currents(Xs, cfg)
-                new, cfg = cs.consistent_diodes(Xs, gates, diodes, t)
+                new, cfg = consistent_diodes(cs, Xs, gates, diodes, t)
                 if new == diodes:
                     settled = True
                     break
@@ -518,8 +526,7 @@ class _AveragedRun:
         n_pow = cc.nb + len(cs.mech_power_names) + len(cs.couplings)
         self.y = np.concatenate([self.X0[slow], np.zeros(n_pow)])
         self.ta = run.t_span[0]
-        w0 = self.X0[cs.shaft_index]
-        self.mode = 0 if w0 == 0.0 else (1 if w0 > 0 else -1)
+        self.mode = shaft_mode(self.X0[cs.shaft_index])
         self.gate_dir = self.mode or 1  # the direction the gate patterns are averaged for
         #: Output pieces: (times, states, the held form or None, command inputs).
         self.pieces: list[tuple[np.ndarray, np.ndarray, AveragedForm | None, dict]] = []
@@ -566,25 +573,23 @@ class _AveragedRun:
 
     def shaft_events(self) -> list:
         """Terminal events of the shaft: speed reaching zero, or friction overcome."""
-        from cosim.engines.events import A_HYST, W_HYST
-
         if self.mode != 0:
 
             def ev(t, yy, *_args, m=self.mode):
-                # Offset by W_HYST: a shaft that broke away at zero speed starts on
-                # the root, and a step that carries it forward and back again would
+                # `stop_margin` is offset: a shaft that broke away at zero speed starts
+                # on the root, and a step that carries it forward and back again would
                 # otherwise put the root at the segment's start, for ever.
-                return m * yy[self.sslow] + W_HYST
+                return stop_margin(m, yy[self.sslow])
 
             ev.direction = -1
             events = [ev]
         else:
 
             def ev_p(t, yy, inp, uv, _m):
-                return self.accel(t, yy, inp, uv, 1) - A_HYST
+                return breakaway_margins(self.accel(t, yy, inp, uv, 1), 0.0)[0]
 
             def ev_m(t, yy, inp, uv, _m):
-                return self.accel(t, yy, inp, uv, -1) + A_HYST
+                return breakaway_margins(0.0, self.accel(t, yy, inp, uv, -1))[1]
 
             ev_p.direction, ev_m.direction = 1, -1
             events = [ev_p, ev_m]
@@ -619,14 +624,12 @@ class _AveragedRun:
         self, tb: float, te: np.ndarray, inputs: dict, uvec: np.ndarray, tolerances: dict
     ) -> None:
         """Advance from ``ta`` towards ``tb`` under one held set, up to the first event."""
-        from cosim.engines.events import A_HYST
-
         if self.mode == 0:
             # Break away at once if the net torque already overcomes friction.
-            if self.accel(self.ta, self.y, inputs, uvec, 1) > A_HYST:
-                self.mode = self.gate_dir = 1
-            elif self.accel(self.ta, self.y, inputs, uvec, -1) < -A_HYST:
-                self.mode = self.gate_dir = -1
+            a_fwd = self.accel(self.ta, self.y, inputs, uvec, 1)
+            mode = breakaway(a_fwd, self.accel(self.ta, self.y, inputs, uvec, -1))
+            if mode:
+                self.mode = self.gate_dir = mode
         events = self.shaft_events()
         use_hold = self.hold(inputs, uvec)
         if use_hold:

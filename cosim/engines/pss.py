@@ -38,6 +38,7 @@ import numpy as np
 import sympy as sp
 
 from cosim.compiled import CompiledSystem, compile_system
+from cosim.engines.events import consistent_diodes, shaft_mode
 from cosim.errors import ParameterError
 from cosim.inputs import make_schedule
 from cosim.parameters import check_value
@@ -239,10 +240,9 @@ def switched_monodromy(
         flips.setdefault(float(t), []).append(names.index(name))
     T = np.asarray(result.t, dtype=float)
     X = np.column_stack([np.asarray(result[n], dtype=float) for n in cs.state_names])
-    w = X[0, cs.shaft_index]
-    if w == 0.0:
+    direction = shaft_mode(X[0, cs.shaft_index])
+    if direction == 0:
         return None
-    direction = 1 if w > 0 else -1
     pwm = system.pwm
     ivs = {
         g: pwm.on_interval(d) for g, d in system.damper.gate_duties(inputs["u"], direction).items()
@@ -313,7 +313,7 @@ class _Chain:
             d = list(diodes)
             for j in flips.get(ta, []):
                 d[j] = not d[j]
-            diodes, cfg = cs.consistent_diodes(X[ka], gates, tuple(d), ta)
+            diodes, cfg = consistent_diodes(cs, X[ka], gates, tuple(d), ta)
             A, b = cs.full_matrices(cfg, self.uvec, self.direction)
             lv = np.flatnonzero(np.abs(A).max(axis=0) > 0)
             if live is None:
@@ -488,12 +488,9 @@ def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int,
 
 def _check_search(fidelity: str, tolerance: float, max_iterations: int) -> tuple[float, int]:
     """The checked ``(tolerance, max_iterations)``; `ParameterError` names a bad one."""
-    from cosim.simulation import FIDELITIES
+    from cosim.engines.dispatch import check_fidelity
 
-    if fidelity not in FIDELITIES:
-        raise ParameterError(
-            f"fidelity = {fidelity!r} is unknown; accepted: {', '.join(FIDELITIES)}"
-        )
+    check_fidelity(fidelity)
     tolerance = check_value("tolerance", tolerance, 0.0, 1.0, lower_open=True)
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
         raise ParameterError(f"max_iterations = {max_iterations!r}; accepted: an integer >= 0")
@@ -541,7 +538,7 @@ class _Shooting:
 
     def _run(self, xv: np.ndarray, k: int) -> Result:
         """``k`` periods simulated from ``xv``."""
-        from cosim.simulation import simulate
+        from cosim.engines.dispatch import simulate
 
         self.periods += k
         return simulate(
@@ -699,10 +696,10 @@ def averaged_equilibrium(
     x = x.astype(float).copy()
     form = None
     for k in range(max_iterations):
-        w = x[cs.shaft_index]
-        if w == 0.0:
+        mode = shaft_mode(x[cs.shaft_index])
+        if mode == 0:  # held: no moving equilibrium to solve for
             return None
-        held = held_slow_rhs(cs, x, dict(inputs), 1 if w > 0 else -1)
+        held = held_slow_rhs(cs, x, dict(inputs), mode)
         if held is None:
             return None
         L, l0, Q, slow, af = held
@@ -742,10 +739,10 @@ def averaged_monodromy(
     if st.get("diode_events", 1) or st.get("direction_events", 1):
         return None
     x0 = np.array([result[n][0] for n in cs.state_names], dtype=float)
-    w = x0[cs.shaft_index]
-    if w == 0.0:
+    mode = shaft_mode(x0[cs.shaft_index])
+    if mode == 0:
         return None
-    held = held_slow_rhs(cs, x0, dict(inputs), 1 if w > 0 else -1)
+    held = held_slow_rhs(cs, x0, dict(inputs), mode)
     if held is None or np.any(held[2]):
         return None
     L, _, _, slow, _ = held

@@ -11,13 +11,14 @@ else differs, so the two fast fidelities differ only where the physics does.
 from __future__ import annotations
 
 import time as _time
+from typing import Any
 
 import numpy as np
 
 from cosim.engines.averaged import _AveragedRun
-from cosim.engines.cycle import CycleModel, error_estimate
+from cosim.engines.cycle import ERROR_LIMIT, CycleModel, cycle_model
 
-__all__ = ["CycleRun"]
+__all__ = ["CycleRun", "error_estimate", "simulate_cycle"]
 
 #: The within-period swings the frozen periods measured, as output signals.
 _RIPPLES = (("cycle.ripple", "N·m·s"), ("cycle.ripple_rege", "J"))
@@ -153,3 +154,103 @@ class _SlowRhs:
         if self.mode == 0:
             dm[self.shaft_m] = 0.0
         return np.concatenate([dm, col[self.p], mp, self.tpa * im * w])
+
+
+def simulate_cycle(run, *, rtol: float = 1e-6, atol: float = 1e-9, n_samples: int = 400):
+    """Integrate the slow states with the switched circuit's exact cycle averages.
+
+    Parameters
+    ----------
+    run : Run
+        System, schedule, ``t_span`` [s] and initial state (`cosim.engines.run.make_run`);
+        the fast (inductor) states start at their cycle averages whatever ``run.x0`` says.
+    rtol, atol : float
+        Tolerances of the slow integrator (DOP853).
+    n_samples : int
+        Output samples over ``t_span``.
+
+    Returns
+    -------
+    Result
+        ``fidelity == "cycle"``; ``stats`` has ``error_estimate`` [1] and its parts
+        (`error_estimate`), ``trusted`` (estimate <= `ERROR_LIMIT`) and the tables' sizes.
+    """
+    t_wall = _time.perf_counter()
+    model = cycle_model(run.system)
+    b0, bt0 = model.builds, model.build_time
+    if not model.tables:
+        _reach(model, run)
+    cr = CycleRun(run, model)
+    cr.integrate(dict(rtol=rtol, atol=atol, max_step=np.inf), n_samples)
+    result = cr.result(t_wall)
+    result.stats["table_runs"] = model.builds - b0
+    result.stats["table_time"] = model.build_time - bt0
+    return result
+
+
+def _reach(model: CycleModel, run) -> None:
+    """Load or build the tables a run will read, over the speeds the averaged model
+    reaches on the same run (a cheap forecast; a table that falls short is extended)."""
+    from cosim.engines.averaged import simulate_averaged
+
+    cs = model.cs
+    w0 = float(run.x0[cs.shaft_index])
+    try:
+        w = np.asarray(simulate_averaged(run)[cs.state_names[cs.shaft_index]], dtype=float)
+    except Exception:  # noqa: BLE001 - only a forecast: the run extends what it needs
+        w = np.array([w0])
+    for sign in (1, -1):
+        reach = float(np.max(sign * np.append(w, w0), initial=0.0))
+        if reach > 0.0 or (sign > 0 and w0 == 0.0):
+            model.table(sign, reach)
+
+
+def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[str, Any]:
+    """Estimated relative error of a cycle run against the switched model [1].
+
+    The sum of three parts, each a relative error the frozen, settled circuit of the
+    cycle model leaves out:
+
+    - ``table``: the interpolation error of the tables read (`CycleTable.error`);
+    - ``ripple``: half the speed ripple over a PWM period relative to the speed,
+      ``ΔΩ / (2|ω|)`` with ``ΔΩ = ∫(τ − τ̄)dt / J`` from the frozen period's torque (the
+      largest over the run, speeds floored at a tenth of the run's largest): how far the
+      switched trajectory departs from the cycle model's within a period;
+    - ``lag``: the circuit does not follow the slow state and the command at once but
+      within its slowest fast time constant ``τ_c``: ``τ_c`` times the total variation
+      of the motors' shaft power (command steps, and the start from ``x0``'s currents,
+      included) over the run's energy ``∫|P| dt``;
+    - ``phase``: energies read at an instant inside a PWM period depart from the mean
+      rate's by up to the period's swing of ``∫(p_rege − p̄_rege) dt``; at the run's end,
+      over the energy regenerated.
+    """
+    cs = model.cs
+    w = np.asarray(result[cs.state_names[cs.shaft_index]], dtype=float)
+    t = np.asarray(result.t, dtype=float)
+    if len(t) < 2:
+        return {"error_estimate": 0.0, "error_parts": {}, "trusted": True}
+    floor = max(0.1 * float(np.max(np.abs(w))), 1e-9)
+    ripple = np.asarray(result["cycle.ripple"], dtype=float) / cs.inertia
+    r_part = float(np.max(0.5 * ripple / np.maximum(np.abs(w), floor)))
+    tau_c = model.fast_time_constant()
+    P = np.abs(sum(result[f"{c.name}.torque"] for c in cs.couplings) * w)
+    energy = float(np.trapezoid(P, t))
+    # The start: the switched run begins with x0's currents, the cycle model settled.
+    X_first = np.array([result[n][0] for n in cs.state_names])
+    p0 = abs(sum(c.torque_per_amp * (X_first - x0)[c.state_index] for c in cs.couplings) * w[0])
+    variation = float(np.sum(np.abs(np.diff(P)))) + p0
+    lag = tau_c * variation / energy if energy > 0 else 0.0
+    # Energies read at an instant inside a period: the within-period swing of the
+    # regenerated energy about its mean rate, at the end, over what was regenerated.
+    e_rege = abs(float(result.ledger.E_rege))
+    swing = float(np.asarray(result["cycle.ripple_rege"])[-1])
+    phase = swing / e_rege if e_rege > 0 else 0.0
+    tables = [tab.error for tab in model.tables.values()]
+    parts = {
+        "table": max(tables) if tables else 0.0,
+        "ripple": r_part,
+        "lag": float(lag),
+        "phase": phase,
+    }
+    total = float(sum(parts.values()))
+    return {"error_estimate": total, "error_parts": parts, "trusted": total <= ERROR_LIMIT}

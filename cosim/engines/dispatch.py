@@ -94,7 +94,7 @@ def simulate(
         kw = {} if max_step is None else {"max_step": run.max_step}
         return simulate_averaged(run, rtol=rtol or 1e-9, atol=atol or 1e-12, **kw)
     if fidelity == "cycle":
-        from cosim.engines.cycle import simulate_cycle
+        from cosim.engines.cycle_run import simulate_cycle
 
         if run.t_eval is not None:
             raise ParameterError("t_eval is not available for fidelity = 'cycle' yet")

@@ -7,7 +7,14 @@ can print it as is and exit with status 2.
 
 from __future__ import annotations
 
-__all__ = ["CosimError", "ParameterError", "CircuitError", "ChatteringError", "ModelFileError"]
+__all__ = [
+    "CosimError",
+    "ParameterError",
+    "UnitError",
+    "CircuitError",
+    "ChatteringError",
+    "ModelFileError",
+]
 
 
 class CosimError(Exception):
@@ -16,6 +23,11 @@ class CosimError(Exception):
 
 class ParameterError(CosimError, ValueError):
     """A parameter, input or option has a bad value (sign, range, NaN, unknown name)."""
+
+
+class UnitError(ParameterError):
+    """A unit is unknown, has an offset, or is of another dimension than the quantity it
+    sets (see `cosim.units`)."""
 
 
 class CircuitError(CosimError, ValueError):

@@ -44,7 +44,6 @@ import numpy as np
 from cosim.errors import ParameterError
 
 __all__ = [
-    "UNITS",
     "Sensor",
     "Measured",
     "Experiment",
@@ -57,39 +56,23 @@ __all__ = [
 
 EXPERIMENT_FILE = "experiment.toml"
 
-#: Accepted units: name -> (SI unit, factor to SI).
-UNITS: dict[str, tuple[str, float]] = {
-    "rad": ("rad", 1.0),
-    "deg": ("rad", math.pi / 180.0),
-    "rad/s": ("rad/s", 1.0),
-    "deg/s": ("rad/s", math.pi / 180.0),
-    "rpm": ("rad/s", 2.0 * math.pi / 60.0),
-    "A": ("A", 1.0),
-    "mA": ("A", 1e-3),
-    "uA": ("A", 1e-6),
-    "µA": ("A", 1e-6),
-    "V": ("V", 1.0),
-    "mV": ("V", 1e-3),
-    "N·m": ("N·m", 1.0),
-    "N*m": ("N·m", 1.0),
-    "Nm": ("N·m", 1.0),
-    "mN·m": ("N·m", 1e-3),
-    "mNm": ("N·m", 1e-3),
-    "W": ("W", 1.0),
-    "mW": ("W", 1e-3),
-    "s": ("s", 1.0),
-    "ms": ("s", 1e-3),
-    "1": ("1", 1.0),
-}
 #: Sensor fields that may be ``"fit"``, with the bounds of a fit [SI].
 FITTABLE = {"bias": (-math.inf, math.inf), "gain": (0.0, math.inf), "saturation": (0.0, math.inf)}
 FIT = "fit"
 
 
 def _unit(unit: object, where: str) -> tuple[str, float]:
-    if unit not in UNITS:
-        raise ParameterError(f"{where}: unit {unit!r} is unknown; accepted: {', '.join(UNITS)}")
-    return UNITS[unit]  # type: ignore[index]
+    """A column's unit -> (its SI unit, factor to SI), by `cosim.units` (pint): any unit
+    pint knows (``mA``, ``deg``, ``rpm``, ``mN·m``, ``kohm``); radians are dimensionless."""
+    from cosim.units import factor_to, si_unit
+
+    if not isinstance(unit, str):
+        raise ParameterError(f"{where}: unit {unit!r} must be text")
+    try:
+        si = si_unit(unit)
+        return si, factor_to(unit, si, where)
+    except ParameterError as exc:
+        raise type(exc)(f"{where}: {exc}") from None
 
 
 @dataclass(frozen=True)

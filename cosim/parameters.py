@@ -140,7 +140,16 @@ class Parameter:
         object.__setattr__(self, "value", self.check(self.value))
 
     def check(self, value: object) -> float:
-        """Validate a candidate value for this parameter and return it as float."""
+        """Validate a candidate value for this parameter and return it as float [SI].
+
+        ``value`` may carry a unit: a text such as ``"0.5 mH"`` or an `SIValue`
+        (`cosim.units.parse_value`); it is converted to `unit`, and a unit of another
+        dimension is refused naming the parameter. A plain number is in `unit`.
+        """
+        if isinstance(value, str) or hasattr(value, "given"):
+            from cosim.units import to_unit
+
+            value = to_unit(value, self.unit, self.name)
         return check_value(
             self.name,
             value,

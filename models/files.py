@@ -45,10 +45,18 @@ from cosim.models import components, dampers
 
 from cosim.circuit import Circuit, Element
 from cosim.control import PWM, ControlMap
-from cosim.errors import CosimError, ModelFileError
+from cosim.errors import CosimError, ModelFileError, ParameterError, UnitError
 from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
 from cosim.system import Damper, System
+from cosim.units import (
+    dimension_text,
+    expression_unit,
+    factor_to,
+    parse_unit,
+    si_unit,
+    to_unit,
+)
 
 __all__ = [
     "load",
@@ -265,6 +273,8 @@ _RATING_FIELDS = (
     "saturation_current",  # optional conduction limit [A] (gate drive), see `Mosfet`
     "saturation_resistance",  # its output resistance [Ω]
 )
+#: SI unit of each rating field (`MosfetRatings`).
+_RATING_UNITS = dict(zip(_RATING_FIELDS, ("Ω", "V", "V", "Ω", "Ω", "Ω", "A", "Ω"), strict=True))
 
 #: Element type -> (class, node names, numeric fields, text fields). Numeric fields take a
 #: number or an expression of the parameters; ``ratings`` names a MOSFET type.
@@ -352,8 +362,10 @@ def loads(
 def declared_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
     """The parameters a model file declares: name -> value, unit, range, source, description.
 
-    ``range`` is the text of the admissible interval (``"[0, inf]"``); values of
-    expressions are evaluated [their units].
+    ``value`` is in SI and ``unit`` is its SI unit (a value given as ``0.5 mH`` is 0.0005
+    H); ``given`` is the value as the file writes it (``"0.5 mH"``) where its unit is not
+    SI, else ``""``. ``range`` is the text of the admissible interval (``"[0, inf]"``) [SI];
+    values of expressions are evaluated.
     """
     loader = _Loader(_parse(_read(path), str(path)), str(path))
     section = loader.data.get("parameters", {})
@@ -367,6 +379,8 @@ def declared_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
             ).range_text,
             "source": info["source"],
             "description": info["description"],
+            # As written in the file, when that is not SI: "0.5 mH".
+            "given": _as_given(loader.values[name], info),
         }
         for name, info in loader.params.items()
     }
@@ -522,29 +536,97 @@ class _Loader:
             if not isinstance(spec, dict):
                 spec = {"value": spec}
             self.table(spec, field, ("value", "unit", "source", "range", "description"), ("value",))
-            value = self.overrides.get(pname, self.number(spec["value"], f"{field}.value"))
+            given, si, factor = self.declared_unit(spec, field)
+            value = self.number(spec["value"], f"{field}.value")
+            if _is_number(spec["value"]):
+                value *= factor
+            else:
+                self.expression_in_si(spec["value"], f"{field}.value", given, si, factor)
+            if pname in self.overrides:
+                value = self.units(to_unit, self.overrides[pname], si, pname, field=field)
             lower, upper = -math.inf, math.inf
             if "range" in spec:
                 rng = spec["range"]
                 if not isinstance(rng, list) or len(rng) != 2:
                     raise self.err(f"{field}.range", f"{rng!r} must be [lower, upper]")
+                # The range is in the parameter's unit, like its value.
                 lower, upper = (
-                    _bound(self, rng[0], f"{field}.range"),
-                    _bound(self, rng[1], f"{field}.range"),
+                    _bound(self, rng[0], f"{field}.range") * factor,
+                    _bound(self, rng[1], f"{field}.range") * factor,
                 )
-            unit = self.text(spec.get("unit", "1"), f"{field}.unit")
             try:
-                Parameter(pname, value, unit, lower=lower, upper=upper)
+                Parameter(pname, value, si, lower=lower, upper=upper)
             except CosimError as exc:
                 raise self.err(field, str(exc)) from None
             self.values[pname] = float(value)
             self.params[pname] = {
-                "unit": unit,
+                "unit": si,
+                "given": given,
+                "factor": factor,
                 "source": self.text(spec.get("source", ""), f"{field}.source"),
                 "description": self.text(spec.get("description", ""), f"{field}.description"),
                 "lower": lower,
                 "upper": upper,
             }
+
+    # -- units (cosim.units has the rules) --------------------------------------------------
+    def units(self, fn: Callable[..., Any], *args: Any, field: str) -> Any:
+        """``fn(*args)`` of `cosim.units`, its error prefixed with the file and field."""
+        try:
+            return fn(*args)
+        except ParameterError as exc:
+            raise UnitError(f"{self.src}: {field}: {exc}") from None
+
+    def declared_unit(self, spec: dict, field: str) -> tuple[str, str, float]:
+        """A parameter's unit as written (``""``: none), its SI unit and the factor to it.
+
+        Without ``unit`` the value is SI and dimensionless as far as the file says (the
+        rule of `cosim.units`): it is checked against no field.
+        """
+        if "unit" not in spec:
+            return "", "1", 1.0
+        given = self.text(spec["unit"], f"{field}.unit")
+        si = self.units(si_unit, given, field=f"{field}.unit")
+        return given, si, self.units(factor_to, given, si, field, field=f"{field}.unit")
+
+    def expression_in_si(self, obj: Any, field: str, given: str, si: str, factor: float) -> None:
+        """An expression's value is computed from SI values: its unit must be SI, of the
+        dimension the expression has."""
+        if factor != 1.0:
+            raise UnitError(
+                f"{self.src}: {field}: an expression is evaluated in SI; write unit = "
+                f"{si!r} instead of {given!r}"
+            )
+        if given:
+            self.check_unit(obj, field, si)
+
+    def unit_of(self, obj: Any, field: str) -> Any:
+        """The pint unit of a numeric field from its parameters' units; None if unknown
+        (a number, or a parameter declared without a unit)."""
+        if not isinstance(obj, str) or _is_number(obj):
+            return None
+        symbols = {k: sp.Symbol(k) for k in self.values}
+        expr = parse_expression(obj, symbols, where=self.where(field))
+        if not expr.free_symbols:
+            return None  # numbers only: SI, as a plain number
+        declared = {symbols[k]: p["unit"] for k, p in self.params.items() if p["given"]}
+        return self.units(expression_unit, expr, declared, field=field)
+
+    def check_unit(self, obj: Any, field: str, unit: str) -> None:
+        """Refuse a field whose parameters' units give another dimension than ``unit``."""
+        got = self.unit_of(obj, field)
+        if got is None or got.dimensionality == parse_unit(unit).dimensionality:
+            return
+        name = obj.strip()
+        what = (
+            f"parameter {name} is in {self.params[name]['given']!r}"
+            if name in self.params
+            else f"{name!r} is in {got:~P}"
+        )
+        raise UnitError(
+            f"{self.src}: {field}: {what}, of the wrong dimension: expected {unit} "
+            f"({dimension_text(unit)})"
+        )
 
     def ratings(self, section: Any) -> dict[str, components.MosfetRatings]:
         out = dict(_PRESETS)
@@ -554,6 +636,8 @@ class _Loader:
             self.ident(rname, field)
             self.table(spec, field, (*_RATING_FIELDS, "source"), _RATING_FIELDS[:4])
             kw = {k: self.number(spec[k], f"{field}.{k}") for k in _RATING_FIELDS if k in spec}
+            for k in kw:
+                self.check_unit(spec[k], f"{field}.{k}", _RATING_UNITS[k])
             for k, v in kw.items():
                 if v <= 0 and k != "body_diode_voltage":
                     raise self.err(f"{field}.{k}", f"{v:g} is out of range; accepted: (0, inf)")
@@ -661,11 +745,17 @@ class _Loader:
         if any(a is None for a in args):
             raise self.err(field, f"a {kind} needs its {numeric[0]}")
         try:
-            return cls(*args, **kw)
+            element = cls(*args, **kw)
         except TypeError as exc:
             raise self.err(field, f"incomplete {kind}: {exc}") from None
         except CosimError as exc:
             raise self.err(field, str(exc)) from None
+        # Each field is one of the element's parameters, whose unit the element declares.
+        declared = getattr(element, "_params", {})
+        for k in numeric:
+            if k in spec and k in declared:
+                self.check_unit(spec[k], f"{field}.{k}", declared[k].unit)
+        return element
 
     def _sources(self, spec: dict, numeric: tuple[str, ...]) -> str:
         # An element without its own `source` cites its parameters' sources.
@@ -954,6 +1044,8 @@ class _Loader:
         bits = section.get("resolution_bits")
         if bits is not None and (isinstance(bits, bool) or not isinstance(bits, int)):
             raise self.err(f"{f}.resolution_bits", f"{bits!r} must be an integer")
+        self.check_unit(section["frequency"], f"{f}.frequency", "Hz")
+        self.check_unit(section.get("dead_time", 0.0), f"{f}.dead_time", "s")
         try:
             return PWM(
                 float(self.number(section["frequency"], f"{f}.frequency")),
@@ -993,6 +1085,25 @@ class _Loader:
 
 
 _TAU = sp.Symbol(TAU_DAMPER, real=True)
+
+
+def _as_given(value: float, info: Mapping[str, Any]) -> str:
+    if not info["given"] or info["factor"] == 1.0:
+        return ""
+    return f"{value / info['factor']:.12g} {info['given']}"
+
+
+def _is_number(obj: Any) -> bool:
+    """A TOML number or a text that is only a number (``"0.5"``): given in the unit."""
+    if isinstance(obj, bool):
+        return False
+    if isinstance(obj, int | float):
+        return True
+    try:
+        float(obj)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _bound(loader: _Loader, obj: Any, field: str) -> float:

@@ -88,9 +88,10 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
             arg(
                 "--param",
                 action="append",
-                metavar="NAME=VALUE",
-                help="set a parameter [its unit, SI]: a full name (`cosim models`) or a name "
-                "the model file declares (`cosim models FILE`); repeatable",
+                metavar="NAME=VALUE[unit]",
+                help="set a parameter: a full name (`cosim models`) or a name the model file "
+                "declares (`cosim models FILE`); a unit converts (0.5mH, 2kΩ), a bare number "
+                "is SI; repeatable",
             ),
         ),
         "workers": (arg("--workers", type=int, default=None, help="local worker processes"),),
@@ -207,16 +208,25 @@ def check_workers(args: argparse.Namespace) -> None:
 
 
 def parse_params(items: list[str] | None, option: str = "--param") -> dict[str, float]:
-    """``["NAME=VALUE", ...]`` -> ``{NAME: VALUE}`` [SI]; one error line for a bad item."""
+    """``["NAME=VALUE[unit]", ...]`` -> ``{NAME: value [SI]}``; one error line for a bad item.
+
+    A value may carry a unit (``damper.inductance=0.5mH``, ``R_l=2kΩ``): it is converted
+    to SI here (an `cosim.units.SIValue`, which remembers the unit) and checked against
+    the parameter's dimension where the parameter is known
+    (`cosim.parameters.Parameter.check`). A number without a unit is SI. ``option`` is the
+    flag named in errors (``--init`` for initial states).
+    """
+    from cosim.units import parse_value
+
     out: dict[str, float] = {}
     for item in items or []:
         if "=" not in item:
             raise ParameterError(f"{option} {item!r} must be NAME=VALUE")
-        name, value = item.split("=", 1)
+        name, value = (s.strip() for s in item.split("=", 1))
         try:
-            out[name.strip()] = float(value)
+            out[name] = float(value)  # the common case, without importing pint
         except ValueError:
-            raise ParameterError(f"{option} {name} = {value!r} is not a number") from None
+            out[name] = parse_value(value, f"{option} {name}")
     return out
 
 

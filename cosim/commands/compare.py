@@ -62,7 +62,7 @@ def run(args) -> dict[str, Any]:
 
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
-    init = parse_params(args.init) if args.init else None
+    init = parse_params(args.init, "--init") if args.init else None
     system = system_from_args(args, params)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:

@@ -50,7 +50,8 @@ def describe(system) -> dict[str, Any]:
 def _print_parameters(params: dict[str, dict[str, Any]], indent: str = "  ") -> None:
     for name, p in params.items():
         unit = "" if p["unit"] in ("", "1") else f" {p['unit']}"
-        print(f"{indent}{name} = {p['value']:g}{unit}  range {p['range']}  ({p['source']})")
+        given = f" (given as {p['given']})" if p.get("given") else ""
+        print(f"{indent}{name} = {p['value']:g}{unit}{given}  range {p['range']}  ({p['source']})")
 
 
 def run(args) -> dict[str, Any]:

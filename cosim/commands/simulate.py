@@ -58,9 +58,7 @@ def register(subparsers) -> None:
             shared("u", default=0.5),
             shared("t-end", default=0.5),
             shared("f-pwm", help="PWM frequency [Hz] (default: the system's)"),
-            shared(
-                "param", help="set a parameter [SI]: a full name or a name the model file declares"
-            ),
+            "param",
             arg("--out", default=None, help="folder for CSV, .mat and figure"),
             shared("json", help="print one JSON object"),
             "gate-logic",

@@ -96,12 +96,40 @@ def test_bad_files_give_one_line_naming_file_column_row(tmp_path, record, comman
 
 def test_unknown_unit_and_missing_folder(tmp_path):
     folder = write(tmp_path / "e")
-    text = (folder / "experiment.toml").read_text().replace('unit = "mA"', 'unit = "furlong"')
+    text = (folder / "experiment.toml").read_text().replace('unit = "mA"', 'unit = "blorp"')
     (folder / "experiment.toml").write_text(text)
-    with pytest.raises(ParameterError, match="unit 'furlong' is unknown"):
+    with pytest.raises(ParameterError, match="unit 'blorp' is unknown"):
         load(folder)
     with pytest.raises(ParameterError, match="not found"):
         load(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize(
+    ("unit", "si", "factor"),
+    [("kA", "A", 1e3), ("µA", "A", 1e-6), ("mN·m", "N·m", 1e-3), ("kohm", "Ω", 1e3)],
+)
+def test_any_unit_pint_knows_is_converted_not_only_a_table(tmp_path, unit, si, factor):
+    # The readings are 2.0 in the column's unit; the bias 1.1 too.
+    folder = write(tmp_path / "e")
+    text = (folder / "experiment.toml").read_text().replace('unit = "mA"', f'unit = "{unit}"')
+    (folder / "experiment.toml").write_text(text)
+    m = load(folder).experiments[0].measured["load.i"]
+    assert m.unit == si
+    assert m.y[0] == pytest.approx(2.0 * factor) and m.sensor.bias == pytest.approx(1.1 * factor)
+
+
+def test_input_columns_convert_rpm_and_a_measured_unit_of_another_dimension_is_refused(tmp_path):
+    from cosim.calibration import check_measured
+
+    folder = write(tmp_path / "e")
+    text = (folder / "experiment.toml").read_text()
+    text = text.replace('unit = "deg"', 'unit = "rpm"').replace('unit = "mA"', 'unit = "furlong"')
+    (folder / "experiment.toml").write_text(text)
+    exp = load(folder).experiments[0]
+    assert exp.inputs["u1"][1] == pytest.approx(30 * 2 * math.pi / 60)
+    assert exp.measured["load.i"].unit == "m"  # a length: read, then refused against the model
+    with pytest.raises(ParameterError, match="load.i is in m, the model's signal in A"):
+        check_measured(exp, {"link.q": "rad", "load.i": "A"})
 
 
 def test_sensor_is_gain_bias_then_clip_and_fit_fields_come_from_values():

@@ -11,7 +11,7 @@ from cosim.models import get_system, load, paper
 from cosim.models.files import FUNCTIONS, MAX_DEPTH, loads, parse_expression
 
 from cosim.cli import main
-from cosim.errors import ModelFileError, ParameterError
+from cosim.errors import ModelFileError, ParameterError, UnitError
 from cosim.simulation import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "models" / "examples"
@@ -244,3 +244,101 @@ def test_bad_model_file_gets_one_clear_line(edit, needle):
     msg = str(info.value)
     assert msg.startswith("mine.toml: ") and "\n" not in msg
     assert needle in msg
+
+
+# -- units are units (converted by pint), not labels ---------------------------------------
+RIG_TEXT = RIG.read_text(encoding="utf-8")
+L_M = 'L_m = { value = 1.37e-3, unit = "H"'
+R_L = 'R_l = { value = 25.0, unit = "Ω", range = [0.0, inf]'
+
+
+def _rig_with(old: str, new: str):
+    assert old in RIG_TEXT
+    return loads(RIG_TEXT.replace(old, new, 1), source="mine.toml")
+
+
+def test_a_value_in_millihenry_is_converted_to_henry():
+    rig, milli = load(RIG), _rig_with(L_M, 'L_m = { value = 1.37, unit = "mH"')
+    for name, p in rig.parameters.items():
+        assert milli.parameters[name].value == pytest.approx(p.value, rel=1e-12), name
+        assert milli.parameters[name].unit == p.unit, name
+    assert milli.parameters["damper.inductance"].value == pytest.approx(1.37e-3, rel=1e-12)
+
+
+@pytest.mark.parametrize("unit", ["kΩ", "kohm", "kOhm"])
+def test_kilo_ohm_on_a_resistance_is_accepted_with_its_range_in_the_same_unit(unit):
+    s = _rig_with(R_L, f'R_l = {{ value = 0.025, unit = "{unit}", range = [0.0, 1]')
+    assert s.parameters["load.resistance"].value == pytest.approx(25.0, rel=1e-12)
+    # 25 Ω against an upper bound of 0.02 kΩ = 20 Ω: the range is in the value's unit.
+    with pytest.raises(ModelFileError, match="out of range; accepted: \\[0, 20\\] Ω"):
+        _rig_with(R_L, f'R_l = {{ value = 0.025, unit = "{unit}", range = [0.0, 0.02]')
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        (R_L, 'R_l = { value = 25.0, unit = "V", range = [0.0, inf]', "parameter R_l is in 'V'"),
+        (R_L, 'R_l = { value = 25.0, unit = "mH", range = [0.0, inf]', "parameter R_l is in 'mH'"),
+        (L_M, 'L_m = { value = 1.37e-3, unit = "Ω"', "parameter L_m is in 'Ω'"),
+    ],
+)
+def test_a_unit_of_the_wrong_dimension_is_refused_naming_parameter_unit_and_dimension(
+    old, new, needle
+):
+    with pytest.raises(UnitError) as info:
+        _rig_with(old, new)
+    msg = str(info.value)
+    assert isinstance(info.value, ParameterError) and "\n" not in msg
+    assert msg.startswith("mine.toml: circuit.elements[") and needle in msg
+    expected = "Ω" if old == R_L else "H"
+    assert f"wrong dimension: expected {expected} ([mass]" in msg
+
+
+def test_an_unknown_unit_and_an_expression_in_a_scaled_unit_are_refused():
+    with pytest.raises(UnitError, match="parameters.L_m.unit: unit 'mQ' is unknown"):
+        _rig_with(L_M, 'L_m = { value = 1.37, unit = "mQ"')
+    tau = 'tau_c = { value = "k_m * I_0", unit = "N·m"'
+    with pytest.raises(UnitError, match="evaluated in SI; write unit = 'N·m' instead of 'mN·m'"):
+        _rig_with(tau, 'tau_c = { value = "k_m * I_0", unit = "mN·m"')
+    # The expression's own dimension (N·m/A times A) must be the declared one.
+    with pytest.raises(UnitError, match="wrong dimension: expected A"):
+        _rig_with(tau, 'tau_c = { value = "k_m * I_0", unit = "A"')
+
+
+def test_a_value_without_unit_is_si_of_the_field_it_sets():
+    # The documented rule (cosim.units): no unit, SI; never a dimension check it cannot do.
+    s = _rig_with(L_M, "L_m = { value = 1.37e-3")
+    assert s.parameters["damper.inductance"].value == 1.37e-3
+
+
+def test_cosim_models_prints_si_values_beside_what_the_file_wrote(tmp_path, capsys):
+    path = tmp_path / "milli.toml"
+    path.write_text(RIG_TEXT.replace(L_M, 'L_m = { value = 1.37, unit = "mH"', 1), "utf-8")
+    assert main(["models", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    declared, built = out["declared"]["L_m"], out["parameters"]["damper.inductance"]
+    assert (declared["value"], declared["unit"]) == (built["value"], built["unit"])
+    assert declared["given"] == "1.37 mH"
+    assert main(["models", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "L_m = 0.00137 H (given as 1.37 mH)" in text
+    assert "damper.inductance = 0.00137 H" in text
+
+
+def test_param_on_the_command_line_takes_a_unit(tmp_path, capsys):
+    from cosim.commands.common import build_system, parse_params
+
+    params = parse_params(["L_m=2mH", "load.resistance=0.03 kΩ", "damper.gear_ratio=10"])
+    s = build_system(str(RIG), params)
+    assert s.parameters["damper.inductance"].value == pytest.approx(2e-3, rel=1e-12)
+    assert s.parameters["load.resistance"].value == pytest.approx(30.0, rel=1e-12)
+    assert s.parameters["damper.gear_ratio"].value == 10.0
+    for bad, needle in [
+        ("damper.inductance=2V", "damper.inductance: unit 'V' has the wrong dimension: expected H"),
+        ("L_m=2 V", "L_m: unit 'V' has the wrong dimension: expected H"),
+        ("R_l=3 blorp", "--param R_l: unit 'blorp' is unknown"),
+    ]:
+        assert main(["simulate", str(RIG), "--param", bad, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1, err
+        assert not (tmp_path / "o").exists()

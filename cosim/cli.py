@@ -15,6 +15,7 @@ import pkgutil
 import sys
 from functools import partial
 
+import cosim
 import cosim.commands
 from cosim.commands.common import HelpFormatter, finite
 from cosim.errors import CosimError
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim", description=__doc__.splitlines()[0], formatter_class=HelpFormatter
     )
+    p.add_argument("--version", action="version", version=f"cosim {cosim.__version__}")
     sub = p.add_subparsers(
         dest="command",
         required=True,

@@ -5,17 +5,26 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_file, options_of, shared
+from cosim.commands.common import (
+    add_command,
+    arg,
+    check_output_file,
+    names,
+    options_of,
+    several,
+    shared,
+)
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
     """Add the ``calibrate`` parser."""
-    fit = arg(
+    fit = several(
         "--fit",
+        kind="names",
         required=True,
-        metavar="NAME[,NAME...]",
+        metavar="NAME",
         help="parameters to fit (system parameters, or sensor.<signal>.<field>)",
     )
     holdout = arg(
@@ -42,13 +51,11 @@ def run(args) -> dict[str, Any]:
     from cosim.calibration import calibrate
     from cosim.experiments import load
 
-    names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    fit = names(args.fit, "--fit")
     data = load(args.dataset)
     target = Path(args.model_file) if args.model_file else data.path / "fitted.toml"
     check_output_file(target, "--model-file")
-    cal = calibrate(
-        data, names, model_file=target, **options_of(args, "holdout", "seed", "fidelity")
-    )
+    cal = calibrate(data, fit, model_file=target, **options_of(args, "holdout", "seed", "fidelity"))
     out = cal.to_dict()
     if not args.json:
         for n, f in out["fitted"].items():

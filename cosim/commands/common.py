@@ -25,9 +25,15 @@ __all__ = [
     "HelpFormatter",
     "Argument",
     "arg",
+    "several",
+    "SeveralValues",
+    "LIST_RULE",
+    "numbers",
+    "names",
     "shared",
     "add_command",
     "parse_params",
+    "initial_state",
     "build_system",
     "system_from_args",
     "check_workers",
@@ -72,6 +78,80 @@ def arg(*flags: str, **options: Any) -> Argument:
     return flags, options
 
 
+#: The one rule of every flag that takes several values, as ``--help`` states it.
+LIST_RULE = "several values: comma- or space-separated, or the flag repeated"
+
+
+class SeveralValues(argparse.Action):
+    """The action of every flag that takes several values (`several`).
+
+    ``--f-pwm 490.2,20000``, ``--f-pwm 490.2 20000`` and ``--f-pwm 490.2 --f-pwm 20000``
+    give the same list of words; the first use replaces the default (argparse's own
+    ``extend`` would add to it). `numbers` and `names` split the words at commas.
+    """
+
+    def __init__(self, option_strings, dest, *, kind: str = "numbers", **kw: Any) -> None:
+        if kind not in ("numbers", "names", "pairs"):
+            raise ValueError(f"kind {kind!r}; accepted: numbers, names, pairs")
+        self.kind = kind
+        super().__init__(option_strings, dest, nargs="+", **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        current = getattr(namespace, self.dest, None)
+        if current is None or current is self.default:
+            current = []
+        setattr(namespace, self.dest, [*current, *values])
+
+
+def several(*flags: str, kind: str = "numbers", **options: Any) -> Argument:
+    """A flag that takes several values, by the one rule `LIST_RULE` (`SeveralValues`).
+
+    Parameters
+    ----------
+    *flags : str
+        The flag (``"--f-pwm"``).
+    kind : {"numbers", "names", "pairs"}
+        ``numbers``: each word a `cosim.studies.grid` axis (``490.2``, ``490.2,20000``,
+        ``100:100000:log:7``), read by `numbers`; ``names``: words split at commas, read
+        by `names`; ``pairs``: ``NAME=VALUE`` words, separated by spaces or the flag
+        repeated, never split at commas (a value may be an axis of its own).
+    **options
+        As ``add_argument`` takes them (``default``, ``metavar``, ``help``); the help
+        gains the rule.
+    """
+    rule = LIST_RULE if kind != "pairs" else "several: space-separated, or the flag repeated"
+    text = options.pop("help", "")
+    options["help"] = f"{text}; {rule}" if text else rule
+    return flags, {"action": SeveralValues, "kind": kind, **options}
+
+
+def _words(given: str | Sequence[str] | None) -> list[str]:
+    # "490.2, 20000" reaches us as "490.2," and "20000": a comma at a word's end joins.
+    if given is None:
+        return []
+    words = [given] if isinstance(given, str) else [str(w) for w in given]
+    return [w.strip().strip(",") for w in words if w.strip().strip(",")]
+
+
+def numbers(given: str | Sequence[str] | None, option: str) -> list[float] | None:
+    """The numbers of a `several` flag: each word an axis of `cosim.studies.grid`
+    (``V``, ``V1,V2``, ``START:STOP:STEP``, ``START:STOP:lin|log:N``), in order; None if
+    the flag was not given and has no default."""
+    if given is None:
+        return None
+    from cosim.studies.grid import parse_axis
+
+    return [float(v) for word in _words(given) for v in parse_axis(option, word)]
+
+
+def names(given: str | Sequence[str] | None, option: str) -> list[str]:
+    """The names of a `several` flag: the words split at commas, blanks dropped."""
+    out = [n.strip() for word in _words(given) for n in word.split(",") if n.strip()]
+    if given is not None and not out:
+        raise ParameterError(f"{option}: no name given")
+    return out
+
+
 @functools.cache
 def _shared_groups() -> dict[str, tuple[Argument, ...]]:
     """The arguments of several commands, by name (built on first use: GATE_LOGICS)."""
@@ -85,13 +165,22 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
         "u": (arg("--u", type=float, help="damper command in [0, 1] [1]"),),
         "t-end": (arg("--t-end", type=float, help="end time [s]"),),
         "param": (
-            arg(
+            several(
                 "--param",
-                action="append",
+                kind="pairs",
                 metavar="NAME=VALUE[unit]",
                 help="set a parameter: a full name (`cosim models`) or a name the model file "
                 "declares (`cosim models FILE`); a unit converts (0.5mH, 2kΩ), a bare number "
-                "is SI; repeatable",
+                "is SI",
+            ),
+        ),
+        "init": (
+            several(
+                "--init",
+                kind="pairs",
+                metavar="STATE=VALUE[unit]",
+                help="initial state, e.g. shaft.speed=18 or shaft.speed=170rpm (a bare number "
+                "is SI)",
             ),
         ),
         "workers": (arg("--workers", type=int, default=None, help="local worker processes"),),
@@ -119,12 +208,11 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
             default=None,
             help="end of the switched replays [s] (default: the plan's horizon)",
         ),
-        arg(
+        several(
             "--f-pwm",
-            type=float,
-            action="append",
             default=None,
-            help="switched replay PWM frequency [Hz] (repeatable; default 490.2 and 20000)",
+            metavar="HZ",
+            help="switched replay PWM frequencies [Hz] (default 490.2 and 20000)",
         ),
         *groups["gate-logic"],
         arg(
@@ -230,6 +318,26 @@ def parse_params(items: list[str] | None, option: str = "--param") -> dict[str, 
     return out
 
 
+def initial_state(items: list[str] | None, system) -> dict[str, float] | None:
+    """``--init STATE=VALUE[unit] ...`` -> ``{state: value [SI]}`` (None if not given).
+
+    A value with a unit is converted to the state's unit (``shaft.speed=150rpm``) and
+    refused if of another dimension; errors name ``--init``.
+    """
+    from cosim.units import SIValue, to_unit
+
+    init = parse_params(items, "--init")
+    if any(isinstance(v, SIValue) for v in init.values()):
+        from cosim.compiled import compile_system
+
+        compiled = compile_system(system)
+        units = dict(zip(compiled.state_names, compiled.state_units, strict=True))
+        for name, value in init.items():
+            if isinstance(value, SIValue) and name in units:
+                init[name] = to_unit(value, units[name], f"--init {name}")
+    return init or None
+
+
 def build_system(name: str, params: dict[str, float] | None = None, **kw: Any):
     """The system ``name`` (a built-in name or a ``.toml`` model file) with ``params`` set.
 
@@ -272,15 +380,13 @@ def finite(x: Any) -> Any:
     return x
 
 
-def parse_frequencies(text: str, option: str = "--f-pwm") -> list[float]:
-    """``"490.2,20000"`` (or any `cosim.studies.grid` axis form) -> frequencies [Hz].
-
-    Each must lie in the range the device models support (`cosim.control.PWM`).
-    """
+def parse_frequencies(given: str | Sequence[str], option: str = "--f-pwm") -> list[float]:
+    """PWM frequencies [Hz] of a `several` flag (``"490.2,20000"``, ``["490.2", "20000"]``
+    or any `cosim.studies.grid` axis form), each in the range the device models support
+    (`cosim.control.PWM`)."""
     from cosim.control import check_frequency
-    from cosim.studies.grid import parse_axis
 
-    return [check_frequency(f, option) for f in parse_axis(option, text)]
+    return [check_frequency(f, option) for f in numbers(given, option) or []]
 
 
 def with_gate_logic(system, args: argparse.Namespace):

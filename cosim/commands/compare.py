@@ -11,8 +11,10 @@ from cosim.commands.common import (
     arg,
     check_output_dir,
     finite,
+    initial_state,
     parse_frequencies,
     parse_params,
+    several,
     shared,
     system_from_args,
 )
@@ -23,17 +25,8 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     """Add the ``compare`` parser."""
     window = arg("--window", type=float, default=0.2, help="final fraction for averages [1]")
-    own_f_pwm = arg(
-        "--f-pwm",
-        default=None,
-        metavar="HZ[,HZ...]",
-        help="PWM frequencies [Hz] (default: the system's)",
-    )
-    init = arg(
-        "--init",
-        action="append",
-        metavar="STATE=VALUE",
-        help="initial state [SI], e.g. shaft.speed=18 (the same for both runs)",
+    own_f_pwm = several(
+        "--f-pwm", default=None, metavar="HZ", help="PWM frequencies [Hz] (default: the system's)"
     )
     add_command(
         subparsers,
@@ -45,7 +38,7 @@ def register(subparsers) -> None:
             shared("u", default=None, help="damper command in [0, 1] [1] (default: the system's)"),
             shared("t-end", default=0.02),
             "param",
-            init,
+            "init",
             window,
             arg("--out", default=None, help="folder for the figures, CSV and JSON"),
             "json",
@@ -62,8 +55,8 @@ def run(args) -> dict[str, Any]:
 
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
-    init = parse_params(args.init, "--init") if args.init else None
     system = system_from_args(args, params)
+    init = initial_state(args.init, system)
     freqs = parse_frequencies(args.f_pwm) if args.f_pwm else [system.pwm.frequency]
     if args.u is not None:
         check_value("--u", args.u, 0.0, 1.0)

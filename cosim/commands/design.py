@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, shared
+from cosim.commands.common import add_command, arg, numbers, several, shared
 
 __all__ = ["register", "run"]
 
@@ -13,15 +13,15 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     """Add the ``design`` parser."""
     grid = [
-        arg("--gear-ratio", default="10,20,40", help="gear ratios [1] (axis spec)"),
-        arg("--load-resistance", default="10,25,50", help="load resistances [Ω]"),
-        arg("--f-pwm", default="490.2,5000,20000", help="PWM frequencies [Hz]"),
+        several("--gear-ratio", default="10,20,40", help="gear ratios [1]"),
+        several("--load-resistance", default="10,25,50", help="load resistances [Ω]"),
+        several("--f-pwm", default="490.2,5000,20000", help="PWM frequencies [Hz]"),
     ]
-    motor = arg(
+    motor = several(
         "--motor",
-        action="append",
+        kind="pairs",
         metavar="FILE",
-        help="model file whose damper motor is tried too (repeatable; the rig's is always in)",
+        help="model files whose damper motor is tried too (the rig's is always in)",
     )
     damping = arg("--damping", type=float, default=None, help="required damping [N·m·s/rad]")
     out = arg("--out", default="design", help="folder for design.csv, .png, .json, store")
@@ -52,9 +52,9 @@ def run(args) -> dict[str, Any]:
     system = system_from_args(args, {})
     study = design(
         system,
-        gear_ratio=args.gear_ratio,
-        load_resistance=args.load_resistance,
-        f_pwm=args.f_pwm,
+        gear_ratio=numbers(args.gear_ratio, "--gear-ratio"),
+        load_resistance=numbers(args.load_resistance, "--load-resistance"),
+        f_pwm=numbers(args.f_pwm, "--f-pwm"),
         motors=motors,
         d_req=args.damping,
         store=out / "store",

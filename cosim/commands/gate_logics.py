@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_dir, parse_frequencies
+from cosim.commands.common import (
+    add_command,
+    arg,
+    check_output_dir,
+    parse_frequencies,
+    several,
+)
 
 __all__ = ["register", "run"]
 
@@ -16,7 +22,7 @@ def register(subparsers) -> None:
         "gate-logics",
         run,
         [
-            arg("--f-pwm", default="490.2,20000", metavar="HZ[,HZ...]", help="[Hz]"),
+            several("--f-pwm", default="490.2,20000", metavar="HZ", help="[Hz]"),
             arg("--no-replays", action="store_true", help="the rig experiment only"),
             arg("--no-maccepa", action="store_true", help="replay the pendulum's plans only"),
             arg("--out", default="gate_logics", help="folder for the tables and figures"),

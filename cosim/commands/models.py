@@ -1,4 +1,5 @@
-"""``cosim models [FILE]``: the built-in systems, or one model file, with their parameters."""
+"""``cosim models [SYSTEM]``: the built-in systems, or one system or model file, with its
+parameters."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ def register(subparsers) -> None:
         "file",
         nargs="?",
         default=None,
-        help="a model file (.toml): list the parameters it declares (names for --param)",
+        metavar="SYSTEM",
+        help="a system name (as `cosim simulate` takes it) or a model file (.toml): list its "
+        "parameters (names for --param); a file's own declared names too",
     )
     add_command(
         subparsers,
@@ -59,6 +62,14 @@ def run(args) -> dict[str, Any]:
     from cosim.models import SYSTEMS, get_system
     from cosim.models.files import declared_parameters, load
 
+    if args.file is not None and not str(args.file).endswith(".toml"):
+        # A built-in name, as `cosim simulate NAME` takes it (get_system names the choices).
+        system = get_system(args.file)
+        out = {"system": system.name, **describe(system)}
+        if not args.json:
+            print(f"{system.name}: {system.description}")
+            _print_parameters(out["parameters"])
+        return out
     if args.file is not None:
         declared = declared_parameters(args.file)
         system = load(args.file)

@@ -8,6 +8,7 @@ from cosim.commands.common import (
     add_command,
     arg,
     build_system,
+    parse_frequencies,
     parse_params,
     sensitivity_tolerance,
     shared,
@@ -81,6 +82,7 @@ def run(args) -> dict[str, Any]:
             f"--max-iterations = {args.max_iterations!r}; accepted: an integer >= 1"
         )
     tol = sensitivity_tolerance(args, args.scheme)
+    freqs = parse_frequencies(args.f_pwm) if args.f_pwm else (ARDUINO_PWM_HZ, 20e3)
     system = _build(args)
     case = optimize(
         system,
@@ -102,7 +104,7 @@ def run(args) -> dict[str, Any]:
 
         out["replay"] = replay_case(
             case,
-            frequencies=args.f_pwm or (ARDUINO_PWM_HZ, 20e3),
+            frequencies=freqs,
             t_end=args.replay_t_end,
             gate_logic=args.gate_logic,
         )

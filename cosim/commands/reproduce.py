@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_dir, sensitivity_tolerance
+from cosim.commands.common import (
+    add_command,
+    arg,
+    check_output_dir,
+    parse_frequencies,
+    sensitivity_tolerance,
+)
 
 __all__ = ["register", "run"]
 
@@ -42,22 +48,20 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
-    from cosim.control import check_frequency
     from cosim.errors import ParameterError
     from cosim.models.paper import ARDUINO_PWM_HZ
     from cosim.optimal.reproduce import reproduce
 
     if args.replay_t_end is not None and not args.replay_t_end > 0:
         raise ParameterError(f"--replay-t-end = {args.replay_t_end!r} s; accepted: > 0")
-    for f in args.f_pwm or ():
-        check_frequency(f, "--f-pwm")
+    freqs = parse_frequencies(args.f_pwm) if args.f_pwm else (ARDUINO_PWM_HZ, 20e3)
     folder = check_output_dir(args.out)
     out = reproduce(
         folder,
         quick=args.quick,
         replay=args.replay,
         replay_t_end=args.replay_t_end,
-        frequencies=args.f_pwm or (ARDUINO_PWM_HZ, 20e3),
+        frequencies=freqs,
         progress=None if args.json else print,
         gate_logic=args.gate_logic,
         sensitivity=sensitivity_tolerance(args),

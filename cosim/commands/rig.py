@@ -12,7 +12,9 @@ from cosim.commands.common import (
     arg,
     check_output_dir,
     finite,
+    numbers,
     parse_frequencies,
+    several,
     shared,
     system_from_args,
 )
@@ -32,13 +34,10 @@ def register(subparsers) -> None:
         help="system name or model file (.toml) with the rig's roles: a driver fed from "
         "supply.voltage, the damper, a resistive storage (default test_rig)",
     )
-    frequencies = arg(
-        "--f-pwm",
-        nargs="+",
-        metavar="HZ",
-        help="PWM frequencies [Hz], also as HZ,HZ or START:STOP:log:N (default 490.2)",
+    frequencies = several(
+        "--f-pwm", metavar="HZ", help="PWM frequencies [Hz], also START:STOP:log:N (default 490.2)"
     )
-    commands = arg("--u", default=None, metavar="U[,U...]", help="commands (default 0:1:0.1)")
+    commands = several("--u", default=None, metavar="U", help="commands [1] (default 0:1:0.1)")
     out = arg(
         "--out", default="report", help="folder for rig.csv, rig.json, rig.png (default report)"
     )
@@ -62,12 +61,10 @@ def run(args) -> dict[str, Any]:
 
     freqs = [ARDUINO_PWM_HZ]
     if args.f_pwm:
-        freqs = [f for item in args.f_pwm for f in parse_frequencies(item)]
+        freqs = parse_frequencies(args.f_pwm)
     us = DEFAULT_US
     if args.u:
-        from cosim.studies.grid import parse_axis
-
-        us = tuple(float(u) for u in parse_axis("--u", args.u))
+        us = tuple(numbers(args.u, "--u"))
     folder = check_output_dir(args.out) if args.out else None
     system = system_from_args(args)
     many = len(freqs) * len(us) >= PROGRESS_FROM

@@ -12,10 +12,12 @@ from cosim.commands.common import (
     arg,
     check_output_dir,
     finite,
+    initial_state,
     parse_params,
     shared,
     system_from_args,
 )
+from cosim.errors import ParameterError
 
 __all__ = ["register", "run", "summary", "write_timeseries", "STEADY_KEYS"]
 
@@ -56,9 +58,24 @@ def register(subparsers) -> None:
             "system",
             fidelity,
             shared("u", default=0.5),
+            arg(
+                "--u-file",
+                default=None,
+                metavar="CSV",
+                help="command profile: a CSV with columns t [s] and u [1] (and any mechanism "
+                "input by name), each value held from its row's time on; replaces --u",
+            ),
+            arg(
+                "--control-rate",
+                type=float,
+                default=None,
+                help="rate at which --u-file's profile is sampled [Hz] (default: 1 / the "
+                "shortest row spacing)",
+            ),
             shared("t-end", default=0.5),
             shared("f-pwm", help="PWM frequency [Hz] (default: the system's)"),
             "param",
+            "init",
             arg("--out", default=None, help="folder for CSV, .mat and figure"),
             shared("json", help="print one JSON object"),
             "gate-logic",
@@ -137,6 +154,59 @@ def _print_text(args, out: dict[str, Any]) -> None:
     )
 
 
+def command_profile(path: Path, system, control_rate: float | None = None) -> dict[str, Any]:
+    """The keywords of `cosim.simulate` for a command profile in a CSV file.
+
+    Columns ``t`` [s] and ``u`` [1] and any mechanism input of ``system`` by name; each
+    value holds from its row's time until the next row's (zero-order hold; before the
+    first row, the first value). The profile is sampled at ``control_rate`` [Hz],
+    by default 1 / the shortest row spacing, so a uniform file is reproduced exactly.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the file and, for bad data, the column and row.
+    """
+    import csv
+
+    import numpy as np
+
+    from cosim.experiments import _check_time, _read_csv
+    from cosim.parameters import check_value
+
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            header = [h.strip() for h in next(csv.reader(fh), [])]
+    except OSError as exc:
+        raise ParameterError(f"--u-file {path}: cannot read ({exc.strerror})") from None
+    known = ["u", *(i.name for i in system.inputs if i.name != "u")]
+    columns = [c for c in header if c in known]
+    unknown = [c for c in header if c not in known and c != "t"]
+    if "t" not in header or not columns or unknown:
+        raise ParameterError(
+            f"--u-file {path}: columns {', '.join(header) or '(none)'}; accepted: t and any "
+            f"of {', '.join(known)}"
+        )
+    data = _read_csv(path, ["t", *columns])
+    t = data["t"]
+    _check_time(path, "t", t)
+    rate = control_rate if control_rate is not None else 1.0 / float(np.min(np.diff(t)))
+    rate = check_value("--control-rate", rate, 0.0, lower_open=True, unit="Hz")
+
+    def held(values: np.ndarray):
+        def at(time: float) -> float:
+            k = int(np.searchsorted(t, time + 1e-9 / rate, side="right")) - 1
+            return float(values[max(k, 0)])
+
+        return at
+
+    profile = {c: held(data[c]) for c in columns}
+    out: dict[str, Any] = {"control_rate": rate, "u": profile.pop("u", None)}
+    if profile:
+        out["inputs"] = profile
+    return out
+
+
 def run(args) -> dict[str, Any]:
     """Simulate; returns the JSON summary (and the written files with ``--out``)."""
     from cosim.control import check_frequency
@@ -150,7 +220,15 @@ def run(args) -> dict[str, Any]:
     check_value("--u", args.u, 0.0, 1.0)
     t_end = check_value("--t-end", args.t_end, 0.0, math.inf, lower_open=True, unit="s")
     system = system_from_args(args, params)
-    result = simulate(system, u=args.u, t_span=(0.0, t_end), fidelity=args.fidelity)
+    init = initial_state(args.init, system)
+    commands = {"u": args.u}
+    if args.u_file is not None:
+        commands = command_profile(Path(args.u_file), system, args.control_rate)
+    elif args.control_rate is not None:
+        raise ParameterError("--control-rate applies with --u-file only")
+    result = simulate(
+        system, t_span=(0.0, t_end), fidelity=args.fidelity, initial_state=init, **commands
+    )
     out = summary(result)
     if out_dir is not None:
         out["files"] = write_timeseries(result, out_dir)

@@ -16,7 +16,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_workers, shared, system_from_args
+from cosim.commands.common import (
+    add_command,
+    arg,
+    check_workers,
+    numbers,
+    several,
+    shared,
+    system_from_args,
+)
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -25,11 +33,11 @@ __all__ = ["register", "run"]
 def register(subparsers: Any) -> None:
     """Add the ``sweep`` parser to the ``cosim`` command line."""
     axes = [
-        arg("--f-pwm", default="100:100000:log:13", help="PWM frequencies [Hz] (axis spec)"),
-        arg("--u", default="0:1:0.1", help="damper commands [1] (axis spec)"),
-        arg(
+        several("--f-pwm", default="100:100000:log:13", help="PWM frequencies [Hz]"),
+        several("--u", default="0:1:0.1", help="damper commands [1]"),
+        several(
             "--param",
-            action="append",
+            kind="pairs",
             metavar="NAME=VALUES",
             help="another axis: full parameter name = axis spec [SI]; a single value fixes it",
         ),
@@ -95,8 +103,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         result = sweep(
             system,
             store=store,
-            f_pwm=args.f_pwm,
-            u=args.u,
+            f_pwm=numbers(args.f_pwm, "--f-pwm"),
+            u=numbers(args.u, "--u"),
             params=axes,
             workers=args.workers,
             scheduler=args.scheduler,

@@ -5,7 +5,7 @@ import argparse
 import pytest
 
 from cosim.cli import build_parser
-from cosim.commands.common import add_command, arg, shared
+from cosim.commands.common import SeveralValues, add_command, arg, shared
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
@@ -34,9 +34,9 @@ def test_a_shared_option_is_the_same_in_every_command(option):
 def test_param_values_are_name_value_pairs_wherever_they_are_single_values():
     # sweep's --param takes axes (NAME=VALUES); every other command one value a name.
     actions = {k: a for k, a in _actions("--param").items() if k != "sweep"}
-    assert {a.metavar for a in actions.values()} == {"NAME=VALUE"}
+    assert {a.metavar for a in actions.values()} == {"NAME=VALUE[unit]"}
     assert {a.default for a in actions.values()} == {None}
-    assert all(isinstance(a, argparse._AppendAction) for a in actions.values())
+    assert all(isinstance(a, SeveralValues) and a.kind == "pairs" for a in actions.values())
 
 
 def test_add_command_adds_arguments_in_order_and_the_run_function():

@@ -12,7 +12,6 @@ from cosim.commands.common import (
     names,
     options_of,
     several,
-    shared,
 )
 
 __all__ = ["register", "run"]
@@ -40,7 +39,7 @@ def register(subparsers) -> None:
         subparsers,
         "calibrate",
         run,
-        ["dataset", fit, holdout, seed, "data-fidelity", model_file, shared("json", help=None)],
+        ["dataset", fit, holdout, seed, "data-fidelity", model_file, "json"],
         help="fit parameters to recorded experiments (least squares, 95 %% intervals, "
         "held-out error) and write the fitted model file",
     )

@@ -160,7 +160,14 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
     groups: dict[str, tuple[Argument, ...]] = {
         "system": (arg("system", help="system name (`cosim models`) or a model file (.toml)"),),
         "dataset": (arg("dataset", help="experiment folder, or a folder of experiment folders"),),
-        "data-fidelity": (arg("--fidelity", default="averaged", choices=["averaged", "switched"]),),
+        "data-fidelity": (
+            arg(
+                "--fidelity",
+                default="averaged",
+                choices=["averaged", "switched"],
+                help="engine the experiments are replayed with",
+            ),
+        ),
         "f-pwm": (arg("--f-pwm", type=float, default=None, help="PWM frequency [Hz]"),),
         "u": (arg("--u", type=float, help="damper command in [0, 1] [1]"),),
         "t-end": (arg("--t-end", type=float, help="end time [s]"),),

@@ -33,7 +33,7 @@ def register(subparsers) -> None:
         "compare",
         run,
         [
-            arg("system"),
+            "system",
             own_f_pwm,
             shared("u", default=None, help="damper command in [0, 1] [1] (default: the system's)"),
             shared("t-end", default=0.02),

@@ -1,6 +1,7 @@
 """Every code block of the README runs as written, pasted into a script or a shell.
 
-Python blocks run as scripts (each on its own, from a scratch folder). Every ``cosim``
+Python blocks run as scripts (each on its own, from a scratch folder that sees the
+clone's ``models/``). Every ``cosim``
 line of the shell blocks is parsed by the real parser (options as documented), and the
 quick ones run from a scratch folder that sees the clone's ``models/``.
 """
@@ -29,7 +30,7 @@ COMMANDS = [
 ]
 #: Commands that finish in seconds; the others (rig, sweep, optimize, reproduce, demo,
 #: spice) take minutes and have their own tests.
-QUICK = {"models", "simulate", "compare", "export-fmu"}
+QUICK = {"models", "simulate", "compare", "export-fmu", "replay", "calibrate"}
 
 
 def test_the_readme_has_the_blocks_this_test_reads():
@@ -38,6 +39,7 @@ def test_the_readme_has_the_blocks_this_test_reads():
 
 @pytest.mark.parametrize("index", range(len(PYTHON)))
 def test_python_block_runs_as_a_script(index, tmp_path):
+    (tmp_path / "models").symlink_to(ROOT / "models")  # the clone's examples, as a user has
     script = tmp_path / f"block{index}.py"
     script.write_text(PYTHON[index])
     p = subprocess.run(

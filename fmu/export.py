@@ -468,7 +468,12 @@ class _Design:
             t_net = torque[0] - friction[0]
             out["ledger"] = [-t_net * w, fric_power + gear]
             stored = sp.Integer(0)
-            out["torque_net"] = [t_net]
+            # The port's speed is the importer's: at exactly zero speed nothing moves, and
+            # Coulomb friction (set-valued there, in [-n tau_c, n tau_c]) is reported as 0,
+            # not as the kinetic friction of the direction state's start value (forward),
+            # which made the output -n tau_c at rest and +n tau_c at -0.0 rad/s' neighbour.
+            # The shaft's stick is the importer's to model; its power is 0 either way.
+            out["torque_net"] = [torque[0] - sp.Piecewise((0, sp.Eq(w, 0)), (friction[0], True))]
             out["inertia"] = [self.damper.reflected_inertia()]
         # Electrical stored energy (storage-role capacitors deliver, they do not store;
         # averaged inductors hold none: L -> 0).

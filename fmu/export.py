@@ -53,7 +53,9 @@ Kinds
     The part of the circuit connected to the damper motor (motor, bridge, storage); its
     port is the shaft: input ``shaft_speed`` [rad/s], output ``torque`` [N·m] (the
     damper's torque on the shaft, friction included; its reflected rotor inertia is
-    the output ``reflected_inertia`` [kg·m²], for the mechanism to add).
+    the output ``reflected_inertia`` [kg·m²], for the mechanism to add). At exactly zero
+    speed the friction in ``torque`` is 0: Coulomb friction is set-valued at rest and
+    the shaft's stick belongs to the importer, who owns its inertia.
 """
 
 from __future__ import annotations

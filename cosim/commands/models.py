@@ -59,11 +59,14 @@ def _print_parameters(params: dict[str, dict[str, Any]], indent: str = "  ") -> 
 
 def run(args) -> dict[str, Any]:
     """List the systems; with ``file``, that file's declared parameters and its system."""
+    from cosim.calibration import is_override_file
     from cosim.models import SYSTEMS, get_system
     from cosim.models.files import declared_parameters, load
 
-    if args.file is not None and not str(args.file).endswith(".toml"):
-        # A built-in name, as `cosim simulate NAME` takes it (get_system names the choices).
+    named = args.file is not None and not str(args.file).endswith(".toml")
+    if named or (args.file is not None and is_override_file(args.file)):
+        # A built-in name or a fitted-model file, as `cosim simulate` takes them
+        # (get_system names the choices).
         system = get_system(args.file)
         out = {"system": system.name, **describe(system)}
         if not args.json:

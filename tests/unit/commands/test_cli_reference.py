@@ -104,3 +104,12 @@ def test_simulate_u_file_holds_each_command_from_its_row_on(tmp_path, capsys):
     assert main(["simulate", "test_rig", "--u-file", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: --u-file {bad}: columns t, v") and err.count("\n") == 1
+
+
+def test_models_takes_a_fitted_model_file_as_simulate_does(tmp_path, capsys):
+    fitted = tmp_path / "fitted.toml"
+    fitted.write_text('system = "maccepa_vd"\n\n[parameters]\n"link.inertia" = 0.0021\n')
+    assert main(["models", str(fitted), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["system"] == "maccepa_vd"
+    assert out["parameters"]["link.inertia"]["value"] == 0.0021

@@ -17,7 +17,8 @@ def register(subparsers) -> None:
         nargs="?",
         default=None,
         metavar="SYSTEM",
-        help="a system name (as `cosim simulate` takes it) or a model file (.toml): list its "
+        help="a system name or fitted-model file (as `cosim simulate` takes them) or a model "
+        "file (.toml): list its "
         "parameters (names for --param); a file's own declared names too",
     )
     add_command(

@@ -1,4 +1,5 @@
-"""``cosim models [FILE]``: the built-in systems, or one model file, with their parameters."""
+"""``cosim models [SYSTEM]``: the built-in systems, or one system or model file, with its
+parameters."""
 
 from __future__ import annotations
 
@@ -15,7 +16,10 @@ def register(subparsers) -> None:
         "file",
         nargs="?",
         default=None,
-        help="a model file (.toml): list the parameters it declares (names for --param)",
+        metavar="SYSTEM",
+        help="a system name or fitted-model file (as `cosim simulate` takes them) or a model "
+        "file (.toml): list its "
+        "parameters (names for --param); a file's own declared names too",
     )
     add_command(
         subparsers,
@@ -50,14 +54,26 @@ def describe(system) -> dict[str, Any]:
 def _print_parameters(params: dict[str, dict[str, Any]], indent: str = "  ") -> None:
     for name, p in params.items():
         unit = "" if p["unit"] in ("", "1") else f" {p['unit']}"
-        print(f"{indent}{name} = {p['value']:g}{unit}  range {p['range']}  ({p['source']})")
+        given = f" (given as {p['given']})" if p.get("given") else ""
+        print(f"{indent}{name} = {p['value']:g}{unit}{given}  range {p['range']}  ({p['source']})")
 
 
 def run(args) -> dict[str, Any]:
     """List the systems; with ``file``, that file's declared parameters and its system."""
+    from cosim.calibration import is_override_file
     from cosim.models import SYSTEMS, get_system
     from cosim.models.files import declared_parameters, load
 
+    named = args.file is not None and not str(args.file).endswith(".toml")
+    if named or (args.file is not None and is_override_file(args.file)):
+        # A built-in name or a fitted-model file, as `cosim simulate` takes them
+        # (get_system names the choices).
+        system = get_system(args.file)
+        out = {"system": system.name, **describe(system)}
+        if not args.json:
+            print(f"{system.name}: {system.description}")
+            _print_parameters(out["parameters"])
+        return out
     if args.file is not None:
         declared = declared_parameters(args.file)
         system = load(args.file)

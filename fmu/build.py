@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cosim.codegen import c_compiler, cached_build
+from cosim.native import NATIVE_DIR
 
 from .generate import Interface, SwitchedModelSpec, generate_model_c
 from .model_description import FmiVersion, build_description_xml, model_description_xml
@@ -28,6 +29,7 @@ __all__ = [
     "FmuBuildError",
     "build_generated_fmu",
     "RUNTIME_DIR",
+    "runtime_file",
     "build_fmu",
     "compile_binary",
     "fmi_headers_dir",
@@ -36,6 +38,14 @@ __all__ = [
 
 #: The model-independent C runtime.
 RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
+
+
+def runtime_file(name: str) -> Path:
+    """Where a C file of an FMU's ``sources/`` comes from: the native core
+    (`cosim.native`, shared with the in-process kernel) if it is there, else ``runtime/``."""
+    native = NATIVE_DIR / name
+    return native if native.is_file() else RUNTIME_DIR / name
+
 
 _RUNTIME_SOURCES = (
     "instance.c",
@@ -293,7 +303,7 @@ def _assemble(
         sources = root / "sources"
         sources.mkdir(parents=True)
         for file in (*_RUNTIME_HEADERS, *headers, *_RUNTIME_SOURCES, _FMI_LAYER[fmi_version]):
-            shutil.copy2(RUNTIME_DIR / file, sources / file)
+            shutil.copy2(runtime_file(file), sources / file)
         fmi_headers = fmi_headers_dir(fmi_version)
         for file in _FMI_HEADERS[fmi_version]:
             shutil.copy2(fmi_headers / file, sources / file)

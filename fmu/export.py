@@ -74,6 +74,7 @@ from cosim.errors import ParameterError
 from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
 
+from .build import runtime_file
 from .generate import (
     DefaultExperiment,
     GeneratedModel,
@@ -524,11 +525,9 @@ def _jacobian_function(
     return f"{signature}\n{{\n    {unused}\n{clear}{body}\n}}\n"
 
 
-_RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
-
-
 def _netlist_headers(fidelity: str) -> tuple[str, ...]:
-    """The fixed C of a netlist model (fmu/runtime), shipped with the generated file."""
+    """The fixed C of a netlist model (fmu/runtime and the native core, cosim/native),
+    shipped with the generated file."""
     return (
         "linalg.h",
         "circuit_core.h",
@@ -1297,7 +1296,7 @@ def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
     code = "\n".join(parts)
     headers = _netlist_headers(fidelity)
     # The token covers the included algorithm too: a changed header is another model.
-    hashed = code + "".join((_RUNTIME_DIR / h).read_text(encoding="utf-8") for h in headers)
+    hashed = code + "".join(runtime_file(h).read_text(encoding="utf-8") for h in headers)
     digest = hashlib.sha256(hashed.encode("utf-8")).digest()
     token = "{" + str(uuid.UUID(bytes=digest[:16], version=5)) + "}"
     code = code.replace(_TOKEN_PLACEHOLDER, token)

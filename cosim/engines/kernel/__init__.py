@@ -1,7 +1,8 @@
 """The compiled inner loop of the exact propagator (``exact_kernel.c``), through ctypes.
 
-The C file, with the FMU runtime's ``linalg.h`` (its eigen-decomposition, included from
-``cosim.fmu``'s ``runtime/``), is compiled with the system's C compiler on first use into
+The C file, after the structure declarations that `cosim.native.layout` writes (the same
+description gives the ctypes classes `Ctx`, `Modal`, `Check` here) and with the headers of
+the native core (`cosim.native`: eigen-decomposition, diode rule), is compiled with the system's C compiler on first use into
 the `cosim.codegen` cache, named by the hash of the compiler, flags, source and headers,
 so an edited kernel is rebuilt and no build step is needed at install time. Without a
 compiler, `load` returns ``None`` and the engine keeps the NumPy path of
@@ -13,6 +14,8 @@ from __future__ import annotations
 import ctypes as C
 import os
 from pathlib import Path
+
+from cosim.native import NATIVE_DIR, layout
 
 __all__ = [
     "load",
@@ -29,16 +32,7 @@ __all__ = [
 SOURCE = Path(__file__).with_name("exact_kernel.c")
 
 
-def _runtime_dir() -> Path:
-    """The FMU runtime's C folder (``cosim.fmu``'s ``runtime/``): the kernel includes its
-    ``linalg.h`` (one eigen-decomposition for both)."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("cosim.fmu")
-    return Path(next(iter(spec.submodule_search_locations))) / "runtime"
-
-
-HASH_SIZE = 4096
+HASH_SIZE = layout.CONSTANTS["HASH_SIZE"]
 #: Output sample modes (``Ctx.out_mode`` bits): a regular grid, given instants, segment ends.
 OUT_GRID, OUT_TIMES, OUT_ENDS = 1, 2, 4
 CODES = {
@@ -54,132 +48,13 @@ CODES = {
 }
 
 _p = C.POINTER
-_d, _i, _cd = C.c_double, C.c_int, C.c_double  # complex arrays are passed as double*
+_d, _i = C.c_double, C.c_int
 
-
-class Modal(C.Structure):
-    """Mirror of ``Modal`` in the C file (pointers as addresses: set from ``ndarray.ctypes.data``)."""
-
-    _fields_ = [
-        ("m", _i),
-        ("nr", _i),
-        ("ni", _i),
-        ("nh", _i),
-        ("ng", _i),
-        ("has_held", _i),
-        ("r", C.c_void_p),
-        ("integ", C.c_void_p),
-        ("held", C.c_void_p),
-        ("lam", C.c_void_p),
-        ("V", C.c_void_p),
-        ("Vinv", C.c_void_p),
-        ("gV", C.c_void_p),
-        ("T", C.c_void_p),
-        ("inv_lam", C.c_void_p),
-        ("inv_pair", C.c_void_p),
-        ("m_integ", C.c_void_p),
-        ("zr", C.c_void_p),
-        ("g_held", C.c_void_p),
-        ("lam_zero", C.c_void_p),
-        ("pair_zero", C.c_void_p),
-        ("gY", C.c_void_p),
-        ("Q2", C.c_void_p),
-        ("used", C.c_long),
-    ]
-
-
-class Check(C.Structure):
-    """Mirror of ``Check`` in the C file."""
-
-    _fields_ = [("C", _p(_d)), ("c0", _p(_d)), ("d_on", _p(_i)), ("index", _i)]
-
-
-class Ctx(C.Structure):
-    """Mirror of ``Ctx`` in the C file."""
-
-    _fields_ = [
-        ("n", _i),
-        ("nd", _i),
-        ("ne", _i),
-        ("nz", _i),
-        ("ngb", _i),
-        ("sidx", _i),
-        ("nf", _i),
-        ("T", _d),
-        ("t0", _d),
-        ("t1", _d),
-        ("pile_window", _d),
-        ("i_hyst", _d),
-        ("i_unit", _d),
-        ("pile_limit", _i),
-        ("gate_of_branch", _p(_i)),
-        ("on_p", _p(_d)),
-        ("off_p", _p(_d)),
-        ("on_m", _p(_d)),
-        ("off_m", _p(_d)),
-        ("fractions", _p(_d)),
-        ("t", _d),
-        ("k_period", C.c_long),
-        ("in_period", _i),
-        ("icut", _i),
-        ("ncuts", _i),
-        ("cuts", _d * 80),
-        ("X", _p(_d)),
-        ("E", _p(_d)),
-        ("E_start", _p(_d)),
-        ("iX_sum", _p(_d)),
-        ("iz_sum", _p(_d)),
-        ("dbits", _i),
-        ("direction", _i),
-        ("gate_dir", _i),
-        ("pile_t", _d),
-        ("pile_n", _i),
-        ("flips", _i),
-        ("check_keys", C.c_uint64 * HASH_SIZE),
-        ("checks", C.c_void_p * HASH_SIZE),
-        ("modal_keys", C.c_uint64 * HASH_SIZE),
-        ("modals", C.c_void_p * HASH_SIZE),
-        ("req_gbits", _i),
-        ("req_dbits", _i),
-        ("req_dir", _i),
-        ("rows_n", C.c_long),
-        ("rows_cap", C.c_long),
-        ("rows_t", _p(_d)),
-        ("rows_X", _p(_d)),
-        ("rows_cfg", _p(_i)),
-        ("ev_n", C.c_long),
-        ("ev_cap", C.c_long),
-        ("ev_t", _p(_d)),
-        ("ev_code", _p(_i)),
-        ("cyc_n", C.c_long),
-        ("cyc_cap", C.c_long),
-        ("cyc_t", _p(_d)),
-        ("cyc_X", _p(_d)),
-        ("cyc_z", _p(_d)),
-        ("cyc_E", _p(_d)),
-        ("segments", C.c_long),
-        ("about", _p(_d)),
-        ("drift_scale", _p(_d)),
-        ("drift_tol", _d),
-        ("n_drift", _i),
-        ("drift_index", _p(_i)),
-        ("t_lin", _d),
-        ("h_min", _d),
-        ("t_check", _d),
-        ("h_check", _d),
-        ("out_mode", _i),
-        ("out_t0", _d),
-        ("out_dt", _d),
-        ("out_t", _p(_d)),
-        ("out_n", C.c_long),
-        ("out_j", C.c_long),
-        ("last_row_t", _d),
-        ("last_cfg", _i),
-        ("rows_need", C.c_long),
-        ("psi_series", _p(_d)),
-        ("psi_order", _i),
-        ("series_limit", _d),
-    ]
+# The structures and their C declarations come from one description (cosim.native.layout).
+_STRUCTS = layout.ctypes_structures()
+Modal = _STRUCTS["Modal"]  # pointers as addresses: set from ``ndarray.ctypes.data``
+Check = _STRUCTS["Check"]
+Ctx = _STRUCTS["Ctx"]
 
 
 #: Compiler flags (part of the cache key). -fcx-limited-range: complex products without
@@ -199,7 +74,7 @@ def _cache_dir() -> Path:
 
 def load() -> C.CDLL | None:
     """The compiled kernel, building it on first use; ``None`` without a C compiler (or
-    without the FMU runtime's ``linalg.h``, or if the build fails)."""
+    if the build fails)."""
     global _LIB
     if _LIB is not False:
         return _LIB  # type: ignore[return-value]
@@ -209,11 +84,9 @@ def load() -> C.CDLL | None:
     from cosim.codegen import BuildError, build_shared_library
 
     try:
-        include = _runtime_dir()
-        target = build_shared_library(
-            SOURCE.read_bytes(), "exact_kernel", flags=CFLAGS, include=(include,)
-        )
-    except (BuildError, OSError, AttributeError, TypeError, StopIteration):
+        source = layout.c_header() + '#line 1 "exact_kernel.c"\n' + SOURCE.read_text()
+        target = build_shared_library(source, "exact_kernel", flags=CFLAGS, include=(NATIVE_DIR,))
+    except (BuildError, OSError):
         return None
     if target is None:
         return None

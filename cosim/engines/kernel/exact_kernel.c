@@ -6,7 +6,9 @@
  * Python owns every table: when the loop meets a configuration it has no data for it
  * returns a request (NEED_CHECK / NEED_MODAL), Python computes the entry (tableau,
  * eigen-decomposition) and calls run() again, which resumes where it stopped.
- * The struct layouts below are mirrored by ctypes in cosim/engines/kernel/__init__.py.
+ * The structures Ctx, Modal and Check (and HASH_SIZE, MAX_CUTS) are generated from one
+ * description, cosim/native/layout.py, and prepended to this file when it is compiled
+ * (cosim/engines/kernel/__init__.py); ctypes reads the same description.
  */
 #include <complex.h>
 #include <math.h>
@@ -14,97 +16,20 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "linalg.h" /* the FMU runtime's eigen-decomposition (fmu/runtime), shared */
-#include "diode_rule.h" /* the diode-consistency rule, shared with the FMU */
+#ifndef COSIM_KERNEL_LAYOUT_H
+#error "compile through cosim.engines.kernel.load (it prepends the structure layouts)"
+#endif
+#include "linalg.h"     /* cosim/native: the eigen-decomposition, shared with the FMU */
+#include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
 
-#define HASH_SIZE 4096
 #define MAX_M 16
 #define MAX_G 40
-#define MAX_CUTS 80
 #define MAX_F 64
 #define MAX_PSI 16 /* terms of the increment integrals' double series */
 
 enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
        INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7, DIVERGED = 8 };
 
-typedef struct {
-    int m, nr, ni, nh, ng, has_held;
-    const int *r, *integ, *held;
-    /* T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji
-       above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij */
-    const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
-    const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
-    const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
-    const double *Q2; /* ne x m x m: Q + Q^T of each power on Y (increment form) */
-    long used;        /* set when a segment is propagated with it (Python reads it) */
-} Modal;
-
-typedef struct {
-    const double *C, *c0; /* (2 nd) x n and 2 nd: diode currents then voltage margins */
-    const int *d_on;      /* nd flags */
-    int index;            /* Python's index of this configuration */
-} Check;
-
-typedef struct {
-    /* sizes */
-    int n, nd, ne, nz, ngb, sidx, nf;
-    double T, t0, t1, pile_window, i_hyst, i_unit; /* i_unit: diode current margin unit [A] */
-    int pile_limit;
-    const int *gate_of_branch;       /* ngb: gate index of each gated branch */
-    const double *on_p, *off_p, *on_m, *off_m; /* per gate, offsets in the period [s] */
-    const double *fractions;         /* nf sample fractions of a segment */
-    /* resumable state */
-    double t;
-    long k_period;
-    int in_period, icut, ncuts;
-    double cuts[MAX_CUTS];
-    double *X, *E, *E_start, *iX_sum, *iz_sum;
-    int dbits, direction, gate_dir;
-    double pile_t;
-    int pile_n, flips;
-    /* hash tables (key + 1; 0 = empty) */
-    uint64_t check_keys[HASH_SIZE];
-    const Check *checks[HASH_SIZE];
-    uint64_t modal_keys[HASH_SIZE];
-    const Modal *modals[HASH_SIZE];
-    /* request */
-    int req_gbits, req_dbits, req_dir;
-    /* outputs */
-    long rows_n, rows_cap;
-    double *rows_t, *rows_X;
-    int *rows_cfg;
-    long ev_n, ev_cap;
-    double *ev_t;
-    int *ev_code;
-    long cyc_n, cyc_cap;
-    double *cyc_t, *cyc_X, *cyc_z, *cyc_E;
-    long segments;
-    /* nonlinear mechanics: relinearise when some state has drifted from the point the
-       modal forms were built about by more than drift_tol * drift_scale */
-    const double *about, *drift_scale;
-    double drift_tol;
-    int n_drift;                     /* 0: never (affine systems) */
-    const int *drift_index;
-    /* drift checks [s]: after every segment from t_lin + h_min on (t_lin: the last
-       linearisation), and segments end at t_check, from then on every h_check, so that
-       no segment carries a state far past drift_tol (a PWM period can be much longer) */
-    double t_lin, h_min, t_check, h_check;
-    /* output samples: OUT_GRID every out_dt from out_t0, OUT_TIMES at the out_n sorted
-       instants out_t, OUT_ENDS at every segment end (PWM edges, events); each sampled
-       exactly from the modal form of the segment that covers it (no interpolation) */
-    int out_mode;
-    double out_t0, out_dt;
-    const double *out_t;
-    long out_n, out_j;
-    double last_row_t; /* time of the last row written (rows strictly increase) */
-    int last_cfg;      /* configuration index of the last segment */
-    long rows_need;    /* BUFFER_FULL: rows the next segment may need */
-    /* integrals in increment form: below series_limit in |lambda h| the double series
-       psi(x, y) / h = sum_{k,l>=1} psi_series[(k-1) order + l-1] x^k y^l is used */
-    const double *psi_series;
-    int psi_order;
-    double series_limit;
-} Ctx;
 
 enum { OUT_GRID = 1, OUT_TIMES = 2, OUT_ENDS = 4 };
 

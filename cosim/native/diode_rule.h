@@ -1,4 +1,4 @@
-/* The diode-consistency rule, shared by the in-process kernel (cosim/engines/kernel) and
+/* The diode-consistency rule (native core, cosim/native), shared by the in-process kernel and
  * the exported FMUs (netlist_switched.h, netlist_averaged.h); the Python engines take it
  * from cosim.engines.events.diode_violation, and the unit from DIODE_CURRENT_UNIT there.
  *

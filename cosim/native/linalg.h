@@ -1,7 +1,8 @@
 /*
- * linalg.h -- small dense linear algebra for the FMU runtime and the generated models'
- * circuit tableau (static functions only): the one LU of the runtime (circuit_core.h,
- * the Rosenbrock-W step in solver.c) and the eigen-decomposition of exact.c.
+ * linalg.h -- small dense linear algebra of the native core (cosim/native), static
+ * functions only: the one LU of the FMU runtime (the generated models' circuit tableau in
+ * circuit_core.h, the Rosenbrock-W step in solver.c) and the one eigen-decomposition
+ * (the FMU's exact.c and the in-process kernel).
  *
  * Sizes are a few dozen at most (a configuration's states), so plain O(n^3) loops with
  * row-major arrays are the fastest thing there is. What is here:

@@ -65,6 +65,7 @@ _RUNTIME_HEADERS = (
     "solver.h",
     "exact.h",
     "linalg.h",
+    "modal.h",
     "fmi_layer.h",
 )
 _FMI_HEADERS = {

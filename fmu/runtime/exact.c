@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "linalg.h"
+#include "modal.h"
 #include "model.h"
 
 #define EXACT_CACHE 64
@@ -202,48 +203,10 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c);
 }
 
-/* Re(a b) without the NaN checks of C99 complex multiplication (hot loops). */
-static double re_mul(la_cplx a, la_cplx b)
-{
-    return creal(a) * creal(b) - cimag(a) * cimag(b);
-}
-
-/* re + i im without arithmetic (x + LA_I * y multiplies by the complex unit, and without
- * -ffast-math 0 * y is not folded away). C99 lays a complex out as two doubles. */
-static la_cplx cplx(double re, double im)
-{
-    la_cplx z;
-
-    ((double *)(void *)&z)[0] = re;
-    ((double *)(void *)&z)[1] = im;
-    return z;
-}
-
-/* a b without the NaN checks of C99 complex multiplication. */
-static la_cplx mul(la_cplx a, la_cplx b)
-{
-    return cplx(creal(a) * creal(b) - cimag(a) * cimag(b),
-                creal(a) * cimag(b) + cimag(a) * creal(b));
-}
-
-/* e^z - 1 without cancellation for small |z|. */
-static la_cplx cexpm1(la_cplx z)
-{
-    const double x = creal(z);
-    const double y = cimag(z);
-    double s;
-
-    if (y == 0.0) {
-        return x == 0.0 ? 0.0 : expm1(x);
-    }
-    s = sin(0.5 * y);
-    return cplx(expm1(x) * cos(y) - 2.0 * s * s, exp(x) * sin(y));
-}
-
 /* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */
 static la_cplx decayed_expm1(la_cplx z)
 {
-    return creal(z) < -40.0 ? -1.0 : cexpm1(z);
+    return creal(z) < -40.0 ? -1.0 : pa_cexpm1(z);
 }
 
 /* Perturbation of state j for the affinity checks and difference columns. */
@@ -644,7 +607,7 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
 
 /* ---- event search ----------------------------------------------------------------------
  * The rule is the in-process engine's: a guard positive at the segment's start fires at
- * its first grid sample (model_exact_fractions of the span) that is <= 0, refined in the
+ * its first grid sample (model_exact_fractions of the span) that is negative, refined in the
  * grid interval before it. Instead of evaluating every guard at every grid point, a
  * window of grid points is skipped as a whole when a lower bound of the guard over it is
  * positive: a mode with a real eigenvalue is monotone in s, so its term's minimum over a
@@ -653,7 +616,7 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
  * the guard's root is found from the whole segment and the grid point at or after it
  * confirmed as the first negative sample (the window before it cleared); only when that
  * fails do the windows halve the grid. The event found is the one the full grid would
- * find: a window is skipped only when no sample in it is <= 0. */
+ * find: a window is skipped only when no sample in it is negative. */
 
 /* Offset of grid point i in this segment [s]. */
 static double grid_at(const CosimExact *c, int i)
@@ -686,7 +649,7 @@ static double guard_sample(CosimExact *c, const Entry *en, int k, int i)
     int a;
 
     for (a = 0; a < en->m; a++) {
-        g += re_mul(cv[a], e[a]);
+        g += pa_re_mul(cv[a], e[a]);
     }
     return g;
 }
@@ -705,8 +668,8 @@ static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi
     int a;
 
     for (a = 0; a < en->m; a++) {
-        const double t1 = re_mul(cv[a], e1[a]);
-        const double t2 = re_mul(cv[a], e2[a]);
+        const double t1 = pa_re_mul(cv[a], e1[a]);
+        const double t2 = pa_re_mul(cv[a], e2[a]);
         size += fabs(t1) + fabs(t2);
         if (cimag(en->lam[a]) == 0.0) {
             low += t1 < t2 ? t1 : t2; /* monotone */
@@ -720,7 +683,7 @@ static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi
     return low > 1e-12 * size;
 }
 
-/* First grid point in (lo, hi] where open guard k is <= 0, or -1. */
+/* First grid point in (lo, hi] where open guard k is negative, or -1. */
 static int first_negative(CosimExact *c, const Entry *en, int k, int lo, int hi)
 {
     int mid;
@@ -730,78 +693,16 @@ static int first_negative(CosimExact *c, const Entry *en, int k, int lo, int hi)
         return -1;
     }
     if (hi == lo + 1) {
-        return guard_sample(c, en, k, hi) <= 0.0 ? hi : -1;
+        return guard_sample(c, en, k, hi) < 0.0 ? hi : -1;
     }
     mid = lo + (hi - lo) / 2;
     r = first_negative(c, en, k, lo, mid);
     return r >= 0 ? r : first_negative(c, en, k, mid, hi);
 }
 
-/* Indicator at offset s (value, and its rate into *rate) from its modal coefficients. */
-static double guard_at(const la_cplx *cv, double z0, const la_cplx *lam, int m, double s,
-                       double *rate)
-{
-    double sum = z0;
-    double d = 0.0;
-    int a;
-
-    for (a = 0; a < m; a++) {
-        if (cimag(lam[a]) == 0.0) { /* the same sums without the zero imaginary parts */
-            const double lr = creal(lam[a]);
-            const double em1 = lr == 0.0 ? 0.0 : expm1(lr * s);
-            sum += creal(cv[a]) * em1;
-            d += creal(cv[a]) * lr * (1.0 + em1);
-        } else {
-            const la_cplx em1 = cexpm1(lam[a] * s);
-            sum += re_mul(cv[a], em1);
-            d += re_mul(mul(cv[a], lam[a]), 1.0 + em1);
-        }
-    }
-    *rate = d;
-    return sum;
-}
-
-/* Zero of a guard in [lo, hi] (g_lo > 0 at lo, g_hi <= 0 at hi): safeguarded Newton
- * steps on the sum of exponentials; returns a time where the guard is <= 0, within tol
- * of the zero. */
-static double refine(const la_cplx *cv, double z0, const la_cplx *lam, int m, double lo,
-                     double hi, double g_lo, double g_hi)
-{
-    const double tol = 1e-12 * hi + 1e-18;
-    double x = g_hi != g_lo ? hi - g_hi * (hi - lo) / (g_hi - g_lo) : 0.5 * (lo + hi);
-    int it;
-
-    if (!(x > lo && x < hi)) {
-        x = 0.5 * (lo + hi);
-    }
-    for (it = 0; it < 200 && hi - lo > tol; it++) {
-        double dg;
-        const double g = guard_at(cv, z0, lam, m, x, &dg);
-        double next;
-        if (g <= 0.0) {
-            hi = x;
-        } else {
-            lo = x;
-        }
-        if (hi - lo <= tol) {
-            break;
-        }
-        next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
-        if (!(next > lo && next < hi)) {
-            next = 0.5 * (lo + hi);
-        }
-        if (fabs(next - x) < 0.5 * tol) {
-            /* Converged from one side: step across the zero to close the bracket. */
-            next = g > 0.0 ? fmin(x + tol, 0.5 * (x + hi)) : fmax(x - tol, 0.5 * (lo + x));
-        }
-        x = next;
-    }
-    return hi;
-}
-
 /* first_negative over (0, hi] with a shortcut for the usual case, one zero of the guard
  * in the window: its root r found from the whole bracket [0, s_hi], the grid point i at
- * or after r is the first negative one if the guard is <= 0 there and provably positive
+ * or after r is the first negative one if the guard is negative there and provably positive
  * on [0, s_{i-1}]; then *root = r, else the halving search runs (*root < 0). */
 static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, double *root)
 {
@@ -816,8 +717,8 @@ static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, do
         return -1;
     }
     g_hi = guard_sample(c, en, k, hi);
-    if (g_hi <= 0.0) {
-        r = refine(cv, c->zk[k], en->lam, en->m, 0.0, grid_at(c, hi), c->zk[k], g_hi);
+    if (g_hi < 0.0) {
+        r = pa_refine(cv, c->zk[k], en->lam, en->m, 0.0, grid_at(c, hi), c->zk[k], g_hi);
         lo = 0; /* grid_at(lo) < r <= grid_at(i) */
         i = hi;
         while (i - lo > 1) {
@@ -828,7 +729,7 @@ static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, do
                 i = mid;
             }
         }
-        if (guard_sample(c, en, k, i) <= 0.0 && (lo == 0 || window_positive(c, en, k, 0, lo))) {
+        if (guard_sample(c, en, k, i) < 0.0 && (lo == 0 || window_positive(c, en, k, 0, lo))) {
             *root = r;
             return i;
         }
@@ -868,7 +769,7 @@ static double first_event(CosimExact *c, const Entry *en, int nc, double span)
         const int k2 = c->tied[i];
         double root = c->roots[k2];
         if (root < 0.0) {
-            root = refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m, grid_at(c, best - 1),
+            root = pa_refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m, grid_at(c, best - 1),
                           grid_at(c, best), guard_sample(c, en, k2, best - 1),
                           guard_sample(c, en, k2, best));
         }
@@ -900,17 +801,17 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
     int k;
 
     for (a = 0; a < m; a++) {
-        const la_cplx e = cexpm1(en->lam[a] * s);
+        const la_cplx e = pa_cexpm1(en->lam[a] * s);
         em[a] = e;
-        ew[a] = mul(e, c->w[a]);
-        pw[a] = mul(en->lam[a] == 0.0 ? (la_cplx)s : mul(e, en->inv_lam[a]), c->w[a]);
+        ew[a] = pa_mul(e, c->w[a]);
+        pw[a] = pa_mul(en->lam[a] == 0.0 ? (la_cplx)s : pa_mul(e, en->inv_lam[a]), c->w[a]);
     }
     if (en->ni > 0) {
         double *iy = c->xp; /* m values: the integral of Y over [0, s] */
         for (a = 0; a < m; a++) {
             double sum = 0.0;
             for (b = 0; b < m; b++) {
-                sum += re_mul(en->V[a * m + b], pw[b]);
+                sum += pa_re_mul(en->V[a * m + b], pw[b]);
             }
             iy[a] = sum;
         }
@@ -930,12 +831,12 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
                 const la_cplx mu = en->lam[a] + en->lam[b];
                 la_cplx pair = s;
                 if (mu != 0.0) {
-                    pair = mul(decaying(en, a) && decaying(en, b)
-                                   ? em[a] + em[b] + mul(em[a], em[b]) /* 3 eps relative */
-                                   : cexpm1(mu * s),
+                    pair = pa_mul(decaying(en, a) && decaying(en, b)
+                                   ? em[a] + em[b] + pa_mul(em[a], em[b]) /* 3 eps relative */
+                                   : pa_cexpm1(mu * s),
                                en->inv_pair[a * m + b]);
                 }
-                *wp++ = mul(mul(c->w[a], c->w[b]), pair);
+                *wp++ = pa_mul(pa_mul(c->w[a], c->w[b]), pair);
             }
         }
         for (k = 0; k < en->ne; k++) {
@@ -945,7 +846,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
                 continue;
             }
             for (a = 0; a < np; a++) {
-                sum += re_mul(Tp[a], W[a]);
+                sum += pa_re_mul(Tp[a], W[a]);
             }
             x[en->energy[k]] += sum;
         }
@@ -953,7 +854,7 @@ static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
     for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
         double d = 0.0;
         for (b = 0; b < m; b++) {
-            d += re_mul(en->V[a * m + b], ew[b]);
+            d += pa_re_mul(en->V[a * m + b], ew[b]);
         }
         x[en->r[a]] += d;
     }
@@ -1110,7 +1011,7 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         if (bound * (1.0 + 1e-12) >= s) {
             la_cplx *cv = c->cv + nc * m;
             for (a = 0; a < m; a++) {
-                cv[a] = mul(en->gV[j * m + a], c->w[a]);
+                cv[a] = pa_mul(en->gV[j * m + a], c->w[a]);
             }
             c->zk[nc++] = s;
         }

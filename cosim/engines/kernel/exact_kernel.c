@@ -21,6 +21,7 @@
 #endif
 #include "linalg.h"     /* cosim/native: the eigen-decomposition, shared with the FMU */
 #include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
+#include "modal.h"      /* cosim/native: cexpm1, guards, root refinement, shared with the FMU */
 
 #define MAX_M 16
 #define MAX_G 40
@@ -174,18 +175,6 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
     return 0;
 }
 
-/* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
-static double complex cexpm1(double complex x) {
-    double a = creal(x), b = cimag(x);
-    /* Small |x| (the slow modes over a PWM piece: most calls): the series to x^8/8!,
-       relative error below |x|^8 / 9! < 3e-22 here, with no transcendental call. */
-    if (fabs(a) + fabs(b) < 1e-2)
-        return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0 *
-               (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0))))))); /* fmt: nested */
-    double sh = sin(0.5 * b);
-    return (expm1(a) * cos(b) - 2.0 * sh * sh) + LA_I * (exp(a) * sin(b));
-}
-
 static int cmp_double(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
     return (x > y) - (x < y);
@@ -224,70 +213,6 @@ static void start_period(Ctx *c) {
     c->in_period = 1;
 }
 
-/* e^x - 1, cheap where cancellation does not matter. */
-static double complex em1(double complex x) {
-    double a = creal(x), b = cimag(x);
-    if (b == 0.0) return expm1(a);
-    if (fabs(a) + fabs(b) > 0.5) return cexp(x) - 1.0;
-    return cexpm1(x);
-}
-
-/* Re(a b) and |z| without the full complex product or hypot's overflow guard (the
-   kernel's magnitudes are far from overflow). */
-static inline double re_mul(double complex a, double complex b) {
-    return creal(a) * creal(b) - cimag(a) * cimag(b);
-}
-static inline double mag(double complex z) { return sqrt(creal(z) * creal(z) + cimag(z) * cimag(z)); }
-
-/* Guard at s in increment form, g0 + Re sum cv_i (e^{lam_i s} - 1): exactly g0 at s = 0.
-   The plain sum cv_i e^{lam_i s} carries a rounding error of eps |cv|, and |cv| is large
-   where split (nearly defective) modes cancel: enough to cross a hysteresis of 1e-12
-   right after an event and fire it again at once. */
-static double guard_at(const double complex *cv, double g0, const double complex *lam, int m,
-                       double s) {
-    double acc = g0;
-    for (int i = 0; i < m; i++) acc += re_mul(cv[i], em1(lam[i] * s));
-    return acc;
-}
-
-static double guard_rate(const double complex *cdv, const double complex *lam, int m, double s) {
-    double acc = 0;
-    for (int i = 0; i < m; i++) acc += re_mul(cdv[i], cexp(lam[i] * s));
-    return acc;
-}
-
-static double refine(const double complex *cv, double g0, const double complex *lam, int m,
-                     double lo, double hi) {
-    double complex cdv[MAX_M];
-    for (int i = 0; i < m; i++) cdv[i] = cv[i] * lam[i];
-    double tol = 1e-12 * hi + 1e-18;
-    double glo = guard_at(cv, g0, lam, m, lo), ghi = guard_at(cv, g0, lam, m, hi);
-    /* Already negative at the start (lo = 0 is never sampled): the event is due at once,
-       e.g. a shaft that reaches zero speed under a net torque breaks away at the same
-       instant. The secant of two negative values would extrapolate to a negative time,
-       and a negative step amplifies the fast modes by e^{|lambda h|}. */
-    if (glo < 0.0) return lo;
-    double x = (ghi != glo) ? hi - ghi * (hi - lo) / (ghi - glo) : 0.5 * (lo + hi);
-    if (!(lo <= x && x <= hi)) x = 0.5 * (lo + hi);
-    for (int it = 0; it < 60; it++) {
-        double g = guard_at(cv, g0, lam, m, x);
-        if (g < 0.0) hi = x; else lo = x;
-        double dg = guard_rate(cdv, lam, m, x);
-        double step = (dg != 0.0) ? x - g / dg : 0.5 * (lo + hi);
-        if (fabs(step - x) <= tol || hi - lo <= tol) return x;
-        x = (lo < step && step < hi) ? step : 0.5 * (lo + hi);
-    }
-    return hi;
-}
-
-/* phi1(lam, s) - s = (e^{lam s} - 1 - lam s) / lam without cancellation (0 at lam = 0). */
-static double complex phi1_minus_h(double complex lam, double complex inv_lam, double s,
-                                   double complex xm1) {
-    double complex x = lam * s;
-    if (mag(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
-    return (xm1 - x) * inv_lam;
-}
-
 static double next_sample(const Ctx *c) {
     if (c->out_mode & OUT_TIMES) return c->out_j < c->out_n ? c->out_t[c->out_j] : INFINITY;
     if (c->out_mode & OUT_GRID) return c->out_t0 + (double)c->out_j * c->out_dt;
@@ -310,13 +235,13 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
        of a complex exponential per mode and sample. */
     int grid = !(c->out_mode & OUT_TIMES), have_e = 0;
     if (grid)
-        for (int i = 0; i < m; i++) step[i] = cexpm1(md->lam[i] * c->out_dt);
+        for (int i = 0; i < m; i++) step[i] = pa_cexpm1(md->lam[i] * c->out_dt);
     for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
         if (!(ts > c->last_row_t)) { have_e = 0; continue; } /* a row exists already */
         double s = ts - c->t;
         for (int i = 0; i < m; i++) {
-            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : cexpm1(md->lam[i] * s);
-            if (md->ni) q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
+            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : pa_cexpm1(md->lam[i] * s);
+            if (md->ni) q[i] = pa_phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
         have_e = grid;
         long r = c->rows_n++;
@@ -324,14 +249,14 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
         memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */
         for (int k = 0; k < md->nr; k++) {
             double a = y[k];
-            for (int i = 0; i < m; i++) a += re_mul(vw[k * m + i], e[i]);
+            for (int i = 0; i < m; i++) a += pa_re_mul(vw[k * m + i], e[i]);
             row[md->r[k]] = a;
         }
         if (md->ni) {
             double iY[MAX_M];
             for (int k = 0; k < m; k++) {
                 double b = y[k] * s;
-                for (int i = 0; i < m; i++) b += re_mul(vw[k * m + i], q[i]);
+                for (int i = 0; i < m; i++) b += pa_re_mul(vw[k * m + i], q[i]);
                 iY[k] = b;
             }
             for (int q = 0; q < md->ni; q++) {
@@ -369,30 +294,32 @@ static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, co
     double B[MAX_M];
     for (int i = 0; i < m; i++) {
         double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
-        B[i] = fmin(1.0 + grow, mag(md->lam[i]) * h * grow);
+        B[i] = fmin(1.0 + grow, pa_mag(md->lam[i]) * h * grow);
     }
     int open[MAX_G], nopen = 0;
     for (int j = 0; j < ng; j++) {
         double reach = 0.0;
-        for (int i = 0; i < m; i++) reach += mag(cv[j * m + i]) * B[i];
+        for (int i = 0; i < m; i++) reach += pa_mag(cv[j * m + i]) * B[i];
         if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
     }
     /* sample for the first sign change, then refine it */
     int hit = -1;
-    double prev = 0.0;
+    double prev = 0.0, g_prev[MAX_G];
     *s_hit = h;
+    for (int q = 0; q < nopen; q++) g_prev[q] = g0[open[q]];
     for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
         double s = c->fractions[f] * h;
         double complex e[MAX_M];
-        for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
+        for (int i = 0; i < m; i++) e[i] = pa_cexpm1(md->lam[i] * s);
         for (int q = 0; q < nopen; q++) {
             int j = open[q];
             double acc = g0[j];
-            for (int i = 0; i < m; i++) acc += re_mul(cv[j * m + i], e[i]);
+            for (int i = 0; i < m; i++) acc += pa_re_mul(cv[j * m + i], e[i]);
             if (acc < 0.0) {
-                double root = refine(cv + j * m, g0[j], md->lam, m, prev, s);
+                double root = pa_refine(cv + j * m, g0[j], md->lam, m, prev, s, g_prev[q], acc);
                 if (hit < 0 || root < *s_hit) { hit = j; *s_hit = root; }
             }
+            g_prev[q] = acc;
         }
         prev = s;
     }
@@ -412,7 +339,7 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
     double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
     for (int i = 0; i < m; i++) {
         xs[i] = md->lam[i] * h;
-        small[i] = mag(xs[i]) < c->series_limit;
+        small[i] = pa_mag(xs[i]) < c->series_limit;
         if (!small[i]) continue;
         double complex xk = 1;
         for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
@@ -432,7 +359,7 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
                 psi = h * acc;
             } else {
                 double complex lp = md->lam[i] + md->lam[j];
-                double complex pp = md->pair_zero[ij] != 0.0 ? h : cexpm1(lp * h) * md->inv_pair[ij];
+                double complex pp = md->pair_zero[ij] != 0.0 ? h : pa_cexpm1(lp * h) * md->inv_pair[ij];
                 psi = pp - (q[i] + h) - q[j];
             }
             W[ij] = w[i] * w[j] * psi;
@@ -449,7 +376,7 @@ static void add_energies(Ctx *c, const Modal *md, const double complex *w, const
         const double *Qk = md->Q2 + (long)k * m * m;
         for (int i = 0; i < m; i++)
             for (int j = i; j < m; j++)
-                a += re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
+                a += pa_re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
         c->E[k] += a;
     }
 }
@@ -490,10 +417,10 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
     double complex e[MAX_M], q[MAX_M], p2[MAX_M];
     for (int i = 0; i < m; i++) {
         double complex x = md->lam[i] * h;
-        double complex xm1 = cexpm1(x);
+        double complex xm1 = pa_cexpm1(x);
         e[i] = xm1; /* the state in increment form, as the guards */
-        q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
-        if (mag(x) < 1e-3)
+        q[i] = pa_phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
+        if (pa_mag(x) < 1e-3)
             p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
         else
             p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
@@ -503,9 +430,9 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         double a = 0, b = 0, d = 0;
         for (int i = 0; i < m; i++) {
             double complex v = md->V[k * m + i] * w[i];
-            a += re_mul(v, e[i]);
-            b += re_mul(v, q[i]);
-            d += re_mul(v, p2[i]);
+            a += pa_re_mul(v, e[i]);
+            b += pa_re_mul(v, q[i]);
+            d += pa_re_mul(v, p2[i]);
         }
         Xr[k] = y[k] + a;
         iY[k] = y[k] * h + b;

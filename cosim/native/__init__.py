@@ -2,8 +2,8 @@
 
 The headers of this folder (package data) are included by the in-process kernel
 (`cosim.engines.kernel`) and copied into every exported FMU's ``sources/`` by
-`cosim.fmu.build` (an FMU rebuilds from its sources with libc and libm only). `layout`
-describes the structures Python shares with the kernel through ctypes.
+`cosim.fmu.build` (an FMU rebuilds from its sources with libc and libm only).
+`cosim.engines.kernel.layout` describes the structures Python shares with the kernel.
 """
 
 from __future__ import annotations

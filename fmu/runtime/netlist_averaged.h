@@ -225,13 +225,16 @@ static int settle(const double *p, const double *u, double t, int dir, const int
     seen[n_seen++] = diodes;
     for (outer = 0; outer < 50 && !settled; outer++) {
         const unsigned long start = diodes;
-        int flips;
+        uint64_t flipped[MAX_DIODE_FLIPS];
+        int n_flips;
+        int gave_up = 0;
         rc = settle_currents(p, u, t, make_key(dir, channel_on, diodes), val, X, ev);
         if (rc != 0) {
             return rc;
         }
-        /* Consistent diodes at the settled currents (cosim.compiled.consistent_diodes). */
-        for (flips = 0; flips < MAX_DIODE_FLIPS; flips++) {
+        /* Consistent diodes at the settled currents (cosim.compiled.consistent_diodes),
+         * the search ended by the native rule (diode_rule.h). */
+        for (n_flips = 0;;) {
             double worst;
             int j;
             rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, diodes), ev);
@@ -239,12 +242,12 @@ static int settle(const double *p, const double *u, double t, int dir, const int
                 return rc;
             }
             j = worst_diode(p, u, X, t, diodes, ev, &worst);
-            if (j < 0) {
+            if (j < 0 || (gave_up = diode_search_gives_up(flipped, &n_flips, diodes))) {
                 break;
             }
             diodes ^= 1UL << j;
         }
-        if (flips >= MAX_DIODE_FLIPS) {
+        if (gave_up) {
             break; /* chattering */
         }
         if (diodes == start) {

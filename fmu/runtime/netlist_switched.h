@@ -146,10 +146,12 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     double on[NZ1(NCH)];
     double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
-    const int max_flips = max_passes > MAX_DIODE_FLIPS ? max_passes : MAX_DIODE_FLIPS;
+    uint64_t seen[MAX_DIODE_FLIPS];
+    int n_seen = 0;
     int total = 0;
-    int flips;
     int k;
+
+    (void)max_passes; /* the search ends by the native rule (diode_rule.h) */
 
     if (!modes_valid(mode)) {
         return -2;
@@ -165,15 +167,23 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     total += shaft_unpin(mode, x);
     /* Direction first (it reassigns the channels), then the diodes: flip the most
      * violated one at a time (currents weigh per mA, voltages per V), as the Python
-     * engine's consistent_diodes does, until none is violated. */
-    for (flips = 0; flips < max_flips; flips++) {
+     * engine's consistent_diodes does, until none is violated; the native rule ends a
+     * search that cycles or does not settle (the pattern: diodes, direction, shaft). */
+    for (;;) {
+        uint64_t pattern = ((uint64_t)mode[MODE_DIR] << 1) | (uint64_t)IS_HELD(mode);
         double worst = 0.0;
         int worst_d = -1;
         int d;
+        for (d = 0; d < ND; d++) {
+            pattern |= (uint64_t)(mode[MODE_D0 + d] != 0) << (d + 2);
+        }
         if (model_event_indicators(p, u, mode, t, x, g) != 0) {
             return -3;
         }
         if (shaft_transition(mode, x, g, band)) {
+            if (diode_search_gives_up(seen, &n_seen, pattern)) {
+                return -1;
+            }
             total++;
             continue;
         }
@@ -189,10 +199,12 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
         if (worst_d < 0) {
             return total;
         }
+        if (diode_search_gives_up(seen, &n_seen, pattern)) {
+            return -1;
+        }
         mode[MODE_D0 + worst_d] = !mode[MODE_D0 + worst_d];
         total++;
     }
-    return -1;
 }
 
 double model_next_time_event(const double *p, const double *u, double t)

@@ -1,9 +1,9 @@
 """The compiled inner loop of the exact propagator (``exact_kernel.c``), through ctypes.
 
-The C file, after the structure declarations that `cosim.native.layout` writes (the same
-description gives the ctypes classes `Ctx`, `Modal`, `Check` here) and with the headers of
-the native core (`cosim.native`: eigen-decomposition, diode rule), is compiled with the system's C compiler on first use into
-the `cosim.codegen` cache, named by the hash of the compiler, flags, source and headers,
+The C file, after the structure declarations that `cosim.engines.kernel.layout` writes
+(the same description gives the ctypes classes `Ctx`, `Modal`, `Check` here) and with the
+headers of the native core (`cosim.native`), is compiled with the system's C compiler on
+first use into the `cosim.codegen` cache, named by the hash of the compiler, flags, source and headers,
 so an edited kernel is rebuilt and no build step is needed at install time. Without a
 compiler, `load` returns ``None`` and the engine keeps the NumPy path of
 `cosim.engines.propagator` (same results, slower).
@@ -15,7 +15,9 @@ import ctypes as C
 import os
 from pathlib import Path
 
-from cosim.native import NATIVE_DIR, layout
+from cosim.native import NATIVE_DIR
+
+from . import layout
 
 __all__ = [
     "load",
@@ -50,7 +52,7 @@ CODES = {
 _p = C.POINTER
 _d, _i = C.c_double, C.c_int
 
-# The structures and their C declarations come from one description (cosim.native.layout).
+# The structures and their C declarations come from one description (layout.py).
 _STRUCTS = layout.ctypes_structures()
 Modal = _STRUCTS["Modal"]  # pointers as addresses: set from ``ndarray.ctypes.data``
 Check = _STRUCTS["Check"]

@@ -7,7 +7,7 @@
  * returns a request (NEED_CHECK / NEED_MODAL), Python computes the entry (tableau,
  * eigen-decomposition) and calls run() again, which resumes where it stopped.
  * The structures Ctx, Modal and Check (and HASH_SIZE, MAX_CUTS) are generated from one
- * description, cosim/native/layout.py, and prepended to this file when it is compiled
+ * description, cosim/engines/kernel/layout.py, and prepended to this file when it is compiled
  * (cosim/engines/kernel/__init__.py); ctypes reads the same description.
  */
 #include <complex.h>
@@ -510,7 +510,7 @@ static int consistent(Ctx *c, int gbits, const Check **ce_out) {
             *ce_out = ce;
             return DONE;
         }
-        if (++c->flips > 4 * nd + 8) return INCONSISTENT;
+        if (diode_search_gives_up(c->diode_seen, &c->flips, (uint64_t)c->dbits)) return INCONSISTENT;
         c->dbits ^= 1 << worst;
     }
 }

@@ -3,7 +3,7 @@
 import ctypes as C
 import re
 
-from cosim.native import layout
+from cosim.engines.kernel import layout
 
 
 def _c_fields(header: str, struct: str) -> list[str]:

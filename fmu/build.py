@@ -66,6 +66,7 @@ _RUNTIME_HEADERS = (
     "exact.h",
     "linalg.h",
     "modal.h",
+    "pwm.h",
     "fmi_layer.h",
 )
 _FMI_HEADERS = {

@@ -405,7 +405,7 @@ class _Design:
         control = self.system.damper.control
         u, ur = self.u_sym, sp.Symbol("control.u_r", real=True)
         scheme = control.scheme
-        # The map's one home; its pieces stay in [0, 1] and pwm_interval (C) takes any duty.
+        # The map's one home; its pieces stay in [0, 1] and pwm_on_interval (C) takes any duty.
         dr, dd = control.duty_expressions(u, u_r=ur)
         self.d_r, self.d_d = dr, dd
         channels: list[sp.Expr] = []
@@ -534,6 +534,8 @@ def _netlist_headers(fidelity: str) -> tuple[str, ...]:
         "netlist_jacobian.h",
         "netlist_model.h",
         "diode_rule.h",
+        "pwm.h",
+        "shaft.h",
         f"netlist_{fidelity}.h",
     )
 
@@ -1093,41 +1095,14 @@ def _c_circuit(g: SimpleNamespace) -> None:
     )
     bits = pwm.resolution_bits
     steps = f"{float(2**bits - 1)!r}" if bits is not None else "0.0"
+    # Numbers only: the on-interval rule is the native core's (pwm.h, pwm_on_interval).
     parts.append(
+        f"/* PWM (cosim.control.PWM.on_interval): duty rounded half-to-even to {bits} bits,\n"
+        f" * {pwm.alignment}-aligned, dead time {pwm.dead_time!r} s. */\n"
         f"#define PWM_QUANTISED {0 if bits is None else 1}\n"
-        f"#define PWM_CENTRED {0 if pwm.alignment == 'edge' else 1}"
-    )
-    parts.append(
-        f"""/* On interval of a channel within the period (cosim.control.PWM.on_interval):
- * duty rounded half-to-even to {bits} bits, {pwm.alignment}-aligned, dead time {pwm.dead_time!r} s. */
-static void pwm_interval(double duty, double period, double *on, double *off)
-{{
-    const double steps = {steps};
-    double a;
-    double b;
-
-    if (steps > 0.0) {{
-        duty = nearbyint(duty * steps) / steps;
-    }}
-    if (!(duty > 0.0)) {{
-        *on = 0.0;
-        *off = 0.0;
-        return;
-    }}
-    if (duty >= 1.0) {{
-        *on = 0.0;
-        *off = period;
-        return;
-    }}
-    {"a = 0.0; b = duty * period;" if pwm.alignment == "edge" else "a = 0.5 * (1.0 - duty) * period; b = 0.5 * (1.0 + duty) * period;"}
-    a += {float(pwm.dead_time)!r};
-    if (a > b) {{
-        a = b;
-    }}
-    *on = a;
-    *off = b;
-}}
-"""
+        f"#define PWM_STEPS {steps}\n"
+        f"#define PWM_CENTRED {0 if pwm.alignment == 'edge' else 1}\n"
+        f"#define PWM_DEAD_TIME {float(pwm.dead_time)!r}\n"
     )
 
 

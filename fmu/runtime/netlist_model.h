@@ -9,6 +9,15 @@
  */
 #ifndef COSIM_NETLIST_MODEL_H
 #define COSIM_NETLIST_MODEL_H
+
+#include "pwm.h"   /* the native core's PWM rules */
+#include "shaft.h" /* the native core's stick/slip rule */
+
+/* A channel's on interval within the period: the native rule with the model's numbers. */
+static void pwm_interval(double duty, double period, double *on, double *off)
+{
+    pwm_on_interval(duty, period, PWM_STEPS, PWM_CENTRED, PWM_DEAD_TIME, on, off);
+}
 /* ---- shared by both fidelities ----------------------------------------------------- */
 
 /* Configuration key: gates from the channels and the direction, diodes from their bits. */
@@ -125,34 +134,37 @@ static int shaft_unpin(int *mode, const double *x)
     return 0;
 }
 
-/* One shaft transition at guards g, if one is due (cosim.engines.switched semantics): moving ->
+/* One shaft transition at guards g, if one is due (the native rule, shaft.h): moving ->
  * held when the speed crosses zero (the speed is set exactly to rest), held -> moving
  * when the net torque overcomes friction one way. Without a stick state the direction
  * flips with the sign of the speed. Returns 1 if the modes changed. */
 static int shaft_transition(int *mode, double *x, const double *g, const double *band)
 {
-    const int moving = !IS_HELD(mode);
-    if (moving && ((mode[MODE_DIR] == 1 && g[0] < -band[0])
-                   || (mode[MODE_DIR] == 0 && g[1] < -band[1]))) {
-        if (HAS_STICK) {
-            mode[MODE_HELD] = 1;
-            x[SHAFT_X] = 0.0;
-        } else {
-            mode[MODE_DIR] = !mode[MODE_DIR];
-        }
+    const int direction = IS_HELD(mode) ? 0 : (mode[MODE_DIR] == 1 ? 1 : -1);
+    const int g_fwd = direction == 0 ? NZI - 2 : 0; /* the guard of each side */
+    const int g_rev = direction == 0 ? NZI - 1 : 1;
+    int side;
+    int next;
+
+    if (direction >= 0 && g[g_fwd] < -band[g_fwd]) {
+        side = 0;
+    } else if (direction <= 0 && g[g_rev] < -band[g_rev]) {
+        side = 1;
+    } else {
+        return 0;
+    }
+    if (!HAS_STICK) {
+        mode[MODE_DIR] = !mode[MODE_DIR];
         return 1;
     }
-    if (!moving && g[NZI - 2] < -band[NZI - 2]) {
-        mode[MODE_HELD] = 0;
-        mode[MODE_DIR] = 1;
-        return 1;
+    next = shaft_after_event(direction, side);
+    mode[MODE_HELD] = next == 0;
+    if (next == 0) {
+        x[SHAFT_X] = 0.0;
+    } else {
+        mode[MODE_DIR] = next > 0;
     }
-    if (!moving && g[NZI - 1] < -band[NZI - 1]) {
-        mode[MODE_HELD] = 0;
-        mode[MODE_DIR] = 0;
-        return 1;
-    }
-    return 0;
+    return 1;
 }
 
 /* Everything at one point: derivatives dx (may be NULL) and outputs y (may be NULL). */

@@ -22,6 +22,8 @@
 #include "linalg.h"     /* cosim/native: the eigen-decomposition, shared with the FMU */
 #include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
 #include "modal.h"      /* cosim/native: cexpm1, guards, root refinement, shared with the FMU */
+#include "pwm.h"        /* cosim/native: the PWM gate rule */
+#include "shaft.h"      /* cosim/native: the stick/slip rule */
 
 #define MAX_M 16
 #define MAX_G 40
@@ -480,7 +482,7 @@ static int gates_at(const Ctx *c, double tm) {
     int gbits = 0;
     for (int b = 0; b < c->ngb; b++) {
         int g = c->gate_of_branch[b];
-        if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
+        if (pwm_gate_at(tm, on[g], off[g])) gbits |= 1 << b;
     }
     return gbits;
 }
@@ -563,14 +565,12 @@ int run(Ctx *c) {
                     if (hit < c->nd) {
                         code = 2 * hit + ((c->dbits >> hit) & 1); /* odd: it was on */
                         c->dbits ^= 1 << hit;
-                    } else if (c->direction == 0) {
-                        code = -2 - (hit - c->nd); /* -2 forwards, -3 backwards */
-                        c->direction = hit == c->nd ? 1 : -1;
-                        c->gate_dir = c->direction;
-                    } else {
-                        code = -1;
-                        c->direction = 0;
-                        c->X[c->sidx] = 0.0;
+                    } else { /* stick / slip (shaft.h) */
+                        int next = shaft_after_event(c->direction, hit - c->nd);
+                        code = c->direction == 0 ? -2 - (hit - c->nd) : -1; /* -2 fwd, -3 back */
+                        if (next == 0) c->X[c->sidx] = 0.0;
+                        else c->gate_dir = next;
+                        c->direction = next;
                     }
                     c->ev_t[c->ev_n] = t_new;
                     c->ev_code[c->ev_n++] = code;

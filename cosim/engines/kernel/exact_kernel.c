@@ -22,6 +22,7 @@
 #include "linalg.h"     /* cosim/native: the eigen-decomposition, shared with the FMU */
 #include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
 #include "modal.h"      /* cosim/native: cexpm1, guards, root refinement, shared with the FMU */
+#include "segment.h"    /* cosim/native: modal tables and the closed-form advance */
 #include "pwm.h"        /* cosim/native: the PWM gate rule */
 #include "shaft.h"      /* cosim/native: the stick/slip rule */
 
@@ -116,57 +117,14 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
     if (!(fv * fi <= max_cond2)) return 1; /* also refuses NaN */
     for (int i = 0; i < m; i++) {
         if (!isfinite(creal(lam[i])) || !isfinite(cimag(lam[i]))) return 1;
-        lam_zero[i] = lam[i] == 0.0;
-        inv_lam[i] = lam[i] == 0.0 ? 0.0 : 1.0 / lam[i];
         m_integ[i] = 0.0;
-        for (int j = 0; j < m; j++) {
-            double complex p = lam[i] + lam[j];
-            pair_zero[i * m + j] = p == 0.0;
-            inv_pair[i * m + j] = p == 0.0 ? 0.0 : 1.0 / p;
-        }
     }
-    for (int j = 0; j < ng; j++) {
-        g_held[j] = 0.0;
-        for (int i = 0; i < m; i++) {
-            double complex a = 0;
-            for (int k = 0; k < m; k++) a += guards[j * m + k] * V[k * m + i];
-            gV[j * m + i] = a;
-        }
-    }
+    for (int j = 0; j < ng; j++) g_held[j] = 0.0;
     memcpy(gY, guards, sizeof(double) * ng * m);
     memcpy(zr_out, zr, sizeof(double) * nz * m);
-    /* T_k = V^T Q_k V (zero entries of Q skipped: most forms are sparse) */
     double complex QV[MAX_M * MAX_M];
-    double Q[MAX_M * MAX_M];
-    for (int q = 0; q < nq; q++) {
-        const double *Qs = quads + (long)q * m * m, *Qa = more ? more + (long)q * m * m : NULL;
-        for (int i = 0; i < m * m; i++) Q[i] = Qa ? Qs[i] + Qa[i] : Qs[i];
-        double complex *Tq = T + (long)q * m * m;
-        int rows[MAX_M], nrow = 0;
-        memset(QV, 0, sizeof(double complex) * m * m);
-        for (int a = 0; a < m; a++) {
-            int nonzero = 0;
-            for (int b = 0; b < m; b++) {
-                double v = Q[a * m + b];
-                Q2[(long)q * m * m + a * m + b] = v + Q[b * m + a];
-                if (v == 0.0) continue;
-                nonzero = 1;
-                for (int j = 0; j < m; j++) QV[a * m + j] += v * V[b * m + j];
-            }
-            if (nonzero) rows[nrow++] = a;
-        }
-        for (int i = 0; i < m; i++)
-            for (int j = 0; j < m; j++) {
-                double complex acc = 0;
-                for (int r = 0; r < nrow; r++) acc += V[rows[r] * m + i] * QV[rows[r] * m + j];
-                Tq[i * m + j] = acc;
-            }
-        for (int i = 0; i < m; i++) /* folded onto the upper triangle (see Modal) */
-            for (int j = 0; j < i; j++) {
-                Tq[j * m + i] += Tq[i * m + j];
-                Tq[i * m + j] = 0.0;
-            }
-    }
+    pa_modal_tables(m, lam, V, ng, guards, nq, quads, more, inv_lam, inv_pair, lam_zero,
+                    pair_zero, gV, T, Q2, QV);
     for (int k = 0; k < m - 1; k++) ints[k] = k;
     ints[m - 1] = ints[m] = 0;
     *md = (Modal){.m = m, .nr = m - 1, .ni = 0, .nh = 0, .ng = ng, .has_held = 0,
@@ -328,61 +286,6 @@ static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, co
     return hit;
 }
 
-/* Energy increments over [0, h] into c->E: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T)
-   int D + int D^T Q D, the last as T (ne x m*m) against w_i w_j psi_ij,
-   psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1). q: phi1 - h per mode, iD = int D. */
-static void add_energies(Ctx *c, const Modal *md, const double complex *w, const double *y,
-                         const double complex *q, const double *iD, double h) {
-    int m = md->m, P = c->psi_order;
-    double complex W[MAX_M * MAX_M], xs[MAX_M];
-    int small[MAX_M];
-    /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
-       S^T xp_i once per mode, then P products per pair (not P^2). */
-    double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
-    for (int i = 0; i < m; i++) {
-        xs[i] = md->lam[i] * h;
-        small[i] = pa_mag(xs[i]) < c->series_limit;
-        if (!small[i]) continue;
-        double complex xk = 1;
-        for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
-        for (int l = 0; l < P; l++) {
-            double complex a = 0;
-            for (int k = 0; k < P; k++) a += c->psi_series[k * P + l] * xp[i][k];
-            sx[i][l] = a;
-        }
-    }
-    for (int i = 0; i < m; i++)
-        for (int j = i; j < m; j++) { /* psi is symmetric: the upper triangle (see T) */
-            int ij = i * m + j;
-            double complex psi;
-            if (small[i] && small[j]) {
-                double complex acc = 0;
-                for (int l = 0; l < P; l++) acc += sx[i][l] * xp[j][l];
-                psi = h * acc;
-            } else {
-                double complex lp = md->lam[i] + md->lam[j];
-                double complex pp = md->pair_zero[ij] != 0.0 ? h : pa_cexpm1(lp * h) * md->inv_pair[ij];
-                psi = pp - (q[i] + h) - q[j];
-            }
-            W[ij] = w[i] * w[j] * psi;
-        }
-    /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
-       triangle of the symmetric Q + Q^T: yu_ij = y_i u_j + y_j u_i (i < j), y_i u_i */
-    double u[MAX_M], yu[MAX_M * MAX_M];
-    for (int j = 0; j < m; j++) u[j] = 0.5 * h * y[j] + iD[j];
-    for (int i = 0; i < m; i++)
-        for (int j = i; j < m; j++) yu[i * m + j] = i == j ? y[i] * u[i] : y[i] * u[j] + y[j] * u[i];
-    for (int k = 0; k < c->ne; k++) {
-        double a = 0.0;
-        const double complex *Tk = md->T + (long)k * m * m;
-        const double *Qk = md->Q2 + (long)k * m * m;
-        for (int i = 0; i < m; i++)
-            for (int j = i; j < m; j++)
-                a += pa_re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
-        c->E[k] += a;
-    }
-}
-
 /* One segment ending at t_end or at an event before it: returns the event guard index
    or -1; the output samples inside it are written as rows of configuration cfg. */
 static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cfg) {
@@ -413,33 +316,13 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
     if (hit >= 0) h = s_hit;
     *h_used = h;
     emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
-    /* closed-form advance */
-    /* Everything in increment form, Y(s) = Y0 + D(s), D = V ((e^{lam s} - 1) w): a far
-       equilibrium (a slow mode, w huge, lam tiny) then cancels to no rounding of w. */
-    double complex e[MAX_M], q[MAX_M], p2[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double complex x = md->lam[i] * h;
-        double complex xm1 = pa_cexpm1(x);
-        e[i] = xm1; /* the state in increment form, as the guards */
-        q[i] = pa_phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
-        if (pa_mag(x) < 1e-3)
-            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
-        else
-            p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
-    }
+    /* closed-form advance (segment.h) */
+    PaForms forms = {.m = m, .lam = md->lam, .V = md->V, .inv_lam = md->inv_lam,
+                     .inv_pair = md->inv_pair, .pair_zero = md->pair_zero, .ne = c->ne,
+                     .T = md->T, .Q2 = md->Q2};
+    PaPsi psi = {.series = c->psi_series, .order = c->psi_order, .limit = c->series_limit};
     double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
-    for (int k = 0; k < m; k++) {
-        double a = 0, b = 0, d = 0;
-        for (int i = 0; i < m; i++) {
-            double complex v = md->V[k * m + i] * w[i];
-            a += pa_re_mul(v, e[i]);
-            b += pa_re_mul(v, q[i]);
-            d += pa_re_mul(v, p2[i]);
-        }
-        Xr[k] = y[k] + a;
-        iY[k] = y[k] * h + b;
-        iiY[k] = d;
-    }
+    pa_advance(&forms, &psi, w, y, h, Xr, iY, md->ni ? iiY : NULL, c->E);
     double Xold_int[MAX_M];
     for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
     for (int i = 0; i < md->nr; i++) {
@@ -455,9 +338,6 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         c->X[md->integ[q]] = Xold_int[q] + a;
         c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
     }
-    double iD[MAX_M];
-    for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
-    add_energies(c, md, w, y, q, iD, h);
     for (int z = 0; z < c->nz; z++) {
         double a = 0;
         for (int k = 0; k < m; k++) a += md->zr[z * m + k] * iY[k];

@@ -1,0 +1,276 @@
+/*
+ * segment.h -- the modal segment of the native core (cosim/native): the tables of a
+ * modal form and its closed-form advance, for the in-process kernel and the FMU's
+ * Co-Simulation step (fmu/runtime/exact.c). Static functions only; C99 (the work arrays
+ * are sized by the modal size m).
+ *
+ * A configuration's states that anything depends on, with a trailing 1, Y = [x_r, 1],
+ * obey dY/dt = M Y with M = V diag(lam) V^-1; w = V^-1 Y0 are its modal coordinates.
+ * Everything is in increment form, Y(s) = Y0 + D(s), D(s) = V ((e^{lam s} - 1) o w), so
+ * that a far equilibrium (a slow mode, w huge, lam tiny) cancels to no rounding of w.
+ * The power forms Y^T Q Y (the closed-form ledger) integrate to
+ *   h Y0^T Q Y0 + Y0^T (Q + Q^T) int D + int D^T Q D,
+ * the last as T = V^T Q V against w_i w_j psi_ij, psi_ij = int (e^{lam_i s} - 1)
+ * (e^{lam_j s} - 1) ds, in closed form or, where both |lam h| are below the series limit
+ * (the closed form cancels), as the double series
+ *   psi(x, y) / h = sum_{k,l >= 1} x^k y^l / (k! l! (k + l + 1)).
+ * The NumPy oracle of the same formulas is cosim/engines/propagator.py.
+ */
+#ifndef COSIM_SEGMENT_H
+#define COSIM_SEGMENT_H
+
+#include <string.h>
+
+#include "modal.h"
+
+/* The series of psi: its order and where it takes over (cosim.engines.propagator's
+ * _ORDER and SERIES_LIMIT; a test checks they agree). */
+#define PA_PSI_ORDER 10
+#define PA_SERIES_LIMIT 0.1
+
+/* The increment integrals' double series: coefficients and where they are used. */
+typedef struct {
+    const double *series; /* order x order, row major: 1 / (k! l! (k + l + 1)) */
+    int order;
+    double limit;
+} PaPsi;
+
+/* The tables of one modal form the advance reads (the kernel's Modal holds the same). */
+typedef struct {
+    int m;
+    const la_cplx *lam, *V, *inv_lam, *inv_pair;
+    const double *pair_zero;
+    int ne;             /* power forms */
+    const la_cplx *T;   /* ne x m x m: V^T Q V folded onto its upper triangle */
+    const double *Q2;   /* ne x m x m: Q + Q^T */
+} PaForms;
+
+/* The coefficients of the psi series, order x order (see the top of this file). */
+static inline void pa_psi_series(double *out, int order)
+{
+    double fk = 1.0;
+    int k;
+    int l;
+
+    for (k = 1; k <= order; k++) {
+        double fl = 1.0;
+        fk *= k;
+        for (l = 1; l <= order; l++) {
+            fl *= l;
+            out[(k - 1) * order + l - 1] = 1.0 / (fk * fl * (double)(k + l + 1));
+        }
+    }
+}
+
+/* The tables of a modal form from its eigen-decomposition (lam, V): 1 / lam and
+ * 1 / (lam_i + lam_j) (0 where the sum is 0, flagged in lam_zero and pair_zero), the
+ * guards G (ng x m on Y) on the modes, gV = G V, and per power form Q (nq x m x m on Y;
+ * `more`, if not NULL, adds to each) T = V^T Q V folded onto its upper triangle and
+ * Q2 = Q + Q^T. work: m x m. Zero entries of Q are skipped (most forms are sparse). */
+static inline void pa_modal_tables(int m, const la_cplx *lam, const la_cplx *V, int ng,
+                                   const double *G, int nq, const double *Q,
+                                   const double *more, la_cplx *inv_lam, la_cplx *inv_pair,
+                                   double *lam_zero, double *pair_zero, la_cplx *gV,
+                                   la_cplx *T, double *Q2, la_cplx *work)
+{
+    int i;
+    int j;
+    int k;
+    int q;
+
+    for (i = 0; i < m; i++) {
+        lam_zero[i] = lam[i] == 0.0;
+        inv_lam[i] = lam[i] == 0.0 ? 0.0 : 1.0 / lam[i];
+        for (j = 0; j < m; j++) {
+            const la_cplx p = lam[i] + lam[j];
+            pair_zero[i * m + j] = p == 0.0;
+            inv_pair[i * m + j] = p == 0.0 ? 0.0 : 1.0 / p;
+        }
+    }
+    for (j = 0; j < ng; j++) {
+        for (i = 0; i < m; i++) {
+            la_cplx a = 0.0;
+            for (k = 0; k < m; k++) {
+                a += G[j * m + k] * V[k * m + i];
+            }
+            gV[j * m + i] = a;
+        }
+    }
+    for (q = 0; q < nq; q++) {
+        const double *Qs = Q + (long)q * m * m;
+        const double *Qa = more != NULL ? more + (long)q * m * m : NULL;
+        la_cplx *Tq = T + (long)q * m * m;
+        double *Q2q = Q2 + (long)q * m * m;
+        la_cplx *QV = work;
+        int rows[m];
+        int nrow = 0;
+        int a;
+        int b;
+        memset(QV, 0, sizeof(la_cplx) * (size_t)(m * m));
+        for (a = 0; a < m; a++) {
+            int nonzero = 0;
+            for (b = 0; b < m; b++) {
+                const double v = Qs[a * m + b] + (Qa ? Qa[a * m + b] : 0.0);
+                Q2q[a * m + b] = v + Qs[b * m + a] + (Qa ? Qa[b * m + a] : 0.0);
+                if (v == 0.0) {
+                    continue;
+                }
+                nonzero = 1;
+                for (j = 0; j < m; j++) {
+                    QV[a * m + j] += v * V[b * m + j];
+                }
+            }
+            if (nonzero) {
+                rows[nrow++] = a;
+            }
+        }
+        for (i = 0; i < m; i++) {
+            for (j = 0; j < m; j++) {
+                la_cplx acc = 0.0;
+                for (k = 0; k < nrow; k++) {
+                    acc += V[rows[k] * m + i] * QV[rows[k] * m + j];
+                }
+                Tq[i * m + j] = acc;
+            }
+        }
+        for (i = 0; i < m; i++) { /* folded onto the upper triangle */
+            for (j = 0; j < i; j++) {
+                Tq[j * m + i] += Tq[i * m + j];
+                Tq[i * m + j] = 0.0;
+            }
+        }
+    }
+}
+
+/* int_0^h Y^T Q_k Y for every power form, added to dE[k]: q = phi1 - h per mode,
+ * iD = int D (see the top of this file). */
+static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const la_cplx *w,
+                                      const double *y, const la_cplx *q, const double *iD,
+                                      double h, double *dE)
+{
+    const int m = f->m;
+    const int P = psi->order;
+    la_cplx W[m * m];
+    la_cplx xp[m][P];
+    la_cplx sx[m][P];
+    double u[m];
+    double yu[m * m];
+    int small[m];
+    int i;
+    int j;
+    int k;
+
+    /* The series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and S^T xp_i
+     * once per mode, then P products per pair (not P^2). */
+    for (i = 0; i < m; i++) {
+        const la_cplx x = f->lam[i] * h;
+        la_cplx xk = 1.0;
+        small[i] = pa_mag(x) < psi->limit;
+        if (!small[i]) {
+            continue;
+        }
+        for (k = 0; k < P; k++) {
+            xp[i][k] = xk *= x;
+        }
+        for (j = 0; j < P; j++) {
+            la_cplx a = 0.0;
+            for (k = 0; k < P; k++) {
+                a += psi->series[k * P + j] * xp[i][k];
+            }
+            sx[i][j] = a;
+        }
+    }
+    for (i = 0; i < m; i++) {
+        for (j = i; j < m; j++) { /* psi is symmetric: the upper triangle, as T */
+            const int ij = i * m + j;
+            la_cplx p;
+            if (small[i] && small[j]) {
+                la_cplx acc = 0.0;
+                for (k = 0; k < P; k++) {
+                    acc += sx[i][k] * xp[j][k];
+                }
+                p = h * acc;
+            } else {
+                const la_cplx pair = f->pair_zero[ij] != 0.0
+                                         ? (la_cplx)h
+                                         : pa_cexpm1((f->lam[i] + f->lam[j]) * h)
+                                               * f->inv_pair[ij];
+                p = pair - (q[i] + h) - q[j];
+            }
+            W[ij] = w[i] * w[j] * p;
+        }
+    }
+    /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
+     * triangle of the symmetric Q + Q^T: yu_ij = y_i u_j + y_j u_i (i < j), y_i u_i. */
+    for (j = 0; j < m; j++) {
+        u[j] = 0.5 * h * y[j] + iD[j];
+    }
+    for (i = 0; i < m; i++) {
+        for (j = i; j < m; j++) {
+            yu[i * m + j] = i == j ? y[i] * u[i] : y[i] * u[j] + y[j] * u[i];
+        }
+    }
+    for (k = 0; k < f->ne; k++) {
+        const la_cplx *Tk = f->T + (long)k * m * m;
+        const double *Qk = f->Q2 + (long)k * m * m;
+        double a = 0.0;
+        for (i = 0; i < m; i++) {
+            for (j = i; j < m; j++) {
+                a += pa_re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
+            }
+        }
+        dE[k] += a;
+    }
+}
+
+/* The closed-form advance over [0, h] from Y0 = y with modal coordinates w: Y(h) into
+ * Yh, int_0^h Y into iY, and, where not NULL, int_0^h int_0^s Y into iiY (the
+ * quadratures of integrator states) and the power integrals added to dE. */
+static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx *w,
+                              const double *y, double h, double *Yh, double *iY,
+                              double *iiY, double *dE)
+{
+    const int m = f->m;
+    la_cplx e[m];
+    la_cplx q[m];
+    la_cplx p2[m];
+    double iD[m];
+    int i;
+    int k;
+
+    for (i = 0; i < m; i++) {
+        const la_cplx x = f->lam[i] * h;
+        const la_cplx xm1 = pa_cexpm1(x);
+        e[i] = xm1;
+        q[i] = pa_phi1_minus_h(f->lam[i], f->inv_lam[i], h, xm1);
+        if (iiY == NULL) {
+            p2[i] = 0.0;
+        } else if (pa_mag(x) < 1e-3) { /* (e^x - 1 - x) / lam^2 without cancellation */
+            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+        } else {
+            p2[i] = (xm1 - x) * f->inv_lam[i] * f->inv_lam[i];
+        }
+    }
+    for (k = 0; k < m; k++) {
+        double a = 0.0;
+        double b = 0.0;
+        double d = 0.0;
+        for (i = 0; i < m; i++) {
+            const la_cplx v = f->V[k * m + i] * w[i];
+            a += pa_re_mul(v, e[i]);
+            b += pa_re_mul(v, q[i]);
+            d += pa_re_mul(v, p2[i]);
+        }
+        Yh[k] = y[k] + a;
+        iY[k] = y[k] * h + b;
+        iD[k] = b;
+        if (iiY != NULL) {
+            iiY[k] = d;
+        }
+    }
+    if (dE != NULL && f->ne > 0) {
+        pa_power_integrals(f, psi, w, y, q, iD, h, dE);
+    }
+}
+
+#endif /* COSIM_SEGMENT_H */

@@ -66,6 +66,7 @@ _RUNTIME_HEADERS = (
     "exact.h",
     "linalg.h",
     "modal.h",
+    "segment.h",
     "pwm.h",
     "fmi_layer.h",
 )

@@ -9,6 +9,7 @@
 
 #include "linalg.h"
 #include "modal.h"
+#include "segment.h"
 #include "model.h"
 
 #define EXACT_CACHE 64
@@ -27,10 +28,9 @@ typedef struct {
     double *minteg; /* ni x m */
     la_cplx *lam, *V, *Vinv, *gV, *T; /* T: ne x m x m */
     la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
+    double *lam_zero, *pair_zero;     /* where lam_a, lam_a + lam_b are 0 */
+    double *Q2;                       /* ne x m x m: the ledger forms' Q + Q^T */
     double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
-    la_cplx *Tp;                      /* ne x m(m+1)/2: T_aa, T_ab + T_ba (a < b) */
-    int *e_live;                      /* ledger rows with a nonzero form */
-    int real;                         /* lam, V, V^-1 all real: apply_real */
     int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
@@ -41,7 +41,9 @@ struct CosimExact {
     Entry entry[EXACT_CACHE];
     /* scratch */
     double *J, *Jp, *f0, *fp, *xp, *g0, *gp, *G, *H, *M;
-    la_cplx *work, *w, *e, *em, *vy, *cv;
+    la_cplx *work, *w, *cv;
+    double *Qy;                            /* ne x m x m: the ledger forms on Y */
+    double psi[PA_PSI_ORDER * PA_PSI_ORDER]; /* the psi series (segment.h) */
     int *iwork;
     /* event search of one segment: guard samples e^{lam s_i} - 1 at the grid points
      * s_0 = 0, s_i = fraction i-1 of the span (row i valid when seen[i] == stamp), the
@@ -51,7 +53,6 @@ struct CosimExact {
     unsigned long *seen;
     unsigned long stamp;
     double span, *zk, *roots;
-    double *rs; /* real scratch of apply_real */
     int *tied;
 };
 
@@ -94,20 +95,17 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->M = (double *)allocate((size_t)(m * m), sizeof(double));
     c->work = (la_cplx *)allocate((size_t)(4 * m * m + 5 * m), sizeof(la_cplx));
     c->w = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-    c->e = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-    c->em = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-    c->vy = (la_cplx *)allocate((size_t)(m * m + m), sizeof(la_cplx));
+    c->Qy = (double *)allocate((size_t)(ne * m * m), sizeof(double));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
     c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
     c->grid_e = (la_cplx *)allocate((size_t)(ngrid * m), sizeof(la_cplx));
     c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
     c->zk = (double *)allocate((size_t)ng, sizeof(double));
     c->roots = (double *)allocate((size_t)ng, sizeof(double));
-    c->rs = (double *)allocate((size_t)(6 * m + m * m), sizeof(double));
     c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->e || !c->em || !c->vy || !c->cv
-        || !c->iwork || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->rs || !c->tied) {
+        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->Qy || !c->cv
+        || !c->iwork || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->tied) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -128,12 +126,13 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->live = (int *)allocate((size_t)ng, sizeof(int));
         en->abs_lam = (double *)allocate((size_t)m, sizeof(double));
         en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
-        en->Tp = (la_cplx *)allocate((size_t)(ne * m * (m + 1) / 2), sizeof(la_cplx));
-        en->e_live = (int *)allocate((size_t)ne, sizeof(int));
+        en->Q2 = (double *)allocate((size_t)(ne * m * m), sizeof(double));
+        en->lam_zero = (double *)allocate((size_t)m, sizeof(double));
+        en->pair_zero = (double *)allocate((size_t)(m * m), sizeof(double));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
             || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
             || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV
-            || !en->Tp || !en->e_live) {
+            || !en->Q2 || !en->lam_zero || !en->pair_zero) {
             return NULL;
         }
         en->integ = en->r + m;
@@ -144,6 +143,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->p_valid = 0;
     c->next = 0;
     c->stamp = 0;
+    pa_psi_series(c->psi, PA_PSI_ORDER);
     memset(c->seen, 0, sizeof(unsigned long) * (size_t)ngrid); /* no grid row valid yet */
     return c;
 }
@@ -173,8 +173,9 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->live);
         release(en->abs_lam);
         release(en->abs_gV);
-        release(en->Tp);
-        release(en->e_live);
+        release(en->Q2);
+        release(en->lam_zero);
+        release(en->pair_zero);
     }
     release(c->p_copy);
     release(c->J);
@@ -189,16 +190,13 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->M);
     release(c->work);
     release(c->w);
-    release(c->e);
-    release(c->em);
-    release(c->vy);
+    release(c->Qy);
     release(c->cv);
     release(c->iwork);
     release(c->grid_e);
     release(c->seen);
     release(c->zk);
     release(c->roots);
-    release(c->rs);
     release(c->tied);
     release(c);
 }
@@ -390,23 +388,20 @@ static int integrators_free(const CosimExact *c, const Entry *en, const double *
     return 1;
 }
 
-/* Ledger rates as quadratic forms on Y = [x_r, 1], T_e = V^T Q_e V (after la_eig: c->M is
- * free again). */
+/* Ledger rates as quadratic forms Q_e on Y = [x_r, 1], into c->Qy. */
 static void ledger_forms(CosimExact *c, Entry *en, const double *x)
 {
     const int n = model_n_states;
     const int m = en->m;
-    double *Qy = c->M;
     int a;
     int b;
     int e;
-    int i;
 
     for (e = 0; e < en->ne; e++) {
         const int row = en->energy[e];
         const double *He = c->H + e * n * n;
         double cst = c->f0[row];
-        la_cplx *T = en->T + e * m * m;
+        double *Qy = c->Qy + e * m * m;
         /* P = x_r' Qs x_r + q' x_r + cst about nothing: Qs from the Hessian, q and
          * cst from the value and gradient at x. */
         for (a = 0; a < en->nr; a++) {
@@ -427,29 +422,10 @@ static void ledger_forms(CosimExact *c, Entry *en, const double *x)
             }
         }
         Qy[(m - 1) * m + m - 1] = cst;
-        for (a = 0; a < m; a++) { /* vy = Qy V, then T = V' vy */
-            for (b = 0; b < m; b++) {
-                la_cplx s = 0.0;
-                for (i = 0; i < m; i++) {
-                    s += Qy[a * m + i] * en->V[i * m + b];
-                }
-                c->vy[a * m + b] = s;
-            }
-        }
-        for (a = 0; a < m; a++) {
-            for (b = 0; b < m; b++) {
-                la_cplx s = 0.0;
-                for (i = 0; i < m; i++) {
-                    s += en->V[i * m + a] * c->vy[i * m + b];
-                }
-                T[a * m + b] = s;
-            }
-        }
     }
 }
 
-/* Tables of the hot loops, from the modal form: the ledger forms over a <= b, 1 / lam and
- * 1 / (lam_a + lam_b), |lam| and |gV| for the guard bounds, whether everything is real,
+/* Tables of the event search, from the modal form: |lam| and |gV| for the guard bounds,
  * and the guards a modal state moves (any other is constant in this configuration and
  * never crosses). */
 static void fast_tables(Entry *en)
@@ -457,34 +433,9 @@ static void fast_tables(Entry *en)
     const int m = en->m;
     int a;
     int b;
-    int e;
-
-    for (e = 0; e < en->ne; e++) { /* W is symmetric: sum T_ab W_ab over a <= b */
-        const la_cplx *T = en->T + e * m * m;
-        la_cplx *Tp = en->Tp + e * m * (m + 1) / 2;
-        en->e_live[e] = 0;
-        for (a = 0; a < m; a++) {
-            for (b = a; b < m; b++) {
-                *Tp = a == b ? T[a * m + a] : T[a * m + b] + T[b * m + a];
-                en->e_live[e] |= *Tp++ != 0.0;
-            }
-        }
-    }
 
     for (a = 0; a < m; a++) {
         en->abs_lam[a] = cabs(en->lam[a]);
-        en->inv_lam[a] = en->lam[a] == 0.0 ? 0.0 : 1.0 / en->lam[a];
-        for (b = 0; b < m; b++) {
-            const la_cplx mu = en->lam[a] + en->lam[b];
-            en->inv_pair[a * m + b] = mu == 0.0 ? 0.0 : 1.0 / mu;
-        }
-    }
-    en->real = 1;
-    for (a = 0; a < m; a++) {
-        en->real &= cimag(en->lam[a]) == 0.0;
-        for (b = 0; b < m; b++) {
-            en->real &= cimag(en->V[a * m + b]) == 0.0 && cimag(en->Vinv[a * m + b]) == 0.0;
-        }
     }
     en->nlive = 0;
     for (a = 0; a < model_n_indicators; a++) {
@@ -562,13 +513,6 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
                 row[a] = c->G[i * n + en->r[a]];
                 row[m - 1] -= row[a] * x[en->r[a]];
             }
-            for (b = 0; b < m; b++) {
-                la_cplx s = 0.0;
-                for (a = 0; a < m; a++) {
-                    s += row[a] * en->V[a * m + b];
-                }
-                en->gV[i * m + b] = s;
-            }
         }
         for (i = 0; i < en->ni; i++) {
             double *row = en->minteg + i * m;
@@ -579,6 +523,9 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
             }
         }
         ledger_forms(c, en, x);
+        pa_modal_tables(m, en->lam, en->V, ng, en->gY, en->ne, c->Qy, NULL, en->inv_lam,
+                        en->inv_pair, en->lam_zero, en->pair_zero, en->gV, en->T, en->Q2,
+                        c->work);
         fast_tables(en);
     }
     en->exact = 1;
@@ -780,155 +727,42 @@ static double first_event(CosimExact *c, const Entry *en, int nc, double span)
     return s_event;
 }
 
-/* Mode a has a real eigenvalue <= 0: e^{lam s} - 1 in [-1, 0], so e^{(lam_a + lam_b) s} - 1
- * of two such modes is e_a + e_b + e_a e_b without cancellation. */
-static int decaying(const Entry *en, int a)
-{
-    return cimag(en->lam[a]) == 0.0 && creal(en->lam[a]) <= 0.0;
-}
-
-/* Closed-form state, quadratures and ledger over [0, s] from the modal coordinates. */
-static void apply(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
+/* Closed-form state, quadratures and ledger over [0, s] (segment.h), from the modal
+ * coordinates c->w of inst->x. */
+static void apply(CosimInstance *inst, const CosimExact *c, const Entry *en, double s)
 {
     const int m = en->m;
-    la_cplx *em = c->em;       /* m values: e^{lam s} - 1 */
-    la_cplx *ew = c->e;        /* m values: (e^{lam s} - 1) o w */
-    la_cplx *pw = c->vy;       /* m values: phi1(lam, s) o w */
-    la_cplx *W = c->vy + m;    /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
+    const PaForms forms = {m, en->lam, en->V, en->inv_lam, en->inv_pair, en->pair_zero,
+                           en->ne, en->T, en->Q2};
+    const PaPsi psi = {c->psi, PA_PSI_ORDER, PA_SERIES_LIMIT};
+    double y[m];
+    double yh[m];
+    double iy[m];
+    double de[en->ne > 0 ? en->ne : 1];
     double *x = inst->x;
     int a;
-    int b;
     int k;
 
-    for (a = 0; a < m; a++) {
-        const la_cplx e = pa_cexpm1(en->lam[a] * s);
-        em[a] = e;
-        ew[a] = pa_mul(e, c->w[a]);
-        pw[a] = pa_mul(en->lam[a] == 0.0 ? (la_cplx)s : pa_mul(e, en->inv_lam[a]), c->w[a]);
+    for (a = 0; a < en->nr; a++) {
+        y[a] = x[en->r[a]];
     }
-    if (en->ni > 0) {
-        double *iy = c->xp; /* m values: the integral of Y over [0, s] */
-        for (a = 0; a < m; a++) {
-            double sum = 0.0;
-            for (b = 0; b < m; b++) {
-                sum += pa_re_mul(en->V[a * m + b], pw[b]);
-            }
-            iy[a] = sum;
-        }
-        for (k = 0; k < en->ni; k++) {
-            double add = 0.0;
-            for (a = 0; a < m; a++) {
-                add += en->minteg[k * m + a] * iy[a];
-            }
-            x[en->integ[k]] += add;
-        }
+    y[m - 1] = 1.0;
+    for (k = 0; k < en->ne; k++) {
+        de[k] = 0.0;
     }
-    if (en->ne > 0) {
-        const int np = m * (m + 1) / 2;
-        la_cplx *wp = W;
-        for (a = 0; a < m; a++) {
-            for (b = a; b < m; b++) {
-                const la_cplx mu = en->lam[a] + en->lam[b];
-                la_cplx pair = s;
-                if (mu != 0.0) {
-                    pair = pa_mul(decaying(en, a) && decaying(en, b)
-                                   ? em[a] + em[b] + pa_mul(em[a], em[b]) /* 3 eps relative */
-                                   : pa_cexpm1(mu * s),
-                               en->inv_pair[a * m + b]);
-                }
-                *wp++ = pa_mul(pa_mul(c->w[a], c->w[b]), pair);
-            }
-        }
-        for (k = 0; k < en->ne; k++) {
-            const la_cplx *Tp = en->Tp + k * np;
-            double sum = 0.0;
-            if (!en->e_live[k]) {
-                continue;
-            }
-            for (a = 0; a < np; a++) {
-                sum += pa_re_mul(Tp[a], W[a]);
-            }
-            x[en->energy[k]] += sum;
-        }
-    }
-    for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
-        double d = 0.0;
-        for (b = 0; b < m; b++) {
-            d += pa_re_mul(en->V[a * m + b], ew[b]);
-        }
-        x[en->r[a]] += d;
-    }
-}
-
-/* apply for a configuration whose modal form is real (every eigenvalue real, as in an
- * RL network): the same sums in real arithmetic, so the same numbers. */
-static void apply_real(CosimInstance *inst, CosimExact *c, const Entry *en, double s)
-{
-    const int m = en->m;
-    double *w = c->rs;  /* m: modal coordinates */
-    double *em = w + m; /* m: e^{lam s} - 1 */
-    double *ew = em + m;
-    double *pw = ew + m; /* m: phi1(lam, s) w */
-    double *iy = pw + m; /* m: the integral of Y over [0, s] */
-    double *W = iy + m;  /* a <= b: w_a w_b phi1(lam_a + lam_b, s) */
-    double *x = inst->x;
-    int a;
-    int b;
-    int k;
-
-    for (a = 0; a < m; a++) {
-        const double lam = creal(en->lam[a]);
-        w[a] = creal(c->w[a]);
-        em[a] = lam == 0.0 ? 0.0 : expm1(lam * s);
-        ew[a] = em[a] * w[a];
-        pw[a] = (lam == 0.0 ? s : em[a] * creal(en->inv_lam[a])) * w[a];
-    }
+    pa_advance(&forms, &psi, c->w, y, s, yh, iy, NULL, de);
     for (k = 0; k < en->ni; k++) {
         double add = 0.0;
-        if (k == 0) {
-            for (a = 0; a < m; a++) {
-                double sum = 0.0;
-                for (b = 0; b < m; b++) {
-                    sum += creal(en->V[a * m + b]) * pw[b];
-                }
-                iy[a] = sum;
-            }
-        }
         for (a = 0; a < m; a++) {
             add += en->minteg[k * m + a] * iy[a];
         }
         x[en->integ[k]] += add;
     }
-    if (en->ne > 0) {
-        const int np = m * (m + 1) / 2;
-        double *wp = W;
-        for (a = 0; a < m; a++) {
-            for (b = a; b < m; b++) {
-                const double mu = creal(en->lam[a]) + creal(en->lam[b]);
-                double pair = s;
-                if (mu != 0.0) {
-                    pair = (decaying(en, a) && decaying(en, b) ? em[a] + em[b] + em[a] * em[b]
-                                                               : expm1(mu * s))
-                           * creal(en->inv_pair[a * m + b]);
-                }
-                *wp++ = w[a] * w[b] * pair;
-            }
-        }
-        for (k = 0; k < en->ne; k++) {
-            const la_cplx *Tp = en->Tp + k * np;
-            double sum = 0.0;
-            for (a = 0; a < np && en->e_live[k]; a++) {
-                sum += creal(Tp[a]) * W[a];
-            }
-            x[en->energy[k]] += sum;
-        }
+    for (k = 0; k < en->ne; k++) {
+        x[en->energy[k]] += de[k];
     }
-    for (a = 0; a < en->nr; a++) { /* increment form: exactly x at s = 0 */
-        double d = 0.0;
-        for (b = 0; b < m; b++) {
-            d += creal(en->V[a * m + b]) * ew[b];
-        }
-        x[en->r[a]] += d;
+    for (a = 0; a < en->nr; a++) {
+        x[en->r[a]] = yh[a];
     }
 }
 
@@ -1047,11 +881,7 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
             *state_event = 1;
         }
     }
-    if (en->real) {
-        apply_real(inst, c, en, s_end);
-    } else {
-        apply(inst, c, en, s_end);
-    }
+    apply(inst, c, en, s_end);
     inst->time = *state_event ? t + s_end : t_target;
     inst->n_steps++;
     return 0;

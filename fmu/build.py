@@ -67,6 +67,7 @@ _RUNTIME_HEADERS = (
     "linalg.h",
     "modal.h",
     "segment.h",
+    "event.h",
     "pwm.h",
     "fmi_layer.h",
 )

@@ -9,6 +9,7 @@
 
 #include "linalg.h"
 #include "modal.h"
+#include "event.h"
 #include "segment.h"
 #include "model.h"
 
@@ -30,7 +31,6 @@ typedef struct {
     la_cplx *inv_lam, *inv_pair;      /* 1 / lam_a, 1 / (lam_a + lam_b); 0 where 0 */
     double *lam_zero, *pair_zero;     /* where lam_a, lam_a + lam_b are 0 */
     double *Q2;                       /* ne x m x m: the ledger forms' Q + Q^T */
-    double *abs_lam, *abs_gV;         /* |lam_a|, |gV_ja| */
     int *live, nlive;                 /* guards that depend on a modal state */
 } Entry;
 
@@ -45,15 +45,7 @@ struct CosimExact {
     double *Qy;                            /* ne x m x m: the ledger forms on Y */
     double psi[PA_PSI_ORDER * PA_PSI_ORDER]; /* the psi series (segment.h) */
     int *iwork;
-    /* event search of one segment: guard samples e^{lam s_i} - 1 at the grid points
-     * s_0 = 0, s_i = fraction i-1 of the span (row i valid when seen[i] == stamp), the
-     * open guards' start values, and the guards whose first negative sample is the
-     * earliest */
-    la_cplx *grid_e;
-    unsigned long *seen;
-    unsigned long stamp;
-    double span, *zk, *roots;
-    int *tied;
+    double *zk; /* the open guards' start values (their coefficients: cv) */
 };
 
 static int n_energy(void)
@@ -75,7 +67,6 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     const int ne = n_energy() > 0 ? n_energy() : 1;
     const int ns = model_n_switches > 0 ? model_n_switches : 1;
     const int nu = model_n_inputs > 0 ? model_n_inputs : 1;
-    const int ngrid = model_n_exact_fractions + 1;
     CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
     int k;
 
@@ -98,14 +89,10 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     c->Qy = (double *)allocate((size_t)(ne * m * m), sizeof(double));
     c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
     c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
-    c->grid_e = (la_cplx *)allocate((size_t)(ngrid * m), sizeof(la_cplx));
-    c->seen = (unsigned long *)allocate((size_t)ngrid, sizeof(unsigned long));
     c->zk = (double *)allocate((size_t)ng, sizeof(double));
-    c->roots = (double *)allocate((size_t)ng, sizeof(double));
-    c->tied = (int *)allocate((size_t)ng, sizeof(int));
     if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
         || !c->G || !c->H || !c->M || !c->work || !c->w || !c->Qy || !c->cv
-        || !c->iwork || !c->grid_e || !c->seen || !c->zk || !c->roots || !c->tied) {
+        || !c->iwork || !c->zk) {
         return NULL; /* the caller frees through cosim_exact_free */
     }
     for (k = 0; k < EXACT_CACHE; k++) {
@@ -124,14 +111,12 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
         en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
         en->live = (int *)allocate((size_t)ng, sizeof(int));
-        en->abs_lam = (double *)allocate((size_t)m, sizeof(double));
-        en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
         en->Q2 = (double *)allocate((size_t)(ne * m * m), sizeof(double));
         en->lam_zero = (double *)allocate((size_t)m, sizeof(double));
         en->pair_zero = (double *)allocate((size_t)(m * m), sizeof(double));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
             || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
-            || !en->inv_pair || !en->live || !en->abs_lam || !en->abs_gV
+            || !en->inv_pair || !en->live
             || !en->Q2 || !en->lam_zero || !en->pair_zero) {
             return NULL;
         }
@@ -142,9 +127,7 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
     }
     c->p_valid = 0;
     c->next = 0;
-    c->stamp = 0;
     pa_psi_series(c->psi, PA_PSI_ORDER);
-    memset(c->seen, 0, sizeof(unsigned long) * (size_t)ngrid); /* no grid row valid yet */
     return c;
 }
 
@@ -171,8 +154,6 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->inv_lam);
         release(en->inv_pair);
         release(en->live);
-        release(en->abs_lam);
-        release(en->abs_gV);
         release(en->Q2);
         release(en->lam_zero);
         release(en->pair_zero);
@@ -193,18 +174,8 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
     release(c->Qy);
     release(c->cv);
     release(c->iwork);
-    release(c->grid_e);
-    release(c->seen);
     release(c->zk);
-    release(c->roots);
-    release(c->tied);
     release(c);
-}
-
-/* e^{lam s} - 1 for the guard samples: a mode decayed below rounding is exactly -1. */
-static la_cplx decayed_expm1(la_cplx z)
-{
-    return creal(z) < -40.0 ? -1.0 : pa_cexpm1(z);
 }
 
 /* Perturbation of state j for the affinity checks and difference columns. */
@@ -425,29 +396,21 @@ static void ledger_forms(CosimExact *c, Entry *en, const double *x)
     }
 }
 
-/* Tables of the event search, from the modal form: |lam| and |gV| for the guard bounds,
- * and the guards a modal state moves (any other is constant in this configuration and
- * never crosses). */
-static void fast_tables(Entry *en)
+/* The guards a modal state moves (any other is constant in this configuration and never
+ * crosses). */
+static void live_guards(Entry *en)
 {
-    const int m = en->m;
     int a;
     int b;
 
-    for (a = 0; a < m; a++) {
-        en->abs_lam[a] = cabs(en->lam[a]);
-    }
     en->nlive = 0;
     for (a = 0; a < model_n_indicators; a++) {
         int moves = 0;
         for (b = 0; b < en->nr; b++) {
-            moves |= en->gY[a * m + b] != 0.0;
+            moves |= en->gY[a * en->m + b] != 0.0;
         }
         if (moves) {
             en->live[en->nlive++] = a;
-        }
-        for (b = 0; b < m; b++) {
-            en->abs_gV[a * m + b] = cabs(en->gV[a * m + b]);
         }
     }
 }
@@ -526,7 +489,7 @@ static int build(CosimInstance *inst, CosimExact *c, Entry *en, double t)
         pa_modal_tables(m, en->lam, en->V, ng, en->gY, en->ne, c->Qy, NULL, en->inv_lam,
                         en->inv_pair, en->lam_zero, en->pair_zero, en->gV, en->T, en->Q2,
                         c->work);
-        fast_tables(en);
+        live_guards(en);
     }
     en->exact = 1;
     return 0;
@@ -550,181 +513,6 @@ static Entry *lookup(CosimExact *c, const CosimInstance *inst)
         }
     }
     return NULL;
-}
-
-/* ---- event search ----------------------------------------------------------------------
- * The rule is the in-process engine's: a guard positive at the segment's start fires at
- * its first grid sample (model_exact_fractions of the span) that is negative, refined in the
- * grid interval before it. Instead of evaluating every guard at every grid point, a
- * window of grid points is skipped as a whole when a lower bound of the guard over it is
- * positive: a mode with a real eigenvalue is monotone in s, so its term's minimum over a
- * window is at one of its ends; a complex one is bounded from both ends by its largest
- * rate. A segment without an event then costs the samples at its end only. At an event
- * the guard's root is found from the whole segment and the grid point at or after it
- * confirmed as the first negative sample (the window before it cleared); only when that
- * fails do the windows halve the grid. The event found is the one the full grid would
- * find: a window is skipped only when no sample in it is negative. */
-
-/* Offset of grid point i in this segment [s]. */
-static double grid_at(const CosimExact *c, int i)
-{
-    return i == 0 ? 0.0 : model_exact_fractions[i - 1] * c->span;
-}
-
-/* e^{lam s_i} - 1 at grid point i of this segment, computed at its first use. */
-static const la_cplx *grid_sample(CosimExact *c, const Entry *en, int i)
-{
-    la_cplx *e = c->grid_e + i * en->m;
-    int a;
-
-    if (c->seen[i] != c->stamp) {
-        const double s = grid_at(c, i);
-        for (a = 0; a < en->m; a++) {
-            e[a] = decayed_expm1(en->lam[a] * s);
-        }
-        c->seen[i] = c->stamp;
-    }
-    return e;
-}
-
-/* Open guard k (start value c->zk[k], modal coefficients cv) at grid point i. */
-static double guard_sample(CosimExact *c, const Entry *en, int k, int i)
-{
-    const la_cplx *cv = c->cv + k * en->m;
-    const la_cplx *e = grid_sample(c, en, i);
-    double g = c->zk[k];
-    int a;
-
-    for (a = 0; a < en->m; a++) {
-        g += pa_re_mul(cv[a], e[a]);
-    }
-    return g;
-}
-
-/* Whether open guard k stays positive between grid points lo and hi (a lower bound of it
- * there exceeds its rounding). */
-static int window_positive(CosimExact *c, const Entry *en, int k, int lo, int hi)
-{
-    const la_cplx *cv = c->cv + k * en->m;
-    const la_cplx *e1 = grid_sample(c, en, lo);
-    const la_cplx *e2 = grid_sample(c, en, hi);
-    const double s1 = grid_at(c, lo);
-    const double s2 = grid_at(c, hi);
-    double low = c->zk[k];
-    double size = fabs(low);
-    int a;
-
-    for (a = 0; a < en->m; a++) {
-        const double t1 = pa_re_mul(cv[a], e1[a]);
-        const double t2 = pa_re_mul(cv[a], e2[a]);
-        size += fabs(t1) + fabs(t2);
-        if (cimag(en->lam[a]) == 0.0) {
-            low += t1 < t2 ? t1 : t2; /* monotone */
-        } else {
-            /* |d/ds Re(cv e^{lam s})| <= |cv lam| e^{Re lam s}: down from both ends */
-            const double re = creal(en->lam[a]);
-            const double rate = cabs(cv[a]) * en->abs_lam[a] * exp(fmax(re * s1, re * s2));
-            low += fmin(fmin(t1, t2), 0.5 * (t1 + t2 - rate * (s2 - s1)));
-        }
-    }
-    return low > 1e-12 * size;
-}
-
-/* First grid point in (lo, hi] where open guard k is negative, or -1. */
-static int first_negative(CosimExact *c, const Entry *en, int k, int lo, int hi)
-{
-    int mid;
-    int r;
-
-    if (window_positive(c, en, k, lo, hi)) {
-        return -1;
-    }
-    if (hi == lo + 1) {
-        return guard_sample(c, en, k, hi) < 0.0 ? hi : -1;
-    }
-    mid = lo + (hi - lo) / 2;
-    r = first_negative(c, en, k, lo, mid);
-    return r >= 0 ? r : first_negative(c, en, k, mid, hi);
-}
-
-/* first_negative over (0, hi] with a shortcut for the usual case, one zero of the guard
- * in the window: its root r found from the whole bracket [0, s_hi], the grid point i at
- * or after r is the first negative one if the guard is negative there and provably positive
- * on [0, s_{i-1}]; then *root = r, else the halving search runs (*root < 0). */
-static int first_negative_root(CosimExact *c, const Entry *en, int k, int hi, double *root)
-{
-    const la_cplx *cv = c->cv + k * en->m;
-    double g_hi;
-    double r;
-    int lo;
-    int i;
-
-    *root = -1.0;
-    if (window_positive(c, en, k, 0, hi)) {
-        return -1;
-    }
-    g_hi = guard_sample(c, en, k, hi);
-    if (g_hi < 0.0) {
-        r = pa_refine(cv, c->zk[k], en->lam, en->m, 0.0, grid_at(c, hi), c->zk[k], g_hi);
-        lo = 0; /* grid_at(lo) < r <= grid_at(i) */
-        i = hi;
-        while (i - lo > 1) {
-            const int mid = lo + (i - lo) / 2;
-            if (grid_at(c, mid) < r) {
-                lo = mid;
-            } else {
-                i = mid;
-            }
-        }
-        if (guard_sample(c, en, k, i) < 0.0 && (lo == 0 || window_positive(c, en, k, 0, lo))) {
-            *root = r;
-            return i;
-        }
-    }
-    return first_negative(c, en, k, 0, hi);
-}
-
-/* Offset of the first event among the nc open guards over the span (the grid rule
- * above), or a negative value if none fires. */
-static double first_event(CosimExact *c, const Entry *en, int nc, double span)
-{
-    const int last = model_n_exact_fractions;
-    int best = last + 1;
-    int n_tied = 0;
-    double s_event = -1.0;
-    int i;
-    int k;
-
-    c->stamp++;
-    c->span = span;
-    for (i = 0; i < en->m; i++) {
-        c->grid_e[i] = 0.0;
-    }
-    c->seen[0] = c->stamp;
-    for (k = 0; k < nc; k++) {
-        const int r = first_negative_root(c, en, k, best <= last ? best : last, c->roots + k);
-        if (r < 0) {
-            continue;
-        }
-        if (r < best) {
-            best = r;
-            n_tied = 0;
-        }
-        c->tied[n_tied++] = k;
-    }
-    for (i = 0; i < n_tied; i++) {
-        const int k2 = c->tied[i];
-        double root = c->roots[k2];
-        if (root < 0.0) {
-            root = pa_refine(c->cv + k2 * en->m, c->zk[k2], en->lam, en->m, grid_at(c, best - 1),
-                          grid_at(c, best), guard_sample(c, en, k2, best - 1),
-                          guard_sample(c, en, k2, best));
-        }
-        if (s_event < 0.0 || root < s_event) {
-            s_event = root;
-        }
-    }
-    return s_event;
 }
 
 /* Closed-form state, quadratures and ledger over [0, s] (segment.h), from the modal
@@ -816,23 +604,14 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         }
         c->w[a] = s;
     }
-    /* Largest |w_a (e^{lam s} - 1)| over the span, per mode: a guard further from 0 than
-     * its modal terms can move it cannot cross, and is not searched. */
-    for (a = 0; a < m; a++) {
-        const double re = creal(en->lam[a]) * span;
-        reach[a] = re > 0.0 ? 1.0 + exp(re) : 2.0;
-        if (en->abs_lam[a] * span < 1.0) {
-            /* |e^z - 1| <= (e - 1)|z| for |z| <= 1 */
-            reach[a] = fmin(reach[a], 2.0 * en->abs_lam[a] * span);
-        }
-        reach[a] *= fabs(creal(c->w[a])) + fabs(cimag(c->w[a])); /* >= |w_a| */
-    }
+    /* A guard further from 0 than its modal terms can move it within the span cannot
+     * cross, and is not searched (event.h). */
+    pa_mode_reach(m, en->lam, span, reach);
     for (i = 0; i < en->nlive; i++) {
         const int j = en->live[i];
         const double *row = en->gY + j * m;
-        const double *size = en->abs_gV + j * m;
+        la_cplx *cv = c->cv + nc * m;
         double s = 0.0;
-        double bound = 0.0;
         for (a = 0; a < m; a++) {
             s += row[a] * y[a];
         }
@@ -840,13 +619,9 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
             continue; /* only a guard positive at the start can cross */
         }
         for (a = 0; a < m; a++) {
-            bound += size[a] * reach[a]; /* >= |gV_ja w_a (e^{lam_a s} - 1)| */
+            cv[a] = pa_mul(en->gV[j * m + a], c->w[a]);
         }
-        if (bound * (1.0 + 1e-12) >= s) {
-            la_cplx *cv = c->cv + nc * m;
-            for (a = 0; a < m; a++) {
-                cv[a] = pa_mul(en->gV[j * m + a], c->w[a]);
-            }
+        if (pa_may_fire(m, cv, s, reach)) {
             c->zk[nc++] = s;
         }
     }
@@ -874,12 +649,9 @@ int cosim_exact_advance(CosimInstance *inst, CosimExact *c, const char *function
         return 1;
     }
     nc = open_guards(inst, c, en, span);
-    if (nc > 0) {
-        const double s_event = first_event(c, en, nc, span);
-        if (s_event >= 0.0) {
-            s_end = s_event;
-            *state_event = 1;
-        }
+    if (nc > 0 && pa_first_event(en->m, en->lam, model_n_exact_fractions, model_exact_fractions,
+                                 span, nc, c->cv, c->zk, &s_end) >= 0) {
+        *state_event = 1;
     }
     apply(inst, c, en, s_end);
     inst->time = *state_event ? t + s_end : t_target;

@@ -13,7 +13,7 @@
  * does not depend on the importer's tolerance. An event is the in-process engine's: the
  * first sample of the grid model_exact_fractions where a guard is <= 0, refined in the
  * grid interval before it; windows of the grid that a lower bound of the guard clears
- * are not sampled (see exact.c, "event search").
+ * are not sampled (the native core's event.h).
  *
  * A, b, the guard rows and the quadratic forms are read from the model's own functions
  * (model_jacobian, model_derivatives, model_event_indicators) at the configuration's

@@ -23,6 +23,7 @@
 #include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
 #include "modal.h"      /* cosim/native: cexpm1, guards, root refinement, shared with the FMU */
 #include "segment.h"    /* cosim/native: modal tables and the closed-form advance */
+#include "event.h"      /* cosim/native: the event search */
 #include "pwm.h"        /* cosim/native: the PWM gate rule */
 #include "shaft.h"      /* cosim/native: the stick/slip rule */
 
@@ -242,48 +243,25 @@ static long samples_within(const Ctx *c, double t_end) {
     return k;
 }
 
-/* The first guard to go negative within [0, h] (its index, or -1) and when (*s_hit).
-   cv: guard coefficients on the modes, g0: their values at s = 0. A guard that cannot
-   reach zero within h needs no sampling: on [0, h],
-   |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
-   g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled (the
-   result is the same: a guard it excludes has no negative sample). */
+/* The first guard to fire within [0, h] (its index, or -1) and when (*s_hit), by the
+   native rule (event.h). cv: guard coefficients on the modes, g0: their values at s = 0;
+   only the guards that can reach zero within h are searched. */
 static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, const double *g0,
                      double h, double *s_hit) {
-    int m = md->m, ng = md->ng;
-    double B[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
-        B[i] = fmin(1.0 + grow, pa_mag(md->lam[i]) * h * grow);
+    int m = md->m, open[MAX_G], nopen = 0;
+    double B[MAX_M], og0[MAX_G];
+    double complex ocv[MAX_G * MAX_M];
+    pa_mode_reach(m, md->lam, h, B);
+    for (int j = 0; j < md->ng; j++) {
+        if (!pa_may_fire(m, cv + j * m, g0[j], B)) continue;
+        memcpy(ocv + nopen * m, cv + j * m, sizeof(double complex) * m);
+        og0[nopen] = g0[j];
+        open[nopen++] = j;
     }
-    int open[MAX_G], nopen = 0;
-    for (int j = 0; j < ng; j++) {
-        double reach = 0.0;
-        for (int i = 0; i < m; i++) reach += pa_mag(cv[j * m + i]) * B[i];
-        if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
-    }
-    /* sample for the first sign change, then refine it */
-    int hit = -1;
-    double prev = 0.0, g_prev[MAX_G];
     *s_hit = h;
-    for (int q = 0; q < nopen; q++) g_prev[q] = g0[open[q]];
-    for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
-        double s = c->fractions[f] * h;
-        double complex e[MAX_M];
-        for (int i = 0; i < m; i++) e[i] = pa_cexpm1(md->lam[i] * s);
-        for (int q = 0; q < nopen; q++) {
-            int j = open[q];
-            double acc = g0[j];
-            for (int i = 0; i < m; i++) acc += pa_re_mul(cv[j * m + i], e[i]);
-            if (acc < 0.0) {
-                double root = pa_refine(cv + j * m, g0[j], md->lam, m, prev, s, g_prev[q], acc);
-                if (hit < 0 || root < *s_hit) { hit = j; *s_hit = root; }
-            }
-            g_prev[q] = acc;
-        }
-        prev = s;
-    }
-    return hit;
+    if (nopen == 0) return -1;
+    int k = pa_first_event(m, md->lam, c->nf, c->fractions, h, nopen, ocv, og0, s_hit);
+    return k < 0 ? -1 : open[k];
 }
 
 /* One segment ending at t_end or at an event before it: returns the event guard index

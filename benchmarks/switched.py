@@ -28,6 +28,7 @@ TARGET_OUTSIDE_KERNEL = 0.10  # share of a rig run outside the compiled loop
 TARGET_MACCEPA_WALL = 1.5  # s, MACCEPA-VD 2 s reach at 20 kHz
 TARGET_EXPONENT = (0.9, 1.1)  # cost growth 0.25 s -> 2 s simulated
 TARGET_SPICE_RATIO = 60.0  # switched engine faster than ngspice on the rig at 20 kHz
+TARGET_FROM_REST = 100.0  # the same from rest at u = 0.3 and 0.8 (issue 20)
 
 RIG_KW = {"u": 0.3}
 MACCEPA_KW = {"u": 0.6, "inputs": {"u1": 0.785, "u2": 0.5}}
@@ -104,6 +105,28 @@ def against_ngspice(t_end: float = 0.05, f_pwm: float = 20e3) -> dict[str, float
     }
 
 
+def from_rest_against_ngspice(
+    t_end: float = 0.3, f_pwm: float = 20e3
+) -> dict[float, dict[str, float]] | None:
+    """The switched engine from rest (default output) and ngspice on the same rig run, at
+    u = 0.3 and 0.8; ``None`` without ngspice. ngspice at reltol 1e-3 and a largest step
+    of a fiftieth of a period (its cheapest settings within 0.1 % on cycle averages)."""
+    if shutil.which("ngspice") is None:
+        return None
+    from cosim.spice import simulate_spice
+
+    rig = paper.test_rig(f_pwm=f_pwm)
+    _timed(rig, 0.01, u=0.3)  # warm-up: compile, caches
+    out = {}
+    for u in (0.3, 0.8):
+        wall_sw, _ = _timed(rig, t_end, u=u)
+        t0 = time.perf_counter()
+        simulate_spice(rig, u=u, t_stop=t_end, t_step=1 / f_pwm / 50, reltol=1e-3)
+        wall_sp = time.perf_counter() - t0
+        out[u] = {"switched": wall_sw, "ngspice": wall_sp, "ratio": wall_sp / wall_sw}
+    return out
+
+
 def sweep_compilations() -> dict[str, float]:
     """Compilations and wall time of a 4 x 3 sweep over f_pwm and R_l (2 ms each)."""
     base = paper.test_rig()
@@ -163,6 +186,16 @@ def main(argv: list[str] | None = None) -> None:
                 f"switched vs ngspice, rig {sp['t_end']:g} s at 20 kHz: {sp['ratio']:.0f} x faster "
                 f"({sp['switched']:.3f} s vs {sp['ngspice']:.2f} s; mean P_rege differs by "
                 f"{100 * sp['p_rege_rel_diff']:.2f} %); target >= {TARGET_SPICE_RATIO:.0f} x"
+            )
+    if not args.no_spice:
+        rest = from_rest_against_ngspice()
+        if rest is None:
+            print("switched vs ngspice from rest: ngspice not installed")
+        for u, v in (rest or {}).items():
+            print(
+                f"switched vs ngspice from rest, rig 0.3 s at 20 kHz, u = {u}: "
+                f"{v['ratio']:.0f} x faster ({v['switched']:.3f} s vs {v['ngspice']:.2f} s); "
+                f"target >= {TARGET_FROM_REST:.0f} x"
             )
     sw = sweep_compilations()
     print(

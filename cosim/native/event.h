@@ -26,7 +26,7 @@
 
 /* A bound of |e^{lam_i s} - 1| over s in [0, h] per mode, into B:
  * min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}). A guard with
- * g0 > sum_i |cv_i| B_i cannot reach zero within h (pa_may_fire). */
+ * g0 > sum_i |cv_i| B_i cannot reach zero within h and is not searched. */
 static inline void pa_mode_reach(int m, const la_cplx *lam, double h, double *B)
 {
     int i;
@@ -37,15 +37,28 @@ static inline void pa_mode_reach(int m, const la_cplx *lam, double h, double *B)
     }
 }
 
-static inline int pa_may_fire(int m, const la_cplx *cv, double g0, const double *B)
+/* Whether a guard at g0 may fire, from the magnitudes of its modal coefficients scaled
+ * by the reach: sum_i mag_i B_i (the caller may fold |w_i| into B and keep |gV|). */
+static inline int pa_may_fire_abs(int m, const double *mag, double g0, const double *B)
 {
     double reach = 0.0;
     int i;
 
     for (i = 0; i < m; i++) {
-        reach += pa_mag(cv[i]) * B[i];
+        reach += mag[i] * B[i];
     }
     return !(g0 > reach * (1.0 + 1e-9));
+}
+
+static inline int pa_may_fire(int m, const la_cplx *cv, double g0, const double *B)
+{
+    double mag[m];
+    int i;
+
+    for (i = 0; i < m; i++) {
+        mag[i] = pa_mag(cv[i]);
+    }
+    return pa_may_fire_abs(m, mag, g0, B);
 }
 
 /* One search: the modes, the grid and its samples e^{lam s_i} - 1 (computed at first

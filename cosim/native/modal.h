@@ -54,22 +54,29 @@ static inline double pa_mag(la_cplx z)
     return sqrt(creal(z) * creal(z) + cimag(z) * cimag(z));
 }
 
-/* e^z - 1 without cancellation (C99 has expm1 for reals only). Small |z| (the slow modes
- * over a PWM piece: most calls): the series to z^8/8!, relative error below
- * |z|^8 / 9! < 3e-22, no transcendental call. Real z: expm1. Else
- * e^{a+ib} - 1 = (expm1(a) cos b - 2 sin^2(b/2)) + i e^a sin b. */
+/* e^z - 1 without cancellation (C99 has expm1 for reals only). Real z: expm1. Small |z|
+ * (the slow modes over a PWM piece): the series to z^8/8!, relative error below
+ * |z|^8 / 9! < 3e-22, no transcendental call. Else
+ * e^{a+ib} - 1 = (expm1(a) cos b - 2 sin^2(b/2)) + i e^a sin b. Complex products go
+ * through pa_mul everywhere in the native core: C99's product checks for NaN and
+ * infinity (a library call) unless the compiler is told otherwise (the kernel is, the
+ * FMU sources are not). */
 static inline la_cplx pa_cexpm1(la_cplx z)
 {
     const double a = creal(z);
     const double b = cimag(z);
     double sh;
 
-    if (fabs(a) + fabs(b) < 1e-2) {
-        return z * (1.0 + z / 2.0 * (1.0 + z / 3.0 * (1.0 + z / 4.0 * (1.0 + z / 5.0 *
-               (1.0 + z / 6.0 * (1.0 + z / 7.0 * (1.0 + z / 8.0)))))));
-    }
     if (b == 0.0) {
         return expm1(a);
+    }
+    if (fabs(a) + fabs(b) < 1e-2) { /* Horner: z (1 + z/2 (1 + z/3 (... (1 + z/8)))) */
+        la_cplx t = 1.0 + z / 8.0;
+        int k;
+        for (k = 7; k >= 2; k--) {
+            t = 1.0 + pa_mul(z / (double)k, t);
+        }
+        return pa_mul(z, t);
     }
     sh = sin(0.5 * b);
     return pa_cplx(expm1(a) * cos(b) - 2.0 * sh * sh, exp(a) * sin(b));
@@ -82,9 +89,9 @@ static inline la_cplx pa_phi1_minus_h(la_cplx lam, la_cplx inv_lam, double s, la
     const la_cplx x = lam * s;
 
     if (pa_mag(x) < 1e-3) {
-        return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+        return pa_mul(s * x, 0.5 + pa_mul(x, 1.0 / 6.0 + pa_mul(x, 1.0 / 24.0 + x / 120.0)));
     }
-    return (xm1 - x) * inv_lam;
+    return pa_mul(xm1 - x, inv_lam);
 }
 
 /* Guard at offset s in increment form, g0 + Re sum_i cv_i (e^{lam_i s} - 1): exactly g0

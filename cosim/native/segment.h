@@ -128,7 +128,7 @@ static inline void pa_modal_tables(int m, const la_cplx *lam, const la_cplx *V, 
             for (j = 0; j < m; j++) {
                 la_cplx acc = 0.0;
                 for (k = 0; k < nrow; k++) {
-                    acc += V[rows[k] * m + i] * QV[rows[k] * m + j];
+                    acc += pa_mul(V[rows[k] * m + i], QV[rows[k] * m + j]);
                 }
                 Tq[i * m + j] = acc;
             }
@@ -170,7 +170,7 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
             continue;
         }
         for (k = 0; k < P; k++) {
-            xp[i][k] = xk *= x;
+            xp[i][k] = xk = pa_mul(xk, x);
         }
         for (j = 0; j < P; j++) {
             la_cplx a = 0.0;
@@ -187,17 +187,17 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
             if (small[i] && small[j]) {
                 la_cplx acc = 0.0;
                 for (k = 0; k < P; k++) {
-                    acc += sx[i][k] * xp[j][k];
+                    acc += pa_mul(sx[i][k], xp[j][k]);
                 }
                 p = h * acc;
             } else {
                 const la_cplx pair = f->pair_zero[ij] != 0.0
                                          ? (la_cplx)h
-                                         : pa_cexpm1((f->lam[i] + f->lam[j]) * h)
-                                               * f->inv_pair[ij];
+                                         : pa_mul(pa_cexpm1((f->lam[i] + f->lam[j]) * h),
+                                                  f->inv_pair[ij]);
                 p = pair - (q[i] + h) - q[j];
             }
-            W[ij] = w[i] * w[j] * p;
+            W[ij] = pa_mul(pa_mul(w[i], w[j]), p);
         }
     }
     /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
@@ -246,9 +246,9 @@ static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx 
         if (iiY == NULL) {
             p2[i] = 0.0;
         } else if (pa_mag(x) < 1e-3) { /* (e^x - 1 - x) / lam^2 without cancellation */
-            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
+            p2[i] = h * h * (0.5 + pa_mul(x, 1.0 / 6.0 + pa_mul(x, 1.0 / 24.0 + x / 120.0)));
         } else {
-            p2[i] = (xm1 - x) * f->inv_lam[i] * f->inv_lam[i];
+            p2[i] = pa_mul(pa_mul(xm1 - x, f->inv_lam[i]), f->inv_lam[i]);
         }
     }
     for (k = 0; k < m; k++) {
@@ -256,7 +256,7 @@ static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx 
         double b = 0.0;
         double d = 0.0;
         for (i = 0; i < m; i++) {
-            const la_cplx v = f->V[k * m + i] * w[i];
+            const la_cplx v = pa_mul(f->V[k * m + i], w[i]);
             a += pa_re_mul(v, e[i]);
             b += pa_re_mul(v, q[i]);
             d += pa_re_mul(v, p2[i]);

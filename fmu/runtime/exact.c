@@ -32,6 +32,7 @@ typedef struct {
     double *lam_zero, *pair_zero;     /* where lam_a, lam_a + lam_b are 0 */
     double *Q2;                       /* ne x m x m: the ledger forms' Q + Q^T */
     int *live, nlive;                 /* guards that depend on a modal state */
+    double *abs_gV;                   /* |gV_ja| (the reach bound of event.h) */
 } Entry;
 
 struct CosimExact {
@@ -111,12 +112,13 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
         en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
         en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
         en->live = (int *)allocate((size_t)ng, sizeof(int));
+        en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
         en->Q2 = (double *)allocate((size_t)(ne * m * m), sizeof(double));
         en->lam_zero = (double *)allocate((size_t)m, sizeof(double));
         en->pair_zero = (double *)allocate((size_t)(m * m), sizeof(double));
         if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
             || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
-            || !en->inv_pair || !en->live
+            || !en->inv_pair || !en->live || !en->abs_gV
             || !en->Q2 || !en->lam_zero || !en->pair_zero) {
             return NULL;
         }
@@ -154,6 +156,7 @@ void cosim_exact_free(CosimExact *c, CosimRelease release)
         release(en->inv_lam);
         release(en->inv_pair);
         release(en->live);
+        release(en->abs_gV);
         release(en->Q2);
         release(en->lam_zero);
         release(en->pair_zero);
@@ -397,7 +400,7 @@ static void ledger_forms(CosimExact *c, Entry *en, const double *x)
 }
 
 /* The guards a modal state moves (any other is constant in this configuration and never
- * crosses). */
+ * crosses), and |gV| for the reach bound. */
 static void live_guards(Entry *en)
 {
     int a;
@@ -411,6 +414,9 @@ static void live_guards(Entry *en)
         }
         if (moves) {
             en->live[en->nlive++] = a;
+        }
+        for (b = 0; b < en->m; b++) {
+            en->abs_gV[a * en->m + b] = pa_mag(en->gV[a * en->m + b]);
         }
     }
 }
@@ -605,23 +611,24 @@ static int open_guards(const CosimInstance *inst, CosimExact *c, const Entry *en
         c->w[a] = s;
     }
     /* A guard further from 0 than its modal terms can move it within the span cannot
-     * cross, and is not searched (event.h). */
+     * cross, and is not searched (event.h; |gV_ja w_a| = |gV_ja| |w_a|). */
     pa_mode_reach(m, en->lam, span, reach);
+    for (a = 0; a < m; a++) {
+        reach[a] *= pa_mag(c->w[a]);
+    }
     for (i = 0; i < en->nlive; i++) {
         const int j = en->live[i];
         const double *row = en->gY + j * m;
-        la_cplx *cv = c->cv + nc * m;
         double s = 0.0;
         for (a = 0; a < m; a++) {
             s += row[a] * y[a];
         }
-        if (!(s > 0.0)) {
-            continue; /* only a guard positive at the start can cross */
-        }
-        for (a = 0; a < m; a++) {
-            cv[a] = pa_mul(en->gV[j * m + a], c->w[a]);
-        }
-        if (pa_may_fire(m, cv, s, reach)) {
+        /* only a guard positive at the start can cross */
+        if (s > 0.0 && pa_may_fire_abs(m, en->abs_gV + j * m, s, reach)) {
+            la_cplx *cv = c->cv + nc * m;
+            for (a = 0; a < m; a++) {
+                cv[a] = pa_mul(en->gV[j * m + a], c->w[a]);
+            }
             c->zk[nc++] = s;
         }
     }

@@ -106,9 +106,16 @@ static inline double pa_guard_at(const la_cplx *cv, double g0, const la_cplx *la
     int a;
 
     for (a = 0; a < m; a++) {
-        const la_cplx em1 = pa_cexpm1(lam[a] * s);
-        sum += pa_re_mul(cv[a], em1);
-        d += pa_re_mul(pa_mul(cv[a], lam[a]), 1.0 + em1);
+        if (cimag(lam[a]) == 0.0) { /* the same sums without the zero imaginary parts */
+            const double lr = creal(lam[a]);
+            const double em1 = expm1(lr * s);
+            sum += creal(cv[a]) * em1;
+            d += creal(cv[a]) * lr * (1.0 + em1);
+        } else {
+            const la_cplx em1 = pa_cexpm1(lam[a] * s);
+            sum += pa_re_mul(cv[a], em1);
+            d += pa_re_mul(pa_mul(cv[a], lam[a]), 1.0 + em1);
+        }
     }
     *rate = d;
     return sum;

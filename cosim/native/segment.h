@@ -145,8 +145,8 @@ static inline void pa_modal_tables(int m, const la_cplx *lam, const la_cplx *V, 
 /* int_0^h Y^T Q_k Y for every power form, added to dE[k]: q = phi1 - h per mode,
  * iD = int D (see the top of this file). */
 static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const la_cplx *w,
-                                      const double *y, const la_cplx *q, const double *iD,
-                                      double h, double *dE)
+                                      const double *y, const la_cplx *e, const la_cplx *q,
+                                      const double *iD, double h, double *dE)
 {
     const int m = f->m;
     const int P = psi->order;
@@ -191,10 +191,16 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
                 }
                 p = h * acc;
             } else {
-                const la_cplx pair = f->pair_zero[ij] != 0.0
-                                         ? (la_cplx)h
-                                         : pa_mul(pa_cexpm1((f->lam[i] + f->lam[j]) * h),
-                                                  f->inv_pair[ij]);
+                la_cplx pair = h;
+                if (f->pair_zero[ij] == 0.0) {
+                    /* two decaying real modes: e_i, e_j in [-1, 0], so the pair's
+                     * e^{(lam_i + lam_j) h} - 1 = e_i + e_j + e_i e_j has no cancellation */
+                    const int decaying = cimag(f->lam[i]) == 0.0 && creal(f->lam[i]) <= 0.0
+                                         && cimag(f->lam[j]) == 0.0 && creal(f->lam[j]) <= 0.0;
+                    pair = pa_mul(decaying ? e[i] + e[j] + pa_mul(e[i], e[j])
+                                           : pa_cexpm1((f->lam[i] + f->lam[j]) * h),
+                                  f->inv_pair[ij]);
+                }
                 p = pair - (q[i] + h) - q[j];
             }
             W[ij] = pa_mul(pa_mul(w[i], w[j]), p);
@@ -269,7 +275,7 @@ static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx 
         }
     }
     if (dE != NULL && f->ne > 0) {
-        pa_power_integrals(f, psi, w, y, q, iD, h, dE);
+        pa_power_integrals(f, psi, w, y, e, q, iD, h, dE);
     }
 }
 

@@ -23,13 +23,22 @@ static inline double diode_violation(int on, double forward_current, double over
     return on ? -forward_current / current_unit : overvoltage;
 }
 
+/* Most flips one search makes before it declares chattering: 4 nd + 8, capped at
+ * MAX_DIODE_FLIPS (cosim.engines.events.diode_flip_limit, the Python rule). */
+static inline int diode_flip_limit(int n_diodes)
+{
+    const int limit = 4 * n_diodes + 8;
+    return limit < MAX_DIODE_FLIPS ? limit : MAX_DIODE_FLIPS;
+}
+
 /* The search flips the most violated diode until none is. It gives up (the circuit has
- * no consistent pattern at this state: chattering) at the first pattern it meets again
- * (the flips are a function of the pattern at a fixed state, so a repeat is a cycle) or
- * when MAX_DIODE_FLIPS flips have not settled it. Call this with the pattern a flip is
- * about to leave: 1 means give up; else the pattern is recorded in seen[*n] (seen holds
- * MAX_DIODE_FLIPS patterns; *n = 0 starts a search). */
-static inline int diode_search_gives_up(uint64_t *seen, int *n, uint64_t pattern)
+ * no consistent pattern at this state: chattering) after `limit` flips (at most
+ * MAX_DIODE_FLIPS), or as soon as it meets a pattern again: the flips are a function of
+ * the pattern at a fixed state, so a repeat is a cycle that the limit would end with the
+ * same verdict. Call this with the pattern a flip is about to leave: 1 means give up;
+ * else the pattern is recorded in seen[*n] (seen holds MAX_DIODE_FLIPS patterns; *n = 0
+ * starts a search). */
+static inline int diode_search_gives_up(uint64_t *seen, int *n, uint64_t pattern, int limit)
 {
     int k;
 
@@ -38,7 +47,7 @@ static inline int diode_search_gives_up(uint64_t *seen, int *n, uint64_t pattern
             return 1;
         }
     }
-    if (*n >= MAX_DIODE_FLIPS) {
+    if (*n >= limit || *n >= MAX_DIODE_FLIPS) {
         return 1;
     }
     seen[(*n)++] = pattern;

@@ -225,6 +225,7 @@ static int settle(const double *p, const double *u, double t, int dir, const int
     seen[n_seen++] = diodes;
     for (outer = 0; outer < 50 && !settled; outer++) {
         const unsigned long start = diodes;
+        const int limit = diode_flip_limit(ND);
         uint64_t flipped[MAX_DIODE_FLIPS];
         int n_flips;
         int gave_up = 0;
@@ -242,7 +243,8 @@ static int settle(const double *p, const double *u, double t, int dir, const int
                 return rc;
             }
             j = worst_diode(p, u, X, t, diodes, ev, &worst);
-            if (j < 0 || (gave_up = diode_search_gives_up(flipped, &n_flips, diodes))) {
+            gave_up = j >= 0 && diode_search_gives_up(flipped, &n_flips, diodes, limit);
+            if (j < 0 || gave_up) {
                 break;
             }
             diodes ^= 1UL << j;

@@ -146,6 +146,8 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
     double on[NZ1(NCH)];
     double off[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
+    /* the diode rule's limit; the shaft's stop and break-away count as flips here */
+    const int limit = diode_flip_limit(ND) + 2 * HAS_STICK;
     uint64_t seen[MAX_DIODE_FLIPS];
     int n_seen = 0;
     int total = 0;
@@ -181,7 +183,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
             return -3;
         }
         if (shaft_transition(mode, x, g, band)) {
-            if (diode_search_gives_up(seen, &n_seen, pattern)) {
+            if (diode_search_gives_up(seen, &n_seen, pattern, limit)) {
                 return -1;
             }
             total++;
@@ -199,7 +201,7 @@ int model_update_modes(const double *p, const double *u, int *mode, double t,
         if (worst_d < 0) {
             return total;
         }
-        if (diode_search_gives_up(seen, &n_seen, pattern)) {
+        if (diode_search_gives_up(seen, &n_seen, pattern, limit)) {
             return -1;
         }
         mode[MODE_D0 + worst_d] = !mode[MODE_D0 + worst_d];

@@ -370,7 +370,8 @@ static int consistent(Ctx *c, int gbits, const Check **ce_out) {
             *ce_out = ce;
             return DONE;
         }
-        if (diode_search_gives_up(c->diode_seen, &c->flips, (uint64_t)c->dbits)) return INCONSISTENT;
+        if (diode_search_gives_up(c->diode_seen, &c->flips, (uint64_t)c->dbits,
+                                  diode_flip_limit(nd))) return INCONSISTENT;
         c->dbits ^= 1 << worst;
     }
 }

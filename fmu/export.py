@@ -77,6 +77,7 @@ from cosim.errors import ParameterError
 from cosim.ledger import branches_in, delivered_branches
 from cosim.mechanism import shaft_equation
 
+from .build import runtime_file
 from .generate import (
     DefaultExperiment,
     GeneratedModel,
@@ -429,7 +430,7 @@ class _Design:
         control = self.system.damper.control
         u, ur = self.u_sym, sp.Symbol("control.u_r", real=True)
         scheme = control.scheme
-        # The map's one home; its pieces stay in [0, 1] and pwm_interval (C) takes any duty.
+        # The map's one home; its pieces stay in [0, 1] and pwm_on_interval (C) takes any duty.
         dr, dd = control.duty_expressions(u, u_r=ur)
         self.d_r, self.d_d = dr, dd
         channels: list[sp.Expr] = []
@@ -554,17 +555,17 @@ def _jacobian_function(
     return f"{signature}\n{{\n    {unused}\n{clear}{body}\n}}\n"
 
 
-_RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
-
-
 def _netlist_headers(fidelity: str) -> tuple[str, ...]:
-    """The fixed C of a netlist model (fmu/runtime), shipped with the generated file."""
+    """The fixed C of a netlist model (fmu/runtime and the native core, cosim/native),
+    shipped with the generated file."""
     return (
         "linalg.h",
         "circuit_core.h",
         "netlist_jacobian.h",
         "netlist_model.h",
         "diode_rule.h",
+        "pwm.h",
+        "shaft.h",
         f"netlist_{fidelity}.h",
     )
 
@@ -1157,41 +1158,14 @@ def _c_circuit(g: SimpleNamespace) -> None:
     )
     bits = pwm.resolution_bits
     steps = f"{float(2**bits - 1)!r}" if bits is not None else "0.0"
+    # Numbers only: the on-interval rule is the native core's (pwm.h, pwm_on_interval).
     parts.append(
+        f"/* PWM (cosim.control.PWM.on_interval): duty rounded half-to-even to {bits} bits,\n"
+        f" * {pwm.alignment}-aligned, dead time {pwm.dead_time!r} s. */\n"
         f"#define PWM_QUANTISED {0 if bits is None else 1}\n"
-        f"#define PWM_CENTRED {0 if pwm.alignment == 'edge' else 1}"
-    )
-    parts.append(
-        f"""/* On interval of a channel within the period (cosim.control.PWM.on_interval):
- * duty rounded half-to-even to {bits} bits, {pwm.alignment}-aligned, dead time {pwm.dead_time!r} s. */
-static void pwm_interval(double duty, double period, double *on, double *off)
-{{
-    const double steps = {steps};
-    double a;
-    double b;
-
-    if (steps > 0.0) {{
-        duty = nearbyint(duty * steps) / steps;
-    }}
-    if (!(duty > 0.0)) {{
-        *on = 0.0;
-        *off = 0.0;
-        return;
-    }}
-    if (duty >= 1.0) {{
-        *on = 0.0;
-        *off = period;
-        return;
-    }}
-    {"a = 0.0; b = duty * period;" if pwm.alignment == "edge" else "a = 0.5 * (1.0 - duty) * period; b = 0.5 * (1.0 + duty) * period;"}
-    a += {float(pwm.dead_time)!r};
-    if (a > b) {{
-        a = b;
-    }}
-    *on = a;
-    *off = b;
-}}
-"""
+        f"#define PWM_STEPS {steps}\n"
+        f"#define PWM_CENTRED {0 if pwm.alignment == 'edge' else 1}\n"
+        f"#define PWM_DEAD_TIME {float(pwm.dead_time)!r}\n"
     )
 
 
@@ -1360,7 +1334,7 @@ def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
     code = "\n".join(parts)
     headers = _netlist_headers(fidelity)
     # The token covers the included algorithm too: a changed header is another model.
-    hashed = code + "".join((_RUNTIME_DIR / h).read_text(encoding="utf-8") for h in headers)
+    hashed = code + "".join(runtime_file(h).read_text(encoding="utf-8") for h in headers)
     digest = hashlib.sha256(hashed.encode("utf-8")).digest()
     token = "{" + str(uuid.UUID(bytes=digest[:16], version=5)) + "}"
     code = code.replace(_TOKEN_PLACEHOLDER, token)

@@ -59,7 +59,7 @@ def diode_violation(on, forward_current, overvoltage):
     """How far diodes are from consistency: positive, inconsistent; the largest flips first.
 
     The one rule of every engine (the C kernel and the FMUs include it as
-    ``fmu/runtime/diode_rule.h``): a conducting diode or clamp is violated by reverse
+    ``cosim/native/diode_rule.h``): a conducting diode or clamp is violated by reverse
     current, counted in units of `DIODE_CURRENT_UNIT`; a blocking one by the voltage above
     its threshold [V].
 

@@ -6,7 +6,9 @@
  * Python owns every table: when the loop meets a configuration it has no data for it
  * returns a request (NEED_CHECK / NEED_MODAL), Python computes the entry (tableau,
  * eigen-decomposition) and calls run() again, which resumes where it stopped.
- * The struct layouts below are mirrored by ctypes in cosim/engines/kernel/__init__.py.
+ * The structures Ctx, Modal and Check (and HASH_SIZE, MAX_CUTS) are generated from one
+ * description, cosim/engines/kernel/layout.py, and prepended to this file when it is compiled
+ * (cosim/engines/kernel/__init__.py); ctypes reads the same description.
  */
 #include <complex.h>
 #include <math.h>
@@ -14,97 +16,25 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "linalg.h" /* the FMU runtime's eigen-decomposition (fmu/runtime), shared */
-#include "diode_rule.h" /* the diode-consistency rule, shared with the FMU */
+#ifndef COSIM_KERNEL_LAYOUT_H
+#error "compile through cosim.engines.kernel.load (it prepends the structure layouts)"
+#endif
+#include "linalg.h"     /* cosim/native: the eigen-decomposition, shared with the FMU */
+#include "diode_rule.h" /* cosim/native: the diode-consistency rule, shared with the FMU */
+#include "modal.h"      /* cosim/native: cexpm1, guards, root refinement, shared with the FMU */
+#include "segment.h"    /* cosim/native: modal tables and the closed-form advance */
+#include "event.h"      /* cosim/native: the event search */
+#include "pwm.h"        /* cosim/native: the PWM gate rule */
+#include "shaft.h"      /* cosim/native: the stick/slip rule */
 
-#define HASH_SIZE 4096
 #define MAX_M 16
 #define MAX_G 40
-#define MAX_CUTS 80
 #define MAX_F 64
 #define MAX_PSI 16 /* terms of the increment integrals' double series */
 
 enum { DONE = 0, NEED_CHECK = 1, NEED_MODAL = 2, BUFFER_FULL = 3, CHATTER = 4,
        INCONSISTENT = 5, TOO_BIG = 6, RELINEARIZE = 7, DIVERGED = 8 };
 
-typedef struct {
-    int m, nr, ni, nh, ng, has_held;
-    const int *r, *integ, *held;
-    /* T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji
-       above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij */
-    const double complex *lam, *V, *Vinv, *gV, *T, *inv_lam, *inv_pair;
-    const double *m_integ, *zr, *g_held, *lam_zero, *pair_zero;
-    const double *gY; /* ng x m: guard rows on Y = [X_r, 1], for their value at s = 0 */
-    const double *Q2; /* ne x m x m: Q + Q^T of each power on Y (increment form) */
-    long used;        /* set when a segment is propagated with it (Python reads it) */
-} Modal;
-
-typedef struct {
-    const double *C, *c0; /* (2 nd) x n and 2 nd: diode currents then voltage margins */
-    const int *d_on;      /* nd flags */
-    int index;            /* Python's index of this configuration */
-} Check;
-
-typedef struct {
-    /* sizes */
-    int n, nd, ne, nz, ngb, sidx, nf;
-    double T, t0, t1, pile_window, i_hyst, i_unit; /* i_unit: diode current margin unit [A] */
-    int pile_limit;
-    const int *gate_of_branch;       /* ngb: gate index of each gated branch */
-    const double *on_p, *off_p, *on_m, *off_m; /* per gate, offsets in the period [s] */
-    const double *fractions;         /* nf sample fractions of a segment */
-    /* resumable state */
-    double t;
-    long k_period;
-    int in_period, icut, ncuts;
-    double cuts[MAX_CUTS];
-    double *X, *E, *E_start, *iX_sum, *iz_sum;
-    int dbits, direction, gate_dir;
-    double pile_t;
-    int pile_n, flips;
-    /* hash tables (key + 1; 0 = empty) */
-    uint64_t check_keys[HASH_SIZE];
-    const Check *checks[HASH_SIZE];
-    uint64_t modal_keys[HASH_SIZE];
-    const Modal *modals[HASH_SIZE];
-    /* request */
-    int req_gbits, req_dbits, req_dir;
-    /* outputs */
-    long rows_n, rows_cap;
-    double *rows_t, *rows_X;
-    int *rows_cfg;
-    long ev_n, ev_cap;
-    double *ev_t;
-    int *ev_code;
-    long cyc_n, cyc_cap;
-    double *cyc_t, *cyc_X, *cyc_z, *cyc_E;
-    long segments;
-    /* nonlinear mechanics: relinearise when some state has drifted from the point the
-       modal forms were built about by more than drift_tol * drift_scale */
-    const double *about, *drift_scale;
-    double drift_tol;
-    int n_drift;                     /* 0: never (affine systems) */
-    const int *drift_index;
-    /* drift checks [s]: after every segment from t_lin + h_min on (t_lin: the last
-       linearisation), and segments end at t_check, from then on every h_check, so that
-       no segment carries a state far past drift_tol (a PWM period can be much longer) */
-    double t_lin, h_min, t_check, h_check;
-    /* output samples: OUT_GRID every out_dt from out_t0, OUT_TIMES at the out_n sorted
-       instants out_t, OUT_ENDS at every segment end (PWM edges, events); each sampled
-       exactly from the modal form of the segment that covers it (no interpolation) */
-    int out_mode;
-    double out_t0, out_dt;
-    const double *out_t;
-    long out_n, out_j;
-    double last_row_t; /* time of the last row written (rows strictly increase) */
-    int last_cfg;      /* configuration index of the last segment */
-    long rows_need;    /* BUFFER_FULL: rows the next segment may need */
-    /* integrals in increment form: below series_limit in |lambda h| the double series
-       psi(x, y) / h = sum_{k,l>=1} psi_series[(k-1) order + l-1] x^k y^l is used */
-    const double *psi_series;
-    int psi_order;
-    double series_limit;
-} Ctx;
 
 enum { OUT_GRID = 1, OUT_TIMES = 2, OUT_ENDS = 4 };
 
@@ -188,57 +118,14 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
     if (!(fv * fi <= max_cond2)) return 1; /* also refuses NaN */
     for (int i = 0; i < m; i++) {
         if (!isfinite(creal(lam[i])) || !isfinite(cimag(lam[i]))) return 1;
-        lam_zero[i] = lam[i] == 0.0;
-        inv_lam[i] = lam[i] == 0.0 ? 0.0 : 1.0 / lam[i];
         m_integ[i] = 0.0;
-        for (int j = 0; j < m; j++) {
-            double complex p = lam[i] + lam[j];
-            pair_zero[i * m + j] = p == 0.0;
-            inv_pair[i * m + j] = p == 0.0 ? 0.0 : 1.0 / p;
-        }
     }
-    for (int j = 0; j < ng; j++) {
-        g_held[j] = 0.0;
-        for (int i = 0; i < m; i++) {
-            double complex a = 0;
-            for (int k = 0; k < m; k++) a += guards[j * m + k] * V[k * m + i];
-            gV[j * m + i] = a;
-        }
-    }
+    for (int j = 0; j < ng; j++) g_held[j] = 0.0;
     memcpy(gY, guards, sizeof(double) * ng * m);
     memcpy(zr_out, zr, sizeof(double) * nz * m);
-    /* T_k = V^T Q_k V (zero entries of Q skipped: most forms are sparse) */
     double complex QV[MAX_M * MAX_M];
-    double Q[MAX_M * MAX_M];
-    for (int q = 0; q < nq; q++) {
-        const double *Qs = quads + (long)q * m * m, *Qa = more ? more + (long)q * m * m : NULL;
-        for (int i = 0; i < m * m; i++) Q[i] = Qa ? Qs[i] + Qa[i] : Qs[i];
-        double complex *Tq = T + (long)q * m * m;
-        int rows[MAX_M], nrow = 0;
-        memset(QV, 0, sizeof(double complex) * m * m);
-        for (int a = 0; a < m; a++) {
-            int nonzero = 0;
-            for (int b = 0; b < m; b++) {
-                double v = Q[a * m + b];
-                Q2[(long)q * m * m + a * m + b] = v + Q[b * m + a];
-                if (v == 0.0) continue;
-                nonzero = 1;
-                for (int j = 0; j < m; j++) QV[a * m + j] += v * V[b * m + j];
-            }
-            if (nonzero) rows[nrow++] = a;
-        }
-        for (int i = 0; i < m; i++)
-            for (int j = 0; j < m; j++) {
-                double complex acc = 0;
-                for (int r = 0; r < nrow; r++) acc += V[rows[r] * m + i] * QV[rows[r] * m + j];
-                Tq[i * m + j] = acc;
-            }
-        for (int i = 0; i < m; i++) /* folded onto the upper triangle (see Modal) */
-            for (int j = 0; j < i; j++) {
-                Tq[j * m + i] += Tq[i * m + j];
-                Tq[i * m + j] = 0.0;
-            }
-    }
+    pa_modal_tables(m, lam, V, ng, guards, nq, quads, more, inv_lam, inv_pair, lam_zero,
+                    pair_zero, gV, T, Q2, QV);
     for (int k = 0; k < m - 1; k++) ints[k] = k;
     ints[m - 1] = ints[m] = 0;
     *md = (Modal){.m = m, .nr = m - 1, .ni = 0, .nh = 0, .ng = ng, .has_held = 0,
@@ -247,18 +134,6 @@ int build_modal(int m, const double *M, int ng, const double *guards, int nq,
                   .m_integ = m_integ, .zr = zr_out, .g_held = g_held, .lam_zero = lam_zero,
                   .pair_zero = pair_zero, .gY = gY, .Q2 = Q2, .used = 0};
     return 0;
-}
-
-/* e^x - 1 without cancellation for complex x (C99 has expm1 for reals only). */
-static double complex cexpm1(double complex x) {
-    double a = creal(x), b = cimag(x);
-    /* Small |x| (the slow modes over a PWM piece: most calls): the series to x^8/8!,
-       relative error below |x|^8 / 9! < 3e-22 here, with no transcendental call. */
-    if (fabs(a) + fabs(b) < 1e-2)
-        return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0 *
-               (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0))))))); /* fmt: nested */
-    double sh = sin(0.5 * b);
-    return (expm1(a) * cos(b) - 2.0 * sh * sh) + LA_I * (exp(a) * sin(b));
 }
 
 static int cmp_double(const void *a, const void *b) {
@@ -299,70 +174,6 @@ static void start_period(Ctx *c) {
     c->in_period = 1;
 }
 
-/* e^x - 1, cheap where cancellation does not matter. */
-static double complex em1(double complex x) {
-    double a = creal(x), b = cimag(x);
-    if (b == 0.0) return expm1(a);
-    if (fabs(a) + fabs(b) > 0.5) return cexp(x) - 1.0;
-    return cexpm1(x);
-}
-
-/* Re(a b) and |z| without the full complex product or hypot's overflow guard (the
-   kernel's magnitudes are far from overflow). */
-static inline double re_mul(double complex a, double complex b) {
-    return creal(a) * creal(b) - cimag(a) * cimag(b);
-}
-static inline double mag(double complex z) { return sqrt(creal(z) * creal(z) + cimag(z) * cimag(z)); }
-
-/* Guard at s in increment form, g0 + Re sum cv_i (e^{lam_i s} - 1): exactly g0 at s = 0.
-   The plain sum cv_i e^{lam_i s} carries a rounding error of eps |cv|, and |cv| is large
-   where split (nearly defective) modes cancel: enough to cross a hysteresis of 1e-12
-   right after an event and fire it again at once. */
-static double guard_at(const double complex *cv, double g0, const double complex *lam, int m,
-                       double s) {
-    double acc = g0;
-    for (int i = 0; i < m; i++) acc += re_mul(cv[i], em1(lam[i] * s));
-    return acc;
-}
-
-static double guard_rate(const double complex *cdv, const double complex *lam, int m, double s) {
-    double acc = 0;
-    for (int i = 0; i < m; i++) acc += re_mul(cdv[i], cexp(lam[i] * s));
-    return acc;
-}
-
-static double refine(const double complex *cv, double g0, const double complex *lam, int m,
-                     double lo, double hi) {
-    double complex cdv[MAX_M];
-    for (int i = 0; i < m; i++) cdv[i] = cv[i] * lam[i];
-    double tol = 1e-12 * hi + 1e-18;
-    double glo = guard_at(cv, g0, lam, m, lo), ghi = guard_at(cv, g0, lam, m, hi);
-    /* Already negative at the start (lo = 0 is never sampled): the event is due at once,
-       e.g. a shaft that reaches zero speed under a net torque breaks away at the same
-       instant. The secant of two negative values would extrapolate to a negative time,
-       and a negative step amplifies the fast modes by e^{|lambda h|}. */
-    if (glo < 0.0) return lo;
-    double x = (ghi != glo) ? hi - ghi * (hi - lo) / (ghi - glo) : 0.5 * (lo + hi);
-    if (!(lo <= x && x <= hi)) x = 0.5 * (lo + hi);
-    for (int it = 0; it < 60; it++) {
-        double g = guard_at(cv, g0, lam, m, x);
-        if (g < 0.0) hi = x; else lo = x;
-        double dg = guard_rate(cdv, lam, m, x);
-        double step = (dg != 0.0) ? x - g / dg : 0.5 * (lo + hi);
-        if (fabs(step - x) <= tol || hi - lo <= tol) return x;
-        x = (lo < step && step < hi) ? step : 0.5 * (lo + hi);
-    }
-    return hi;
-}
-
-/* phi1(lam, s) - s = (e^{lam s} - 1 - lam s) / lam without cancellation (0 at lam = 0). */
-static double complex phi1_minus_h(double complex lam, double complex inv_lam, double s,
-                                   double complex xm1) {
-    double complex x = lam * s;
-    if (mag(x) < 1e-3) return s * x * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
-    return (xm1 - x) * inv_lam;
-}
-
 static double next_sample(const Ctx *c) {
     if (c->out_mode & OUT_TIMES) return c->out_j < c->out_n ? c->out_t[c->out_j] : INFINITY;
     if (c->out_mode & OUT_GRID) return c->out_t0 + (double)c->out_j * c->out_dt;
@@ -385,13 +196,13 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
        of a complex exponential per mode and sample. */
     int grid = !(c->out_mode & OUT_TIMES), have_e = 0;
     if (grid)
-        for (int i = 0; i < m; i++) step[i] = cexpm1(md->lam[i] * c->out_dt);
+        for (int i = 0; i < m; i++) step[i] = pa_cexpm1(md->lam[i] * c->out_dt);
     for (; ts < t_new; c->out_j++, ts = next_sample(c)) {
         if (!(ts > c->last_row_t)) { have_e = 0; continue; } /* a row exists already */
         double s = ts - c->t;
         for (int i = 0; i < m; i++) {
-            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : cexpm1(md->lam[i] * s);
-            if (md->ni) q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
+            e[i] = have_e ? e[i] + step[i] + e[i] * step[i] : pa_cexpm1(md->lam[i] * s);
+            if (md->ni) q[i] = pa_phi1_minus_h(md->lam[i], md->inv_lam[i], s, e[i]);
         }
         have_e = grid;
         long r = c->rows_n++;
@@ -399,14 +210,14 @@ static void emit_samples(Ctx *c, const Modal *md, const double complex *w, const
         memcpy(row, c->X, sizeof(double) * n); /* held states keep their value */
         for (int k = 0; k < md->nr; k++) {
             double a = y[k];
-            for (int i = 0; i < m; i++) a += re_mul(vw[k * m + i], e[i]);
+            for (int i = 0; i < m; i++) a += pa_re_mul(vw[k * m + i], e[i]);
             row[md->r[k]] = a;
         }
         if (md->ni) {
             double iY[MAX_M];
             for (int k = 0; k < m; k++) {
                 double b = y[k] * s;
-                for (int i = 0; i < m; i++) b += re_mul(vw[k * m + i], q[i]);
+                for (int i = 0; i < m; i++) b += pa_re_mul(vw[k * m + i], q[i]);
                 iY[k] = b;
             }
             for (int q = 0; q < md->ni; q++) {
@@ -432,101 +243,25 @@ static long samples_within(const Ctx *c, double t_end) {
     return k;
 }
 
-/* The first guard to go negative within [0, h] (its index, or -1) and when (*s_hit).
-   cv: guard coefficients on the modes, g0: their values at s = 0. A guard that cannot
-   reach zero within h needs no sampling: on [0, h],
-   |e^{lam s} - 1| <= min(1 + e^{max(0, Re lam h)}, |lam| h e^{max(0, Re lam h)}), so
-   g(s) >= g0 - sum_i |cv_i| B_i. Only guards this bound leaves open are sampled (the
-   result is the same: a guard it excludes has no negative sample). */
+/* The first guard to fire within [0, h] (its index, or -1) and when (*s_hit), by the
+   native rule (event.h). cv: guard coefficients on the modes, g0: their values at s = 0;
+   only the guards that can reach zero within h are searched. */
 static int first_hit(const Ctx *c, const Modal *md, const double complex *cv, const double *g0,
                      double h, double *s_hit) {
-    int m = md->m, ng = md->ng;
-    double B[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double grow = exp(fmax(0.0, creal(md->lam[i]) * h));
-        B[i] = fmin(1.0 + grow, mag(md->lam[i]) * h * grow);
+    int m = md->m, open[MAX_G], nopen = 0;
+    double B[MAX_M], og0[MAX_G];
+    double complex ocv[MAX_G * MAX_M];
+    pa_mode_reach(m, md->lam, h, B);
+    for (int j = 0; j < md->ng; j++) {
+        if (!pa_may_fire(m, cv + j * m, g0[j], B)) continue;
+        memcpy(ocv + nopen * m, cv + j * m, sizeof(double complex) * m);
+        og0[nopen] = g0[j];
+        open[nopen++] = j;
     }
-    int open[MAX_G], nopen = 0;
-    for (int j = 0; j < ng; j++) {
-        double reach = 0.0;
-        for (int i = 0; i < m; i++) reach += mag(cv[j * m + i]) * B[i];
-        if (!(g0[j] > reach * (1.0 + 1e-9))) open[nopen++] = j;
-    }
-    /* sample for the first sign change, then refine it */
-    int hit = -1;
-    double prev = 0.0;
     *s_hit = h;
-    for (int f = 0; f < c->nf && hit < 0 && nopen > 0; f++) {
-        double s = c->fractions[f] * h;
-        double complex e[MAX_M];
-        for (int i = 0; i < m; i++) e[i] = em1(md->lam[i] * s);
-        for (int q = 0; q < nopen; q++) {
-            int j = open[q];
-            double acc = g0[j];
-            for (int i = 0; i < m; i++) acc += re_mul(cv[j * m + i], e[i]);
-            if (acc < 0.0) {
-                double root = refine(cv + j * m, g0[j], md->lam, m, prev, s);
-                if (hit < 0 || root < *s_hit) { hit = j; *s_hit = root; }
-            }
-        }
-        prev = s;
-    }
-    return hit;
-}
-
-/* Energy increments over [0, h] into c->E: int Y^T Q Y = h Y0^T Q Y0 + Y0^T (Q + Q^T)
-   int D + int D^T Q D, the last as T (ne x m*m) against w_i w_j psi_ij,
-   psi_ij = int (e^{lam_i s} - 1)(e^{lam_j s} - 1). q: phi1 - h per mode, iD = int D. */
-static void add_energies(Ctx *c, const Modal *md, const double complex *w, const double *y,
-                         const double complex *q, const double *iD, double h) {
-    int m = md->m, P = c->psi_order;
-    double complex W[MAX_M * MAX_M], xs[MAX_M];
-    int small[MAX_M];
-    /* The double series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and
-       S^T xp_i once per mode, then P products per pair (not P^2). */
-    double complex xp[MAX_M][MAX_PSI], sx[MAX_M][MAX_PSI];
-    for (int i = 0; i < m; i++) {
-        xs[i] = md->lam[i] * h;
-        small[i] = mag(xs[i]) < c->series_limit;
-        if (!small[i]) continue;
-        double complex xk = 1;
-        for (int k = 0; k < P; k++) xp[i][k] = xk *= xs[i];
-        for (int l = 0; l < P; l++) {
-            double complex a = 0;
-            for (int k = 0; k < P; k++) a += c->psi_series[k * P + l] * xp[i][k];
-            sx[i][l] = a;
-        }
-    }
-    for (int i = 0; i < m; i++)
-        for (int j = i; j < m; j++) { /* psi is symmetric: the upper triangle (see T) */
-            int ij = i * m + j;
-            double complex psi;
-            if (small[i] && small[j]) {
-                double complex acc = 0;
-                for (int l = 0; l < P; l++) acc += sx[i][l] * xp[j][l];
-                psi = h * acc;
-            } else {
-                double complex lp = md->lam[i] + md->lam[j];
-                double complex pp = md->pair_zero[ij] != 0.0 ? h : cexpm1(lp * h) * md->inv_pair[ij];
-                psi = pp - (q[i] + h) - q[j];
-            }
-            W[ij] = w[i] * w[j] * psi;
-        }
-    /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
-       triangle of the symmetric Q + Q^T: yu_ij = y_i u_j + y_j u_i (i < j), y_i u_i */
-    double u[MAX_M], yu[MAX_M * MAX_M];
-    for (int j = 0; j < m; j++) u[j] = 0.5 * h * y[j] + iD[j];
-    for (int i = 0; i < m; i++)
-        for (int j = i; j < m; j++) yu[i * m + j] = i == j ? y[i] * u[i] : y[i] * u[j] + y[j] * u[i];
-    for (int k = 0; k < c->ne; k++) {
-        double a = 0.0;
-        const double complex *Tk = md->T + (long)k * m * m;
-        const double *Qk = md->Q2 + (long)k * m * m;
-        for (int i = 0; i < m; i++)
-            for (int j = i; j < m; j++)
-                a += re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
-        c->E[k] += a;
-    }
+    if (nopen == 0) return -1;
+    int k = pa_first_event(m, md->lam, c->nf, c->fractions, h, nopen, ocv, og0, s_hit);
+    return k < 0 ? -1 : open[k];
 }
 
 /* One segment ending at t_end or at an event before it: returns the event guard index
@@ -559,33 +294,13 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
     if (hit >= 0) h = s_hit;
     *h_used = h;
     emit_samples(c, md, w, y, hit < 0 ? t_end : c->t + h, cfg);
-    /* closed-form advance */
-    /* Everything in increment form, Y(s) = Y0 + D(s), D = V ((e^{lam s} - 1) w): a far
-       equilibrium (a slow mode, w huge, lam tiny) then cancels to no rounding of w. */
-    double complex e[MAX_M], q[MAX_M], p2[MAX_M];
-    for (int i = 0; i < m; i++) {
-        double complex x = md->lam[i] * h;
-        double complex xm1 = cexpm1(x);
-        e[i] = xm1; /* the state in increment form, as the guards */
-        q[i] = phi1_minus_h(md->lam[i], md->inv_lam[i], h, xm1);
-        if (mag(x) < 1e-3)
-            p2[i] = h * h * (0.5 + x / 6.0 + x * x / 24.0 + x * x * x / 120.0);
-        else
-            p2[i] = (xm1 - x) * md->inv_lam[i] * md->inv_lam[i];
-    }
+    /* closed-form advance (segment.h) */
+    PaForms forms = {.m = m, .lam = md->lam, .V = md->V, .inv_lam = md->inv_lam,
+                     .inv_pair = md->inv_pair, .pair_zero = md->pair_zero, .ne = c->ne,
+                     .T = md->T, .Q2 = md->Q2};
+    PaPsi psi = {.series = c->psi_series, .order = c->psi_order, .limit = c->series_limit};
     double iY[MAX_M], iiY[MAX_M], Xr[MAX_M];
-    for (int k = 0; k < m; k++) {
-        double a = 0, b = 0, d = 0;
-        for (int i = 0; i < m; i++) {
-            double complex v = md->V[k * m + i] * w[i];
-            a += re_mul(v, e[i]);
-            b += re_mul(v, q[i]);
-            d += re_mul(v, p2[i]);
-        }
-        Xr[k] = y[k] + a;
-        iY[k] = y[k] * h + b;
-        iiY[k] = d;
-    }
+    pa_advance(&forms, &psi, w, y, h, Xr, iY, md->ni ? iiY : NULL, c->E);
     double Xold_int[MAX_M];
     for (int q = 0; q < md->ni; q++) Xold_int[q] = c->X[md->integ[q]];
     for (int i = 0; i < md->nr; i++) {
@@ -601,9 +316,6 @@ static int segment(Ctx *c, const Modal *md, double t_end, double *h_used, int cf
         c->X[md->integ[q]] = Xold_int[q] + a;
         c->iX_sum[md->integ[q]] += Xold_int[q] * h + b;
     }
-    double iD[MAX_M];
-    for (int k = 0; k < m; k++) iD[k] = iY[k] - y[k] * h;
-    add_energies(c, md, w, y, q, iD, h);
     for (int z = 0; z < c->nz; z++) {
         double a = 0;
         for (int k = 0; k < m; k++) a += md->zr[z * m + k] * iY[k];
@@ -628,7 +340,7 @@ static int gates_at(const Ctx *c, double tm) {
     int gbits = 0;
     for (int b = 0; b < c->ngb; b++) {
         int g = c->gate_of_branch[b];
-        if (on[g] <= tm && tm < off[g]) gbits |= 1 << b;
+        if (pwm_gate_at(tm, on[g], off[g])) gbits |= 1 << b;
     }
     return gbits;
 }
@@ -658,7 +370,8 @@ static int consistent(Ctx *c, int gbits, const Check **ce_out) {
             *ce_out = ce;
             return DONE;
         }
-        if (++c->flips > 4 * nd + 8) return INCONSISTENT;
+        if (diode_search_gives_up(c->diode_seen, &c->flips, (uint64_t)c->dbits,
+                                  diode_flip_limit(nd))) return INCONSISTENT;
         c->dbits ^= 1 << worst;
     }
 }
@@ -711,14 +424,12 @@ int run(Ctx *c) {
                     if (hit < c->nd) {
                         code = 2 * hit + ((c->dbits >> hit) & 1); /* odd: it was on */
                         c->dbits ^= 1 << hit;
-                    } else if (c->direction == 0) {
-                        code = -2 - (hit - c->nd); /* -2 forwards, -3 backwards */
-                        c->direction = hit == c->nd ? 1 : -1;
-                        c->gate_dir = c->direction;
-                    } else {
-                        code = -1;
-                        c->direction = 0;
-                        c->X[c->sidx] = 0.0;
+                    } else { /* stick / slip (shaft.h) */
+                        int next = shaft_after_event(c->direction, hit - c->nd);
+                        code = c->direction == 0 ? -2 - (hit - c->nd) : -1; /* -2 fwd, -3 back */
+                        if (next == 0) c->X[c->sidx] = 0.0;
+                        else c->gate_dir = next;
+                        c->direction = next;
                     }
                     c->ev_t[c->ev_n] = t_new;
                     c->ev_code[c->ev_n++] = code;

@@ -2,7 +2,8 @@
 
 Every command takes ``--json`` and then prints one JSON object. Bad input prints one line
 ``error: ...`` naming the parameter, its value and the accepted range, and exits with
-status 2.
+status 2. Ctrl-C prints one line ``interrupted: ...`` (what is kept, how to resume),
+removes what the run half-made, and exits with status 130.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import sys
 from functools import partial
 
 import cosim.commands
-from cosim.commands.common import HelpFormatter, finite
+from cosim.commands.common import (
+    INTERRUPTED,
+    HelpFormatter,
+    Interrupted,
+    OutputGuard,
+    finite,
+)
 from cosim.errors import CosimError
 
 __all__ = ["main", "build_parser"]
@@ -45,8 +52,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` console script."""
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except KeyboardInterrupt:
+        print("interrupted: cosim stopped while starting; nothing was written", file=sys.stderr)
+        return INTERRUPTED
     args = parser.parse_args(argv)
+    guard = OutputGuard(args)
+    try:
+        return _run(args)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        kept = exc if isinstance(exc, Interrupted) else None
+        print(guard.interrupted(kept), file=sys.stderr)
+        return INTERRUPTED
+
+
+def _run(args) -> int:
+    """Run the parsed command; its exit status (errors as one line)."""
     try:
         out = args.func(args)
         if getattr(args, "json", False):

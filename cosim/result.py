@@ -351,27 +351,42 @@ class Result:
         """Every time series of the run (states, branches and switches, signals, ``u``)."""
         return [k for k, v in self.data.items() if len(v) == len(self.t)]
 
-    def to_csv(self, path) -> None:
-        """Write every time series to a CSV file, headers ``name [unit]``, index ``t [s]``.
+    def to_csv(self, path, columns=None, rows=None) -> None:
+        """Write time series to a CSV file, headers ``name [unit]``, index ``t [s]``.
 
         Switch branches (channels, body diodes, clamps) and the command ``u`` are kept.
-        """
-        cols = self.export_columns()
-        self.to_pandas()[cols].to_csv(
-            path, header=[f"{c} [{self.signals.get(c, '')}]" for c in cols]
-        )
 
-    def to_mat(self, path) -> None:
-        """Write every time series, the units and the event log to a MATLAB ``.mat`` file.
+        Parameters
+        ----------
+        path : path-like
+            The file.
+        columns : sequence of str, optional
+            Signals to write (default: `export_columns`).
+        rows : index array or slice, optional
+            Rows to write (default: all).
+        """
+        cols = list(columns) if columns is not None else self.export_columns()
+        sel = slice(None) if rows is None else rows
+        t = self.t[sel]
+        import pandas as pd
+
+        frame = pd.DataFrame({c: np.asarray(self.data[c])[sel] for c in cols})
+        frame.index = pd.Index(t, name="t [s]")
+        frame.to_csv(path, header=[f"{c} [{self.signals.get(c, '')}]" for c in cols])
+
+    def to_mat(self, path, columns=None, rows=None) -> None:
+        """Write time series, the units and the event log to a MATLAB ``.mat`` file.
 
         Names have ``.`` replaced by ``_`` (MATLAB identifiers); ``units`` maps those names
         to units, ``event_times`` [s] and ``event_kinds`` are the commutations.
+        ``columns`` and ``rows`` choose what is written, as for `to_csv`.
         """
         from scipy.io import savemat
 
-        cols = self.export_columns()
+        cols = list(columns) if columns is not None else self.export_columns()
+        sel = slice(None) if rows is None else rows
         key = {c: c.replace(".", "_") for c in cols}
-        data: dict[str, Any] = {"t": self.t, **{key[c]: self.data[c] for c in cols}}
+        data: dict[str, Any] = {"t": self.t[sel], **{key[c]: self.data[c][sel] for c in cols}}
         data["units"] = {key[c]: self.signals.get(c, "") for c in cols}
         if self.events is not None:
             data["event_times"] = np.asarray(self.events.times, dtype=float)

@@ -9,11 +9,13 @@ output paths before any computation. Nothing here imports a command module.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import math
 import os
+import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,10 @@ __all__ = [
     "sensitivity_tolerance",
     "check_output_dir",
     "check_output_file",
+    "INTERRUPTED",
+    "Interrupted",
+    "OutputGuard",
+    "atomic_path",
 ]
 
 
@@ -181,7 +187,7 @@ def add_command(
     for spec in arguments:
         for flags, options in groups[spec] if isinstance(spec, str) else (spec,):
             p.add_argument(*flags, **options)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, command_name=name)
     return p
 
 
@@ -342,3 +348,84 @@ def check_output_file(path: str | os.PathLike, option: str = "--output") -> Path
         raise ParameterError(f"{option} {p}: is a folder; a file name is needed")
     check_output_dir(p.parent if str(p.parent) else Path("."), option)
     return p
+
+
+# --------------------------------------------------------------------------------------
+# Ctrl-C: one line, status 130, no half-written output (one home: `cosim.cli.main`)
+
+#: Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
+INTERRUPTED = 130
+#: Marks the temporary name of an output being written (`atomic_path`).
+PARTIAL_MARK = ".cosim-partial"
+
+
+class Interrupted(Exception):  # noqa: N818 - it is the event, as KeyboardInterrupt is
+    """Ctrl-C, caught by a command that keeps finished work: ``str(exc)`` says what is kept.
+
+    The message is one sentence fragment, ``"3 of 14 points are stored in sweep/store;
+    run the same command again to compute the others"``; `cosim.cli.main` prints it after
+    ``interrupted:`` and exits with `INTERRUPTED`, leaving the command's folder in place.
+    """
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path beside ``path``, renamed to it once the block ends without error.
+
+    The temporary name keeps the suffix (matplotlib and pandas choose the format from it).
+    On any exception, Ctrl-C included, it is removed: ``path`` is either the complete new
+    file, or what it was before.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}{PARTIAL_MARK}-{os.getpid()}{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+class OutputGuard:
+    """The output paths of one command run (``--out``, ``--output``), noted before it starts.
+
+    On Ctrl-C, `interrupted` removes the outputs this run created (a half-made folder, a
+    file) unless the command keeps finished work (`Interrupted`), removes partial files
+    left in them, and returns the one line to print.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        paths = [getattr(args, name, None) for name in ("out", "output")]
+        self.command = getattr(args, "command_name", None) or getattr(args, "command", "")
+        self.created = [Path(p) for p in paths if p and not Path(p).exists()]
+        self.existing = [Path(p) for p in paths if p and Path(p).is_dir()]
+
+    def _remove_created(self) -> list[str]:
+        removed = []
+        for p in self.created:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(f"{p}/")
+            elif p.exists():
+                p.unlink()
+                removed.append(str(p))
+        return removed
+
+    def _remove_partials(self, folders: list[Path]) -> None:
+        for folder in folders:
+            if folder.is_dir():
+                for f in folder.rglob(f"*{PARTIAL_MARK}*"):
+                    with contextlib.suppress(OSError):
+                        f.unlink()
+
+    def interrupted(self, kept: Interrupted | None) -> str:
+        """Clean up after Ctrl-C; the line ``interrupted: ...`` that says what is left."""
+        self._remove_partials(self.existing + self.created)
+        head = f"interrupted: cosim {self.command}"
+        if kept is not None:
+            return f"{head}: {kept}"
+        removed = self._remove_created()
+        gone = f"the half-made {', '.join(removed)} removed" if removed else "no output written"
+        if self.existing:
+            gone += f"; files complete before the stop are kept in {self.existing[0]}"
+        return f"{head} stopped before it finished ({gone}); run the same command again to redo it"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, shared
+from cosim.commands.common import Interrupted, add_command, arg, shared
 
 __all__ = ["register", "run"]
 
@@ -36,21 +36,10 @@ def register(subparsers) -> None:
     )
 
 
-def run(args) -> dict[str, Any]:
-    """Run (or resume) the study; returns the recommendations and the files."""
-    from cosim.commands.common import check_output_dir, check_workers, finite, system_from_args
-    from cosim.errors import ParameterError
+def _design(args, system, motors: dict[str, str | None], out: Path):
     from cosim.studies.design import design
 
-    check_workers(args)
-    motors: dict[str, str | None] = {"rig": None}
-    for f in args.motor or ():
-        if not Path(f).is_file():
-            raise ParameterError(f"--motor {f!r}: no such model file")
-        motors[Path(f).stem] = f
-    out = check_output_dir(args.out)
-    system = system_from_args(args, {})
-    study = design(
+    return design(
         system,
         gear_ratio=args.gear_ratio,
         load_resistance=args.load_resistance,
@@ -62,6 +51,30 @@ def run(args) -> dict[str, Any]:
         scheduler=args.scheduler,
         progress=not args.json,
     )
+
+
+def run(args) -> dict[str, Any]:
+    """Run (or resume) the study; returns the recommendations and the files."""
+    from cosim.commands.common import check_output_dir, check_workers, finite, system_from_args
+    from cosim.errors import ParameterError
+
+    check_workers(args)
+    motors: dict[str, str | None] = {"rig": None}
+    for f in args.motor or ():
+        if not Path(f).is_file():
+            raise ParameterError(f"--motor {f!r}: no such model file")
+        motors[Path(f).stem] = f
+    out = check_output_dir(args.out)
+    system = system_from_args(args, {})
+    try:
+        study = _design(args, system, motors, out)
+    except KeyboardInterrupt:
+        if not (out / "store").is_dir():
+            raise
+        raise Interrupted(
+            f"the finished design points are stored in {out / 'store'}; run the same "
+            "command again to compute the others"
+        ) from None
     files = study.write(out)
     rec = study.recommendations()
     bad = int((study.frame.converged != 1.0).sum())

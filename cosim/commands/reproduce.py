@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_dir, sensitivity_tolerance
+from cosim.commands.common import (
+    Interrupted,
+    add_command,
+    arg,
+    check_output_dir,
+    sensitivity_tolerance,
+)
 
 __all__ = ["register", "run"]
 
@@ -44,15 +50,44 @@ def run(args) -> dict[str, Any]:
     """Write the report; returns its tables and file list."""
     from cosim.control import check_frequency
     from cosim.errors import ParameterError
-    from cosim.models.paper import ARDUINO_PWM_HZ
-    from cosim.optimal.reproduce import reproduce
 
     if args.replay_t_end is not None and not args.replay_t_end > 0:
         raise ParameterError(f"--replay-t-end = {args.replay_t_end!r} s; accepted: > 0")
     for f in args.f_pwm or ():
         check_frequency(f, "--f-pwm")
     folder = check_output_dir(args.out)
-    out = reproduce(
+    try:
+        out = _reproduce(args, folder)
+    except KeyboardInterrupt:
+        kept = _kept(folder, cache=not args.fresh)
+        if kept is None:
+            raise  # nothing finished: the half-made folder goes (cosim.cli.main)
+        raise Interrupted(kept) from None
+    if not args.json:
+        resumed = f", {out['resumed']} cases resumed from the cache" if out["resumed"] else ""
+        print(f"report written to {out['summary']} ({out['wall_time']:.0f} s{resumed})")
+    return out
+
+
+def _kept(folder, cache: bool) -> str | None:
+    """What a stopped run leaves: the finished cases in ``OUT/.cache`` (None: nothing)."""
+    from cosim.optimal.reproduce import CACHE_DIR
+
+    cases = folder / CACHE_DIR
+    n = sum(1 for _ in cases.iterdir()) if cache and cases.is_dir() else 0
+    if not n:
+        return None
+    return (
+        f"{n} finished cache entries are kept in {cases}; run the same command again "
+        "(without --fresh) to resume where it stopped"
+    )
+
+
+def _reproduce(args, folder) -> dict[str, Any]:
+    from cosim.models.paper import ARDUINO_PWM_HZ
+    from cosim.optimal.reproduce import reproduce
+
+    return reproduce(
         folder,
         quick=args.quick,
         replay=args.replay,
@@ -64,7 +99,3 @@ def run(args) -> dict[str, Any]:
         progress_bar=not args.no_progress,
         cache=not args.fresh,
     )
-    if not args.json:
-        resumed = f", {out['resumed']} cases resumed from the cache" if out["resumed"] else ""
-        print(f"report written to {out['summary']} ({out['wall_time']:.0f} s{resumed})")
-    return out

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import inspect
 import math
-from pathlib import Path
 from typing import Any
 
 from cosim.commands.common import (
@@ -17,7 +16,7 @@ from cosim.commands.common import (
     system_from_args,
 )
 
-__all__ = ["register", "run", "summary", "write_timeseries", "STEADY_KEYS"]
+__all__ = ["register", "run", "summary", "steady_warnings", "STEADY_KEYS"]
 
 #: Steady-state entries of the JSON summary (see `cosim.result.Result.steady_state`).
 STEADY_KEYS = ("speed", "damper_current", "damping", "p_rege", "drift", "settled")
@@ -29,6 +28,21 @@ STEADY_UNITS = {
     "p_rege": "W",
     "drift": "1",
 }
+
+
+#: What ``--out`` writes: signals, window, thinning (see `cosim.commands.timeseries`).
+EXPORT_OPTIONS = (
+    arg("--signals", default=None, metavar="NAME[,NAME...]", help="signals written (default: all)"),
+    arg("--window", default=None, metavar="T0:T1", help="time window written [s] (default: all)"),
+    arg(
+        "--every",
+        type=int,
+        default=None,
+        help="write one row in N [1]; a switched run then computes exact states on a grid "
+        "of 20 per PWM period, one in N",
+    ),
+    arg("--max-rows", type=int, default=None, help="write at most N rows (sets --every)"),
+)
 
 
 def _default_fidelity() -> str:
@@ -61,7 +75,13 @@ def register(subparsers) -> None:
             shared(
                 "param", help="set a parameter [SI]: a full name or a name the model file declares"
             ),
-            arg("--out", default=None, help="folder for CSV, .mat and figure"),
+            arg(
+                "--out",
+                default=None,
+                help="folder for CSV, .mat, the exact per-PWM-period averages (switched) and "
+                "a figure; refused before the run above 1e7 rows or 100 MB",
+            ),
+            *EXPORT_OPTIONS,
             shared("json", help="print one JSON object"),
             "gate-logic",
         ],
@@ -69,16 +89,46 @@ def register(subparsers) -> None:
     )
 
 
+def steady_warnings(ss: dict[str, Any], window: tuple[float, float], period: float | None):
+    """The warnings of an averaging window: shorter than a PWM period, or not settled.
+
+    Returns ``(marks, warnings)``: ``marks`` for the JSON (``window`` [s],
+    ``window_periods`` [1], ``transient``), ``warnings`` the text lines.
+    """
+    width = window[1] - window[0]
+    periods = width / period if period else math.inf
+    out: list[str] = []
+    if periods < 1:
+        out.append(
+            f"warning: the averaging window ({width:.3g} s) is shorter than one PWM period "
+            f"({period:.3g} s): its means are of a part of a period, not cycle averages"
+        )
+    if not ss.get("settled", False):
+        drift = ss.get("drift")
+        how = "cannot tell" if drift is None or math.isnan(drift) else f"{100 * drift:.3g} % drift"
+        out.append(
+            "warning: not settled: the cycle averages still change between the last two "
+            f"windows ({how}, tolerance 1 %); this is a transient, run longer (--t-end)"
+        )
+    marks = {"window": list(window), "window_periods": periods, "transient": bool(out)}
+    return marks, out
+
+
 def summary(result) -> dict[str, Any]:
     """The JSON summary of a run (shape kept stable across versions)."""
     led = result.ledger
     ss = result.steady_state()
+    t0, t1 = float(result.t[0]), float(result.t[-1])
+    window = (t1 - 0.2 * (t1 - t0), t1)  # Result.steady_state's default fraction
+    f_pwm = result.parameters.get("pwm.frequency")
+    marks, warnings = steady_warnings(ss, window, 1.0 / f_pwm if f_pwm else None)
     return finite(
         {
             "system": result.system,
             "fidelity": result.fidelity,
             "parameters": result.parameters,
-            "steady_state": {k: ss[k] for k in STEADY_KEYS if k in ss},
+            "steady_state": {**{k: ss[k] for k in STEADY_KEYS if k in ss}, **marks},
+            "warnings": warnings,
             "energy": {
                 "E": led.E,
                 "E_rege": led.E_rege,
@@ -93,30 +143,6 @@ def summary(result) -> dict[str, Any]:
     )
 
 
-def write_timeseries(result, out: Path) -> dict[str, str]:
-    """Write CSV, MATLAB .mat and a figure of a run into ``out`` (created)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    stem = f"{result.system}_{result.fidelity}"
-    csv, mat, png = out / f"{stem}.csv", out / f"{stem}.mat", out / f"{stem}.png"
-    result.to_csv(csv)
-    result.to_mat(mat)
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 6))
-    ex = result.extra
-    for ax, key in zip(axes, ("speed", "damper_current", "damper_torque"), strict=True):
-        ax.plot(result.t, result[ex[key]], lw=0.7)
-        ax.set_ylabel(f"{ex[key]} [{result.signals.get(ex[key], '')}]")
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
-    return {"csv": str(csv), "mat": str(mat), "figure": str(png)}
-
-
 def _print_text(args, out: dict[str, Any]) -> None:
     ss = out["steady_state"]
     shown = ", ".join(
@@ -125,13 +151,8 @@ def _print_text(args, out: dict[str, Any]) -> None:
         if k in STEADY_UNITS and k != "drift" and ss.get(k) is not None
     )
     print(f"{args.system} {out['fidelity']} (steady state, last 20 % of the run): {shown}")
-    if not ss.get("settled", False):
-        drift = ss.get("drift")
-        how = "cannot tell" if drift is None else f"{100 * drift:.3g} % drift"
-        print(
-            "warning: not settled: the cycle averages still change between the last two "
-            f"windows ({how}, tolerance 1 %); this is a transient, run longer (--t-end)"
-        )
+    for line in out["warnings"]:
+        print(line)
     e = out["energy"]
     print(
         f"E = {e['E']:.6g} J, E_rege = {e['E_rege']:.6g} J, eta = {e['eta']:.4f}, "
@@ -141,6 +162,7 @@ def _print_text(args, out: dict[str, Any]) -> None:
 
 def run(args) -> dict[str, Any]:
     """Simulate; returns the JSON summary (and the written files with ``--out``)."""
+    from cosim.commands.timeseries import export_line, plan_export, write_export
     from cosim.control import check_frequency
     from cosim.parameters import check_value
     from cosim.simulation import simulate
@@ -152,10 +174,15 @@ def run(args) -> dict[str, Any]:
     check_value("--u", args.u, 0.0, 1.0)
     t_end = check_value("--t-end", args.t_end, 0.0, math.inf, lower_open=True, unit="s")
     system = system_from_args(args, params)
-    result = simulate(system, u=args.u, t_span=(0.0, t_end), fidelity=args.fidelity)
+    plan = plan_export(system, args, t_end)
+    result = simulate(
+        system, u=args.u, t_span=(0.0, t_end), fidelity=args.fidelity, t_eval=plan.t_eval
+    )
     out = summary(result)
     if out_dir is not None:
-        out["files"] = write_timeseries(result, out_dir)
+        out["files"] = write_export(result, plan, out_dir, system)
     if not args.json:
         _print_text(args, out)
+        if out_dir is not None:
+            print(export_line(out["files"]["export"]))
     return out

@@ -12,11 +12,17 @@ sweep; running the same command again computes only the missing points.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_workers, shared, system_from_args
+from cosim.commands.common import (
+    Interrupted,
+    add_command,
+    arg,
+    check_workers,
+    shared,
+    system_from_args,
+)
 from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
@@ -106,12 +112,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         from cosim.studies.sweep_engine import load_sweep
 
         stored = len(load_sweep(store).records) if (store / "manifest.json").exists() else 0
-        print(
-            f"interrupted: {stored} points are stored in {store}; run the same command "
-            "again to compute the others",
-            file=sys.stderr,
-        )
-        raise SystemExit(130) from None  # the shell's status for Ctrl-C
+        raise Interrupted(
+            f"{stored} points are stored in {store}; run the same command again to "
+            "compute the others"
+        ) from None
     frame = result.to_pandas()
     ok = frame[frame["status"] == "ok"]
     files: dict[str, str] = {}

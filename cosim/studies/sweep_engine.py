@@ -627,12 +627,47 @@ def _check_scheduler(scheduler: Any) -> None:
         )
 
 
+#: Seconds a sweep waits for a Dask scheduler given by address before it gives up.
+CONNECT_TIMEOUT = 10.0
+
+
+def connect_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+    """A `distributed.Client` of the scheduler at ``address``, within ``timeout`` [s].
+
+    Called before the store is touched, so a sweep that cannot reach its scheduler
+    leaves nothing behind.
+
+    Raises
+    ------
+    SweepAborted
+        One line naming the address, the timeout and the reason.
+    """
+    import logging
+
+    from distributed import Client
+
+    # distributed logs every failed attempt with a traceback; the error below says it all.
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SweepAborted(
+            f"scheduler {address}: cannot connect within {timeout:g} s ({why[:160]}); "
+            "start a Dask scheduler there or run without a scheduler"
+        ) from None
+    finally:
+        quiet.setLevel(level)
+
+
 def _run_dask(
     function: Callable[..., Any], todo: _Todo, on_record: _OnRecord, scheduler: Any
 ) -> None:
-    from distributed import Client, as_completed
+    from distributed import as_completed
 
-    client = Client(scheduler, set_as_default=False) if isinstance(scheduler, str) else scheduler
+    client = scheduler
     in_flight: dict[Any, dict[str, Any]] = {}
     try:
         # Bounded like the process pool, but wide enough to keep a growing cluster busy.
@@ -657,9 +692,6 @@ def _run_dask(
             client.cancel([f for f in in_flight if not f.done()])
             _harvest(in_flight, on_record)
         raise
-    finally:
-        if client is not scheduler:
-            client.close()
 
 
 # --------------------------------------------------------------------------------------
@@ -728,7 +760,8 @@ def run_sweep(
         Number of worker processes for ``"processes"``; default `os.cpu_count`.
     scheduler : str or distributed.Client, optional
         A Dask scheduler address (``"tcp://127.0.0.1:8786"``) or a connected client.
-        A client created from an address is closed at the end; a given one is not.
+        A client created from an address (connected within `CONNECT_TIMEOUT` seconds,
+        before the store is touched) is closed at the end; a given one is not.
     progress : bool
         Show a tqdm progress bar.
     units : Mapping[str, str], optional
@@ -744,7 +777,8 @@ def run_sweep(
     StoreMismatchError
         The store holds a sweep over other axes or values not in `grid`.
     SweepAborted
-        A worker died or cannot load the function; finished points are kept.
+        The scheduler cannot be reached (nothing is written), or a worker died or cannot
+        load the function (finished points are kept).
     KeyboardInterrupt
         Propagated after stopping the workers; finished points are kept.
 
@@ -756,6 +790,20 @@ def run_sweep(
     started = time.perf_counter()
     executor, workers = _check_run_options(grid, executor, workers, scheduler)
     units = dict(units or {})
+    owned = None
+    if isinstance(scheduler, str):  # connected before the store is made (see above)
+        scheduler = owned = connect_scheduler(scheduler)
+    try:
+        where = (executor, workers, scheduler)
+        return _run_sweep(function, grid, store, where, (units, progress), started)
+    finally:
+        if owned is not None:
+            owned.close()
+
+
+def _run_sweep(function, grid, store, where, options, started) -> SweepResult:
+    """`run_sweep` after its checks, with a connected scheduler if any."""
+    units, progress = options
 
     store = Path(store)
     grid, result_units = _open_store(store, grid, units, function)
@@ -770,7 +818,7 @@ def run_sweep(
         function,
         todo,
         (points_dir, records),
-        (executor, workers, scheduler),
+        where,
         _progress_bar(grid.size, skipped, progress),
     )
     result = _collect(

@@ -1,0 +1,350 @@
+"""What ``cosim simulate --out`` writes: chosen signals, window and rows, sized before the run.
+
+A short probe run (a few PWM periods) gives the rows per second and the signal names;
+from them the output is estimated before the run, and refused in one line when it would
+exceed `MAX_ROWS` rows, `MAX_BYTES` of files, or `MAX_MEMORY` of samples held in memory
+(the last also without ``--out``: ``--t-end 1e9``). ``--signals``, ``--window T0:T1``,
+``--every N`` and ``--max-rows N`` bring it down. With a window or thinning, a switched
+run computes only the exported rows: the exact states on a uniform grid of
+`SAMPLES_PER_PERIOD` per PWM period, one in ``N`` kept.
+
+Samples that are too far apart for the fastest winding time constant ``L/R`` cannot be
+integrated by trapezoids (at 490.2 Hz the default 20 rows per period are 102 µs apart
+against the damper's 65 µs, and the trapezoid mean of the torque is 1.8 % off), so a
+switched export always has the exact per-period averages beside it, and says whether the
+samples resolve ``L/R`` (spacing at most ``L/R / RESOLVE``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.commands.common import atomic_path
+from cosim.errors import ParameterError
+
+__all__ = [
+    "MAX_ROWS",
+    "MAX_BYTES",
+    "MAX_MEMORY",
+    "RESOLVE",
+    "ExportPlan",
+    "plan_export",
+    "write_export",
+    "fastest_time_constant",
+]
+
+#: Largest number of rows ``simulate --out`` writes unless --window/--every/--max-rows.
+MAX_ROWS = 10_000_000
+#: Largest size of the files ``simulate --out`` writes (CSV, MAT, cycle averages) [B].
+MAX_BYTES = 100e6
+#: Largest memory the samples of one run may take [B].
+MAX_MEMORY = 2e9
+#: Samples resolve a time constant τ when they are at most τ / RESOLVE apart [1].
+RESOLVE = 10
+#: The switched engine's rows per PWM period (`cosim.engines.switched_common`).
+SAMPLES_PER_PERIOD = 20
+#: Bytes per value: a CSV float as pandas writes it (about 20 characters and a comma),
+#: a MAT double.
+CSV_VALUE_BYTES, MAT_VALUE_BYTES = 21, 8
+#: PWM periods of the switched probe run.
+PROBE_PERIODS = 4
+#: Length of the averaged probe run [s].
+PROBE_SPAN = 0.02
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def fastest_time_constant(system) -> float:
+    """Smallest winding ``L / R`` of the system's motors [s] (inf without motors)."""
+    params = system.parameters
+    taus = [
+        params[f"{m.name}.inductance"].value / params[f"{m.name}.resistance"].value
+        for m in system.motors
+        if f"{m.name}.inductance" in params and params[f"{m.name}.resistance"].value > 0
+    ]
+    return min(taus, default=math.inf)
+
+
+def parse_window(text: str | None, t_end: float) -> tuple[float, float] | None:
+    """``"T0:T1"`` [s] -> ``(T0, T1)`` inside ``[0, t_end]``; an empty end means t_end."""
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        t0 = float(parts[0]) if parts[0].strip() else 0.0
+        t1 = float(parts[1]) if len(parts) == 2 and parts[1].strip() else t_end
+    except ValueError:
+        t0 = t1 = math.nan
+    if len(parts) != 2 or not (0.0 <= t0 < t1 <= t_end):
+        raise ParameterError(
+            f"--window {text!r}; accepted: T0:T1 [s] with 0 <= T0 < T1 <= --t-end ({t_end:g})"
+        )
+    return t0, t1
+
+
+@dataclass
+class ExportPlan:
+    """The rows and signals of one ``simulate`` run and its export, sized before the run.
+
+    Attributes
+    ----------
+    window : tuple of float
+        Exported time window [s].
+    every : int
+        One exported row in ``every`` [1].
+    signals : list of str or None
+        Exported signals (None: every time series).
+    t_eval : ndarray or None
+        The switched run's rows [s], when a window or thinning is asked for.
+    estimate : dict
+        ``rows`` (exported), ``columns``, ``bytes`` (files), ``memory`` [B].
+    """
+
+    window: tuple[float, float]
+    every: int
+    signals: list[str] | None
+    t_eval: np.ndarray | None
+    estimate: dict[str, Any] = field(default_factory=dict)
+
+
+def _probe(system, args: argparse.Namespace, t_end: float):
+    from cosim.simulation import simulate
+
+    span = PROBE_PERIODS * system.pwm.period if args.fidelity == "switched" else PROBE_SPAN
+    span = min(span, t_end)
+    return simulate(system, u=args.u, t_span=(0.0, span), fidelity=args.fidelity), span
+
+
+def _check_signals(names: list[str] | None, available: list[str]) -> None:
+    unknown = [n for n in names or () if n not in available]
+    if unknown:
+        some = ", ".join(available[:8])
+        raise ParameterError(
+            f"--signals {unknown[0]}: not a signal of this run; accepted: {some}, ... "
+            f"({len(available)} in all; the CSV header of a short run lists them)"
+        )
+
+
+def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
+    """Probe the run, choose its rows, and refuse (one line) what would not fit.
+
+    Raises
+    ------
+    ParameterError
+        The run's samples would exceed `MAX_MEMORY`, or the export `MAX_ROWS` or
+        `MAX_BYTES`; an unknown ``--signals`` name; a bad ``--window``/``--every``.
+    """
+    probe, span = _probe(system, args, t_end)
+    columns = probe.export_columns()
+    signals = [s.strip() for s in args.signals.split(",")] if args.signals else None
+    _check_signals(signals, columns)
+    if args.every is not None and args.every < 1:
+        raise ParameterError(f"--every = {args.every}; accepted: an integer >= 1")
+    if args.max_rows is not None and args.max_rows < 1:
+        raise ParameterError(f"--max-rows = {args.max_rows}; accepted: an integer >= 1")
+    window = parse_window(args.window, t_end)
+    selected = window is not None or args.every is not None or args.max_rows is not None
+    w0, w1 = window or (0.0, t_end)
+    switched = args.fidelity == "switched"
+    rate = len(probe.t) / span  # rows per second of the engine's own output
+    rows_full = rate * t_end
+    rows_window = rate * (w1 - w0)
+    if switched and selected:
+        rate = SAMPLES_PER_PERIOD / system.pwm.period
+        rows_window = rate * (w1 - w0)
+    every = args.every or 1
+    if args.max_rows is not None:
+        every = max(every, math.ceil(rows_window / args.max_rows))
+    rows = rows_window / every
+    n_cols = len(signals) if signals is not None else len(columns)
+    n_cycle = len(probe.cycle) - 1 if probe.cycle is not None else 0
+    periods = t_end / system.pwm.period if probe.cycle is not None else 0.0
+    held = rows if switched and selected else rows_full
+    memory = (held * len(columns) + periods * n_cycle) * MAT_VALUE_BYTES
+    if memory > MAX_MEMORY:
+        hint = "; with --out, --window/--every/--max-rows hold only the exported rows"
+        raise ParameterError(
+            f"--t-end {t_end:g} s: the run would hold about {held:.3g} rows of "
+            f"{len(columns)} signals and {periods:.3g} PWM periods ({_size(memory)} in "
+            f"memory; accepted up to {_size(MAX_MEMORY)}); shorten --t-end"
+            + (hint if switched and not selected else "")
+        )
+    t_eval = None
+    if switched and selected:
+        step = every * system.pwm.period / SAMPLES_PER_PERIOD
+        t_eval = np.arange(w0, w1, step)
+        if t_eval[-1] < w1:
+            t_eval = np.append(t_eval, w1)
+        rows = len(t_eval)
+    cycle_cols = len(signals) if signals is not None else n_cycle
+    cycle_rows = periods * (w1 - w0) / t_end
+    size = rows * (n_cols + 1) * (CSV_VALUE_BYTES + MAT_VALUE_BYTES)
+    size += cycle_rows * (cycle_cols + 2) * CSV_VALUE_BYTES
+    estimate = {"rows": rows, "columns": n_cols, "bytes": size, "memory": memory}
+    if args.out and (rows > MAX_ROWS or size > MAX_BYTES):
+        raise ParameterError(
+            f"--out {args.out}: about {rows:.3g} rows of {n_cols} signals ({_size(size)} "
+            f"of CSV, MAT and cycle averages) exceed the limit of {MAX_ROWS:.0e} rows or "
+            f"{_size(MAX_BYTES)}; choose --signals, --window T0:T1, --every N or --max-rows N"
+        )
+    return ExportPlan((w0, w1), every, signals, t_eval, estimate)
+
+
+def _rows(result, plan: ExportPlan) -> np.ndarray:
+    """Indices of the exported rows of ``result``."""
+    t = result.t
+    eps = 1e-12 * max(1.0, abs(plan.window[1]))
+    inside = np.flatnonzero((t >= plan.window[0] - eps) & (t <= plan.window[1] + eps))
+    return inside if plan.t_eval is not None else inside[:: plan.every]
+
+
+def _cycle_csv(result, plan: ExportPlan, columns: list[str], path: Path) -> int:
+    """Write the exact per-PWM-period averages in the window; returns the periods written."""
+    import pandas as pd
+
+    starts = result.cycle["t"]
+    ends = np.append(starts[1:], result.t[-1])
+    eps = 1e-12 * max(1.0, abs(plan.window[1]))
+    sel = (starts >= plan.window[0] - eps) & (ends <= plan.window[1] + eps)
+    names = [c for c in columns if c in result.cycle]
+    frame = pd.DataFrame(
+        {f"{c} [{result.signals.get(c, '')}]": result.cycle[c][sel] for c in names}
+    )
+    frame.insert(0, "t_end [s]", ends[sel])
+    frame.insert(0, "t_start [s]", starts[sel])
+    with atomic_path(path) as tmp:
+        frame.to_csv(tmp, index=False)
+    return int(np.count_nonzero(sel))
+
+
+def _sampling(result, plan: ExportPlan, t: np.ndarray, tau: float) -> dict[str, Any]:
+    """How the exported rows were taken and whether they resolve ``tau``."""
+    spacing = float(np.max(np.diff(t))) if len(t) > 1 else math.inf
+    if result.cycle is None:
+        how = "the averaged model's solver steps (its signals are cycle averages already)"
+        return {"rows_are": how, "largest_spacing": spacing, "resolves_fastest": None}
+    if plan.t_eval is None:
+        how = f"the engine's rows ({SAMPLES_PER_PERIOD} per PWM period, every edge and event)"
+    else:
+        how = f"exact states on a uniform grid, {SAMPLES_PER_PERIOD} per PWM period, one in {plan.every}"
+    return {
+        "rows_are": how,
+        "largest_spacing": spacing,
+        "resolves_fastest": bool(spacing <= tau / RESOLVE),
+    }
+
+
+def write_export(result, plan: ExportPlan, out: Path, system) -> dict[str, Any]:
+    """Write CSV, MAT, cycle averages (switched) and figure into ``out``; what was written."""
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"{result.system}_{result.fidelity}"
+    rows = _rows(result, plan)
+    columns = plan.signals or result.export_columns()
+    files: dict[str, Any] = {}
+    with atomic_path(out / f"{stem}.csv") as tmp:
+        result.to_csv(tmp, columns=columns, rows=rows)
+    files["csv"] = str(out / f"{stem}.csv")
+    with atomic_path(out / f"{stem}.mat") as tmp:
+        result.to_mat(tmp, columns=columns, rows=rows)
+    files["mat"] = str(out / f"{stem}.mat")
+    tau = fastest_time_constant(system)
+    info = {
+        "rows": len(rows),
+        "signals": len(columns),
+        "window": list(plan.window),
+        "every": plan.every,
+        "fastest_time_constant": tau,
+        **_sampling(result, plan, result.t[rows], tau),
+        "cycle_averages": None,
+    }
+    if result.cycle is not None:
+        path = out / f"{stem}_cycle_averages.csv"
+        info["cycle_average_periods"] = _cycle_csv(result, plan, columns, path)
+        info["cycle_averages"] = files["cycle_averages"] = str(path)
+    files["figure"] = str(out / f"{stem}.png")
+    with atomic_path(out / f"{stem}.png") as tmp:
+        plot_run(result, system.damper.storage, tmp)
+    files["export"] = info
+    return files
+
+
+def export_line(info: dict[str, Any]) -> str:
+    """One line saying what the export holds and where exact means are."""
+    head = (
+        f"exported {info['rows']} rows of {info['signals']} signals "
+        f"({info['window'][0]:g}..{info['window'][1]:g} s, one row in {info['every']})"
+    )
+    resolves = info["resolves_fastest"]
+    if resolves is None:
+        return f"{head}: {info['rows_are']}"
+    gap, tau = info["largest_spacing"], info["fastest_time_constant"]
+    if resolves:
+        return (
+            f"{head}: rows at most {gap:.3g} s apart resolve L/R = {tau:.3g} s; exact "
+            f"per-period averages in {info['cycle_averages']}"
+        )
+    return (
+        f"note: {head}: rows up to {gap:.3g} s apart do NOT resolve L/R = {tau:.3g} s, so "
+        f"means of the samples are off; take means from the exact per-period averages in "
+        f"{info['cycle_averages']}"
+    )
+
+
+#: PWM periods shown in the ripple panels of the run figure.
+RIPPLE_PERIODS = 3
+
+
+def plot_run(result, storage: str, path: Path | str) -> None:
+    """The run at a glance: the currents' ripple over the last periods, the mechanics over
+    the whole run (switched: per-period averages as steps), in a 2 × 2 grid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ex = result.extra
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6))
+    t = result.t
+    if result.cycle is not None and len(result.cycle["t"]) > RIPPLE_PERIODS:
+        t_zoom = float(result.cycle["t"][-RIPPLE_PERIODS - 1])
+        zoom = f"last {RIPPLE_PERIODS} PWM periods"
+    else:
+        t_zoom, zoom = float(t[0]), "whole run"
+    sel = t >= t_zoom
+    for ax, name in zip(axes[:, 0], (ex["damper_current"], f"{storage}.i"), strict=True):
+        if name in result.data:
+            ax.plot((t[sel] - t_zoom) * 1e3, result[name][sel], lw=0.9)
+        ax.set_ylabel(f"{name} [{result.signals.get(name, 'A')}]")
+        ax.set_title(f"{name}: {zoom}", fontsize=9)
+        ax.set_xlabel(f"t − {t_zoom:.6g} s [ms]")
+    for ax, key in zip(axes[:, 1], ("speed", "damper_torque"), strict=True):
+        name = ex[key]
+        ct, cv = result.cycle_average(name)
+        if result.cycle is not None:
+            ends = np.append(ct[1:], t[-1])
+            # A last, partial period has an exact mean too, but over another span.
+            full = ends - ct >= (ends - ct).max() * (1 - 1e-9)
+            ct, cv, ends = ct[full], cv[full], ends[full]
+            ax.step(np.append(ct, ends[-1]), np.append(cv, cv[-1]), where="post", lw=1.0)
+            title = f"{name}: whole run, per-PWM-period averages"
+        else:
+            ax.plot(ct, cv, lw=1.0)
+            title = f"{name}: whole run"
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel(f"{name} [{result.signals.get(name, '')}]")
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"{result.system}, {result.fidelity}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

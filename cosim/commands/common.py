@@ -100,7 +100,13 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
             ),
         ),
         "workers": (arg("--workers", type=int, default=None, help="local worker processes"),),
-        "scheduler": (arg("--scheduler", default=None, help="Dask scheduler address"),),
+        "scheduler": (
+            arg(
+                "--scheduler",
+                default=None,
+                help="Dask scheduler address (not reached within 10 s: an error, nothing written)",
+            ),
+        ),
         "no-progress": (arg("--no-progress", action="store_true", help="no progress bar"),),
         "json": (arg("--json", action="store_true", help="print one JSON object instead of text"),),
         "gate-logic": (

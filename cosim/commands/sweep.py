@@ -43,7 +43,9 @@ def register(subparsers: Any) -> None:
     executor = [
         shared("workers", help="local worker processes (default: one per core)"),
         shared(
-            "scheduler", help="Dask scheduler address (tcp://host:port; default: local processes)"
+            "scheduler",
+            help="Dask scheduler address (tcp://host:port; default: local processes); a "
+            "scheduler not reached within 10 s is an error, before anything is written",
         ),
     ]
     out = arg("--out", default=None, help="store and figures folder (default sweep_SYSTEM)")

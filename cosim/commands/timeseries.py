@@ -12,7 +12,8 @@ Samples that are too far apart for the fastest winding time constant ``L/R`` can
 integrated by trapezoids (at 490.2 Hz the default 20 rows per period are 102 µs apart
 against the damper's 65 µs, and the trapezoid mean of the torque is 1.8 % off), so a
 switched export always has the exact per-period averages beside it, and says whether the
-samples resolve ``L/R`` (spacing at most ``L/R / RESOLVE``).
+samples resolve ``L/R`` (spacing at most ``L/R / RESOLVE``). Thinned below one row per
+period, the averages are over blocks of whole periods, so that file is no longer.
 """
 
 from __future__ import annotations
@@ -188,7 +189,7 @@ def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
             t_eval = np.append(t_eval, w1)
         rows = len(t_eval)
     cycle_cols = len(signals) if signals is not None else n_cycle
-    cycle_rows = periods * (w1 - w0) / t_end
+    cycle_rows = min(periods * (w1 - w0) / t_end, rows)  # blocks of periods (_cycle_csv)
     size = rows * (n_cols + 1) * (CSV_VALUE_BYTES + MAT_VALUE_BYTES)
     size += cycle_rows * (cycle_cols + 2) * CSV_VALUE_BYTES
     estimate = {"rows": rows, "columns": n_cols, "bytes": size, "memory": memory}
@@ -209,23 +210,37 @@ def _rows(result, plan: ExportPlan) -> np.ndarray:
     return inside if plan.t_eval is not None else inside[:: plan.every]
 
 
-def _cycle_csv(result, plan: ExportPlan, columns: list[str], path: Path) -> int:
-    """Write the exact per-PWM-period averages in the window; returns the periods written."""
+def _cycle_csv(result, plan: ExportPlan, columns: list[str], path: Path, rows: int) -> int:
+    """Write the exact averages over whole PWM periods in the window; returns the block.
+
+    Each row is the time-weighted mean over ``block`` consecutive periods (1 unless the
+    samples are thinned below one row per period: the file has no more rows than the
+    samples, ``rows``).
+    """
     import pandas as pd
 
     starts = result.cycle["t"]
     ends = np.append(starts[1:], result.t[-1])
     eps = 1e-12 * max(1.0, abs(plan.window[1]))
-    sel = (starts >= plan.window[0] - eps) & (ends <= plan.window[1] + eps)
+    idx = np.flatnonzero((starts >= plan.window[0] - eps) & (ends <= plan.window[1] + eps))
+    block = max(1, math.ceil(len(idx) / max(rows, 1)))
+    cuts = np.arange(0, len(idx), block)
+    dt = (ends - starts)[idx]
+    span = np.add.reduceat(dt, cuts) if len(idx) else dt
+
+    def means(v: np.ndarray) -> np.ndarray:
+        return np.add.reduceat(v[idx] * dt, cuts) / span if len(idx) else v[idx]
+
     names = [c for c in columns if c in result.cycle]
     frame = pd.DataFrame(
-        {f"{c} [{result.signals.get(c, '')}]": result.cycle[c][sel] for c in names}
+        {f"{c} [{result.signals.get(c, '')}]": means(result.cycle[c]) for c in names}
     )
-    frame.insert(0, "t_end [s]", ends[sel])
-    frame.insert(0, "t_start [s]", starts[sel])
+    last = np.minimum(cuts + block, len(idx)) - 1
+    frame.insert(0, "t_end [s]", ends[idx][last] if len(idx) else [])
+    frame.insert(0, "t_start [s]", starts[idx][cuts] if len(idx) else [])
     with atomic_path(path) as tmp:
         frame.to_csv(tmp, index=False)
-    return int(np.count_nonzero(sel))
+    return block
 
 
 def _sampling(result, plan: ExportPlan, t: np.ndarray, tau: float) -> dict[str, Any]:
@@ -270,7 +285,7 @@ def write_export(result, plan: ExportPlan, out: Path, system) -> dict[str, Any]:
     }
     if result.cycle is not None:
         path = out / f"{stem}_cycle_averages.csv"
-        info["cycle_average_periods"] = _cycle_csv(result, plan, columns, path)
+        info["cycle_average_block"] = _cycle_csv(result, plan, columns, path, len(rows))
         info["cycle_averages"] = files["cycle_averages"] = str(path)
     files["figure"] = str(out / f"{stem}.png")
     with atomic_path(out / f"{stem}.png") as tmp:

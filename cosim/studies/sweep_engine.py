@@ -631,8 +631,10 @@ def _check_scheduler(scheduler: Any) -> None:
 CONNECT_TIMEOUT = 10.0
 
 
-def connect_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+def connect_scheduler(address: str, timeout: float | None = None) -> Any:
     """A `distributed.Client` of the scheduler at ``address``, within ``timeout`` [s].
+
+    ``timeout`` defaults to `CONNECT_TIMEOUT`.
 
     Called before the store is touched, so a sweep that cannot reach its scheduler
     leaves nothing behind.
@@ -647,6 +649,7 @@ def connect_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
     from distributed import Client
 
     # distributed logs every failed attempt with a traceback; the error below says it all.
+    timeout = CONNECT_TIMEOUT if timeout is None else timeout
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.CRITICAL)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -11,7 +12,15 @@ import numpy as np
 
 from cosim.ledger import account, delivered_branches, kind_of_role
 
-__all__ = ["Result", "Ledger", "EventLog", "Signals", "CircuitSamples", "build_result"]
+__all__ = [
+    "Result",
+    "Ledger",
+    "EventLog",
+    "Signals",
+    "CircuitSamples",
+    "build_result",
+    "window_marks",
+]
 
 
 class Signals(Mapping):
@@ -414,6 +423,54 @@ class Result:
             a.set_ylabel(f"{n} [{self.signals.get(n, '')}]")
         axes[-1].set_xlabel("t [s]")
         return ax
+
+
+def window_marks(
+    steady: Mapping[str, Any], window: tuple[float, float], period: float | None
+) -> tuple[dict[str, Any], list[str]]:
+    """What makes an averaging window's means untrustworthy, as JSON marks and text lines.
+
+    Parameters
+    ----------
+    steady : mapping
+        `Result.steady_state` over that window (its ``settled`` and ``drift``).
+    window : tuple of float
+        ``(t_a, t_b)`` [s].
+    period : float or None
+        PWM period [s] (None: no PWM).
+
+    Returns
+    -------
+    marks : dict
+        ``window`` [s], ``window_periods`` [1], ``settled``, ``drift`` [1] and
+        ``transient`` (the window is shorter than a PWM period or not settled).
+    warnings : list of str
+        One ``warning: ...`` line per reason.
+    """
+    width = window[1] - window[0]
+    periods = width / period if period else math.inf
+    drift = steady.get("drift", math.nan)
+    settled = bool(steady.get("settled", False))
+    lines: list[str] = []
+    if periods < 1:
+        lines.append(
+            f"warning: the averaging window ({width:.3g} s) is shorter than one PWM period "
+            f"({period:.3g} s): its means are over part of a period, not cycle averages"
+        )
+    if not settled:
+        how = "cannot tell" if drift is None or math.isnan(drift) else f"{100 * drift:.3g} % drift"
+        lines.append(
+            "warning: not settled: the means still change between the last two windows "
+            f"({how}, tolerance 1 %); this is a transient, not the steady state"
+        )
+    marks = {
+        "window": [float(window[0]), float(window[1])],
+        "window_periods": periods,
+        "settled": settled,
+        "drift": drift,
+        "transient": bool(lines),
+    }
+    return marks, lines
 
 
 def _conduction_signals(data: Signals, units: dict[str, str], circ: CircuitSamples, cc) -> None:

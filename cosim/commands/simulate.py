@@ -16,7 +16,7 @@ from cosim.commands.common import (
     system_from_args,
 )
 
-__all__ = ["register", "run", "summary", "steady_warnings", "STEADY_KEYS"]
+__all__ = ["register", "run", "summary", "STEADY_KEYS"]
 
 #: Steady-state entries of the JSON summary (see `cosim.result.Result.steady_state`).
 STEADY_KEYS = ("speed", "damper_current", "damping", "p_rege", "drift", "settled")
@@ -89,39 +89,21 @@ def register(subparsers) -> None:
     )
 
 
-def steady_warnings(ss: dict[str, Any], window: tuple[float, float], period: float | None):
-    """The warnings of an averaging window: shorter than a PWM period, or not settled.
-
-    Returns ``(marks, warnings)``: ``marks`` for the JSON (``window`` [s],
-    ``window_periods`` [1], ``transient``), ``warnings`` the text lines.
-    """
-    width = window[1] - window[0]
-    periods = width / period if period else math.inf
-    out: list[str] = []
-    if periods < 1:
-        out.append(
-            f"warning: the averaging window ({width:.3g} s) is shorter than one PWM period "
-            f"({period:.3g} s): its means are of a part of a period, not cycle averages"
-        )
-    if not ss.get("settled", False):
-        drift = ss.get("drift")
-        how = "cannot tell" if drift is None or math.isnan(drift) else f"{100 * drift:.3g} % drift"
-        out.append(
-            "warning: not settled: the cycle averages still change between the last two "
-            f"windows ({how}, tolerance 1 %); this is a transient, run longer (--t-end)"
-        )
-    marks = {"window": list(window), "window_periods": periods, "transient": bool(out)}
-    return marks, out
-
-
 def summary(result) -> dict[str, Any]:
-    """The JSON summary of a run (shape kept stable across versions)."""
+    """The JSON summary of a run (shape kept stable across versions).
+
+    ``steady_state`` carries the marks of `cosim.result.window_marks` (``transient``:
+    its window is shorter than a PWM period or not settled) and ``warnings`` their text.
+    """
+    from cosim.result import window_marks
+
     led = result.ledger
     ss = result.steady_state()
     t0, t1 = float(result.t[0]), float(result.t[-1])
     window = (t1 - 0.2 * (t1 - t0), t1)  # Result.steady_state's default fraction
     f_pwm = result.parameters.get("pwm.frequency")
-    marks, warnings = steady_warnings(ss, window, 1.0 / f_pwm if f_pwm else None)
+    marks, warnings = window_marks(ss, window, 1.0 / f_pwm if f_pwm else None)
+    warnings = [w + ("; run longer (--t-end)" if "settled" in w else "") for w in warnings]
     return finite(
         {
             "system": result.system,

@@ -19,6 +19,7 @@ from cosim.commands.common import (
     Interrupted,
     add_command,
     arg,
+    atomic_path,
     check_workers,
     shared,
     system_from_args,
@@ -79,10 +80,24 @@ def _param_axes(items: list[str] | None) -> tuple[dict[str, str], dict[str, floa
     return axes, fixed
 
 
+def _speed_table(frame, axes: list[str]):
+    """The speed at which each fidelity was evaluated, by f_pwm and the other axes."""
+    speeds = [c for c in frame.columns if c.startswith("speed_")]  # one per fidelity
+    others = [a for a in axes if a != "f_pwm"]
+    return frame.pivot_table(index="f_pwm", columns=others or None, values=speeds)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the sweep; returns the JSON summary."""
     from cosim.commands.common import check_output_dir, finite
-    from cosim.studies.pwm_study import ERROR_DEFINITIONS, error_table, plot_study, sweep
+    from cosim.studies.pwm_study import (
+        ERROR_DEFINITIONS,
+        OPERATING_POINT,
+        error_table,
+        plot_study,
+        sweep,
+    )
+    from cosim.studies.sweep_engine import with_unit_headers
 
     check_workers(args)
     out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
@@ -133,7 +148,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             plt.close(fig)
     table = out / "points.csv"
     out.mkdir(parents=True, exist_ok=True)
-    frame.drop(columns=["traceback"]).to_csv(table, index=False)
+    with atomic_path(table) as tmp:
+        with_unit_headers(frame.drop(columns=["traceback"]), result.column_units()).to_csv(
+            tmp, index=False
+        )
     files["table"] = str(table)
     columns = [*result.grid.names, *ERROR_DEFINITIONS, "damping_switched", "damping_averaged"]
     columns += ["p_load_over_speed2_switched", "p_load_over_speed2_averaged"]
@@ -148,6 +166,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "failed": len(result.errors),
         "wall_time": result.wall_time,
         "error_definitions": ERROR_DEFINITIONS,
+        "operating_point": OPERATING_POINT,
         "units": {c: result.result_units.get(c, "") for c in columns[len(result.grid.names) :]},
         "rows": ok[columns].to_dict(orient="records"),
         "errors": [{"point": e.point, "message": e.message} for e in result.errors],
@@ -164,6 +183,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for name, definition in ERROR_DEFINITIONS.items():
                 print(f"  {name} = {definition}")
             print((100 * error_table(result)).round(2).to_string())
+            print(
+                "operating point: both fidelities at the averaged model's steady speed "
+                "(the switched run starts there; `cosim rig` runs each at its own steady "
+                "state); speeds [rad/s]:"
+            )
+            print(_speed_table(ok, result.grid.names).round(3).to_string())
         for e in result.errors:
             print(f"  failed {e.point}: {e.message}")
     return finite(summary)

@@ -30,7 +30,7 @@ import numpy as np
 
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
-from cosim.result import Result
+from cosim.result import Result, window_marks
 from cosim.system import System
 
 __all__ = ["Comparison", "compare", "compare_results", "relative_error", "ERROR_DEFINITION"]
@@ -107,6 +107,10 @@ class Comparison:
         "relative_rms_error"}``.
     switched, averaged : Result
         The two runs.
+    info : dict
+        ``t_span``, ``steady`` (the window's marks: ``window_periods``, ``settled``,
+        ``settled_averaged``, ``drift``, ``transient``; see `cosim.result.window_marks`),
+        ``warnings`` (their text), ledger residuals, events, wall times.
     """
 
     system: str
@@ -282,6 +286,22 @@ def _trajectory_errors(
     return traj
 
 
+def _steadiness(switched: Result, averaged: Result, window: tuple[float, float], period: float):
+    """``{"steady": marks, "warnings": lines}`` of the averaging window (see `window_marks`).
+
+    The window's means are a steady state's only if both runs have settled there.
+    """
+    t0, t_last = float(switched.t[0]), float(switched.t[-1])
+    fraction = min(1.0, max(window[1] - window[0], 1e-300) / max(t_last - t0, 1e-300))
+    marks, lines = window_marks(switched.steady_state(fraction=fraction), window, period)
+    settled_av = bool(averaged.steady_state(fraction=fraction)["settled"])
+    marks["settled_averaged"] = settled_av
+    if not settled_av and marks["settled"]:
+        lines.append("warning: the averaged run is not settled in the window; a transient")
+    marks["transient"] = bool(lines)
+    return {"steady": marks, "warnings": lines}
+
+
 def compare_results(
     switched: Result,
     averaged: Result,
@@ -321,6 +341,7 @@ def compare_results(
     f_pwm = switched.parameters.get("pwm.frequency", 1.0 / period)
     info = {
         "t_span": [t0, t_last],
+        **_steadiness(switched, averaged, (ta, t1), period),
         "ledger_residual": {"switched": ls.residual, "averaged": la.residual},
         "events": switched.events.summary() if switched.events else {},
         "wall_time": {

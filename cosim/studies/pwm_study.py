@@ -85,6 +85,7 @@ from cosim.system import System
 __all__ = [
     "RESULT_UNITS",
     "ERROR_DEFINITIONS",
+    "OPERATING_POINT",
     "LOSS_KINDS",
     "sweep",
     "evaluate_point",
@@ -129,6 +130,14 @@ ERROR_DEFINITIONS: dict[str, str] = {
     "err_p_load_over_speed2": "(averaged − switched)/|switched| of "
     "p_load_over_speed2 = mean(P_load)/mean(ω)²",
 }
+
+#: Where a sweep point evaluates each fidelity (printed and stored beside the results).
+OPERATING_POINT = (
+    "each point at the averaged model's steady speed: the averaged fidelity at its "
+    "equilibrium, the switched one started there and run for its electrical settling "
+    "(5 L/R) and 2 periods, so its speed barely moves (speed_switched ≈ speed_averaged); "
+    "cosim rig instead evaluates each fidelity at its own periodic steady state"
+)
 
 SETTINGS_FILE = "pwm_study.json"
 

@@ -83,6 +83,7 @@ __all__ = [
     "SweepAborted",
     "SweepResult",
     "load_sweep",
+    "with_unit_headers",
     "run_sweep",
 ]
 
@@ -410,7 +411,12 @@ class SweepResult:
         frame = pd.DataFrame.from_records(list(self.records), columns=columns)
         for name in results:
             frame[name] = frame[name].astype("float64")
+        frame.attrs["units"] = self.column_units()
         return frame
+
+    def column_units(self) -> dict[str, str]:
+        """The unit of every numeric column of `to_pandas`: axes, results, ``wall_time``."""
+        return {**self.grid.units, **self.result_units, "wall_time": "s"}
 
     def to_xarray(self) -> xr.Dataset:
         """The results as an N-D labelled dataset.
@@ -452,6 +458,14 @@ class SweepResult:
                 "points_missing": self.missing,
             },
         )
+
+
+def with_unit_headers(frame: pd.DataFrame, units: Mapping[str, str]) -> pd.DataFrame:
+    """``frame`` with every column that has a unit renamed ``name [unit]`` (for CSV).
+
+    Columns without a unit (``status``, ``point_id``, text) keep their names.
+    """
+    return frame.rename(columns={c: f"{c} [{units[c]}]" for c in frame.columns if units.get(c)})
 
 
 def _collect(

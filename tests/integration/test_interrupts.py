@@ -59,8 +59,9 @@ SLOW_COMMANDS = {
 }
 
 
-def _interrupt(argv: list[str]) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+def _interrupt(argv: list[str], cache) -> subprocess.CompletedProcess:
+    # A fresh cache: nothing compiled before (an FMU build then takes tens of seconds).
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "XDG_CACHE_HOME": str(cache)}
     p = subprocess.Popen(
         [sys.executable, "-m", "cosim.cli", *argv],
         stdout=subprocess.PIPE,
@@ -77,7 +78,7 @@ def _interrupt(argv: list[str]) -> subprocess.CompletedProcess:
 
 def _check(name: str, argv: list[str], tmp_path) -> None:
     out = tmp_path / "out"
-    done = _interrupt([a.replace("{out}", str(out)) for a in argv])
+    done = _interrupt([a.replace("{out}", str(out)) for a in argv], tmp_path / "cache")
     lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
     assert done.returncode == 130, done.stderr
     assert "Traceback" not in done.stderr, done.stderr
@@ -105,7 +106,8 @@ def test_ctrl_c_in_the_long_commands(name, tmp_path):
 def test_a_half_made_output_folder_is_removed(tmp_path):
     """The run created ``--out`` and nothing in it can be resumed: it is gone afterwards."""
     out = tmp_path / "new"
-    done = _interrupt([a.replace("{out}", str(out)) for a in SLOW_COMMANDS["gate-logics"]])
+    argv = [a.replace("{out}", str(out)) for a in SLOW_COMMANDS["gate-logics"]]
+    done = _interrupt(argv, tmp_path / "cache")
     assert done.returncode == 130
     assert not out.exists()
     assert "removed" in done.stderr.splitlines()[-1]

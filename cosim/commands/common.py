@@ -15,13 +15,14 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cosim.errors import ParameterError
+from cosim.output import PARTIAL_MARK, atomic_path
 
 __all__ = [
     "HelpFormatter",
@@ -361,8 +362,6 @@ def check_output_file(path: str | os.PathLike, option: str = "--output") -> Path
 
 #: Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
 INTERRUPTED = 130
-#: Marks the temporary name of an output being written (`atomic_path`).
-PARTIAL_MARK = ".cosim-partial"
 
 
 class Interrupted(Exception):  # noqa: N818 - it is the event, as KeyboardInterrupt is
@@ -372,24 +371,6 @@ class Interrupted(Exception):  # noqa: N818 - it is the event, as KeyboardInterr
     run the same command again to compute the others"``; `cosim.cli.main` prints it after
     ``interrupted:`` and exits with `INTERRUPTED`, leaving the command's folder in place.
     """
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """A temporary path beside ``path``, renamed to it once the block ends without error.
-
-    The temporary name keeps the suffix (matplotlib and pandas choose the format from it).
-    On any exception, Ctrl-C included, it is removed: ``path`` is either the complete new
-    file, or what it was before.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}{PARTIAL_MARK}-{os.getpid()}{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
 
 
 class OutputGuard:
@@ -405,6 +386,7 @@ class OutputGuard:
         self.command = getattr(args, "command_name", None) or getattr(args, "command", "")
         self.created = [Path(p) for p in paths if p and not Path(p).exists()]
         self.existing = [Path(p) for p in paths if p and Path(p).is_dir()]
+        self.files = [Path(p) for p in paths if p and not Path(p).is_dir()]
 
     def _remove_created(self) -> list[str]:
         removed = []
@@ -418,11 +400,20 @@ class OutputGuard:
         return removed
 
     def _remove_partials(self, folders: list[Path]) -> None:
+        for p in self.files:  # the partial copies of an output file, beside it
+            for f in (
+                p.with_name(p.name + ".partial"),
+                *p.parent.glob(f".{p.stem}{PARTIAL_MARK}*"),
+            ):
+                with contextlib.suppress(OSError):
+                    f.unlink()
         for folder in folders:
             if folder.is_dir():
-                for f in folder.rglob(f"*{PARTIAL_MARK}*"):
-                    with contextlib.suppress(OSError):
-                        f.unlink()
+                # Ours (atomic_path) and the FMU builder's ``NAME.fmu.partial``.
+                for pattern in (f"*{PARTIAL_MARK}*", "*.fmu.partial"):
+                    for f in folder.rglob(pattern):
+                        with contextlib.suppress(OSError):
+                            f.unlink()
 
     def interrupted(self, kept: Interrupted | None) -> str:
         """Clean up after Ctrl-C; the line ``interrupted: ...`` that says what is left."""

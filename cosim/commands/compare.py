@@ -9,6 +9,7 @@ from typing import Any
 from cosim.commands.common import (
     add_command,
     arg,
+    atomic_path,
     check_output_dir,
     finite,
     parse_frequencies,
@@ -81,28 +82,70 @@ def run(args) -> dict[str, Any]:
     out: dict[str, Any] = {
         "system": system.name,
         "error_definition": ERROR_DEFINITION,
+        "units": {"relative_error": "1", "relative_rms_error": "1"},
         "comparisons": [c.to_dict() for c in comps],
     }
     if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
-        files: dict[str, str] = {}
-        for c in comps:
-            stem = f"compare_{system.name}_{c.f_pwm:g}Hz"
-            c.plot(folder / f"{stem}.png")
-            c.table().to_csv(folder / f"{stem}.csv")
-            files[f"{c.f_pwm:g}"] = str(folder / f"{stem}.png")
-        (folder / f"compare_{system.name}.json").write_text(json.dumps(finite(out), indent=1))
-        out["files"] = files
+        out["files"] = _write(folder, system.name, comps, out)
     if not args.json:
-        print(ERROR_DEFINITION + "; trajectory errors: averaged − switched, in the unit")
-        for c in comps:
-            print(
-                f"{system.name} at f_pwm = {c.f_pwm:g} Hz, window {c.window[0]:.6g}..{c.window[1]:.6g} s"
-            )
-            print(c.table().to_string(float_format=lambda x: f"{x:.6g}"))
-            for n, tr in c.trajectory.items():
-                print(
-                    f"  {n}: RMS error {tr['rms_error']:.4g} {tr['unit']}, "
-                    f"max {tr['max_error']:.4g} {tr['unit']}"
-                )
+        _print_text(system.name, comps)
+        if any(not c.info["steady"]["settled"] for c in comps):
+            print(_steady_hint(system, args))
     return out
+
+
+def _write(folder, name: str, comps, out: dict[str, Any]) -> dict[str, str]:
+    """Figure and CSV per frequency, the JSON of all (each written whole, or not at all)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    files: dict[str, str] = {}
+    for c in comps:
+        stem = f"compare_{name}_{c.f_pwm:g}Hz"
+        with atomic_path(folder / f"{stem}.png") as tmp:
+            c.plot(tmp)
+        with atomic_path(folder / f"{stem}.csv") as tmp:
+            # Values in the row's unit; the relative error a fraction [1], as in the JSON.
+            c.table().rename(columns={"relative_error": "relative_error [1]"}).to_csv(tmp)
+        files[f"{c.f_pwm:g}"] = str(folder / f"{stem}.png")
+    with atomic_path(folder / f"compare_{name}.json") as tmp:
+        tmp.write_text(json.dumps(finite(out), indent=1))
+    return files
+
+
+def _print_text(name: str, comps) -> None:
+    """The comparisons as text: relative errors in percent, warnings for transients."""
+    from cosim.studies.comparison import ERROR_DEFINITION
+
+    print(ERROR_DEFINITION + " [%]; trajectory errors: averaged − switched, in the unit")
+    for c in comps:
+        st = c.info["steady"]
+        print(
+            f"{name} at f_pwm = {c.f_pwm:g} Hz, window {c.window[0]:.6g}..{c.window[1]:.6g} s "
+            f"({st['window_periods']:.3g} PWM periods)"
+        )
+        table = c.table()
+        table["relative_error"] = 100 * table["relative_error"]
+        table = table.rename(columns={"relative_error": "error [%]"})
+        print(table.to_string(float_format=lambda x: f"{x:.6g}"))
+        for n, tr in c.trajectory.items():
+            print(
+                f"  {n}: RMS error {tr['rms_error']:.4g} {tr['unit']}, "
+                f"max {tr['max_error']:.4g} {tr['unit']}"
+            )
+        for line in c.info["warnings"]:
+            print(line)
+
+
+def _steady_hint(system, args) -> str:
+    """Where the steady state is: the averaged model's equilibrium speed, to start from."""
+    from cosim.studies.pwm_study import averaged_steady_state
+
+    try:
+        av = averaged_steady_state(system, args.u, 0.6, 1e-5, 5)
+    except RuntimeError:
+        return "the averaged model has no steady speed within 3.6 s either"
+    name = av.extra["speed"]
+    w = float(av[name][-1])
+    return (
+        f"note: the window is not at steady state; the averaged model settles at "
+        f"{name} = {w:.4g} rad/s: start there (--init {name}={w:.4g}) or run longer (--t-end)"
+    )

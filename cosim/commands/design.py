@@ -36,6 +36,17 @@ def register(subparsers) -> None:
     )
 
 
+def _trust_line(motor: str, rec: dict[str, Any], frame) -> str:
+    """Where the averaged model can be trusted, in one sentence (also when nowhere)."""
+    rule = "the averaged model within 5 % and avalanche < 5 % of P_rege"
+    count = f"{rec['trusted_points']} of {rec['converged_points']} converged points meet it"
+    if rec["trusted_f_pwm"]:
+        band = ", ".join(f"{f:g}" for f in rec["trusted_f_pwm"])
+        return f"{motor}: {rule} at every point with f_pwm = {band} Hz ({count})"
+    grid = ", ".join(f"{f:g}" for f in sorted(frame.f_pwm.unique()))
+    return f"{motor}: {rule} at no PWM frequency of the grid ({grid} Hz) at every point ({count})"
+
+
 def _design(args, system, motors: dict[str, str | None], out: Path):
     from cosim.studies.design import design
 
@@ -81,11 +92,7 @@ def run(args) -> dict[str, Any]:
     if not args.json:
         print(f"{len(study.frame)} design points, {bad} NOT converged (marked, not used)")
         for motor, r in rec.items():
-            band = ", ".join(f"{f:g}" for f in r["trusted_f_pwm"]) or "none of the grid's"
-            print(
-                f"{motor}: averaged model within 5 % and avalanche < 5 % of P_rege at f_pwm = "
-                f"{band} Hz ({r['trusted_points']} of {r['converged_points']} points)"
-            )
+            print(_trust_line(motor, r, study.frame))
         print(f"wrote {files['csv']}, {files['figure']}")
     return finite(
         {

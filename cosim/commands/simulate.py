@@ -132,7 +132,8 @@ def _print_text(args, out: dict[str, Any]) -> None:
         for k in STEADY_KEYS
         if k in STEADY_UNITS and k != "drift" and ss.get(k) is not None
     )
-    print(f"{args.system} {out['fidelity']} (steady state, last 20 % of the run): {shown}")
+    what = "NOT a steady state: " if ss.get("transient") else "steady state, "
+    print(f"{args.system} {out['fidelity']} ({what}means over the last 20 % of the run): {shown}")
     for line in out["warnings"]:
         print(line)
     e = out["energy"]

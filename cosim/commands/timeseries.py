@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from cosim.commands.common import atomic_path
 from cosim.errors import ParameterError
+from cosim.output import atomic_path
 
 __all__ = [
     "MAX_ROWS",

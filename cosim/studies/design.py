@@ -36,9 +36,10 @@ from cosim.compiled import compile_system
 from cosim.engines.pss import periodic_steady_state
 from cosim.errors import ParameterError
 from cosim.models.paper import ARDUINO_PWM_HZ
+from cosim.output import atomic_path
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.rig import rig_point
-from cosim.studies.sweep_engine import load_sweep, run_sweep
+from cosim.studies.sweep_engine import load_sweep, run_sweep, with_unit_headers
 from cosim.system import System
 
 __all__ = ["design", "design_point", "DesignStudy", "DESIGN_US", "MOTOR_PARAMETERS"]
@@ -57,6 +58,9 @@ MOTOR_PARAMETERS = (
 )
 #: Thresholds of the recommendation: averaged-model error and avalanche share [1].
 TRUST = 0.05
+
+#: Units of the design grid's axes.
+AXIS_UNITS = {"gear_ratio": "1", "load_resistance": "Ω", "f_pwm": "Hz"}
 
 RESULT_UNITS = {
     "d_min": "N·m·s/rad",
@@ -228,16 +232,20 @@ class DesignStudy:
             }
         return out
 
-    def plot(self, path: str | os.PathLike[str]) -> Path:
-        """Pareto figure: damping range against η at the required damping."""
+    def figure(self):
+        """Pareto figure: damping range against η at the required damping, every point
+        labelled with its gear ratio and load resistance; returns the Figure."""
         from matplotlib import colormaps
         from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone
 
-        fig = Figure(figsize=(7, 4.5))
+        from cosim.studies.figures import label_points, legend_outside
+
+        fig = Figure(figsize=(9, 6))
         ax = fig.subplots()
         markers = "osD^v"
         fs = sorted(self.frame.f_pwm.unique())
         cmap = colormaps["viridis"].resampled(max(len(fs), 2))
+        shown = []
         for mi, (motor, g) in enumerate(self.frame.groupby("motor")):
             for fi, f in enumerate(fs):
                 h = g[g.f_pwm == f]
@@ -247,36 +255,68 @@ class DesignStudy:
                         ax.scatter(
                             k.d_max - k.d_min,
                             k.eta_req,
+                            # Shrinking with f_pwm: equal points show as concentric rings.
+                            s=90.0 * 0.55**fi,
                             marker=markers[mi % len(markers)],
                             facecolors=face,
                             edgecolors=cmap(fi),
                             label=f"{motor}, {f:g} Hz" + ("" if conv else " (NOT converged)"),
                         )
+                        shown.append(k)
             ok = g[(g.converged == 1.0)].dropna(subset=["eta_req"])
             front = _pareto(ok.d_max - ok.d_min, ok.eta_req)
             if len(front):
                 p = ok.iloc[front].sort_values("d_max")
                 ax.plot(p.d_max - p.d_min, p.eta_req, "k:", lw=0.8)
         ax.set_xscale("log")
+        from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
+        # 1-2-5 ticks in plain numbers: log minor labels overprint each other.
+        ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("damping range d_max − d_min [N·m·s/rad]")
         ax.set_ylabel("η at the required damping [1]")
-        ax.set_title(f"design points, gate logic {self.gate_logic!r} (dotted: Pareto front)")
-        ax.legend(fontsize=6, ncol=2)
-        # Fixed margins: tight_layout measures every label first (a third of the plot's cost).
-        fig.subplots_adjust(left=0.11, right=0.98, bottom=0.12, top=0.93)
+        ax.set_title(
+            f"design points, gate logic {self.gate_logic!r} (dotted: Pareto front)\n"
+            "label: gear ratio n, load resistance R_l [Ω]",
+            fontsize=9,
+        )
+        legend_outside(ax)
+        ax.margins(x=0.25, y=0.08)  # room for the labels right of the points
+        fig.subplots_adjust(left=0.09, right=0.78, bottom=0.1, top=0.9)
+        import pandas as pd
+
+        pts = pd.concat(shown) if shown else self.frame.iloc[:0]
+        label_points(
+            ax,
+            (pts.d_max - pts.d_min).to_numpy(),
+            pts.eta_req.to_numpy(),
+            [f"n={n:g}, {r:g} Ω" for n, r in zip(pts.gear_ratio, pts.load_resistance, strict=True)],
+        )
+        return fig
+
+    def plot(self, path: str | os.PathLike[str]) -> Path:
+        """`figure`, saved as PNG at ``path``; returns the path."""
         path = Path(path)
-        fig.savefig(path, dpi=120)
+        with atomic_path(path) as tmp:
+            self.figure().savefig(tmp, dpi=120)
         return path
 
     def write(self, out: str | os.PathLike[str]) -> dict[str, str]:
-        """``design.csv``, ``design.png`` and ``design.json`` (recommendations) in ``out``."""
+        """``design.csv`` (headers with units), ``design.png`` and ``design.json``
+        (recommendations) in ``out``, each written whole."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         csv = out / "design.csv"
-        self.frame.assign(valid=self.frame.converged == 1.0).to_csv(csv, index=False)
+        table = self.frame.assign(valid=self.frame.converged == 1.0)
+        units = {**AXIS_UNITS, **RESULT_UNITS, "wall_time": "s"}
+        with atomic_path(csv) as tmp:
+            with_unit_headers(table, units).to_csv(tmp, index=False)
         png = self.plot(out / "design.png")
         js = out / "design.json"
-        js.write_text(json.dumps(self.recommendations(), indent=1))
+        with atomic_path(js) as tmp:
+            tmp.write_text(json.dumps(self.recommendations(), indent=1))
         return {"csv": str(csv), "figure": str(png), "recommendations": str(js)}
 
 
@@ -361,7 +401,7 @@ def design(
             "load_resistance": _axis("load_resistance", load_resistance),
             "f_pwm": _axis("f_pwm", f_pwm),
         },
-        {"gear_ratio": "1", "load_resistance": "Ω", "f_pwm": "Hz"},
+        AXIS_UNITS,
     )
     frames = []
     for motor, ov in overrides.items():

@@ -71,7 +71,7 @@ from numpy.typing import ArrayLike
 from cosim.control import check_frequency
 from cosim.errors import ParameterError
 from cosim.ledger import LOSS_KINDS, account, loss_kind
-from cosim.studies.figures import legend_outside, series_colours
+from cosim.studies.figures import grid_of, legend_outside, series_colours
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.sweep_engine import (
     MANIFEST,
@@ -698,20 +698,40 @@ def _loss_figure(series: _Series):
     import matplotlib.pyplot as plt
 
     n = len(series.groups)
-    fig, axes = plt.subplots(1, n, sharey=True, figsize=(4 * n, 3.6))
-    axes = np.atleast_1d(axes)
-    for ax, (key, g) in zip(axes, series.groups, strict=True):
-        for kind in LOSS_KINDS:
+    rows, cols = grid_of(n)  # a grid, not one row of n panels
+    fig, axes = plt.subplots(
+        rows, cols, sharex=True, sharey=True, figsize=(3.6 * cols + 1.8, 3.0 * rows + 0.6)
+    )
+    axes = np.atleast_1d(axes).ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax, (key, g) in zip(axes[:n], series.groups, strict=True):
+        for i, kind in enumerate(LOSS_KINDS):
             col = f"loss_{kind}_switched"
-            if np.nanmax(np.abs(g[col])) > 0:
-                (line,) = ax.plot(g["f_pwm"], g[col], "o-", label=f"{kind} (switched)")
-                ax.plot(g["f_pwm"], g[f"loss_{kind}_averaged"], "--", color=line.get_color())
+            if np.nanmax(np.abs(g[col])) > 0:  # one colour per kind in every panel
+                ax.plot(g["f_pwm"], g[col], "o-", color=f"C{i}", label=f"{kind} (switched)")
+                ax.plot(g["f_pwm"], g[f"loss_{kind}_averaged"], "--", color=f"C{i}")
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=1e-4)
-        ax.set_xlabel("f_pwm [Hz]")
         ax.set_title(series.label(key) or "losses", fontsize=9)
-    axes[0].set_ylabel("mean loss power [W] (dashed: averaged)")
-    legend_outside(axes[-1])
+        ax.tick_params(labelbottom=True)  # every panel keeps its f_pwm ticks
+    for ax in axes[:n].reshape(-1)[-cols:]:
+        ax.set_xlabel("f_pwm [Hz]")
+    for ax in axes[::cols][:rows]:
+        ax.set_ylabel("mean loss power [W]\n(dashed: averaged)")
+    # One legend for every panel's kinds, beside the top right panel.
+    entries = {}
+    for ax in axes[:n]:
+        entries.update(zip(*reversed(ax.get_legend_handles_labels()), strict=True))
+    top_right = axes[min(cols, n) - 1]
+    top_right.legend(
+        list(entries.values()),
+        list(entries),
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        fontsize=7,
+        borderaxespad=0.0,
+    )
     fig.tight_layout()
     return fig
 

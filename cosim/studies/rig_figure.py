@@ -18,8 +18,10 @@ from typing import Any
 __all__ = ["draw", "FigureWriter"]
 
 #: Figure size [in] and resolution [dpi] of ``rig.png``.
-FIGSIZE = (6.4, 6.4)
+FIGSIZE = (9.0, 6.4)
 DPI = 120
+#: Line styles of successive non-switched runs (wide solid first, then dashed on top).
+LINESTYLES = ("-", "--", "-.", (0, (5, 1, 1, 1)))
 
 
 def draw(data: dict[str, Any], path: str | Path | None = None):
@@ -30,6 +32,8 @@ def draw(data: dict[str, Any], path: str | Path | None = None):
     converge are crossed out in red. Without ``path`` the figure is a pyplot one (shown
     in notebooks); with it, a bare Agg figure: no pyplot, the user's backend untouched.
     """
+    from cosim.studies.figures import legend_outside
+
     if path is None:
         import matplotlib.pyplot as plt
 
@@ -40,6 +44,7 @@ def draw(data: dict[str, Any], path: str | Path | None = None):
         fig = Figure(figsize=FIGSIZE)
     a1, a2 = fig.subplots(2, 1, sharex=True)
     markers = iter("os^vD<>")
+    n_av = n_sw = 0  # runs drawn so far per fidelity: later ones thinner, on top
     for r in data["runs"]:
         pts = r["points"]
         u = [p["u"] for p in pts]
@@ -47,17 +52,38 @@ def draw(data: dict[str, Any], path: str | Path | None = None):
         pn = [p["p_rege_norm"] for p in pts]
         pt = [p["p_load_over_speed2"] for p in pts]
         lab = f"{r['fidelity']} {r['f_pwm']:g} Hz"
-        if r["fidelity"] == "averaged":
-            (ln,) = a1.plot(u, d, "-", lw=1.2, label=lab)
-            a2.plot(u, pn, "-", lw=1.2, color=ln.get_color(), label=lab)
-            a2.plot(u, pt, ":", lw=1.0, color=ln.get_color(), label=f"{lab}, true mean")
+        if r["fidelity"] != "switched":
+            # Runs of equal values (the averaged model hardly depends on f_pwm) would hide
+            # each other: each later one is thinner and dashed, over the wider one.
+            style = {"lw": max(3.2 - 1.4 * n_av, 0.9), "ls": LINESTYLES[n_av % len(LINESTYLES)]}
+            (ln,) = a1.plot(u, d, **style, label=lab)
+            a2.plot(u, pn, **style, color=ln.get_color(), label=lab)
+            a2.plot(
+                u,
+                pt,
+                lw=style["lw"],
+                ls=":",
+                color=ln.get_color(),
+                alpha=0.7,
+                label=f"{lab}, true mean",
+            )
+            n_av += 1
         else:
             mk = next(markers, "o")
-            (ln,) = a1.plot(u, d, mk, ls="none", label=lab)
-            a2.plot(u, pn, mk, ls="none", color=ln.get_color(), label=lab)
+            ms = max(8.0 - 2.0 * n_sw, 3.0)  # coinciding points show as concentric marks
+            (ln,) = a1.plot(u, d, mk, ls="none", ms=ms, label=lab)
+            a2.plot(u, pn, mk, ls="none", ms=ms, color=ln.get_color(), label=lab)
             a2.plot(
-                u, pt, mk, ls="none", mfc="none", color=ln.get_color(), label=f"{lab}, true mean"
+                u,
+                pt,
+                mk,
+                ls="none",
+                ms=ms,
+                mfc="none",
+                color=ln.get_color(),
+                label=f"{lab}, true mean",
             )
+            n_sw += 1
         bad = [k for k, p in enumerate(pts) if not p["converged"]]
         if bad:
             kw = {"color": "red", "ls": "none", "ms": 9, "mew": 1.5}
@@ -68,8 +94,8 @@ def draw(data: dict[str, Any], path: str | Path | None = None):
     a2.set_ylabel("P_rege / ω² [W·s²/rad²]")
     a2.set_xlabel("u [1]")
     a1.set_title(f"{data['system']}: the paper's formulas on cycle-average currents")
-    a1.legend(fontsize=7)
-    a2.legend(fontsize=7)
+    legend_outside(a1)
+    legend_outside(a2)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=DPI)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from cosim.models import get_system
 
 import cosim
 from cosim import cli
-from cosim.models import get_system
 
 
 def _main(capsys, *argv):

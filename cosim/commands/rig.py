@@ -95,17 +95,23 @@ def run(args) -> dict[str, Any]:
 
 
 def _print_text(ex, files: dict[str, str]) -> None:
+    from cosim.studies.rig import OPERATING_POINT
+
     print(
         "p_rege_norm: the paper's n²k²I_r²R_l/(V_bb − I₁R_m)² on cycle-average currents; "
         "p_load_over_speed2: mean load power / (mean speed)²"
     )
+    print(f"operating point: {OPERATING_POINT}")
     for run_ in ex.runs:
         print(f"{ex.system}: f_pwm = {run_.f_pwm:g} Hz, {run_.fidelity}")
-        print("      u   d [N·m·s/rad]   p_rege_norm [W·s²/rad²]   p_load_over_speed2 [W·s²/rad²]")
+        print(
+            "      u   ω [rad/s]   d [N·m·s/rad]   p_rege_norm [W·s²/rad²]   "
+            "p_load_over_speed2 [W·s²/rad²]"
+        )
         for p in run_.points:
             mark = "" if p.converged else "   NOT CONVERGED (not valid)"
             print(
-                f"  {p.u:5.2f}   {p.damping:13.6g}   {p.p_rege_norm:23.6g}   "
+                f"  {p.u:5.2f}   {p.speed:9.4g}   {p.damping:13.6g}   {p.p_rege_norm:23.6g}   "
                 f"{p.p_load_over_speed2:30.6g}{mark}"
             )
     print(ex.summary())

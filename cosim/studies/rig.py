@@ -120,6 +120,13 @@ class RigRun:
         }
 
 
+#: Where the rig evaluates each fidelity (printed and stored beside the results).
+OPERATING_POINT = (
+    "each fidelity at its own periodic steady state (its own shaft speed, `speed` of "
+    "each point); cosim sweep instead runs both at the averaged model's steady speed"
+)
+
+
 @dataclass
 class RigExperiment:
     """The paper's damping experiment, simulated: runs per PWM frequency and fidelity."""
@@ -134,7 +141,11 @@ class RigExperiment:
         With ``diagnostics=True`` a top-level ``"shooting"`` list adds the convergence
         report of every point.
         """
-        out: dict[str, Any] = {"system": self.system, "runs": [r.to_dict() for r in self.runs]}
+        out: dict[str, Any] = {
+            "system": self.system,
+            "operating_point": OPERATING_POINT,
+            "runs": [r.to_dict() for r in self.runs],
+        }
         if diagnostics:
             out["shooting"] = [
                 {"f_pwm": r.f_pwm, "fidelity": r.fidelity, "u": p.u, **p.shooting}

@@ -149,7 +149,7 @@ def test_cli_rig_json(tmp_path):
     p = _cli("rig", "--u", "0.2,0.8", "--json", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
-    assert set(out) == {"system", "runs"}
+    assert set(out) == {"system", "operating_point", "runs"}
     assert [(r["f_pwm"], r["fidelity"]) for r in out["runs"]] == [
         (490.2, "switched"),
         (490.2, "averaged"),

@@ -53,10 +53,12 @@ SAMPLES_PER_PERIOD = 20
 #: Bytes per value: a CSV float as pandas writes it (about 20 characters and a comma),
 #: a MAT double.
 CSV_VALUE_BYTES, MAT_VALUE_BYTES = 21, 8
+#: Signals a run without ``--out`` makes beside its states (summary, steady state).
+SUMMARY_SIGNALS = 8
 #: PWM periods of the switched probe run.
 PROBE_PERIODS = 4
 #: Length of the averaged probe run [s].
-PROBE_SPAN = 0.02
+PROBE_SPAN = 0.02  # (its row count does not grow with the span)
 
 
 def _size(n: float) -> str:
@@ -158,7 +160,9 @@ def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
     selected = window is not None or args.every is not None or args.max_rows is not None
     w0, w1 = window or (0.0, t_end)
     switched = args.fidelity == "switched"
-    rate = len(probe.t) / span  # rows per second of the engine's own output
+    # The switched engine writes rows per PWM period; the averaged one a fixed number
+    # over the run (400 samples) and its events.
+    rate = len(probe.t) / span if switched else len(probe.t) / t_end
     rows_full = rate * t_end
     rows_window = rate * (w1 - w0)
     if switched and selected:
@@ -172,12 +176,17 @@ def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
     n_cycle = len(probe.cycle) - 1 if probe.cycle is not None else 0
     periods = t_end / system.pwm.period if probe.cycle is not None else 0.0
     held = rows if switched and selected else rows_full
-    memory = (held * len(columns) + periods * n_cycle) * MAT_VALUE_BYTES
+    # Written, every exported signal is made; otherwise the states and the few signals
+    # of the summary (the others are computed on demand, never).
+    width = n_cols if args.out else len(probe.state_names) + SUMMARY_SIGNALS
+    memory = (held * width + periods * n_cycle) * MAT_VALUE_BYTES
     if memory > MAX_MEMORY:
         hint = "; with --out, --window/--every/--max-rows hold only the exported rows"
         raise ParameterError(
             f"--t-end {t_end:g} s: the run would hold about {held:.3g} rows of "
-            f"{len(columns)} signals and {periods:.3g} PWM periods ({_size(memory)} in "
+            f"{width} signals"
+            + (f" and {periods:.3g} PWM periods" if periods else "")
+            + f" ({_size(memory)} in "
             f"memory; accepted up to {_size(MAX_MEMORY)}); shorten --t-end"
             + (hint if switched and not selected else "")
         )
@@ -247,7 +256,10 @@ def _sampling(result, plan: ExportPlan, t: np.ndarray, tau: float) -> dict[str, 
     """How the exported rows were taken and whether they resolve ``tau``."""
     spacing = float(np.max(np.diff(t))) if len(t) > 1 else math.inf
     if result.cycle is None:
-        how = "the averaged model's solver steps (its signals are cycle averages already)"
+        how = (
+            "the averaged model's samples (400 over the run and one at every event; its "
+            "signals are cycle averages already)"
+        )
         return {"rows_are": how, "largest_spacing": spacing, "resolves_fastest": None}
     if plan.t_eval is None:
         how = f"the engine's rows ({SAMPLES_PER_PERIOD} per PWM period, every edge and event)"
@@ -333,16 +345,18 @@ def plot_run(result, storage: str, path: Path | str) -> None:
     t = result.t
     if result.cycle is not None and len(result.cycle["t"]) > RIPPLE_PERIODS:
         t_zoom = float(result.cycle["t"][-RIPPLE_PERIODS - 1])
-        zoom = f"last {RIPPLE_PERIODS} PWM periods"
-    else:
-        t_zoom, zoom = float(t[0]), "whole run"
+        zoom, scale = f"last {RIPPLE_PERIODS} PWM periods", 1e3
+        xlabel = f"t − {t_zoom:.6g} s [ms]"
+    else:  # no PWM periods (averaged): no ripple to show, the whole run
+        t_zoom, zoom, scale, xlabel = float(t[0]), "whole run (no ripple)", 1.0, "t [s]"
     sel = t >= t_zoom
     for ax, name in zip(axes[:, 0], (ex["damper_current"], f"{storage}.i"), strict=True):
         if name in result.data:
-            ax.plot((t[sel] - t_zoom) * 1e3, result[name][sel], lw=0.9)
+            shift = t_zoom if scale != 1.0 else 0.0
+            ax.plot((t[sel] - shift) * scale, result[name][sel], lw=0.9)
         ax.set_ylabel(f"{name} [{result.signals.get(name, 'A')}]")
         ax.set_title(f"{name}: {zoom}", fontsize=9)
-        ax.set_xlabel(f"t − {t_zoom:.6g} s [ms]")
+        ax.set_xlabel(xlabel)
     for ax, key in zip(axes[:, 1], ("speed", "damper_torque"), strict=True):
         name = ex[key]
         ct, cv = result.cycle_average(name)

@@ -127,12 +127,19 @@ class Comparison:
         return {k: v["relative_error"] for k, v in self.quantities.items()}
 
     def table(self):
-        """The quantities as a pandas DataFrame (index: quantity)."""
+        """The quantities as a pandas DataFrame (index: quantity).
+
+        ``switched`` and ``averaged`` are in the row's ``unit``; ``relative_error`` is a
+        fraction [1] (``attrs["units"]``), as in `to_dict`; text outputs show percent.
+        """
         import pandas as pd
 
         df = pd.DataFrame.from_dict(self.quantities, orient="index")
         df.index.name = "quantity"
-        return df[["unit", "switched", "averaged", "relative_error"]]
+        df = df[["unit", "switched", "averaged", "relative_error"]]
+        # Values are in their row's ``unit``; the relative error is a fraction.
+        df.attrs["units"] = {"relative_error": "1"}
+        return df
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for JSON (SI units)."""

@@ -607,6 +607,7 @@ def error_table(data: Any) -> Any:
     frame = _frame(data)
     others = _series_columns(frame)
     table = frame.pivot_table(index="f_pwm", columns=others or None, values=list(ERROR_DEFINITIONS))
+    table.attrs["units"] = {name: "1" for name in ERROR_DEFINITIONS}
     return table
 
 

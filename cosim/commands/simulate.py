@@ -30,7 +30,7 @@ STEADY_UNITS = {
 }
 
 
-#: What ``--out`` writes: signals, window, thinning (see `cosim.commands.timeseries`).
+#: What ``--out`` writes: signals, window, thinning (see `cosim.timeseries`).
 EXPORT_OPTIONS = (
     arg("--signals", default=None, metavar="NAME[,NAME...]", help="signals written (default: all)"),
     arg("--window", default=None, metavar="T0:T1", help="time window written [s] (default: all)"),
@@ -145,7 +145,7 @@ def _print_text(args, out: dict[str, Any]) -> None:
 
 def run(args) -> dict[str, Any]:
     """Simulate; returns the JSON summary (and the written files with ``--out``)."""
-    from cosim.commands.timeseries import export_line, plan_export, write_export
+    from cosim.timeseries import export_line, plan_export, write_export
     from cosim.control import check_frequency
     from cosim.parameters import check_value
     from cosim.simulation import simulate

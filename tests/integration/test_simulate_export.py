@@ -81,7 +81,7 @@ def test_coarse_samples_are_flagged_and_the_cycle_averages_are_exact(tmp_path, c
 
 
 def test_the_figure_is_a_grid_with_the_load_current(tmp_path):
-    from cosim.commands.timeseries import plot_run
+    from cosim.timeseries import plot_run
 
     system = get_system("test_rig")
     run = cosim.simulate(system, u=0.2, t_span=(0, 0.02), fidelity="switched")

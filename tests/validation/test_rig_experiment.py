@@ -140,7 +140,7 @@ def test_true_load_power_is_at_least_the_formulas(experiment):
 
 def test_json_shape(experiment):
     out = experiment.to_dict()
-    assert set(out) == {"system", "runs"} and out["system"] == "test_rig"
+    assert set(out) == {"system", "operating_point", "runs"} and out["system"] == "test_rig"
     assert {(r["f_pwm"], r["fidelity"]) for r in out["runs"]} == {
         (F_ARDUINO, "switched"),
         (F_ARDUINO, "averaged"),

@@ -145,10 +145,10 @@ def _print_text(args, out: dict[str, Any]) -> None:
 
 def run(args) -> dict[str, Any]:
     """Simulate; returns the JSON summary (and the written files with ``--out``)."""
-    from cosim.timeseries import export_line, plan_export, write_export
     from cosim.control import check_frequency
     from cosim.parameters import check_value
     from cosim.simulation import simulate
+    from cosim.timeseries import export_line, plan_export, write_export
 
     out_dir = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)

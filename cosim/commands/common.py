@@ -387,6 +387,8 @@ class OutputGuard:
         self.created = [Path(p) for p in paths if p and not Path(p).exists()]
         self.existing = [Path(p) for p in paths if p and Path(p).is_dir()]
         self.files = [Path(p) for p in paths if p and not Path(p).is_dir()]
+        # A file's folder the run makes (export-fmu -o new/x.fmu) goes too, if left empty.
+        self.parents = [f.parent for f in self.files if not f.parent.exists()]
 
     def _remove_created(self) -> list[str]:
         removed = []
@@ -422,6 +424,9 @@ class OutputGuard:
         if kept is not None:
             return f"{head}: {kept}"
         removed = self._remove_created()
+        for folder in self.parents:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty: never anything but what this run made
         gone = f"the half-made {', '.join(removed)} removed" if removed else "no output written"
         if self.existing:
             gone += f"; files complete before the stop are kept in {self.existing[0]}"

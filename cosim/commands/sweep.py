@@ -129,6 +129,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         from cosim.studies.sweep_engine import load_sweep
 
         stored = len(load_sweep(store).records) if (store / "manifest.json").exists() else 0
+        if not stored:
+            raise  # nothing to resume from: a folder this run made goes (cosim.cli.main)
         raise Interrupted(
             f"{stored} points are stored in {store}; run the same command again to "
             "compute the others"

@@ -139,6 +139,36 @@ def _check_signals(names: list[str] | None, available: list[str]) -> None:
         )
 
 
+def _options(args: argparse.Namespace, t_end: float):
+    """The checked ``--signals`` (names: by `_check_signals`), ``--window``, ``--every``,
+    ``--max-rows``, before anything is computed."""
+    chosen = [f"--{n.replace('_', '-')}" for n in ("signals", "window", "every", "max_rows")]
+    given = [
+        o
+        for o, n in zip(chosen, ("signals", "window", "every", "max_rows"), strict=True)
+        if getattr(args, n) is not None
+    ]
+    if given and not args.out:
+        raise ParameterError(f"{given[0]} chooses what --out writes; give --out DIR too")
+    signals = [s.strip() for s in args.signals.split(",")] if args.signals else None
+    for name in ("every", "max_rows"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            flag = f"--{name.replace('_', '-')}"
+            raise ParameterError(f"{flag} = {value}; accepted: an integer >= 1")
+    return signals, parse_window(args.window, t_end)
+
+
+def _refuse_memory(memory: float, held: float, width: int, periods: float, t_end: float, hint: str):
+    if memory > MAX_MEMORY:
+        kept = f"{held:.3g} rows of {width} signals"
+        kept += f" and {periods:.3g} PWM periods" if periods else ""
+        raise ParameterError(
+            f"--t-end {t_end:g} s: the run would hold about {kept} ({_size(memory)} in "
+            f"memory; accepted up to {_size(MAX_MEMORY)}); shorten --t-end{hint}"
+        )
+
+
 def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
     """Probe the run, choose its rows, and refuse (one line) what would not fit.
 
@@ -146,32 +176,26 @@ def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
     ------
     ParameterError
         The run's samples would exceed `MAX_MEMORY`, or the export `MAX_ROWS` or
-        `MAX_BYTES`; an unknown ``--signals`` name; a bad ``--window``/``--every``.
+        `MAX_BYTES`; an unknown ``--signals`` name; a bad ``--window``/``--every``; one
+        of these without ``--out``.
     """
-    probe, span = _probe(system, args, t_end)
+    signals, window = _options(args, t_end)
+    probe, span = _probe(system, args, t_end)  # a few periods: the rows and the names
     columns = probe.export_columns()
-    signals = [s.strip() for s in args.signals.split(",")] if args.signals else None
     _check_signals(signals, columns)
-    if args.every is not None and args.every < 1:
-        raise ParameterError(f"--every = {args.every}; accepted: an integer >= 1")
-    if args.max_rows is not None and args.max_rows < 1:
-        raise ParameterError(f"--max-rows = {args.max_rows}; accepted: an integer >= 1")
-    window = parse_window(args.window, t_end)
     selected = window is not None or args.every is not None or args.max_rows is not None
     w0, w1 = window or (0.0, t_end)
     switched = args.fidelity == "switched"
-    # The switched engine writes rows per PWM period; the averaged one a fixed number
-    # over the run (400 samples) and its events.
+    # The switched engine writes rows per PWM period (chosen ones: SAMPLES_PER_PERIOD);
+    # the averaged one a fixed number over the run (400 samples) and its events.
     rate = len(probe.t) / span if switched else len(probe.t) / t_end
     rows_full = rate * t_end
-    rows_window = rate * (w1 - w0)
     if switched and selected:
         rate = SAMPLES_PER_PERIOD / system.pwm.period
-        rows_window = rate * (w1 - w0)
     every = args.every or 1
     if args.max_rows is not None:
-        every = max(every, math.ceil(rows_window / args.max_rows))
-    rows = rows_window / every
+        every = max(every, math.ceil(rate * (w1 - w0) / args.max_rows))
+    rows = rate * (w1 - w0) / every
     n_cols = len(signals) if signals is not None else len(columns)
     n_cycle = len(probe.cycle) - 1 if probe.cycle is not None else 0
     periods = t_end / system.pwm.period if probe.cycle is not None else 0.0
@@ -180,34 +204,24 @@ def plan_export(system, args: argparse.Namespace, t_end: float) -> ExportPlan:
     # of the summary (the others are computed on demand, never).
     width = n_cols if args.out else len(probe.state_names) + SUMMARY_SIGNALS
     memory = (held * width + periods * n_cycle) * MAT_VALUE_BYTES
-    if memory > MAX_MEMORY:
-        hint = "; with --out, --window/--every/--max-rows hold only the exported rows"
-        raise ParameterError(
-            f"--t-end {t_end:g} s: the run would hold about {held:.3g} rows of "
-            f"{width} signals"
-            + (f" and {periods:.3g} PWM periods" if periods else "")
-            + f" ({_size(memory)} in "
-            f"memory; accepted up to {_size(MAX_MEMORY)}); shorten --t-end"
-            + (hint if switched and not selected else "")
-        )
+    hint = ", or with --out choose rows (--window, --every, --max-rows)" if switched else ""
+    _refuse_memory(memory, held, width, periods, t_end, "" if selected else hint)
     t_eval = None
     if switched and selected:
-        step = every * system.pwm.period / SAMPLES_PER_PERIOD
-        t_eval = np.arange(w0, w1, step)
-        if t_eval[-1] < w1:
-            t_eval = np.append(t_eval, w1)
+        t_eval = np.arange(w0, w1, every * system.pwm.period / SAMPLES_PER_PERIOD)
+        t_eval = t_eval if t_eval[-1] >= w1 else np.append(t_eval, w1)
         rows = len(t_eval)
     cycle_cols = len(signals) if signals is not None else n_cycle
     cycle_rows = min(periods * (w1 - w0) / t_end, rows)  # blocks of periods (_cycle_csv)
     size = rows * (n_cols + 1) * (CSV_VALUE_BYTES + MAT_VALUE_BYTES)
     size += cycle_rows * (cycle_cols + 2) * CSV_VALUE_BYTES
-    estimate = {"rows": rows, "columns": n_cols, "bytes": size, "memory": memory}
     if args.out and (rows > MAX_ROWS or size > MAX_BYTES):
         raise ParameterError(
             f"--out {args.out}: about {rows:.3g} rows of {n_cols} signals ({_size(size)} "
             f"of CSV, MAT and cycle averages) exceed the limit of {MAX_ROWS:.0e} rows or "
             f"{_size(MAX_BYTES)}; choose --signals, --window T0:T1, --every N or --max-rows N"
         )
+    estimate = {"rows": rows, "columns": n_cols, "bytes": size, "memory": memory}
     return ExportPlan((w0, w1), every, signals, t_eval, estimate)
 
 

@@ -90,3 +90,14 @@ def test_the_figure_is_a_grid_with_the_load_current(tmp_path):
 
     h, w = matplotlib.image.imread(tmp_path / "f.png").shape[:2]
     assert w > h and (tmp_path / "f.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [["--every", "3"], ["--out", "x", "--every", "0"], ["--out", "x", "--window", "3:4"]],
+)
+def test_row_options_are_checked_in_one_line(extra, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    status, _, err = _main(capsys, "simulate", "test_rig", *extra)
+    assert status == 2 and len(err) == 1 and err[0].startswith("error: --")
+    assert not (tmp_path / "x").exists()

@@ -55,5 +55,5 @@ def test_points_that_do_not_converge_are_marked(tmp_path, monkeypatch):
     rec = study.recommendations()["rig"]
     assert rec["converged_points"] == 1
     assert 5000.0 not in rec["trusted_f_pwm"]
-    csv = pd.read_csv(study.write(tmp_path / "out")["csv"]).set_index("f_pwm")
+    csv = pd.read_csv(study.write(tmp_path / "out")["csv"]).set_index("f_pwm [Hz]")
     assert not csv.loc[5000.0, "valid"]

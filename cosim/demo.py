@@ -58,7 +58,7 @@ def run_demo(out: Path, *, quick: bool = False) -> dict[str, Any]:
     for c in comps:
         stem = f"compare_{c.system}_{c.f_pwm:g}Hz"
         c.plot(out / f"{stem}.png")
-        c.table().to_csv(out / f"{stem}.csv")
+        c.to_csv(out / f"{stem}.csv")
         cmp_files[f"{c.f_pwm:g}"] = str(out / f"{stem}.png")
     compare_json = {"system": system.name, "comparisons": [c.to_dict() for c in comps]}
     (out / "compare.json").write_text(json.dumps(_finite(compare_json), indent=1))

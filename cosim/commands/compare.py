@@ -102,9 +102,7 @@ def _write(folder, name: str, comps, out: dict[str, Any]) -> dict[str, str]:
         stem = f"compare_{name}_{c.f_pwm:g}Hz"
         with atomic_path(folder / f"{stem}.png") as tmp:
             c.plot(tmp)
-        with atomic_path(folder / f"{stem}.csv") as tmp:
-            # Values in the row's unit; the relative error a fraction [1], as in the JSON.
-            c.table().rename(columns={"relative_error": "relative_error [1]"}).to_csv(tmp)
+        c.to_csv(folder / f"{stem}.csv")
         files[f"{c.f_pwm:g}"] = str(folder / f"{stem}.png")
     with atomic_path(folder / f"compare_{name}.json") as tmp:
         tmp.write_text(json.dumps(finite(out), indent=1))

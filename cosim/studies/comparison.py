@@ -141,6 +141,14 @@ class Comparison:
         df.attrs["units"] = {"relative_error": "1"}
         return df
 
+    def to_csv(self, path: str | Path) -> None:
+        """`table` as CSV, written whole: values in the row's ``unit``, the relative
+        error a fraction under the header ``relative_error [1]``."""
+        from cosim.output import atomic_path
+
+        with atomic_path(path) as tmp:
+            self.table().rename(columns={"relative_error": "relative_error [1]"}).to_csv(tmp)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for JSON (SI units)."""
         return {

@@ -347,15 +347,22 @@ RIPPLE_PERIODS = 3
 
 
 def plot_run(result, storage: str, path: Path | str) -> None:
-    """The run at a glance: the currents' ripple over the last periods, the mechanics over
-    the whole run (switched: per-period averages as steps), in a 2 × 2 grid."""
-    import matplotlib
+    """`run_figure` saved as PNG at ``path``."""
+    run_figure(result, storage).savefig(path, dpi=110)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def run_figure(result, storage: str):
+    """The run at a glance: the currents' ripple over the last periods, the mechanics over
+    the whole run (switched: per-period averages as steps), in a 2 × 2 grid.
+
+    ``storage`` is the element that takes the regenerated energy (its current ``.i`` is
+    the load current). Returns a `matplotlib.figure.Figure` (no pyplot state).
+    """
+    from matplotlib.figure import Figure
 
     ex = result.extra
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6))
+    fig = Figure(figsize=(10, 6))
+    axes = fig.subplots(2, 2)
     t = result.t
     if result.cycle is not None and len(result.cycle["t"]) > RIPPLE_PERIODS:
         t_zoom = float(result.cycle["t"][-RIPPLE_PERIODS - 1])
@@ -389,5 +396,4 @@ def plot_run(result, storage: str, path: Path | str) -> None:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"{result.system}, {result.fidelity}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig

@@ -80,16 +80,23 @@ def test_coarse_samples_are_flagged_and_the_cycle_averages_are_exact(tmp_path, c
     assert abs(coarse / reference - 1) > 5e-3  # why the averages file is there
 
 
-def test_the_figure_is_a_grid_with_the_load_current(tmp_path):
-    from cosim.timeseries import plot_run
+def test_the_figure_shows_the_ripple_of_both_currents_and_the_whole_run():
+    from cosim.timeseries import RIPPLE_PERIODS, run_figure
 
     system = get_system("test_rig")
-    run = cosim.simulate(system, u=0.2, t_span=(0, 0.02), fidelity="switched")
-    plot_run(run, system.damper.storage, tmp_path / "f.png")
-    import matplotlib.image
-
-    h, w = matplotlib.image.imread(tmp_path / "f.png").shape[:2]
-    assert w > h and (tmp_path / "f.png").stat().st_size > 0
+    run = cosim.simulate(system, u=0.2, t_span=(0, 0.05), fidelity="switched")
+    fig = run_figure(run, system.damper.storage)
+    assert len(fig.axes) == 4
+    (damper, load), (speed, torque) = (fig.axes[0], fig.axes[2]), (fig.axes[1], fig.axes[3])
+    assert "damper.i" in damper.get_ylabel() and "load.i" in load.get_ylabel()
+    period_ms = 1e3 / system.pwm.frequency
+    for ax in (damper, load):  # a few PWM periods, in ms from the zoom's start
+        x = ax.get_lines()[0].get_xdata()
+        assert 0 < x.max() - x.min() <= (RIPPLE_PERIODS + 1) * period_ms
+        assert np.ptp(ax.get_lines()[0].get_ydata()) > 0  # the ripple is there
+    for ax in (speed, torque):  # the whole run [s]
+        x = ax.get_lines()[0].get_xdata()
+        assert x.min() == 0.0 and x.max() >= 0.05 - 2 / system.pwm.frequency
 
 
 @pytest.mark.parametrize(

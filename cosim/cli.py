@@ -13,7 +13,9 @@ import importlib
 import json
 import os
 import pkgutil
+import signal
 import sys
+import threading
 from functools import partial
 
 import cosim.commands
@@ -50,8 +52,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class CtrlC(KeyboardInterrupt):
+    """Ctrl-C as `main` raises it: every ``except KeyboardInterrupt`` catches it.
+
+    Its type is not exactly KeyboardInterrupt on purpose: CPython ends the process by
+    SIGINT (status -2, not `INTERRUPTED`) once a plain KeyboardInterrupt has passed
+    through ``exec`` of a string (sympy's ``lambdify`` runs one), even if it was caught.
+    """
+
+
+def _raise_ctrl_c(signum: int, frame: object) -> None:
+    raise CtrlC
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` console script."""
+    ours = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _raise_ctrl_c) if ours else None
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         parser = build_parser()
     except KeyboardInterrupt:

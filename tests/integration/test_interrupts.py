@@ -91,6 +91,7 @@ def _check(name: str, argv: list[str], tmp_path) -> None:
         assert "stored" in said[0] or "kept" in said[0], said[0]
 
 
+@pytest.mark.slow  # subprocess timing: not under make check's parallel load
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_ctrl_c_ends_in_one_line_with_status_130(name, tmp_path):
     _check(name, COMMANDS[name], tmp_path)

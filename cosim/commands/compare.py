@@ -121,8 +121,9 @@ def _print_text(name: str, comps) -> None:
             f"({st['window_periods']:.3g} PWM periods)"
         )
         table = c.table()
-        table["relative_error"] = 100 * table["relative_error"]
-        table = table.rename(columns={"relative_error": "error [%]"})
+        errors = [k for k in table.columns if k.startswith("relative_error")]  # per fidelity
+        table[errors] = 100 * table[errors]
+        table = table.rename(columns={k: k.replace("relative_", "") + " [%]" for k in errors})
         print(table.to_string(float_format=lambda x: f"{x:.6g}"))
         for n, tr in c.trajectory.items():
             print(

@@ -27,8 +27,10 @@ def test_compare_text_in_percent_files_in_fractions_with_units(tmp_path, capsys)
     assert "relative_error [1]" in csv.columns and "unit" in csv.columns
     fraction = out["comparisons"][0]["quantities"]["damping"]["relative_error"]
     assert csv.loc["damping", "relative_error [1]"] == pytest.approx(fraction)
-    shown = [ln for ln in text.splitlines() if ln.startswith("damping ")][0]
-    assert float(shown.split()[-1]) == pytest.approx(100 * fraction, rel=1e-5)
+    shown = [ln for ln in text.splitlines() if ln.startswith("damping ")][0].split()
+    fast = [k for k in ("averaged", "cycle") if k in out["comparisons"][0]["quantities"]["damping"]]
+    # quantity, unit, switched, the fast models' values, then their errors [%]
+    assert float(shown[3 + len(fast)]) == pytest.approx(100 * fraction, rel=1e-5)
 
 
 def test_sweep_csv_headers_carry_units_and_the_operating_point_is_said(tmp_path, capsys):

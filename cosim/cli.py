@@ -2,7 +2,8 @@
 
 Every command takes ``--json`` and then prints one JSON object. Bad input prints one line
 ``error: ...`` naming the parameter, its value and the accepted range, and exits with
-status 2.
+status 2. Ctrl-C prints one line ``interrupted: ...`` (what is kept, how to resume),
+removes what the run half-made, and exits with status 130.
 """
 
 from __future__ import annotations
@@ -12,12 +13,20 @@ import importlib
 import json
 import os
 import pkgutil
+import signal
 import sys
+import threading
 from functools import partial
 
 import cosim
 import cosim.commands
-from cosim.commands.common import HelpFormatter, finite
+from cosim.commands.common import (
+    INTERRUPTED,
+    HelpFormatter,
+    Interrupted,
+    OutputGuard,
+    finite,
+)
 from cosim.errors import CosimError
 
 __all__ = ["main", "build_parser"]
@@ -45,10 +54,48 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class CtrlC(KeyboardInterrupt):
+    """Ctrl-C as `main` raises it: every ``except KeyboardInterrupt`` catches it.
+
+    Its type is not exactly KeyboardInterrupt on purpose: CPython ends the process by
+    SIGINT (status -2, not `INTERRUPTED`) once a plain KeyboardInterrupt has passed
+    through ``exec`` of a string (sympy's ``lambdify`` runs one), even if it was caught.
+    """
+
+
+def _raise_ctrl_c(signum: int, frame: object) -> None:
+    raise CtrlC
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` console script."""
-    parser = build_parser()
+    ours = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _raise_ctrl_c) if ours else None
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: list[str] | None) -> int:
+    try:
+        parser = build_parser()
+    except KeyboardInterrupt:
+        print("interrupted: cosim stopped while starting; nothing was written", file=sys.stderr)
+        return INTERRUPTED
     args = parser.parse_args(argv)
+    guard = OutputGuard(args)
+    try:
+        return _run(args)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        kept = exc if isinstance(exc, Interrupted) else None
+        print(guard.interrupted(kept), file=sys.stderr)
+        return INTERRUPTED
+
+
+def _run(args) -> int:
+    """Run the parsed command; its exit status (errors as one line)."""
     try:
         out = args.func(args)
         if getattr(args, "json", False):

@@ -20,6 +20,7 @@ __all__ = [
     "CircuitSamples",
     "build_result",
     "finite",
+    "window_marks",
 ]
 
 
@@ -372,27 +373,42 @@ class Result:
         """Every time series of the run (states, branches and switches, signals, ``u``)."""
         return [k for k, v in self.data.items() if len(v) == len(self.t)]
 
-    def to_csv(self, path) -> None:
-        """Write every time series to a CSV file, headers ``name [unit]``, index ``t [s]``.
+    def to_csv(self, path, columns=None, rows=None) -> None:
+        """Write time series to a CSV file, headers ``name [unit]``, index ``t [s]``.
 
         Switch branches (channels, body diodes, clamps) and the command ``u`` are kept.
-        """
-        cols = self.export_columns()
-        self.to_pandas()[cols].to_csv(
-            path, header=[f"{c} [{self.signals.get(c, '')}]" for c in cols]
-        )
 
-    def to_mat(self, path) -> None:
-        """Write every time series, the units and the event log to a MATLAB ``.mat`` file.
+        Parameters
+        ----------
+        path : path-like
+            The file.
+        columns : sequence of str, optional
+            Signals to write (default: `export_columns`).
+        rows : index array or slice, optional
+            Rows to write (default: all).
+        """
+        cols = list(columns) if columns is not None else self.export_columns()
+        sel = slice(None) if rows is None else rows
+        t = self.t[sel]
+        import pandas as pd
+
+        frame = pd.DataFrame({c: np.asarray(self.data[c])[sel] for c in cols})
+        frame.index = pd.Index(t, name="t [s]")
+        frame.to_csv(path, header=[f"{c} [{self.signals.get(c, '')}]" for c in cols])
+
+    def to_mat(self, path, columns=None, rows=None) -> None:
+        """Write time series, the units and the event log to a MATLAB ``.mat`` file.
 
         Names have ``.`` replaced by ``_`` (MATLAB identifiers); ``units`` maps those names
         to units, ``event_times`` [s] and ``event_kinds`` are the commutations.
+        ``columns`` and ``rows`` choose what is written, as for `to_csv`.
         """
         from scipy.io import savemat
 
-        cols = self.export_columns()
+        cols = list(columns) if columns is not None else self.export_columns()
+        sel = slice(None) if rows is None else rows
         key = {c: c.replace(".", "_") for c in cols}
-        data: dict[str, Any] = {"t": self.t, **{key[c]: self.data[c] for c in cols}}
+        data: dict[str, Any] = {"t": self.t[sel], **{key[c]: self.data[c][sel] for c in cols}}
         data["units"] = {key[c]: self.signals.get(c, "") for c in cols}
         if self.events is not None:
             data["event_times"] = np.asarray(self.events.times, dtype=float)
@@ -420,6 +436,54 @@ class Result:
             a.set_ylabel(f"{n} [{self.signals.get(n, '')}]")
         axes[-1].set_xlabel("t [s]")
         return ax
+
+
+def window_marks(
+    steady: Mapping[str, Any], window: tuple[float, float], period: float | None
+) -> tuple[dict[str, Any], list[str]]:
+    """What makes an averaging window's means untrustworthy, as JSON marks and text lines.
+
+    Parameters
+    ----------
+    steady : mapping
+        `Result.steady_state` over that window (its ``settled`` and ``drift``).
+    window : tuple of float
+        ``(t_a, t_b)`` [s].
+    period : float or None
+        PWM period [s] (None: no PWM).
+
+    Returns
+    -------
+    marks : dict
+        ``window`` [s], ``window_periods`` [1], ``settled``, ``drift`` [1] and
+        ``transient`` (the window is shorter than a PWM period or not settled).
+    warnings : list of str
+        One ``warning: ...`` line per reason.
+    """
+    width = window[1] - window[0]
+    periods = width / period if period else math.inf
+    drift = steady.get("drift", math.nan)
+    settled = bool(steady.get("settled", False))
+    lines: list[str] = []
+    if periods < 1:
+        lines.append(
+            f"warning: the averaging window ({width:.3g} s) is shorter than one PWM period "
+            f"({period:.3g} s): its means are over part of a period, not cycle averages"
+        )
+    if not settled:
+        how = "cannot tell" if drift is None or math.isnan(drift) else f"{100 * drift:.3g} % drift"
+        lines.append(
+            "warning: not settled: the means still change between the last two windows "
+            f"({how}, tolerance 1 %); this is a transient, not the steady state"
+        )
+    marks = {
+        "window": [float(window[0]), float(window[1])],
+        "window_periods": periods,
+        "settled": settled,
+        "drift": drift,
+        "transient": bool(lines),
+    }
+    return marks, lines
 
 
 def _conduction_signals(data: Signals, units: dict[str, str], circ: CircuitSamples, cc) -> None:

@@ -9,14 +9,17 @@ output paths before any computation. Nothing here imports a command module.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from cosim.errors import ParameterError
+from cosim.output import PARTIAL_MARK, atomic_path
 from cosim.result import finite
 
 __all__ = [
@@ -42,6 +45,10 @@ __all__ = [
     "sensitivity_tolerance",
     "check_output_dir",
     "check_output_file",
+    "INTERRUPTED",
+    "Interrupted",
+    "OutputGuard",
+    "atomic_path",
 ]
 
 
@@ -189,7 +196,13 @@ def _shared_groups() -> dict[str, tuple[Argument, ...]]:
             ),
         ),
         "workers": (arg("--workers", type=int, default=None, help="local worker processes"),),
-        "scheduler": (arg("--scheduler", default=None, help="Dask scheduler address"),),
+        "scheduler": (
+            arg(
+                "--scheduler",
+                default=None,
+                help="Dask scheduler address (not reached within 10 s: an error, nothing written)",
+            ),
+        ),
         "no-progress": (arg("--no-progress", action="store_true", help="no progress bar"),),
         "json": (arg("--json", action="store_true", help="print one JSON object instead of text"),),
         "gate-logic": (
@@ -275,7 +288,7 @@ def add_command(
     for spec in arguments:
         for flags, options in groups[spec] if isinstance(spec, str) else (spec,):
             p.add_argument(*flags, **options)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, command_name=name)
     return p
 
 
@@ -450,3 +463,79 @@ def check_output_file(path: str | os.PathLike, option: str = "--output") -> Path
         raise ParameterError(f"{option} {p}: is a folder; a file name is needed")
     check_output_dir(p.parent if str(p.parent) else Path("."), option)
     return p
+
+
+# --------------------------------------------------------------------------------------
+# Ctrl-C: one line, status 130, no half-written output (one home: `cosim.cli.main`)
+
+#: Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
+INTERRUPTED = 130
+
+
+class Interrupted(Exception):  # noqa: N818 - it is the event, as KeyboardInterrupt is
+    """Ctrl-C, caught by a command that keeps finished work: ``str(exc)`` says what is kept.
+
+    The message is one sentence fragment, ``"3 of 14 points are stored in sweep/store;
+    run the same command again to compute the others"``; `cosim.cli.main` prints it after
+    ``interrupted:`` and exits with `INTERRUPTED`, leaving the command's folder in place.
+    """
+
+
+class OutputGuard:
+    """The output paths of one command run (``--out``, ``--output``), noted before it starts.
+
+    On Ctrl-C, `interrupted` removes the outputs this run created (a half-made folder, a
+    file) unless the command keeps finished work (`Interrupted`), removes partial files
+    left in them, and returns the one line to print.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        paths = [getattr(args, name, None) for name in ("out", "output")]
+        self.command = getattr(args, "command_name", None) or getattr(args, "command", "")
+        self.created = [Path(p) for p in paths if p and not Path(p).exists()]
+        self.existing = [Path(p) for p in paths if p and Path(p).is_dir()]
+        self.files = [Path(p) for p in paths if p and not Path(p).is_dir()]
+        # A file's folder the run makes (export-fmu -o new/x.fmu) goes too, if left empty.
+        self.parents = [f.parent for f in self.files if not f.parent.exists()]
+
+    def _remove_created(self) -> list[str]:
+        removed = []
+        for p in self.created:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(f"{p}/")
+            elif p.exists():
+                p.unlink()
+                removed.append(str(p))
+        return removed
+
+    def _remove_partials(self, folders: list[Path]) -> None:
+        for p in self.files:  # the partial copies of an output file, beside it
+            for f in (
+                p.with_name(p.name + ".partial"),
+                *p.parent.glob(f".{p.stem}{PARTIAL_MARK}*"),
+            ):
+                with contextlib.suppress(OSError):
+                    f.unlink()
+        for folder in folders:
+            if folder.is_dir():
+                # Ours (atomic_path) and the FMU builder's ``NAME.fmu.partial``.
+                for pattern in (f"*{PARTIAL_MARK}*", "*.fmu.partial"):
+                    for f in folder.rglob(pattern):
+                        with contextlib.suppress(OSError):
+                            f.unlink()
+
+    def interrupted(self, kept: Interrupted | None) -> str:
+        """Clean up after Ctrl-C; the line ``interrupted: ...`` that says what is left."""
+        self._remove_partials(self.existing + self.created)
+        head = f"interrupted: cosim {self.command}"
+        if kept is not None:
+            return f"{head}: {kept}"
+        removed = self._remove_created()
+        for folder in self.parents:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty: never anything but what this run made
+        gone = f"the half-made {', '.join(removed)} removed" if removed else "no output written"
+        if self.existing:
+            gone += f"; files complete before the stop are kept in {self.existing[0]}"
+        return f"{head} stopped before it finished ({gone}); run the same command again to redo it"

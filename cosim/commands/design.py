@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, numbers, several, shared
+from cosim.commands.common import Interrupted, add_command, arg, numbers, several, shared
 
 __all__ = ["register", "run"]
 
@@ -36,21 +36,21 @@ def register(subparsers) -> None:
     )
 
 
-def run(args) -> dict[str, Any]:
-    """Run (or resume) the study; returns the recommendations and the files."""
-    from cosim.commands.common import check_output_dir, check_workers, finite, system_from_args
-    from cosim.errors import ParameterError
+def _trust_line(motor: str, rec: dict[str, Any], frame) -> str:
+    """Where the averaged model can be trusted, in one sentence (also when nowhere)."""
+    rule = "the averaged model within 5 % and avalanche < 5 % of P_rege"
+    count = f"{rec['trusted_points']} of {rec['converged_points']} converged points meet it"
+    if rec["trusted_f_pwm"]:
+        band = ", ".join(f"{f:g}" for f in rec["trusted_f_pwm"])
+        return f"{motor}: {rule} at every point with f_pwm = {band} Hz ({count})"
+    grid = ", ".join(f"{f:g}" for f in sorted(frame.f_pwm.unique()))
+    return f"{motor}: {rule} at no PWM frequency of the grid ({grid} Hz) at every point ({count})"
+
+
+def _design(args, system, motors: dict[str, str | None], out: Path):
     from cosim.studies.design import design
 
-    check_workers(args)
-    motors: dict[str, str | None] = {"rig": None}
-    for f in args.motor or ():
-        if not Path(f).is_file():
-            raise ParameterError(f"--motor {f!r}: no such model file")
-        motors[Path(f).stem] = f
-    out = check_output_dir(args.out)
-    system = system_from_args(args, {})
-    study = design(
+    return design(
         system,
         gear_ratio=numbers(args.gear_ratio, "--gear-ratio"),
         load_resistance=numbers(args.load_resistance, "--load-resistance"),
@@ -62,17 +62,37 @@ def run(args) -> dict[str, Any]:
         scheduler=args.scheduler,
         progress=not args.json,
     )
+
+
+def run(args) -> dict[str, Any]:
+    """Run (or resume) the study; returns the recommendations and the files."""
+    from cosim.commands.common import check_output_dir, check_workers, finite, system_from_args
+    from cosim.errors import ParameterError
+
+    check_workers(args)
+    motors: dict[str, str | None] = {"rig": None}
+    for f in args.motor or ():
+        if not Path(f).is_file():
+            raise ParameterError(f"--motor {f!r}: no such model file")
+        motors[Path(f).stem] = f
+    out = check_output_dir(args.out)
+    system = system_from_args(args, {})
+    try:
+        study = _design(args, system, motors, out)
+    except KeyboardInterrupt:
+        if not (out / "store").is_dir():
+            raise
+        raise Interrupted(
+            f"the finished design points are stored in {out / 'store'}; run the same "
+            "command again to compute the others"
+        ) from None
     files = study.write(out)
     rec = study.recommendations()
     bad = int((study.frame.converged != 1.0).sum())
     if not args.json:
         print(f"{len(study.frame)} design points, {bad} NOT converged (marked, not used)")
         for motor, r in rec.items():
-            band = ", ".join(f"{f:g}" for f in r["trusted_f_pwm"]) or "none of the grid's"
-            print(
-                f"{motor}: averaged model within 5 % and avalanche < 5 % of P_rege at f_pwm = "
-                f"{band} Hz ({r['trusted_points']} of {r['converged_points']} points)"
-            )
+            print(_trust_line(motor, r, study.frame))
         print(f"wrote {files['csv']}, {files['figure']}")
     return finite(
         {

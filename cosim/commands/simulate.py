@@ -19,7 +19,7 @@ from cosim.commands.common import (
 )
 from cosim.errors import ParameterError
 
-__all__ = ["register", "run", "summary", "write_timeseries", "STEADY_KEYS"]
+__all__ = ["register", "run", "summary", "STEADY_KEYS"]
 
 #: Steady-state entries of the JSON summary (see `cosim.result.Result.steady_state`).
 STEADY_KEYS = ("speed", "damper_current", "damping", "p_rege", "drift", "settled")
@@ -31,6 +31,21 @@ STEADY_UNITS = {
     "p_rege": "W",
     "drift": "1",
 }
+
+
+#: What ``--out`` writes: signals, window, thinning (see `cosim.timeseries`).
+EXPORT_OPTIONS = (
+    arg("--signals", default=None, metavar="NAME[,NAME...]", help="signals written (default: all)"),
+    arg("--window", default=None, metavar="T0:T1", help="time window written [s] (default: all)"),
+    arg(
+        "--every",
+        type=int,
+        default=None,
+        help="write one row in N [1]; a switched run then computes exact states on a grid "
+        "of 20 per PWM period, one in N",
+    ),
+    arg("--max-rows", type=int, default=None, help="write at most N rows (sets --every)"),
+)
 
 
 def _default_fidelity() -> str:
@@ -77,7 +92,13 @@ def register(subparsers) -> None:
             shared("f-pwm", help="PWM frequency [Hz] (default: the system's)"),
             "param",
             "init",
-            arg("--out", default=None, help="folder for CSV, .mat and figure"),
+            arg(
+                "--out",
+                default=None,
+                help="folder for CSV, .mat, the exact per-PWM-period averages (switched) and "
+                "a figure; refused before the run above 1e7 rows or 100 MB",
+            ),
+            *EXPORT_OPTIONS,
             shared("json", help="print one JSON object"),
             "gate-logic",
         ],
@@ -86,15 +107,27 @@ def register(subparsers) -> None:
 
 
 def summary(result) -> dict[str, Any]:
-    """The JSON summary of a run (shape kept stable across versions)."""
+    """The JSON summary of a run (shape kept stable across versions).
+
+    ``steady_state`` carries the marks of `cosim.result.window_marks` (``transient``:
+    its window is shorter than a PWM period or not settled) and ``warnings`` their text.
+    """
+    from cosim.result import window_marks
+
     led = result.ledger
     ss = result.steady_state()
+    t0, t1 = float(result.t[0]), float(result.t[-1])
+    window = (t1 - 0.2 * (t1 - t0), t1)  # Result.steady_state's default fraction
+    f_pwm = result.parameters.get("pwm.frequency")
+    marks, warnings = window_marks(ss, window, 1.0 / f_pwm if f_pwm else None)
+    warnings = [w + ("; run longer (--t-end)" if "settled" in w else "") for w in warnings]
     return finite(
         {
             "system": result.system,
             "fidelity": result.fidelity,
             "parameters": result.parameters,
-            "steady_state": {k: ss[k] for k in STEADY_KEYS if k in ss},
+            "steady_state": {**{k: ss[k] for k in STEADY_KEYS if k in ss}, **marks},
+            "warnings": warnings,
             "energy": {
                 "E": led.E,
                 "E_rege": led.E_rege,
@@ -109,30 +142,6 @@ def summary(result) -> dict[str, Any]:
     )
 
 
-def write_timeseries(result, out: Path) -> dict[str, str]:
-    """Write CSV, MATLAB .mat and a figure of a run into ``out`` (created)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    stem = f"{result.system}_{result.fidelity}"
-    csv, mat, png = out / f"{stem}.csv", out / f"{stem}.mat", out / f"{stem}.png"
-    result.to_csv(csv)
-    result.to_mat(mat)
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 6))
-    ex = result.extra
-    for ax, key in zip(axes, ("speed", "damper_current", "damper_torque"), strict=True):
-        ax.plot(result.t, result[ex[key]], lw=0.7)
-        ax.set_ylabel(f"{ex[key]} [{result.signals.get(ex[key], '')}]")
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
-    return {"csv": str(csv), "mat": str(mat), "figure": str(png)}
-
-
 def _print_text(args, out: dict[str, Any]) -> None:
     ss = out["steady_state"]
     shown = ", ".join(
@@ -140,14 +149,10 @@ def _print_text(args, out: dict[str, Any]) -> None:
         for k in STEADY_KEYS
         if k in STEADY_UNITS and k != "drift" and ss.get(k) is not None
     )
-    print(f"{args.system} {out['fidelity']} (steady state, last 20 % of the run): {shown}")
-    if not ss.get("settled", False):
-        drift = ss.get("drift")
-        how = "cannot tell" if drift is None else f"{100 * drift:.3g} % drift"
-        print(
-            "warning: not settled: the cycle averages still change between the last two "
-            f"windows ({how}, tolerance 1 %); this is a transient, run longer (--t-end)"
-        )
+    what = "NOT a steady state: " if ss.get("transient") else "steady state, "
+    print(f"{args.system} {out['fidelity']} ({what}means over the last 20 % of the run): {shown}")
+    for line in out["warnings"]:
+        print(line)
     st = out["stats"]
     if out["fidelity"] == "cycle" and not st.get("trusted", True):
         parts = ", ".join(f"{k} {100 * v:.2g} %" for k, v in st.get("error_parts", {}).items())
@@ -220,6 +225,7 @@ def run(args) -> dict[str, Any]:
     from cosim.control import check_frequency
     from cosim.parameters import check_value
     from cosim.simulation import simulate
+    from cosim.timeseries import export_line, plan_export, write_export
 
     out_dir = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
@@ -234,12 +240,20 @@ def run(args) -> dict[str, Any]:
         commands = command_profile(Path(args.u_file), system, args.control_rate)
     elif args.control_rate is not None:
         raise ParameterError("--control-rate applies with --u-file only")
+    plan = plan_export(system, args, t_end)
     result = simulate(
-        system, t_span=(0.0, t_end), fidelity=args.fidelity, initial_state=init, **commands
+        system,
+        t_span=(0.0, t_end),
+        fidelity=args.fidelity,
+        initial_state=init,
+        t_eval=plan.t_eval,
+        **commands,
     )
     out = summary(result)
     if out_dir is not None:
-        out["files"] = write_timeseries(result, out_dir)
+        out["files"] = write_export(result, plan, out_dir, system)
     if not args.json:
         _print_text(args, out)
+        if out_dir is not None:
+            print(export_line(out["files"]["export"]))
     return out

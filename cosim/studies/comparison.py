@@ -32,7 +32,7 @@ import numpy as np
 
 from cosim.errors import ParameterError
 from cosim.parameters import check_value
-from cosim.result import Result
+from cosim.result import Result, window_marks
 from cosim.system import System
 
 __all__ = ["Comparison", "compare", "compare_results", "relative_error", "ERROR_DEFINITION"]
@@ -117,6 +117,10 @@ class Comparison:
     cycle : Result or None
         The cycle run (its ``stats["error_estimate"]`` and ``trusted`` say how far the
         cycle model trusts itself).
+    info : dict
+        ``t_span``, ``steady`` (the window's marks: ``window_periods``, ``settled``,
+        ``settled_averaged``, ``drift``, ``transient``; see `cosim.result.window_marks`),
+        ``warnings`` (their text), ledger residuals, events, wall times.
     """
 
     system: str
@@ -135,7 +139,11 @@ class Comparison:
         return {k: v[key] for k, v in self.quantities.items() if key in v}
 
     def table(self):
-        """The quantities as a pandas DataFrame (index: quantity)."""
+        """The quantities as a pandas DataFrame (index: quantity).
+
+        ``switched`` and ``averaged`` are in the row's ``unit``; ``relative_error`` is a
+        fraction [1] (``attrs["units"]``), as in `to_dict`; text outputs show percent.
+        """
         import pandas as pd
 
         df = pd.DataFrame.from_dict(self.quantities, orient="index")
@@ -144,7 +152,20 @@ class Comparison:
         if self.cycle is not None:
             cols[3:3] = ["cycle"]
             cols.append("relative_error_cycle")
-        return df[cols]
+        df = df[cols]
+        # Values are in their row's ``unit``; the relative errors are fractions.
+        df.attrs["units"] = {c: "1" for c in cols if c.startswith("relative_error")}
+        return df
+
+    def to_csv(self, path: str | Path) -> None:
+        """`table` as CSV, written whole: values in the row's ``unit``, the relative
+        errors fractions under headers ``relative_error... [1]``."""
+        from cosim.output import atomic_path
+
+        table = self.table()
+        names = {c: f"{c} [1]" for c in table.columns if c.startswith("relative_error")}
+        with atomic_path(path) as tmp:
+            table.rename(columns=names).to_csv(tmp)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for JSON (SI units)."""
@@ -328,6 +349,22 @@ def _state_error(switched: Result, other: Result, n: str) -> dict[str, float]:
     }
 
 
+def _steadiness(switched: Result, averaged: Result, window: tuple[float, float], period: float):
+    """``{"steady": marks, "warnings": lines}`` of the averaging window (see `window_marks`).
+
+    The window's means are a steady state's only if both runs have settled there.
+    """
+    t0, t_last = float(switched.t[0]), float(switched.t[-1])
+    fraction = min(1.0, max(window[1] - window[0], 1e-300) / max(t_last - t0, 1e-300))
+    marks, lines = window_marks(switched.steady_state(fraction=fraction), window, period)
+    settled_av = bool(averaged.steady_state(fraction=fraction)["settled"])
+    marks["settled_averaged"] = settled_av
+    if not settled_av and marks["settled"]:
+        lines.append("warning: the averaged run is not settled in the window; a transient")
+    marks["transient"] = bool(lines)
+    return {"steady": marks, "warnings": lines}
+
+
 def compare_results(
     switched: Result,
     averaged: Result,
@@ -370,6 +407,7 @@ def compare_results(
     f_pwm = switched.parameters.get("pwm.frequency", 1.0 / period)
     info = {
         "t_span": [t0, t_last],
+        **_steadiness(switched, averaged, (ta, t1), period),
         "ledger_residual": {"switched": ls.residual, "averaged": la.residual},
         "events": switched.events.summary() if switched.events else {},
         "wall_time": {

@@ -61,11 +61,21 @@ class Fit:
     s2 : float
         Residual variance of the weighted residuals [1].
     n, nfev : int
-        Number of residuals; number of model evaluations.
+        Number of residuals; number of model evaluations (every start, Jacobians
+        included).
     success : bool
         Whether `least_squares` reports convergence.
     message : str
         Its message.
+    cost_start, cost : float
+        ``Σr²/2`` at the start and at the estimate [1].
+    moved : bool
+        Whether any estimate left its start by more than 1e-6 of its scale.
+    notes : list of str
+        Per quantity: "" or why its interval is not to be trusted ("at a bound",
+        "unidentifiable").
+    starts : int
+        Starts tried (the best is kept).
     """
 
     names: list[str]
@@ -77,14 +87,56 @@ class Fit:
     nfev: int
     success: bool
     message: str
+    cost_start: float = math.nan
+    cost: float = math.nan
+    moved: bool = True
+    notes: list[str] = field(default_factory=list)
+    starts: int = 1
+
+    @property
+    def correlation(self) -> np.ndarray:
+        """Correlation matrix of the estimates [1] (NaN where a variance is not finite)."""
+        sd = np.sqrt(np.abs(np.diag(self.covariance)))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = self.covariance / np.outer(sd, sd)
+        r[~np.isfinite(r)] = np.nan
+        return r
+
+
+#: Correlation above which two estimates are flagged as not separated by the data.
+CORRELATION_FLAG = 0.95
 
 
 def _scale(x0: float, lower: float, upper: float) -> float:
+    if math.isfinite(upper - lower) and upper > lower:
+        # A finite range: its tenth, unless the start is much smaller (a small positive
+        # quantity with a wide range, where a tenth of it would be a coarse step).
+        return max(min((upper - lower) / 10.0, abs(x0) or math.inf), 1e-12 * (upper - lower))
     if x0 != 0.0:
         return abs(x0)
-    if math.isfinite(upper - lower) and upper > lower:
-        return (upper - lower) / 10.0
     return 1.0
+
+
+def _inside(z0: np.ndarray, zlo: np.ndarray, zhi: np.ndarray) -> np.ndarray:
+    # A start on a bound (a structure term that is off, at 0) barely moves: the trust
+    # region's scaling shrinks steps towards a bound. Start a tenth of the scale inside.
+    z0 = np.clip(z0, zlo, zhi)
+    inner = np.minimum(0.1, (zhi - zlo) / 4)
+    z0 = np.where(z0 - zlo < inner, zlo + inner, z0)
+    return np.where(zhi - z0 < inner, zhi - inner, z0)
+
+
+def _other_starts(z0, zlo, zhi, n: int, seed: int) -> list[np.ndarray]:
+    """``n`` starts spread about ``z0``: each coordinate moved by up to ±1 scale (or ×/÷ 3
+    for a quantity bounded below by 0), kept inside the bounds."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        step = rng.uniform(-1.0, 1.0, z0.size)
+        positive = (zlo >= 0) & (z0 > 0)
+        z = np.where(positive, z0 * 3.0**step, z0 + step)
+        out.append(_inside(z, zlo, zhi))
+    return out
 
 
 def fit_least_squares(
@@ -94,16 +146,26 @@ def fit_least_squares(
     upper: Sequence[float],
     names: Sequence[str],
     *,
-    diff_step: float = 1e-5,
+    diff_step: float = 1e-3,
+    starts: int = 1,
+    seed: int = 0,
+    max_nfev: int | None = None,
 ) -> Fit:
     """Minimise ``Σ residuals(x)²`` within bounds and give 95 % intervals.
 
     ``residuals`` must be weighted (each divided by its noise standard deviation). The
-    search runs on ``x / scale`` (scale: the start value, or a tenth of a finite range)
-    so that finite differences and the trust region see numbers near one. It stops
-    when the cost changes by less than 1e-6 of itself: with ``n`` noise-weighted
-    residuals the cost is about ``n/2``, and a change far below 1 moves no estimate by
-    a visible part of its interval.
+    search runs on ``x / scale`` (scale: a tenth of a finite range, or the start
+    value) so that finite differences and the trust region see numbers near one; the
+    finite-difference step is ``diff_step`` of that scale, large enough to see a
+    residual that is piecewise smooth (a clip, a dead zone, a stick phase) through its
+    kinks. ``starts`` > 1 adds starts spread about ``x0`` (seeded by ``seed``) and
+    keeps the best; the problem of a servo's dead time and slew limit is not convex.
+    It stops when the cost changes by less than 1e-8 of itself.
+
+    The intervals are ``t₀.₉₇₅ sqrt(diag((JᵀJ)⁻¹ s²))``; a quantity that the residuals
+    do not see gets an infinite interval and the note "unidentifiable", one that ends
+    on a bound the note "at a bound" (its interval is one-sided and the quadratic
+    approximation behind it does not hold).
     """
     from scipy import optimize, stats
 
@@ -115,26 +177,46 @@ def fit_least_squares(
         return residuals(z * scale)
 
     zlo, zhi = lo / scale, hi / scale
-    # A start on a bound (a structure term that is off, at 0) barely moves: the trust
-    # region's scaling shrinks steps towards a bound. Start a tenth of the scale inside.
-    z0 = np.clip(x0 / scale, zlo, zhi)
-    inner = np.minimum(0.1, (zhi - zlo) / 4)
-    z0 = np.where(z0 - zlo < inner, zlo + inner, z0)
-    z0 = np.where(zhi - z0 < inner, zhi - inner, z0)
-    sol = optimize.least_squares(
-        fun, z0, bounds=(zlo, zhi), diff_step=diff_step, ftol=1e-6, xtol=1e-6
-    )
+    z_first = _inside(x0 / scale, zlo, zhi)
+    r0 = fun(z_first)
+    cost_start = 0.5 * float(r0 @ r0)
+    best, nfev = None, 1
+    for z0 in [z_first, *_other_starts(z_first, zlo, zhi, starts - 1, seed)]:
+        sol = optimize.least_squares(
+            fun,
+            z0,
+            bounds=(zlo, zhi),
+            diff_step=diff_step,
+            x_scale=1.0,
+            ftol=1e-8,
+            xtol=1e-8,
+            max_nfev=max_nfev,
+        )
+        nfev += int(sol.nfev) + int(getattr(sol, "njev", 0) or 0) * x0.size
+        if best is None or sol.cost < best.cost:
+            best = sol
+    sol = best
     J = sol.jac / scale  # d r / d x
     n, p = sol.fun.size, x0.size
     s2 = float(sol.fun @ sol.fun) / max(n - p, 1)
-    jtj = J.T @ J
-    cov = np.linalg.pinv(jtj) * s2
+    cov = np.linalg.pinv(J.T @ J) * s2
     diag = np.diag(cov).copy()
-    # A direction the residuals do not see: its interval is unbounded, not zero.
-    sing = np.linalg.svd(J, compute_uv=False) if J.size else np.zeros(0)
-    if sing.size and sing.min() <= 1e-10 * max(sing.max(), 1e-300):
-        diag[np.abs(J).sum(axis=0) * scale <= 1e-12] = np.inf
+    notes = [""] * p
+    # A direction the residuals do not see (a negligible singular value of the scaled
+    # Jacobian): the quantities it is made of have unbounded intervals, not zero ones.
+    blind = np.zeros(p, dtype=bool)
+    if sol.jac.size:
+        _, sing, vt = np.linalg.svd(sol.jac, full_matrices=False)
+        for k in np.flatnonzero(sing <= 1e-8 * max(sing.max(), 1e-300)):
+            blind |= np.abs(vt[k]) > 0.3
+    for i in np.flatnonzero(blind):
+        diag[i], notes[i] = np.inf, "unidentifiable"
+    edge = 1e-6 * np.maximum(zhi - zlo, 1.0)
+    for i in range(p):
+        if not notes[i] and (sol.x[i] - zlo[i] <= edge[i] or zhi[i] - sol.x[i] <= edge[i]):
+            notes[i] = "at a bound"
     tq = float(stats.t.ppf(0.975, max(n - p, 1)))
+    moved = bool(np.any(np.abs(sol.x - z_first) > 1e-6))
     return Fit(
         list(names),
         sol.x * scale,
@@ -142,9 +224,14 @@ def fit_least_squares(
         cov,
         s2,
         n,
-        int(sol.nfev),
+        nfev,
         bool(sol.success),
         str(sol.message),
+        cost_start,
+        float(sol.cost),
+        moved,
+        notes,
+        max(starts, 1),
     )
 
 
@@ -234,23 +321,69 @@ def _errors(pred: np.ndarray, y: np.ndarray) -> dict[str, float]:
 
 
 def _system_for(exp: Experiment, overrides: Mapping[str, float], cache: dict) -> Any:
-    from cosim.models import get_system
-
     # Keyed by the values, so experiments that share them share one compiled system.
     merged = {**exp.parameters, **overrides}
-    key = (exp.system, tuple(sorted(merged.items())))
+    structure = tuple(sorted((k, v) for k, v in exp.structure.items() if k != "clip_inputs"))
+    root = (exp.system, structure)
+    key = (root, tuple(sorted(merged.items())))
     if key in cache:
         cache[key] = cache.pop(key)  # most recently used last
         return cache[key]
-    base = cache.get((exp.system, ()))
+    base = cache.get((root, ()))
     if base is None:
-        base = cache[(exp.system, ())] = get_system(exp.system)
+        base = cache[(root, ())] = structured_system(exp.system, exp.structure)
     cache[key] = base.with_parameters(merged) if merged else base
     # Each entry holds a compiled model: keep the base systems and the last few.
     fitted = [k for k in cache if k[1]]
     for k in fitted[: max(len(fitted) - CACHE_SIZE, 0)]:
         del cache[k]
     return cache[key]
+
+
+def structured_system(name: str, structure: Mapping[str, Any]) -> Any:
+    """The system ``name`` with an experiment's ``[structure]`` applied.
+
+    ``gate_logic`` replaces the bridge's gate table; ``saturation_current`` [A] puts the
+    MOSFET conduction limit on S1 and S2 (`cosim.models.dampers.limit_conduction`).
+    """
+    from cosim.models import dampers, get_system
+
+    system = get_system(name)
+    if "gate_logic" in structure:
+        system = system.with_gate_logic(structure["gate_logic"])
+    if "saturation_current" in structure:
+        system = dampers.limit_conduction(system, float(structure["saturation_current"]))
+    return system
+
+
+def input_range(exp: Experiment, system) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """The experiment's commands within their inputs' declared ranges.
+
+    A command outside its range raises `ParameterError` naming the experiment, the
+    input, the sample and its time, unless the experiment's ``[structure]`` sets
+    ``clip_inputs``: then it is clipped to the range (a servo stops at its end stops)
+    and counted in the second value (input -> clipped samples).
+    """
+    specs = {i.name: i for i in system.inputs}
+    clip = bool(exp.structure.get("clip_inputs", False))
+    out, clipped = {}, {}
+    for name, v in exp.inputs.items():
+        spec = specs.get(name)
+        if spec is None:
+            out[name] = v
+            continue
+        bad = np.flatnonzero((v < spec.lower) | (v > spec.upper))
+        if bad.size and not clip:
+            k = int(bad[0])
+            raise ParameterError(
+                f"{exp.path}: input {name} = {v[k]:.6g} {spec.unit} at command sample {k} "
+                f"(t = {exp.times[k]:.4g} s) is outside [{spec.lower:.6g}, {spec.upper:.6g}] "
+                f"({bad.size} samples); set clip_inputs = true in [structure] to clip it"
+            )
+        if bad.size:
+            clipped[name] = int(bad.size)
+        out[name] = np.clip(v, spec.lower, spec.upper)
+    return out, clipped
 
 
 def _split(values: Mapping[str, float]) -> tuple[dict[str, float], dict[str, dict]]:
@@ -292,16 +425,18 @@ def simulate_experiment(
     sys_vals, sensors = _split(values or {})
     system = _system_for(exp, sys_vals, {} if cache is None else cache)
     check_inputs(exp, system)
+    commands, clipped = input_range(exp, system)
     init = dict(exp.initial_state)
     states = [s.name for s in system.mechanism.states]
     for name, m in exp.measured.items():
         if name in states and name not in init and not m.sensor.free:
             s = m.sensor
+            # The first reading through the sensor's inverse (away from its dead zone).
             init[name] = (float(m.y[0]) - float(s.bias)) / float(s.gain)
-    inputs = {n: v for n, v in exp.inputs.items() if n != "u"}
+    inputs = {n: v for n, v in commands.items() if n != "u"}
     res = simulate(
         system,
-        u=exp.inputs.get("u"),
+        u=commands.get("u"),
         inputs=inputs,
         t_span=exp.t_span,
         fidelity=fidelity,
@@ -313,6 +448,7 @@ def simulate_experiment(
         name: m.sensor.apply(np.interp(m.t, res.t, res[name]), sensors.get(name))
         for name, m in exp.measured.items()
     }
+    res.stats["clipped_inputs"] = clipped
     return pred, res
 
 
@@ -361,6 +497,9 @@ class Replay:
         Signal -> SI unit of its errors.
     runs : dict
         Experiment -> {"wall_time": the engine's [s], "trusted": bool}.
+    clipped : dict
+        Experiment -> input -> number of command samples clipped to the input's declared
+        range (``clip_inputs`` in the experiment's ``[structure]``); empty if none.
     """
 
     experiments: dict[str, dict[str, dict[str, dict[str, float]]]]
@@ -371,6 +510,7 @@ class Replay:
     trusted: bool = True
     units: dict[str, str] = field(default_factory=dict)
     runs: dict[str, dict[str, float]] = field(default_factory=dict)
+    clipped: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary: every attribute but the traces (arrays for figures)."""
@@ -400,6 +540,11 @@ class Replay:
         lines.append(f"baseline: commanded equilibrium through a lag of {self.baseline_tau:.4g} s")
         if not self.trusted:
             lines.append("WARNING: an engine flagged a run; see stats")
+        for en, c in self.clipped.items():
+            lines.append(
+                f"NOTE: {en}: commands clipped to their declared range: "
+                + ", ".join(f"{n} ({k} samples)" for n, k in c.items())
+            )
         return "\n".join(lines)
 
     def plot(self, folder: str | Path) -> list[str]:
@@ -470,12 +615,15 @@ def replay(
     units: dict[str, str] = {}
     stats: dict[str, dict] = {}
     runs = []
+    clipped: dict[str, dict[str, int]] = {}
     for e in exps:
         pred, res = simulate_experiment(e, values, fidelity=fidelity, cache=cache)
         runs.append((e, pred, res))
         ok = not res.stats.get("unheld_intervals", 0)
         trusted &= ok
         stats[e.name] = {"wall_time": float(res.stats.get("wall_time", math.nan)), "trusted": ok}
+        if res.stats.get("clipped_inputs"):
+            clipped[e.name] = dict(res.stats["clipped_inputs"])
     system = _system_for(exps[0], _split(values or {})[0], cache)
     tau = baseline_tau if baseline_tau is not None else float(fit_baseline(exps, system).values[0])
     for e, pred, _ in runs:
@@ -489,7 +637,7 @@ def replay(
             units[name] = m.unit
         err_m.append(em)
         err_b.append(eb)
-    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units, stats)
+    return Replay(out, _pooled(err_m), _pooled(err_b), tau, traces, trusted, units, stats, clipped)
 
 
 # -- calibration -----------------------------------------------------------------------
@@ -522,14 +670,35 @@ class Calibration:
     model_file: str | None = None
     train_names: list[str] = field(default_factory=list)
     holdout_names: list[str] = field(default_factory=list)
+    reasons: list[str] = field(default_factory=list)
 
     @property
-    def fitted(self) -> dict[str, dict[str, float]]:
-        """Name -> {"value", "ci95"} [SI]."""
+    def converged(self) -> bool:
+        """Whether the fit is to be trusted: no reason against it (see `calibrate`)."""
+        return not self.reasons
+
+    @property
+    def fitted(self) -> dict[str, dict[str, Any]]:
+        """Name -> {"value", "ci95", "note"} [SI]; note: "" or why the interval is not
+        to be trusted."""
+        notes = self.fit.notes or [""] * len(self.fit.names)
         return {
-            n: {"value": float(v), "ci95": float(c)}
-            for n, v, c in zip(self.fit.names, self.fit.values, self.fit.ci95, strict=True)
+            n: {"value": float(v), "ci95": float(c), "note": note}
+            for n, v, c, note in zip(
+                self.fit.names, self.fit.values, self.fit.ci95, notes, strict=True
+            )
         }
+
+    def correlated(self, threshold: float = CORRELATION_FLAG) -> list[tuple[str, str, float]]:
+        """Pairs of fitted names whose estimates correlate beyond ``threshold`` [1]: the
+        data do not separate them."""
+        r, names = self.fit.correlation, self.fit.names
+        return [
+            (names[i], names[j], float(r[i, j]))
+            for i in range(len(names))
+            for j in range(i + 1, len(names))
+            if np.isfinite(r[i, j]) and abs(r[i, j]) > threshold
+        ]
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of ``cosim calibrate``."""
@@ -541,10 +710,19 @@ class Calibration:
             "start": self.start.model,
             "model_file": self.model_file,
             "experiments": {"train": self.train_names, "holdout": self.holdout_names},
-            "converged": self.fit.success,
+            "converged": self.converged,
+            "reason": "; ".join(self.reasons) or "fit moved, cost decreased, beats the baseline",
             "message": self.fit.message,
             "nfev": self.fit.nfev,
+            "starts": self.fit.starts,
+            "cost": {"start": self.fit.cost_start, "end": self.fit.cost},
             "s2": self.fit.s2,
+            "correlation": {
+                "names": self.fit.names,
+                "matrix": self.fit.correlation.tolist(),
+                "flagged": [list(c) for c in self.correlated()],
+            },
+            "clipped": {**self.train.clipped, **(self.holdout.clipped if self.holdout else {})},
         }
 
 
@@ -586,8 +764,19 @@ def _bounds(names: Sequence[str], system, experiments: Sequence[Experiment]):
                     f'--fit {name}: declare {fld} = "fit" for {sig} in every experiment'
                 )
             y = np.concatenate([e.measured[sig].y for e in owners])
-            start = {"bias": 0.0, "gain": 1.0, "saturation": float(np.max(np.abs(y)))}
-            a, b = FITTABLE[fld]
+            top = float(np.max(np.abs(y))) or 1.0
+            start = {"dead_zone": 0.0, "bias": 0.0, "gain": 1.0, "saturation": top}
+            # Finite ranges in the readings' own scale: the search's scaling needs them,
+            # and a sensor beyond them (a dead zone ten times the largest reading) reads
+            # nothing at all.
+            bounds = {
+                "dead_zone": (0.0, 10.0 * top),
+                "bias": (-top, top),
+                "gain": (1e-3, 1e3),
+                "saturation": (0.0, 10.0 * top),
+            }
+            a, b = bounds[fld]
+            assert fld in FITTABLE
             x0.append(start[fld]), lo.append(a), hi.append(b)
             continue
         system.value(name)  # an unknown name fails here, with suggestions
@@ -609,6 +798,8 @@ def calibrate(
     fidelity: str = "averaged",
     start: Mapping[str, float] | None = None,
     model_file: str | Path | None = None,
+    starts: int = 1,
+    max_nfev: int | None = None,
 ) -> Calibration:
     """Fit named parameters to a data set; report errors on held-out experiments.
 
@@ -629,6 +820,15 @@ def calibrate(
         Start values [SI] (default: the model's values).
     model_file : str or Path, optional
         Where to write the fitted model (see `write_override_file`).
+    starts : int
+        Starts of the search (see `fit_least_squares`); the best is kept.
+    max_nfev : int, optional
+        Largest number of model evaluations per start (default: `least_squares`').
+
+    The result is marked not converged (``Calibration.converged``, with its reasons)
+    when `least_squares` did not converge, the estimate did not move from its start, the
+    cost did not decrease, or the fitted model's error on the held-out experiments (the
+    training ones without a hold-out) exceeds the baseline's on any signal.
     """
     exps = list(data.experiments)
     systems = sorted({e.system for e in exps})
@@ -661,7 +861,9 @@ def calibrate(
         return np.concatenate(out)
 
     start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity, cache=cache)
-    result = fit_least_squares(residuals, x0, lo, hi, fit)
+    result = fit_least_squares(
+        residuals, x0, lo, hi, fit, starts=starts, seed=seed, max_nfev=max_nfev
+    )
     values = dict(zip(fit, result.values, strict=True))
     tau = start_replay.baseline_tau
     tr = replay(train, values, fidelity=fidelity, baseline_tau=tau, cache=cache)
@@ -676,9 +878,29 @@ def calibrate(
         [e.name for e in train],
         [e.name for e in hold],
     )
+    cal.reasons = _verdict(result, ho or tr)
     if model_file is not None:
         cal.model_file = write_override_file(model_file, exps, values, cal)
     return cal
+
+
+def _verdict(fit: Fit, check: Replay) -> list[str]:
+    """Why a fit is not to be trusted (empty: it is); ``check`` is the held-out replay."""
+    reasons = []
+    if not fit.success:
+        reasons.append(f"least_squares did not converge ({fit.message})")
+    if not fit.moved:
+        reasons.append("no estimate moved from its start")
+    if not fit.cost < fit.cost_start:
+        reasons.append(f"the cost did not decrease ({fit.cost_start:.6g} -> {fit.cost:.6g})")
+    for sig, err in check.model.items():
+        base = check.baseline.get(sig, math.inf)
+        if err > base:
+            reasons.append(
+                f"{sig}: model RMS {err:.4g} {check.units.get(sig, '')} exceeds the "
+                f"baseline's {base:.4g}"
+            )
+    return reasons
 
 
 # -- fitted model files ----------------------------------------------------------------

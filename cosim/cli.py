@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "json", False):
             print(json.dumps(finite(out)))
         sys.stdout.flush()
+        # A command may mark its result as not to be trusted (a fit that did not converge).
+        status = int(getattr(args, "exit_status", 0))
     except (CosimError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         # The reader left (``cosim models | head``): stop quietly, as other tools do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    return 0
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

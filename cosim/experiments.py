@@ -18,11 +18,23 @@ folders under one directory form a data set::
     "load.i" = { column = "rege_current", unit = "mA", bias = "fit", saturation = 0.023 }
     [initial_state]                         # optional; else from the first samples
     "link.q" = 0.0
+    [structure]                             # optional model structure on the system
+    gate_logic = "diode_s34"                # a gate logic of cosim.models.dampers
+    saturation_current = 0.03               # [A] S1/S2 conduction limit (fit by name)
+    clip_inputs = true                      # clip commands to the declared range
 
 Values are converted to SI on load (mA -> A, deg -> rad). A measured signal may declare
-a sensor model (`Sensor`): ``bias`` [signal unit], ``gain`` [1], ``saturation`` (a clip
-at ± a plateau) [signal unit], each a number or ``"fit"``, and ``quantum`` (the reading's
-resolution) [signal unit]; numbers in the file are in the column's unit. ``baseline``
+a sensor model (`Sensor`): ``dead_zone`` (readings of true values below it are zero)
+[signal unit], ``bias`` [signal unit], ``gain`` [1], ``saturation`` (a clip at ± a
+plateau) [signal unit], each a number or ``"fit"``, and ``quantum`` (the reading's
+resolution) [signal unit]; numbers in the file are in the column's unit.
+
+``[structure]`` selects model structure on top of the named system: ``gate_logic``
+(`cosim.models.dampers.GATE_LOGICS`), ``saturation_current`` (the conduction limit of
+S1/S2 [A], `cosim.models.dampers.limit_conduction`; fitted as
+``S1.saturation_current``) and ``clip_inputs``: a command outside its input's declared
+range is clipped to it, as a servo's end stops do, and reported, instead of refusing
+the experiment. ``baseline``
 names the input whose value is the signal's commanded equilibrium (or ``"zero"``).
 
 Bad files raise `ParameterError` with one line naming the file, the column and the row
@@ -52,6 +64,7 @@ __all__ = [
     "load",
     "load_experiment",
     "noise_level",
+    "resolution",
     "synthesize",
 ]
 
@@ -82,7 +95,16 @@ UNITS: dict[str, tuple[str, float]] = {
     "1": ("1", 1.0),
 }
 #: Sensor fields that may be ``"fit"``, with the bounds of a fit [SI].
-FITTABLE = {"bias": (-math.inf, math.inf), "gain": (0.0, math.inf), "saturation": (0.0, math.inf)}
+FITTABLE = {
+    "dead_zone": (0.0, math.inf),
+    "bias": (-math.inf, math.inf),
+    "gain": (0.0, math.inf),
+    "saturation": (0.0, math.inf),
+}
+#: Values of the sensor fields that leave a reading unchanged.
+NEUTRAL = {"dead_zone": 0.0, "bias": 0.0, "gain": 1.0, "saturation": None}
+#: Keys of an experiment's ``[structure]`` table, with their types.
+STRUCTURE = {"gate_logic": str, "saturation_current": float, "clip_inputs": bool}
 FIT = "fit"
 
 
@@ -94,10 +116,16 @@ def _unit(unit: object, where: str) -> tuple[str, float]:
 
 @dataclass(frozen=True)
 class Sensor:
-    """What a sensor does to the true signal: ``clip(gain·x + bias, ±saturation)``.
+    """What a sensor does to the true signal: ``clip(gain·dz(x) + bias, ±saturation)``.
+
+    ``dz(x) = sign(x)·max(|x| − dead_zone, 0)``: a reading that stays at its bias until
+    the true value passes the dead zone, then grows with it (continuous in every field,
+    so a fit sees continuous residuals).
 
     Parameters
     ----------
+    dead_zone : float or "fit"
+        Half-width of the band of true values read as zero [SI unit of the signal].
     bias : float or "fit"
         Reading at zero [SI unit of the signal].
     gain : float or "fit"
@@ -110,6 +138,7 @@ class Sensor:
         residuals piecewise constant in the parameters.
     """
 
+    dead_zone: float | str = 0.0
     bias: float | str = 0.0
     gain: float | str = 1.0
     saturation: float | str | None = None
@@ -127,14 +156,16 @@ class Sensor:
     def apply(self, x: np.ndarray, values: Mapping[str, float] | None = None) -> np.ndarray:
         """The reading of true values ``x`` [SI]; ``"fit"`` fields from ``values``.
 
-        A ``"fit"`` field missing from ``values`` takes its neutral value (bias 0,
-        gain 1, no saturation).
+        A ``"fit"`` field missing from ``values`` takes its neutral value (`NEUTRAL`:
+        no dead zone, bias 0, gain 1, no saturation).
         """
-        neutral = {"bias": 0.0, "gain": 1.0, "saturation": None}
         vals = dict(values or {})
-        got = {f: vals.get(f, neutral[f]) for f in self.free}
+        got = {f: vals.get(f, NEUTRAL[f]) for f in self.free}
         s = replace(self, **got)
-        y = float(s.gain) * np.asarray(x, dtype=float) + float(s.bias)
+        x = np.asarray(x, dtype=float)
+        if float(s.dead_zone) > 0.0:
+            x = np.sign(x) * np.maximum(np.abs(x) - float(s.dead_zone), 0.0)
+        y = float(s.gain) * x + float(s.bias)
         if s.saturation is not None:
             y = np.clip(y, -float(s.saturation), float(s.saturation))
         return y
@@ -203,6 +234,9 @@ class Experiment:
         Signal name -> `Measured`.
     initial_state : dict
         Initial values by state name [SI] (declared ones only).
+    structure : dict
+        The ``[structure]`` table (`STRUCTURE`): gate logic, conduction limit [A],
+        whether commands are clipped to their declared ranges.
     """
 
     name: str
@@ -214,6 +248,7 @@ class Experiment:
     control_rate: float
     measured: dict[str, Measured]
     initial_state: dict[str, float]
+    structure: dict[str, Any] = field(default_factory=dict)
 
     @property
     def t_span(self) -> tuple[float, float]:
@@ -337,7 +372,15 @@ class _Reader:
         return col, factor
 
     def read(self) -> Experiment:
-        allowed = {"system", "parameters", "inputs", "measured", "initial_state", "description"}
+        allowed = {
+            "system",
+            "parameters",
+            "inputs",
+            "measured",
+            "initial_state",
+            "structure",
+            "description",
+        }
         unknown = sorted(set(self.data) - allowed)
         if unknown:
             raise self.err(f"key {unknown[0]!r} is unknown; accepted: {', '.join(sorted(allowed))}")
@@ -356,8 +399,34 @@ class _Reader:
         times, inputs, rate = self.inputs()
         measured = self.measured()
         return Experiment(
-            self.folder.name, self.folder, system, params, times, inputs, rate, measured, init
+            self.folder.name,
+            self.folder,
+            system,
+            params,
+            times,
+            inputs,
+            rate,
+            measured,
+            init,
+            self.structure(),
         )
+
+    def structure(self) -> dict[str, Any]:
+        sec = self.table("structure", False)
+        out: dict[str, Any] = {}
+        for key, value in sec.items():
+            kind = STRUCTURE.get(key)
+            if kind is None:
+                raise self.err(f"structure.{key} is unknown; accepted: {', '.join(STRUCTURE)}")
+            if kind is float:
+                out[key] = self.number(value, f"structure.{key}")
+                if out[key] <= 0:
+                    raise self.err(f"structure.{key} = {value!r} must be > 0")
+            elif not isinstance(value, kind):
+                raise self.err(f"structure.{key} = {value!r} must be a {kind.__name__}")
+            else:
+                out[key] = value
+        return out
 
     def inputs(self) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
         sec = self.table("inputs")
@@ -424,7 +493,7 @@ class _Reader:
             x = self.number(v, f"measured.{name}.{f}")
             # bias and plateau are in the column's unit; gain is dimensionless.
             fields[f] = x if f == "gain" else x * factor
-            if f in ("saturation", "quantum", "gain") and fields[f] < 0:
+            if f in ("dead_zone", "saturation", "quantum", "gain") and fields[f] < 0:
                 raise self.err(f"measured.{name}.{f} = {x:g} must be >= 0")
         baseline = s.get("baseline", "")
         if not isinstance(baseline, str):
@@ -462,18 +531,40 @@ def load(path: str | Path) -> DataSet:
     return DataSet(root, [load_experiment(p) for p in folders])
 
 
+def resolution(y: np.ndarray) -> float:
+    """The reading's resolution seen in samples ``y`` [their unit], 0 if none shows.
+
+    A quantised reading takes few distinct values, each a whole number of steps apart:
+    the step is the smallest gap between distinct values that recurs (a median of the
+    gaps no larger than twice the smallest, so one odd value does not set it). A
+    continuous reading (more distinct values than half the samples) has none.
+    """
+    y = np.asarray(y, dtype=float)
+    values = np.unique(y)
+    if values.size < 3 or values.size > y.size / 2:
+        return 0.0
+    gaps = np.diff(values)
+    gaps = gaps[gaps > 1e-12 * max(float(np.max(np.abs(values))), 1e-300)]
+    if not gaps.size:
+        return 0.0
+    return float(np.median(gaps[gaps <= 2.0 * gaps.min()]))
+
+
 def noise_level(y: np.ndarray, quantum: float = 0.0) -> float:
     """Standard deviation of the noise on samples ``y``, estimated from the data.
 
     Second differences remove a signal that is smooth at the sample rate and leave
     ``6 σ²`` of white noise; the median absolute deviation makes the estimate ignore
-    the few samples at steps. The quantisation noise ``quantum²/12`` is a floor.
+    the few samples at steps. The quantisation noise ``q²/12`` is a floor, with ``q``
+    the declared ``quantum`` or, if none is declared, the `resolution` seen in the
+    data: on a quantised reading the second differences are mostly zero, and a noise
+    estimate of zero would give its residuals infinite weight.
     """
     y = np.asarray(y, dtype=float)
     d2 = np.diff(y, 2)
     mad = float(np.median(np.abs(d2 - np.median(d2)))) if d2.size else 0.0
     sigma = 1.4826 * mad / math.sqrt(6.0)
-    floor = quantum / math.sqrt(12.0)
+    floor = (quantum or resolution(y)) / math.sqrt(12.0)
     tiny = 1e-9 * max(float(np.max(np.abs(y))) if y.size else 0.0, 1e-30)
     return max(sigma, floor, tiny)
 

@@ -51,8 +51,8 @@ FIT = [
     "link.servo_dead_time",
     "link.servo_slew_time",
     "link.servo_offset",
-    "link.coulomb_friction",
     "S1.saturation_current",
+    "S2.saturation_current",
     "sensor.load.i.bias",
     "sensor.load.i.gain",
     "sensor.load.i.dead_zone",
@@ -180,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             start=START,
             starts=args.starts,
             max_nfev=args.max_nfev,
+            verbose=2,
         )
         t_cal = time.perf_counter() - t0
         figure(cal, data, out / "hardware.png")

@@ -23,7 +23,14 @@ from typing import Any
 import numpy as np
 
 from cosim.errors import ParameterError
-from cosim.experiments import FITTABLE, DataSet, Experiment, Measured, noise_level
+from cosim.experiments import (
+    FITTABLE,
+    DataSet,
+    Experiment,
+    Measured,
+    noise_level,
+    structured_system,
+)
 
 __all__ = [
     "Fit",
@@ -139,6 +146,20 @@ def _other_starts(z0, zlo, zhi, n: int, seed: int) -> list[np.ndarray]:
     return out
 
 
+def _jacobian(fun, z, r, zlo, zhi, diff_step: float) -> np.ndarray:
+    """Forward differences of ``fun`` at ``z`` (residuals ``r``), each step pointing
+    into the bounds."""
+    cols = []
+    for i in range(z.size):
+        h = diff_step * max(1.0, abs(z[i]))
+        if z[i] + h > zhi[i]:
+            h = -h
+        zi = z.copy()
+        zi[i] += h
+        cols.append((fun(zi) - r) / h)
+    return np.column_stack(cols) if cols else np.zeros((r.size, 0))
+
+
 def fit_least_squares(
     residuals: Callable[[np.ndarray], np.ndarray],
     x0: Sequence[float],
@@ -150,6 +171,7 @@ def fit_least_squares(
     starts: int = 1,
     seed: int = 0,
     max_nfev: int | None = None,
+    verbose: int = 0,
 ) -> Fit:
     """Minimise ``Σ residuals(x)²`` within bounds and give 95 % intervals.
 
@@ -160,7 +182,8 @@ def fit_least_squares(
     residual that is piecewise smooth (a clip, a dead zone, a stick phase) through its
     kinks. ``starts`` > 1 adds starts spread about ``x0`` (seeded by ``seed``) and
     keeps the best; the problem of a servo's dead time and slew limit is not convex.
-    It stops when the cost changes by less than 1e-8 of itself.
+    It stops when the cost changes by less than 1e-8 of itself. ``verbose`` is passed
+    to `least_squares` (2: a line per iteration).
 
     The intervals are ``t₀.₉₇₅ sqrt(diag((JᵀJ)⁻¹ s²))``; a quantity that the residuals
     do not see gets an infinite interval and the note "unidentifiable", one that ends
@@ -191,12 +214,17 @@ def fit_least_squares(
             ftol=1e-8,
             xtol=1e-8,
             max_nfev=max_nfev,
+            verbose=verbose,
         )
         nfev += int(sol.nfev) + int(getattr(sol, "njev", 0) or 0) * x0.size
         if best is None or sol.cost < best.cost:
             best = sol
     sol = best
-    J = sol.jac / scale  # d r / d x
+    # least_squares zeroes the Jacobian's columns of estimates on a bound: the
+    # intervals need the residuals' true sensitivity there, stepped inwards.
+    jac = _jacobian(fun, sol.x, sol.fun, zlo, zhi, diff_step)
+    nfev += x0.size
+    J = jac / scale  # d r / d x
     n, p = sol.fun.size, x0.size
     s2 = float(sol.fun @ sol.fun) / max(n - p, 1)
     cov = np.linalg.pinv(J.T @ J) * s2
@@ -205,8 +233,8 @@ def fit_least_squares(
     # A direction the residuals do not see (a negligible singular value of the scaled
     # Jacobian): the quantities it is made of have unbounded intervals, not zero ones.
     blind = np.zeros(p, dtype=bool)
-    if sol.jac.size:
-        _, sing, vt = np.linalg.svd(sol.jac, full_matrices=False)
+    if jac.size:
+        _, sing, vt = np.linalg.svd(jac, full_matrices=False)
         for k in np.flatnonzero(sing <= 1e-8 * max(sing.max(), 1e-300)):
             blind |= np.abs(vt[k]) > 0.3
     for i in np.flatnonzero(blind):
@@ -334,26 +362,10 @@ def _system_for(exp: Experiment, overrides: Mapping[str, float], cache: dict) ->
         base = cache[(root, ())] = structured_system(exp.system, exp.structure)
     cache[key] = base.with_parameters(merged) if merged else base
     # Each entry holds a compiled model: keep the base systems and the last few.
-    fitted = [k for k in cache if k[1]]
+    fitted = [k for k in cache if k != RUNS and k[1]]
     for k in fitted[: max(len(fitted) - CACHE_SIZE, 0)]:
         del cache[k]
     return cache[key]
-
-
-def structured_system(name: str, structure: Mapping[str, Any]) -> Any:
-    """The system ``name`` with an experiment's ``[structure]`` applied.
-
-    ``gate_logic`` replaces the bridge's gate table; ``saturation_current`` [A] puts the
-    MOSFET conduction limit on S1 and S2 (`cosim.models.dampers.limit_conduction`).
-    """
-    from cosim.models import dampers, get_system
-
-    system = get_system(name)
-    if "gate_logic" in structure:
-        system = system.with_gate_logic(structure["gate_logic"])
-    if "saturation_current" in structure:
-        system = dampers.limit_conduction(system, float(structure["saturation_current"]))
-    return system
 
 
 def input_range(exp: Experiment, system) -> tuple[dict[str, np.ndarray], dict[str, int]]:
@@ -420,10 +432,31 @@ def simulate_experiment(
     cache : dict, optional
         Built base systems by name, reused across calls.
     """
+    sys_vals, sensors = _split(values or {})
+    cache = {} if cache is None else cache
+    runs = cache.setdefault(RUNS, {})
+    key = (str(exp.path), exp.name, fidelity, tuple(sorted(sys_vals.items())))
+    if key not in runs:
+        runs[key] = _run(exp, sys_vals, fidelity, cache)
+        # A fit's Jacobian steps each parameter from one point: keep that point's runs
+        # (sensor fields reuse them) and the last few.
+        for k in list(runs)[: max(len(runs) - RUNS_KEPT, 0)]:
+            del runs[k]
+    true, res = runs[key]
+    pred = {name: m.sensor.apply(true[name], sensors.get(name)) for name, m in exp.measured.items()}
+    return pred, res
+
+
+#: Cache key of the runs memo, and runs kept in it (sensor fields need no new run).
+RUNS = "runs"
+RUNS_KEPT = 64
+
+
+def _run(exp: Experiment, sys_vals: Mapping[str, float], fidelity: str, cache: dict):
+    """The true values of the measured signals at their sample times, and the result."""
     from cosim.simulation import simulate
 
-    sys_vals, sensors = _split(values or {})
-    system = _system_for(exp, sys_vals, {} if cache is None else cache)
+    system = _system_for(exp, sys_vals, cache)
     check_inputs(exp, system)
     commands, clipped = input_range(exp, system)
     init = dict(exp.initial_state)
@@ -444,12 +477,8 @@ def simulate_experiment(
         initial_state=init,
     )
     check_measured(exp, res.signals)
-    pred = {
-        name: m.sensor.apply(np.interp(m.t, res.t, res[name]), sensors.get(name))
-        for name, m in exp.measured.items()
-    }
     res.stats["clipped_inputs"] = clipped
-    return pred, res
+    return {name: np.interp(m.t, res.t, res[name]) for name, m in exp.measured.items()}, res
 
 
 def check_inputs(exp: Experiment, system) -> None:
@@ -800,6 +829,7 @@ def calibrate(
     model_file: str | Path | None = None,
     starts: int = 1,
     max_nfev: int | None = None,
+    verbose: int = 0,
 ) -> Calibration:
     """Fit named parameters to a data set; report errors on held-out experiments.
 
@@ -824,6 +854,8 @@ def calibrate(
         Starts of the search (see `fit_least_squares`); the best is kept.
     max_nfev : int, optional
         Largest number of model evaluations per start (default: `least_squares`').
+    verbose : int
+        `least_squares`' verbosity (2: a line per iteration).
 
     The result is marked not converged (``Calibration.converged``, with its reasons)
     when `least_squares` did not converge, the estimate did not move from its start, the
@@ -862,7 +894,7 @@ def calibrate(
 
     start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity, cache=cache)
     result = fit_least_squares(
-        residuals, x0, lo, hi, fit, starts=starts, seed=seed, max_nfev=max_nfev
+        residuals, x0, lo, hi, fit, starts=starts, seed=seed, max_nfev=max_nfev, verbose=verbose
     )
     values = dict(zip(fit, result.values, strict=True))
     tau = start_replay.baseline_tau

@@ -65,6 +65,7 @@ __all__ = [
     "load_experiment",
     "noise_level",
     "resolution",
+    "structured_system",
     "synthesize",
 ]
 
@@ -569,6 +570,22 @@ def noise_level(y: np.ndarray, quantum: float = 0.0) -> float:
     return max(sigma, floor, tiny)
 
 
+def structured_system(name: str, structure: Mapping[str, Any]) -> Any:
+    """The system ``name`` with an experiment's ``[structure]`` applied.
+
+    ``gate_logic`` replaces the bridge's gate table; ``saturation_current`` [A] puts the
+    MOSFET conduction limit on S1 and S2 (`cosim.models.dampers.limit_conduction`).
+    """
+    from cosim.models import dampers, get_system
+
+    system = get_system(name)
+    if "gate_logic" in structure:
+        system = system.with_gate_logic(structure["gate_logic"])
+    if "saturation_current" in structure:
+        system = dampers.limit_conduction(system, float(structure["saturation_current"]))
+    return system
+
+
 # -- synthetic data --------------------------------------------------------------------
 def synthesize(
     folder: str | Path,
@@ -588,6 +605,12 @@ def synthesize(
     inputs: Mapping[str, float] | None = None,
     sensors: Mapping[str, Mapping[str, float]] | None = None,
     rest_states: Sequence[str] | None = None,
+    structure: Mapping[str, Any] | None = None,
+    quantum: Mapping[str, float] | None = None,
+    jitter: float = 0.0,
+    fit_sensors: Mapping[str, Sequence[str]] | None = None,
+    u2_range: tuple[float, float] | None = None,
+    declared: Sequence[str] = (),
 ) -> Path:
     """Write a synthetic data set: reaching moves of a model with known parameters.
 
@@ -601,19 +624,29 @@ def synthesize(
     command, the others at the model's initial values. The experiment files declare
     the system, the commands and the initial state, not the truth.
 
+    Like a real logger: ``structure`` (an experiment's ``[structure]`` table, written
+    to the files and applied to the truth), ``quantum`` (name -> resolution [SI]: the
+    readings are rounded to it and the files declare it), ``jitter`` (standard
+    deviation of the sample instants about the ``sample_rate`` grid, as a fraction of
+    its period [1]: the recorded times are the jittered ones), ``fit_sensors`` (name ->
+    sensor fields the files mark ``"fit"``) and ``u2_range`` (the second input drawn
+    per hold like ``u1`` [rad], else held at ``inputs``). The truth's parameters named
+    in ``declared`` are written to the files' ``[parameters]`` (known hardware values).
+
     Returns
     -------
     pathlib.Path
         The data set directory (one sub-folder per experiment).
     """
-    from cosim.models import get_system
     from cosim.simulation import simulate
 
     root = Path(folder)
     rng = np.random.default_rng(seed)
     noise = dict(noise or {"link.q": 0.01})
     fixed = dict(inputs or {})
-    truth = get_system(system).with_parameters(dict(parameters or {}))
+    structure = dict(structure or {})
+    truth = structured_system(system, structure).with_parameters(dict(parameters or {}))
+    quantum = dict(quantum or {})
     rest = list(rest_states or [truth.mechanism.states[0].name])
     n_cmd = int(round(duration * control_rate))
     for k in range(n_experiments):
@@ -624,6 +657,13 @@ def synthesize(
             cmd[i : i + n] = rng.uniform(*u1_range)
             i += n
         commands = {**{n: np.full(n_cmd, float(v)) for n, v in fixed.items()}, "u1": cmd}
+        if u2_range is not None:
+            # The pretension changes with the equilibrium, as in a planned reach.
+            edges = np.flatnonzero(np.diff(cmd, prepend=np.nan) != 0)
+            u2 = np.empty(n_cmd)
+            for a, b in zip(edges, [*edges[1:], n_cmd], strict=True):
+                u2[a:b] = rng.uniform(*u2_range)
+            commands["u2"] = u2
         commands["u"] = np.full(n_cmd, float(u))
         init = {s: float(cmd[0]) for s in rest}
         res = simulate(
@@ -636,6 +676,10 @@ def synthesize(
             initial_state=init,
         )
         t_meas = np.arange(int(round(duration * sample_rate)) + 1) / sample_rate
+        if jitter > 0:
+            t_meas = t_meas + rng.normal(0.0, jitter / sample_rate, t_meas.size)
+            t_meas = np.clip(np.sort(t_meas), 0.0, duration)
+            t_meas[1:] = np.maximum(t_meas[1:], t_meas[:-1] + 1e-6 / sample_rate)
         exp = root / f"exp{k:02d}"
         exp.mkdir(parents=True, exist_ok=True)
         _write_csv(exp / "command.csv", {"t": np.arange(n_cmd) / control_rate, **commands})
@@ -643,18 +687,39 @@ def synthesize(
         for name, sigma in noise.items():
             x = np.interp(t_meas, res.t, res[name])
             sens = Sensor(**(sensors or {}).get(name, {}))
-            rec[name.replace(".", "_")] = sens.apply(x) + rng.normal(0.0, sigma, x.size)
+            y = sens.apply(x) + rng.normal(0.0, sigma, x.size)
+            if quantum.get(name):
+                y = quantum[name] * np.round(y / quantum[name])
+            rec[name.replace(".", "_")] = y
         _write_csv(exp / "record.csv", rec)
         columns = ", ".join(f'{n} = "{n}"' for n in commands)
-        lines = [f'system = "{system}"', "", "[inputs]", 'file = "command.csv"', 'time = "t"']
+        lines = [f'system = "{system}"', ""]
+        if declared:
+            lines += ["[parameters]", *(f'"{n}" = {truth.value(n)!r}' for n in declared), ""]
+        if structure:
+            lines += ["[structure]", *(f"{k} = {_toml_value(v)}" for k, v in structure.items())]
+            lines.append("")
+        lines += ["[inputs]", 'file = "command.csv"', 'time = "t"']
         lines += ['hold = "zoh"', f"columns = {{ {columns} }}", "", "[measured]"]
         lines += ['file = "record.csv"', 'time = "time"']
         for name in noise:
             unit = res.signals.get(name, "1")
-            lines.append(f'"{name}" = {{ column = "{name.replace(".", "_")}", unit = "{unit}" }}')
+            extra = "".join(f', {f} = "fit"' for f in (fit_sensors or {}).get(name, ()))
+            if quantum.get(name):
+                extra += f", quantum = {quantum[name]!r}"
+            col = name.replace(".", "_")
+            lines.append(f'"{name}" = {{ column = "{col}", unit = "{unit}"{extra} }}')
         lines += ["", "[initial_state]", *(f'"{s}" = {v!r}' for s, v in init.items())]
         (exp / EXPERIMENT_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
     return root
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v + '"'
+    return repr(float(v))
 
 
 def _write_csv(path: Path, cols: Mapping[str, np.ndarray]) -> None:

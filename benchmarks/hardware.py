@@ -51,6 +51,7 @@ FIT = [
     "link.servo_dead_time",
     "link.servo_slew_time",
     "link.servo_offset",
+    "link.coulomb_friction",
     "S1.saturation_current",
     "S2.saturation_current",
     "sensor.load.i.bias",
@@ -100,6 +101,11 @@ time = "header"
 "link.q" = {{ column = "joint_position", unit = "rad" }}
 "load.i" = {{ column = "rege_current", unit = "mA", bias = "fit", gain = "fit", \
 dead_zone = "fit", quantum = {CURRENT_QUANTUM_MA} }}
+
+[initial_state]
+# At rest: the equilibrium servo where the joint is, the pretension at its command.
+"link.theta1" = "link.q"
+"link.theta2" = "u2"
 """
 
 

@@ -239,7 +239,8 @@ def fit_least_squares(
             blind |= np.abs(vt[k]) > 0.3
     for i in np.flatnonzero(blind):
         diag[i], notes[i] = np.inf, "unidentifiable"
-    edge = 1e-6 * np.maximum(zhi - zlo, 1.0)
+    span = zhi - zlo
+    edge = 1e-6 * np.where(np.isfinite(span), np.maximum(span, 1.0), 1.0)
     for i in range(p):
         if not notes[i] and (sol.x[i] - zlo[i] <= edge[i] or zhi[i] - sol.x[i] <= edge[i]):
             notes[i] = "at a bound"

@@ -18,6 +18,8 @@ folders under one directory form a data set::
     "load.i" = { column = "rege_current", unit = "mA", bias = "fit", saturation = 0.023 }
     [initial_state]                         # optional; else from the first samples
     "link.q" = 0.0
+    "link.theta1" = "link.q"                # a measured signal's first reading
+    "link.theta2" = "u2"                    # an input's first command
     [structure]                             # optional model structure on the system
     gate_logic = "diode_s34"                # a gate logic of cosim.models.dampers
     saturation_current = 0.03               # [A] S1/S2 conduction limit (fit by name)
@@ -234,7 +236,8 @@ class Experiment:
     measured : dict
         Signal name -> `Measured`.
     initial_state : dict
-        Initial values by state name [SI] (declared ones only).
+        Initial values by state name [SI] (declared ones only; a name in the file is
+        resolved on load to the first reading or command it names).
     structure : dict
         The ``[structure]`` table (`STRUCTURE`): gate logic, conduction limit [A],
         whether commands are clipped to their declared ranges.
@@ -393,12 +396,12 @@ class _Reader:
         params = {
             k: self.number(v, f"parameters.{k}") for k, v in self.table("parameters", False).items()
         }
-        init = {
-            k: self.number(v, f"initial_state.{k}")
-            for k, v in self.table("initial_state", False).items()
-        }
         times, inputs, rate = self.inputs()
         measured = self.measured()
+        init = {
+            k: self.initial(k, v, inputs, measured)
+            for k, v in self.table("initial_state", False).items()
+        }
         return Experiment(
             self.folder.name,
             self.folder,
@@ -410,6 +413,25 @@ class _Reader:
             measured,
             init,
             self.structure(),
+        )
+
+    def initial(self, state: str, value: object, inputs: dict, measured: dict) -> float:
+        """An initial value: a number, or the name of a measured signal (its first
+        reading, through the sensor's declared bias and gain) or of an input (its first
+        command): a servo at rest where the joint starts, a pretension at its command."""
+        if not isinstance(value, str):
+            return self.number(value, f"initial_state.{state}")
+        if value in measured:
+            m = measured[value]
+            s = m.sensor
+            bias = 0.0 if s.bias == FIT else float(s.bias)
+            gain = 1.0 if s.gain == FIT else float(s.gain)
+            return (float(m.y[0]) - bias) / gain
+        if value in inputs:
+            return float(inputs[value][0])
+        raise self.err(
+            f"initial_state.{state} = {value!r} names no measured signal or input; "
+            f"accepted: a number, {', '.join([*measured, *inputs])}"
         )
 
     def structure(self) -> dict[str, Any]:
@@ -704,7 +726,11 @@ def synthesize(
         lines += ['file = "record.csv"', 'time = "time"']
         for name in noise:
             unit = res.signals.get(name, "1")
-            extra = "".join(f', {f} = "fit"' for f in (fit_sensors or {}).get(name, ()))
+            free = tuple((fit_sensors or {}).get(name, ()))
+            extra = "".join(f', {f} = "fit"' for f in free)
+            # A sensor field not fitted is declared: the files say what the sensor does.
+            known = {f: v for f, v in (sensors or {}).get(name, {}).items() if f not in free}
+            extra += "".join(f", {f} = {float(v)!r}" for f, v in known.items())
             if quantum.get(name):
                 extra += f", quantum = {quantum[name]!r}"
             col = name.replace(".", "_")

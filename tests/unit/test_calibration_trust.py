@@ -118,9 +118,7 @@ def test_a_command_outside_its_range_names_record_and_sample_or_is_clipped(tmp_p
     system = get_system("maccepa_vd")
     with pytest.raises(ParameterError, match=r"rec7.*input u1 = 1\.22.*sample 1.*clip_inputs"):
         input_range(exp, system)
-    clipped = load(
-        write(tmp_path / "rec8", command=cmd, extra="")
-    ).experiments[0]
+    clipped = load(write(tmp_path / "rec8", command=cmd, extra="")).experiments[0]
     clipped = type(clipped)(**{**clipped.__dict__, "structure": {"clip_inputs": True}})
     values, count = input_range(clipped, system)
     assert count == {"u1": 1}

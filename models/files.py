@@ -705,10 +705,11 @@ class _Loader:
             raise self.err(f"{f}.states", "must be a non-empty array of {name, unit, initial}")
         sym: dict[str, sp.Basic] = {}
         order, units, initial = self._mechanism_states(states, f, mname, sym)
-        inputs = self._mechanism_inputs(section, f, sym)
+        inputs = self._mechanism_inputs(section, f, sym, mname)
         # Parameters become mechanism parameters "<mechanism>.<name>" so they can be
         # overridden like any other; `parameters` adds ones no equation mentions.
         used = self._listed_parameters(section, f)
+        used += [i.delay.split(".", 1)[1] for i in inputs if i.delay]
         psym = {p: sp.Symbol(f"{mname}.{p}", real=True) for p in self.values}
         direction = sp.Symbol(f"{mname}.direction", real=True)
         names = {**psym, **sym, "direction": direction}
@@ -812,15 +813,21 @@ class _Loader:
             initial[s] = float(self.number(st.get("initial", 0.0), f"{sf}.initial"))
         return order, units, initial
 
-    def _mechanism_inputs(self, section: Any, f: str, sym: dict[str, sp.Basic]) -> list[InputSpec]:
-        """The mechanism's inputs with checked ranges and defaults (``sym`` gains them)."""
+    def _mechanism_inputs(
+        self, section: Any, f: str, sym: dict[str, sp.Basic], mname: str
+    ) -> list[InputSpec]:
+        """The mechanism's inputs with checked ranges and defaults (``sym`` gains them);
+        ``delay`` names the file parameter that is the input's dead time [s]."""
         inputs: list[InputSpec] = []
         if not isinstance(section.get("inputs", []), list):
             raise self.err(f"{f}.inputs", "must be an array of {name, range, unit, default}")
         for k, spec in enumerate(section.get("inputs", [])):
             inf = f"{f}.inputs[{k}]"
             self.table(
-                spec, inf, ("name", "range", "unit", "description", "default"), ("name", "range")
+                spec,
+                inf,
+                ("name", "range", "unit", "description", "default", "delay"),
+                ("name", "range"),
             )
             iname = self.fresh(spec["name"], f"{inf}.name", {*sym, *self.values})
             rng = spec["range"]
@@ -840,6 +847,7 @@ class _Loader:
                     self.text(spec.get("unit", "1"), f"{inf}.unit"),
                     self.text(spec.get("description", ""), f"{inf}.description"),
                     default,
+                    delay=self._delay(spec, inf, mname),
                 )
             )
             sym[iname] = inputs[-1].symbol
@@ -869,6 +877,13 @@ class _Loader:
                 self.text(spec.get("unit", "1"), f"{sf}.unit"),
             )
         return terms, signals
+
+    def _delay(self, spec: dict, inf: str, mname: str) -> str:
+        """``<mechanism>.<parameter>`` of an input's ``delay``, or "" (none)."""
+        if "delay" not in spec:
+            return ""
+        name = self.text(spec["delay"], f"{inf}.delay", tuple(self.values))
+        return f"{mname}.{name}"
 
     def _mechanism_parameters(self, mname: str, used: list[str]) -> list[Parameter]:
         """The file's parameters the mechanism uses, as ``<mechanism>.<name>``, file order."""

@@ -10,8 +10,14 @@ import math
 import numpy as np
 import pytest
 
-from cosim.calibration import CORRELATION_FLAG, Fit, Replay, _verdict, fit_least_squares
-from cosim.calibration import input_range
+from cosim.calibration import (
+    CORRELATION_FLAG,
+    Fit,
+    Replay,
+    _verdict,
+    fit_least_squares,
+    input_range,
+)
 from cosim.errors import ParameterError
 from cosim.experiments import Sensor, load, noise_level, resolution
 

@@ -29,6 +29,7 @@ check: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+	nice $(BIN)/python benchmarks/hardware.py --out report/hardware
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

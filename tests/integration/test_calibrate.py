@@ -102,12 +102,8 @@ def test_sensor_bias_and_plateau_are_fitted_with_the_model_fixed(tmp_path):
         u=0.3,
         rest_states=["link.q", "link.theta1"],
         sensors={"load.i": {"bias": bias, "saturation": plateau}},
+        fit_sensors={"load.i": ("bias", "saturation")},
     )
-    for toml in root.glob("*/experiment.toml"):
-        text = toml.read_text().replace(
-            'unit = "A" }', 'unit = "A", bias = "fit", saturation = "fit" }'
-        )
-        toml.write_text(text)
     data = load(root)
     assert data.experiments[0].measured["load.i"].sensor.free == ("bias", "saturation")
     cal = calibrate(data, ["sensor.load.i.bias", "sensor.load.i.saturation"])

@@ -129,3 +129,27 @@ def test_a_command_outside_its_range_names_record_and_sample_or_is_clipped(tmp_p
     values, count = input_range(clipped, system)
     assert count == {"u1": 1}
     assert values["u1"].max() == pytest.approx(math.pi / 3)
+
+
+def test_the_report_prints_the_correlation_and_flags_inseparable_pairs(capsys):
+    from cosim.calibration import Calibration
+    from cosim.commands.calibrate import print_summary
+
+    cov = np.array([[1.0, 0.99, 0.0], [0.99, 1.0, 0.1], [0.0, 0.1, 1.0]])
+    fit = _fit(
+        names=["a", "b", "c"],
+        values=np.ones(3),
+        ci95=np.ones(3),
+        covariance=cov * 4e-6,
+        notes=["", "", ""],
+    )
+    rep = _replay(0.01, 0.02)
+    cal = Calibration(fit, rep, rep, rep, rep.baseline, "fitted.toml")
+    assert cal.correlated() == [("a", "b", pytest.approx(0.99))]
+    out = cal.to_dict()
+    assert [f[:2] for f in out["correlation"]["flagged"]] == [["a", "b"]]
+    print_summary(out, report=True)
+    text = capsys.readouterr().out
+    assert "correlation of the fitted parameters" in text
+    assert "NOT SEPARATED: a and b (correlation +0.990)" in text
+    assert text.count("  1.00") == 3  # the diagonal

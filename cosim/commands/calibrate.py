@@ -5,7 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cosim.commands.common import add_command, arg, check_output_file, options_of, shared
+from cosim.commands.common import (
+    add_command,
+    arg,
+    check_output_file,
+    options_of,
+    parse_params,
+    shared,
+)
 
 __all__ = ["register", "run"]
 
@@ -27,6 +34,12 @@ def register(subparsers) -> None:
         default=None,
         help="where to write the fitted model (default: DATASET/fitted.toml)",
     )
+    start = arg(
+        "--start",
+        action="append",
+        metavar="NAME=VALUE",
+        help="start value of a fitted name [SI] (default: the model's); repeatable",
+    )
     starts = arg("--starts", type=int, default=1, help="starts of the search (the best is kept)")
     max_nfev = arg("--max-nfev", type=int, default=None, help="most model evaluations per start")
     report = arg(
@@ -46,6 +59,7 @@ def register(subparsers) -> None:
             seed,
             "data-fidelity",
             model_file,
+            start,
             starts,
             max_nfev,
             report,
@@ -70,6 +84,7 @@ def run(args) -> dict[str, Any]:
     check_value("--starts", args.starts, 1)
     if args.max_nfev is not None:
         check_value("--max-nfev", args.max_nfev, 1)
+    start = parse_params(args.start, "--start")
     data = load(args.dataset)
     target = Path(args.model_file) if args.model_file else data.path / "fitted.toml"
     check_output_file(target, "--model-file")
@@ -77,6 +92,7 @@ def run(args) -> dict[str, Any]:
         data,
         names,
         model_file=target,
+        start=start,
         **options_of(args, "holdout", "seed", "fidelity", "starts", "max_nfev"),
     )
     out = cal.to_dict()

@@ -159,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--starts", type=int, default=2, help="starts of the fit")
     parser.add_argument("--max-nfev", type=int, default=None, help="evaluations per start")
     parser.add_argument("--keep", default=None, help="keep the converted data set here")
+    parser.add_argument(
+        "--checkpoint", default=None, help="JSON file: the best values so far, and a warm start"
+    )
     args = parser.parse_args(argv)
     src = os.environ.get(ENV)
     if not src:
@@ -196,6 +199,23 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     print(f"figure: {out / 'hardware.png'}")
     return 0 if cal.to_dict()["converged"] else 1
+
+
+def checkpoint(path: Path, names: list[str], start: dict[str, float]):
+    """A warm start from ``path`` if it exists, and a callback that keeps the best
+    values evaluated in it (a long fit interrupted is resumed from them)."""
+    if path.is_file():
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        start = {**start, **{n: v for n, v in saved["values"].items() if n in names}}
+    best = [float("inf")]
+
+    def progress(x, cost: float) -> None:
+        if cost < best[0]:
+            best[0] = cost
+            values = dict(zip(names, map(float, x), strict=True))
+            path.write_text(json.dumps({"cost": cost, "values": values}), encoding="utf-8")
+
+    return start, progress
 
 
 def report(rep, cal, t_replay: float, t_cal: float) -> str:

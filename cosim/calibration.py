@@ -172,6 +172,7 @@ def fit_least_squares(
     seed: int = 0,
     max_nfev: int | None = None,
     verbose: int = 0,
+    progress: Callable[[np.ndarray, float], None] | None = None,
 ) -> Fit:
     """Minimise ``Σ residuals(x)²`` within bounds and give 95 % intervals.
 
@@ -183,7 +184,8 @@ def fit_least_squares(
     kinks. ``starts`` > 1 adds starts spread about ``x0`` (seeded by ``seed``) and
     keeps the best; the problem of a servo's dead time and slew limit is not convex.
     It stops when the cost changes by less than 1e-8 of itself. ``verbose`` is passed
-    to `least_squares` (2: a line per iteration).
+    to `least_squares` (2: a line per iteration); ``progress(x, cost)`` is called at
+    every evaluation (for a checkpoint of a long fit).
 
     The intervals are ``t₀.₉₇₅ sqrt(diag((JᵀJ)⁻¹ s²))``; a quantity that the residuals
     do not see gets an infinite interval and the note "unidentifiable", one that ends
@@ -197,7 +199,10 @@ def fit_least_squares(
     scale = np.array([_scale(*a) for a in zip(x0, lo, hi, strict=True)])
 
     def fun(z: np.ndarray) -> np.ndarray:
-        return residuals(z * scale)
+        r = residuals(z * scale)
+        if progress is not None:
+            progress(z * scale, 0.5 * float(r @ r))
+        return r
 
     zlo, zhi = lo / scale, hi / scale
     z_first = _inside(x0 / scale, zlo, zhi)
@@ -831,6 +836,7 @@ def calibrate(
     starts: int = 1,
     max_nfev: int | None = None,
     verbose: int = 0,
+    progress: Callable[[np.ndarray, float], None] | None = None,
 ) -> Calibration:
     """Fit named parameters to a data set; report errors on held-out experiments.
 
@@ -857,6 +863,8 @@ def calibrate(
         Largest number of model evaluations per start (default: `least_squares`').
     verbose : int
         `least_squares`' verbosity (2: a line per iteration).
+    progress : callable, optional
+        ``progress(x, cost)`` at every evaluation (see `fit_least_squares`).
 
     The result is marked not converged (``Calibration.converged``, with its reasons)
     when `least_squares` did not converge, the estimate did not move from its start, the
@@ -895,7 +903,16 @@ def calibrate(
 
     start_replay = replay(train, dict(zip(fit, x0, strict=True)), fidelity=fidelity, cache=cache)
     result = fit_least_squares(
-        residuals, x0, lo, hi, fit, starts=starts, seed=seed, max_nfev=max_nfev, verbose=verbose
+        residuals,
+        x0,
+        lo,
+        hi,
+        fit,
+        starts=starts,
+        seed=seed,
+        max_nfev=max_nfev,
+        verbose=verbose,
+        progress=progress,
     )
     values = dict(zip(fit, result.values, strict=True))
     tau = start_replay.baseline_tau

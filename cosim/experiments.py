@@ -123,7 +123,11 @@ class Sensor:
 
     ``dz(x) = sign(x)·max(|x| − dead_zone, 0)``: a reading that stays at its bias until
     the true value passes the dead zone, then grows with it (continuous in every field,
-    so a fit sees continuous residuals).
+    so a fit sees continuous residuals). The dead zone is in the measured quantity, not
+    in a joint speed: the speed threshold of a regenerated current is the circuit's own
+    (the back-EMF must pass the body-diode drops of the bridge, ``diode_s34``: 0.7 V
+    over k_t n = 0.85 V·s/rad on the MACCEPA-VD rig, 0.83 rad/s), and what is left is
+    the sensor's offset band, which a sensor model must not tie to the mechanics.
 
     Parameters
     ----------

@@ -181,15 +181,19 @@ def main(argv: list[str] | None = None) -> int:
         t_replay = time.perf_counter() - t0
         t0 = time.perf_counter()
         names = [n for n in args.fit.split(",") if n]
+        start, progress = dict(START), None
+        if args.checkpoint:
+            start, progress = checkpoint(Path(args.checkpoint), names, start)
         cal = calibrate(
             data,
             names,
             holdout=args.holdout,
             seed=args.seed,
-            start=START,
+            start=start,
             starts=args.starts,
             max_nfev=args.max_nfev,
             verbose=2,
+            progress=progress,
         )
         t_cal = time.perf_counter() - t0
         figure(cal, data, out / "hardware.png")

@@ -101,6 +101,8 @@ def _run(args) -> int:
         if getattr(args, "json", False):
             print(json.dumps(finite(out)))
         sys.stdout.flush()
+        # A command may mark its result as not to be trusted (a fit that did not converge).
+        status = int(getattr(args, "exit_status", 0))
     except (CosimError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -108,7 +110,7 @@ def _run(args) -> int:
         # The reader left (``cosim models | head``): stop quietly, as other tools do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    return 0
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,11 +18,25 @@ folders under one directory form a data set::
     "load.i" = { column = "rege_current", unit = "mA", bias = "fit", saturation = 0.023 }
     [initial_state]                         # optional; else from the first samples
     "link.q" = 0.0
+    "link.theta1" = "link.q"                # a measured signal's first reading
+    "link.theta2" = "u2"                    # an input's first command
+    [structure]                             # optional model structure on the system
+    gate_logic = "diode_s34"                # a gate logic of cosim.models.dampers
+    saturation_current = 0.03               # [A] S1/S2 conduction limit (fit by name)
+    clip_inputs = true                      # clip commands to the declared range
 
 Values are converted to SI on load (mA -> A, deg -> rad). A measured signal may declare
-a sensor model (`Sensor`): ``bias`` [signal unit], ``gain`` [1], ``saturation`` (a clip
-at ± a plateau) [signal unit], each a number or ``"fit"``, and ``quantum`` (the reading's
-resolution) [signal unit]; numbers in the file are in the column's unit. ``baseline``
+a sensor model (`Sensor`): ``dead_zone`` (readings of true values below it are zero)
+[signal unit], ``bias`` [signal unit], ``gain`` [1], ``saturation`` (a clip at ± a
+plateau) [signal unit], each a number or ``"fit"``, and ``quantum`` (the reading's
+resolution) [signal unit]; numbers in the file are in the column's unit.
+
+``[structure]`` selects model structure on top of the named system: ``gate_logic``
+(`cosim.models.dampers.GATE_LOGICS`), ``saturation_current`` (the conduction limit of
+S1/S2 [A], `cosim.models.dampers.limit_conduction`; fitted as
+``S1.saturation_current``) and ``clip_inputs``: a command outside its input's declared
+range is clipped to it, as a servo's end stops do, and reported, instead of refusing
+the experiment. ``baseline``
 names the input whose value is the signal's commanded equilibrium (or ``"zero"``).
 
 Bad files raise `ParameterError` with one line naming the file, the column and the row
@@ -51,13 +65,24 @@ __all__ = [
     "load",
     "load_experiment",
     "noise_level",
+    "resolution",
+    "structured_system",
     "synthesize",
 ]
 
 EXPERIMENT_FILE = "experiment.toml"
 
 #: Sensor fields that may be ``"fit"``, with the bounds of a fit [SI].
-FITTABLE = {"bias": (-math.inf, math.inf), "gain": (0.0, math.inf), "saturation": (0.0, math.inf)}
+FITTABLE = {
+    "dead_zone": (0.0, math.inf),
+    "bias": (-math.inf, math.inf),
+    "gain": (0.0, math.inf),
+    "saturation": (0.0, math.inf),
+}
+#: Values of the sensor fields that leave a reading unchanged.
+NEUTRAL = {"dead_zone": 0.0, "bias": 0.0, "gain": 1.0, "saturation": None}
+#: Keys of an experiment's ``[structure]`` table, with their types.
+STRUCTURE = {"gate_logic": str, "saturation_current": float, "clip_inputs": bool}
 FIT = "fit"
 
 
@@ -77,10 +102,20 @@ def _unit(unit: object, where: str) -> tuple[str, float]:
 
 @dataclass(frozen=True)
 class Sensor:
-    """What a sensor does to the true signal: ``clip(gain·x + bias, ±saturation)``.
+    """What a sensor does to the true signal: ``clip(gain·dz(x) + bias, ±saturation)``.
+
+    ``dz(x) = sign(x)·max(|x| − dead_zone, 0)``: a reading that stays at its bias until
+    the true value passes the dead zone, then grows with it (continuous in every field,
+    so a fit sees continuous residuals). The dead zone is in the measured quantity, not
+    in a joint speed: the speed threshold of a regenerated current is the circuit's own
+    (the back-EMF must pass the body-diode drops of the bridge, ``diode_s34``: 0.7 V
+    over k_t n = 0.85 V·s/rad on the MACCEPA-VD rig, 0.83 rad/s), and what is left is
+    the sensor's offset band, which a sensor model must not tie to the mechanics.
 
     Parameters
     ----------
+    dead_zone : float or "fit"
+        Half-width of the band of true values read as zero [SI unit of the signal].
     bias : float or "fit"
         Reading at zero [SI unit of the signal].
     gain : float or "fit"
@@ -93,6 +128,7 @@ class Sensor:
         residuals piecewise constant in the parameters.
     """
 
+    dead_zone: float | str = 0.0
     bias: float | str = 0.0
     gain: float | str = 1.0
     saturation: float | str | None = None
@@ -110,14 +146,16 @@ class Sensor:
     def apply(self, x: np.ndarray, values: Mapping[str, float] | None = None) -> np.ndarray:
         """The reading of true values ``x`` [SI]; ``"fit"`` fields from ``values``.
 
-        A ``"fit"`` field missing from ``values`` takes its neutral value (bias 0,
-        gain 1, no saturation).
+        A ``"fit"`` field missing from ``values`` takes its neutral value (`NEUTRAL`:
+        no dead zone, bias 0, gain 1, no saturation).
         """
-        neutral = {"bias": 0.0, "gain": 1.0, "saturation": None}
         vals = dict(values or {})
-        got = {f: vals.get(f, neutral[f]) for f in self.free}
+        got = {f: vals.get(f, NEUTRAL[f]) for f in self.free}
         s = replace(self, **got)
-        y = float(s.gain) * np.asarray(x, dtype=float) + float(s.bias)
+        x = np.asarray(x, dtype=float)
+        if float(s.dead_zone) > 0.0:
+            x = np.sign(x) * np.maximum(np.abs(x) - float(s.dead_zone), 0.0)
+        y = float(s.gain) * x + float(s.bias)
         if s.saturation is not None:
             y = np.clip(y, -float(s.saturation), float(s.saturation))
         return y
@@ -185,7 +223,11 @@ class Experiment:
     measured : dict
         Signal name -> `Measured`.
     initial_state : dict
-        Initial values by state name [SI] (declared ones only).
+        Initial values by state name [SI] (declared ones only; a name in the file is
+        resolved on load to the first reading or command it names).
+    structure : dict
+        The ``[structure]`` table (`STRUCTURE`): gate logic, conduction limit [A],
+        whether commands are clipped to their declared ranges.
     """
 
     name: str
@@ -197,6 +239,7 @@ class Experiment:
     control_rate: float
     measured: dict[str, Measured]
     initial_state: dict[str, float]
+    structure: dict[str, Any] = field(default_factory=dict)
 
     @property
     def t_span(self) -> tuple[float, float]:
@@ -320,7 +363,15 @@ class _Reader:
         return col, factor
 
     def read(self) -> Experiment:
-        allowed = {"system", "parameters", "inputs", "measured", "initial_state", "description"}
+        allowed = {
+            "system",
+            "parameters",
+            "inputs",
+            "measured",
+            "initial_state",
+            "structure",
+            "description",
+        }
         unknown = sorted(set(self.data) - allowed)
         if unknown:
             raise self.err(f"key {unknown[0]!r} is unknown; accepted: {', '.join(sorted(allowed))}")
@@ -332,15 +383,60 @@ class _Reader:
         params = {
             k: self.number(v, f"parameters.{k}") for k, v in self.table("parameters", False).items()
         }
-        init = {
-            k: self.number(v, f"initial_state.{k}")
-            for k, v in self.table("initial_state", False).items()
-        }
         times, inputs, rate = self.inputs()
         measured = self.measured()
+        init = {
+            k: self.initial(k, v, inputs, measured)
+            for k, v in self.table("initial_state", False).items()
+        }
         return Experiment(
-            self.folder.name, self.folder, system, params, times, inputs, rate, measured, init
+            self.folder.name,
+            self.folder,
+            system,
+            params,
+            times,
+            inputs,
+            rate,
+            measured,
+            init,
+            self.structure(),
         )
+
+    def initial(self, state: str, value: object, inputs: dict, measured: dict) -> float:
+        """An initial value: a number, or the name of a measured signal (its first
+        reading, through the sensor's declared bias and gain) or of an input (its first
+        command): a servo at rest where the joint starts, a pretension at its command."""
+        if not isinstance(value, str):
+            return self.number(value, f"initial_state.{state}")
+        if value in measured:
+            m = measured[value]
+            s = m.sensor
+            bias = 0.0 if s.bias == FIT else float(s.bias)
+            gain = 1.0 if s.gain == FIT else float(s.gain)
+            return (float(m.y[0]) - bias) / gain
+        if value in inputs:
+            return float(inputs[value][0])
+        raise self.err(
+            f"initial_state.{state} = {value!r} names no measured signal or input; "
+            f"accepted: a number, {', '.join([*measured, *inputs])}"
+        )
+
+    def structure(self) -> dict[str, Any]:
+        sec = self.table("structure", False)
+        out: dict[str, Any] = {}
+        for key, value in sec.items():
+            kind = STRUCTURE.get(key)
+            if kind is None:
+                raise self.err(f"structure.{key} is unknown; accepted: {', '.join(STRUCTURE)}")
+            if kind is float:
+                out[key] = self.number(value, f"structure.{key}")
+                if out[key] <= 0:
+                    raise self.err(f"structure.{key} = {value!r} must be > 0")
+            elif not isinstance(value, kind):
+                raise self.err(f"structure.{key} = {value!r} must be a {kind.__name__}")
+            else:
+                out[key] = value
+        return out
 
     def inputs(self) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
         sec = self.table("inputs")
@@ -407,7 +503,7 @@ class _Reader:
             x = self.number(v, f"measured.{name}.{f}")
             # bias and plateau are in the column's unit; gain is dimensionless.
             fields[f] = x if f == "gain" else x * factor
-            if f in ("saturation", "quantum", "gain") and fields[f] < 0:
+            if f in ("dead_zone", "saturation", "quantum", "gain") and fields[f] < 0:
                 raise self.err(f"measured.{name}.{f} = {x:g} must be >= 0")
         baseline = s.get("baseline", "")
         if not isinstance(baseline, str):
@@ -445,20 +541,58 @@ def load(path: str | Path) -> DataSet:
     return DataSet(root, [load_experiment(p) for p in folders])
 
 
+def resolution(y: np.ndarray) -> float:
+    """The reading's resolution seen in samples ``y`` [their unit], 0 if none shows.
+
+    A quantised reading takes few distinct values, each a whole number of steps apart:
+    the step is the smallest gap between distinct values that recurs (a median of the
+    gaps no larger than twice the smallest, so one odd value does not set it). A
+    continuous reading (more distinct values than half the samples) has none.
+    """
+    y = np.asarray(y, dtype=float)
+    values = np.unique(y)
+    if values.size < 3 or values.size > y.size / 2:
+        return 0.0
+    gaps = np.diff(values)
+    gaps = gaps[gaps > 1e-12 * max(float(np.max(np.abs(values))), 1e-300)]
+    if not gaps.size:
+        return 0.0
+    return float(np.median(gaps[gaps <= 2.0 * gaps.min()]))
+
+
 def noise_level(y: np.ndarray, quantum: float = 0.0) -> float:
     """Standard deviation of the noise on samples ``y``, estimated from the data.
 
     Second differences remove a signal that is smooth at the sample rate and leave
     ``6 σ²`` of white noise; the median absolute deviation makes the estimate ignore
-    the few samples at steps. The quantisation noise ``quantum²/12`` is a floor.
+    the few samples at steps. The quantisation noise ``q²/12`` is a floor, with ``q``
+    the declared ``quantum`` or, if none is declared, the `resolution` seen in the
+    data: on a quantised reading the second differences are mostly zero, and a noise
+    estimate of zero would give its residuals infinite weight.
     """
     y = np.asarray(y, dtype=float)
     d2 = np.diff(y, 2)
     mad = float(np.median(np.abs(d2 - np.median(d2)))) if d2.size else 0.0
     sigma = 1.4826 * mad / math.sqrt(6.0)
-    floor = quantum / math.sqrt(12.0)
+    floor = (quantum or resolution(y)) / math.sqrt(12.0)
     tiny = 1e-9 * max(float(np.max(np.abs(y))) if y.size else 0.0, 1e-30)
     return max(sigma, floor, tiny)
+
+
+def structured_system(name: str, structure: Mapping[str, Any]) -> Any:
+    """The system ``name`` with an experiment's ``[structure]`` applied.
+
+    ``gate_logic`` replaces the bridge's gate table; ``saturation_current`` [A] puts the
+    MOSFET conduction limit on S1 and S2 (`cosim.models.dampers.limit_conduction`).
+    """
+    from cosim.models import dampers, get_system
+
+    system = get_system(name)
+    if "gate_logic" in structure:
+        system = system.with_gate_logic(structure["gate_logic"])
+    if "saturation_current" in structure:
+        system = dampers.limit_conduction(system, float(structure["saturation_current"]))
+    return system
 
 
 # -- synthetic data --------------------------------------------------------------------
@@ -480,6 +614,12 @@ def synthesize(
     inputs: Mapping[str, float] | None = None,
     sensors: Mapping[str, Mapping[str, float]] | None = None,
     rest_states: Sequence[str] | None = None,
+    structure: Mapping[str, Any] | None = None,
+    quantum: Mapping[str, float] | None = None,
+    jitter: float = 0.0,
+    fit_sensors: Mapping[str, Sequence[str]] | None = None,
+    u2_range: tuple[float, float] | None = None,
+    declared: Sequence[str] = (),
 ) -> Path:
     """Write a synthetic data set: reaching moves of a model with known parameters.
 
@@ -493,19 +633,29 @@ def synthesize(
     command, the others at the model's initial values. The experiment files declare
     the system, the commands and the initial state, not the truth.
 
+    Like a real logger: ``structure`` (an experiment's ``[structure]`` table, written
+    to the files and applied to the truth), ``quantum`` (name -> resolution [SI]: the
+    readings are rounded to it and the files declare it), ``jitter`` (standard
+    deviation of the sample instants about the ``sample_rate`` grid, as a fraction of
+    its period [1]: the recorded times are the jittered ones), ``fit_sensors`` (name ->
+    sensor fields the files mark ``"fit"``) and ``u2_range`` (the second input drawn
+    per hold like ``u1`` [rad], else held at ``inputs``). The truth's parameters named
+    in ``declared`` are written to the files' ``[parameters]`` (known hardware values).
+
     Returns
     -------
     pathlib.Path
         The data set directory (one sub-folder per experiment).
     """
-    from cosim.models import get_system
     from cosim.simulation import simulate
 
     root = Path(folder)
     rng = np.random.default_rng(seed)
     noise = dict(noise or {"link.q": 0.01})
     fixed = dict(inputs or {})
-    truth = get_system(system).with_parameters(dict(parameters or {}))
+    structure = dict(structure or {})
+    truth = structured_system(system, structure).with_parameters(dict(parameters or {}))
+    quantum = dict(quantum or {})
     rest = list(rest_states or [truth.mechanism.states[0].name])
     n_cmd = int(round(duration * control_rate))
     for k in range(n_experiments):
@@ -516,6 +666,13 @@ def synthesize(
             cmd[i : i + n] = rng.uniform(*u1_range)
             i += n
         commands = {**{n: np.full(n_cmd, float(v)) for n, v in fixed.items()}, "u1": cmd}
+        if u2_range is not None:
+            # The pretension changes with the equilibrium, as in a planned reach.
+            edges = np.flatnonzero(np.diff(cmd, prepend=np.nan) != 0)
+            u2 = np.empty(n_cmd)
+            for a, b in zip(edges, [*edges[1:], n_cmd], strict=True):
+                u2[a:b] = rng.uniform(*u2_range)
+            commands["u2"] = u2
         commands["u"] = np.full(n_cmd, float(u))
         init = {s: float(cmd[0]) for s in rest}
         res = simulate(
@@ -528,6 +685,10 @@ def synthesize(
             initial_state=init,
         )
         t_meas = np.arange(int(round(duration * sample_rate)) + 1) / sample_rate
+        if jitter > 0:
+            t_meas = t_meas + rng.normal(0.0, jitter / sample_rate, t_meas.size)
+            t_meas = np.clip(np.sort(t_meas), 0.0, duration)
+            t_meas[1:] = np.maximum(t_meas[1:], t_meas[:-1] + 1e-6 / sample_rate)
         exp = root / f"exp{k:02d}"
         exp.mkdir(parents=True, exist_ok=True)
         _write_csv(exp / "command.csv", {"t": np.arange(n_cmd) / control_rate, **commands})
@@ -535,18 +696,43 @@ def synthesize(
         for name, sigma in noise.items():
             x = np.interp(t_meas, res.t, res[name])
             sens = Sensor(**(sensors or {}).get(name, {}))
-            rec[name.replace(".", "_")] = sens.apply(x) + rng.normal(0.0, sigma, x.size)
+            y = sens.apply(x) + rng.normal(0.0, sigma, x.size)
+            if quantum.get(name):
+                y = quantum[name] * np.round(y / quantum[name])
+            rec[name.replace(".", "_")] = y
         _write_csv(exp / "record.csv", rec)
         columns = ", ".join(f'{n} = "{n}"' for n in commands)
-        lines = [f'system = "{system}"', "", "[inputs]", 'file = "command.csv"', 'time = "t"']
+        lines = [f'system = "{system}"', ""]
+        if declared:
+            lines += ["[parameters]", *(f'"{n}" = {truth.value(n)!r}' for n in declared), ""]
+        if structure:
+            lines += ["[structure]", *(f"{k} = {_toml_value(v)}" for k, v in structure.items())]
+            lines.append("")
+        lines += ["[inputs]", 'file = "command.csv"', 'time = "t"']
         lines += ['hold = "zoh"', f"columns = {{ {columns} }}", "", "[measured]"]
         lines += ['file = "record.csv"', 'time = "time"']
         for name in noise:
             unit = res.signals.get(name, "1")
-            lines.append(f'"{name}" = {{ column = "{name.replace(".", "_")}", unit = "{unit}" }}')
+            free = tuple((fit_sensors or {}).get(name, ()))
+            extra = "".join(f', {f} = "fit"' for f in free)
+            # A sensor field not fitted is declared: the files say what the sensor does.
+            known = {f: v for f, v in (sensors or {}).get(name, {}).items() if f not in free}
+            extra += "".join(f", {f} = {float(v)!r}" for f, v in known.items())
+            if quantum.get(name):
+                extra += f", quantum = {quantum[name]!r}"
+            col = name.replace(".", "_")
+            lines.append(f'"{name}" = {{ column = "{col}", unit = "{unit}"{extra} }}')
         lines += ["", "[initial_state]", *(f'"{s}" = {v!r}' for s, v in init.items())]
         (exp / EXPERIMENT_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
     return root
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v + '"'
+    return repr(float(v))
 
 
 def _write_csv(path: Path, cols: Mapping[str, np.ndarray]) -> None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Axis", "CycleTable", "SpeedSlice", "hermite_weights"]
+__all__ = ["Axis", "CycleTable", "SpeedSlice", "cell_weights", "hermite_weights"]
 
 
 @dataclass
@@ -102,11 +102,28 @@ def hermite_weights(axis: Axis, x: float) -> tuple[np.ndarray, np.ndarray]:
         return np.array([i + 1]), np.ones(1)
     if axis.is_isolated(i + 1):
         return np.array([i]), np.ones(1)
+    return cell_weights(axis, i, x)
+
+
+def cell_weights(axis: Axis, i: int, x: float, order: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Weights of cell ``i``'s cubic (or of its ``order``-th derivative) at ``x``.
+
+    ``x`` may lie outside the cell (the cubic continued); `hermite_weights` picks the
+    cell, this writes out its Hermite basis.
+    """
+    nodes = axis.nodes
     lo, hi = axis.piece(i)
     h = nodes[i + 1] - nodes[i]
     s = (x - nodes[i]) / h
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    if order == 0:
+        h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+        h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    elif order == 1:  # d/ds of the basis, then d/dx = d/ds / h
+        h00, h10 = (6 * s**2 - 6 * s) / h, (3 * s**2 - 4 * s + 1) / h
+        h01, h11 = (-6 * s**2 + 6 * s) / h, (3 * s**2 - 2 * s) / h
+    else:
+        h00, h10 = (12 * s - 6) / h**2, (6 * s - 4) / h**2
+        h01, h11 = (-12 * s + 6) / h**2, (6 * s - 2) / h**2
     acc: dict[int, float] = {i: h00, i + 1: h01}
     for node, basis in ((i, h10), (i + 1, h11)):
         idx, w = _slope(nodes, node, lo, hi)

@@ -56,6 +56,7 @@ from scipy.integrate import solve_ivp
 
 from cosim.codegen import c_expression
 from cosim.errors import ParameterError
+from cosim.optimal.cycle_plan import CycleCaseModel, CycleDamper
 from cosim.optimal.discretize import rk4_discretize
 from cosim.optimal.ilqr import FinalCostExpansion, RunningCostExpansion, ilqr
 from cosim.system import System
@@ -64,6 +65,7 @@ __all__ = [
     "SCHEMES",
     "MAPS",
     "SETTLING_BAND",
+    "FIDELITIES",
     "Task",
     "OptimalCase",
     "paper_task",
@@ -77,6 +79,9 @@ FloatArray = NDArray[np.float64]
 SCHEMES = ("dynamic", "regenerative", "hybrid", "fixed", "critical")
 #: u -> (D_r, D_d) maps for the hybrid scheme: the paper's piecewise one, or the smooth one.
 MAPS = ("paper", "smooth")
+#: Damper models a plan is optimised on: the paper's ideal-switch averaged one, or the
+#: switched circuit's exact cycle averages (`cosim.optimal.cycle_plan`).
+FIDELITIES = ("averaged", "cycle")
 #: "Reached" means within this fraction of the target angle, to the end of the run.
 SETTLING_BAND = 0.02
 
@@ -310,6 +315,8 @@ class _Model:
     vector ``v = (mechanism inputs..., u)``, lambdified once with its derivatives.
     """
 
+    fidelity = "averaged"
+
     def __init__(
         self, system: System, damper_scheme: str, task: Task, compiled: bool = True
     ) -> None:
@@ -429,16 +436,8 @@ class _Model:
         compiler, compiled)."""
         x_syms = self.states
         args = [x_syms, v_syms]
-        w1, w2, w3, w4 = task.weights
-        q = x_syms[self.q_index]
-        names = dict(zip(self.input_names, v_syms, strict=True))
-        density = w1 * (q - task.target) ** 2 - w4 * p_rege
-        if "u1" in names and "u1" not in task.fixed_inputs:
-            density += w2 * (names["u1"] - task.target) ** 2
-        elif "u1" in names:
-            density += w2 * (sp.Float(task.fixed_inputs["u1"]) - task.target) ** 2
-        if "u2" in names:
-            density += w3 * names["u2"] ** 2
+        w1 = task.weights[0]
+        density = self._density(task, p_rege, v_syms)
         lx = sp.Matrix([density]).jacobian(x_syms)
         lv = sp.Matrix([density]).jacobian(v_syms)
         self._cost = _lambdify(args, density)
@@ -467,6 +466,20 @@ class _Model:
         )
         self.target = task.target
         self.w1 = w1
+
+    def _density(self, task: Task, p_rege, v_syms: list[sp.Symbol]) -> sp.Expr:
+        """The running cost density [1/s] (paper eq. cost-function) with ``p_rege`` [W]."""
+        w1, w2, w3, w4 = task.weights
+        q = self.states[self.q_index]
+        names = dict(zip(self.input_names, v_syms, strict=True))
+        density = w1 * (q - task.target) ** 2 - w4 * p_rege
+        if "u1" in names and "u1" not in task.fixed_inputs:
+            density += w2 * (names["u1"] - task.target) ** 2
+        elif "u1" in names:
+            density += w2 * (sp.Float(task.fixed_inputs["u1"]) - task.target) ** 2
+        if "u2" in names:
+            density += w3 * names["u2"] ** 2
+        return density
 
     # -- numeric evaluation --------------------------------------------------------
     def f(self, x: FloatArray, v: FloatArray) -> FloatArray:
@@ -522,6 +535,18 @@ class _Model:
         return float(ub[j] + slope * (d - db[j])), float(slope)
 
 
+class _CycleModel(CycleCaseModel, _Model):
+    """`_Model` with the cycle fidelity's damper (`cosim.optimal.cycle_plan`); Python
+    RK4 (the damper is a table, not an expression to compile)."""
+
+    def __init__(self, system: System, damper_scheme: str, task: Task, compiled: bool = True):
+        super().__init__(system, damper_scheme, task, compiled=False)
+
+    def _dynamics(self, cs, coupling, damping, v_syms):
+        self.cycle = CycleDamper(self.system)
+        return super()._dynamics(cs, coupling, damping, v_syms)
+
+
 def _with(v: FloatArray, i: int, value: float) -> FloatArray:
     out = np.array(v, dtype=float)
     out[i] = value
@@ -531,8 +556,15 @@ def _with(v: FloatArray, i: int, value: float) -> FloatArray:
 _MODELS: dict[tuple, _Model] = {}
 
 
-def _model(system: System, damper_scheme: str, task: Task, compiled: bool = True) -> _Model:
+def _model(
+    system: System,
+    damper_scheme: str,
+    task: Task,
+    compiled: bool = True,
+    fidelity: str = "averaged",
+) -> _Model:
     key = (
+        fidelity,
         compiled,
         system.name,
         system.description,
@@ -542,7 +574,8 @@ def _model(system: System, damper_scheme: str, task: Task, compiled: bool = True
         repr(task),
     )
     if key not in _MODELS:
-        _MODELS[key] = _Model(system, damper_scheme, task, compiled)
+        cls = _CycleModel if fidelity == "cycle" else _Model
+        _MODELS[key] = cls(system, damper_scheme, task, compiled)
     return _MODELS[key]
 
 
@@ -809,6 +842,7 @@ class OptimalCase:
     d_bar: dict[str, float]
     state_names: list[str]
     q_index: int = 0
+    fidelity: str = "averaged"
 
     @property
     def label(self) -> str:
@@ -829,6 +863,8 @@ class OptimalCase:
             "time_to_target": m["time_to_target"],
             "final_error": m["final_error"],
             "map": self.control_map,
+            "fidelity": self.fidelity,
+            "f_pwm": float(self.system.pwm.frequency),
             "optimised": self.optimised,
             "reason": self.reason,
             "gradient_norm": float(self.gradient_norm),
@@ -984,6 +1020,7 @@ def optimize(
     compiled: bool = True,
     continuation: bool = True,
     u_max: float | None = None,
+    fidelity: str = "averaged",
 ) -> OptimalCase:
     """Optimise one case of the paper's reaching evaluation by control-limited iLQR.
 
@@ -1020,6 +1057,10 @@ def optimize(
         Upper limit of the optimised damper command ``u`` [1], in (0, 1] (default 1).
         The paper's MACCEPA-VD hybrid case caps it at 0.8 (an authors' note in its
         source: with w4 = 1e-6 the optimum is otherwise the dynamic one).
+    fidelity : {"averaged", "cycle"}
+        The damper model planned on: the paper's ideal-switch averaged one, or the
+        switched circuit's exact cycle averages at the system's PWM frequency
+        (`cosim.optimal.cycle_plan`; no compiled C, Python RK4).
 
     Returns
     -------
@@ -1033,10 +1074,14 @@ def optimize(
         than hybrid, or a system without a paper task.
     """
     damper_scheme = _damper_scheme(scheme, control_map)
+    if fidelity not in FIDELITIES:
+        raise ParameterError(
+            f"fidelity = {fidelity!r} is unknown for optimize; accepted: {', '.join(FIDELITIES)}"
+        )
     if u_max is not None and not (0.0 < float(u_max) <= 1.0):
         raise ParameterError(f"u_max = {u_max!r}; accepted: 0 < u_max <= 1")
     task = paper_task(system) if task is None else task
-    model = _model(system, damper_scheme, task, compiled)
+    model = _model(system, damper_scheme, task, compiled, fidelity)
     problem = _Problem(model, task, scheme)
     _cap_damper_command(problem, u_max)
     x0 = np.array([float(system.mechanism.initial.get(s, 0.0)) for s in model.states])
@@ -1053,6 +1098,7 @@ def optimize(
             tol_grad=tol_grad,
             compiled=compiled,
             u_max=u_max,
+            fidelity=fidelity,
         )
         u_init = np.column_stack([warm.commands[names[i]] for i in problem.controls])
     z, record = _solve(problem, x0, u_init, max_iterations, tolerance, tol_grad)
@@ -1148,6 +1194,7 @@ def _case(
         **_plan_metrics(problem, x, V),
         state_names=[str(s) for s in model.states],
         q_index=model.q_index,
+        fidelity=model.fidelity,
         **record,
     )
 

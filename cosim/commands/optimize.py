@@ -19,6 +19,8 @@ __all__ = ["register", "run"]
 #: optimiser (a test checks the two agree).
 SCHEMES = ("dynamic", "regenerative", "hybrid", "fixed", "critical")
 VARIANTS = ("test_rig_damper", "strong")
+#: `cosim.optimal.cases.FIDELITIES` (the same check as SCHEMES).
+FIDELITIES = ("averaged", "cycle")
 
 
 def register(subparsers) -> None:
@@ -36,6 +38,14 @@ def register(subparsers) -> None:
         help="upper limit of the damper command u [1] (the paper's MACCEPA-VD hybrid "
         "case: 0.8; default: 1)",
     )
+    fidelity = arg(
+        "--fidelity",
+        default="averaged",
+        choices=FIDELITIES,
+        help="damper model planned on: the paper's ideal-switch averaged one, or 'cycle' "
+        "(the switched circuit's exact cycle averages at the one --f-pwm, default the "
+        "system's; its --replay then runs cycle and switched at that frequency)",
+    )
     add_command(
         subparsers,
         "optimize",
@@ -46,6 +56,7 @@ def register(subparsers) -> None:
             "param",
             iterations,
             u_max,
+            fidelity,
             "replay",
             "json",
         ],
@@ -70,6 +81,33 @@ def _build(args):
     return build_system(args.system, parse_params(args.param), **kw)
 
 
+def _planned_system(args, system):
+    """The system planned on and the replay frequencies [Hz] (None: the default pair).
+
+    A cycle plan is made at one PWM frequency (its tables are the circuit's at that
+    frequency): ``--f-pwm`` once, or the system's own.
+    """
+    from cosim.control import check_frequency
+    from cosim.errors import ParameterError
+
+    for f in args.f_pwm or ():
+        check_frequency(f, "--f-pwm")
+    if args.fidelity != "cycle":
+        return system, args.f_pwm
+    if args.f_pwm and len(args.f_pwm) > 1:
+        raise ParameterError(
+            f"--f-pwm given {len(args.f_pwm)} times with --fidelity cycle; accepted: once "
+            "(a cycle plan is the circuit's at one PWM frequency)"
+        )
+    if args.sensitivity:
+        raise ParameterError(
+            "--sensitivity needs the symbolic damper; accepted: --fidelity averaged"
+        )
+    if args.f_pwm:
+        system = system.with_parameters({"pwm.frequency": float(args.f_pwm[0])})
+    return system, (float(system.pwm.frequency),)
+
+
 def run(args) -> dict[str, Any]:
     """Optimise one case; returns the JSON object (see `cosim.optimal.cases.OptimalCase`)."""
     from cosim.errors import ParameterError
@@ -81,13 +119,14 @@ def run(args) -> dict[str, Any]:
             f"--max-iterations = {args.max_iterations!r}; accepted: an integer >= 1"
         )
     tol = sensitivity_tolerance(args, args.scheme)
-    system = _build(args)
+    system, frequencies = _planned_system(args, _build(args))
     case = optimize(
         system,
         scheme=args.scheme,
         control_map=args.map,
         max_iterations=args.max_iterations,
         u_max=args.u_max,
+        fidelity=args.fidelity,
     )
     out = case.to_dict()
     if tol is not None:
@@ -102,7 +141,8 @@ def run(args) -> dict[str, Any]:
 
         out["replay"] = replay_case(
             case,
-            frequencies=args.f_pwm or (ARDUINO_PWM_HZ, 20e3),
+            cycle=args.fidelity == "cycle",
+            frequencies=frequencies or (ARDUINO_PWM_HZ, 20e3),
             t_end=args.replay_t_end,
             gate_logic=args.gate_logic,
         )
@@ -110,8 +150,13 @@ def run(args) -> dict[str, Any]:
         e = out["energy"]
         ttt = out["time_to_target"]
         print(
-            f"{out['system']} {out['scheme']} ({out['map']} map): "
-            f"{'converged' if out['converged'] else 'NOT converged'} after "
+            f"{out['system']} {out['scheme']} ({out['map']} map, "
+            + (
+                f"cycle model at {out['f_pwm']:g} Hz): "
+                if out["fidelity"] == "cycle"
+                else "averaged model): "
+            )
+            + f"{'converged' if out['converged'] else 'NOT converged'} after "
             f"{out['iterations']} iterations ({out['reason']}), J = {out['cost']:.6g}"
         )
         print(

@@ -17,6 +17,12 @@ def register(subparsers) -> None:
         help="the pendulum only, looser iLQR tolerance (1e-6, at most 80 iterations), no "
         "smooth-map comparison, five rig commands: a first look in minutes (and the tests')",
     )
+    cycle = arg(
+        "--cycle",
+        action="store_true",
+        help="also plan every case on the cycle model at each --f-pwm (default 490.2 and "
+        "20000 Hz), beside the averaged plans",
+    )
     fresh = arg("--fresh", action="store_true", help="ignore the cases a previous run finished")
     add_command(
         subparsers,
@@ -25,6 +31,7 @@ def register(subparsers) -> None:
         [
             arg("--out", default="report/evaluation", help="report folder"),
             quick,
+            cycle,
             fresh,
             "no-progress",
             "replay",
@@ -63,6 +70,7 @@ def run(args) -> dict[str, Any]:
         sensitivity=sensitivity_tolerance(args),
         progress_bar=not args.no_progress,
         cache=not args.fresh,
+        cycle=args.cycle,
     )
     if not args.json:
         resumed = f", {out['resumed']} cases resumed from the cache" if out["resumed"] else ""

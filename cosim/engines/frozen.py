@@ -81,6 +81,10 @@ def _frozen_compiled(cs: CompiledSystem) -> CompiledSystem:
     fz.mech_rhs = lambda xm, i, u, d: np.zeros(nm)
     fz.mech_affine = True
     fz.nonlinear_states = []
+    # The tables read circuit columns only, and a non-affine mechanism's powers are no
+    # quadratic forms (the MACCEPA-VD's spring): its frozen power rows are left at zero.
+    npow = len(cs.mech_power_names)
+    fz.mech_power_quadratics = lambda u, d: [(np.zeros((nm, nm)), np.zeros(nm), 0.0)] * npow
     caps = [j for j, b in enumerate(cs.circuit.states) if b.kind == "capacitor"]
     if caps:
         fz.circuit = _FrozenCircuit(cs.circuit, caps)

@@ -569,6 +569,7 @@ def _model(
         system.name,
         system.description,
         tuple(sorted(system.overrides.items())),
+        repr(system.pwm),  # the case keeps its system: a cycle model is the carrier's too
         damper_scheme,
         system.damper.control,
         repr(task),
@@ -1086,8 +1087,25 @@ def optimize(
     _cap_damper_command(problem, u_max)
     x0 = np.array([float(system.mechanism.initial.get(s, 0.0)) for s in model.states])
     names = model.input_names
-    warm = None
-    if continuation and scheme == "hybrid" and control_map == "paper" and u_init is None:
+    warm, start = None, "the smooth map's optimum"
+    if continuation and fidelity == "cycle" and u_init is None and problem.m:
+        # The cycle plan continues from the averaged plan of the same case (model
+        # continuation: the averaged optimum, itself from the smooth map, costs seconds
+        # in compiled C; the cycle model's Python steps cost about 0.3 s an iteration).
+        start = "the averaged model's optimum"
+        warm = optimize(
+            system,
+            scheme=scheme,
+            control_map=control_map,
+            task=task,
+            max_iterations=max_iterations,
+            tolerance=tolerance,
+            tol_grad=tol_grad,
+            compiled=compiled,
+            u_max=u_max,
+        )
+        u_init = np.column_stack([warm.commands[names[i]] for i in problem.controls])
+    elif continuation and scheme == "hybrid" and control_map == "paper" and u_init is None:
         warm = optimize(
             system,
             scheme="hybrid",
@@ -1104,9 +1122,7 @@ def optimize(
     z, record = _solve(problem, x0, u_init, max_iterations, tolerance, tol_grad)
     if warm is not None:
         record["wall_time"] += warm.wall_time
-        record["reason"] += (
-            f" (started from the smooth map's optimum, {warm.iterations} iterations)"
-        )
+        record["reason"] += f" (started from {start}, {warm.iterations} iterations)"
     return _case(problem, control_map, x0, z, record)
 
 

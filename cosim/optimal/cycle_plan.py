@@ -26,10 +26,12 @@ only to shape its steps.
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 import sympy as sp
 
-from cosim.engines.cycle_table import Axis, CycleTable, cell_weights, hermite_weights
+from cosim.engines.cycle_table import Axis, CycleTable, cell_weights
 from cosim.errors import ParameterError
 from cosim.system import System
 
@@ -44,27 +46,140 @@ def _smooth_cells(axis: Axis) -> np.ndarray:
     )
 
 
-def derivative_weights(axis: Axis, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """Node indices and weights of the ``order``-th derivative (1 or 2) at ``x``.
+#: Where a cell's cubic is sampled to read its coefficients in s = (x − x_i)/h.
+_S = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+_TO_POWERS = np.linalg.inv(np.vander(_S, 4, increasing=True))
 
-    The cell holding ``x`` if it is smooth; else the nearest smooth cell, at ``x``
-    clamped into it (the one-sided slope next to an isolated node or an axis end).
-    """
-    nodes = axis.nodes
-    if len(nodes) == 1:
-        return np.zeros(1, dtype=int), np.zeros(1)
-    smooth = _smooth_cells(axis)
-    if not len(smooth):
-        return np.zeros(1, dtype=int), np.zeros(1)
-    xc = min(max(x, float(nodes[0])), float(nodes[-1]))
-    lo, hi = nodes[smooth], nodes[smooth + 1]
-    inside = np.flatnonzero((lo <= xc) & (xc <= hi))
-    if len(inside):
-        cell = int(smooth[inside[0]])
-    else:
-        cell = int(smooth[np.argmin(np.maximum(lo - xc, xc - hi))])
-    xc = min(max(xc, float(nodes[cell])), float(nodes[cell + 1]))
-    return cell_weights(axis, cell, xc, order)
+
+class _AxisCells:
+    """One table axis as polynomial pieces: each cell's cubic as coefficients of powers of
+    s = (x − x_i)/h in the node values (read off `cell_weights` at four points, so the
+    Hermite rule stays in `cosim.engines.cycle_table`), and the pieces that read a single
+    node (an isolated node, its neighbouring cells, and beyond the ends)."""
+
+    def __init__(self, axis: Axis) -> None:
+        self.axis = axis
+        self.nodes = axis.nodes
+        self.smooth = _smooth_cells(axis)
+        self._pieces: dict = {}
+
+    def piece(self, key) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """``(idx, C (4, len(idx)), x_i, h)`` of a cell ``c`` or of ``("node", j)``."""
+        hit = self._pieces.get(key)
+        if hit is None:
+            if isinstance(key, tuple):
+                C = np.zeros((4, 1))
+                C[0, 0] = 1.0
+                hit = (np.array([key[1]]), C, float(self.nodes[key[1]]), 1.0)
+            else:
+                x0, h = float(self.nodes[key]), float(self.nodes[key + 1] - self.nodes[key])
+                rows = [cell_weights(self.axis, key, x0 + s * h) for s in _S]
+                idx = np.unique(np.concatenate([r[0] for r in rows]))
+                Wm = np.zeros((4, len(idx)))
+                for k, (ii, ww) in enumerate(rows):
+                    Wm[k, np.searchsorted(idx, ii)] = ww
+                hit = (idx, _TO_POWERS @ Wm, x0, h)
+            self._pieces[key] = hit
+        return hit
+
+    def value_piece(self, x: float):
+        """The piece `hermite_weights` reads at ``x`` (the engine's value)."""
+        nodes, n = self.nodes, len(self.nodes)
+        if n == 1 or x <= nodes[0]:
+            return ("node", 0)
+        if x >= nodes[-1]:
+            return ("node", n - 1)
+        i = int(min(max(bisect.bisect_right(self._list(), x) - 1, 0), n - 2))
+        iso = self.axis.is_isolated
+        for j in (i, i + 1):
+            if iso(j) and abs(x - nodes[j]) <= 1e-12 * max(1.0, abs(x)):
+                return ("node", j)
+        if iso(i):
+            return ("node", i + 1)
+        if iso(i + 1):
+            return ("node", i)
+        return i
+
+    def _list(self) -> list[float]:
+        if getattr(self, "_nodes_list", None) is None:
+            self._nodes_list = self.nodes.tolist()
+        return self._nodes_list
+
+    def slope_piece(self, x: float):
+        """The smooth cell whose cubic gives the derivatives at ``x``: the cell holding
+        ``x`` if smooth, else the nearest smooth one (a one-sided slope)."""
+        if not len(self.smooth):
+            return ("node", 0)
+        n = len(self.nodes)
+        i = int(min(max(bisect.bisect_right(self._list(), x) - 1, 0), n - 2))
+        pos = int(np.searchsorted(self.smooth, i))
+        if pos < len(self.smooth) and self.smooth[pos] == i:
+            return i
+        near = [int(self.smooth[p]) for p in (pos - 1, pos) if 0 <= p < len(self.smooth)]
+        nodes = self.nodes
+        return min(near, key=lambda c: max(nodes[c] - x, x - nodes[c + 1]))
+
+    def powers(self, key, x: float, order: int) -> np.ndarray:
+        """``d^order/dx^order (1, s, s², s³)`` at ``x`` (clamped into the piece)."""
+        _, _, x0, h = self.piece(key)
+        s = 0.0 if isinstance(key, tuple) else min(max((x - x0) / h, 0.0), 1.0)
+        if order == 0:
+            return np.array([1.0, s, s * s, s**3])
+        if isinstance(key, tuple):
+            return np.zeros(4)
+        if order == 1:
+            return np.array([0.0, 1.0, 2 * s, 3 * s * s]) / h
+        return np.array([0.0, 0.0, 2.0, 6 * s]) / (h * h)
+
+
+def derivative_weights(axis: Axis, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Node indices and weights of the ``order``-th derivative (1 or 2) at ``x``: the cell
+    holding ``x`` if it is smooth, else the nearest smooth cell's cubic at ``x`` clamped
+    into it (the one-sided slope next to an isolated node or an axis end)."""
+    cells = _AxisCells(axis)
+    key = cells.slope_piece(x)
+    idx, C, _, _ = cells.piece(key)
+    return idx, cells.powers(key, x, order) @ C
+
+
+class _Bicubic:
+    """A (speed, command) table's reduced columns as bicubic pieces, with derivatives."""
+
+    def __init__(self, tab: CycleTable, W: np.ndarray) -> None:
+        self.values = tab.values
+        self.V = tab.values @ W.T  # (n_speed, n_u, k)
+        self.axes = [_AxisCells(a) for a in tab.axes]
+        self._K: dict = {}
+
+    def _coefficients(self, ka, kb) -> np.ndarray:
+        K = self._K.get((ka, kb))
+        if K is None:
+            ia, Ca, _, _ = self.axes[0].piece(ka)
+            ib, Cb, _, _ = self.axes[1].piece(kb)
+            K = self._K[(ka, kb)] = np.einsum("pa,abk,qb->pqk", Ca, self.V[np.ix_(ia, ib)], Cb)
+        return K
+
+    def value(self, x: float, u: float) -> np.ndarray:
+        sa, su = self.axes
+        ka, kb = sa.value_piece(x), su.value_piece(u)
+        K = self._coefficients(ka, kb)
+        return np.einsum("p,q,pqk->k", sa.powers(ka, x, 0), su.powers(kb, u, 0), K)
+
+    def expansion(self, x: float, u: float):
+        sa, su = self.axes
+        keys = [(sa.value_piece(x), sa.slope_piece(x)), (su.value_piece(u), su.slope_piece(u))]
+
+        def term(a: int, b: int) -> np.ndarray:
+            ka, kb = keys[0][min(a, 1)], keys[1][min(b, 1)]
+            pa, pb = sa.powers(ka, x, a), su.powers(kb, u, b)
+            return np.einsum("p,q,pqk->k", pa, pb, self._coefficients(ka, kb))
+
+        val = term(0, 0)
+        grad = np.column_stack([term(1, 0), term(0, 1)])
+        hess = np.empty((len(val), 2, 2))
+        hess[:, 0, 0], hess[:, 1, 1] = term(2, 0), term(0, 2)
+        hess[:, 0, 1] = hess[:, 1, 0] = term(1, 1)
+        return val, grad, hess
 
 
 class CycleDamper:
@@ -104,27 +219,20 @@ class CycleDamper:
             W[1, L["p"].start + k] = 1.0
         self.W = W
         self.torque_per_amp = float(coupling.torque_per_amp)
-        self._reduced: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._reduced: dict[int, _Bicubic] = {}
 
-    def _values(self, tab: CycleTable) -> np.ndarray:
-        """``(n_speed, n_u, 2)``: the current and P_rege at the table's nodes."""
-        hit = self._reduced.get(id(tab))
-        if hit is None or hit[0] is not tab.values:
-            hit = self._reduced[id(tab)] = (tab.values, tab.values @ self.W.T)
-        return hit[1]
-
-    def _read(self, speed: float, u: float):
+    def _bicubic(self, speed: float, u: float) -> tuple[_Bicubic, float]:
         sign = 1 if speed >= 0 else -1
         tab = self.model.table(sign, speed)
-        u_eff = self.model.effective_command(float(u), sign)[0]
-        return tab, self._values(tab), u_eff
+        bc = self._reduced.get(id(tab))
+        if bc is None or bc.values is not tab.values:
+            bc = self._reduced[id(tab)] = _Bicubic(tab, self.W)
+        return bc, self.model.effective_command(float(u), sign)[0]
 
     def value(self, speed: float, u: float) -> np.ndarray:
         """``(ī, P_rege)`` at shaft speed [rad/s] and command [1]: the engine's reading."""
-        tab, V, u_eff = self._read(speed, u)
-        ia, wa = hermite_weights(tab.axes[0], float(speed))
-        iu, wu = hermite_weights(tab.axes[1], u_eff)
-        return np.einsum("a,b,abk->k", wa, wu, V[np.ix_(ia, iu)])
+        bc, u_eff = self._bicubic(speed, u)
+        return bc.value(float(speed), u_eff)
 
     def expansion(self, speed: float, u: float):
         """Values ``(2,)``, gradients ``(2, 2)`` and Hessians ``(2, 2, 2)`` of ``(ī, P_rege)``
@@ -133,24 +241,8 @@ class CycleDamper:
         The command enters as the modulator realises it (`CycleModel.effective_command`;
         the identity without duty rounding); its derivative is taken as 1.
         """
-        tab, V, u_eff = self._read(speed, u)
-        sa, ua = tab.axes
-        w_speed = [hermite_weights(sa, float(speed))] + [
-            derivative_weights(sa, float(speed), k) for k in (1, 2)
-        ]
-        w_u = [hermite_weights(ua, u_eff)] + [derivative_weights(ua, u_eff, k) for k in (1, 2)]
-
-        def contract(a: int, b: int) -> np.ndarray:
-            (ia, wa), (iu, wu) = w_speed[a], w_u[b]
-            return np.einsum("a,b,abk->k", wa, wu, V[np.ix_(ia, iu)])
-
-        val = contract(0, 0)
-        grad = np.column_stack([contract(1, 0), contract(0, 1)])
-        d_su = contract(1, 1)
-        hess = np.empty((2, 2, 2))
-        hess[:, 0, 0], hess[:, 1, 1] = contract(2, 0), contract(0, 2)
-        hess[:, 0, 1] = hess[:, 1, 0] = d_su
-        return val, grad, hess
+        bc, u_eff = self._bicubic(speed, u)
+        return bc.expansion(float(speed), u_eff)
 
 
 def _lambdify(args: list, expr):

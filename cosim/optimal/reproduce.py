@@ -82,6 +82,7 @@ def replay_case(
     t_end: float | None = None,
     averaged: bool = True,
     gate_logic: str | None = None,
+    cycle: bool = False,
 ) -> list[dict[str, Any]]:
     """Replay one plan through the circuit: averaged engine, then switched per frequency.
 
@@ -98,6 +99,9 @@ def replay_case(
         Include the averaged-engine replay first (about a second per plan).
     gate_logic : str, optional
         Gate logic of the bridge in the replays (default: the system's).
+    cycle : bool
+        Also a cycle-fidelity replay at the plan's own PWM frequency, after the
+        averaged one (for a cycle plan: the plan's own model, so it must agree).
 
     Returns
     -------
@@ -109,6 +113,8 @@ def replay_case(
     runs: list[tuple[str, float | None, float | None]] = []
     if averaged:
         runs.append(("averaged", None, None))
+    if cycle:
+        runs.append(("cycle", None, None))
     runs += [("switched", float(f), t_end) for f in frequencies]
     for fidelity, f_pwm, span in runs:
         wall = time.perf_counter()
@@ -117,6 +123,7 @@ def replay_case(
         plan = _plan_until(case, m["t_end"])
         m.update({f"plan_{k}": v for k, v in plan.items()})
         m["system"], m["scheme"], m["map"] = case.system.name, case.scheme, case.control_map
+        m["plan_fidelity"] = getattr(case, "fidelity", "averaged")
         m.update(replay_departure(m, case.task.target))
         rows.append(m)
     return rows
@@ -265,6 +272,8 @@ CASE_COLUMNS = [
     "system",
     "scheme",
     "map",
+    "fidelity",
+    "f_pwm",
     "optimised",
     "converged",
     "iterations",
@@ -288,6 +297,9 @@ def _case_row(label: str, c: OptimalCase) -> dict[str, Any]:
     row = {k: d.get(k) for k in CASE_COLUMNS}
     row.update(d["energy"])
     row["system"] = label
+    row["fidelity"] = d.get("fidelity", "averaged")
+    # The averaged plan is the L -> 0 average: no PWM frequency of its own.
+    row["f_pwm"] = d.get("f_pwm") if row["fidelity"] == "cycle" else None
     return row
 
 
@@ -455,13 +467,15 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def _steps(quick: bool) -> int:
-    """Number of progress steps: every case of every system, the extras, the rig."""
+def _steps(quick: bool, cycle_frequencies: int = 0) -> int:
+    """Number of progress steps: every case of every system, the extras, the cycle plans
+    at each of ``cycle_frequencies`` PWM frequencies, the rig."""
     n = 0
     for _label, system in paper_systems(quick=quick):
-        n += len(SCHEMES)
+        capped = system.name == "maccepa_vd" and not quick
+        n += len(SCHEMES) + cycle_frequencies * (len(SCHEMES) + capped)
         if not quick:
-            n += 2 + (system.name == "maccepa_vd")  # smooth map and cold start; the cap
+            n += 2 + capped  # smooth map and cold start; the cap
     return n + 1
 
 
@@ -477,6 +491,7 @@ def reproduce(
     sensitivity: float | None = None,
     progress_bar: bool = False,
     cache: bool = True,
+    cycle: bool = False,
 ) -> dict[str, Any]:
     """Run the paper's evaluation and write the report folder.
 
@@ -508,6 +523,11 @@ def reproduce(
     cache : bool
         Keep every finished case in ``out/.cache`` and load the ones a previous run with
         the same settings finished (an interrupted run resumes); False recomputes all.
+    cycle : bool
+        Also plan every case on the cycle model (the switched circuit's exact cycle
+        averages, `cosim.optimal.cycle_plan`) at each of ``frequencies``: rows beside
+        the averaged plans in ``cases.csv``, and, with ``replay``, each replayed on the
+        cycle model and the switched circuit at its own frequency.
 
     Returns
     -------
@@ -521,10 +541,13 @@ def reproduce(
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    job = _Job(out, quick, replay, replay_t_end, frequencies, gate_logic, sensitivity)
+    job = _Job(out, quick, replay, replay_t_end, frequencies, gate_logic, sensitivity, cycle)
     job.store = CaseCache(out / CACHE_DIR, job.settings(), enabled=cache)
     job.bar = tqdm(
-        total=_steps(quick), unit="case", disable=None if progress_bar else True, leave=False
+        total=_steps(quick, len(frequencies) if cycle else 0),
+        unit="case",
+        disable=None if progress_bar else True,
+        leave=False,
     )
     job.say = _reporter(progress, job.bar)
     try:
@@ -565,6 +588,7 @@ class _Job:
     frequencies: Sequence[float]
     gate_logic: str | None
     sensitivity: float | None
+    cycle: bool = False
     store: Any = None
     bar: Any = None
     say: Callable[[str], None] = print
@@ -633,6 +657,7 @@ REPLAY_COLUMNS = [
     "system",
     "scheme",
     "map",
+    "plan_fidelity",
     "fidelity",
     "f_pwm",
     "t_end",
@@ -732,6 +757,8 @@ def _one_system(job: _Job, label: str, system: Any) -> None:
         r = _case_row(label, capped)
         r["scheme"] = f"hybrid, u <= {MACCEPA_U_MAX}"
         job.state["rows"].append(r)
+    if job.cycle:
+        sys_rows += _cycle_cases(job, label, system)
     png, traj = job.out / f"{label}.png", job.out / f"trajectories_{label}.csv"
     _figure(label, cases, png)
     _trajectories(traj, cases)
@@ -763,6 +790,46 @@ def _one_system(job: _Job, label: str, system: Any) -> None:
         png = job.out / f"replay_{label}.png"
         _replay_figure(label, cases, sys_rows, png)
         job.state["files"].append(png.name)
+
+
+def _cycle_cases(job: _Job, label: str, system: Any) -> list[dict[str, Any]]:
+    """The cases planned on the cycle model at each PWM frequency; their replay rows."""
+    replay_rows: list[dict[str, Any]] = []
+    capped = system.name == "maccepa_vd" and not job.quick
+    variants = [(s, None) for s in SCHEMES] + ([("hybrid", MACCEPA_U_MAX)] if capped else [])
+    for f in job.frequencies:
+        at_f = system.with_parameters({"pwm.frequency": float(f)})
+
+        def replays(case, f=f):
+            if not job.replay:
+                return []
+            rows = replay_case(
+                case,
+                frequencies=(float(f),),
+                t_end=job.t_end,
+                averaged=False,
+                cycle=True,
+                gate_logic=job.gate_logic,
+            )
+            for r in rows:
+                r["system"] = label
+            return rows
+
+        for scheme, u_max in variants:
+            c, rows = _case(
+                job,
+                f"{label} {scheme}{' u_max' if u_max else ''} cycle {float(f):g} Hz",
+                lambda s=scheme, um=u_max, sy=at_f: optimize(
+                    sy, scheme=s, u_max=um, fidelity="cycle", **job.opts
+                ),
+                replays,
+            )
+            r = _case_row(label, c)
+            if u_max is not None:
+                r["scheme"] = f"hybrid, u <= {MACCEPA_U_MAX}"
+            job.state["rows"].append(r)
+            replay_rows += rows
+    return replay_rows
 
 
 #: The columns of ``cases.csv`` that the summary's table of cases shows.
@@ -815,7 +882,9 @@ def _cases_section(rows: list[dict[str, Any]]) -> list[str]:
         "d = 20 held; MACCEPA d(t) = 2√(k(t)·m) saturated at d̄3, stiffness optimised. "
         "Energies: E = ∫τ_spring·q̇ dt, E_rege = ∫P_rege dt, η = E_rege/E; the bound is "
         "α·d̄2/(d̄2 + b). Overshoot [rad] beyond q*; time to target = entering the 2 % band "
-        "for good.",
+        "for good. Rows of fidelity 'cycle' are planned on the switched circuit's exact "
+        "cycle averages at their PWM frequency f_pwm (`cosim.optimal.cycle_plan`) instead "
+        "of the ideal-switch average.",
         "",
         _md_table(rows, SUMMARY_COLUMNS),
         "## Beside the paper's statements",

@@ -134,3 +134,25 @@ def test_optimize_offers_exactly_the_cases_the_optimiser_knows():
     from cosim.optimal.cases import SCHEMES as known
 
     assert offered == known
+
+
+def test_optimize_offers_exactly_the_fidelities_the_optimiser_plans_on():
+    from cosim.commands.optimize import FIDELITIES as offered
+    from cosim.optimal.cases import FIDELITIES as known
+
+    assert offered == known
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--f-pwm", "490.2", "--f-pwm", "20000"],  # a cycle plan is at one frequency
+        ["--sensitivity"],  # IPOPT needs the symbolic damper
+    ],
+)
+def test_optimize_cycle_refuses_before_computing(capsys, extra):
+    code = main(
+        ["optimize", "pendulum_ideal_via", "--scheme", "hybrid", "--fidelity", "cycle"] + extra
+    )
+    assert code == 2
+    assert "--fidelity" in capsys.readouterr().err

@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 from cosim.models import paper
+from cosim.models.paper import ARDUINO_PWM_HZ
 
 from cosim.engines.cycle import slow_rhs
 from cosim.errors import ParameterError
-from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.optimal import cases
 
 # (speed [rad/s], command [1]) inside smooth cells: away from the isolated command nodes

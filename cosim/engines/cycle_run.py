@@ -17,13 +17,14 @@ import numpy as np
 from cosim.engines.averaged import _AveragedRun
 from cosim.engines.cycle import CycleModel, error_estimate
 
-__all__ = ["CycleRun"]
+__all__ = ["CycleRun", "latched"]
 
 
 class CycleRun(_AveragedRun):
     """`_AveragedRun` with the cycle tables as its circuit average (no held patterns)."""
 
     def __init__(self, run, model: CycleModel) -> None:
+        run = latched(run)
         super().__init__(run, hold_diodes=False, exact=False)
         self.model = model  # type: ignore[assignment]
         self._memo: dict = {}
@@ -87,6 +88,33 @@ class CycleRun(_AveragedRun):
         fast = model.fast
         X[:, fast] = cols[:, L["X"]][:, fast]
         return T, X, cols[:, L["z"]], cols[:, L["p"]], cols[:, L["ripple"]][:, 0], Y[:, nslow:]
+
+
+def latched(run):
+    """``run`` with every input update moved to the next PWM period start.
+
+    The switched engine reads the inputs once a period, at its start, and holds them to
+    its end (`simulate_switched`): an update between period starts acts from the next
+    one. The cycle averages are the switched circuit's, so their run does the same (at
+    490.2 Hz a 50 Hz command update waits up to 2.04 ms of its 20 ms).
+    """
+    import dataclasses
+
+    from cosim.inputs import Schedule
+
+    sched, (t0, t1) = run.schedule, run.t_span
+    T = run.system.pwm.period
+    k = np.ceil((np.asarray(sched.times, dtype=float) - t0) / T - 1e-9)
+    times = t0 + np.maximum(k, 0.0) * T
+    # Several updates within one period: the last one is what the period start reads.
+    last = np.append(np.diff(times) > 0.0, True)
+    keep = last & (times < t1)
+    keep[0] = True
+    times = times[keep]
+    if len(times) == len(sched.times) and np.array_equal(times, sched.times):
+        return run
+    values = {name: np.asarray(v)[keep] for name, v in sched.values.items()}
+    return dataclasses.replace(run, schedule=Schedule(times, values))
 
 
 class _AffineRhs:

@@ -136,7 +136,13 @@ def test_a_bound_command_has_its_one_sided_slope(problem):
 
 def test_a_short_cycle_plan_is_what_the_cycle_engine_replays():
     system = paper.pendulum_ideal_via(f_pwm=ARDUINO_PWM_HZ)
-    task = cases.Task(**{**cases.paper_task(system).__dict__, "t_final": 0.3})
+    # Control instants on PWM period starts (a tenth of the carrier): the engines' latch
+    # of every update to the next period start (`cosim.engines.cycle_run.latched`) is
+    # then the identity, and the replay is the plan's own model.
+    rate = ARDUINO_PWM_HZ / 10
+    task = cases.Task(
+        **{**cases.paper_task(system).__dict__, "t_final": 10 / rate, "control_rate": rate}
+    )
     case = cases.optimize(
         system, scheme="hybrid", task=task, fidelity="cycle", max_iterations=3, continuation=False
     )

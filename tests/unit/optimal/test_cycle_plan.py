@@ -134,6 +134,7 @@ def test_a_bound_command_has_its_one_sided_slope(problem):
     np.testing.assert_allclose(at, below, rtol=0.05)
 
 
+@pytest.mark.slow  # a plan: the model's derivation, three iterations, two replays
 def test_a_short_cycle_plan_is_what_the_cycle_engine_replays():
     system = paper.pendulum_ideal_via(f_pwm=ARDUINO_PWM_HZ)
     # Control instants on PWM period starts (a tenth of the carrier): the engines' latch

@@ -24,6 +24,12 @@ def register(subparsers) -> None:
         help="the pendulum only, looser iLQR tolerance (1e-6, at most 80 iterations), no "
         "smooth-map comparison, five rig commands: a first look in minutes (and the tests')",
     )
+    cycle = arg(
+        "--cycle",
+        action="store_true",
+        help="also plan every case on the cycle model at each --f-pwm (default 490.2 and "
+        "20000 Hz), beside the averaged plans",
+    )
     fresh = arg("--fresh", action="store_true", help="ignore the cases a previous run finished")
     add_command(
         subparsers,
@@ -32,6 +38,7 @@ def register(subparsers) -> None:
         [
             arg("--out", default="report/evaluation", help="report folder"),
             quick,
+            cycle,
             fresh,
             "no-progress",
             "replay",
@@ -97,4 +104,5 @@ def _reproduce(args, folder) -> dict[str, Any]:
         sensitivity=sensitivity_tolerance(args),
         progress_bar=not args.no_progress,
         cache=not args.fresh,
+        cycle=args.cycle,
     )

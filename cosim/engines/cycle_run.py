@@ -18,7 +18,7 @@ import numpy as np
 from cosim.engines.averaged import _AveragedRun
 from cosim.engines.cycle import ERROR_LIMIT, CycleModel, cycle_model
 
-__all__ = ["CycleRun", "error_estimate", "simulate_cycle"]
+__all__ = ["CycleRun", "error_estimate", "latched", "simulate_cycle"]
 
 #: The within-period swings the frozen periods measured, as output signals.
 _RIPPLES = (("cycle.ripple", "N·m·s"), ("cycle.ripple_rege", "J"))
@@ -32,6 +32,7 @@ class CycleRun(_AveragedRun):
     method = "RK45"
 
     def __init__(self, run, model: CycleModel) -> None:
+        run = latched(run)
         super().__init__(run, hold_diodes=False, exact=False)
         self.model = model  # type: ignore[assignment]
         self._memo: dict = {}
@@ -97,6 +98,33 @@ class CycleRun(_AveragedRun):
         X[:, fast] = cols[:, L["X"]][:, fast]
         ripples = cols[:, L["ripple"].start : L["ripple_rege"].stop]
         return T, X, cols[:, L["z"]], cols[:, L["p"]], ripples, Y[:, nslow:]
+
+
+def latched(run):
+    """``run`` with every input update moved to the next PWM period start.
+
+    The switched engine reads the inputs once a period, at its start, and holds them to
+    its end (`simulate_switched`): an update between period starts acts from the next
+    one. The cycle averages are the switched circuit's, so their run does the same (at
+    490.2 Hz a 50 Hz command update waits up to 2.04 ms of its 20 ms).
+    """
+    import dataclasses
+
+    from cosim.inputs import Schedule
+
+    sched, (t0, t1) = run.schedule, run.t_span
+    T = run.system.pwm.period
+    k = np.ceil((np.asarray(sched.times, dtype=float) - t0) / T - 1e-9)
+    times = t0 + np.maximum(k, 0.0) * T
+    # Several updates within one period: the last one is what the period start reads.
+    last = np.append(np.diff(times) > 0.0, True)
+    keep = last & (times < t1)
+    keep[0] = True
+    times = times[keep]
+    if len(times) == len(sched.times) and np.array_equal(times, sched.times):
+        return run
+    values = {name: np.asarray(v)[keep] for name, v in sched.values.items()}
+    return dataclasses.replace(run, schedule=Schedule(times, values))
 
 
 class _SlowRhs:

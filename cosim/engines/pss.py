@@ -462,8 +462,11 @@ def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int,
     w = x[shoot.cs.shaft_index]
     x[model.fast] = model.average(x, dict(shoot.commands), 1 if w >= 0 else -1)[0][model.fast]
     fx, res = shoot.phi(x)
-    # A steady state reads period means: no lag, no phase within the period.
+    # A steady state reads period means: no lag, no phase within the period, and the
+    # speed ripple only through its correlation with the switching, second order in it
+    # (at 100 Hz on the test rig: ripple part 1.5 %, period means off by 0.05 %).
     parts = {k: v for k, v in res.stats["error_parts"].items() if k in ("table", "ripple")}
+    parts["ripple"] = 8.0 * parts.get("ripple", 0.0) ** 2
     res.stats["error_parts"] = parts
     res.stats["error_estimate"] = est = float(sum(parts.values()))
     res.stats["trusted"] = est <= ERROR_LIMIT

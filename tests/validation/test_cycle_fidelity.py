@@ -178,3 +178,17 @@ def test_speed_slice_equals_the_table():
         sl = SpeedSlice(tab, u_eff)
         for w in (0.3, 7.0, 19.5):
             np.testing.assert_allclose(sl.at(w), tab(np.array([w, u_eff])), rtol=1e-12, atol=1e-14)
+
+
+def test_low_pwm_steady_state_within_its_estimate():
+    """At 100 Hz (3 % speed ripple) the steady state's period means still meet the
+    switched ones to 1 %, and each point's estimate covers its error."""
+    ex = rig_experiment(f_pwm=100.0, us=(0.2, 0.8), fidelities=("switched", "cycle"))
+    runs = {r.fidelity: r.points for r in ex.runs}
+    for sw, cy in zip(runs["switched"], runs["cycle"], strict=True):
+        worst = max(
+            abs(getattr(cy, k) / getattr(sw, k) - 1.0)
+            for k in ("damping", "p_rege_norm", "p_load_over_speed2", "i2")
+        )
+        assert worst <= 0.01
+        assert worst <= cy.shooting["error_estimate"]

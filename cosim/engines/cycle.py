@@ -190,6 +190,41 @@ class CycleModel:
         tab.scales = self._scales(values)
         return tab
 
+    def command_staircase(self, sign: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(breaks, values)``: `effective_command` as the step function it is [1].
+
+        The command ``u`` reads ``values[j]`` from ``breaks[j]`` on: between two
+        breakpoints the modulator's rounded gate edges do not change, nor does the
+        command they realise. None where the duties are not rounded (the effective
+        command is ``u`` itself). Breakpoints are located to 1e-15 by bisection.
+        """
+        if self.system.pwm.resolution_bits is None:
+            return None
+        key = ("staircase", sign)
+        if key not in self._u_eff:
+
+            def edges(v: float) -> np.ndarray:
+                return _edges(self.system, v, sign, rounded=True)
+
+            grid = np.linspace(0.0, 1.0, 4097)
+            breaks = [0.0]
+            for a, b in zip(grid[:-1], grid[1:], strict=True):
+                lo, e_lo = float(a), edges(float(a))
+                while not np.array_equal(e_lo, edges(float(b))):
+                    x0, x1 = lo, float(b)
+                    while x1 - x0 > 1e-15:
+                        mid = 0.5 * (x0 + x1)
+                        x0, x1 = (mid, x1) if np.array_equal(edges(mid), e_lo) else (x0, mid)
+                    breaks.append(x1)
+                    lo, e_lo = x1, edges(x1)
+            ends = breaks[1:] + [1.0]
+            values = [
+                self.effective_command(0.5 * (lo + hi) if hi > lo else lo, sign)[0]
+                for lo, hi in zip(breaks, ends, strict=True)
+            ]
+            self._u_eff[key] = (np.array(breaks), np.array(values))
+        return self._u_eff[key]
+
     def special_commands(self, sign: int) -> list[float]:
         """The commands read as isolated nodes: 0, 1 and the duty map's kinks [1]."""
         key = ("special", sign)

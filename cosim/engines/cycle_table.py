@@ -28,7 +28,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Axis", "CycleTable", "SpeedSlice", "hermite_weights"]
+__all__ = [
+    "Axis",
+    "CycleTable",
+    "PatchTable",
+    "SpeedSlice",
+    "hermite_weights",
+    "locate",
+    "patch_table",
+]
 
 
 @dataclass
@@ -87,21 +95,34 @@ def _slope(x: np.ndarray, i: int, lo: int, hi: int) -> tuple[list[int], list[flo
     return [i, i + s, i + 2 * s], [s * v for v in w]
 
 
-def hermite_weights(axis: Axis, x: float) -> tuple[np.ndarray, np.ndarray]:
-    """Node indices and weights of the interpolant at ``x`` (clamped to the axis)."""
+def locate(axis: Axis, x: float) -> tuple[float, int, int | None]:
+    """Where the interpolant reads ``x``: ``(x clamped to the axis, cell, node)``.
+
+    ``node`` is the one node read alone (an isolated node within 1e-12 of ``x``, or the
+    cell's other end when one end is isolated), else None (the cell's cubic).
+    """
     nodes = axis.nodes
     n = len(nodes)
     if n == 1:
-        return np.zeros(1, dtype=int), np.ones(1)
+        return float(nodes[0]), 0, 0
     x = min(max(x, nodes[0]), nodes[-1])
     i = int(min(max(np.searchsorted(nodes, x, side="right") - 1, 0), n - 2))
     for j in (i, i + 1):
         if axis.is_isolated(j) and abs(x - nodes[j]) <= 1e-12 * max(1.0, abs(x)):
-            return np.array([j]), np.ones(1)
+            return x, i, j
     if axis.is_isolated(i):
-        return np.array([i + 1]), np.ones(1)
+        return x, i, i + 1
     if axis.is_isolated(i + 1):
-        return np.array([i]), np.ones(1)
+        return x, i, i
+    return x, i, None
+
+
+def hermite_weights(axis: Axis, x: float) -> tuple[np.ndarray, np.ndarray]:
+    """Node indices and weights of the interpolant at ``x`` (clamped to the axis)."""
+    nodes = axis.nodes
+    x, i, alone = locate(axis, x)
+    if alone is not None:
+        return np.array([alone]), np.ones(1)
     lo, hi = axis.piece(i)
     h = nodes[i + 1] - nodes[i]
     s = (x - nodes[i]) / h
@@ -245,3 +266,121 @@ class SpeedSlice:
         s = ((xs - x[i]) / (x[i + 1] - x[i]))[..., None]
         c = self.coef[:, i]
         return ((c[3] * s + c[2]) * s + c[1]) * s + c[0]
+
+
+#: Interior points of a command cell where its patch is sampled: its ends may be
+#: isolated nodes, which the interpolant reads as pieces of their own.
+_T_SAMPLES = np.array([0.125, 0.375, 0.625, 0.875])
+
+
+@dataclass
+class PatchTable:
+    """A table without capacitor axes as bicubic patches over (speed, command).
+
+    The same interpolant as `SpeedSlice` at `effective command <CycleModel>`, written
+    as numbers only, for code that must evaluate it without this module (the cycle
+    FMU). Reading it: the command interval ``j`` with ``u_breaks[j] <= u`` (clamped to
+    the first and last) gives the patch ``piece[j]`` and its local coordinate
+    ``t = t0[j] + dt[j] (u - u_breaks[j])``; the speed cell ``i`` with
+    ``speed[i] <= w`` (clamped) gives ``s = (w - speed[i]) / (speed[i+1] - speed[i])``,
+    clamped to [0, 1]; the value is ``sum coef[piece, i, a, b] s^a t^b``.
+
+    Attributes
+    ----------
+    speed : numpy.ndarray
+        ``(n,)`` speed nodes [rad/s].
+    u_breaks, t0, dt : numpy.ndarray
+        ``(k,)`` command breakpoints [1], local coordinates there [1] and their slopes.
+    piece : numpy.ndarray
+        ``(k,)`` patch of each command interval.
+    coef : numpy.ndarray
+        ``(patches, n - 1, 4, 4, m)`` coefficients of ``s^a t^b``.
+    """
+
+    speed: np.ndarray
+    u_breaks: np.ndarray
+    t0: np.ndarray
+    dt: np.ndarray
+    piece: np.ndarray
+    coef: np.ndarray
+
+    def __call__(self, speed: float, u: float) -> np.ndarray:
+        """The ``m`` columns at one speed [rad/s] and command [1]."""
+        j = int(
+            np.clip(np.searchsorted(self.u_breaks, u, side="right") - 1, 0, len(self.piece) - 1)
+        )
+        t = self.t0[j] + self.dt[j] * (u - self.u_breaks[j])
+        x = self.speed
+        i = int(np.clip(np.searchsorted(x, speed, side="right") - 1, 0, len(x) - 2))
+        s = min(max((speed - x[i]) / (x[i + 1] - x[i]), 0.0), 1.0)
+        c = self.coef[self.piece[j], i]
+        return np.einsum("a,b,abm->m", s ** np.arange(4), t ** np.arange(4), c)
+
+
+def patch_table(
+    table: CycleTable, rows: np.ndarray, staircase: tuple[np.ndarray, np.ndarray] | None
+) -> PatchTable:
+    """``rows @ columns`` of ``table`` as a `PatchTable` over the command ``u``.
+
+    Parameters
+    ----------
+    table : CycleTable
+        A table over (speed, command) only.
+    rows : numpy.ndarray
+        ``(m, n_columns)`` the combinations of the table's columns to write.
+    staircase : tuple or None
+        ``(breaks, values)``: the effective command is ``values[j]`` from ``breaks[j]``
+        on (a rounded duty); None: the command itself (continuous duties).
+    """
+    if len(table.axes) != 2:
+        raise ValueError("patch_table: a table over (speed, command) only")
+    axis = table.axes[-1]
+    nodes = axis.nodes
+    patches: dict[tuple, int] = {}
+    coef: list[np.ndarray] = []
+    vander_inv = np.linalg.inv(_T_SAMPLES[:, None] ** np.arange(4))
+
+    def patch(cell: int, alone: int | None) -> int:
+        key = ("node", alone) if alone is not None else ("cell", cell)
+        if key not in patches:
+            if alone is not None:
+                c = np.zeros((4,) + SpeedSlice(table, float(nodes[alone])).coef.shape)
+                c[0] = SpeedSlice(table, float(nodes[alone])).coef
+            else:
+                a, b = float(nodes[cell]), float(nodes[cell + 1])
+                samples = [SpeedSlice(table, a + t * (b - a)).coef for t in _T_SAMPLES]
+                c = np.tensordot(vander_inv, np.stack(samples), axes=(1, 0))
+            patches[key] = len(coef)
+            coef.append(np.einsum("bacm,km->cabk", c, rows))
+        return patches[key]
+
+    breaks, t0, dt, piece = [], [], [], []
+    if staircase is None:
+        special = sorted(axis.isolated)
+        cuts = set(nodes.tolist())
+        for uk in special:
+            tol = 1e-12 * max(1.0, abs(uk))
+            cuts.update(v for v in (uk - tol, uk + tol) if nodes[0] <= v <= nodes[-1])
+        cuts = np.array(sorted(cuts))
+        for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+            _x, i, alone = locate(axis, 0.5 * (lo + hi))
+            h = float(nodes[i + 1] - nodes[i])
+            breaks.append(lo)
+            t0.append(0.0 if alone is not None else (lo - nodes[i]) / h)
+            dt.append(0.0 if alone is not None else 1.0 / h)
+            piece.append(patch(i, alone))
+    else:
+        for lo, value in zip(*staircase, strict=True):
+            x, i, alone = locate(axis, float(value))
+            breaks.append(float(lo))
+            t0.append(0.0 if alone is not None else (x - nodes[i]) / (nodes[i + 1] - nodes[i]))
+            dt.append(0.0)
+            piece.append(patch(i, alone))
+    return PatchTable(
+        speed=table.axes[0].nodes.copy(),
+        u_breaks=np.array(breaks),
+        t0=np.array(t0),
+        dt=np.array(dt),
+        piece=np.array(piece, dtype=int),
+        coef=np.stack(coef),
+    )

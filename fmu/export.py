@@ -29,6 +29,18 @@ Fidelities
     Co-Simulation propagates exactly between events when the mechanics are affine
     (``model_exact``; see ``runtime/exact.h``), else integrates with an L-stable
     Rosenbrock-W method (the blocking leakage makes some configurations stiff).
+``cycle``
+    The exact cycle averages of the switched circuit at the frozen slow state
+    (`cosim.engines.cycle`): the export builds (or loads) the system's cycle tables over
+    ``|speed| <= speed_max`` and writes them as bicubic patches over (speed, command)
+    (`cosim.engines.cycle_table.patch_table`, with the modulator's rounding as a
+    staircase of the command); the C reads them (``runtime/cycle_table.h``,
+    ``runtime/netlist_cycle.h``) inside the averaged slow model (states: the slow ones
+    and the ledger energies; the same stick/slip). No PWM time events. The circuit's
+    parameters, the PWM frequency and u_r are fixed at their export values (the tables
+    are theirs); outputs ``cycle.table_error``, ``cycle.speed_ripple`` and
+    ``cycle.out_of_table`` (1 where the speed lies beyond the tables: clamped, not to be
+    trusted). Systems without capacitor states, kind ``system`` only.
 ``averaged``
     The L -> 0 duty-cycle average of `cosim.engines.averaged`: per gate pattern of a PWM period
     the inductor currents are settled and the diodes made consistent, and the results
@@ -66,6 +78,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import sympy as sp
 
 from cosim.engines.events import A_HYST, DIODE_CURRENT_UNIT, MAX_DIODE_FLIPS
@@ -91,7 +104,7 @@ from .generate import (
 
 __all__ = ["export", "ExportedModel", "generate_system_model", "FIDELITIES", "KINDS"]
 
-FIDELITIES = ("switched", "averaged")
+FIDELITIES = ("switched", "averaged", "cycle")
 KINDS = ("system", "damper")
 _INTERFACES = ("me", "cs", "both")
 _FMI = {"2": "2.0", "2.0": "2.0", "3": "3.0", "3.0": "3.0"}
@@ -172,6 +185,7 @@ def export(
     interface: str = "both",
     params: dict[str, float] | None = None,
     kind: str = "system",
+    speed_max: float | None = None,
 ) -> Path:
     """Export a cosim system as a native FMU.
 
@@ -181,8 +195,9 @@ def export(
         The system, or the name of one of `cosim.models.SYSTEMS`.
     path : path-like
         The ``.fmu`` file to write (an existing folder: ``<folder>/<model>.fmu``).
-    fidelity : {"switched", "averaged"}
-        PWM-resolved circuit or the duty-cycle averaged (L -> 0) model.
+    fidelity : {"switched", "averaged", "cycle"}
+        PWM-resolved circuit, the duty-cycle averaged (L -> 0) model or the exact cycle
+        averages of the switched circuit.
     fmi : {"2", "3"}
         FMI version (``"2.0"`` and ``"3.0"`` are accepted too).
     interface : {"me", "cs", "both"}
@@ -191,6 +206,10 @@ def export(
         Parameter overrides by full name [SI] (become the start values).
     kind : {"system", "damper"}
         The whole system, or the damper module alone with the shaft as its port.
+    speed_max : float, optional
+        ``cycle``: the shaft speed [rad/s] the tables must cover in both directions
+        (default: the largest reached by in-process cycle runs at u = 0 and u = 1 over
+        the FMU's default experiment).
 
     Returns
     -------
@@ -218,7 +237,9 @@ def export(
         system = system_or_name
     if params:
         system = system.with_parameters(params)
-    model = generate_system_model(system, fidelity=fidelity, kind=kind, interface=interface)
+    model = generate_system_model(
+        system, fidelity=fidelity, kind=kind, interface=interface, speed_max=speed_max
+    )
     return build_generated_fmu(
         model, path, fmi_version=version, interface=interface, headers=model.headers
     )
@@ -287,6 +308,16 @@ class _Design:
             names += [p.name for p in mech.parameters]
         names += ["pwm.frequency", "control.u_r"]
         self.params = [all_params[n] for n in dict.fromkeys(names)]
+        if self.fidelity == "cycle":
+            # The cycle tables are the circuit's, the carrier's and the control's at
+            # these values: the FMU accepts no other (its range is the one value).
+            mech_names = {p.name for p in mech.parameters} if kind == "system" else set()
+            self.params = [
+                p
+                if p.name in mech_names
+                else replace(p, lower=p.value, upper=p.value, lower_open=False, upper_open=False)
+                for p in self.params
+            ]
         self.psym = {sp.Symbol(p.name, real=True): f"p[{i}]" for i, p in enumerate(self.params)}
         self.p_index = {p.name: i for i, p in enumerate(self.params)}
         # Tunable during the run where the physics allows a step change: the load or
@@ -294,9 +325,11 @@ class _Design:
         # motor constants and inertias stay fixed (a step in them would create or
         # destroy stored energy).
         storage = system.damper.storage
-        self.tunable = {"pwm.frequency", "control.u_r"}
+        self.tunable = set() if self.fidelity == "cycle" else {"pwm.frequency", "control.u_r"}
         for e in circuit.elements:
             for p in e.parameters():
+                if self.fidelity == "cycle":
+                    continue
                 if (e.name == storage and p.unit == "Ω") or p.name.endswith(".voltage"):
                     self.tunable.add(p.name)
 
@@ -475,7 +508,7 @@ class _Design:
         for j, b in enumerate(self.cstates):
             if b.role == "storage":
                 continue
-            if self.fidelity == "averaged" and b.kind == "inductor":
+            if self.fidelity != "switched" and b.kind == "inductor":
                 continue
             stored += sp.sympify(b.value) * self.X_syms[j] ** 2 / 2
         out["stored"] = [stored]
@@ -529,12 +562,14 @@ _RUNTIME_DIR = Path(__file__).resolve().parent / "runtime"
 
 def _netlist_headers(fidelity: str) -> tuple[str, ...]:
     """The fixed C of a netlist model (fmu/runtime), shipped with the generated file."""
+    cycle = ("netlist_averaged.h", "cycle_table.h") if fidelity == "cycle" else ()
     return (
         "linalg.h",
         "circuit_core.h",
         "netlist_jacobian.h",
         "netlist_model.h",
         "diode_rule.h",
+        *cycle,
         f"netlist_{fidelity}.h",
     )
 
@@ -610,7 +645,12 @@ def _declare_dependencies(
 
 
 def generate_system_model(
-    system, *, fidelity: str = "switched", kind: str = "system", interface: str = "both"
+    system,
+    *,
+    fidelity: str = "switched",
+    kind: str = "system",
+    interface: str = "both",
+    speed_max: float | None = None,
 ) -> ExportedModel:
     """Generate the model C file and variable table of one system (see module docstring).
 
@@ -618,12 +658,14 @@ def generate_system_model(
     ----------
     system : System
         The system.
-    fidelity : {"switched", "averaged"}
+    fidelity : {"switched", "averaged", "cycle"}
         Model fidelity.
     kind : {"system", "damper"}
         Whole system or damper module.
     interface : {"me", "cs", "both"}
         Declared interfaces.
+    speed_max : float, optional
+        ``cycle``: the speed the tables cover [rad/s] (see `export`).
 
     Returns
     -------
@@ -637,6 +679,7 @@ def generate_system_model(
     (`_c_*`: head, netlist tables, circuit, mechanics, Jacobians and outputs, range checks,
     metadata and token). They share the namespace ``g``: each reads what earlier ones set.
     """
+    cycle = _cycle_tables(system, kind, speed_max) if fidelity == "cycle" else None
     d = _Design(system, fidelity, kind)
     circuit = d.circuit
     g = SimpleNamespace(
@@ -657,6 +700,7 @@ def generate_system_model(
         switched=fidelity == "switched",
         symbols=d.symbols,
         system=system,
+        cycle=cycle,
     )
     _declare_parameters_and_inputs(g)
     _declare_states(g)
@@ -876,6 +920,8 @@ def _declare_c_outputs(g: SimpleNamespace) -> None:
         (P_loss, P_in),
         [torque_out, current_out][: len(period_states)],
     )
+    if g.cycle is not None:
+        outputs += _declare_cycle_outputs(g, variables, len(outputs))
     g.c_out_primal, g.c_out_seed, g.c_outputs = c_out_primal, c_out_seed, c_outputs
     g.current_out, g.outputs, g.period_means, g.table = current_out, outputs, period_means, table
     g.torque_out = torque_out
@@ -1040,6 +1086,7 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
     if not switched:
         parts.append(_array("int", "fmu_state_x", [str(j) for j in fmu_x]))
     store_all = [k for k, b in enumerate(branches) if b.element == system.damper.storage]
+    g.store_all = store_all
     parts.append(_array("int", "store_all_branches", [str(k) for k in store_all]))
     parts.append(f"#define N_STORE_ALL {len(store_all)}")
 
@@ -1246,7 +1293,180 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
     )
     parts.append('#include "netlist_model.h"\n')
     parts.append('#include "diode_rule.h"\n')
+    if g.cycle is not None:
+        parts.append(_c_cycle_tables(g))
     parts.append(f'#include "netlist_{fidelity}.h"\n')
+
+
+# ---- the cycle fidelity's tables -------------------------------------------------------------
+
+#: Outputs of a cycle FMU after the common ones (name, unit, description).
+_CYCLE_OUTPUTS = [
+    ("cycle.table_error", "", "estimated interpolation error of the cycle tables (relative)"),
+    (
+        "cycle.speed_ripple",
+        "rad/s",
+        "peak-to-peak speed ripple over a PWM period that the frozen circuit leaves out"
+        " (torque ripple over the shaft inertia)",
+    ),
+    (
+        "cycle.out_of_table",
+        "",
+        "1 where the shaft speed lies beyond the exported tables (read at their edge:"
+        " the result is not to be trusted), else 0",
+    ),
+]
+
+
+def _cycle_tables(system, kind: str, speed_max: float | None) -> SimpleNamespace:
+    """The system's cycle tables of both shaft directions covering ``speed_max``."""
+    from cosim.engines.cycle import cycle_model
+
+    if kind != "system":
+        raise ParameterError(
+            f"kind = {kind!r} with fidelity = 'cycle' is not supported yet; accepted: 'system'"
+        )
+    model = cycle_model(system)
+    if model.caps:
+        raise ParameterError(
+            f"{system.name}: fidelity = 'cycle' FMUs of systems with capacitor states are not"
+            " supported yet (their tables have a voltage axis); accepted: no capacitors"
+        )
+    if speed_max is None:
+        speed_max = _cycle_reach(system)
+    if not (math.isfinite(speed_max) and speed_max > 0.0):
+        raise ParameterError(f"speed_max = {speed_max!r} is out of range; accepted: (0, inf) rad/s")
+    tables = {sign: model.table(sign, sign * float(speed_max)) for sign in (-1, 1)}
+    return SimpleNamespace(
+        model=model,
+        tables=tables,
+        staircase={sign: model.command_staircase(sign) for sign in (-1, 1)},
+        speed_max=float(speed_max),
+    )
+
+
+def _cycle_reach(system) -> float:
+    """The largest shaft speed of in-process cycle runs at u = 0 and u = 1 [rad/s]."""
+    from cosim.compiled import compile_system
+    from cosim.simulation import simulate
+
+    cs = compile_system(system)
+    shaft = cs.state_names[cs.shaft_index]
+    top = 0.0
+    for u in (0.0, 1.0):
+        res = simulate(system, u=u, t_span=(0.0, 0.5), fidelity="cycle")
+        top = max(top, float(np.max(np.abs(res[shaft]))))
+    return top
+
+
+def _cycle_rows(g: SimpleNamespace) -> np.ndarray:
+    """The table columns netlist_cycle.h reads, as rows over the model's columns."""
+    d, model = g.d, g.cycle.model
+    L, m = model.layout, model.layout["ripple"].stop
+    cc = model.cs.circuit
+    if [b.name for b in cc.circuit.branches] != [b.name for b in g.branches]:
+        raise ParameterError(f"{g.system.name}: the FMU's branches are not the model's")
+    names = list(model.cs.state_names)
+    store_all = g.store_all
+    roles = [d.storage_branches, d.loss_branches, d.source_branches, d.motor_emf]
+    flat = [k for r in roles for k in r]
+    if len(flat) != len(set(flat)):
+        raise ParameterError(f"{g.system.name}: a branch in two ledger roles")
+    rows = []
+
+    def row(cols, weights=None):
+        r = np.zeros(m)
+        for c, w in zip(cols, weights or [1.0] * len(cols), strict=True):
+            r[c] += w
+        rows.append(r)
+
+    for j in range(d.nxc):
+        row([L["X"].start + names.index(d.cstate_names[j])])
+    p0 = L["p"].start
+    for ks in (d.storage_branches, d.loss_branches, d.source_branches):
+        row([p0 + k for k in ks])
+    for k in d.motor_emf:
+        row([p0 + k])
+    z0 = L["z"].start
+    node = {n: i for i, n in enumerate(cc.node_names)}
+    cols, weights = [], []
+    for k in store_all:
+        b = g.branches[k]
+        for n, w in ((b.pos, 1.0), (b.neg, -1.0)):
+            if n in node:
+                cols.append(z0 + node[n])
+                weights.append(w)
+    row(cols, weights)
+    row([L["ripple"].start])
+    return np.array(rows)
+
+
+def _c_cycle_tables(g: SimpleNamespace) -> str:
+    """C: the patch tables of both directions, the table error and the shaft inertia."""
+    from cosim.engines.cycle_table import patch_table
+    from cosim.mechanism import shaft_equation
+
+    d, cyc = g.d, g.cycle
+    rows = _cycle_rows(g)
+    out = [
+        '#include "cycle_table.h"',
+        f"#define NCYCLE_Y {len(_CYCLE_OUTPUTS)}",
+        f"#define CYCLE_SPEED_ARG {g.shaft_full}",
+        "#define CYCLE_U_ARG (A_U + NIN - 1)",
+    ]
+    entries, tops = [], []
+    for sign in (-1, 1):
+        pt = patch_table(cyc.tables[sign], rows, cyc.staircase[sign])
+        tag = "m" if sign < 0 else "p"
+        out.append(_array("double", f"cycle_speed_{tag}", [_c_double(v) for v in pt.speed]))
+        out.append(_array("double", f"cycle_ubreak_{tag}", [_c_double(v) for v in pt.u_breaks]))
+        out.append(_array("double", f"cycle_t0_{tag}", [_c_double(v) for v in pt.t0]))
+        out.append(_array("double", f"cycle_dt_{tag}", [_c_double(v) for v in pt.dt]))
+        out.append(_array("int", f"cycle_piece_{tag}", [str(int(v)) for v in pt.piece]))
+        out.append(_array("double", f"cycle_coef_{tag}", [_c_double(v) for v in pt.coef.ravel()]))
+        entries.append(
+            f"{{{len(pt.speed)}, cycle_speed_{tag}, {len(pt.piece)}, cycle_ubreak_{tag},"
+            f" cycle_t0_{tag}, cycle_dt_{tag}, cycle_piece_{tag}, {rows.shape[0]},"
+            f" cycle_coef_{tag}}}"
+        )
+        tops.append(_c_double(float(np.max(np.abs(pt.speed)))))
+    out.append(f"static const CyclePatches cycle_tables[2] = {{{', '.join(entries)}}};")
+    out.append(f"static const double cycle_speed_top[2] = {{{', '.join(tops)}}};")
+    error = max(tab.error for tab in cyc.tables.values())
+    out.append(f"static const double cycle_table_error = {_c_double(float(error))};")
+    _accel, inertia = shaft_equation(g.system.mechanism, d.motors, d.I_syms, d.omega, d.dirn)
+    out.append(
+        _function(
+            "static double cycle_inertia_(const double *p, const double *u, const double *X,"
+            " double *J)",
+            ["J[0]"],
+            [inertia],
+            g.symbols,
+            "(void)p; (void)u; (void)X;",
+        ).replace("static double", "static void", 1)
+    )
+    out.append(
+        "static double cycle_inertia(const double *p, const double *u, const double *X)\n"
+        "{\n    double J;\n    cycle_inertia_(p, u, X, &J);\n    return J;\n}\n"
+    )
+    return "\n".join(out) + "\n"
+
+
+def _declare_cycle_outputs(g: SimpleNamespace, variables, first: int) -> list[tuple]:
+    """The cycle FMU's outputs after the common ones, with their dependencies."""
+    table = variables.variables
+    state_vr = {v.index: v.value_reference for v in table if v.role == "state"}
+    input_vr = {v.index: v.value_reference for v in table if v.role == "input"}
+    shaft = state_vr[[j for *_r, j in g.fmu_states].index(g.d.nxc + g.d.mstates.index(g.d.omega))]
+    command = input_vr[len(g.d.inputs) - 1]
+    deps = [(), (shaft, command), (shaft,)]
+    outs = []
+    for k, (name, unit, desc) in enumerate(_CYCLE_OUTPUTS):
+        info = variables.output(first + k, name, unit, desc)
+        pos = table.index(info)
+        table[pos] = replace(info, dependencies=tuple(sorted(deps[k])))
+        outs.append((name, unit, desc))
+    return outs
 
 
 def _c_range_checks(g: SimpleNamespace) -> None:

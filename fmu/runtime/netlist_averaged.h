@@ -10,6 +10,10 @@
 #define COSIM_NETLIST_AVERAGED_H
 /* ---- averaged fidelity (cosim.engines.averaged: L -> 0, pattern-weighted) ------------------- */
 
+/* The cycle fidelity (netlist_cycle.h) defines COSIM_CYCLE_AVERAGE and its own average()
+ * (the cycle tables instead of the L -> 0 patterns); the slow model below (derivatives,
+ * outputs, stick/slip guards, Jacobian) is the same for both. */
+#ifndef COSIM_CYCLE_AVERAGE
 /* Solve A y = b in place (n small: the number of motors); 0, or 5 if singular. */
 static int solve_small(int n, double *A, double *b)
 {
@@ -315,6 +319,8 @@ static void pwm_interval_tangent(double duty, double dduty, double period, doubl
     *don = on >= off ? *doff : (PWM_CENTRED ? -0.5 * dduty * period : 0.0);
 }
 
+#endif /* COSIM_CYCLE_AVERAGE */
+
 #define NSEED (NX + NIN)
 
 /* The full state X (zero where the FMU keeps no state) of the FMU's states x. */
@@ -328,6 +334,16 @@ static void full_state(const double *x, double *X)
     }
 }
 
+#ifdef COSIM_CYCLE_AVERAGE
+static int average(const double *p, const double *u, const int *mode, double t,
+                   const double *x, double *Xa, double *va, double *ia, double *pa, int ns,
+                   const double *S, double *dXa, double *dva, double *dia, double *dpa);
+/* The cycle outputs (y[NY - NCYCLE_Y ...]) and their tangent along the argument seed s. */
+static void cycle_outputs(const double *p, const double *u, const int *mode, const double *x,
+                          double *yc);
+static void cycle_outputs_tangent(const double *p, const double *u, const int *mode,
+                                  const double *x, const double *s, double *tyc);
+#else
 /* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
  * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
  * (ns x NXF), dva, dia, dpa (ns x CC_NB). */
@@ -448,6 +464,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
     }
     return 0;
 }
+#endif /* COSIM_CYCLE_AVERAGE */
 
 /* Motor currents, EMF powers and ledger powers of cycle averages (Xa, pa). */
 static void average_powers(const double *Xa, const double *pa, LinkPowers *w)
@@ -503,6 +520,9 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     }
     if (y != NULL) {
         fill_outputs(p, u, X, w.I, w.Pemf, dirn, x, va, w.rege, w.res + lt[1], w.src + lt[0], y);
+#ifdef COSIM_CYCLE_AVERAGE
+        cycle_outputs(p, u, mode, x, y + NY - NCYCLE_Y);
+#endif
     }
     return 0;
 }
@@ -670,6 +690,11 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         }
         link_tangent(&J, mode, s, sx, dpa + c * CC_NB, dva + c * CC_NB, dX + NXC, tf + E0,
                      want_y ? ty : NULL);
+#ifdef COSIM_CYCLE_AVERAGE
+        if (want_y) {
+            cycle_outputs_tangent(p, u, mode, x, S + c * NA, ty + NY - NCYCLE_Y);
+        }
+#endif
         for (k = 0; k < E0; k++) {
             tf[k] = dX[fmu_state_x[k]];
         }

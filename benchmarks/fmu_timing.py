@@ -5,8 +5,9 @@ case) is exported with `cosim.fmu.export` (FMI 2.0 ME+CS, FMI 3.0 ME+CS) and sim
 for 1 s by ``fmpy.simulate_fmu``: as Co-Simulation (the FMU's own integrator between
 communication points) and as Model Exchange (fmpy's CVODE, which stops at every PWM edge).
 The baseline is the in-process switched engine on the same scenario, measured in the same
-run after a warm-up that compiles the system. The averaged FMU (FMI 2.0 CS and ME) is timed
-against the in-process averaged engine the same way.
+run after a warm-up that compiles the system. The averaged and cycle FMUs (FMI 2.0 CS and
+ME) are timed against the in-process averaged and cycle engines the same way (the cycle
+FMU's tables are the in-process run's: the same system, built once, before timing).
 
 Export (sympy code generation and gcc) is timed on its own and not counted in the
 simulation time; FMUs are unpacked before timing, so a wall time is fmpy's loading,
@@ -50,6 +51,7 @@ EXPORTS = {
     "switched FMI 2.0": ("switched", "2"),
     "switched FMI 3.0": ("switched", "3"),
     "averaged FMI 2.0": ("averaged", "2"),
+    "cycle FMI 2.0": ("cycle", "2"),
 }
 # Timed runs: (FMU label, fmpy interface); each against the in-process engine of its fidelity.
 RUNS = [
@@ -58,6 +60,8 @@ RUNS = [
     ("switched FMI 2.0", "ModelExchange"),
     ("averaged FMI 2.0", "CoSimulation"),
     ("averaged FMI 2.0", "ModelExchange"),
+    ("cycle FMI 2.0", "CoSimulation"),
+    ("cycle FMI 2.0", "ModelExchange"),
 ]
 AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
 # The switched CS runs and their in-process reference take about a second: best of three
@@ -65,6 +69,7 @@ AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
 # decide the ratio); switched ME (fmpy's CVODE, a minute or more) runs once.
 SWITCHED_CS_REPEATS = 3
 TARGET_SWITCHED_CS = 0.5  # [s], switched CS over 1 s of the rig in fmpy
+TARGET_CYCLE_ME = 0.1  # [s], cycle ME over 1 s of the rig in fmpy (issue 19)
 
 
 @dataclass
@@ -223,6 +228,7 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
         references = {
             "switched": switched,
             "averaged": in_process(system, "averaged", t_end, repeats=AVERAGED_REPEATS),
+            "cycle": in_process(system, "cycle", t_end, repeats=AVERAGED_REPEATS),
         }
         runs = []
         for label, interface in RUNS:
@@ -231,7 +237,7 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
             if is_switched_cs(label, interface):
                 wall, r = cs_runs[label]
             else:
-                repeats = AVERAGED_REPEATS if b.fidelity == "averaged" else 1
+                repeats = AVERAGED_REPEATS if b.fidelity != "switched" else 1
                 wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats)
             runs.append(
                 Timed(
@@ -305,6 +311,14 @@ def report(figures: dict) -> None:
             print(
                 f"  {r.label} CS: {r.wall:.2f} s ({r.ratio:.2f}x in-process), P_rege "
                 f"rel.diff {r.p_rege_error:.1e}: target {'met' if met else 'NOT met'}"
+            )
+    for r in figures["runs"]:
+        if r.label.startswith("cycle") and r.interface == "ModelExchange" and t_end == 1.0:
+            met = r.wall <= TARGET_CYCLE_ME
+            print(
+                f"  {r.label} ME: {r.wall:.3f} s ({r.ratio:.2f}x the in-process cycle run), "
+                f"P_rege rel.diff {r.p_rege_error:.1e}: target wall <= {TARGET_CYCLE_ME:g} s "
+                f"{'met' if met else 'NOT met'}"
             )
     print(f"FMU benchmark wall time (exports included): {figures['wall']:.0f} s")
 

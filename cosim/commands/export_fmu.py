@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from cosim.commands.common import add_command, arg, options_of, system_from_args
+from cosim.errors import ParameterError
 
 __all__ = ["register", "run"]
 
@@ -14,7 +15,16 @@ def register(subparsers) -> None:
     fidelity = arg(
         "--fidelity",
         default="switched",
-        help="switched or averaged: PWM-resolved circuit or the duty-cycle averaged (L -> 0) model",
+        help="switched, averaged or cycle: PWM-resolved circuit, the duty-cycle averaged"
+        " (L -> 0) model, or the switched circuit's exact cycle averages (tables in the FMU)",
+    )
+    speed_max = arg(
+        "--speed-max",
+        type=float,
+        default=None,
+        help="cycle: shaft speed [rad/s] the FMU's tables cover in both directions (default:"
+        " the reach of in-process cycle runs at u = 0 and u = 1 over 0.5 s); beyond it the"
+        " FMU clamps and sets its output cycle.out_of_table",
     )
     fmi = arg("--fmi", default="2", help="FMI version: 2 or 3")
     interface = arg(
@@ -30,7 +40,18 @@ def register(subparsers) -> None:
         subparsers,
         "export-fmu",
         run,
-        ["system", fidelity, fmi, interface, kind, "param", output, "json", "gate-logic"],
+        [
+            "system",
+            fidelity,
+            fmi,
+            interface,
+            kind,
+            speed_max,
+            "param",
+            output,
+            "json",
+            "gate-logic",
+        ],
         help="export a system (or its damper module) as an FMU",
     )
 
@@ -41,8 +62,15 @@ def run(args) -> dict[str, Any]:
     from cosim.fmu import export
 
     output = check_output_file(args.output, "--output")
+    if args.speed_max is not None and not (0.0 < args.speed_max < float("inf")):
+        raise ParameterError(f"--speed-max = {args.speed_max!r}; accepted: (0, inf) rad/s")
+    if args.speed_max is not None and args.fidelity != "cycle":
+        raise ParameterError("--speed-max is for --fidelity cycle only")
     system = system_from_args(args)
-    path = export(system, output, **options_of(args, "fidelity", "fmi", "interface", "kind"))
+    options = options_of(args, "fidelity", "fmi", "interface", "kind")
+    if args.fidelity == "cycle":
+        options["speed_max"] = args.speed_max
+    path = export(system, output, **options)
     out = {
         "fmu": str(path),
         "bytes": path.stat().st_size,

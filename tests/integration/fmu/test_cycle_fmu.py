@@ -154,3 +154,11 @@ def test_cycle_fmu_marks_a_speed_beyond_its_tables(cycle_fmus) -> None:
     beyond = np.abs(r["q_dot"]) > top
     assert beyond[0] and not beyond[-1]  # starts beyond the tables, settles inside
     assert np.array_equal(r["cycle.out_of_table"] == 1.0, beyond)
+
+
+def test_cycle_fmu_refuses_another_circuit(cycle_fmus) -> None:
+    """The tables are the export's circuit's: another load resistance is refused."""
+    rig, path, _ref = cycle_fmus[490.2]
+    value = rig.parameters["load.resistance"].value
+    with pytest.raises(Exception, match="status 3"):
+        simulate_fmu(str(path), stop_time=0.01, start_values={"load.resistance": 2.0 * value})

@@ -27,6 +27,9 @@ CASES = {
     "rig_switched": (RIG, {"shaft.speed": 18.0, "u": 0.3}),
     "rig_switched_damper": ({**RIG, "kind": "damper"}, {"shaft_speed": 18.0, "u": 0.3}),
     "rig_averaged": ({**RIG, "fidelity": "averaged"}, {"shaft.speed": 18.0, "u": 0.3}),
+    # The cycle tables' patches: their partials along the speed (the command's staircase
+    # is locally constant).
+    "rig_cycle": ({**RIG, "fidelity": "cycle"}, {"shaft.speed": 18.0, "u": 0.3}),
     # Unquantised centre-aligned PWM: the duty's tangent moves the pattern boundaries.
     "rig_averaged_damper": (
         {**RIG, "fidelity": "averaged", "kind": "damper", "resolution_bits": None},

@@ -54,9 +54,11 @@ __all__ = [
 #: Estimated relative error above which a cycle run is not to be trusted [1].
 ERROR_LIMIT = 0.01
 #: Refinement target of the tables' interpolation error [1].
-TABLE_TOLERANCE = 1e-3
+TABLE_TOLERANCE = 2e-3
 #: Refinement rounds per axis before a table is accepted as it is (its error then says).
 MAX_ROUNDS = 24
+#: Version of the tables' columns and attributes (part of their file names).
+TABLE_FORMAT = "v2"
 #: Narrowest cell refinement makes, as a fraction of the axis [1].
 MIN_WIDTH = 1e-6
 #: Command nodes of a new table, before refinement.
@@ -98,6 +100,7 @@ class CycleModel:
             "z": slice(n, n + nz),
             "p": slice(n + nz, n + nz + nb),
             "ripple": slice(n + nz + nb, n + nz + nb + 1),
+            "ripple_rege": slice(n + nz + nb + 1, n + nz + nb + 2),
         }
         self.tables: dict[int, CycleTable] = {}
         self.builds = 0  # frozen runs made
@@ -133,32 +136,81 @@ class CycleModel:
         fr = frozen_run(self.fs, self._slow_at(speed, caps), us, periods=self.periods())
         self.builds += 1
         self.build_time += _time.perf_counter() - t
-        return np.column_stack([fr.X, fr.z, fr.p, fr.ripple[:, None]])
+        return np.column_stack([fr.X, fr.z, fr.p, fr.ripple, fr.ripple_rege])
 
     # -- building and extending the tables ---------------------------------------------
     def table(self, sign: int, speed: float) -> CycleTable:
-        """The table of direction ``sign`` covering ``|speed|`` (built or extended)."""
+        """The table of direction ``sign`` covering ``|speed|`` (loaded, built or extended).
+
+        Ranges are powers of two [rad/s]; a table that falls short is extended (new
+        speed slices, refined alone), never rebuilt, and kept on disk under its new
+        range, where any later run whose reach it covers finds it.
+        """
         tab = self.tables.get(sign)
         reach = abs(speed)
-        if tab is not None and abs(tab.axes[0].nodes[-1 if sign > 0 else 0]) >= reach:
+        if tab is not None and _top(tab) >= reach:
             return tab
-        top = max(reach * 1.25, 1.0)
-        if tab is not None:
-            top = max(top, 2.0 * abs(tab.axes[0].nodes[-1 if sign > 0 else 0]))
-        loaded = _load(self._file(sign, top))
-        if loaded is None:
-            loaded = self._build(sign, top)
-            _save(self._file(sign, top), loaded)
-        self.tables[sign] = loaded
-        return loaded
+        need = 2.0 ** math.ceil(math.log2(max(reach * 1.25, 1.0)))
+        if tab is None:
+            tab = self._find(sign, need)
+        if tab is None:
+            tab = self._build(sign, need)
+        elif _top(tab) < reach:
+            self._extend(tab, sign, max(need, 2.0 * _top(tab)))
+        else:
+            self.tables[sign] = tab
+            return tab
+        _save(self._file(sign, _top(tab)), tab)
+        self.tables[sign] = tab
+        return tab
 
     def _file(self, sign: int, top: float):
         from cosim.codegen import cache_dir
 
-        # Ranges snap to powers of two so that runs of similar reach share a table.
-        top = 2.0 ** math.ceil(math.log2(top))
-        tag = f"{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
+        tag = f"{TABLE_FORMAT}-{self.key}-{'p' if sign > 0 else 'm'}{top:g}-{self.tolerance:g}"
         return cache_dir() / f"cycle-{tag}.pkl"
+
+    def _find(self, sign: int, need: float) -> CycleTable | None:
+        """The smallest table on disk that covers ``need`` [rad/s], if any."""
+        from cosim.codegen import cache_dir
+
+        side = "p" if sign > 0 else "m"
+        stem = f"cycle-{TABLE_FORMAT}-{self.key}-{side}"
+        tops = []
+        for path in cache_dir().glob(f"{stem}*-{self.tolerance:g}.pkl"):
+            try:
+                tops.append((float(path.name[len(stem) :].split("-")[0]), path))
+            except ValueError:
+                continue
+        for top, path in sorted(tops):
+            if top >= need:
+                found = _load(path)
+                if found is not None:
+                    return found
+        return None
+
+    def _extend(self, tab: CycleTable, sign: int, top: float) -> None:
+        """Add speed slices up to ``top`` [rad/s] and refine the new cells alone."""
+        ax = tab.axes[0]
+        old = _top(tab)
+        new = sign * np.linspace(old, top, 5)[1:]
+        t0, b0 = _time.perf_counter(), self.builds
+        self._sign = sign
+        truth = self._hyperplane(tab, 0, np.sort(new))
+        where = ax.insert(new)
+        fresh = np.setdiff1d(np.arange(len(ax.nodes)), where)
+        merged = np.empty((len(ax.nodes),) + tab.values.shape[1:])
+        merged[where], merged[fresh] = tab.values, truth
+        tab.values = merged
+        tab.scales = np.maximum(tab.scales, self._scales(truth))
+        cells = {int(min(c, len(ax.nodes) - 2)) for c in fresh} | {int(c) - 1 for c in fresh}
+        cells = {c for c in cells if 0 <= c < len(ax.nodes) - 1}
+        misses = self._refine(tab, only=0, cells=cells)
+        tab.error = max([tab.error, *misses])
+        tab.stats["frozen_runs"] += self.builds - b0
+        tab.stats["build_time"] += _time.perf_counter() - t0
+        tab.stats["shape"] = [len(a.nodes) for a in tab.axes]
+        tab.stats["nodes"] = int(np.prod(tab.values.shape[:-1]))
 
     def _build(self, sign: int, top: float) -> CycleTable:
         top = 2.0 ** math.ceil(math.log2(top))
@@ -173,6 +225,7 @@ class CycleModel:
         tab = self._grid(axes)
         misses = self._refine(tab)
         tab.error = float(max(misses)) if misses else 0.0
+        tab.time_constant = _slowest_fast_mode(compile_system(self.fs), self.caps)
         tab.stats = {
             "frozen_runs": self.builds - b0,
             "build_time": _time.perf_counter() - t0,
@@ -280,7 +333,7 @@ class CycleModel:
         from cosim.ledger import account, delivered_branches, loss_kind
 
         _cs, cc = self.cs, self.cs.circuit
-        L, m = self.layout, self.layout["ripple"].stop
+        L, m = self.layout, self.layout["ripple_rege"].stop
         rows, kinds = [], []
 
         def add(cols, unit):
@@ -319,7 +372,9 @@ class CycleModel:
             scales[sel] = max(float(flat[sel].max()), 1e-12)
         return scales
 
-    def _refine(self, tab: CycleTable, only: int | None = None) -> list[float]:
+    def _refine(
+        self, tab: CycleTable, only: int | None = None, cells: set[int] | None = None
+    ) -> list[float]:
         """Split every axis until its midpoints are met to the tolerance.
 
         Returns the last miss of every interval checked: those that passed, and those
@@ -328,7 +383,9 @@ class CycleModel:
         passed: list[float] = []
         failing: dict[int, list[float]] = {}
         active = {
-            k: set(range(len(a.nodes) - 1)) if only in (None, k) else set()
+            k: (set(cells) if cells is not None else set(range(len(a.nodes) - 1)))
+            if only in (None, k)
+            else set()
             for k, a in enumerate(tab.axes)
         }
         for _ in range(MAX_ROUNDS):
@@ -408,7 +465,7 @@ class CycleModel:
             # A special command the rounded edges realise exactly is read exactly.
             target = _edges(self.system, float(u), sign, rounded=True)
             for uk in self.special_commands(sign):
-                if abs(uk - hit[0]) < 1e-3:
+                if abs(uk - float(u)) < 0.02:
                     if np.abs(_edges(self.system, uk, sign, rounded=False) - target).max() < 1e-12:
                         hit = (uk, 0.0)
             self._u_eff[key] = hit
@@ -456,11 +513,8 @@ class CycleModel:
         return Xa, col[L["z"]], col[L["p"]], None
 
     def fast_time_constant(self) -> float:
-        """The slowest time constant of the fast states over the configurations met [s]."""
-        n = compile_system(self.fs).circuit.cache_size
-        if getattr(self, "_tau", (None, -1))[1] != n:
-            self._tau = (_slowest_fast_mode(compile_system(self.fs), self.caps), n)
-        return self._tau[0]
+        """The slowest time constant of the fast states over the tables' configurations [s]."""
+        return max((tab.time_constant for tab in self.tables.values()), default=0.0)
 
     @functools.cached_property
     def fast(self) -> np.ndarray:
@@ -469,6 +523,11 @@ class CycleModel:
 
 
 # -- helpers -------------------------------------------------------------------------------
+def _top(tab: CycleTable) -> float:
+    """The largest |speed| a table covers [rad/s]."""
+    return float(np.max(np.abs(tab.axes[0].nodes)))
+
+
 def _combos(axes):
     return list(np.ndindex(*[len(a.nodes) for a in axes]))
 
@@ -520,40 +579,57 @@ def _edges(system: System, u: float, sign: int, *, rounded: bool) -> np.ndarray:
     pwm = system.pwm if rounded else _continuous(system.pwm)
     duties = system.damper.gate_duties(u, sign)
     T = pwm.period
-    return np.array([v / T for g in sorted(duties) for v in pwm.on_interval(duties[g])])
+    out = []
+    for g in sorted(duties):
+        on, off = pwm.on_interval(duties[g])
+        out += [on / T, off / T] if off > on else [0.0, 0.0]  # never on: one spelling
+    return np.array(out)
+
+
+_CONTINUOUS: dict = {}
 
 
 def _continuous(pwm):
+    """``pwm`` without its duty resolution (memoised: it is asked for at every edge)."""
     import dataclasses
 
-    return dataclasses.replace(pwm, resolution_bits=None)
+    hit = _CONTINUOUS.get(id(pwm))
+    if hit is None or hit[0] is not pwm:
+        if len(_CONTINUOUS) > 64:
+            _CONTINUOUS.clear()
+        hit = _CONTINUOUS[id(pwm)] = (pwm, dataclasses.replace(pwm, resolution_bits=None))
+    return hit[1]
 
 
 def _effective_command(system: System, u: float, sign: int) -> tuple[float, float]:
     """The continuous command nearest ``u`` with ``u``'s rounded gate edges (see
-    `CycleModel.effective_command`)."""
+    `CycleModel.effective_command`).
+
+    The edges are piecewise affine in the command: secant steps on the edge that moves
+    fastest land on the rounded one; the others follow where the duty map is one
+    duty at a time (the paper's hybrid map, the gate logics), and the miss says where
+    they do not.
+    """
     if system.pwm.resolution_bits is None:
         return u, 0.0
     target = _edges(system, u, sign, rounded=True)
-    step = 2.0 / (2**system.pwm.resolution_bits - 1)
 
-    def miss(v: float) -> float:
-        return float(np.abs(_edges(system, v, sign, rounded=False) - target).max())
+    def lengths(v: float, rounded: bool = False) -> np.ndarray:
+        e = _edges(system, v, sign, rounded=rounded)
+        return e[1::2] - e[0::2]  # on times: continuous in v, where edges may jump
 
-    lo, hi = max(0.0, u - 2 * step), min(1.0, u + 2 * step)
-    grid = np.linspace(lo, hi, 41)
-    best = float(grid[int(np.argmin([miss(v) for v in grid]))])
-    # Golden-section polish: the miss is piecewise affine in v, its minimum a kink.
-    a, b = max(lo, best - (hi - lo) / 40), min(hi, best + (hi - lo) / 40)
-    g = (math.sqrt(5) - 1) / 2
-    for _ in range(60):
-        c, d = b - g * (b - a), a + g * (b - a)
-        if miss(c) < miss(d):
-            b = d
-        else:
-            a = c
-    v = 0.5 * (a + b)
-    return v, miss(v)
+    want = lengths(u, rounded=True)
+    h = 1e-7 if u < 0.5 else -1e-7
+    slope = (lengths(u + h) - lengths(u)) / h
+    v = u
+    if np.any(slope):
+        j = int(np.argmax(np.abs(slope)))
+        for _ in range(4):
+            got = lengths(v)[j]
+            if abs(got - want[j]) <= 1e-15:
+                break
+            v = min(max(v + (want[j] - got) / slope[j], 0.0), 1.0)
+    return v, float(np.abs(_edges(system, v, sign, rounded=False) - target).max())
 
 
 def _content_key(system: System, cs: CompiledSystem) -> str:
@@ -637,6 +713,8 @@ def simulate_cycle(run, *, rtol: float = 1e-6, atol: float = 1e-9, n_samples: in
     t_wall = _time.perf_counter()
     model = cycle_model(run.system)
     b0, bt0 = model.builds, model.build_time
+    if not model.tables:
+        _reach(model, run)
     cr = CycleRun(run, model)
     cr.integrate(dict(rtol=rtol, atol=atol, max_step=np.inf), n_samples)
     result = cr.result(t_wall)
@@ -712,33 +790,69 @@ def cycle_equilibrium(
     return x, max_iterations, distance
 
 
-def error_estimate(model: CycleModel, result, schedule) -> dict[str, Any]:
+def _reach(model: CycleModel, run) -> None:
+    """Load or build the tables a run will read, over the speeds the averaged model
+    reaches on the same run (a cheap forecast; a table that falls short is extended)."""
+    from cosim.engines.averaged import simulate_averaged
+
+    cs = model.cs
+    w0 = float(run.x0[cs.shaft_index])
+    try:
+        w = np.asarray(simulate_averaged(run)[cs.state_names[cs.shaft_index]], dtype=float)
+    except Exception:  # noqa: BLE001 - only a forecast: the run extends what it needs
+        w = np.array([w0])
+    for sign in (1, -1):
+        reach = float(np.max(sign * np.append(w, w0), initial=0.0))
+        if reach > 0.0 or (sign > 0 and w0 == 0.0):
+            model.table(sign, reach)
+
+
+def error_estimate(model: CycleModel, result, schedule, x0: np.ndarray) -> dict[str, Any]:
     """Estimated relative error of a cycle run against the switched model [1].
 
-    Parts: ``table`` (the interpolation error of the tables read), ``ripple`` (half
-    the speed ripple over a period relative to the speed, ``ΔΩ = ∫(τ − τ̄)dt / J``: the
-    frozen model's first neglected term), ``lag`` (the circuit's slowest fast time
-    constant times the relative rate of change of the speed) and ``steps`` (that time
-    constant over the shortest command hold: the circuit does not settle at once).
-    Speeds are floored at a tenth of the run's largest, so a reversal is not divided by
-    zero.
+    The sum of three parts, each a relative error the frozen, settled circuit of the
+    cycle model leaves out:
+
+    - ``table``: the interpolation error of the tables read (`CycleTable.error`);
+    - ``ripple``: half the speed ripple over a PWM period relative to the speed,
+      ``ΔΩ / (2|ω|)`` with ``ΔΩ = ∫(τ − τ̄)dt / J`` from the frozen period's torque (the
+      largest over the run, speeds floored at a tenth of the run's largest): how far the
+      switched trajectory departs from the cycle model's within a period;
+    - ``lag``: the circuit does not follow the slow state and the command at once but
+      within its slowest fast time constant ``τ_c``: ``τ_c`` times the total variation
+      of the motors' shaft power (command steps, and the start from ``x0``'s currents,
+      included) over the run's energy ``∫|P| dt``;
+    - ``phase``: energies read at an instant inside a PWM period depart from the mean
+      rate's by up to the period's swing of ``∫(p_rege − p̄_rege) dt``; at the run's end,
+      over the energy regenerated.
     """
     cs = model.cs
     w = np.asarray(result[cs.state_names[cs.shaft_index]], dtype=float)
     t = np.asarray(result.t, dtype=float)
-    floor = max(0.1 * float(np.max(np.abs(w))) if len(w) else 0.0, 1e-9)
-    wref = np.maximum(np.abs(w), floor)
+    if len(t) < 2:
+        return {"error_estimate": 0.0, "error_parts": {}, "trusted": True}
+    floor = max(0.1 * float(np.max(np.abs(w))), 1e-9)
     ripple = np.asarray(result["cycle.ripple"], dtype=float) / cs.inertia
-    r_part = float(np.max(0.5 * ripple / wref)) if len(w) else 0.0
-    tau = model.fast_time_constant()
-    dw = np.gradient(w, t) if len(t) > 2 else np.zeros_like(w)
-    lag = float(np.max(tau * np.abs(dw) / wref)) if len(w) else 0.0
-    times = np.asarray(schedule.times, dtype=float)
-    t0, t1 = float(t[0]), float(t[-1])
-    inner = times[(times > t0) & (times < t1)]
-    holds = np.diff(np.concatenate([[t0], inner, [t1]]))
-    steps = float(tau / holds.min()) if len(inner) and holds.min() > 0 else 0.0
+    r_part = float(np.max(0.5 * ripple / np.maximum(np.abs(w), floor)))
+    tau_c = model.fast_time_constant()
+    P = np.abs(sum(result[f"{c.name}.torque"] for c in cs.couplings) * w)
+    energy = float(np.trapezoid(P, t))
+    # The start: the switched run begins with x0's currents, the cycle model settled.
+    X_first = np.array([result[n][0] for n in cs.state_names])
+    p0 = abs(sum(c.torque_per_amp * (X_first - x0)[c.state_index] for c in cs.couplings) * w[0])
+    variation = float(np.sum(np.abs(np.diff(P)))) + p0
+    lag = tau_c * variation / energy if energy > 0 else 0.0
+    # Energies read at an instant inside a period: the within-period swing of the
+    # regenerated energy about its mean rate, at the end, over what was regenerated.
+    e_rege = abs(float(result.ledger.E_rege))
+    swing = float(np.asarray(result["cycle.ripple_rege"])[-1])
+    phase = swing / e_rege if e_rege > 0 else 0.0
     tables = [tab.error for tab in model.tables.values()]
-    parts = {"table": max(tables) if tables else 0.0, "ripple": r_part, "lag": lag, "steps": steps}
+    parts = {
+        "table": max(tables) if tables else 0.0,
+        "ripple": r_part,
+        "lag": float(lag),
+        "phase": phase,
+    }
     total = float(sum(parts.values()))
     return {"error_estimate": total, "error_parts": parts, "trusted": total <= ERROR_LIMIT}

@@ -116,8 +116,9 @@ class Timed:
         return (self.speed - self.reference_speed) / abs(self.reference_speed)
 
 
-def build(system, folder: Path) -> dict[str, Built]:
-    """Export every FMU of `EXPORTS` (two gcc builds at a time) and unpack it."""
+def build(system, folder: Path, labels) -> dict[str, Built]:
+    """Export the FMUs of `EXPORTS` named in ``labels`` (two gcc builds at a time) and
+    unpack them."""
 
     def one(label: str) -> Built:
         fidelity, version = EXPORTS[label]
@@ -145,7 +146,7 @@ def build(system, folder: Path) -> dict[str, Built]:
 
     # gcc runs outside the GIL.
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return {b.label: b for b in pool.map(one, EXPORTS)}
+        return {b.label: b for b in pool.map(one, labels)}
 
 
 def in_process(system, fidelity: str, t_end: float, repeats: int = 1):
@@ -200,7 +201,12 @@ def is_switched_cs(label: str, interface: str) -> bool:
     return EXPORTS[label][0] == "switched" and interface == "CoSimulation"
 
 
-def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) -> dict:
+def measure(
+    t_end: float = 1.0,
+    f_pwm: float = 20e3,
+    rtol: float | None = None,
+    fidelities: tuple[str, ...] = ("switched", "averaged", "cycle"),
+) -> dict:
     """Export, time and compare; returns the figures (also printed by `report`).
 
     Parameters
@@ -212,6 +218,8 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     rtol : float, optional
         Relative tolerance handed to fmpy (CVODE in ME, the FMU's integrator in CS);
         default: each FMU's DefaultExperiment tolerance.
+    fidelities : tuple of str
+        The FMUs' fidelities to time (each against its in-process engine).
 
     Returns
     -------
@@ -223,15 +231,17 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     system = paper.test_rig(f_pwm=f_pwm)
     folder = Path(tempfile.mkdtemp(prefix="cosim_fmu_bench_"))
     try:
-        builds = build(system, folder)
-        switched, cs_runs = interleaved(system, builds, t_end, rtol)
-        references = {
-            "switched": switched,
-            "averaged": in_process(system, "averaged", t_end, repeats=AVERAGED_REPEATS),
-            "cycle": in_process(system, "cycle", t_end, repeats=AVERAGED_REPEATS),
-        }
+        builds = build(system, folder, [k for k, v in EXPORTS.items() if v[0] in fidelities])
+        references, cs_runs = {}, {}
+        if "switched" in fidelities:
+            references["switched"], cs_runs = interleaved(system, builds, t_end, rtol)
+        for fidelity in ("averaged", "cycle"):
+            if fidelity in fidelities:
+                references[fidelity] = in_process(system, fidelity, t_end, repeats=AVERAGED_REPEATS)
         runs = []
         for label, interface in RUNS:
+            if label not in builds:
+                continue
             b = builds[label]
             ref_wall, ref = references[b.fidelity]
             if is_switched_cs(label, interface):
@@ -331,7 +341,15 @@ def main(argv: list[str] | None = None) -> dict | None:
     parser.add_argument(
         "--rtol", type=float, default=None, help="fmpy tolerance (default: the FMU's own)"
     )
+    parser.add_argument(
+        "--fidelities",
+        default="switched,averaged,cycle",
+        help="comma-separated FMU fidelities to time (switched ME takes minutes)",
+    )
     args = parser.parse_args(argv)
+    fidelities = tuple(f.strip() for f in args.fidelities.split(","))
+    if not set(fidelities) <= {"switched", "averaged", "cycle"}:
+        parser.error(f"--fidelities = {args.fidelities}; accepted: switched, averaged, cycle")
     if not (args.t_end > 0 and np.isfinite(args.t_end)):
         parser.error(f"--t-end = {args.t_end} must be positive and finite [s]")
     if not (args.f_pwm > 0 and np.isfinite(args.f_pwm)):
@@ -341,7 +359,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     if shutil.which("gcc") is None:
         print("FMU timing skipped: gcc is needed to build the FMUs", file=sys.stderr)
         return None
-    figures = measure(t_end=args.t_end, f_pwm=args.f_pwm, rtol=args.rtol)
+    figures = measure(t_end=args.t_end, f_pwm=args.f_pwm, rtol=args.rtol, fidelities=fidelities)
     report(figures)
     return figures
 

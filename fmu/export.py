@@ -1417,7 +1417,8 @@ def _cycle_reach(system) -> float:
 def _cycle_rows(g: SimpleNamespace) -> np.ndarray:
     """The table columns netlist_cycle.h reads, as rows over the model's columns."""
     d, model = g.d, g.cycle.model
-    L, m = model.layout, model.layout["ripple"].stop
+    L = model.layout
+    m = max(s.stop for s in L.values())
     cc = model.cs.circuit
     if [b.name for b in cc.circuit.branches] != [b.name for b in g.branches]:
         raise ParameterError(f"{g.system.name}: the FMU's branches are not the model's")

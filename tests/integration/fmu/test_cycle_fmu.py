@@ -123,8 +123,10 @@ def test_cycle_fmu_has_no_time_events(cycle_fmus) -> None:
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
+    # fmpy: (newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
+    # valuesOfContinuousStatesChanged, nextEventTimeDefined, nextEventTime)
     info = fmu.newDiscreteStates()
-    assert not info.nextEventTimeDefined
+    assert not info[4]
     fmu.terminate()
     fmu.freeInstance()
     r = simulate_fmu(

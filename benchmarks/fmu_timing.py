@@ -5,8 +5,9 @@ case) is exported with `cosim.fmu.export` (FMI 2.0 ME+CS, FMI 3.0 ME+CS) and sim
 for 1 s by ``fmpy.simulate_fmu``: as Co-Simulation (the FMU's own integrator between
 communication points) and as Model Exchange (fmpy's CVODE, which stops at every PWM edge).
 The baseline is the in-process switched engine on the same scenario, measured in the same
-run after a warm-up that compiles the system. The averaged FMU (FMI 2.0 CS and ME) is timed
-against the in-process averaged engine the same way.
+run after a warm-up that compiles the system. The averaged and cycle FMUs (FMI 2.0 CS and
+ME) are timed against the in-process averaged and cycle engines the same way (the cycle
+FMU's tables are the in-process run's: the same system, built once, before timing).
 
 Export (sympy code generation and gcc) is timed on its own and not counted in the
 simulation time; FMUs are unpacked before timing, so a wall time is fmpy's loading,
@@ -50,6 +51,7 @@ EXPORTS = {
     "switched FMI 2.0": ("switched", "2"),
     "switched FMI 3.0": ("switched", "3"),
     "averaged FMI 2.0": ("averaged", "2"),
+    "cycle FMI 2.0": ("cycle", "2"),
 }
 # Timed runs: (FMU label, fmpy interface); each against the in-process engine of its fidelity.
 RUNS = [
@@ -58,6 +60,8 @@ RUNS = [
     ("switched FMI 2.0", "ModelExchange"),
     ("averaged FMI 2.0", "CoSimulation"),
     ("averaged FMI 2.0", "ModelExchange"),
+    ("cycle FMI 2.0", "CoSimulation"),
+    ("cycle FMI 2.0", "ModelExchange"),
 ]
 AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
 # The switched CS runs and their in-process reference take about a second: best of three
@@ -65,6 +69,7 @@ AVERAGED_REPEATS = 3  # averaged runs take well under a second: best of three
 # decide the ratio); switched ME (fmpy's CVODE, a minute or more) runs once.
 SWITCHED_CS_REPEATS = 3
 TARGET_SWITCHED_CS = 0.5  # [s], switched CS over 1 s of the rig in fmpy
+TARGET_CYCLE_ME = 0.1  # [s], cycle ME over 1 s of the rig in fmpy (issue 19)
 
 
 @dataclass
@@ -111,8 +116,9 @@ class Timed:
         return (self.speed - self.reference_speed) / abs(self.reference_speed)
 
 
-def build(system, folder: Path) -> dict[str, Built]:
-    """Export every FMU of `EXPORTS` (two gcc builds at a time) and unpack it."""
+def build(system, folder: Path, labels) -> dict[str, Built]:
+    """Export the FMUs of `EXPORTS` named in ``labels`` (two gcc builds at a time) and
+    unpack them."""
 
     def one(label: str) -> Built:
         fidelity, version = EXPORTS[label]
@@ -140,7 +146,7 @@ def build(system, folder: Path) -> dict[str, Built]:
 
     # gcc runs outside the GIL.
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return {b.label: b for b in pool.map(one, EXPORTS)}
+        return {b.label: b for b in pool.map(one, labels)}
 
 
 def in_process(system, fidelity: str, t_end: float, repeats: int = 1):
@@ -195,7 +201,12 @@ def is_switched_cs(label: str, interface: str) -> bool:
     return EXPORTS[label][0] == "switched" and interface == "CoSimulation"
 
 
-def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) -> dict:
+def measure(
+    t_end: float = 1.0,
+    f_pwm: float = 20e3,
+    rtol: float | None = None,
+    fidelities: tuple[str, ...] = ("switched", "averaged", "cycle"),
+) -> dict:
     """Export, time and compare; returns the figures (also printed by `report`).
 
     Parameters
@@ -207,6 +218,8 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     rtol : float, optional
         Relative tolerance handed to fmpy (CVODE in ME, the FMU's integrator in CS);
         default: each FMU's DefaultExperiment tolerance.
+    fidelities : tuple of str
+        The FMUs' fidelities to time (each against its in-process engine).
 
     Returns
     -------
@@ -218,20 +231,23 @@ def measure(t_end: float = 1.0, f_pwm: float = 20e3, rtol: float | None = None) 
     system = paper.test_rig(f_pwm=f_pwm)
     folder = Path(tempfile.mkdtemp(prefix="cosim_fmu_bench_"))
     try:
-        builds = build(system, folder)
-        switched, cs_runs = interleaved(system, builds, t_end, rtol)
-        references = {
-            "switched": switched,
-            "averaged": in_process(system, "averaged", t_end, repeats=AVERAGED_REPEATS),
-        }
+        builds = build(system, folder, [k for k, v in EXPORTS.items() if v[0] in fidelities])
+        references, cs_runs = {}, {}
+        if "switched" in fidelities:
+            references["switched"], cs_runs = interleaved(system, builds, t_end, rtol)
+        for fidelity in ("averaged", "cycle"):
+            if fidelity in fidelities:
+                references[fidelity] = in_process(system, fidelity, t_end, repeats=AVERAGED_REPEATS)
         runs = []
         for label, interface in RUNS:
+            if label not in builds:
+                continue
             b = builds[label]
             ref_wall, ref = references[b.fidelity]
             if is_switched_cs(label, interface):
                 wall, r = cs_runs[label]
             else:
-                repeats = AVERAGED_REPEATS if b.fidelity == "averaged" else 1
+                repeats = AVERAGED_REPEATS if b.fidelity != "switched" else 1
                 wall, r = run_fmu(b, interface, t_end, rtol, repeats=repeats)
             runs.append(
                 Timed(
@@ -306,6 +322,14 @@ def report(figures: dict) -> None:
                 f"  {r.label} CS: {r.wall:.2f} s ({r.ratio:.2f}x in-process), P_rege "
                 f"rel.diff {r.p_rege_error:.1e}: target {'met' if met else 'NOT met'}"
             )
+    for r in figures["runs"]:
+        if r.label.startswith("cycle") and r.interface == "ModelExchange" and t_end == 1.0:
+            met = r.wall <= TARGET_CYCLE_ME
+            print(
+                f"  {r.label} ME: {r.wall:.3f} s ({r.ratio:.2f}x the in-process cycle run), "
+                f"P_rege rel.diff {r.p_rege_error:.1e}: target wall <= {TARGET_CYCLE_ME:g} s "
+                f"{'met' if met else 'NOT met'}"
+            )
     print(f"FMU benchmark wall time (exports included): {figures['wall']:.0f} s")
 
 
@@ -317,7 +341,15 @@ def main(argv: list[str] | None = None) -> dict | None:
     parser.add_argument(
         "--rtol", type=float, default=None, help="fmpy tolerance (default: the FMU's own)"
     )
+    parser.add_argument(
+        "--fidelities",
+        default="switched,averaged,cycle",
+        help="comma-separated FMU fidelities to time (switched ME takes minutes)",
+    )
     args = parser.parse_args(argv)
+    fidelities = tuple(f.strip() for f in args.fidelities.split(","))
+    if not set(fidelities) <= {"switched", "averaged", "cycle"}:
+        parser.error(f"--fidelities = {args.fidelities}; accepted: switched, averaged, cycle")
     if not (args.t_end > 0 and np.isfinite(args.t_end)):
         parser.error(f"--t-end = {args.t_end} must be positive and finite [s]")
     if not (args.f_pwm > 0 and np.isfinite(args.f_pwm)):
@@ -327,7 +359,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     if shutil.which("gcc") is None:
         print("FMU timing skipped: gcc is needed to build the FMUs", file=sys.stderr)
         return None
-    figures = measure(t_end=args.t_end, f_pwm=args.f_pwm, rtol=args.rtol)
+    figures = measure(t_end=args.t_end, f_pwm=args.f_pwm, rtol=args.rtol, fidelities=fidelities)
     report(figures)
     return figures
 

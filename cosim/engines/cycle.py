@@ -241,6 +241,41 @@ class CycleModel:
         tab.scales = self._scales(values)
         return tab
 
+    def command_staircase(self, sign: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(breaks, values)``: `effective_command` as the step function it is [1].
+
+        The command ``u`` reads ``values[j]`` from ``breaks[j]`` on: between two
+        breakpoints the modulator's rounded gate edges do not change, nor does the
+        command they realise. None where the duties are not rounded (the effective
+        command is ``u`` itself). Breakpoints are located to 1e-15 by bisection.
+        """
+        if self.system.pwm.resolution_bits is None:
+            return None
+        key = ("staircase", sign)
+        if key not in self._u_eff:
+
+            def edges(v: float) -> np.ndarray:
+                return _edges(self.system, v, sign, rounded=True)
+
+            grid = np.linspace(0.0, 1.0, 4097)
+            breaks = [0.0]
+            for a, b in zip(grid[:-1], grid[1:], strict=True):
+                lo, e_lo = float(a), edges(float(a))
+                while not np.array_equal(e_lo, edges(float(b))):
+                    x0, x1 = lo, float(b)
+                    while x1 - x0 > 1e-15:
+                        mid = 0.5 * (x0 + x1)
+                        x0, x1 = (mid, x1) if np.array_equal(edges(mid), e_lo) else (x0, mid)
+                    breaks.append(x1)
+                    lo, e_lo = x1, edges(x1)
+            ends = breaks[1:] + [1.0]
+            values = [
+                self.effective_command(0.5 * (lo + hi) if hi > lo else lo, sign)[0]
+                for lo, hi in zip(breaks, ends, strict=True)
+            ]
+            self._u_eff[key] = (np.array(breaks), np.array(values))
+        return self._u_eff[key]
+
     def special_commands(self, sign: int) -> list[float]:
         """The commands read as isolated nodes: 0, 1 and the duty map's kinks [1]."""
         key = ("special", sign)
@@ -433,6 +468,29 @@ class CycleModel:
                         hit = (uk, 0.0)
             self._u_eff[key] = hit
         return hit
+
+    def exact_means(self, X: np.ndarray, u: float, sign: int) -> tuple[dict[str, float], float]:
+        """The exact cycle averages at the full state ``X`` by signal name, from one
+        frozen run (no table), and their steady-state error estimate [1] (the speed
+        ripple, second order in period means; see `cosim.engines.pss`)."""
+        from cosim.ledger import delivered_branches
+
+        cs, cc, L = self.cs, self.cs.circuit, self.layout
+        speed = float(X[cs.shaft_index])
+        if speed == 0.0:
+            speed = sign * ZERO_SPEED
+        caps = [float(X[j]) for j in self.caps]
+        col = self._columns(speed, caps, np.array([self.effective_command(u, sign)[0]]))[0]
+        xm, z, p = col[L["X"]], col[L["z"]], col[L["p"]]
+        out = dict(zip(cs.state_names, map(float, xm), strict=True))
+        for k, b in enumerate(cc.circuit.branches):
+            out[f"{b.name}.i"], out[f"{b.name}.p"] = float(z[cc.nv + k]), float(p[k])
+        for c in cs.couplings:
+            out[f"{c.name}.torque"] = c.torque_per_amp * float(xm[c.state_index])
+        rege = delivered_branches(cc.circuit.branches, self.system.damper.storage)
+        out["p_rege"] = float(sum(p[k] for k in rege))
+        ripple = float(col[L["ripple"]][0]) / cs.inertia / max(abs(speed), 1e-12)
+        return out, 8.0 * (0.5 * ripple) ** 2
 
     def columns(self, X: np.ndarray, u: float, sign: int) -> np.ndarray:
         """Interpolated columns at the full state ``X`` and command ``u``."""

@@ -37,9 +37,9 @@ branch [W], the regenerated fraction ``P_rege / P_generated`` [1] and the mean l
 by kind [W]: ``winding`` (all motor windings), ``channel`` (MOSFET channels), ``diode``
 (body and other diodes), ``avalanche`` (avalanche clamps), ``other`` (plain resistors
 other than the load). Errors ``err_*`` are ``(averaged - switched) / |switched|`` [1],
-``err_cycle_*`` the same of the cycle model (run from the same state over the same
-span; ``cycle_error_estimate`` [1] is its own estimate, ``cycle_trusted`` 1 where that is
-within 1 %).
+``err_cycle_*`` the same of the cycle model (its exact cycle averages at the switched
+window's mean state: one frozen run, what its tables interpolate; ``cycle_error_estimate``
+[1] is its own steady-state estimate, ``cycle_trusted`` 1 where that is within 1 %).
 ``f_pwm_L_over_R`` is f_pwm times the damper winding's ``L/R``.
 
 Storage
@@ -345,14 +345,19 @@ def evaluate_point(
     def mean_av(name: str) -> float:
         return float(av[name][-1])  # steady: the last sample is the cycle average
 
-    # The cycle model on the same inputs and span as the switched run (its fast states
-    # are settled at once, its last sample is the cycle average there).
+    # The cycle model at the switched window's mean state: its exact cycle averages
+    # there (one frozen run; what its tables interpolate), so both see one speed.
+    from cosim.engines.cycle import cycle_model
+
     started = time.perf_counter()
-    cy = simulate(sys_p, u=u, t_span=(0.0, n_total * period), fidelity="cycle", initial_state=x0)
+    model = cycle_model(sys_p)
+    x_sw = np.array([mean_sw(n) for n in sw.state_names])
+    sign = 1 if x_sw[model.cs.shaft_index] >= 0 else -1
+    cy_means, cy_est = model.exact_means(x_sw, u, sign)
     wall_cy = time.perf_counter() - started
 
     def mean_cy(name: str) -> float:
-        return float(cy[name][-1])
+        return float(cy_means[name])
 
     speed = sw.extra["speed"]
     q = {
@@ -367,8 +372,8 @@ def evaluate_point(
     for fid, tag in (("averaged", "err_"), ("cycle", "err_cycle_")):
         for name in ("damping", "p_load_over_speed2", "i_damper"):
             out[tag + name] = _rel(q[fid][name], q_sw[name])
-    out["cycle_error_estimate"] = float(cy.stats["error_estimate"])
-    out["cycle_trusted"] = float(cy.stats["trusted"])
+    out["cycle_error_estimate"] = float(cy_est)
+    out["cycle_trusted"] = float(cy_est <= 0.01)
 
     # Ripple and periodicity from the waveform of the averaging window.
     i_d = sw[sw.extra["damper_current"]]

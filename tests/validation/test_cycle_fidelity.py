@@ -192,3 +192,17 @@ def test_low_pwm_steady_state_within_its_estimate():
         )
         assert worst <= 0.01
         assert worst <= cy.shooting["error_estimate"]
+
+
+def test_frozen_runs_stay_frozen_after_switched_runs():
+    """The frozen copy shares no kernel forms with the live system: after a switched run
+    of the same system, a frozen run still holds its speed."""
+    from cosim.engines.cycle import cycle_model
+
+    rig = paper.test_rig(f_pwm=paper.ARDUINO_PWM_HZ)
+    cosim.simulate(rig, u=0.8, t_span=(0, 0.01), initial_state={"shaft.speed": 13.0})
+    model = cycle_model(rig)
+    X = model.cs.x0.astype(float).copy()
+    X[model.cs.shaft_index] = 13.117
+    means, _ = model.exact_means(X, 0.8, 1)
+    assert means["shaft.speed"] == 13.117

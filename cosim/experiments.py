@@ -278,7 +278,7 @@ class DataSet:
 
 
 # -- reading ---------------------------------------------------------------------------
-def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
+def read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     """Named columns of a CSV file as floats; one-line errors name file, column, row."""
     if not path.is_file():
         raise ParameterError(f"{path}: file not found")
@@ -312,7 +312,7 @@ def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     return data
 
 
-def _check_time(path: Path, col: str, t: np.ndarray) -> None:
+def check_time(path: Path, col: str, t: np.ndarray) -> None:
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         r = int(bad[0]) + 3
@@ -455,9 +455,9 @@ class _Reader:
             spec[name] = (c["column"], _unit(c.get("unit", "1"), f"{self.toml}: inputs {name}"))
         tcol, tfac = self.time_column(sec, "inputs")
         path = self.folder / str(sec.get("file", ""))
-        data = _read_csv(path, [tcol, *(c for c, _ in spec.values())])
+        data = read_csv(path, [tcol, *(c for c, _ in spec.values())])
         t = data[tcol] * tfac
-        _check_time(path, tcol, t)
+        check_time(path, tcol, t)
         # The engines hold commands on a uniform grid: a logger's jitter is absorbed by
         # holding, at each grid instant, the command in force there.
         dt = float(np.median(np.diff(t)))
@@ -479,9 +479,9 @@ class _Reader:
             if not isinstance(s, dict) or not isinstance(s.get("column"), str):
                 raise self.err(f"[measured] {name!r} must be a table with a column")
             specs[name] = s
-        data = _read_csv(path, [tcol, *(s["column"] for s in specs.values())])
+        data = read_csv(path, [tcol, *(s["column"] for s in specs.values())])
         t = data[tcol] * tfac
-        _check_time(path, tcol, t)
+        check_time(path, tcol, t)
         return {name: self.signal(name, s, t, data[s["column"]]) for name, s in specs.items()}
 
     def signal(self, name: str, s: dict, t: np.ndarray, raw: np.ndarray) -> Measured:

@@ -184,7 +184,7 @@ def command_profile(path: Path, system, control_rate: float | None = None) -> di
 
     import numpy as np
 
-    from cosim.experiments import _check_time, _read_csv
+    from cosim.experiments import check_time, read_csv
     from cosim.parameters import check_value
 
     try:
@@ -200,9 +200,9 @@ def command_profile(path: Path, system, control_rate: float | None = None) -> di
             f"--u-file {path}: columns {', '.join(header) or '(none)'}; accepted: t and any "
             f"of {', '.join(known)}"
         )
-    data = _read_csv(path, ["t", *columns])
+    data = read_csv(path, ["t", *columns])
     t = data["t"]
-    _check_time(path, "t", t)
+    check_time(path, "t", t)
     rate = control_rate if control_rate is not None else 1.0 / float(np.min(np.diff(t)))
     rate = check_value("--control-rate", rate, 0.0, lower_open=True, unit="Hz")
 

@@ -212,7 +212,7 @@ class CycleDamper:
             )
         coupling = cs.couplings[0]
         L = self.model.layout
-        W = np.zeros((2, L["ripple"].stop))
+        W = np.zeros((2, max(sl.stop for sl in L.values())))  # every column
         W[0, L["X"].start + coupling.state_index] = 1.0
         branches = cs.circuit.circuit.branches
         for k in delivered_branches(branches, system.damper.storage):

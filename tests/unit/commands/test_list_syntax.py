@@ -21,13 +21,14 @@ def _commands() -> dict[str, argparse.ArgumentParser]:
     return action.choices
 
 
-def _minimal_argv(sub: argparse.ArgumentParser) -> list[str]:
-    """Positionals and required options with a placeholder: enough for the parser."""
+def _minimal_argv(sub: argparse.ArgumentParser, skip: str = "") -> list[str]:
+    """Positionals and required options (but ``skip``) with a placeholder: enough for the
+    parser."""
     argv: list[str] = []
     for a in sub._actions:
         if not a.option_strings and a.nargs not in ("?", "*") and a.dest != "help":
             argv.append("x")
-        elif a.option_strings and a.required and not isinstance(a, SeveralValues):
+        elif a.option_strings and a.required and skip not in a.option_strings:
             argv += [a.option_strings[0], str((a.choices or ["x"])[0])]
     return argv
 
@@ -55,7 +56,7 @@ def test_every_flag_of_several_values_in_every_command_follows_the_one_rule():
 def test_commas_spaces_and_repetition_give_the_same_values(command, flag):
     sub = _commands()[command]
     action = next(a for a in sub._actions if flag in a.option_strings)
-    base = _minimal_argv(sub)
+    base = _minimal_argv(sub, flag)
     if action.kind == "pairs":
         a, b = "x.y=1", "z.w=2"
         forms = [[flag, a, b], [flag, a, flag, b]]

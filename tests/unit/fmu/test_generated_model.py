@@ -23,6 +23,7 @@ from cosim.fmu.model_description import model_description_xml
 from cosim.models import paper
 
 from cosim.engines import events
+from cosim.native import NATIVE_DIR
 
 CASES = [("switched", "system"), ("averaged", "system"), ("switched", "damper")]
 
@@ -105,11 +106,14 @@ def test_fmi3_description_parses_with_the_same_variables(exported):
 
 
 def test_c_includes_only_runtime_headers(exported):
+    """Every header the generated C names is shipped: the FMU runtime's or the native
+    core's (`cosim/native`), both copied into the FMU's sources."""
     _, model = exported
+    homes = (RUNTIME_DIR, NATIVE_DIR)
     for header in re.findall(r'#include\s+"([^"]+)"', model.code):
-        assert (RUNTIME_DIR / header).is_file(), header
+        assert any((d / header).is_file() for d in homes), header
     for header in model.headers:
-        assert (RUNTIME_DIR / header).is_file(), header
+        assert any((d / header).is_file() for d in homes), header
 
 
 def test_c_is_balanced_and_carries_the_token(exported):

@@ -52,10 +52,21 @@ COMMANDS = {
     ],
 }
 SLOW_COMMANDS = {
-    "optimize": ["optimize", "maccepa_vd", "--scheme", "hybrid"],
-    "reproduce": ["reproduce", "--quick", "--no-progress", "--out", "{out}"],
+    # Each computes for tens of seconds even on an idle machine with warm caches.
+    "optimize": ["optimize", "maccepa_vd", "--scheme", "hybrid", "--replay"],
+    "reproduce": ["reproduce", "--no-progress", "--out", "{out}"],
     "gate-logics": ["gate-logics", "--out", "{out}"],
-    "export-fmu": ["export-fmu", "maccepa_vd", "--fmi", "3", "-o", "{out}/m.fmu"],
+    # The cycle tables at 100 kHz, built from nothing (a fresh cache), then the build.
+    "export-fmu": [
+        "export-fmu",
+        "test_rig",
+        "--fidelity",
+        "cycle",
+        "--param",
+        "pwm.frequency=100000",
+        "-o",
+        "{out}/r.fmu",
+    ],
 }
 
 

@@ -26,7 +26,10 @@ from cosim.compiled import compile_system
 from cosim.engines.cycle import cycle_model
 from cosim.simulation import simulate
 
-T_STEP, T_END = 0.05, 0.1  # the command step and the span [s]
+T_END = 0.1  # the span [s]
+#: The command step [s], on a PWM period start: the cycle model, as the switched
+#: engine, latches a command at the next period start (`cycle_run.latched`).
+T_STEPS = {490.2: 25 / 490.2, 20e3: 0.05}
 ENERGIES = ("E_rege", "E_in", "E_loss")
 CASES = {490.2: "2", 20e3: "3"}
 
@@ -42,7 +45,7 @@ def cycle_fmus(tmp_path_factory: pytest.TempPathFactory):
         ref = simulate(
             rig,
             u=[0.2, 0.8],
-            control_rate=1.0 / T_STEP,
+            control_rate=1.0 / T_STEPS[f_pwm],
             t_span=(0.0, T_END),
             fidelity="cycle",
             rtol=1e-11,
@@ -52,9 +55,9 @@ def cycle_fmus(tmp_path_factory: pytest.TempPathFactory):
     return out
 
 
-def _run(path, fmi_type: str, **kw):
+def _run(path, fmi_type: str, t_step: float = T_STEPS[20e3], **kw):
     step = np.array(
-        [(0.0, 0.2), (T_STEP, 0.2), (T_STEP, 0.8), (T_END, 0.8)],
+        [(0.0, 0.2), (t_step, 0.2), (t_step, 0.8), (T_END, 0.8)],
         dtype=[("time", float), ("u", float)],
     )
     return simulate_fmu(
@@ -74,7 +77,7 @@ def _run(path, fmi_type: str, **kw):
 @pytest.mark.parametrize("f_pwm", list(CASES))
 def test_cycle_fmu_equals_the_in_process_run(cycle_fmus, f_pwm, fmi_type) -> None:
     rig, path, ref = cycle_fmus[f_pwm]
-    r = _run(path, fmi_type)
+    r = _run(path, fmi_type, T_STEPS[f_pwm])
     ledger = ref.ledger
     want = {
         "E_rege": ledger.E_rege,
@@ -88,7 +91,7 @@ def test_cycle_fmu_equals_the_in_process_run(cycle_fmus, f_pwm, fmi_type) -> Non
     w_ref = np.asarray(ref["shaft.speed"])
     scale = np.max(np.abs(w_ref))
     t = r["time"]
-    for lo, hi in ((0.0, T_STEP), (T_STEP, T_END)):
+    for lo, hi in ((0.0, T_STEPS[f_pwm]), (T_STEPS[f_pwm], T_END)):
         rows = (t >= lo) & (t <= hi)
         keep = np.concatenate([[True], np.diff(t[rows]) > 0])  # an event row repeats a time
         spline = CubicSpline(t[rows][keep], r["q_dot"][rows][keep])

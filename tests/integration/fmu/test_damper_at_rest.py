@@ -26,13 +26,13 @@ def test_torque_is_zero_at_rest_and_kinetic_friction_either_side(damper, interfa
             str(damper),
             start_values={"shaft_speed": speed, "u": 0.3},
             stop_time=0.01,
-            output=["torque", "damper.current", "damper.torque_avg"],
+            output=["torque", "damper.current", "torque_avg"],
             fmi_type=interface,
         )
-        return {k: float(r[k][-1]) for k in ("torque", "damper.current", "damper.torque_avg")}
+        return {k: float(r[k][-1]) for k in ("torque", "damper.current", "torque_avg")}
 
     rest = run(0.0)
-    assert rest == {"torque": 0.0, "damper.current": 0.0, "damper.torque_avg": 0.0}
+    assert rest == {"torque": 0.0, "damper.current": 0.0, "torque_avg": 0.0}
     # Either side of rest the friction opposes the motion: ∓ n τ_c, the back-EMF's current
     # adding no more than 1e-6 of it at 1 nrad/s.
     for speed in (1e-9, -1e-9):

@@ -698,9 +698,6 @@ def _save(path, tab: CycleTable) -> None:
         pass
 
 
-_MODELS: dict[int, CycleModel] = {}
-
-
 def cycle_model(system: System) -> CycleModel:
     """The `CycleModel` of ``system`` (one per system object)."""
     model = system.__dict__.get("_cycle_model")

@@ -428,6 +428,15 @@ def periodic_steady_state(
         # The averaged run settles the inductor currents: report them at the start.
         x[shoot.inductors_idx] = np.array([res[names[j]][0] for j in shoot.inductors_idx])
     how = shoot.how
+    monodromy = "exact" if how["exact"] and not how["fd"] else "finite differences"
+    return _found(shoot, x, res, (iterations, residual, distance, tolerance), t_wall, monodromy)
+
+
+def _found(shoot: _Shooting, x, res, search: tuple, t_wall: float, monodromy: str):
+    """The `PeriodicSteadyState` at ``x``; ``search``: (iterations, residual, distance,
+    tolerance) of the search that found it."""
+    iterations, residual, distance, tolerance = search
+    names = shoot.names
     return PeriodicSteadyState(
         state=dict(zip(names, map(float, x), strict=True)),
         result=res,
@@ -439,7 +448,7 @@ def periodic_steady_state(
         converged=bool(distance <= tolerance),
         periods=shoot.periods,
         wall_time=_time.perf_counter() - t_wall,
-        monodromy="exact" if how["exact"] and not how["fd"] else "finite differences",
+        monodromy=monodromy,
     )
 
 
@@ -474,19 +483,8 @@ def _cycle_steady_state(shoot: _Shooting, tolerance: float, max_iterations: int,
     residual = float(np.max(np.abs(fx[solved] - x[solved]) / shoot.scale(x))) if solved else 0.0
     names = shoot.names
     x[shoot.inductors_idx] = np.array([res[names[j]][0] for j in shoot.inductors_idx])
-    return PeriodicSteadyState(
-        state=dict(zip(names, map(float, x), strict=True)),
-        result=res,
-        periodic_states=[names[j] for j in solved],
-        iterations=iterations,
-        residual=residual,
-        distance=distance,
-        tolerance=tolerance,
-        converged=bool(distance <= tolerance),
-        periods=shoot.periods,
-        wall_time=_time.perf_counter() - t_wall,
-        monodromy="cycle equilibrium (forward differences)",
-    )
+    search = (iterations, residual, distance, tolerance)
+    return _found(shoot, x, res, search, t_wall, "cycle equilibrium (forward differences)")
 
 
 def _check_search(fidelity: str, tolerance: float, max_iterations: int) -> tuple[float, int]:

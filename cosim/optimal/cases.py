@@ -58,6 +58,7 @@ from cosim.codegen import c_expression
 from cosim.errors import ParameterError
 from cosim.optimal.cycle_plan import CycleCaseModel, CycleDamper
 from cosim.optimal.discretize import rk4_discretize
+from cosim.optimal.expansion import cost_expansion, lambdify
 from cosim.optimal.ilqr import FinalCostExpansion, RunningCostExpansion, ilqr
 from cosim.system import System
 
@@ -180,9 +181,7 @@ def paper_task(system: System) -> Task:
 # ---------------------------------------------------------------------------------------
 
 
-def _lambdify(args: list, expr) -> Any:
-    fn = sp.lambdify(args, expr, modules="numpy", cse=True)
-    return fn
+_lambdify = lambdify
 
 
 _RK4_C = """
@@ -438,8 +437,6 @@ class _Model:
         args = [x_syms, v_syms]
         w1 = task.weights[0]
         density = self._density(task, p_rege, v_syms)
-        lx = sp.Matrix([density]).jacobian(x_syms)
-        lv = sp.Matrix([density]).jacobian(v_syms)
         self._cost = _lambdify(args, density)
         # The expressions themselves, for other transcriptions (`cosim.optimal.sensitivity`).
         self.expressions = {
@@ -450,14 +447,7 @@ class _Model:
             "actuator": self._actuator,
             "p_rege": p_rege,
         }
-        cost_all = [
-            sp.Matrix([density]),
-            lx,
-            lv,
-            sp.hessian(density, x_syms),
-            sp.hessian(density, v_syms),
-            lv.T.jacobian(x_syms),
-        ]
+        cost_all = cost_expansion(density, x_syms, v_syms)
         self._cost_all = _lambdify(args, cost_all)
         # The same expressions compiled to C: ~16x faster step + expansion (None without gcc).
         jx, jv = self._jacobians

@@ -33,6 +33,7 @@ import sympy as sp
 
 from cosim.engines.cycle_table import Axis, CycleTable, cell_weights
 from cosim.errors import ParameterError
+from cosim.optimal.expansion import cost_expansion, lambdify
 from cosim.system import System
 
 __all__ = ["CycleDamper", "derivative_weights"]
@@ -245,8 +246,7 @@ class CycleDamper:
         return bc.expansion(float(speed), u_eff)
 
 
-def _lambdify(args: list, expr):
-    return sp.lambdify(args, expr, modules="numpy", cse=True)
+_lambdify = lambdify
 
 
 class CycleCaseModel:
@@ -283,19 +283,7 @@ class CycleCaseModel:
             raise ParameterError("the cost density must be linear in P_rege with a constant weight")
         self._density_slope = float(slope)
         args = [x_syms, v_syms, [p_sym]]
-        lx = sp.Matrix([density]).jacobian(x_syms)
-        lv = sp.Matrix([density]).jacobian(v_syms)
-        self._cost_all_p = _lambdify(
-            args,
-            [
-                sp.Matrix([density]),
-                lx,
-                lv,
-                sp.hessian(density, x_syms),
-                sp.hessian(density, v_syms),
-                lv.T.jacobian(x_syms),
-            ],
-        )
+        self._cost_all_p = lambdify(args, cost_expansion(density, x_syms, v_syms))
         self.expressions = None  # no symbolic form of the cycle damper (no IPOPT check)
         self.compiled = None
         self.target = task.target

@@ -162,7 +162,7 @@ def test_linearised_forms_built_in_c_match_the_numpy_forms(monkeypatch):
     # Each relinearisation's modal forms come from the kernel's own eigen-decomposition;
     # with them replaced by the NumPy (LAPACK) forms the run must be the same.
     import cosim.engines.kernel
-    import cosim.engines.switched as sw
+    import cosim.engines.switched_kernel as sw
 
     if cosim.engines.kernel.load() is None:
         pytest.skip("the linearised path needs the compiled kernel")

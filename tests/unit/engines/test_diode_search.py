@@ -1,7 +1,7 @@
 """The one diode-consistency search (`cosim.engines.events.search_diodes`).
 
 Every Python path calls it: the cached-row form of the switched engine
-(`switched._DiodeCheck`) and `events.consistent_diodes` (solve_ivp path, averaged engine,
+(`switched_forms._DiodeCheck`) and `events.consistent_diodes` (solve_ivp path, averaged engine,
 periodic steady state) must find the same consistent pattern from the same start, and
 both stop after the same number of flips.
 """
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cosim.engines import events
-from cosim.engines.switched import _DiodeCheck
+from cosim.engines.switched_forms import _DiodeCheck
 from cosim.errors import ChatteringError
 
 

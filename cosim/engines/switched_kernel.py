@@ -534,6 +534,18 @@ class _KernelRun:
         self._gates(g)
         self._forms([(g, ctx.req_dbits, ctx.req_dir)])
 
+    def _taken(self, name: str, n: int) -> np.ndarray:
+        """Output buffer ``name`` cut to its first ``n`` rows, in place, and handed over.
+
+        The buffers are sized for the run in advance; copying the rows out (what a slice
+        would need to let the rest go) cost a tenth of a 1 s rig run, most of it page
+        faults of the fresh copy. ``resize`` gives the tail back without moving the rows
+        (``realloc``); the kernel and the other buffers hold no view of it.
+        """
+        a = self.bufs.pop(name)
+        a.resize((n, *a.shape[1:]), refcheck=False)
+        return a
+
     def finish(self, cs: CompiledSystem):
         """The result (`_finish`) from the kernel's buffers."""
         ctx, bufs = self.ctx, self.bufs
@@ -553,7 +565,7 @@ class _KernelRun:
             stats["method"] = "exact (mechanics linearised)"
             stats["modal_forms"] = self.built  # over all linearisations
             stats["linearisations"] = self.relins + len(self.bounds) - 1
-        Tm, Xs, codes = bufs["rows_t"][:rn], bufs["rows_X"][:rn], bufs["rows_cfg"][:rn]
+        Tm, Xs, codes = (self._taken(name, rn) for name in ("rows_t", "rows_X", "rows_cfg"))
         out_t, Xc = self.out_t, self.Xc
         if out_t is not None and ctx.out_j < len(out_t):
             # Instants at the very end (within the last period's rounding) take the end state.
@@ -563,9 +575,9 @@ class _KernelRun:
             codes = np.concatenate([codes, np.full(rest, ctx.last_cfg, dtype=np.int32)])
         return _finish(
             self.run,
-            Tm.copy(),
-            Xs.copy(),
-            codes.astype(np.intp),
+            Tm,
+            Xs,
+            codes,
             [e[0] for e in self.entries],
             self.work["E"].copy(),
             Xc.copy(),

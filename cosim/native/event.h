@@ -32,7 +32,8 @@ static inline void pa_mode_reach(int m, const la_cplx *lam, double h, double *B)
     int i;
 
     for (i = 0; i < m; i++) {
-        const double grow = exp(fmax(0.0, creal(lam[i]) * h));
+        const double rh = creal(lam[i]) * h;
+        const double grow = rh > 0.0 ? exp(rh) : 1.0; /* e^{max(0, Re lam h)}, no call */
         B[i] = fmin(1.0 + grow, pa_mag(lam[i]) * h * grow);
     }
 }

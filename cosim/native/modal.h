@@ -68,7 +68,7 @@ static inline la_cplx pa_cexpm1(la_cplx z)
     double sh;
 
     if (b == 0.0) {
-        return expm1(a);
+        return a == 0.0 ? 0.0 : expm1(a); /* a lam = 0 mode: no call */
     }
     if (fabs(a) + fabs(b) < 1e-2) { /* Horner: z (1 + z/2 (1 + z/3 (... (1 + z/8)))) */
         la_cplx t = 1.0 + z / 8.0;
@@ -88,6 +88,13 @@ static inline la_cplx pa_phi1_minus_h(la_cplx lam, la_cplx inv_lam, double s, la
 {
     const la_cplx x = lam * s;
 
+    if (cimag(x) == 0.0 && cimag(xm1) == 0.0) { /* a real mode: the same real parts */
+        const double xr = creal(x);
+        if (fabs(xr) < 1e-3) {
+            return s * xr * (0.5 + xr * (1.0 / 6.0 + xr * (1.0 / 24.0 + xr / 120.0)));
+        }
+        return (creal(xm1) - xr) * creal(inv_lam);
+    }
     if (pa_mag(x) < 1e-3) {
         return pa_mul(s * x, 0.5 + pa_mul(x, 1.0 / 6.0 + pa_mul(x, 1.0 / 24.0 + x / 120.0)));
     }
@@ -108,7 +115,7 @@ static inline double pa_guard_at(const la_cplx *cv, double g0, const la_cplx *la
     for (a = 0; a < m; a++) {
         if (cimag(lam[a]) == 0.0) { /* the same sums without the zero imaginary parts */
             const double lr = creal(lam[a]);
-            const double em1 = expm1(lr * s);
+            const double em1 = lr == 0.0 ? 0.0 : expm1(lr * s);
             sum += creal(cv[a]) * em1;
             d += creal(cv[a]) * lr * (1.0 + em1);
         } else {
@@ -156,11 +163,13 @@ static inline double pa_refine(const la_cplx *cv, double g0, const la_cplx *lam,
             break;
         }
         next = dg != 0.0 ? x - g / dg : 0.5 * (lo + hi);
-        if (!(next > lo && next < hi)) {
-            next = 0.5 * (lo + hi);
-        }
+        /* Converged (Newton stays at x, as where g is exactly 0 and x is an end of the
+         * bracket): the step across closes the bracket at once, before the bisection
+         * fallback would take the far half (20-odd halvings of a PWM piece). */
         if (fabs(next - x) < 0.5 * tol) {
             next = g < 0.0 ? fmax(x - tol, 0.5 * (lo + x)) : fmin(x + tol, 0.5 * (x + hi));
+        } else if (!(next > lo && next < hi)) {
+            next = 0.5 * (lo + hi);
         }
         x = next;
     }

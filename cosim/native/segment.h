@@ -142,17 +142,84 @@ static inline void pa_modal_tables(int m, const la_cplx *lam, const la_cplx *V, 
     }
 }
 
+/* Whether a segment's modal form is real: every eigenvalue, eigenvector and modal
+ * coordinate with a zero imaginary part (an RL network's modes, the mechanics of a
+ * moving shaft). Then every term of the advance is real, and its real branch computes
+ * the same real parts without the zero imaginary ones: the same numbers in about a
+ * third of the arithmetic (the complex products in the psi series and the power forms
+ * are most of a segment's cost). */
+static inline int pa_modes_real(const PaForms *f, const la_cplx *w)
+{
+    const int m = f->m;
+    int i;
+
+    for (i = 0; i < m; i++) {
+        if (cimag(f->lam[i]) != 0.0 || cimag(w[i]) != 0.0) {
+            return 0;
+        }
+    }
+    for (i = 0; i < m * m; i++) {
+        if (cimag(f->V[i]) != 0.0) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The psi series of mode i as powers xp_i = (x_i^k), k = 1..P, and S^T xp_i (see
+ * pa_power_integrals); a real mode's in real arithmetic (re, sr), a complex one's in xp,
+ * sx. */
+static inline void pa_psi_powers(const PaPsi *psi, la_cplx x, int real, double *re, double *sr,
+                                 la_cplx *xp, la_cplx *sx)
+{
+    const int P = psi->order;
+    int j;
+    int k;
+
+    if (real) {
+        double xk = 1.0;
+        for (k = 0; k < P; k++) {
+            re[k] = xk = xk * creal(x);
+        }
+        for (j = 0; j < P; j++) {
+            double a = 0.0;
+            for (k = 0; k < P; k++) {
+                a += psi->series[k * P + j] * re[k];
+            }
+            sr[j] = a;
+        }
+        return;
+    }
+    {
+        la_cplx xk = 1.0;
+        for (k = 0; k < P; k++) {
+            xp[k] = xk = pa_mul(xk, x);
+        }
+    }
+    for (j = 0; j < P; j++) {
+        la_cplx a = 0.0;
+        for (k = 0; k < P; k++) {
+            a += psi->series[k * P + j] * xp[k];
+        }
+        sx[j] = a;
+    }
+}
+
 /* int_0^h Y^T Q_k Y for every power form, added to dE[k]: q = phi1 - h per mode,
- * iD = int D (see the top of this file). */
+ * iD = int D (see the top of this file); real: pa_modes_real (then e, q and w are read
+ * by their real parts only). */
 static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const la_cplx *w,
                                       const double *y, const la_cplx *e, const la_cplx *q,
-                                      const double *iD, double h, double *dE)
+                                      const double *iD, double h, int real, double *dE)
 {
     const int m = f->m;
     const int P = psi->order;
     la_cplx W[m * m];
+    double Wr[m * m];
     la_cplx xp[m][P];
     la_cplx sx[m][P];
+    double xr[m][P];
+    double sr[m][P];
     double u[m];
     double yu[m * m];
     int small[m];
@@ -161,23 +228,13 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
     int k;
 
     /* The series as xp_i^T S xp_j with xp_i = (x_i^k), k = 1..P: the powers and S^T xp_i
-     * once per mode, then P products per pair (not P^2). */
+     * once per mode, then P products per pair (not P^2). A mode at lam = 0 (the constant
+     * of Y, a held shaft) has x = 0: its series terms are zero, and are left out. */
     for (i = 0; i < m; i++) {
         const la_cplx x = f->lam[i] * h;
-        la_cplx xk = 1.0;
-        small[i] = pa_mag(x) < psi->limit;
-        if (!small[i]) {
-            continue;
-        }
-        for (k = 0; k < P; k++) {
-            xp[i][k] = xk = pa_mul(xk, x);
-        }
-        for (j = 0; j < P; j++) {
-            la_cplx a = 0.0;
-            for (k = 0; k < P; k++) {
-                a += psi->series[k * P + j] * xp[i][k];
-            }
-            sx[i][j] = a;
+        small[i] = pa_mag(x) < psi->limit ? (x == 0.0 ? 2 : 1) : 0;
+        if (small[i] == 1) {
+            pa_psi_powers(psi, x, real, xr[i], sr[i], xp[i], sx[i]);
         }
     }
     for (i = 0; i < m; i++) {
@@ -185,11 +242,21 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
             const int ij = i * m + j;
             la_cplx p;
             if (small[i] && small[j]) {
-                la_cplx acc = 0.0;
-                for (k = 0; k < P; k++) {
-                    acc += pa_mul(sx[i][k], xp[j][k]);
+                if (small[i] == 2 || small[j] == 2) {
+                    p = 0.0;
+                } else if (real) {
+                    double acc = 0.0;
+                    for (k = 0; k < P; k++) {
+                        acc += sr[i][k] * xr[j][k];
+                    }
+                    p = h * acc;
+                } else {
+                    la_cplx acc = 0.0;
+                    for (k = 0; k < P; k++) {
+                        acc += pa_mul(sx[i][k], xp[j][k]);
+                    }
+                    p = h * acc;
                 }
-                p = h * acc;
             } else {
                 la_cplx pair = h;
                 if (f->pair_zero[ij] == 0.0) {
@@ -203,7 +270,11 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
                 }
                 p = pair - (q[i] + h) - q[j];
             }
-            W[ij] = pa_mul(pa_mul(w[i], w[j]), p);
+            if (real) {
+                Wr[ij] = creal(w[i]) * creal(w[j]) * creal(p);
+            } else {
+                W[ij] = pa_mul(pa_mul(w[i], w[j]), p);
+            }
         }
     }
     /* Y0^T (Q + Q^T) (h Y0 / 2 + iD) = h Y0^T Q Y0 + Y0^T (Q + Q^T) iD, on the upper
@@ -222,7 +293,9 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
         double a = 0.0;
         for (i = 0; i < m; i++) {
             for (j = i; j < m; j++) {
-                a += pa_re_mul(Tk[i * m + j], W[i * m + j]) + Qk[i * m + j] * yu[i * m + j];
+                const int ij = i * m + j;
+                a += (real ? creal(Tk[ij]) * Wr[ij] : pa_re_mul(Tk[ij], W[ij]))
+                     + Qk[ij] * yu[ij];
             }
         }
         dE[k] += a;
@@ -231,12 +304,14 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
 
 /* The closed-form advance over [0, h] from Y0 = y with modal coordinates w: Y(h) into
  * Yh, int_0^h Y into iY, and, where not NULL, int_0^h int_0^s Y into iiY (the
- * quadratures of integrator states) and the power integrals added to dE. */
+ * quadratures of integrator states) and the power integrals added to dE. A real modal
+ * form (pa_modes_real) takes the same sums in real arithmetic. */
 static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx *w,
                               const double *y, double h, double *Yh, double *iY,
                               double *iiY, double *dE)
 {
     const int m = f->m;
+    const int real = pa_modes_real(f, w);
     la_cplx e[m];
     la_cplx q[m];
     la_cplx p2[m];
@@ -262,10 +337,17 @@ static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx 
         double b = 0.0;
         double d = 0.0;
         for (i = 0; i < m; i++) {
-            const la_cplx v = pa_mul(f->V[k * m + i], w[i]);
-            a += pa_re_mul(v, e[i]);
-            b += pa_re_mul(v, q[i]);
-            d += pa_re_mul(v, p2[i]);
+            if (real) {
+                const double v = creal(f->V[k * m + i]) * creal(w[i]);
+                a += v * creal(e[i]);
+                b += v * creal(q[i]);
+                d += v * creal(p2[i]);
+            } else {
+                const la_cplx v = pa_mul(f->V[k * m + i], w[i]);
+                a += pa_re_mul(v, e[i]);
+                b += pa_re_mul(v, q[i]);
+                d += pa_re_mul(v, p2[i]);
+            }
         }
         Yh[k] = y[k] + a;
         iY[k] = y[k] * h + b;
@@ -275,7 +357,7 @@ static inline void pa_advance(const PaForms *f, const PaPsi *psi, const la_cplx 
         }
     }
     if (dE != NULL && f->ne > 0) {
-        pa_power_integrals(f, psi, w, y, e, q, iD, h, dE);
+        pa_power_integrals(f, psi, w, y, e, q, iD, h, real, dE);
     }
 }
 

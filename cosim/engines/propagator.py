@@ -424,48 +424,38 @@ def modal_segment(
     QV = (Q.reshape(nq * m, m) @ V).reshape(nq, m, m)
     T = np.swapaxes((np.swapaxes(QV, 1, 2).reshape(nq * m, m) @ V).reshape(nq, m, m), 1, 2)
     T = T.reshape(nq, m * m)
+    rows = {"guards_Y": guards if full else guards[:, cols], "energy_Q": Q + np.swapaxes(Q, 1, 2)}
+    rows["z_rows"] = z_rows if full else z_rows[:, cols]
+    return _segment(lam, V, Vinv, was_split, r, integ, m_integ, gV, T, held, g_held, **rows)
+
+
+def _segment(lam, V, Vinv, split, r, integ, m_integ, gV, T, held, g_held, **rows) -> ModalSegment:
+    """The `ModalSegment` of the modes ``lam, V, Vinv`` and the rows on them (``rows``:
+    ``guards_Y``, ``energy_Q``, ``z_rows``), with the tables the advance reads: 1/λ and
+    1/(λᵢ + λⱼ), 0 where the denominator is 0 (flagged), as the native core's
+    ``pa_modal_tables`` makes them."""
     pair = np.add.outer(lam, lam)
     lam_z, pair_z = lam == 0, pair == 0
-    fr = SAMPLE_FRACTIONS
-    seg = ModalSegment(
-        r=r,
-        integ=integ,
-        lam=lam,
-        V=V,
-        Vinv=Vinv,
-        m_integ=m_integ,
-        guards_V=gV,
-        guards_Y=guards if full else guards[:, cols],
-        energy_Q=Q + np.swapaxes(Q, 1, 2),
-        held=held,
-        g_held=g_held,
-        energy_T=T,
-        z_rows=z_rows if full else z_rows[:, cols],
-        sample_fractions=fr,
-        inv_lam=np.divide(1.0, lam, out=np.zeros_like(lam), where=~lam_z),
-        lam_zero=np.flatnonzero(lam_z) if lam_z.any() else None,
-        inv_pair=np.divide(1.0, pair, out=np.zeros_like(pair), where=~pair_z),
-        pair_zero=pair_z if pair_z.any() else None,
-        split=was_split,
-    )
-    return seg
+    inv_lam = np.divide(1.0, lam, out=np.zeros_like(lam), where=~lam_z)
+    inv_pair = np.divide(1.0, pair, out=np.zeros_like(pair), where=~pair_z)
+    modes = {"lam": lam, "V": V, "Vinv": Vinv, "split": split, "inv_lam": inv_lam}
+    modes["lam_zero"] = np.flatnonzero(lam_z) if lam_z.any() else None
+    modes["inv_pair"], modes["pair_zero"] = inv_pair, pair_z if pair_z.any() else None
+    states = {"r": r, "integ": integ, "m_integ": m_integ, "held": held, "g_held": g_held}
+    on_modes = {"guards_V": gV, "energy_T": T, "sample_fractions": SAMPLE_FRACTIONS}
+    return ModalSegment(**modes, **states, **on_modes, **rows)
 
 
-def modal_segments(
-    A: np.ndarray,
-    b: np.ndarray,
-    guards: np.ndarray,
-    quadratics: np.ndarray,
-    z_rows: np.ndarray,
-    split: bool = False,
-) -> list[ModalSegment | None]:
-    """`modal_segment` of several systems of one shape at once (stacked along axis 0).
+def modal_segments(*stacked: np.ndarray, split: bool = False) -> list[ModalSegment | None]:
+    """`modal_segment` of several systems of one shape at once: ``stacked`` is its
+    ``A, b, guards, quadratics, z_rows``, each stacked along axis 0.
 
     The same forms as one call each (stacked LAPACK calls), for far less overhead: the
     switched engine rebuilds every configuration's form whenever it relinearises
     nonlinear mechanics. A system with integrator states, or one whose eigenvectors are
     too ill-conditioned at the first attempt, takes `modal_segment` alone.
     """
+    A, b, guards, quadratics, z_rows = stacked
     k, n = A.shape[0], A.shape[1]
     m = n + 1
     simple = A.any(axis=1).all(axis=1)  # no integrator states (every column used)
@@ -497,34 +487,13 @@ def modal_segments(
     T = (np.swapaxes(QV, 2, 3).reshape(k, nq * m, m) @ V).reshape(k, nq, m, m)
     T = np.swapaxes(T, 2, 3).reshape(k, nq, m * m)
     Q2 = quadratics + np.swapaxes(quadratics, 2, 3)
-    pair = lam[:, :, None] + lam[:, None, :]
-    lam_z, pair_z = lam == 0, pair == 0
-    inv_lam = np.divide(1.0, lam, out=np.zeros_like(lam), where=~lam_z)
-    inv_pair = np.divide(1.0, pair, out=np.zeros_like(pair), where=~pair_z)
     r, integ, m_integ = np.arange(n), np.zeros(0, dtype=int), np.zeros((0, m))
     for j in range(k):
         if not ok[j]:
             out[j] = modal_segment(A[j], b[j], guards[j], quadratics[j], z_rows[j], split=split)
             continue
-        out[j] = ModalSegment(
-            r=r,
-            integ=integ,
-            lam=lam[j],
-            V=V[j],
-            Vinv=Vinv[j],
-            m_integ=m_integ,
-            guards_V=gV[j],
-            guards_Y=guards[j],
-            energy_Q=Q2[j],
-            held=integ,
-            g_held=None,
-            energy_T=T[j],
-            z_rows=z_rows[j],
-            sample_fractions=SAMPLE_FRACTIONS,
-            inv_lam=inv_lam[j],
-            lam_zero=np.flatnonzero(lam_z[j]) if lam_z[j].any() else None,
-            inv_pair=inv_pair[j],
-            pair_zero=pair_z[j] if pair_z[j].any() else None,
-            split=split,
+        rows = {"guards_Y": guards[j], "energy_Q": Q2[j], "z_rows": z_rows[j]}
+        out[j] = _segment(
+            lam[j], V[j], Vinv[j], split, r, integ, m_integ, gV[j], T[j], integ, None, **rows
         )
     return out

@@ -28,7 +28,8 @@ class Run:
     Attributes
     ----------
     system : System
-        The system the tables were compiled from.
+        The system the tables were compiled from (its PWM carrier, damper and
+        parameters are read by the engines too).
     compiled : CompiledSystem
         Its numeric model.
     schedule : Schedule

@@ -240,13 +240,14 @@ class _KernelRun:
     """
 
     def __init__(self, run: Run, lib, relin_tol: float) -> None:
+        import ctypes
+
         from cosim.engines.kernel import Ctx
 
         self.t_wall = _time.perf_counter()
         self.run, self.lib, self.relin_tol = run, lib, relin_tol
         cs = self.cs = run.compiled
         n, nd = cs.n, cs.diode_count
-        self.check = _DiodeCheck(cs)
         self.gates_u = list(dict.fromkeys(cs.gate_names))
         ngb = len(cs.gate_names)
         if n + 1 > 16 or nd > 30 or ngb > 20 or 4 * len(self.gates_u) + 2 > 80:
@@ -268,10 +269,16 @@ class _KernelRun:
             per_period = int(min(T / ctx.out_dt, 1e6)) if ctx.out_mode & OUT_GRID else 0
             rows0 = min(K * (per_period + 6) + 16, 1 << 22)
         self.alloc(rows0, K * 4 + 16, K + 2)
-        self.entries: list = []  # check entries in index order: (cfg.key, Check, arrays)
-        # Affine systems: the forms per input vector, shared by every run of this
-        # compiled system (a sweep or a shooting meets the same configurations again).
-        self.modal_cache: dict = _shared_forms(cs)
+        # The diode checks, and (affine systems) the modal forms per input vector, are
+        # shared by every run of this compiled system: a sweep, a shooting or the next
+        # run meets the same configurations again.
+        shared = _shared_tables(cs)
+        self.check: _DiodeCheck = shared["check"]
+        self.entries: list = shared["entries"]  # (cfg.key, Check, arrays, (gbits, dbits))
+        self.modal_cache: dict = shared["forms"]
+        for _, e, _, (g, d) in self.entries:
+            if lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
+                raise _NoKernel("configuration table full")
         self.defective: set = set()
         self.gate_arrays: dict[int, np.ndarray] = {}
         self.starts = t0 + np.arange(K) * T
@@ -470,7 +477,7 @@ class _KernelRun:
         """Build and register the forms of ``keys = [(gbits, dbits, dir)]``."""
         items = []
         for g, d, dr in keys:
-            cfg, d_on, _, _ = self.check.entry(g, self.gate_arrays[g], d)
+            cfg, d_on, _, _ = self.check.entry(g, self._gates(g), d)
             items.append((cfg, d_on, dr, (g, d, dr) in self.defective))
         args = (self.cs, items, self.uvec, self.about, self.mech_cache, self.static)
         mds = _kernel_forms(self.lib, *args, self.pool) if not self.linear else [None] * len(items)
@@ -523,7 +530,7 @@ class _KernelRun:
         a.append(np.ascontiguousarray(d_on, dtype=np.int32))
         dbl, it = ctypes.c_double, ctypes.c_int
         e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(self.entries))
-        self.entries.append((cfg.key, e, a))
+        self.entries.append((cfg.key, e, a, (g, d)))
         if self.lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
             raise _NoKernel("configuration table full")
 
@@ -592,12 +599,23 @@ class _KernelRun:
 SHARED_FORM_INPUTS = 64
 
 
-def _shared_forms(cs: CompiledSystem) -> dict:
-    """The modal forms of an affine compiled system by input vector, kept on it."""
-    cache = cs.__dict__.setdefault("_kernel_forms", {})
-    if len(cache) > SHARED_FORM_INPUTS:
-        cache.clear()
-    return cache
+def _shared_tables(cs: CompiledSystem) -> dict:
+    """What the kernel runs of one compiled system share, kept on it.
+
+    ``forms``: the modal forms of an affine system by input vector (at most
+    SHARED_FORM_INPUTS of them, then it starts over); ``check``: the `_DiodeCheck` of the
+    gate and diode patterns met; ``entries``: their kernel ``Check`` structs in index
+    order, ``(cfg.key, Check, arrays, (gbits, dbits))``. Building these is most of a
+    short run's cost outside the compiled loop. A frozen copy of the system drops them
+    (`cosim.engines.frozen`: its configurations are not the live ones).
+    """
+    shared = cs.__dict__.get("_kernel_forms")
+    if shared is None:
+        shared = {"forms": {}, "check": _DiodeCheck(cs), "entries": []}
+        cs.__dict__["_kernel_forms"] = shared
+    if len(shared["forms"]) > SHARED_FORM_INPUTS:
+        shared["forms"].clear()
+    return shared
 
 
 def _set_output(ctx, run: Run) -> np.ndarray | None:

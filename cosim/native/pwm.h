@@ -99,33 +99,6 @@ static inline int pwm_gate(double t, double period, double phase, double on, dou
     return pwm_gate_at(s, on, off);
 }
 
-/* The first edge of the gate strictly later than t + pwm_time_tolerance(t); INFINITY if
- * the gate never changes. */
-static inline double pwm_next_edge(double t, double period, double phase, double on,
-                                   double off)
-{
-    int constant_value;
-    double limit;
-    double k;
-    int j;
-
-    if (!pwm_normalize(period, &on, &off, &constant_value)) {
-        return INFINITY;
-    }
-    limit = t + pwm_time_tolerance(t);
-    k = floor((t - phase) / period);
-    for (j = -1; j <= 2; j++) { /* in increasing order; floor() may be off by one */
-        const double base = phase + (k + j) * period;
-        if (base + on > limit) {
-            return base + on;
-        }
-        if (base + off > limit) {
-            return base + off;
-        }
-    }
-    return phase + (k + 3.0) * period + on;
-}
-
 /* The next tick phase + k period strictly later than t + pwm_time_tolerance(t). */
 static inline double pwm_clock_next(double t, double period, double phase)
 {
@@ -138,13 +111,27 @@ static inline double pwm_clock_next(double t, double period, double phase)
     }
     limit = t + pwm_time_tolerance(t);
     k = floor((t - phase) / period);
-    for (j = 0; j <= 3; j++) {
+    for (j = 0; j <= 3; j++) { /* in increasing order; floor() may be off by one */
         const double tick = phase + (k + j) * period;
         if (tick > limit) {
             return tick;
         }
     }
     return phase + (k + 4.0) * period;
+}
+
+/* The first edge of the gate strictly later than t + pwm_time_tolerance(t); INFINITY if
+ * the gate never changes: the earlier of the next on edge and the next off edge, each a
+ * tick of a clock at phase + on (phase + off). */
+static inline double pwm_next_edge(double t, double period, double phase, double on,
+                                   double off)
+{
+    int constant_value;
+
+    if (!pwm_normalize(period, &on, &off, &constant_value)) {
+        return INFINITY;
+    }
+    return fmin(pwm_clock_next(t, period, phase + on), pwm_clock_next(t, period, phase + off));
 }
 
 #endif /* COSIM_PWM_H */

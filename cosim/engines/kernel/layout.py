@@ -1,6 +1,7 @@
 """The structure layouts that Python shares with the native C, from one description.
 
-Each structure is a list of field groups ``(C type, names, note)``; from it `c_header`
+Each structure is a list of field groups ``(C type, names, note)`` (a longer note in
+`_NOTES`, by the group's first name, and the group without its note); from it `c_header`
 writes the C ``typedef struct`` declarations (prepended to the kernel's C file when it is
 compiled, see `cosim.engines.kernel`) and `ctypes_structures` the matching
 `ctypes.Structure` classes, so neither side is kept by hand.
@@ -30,12 +31,7 @@ CONSTANTS = {
 _MODAL = [
     ("int", "m nr ni nh ng has_held", ""),
     ("addr const int *", "r integ held", ""),
-    (
-        "addr const double complex *",
-        "lam V Vinv gV T inv_lam inv_pair",
-        "T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji "
-        "above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij",
-    ),
+    ("addr const double complex *", "lam V Vinv gV T inv_lam inv_pair"),
     ("addr const double *", "m_integ zr g_held lam_zero pair_zero", ""),
     ("addr const double *", "gY", "ng x m: guard rows on Y = [X_r, 1], their value at s = 0"),
     ("addr const double *", "Q2", "ne x m x m: Q + Q^T of each power on Y (increment form)"),
@@ -63,11 +59,7 @@ _CTX = [
     ("int", "dbits direction gate_dir", ""),
     ("double", "pile_t", ""),
     ("int", "pile_n flips", ""),
-    (
-        "uint64_t",
-        "diode_seen[MAX_DIODE_FLIPS]",
-        "patterns the diode search has left (diode_rule.h)",
-    ),
+    ("uint64_t", "diode_seen[MAX_DIODE_FLIPS]"),
     ("uint64_t", "check_keys[HASH_SIZE]", "hash tables (key + 1; 0 = empty)"),
     ("const Check *", "checks[HASH_SIZE]", ""),
     ("uint64_t", "modal_keys[HASH_SIZE]", ""),
@@ -82,42 +74,47 @@ _CTX = [
     ("long", "cyc_n cyc_cap", ""),
     ("double *", "cyc_t cyc_X cyc_z cyc_E", ""),
     ("long", "segments", ""),
-    (
-        "const double *",
-        "about drift_scale",
-        "nonlinear mechanics: relinearise when some state has drifted from the point the "
-        "modal forms were built about by more than drift_tol * drift_scale",
-    ),
+    ("const double *", "about drift_scale"),
     ("double", "drift_tol", ""),
     ("int", "n_drift", "0: never (affine systems)"),
     ("const int *", "drift_index", ""),
-    (
-        "double",
-        "t_lin h_min t_check h_check",
-        "drift checks [s]: after every segment from t_lin + h_min on (t_lin: the last "
-        "linearisation), and segments end at t_check, from then on every h_check",
-    ),
-    (
-        "int",
-        "out_mode",
-        "output samples: OUT_GRID every out_dt from out_t0, OUT_TIMES at the out_n sorted "
-        "instants out_t, OUT_ENDS at every segment end (PWM edges, events)",
-    ),
+    ("double", "t_lin h_min t_check h_check"),
+    ("int", "out_mode"),
     ("double", "out_t0 out_dt", ""),
     ("const double *", "out_t", ""),
     ("long", "out_n out_j", ""),
     ("double", "last_row_t", "time of the last row written (rows strictly increase)"),
     ("int", "last_cfg", "configuration index of the last segment"),
     ("long", "rows_need", "BUFFER_FULL: rows the next segment may need"),
-    (
-        "const double *",
-        "psi_series",
-        "integrals in increment form: below series_limit in |lambda h| the double series "
-        "psi(x, y) / h = sum_{k,l>=1} psi_series[(k-1) order + l-1] x^k y^l is used",
-    ),
+    ("const double *", "psi_series"),
     ("int", "psi_order", ""),
     ("double", "series_limit", ""),
 ]
+
+#: The longer notes of field groups, by the group's first field (a C comment above it).
+_NOTES = {
+    "lam": (
+        "T: ne x m x m, each power's V^T Q V folded onto its upper triangle (T_ij + T_ji "
+        "above the diagonal, T_ii on it, zero below): it meets the symmetric w_i w_j psi_ij"
+    ),
+    "diode_seen": ("patterns the diode search has left (diode_rule.h)"),
+    "about": (
+        "nonlinear mechanics: relinearise when some state has drifted from the point the "
+        "modal forms were built about by more than drift_tol * drift_scale"
+    ),
+    "t_lin": (
+        "drift checks [s]: after every segment from t_lin + h_min on (t_lin: the last "
+        "linearisation), and segments end at t_check, from then on every h_check"
+    ),
+    "out_mode": (
+        "output samples: OUT_GRID every out_dt from out_t0, OUT_TIMES at the out_n sorted "
+        "instants out_t, OUT_ENDS at every segment end (PWM edges, events)"
+    ),
+    "psi_series": (
+        "integrals in increment form: below series_limit in |lambda h| the double series "
+        "psi(x, y) / h = sum_{k,l>=1} psi_series[(k-1) order + l-1] x^k y^l is used"
+    ),
+}
 
 #: The shared structures, in the order C declares them (Ctx points to Check and Modal).
 STRUCTS = {"Modal": _MODAL, "Check": _CHECK, "Ctx": _CTX}
@@ -143,7 +140,7 @@ def _ctype(c_type: str):
 
 def _fields(groups):
     """(name, C type, array length or None) of every field, in order."""
-    for c_type, names, _note in groups:
+    for c_type, names, *_note in groups:
         for word in names.split():
             name, count = _NAME.match(word).groups()
             yield name, c_type, CONSTANTS[count] if count else None
@@ -162,7 +159,8 @@ def c_header() -> str:
     ]
     for struct, groups in STRUCTS.items():
         lines.append("typedef struct {")
-        for c_type, names, note in groups:
+        for c_type, names, *note in groups:
+            note = note[0] if note else _NOTES.get(_NAME.match(names.split()[0]).group(1), "")
             if note:
                 lines.append(f"    /* {note} */")
             base = c_type.removeprefix("addr ")

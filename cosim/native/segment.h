@@ -166,43 +166,60 @@ static inline int pa_modes_real(const PaForms *f, const la_cplx *w)
     return 1;
 }
 
-/* The psi series of mode i as powers xp_i = (x_i^k), k = 1..P, and S^T xp_i (see
+/* The psi series of mode i as powers xp_i = (x_i^k), k = 1..n, and S^T xp_i (see
  * pa_power_integrals); a real mode's in real arithmetic (re, sr), a complex one's in xp,
- * sx. */
-static inline void pa_psi_powers(const PaPsi *psi, la_cplx x, int real, double *re, double *sr,
-                                 la_cplx *xp, la_cplx *sx)
+ * sx. Returns n: the powers from x^(n+1) on are left out, each below 2^-56 of the first
+ * relative to it, |x|^n / (n+1)! (the coefficients fall as 1 / (k+1)!), so the sum
+ * moves by less than its rounding; a slow mode needs 3 or 4 of the P terms. */
+static inline int pa_psi_powers(const PaPsi *psi, la_cplx x, int real, double *re, double *sr,
+                                la_cplx *xp, la_cplx *sx)
 {
     const int P = psi->order;
+    const double mag = pa_mag(x);
+    double bound = 1.0; /* |x|^k / (k + 1)! */
+    int n = 0;
     int j;
     int k;
 
+    static const double inv[] = {1.0 / 2,  1.0 / 3,  1.0 / 4,  1.0 / 5,  1.0 / 6,  1.0 / 7,
+                                 1.0 / 8,  1.0 / 9,  1.0 / 10, 1.0 / 11, 1.0 / 12, 1.0 / 13,
+                                 1.0 / 14, 1.0 / 15, 1.0 / 16, 1.0 / 17};
+
+    while (n < P) {
+        bound *= mag * (n < 16 ? inv[n] : 1.0 / (double)(n + 2));
+        n++;
+        if (bound < 0x1p-56) {
+            break;
+        }
+    }
     if (real) {
         double xk = 1.0;
-        for (k = 0; k < P; k++) {
+        for (k = 0; k < n; k++) {
             re[k] = xk = xk * creal(x);
         }
         for (j = 0; j < P; j++) {
             double a = 0.0;
-            for (k = 0; k < P; k++) {
+            for (k = 0; k < n; k++) {
                 a += psi->series[k * P + j] * re[k];
             }
             sr[j] = a;
         }
-        return;
+        return n;
     }
     {
         la_cplx xk = 1.0;
-        for (k = 0; k < P; k++) {
+        for (k = 0; k < n; k++) {
             xp[k] = xk = pa_mul(xk, x);
         }
     }
     for (j = 0; j < P; j++) {
         la_cplx a = 0.0;
-        for (k = 0; k < P; k++) {
+        for (k = 0; k < n; k++) {
             a += psi->series[k * P + j] * xp[k];
         }
         sx[j] = a;
     }
+    return n;
 }
 
 /* int_0^h Y^T Q_k Y for every power form, added to dE[k]: q = phi1 - h per mode,
@@ -223,6 +240,7 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
     double u[m];
     double yu[m * m];
     int small[m];
+    int nk[m]; /* powers of each small mode's series (pa_psi_powers) */
     int i;
     int j;
     int k;
@@ -234,7 +252,7 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
         const la_cplx x = f->lam[i] * h;
         small[i] = pa_mag(x) < psi->limit ? (x == 0.0 ? 2 : 1) : 0;
         if (small[i] == 1) {
-            pa_psi_powers(psi, x, real, xr[i], sr[i], xp[i], sx[i]);
+            nk[i] = pa_psi_powers(psi, x, real, xr[i], sr[i], xp[i], sx[i]);
         }
     }
     for (i = 0; i < m; i++) {
@@ -246,13 +264,13 @@ static inline void pa_power_integrals(const PaForms *f, const PaPsi *psi, const 
                     p = 0.0;
                 } else if (real) {
                     double acc = 0.0;
-                    for (k = 0; k < P; k++) {
+                    for (k = 0; k < nk[j]; k++) {
                         acc += sr[i][k] * xr[j][k];
                     }
                     p = h * acc;
                 } else {
                     la_cplx acc = 0.0;
-                    for (k = 0; k < P; k++) {
+                    for (k = 0; k < nk[j]; k++) {
                         acc += pa_mul(sx[i][k], xp[j][k]);
                     }
                     p = h * acc;

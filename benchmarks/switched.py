@@ -3,7 +3,8 @@
 - share of a 1 s, 20 kHz test rig run spent outside the compiled loop (and in result
   assembly alone);
 - the MACCEPA-VD's 2 s reach at 20 kHz (wall time);
-- cost growth from 0.25 s to 2 s simulated (log-log exponent of wall time);
+- cost growth from 0.25 s to 2 s simulated (log-log exponent of wall time, and of the
+  CPU time of the thread that runs the engine);
 - the switched engine against ngspice on the test rig at 20 kHz, both over the same
   span in this run (ngspice per simulated second against the engine's);
 - a sweep over f_pwm and R_l: symbolic compilations counted.
@@ -70,12 +71,28 @@ def maccepa_reach(t_end: float = 2.0) -> dict[str, float]:
     }
 
 
-def cost_growth(system, spans=(0.25, 0.5, 1.0, 2.0), repeats: int = 3, **kw) -> dict[str, object]:
-    """Log-log slope of wall time against simulated span (best of ``repeats`` per span)."""
+def cost_growth(system, spans=(0.25, 0.5, 1.0, 2.0), repeats: int = 5, **kw) -> dict[str, object]:
+    """Log-log slope of run time against simulated span (best of ``repeats`` per span).
+
+    Both the wall time and the CPU time of the thread that runs the engine
+    (``cpu_exponent``): on a shared machine the wall time of one run swings with the
+    other processes' load (exponents from 0.8 to 1.4 in consecutive calls on identical
+    code at a load of 5 on 2 cores); the thread's CPU time leaves out the waits and idle
+    library threads, and swings less (0.76 to 0.97 in the same calls).
+    """
     _timed(system, 1e-3, **kw)
-    walls = [min(_timed(system, t, **kw)[0] for _ in range(repeats)) for t in spans]
+    walls, cpus = [], []
+    for t in spans:
+        w, c = [], []
+        for _ in range(repeats):
+            c0 = time.thread_time()
+            w.append(_timed(system, t, **kw)[0])
+            c.append(time.thread_time() - c0)
+        walls.append(min(w))
+        cpus.append(min(c))
     slope = float(np.polyfit(np.log(spans), np.log(walls), 1)[0])
-    return {"spans": spans, "walls": walls, "exponent": slope}
+    cpu_slope = float(np.polyfit(np.log(spans), np.log(cpus), 1)[0])
+    return {"spans": spans, "walls": walls, "exponent": slope, "cpu_exponent": cpu_slope}
 
 
 def against_ngspice(t_end: float = 0.05, f_pwm: float = 20e3) -> dict[str, float] | None:
@@ -174,8 +191,8 @@ def main(argv: list[str] | None = None) -> None:
         # its exponent is below 1 whatever the engine; the rig's steady run is the test.
         target = f"target {lo}..{hi}" if name == "rig" else "a transient, no target"
         print(
-            f"cost growth {name} 0.25 -> 2 s: exponent {g['exponent']:.2f} (walls {walls} s); "
-            f"{target}"
+            f"cost growth {name} 0.25 -> 2 s: exponent {g['exponent']:.2f} (walls {walls} s), "
+            f"{g['cpu_exponent']:.2f} in CPU time of the run's thread; {target}"
         )
     if not args.no_spice:
         sp = against_ngspice(args.spice_t_end)

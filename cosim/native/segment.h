@@ -166,6 +166,23 @@ static inline int pa_modes_real(const PaForms *f, const la_cplx *w)
     return 1;
 }
 
+/* out_j = sum_{k < n} S_kj v_k, j < P: the psi series' coefficients S (order P) against
+ * the first n powers v of a mode (a complex mode's real and imaginary parts each). */
+static inline void pa_psi_dot(const PaPsi *psi, int n, const double *v, double *out)
+{
+    const int P = psi->order;
+    int j;
+    int k;
+
+    for (j = 0; j < P; j++) {
+        double a = 0.0;
+        for (k = 0; k < n; k++) {
+            a += psi->series[k * P + j] * v[k];
+        }
+        out[j] = a;
+    }
+}
+
 /* The psi series of mode i as powers xp_i = (x_i^k), k = 1..n, and S^T xp_i (see
  * pa_power_integrals); a real mode's in real arithmetic (re, sr), a complex one's in xp,
  * sx. Returns n: the powers from x^(n+1) on are left out, each below 2^-56 of the first
@@ -174,16 +191,14 @@ static inline int pa_modes_real(const PaForms *f, const la_cplx *w)
 static inline int pa_psi_powers(const PaPsi *psi, la_cplx x, int real, double *re, double *sr,
                                 la_cplx *xp, la_cplx *sx)
 {
+    static const double inv[] = {1.0 / 2,  1.0 / 3,  1.0 / 4,  1.0 / 5,  1.0 / 6,  1.0 / 7,
+                                 1.0 / 8,  1.0 / 9,  1.0 / 10, 1.0 / 11, 1.0 / 12, 1.0 / 13,
+                                 1.0 / 14, 1.0 / 15, 1.0 / 16, 1.0 / 17};
     const int P = psi->order;
     const double mag = pa_mag(x);
     double bound = 1.0; /* |x|^k / (k + 1)! */
     int n = 0;
-    int j;
     int k;
-
-    static const double inv[] = {1.0 / 2,  1.0 / 3,  1.0 / 4,  1.0 / 5,  1.0 / 6,  1.0 / 7,
-                                 1.0 / 8,  1.0 / 9,  1.0 / 10, 1.0 / 11, 1.0 / 12, 1.0 / 13,
-                                 1.0 / 14, 1.0 / 15, 1.0 / 16, 1.0 / 17};
 
     while (n < P) {
         bound *= mag * (n < 16 ? inv[n] : 1.0 / (double)(n + 2));
@@ -197,27 +212,22 @@ static inline int pa_psi_powers(const PaPsi *psi, la_cplx x, int real, double *r
         for (k = 0; k < n; k++) {
             re[k] = xk = xk * creal(x);
         }
-        for (j = 0; j < P; j++) {
-            double a = 0.0;
-            for (k = 0; k < n; k++) {
-                a += psi->series[k * P + j] * re[k];
-            }
-            sr[j] = a;
-        }
-        return n;
-    }
-    {
+        pa_psi_dot(psi, n, re, sr);
+    } else { /* S is real: the real and imaginary parts apart, the same sums */
+        double pr[P];
+        double pi[P];
+        double si[P];
         la_cplx xk = 1.0;
         for (k = 0; k < n; k++) {
             xp[k] = xk = pa_mul(xk, x);
+            pr[k] = creal(xk);
+            pi[k] = cimag(xk);
         }
-    }
-    for (j = 0; j < P; j++) {
-        la_cplx a = 0.0;
-        for (k = 0; k < n; k++) {
-            a += psi->series[k * P + j] * xp[k];
+        pa_psi_dot(psi, n, pr, sr);
+        pa_psi_dot(psi, n, pi, si);
+        for (k = 0; k < P; k++) {
+            sx[k] = pa_cplx(sr[k], si[k]);
         }
-        sx[j] = a;
     }
     return n;
 }

@@ -9,6 +9,7 @@ of `cosim.engines.switched_forms`, built in C (``build_modal``) where the kernel
 from __future__ import annotations
 
 import time as _time
+from threading import Lock
 
 import numpy as np
 
@@ -275,6 +276,7 @@ class _KernelRun:
         shared = _shared_tables(cs)
         self.check: _DiodeCheck = shared["check"]
         self.entries: list = shared["entries"]  # (cfg.key, Check, arrays, (gbits, dbits))
+        self.entries_lock = shared["lock"]
         self.modal_cache: dict = shared["forms"]
         for _, e, _, (g, d) in self.entries:
             if lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
@@ -529,8 +531,9 @@ class _KernelRun:
         a = [np.ascontiguousarray(Cm), np.ascontiguousarray(c0)]
         a.append(np.ascontiguousarray(d_on, dtype=np.int32))
         dbl, it = ctypes.c_double, ctypes.c_int
-        e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(self.entries))
-        self.entries.append((cfg.key, e, a, (g, d)))
+        with self.entries_lock:  # runs in threads of one process share the entries
+            e = Check(_as_ptr(a[0], dbl), _as_ptr(a[1], dbl), _as_ptr(a[2], it), len(self.entries))
+            self.entries.append((cfg.key, e, a, (g, d)))
         if self.lib.add_check(ctypes.byref(ctx), g, d, ctypes.byref(e)) != 0:
             raise _NoKernel("configuration table full")
 
@@ -605,14 +608,15 @@ def _shared_tables(cs: CompiledSystem) -> dict:
     ``forms``: the modal forms of an affine system by input vector (at most
     SHARED_FORM_INPUTS of them, then it starts over); ``check``: the `_DiodeCheck` of the
     gate and diode patterns met; ``entries``: their kernel ``Check`` structs in index
-    order, ``(cfg.key, Check, arrays, (gbits, dbits))``. Building these is most of a
-    short run's cost outside the compiled loop. A frozen copy of the system drops them
-    (`cosim.engines.frozen`: its configurations are not the live ones).
+    order, ``(cfg.key, Check, arrays, (gbits, dbits))``, appended under ``lock``.
+    Building these is most of a short run's cost outside the compiled loop. A frozen
+    copy of the system drops them (`cosim.engines.frozen`: its configurations are not
+    the live ones).
     """
     shared = cs.__dict__.get("_kernel_forms")
     if shared is None:
-        shared = {"forms": {}, "check": _DiodeCheck(cs), "entries": []}
-        cs.__dict__["_kernel_forms"] = shared
+        shared = {"forms": {}, "check": _DiodeCheck(cs), "entries": [], "lock": Lock()}
+        shared = cs.__dict__.setdefault("_kernel_forms", shared)
     if len(shared["forms"]) > SHARED_FORM_INPUTS:
         shared["forms"].clear()
     return shared

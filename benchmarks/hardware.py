@@ -57,6 +57,9 @@ FIT = [
     "sensor.load.i.bias",
     "sensor.load.i.gain",
     "sensor.load.i.dead_zone",
+    "sensor.load.i.saturation",
+    "link.servo_damping_ratio",
+    "link.spring_constant",
 ]
 #: Reading resolution of the current logger [mA] (its values step by 0.1 mA).
 CURRENT_QUANTUM_MA = 0.1
@@ -100,7 +103,7 @@ file = "record.csv"
 time = "header"
 "link.q" = {{ column = "joint_position", unit = "rad" }}
 "load.i" = {{ column = "rege_current", unit = "mA", bias = "fit", gain = "fit", \
-dead_zone = "fit", quantum = {CURRENT_QUANTUM_MA} }}
+dead_zone = "fit", saturation = "fit", quantum = {CURRENT_QUANTUM_MA} }}
 
 [initial_state]
 # At rest: the equilibrium servo where the joint is, the pretension at its command.

@@ -146,12 +146,18 @@ class Sensor:
     def apply(self, x: np.ndarray, values: Mapping[str, float] | None = None) -> np.ndarray:
         """The reading of true values ``x`` [SI]; ``"fit"`` fields from ``values``.
 
-        A ``"fit"`` field missing from ``values`` takes its neutral value (`NEUTRAL`:
-        no dead zone, bias 0, gain 1, no saturation).
+        A field in ``values`` overrides the sensor's (a replay of fitted values sets
+        fields the file fixed); a ``"fit"`` field missing from ``values`` takes its
+        neutral value (`NEUTRAL`: no dead zone, bias 0, gain 1, no saturation).
         """
         vals = dict(values or {})
+        unknown = sorted(set(vals) - set(FITTABLE))
+        if unknown:
+            raise ParameterError(
+                f"sensor field(s) {', '.join(unknown)} unknown; accepted: {', '.join(FITTABLE)}"
+            )
         got = {f: vals.get(f, NEUTRAL[f]) for f in self.free}
-        s = replace(self, **got)
+        s = replace(self, **{**got, **vals})
         x = np.asarray(x, dtype=float)
         if float(s.dead_zone) > 0.0:
             x = np.sign(x) * np.maximum(np.abs(x) - float(s.dead_zone), 0.0)

@@ -84,6 +84,7 @@ def ideal_via_pendulum(
 _MACCEPA_SOURCES = {
     "paper": "paper §MACCEPA-VD, Fig. MACCEPA-VD caption",
     "hardware": "hardware structure (off by default)",
+    "paper_servo": "paper §MACCEPA-VD (critically damped servos: ζ = 1); hardware: fit",
 }
 _POSITIVE = {"lower": 0, "lower_open": True}
 #: The MACCEPA-VD's parameters in `maccepa_vd`'s order: quantity, default value [unit],
@@ -96,6 +97,14 @@ _MACCEPA_PARAMETERS = [
     ("inertia", 0.0015, "kg·m²", "link inertia m", "paper", _POSITIVE),
     ("friction", 0.0023, "N·m·s/rad", "link viscous friction b", "paper", {"lower": 0}),
     ("servo_bandwidth", 30.0, "1/s", "servo bandwidth β", "paper", _POSITIVE),
+    (
+        "servo_damping_ratio",
+        1.0,
+        "1",
+        "servo damping ratio ζ",
+        "paper_servo",
+        {"lower": 0.05, "upper": 5},
+    ),
     ("servo_dead_time", 0.0, "s", "servo dead time", "hardware", {"lower": 0, "upper": 0.5}),
     (
         "servo_slew_time",
@@ -117,12 +126,15 @@ _MACCEPA_PARAMETERS = [
 ]
 
 
-def _servo(beta, slew, target, th, thd):
-    """A servo's acceleration: critically damped, its settling speed β e / 2 clipped
-    smoothly at 1/s (g = 1 exactly when the slew time s = 0)."""
+def _servo(beta, zeta, slew, target, th, thd):
+    """A servo's acceleration ``2 ζ β (v g − θ̇)``: its speed loop drives it towards the
+    speed ``v = β e / (2 ζ)`` of the position error ``e``, clipped smoothly at 1/s
+    (``g = 1 / sqrt(1 + (v s)²)``, exactly 1 when the slew time s = 0). At ζ = 1 and
+    s = 0 this is the paper's critically damped ``β² e − 2 β θ̇``."""
     e = target - th
-    g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
-    return beta**2 * e * g - 2 * beta * thd
+    v = beta * e / (2 * zeta)
+    g = 1 / sp.sqrt(1 + (v * slew) ** 2)
+    return 2 * zeta * beta * (v * g - thd)
 
 
 def _maccepa_spring_torque(B, C, r, kappa, phi, th2):
@@ -148,16 +160,17 @@ def _maccepa_inputs(dead_time: str) -> list[InputSpec]:
 def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     """MACCEPA with variable damping: the paper's six-state model.
 
-    States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are critically damped second-order
-    systems with bandwidth β. Hobby servos add what the paper leaves out, each off at
-    its default of zero (the equations then reduce exactly to the paper's): a dead time
-    τ_d on both commands (a shift of the held commands, applied where the schedule is
-    built: exact, and no extra states), a slew-rate limit, a position offset δ of the
+    States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are second-order systems with
+    bandwidth β, critically damped in the paper. Hobby servos add what the paper leaves
+    out, each off at its default (the equations then reduce exactly to the paper's): a
+    damping ratio ζ other than 1 (their position loops overshoot), a dead time τ_d on
+    both commands (a shift of the held commands, applied where the schedule is built:
+    exact, and no extra states), a slew-rate limit, a position offset δ of the
     equilibrium servo, and a Coulomb friction τ_c of the link. A servo is
-    ``θ̈ = β² (θ* − θ) g − 2 β θ̇`` with ``g = 1 / sqrt(1 + (β (θ* − θ) s / 2)²)``:
-    the speed it would settle to, ``β (θ* − θ) / 2``, passes a smooth clip at ``1/s``
-    (s: the slew time [s/rad], as servo datasheets give it), smooth so that a fit sees
-    smooth residuals. The spring torque is
+    ``θ̈ = 2 ζ β (v g − θ̇)`` with ``v = β (θ* − θ) / (2 ζ)`` and
+    ``g = 1 / sqrt(1 + (v s)²)``: the speed v it would settle to passes a smooth clip
+    at ``1/s`` (s: the slew time [s/rad], as servo datasheets give it), smooth so that
+    a fit sees smooth residuals. The spring torque is
     ``τ_s = κ B C sin(θ1 − q) (1 + (r θ2 − |C − B|) / A)`` with
     ``A = sqrt(B² + C² − 2 B C cos(θ1 − q))``. The stiffness is derived as
     ``k = −∂τ_s/∂q`` (signal ``stiffness``) rather than typed from the paper.
@@ -183,6 +196,8 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         Link viscous friction b [N·m·s/rad] (paper: 0.0023).
     servo_bandwidth : float
         β [1/s] (paper: 30).
+    servo_damping_ratio : float
+        ζ [1], in [0.05, 5] (paper: 1, critically damped; a hobby servo overshoots).
     servo_dead_time : float
         τ_d [s], in [0, 0.5] (0: none).
     servo_slew_time : float
@@ -204,7 +219,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
         for quantity, _default, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
-    B, C, r, kappa, m, b, beta, dead, slew, offset, tau_c = (
+    B, C, r, kappa, m, b, beta, zeta, dead, slew, offset, tau_c = (
         sp.Symbol(p.name, real=True) for p in params
     )
     q, qd, th1, th2, th1d, th2d = sp.symbols(
@@ -228,8 +243,8 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
             q: qd,
             th1: th1d,
             th2: th2d,
-            th1d: _servo(beta, slew, u1 + offset, th1, th1d),
-            th2d: _servo(beta, slew, u2, th2, th2d),
+            th1d: _servo(beta, zeta, slew, u1 + offset, th1, th1d),
+            th2d: _servo(beta, zeta, slew, u2, th2, th2d),
         },
         inputs=_maccepa_inputs(dead.name),
         parameters=params,

@@ -140,6 +140,15 @@ def test_sensor_is_gain_bias_then_clip_and_fit_fields_come_from_values():
     assert s.free == ("bias",)
 
 
+def test_a_value_given_for_a_fixed_sensor_field_is_applied_not_dropped():
+    # A replay of fitted values (a saturation fitted elsewhere) on a file that fixed it.
+    s = Sensor(gain=1.0)
+    x = np.array([-3.0, 0.5, 3.0])
+    assert np.allclose(s.apply(x, {"saturation": 1.0, "gain": 2.0}), [-1.0, 1.0, 1.0])
+    with pytest.raises(ParameterError, match="sensor field.*offset.*unknown"):
+        s.apply(x, {"offset": 1.0})
+
+
 @pytest.mark.parametrize("sigma", [1e-3, 0.05])
 def test_noise_estimate_recovers_white_noise_on_a_smooth_signal_with_steps(sigma):
     rng = np.random.default_rng(3)

@@ -22,7 +22,8 @@ def system(compiled_system):
 def test_defaults_reduce_to_the_papers_servo_and_link(compiled_system, system):
     cs = compiled_system("maccepa_vd")
     th1, th1d, u1 = sp.symbols("link.theta1 link.theta1_dot u1", real=True)
-    assert cs.mech_rhs_exprs[4] == BETA**2 * (u1 - th1) - 2 * BETA * th1d
+    paper = BETA**2 * (u1 - th1) - 2 * BETA * th1d
+    assert sp.expand(cs.mech_rhs_exprs[4] - paper) == 0
     qd = sp.Symbol("link.q_dot", real=True)
     assert cs.mech_dissipation["link.friction"] == system.value("link.friction") * qd**2
 
@@ -100,3 +101,21 @@ def test_coulomb_friction_holds_a_small_spring_torque_and_closes_the_ledger(syst
     # It stops with the spring torque inside the friction band, away from u1.
     assert abs(moved["link.spring_torque"][-1]) <= tau_c * (1 + 1e-6)
     assert abs(moved["link.q"][-1] - 0.5) > 1e-4
+
+
+@pytest.mark.parametrize("zeta", [0.3, 0.6])
+def test_an_underdamped_servo_overshoots_as_the_closed_form_says(system, zeta):
+    """A step c of a linear second-order servo peaks at t_p = π / (β √(1 − ζ²)) with the
+    overshoot c exp(−π ζ / √(1 − ζ²))."""
+    c, wd = 0.3, BETA * math.sqrt(1 - zeta**2)
+    t_p = math.pi / wd
+    res = cosim.simulate(
+        system.with_parameters({"link.servo_damping_ratio": zeta}),
+        u=0.0,
+        inputs={"u1": c},
+        t_span=(0.0, t_p),
+        fidelity="averaged",
+    )
+    peak = c * (1 + math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)))
+    assert res["link.theta1"][-1] == pytest.approx(peak, rel=1e-6)
+    assert res["link.theta1_dot"][-1] == pytest.approx(0.0, abs=1e-5 * c * BETA)

@@ -163,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-nfev", type=int, default=None, help="evaluations per start")
     parser.add_argument("--keep", default=None, help="keep the converted data set here")
     parser.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all)"
+    )
+    parser.add_argument(
         "--checkpoint", default=None, help="JSON file: the best values so far, and a warm start"
     )
     args = parser.parse_args(argv)
@@ -197,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             max_nfev=args.max_nfev,
             verbose=2,
             progress=progress,
+            jobs=args.jobs,
         )
         t_cal = time.perf_counter() - t0
         figure(cal, data, out / "hardware.png")

@@ -115,6 +115,14 @@ _MACCEPA_PARAMETERS = [
         {"lower": 0, "upper": 10},
     ),
     (
+        "servo_slew_sharpness",
+        2.0,
+        "1",
+        "servo slew clip sharpness n",
+        "hardware",
+        {"lower": 1, "upper": 50},
+    ),
+    (
         "servo_offset",
         0.0,
         "rad",
@@ -126,14 +134,15 @@ _MACCEPA_PARAMETERS = [
 ]
 
 
-def _servo(beta, zeta, slew, target, th, thd):
+def _servo(beta, zeta, slew, sharp, target, th, thd):
     """A servo's acceleration ``2 ζ β (v g − θ̇)``: its speed loop drives it towards the
-    speed ``v = β e / (2 ζ)`` of the position error ``e``, clipped smoothly at 1/s
-    (``g = 1 / sqrt(1 + (v s)²)``, exactly 1 when the slew time s = 0). At ζ = 1 and
-    s = 0 this is the paper's critically damped ``β² e − 2 β θ̇``."""
+    speed ``v = β e / (2 ζ)`` of the position error ``e``, clipped smoothly at 1/s by
+    ``g = (1 + |v s|ⁿ)^(−1/n)`` (exactly 1 when the slew time s = 0; n = 2 is a soft
+    knee, a large n a hard clip). At ζ = 1 and s = 0 this is the paper's critically
+    damped ``β² e − 2 β θ̇``."""
     e = target - th
     v = beta * e / (2 * zeta)
-    g = 1 / sp.sqrt(1 + (v * slew) ** 2)
+    g = (1 + ((v * slew) ** 2) ** (sharp / 2)) ** (-1 / sharp)
     return 2 * zeta * beta * (v * g - thd)
 
 
@@ -168,9 +177,9 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     exact, and no extra states), a slew-rate limit, a position offset δ of the
     equilibrium servo, and a Coulomb friction τ_c of the link. A servo is
     ``θ̈ = 2 ζ β (v g − θ̇)`` with ``v = β (θ* − θ) / (2 ζ)`` and
-    ``g = 1 / sqrt(1 + (v s)²)``: the speed v it would settle to passes a smooth clip
-    at ``1/s`` (s: the slew time [s/rad], as servo datasheets give it), smooth so that
-    a fit sees smooth residuals. The spring torque is
+    ``g = (1 + |v s|ⁿ)^(−1/n)``: the speed v it would settle to passes a smooth clip
+    at ``1/s`` (s: the slew time [s/rad], as servo datasheets give it; n its
+    sharpness), smooth so that a fit sees smooth residuals. The spring torque is
     ``τ_s = κ B C sin(θ1 − q) (1 + (r θ2 − |C − B|) / A)`` with
     ``A = sqrt(B² + C² − 2 B C cos(θ1 − q))``. The stiffness is derived as
     ``k = −∂τ_s/∂q`` (signal ``stiffness``) rather than typed from the paper.
@@ -202,6 +211,9 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         τ_d [s], in [0, 0.5] (0: none).
     servo_slew_time : float
         s = 1/ω_max [s/rad], in [0, 10] (0: no slew-rate limit).
+    servo_slew_sharpness : float
+        n [1], in [1, 50]: the knee of the slew clip (2: soft; a hobby servo's speed
+        limit is closer to a hard clip, n of 8 or more).
     servo_offset : float
         δ [rad], in [-0.5, 0.5]: the equilibrium servo settles at θ1* + δ.
     coulomb_friction : float
@@ -219,7 +231,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
         for quantity, _default, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
-    B, C, r, kappa, m, b, beta, zeta, dead, slew, offset, tau_c = (
+    B, C, r, kappa, m, b, beta, zeta, dead, slew, sharp, offset, tau_c = (
         sp.Symbol(p.name, real=True) for p in params
     )
     q, qd, th1, th2, th1d, th2d = sp.symbols(
@@ -243,8 +255,8 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
             q: qd,
             th1: th1d,
             th2: th2d,
-            th1d: _servo(beta, zeta, slew, u1 + offset, th1, th1d),
-            th2d: _servo(beta, zeta, slew, u2, th2, th2d),
+            th1d: _servo(beta, zeta, slew, sharp, u1 + offset, th1, th1d),
+            th2d: _servo(beta, zeta, slew, sharp, u2, th2, th2d),
         },
         inputs=_maccepa_inputs(dead.name),
         parameters=params,

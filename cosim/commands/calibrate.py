@@ -44,6 +44,9 @@ def register(subparsers) -> None:
     )
     starts = arg("--starts", type=int, default=1, help="starts of the search (the best is kept)")
     max_nfev = arg("--max-nfev", type=int, default=None, help="most model evaluations per start")
+    jobs = arg(
+        "--jobs", type=int, default=1, help="worker processes running experiments side by side"
+    )
     report = arg(
         "--report",
         action="store_true",
@@ -64,6 +67,7 @@ def register(subparsers) -> None:
             start,
             starts,
             max_nfev,
+            jobs,
             report,
             "json",
         ],
@@ -84,6 +88,7 @@ def run(args) -> dict[str, Any]:
 
     fit = names(args.fit, "--fit")
     check_value("--starts", args.starts, 1)
+    check_value("--jobs", args.jobs, 1, 256)
     if args.max_nfev is not None:
         check_value("--max-nfev", args.max_nfev, 1)
     start = parse_params(args.start, "--start")
@@ -95,7 +100,7 @@ def run(args) -> dict[str, Any]:
         fit,
         model_file=target,
         start=start,
-        **options_of(args, "holdout", "seed", "fidelity", "starts", "max_nfev"),
+        **options_of(args, "holdout", "seed", "fidelity", "starts", "max_nfev", "jobs"),
     )
     out = cal.to_dict()
     if not out["converged"]:

@@ -12,11 +12,14 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     """Add the ``replay`` parser."""
     out = arg("--out", default=None, help="folder for overlay figures (none if omitted)")
+    jobs = arg(
+        "--jobs", type=int, default=1, help="worker processes running experiments side by side"
+    )
     add_command(
         subparsers,
         "replay",
         run,
-        ["dataset", "data-fidelity", "param", out, "json"],
+        ["dataset", "data-fidelity", "param", out, jobs, "json"],
         help="replay recorded experiments: per-signal RMS, max and final error of the model "
         "and of a first-order-lag baseline",
     )
@@ -24,13 +27,20 @@ def register(subparsers) -> None:
 
 def run(args) -> dict[str, Any]:
     """Replay; returns ``{"experiments", "model", "baseline", "baseline_tau", ...}``."""
-    from cosim.calibration import replay
+    from cosim.calibration import replay, run_pool
     from cosim.experiments import load
+    from cosim.parameters import check_value
 
+    check_value("--jobs", args.jobs, 1, 256)
     folder = check_output_dir(args.out) if args.out else None
     params = parse_params(args.param)
     data = load(args.dataset)
-    rep = replay(data, params, fidelity=args.fidelity)
+    pool = run_pool(args.jobs)
+    try:
+        rep = replay(data, params, fidelity=args.fidelity, pool=pool)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     out = rep.to_dict()
     if args.out:
         out["figures"] = rep.plot(folder)

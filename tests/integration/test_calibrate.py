@@ -111,3 +111,23 @@ def test_sensor_bias_and_plateau_are_fitted_with_the_model_fixed(tmp_path):
         f = cal.fitted[name]
         assert abs(f["value"] - truth) <= f["ci95"] < 0.2 * truth, (name, f)
     assert cal.train.model["load.i"] == pytest.approx(sigma, rel=0.2)
+
+
+def test_worker_processes_give_the_same_fit_to_the_bit(synthetic_dataset):
+    """Runs in two worker processes (`--jobs 2`) are the runs of this process: the fit
+    and its held-out errors are identical, not merely close."""
+    data = load(synthetic_dataset)
+    one = calibrate(data, ["link.inertia"], holdout=0.34, max_nfev=3)
+    two = calibrate(data, ["link.inertia"], holdout=0.34, max_nfev=3, jobs=2)
+    assert list(two.fit.values) == list(one.fit.values)
+    assert two.holdout.model == one.holdout.model
+    assert two.fit.nfev == one.fit.nfev
+
+
+def test_a_bad_number_of_jobs_is_refused_before_any_run(capsys, synthetic_dataset):
+    code, _, err = run_cli(
+        capsys, "calibrate", str(synthetic_dataset), "--fit", "link.inertia", "--jobs", "0"
+    )
+    assert code == 2 and "--jobs" in err and err.count("\n") == 1
+    with pytest.raises(ValueError, match="jobs = 1.5"):
+        calibrate(load(synthetic_dataset), ["link.inertia"], jobs=1.5)

@@ -14,10 +14,10 @@ from cosim.calibration import (
     CORRELATION_FLAG,
     Fit,
     Replay,
-    _verdict,
     fit_least_squares,
     input_range,
 )
+from cosim.calibration.fitting import _verdict
 from cosim.errors import ParameterError
 from cosim.experiments import Sensor, load, noise_level, resolution
 

@@ -59,7 +59,9 @@ FIT = [
     "sensor.load.i.dead_zone",
     "sensor.load.i.saturation",
     "link.servo_damping_ratio",
+    "link.servo_slew_sharpness",
     "link.spring_constant",
+    "link.drum_radius",
 ]
 #: Reading resolution of the current logger [mA] (its values step by 0.1 mA).
 CURRENT_QUANTUM_MA = 0.1

@@ -140,3 +140,30 @@ def test_a_fit_stopped_at_its_start_is_reported_not_converged_and_exits_1(tmp_pa
     assert out["converged"] is False
     assert "did not converge" in out["reason"]
     assert "exceeds the baseline" in out["reason"], out["reason"]
+
+
+def test_the_servos_damping_ratio_and_slew_knee_are_recovered_within_their_intervals(tmp_path):
+    """A hobby servo's position loop overshoots (ζ < 1) and its speed limit is nearly a
+    hard clip (knee n = 6): both recovered from the joint and the current, the servo
+    unseen (the sensor as the files declare it)."""
+    truth = {"link.servo_damping_ratio": 0.6, "link.servo_slew_sharpness": 6.0}
+    hits = []
+    for seed in range(4):
+        data = load(
+            records(
+                tmp_path / f"s{seed}",
+                20 + seed,
+                declared=tuple(HARDWARE) + tuple(LIMIT),
+                parameters={**HARDWARE, **LIMIT, **truth},
+                fit_sensors={},
+            )
+        )
+        cal = calibrate(data, list(truth))
+        assert cal.converged, cal.reasons
+        assert cal.fit.s2 < 1.5  # the right structure: residuals at the noise
+        hits.append(_covered(cal, truth))
+        for name, value in truth.items():
+            assert cal.fitted[name]["ci95"] < 0.05 * value, cal.fitted[name]
+    flat = [v for h in hits for v in h.values()]
+    # 8 intervals: an exact 95 % one misses more than 2 with probability 0.006.
+    assert sum(flat) >= 6, hits

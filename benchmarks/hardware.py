@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     if not src:
         print(f"hardware: skipped ({ENV} is not set; see benchmarks/hardware.py)")
         return 0
-    from cosim.calibration import calibrate, replay
+    from cosim.calibration import calibrate, replay, run_pool
     from cosim.experiments import load
 
     trajs = trajs_folder(Path(src))
@@ -185,7 +185,12 @@ def main(argv: list[str] | None = None) -> int:
         root = convert(trajs, Path(args.keep or tmp) / "multipletrajs1")
         data = load(root)
         t0 = time.perf_counter()
-        rep = replay(data)
+        pool = run_pool(args.jobs)
+        try:
+            rep = replay(data, pool=pool)
+        finally:
+            if pool is not None:
+                pool.shutdown()
         t_replay = time.perf_counter() - t0
         t0 = time.perf_counter()
         names = [n for n in args.fit.split(",") if n]

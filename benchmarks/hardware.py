@@ -114,11 +114,12 @@ dead_zone = "fit", saturation = "fit", quantum = {CURRENT_QUANTUM_MA} }}
 """
 
 
-def convert(trajs: Path, out: Path, system: str = "maccepa_vd") -> Path:
-    """Write the 24 records as a cosim data set under ``out`` (one folder per record)."""
+def convert(trajs: Path, out: Path, system: str = "maccepa_vd", trajectories=TRAJECTORIES) -> Path:
+    """Write the records of ``trajectories`` of each set as a cosim data set under
+    ``out`` (one folder per record)."""
     text = experiment_toml(system)
     for s in SETS:
-        for k in TRAJECTORIES:
+        for k in trajectories:
             folder = out / f"{s}_{k:02d}"
             folder.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(trajs / s / "command" / f"traj{k}.csv", folder / "command.csv")
@@ -164,6 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--starts", type=int, default=2, help="starts of the fit")
     parser.add_argument("--max-nfev", type=int, default=None, help="evaluations per start")
     parser.add_argument("--keep", default=None, help="keep the converted data set here")
+    parser.add_argument(
+        "--validate",
+        default=None,
+        metavar="FIRST-LAST",
+        help="also replay the fitted model on these other trajectories of each set (9-16)",
+    )
     parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all)"
     )
@@ -211,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         t_cal = time.perf_counter() - t0
         figure(cal, data, out / "hardware.png")
-    text = report(rep, cal, t_replay, t_cal)
+        other = validate(trajs, Path(tmp) / "other", args.validate, cal, args.jobs)
+    text = report(rep, cal, t_replay, t_cal, other)
     (out / "hardware.md").write_text(text, encoding="utf-8")
     (out / "hardware.json").write_text(json.dumps(cal.to_dict(), indent=1), encoding="utf-8")
     print(text)
@@ -236,7 +244,25 @@ def checkpoint(path: Path, names: list[str], start: dict[str, float]):
     return start, progress
 
 
-def report(rep, cal, t_replay: float, t_cal: float) -> str:
+def validate(trajs: Path, folder: Path, span: str | None, cal, jobs: int):
+    """The fitted model's replay of other trajectories ``span`` ("9-16"), or None."""
+    if not span:
+        return None
+    from cosim.calibration import replay, run_pool
+    from cosim.experiments import load
+
+    first, _, last = span.partition("-")
+    data = load(convert(trajs, folder, trajectories=range(int(first), int(last or first) + 1)))
+    values = {n: f["value"] for n, f in cal.fitted.items()}
+    pool = run_pool(jobs)
+    try:
+        return span, replay(data, values, pool=pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def report(rep, cal, t_replay: float, t_cal: float, other=None) -> str:
     """The table: replay before the fit, then the calibration (fitted against held out)."""
     d = cal.to_dict()
     lines = ["# MACCEPA-VD records: replay and calibration", ""]
@@ -249,6 +275,13 @@ def report(rep, cal, t_replay: float, t_cal: float) -> str:
         ("lag baseline, held-out records", d["baseline"]),
     ):
         if errs:
+            lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
+    if other is not None:
+        span, o = other
+        for label, errs in (
+            (f"calibrated, trajectories {span}", o.model),
+            (f"lag baseline, trajectories {span}", o.baseline),
+        ):
             lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
     lines += ["", "| fitted | value | ± 95 % | note |", "|---|---|---|---|"]
     for n, f in d["fitted"].items():

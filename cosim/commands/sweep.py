@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         plot_study,
         sweep,
     )
-    from cosim.studies.sweep_engine import with_unit_headers
+    from cosim.studies.sweep_store import with_unit_headers
 
     check_workers(args)
     out = check_output_dir(args.out or f"sweep_{Path(args.system).stem}")
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             progress=not args.no_progress,
         )
     except KeyboardInterrupt:
-        from cosim.studies.sweep_engine import load_sweep
+        from cosim.studies.sweep_store import load_sweep
 
         stored = len(load_sweep(store).records) if (store / "manifest.json").exists() else 0
         if not stored:

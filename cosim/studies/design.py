@@ -39,7 +39,8 @@ from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.output import atomic_path
 from cosim.studies.grid import Grid, parse_axis
 from cosim.studies.rig import rig_point
-from cosim.studies.sweep_engine import load_sweep, run_sweep, with_unit_headers
+from cosim.studies.sweep_engine import run_sweep
+from cosim.studies.sweep_store import load_sweep, with_unit_headers
 from cosim.system import System
 
 __all__ = ["design", "design_point", "DesignStudy", "DESIGN_US", "MOTOR_PARAMETERS"]

@@ -76,13 +76,8 @@ from cosim.errors import ParameterError
 from cosim.ledger import LOSS_KINDS, account, loss_kind
 from cosim.studies.figures import grid_of, legend_outside, series_colours
 from cosim.studies.grid import Grid, parse_axis
-from cosim.studies.sweep_engine import (
-    MANIFEST,
-    StoreMismatchError,
-    SweepResult,
-    load_sweep,
-    run_sweep,
-)
+from cosim.studies.sweep_engine import run_sweep
+from cosim.studies.sweep_store import MANIFEST, StoreMismatchError, SweepResult, load_sweep
 from cosim.system import System
 
 __all__ = [

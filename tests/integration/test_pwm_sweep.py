@@ -24,7 +24,7 @@ from cosim.models import paper
 
 from cosim.cli import main
 from cosim.studies.pwm_study import RESULT_UNITS, plot_study, sweep
-from cosim.studies.sweep_engine import StoreMismatchError, load_sweep
+from cosim.studies.sweep_store import StoreMismatchError, load_sweep
 
 pytestmark = pytest.mark.slow  # left out by `make check`
 

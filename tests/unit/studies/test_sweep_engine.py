@@ -21,14 +21,8 @@ import pytest
 import xarray as xr
 
 from cosim.studies.grid import Grid
-from cosim.studies.sweep_engine import (
-    RESERVED_COLUMNS,
-    PointErrorWarning,
-    StoreMismatchError,
-    SweepAborted,
-    load_sweep,
-    run_sweep,
-)
+from cosim.studies.sweep_engine import PointErrorWarning, SweepAborted, run_sweep
+from cosim.studies.sweep_store import RESERVED_COLUMNS, StoreMismatchError, load_sweep
 
 # Worker processes unpickle the functions below by importing this module by its name:
 # make its import root reachable whatever the import mode pytest used (appended, so that

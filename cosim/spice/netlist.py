@@ -1,4 +1,4 @@
-"""ngspice export of a `System`: netlist from the one definition, batch run, parsed results.
+"""The ngspice netlist of a `System`, written from the one definition.
 
 The netlist is written by walking ``system.circuit.branches`` and the mechanism, with every
 number obtained by substituting ``system.values`` into the branch expressions, so the SPICE
@@ -48,32 +48,17 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
-import subprocess
-import tempfile
-import time as _time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 
-import numpy as np
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
 from cosim.circuit import Branch
 from cosim.errors import CircuitError, ParameterError
-from cosim.ledger import account
 from cosim.system import System
 
-__all__ = [
-    "to_netlist",
-    "run_ngspice",
-    "simulate_spice",
-    "SpiceResult",
-    "NGSPICE_MISSING",
-    "DIODE_IS",
-    "DIODE_N",
-]
+__all__ = ["to_netlist", "NGSPICE_MISSING", "DIODE_IS", "DIODE_N"]
 
 #: Message of the error raised when the ngspice executable is not on PATH.
 NGSPICE_MISSING = "ngspice not found: install it with `apt-get install ngspice` (Debian/Ubuntu)"
@@ -182,7 +167,8 @@ def _spice_expr(expr: sp.Expr, symbols: Mapping[sp.Symbol, str]) -> str:
     return _SpicePrinter(symbols).doprint(sp.sympify(expr))
 
 
-def _value(expr: sp.Expr, values: Mapping[sp.Symbol, float], what: str) -> float:
+def numeric_value(expr: sp.Expr, values: Mapping[sp.Symbol, float], what: str) -> float:
+    """The number of a branch expression at ``values``; ``what`` names it in the error."""
     v = sp.sympify(expr).subs(values)
     if v.free_symbols:
         names = ", ".join(sorted(map(str, v.free_symbols)))
@@ -192,8 +178,8 @@ def _value(expr: sp.Expr, values: Mapping[sp.Symbol, float], what: str) -> float
 
 # -- the netlist ------------------------------------------------------------------
 @dataclass
-class _Deck:
-    """A written netlist and where its results sit in the ngspice output."""
+class Deck:
+    """A written netlist and where its results sit in the ngspice output (`build_deck`)."""
 
     text: str
     period: float
@@ -231,7 +217,7 @@ def _gate_source(name: str, node: str, on: float, off: float, period: float, edg
     return f"{name} {node} 0 PULSE({args})"
 
 
-def _build(
+def build_deck(
     system: System,
     *,
     u: float,
@@ -246,7 +232,8 @@ def _build(
     t_max: float | None = None,
     edge: float | None = None,
     friction_smoothing: float = 1e-3,
-) -> _Deck:
+) -> Deck:
+    """The netlist of `to_netlist` with the vector names `SpiceResult` reads."""
     if f_pwm is not None:
         system = system.with_parameters({"pwm.frequency": f_pwm})
     if t_stop <= 0 or t_step <= 0 or t_step > t_stop:
@@ -281,7 +268,7 @@ def _build(
         ".endc",
         ".end",
     ]
-    return _Deck(
+    return Deck(
         text="\n".join(head + deck.lines + tail) + "\n",
         period=period,
         node_vec=deck.node_vec,
@@ -323,9 +310,9 @@ class _DeckBuilder:
         for m in system.motors:
             self.values[m.speed] = mech.shaft_speed  # every motor turns with the shaft
         # Mechanical nodes (only when there is something to move).
-        j_mech = _value(mech.shaft_inertia, self.values, "shaft inertia")
+        j_mech = numeric_value(mech.shaft_inertia, self.values, "shaft inertia")
         self.j_total = j_mech + sum(
-            _value(m.reflected_inertia(), self.values, m.name) for m in system.motors
+            numeric_value(m.reflected_inertia(), self.values, m.name) for m in system.motors
         )
         self.has_mech = bool(system.motors) or j_mech > 0
         if self.has_mech:
@@ -390,8 +377,8 @@ class _DeckBuilder:
                 else ("capacitance", "c_", "initial voltage")
             )
             mid = names.new("x_", b.name)
-            val = _value(b.value, values, f"{b.name} {what}")
-            x0 = _value(b.initial, values, f"{b.name} {start}")
+            val = numeric_value(b.value, values, f"{b.name} {what}")
+            x0 = numeric_value(b.initial, values, f"{b.name} {start}")
             lines += [
                 f"{ammeter} {p} {mid} DC 0",
                 f"{names.new(letter, b.name)} {mid} {q} {_num(val)} IC={_num(x0)}",
@@ -400,7 +387,7 @@ class _DeckBuilder:
         if b.control != "fixed":
             lines += _switch_lines(b, values, p, q, ammeter, self.gate_node, names, self.models)
             return
-        r = _value(b.resistance[0], values, f"{b.name} resistance")
+        r = numeric_value(b.resistance[0], values, f"{b.name} resistance")
         const, e = self._emf_text(b.emf[0])
         if const and r != 0 and float(e) != 0:
             # Norton form: a large EMF against a large R i (a conduction limit's
@@ -455,10 +442,10 @@ class _DeckBuilder:
     def _motor(self, m, w: str, ws: str) -> None:
         """One motor's torque n k_t i and friction n tau_c sign(w) + n² b w on the shaft."""
         values, names = self.values, self.names
-        kt = _value(m.torque(1), values, f"{m.name} torque constant")
-        ke = _value(m.n * m.k, values, f"{m.name} back-EMF constant")
-        tc = _value(m.n * m.tau_c, values, f"{m.name} Coulomb friction")
-        bv = _value(m.n**2 * m.b, values, f"{m.name} viscous friction")
+        kt = numeric_value(m.torque(1), values, f"{m.name} torque constant")
+        ke = numeric_value(m.n * m.k, values, f"{m.name} back-EMF constant")
+        tc = numeric_value(m.n * m.tau_c, values, f"{m.name} Coulomb friction")
+        bv = numeric_value(m.n**2 * m.b, values, f"{m.name} viscous friction")
         amp = self.current_vec[m.current_branch]
         self.motor_info.append(
             {"name": m.name, "kt": kt, "ke": ke, "coulomb": tc, "viscous": bv, "current": amp}
@@ -484,10 +471,10 @@ def _switch_lines(
     models: list[str],
 ) -> list[str]:
     """SPICE lines of a gate or diode branch (off state, then on state)."""
-    r_off = _value(b.resistance[0], values, f"{b.name} off resistance")
-    r_on = _value(b.resistance[-1], values, f"{b.name} on resistance")
-    e_off = _value(b.emf[0], values, f"{b.name} off EMF")
-    e_on = _value(b.emf[-1], values, f"{b.name} on EMF")
+    r_off = numeric_value(b.resistance[0], values, f"{b.name} off resistance")
+    r_on = numeric_value(b.resistance[-1], values, f"{b.name} on resistance")
+    e_off = numeric_value(b.emf[0], values, f"{b.name} off EMF")
+    e_on = numeric_value(b.emf[-1], values, f"{b.name} on EMF")
     if b.control == "gate":
         if e_off != e_on:
             raise CircuitError(f"{b.name}: a gate branch needs the same EMF in both states")
@@ -556,7 +543,7 @@ def to_netlist(
         The netlist, with a ``.control`` block that runs the transient and writes every
         vector to the binary raw file ``cosim_spice.raw`` in the working directory.
     """
-    return _build(
+    return build_deck(
         system,
         u=u,
         t_stop=t_stop,
@@ -566,403 +553,3 @@ def to_netlist(
         initial_speed=initial_speed,
         **options,  # type: ignore[arg-type]
     ).text
-
-
-# -- running ngspice ---------------------------------------------------------------
-def _read_raw(path: Path) -> dict[str, np.ndarray]:
-    """Vectors of the first plot of an ngspice raw file (binary or ASCII, real data)."""
-    data = path.read_bytes()
-    names: list[str] = []
-    n_vars = n_points = 0
-    pos = 0
-    while True:
-        end = data.index(b"\n", pos)
-        line = data[pos:end].decode("latin-1").rstrip("\r")
-        pos = end + 1
-        key = line.split(":", 1)[0].strip().lower()
-        if key == "flags" and "complex" in line.lower():
-            raise RuntimeError("ngspice raw file holds complex data; only real data is read")
-        if key == "no. variables":
-            n_vars = int(line.split(":", 1)[1])
-        elif key == "no. points":
-            n_points = int(line.split(":", 1)[1])
-        elif key == "variables":
-            rest = line.split(":", 1)[1].split()
-            if rest:  # first variable on the same line
-                names.append(rest[1].lower())
-            while len(names) < n_vars:
-                end = data.index(b"\n", pos)
-                names.append(data[pos:end].decode("latin-1").split()[1].lower())
-                pos = end + 1
-        elif key == "binary":
-            arr = np.frombuffer(data, dtype="<f8", count=n_vars * n_points, offset=pos)
-            arr = arr.reshape(n_points, n_vars)
-            break
-        elif key == "values":
-            tokens = data[pos:].decode("latin-1").split()
-            vals = []
-            k = 0
-            for _ in range(n_points):
-                k += 1  # point index
-                vals.append([float(x) for x in tokens[k : k + n_vars]])
-                k += n_vars
-            arr = np.array(vals).reshape(n_points, n_vars)
-            break
-    return {n: np.array(arr[:, j]) for j, n in enumerate(names)}
-
-
-def run_ngspice(
-    netlist: str, vectors: Sequence[str] | None = None, *, timeout: float = 300.0
-) -> dict[str, np.ndarray]:
-    """Run ngspice in batch mode on a netlist and return vectors of the transient.
-
-    Parameters
-    ----------
-    netlist : str
-        A netlist. With a ``.control`` block it must write ``cosim_spice.raw`` (as
-        `to_netlist` does); without one, a block running the analysis and writing the
-        requested vectors is added.
-    vectors : sequence of str, optional
-        Vector names (``"v(n_a)"``, ``"i(v_load)"``; case-insensitive). Default: all.
-    timeout : float
-        Wall-clock limit of the run [s].
-
-    Returns
-    -------
-    dict of str to numpy.ndarray
-        ``"time"`` [s] and every requested vector (V or A), keyed by lower-case name.
-
-    Raises
-    ------
-    RuntimeError
-        If ngspice is not on PATH, fails, times out or writes no results.
-    """
-    exe = shutil.which("ngspice")
-    if exe is None:
-        raise RuntimeError(NGSPICE_MISSING)
-    want = [v.lower() for v in vectors] if vectors is not None else None
-    if ".control" not in netlist.lower():
-        body = netlist.rstrip()
-        if body.lower().endswith(".end"):
-            body = body[:-4].rstrip()
-        block = ["set filetype=binary", "run", f"write {RAW_FILE} {' '.join(want or [])}", "quit"]
-        netlist = "\n".join([body, ".control", *block, ".endc", ".end"]) + "\n"
-    with tempfile.TemporaryDirectory(prefix="cosim_spice_") as tmp:
-        deck = Path(tmp) / "circuit.cir"
-        deck.write_text(netlist)
-        try:
-            proc = subprocess.run(
-                [exe, "-b", deck.name],
-                cwd=tmp,
-                capture_output=True,
-                text=True,
-                timeout=timeout,
-                check=False,
-            )
-        except subprocess.TimeoutExpired as exc:
-            raise RuntimeError(f"ngspice did not finish within {timeout:g} s") from exc
-        raw = Path(tmp) / RAW_FILE
-        log = (proc.stdout + proc.stderr).strip()
-        errors = [ln for ln in log.splitlines() if re.search(r"error|too small|aborted", ln, re.I)]
-        if proc.returncode != 0 or not raw.exists() or errors:
-            tail = "\n".join((errors or log.splitlines())[-15:])
-            raise RuntimeError(f"ngspice failed (exit status {proc.returncode}):\n{tail}")
-        out = _read_raw(raw)
-    if want is None:
-        return out
-    missing = [v for v in want if v not in out]
-    if missing:
-        raise RuntimeError(
-            f"ngspice wrote no vector {missing}; it has: {', '.join(sorted(out)[:40])}"
-        )
-    return {"time": out["time"], **{v: out[v] for v in want}}
-
-
-# -- results -----------------------------------------------------------------------
-def _integral(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> float:
-    """Trapezoid integral of samples ``x(t)`` over ``[t0, t1]`` (ends interpolated)."""
-    inside = (t > t0) & (t < t1)
-    tt = np.concatenate([[t0], t[inside], [t1]])
-    xx = np.concatenate([[np.interp(t0, t, x)], x[inside], [np.interp(t1, t, x)]])
-    return float(np.sum(0.5 * (xx[1:] + xx[:-1]) * np.diff(tt)))
-
-
-@dataclass
-class SpiceResult:
-    """One ngspice transient of a system, on ngspice's own (non-uniform) time points.
-
-    Attributes
-    ----------
-    time : numpy.ndarray
-        Time points [s] (strictly increasing; ngspice's accepted steps).
-    speed : numpy.ndarray
-        Shaft speed [rad/s] (zeros when the system has no mechanics).
-    currents : dict of str to numpy.ndarray
-        Armature current of every motor [A], entering its ``pos`` terminal.
-    load_current : numpy.ndarray
-        Current into the damper's storage element at its ``pos`` terminal [A].
-    load_power : numpy.ndarray
-        Power absorbed by the storage element, all its branches [W].
-    states : dict of str to numpy.ndarray
-        Every mechanism state by name.
-    period : float
-        PWM period [s].
-    gate_duties : dict of str to float
-        Duty of every gate [1].
-    netlist : str
-        The netlist that was run.
-    runtime : float
-        Wall-clock time of the ngspice run [s].
-    """
-
-    time: np.ndarray
-    speed: np.ndarray
-    currents: dict[str, np.ndarray]
-    load_current: np.ndarray
-    load_power: np.ndarray
-    states: dict[str, np.ndarray]
-    period: float
-    gate_duties: dict[str, float]
-    netlist: str
-    runtime: float
-    system: System = field(repr=False)
-    vectors: dict[str, np.ndarray] = field(repr=False)
-    _deck: _Deck = field(repr=False)
-
-    # -- branch signals ---------------------------------------------------------------
-    def node_voltage(self, node: str) -> np.ndarray:
-        """Voltage of a circuit node to ground [V]."""
-        vec = self._deck.node_vec[node]
-        return np.zeros_like(self.time) if vec == "0" else self.vectors[vec]
-
-    def branch_current(self, branch: str) -> np.ndarray:
-        """Current of a branch from its ``pos`` to its ``neg`` node [A]."""
-        return self.vectors[self._deck.current_vec[branch]]
-
-    def branch_voltage(self, branch: str) -> np.ndarray:
-        """``V(pos) - V(neg)`` of a branch [V]."""
-        b = next(b for b in self.system.circuit.branches if b.name == branch)
-        return self.node_voltage(b.pos) - self.node_voltage(b.neg)
-
-    def branch_power(self, branch: str) -> np.ndarray:
-        """Power absorbed by a branch, ``v i`` [W]."""
-        return self.branch_voltage(branch) * self.branch_current(branch)
-
-    @property
-    def supply_power(self) -> np.ndarray:
-        """Power delivered by the branches of role ``"source"`` [W]."""
-        srcs = [b.name for b in self.system.circuit.branches if account(b) == "input"]
-        return -sum((self.branch_power(b) for b in srcs), np.zeros_like(self.time))
-
-    # -- averages and energy ------------------------------------------------------------
-    def _window(self, t_start: float | None) -> tuple[float, float]:
-        t_end = float(self.time[-1])
-        if t_start is None:
-            t_start = 0.5 * t_end
-        T = self.period
-        k0 = math.ceil(t_start / T - 1e-9)
-        k1 = math.floor(t_end / T + 1e-9)
-        if k1 <= k0:
-            raise ParameterError(
-                f"t_start = {t_start:g} s leaves no whole PWM period (T = {T:g} s) before "
-                f"the end of the run at {t_end:g} s"
-            )
-        return k0 * T, k1 * T
-
-    def cycle_averages(self, t_start: float | None = None) -> dict[str, float]:
-        """Means over the whole PWM periods between ``t_start`` and the end of the run.
-
-        Parameters
-        ----------
-        t_start : float, optional
-            Start of the window [s], rounded up to a period boundary (default: half the run).
-
-        Returns
-        -------
-        dict of str to float
-            ``"speed"`` [rad/s], ``"<motor>.current"`` [A], ``"load_current"`` [A],
-            ``"load_power"`` [W], ``"supply_power"`` [W], and the window ``"t0"``, ``"t1"``
-            [s].
-        """
-        t0, t1 = self._window(t_start)
-        t = self.time
-
-        def mean(x: np.ndarray) -> float:
-            return _integral(t, x, t0, t1) / (t1 - t0)
-
-        out = {"speed": mean(self.speed)}
-        out.update({f"{m}.current": mean(i) for m, i in self.currents.items()})
-        out["load_current"] = mean(self.load_current)
-        out["load_power"] = mean(self.load_power)
-        out["supply_power"] = mean(self.supply_power)
-        out["t0"], out["t1"] = t0, t1
-        return out
-
-    def energy_ledger(self, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
-        """Energy flows over ``[t0, t1]`` from the ngspice waveforms [J].
-
-        Resistive branches are booked by role as ``∫ v i dt`` (``"source"`` as energy
-        *delivered*, i.e. ``-∫ v i dt``); windings as ``∫ R i² dt``; inductors and
-        capacitors as their change of stored energy; the mechanics as the change of
-        kinetic energy ``J ω² / 2``, motor friction ``∫ τ_f ω dt``, gearhead loss
-        ``∫ (n k_b - n k_t/η) i ω dt`` and the mechanism's own absorbed work
-        ``-∫ τ_mech ω dt``. Every term is computed separately, so
-        ``"residual"`` = source - the rest is a check of the run's accuracy.
-
-        Parameters
-        ----------
-        t0, t1 : float, optional
-            Interval [s] (default: the whole run).
-
-        Returns
-        -------
-        dict of str to float
-            Energies by role and mechanical term, ``"residual"`` and ``"relative"``
-            (residual over the source energy).
-        """
-        t = self.time
-        t0 = float(t[0]) if t0 is None else t0
-        t1 = float(t[-1]) if t1 is None else t1
-        values = self.system.values
-
-        def integ(x: np.ndarray) -> float:
-            return _integral(t, x, t0, t1)
-
-        def delta(x: np.ndarray) -> float:
-            return float(np.interp(t1, t, x) - np.interp(t0, t, x))
-
-        out: dict[str, float] = {}
-
-        def book(role: str, e: float) -> None:
-            out[role] = out.get(role, 0.0) + e
-
-        for b in self.system.circuit.branches:
-            booked = account(b)
-            if booked == "converted":
-                continue  # converted to mechanical energy: booked below
-            i = self.branch_current(b.name)
-            if b.kind == "inductor":
-                lval = _value(b.value, values, b.name)
-                book(b.role, delta(0.5 * lval * i**2))
-            elif b.kind == "capacitor":
-                cval = _value(b.value, values, b.name)
-                book(b.role, delta(0.5 * cval * self.branch_voltage(b.name) ** 2))
-            elif b.role == "winding":
-                book("winding", integ(_value(b.resistance[0], values, b.name) * i**2))
-            elif booked == "input":
-                book("source", -integ(self.branch_power(b.name)))
-            else:
-                book(b.role, integ(self.branch_power(b.name)))
-        if self._deck.shaft is not None:
-            w = self.speed
-            out["kinetic"] = delta(0.5 * self._deck.inertia * w**2)
-            fr = np.zeros_like(t)
-            gear = np.zeros_like(t)
-            ws = self._deck.friction_smoothing
-            for m in self._deck.motors:
-                fr += (m["coulomb"] * np.tanh(w / ws) + m["viscous"] * w) * w
-                gear += (m["ke"] - m["kt"]) * self.vectors[m["current"]] * w
-            out["friction"] = integ(fr)
-            out["gear"] = integ(gear)
-            if self._deck.shaft_torque is not None:
-                syms = list(self.system.mechanism.states)
-                fn = sp.lambdify(syms, self._deck.shaft_torque, "numpy")
-                tau = np.broadcast_to(fn(*(self.states[str(s)] for s in syms)), t.shape)
-                out["mechanism"] = -integ(tau * w)
-        source = out.get("source", 0.0)
-        rest = sum(v for k, v in out.items() if k != "source")
-        out["residual"] = source - rest
-        out["relative"] = out["residual"] / source if source else math.nan
-        return out
-
-
-def simulate_spice(
-    system: System,
-    *,
-    u: float,
-    t_stop: float,
-    f_pwm: float | None = None,
-    t_step: float | None = None,
-    direction: int = +1,
-    initial_speed: float | None = None,
-    timeout: float = 300.0,
-    **options: object,
-) -> SpiceResult:
-    """Simulate a system with ngspice.
-
-    Parameters
-    ----------
-    system : System
-        The system.
-    u : float
-        Damper command [1].
-    t_stop : float
-        Simulated time [s].
-    f_pwm : float, optional
-        PWM frequency [Hz] (default: the system's).
-    t_step : float, optional
-        Print step and largest time step [s] (default: a fiftieth of a PWM period).
-    direction : int
-        Shaft direction ±1 for the gate logic.
-    initial_speed : float, optional
-        Shaft speed at t = 0 [rad/s].
-    timeout : float
-        Wall-clock limit of the ngspice run [s].
-    **options
-        Passed to `to_netlist` (``inputs``, ``reltol``, ``method``, ``t_max``, ``edge``,
-        ``friction_smoothing``).
-
-    Returns
-    -------
-    SpiceResult
-        Waveforms on ngspice's time points, with `SpiceResult.cycle_averages` and
-        `SpiceResult.energy_ledger`.
-    """
-    if f_pwm is not None:
-        system = system.with_parameters({"pwm.frequency": f_pwm})
-    if t_step is None:
-        t_step = system.pwm.period / 50
-    deck = _build(
-        system,
-        u=u,
-        t_stop=t_stop,
-        t_step=min(t_step, t_stop),
-        direction=direction,
-        initial_speed=initial_speed,
-        **options,  # type: ignore[arg-type]
-    )
-    start = _time.perf_counter()
-    vec = run_ngspice(deck.text, timeout=timeout)
-    runtime = _time.perf_counter() - start
-    t = vec["time"]
-    # Drop repeated time points (ngspice can emit one at a breakpoint).
-    keep = np.concatenate([[True], np.diff(t) > 0])
-    vec = {k: np.ascontiguousarray(v[keep]) for k, v in vec.items()}
-    t = vec["time"]
-    states = {s: vec[n] for s, n in deck.state_vec.items()}
-    speed = states[deck.shaft] if deck.shaft is not None else np.zeros_like(t)
-    currents = {m["name"]: vec[m["current"]] for m in deck.motors}
-    result = SpiceResult(
-        time=t,
-        speed=speed,
-        currents=currents,
-        load_current=np.zeros_like(t),
-        load_power=np.zeros_like(t),
-        states=states,
-        period=deck.period,
-        gate_duties=deck.gate_duties,
-        netlist=deck.text,
-        runtime=runtime,
-        system=system,
-        vectors=vec,
-        _deck=deck,
-    )
-    storage = system.damper.storage
-    sb = [b for b in system.circuit.branches if b.element == storage]
-    if sb:
-        element = system.circuit.element_map[storage]
-        pos = getattr(element, "nodes", (sb[0].pos,))[0]
-        first = next((b for b in sb if b.pos == pos), sb[0])
-        result.load_current = result.branch_current(first.name)
-        result.load_power = sum((result.branch_power(b.name) for b in sb), np.zeros_like(t))
-    return result

@@ -137,7 +137,7 @@ def run(args) -> dict[str, Any]:
         out["cost_tolerance"] = sens["cost_tolerance"]
         out["sensitivity"] = sens
     if args.replay:
-        from cosim.optimal.reproduce import replay_case
+        from cosim.optimal.replay import replay_case
 
         out["replay"] = replay_case(
             case,

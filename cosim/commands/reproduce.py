@@ -76,7 +76,7 @@ def run(args) -> dict[str, Any]:
 
 def _kept(folder, cache: bool) -> str | None:
     """What a stopped run leaves: the finished cases in ``OUT/.cache`` (None: nothing)."""
-    from cosim.optimal.reproduce import CACHE_DIR
+    from cosim.optimal.case_cache import CACHE_DIR
 
     cases = folder / CACHE_DIR
     n = sum(1 for _ in cases.iterdir()) if cache and cases.is_dir() else 0

@@ -122,7 +122,7 @@ def replays_by_gate_logic(
     """
     from cosim.models import paper
     from cosim.optimal.cases import SCHEMES, optimize
-    from cosim.optimal.reproduce import plan_until
+    from cosim.optimal.replay import plan_until
 
     systems = [("pendulum_ideal_via", paper.pendulum_ideal_via())]
     if maccepa:

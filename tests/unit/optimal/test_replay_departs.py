@@ -4,7 +4,8 @@ import pytest
 from cosim.models import paper
 
 from cosim.optimal.cases import optimize
-from cosim.optimal.reproduce import _summary_text, replay_case
+from cosim.optimal.replay import replay_case
+from cosim.optimal.report import summary_text
 
 QUICK = {"tolerance": 1e-6, "max_iterations": 80}
 
@@ -25,7 +26,7 @@ def test_dynamic_plan_replay_departs_and_says_by_how_much(pendulum):
     assert row["max_q_deviation"] > row["q_deviation_limit"]
     assert "rad" in row["departure"] and "η" in row["departure"]
     cols = ["system", "scheme", "replay_departs", "residual", "wall_time"]
-    text = _summary_text([], [], [row], cols, True, [])
+    text = summary_text([], [], [row], cols, True, [])
     assert "**yes**" in text and "depart from their plan** (" in text
     assert row["departure"] in text
 

@@ -13,7 +13,7 @@ The problem contract (dynamics callable, :class:`QuadraticizedCost`) is defined 
 """
 
 from cosim.optimal.boxqp import BoxQPResult, BoxQPStatus, box_qp
-from cosim.optimal.cases import OptimalCase, Task, optimize, paper_task, reaching_metrics
+from cosim.optimal.cases import OptimalCase, optimize, reaching_metrics
 from cosim.optimal.discretize import ShootingResult, direct_shooting, rk4_discretize
 from cosim.optimal.ilqr import (
     Dynamics,
@@ -24,6 +24,7 @@ from cosim.optimal.ilqr import (
     RunningCostExpansion,
     ilqr,
 )
+from cosim.optimal.task import Task, paper_task
 
 __all__ = [
     "BoxQPResult",

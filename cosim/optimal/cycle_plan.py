@@ -250,7 +250,7 @@ _lambdify = lambdify
 
 
 class CycleCaseModel:
-    """Mixin of `cosim.optimal.cases._Model` for ``fidelity="cycle"``: the shaft equation
+    """Mixin of `cosim.optimal.plan_model.PlanModel` for ``fidelity="cycle"``: the shaft equation
     keeps its damper-current symbol, the cost density a symbol for ``P_rege``, and both are
     filled numerically from `CycleDamper` (values and exact derivatives by the chain rule).
 

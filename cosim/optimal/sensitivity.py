@@ -119,15 +119,17 @@ def _transcribe(case, smoothing: float = 0.0):
     """The case's problem, its CasADi functions and the multiple-shooting NLP pieces."""
     import casadi as ca
 
-    from cosim.optimal.cases import _damper_scheme, _model, _Problem
+    from cosim.optimal.cases import damper_scheme_of
+    from cosim.optimal.plan_model import model_of
+    from cosim.optimal.plan_problem import PlanProblem
 
     if not case.optimised:
         raise ParameterError(
             f"scheme {case.scheme!r} has prescribed commands; --sensitivity applies to the "
             "optimised schemes (dynamic, regenerative, hybrid)"
         )
-    model = _model(case.system, _damper_scheme(case.scheme, case.control_map), case.task)
-    problem = _Problem(model, case.task, case.scheme)
+    model = model_of(case.system, damper_scheme_of(case.scheme, case.control_map), case.task)
+    problem = PlanProblem(model, case.task, case.scheme)
     if problem.feedback:
         raise ParameterError(f"scheme {case.scheme!r}: feedback commands are not transcribed")
     ex = model.expressions
@@ -222,7 +224,7 @@ def eta_range(
         raise ParameterError(
             "--sensitivity needs CasADi: pip install casadi (the 'optimal' extra)"
         ) from None
-    from cosim.optimal.cases import _evaluate
+    from cosim.optimal.cases import integrate_plan
 
     start = time.perf_counter()
     model, problem, step, L = _transcribe(case, smoothing)
@@ -252,7 +254,7 @@ def eta_range(
         Z = wv[(n + 2) * (N + 1) :].reshape((m, N), order="F").T
         x0 = wv[:n]
         xr, V, cost = problem.rollout(x0, Z)
-        dense = _evaluate(problem, xr, V)
+        dense = integrate_plan(problem, xr, V)
         e, er = float(dense["E"][-1]), float(dense["E_rege"][-1])
         return {
             "cost": float(cost),

@@ -18,6 +18,9 @@ from cosim.models import paper
 
 from cosim.errors import ParameterError
 from cosim.optimal import cases, direct_shooting
+from cosim.optimal.plan_model import model_of
+from cosim.optimal.plan_problem import PlanProblem
+from cosim.optimal.task import paper_task
 
 pytestmark = pytest.mark.slow  # left out by `make check`
 
@@ -78,9 +81,9 @@ def test_hybrid_is_at_least_as_good_as_dynamic_and_regenerative(pendulum_cases):
 
 
 def test_ilqr_agrees_with_direct_shooting(pendulum):
-    task = cases.paper_task(pendulum)
-    model = cases._model(pendulum, "regenerative", task)
-    problem = cases._Problem(model, task, "regenerative")
+    task = paper_task(pendulum)
+    model = model_of(pendulum, "regenerative", task)
+    problem = PlanProblem(model, task, "regenerative")
     ilqr_case = cases.optimize(pendulum, scheme="regenerative", tolerance=1e-10, tol_grad=1e-6)
     z0 = np.tile([0.5, 0.5], (task.steps, 1))
     shot = direct_shooting(

@@ -18,12 +18,15 @@ from cosim.control import ControlMap
 from cosim.errors import ParameterError
 from cosim.optimal import cases
 from cosim.optimal.discretize import rk4_discretize
+from cosim.optimal.plan_model import model_of
+from cosim.optimal.plan_problem import PlanProblem
+from cosim.optimal.task import paper_task
 
 
 def _problem(system, scheme, control_map="paper", compiled=True):
-    task = cases.paper_task(system)
-    model = cases._model(system, cases._damper_scheme(scheme, control_map), task, compiled)
-    return cases._Problem(model, task, scheme)
+    task = paper_task(system)
+    model = model_of(system, cases.damper_scheme_of(scheme, control_map), task, compiled)
+    return PlanProblem(model, task, scheme)
 
 
 @pytest.fixture(scope="module")
@@ -191,4 +194,4 @@ def test_bad_options_are_one_line_errors(pendulum, kw, words):
 
 def test_system_without_task_is_refused():
     with pytest.raises(ParameterError, match="test_rig"):
-        cases.paper_task(paper.test_rig())
+        paper_task(paper.test_rig())

@@ -19,6 +19,9 @@ from cosim.models.paper import ARDUINO_PWM_HZ
 from cosim.engines.cycle import slow_rhs
 from cosim.errors import ParameterError
 from cosim.optimal import cases
+from cosim.optimal.plan_model import model_of
+from cosim.optimal.plan_problem import PlanProblem
+from cosim.optimal.task import Task, paper_task
 
 # (speed [rad/s], command [1]) inside smooth cells: away from the isolated command nodes
 # (0, the hybrid map's kink 0.5, 1), where the interpolant is one-sided by construction,
@@ -29,9 +32,9 @@ POINTS = [(0.31, 0.23), (1.37, 0.37), (2.63, 0.67), (0.83, 0.87)]
 @pytest.fixture(scope="module")
 def problem():
     system = paper.pendulum_ideal_via(f_pwm=ARDUINO_PWM_HZ)
-    task = cases.paper_task(system)
-    model = cases._model(system, "hybrid", task, True, "cycle")
-    return cases._Problem(model, task, "hybrid")
+    task = paper_task(system)
+    model = model_of(system, "hybrid", task, True, "cycle")
+    return PlanProblem(model, task, "hybrid")
 
 
 def _state(p, speed: float, q: float = 0.4) -> np.ndarray:
@@ -141,9 +144,7 @@ def test_a_short_cycle_plan_is_what_the_cycle_engine_replays():
     # of every update to the next period start (`cosim.engines.cycle_run.latched`) is
     # then the identity, and the replay is the plan's own model.
     rate = ARDUINO_PWM_HZ / 10
-    task = cases.Task(
-        **{**cases.paper_task(system).__dict__, "t_final": 10 / rate, "control_rate": rate}
-    )
+    task = Task(**{**paper_task(system).__dict__, "t_final": 10 / rate, "control_rate": rate})
     case = cases.optimize(
         system, scheme="hybrid", task=task, fidelity="cycle", max_iterations=3, continuation=False
     )

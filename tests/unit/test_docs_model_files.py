@@ -7,7 +7,8 @@ import re
 from pathlib import Path
 
 import pytest
-from cosim.models.files import _ELEMENTS, _RATING_FIELDS, loads
+from cosim.models.file_circuit import ELEMENTS, RATING_FIELDS
+from cosim.models.files import loads
 
 from cosim.errors import ModelFileError
 from cosim.simulation import simulate
@@ -66,7 +67,7 @@ def test_every_key_of_every_section_is_named_in_the_page(where):
 
 
 def test_every_element_type_its_fields_and_every_rating_are_named_in_the_page():
-    for kind, (_cls, nodes, numeric, texts) in _ELEMENTS.items():
+    for kind, (_cls, nodes, numeric, texts) in ELEMENTS.items():
         row = next((line for line in DOC.splitlines() if line.startswith(f"| `{kind}` |")), "")
         assert row, kind
         for field in (*numeric, *texts):
@@ -74,7 +75,7 @@ def test_every_element_type_its_fields_and_every_rating_are_named_in_the_page():
         for node in nodes:
             assert node in row, (kind, node)
     assert "| `HybridBridge` |" in DOC
-    for field in _RATING_FIELDS:
+    for field in RATING_FIELDS:
         assert f"| `{field}` |" in DOC, field
 
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import sympy as sp
 from cosim.models import get_system, load, paper
-from cosim.models.files import FUNCTIONS, MAX_DEPTH, loads, parse_expression
+from cosim.models.expressions import FUNCTIONS, MAX_DEPTH, parse_expression
+from cosim.models.files import loads
 
 from cosim.cli import main
 from cosim.errors import ModelFileError, ParameterError, UnitError

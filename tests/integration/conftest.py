@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from cosim.experiments import synthesize
-
-NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
+ROOT = Path(__file__).resolve().parents[2]
+NOTEBOOKS = ROOT / "notebooks"
+DATA = ROOT / "models" / "examples" / "data"
 
 
 @dataclass
@@ -47,26 +49,24 @@ def run_notebook(tmp_path):
     return run
 
 
-#: The truth of the synthetic MACCEPA-VD data set: a heavier link than the paper's, and
-#: a servo offset the paper's structure does not have.
-TRUTH = {"link.inertia": 0.002, "link.servo_offset": 0.08}
-NOISE = {"link.q": 0.005}
+@functools.cache
+def example_script():
+    """The script that writes the shipped example data set, loaded as a module."""
+    path = DATA / "make_maccepa_reaching.py"
+    spec = importlib.util.spec_from_file_location("make_maccepa_reaching", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+#: The truth and noise of the synthetic MACCEPA-VD data set (the example's: a heavier
+#: link than the paper's, and a servo offset the paper's structure does not have).
+TRUTH = example_script().TRUTH
+NOISE = example_script().NOISE
 
 
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory):
-    """Three short reaching experiments of the MACCEPA-VD (damper open), 250 Hz joint
-    angle with 5 mrad noise; the truth is `TRUTH`."""
-    return synthesize(
-        tmp_path_factory.mktemp("synthetic") / "maccepa",
-        "maccepa_vd",
-        n_experiments=3,
-        duration=0.6,
-        seed=7,
-        parameters=TRUTH,
-        noise=NOISE,
-        inputs={"u2": 0.5},
-        u=0.0,
-        hold=(0.2, 0.4),
-        rest_states=["link.q", "link.theta1"],
-    )
+    """The example data set, written afresh: three short reaching experiments of the
+    MACCEPA-VD (damper open), 250 Hz joint angle with 5 mrad noise; the truth is `TRUTH`."""
+    return example_script().make(tmp_path_factory.mktemp("synthetic") / "maccepa")

@@ -3,9 +3,7 @@ the truth it was made with (``cosim replay`` / ``calibrate`` in the README run o
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,21 +11,13 @@ import pytest
 from cosim.cli import main
 from cosim.experiments import load
 
-ROOT = Path(__file__).resolve().parents[2]
-DATA = ROOT / "models" / "examples" / "data"
+from .conftest import DATA, example_script
 
 pytestmark = pytest.mark.slow  # simulations of the MACCEPA-VD: seconds
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("make_data", DATA / "make_maccepa_reaching.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_shipped_data_set_is_what_its_script_writes(tmp_path):
-    shipped, fresh = load(DATA / "maccepa_reaching"), load(_script().make(tmp_path / "d"))
+    shipped, fresh = load(DATA / "maccepa_reaching"), load(example_script().make(tmp_path / "d"))
     assert [e.name for e in shipped.experiments] == [e.name for e in fresh.experiments]
     for a, b in zip(shipped.experiments, fresh.experiments, strict=True):
         assert a.initial_state == pytest.approx(b.initial_state, abs=1e-9)
@@ -38,7 +28,7 @@ def test_the_shipped_data_set_is_what_its_script_writes(tmp_path):
 
 
 def test_calibrate_on_the_example_finds_the_truth_it_was_made_with(tmp_path, capsys):
-    truth = _script().TRUTH
+    truth = example_script().TRUTH
     argv = ["calibrate", str(DATA / "maccepa_reaching"), "--fit", *truth, "--holdout", "0.34"]
     assert main([*argv, "--model-file", str(tmp_path / "fitted.toml"), "--json"]) == 0
     fitted = json.loads(capsys.readouterr().out)["fitted"]

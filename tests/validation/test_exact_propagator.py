@@ -158,18 +158,26 @@ def test_compiled_kernel_and_numpy_path_agree(monkeypatch):
     assert compiled.ledger.E == pytest.approx(numpy_path.ledger.E, rel=1e-12)
 
 
-def test_linearised_forms_built_in_c_match_the_numpy_forms(monkeypatch):
-    # Each relinearisation's modal forms come from the kernel's own eigen-decomposition;
-    # with them replaced by the NumPy (LAPACK) forms the run must be the same.
+def _maccepa_linearised(t_end: float):
+    """The MACCEPA-VD at 20 kHz from a moving state over ``[0, t_end]`` [s]: the system
+    and the keywords of `simulate` (skips without the compiled kernel, which the
+    linearised path needs)."""
     import cosim.engines.kernel
-    import cosim.engines.switched as sw
 
     if cosim.engines.kernel.load() is None:
         pytest.skip("the linearised path needs the compiled kernel")
-    mac = paper.maccepa_vd(f_pwm=20e3)
     kw = dict(u=0.6, inputs={"u1": 0.785, "u2": 0.5}, fidelity="switched")
     kw["initial_state"] = {"link.q": 0.2, "link.q_dot": 2.0, "link.theta1": 0.5}
-    kw["t_span"] = (0.0, 0.005)
+    kw["t_span"] = (0.0, t_end)
+    return paper.maccepa_vd(f_pwm=20e3), kw
+
+
+def test_linearised_forms_built_in_c_match_the_numpy_forms(monkeypatch):
+    # Each relinearisation's modal forms come from the kernel's own eigen-decomposition;
+    # with them replaced by the NumPy (LAPACK) forms the run must be the same.
+    import cosim.engines.switched as sw
+
+    mac, kw = _maccepa_linearised(t_end=0.005)
     in_c = simulate(mac, **kw)
     monkeypatch.setattr(sw, "_kernel_forms", lambda lib, cs, items, *a: [None] * len(items))
     in_numpy = simulate(mac, **kw)
@@ -185,14 +193,7 @@ def test_linearised_forms_built_in_c_match_the_numpy_forms(monkeypatch):
 def test_maccepa_linearised_mechanics_match_tight_solve_ivp():
     # Nonlinear mechanics: the circuit stays exact, the MACCEPA's equations are
     # linearised about the state every RELINEARIZE seconds.
-    import cosim.engines.kernel
-
-    if cosim.engines.kernel.load() is None:
-        pytest.skip("the linearised path needs the compiled kernel")
-    mac = paper.maccepa_vd(f_pwm=20e3)
-    kw = dict(u=0.6, inputs={"u1": 0.785, "u2": 0.5}, fidelity="switched")
-    kw["initial_state"] = {"link.q": 0.2, "link.q_dot": 2.0, "link.theta1": 0.5}
-    kw["t_span"] = (0.0, 0.01)
+    mac, kw = _maccepa_linearised(t_end=0.01)
     fast = simulate(mac, **kw)
     ref = simulate(mac, method="solve_ivp", rtol=1e-9, atol=1e-12, **kw)
     assert fast.stats["method"] == "exact (mechanics linearised)"

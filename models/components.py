@@ -731,7 +731,23 @@ class DCMotor(_Base):
         return self.n * self.tau_c * direction + self.n**2 * self.b * speed
 
 
-class Battery(_Base):
+class _SeriesCell(_Base):
+    """A storage cell behind a series resistance: a battery, a supercapacitor."""
+
+    def _cell_behind(self, resistor: str, resistance: sp.Symbol, kind: str, **cell) -> list[Branch]:
+        """A storage cell of branch ``kind`` from an inner ``terminal`` node to ``neg``,
+        behind a series resistance ``<name>.<resistor>`` from ``pos`` (a battery, a
+        supercapacitor)."""
+        p, q = self.nodes
+        n = self.name
+        m = f"{n}.terminal"
+        return [
+            Branch(f"{n}.{resistor}", p, m, "resistive", "resistor", n, resistance=(resistance,)),
+            Branch(f"{n}.cell", m, q, kind, "storage", n, **cell),
+        ]
+
+
+class Battery(_SeriesCell):
     """Battery: open-circuit voltage behind an internal resistance; charge is counted.
 
     Parameters
@@ -766,17 +782,11 @@ class Battery(_Base):
         )
 
     def branches(self) -> list[Branch]:
-        p, q = self.nodes
-        m = f"{self.name}.terminal"
-        n = self.name
         # Charging current flows pos -> neg through the battery.
-        return [
-            Branch(f"{n}.internal", p, m, "resistive", "resistor", n, resistance=(self.Ri,)),
-            Branch(f"{n}.cell", m, q, "resistive", "storage", n, emf=(self.Voc,)),
-        ]
+        return self._cell_behind("internal", self.Ri, "resistive", emf=(self.Voc,))
 
 
-class Supercapacitor(_Base):
+class Supercapacitor(_SeriesCell):
     """Supercapacitor: capacitance C behind an equivalent series resistance.
 
     Parameters
@@ -808,10 +818,4 @@ class Supercapacitor(_Base):
         )
 
     def branches(self) -> list[Branch]:
-        p, q = self.nodes
-        n = self.name
-        m = f"{n}.terminal"
-        return [
-            Branch(f"{n}.esr", p, m, "resistive", "resistor", n, resistance=(self.esr,)),
-            Branch(f"{n}.cell", m, q, "capacitor", "storage", n, value=self.C, initial=self.v0),
-        ]
+        return self._cell_behind("esr", self.esr, "capacitor", value=self.C, initial=self.v0)

@@ -33,27 +33,25 @@ __all__ = [
     "NEAR_IDEAL_SWITCH",
 ]
 
+
+def _datasheet_fit(part: str, *, on_resistance: float, diode_resistance: float) -> MosfetRatings:
+    """A 100 V MOSFET from its datasheet's R_DS(on) [Ω], V_(BR)DSS and V_SD, the body diode
+    fitted as 0.7 V plus ``diode_resistance`` [Ω]; the avalanche slope and the leakage
+    are cosim's choice, `MosfetRatings`' defaults (1 Ω, 1 MΩ), the same for every part."""
+    return MosfetRatings(
+        on_resistance=on_resistance,
+        breakdown_voltage=100.0,
+        body_diode_voltage=0.7,
+        body_diode_resistance=diode_resistance,
+        source=f"{part} datasheet (R_DS(on), V_(BR)DSS, V_SD); PWL fit and leakage: cosim choice",
+    )
+
+
 #: IRF520 (N-channel): R_DS(on) <= 0.27 Ω, V_(BR)DSS 100 V, V_SD <= 1.6 V at 10 A.
 #: The body diode is fitted as 0.7 V + 0.09 Ω (0.7 V at low current, 1.6 V at 10 A).
-IRF520 = MosfetRatings(
-    on_resistance=0.27,
-    breakdown_voltage=100.0,
-    body_diode_voltage=0.7,
-    body_diode_resistance=0.09,
-    avalanche_resistance=1.0,
-    off_resistance=1e6,
-    source="IRF520 datasheet (R_DS(on), V_(BR)DSS, V_SD); PWL fit and leakage: cosim choice",
-)
+IRF520 = _datasheet_fit("IRF520", on_resistance=0.27, diode_resistance=0.09)
 #: IRF9520 (P-channel): R_DS(on) <= 0.60 Ω, V_(BR)DSS −100 V, V_SD <= 1.5 V at 6 A.
-IRF9520 = MosfetRatings(
-    on_resistance=0.60,
-    breakdown_voltage=100.0,
-    body_diode_voltage=0.7,
-    body_diode_resistance=0.13,
-    avalanche_resistance=1.0,
-    off_resistance=1e6,
-    source="IRF9520 datasheet (R_DS(on), V_(BR)DSS, V_SD); PWL fit and leakage: cosim choice",
-)
+IRF9520 = _datasheet_fit("IRF9520", on_resistance=0.60, diode_resistance=0.13)
 #: A near-ideal switch for the paper's "ideal VIA" damper: 1 mΩ channel.
 NEAR_IDEAL_SWITCH = MosfetRatings(
     on_resistance=1e-3,
@@ -279,6 +277,15 @@ def _undriven(rows: Mapping[str, frozenset[str]], gates: set[str]) -> dict[str, 
     return {m: on - gates for m, on in rows.items()}
 
 
+def _without_open_interval(
+    name: str, description: str, damping_range: str, *, closed: tuple[str, str]
+) -> GateTable:
+    """The paper's logic with no open interval (so no avalanche at any PWM frequency): its
+    ``open`` mode closes the gates ``closed`` instead; dynamic braking through S3+S4."""
+    other = {**PAPER.other, "open": _gates(*closed)}
+    return GateTable(name, description, damping_range, other=other, dynamic=_S34_SHORT)
+
+
 ISOLATED_DYNAMIC = GateTable(
     "isolated_dynamic",
     "dynamic braking shorts the armature through S3+S4 with S1, S2 open, so no "
@@ -288,22 +295,20 @@ ISOLATED_DYNAMIC = GateTable(
     other={**PAPER.other, **_S34_SHORT},
     dynamic=_S34_SHORT,
 )
-FREEWHEEL = GateTable(
+FREEWHEEL = _without_open_interval(
     "freewheel",
     "when S1 opens the armature current freewheels through S3+S4 (a short) instead of "
     "an avalanche clamp: no open interval, no avalanche at any PWM frequency",
     "keeps [d2, d3]; loses [0, d2): the D_r-off interval brakes dynamically, so below "
     "u_r the damping falls from d3 to d2 as u rises (d = D_r d2 + (1 - D_r) d3)",
-    other={**PAPER.other, "open": _gates("S3", "S4")},
-    dynamic=_S34_SHORT,
+    closed=("S3", "S4"),
 )
-REGEN_FLOOR = GateTable(
+REGEN_FLOOR = _without_open_interval(
     "regen_floor",
     "the regenerating switch never opens: below u_r the load stays connected, above it "
     "the paper's hybrid map (S2 shorts the armature); no open interval, no avalanche",
     "keeps [d2, d3] with d = d3 u above u_r; loses [0, d2): below u_r the damping is d2",
-    other={**PAPER.other, "open": _gates("S1", "S4")},
-    dynamic=_S34_SHORT,
+    closed=("S1", "S4"),
 )
 DIODE_S34 = GateTable(
     "diode_s34",

@@ -3,10 +3,11 @@
 A model file names its parameters (value, unit, source, range), lists the circuit's
 elements from `cosim.models.components` on named nodes, states the mechanism's equations
 as text, and sets the PWM carrier, the control map and the damper. Equations are parsed
-by `cosim.models.expressions.parse_expression`, which walks the tree built by ``ast.parse(mode="eval")`` — a parse
-that never executes anything — accepting only numbers, known names, ``+ - * / **``, unary
-signs and calls to a fixed table of functions, and builds sympy objects directly.
-``sympify`` and ``parse_expr`` are never used: they call ``eval``.
+by `cosim.models.expressions.parse_expression`, which walks the tree built by
+``ast.parse(mode="eval")`` — a parse that never executes anything — accepting only
+numbers, known names, ``+ - * / **``, unary signs and calls to a fixed table of
+functions, and builds sympy objects directly. ``sympify`` and ``parse_expr`` are never
+used: they call ``eval``.
 
 Layout (every section is described in ``models/examples/test_rig.toml``)::
 

@@ -34,9 +34,9 @@ CACHE_VERSION = 1
 class StoredCase:
     """What the report needs of a finished case, as read back from the cache.
 
-    Has the attributes `case_figure`, `write_trajectories` and `replay_figure` read (``scheme``,
-    ``label``, ``q_index``, ``dense``, ``metrics``, ``d_bar``, ``task.target``) and the
-    case's `OptimalCase.to_dict`.
+    Has the attributes `cosim.optimal.report.case_figure`, `write_trajectories` and
+    `replay_figure` read (``scheme``, ``label``, ``q_index``, ``dense``, ``metrics``,
+    ``d_bar``, ``task.target``) and the case's `OptimalCase.to_dict`.
     """
 
     scheme: str

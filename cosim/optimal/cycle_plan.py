@@ -250,9 +250,9 @@ _lambdify = lambdify
 
 
 class CycleCaseModel:
-    """Mixin of `cosim.optimal.plan_model.PlanModel` for ``fidelity="cycle"``: the shaft equation
-    keeps its damper-current symbol, the cost density a symbol for ``P_rege``, and both are
-    filled numerically from `CycleDamper` (values and exact derivatives by the chain rule).
+    """Mixin of `cosim.optimal.plan_model.PlanModel` for ``fidelity="cycle"``: the shaft
+    equation keeps its damper-current symbol, the cost density a symbol for ``P_rege``, and
+    both are filled numerically from `CycleDamper` (values and exact derivatives by the chain rule).
 
     The mechanism's symbolic rows, the stiffness, the actuator work and friction are the
     averaged plan's; the paper's d̄1, d̄2 and α stay as its labels (the η bound).

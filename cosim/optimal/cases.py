@@ -335,6 +335,8 @@ def integrate_plan(
 
 
 def damper_scheme_of(scheme: str, control_map: str) -> str:
+    """The damper scheme (`System.with_scheme`) that realises case ``scheme`` with map
+    ``control_map``; an unknown scheme or map, or a smooth map off hybrid, is refused."""
     if control_map not in MAPS:
         raise ParameterError(f"map = {control_map!r} is unknown; accepted: {', '.join(MAPS)}")
     if scheme not in SCHEMES:

@@ -381,11 +381,13 @@ class CyclePlanModel(CycleCaseModel, PlanModel):
 
 
 def replaced(v: FloatArray, i: int, value: float) -> FloatArray:
+    """A copy of the input vector ``v`` with entry ``i`` set to ``value``."""
     out = np.array(v, dtype=float)
     out[i] = value
     return out
 
 
+#: Models built so far, by everything they are derived from (a model costs seconds).
 _MODELS: dict[tuple, PlanModel] = {}
 
 
@@ -396,6 +398,10 @@ def model_of(
     compiled: bool = True,
     fidelity: str = "averaged",
 ) -> PlanModel:
+    """The model of ``system`` with ``damper_scheme`` for ``task`` (built once, then kept).
+
+    ``fidelity`` "cycle" gives the `CyclePlanModel`; ``compiled`` False skips the C.
+    """
     key = (
         fidelity,
         compiled,

@@ -24,24 +24,36 @@ import tempfile
 import time
 from pathlib import Path
 
+from cosim.models.paper import MACCEPA_RIG
+
 ENV = "COSIM_EOC_DATA"
 SETS = ("constant", "optimal", "vardamp")
 TRAJECTORIES = range(1, 9)
 #: The authors' hardware values, by cosim parameter name [SI].
-HARDWARE = {
-    "pwm.frequency": 490.2,
-    "damper.gear_ratio": 40.0,
-    "load.resistance": 25.3,
-    "link.inertia": 0.00319,
-    "link.friction": 0.004,
-    "link.servo_bandwidth": 25.0,
-}
+HARDWARE = MACCEPA_RIG
 #: The model structure the records need (see the README's "Recorded experiments").
-STRUCTURE = {"gate_logic": "diode_s34", "saturation_current": 0.03, "clip_inputs": True}
-#: Start values of the structure's parameters [SI]; the fit moves them.
+#: The model structure the records need: S3/S4 on their body diodes, commands outside
+#: a declared range clipped as the servos do. The under-driven S1/S2 are modelled by
+#: their on-resistance, fitted (a fit with a conduction limit instead, which
+#: ``saturation_current`` here would add, reads the current through a sensor gain near
+#: 0.5 and loses on held-out records; see the README's "Recorded experiments").
+STRUCTURE = {"gate_logic": "diode_s34", "clip_inputs": True}
+#: Start values [SI]: the servo of a hobby servo's datasheet class (a few tens of ms of
+#: latency, about 6 rad/s, a position loop that overshoots), the link and the bridge
+#: from a fit on trajectories 1-8 of multipletrajs1; the fit moves them all.
 START = {
-    "link.servo_dead_time": 0.04,
-    "link.servo_slew_time": 0.15,
+    "link.inertia": 0.0025,
+    "link.servo_bandwidth": 40.0,
+    "link.servo_dead_time": 0.01,
+    "link.servo_slew_time": 0.18,
+    "link.servo_offset": 0.05,
+    "link.coulomb_friction": 0.02,
+    "link.servo_damping_ratio": 0.3,
+    "link.spring_constant": 250.0,
+    "S2_Q1.on_resistance": 60.0,
+    "S1_Q1.on_resistance": 5.0,
+    "sensor.load.i.bias": 0.0011,
+    "sensor.load.i.saturation": 0.0227,
 }
 #: Names fitted by default.
 FIT = [
@@ -52,16 +64,14 @@ FIT = [
     "link.servo_slew_time",
     "link.servo_offset",
     "link.coulomb_friction",
-    "S1.saturation_current",
-    "S2.saturation_current",
+    "link.servo_damping_ratio",
+    "link.spring_constant",
+    "S1_Q1.on_resistance",
+    "S2_Q1.on_resistance",
     "sensor.load.i.bias",
     "sensor.load.i.gain",
     "sensor.load.i.dead_zone",
     "sensor.load.i.saturation",
-    "link.servo_damping_ratio",
-    "link.servo_slew_sharpness",
-    "link.spring_constant",
-    "link.drum_radius",
 ]
 #: Reading resolution of the current logger [mA] (its values step by 0.1 mA).
 CURRENT_QUANTUM_MA = 0.1

@@ -25,7 +25,14 @@ from cosim.control import PWM, ControlMap
 from cosim.mechanism import Mechanism
 from cosim.system import Damper, System
 
-__all__ = ["test_rig", "pendulum_ideal_via", "maccepa_vd", "amax22", "ARDUINO_PWM_HZ"]
+__all__ = [
+    "test_rig",
+    "pendulum_ideal_via",
+    "maccepa_vd",
+    "amax22",
+    "ARDUINO_PWM_HZ",
+    "MACCEPA_RIG",
+]
 
 #: Arduino Mega 2560 pins 5 and 6: 490.2 Hz phase-correct (centre-aligned) 8-bit PWM.
 ARDUINO_PWM_HZ = 490.2
@@ -208,4 +215,16 @@ def maccepa_vd(*, f_pwm: float = 20e3, u: float = 0.5, variant: str = "test_rig_
 
 
 #: Registry used by the CLI: name -> factory.
+#: The MACCEPA-VD rig as its authors give it for their published reaching records
+#: (FrankieWOO/EOC), by cosim parameter name [SI]: PWM on the Arduino's pins, a 40:1
+#: gearhead, a 25.3 Ω load, the link's identified inertia, friction and servo bandwidth.
+MACCEPA_RIG = {
+    "pwm.frequency": ARDUINO_PWM_HZ,
+    "damper.gear_ratio": 40.0,
+    "load.resistance": 25.3,
+    "link.inertia": 0.00319,
+    "link.friction": 0.004,
+    "link.servo_bandwidth": 25.0,
+}
+
 SYSTEMS = {"test_rig": test_rig, "pendulum_ideal_via": pendulum_ideal_via, "maccepa_vd": maccepa_vd}

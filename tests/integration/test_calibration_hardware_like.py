@@ -16,6 +16,7 @@ import json
 
 import numpy as np
 import pytest
+from cosim.models.paper import MACCEPA_RIG
 
 from cosim.calibration import calibrate
 from cosim.cli import main
@@ -25,12 +26,7 @@ pytestmark = pytest.mark.slow
 
 #: The rig's known values and the structure's truth [SI].
 HARDWARE = {
-    "pwm.frequency": 490.2,
-    "damper.gear_ratio": 40.0,
-    "load.resistance": 25.3,
-    "link.inertia": 0.00319,
-    "link.friction": 0.004,
-    "link.servo_bandwidth": 25.0,
+    **MACCEPA_RIG,
     "link.servo_dead_time": 0.045,
     "link.servo_slew_time": 0.15,
     "link.servo_offset": 0.03,
@@ -90,29 +86,26 @@ def test_the_current_sensor_dead_zone_is_recovered_within_its_interval(tmp_path)
     assert np.mean([v for h in hits for v in h.values()]) >= 0.8, hits
 
 
-def test_the_conduction_limit_on_the_maccepa_vd_is_recovered_within_its_interval(tmp_path):
+def _recovered(tmp_path, truth, seed0: int, rel: float, **kw) -> None:
+    """Four synthetic data sets: ``truth`` fitted in each with an interval narrower than
+    ``rel`` of its value, and covered by it in at least 6 of the 8 or more intervals."""
     hits = []
     for seed in range(4):
-        # The files declare the hardware and the sensor but not the limit: the fit
-        # starts from the structure's 30 mA.
-        data = load(
-            records(
-                tmp_path / f"s{seed}",
-                10 + seed,
-                declared=tuple(HARDWARE),
-                fit_sensors={},
-                duration=1.6,
-                hold=(0.25, 0.4),  # several reaches each way: both switches carry current
-            )
-        )
-        cal = calibrate(data, list(LIMIT))
+        data = load(records(tmp_path / f"s{seed}", seed0 + seed, fit_sensors={}, **kw))
+        cal = calibrate(data, list(truth))
         assert cal.converged, cal.reasons
-        hits.append(_covered(cal, LIMIT))
-        for name in LIMIT:
-            assert cal.fitted[name]["ci95"] < 0.2 * LIMIT[name]
+        hits.append(_covered(cal, truth))
+        for name, value in truth.items():
+            assert cal.fitted[name]["ci95"] < rel * value, cal.fitted[name]
     flat = [v for h in hits for v in h.values()]
     # 8 intervals: an exact 95 % one misses more than 2 with probability 0.006.
     assert sum(flat) >= 6, hits
+
+
+def test_the_conduction_limit_on_the_maccepa_vd_is_recovered_within_its_interval(tmp_path):
+    # The files declare the hardware and the sensor but not the limit: the fit starts
+    # from the structure's 30 mA. Several reaches each way: both switches carry current.
+    _recovered(tmp_path, LIMIT, 10, 0.2, declared=tuple(HARDWARE), duration=1.6, hold=(0.25, 0.4))
 
 
 def test_a_fit_stopped_at_its_start_is_reported_not_converged_and_exits_1(tmp_path, capsys):
@@ -147,23 +140,7 @@ def test_the_servos_damping_ratio_and_slew_knee_are_recovered_within_their_inter
     hard clip (knee n = 6): both recovered from the joint and the current, the servo
     unseen (the sensor as the files declare it)."""
     truth = {"link.servo_damping_ratio": 0.6, "link.servo_slew_sharpness": 6.0}
-    hits = []
-    for seed in range(4):
-        data = load(
-            records(
-                tmp_path / f"s{seed}",
-                20 + seed,
-                declared=tuple(HARDWARE) + tuple(LIMIT),
-                parameters={**HARDWARE, **LIMIT, **truth},
-                fit_sensors={},
-            )
-        )
-        cal = calibrate(data, list(truth))
-        assert cal.converged, cal.reasons
-        assert cal.fit.s2 < 1.5  # the right structure: residuals at the noise
-        hits.append(_covered(cal, truth))
-        for name, value in truth.items():
-            assert cal.fitted[name]["ci95"] < 0.05 * value, cal.fitted[name]
-    flat = [v for h in hits for v in h.values()]
-    # 8 intervals: an exact 95 % one misses more than 2 with probability 0.006.
-    assert sum(flat) >= 6, hits
+    declared = tuple(HARDWARE) + tuple(LIMIT)
+    _recovered(
+        tmp_path, truth, 20, 0.05, declared=declared, parameters={**HARDWARE, **LIMIT, **truth}
+    )

@@ -24,24 +24,36 @@ import tempfile
 import time
 from pathlib import Path
 
+from cosim.models.paper import MACCEPA_RIG
+
 ENV = "COSIM_EOC_DATA"
 SETS = ("constant", "optimal", "vardamp")
 TRAJECTORIES = range(1, 9)
 #: The authors' hardware values, by cosim parameter name [SI].
-HARDWARE = {
-    "pwm.frequency": 490.2,
-    "damper.gear_ratio": 40.0,
-    "load.resistance": 25.3,
-    "link.inertia": 0.00319,
-    "link.friction": 0.004,
-    "link.servo_bandwidth": 25.0,
-}
+HARDWARE = MACCEPA_RIG
 #: The model structure the records need (see the README's "Recorded experiments").
-STRUCTURE = {"gate_logic": "diode_s34", "saturation_current": 0.03, "clip_inputs": True}
-#: Start values of the structure's parameters [SI]; the fit moves them.
+#: The model structure the records need: S3/S4 on their body diodes, commands outside
+#: a declared range clipped as the servos do. The under-driven S1/S2 are modelled by
+#: their on-resistance, fitted (a fit with a conduction limit instead, which
+#: ``saturation_current`` here would add, reads the current through a sensor gain near
+#: 0.5 and loses on held-out records; see the README's "Recorded experiments").
+STRUCTURE = {"gate_logic": "diode_s34", "clip_inputs": True}
+#: Start values [SI]: the servo of a hobby servo's datasheet class (a few tens of ms of
+#: latency, about 6 rad/s, a position loop that overshoots), the link and the bridge
+#: from a fit on trajectories 1-8 of multipletrajs1; the fit moves them all.
 START = {
-    "link.servo_dead_time": 0.04,
-    "link.servo_slew_time": 0.15,
+    "link.inertia": 0.0025,
+    "link.servo_bandwidth": 40.0,
+    "link.servo_dead_time": 0.01,
+    "link.servo_slew_time": 0.18,
+    "link.servo_offset": 0.05,
+    "link.coulomb_friction": 0.02,
+    "link.servo_damping_ratio": 0.3,
+    "link.spring_constant": 250.0,
+    "S2_Q1.on_resistance": 60.0,
+    "S1_Q1.on_resistance": 5.0,
+    "sensor.load.i.bias": 0.0011,
+    "sensor.load.i.saturation": 0.0227,
 }
 #: Names fitted by default.
 FIT = [
@@ -52,11 +64,14 @@ FIT = [
     "link.servo_slew_time",
     "link.servo_offset",
     "link.coulomb_friction",
-    "S1.saturation_current",
-    "S2.saturation_current",
+    "link.servo_damping_ratio",
+    "link.spring_constant",
+    "S1_Q1.on_resistance",
+    "S2_Q1.on_resistance",
     "sensor.load.i.bias",
     "sensor.load.i.gain",
     "sensor.load.i.dead_zone",
+    "sensor.load.i.saturation",
 ]
 #: Reading resolution of the current logger [mA] (its values step by 0.1 mA).
 CURRENT_QUANTUM_MA = 0.1
@@ -100,7 +115,7 @@ file = "record.csv"
 time = "header"
 "link.q" = {{ column = "joint_position", unit = "rad" }}
 "load.i" = {{ column = "rege_current", unit = "mA", bias = "fit", gain = "fit", \
-dead_zone = "fit", quantum = {CURRENT_QUANTUM_MA} }}
+dead_zone = "fit", saturation = "fit", quantum = {CURRENT_QUANTUM_MA} }}
 
 [initial_state]
 # At rest: the equilibrium servo where the joint is, the pretension at its command.
@@ -109,11 +124,12 @@ dead_zone = "fit", quantum = {CURRENT_QUANTUM_MA} }}
 """
 
 
-def convert(trajs: Path, out: Path, system: str = "maccepa_vd") -> Path:
-    """Write the 24 records as a cosim data set under ``out`` (one folder per record)."""
+def convert(trajs: Path, out: Path, system: str = "maccepa_vd", trajectories=TRAJECTORIES) -> Path:
+    """Write the records of ``trajectories`` of each set as a cosim data set under
+    ``out`` (one folder per record)."""
     text = experiment_toml(system)
     for s in SETS:
-        for k in TRAJECTORIES:
+        for k in trajectories:
             folder = out / f"{s}_{k:02d}"
             folder.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(trajs / s / "command" / f"traj{k}.csv", folder / "command.csv")
@@ -160,6 +176,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-nfev", type=int, default=None, help="evaluations per start")
     parser.add_argument("--keep", default=None, help="keep the converted data set here")
     parser.add_argument(
+        "--validate",
+        default=None,
+        metavar="FIRST-LAST",
+        help="also replay the fitted model on these other trajectories of each set (9-16)",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all)"
+    )
+    parser.add_argument(
         "--checkpoint", default=None, help="JSON file: the best values so far, and a warm start"
     )
     args = parser.parse_args(argv)
@@ -167,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     if not src:
         print(f"hardware: skipped ({ENV} is not set; see benchmarks/hardware.py)")
         return 0
-    from cosim.calibration import calibrate, replay
+    from cosim.calibration import calibrate, replay, run_pool
     from cosim.experiments import load
 
     trajs = trajs_folder(Path(src))
@@ -177,7 +202,12 @@ def main(argv: list[str] | None = None) -> int:
         root = convert(trajs, Path(args.keep or tmp) / "multipletrajs1")
         data = load(root)
         t0 = time.perf_counter()
-        rep = replay(data)
+        pool = run_pool(args.jobs)
+        try:
+            rep = replay(data, pool=pool)
+        finally:
+            if pool is not None:
+                pool.shutdown()
         t_replay = time.perf_counter() - t0
         t0 = time.perf_counter()
         names = [n for n in args.fit.split(",") if n]
@@ -194,10 +224,12 @@ def main(argv: list[str] | None = None) -> int:
             max_nfev=args.max_nfev,
             verbose=2,
             progress=progress,
+            jobs=args.jobs,
         )
         t_cal = time.perf_counter() - t0
         figure(cal, data, out / "hardware.png")
-    text = report(rep, cal, t_replay, t_cal)
+        other = validate(trajs, Path(tmp) / "other", args.validate, cal, args.jobs)
+    text = report(rep, cal, t_replay, t_cal, other)
     (out / "hardware.md").write_text(text, encoding="utf-8")
     (out / "hardware.json").write_text(json.dumps(cal.to_dict(), indent=1), encoding="utf-8")
     print(text)
@@ -222,7 +254,25 @@ def checkpoint(path: Path, names: list[str], start: dict[str, float]):
     return start, progress
 
 
-def report(rep, cal, t_replay: float, t_cal: float) -> str:
+def validate(trajs: Path, folder: Path, span: str | None, cal, jobs: int):
+    """The fitted model's replay of other trajectories ``span`` ("9-16"), or None."""
+    if not span:
+        return None
+    from cosim.calibration import replay, run_pool
+    from cosim.experiments import load
+
+    first, _, last = span.partition("-")
+    data = load(convert(trajs, folder, trajectories=range(int(first), int(last or first) + 1)))
+    values = {n: f["value"] for n, f in cal.fitted.items()}
+    pool = run_pool(jobs)
+    try:
+        return span, replay(data, values, pool=pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def report(rep, cal, t_replay: float, t_cal: float, other=None) -> str:
     """The table: replay before the fit, then the calibration (fitted against held out)."""
     d = cal.to_dict()
     lines = ["# MACCEPA-VD records: replay and calibration", ""]
@@ -235,6 +285,13 @@ def report(rep, cal, t_replay: float, t_cal: float) -> str:
         ("lag baseline, held-out records", d["baseline"]),
     ):
         if errs:
+            lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
+    if other is not None:
+        span, o = other
+        for label, errs in (
+            (f"calibrated, trajectories {span}", o.model),
+            (f"lag baseline, trajectories {span}", o.baseline),
+        ):
             lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
     lines += ["", "| fitted | value | ± 95 % | note |", "|---|---|---|---|"]
     for n, f in d["fitted"].items():

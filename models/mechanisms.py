@@ -84,6 +84,7 @@ def ideal_via_pendulum(
 _MACCEPA_SOURCES = {
     "paper": "paper §MACCEPA-VD, Fig. MACCEPA-VD caption",
     "hardware": "hardware structure (off by default)",
+    "paper_servo": "paper §MACCEPA-VD (critically damped servos: ζ = 1); hardware: fit",
 }
 _POSITIVE = {"lower": 0, "lower_open": True}
 #: The MACCEPA-VD's parameters in `maccepa_vd`'s order: quantity, default value [unit],
@@ -96,6 +97,14 @@ _MACCEPA_PARAMETERS = [
     ("inertia", 0.0015, "kg·m²", "link inertia m", "paper", _POSITIVE),
     ("friction", 0.0023, "N·m·s/rad", "link viscous friction b", "paper", {"lower": 0}),
     ("servo_bandwidth", 30.0, "1/s", "servo bandwidth β", "paper", _POSITIVE),
+    (
+        "servo_damping_ratio",
+        1.0,
+        "1",
+        "servo damping ratio ζ",
+        "paper_servo",
+        {"lower": 0.05, "upper": 5},
+    ),
     ("servo_dead_time", 0.0, "s", "servo dead time", "hardware", {"lower": 0, "upper": 0.5}),
     (
         "servo_slew_time",
@@ -106,6 +115,14 @@ _MACCEPA_PARAMETERS = [
         {"lower": 0, "upper": 10},
     ),
     (
+        "servo_slew_sharpness",
+        2.0,
+        "1",
+        "servo slew clip sharpness n",
+        "hardware",
+        {"lower": 1, "upper": 50},
+    ),
+    (
         "servo_offset",
         0.0,
         "rad",
@@ -114,15 +131,35 @@ _MACCEPA_PARAMETERS = [
         {"lower": -0.5, "upper": 0.5},
     ),
     ("coulomb_friction", 0.0, "N·m", "link Coulomb friction", "hardware", {"lower": 0, "upper": 1}),
+    (
+        "stiction",
+        0.0,
+        "N·m",
+        "link break-away torque above Coulomb",
+        "hardware",
+        {"lower": 0, "upper": 1},
+    ),
+    (
+        "stribeck_speed",
+        0.1,
+        "rad/s",
+        "speed over which stiction fades",
+        "hardware",
+        {"lower": 1e-3, "upper": 10},
+    ),
 ]
 
 
-def _servo(beta, slew, target, th, thd):
-    """A servo's acceleration: critically damped, its settling speed β e / 2 clipped
-    smoothly at 1/s (g = 1 exactly when the slew time s = 0)."""
+def _servo(beta, zeta, slew, sharp, target, th, thd):
+    """A servo's acceleration ``2 ζ β (v g − θ̇)``: its speed loop drives it towards the
+    speed ``v = β e / (2 ζ)`` of the position error ``e``, clipped smoothly at 1/s by
+    ``g = (1 + |v s|ⁿ)^(−1/n)`` (exactly 1 when the slew time s = 0; n = 2 is a soft
+    knee, a large n a hard clip). At ζ = 1 and s = 0 this is the paper's critically
+    damped ``β² e − 2 β θ̇``."""
     e = target - th
-    g = 1 / sp.sqrt(1 + (beta * e * slew / 2) ** 2)
-    return beta**2 * e * g - 2 * beta * thd
+    v = beta * e / (2 * zeta)
+    g = (1 + ((v * slew) ** 2) ** (sharp / 2)) ** (-1 / sharp)
+    return 2 * zeta * beta * (v * g - thd)
 
 
 def _maccepa_spring_torque(B, C, r, kappa, phi, th2):
@@ -148,16 +185,18 @@ def _maccepa_inputs(dead_time: str) -> list[InputSpec]:
 def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     """MACCEPA with variable damping: the paper's six-state model.
 
-    States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are critically damped second-order
-    systems with bandwidth β. Hobby servos add what the paper leaves out, each off at
-    its default of zero (the equations then reduce exactly to the paper's): a dead time
-    τ_d on both commands (a shift of the held commands, applied where the schedule is
-    built: exact, and no extra states), a slew-rate limit, a position offset δ of the
-    equilibrium servo, and a Coulomb friction τ_c of the link. A servo is
-    ``θ̈ = β² (θ* − θ) g − 2 β θ̇`` with ``g = 1 / sqrt(1 + (β (θ* − θ) s / 2)²)``:
-    the speed it would settle to, ``β (θ* − θ) / 2``, passes a smooth clip at ``1/s``
-    (s: the slew time [s/rad], as servo datasheets give it), smooth so that a fit sees
-    smooth residuals. The spring torque is
+    States ``(q, q̇, θ1, θ2, θ̇1, θ̇2)``; servos are second-order systems with
+    bandwidth β, critically damped in the paper. Hobby servos add what the paper leaves
+    out, each off at its default (the equations then reduce exactly to the paper's): a
+    damping ratio ζ other than 1 (their position loops overshoot), a dead time τ_d on
+    both commands (a shift of the held commands, applied where the schedule is built:
+    exact, and no extra states), a slew-rate limit, a position offset δ of the
+    equilibrium servo, and a Coulomb friction τ_c of the link with a stiction τ_st
+    that fades with speed. A servo is
+    ``θ̈ = 2 ζ β (v g − θ̇)`` with ``v = β (θ* − θ) / (2 ζ)`` and
+    ``g = (1 + |v s|ⁿ)^(−1/n)``: the speed v it would settle to passes a smooth clip
+    at ``1/s`` (s: the slew time [s/rad], as servo datasheets give it; n its
+    sharpness), smooth so that a fit sees smooth residuals. The spring torque is
     ``τ_s = κ B C sin(θ1 − q) (1 + (r θ2 − |C − B|) / A)`` with
     ``A = sqrt(B² + C² − 2 B C cos(θ1 − q))``. The stiffness is derived as
     ``k = −∂τ_s/∂q`` (signal ``stiffness``) rather than typed from the paper.
@@ -183,14 +222,24 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         Link viscous friction b [N·m·s/rad] (paper: 0.0023).
     servo_bandwidth : float
         β [1/s] (paper: 30).
+    servo_damping_ratio : float
+        ζ [1], in [0.05, 5] (paper: 1, critically damped; a hobby servo overshoots).
     servo_dead_time : float
         τ_d [s], in [0, 0.5] (0: none).
     servo_slew_time : float
         s = 1/ω_max [s/rad], in [0, 10] (0: no slew-rate limit).
+    servo_slew_sharpness : float
+        n [1], in [1, 50]: the knee of the slew clip (2: soft; a hobby servo's speed
+        limit is closer to a hard clip, n of 8 or more).
     servo_offset : float
         δ [rad], in [-0.5, 0.5]: the equilibrium servo settles at θ1* + δ.
     coulomb_friction : float
         τ_c [N·m], in [0, 1]: link friction ``τ_c sign(q̇)`` (sticks below it).
+    stiction : float
+        τ_st [N·m], in [0, 1] (0: none): the break-away torque's excess over τ_c; the
+        friction is ``(τ_c + τ_st exp(−(q̇ / ω_st)²)) sign(q̇)`` (Stribeck).
+    stribeck_speed : float
+        ω_st [rad/s], in [1e-3, 10]: the speed over which stiction fades.
     """
     defaults = {row[0]: row[1] for row in _MACCEPA_PARAMETERS}
     unknown = sorted(set(values) - set(defaults))
@@ -204,7 +253,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
         for quantity, _default, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
-    B, C, r, kappa, m, b, beta, dead, slew, offset, tau_c = (
+    B, C, r, kappa, m, b, beta, zeta, dead, slew, sharp, offset, tau_c, tau_st, w_st = (
         sp.Symbol(p.name, real=True) for p in params
     )
     q, qd, th1, th2, th1d, th2d = sp.symbols(
@@ -216,7 +265,9 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     stiffness = -sp.diff(tau_s, q)
     direction = sp.Symbol(f"{name}.direction", real=True)
 
-    friction = b * qd + tau_c * direction
+    # Stiction fades with speed (Stribeck): a held link breaks away at τ_c + τ_st, a
+    # moving one far above w_st feels τ_c.
+    friction = b * qd + (tau_c + tau_st * sp.exp(-((qd / w_st) ** 2))) * direction
     return Mechanism(
         name=name,
         states=[q, qd, th1, th2, th1d, th2d],
@@ -228,8 +279,8 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
             q: qd,
             th1: th1d,
             th2: th2d,
-            th1d: _servo(beta, slew, u1 + offset, th1, th1d),
-            th2d: _servo(beta, slew, u2, th2, th2d),
+            th1d: _servo(beta, zeta, slew, sharp, u1 + offset, th1, th1d),
+            th2d: _servo(beta, zeta, slew, sharp, u2, th2, th2d),
         },
         inputs=_maccepa_inputs(dead.name),
         parameters=params,

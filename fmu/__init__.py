@@ -10,7 +10,8 @@ documents the contract a generated model file fulfils.
 
 from .build import FmuBuildError, build_fmu, build_generated_fmu, compile_binary
 from .export import export, generate_system_model
-from .generate import (
+from .generate import generate_model_c
+from .spec import (
     DefaultExperiment,
     Input,
     Output,
@@ -20,7 +21,6 @@ from .generate import (
     Switch,
     SwitchedModelSpec,
     Transition,
-    generate_model_c,
 )
 
 __all__ = [

@@ -22,8 +22,9 @@ from pathlib import Path
 from cosim.codegen import c_compiler, cached_build
 from cosim.native import NATIVE_DIR
 
-from .generate import Interface, SwitchedModelSpec, generate_model_c
+from .generate import generate_model_c
 from .model_description import FmiVersion, build_description_xml, model_description_xml
+from .spec import Interface, SwitchedModelSpec
 
 __all__ = [
     "FmuBuildError",

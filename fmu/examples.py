@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import sympy as sp
 
-from .generate import Input, Output, Parameter, PwmGate, State, Switch, SwitchedModelSpec
+from .spec import Input, Output, Parameter, PwmGate, State, Switch, SwitchedModelSpec
 
 #: Parameter values of `rl_pwm_spec`: R [Ω], L [H], V [V], PWM period T [s].
 RL_PWM = {"R": 10.0, "L": 1e-2, "V": 12.0, "T": 1e-3}

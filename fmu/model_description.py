@@ -22,12 +22,9 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Literal
 
-from .generate import (
-    GeneratedModel,
-    Interface,
-    SwitchedModelSpec,
-    VariableInfo,
-)
+from .generate import GeneratedModel
+from .spec import Interface, SwitchedModelSpec
+from .variable_table import VariableInfo
 
 __all__ = [
     "FmiVersion",

@@ -210,9 +210,9 @@ def test_switched_jacobian_equals_the_engine_configuration_matrix(
 def _gates_from_channels(system, u: float, direction: float, channel_on: list[int]):
     """Gate states of the bridge from the FMU's channel modes (the control map's duties
     name the channels in the order the FMU numbers them)."""
-    from cosim.fmu.export import _Design
+    from cosim.fmu.design import Design
 
-    design = _Design(system, "switched", "system")
+    design = Design(system, "switched", "system")
     row = design.gate_map[1 if direction > 0 else -1]
     gates = {}
     for g, ch in zip(design.gates, row, strict=True):

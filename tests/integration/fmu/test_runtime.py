@@ -38,13 +38,15 @@ from cosim.fmu import (
     compile_binary,
 )
 from cosim.fmu.examples import RL_PWM, rl_pwm_current, rl_pwm_spec
-from cosim.fmu.generate import c_expression, generate_model_c
+from cosim.fmu.generate import generate_model_c
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from scipy.optimize import brentq
+
+from cosim.codegen import c_expression
 
 VERSIONS = ("2.0", "3.0")
 

@@ -1,0 +1,251 @@
+"""C text from Python values: assignments by the one sympy printer, literals, arrays and the
+model.h tables (variables, switches, range checks) every generated model file carries."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import sympy as sp
+
+from cosim.codegen import c_expression
+from cosim.parameters import range_text
+
+from .variable_table import VariableInfo
+
+_TOKEN_PLACEHOLDER = "@@INSTANTIATION_TOKEN@@"
+
+
+def _array(ctype: str, name: str, values: list[str], dummy: str = "0") -> str:
+    return c_array(ctype, name, values, dummy, storage="static ")
+
+
+def _function(signature: str, targets: list[str], exprs: list, symbols, unused: str) -> str:
+    body = c_assignments(targets, exprs, symbols, indent="    ") if targets else ""
+    return f"{signature}\n{{\n    {unused}\n{body}\n}}\n"
+
+
+def _jacobian_function(
+    signature: str, blocks: list[tuple[str, list]], args: list, symbols, unused: str
+) -> str:
+    """C function filling row-major Jacobian blocks ``name[row * NA + a]`` by sympy.
+
+    Derivatives are taken almost everywhere: a Dirac delta (the derivative of a sign or a
+    step, e.g. of Coulomb friction) is zero away from its kink, where the engines switch
+    modes by events instead.
+    """
+    targets, exprs = [], []
+    for name, rows in blocks:
+        for r, e in enumerate(rows):
+            e = sp.sympify(e)
+            for a, sym in enumerate(args):
+                de = sp.diff(e, sym)
+                if de.has(sp.DiracDelta):
+                    de = de.replace(sp.DiracDelta, lambda *_a: sp.Integer(0))
+                if de != 0:
+                    targets.append(f"{name}[{r} * NA + {a}]")
+                    exprs.append(de)
+    clear = "".join(f"    memset({name}, 0, sizeof({name}));\n" for name, _rows in blocks)
+    body = c_assignments(targets, exprs, symbols, indent="    ") if targets else ""
+    return f"{signature}\n{{\n    {unused}\n{clear}{body}\n}}\n"
+
+
+def c_assignments(
+    targets: Sequence[str],
+    exprs: Sequence[object],
+    symbols: Mapping[sp.Symbol, str],
+    *,
+    indent: str = "    ",
+    temp_prefix: str = "w",
+    comments: Sequence[str] | None = None,
+) -> str:
+    """C statements assigning ``exprs`` to ``targets`` after common-subexpression elimination.
+
+    Parameters
+    ----------
+    targets : sequence of str
+        C lvalues, e.g. ``["dx[0]", "dx[1]"]``.
+    exprs : sequence of sympy.Expr
+        Expressions, one per target.
+    symbols : mapping of sympy.Symbol to str
+        C text for each symbol.
+    indent : str
+        Indentation of every line.
+    temp_prefix : str
+        Prefix of the ``const double`` temporaries.
+    comments : sequence of str, optional
+        A trailing comment per assignment.
+
+    Returns
+    -------
+    str
+        The statements, one per line.
+    """
+    if len(targets) != len(exprs):
+        raise ValueError("targets and exprs differ in length")
+    if not targets:
+        return ""
+    mapped = [sp.sympify(e).xreplace({s: sp.Symbol(c) for s, c in symbols.items()}) for e in exprs]
+    replacements, reduced = sp.cse(mapped, symbols=sp.numbered_symbols(temp_prefix))
+    lines = [
+        f"{indent}const double {c_expression(t)} = {c_expression(v)};" for t, v in replacements
+    ]
+    for k, (target, value) in enumerate(zip(targets, reduced, strict=True)):
+        comment = f" /* {comments[k]} */" if comments else ""
+        lines.append(f"{indent}{target} = {c_expression(value)};{comment}")
+    return "\n".join(lines)
+
+
+def _c_string(text: str) -> str:
+    out = []
+    for byte in text.encode("utf-8"):
+        ch = chr(byte)
+        if ch in ('"', "\\"):
+            out.append("\\" + ch)
+        elif 32 <= byte < 127 and ch != "?":
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def _c_double(value: float) -> str:
+    if math.isnan(value):
+        return "NAN"
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    text = repr(float(value))
+    return text
+
+
+def _c_comment(text: str) -> str:
+    return text.replace("*/", "* /")
+
+
+def c_array(ctype: str, name: str, values: list[str], dummy: str, storage: str = "") -> str:
+    """A C array definition; an empty one holds ``dummy`` (C has no zero-size arrays)."""
+    body = ", ".join(values) if values else f"{dummy} /* unused */"
+    return f"{storage}const {ctype} {name}[{max(len(values), 1)}] = {{{body}}};"
+
+
+def c_variable_table(variables: Sequence[VariableInfo]) -> list[str]:
+    """Lines of the ``model_variables`` table of ``model.h``."""
+    rows = [f"const ModelVariable model_variables[{len(variables)}] = {{"]
+    for v in variables:
+        start = v.start if v.start is not None else 0.0
+        rows.append(
+            f"    {{{_c_string(v.name)}, {v.value_reference}u, {_ROLE_ENUM[v.role]}, "
+            f"{v.index}, {_CAUSALITY_ENUM[v.causality]}, {_VARIABILITY_ENUM[v.variability]}, "
+            f"{'MODEL_TYPE_INTEGER' if v.type == 'Integer' else 'MODEL_TYPE_REAL'}, "
+            f"{_c_string(v.unit)}, {_c_string(v.description)}, {_c_double(float(start))}}},"
+        )
+    return [*rows, "};"]
+
+
+def c_switch_tables(
+    state_nominals: list[str],
+    indicator_nominals: list[str],
+    sampled: Sequence[bool],
+    switch_names: Sequence[str],
+    switch_modes: Sequence[Sequence[str]],
+    switch_start: Sequence[int],
+    indicator_names: Sequence[str],
+) -> list[str]:
+    """Lines of the nominal, sampled-input, switch, mode and indicator tables of ``model.h``."""
+    offsets = [str(sum(len(m) for m in switch_modes[:k])) for k in range(len(switch_modes))]
+    return [
+        c_array("double", "model_state_nominals", state_nominals, "1.0"),
+        c_array("double", "model_indicator_nominals", indicator_nominals, "1.0"),
+        c_array("int", "model_input_sampled", ["1" if s else "0" for s in sampled], "0"),
+        c_array("int", "model_switch_n_modes", [str(len(m)) for m in switch_modes], "2"),
+        c_array("int", "model_switch_start", [str(s) for s in switch_start], "0"),
+        c_array("char *const", "model_switch_names", [_c_string(s) for s in switch_names], '""'),
+        c_array("int", "model_switch_mode_offset", offsets, "0"),
+        c_array(
+            "char *const",
+            "model_mode_names",
+            [_c_string(m) for modes in switch_modes for m in modes],
+            '""',
+        ),
+        c_array(
+            "char *const", "model_indicator_names", [_c_string(s) for s in indicator_names], '""'
+        ),
+    ]
+
+
+_ROLE_ENUM = {
+    "time": "MODEL_ROLE_TIME",
+    "parameter": "MODEL_ROLE_PARAMETER",
+    "input": "MODEL_ROLE_INPUT",
+    "output": "MODEL_ROLE_OUTPUT",
+    "state": "MODEL_ROLE_STATE",
+    "derivative": "MODEL_ROLE_DERIVATIVE",
+    "indicator": "MODEL_ROLE_INDICATOR",
+    "mode": "MODEL_ROLE_MODE",
+}
+
+
+_CAUSALITY_ENUM = {
+    "independent": "MODEL_CAUSALITY_INDEPENDENT",
+    "parameter": "MODEL_CAUSALITY_PARAMETER",
+    "input": "MODEL_CAUSALITY_INPUT",
+    "output": "MODEL_CAUSALITY_OUTPUT",
+    "local": "MODEL_CAUSALITY_LOCAL",
+}
+
+
+_VARIABILITY_ENUM = {
+    "constant": "MODEL_VARIABILITY_CONSTANT",
+    "fixed": "MODEL_VARIABILITY_FIXED",
+    "tunable": "MODEL_VARIABILITY_TUNABLE",
+    "discrete": "MODEL_VARIABILITY_DISCRETE",
+    "continuous": "MODEL_VARIABILITY_CONTINUOUS",
+}
+
+
+def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool, str]]) -> str:
+    """C: ``model_check_parameter`` (model.h), the range check of settable variables.
+
+    Parameters
+    ----------
+    ranges : sequence of tuple
+        ``(value reference, name, lower, upper, lower_open, upper_open, unit)`` of each
+        parameter and input; one without a finite bound is not checked.
+
+    Returns
+    -------
+    str
+        The C function; a refused value gets the range as text (`range_text`, infinite
+        bounds open).
+    """
+    lines = [
+        "int model_check_parameter(int vr, double value, const char **message)",
+        "{",
+        "    switch (vr) {",
+    ]
+    for vr, name, lower, upper, lower_open, upper_open, unit in ranges:
+        conditions = []
+        if math.isfinite(lower):
+            conditions.append(f"value {'>' if lower_open else '>='} {_c_double(lower)}")
+        if math.isfinite(upper):
+            conditions.append(f"value {'<' if upper_open else '<='} {_c_double(upper)}")
+        if not conditions:
+            continue
+        text = range_text(lower, upper, lower_open, upper_open, unit, open_at_infinity=True)
+        lines += [
+            f"    case {vr}: /* {_c_comment(name)} */",
+            f"        if (!({' && '.join(conditions)})) {{",
+            f"            *message = {_c_string(text)};",
+            "            return 1;",
+            "        }",
+            "        return 0;",
+        ]
+    lines += [
+        "    default:",
+        "        (void)value;",
+        "        (void)message;",
+        "        return 0;",
+        "    }",
+        "}",
+    ]
+    return "\n".join(lines) + "\n"

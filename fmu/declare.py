@@ -12,7 +12,7 @@ from cosim.engines.events import shaft_mode
 
 from .cycle_export import _declare_cycle_outputs
 from .design import _state_nominal, _torque_and_current_outputs, _unit
-from .variable_table import VariableTable
+from .variable_table import VariableTable, bounds
 
 #: Switched FMUs: integral states of the period means (unit, unit of the rate); their
 #: rates are the damper's torque and current outputs, whose names they carry
@@ -102,16 +102,12 @@ def _declare_parameters_and_inputs(g: SimpleNamespace) -> None:
             p.name,
             _unit(p.unit),
             desc,
-            p.value,
-            p.lower,
-            p.upper,
+            bounds(p.value, p.lower, p.upper, p.lower_open, p.upper_open),
             tunable=p.name in d.tunable,
-            lower_open=p.lower_open,
-            upper_open=p.upper_open,
         )
     for i, (iname, _s, lo, hi, unit, desc, default, sampled) in enumerate(d.inputs):
         held = "; held: sampled at each PWM period start" if sampled else ""
-        variables.input(i, iname, _unit(unit), desc + held, default, lo, hi)
+        variables.input(i, iname, _unit(unit), desc + held, bounds(default, lo, hi))
     g.variables = variables
 
 

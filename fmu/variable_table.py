@@ -43,8 +43,8 @@ def _bound(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _bounds(
-    start: float, lower: float, upper: float, lower_open: bool, upper_open: bool
+def bounds(
+    start: float, lower: float, upper: float, lower_open: bool = False, upper_open: bool = False
 ) -> dict[str, float | None]:
     """``start``, ``min`` and ``max`` of a settable variable. FMI's min and max are
     inclusive: an open bound is declared as the next double inside it, so that the
@@ -108,36 +108,20 @@ class VariableTable:
         name: str,
         unit: str,
         description: str,
-        start: float,
-        lower: float,
-        upper: float,
+        bounds: dict[str, float | None],
         *,
         tunable: bool = False,
-        lower_open: bool = False,
-        upper_open: bool = False,
     ) -> VariableInfo:
-        """A parameter (initial exact), ``fixed`` or ``tunable`` (bounds: `_bounds`)."""
-        bounds = _bounds(start, lower, upper, lower_open, upper_open)
+        """A parameter (initial exact), ``fixed`` or ``tunable``; ``bounds`` from `bounds`."""
         variability = "tunable" if tunable else "fixed"
         return self._add(
             "parameter", index, name, unit, description, variability=variability, **bounds
         )
 
     def input(
-        self,
-        index: int,
-        name: str,
-        unit: str,
-        description: str,
-        start: float,
-        lower: float,
-        upper: float,
-        *,
-        lower_open: bool = False,
-        upper_open: bool = False,
+        self, index: int, name: str, unit: str, description: str, bounds: dict[str, float | None]
     ) -> VariableInfo:
-        """A continuous Real input (bounds: `_bounds`)."""
-        bounds = _bounds(start, lower, upper, lower_open, upper_open)
+        """A continuous Real input; ``bounds`` from `bounds`."""
         return self._add("input", index, name, unit, description, **bounds)
 
     def state(
@@ -199,32 +183,12 @@ def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
     """
     table = VariableTable()
     for i, p in enumerate(spec.parameters):
-        table.parameter(
-            i,
-            p.name,
-            p.unit,
-            p.description,
-            p.value,
-            p.lower,
-            p.upper,
-            lower_open=p.lower_open,
-            upper_open=p.upper_open,
-        )
+        table.parameter(i, p.name, p.unit, p.description, _range_of(p.value, p))
     for i, u in enumerate(spec.inputs):
         desc = u.description
         if u.sampled:
             desc = (desc + "; " if desc else "") + "held: sampled at each sample instant"
-        table.input(
-            i,
-            u.variable_name,
-            u.unit,
-            desc,
-            u.start,
-            u.lower,
-            u.upper,
-            lower_open=u.lower_open,
-            upper_open=u.upper_open,
-        )
+        table.input(i, u.variable_name, u.unit, desc, _range_of(u.start, u))
     states = [
         table.state(i, x.variable_name, x.unit, x.description, x.start, x.nominal)
         for i, x in enumerate(spec.states)
@@ -248,3 +212,8 @@ def variable_table(spec: SwitchedModelSpec) -> list[VariableInfo]:
             (sw.description + "; " if sw.description else "") + f"mode: {modes}",
         )
     return table.variables
+
+
+def _range_of(start: float, item) -> dict[str, float | None]:
+    """`bounds` of a spec's parameter or input (its lower, upper and open flags)."""
+    return bounds(start, item.lower, item.upper, item.lower_open, item.upper_open)

@@ -263,14 +263,8 @@ def generate_system_model(
     ----------
     system : System
         The system.
-    fidelity : {"switched", "averaged", "cycle"}
-        Model fidelity.
-    kind : {"system", "damper"}
-        Whole system or damper module.
-    interface : {"me", "cs", "both"}
-        Declared interfaces.
-    speed_max : float, optional
-        ``cycle``: the speed the tables cover [rad/s] (see `export`).
+    fidelity, kind, interface, speed_max
+        As `export`'s (its ``interface`` is what the model declares).
 
     Returns
     -------
@@ -287,26 +281,13 @@ def generate_system_model(
     cycle = _cycle_tables(system, kind, speed_max) if fidelity == "cycle" else None
     d = Design(system, fidelity, kind)
     circuit = d.circuit
-    g = SimpleNamespace(
-        branches=circuit.branches,
-        circuit=circuit,
-        d=d,
-        fidelity=fidelity,
-        interface=interface,
-        kind=kind,
-        mech=d.mechanics(),
-        name=f"{system.name}_{kind}_{fidelity}",
-        # sizes: branches, free nodes, PWM channels, diodes, motors
-        nb=len(circuit.branches),
-        nv=len(circuit.free_nodes),
-        nch=len(d.channels),
-        nd=len(d.diode_branches),
-        nmot=len(d.motors),
-        switched=fidelity == "switched",
-        symbols=d.symbols,
-        system=system,
-        cycle=cycle,
-    )
+    g = SimpleNamespace(d=d, system=system, cycle=cycle, fidelity=fidelity, kind=kind)
+    g.interface, g.switched, g.symbols = interface, fidelity == "switched", d.symbols
+    g.circuit, g.branches, g.mech = circuit, circuit.branches, d.mechanics()
+    g.name = f"{system.name}_{kind}_{fidelity}"
+    # sizes: branches, free nodes, PWM channels, diodes, motors
+    g.nb, g.nv, g.nch = len(circuit.branches), len(circuit.free_nodes), len(d.channels)
+    g.nd, g.nmot = len(d.diode_branches), len(d.motors)
     _declare_parameters_and_inputs(g)
     _declare_states(g)
     _declare_symbolic_outputs(g)

@@ -112,7 +112,8 @@ def _c_netlist_tables(g: SimpleNamespace) -> None:
     parts.append(
         _array("int", "cc_branch_neg", [str(d.node_index.get(b.neg, -1)) for b in branches])
     )
-    kinds = {"resistive": "0", "inductor": "1", "capacitor": "2"}
+    # The averaged fidelities' circuit is the L -> 0 limit: every inductor a short (kind 3).
+    kinds = {"resistive": "0", "inductor": "1" if switched else "3", "capacitor": "2"}
     parts.append(_array("int", "cc_branch_kind", [kinds[b.kind] for b in branches]))
     parts.append(
         _array("int", "cc_branch_state", [str(d.state_of_branch.get(k, -1)) for k in range(nb)])

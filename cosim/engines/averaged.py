@@ -118,7 +118,8 @@ def simulate_averaged(
     Result
         ``stats`` has ``rhs_calls``, ``direction_events``, ``diode_events`` (held
         patterns that became inconsistent, located as events), ``diode_event_times``
-        [s], ``settle_fallbacks`` (settles redone by the L -> 0 search) and
+        [s], ``settle_fallbacks`` (settles that found no consistent diode pattern and took
+        the least violated one; not to be trusted there) and
         ``unheld_intervals`` (command intervals finished without holding, see
         `MAX_DIODE_EVENTS`) and ``exact_pieces`` (pieces propagated in closed form).
     """
@@ -400,7 +401,7 @@ class _AveragedRun:
             "direction_events": self.n_events,
             "diode_events": self.n_diode,
             "diode_event_times": self.diode_times,
-            "settle_fallbacks": model.fallbacks["settle"] - self.fallbacks0["settle"],
+            "settle_fallbacks": model.fallbacks["inconsistent"] - self.fallbacks0["inconsistent"],
             "unheld_intervals": self.unheld,
             "exact_pieces": self.n_exact,
             "configurations": cs.circuit.cache_size,

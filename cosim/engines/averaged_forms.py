@@ -17,9 +17,8 @@ import numpy as np
 
 from cosim.compiled import CompiledSystem
 from cosim.engines.events import (
-    consistent_diodes,
-    diode_margins,
     diode_violation,
+    search_diodes,
 )
 from cosim.errors import ChatteringError
 
@@ -171,10 +170,9 @@ class AveragedModel:
         self._forms: dict[tuple, PatternForm] = {}
         self._averaged_forms: dict[tuple, AveragedForm] = {}
         self._fractions_memo: dict[tuple, list] = {}
-        #: Settles whose held-current diode search cycled and that were redone by the
-        #: L -> 0 search (`_settle_limit`); ``inconsistent``: of those, the ones where no
-        #: consistent pattern was found (the least violated one is used).
-        self.fallbacks = {"settle": 0, "inconsistent": 0}
+        #: ``inconsistent``: settles where no consistent diode pattern was found (the
+        #: least violated one met is used).
+        self.fallbacks = {"inconsistent": 0}
 
     # -- compiled forms -----------------------------------------------------------------
     def form(self, gates: dict[str, bool], diodes: tuple[bool, ...]) -> PatternForm:
@@ -216,102 +214,44 @@ class AveragedModel:
             self._averaged_forms[key] = af
         return af
 
-    # -- one configuration -------------------------------------------------------------
-    def _settle_currents(self, Xs: np.ndarray, cfg) -> None:
-        """Set the inductor currents of ``Xs`` (in place) to their L -> 0 values in ``cfg``."""
-        if len(self.ind):
-            A = cfg.Ae[self.ind][:, self.ind]
-            rest = cfg.Ae[self.ind] @ np.where(self._not_ind, Xs, 0.0)
-            Xs[self.ind] = np.linalg.solve(A, -(rest + cfg.be[self.ind]))
-
-    def _state(self, Xs: np.ndarray, cfg, diodes: tuple[bool, ...]) -> PatternState:
-        cc = self.cs.circuit
-        z = cfg.G @ Xs + cfg.h
-        v = cfg.v_rows @ z
-        i = z[cc.nv :]
-        return PatternState(0.0, Xs, z, v * i, diodes)
-
-    def _margins(self, Xs: np.ndarray, cfg, diodes: tuple[bool, ...], t: float) -> np.ndarray:
-        """`cosim.engines.events.diode_margins` at the settled state ``Xs``."""
-        cc = self.cs.circuit
-        z = cfg.G @ Xs + cfg.h
-        if cc.time_dependent:
-            z = z + cfg.emf_response @ cc.source_emf_at(t)
-        return diode_margins(self.cs, z, cfg, diodes)
-
     # -- settling ------------------------------------------------------------------------
     def settle(self, X: np.ndarray, gates: dict[str, bool], t: float = 0.0) -> PatternState:
         """Settle the inductor currents of ``X`` under one gate pattern (L -> 0).
 
-        First the pattern last found for these gates is checked by its compiled form
-        (consistent with its own settled solution: done). Otherwise the search
-        alternates settling the currents and making the diodes consistent with them
-        (`cosim.engines.events.consistent_diodes`, which holds the inductor currents). That
-        search can cycle: holding a current that the next pattern cannot carry forces an
-        avalanche clamp on, whose settled current then forces the first pattern back
-        (seen on the pendulum at speed reversal). A repeated pattern is a cycle; the
-        pattern is then found by the L -> 0 search (`_settle_limit`) instead.
+        The diodes are those consistent in the L -> 0 limit: every candidate pattern is
+        judged by its own settled solution (its compiled form's margins, never a held
+        current), and the most violated diode flips first, by the one search and its
+        termination rule (`cosim.engines.events.search_diodes`). The search starts from
+        the pattern last found for these gates, then from all blocking; if both give up,
+        the least violated pattern met is taken and counted (``fallbacks``).
         """
         cs, cc = self.cs, self.cs.circuit
+        nd = cs.diode_count
         memo_key = tuple(sorted(gates.items())) + (X[cs.shaft_index] >= 0,)
         # A pattern not met yet starts from the last one settled: diodes that conduct in
         # every gate pattern (a conduction limiter's, a clamp held on) need no search.
         seed = self._diodes_memo.get(memo_key, self._last_diodes)
-        pf = self.form(gates, seed)
-        if np.all(pf.margins(X, t, cc.source_emf_at) >= 0.0):
-            return pf.pattern_state(X, cc.nv)
-        diodes = seed
-        Xs = X.copy()
-        seen = {diodes}
-        settled = False
-        try:
-            for _ in range(50):
-                cfg = cc.configuration(cs.key(gates, diodes))
-                self._settle_currents(Xs, cfg)
-                new, cfg = consistent_diodes(cs, Xs, gates, diodes, t)
-                if new == diodes:
-                    settled = True
-                    break
-                diodes = new
-                if diodes in seen:
-                    break  # the deterministic search has entered a cycle
-                seen.add(diodes)
-        except ChatteringError:
-            pass
-        if not settled:
-            self.fallbacks["settle"] += 1
-            diodes, Xs, cfg = self._settle_limit(X, gates, seed, t)
-        self._diodes_memo[memo_key] = self._last_diodes = diodes
-        return self._state(Xs, cfg, diodes)
+        met: list[tuple[float, tuple[bool, ...]]] = []
 
-    def _settle_limit(
-        self, X: np.ndarray, gates: dict[str, bool], seed: tuple[bool, ...], t: float
-    ) -> tuple[tuple[bool, ...], np.ndarray, object]:
-        """Diodes consistent in the L -> 0 limit: flip the worst one, re-settle, repeat.
+        def violations(bits: int):
+            d = tuple(bool((bits >> j) & 1) for j in range(nd))
+            pf = self.form(gates, d)
+            viol = -pf.margins(X, t, cc.source_emf_at)
+            met.append((float(np.max(viol, initial=0.0)), d))
+            return viol, pf
 
-        Every candidate pattern is judged by its own settled solution (never by a held
-        current), from ``seed`` and then from all blocking. If both searches cycle, the
-        least violated pattern met is returned and counted as inconsistent.
-        """
-        cs, cc = self.cs, self.cs.circuit
-        best = None
-        for start in (seed, tuple([False] * cs.diode_count)):
-            d = start
-            seen: set[tuple[bool, ...]] = set()
-            while d not in seen:
-                seen.add(d)
-                cfg = cc.configuration(cs.key(gates, d))
-                Xs = X.copy()
-                self._settle_currents(Xs, cfg)
-                m = self._margins(Xs, cfg, d, t)
-                j = int(np.argmin(m)) if len(m) else -1
-                if j < 0 or m[j] >= 0.0:
-                    return d, Xs, cfg
-                if best is None or m[j] > best[0]:
-                    best = (m[j], d, Xs, cfg)
-                d = d[:j] + (not d[j],) + d[j + 1 :]
-        self.fallbacks["inconsistent"] += 1
-        return best[1], best[2], best[3]
+        for start in (seed, (False,) * nd):
+            try:
+                bits = sum(1 << j for j, on in enumerate(start) if on)
+                pf = search_diodes(violations, bits, nd, cs.system.name, t)[1]
+                break
+            except ChatteringError:
+                continue
+        else:
+            self.fallbacks["inconsistent"] += 1
+            pf = self.form(gates, min(met, key=lambda m: m[0])[1])
+        self._diodes_memo[memo_key] = self._last_diodes = pf.diodes
+        return pf.pattern_state(X, cc.nv)
 
     # -- cycle averages ------------------------------------------------------------------
     def average(

@@ -10,6 +10,7 @@
  *     resistive branch k:                v_k - r_k i_k = e_k
  *     inductor branch k (state j):       i_k = x_j
  *     capacitor branch k (state j):      v_k = x_j
+ *     shorted inductor k (L -> 0):       v_k = 0
  *
  * over z = (node voltages, branch currents), with v_k = V(pos) - V(neg). The inverse of
  * the tableau matrix is cached per configuration in the instance workspace (model.h),
@@ -18,8 +19,8 @@
  *
  * The including file defines before inclusion: CC_NP, CC_NV, CC_NB, CC_NSW, CC_CACHE,
  * the tables cc_branch_pos[], cc_branch_neg[] (node index, -1 for ground),
- * cc_branch_kind[] (0 resistive, 1 inductor, 2 capacitor), cc_branch_state[] (state
- * index, -1), cc_branch_switch[] (switch index, -1) and the functions
+ * cc_branch_kind[] (0 resistive, 1 inductor, 2 capacitor, 3 inductor shorted: the averaged
+ * fidelity's L -> 0 circuit), cc_branch_state[] (state index, -1), cc_branch_switch[] (switch index, -1) and the functions
  * cc_branch_resistance(p, r_off, r_on) and cc_branch_emf(p, u, X, t, e_off, e_on).
  */
 #ifndef COSIM_CIRCUIT_CORE_H
@@ -180,7 +181,7 @@ static int cc_evaluate(const double *p, const double *u, const double *X, double
         if (cc_branch_kind[k] == 0) {
             value = cc_branch_on(key, k) ? e_on[k] : e_off[k];
         } else {
-            value = X[cc_branch_state[k]];
+            value = cc_branch_kind[k] == 3 ? 0.0 : X[cc_branch_state[k]];
         }
         ev->b[CC_NV + k] = value;
     }

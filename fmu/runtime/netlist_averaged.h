@@ -3,127 +3,34 @@
  * System (never by the runtime itself), after the tables and generated functions it
  * reads (see export.py, generate_system_model).
  *
- * The averaged fidelity of a netlist model (cosim.engines.averaged: L -> 0, pattern-weighted):
- * settled inductor currents per gate pattern, cycle averages and their tangents.
+ * The averaged fidelity of a netlist model (cosim.engines.averaged_forms: L -> 0,
+ * pattern-weighted). The generated tables carry the L -> 0 circuit itself: every inductor
+ * is a short (cc_branch_kind 3, v = 0, its current a tableau unknown), so a configuration's
+ * tableau solution is its settled solution (the engine's PatternForm) and its tangent is
+ * circuit_tangent's. This header only searches the diodes, weights the PWM patterns and
+ * carries the slow model (derivatives, outputs, stick/slip guards, Jacobian).
  */
 #ifndef COSIM_NETLIST_AVERAGED_H
 #define COSIM_NETLIST_AVERAGED_H
-/* ---- averaged fidelity (cosim.engines.averaged: L -> 0, pattern-weighted) ------------------- */
 
 /* The cycle fidelity (netlist_cycle.h) defines COSIM_CYCLE_AVERAGE and its own average()
  * (the cycle tables instead of the L -> 0 patterns); the slow model below (derivatives,
  * outputs, stick/slip guards, Jacobian) is the same for both. */
 #ifndef COSIM_CYCLE_AVERAGE
-/* Solve A y = b in place (n small: the number of motors); 0, or 5 if singular. */
-static int solve_small(int n, double *A, double *b)
+/* The settled inductor currents (or their tangents) i of an L -> 0 solution into X. */
+static void settled_currents(const double *i, double *X)
 {
     int k;
-
-    for (k = 0; k < n; k++) {
-        int best = k;
-        int m;
-        int q;
-        for (m = k + 1; m < n; m++) {
-            if (fabs(A[m * n + k]) > fabs(A[best * n + k])) {
-                best = m;
-            }
-        }
-        if (!(fabs(A[best * n + k]) > 0.0)) {
-            return 5;
-        }
-        if (best != k) {
-            double tmp;
-            for (q = 0; q < n; q++) {
-                tmp = A[k * n + q];
-                A[k * n + q] = A[best * n + q];
-                A[best * n + q] = tmp;
-            }
-            tmp = b[k];
-            b[k] = b[best];
-            b[best] = tmp;
-        }
-        for (m = k + 1; m < n; m++) {
-            double f = A[m * n + k] / A[k * n + k];
-            for (q = k; q < n; q++) {
-                A[m * n + q] -= f * A[k * n + q];
-            }
-            b[m] -= f * b[k];
-        }
-    }
-    for (k = n - 1; k >= 0; k--) {
-        int q;
-        double sum = b[k];
-        for (q = k + 1; q < n; q++) {
-            sum -= A[k * n + q] * b[q];
-        }
-        b[k] = sum / A[k * n + k];
-    }
-    return 0;
-}
-
-/* The inductor branches (ind[], their number returned) and the matrix A of their
- * voltages over their currents, A[k][m] = d(v_k / L_k) / d i_m, of one configuration. */
-static int inductor_matrix(const CcEval *ev, const double *val, int *ind, double *A)
-{
-    int n_ind = 0;
-    int k;
-    int m;
 
     for (k = 0; k < CC_NB; k++) {
-        if (cc_branch_kind[k] == 1) {
-            ind[n_ind++] = k;
+        if (cc_branch_kind[k] == 3) {
+            X[cc_branch_state[k]] = i[k];
         }
     }
-    for (k = 0; k < n_ind; k++) {
-        const int kb = ind[k];
-        for (m = 0; m < n_ind; m++) {
-            const int col = CC_NV + ind[m];
-            double dv = (cc_branch_pos[kb] >= 0 ? ev->minv[cc_branch_pos[kb] * CC_NZ + col] : 0.0)
-                        - (cc_branch_neg[kb] >= 0 ? ev->minv[cc_branch_neg[kb] * CC_NZ + col] : 0.0);
-            A[k * n_ind + m] = dv / val[cc_branch_state[kb]];
-        }
-    }
-    return n_ind;
 }
 
-/* Settle the inductor currents of X in configuration `key` (dX_ind/dt = 0) and evaluate
- * the circuit there. */
-static int settle_currents(const double *p, const double *u, double t, unsigned long key,
-                           const double *val, double *X, CcEval *ev)
-{
-    double A[NZ1(NXC * NXC)];
-    double rhs[NZ1(NXC)];
-    int ind[NZ1(NXC)];
-    int n_ind;
-    int k;
-    int rc;
-
-    for (k = 0; k < CC_NB; k++) {
-        if (cc_branch_kind[k] == 1) {
-            X[cc_branch_state[k]] = 0.0;
-        }
-    }
-    rc = cc_evaluate(p, u, X, t, key, ev);
-    if (rc != 0) {
-        return rc;
-    }
-    n_ind = inductor_matrix(ev, val, ind, A);
-    for (k = 0; k < n_ind; k++) {
-        rhs[k] = -ev->v[ind[k]] / val[cc_branch_state[ind[k]]];
-    }
-    rc = solve_small(n_ind, A, rhs);
-    if (rc != 0) {
-        return rc;
-    }
-    for (k = 0; k < n_ind; k++) {
-        X[cc_branch_state[ind[k]]] = rhs[k];
-    }
-    return cc_evaluate(p, u, X, t, key, ev);
-}
-
-/* The most violated diode or clamp of the evaluated point (cosim.compiled.consistent_diodes:
- * a conducting one must carry forward current, a blocking one see less than its threshold),
- * -1 if none; its violation in *worst (0 if none). */
+/* The most violated diode or clamp of the evaluated point (diode_rule.h), -1 if none; its
+ * violation in *worst (0 if none). */
 static int worst_diode(const double *p, const double *u, const double *X, double t,
                        unsigned long diodes, const CcEval *ev, double *worst)
 {
@@ -146,164 +53,58 @@ static int worst_diode(const double *p, const double *u, const double *X, double
     return worst_d;
 }
 
-static int seen_before(const unsigned long *seen, int n, unsigned long d)
+/* The diodes of one gate pattern consistent in the L -> 0 limit, as
+ * cosim.engines.averaged_forms.AveragedModel.settle finds them: each candidate judged by
+ * its own settled solution, the most violated diode flipped first, the search ended by
+ * the native rule (diode_rule.h); from the pattern last found for these gates, then from
+ * all blocking; if both give up, the least violated pattern met. ev is left at the
+ * result, *key_out is its configuration. */
+static int settle(const double *p, const double *u, double t, int dir, const int *channel_on,
+                  const double *X, CcEval *ev, unsigned long *key_out)
 {
-    int k;
-
-    for (k = 0; k < n; k++) {
-        if (seen[k] == d) {
-            return 1;
-        }
-    }
-    return 0;
-}
-
-#define SETTLE_SEEN 256
-
-/* Diodes consistent in the L -> 0 limit (cosim.engines.averaged.AveragedModel._settle_limit):
- * flip the most violated one, judged on each candidate's own settled solution, from
- * `seed` and then from all blocking; if both searches cycle, the least violated pattern
- * met. X and ev are left at the result. */
-static int settle_limit(const double *p, const double *u, double t, int dir,
-                        const int *channel_on, unsigned long seed, const double *val, double *X,
-                        CcEval *ev, unsigned long *diodes_out)
-{
+    const int limit = diode_flip_limit(ND);
     double best_violation = INFINITY;
-    unsigned long best = seed;
+    unsigned long memo_key = (unsigned long)dir;
+    unsigned long seed = 0UL;
+    unsigned long best;
     int pass;
-    int rc;
+    int c;
 
+    for (c = 0; c < NCH; c++) {
+        memo_key |= (unsigned long)(channel_on[c] ? 1 : 0) << (c + 1);
+    }
+    cc_memo_get(p, memo_key, &seed);
+    best = seed;
     for (pass = 0; pass < 2; pass++) {
-        unsigned long seen[SETTLE_SEEN];
+        uint64_t seen[MAX_DIODE_FLIPS];
         unsigned long d = pass == 0 ? seed : 0UL;
         int n_seen = 0;
-        while (n_seen < SETTLE_SEEN && !seen_before(seen, n_seen, d)) {
+        for (;;) {
             double worst;
             int j;
-            seen[n_seen++] = d;
-            rc = settle_currents(p, u, t, make_key(dir, channel_on, d), val, X, ev);
+            const int rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, d), ev);
             if (rc != 0) {
                 return rc;
             }
             j = worst_diode(p, u, X, t, d, ev, &worst);
             if (j < 0) {
-                *diodes_out = d;
+                cc_memo_put(p, memo_key, d);
+                *key_out = make_key(dir, channel_on, d);
                 return 0;
             }
             if (worst < best_violation) {
                 best_violation = worst;
                 best = d;
             }
+            if (diode_search_gives_up(seen, &n_seen, d, limit)) {
+                break;
+            }
             d ^= 1UL << j;
         }
     }
-    *diodes_out = best;
-    return settle_currents(p, u, t, make_key(dir, channel_on, best), val, X, ev);
-}
-
-/* Settle the inductor currents of X under one gate pattern and make the diodes
- * consistent (cosim.engines.averaged.AveragedModel.settle): alternate settling the currents and
- * flipping diodes against them, from the pattern last found for these gates; a cycle
- * (a repeated pattern) or chattering hands over to settle_limit. *key_out is the
- * configuration met. */
-static int settle(const double *p, const double *u, double t, int dir, const int *channel_on,
-                  double *X, CcEval *ev, unsigned long *key_out)
-{
-    double val[NZ1(NXC)];
-    unsigned long seen[50];
-    unsigned long memo_key = (unsigned long)dir;
-    unsigned long diodes = 0UL;
-    unsigned long seed;
-    int n_seen = 0;
-    int settled = 0;
-    int outer;
-    int c;
-    int rc;
-
-    for (c = 0; c < NCH; c++) {
-        memo_key |= (unsigned long)(channel_on[c] ? 1 : 0) << (c + 1);
-    }
-    cc_memo_get(p, memo_key, &diodes);
-    seed = diodes;
-    state_values(p, val);
-    seen[n_seen++] = diodes;
-    for (outer = 0; outer < 50 && !settled; outer++) {
-        const unsigned long start = diodes;
-        const int limit = diode_flip_limit(ND);
-        uint64_t flipped[MAX_DIODE_FLIPS];
-        int n_flips;
-        int gave_up = 0;
-        rc = settle_currents(p, u, t, make_key(dir, channel_on, diodes), val, X, ev);
-        if (rc != 0) {
-            return rc;
-        }
-        /* Consistent diodes at the settled currents (cosim.compiled.consistent_diodes),
-         * the search ended by the native rule (diode_rule.h). */
-        for (n_flips = 0;;) {
-            double worst;
-            int j;
-            rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, diodes), ev);
-            if (rc != 0) {
-                return rc;
-            }
-            j = worst_diode(p, u, X, t, diodes, ev, &worst);
-            gave_up = j >= 0 && diode_search_gives_up(flipped, &n_flips, diodes, limit);
-            if (j < 0 || gave_up) {
-                break;
-            }
-            diodes ^= 1UL << j;
-        }
-        if (gave_up) {
-            break; /* chattering */
-        }
-        if (diodes == start) {
-            settled = 1;
-        } else if (seen_before(seen, n_seen, diodes) || n_seen >= 50) {
-            break; /* the search has entered a cycle */
-        } else {
-            seen[n_seen++] = diodes;
-        }
-    }
-    if (!settled) {
-        rc = settle_limit(p, u, t, dir, channel_on, seed, val, X, ev, &diodes);
-        if (rc != 0) {
-            return rc;
-        }
-    }
-    cc_memo_put(p, memo_key, diodes);
-    *key_out = make_key(dir, channel_on, diodes);
-    return 0;
-}
-
-/* Tangent of a settled pattern along the argument seed s: the settled inductor currents
- * keep their voltages at zero, A dX_ind = -dv_ind (taken with dX_ind = 0). Writes dX_ind
- * into s and the branch tangents into dv, di. */
-static int settled_tangent(unsigned long key, const CcEval *ev, const SymJac *J, const double *val,
-                           double *s, double *dv, double *di)
-{
-    double A[NZ1(NXC * NXC)];
-    double rhs[NZ1(NXC)];
-    int ind[NZ1(NXC)];
-    const int n_ind = inductor_matrix(ev, val, ind, A);
-    int k;
-    int rc;
-
-    for (k = 0; k < n_ind; k++) {
-        s[cc_branch_state[ind[k]]] = 0.0;
-    }
-    circuit_tangent(key, ev, J, s, dv, di);
-    for (k = 0; k < n_ind; k++) {
-        rhs[k] = -dv[ind[k]] / val[cc_branch_state[ind[k]]];
-    }
-    rc = solve_small(n_ind, A, rhs);
-    if (rc != 0) {
-        return rc;
-    }
-    for (k = 0; k < n_ind; k++) {
-        s[cc_branch_state[ind[k]]] = rhs[k];
-    }
-    circuit_tangent(key, ev, J, s, dv, di);
-    return 0;
+    cc_memo_put(p, memo_key, best);
+    *key_out = make_key(dir, channel_on, best);
+    return cc_evaluate(p, u, X, t, *key_out, ev);
 }
 
 /* Tangent of the on interval (pwm_interval) along a duty tangent dduty: a quantised or
@@ -363,7 +164,6 @@ static int average(const double *p, const double *u, const int *mode, double t,
     double dcuts[NSEED][2 * NCH + 2];
     int order[2 * NCH + 2];
     double X[NZ1(NXF)];
-    double val[NZ1(NXC)];
     SymJac J;
     const double period = PWM_PERIOD(p);
     const int dir = mode[MODE_DIR];
@@ -383,7 +183,6 @@ static int average(const double *p, const double *u, const int *mode, double t,
         memset(dia, 0, sizeof(double) * ns * CC_NB);
         memset(dpa, 0, sizeof(double) * ns * CC_NB);
         circuit_jacobians(p, u, X, &J);
-        state_values(p, val);
     }
     channel_duties(p, u, duty);
     cuts[n_cuts++] = 0.0;
@@ -430,11 +229,12 @@ static int average(const double *p, const double *u, const int *mode, double t,
         for (k = 0; k < NCH; k++) {
             channel_on[k] = on[k] <= mid && mid < off[k];
         }
-        memcpy(Xs, X, sizeof Xs);
-        rc = settle(p, u, t, dir, channel_on, Xs, &ev, &key);
+        rc = settle(p, u, t, dir, channel_on, X, &ev, &key);
         if (rc != 0) {
             return rc;
         }
+        memcpy(Xs, X, sizeof Xs);
+        settled_currents(ev.i, Xs);
         for (k = 0; k < NXF; k++) {
             Xa[k] += frac * Xs[k];
         }
@@ -452,10 +252,8 @@ static int average(const double *p, const double *u, const int *mode, double t,
             double di[CC_NB];
             const double dfrac = (dcuts[q][order[a + 1]] - dcuts[q][order[a]]) / period;
             memcpy(s, S + q * NA, sizeof s);
-            rc = settled_tangent(key, &ev, &J, val, s, dv, di);
-            if (rc != 0) {
-                return rc;
-            }
+            circuit_tangent(key, &ev, &J, s, dv, di);
+            settled_currents(di, s);
             for (k = 0; k < NXF; k++) {
                 dXa[q * NZ1(NXF) + k] += dfrac * Xs[k] + frac * s[k];
             }
@@ -623,7 +421,7 @@ double model_next_time_event(const double *p, const double *u, double t)
 }
 
 /* Jacobian by forward tangents through the averages (see circuit_tangent and
- * settled_tangent): one seed per state and input, all carried through one pass over
+ * settled_currents): one seed per state and input, all carried through one pass over
  * the gate patterns. */
 int model_jacobian(const double *p, const double *u, const int *mode, double t,
                    const double *x, double *dfdx, double *dfdu, double *dydx, double *dydu)

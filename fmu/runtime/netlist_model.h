@@ -209,7 +209,7 @@ static void circuit_tangent(unsigned long key, const CcEval *ev, const SymJac *J
         if (cc_branch_kind[k] == 0) {
             db[k] = jac_dot(cc_branch_on(key, k) ? J->emf_on : J->emf_off, k, s);
         } else {
-            db[k] = s[cc_branch_state[k]];
+            db[k] = cc_branch_kind[k] == 3 ? 0.0 : s[cc_branch_state[k]];
         }
     }
     for (r = 0; r < CC_NZ; r++) {

@@ -26,6 +26,7 @@ from cosim.models.files import loads
 
 from cosim.compiled import compile_system
 from cosim.engines.averaged import AveragedModel, simulate_averaged
+from cosim.engines.events import diode_margins
 from cosim.engines.run import make_run
 from cosim.inputs import make_schedule
 
@@ -164,7 +165,7 @@ def test_settled_solution_unique_from_any_starting_pattern():
             # Steady: no inductor voltage; consistent: every margin non-negative.
             v_l = (cfg.Ae[model.ind] @ ps.X + cfg.be[model.ind]) * cc.dyn_values[model.ind]
             assert np.max(np.abs(v_l)) < 1e-9  # [V]
-            assert np.min(model._margins(ps.X, cfg, ps.diodes, 0.0)) >= 0.0
+            assert np.min(diode_margins(cs, cfg.G @ ps.X + cfg.h, cfg, ps.diodes)) >= 0.0
             currents.append(ps.X[model.ind])
         np.testing.assert_allclose(currents, [currents[0]] * len(currents), rtol=1e-9, atol=1e-9)
 

@@ -19,6 +19,7 @@ from cosim.models.files import load
 
 from cosim.compiled import compile_system
 from cosim.engines.averaged import AveragedModel, HeldPattern
+from cosim.engines.events import diode_margins
 from cosim.studies.rig import rig_experiment
 
 SUPERCAP = Path(__file__).parents[3] / "models" / "examples" / "test_rig_supercap.toml"
@@ -32,12 +33,24 @@ def _random_states(cs, rng, k=25):
     return X
 
 
+def _settled(cs, X, cfg):
+    """``(Xs, z, branch powers)`` of one configuration with the inductor currents of ``X``
+    solved for zero inductor voltage (a linear solve of their rows of ``Ae``)."""
+    ind = np.array([j for j, b in enumerate(cs.circuit.states) if b.kind == "inductor"], int)
+    Xs = X.copy()
+    Xs[ind] = 0.0
+    A = cfg.Ae[ind][:, ind]
+    Xs[ind] = np.linalg.solve(A, -(cfg.Ae[ind] @ Xs + cfg.be[ind]))
+    z = cfg.G @ Xs + cfg.h
+    return Xs, z, (cfg.v_rows @ z) * z[cs.circuit.nv :]
+
+
 @pytest.mark.parametrize(
     "system", [paper.test_rig(f_pwm=20e3), load(SUPERCAP)], ids=["rig", "supercap"]
 )
 def test_compiled_averages_equal_a_fresh_settle_at_random_states(system):
     cs = compile_system(system)
-    compiled, fresh = AveragedModel(cs), AveragedModel(cs)
+    compiled = AveragedModel(cs)
     rng = np.random.default_rng(7)
     for X in _random_states(cs, rng):
         for u in (0.15, 0.3, 0.8):
@@ -49,12 +62,10 @@ def test_compiled_averages_equal_a_fresh_settle_at_random_states(system):
             states = []
             for hp in held:
                 cfg = cs.circuit.configuration(cs.key(dict(hp.gates), hp.diodes))
-                Xs = X.copy()
-                fresh._settle_currents(Xs, cfg)
-                ps = fresh._state(Xs, cfg, hp.diodes)
-                ps.fraction = hp.fraction
-                states.append(ps)
-            Xa, za, pa, _ = fresh._weighted(X, states)
+                states.append((hp.fraction, *_settled(cs, X, cfg)))
+            Xa = sum(f * Xs for f, Xs, _z, _p in states)
+            za = sum(f * z for f, _X, z, _p in states)
+            pa = sum(f * pw for f, _X, _z, pw in states)
             np.testing.assert_allclose(af.state(y), Xa, rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(af.z(y), za, rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(af.powers(y), pa, rtol=1e-9, atol=1e-9 * np.max(np.abs(pa)))
@@ -88,9 +99,8 @@ def test_held_margin_is_the_smallest_pattern_margin():
             if hp.fraction <= 0.0 or not hp.diodes:
                 continue
             cfg = cs.circuit.configuration(cs.key(dict(hp.gates), hp.diodes))
-            Xs = X.copy()
-            model._settle_currents(Xs, cfg)
-            ref = min(ref, float(np.min(model._margins(Xs, cfg, hp.diodes, 0.0))))
+            _Xs, z, _p = _settled(cs, X, cfg)
+            ref = min(ref, float(np.min(diode_margins(cs, z, cfg, hp.diodes))))
         assert model.held_margin(X, held) == pytest.approx(ref, rel=1e-9, abs=1e-9)
         assert isinstance(held[0], HeldPattern)
 

@@ -164,28 +164,25 @@ def _c_circuit(g: SimpleNamespace) -> None:
     """C: branch resistances and EMFs per conduction state, stored energy, powers."""
     branches, d, nch, parts, pwm, symbols = g.branches, g.d, g.nch, g.parts, g.pwm, g.symbols
     # Branch resistances and EMFs per conduction state.
+    # Every branch is assigned (0 where it has no resistance or EMF: a state branch).
     r_t, r_e, e_t, e_e = [], [], [], []
     for k, b in enumerate(branches):
-        if b.kind != "resistive":
-            continue
-        for s, label in ((0, "r_off"), (1, "r_on")):
-            idx = min(s, len(b.resistance) - 1)
-            r_t.append(f"{label}[{k}]")
-            r_e.append(sp.sympify(b.resistance[idx]))
-        for s, label in ((0, "e_off"), (1, "e_on")):
-            idx = min(s, len(b.emf) - 1)
-            e_t.append(f"{label}[{k}]")
-            e_e.append(sp.sympify(b.emf[idx]).xreplace(d.speed_subs))
+        resistive = b.kind == "resistive"
+        for s, label in ((0, "off"), (1, "on")):
+            r = b.resistance[min(s, len(b.resistance) - 1)] if resistive else 0
+            e = b.emf[min(s, len(b.emf) - 1)] if resistive else 0
+            r_t.append(f"r_{label}[{k}]")
+            r_e.append(sp.sympify(r))
+            e_t.append(f"e_{label}[{k}]")
+            e_e.append(sp.sympify(e).xreplace(d.speed_subs))
     parts.append(
         "static void cc_branch_resistance(const double *p, double *r_off, double *r_on)\n{\n"
-        "    int k;\n    for (k = 0; k < CC_NB; k++) { r_off[k] = 0.0; r_on[k] = 0.0; }\n"
         + c_assignments(r_t, r_e, symbols, indent="    ")
         + "\n    (void)p;\n}\n"
     )
     parts.append(
         "static void cc_branch_emf(const double *p, const double *u, const double *X, double t,\n"
         "                          double *e_off, double *e_on)\n{\n"
-        "    int k;\n    for (k = 0; k < CC_NB; k++) { e_off[k] = 0.0; e_on[k] = 0.0; }\n"
         "    (void)p; (void)u; (void)X; (void)t;\n"
         + c_assignments(e_t, e_e, symbols, indent="    ")
         + "\n}\n"
@@ -320,18 +317,22 @@ def _c_jacobians_and_outputs(g: SimpleNamespace) -> None:
         for e in c_exprs
     ]
     seed_names = {sp.Symbol(f"__seed_{v}"): c for v, c in c_out_seed.items()}
+    # The C-side outputs (netlist_model.h's fill_outputs and outputs_tangent call these).
     parts.append(
-        _OUTPUTS_C.replace(
-            "@@C_OUTPUTS@@", c_assignments(c_targets, c_exprs, c_out_primal, comments=c_notes)
-        ).replace(
-            "@@C_OUTPUTS_D@@",
-            c_assignments(
-                [t.replace("y[", "ty[") for t in c_targets],
-                c_tangents,
-                seed_names,
-                comments=c_notes,
-            ),
+        "static void c_outputs(const double *x, double P_rege, double P_loss, double P_in,\n"
+        "                      double E_st, double V_store, double *y)\n{\n"
+        "    (void)x; (void)P_rege; (void)P_loss; (void)P_in; (void)E_st; (void)V_store;\n"
+        + c_assignments(c_targets, c_exprs, c_out_primal, comments=c_notes)
+        + "\n}\n"
+    )
+    parts.append(
+        "static void c_outputs_tangent(const double *sx, double dP_rege, double dP_loss,\n"
+        "                              double dP_in, double dE_st, double dV_store, double *ty)\n{\n"
+        "    (void)sx; (void)dP_rege; (void)dP_loss; (void)dP_in; (void)dE_st; (void)dV_store;\n"
+        + c_assignments(
+            [t.replace("y[", "ty[") for t in c_targets], c_tangents, seed_names, comments=c_notes
         )
+        + "\n}\n"
     )
     parts.append('#include "netlist_model.h"\n')
     parts.append('#include "diode_rule.h"\n')
@@ -355,42 +356,3 @@ def _c_range_checks(g: SimpleNamespace) -> None:
             continue
         ranges.append((v.value_reference, v.name, *bounds))
     g.parts.append(c_check_parameter(ranges))
-
-
-_OUTPUTS_C = r"""
-/* ---- outputs ------------------------------------------------------------------------- */
-static void fill_outputs(const double *p, const double *u, const double *X, const double *I,
-                         const double *Pemf, double dirn, const double *x, const double *v,
-                         double P_rege, double P_loss, double P_in, double *y)
-{
-    double E_st;
-    double V_store = 0.0;
-    int k;
-
-    sym_outputs(p, u, X, I, Pemf, dirn, y);
-    stored_energy(p, u, X, I, Pemf, dirn, &E_st);
-    for (k = 0; k < N_STORE_ALL; k++) {
-        V_store += v[store_all_branches[k]];
-    }
-@@C_OUTPUTS@@
-}
-
-/* Tangent of fill_outputs along the argument seed s (FMU state seed sx), with the branch
- * voltage tangents dv and the ledger power tangents. */
-static void outputs_tangent(const SymJac *J, const double *s, const double *sx, const double *dv,
-                            double dP_rege, double dP_loss, double dP_in, double *ty)
-{
-    const double dE_st = jac_dot(J->stored, 0, s);
-    double dV_store = 0.0;
-    int k;
-
-    for (k = 0; k < NYS; k++) {
-        ty[k] = jac_dot(J->sym, k, s);
-    }
-    for (k = 0; k < N_STORE_ALL; k++) {
-        dV_store += dv[store_all_branches[k]];
-    }
-    (void)sx; (void)dE_st; (void)dV_store; (void)dP_rege; (void)dP_loss; (void)dP_in;
-@@C_OUTPUTS_D@@
-}
-"""

@@ -46,7 +46,8 @@ struct CosimExact {
     double *Qy;                            /* ne x m x m: the ledger forms on Y */
     double psi[PA_PSI_ORDER * PA_PSI_ORDER]; /* the psi series (segment.h) */
     int *iwork;
-    double *zk; /* the open guards' start values (their coefficients: cv) */
+    double *zk;   /* the open guards' start values (their coefficients: cv) */
+    char *blocks; /* every array above and of the entries, carved from one allocation */
 };
 
 static int n_energy(void)
@@ -60,73 +61,83 @@ static int n_energy(void)
     return ne;
 }
 
-CosimExact *cosim_exact_new(CosimAllocate allocate)
+/* The next n items of `size` bytes at offset *off of base (16-byte aligned); with base
+ * NULL only *off advances: a first pass sizes the block that a second one carves. */
+static void *carve(char *base, size_t *off, int n, size_t size)
+{
+    void *at = base != NULL ? (void *)(base + *off) : NULL;
+
+    *off += ((size_t)n * size + 15u) & ~(size_t)15u;
+    return at;
+}
+
+/* The arrays of the cache and its entries in one block from base (NULL: its size). */
+static size_t layout(CosimExact *c, char *base)
 {
     const int n = model_n_states;
     const int m = n + 1;
     const int ng = model_n_indicators > 0 ? model_n_indicators : 1;
     const int ne = n_energy() > 0 ? n_energy() : 1;
-    const int ns = model_n_switches > 0 ? model_n_switches : 1;
-    const int nu = model_n_inputs > 0 ? model_n_inputs : 1;
-    CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
+    size_t off = 0;
     int k;
+
+    c->p_copy = carve(base, &off, model_n_params + 1, sizeof(double));
+    c->J = carve(base, &off, n * n + 1, sizeof(double));
+    c->Jp = carve(base, &off, n * n + 1, sizeof(double));
+    c->f0 = carve(base, &off, m, sizeof(double));
+    c->fp = carve(base, &off, m > ng ? m : ng, sizeof(double));
+    c->xp = carve(base, &off, m, sizeof(double));
+    c->g0 = carve(base, &off, ng, sizeof(double));
+    c->gp = carve(base, &off, ng, sizeof(double));
+    c->G = carve(base, &off, ng * m, sizeof(double));
+    c->H = carve(base, &off, ne * m * m, sizeof(double));
+    c->M = carve(base, &off, m * m, sizeof(double));
+    c->work = carve(base, &off, 4 * m * m + 5 * m, sizeof(la_cplx));
+    c->w = carve(base, &off, m, sizeof(la_cplx));
+    c->Qy = carve(base, &off, ne * m * m, sizeof(double));
+    c->cv = carve(base, &off, ng * m, sizeof(la_cplx));
+    c->iwork = carve(base, &off, m > ng ? m : ng, sizeof(int));
+    c->zk = carve(base, &off, ng, sizeof(double));
+    for (k = 0; k < EXACT_CACHE; k++) {
+        Entry *en = &c->entry[k];
+        en->mode = carve(base, &off, model_n_switches > 0 ? model_n_switches : 1, sizeof(int));
+        en->u = carve(base, &off, model_n_inputs > 0 ? model_n_inputs : 1, sizeof(double));
+        en->r = carve(base, &off, 4 * m, sizeof(int));
+        en->integ = en->r + m;
+        en->frozen = en->integ + m;
+        en->energy = en->frozen + m;
+        en->frozen_x = carve(base, &off, m, sizeof(double));
+        en->gY = carve(base, &off, ng * m, sizeof(double));
+        en->minteg = carve(base, &off, m * m, sizeof(double));
+        en->lam = carve(base, &off, m, sizeof(la_cplx));
+        en->V = carve(base, &off, m * m, sizeof(la_cplx));
+        en->Vinv = carve(base, &off, m * m, sizeof(la_cplx));
+        en->gV = carve(base, &off, ng * m, sizeof(la_cplx));
+        en->T = carve(base, &off, ne * m * m, sizeof(la_cplx));
+        en->inv_lam = carve(base, &off, m, sizeof(la_cplx));
+        en->inv_pair = carve(base, &off, m * m, sizeof(la_cplx));
+        en->live = carve(base, &off, ng, sizeof(int));
+        en->abs_gV = carve(base, &off, ng * m, sizeof(double));
+        en->Q2 = carve(base, &off, ne * m * m, sizeof(double));
+        en->lam_zero = carve(base, &off, m, sizeof(double));
+        en->pair_zero = carve(base, &off, m * m, sizeof(double));
+        en->used = 0;
+    }
+    return off;
+}
+
+CosimExact *cosim_exact_new(CosimAllocate allocate)
+{
+    CosimExact *c = (CosimExact *)allocate(1, sizeof(CosimExact));
 
     if (c == NULL) {
         return NULL;
     }
-    c->p_copy = (double *)allocate((size_t)(model_n_params + 1), sizeof(double));
-    c->J = (double *)allocate((size_t)(n * n + 1), sizeof(double));
-    c->Jp = (double *)allocate((size_t)(n * n + 1), sizeof(double));
-    c->f0 = (double *)allocate((size_t)m, sizeof(double));
-    c->fp = (double *)allocate((size_t)(m > ng ? m : ng), sizeof(double));
-    c->xp = (double *)allocate((size_t)m, sizeof(double));
-    c->g0 = (double *)allocate((size_t)ng, sizeof(double));
-    c->gp = (double *)allocate((size_t)ng, sizeof(double));
-    c->G = (double *)allocate((size_t)(ng * m), sizeof(double));
-    c->H = (double *)allocate((size_t)(ne * m * m), sizeof(double));
-    c->M = (double *)allocate((size_t)(m * m), sizeof(double));
-    c->work = (la_cplx *)allocate((size_t)(4 * m * m + 5 * m), sizeof(la_cplx));
-    c->w = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-    c->Qy = (double *)allocate((size_t)(ne * m * m), sizeof(double));
-    c->cv = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
-    c->iwork = (int *)allocate((size_t)(m > ng ? m : ng), sizeof(int));
-    c->zk = (double *)allocate((size_t)ng, sizeof(double));
-    if (!c->p_copy || !c->J || !c->Jp || !c->f0 || !c->fp || !c->xp || !c->g0 || !c->gp
-        || !c->G || !c->H || !c->M || !c->work || !c->w || !c->Qy || !c->cv
-        || !c->iwork || !c->zk) {
-        return NULL; /* the caller frees through cosim_exact_free */
+    c->blocks = (char *)allocate(layout(c, NULL), 1);
+    if (c->blocks == NULL) {
+        return NULL;
     }
-    for (k = 0; k < EXACT_CACHE; k++) {
-        Entry *en = &c->entry[k];
-        en->mode = (int *)allocate((size_t)ns, sizeof(int));
-        en->u = (double *)allocate((size_t)nu, sizeof(double));
-        en->r = (int *)allocate((size_t)(4 * m), sizeof(int));
-        en->frozen_x = (double *)allocate((size_t)m, sizeof(double));
-        en->gY = (double *)allocate((size_t)(ng * m), sizeof(double));
-        en->minteg = (double *)allocate((size_t)(m * m), sizeof(double));
-        en->lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-        en->V = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
-        en->Vinv = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
-        en->gV = (la_cplx *)allocate((size_t)(ng * m), sizeof(la_cplx));
-        en->T = (la_cplx *)allocate((size_t)(ne * m * m), sizeof(la_cplx));
-        en->inv_lam = (la_cplx *)allocate((size_t)m, sizeof(la_cplx));
-        en->inv_pair = (la_cplx *)allocate((size_t)(m * m), sizeof(la_cplx));
-        en->live = (int *)allocate((size_t)ng, sizeof(int));
-        en->abs_gV = (double *)allocate((size_t)(ng * m), sizeof(double));
-        en->Q2 = (double *)allocate((size_t)(ne * m * m), sizeof(double));
-        en->lam_zero = (double *)allocate((size_t)m, sizeof(double));
-        en->pair_zero = (double *)allocate((size_t)(m * m), sizeof(double));
-        if (!en->mode || !en->u || !en->r || !en->frozen_x || !en->gY || !en->minteg
-            || !en->lam || !en->V || !en->Vinv || !en->gV || !en->T || !en->inv_lam
-            || !en->inv_pair || !en->live || !en->abs_gV
-            || !en->Q2 || !en->lam_zero || !en->pair_zero) {
-            return NULL;
-        }
-        en->integ = en->r + m;
-        en->frozen = en->integ + m;
-        en->energy = en->frozen + m;
-        en->used = 0;
-    }
+    layout(c, c->blocks);
     c->p_valid = 0;
     c->next = 0;
     pa_psi_series(c->psi, PA_PSI_ORDER);
@@ -135,50 +146,10 @@ CosimExact *cosim_exact_new(CosimAllocate allocate)
 
 void cosim_exact_free(CosimExact *c, CosimRelease release)
 {
-    int k;
-
-    if (c == NULL) {
-        return;
+    if (c != NULL) {
+        release(c->blocks);
+        release(c);
     }
-    for (k = 0; k < EXACT_CACHE; k++) {
-        Entry *en = &c->entry[k];
-        release(en->mode);
-        release(en->u);
-        release(en->r);
-        release(en->frozen_x);
-        release(en->gY);
-        release(en->minteg);
-        release(en->lam);
-        release(en->V);
-        release(en->Vinv);
-        release(en->gV);
-        release(en->T);
-        release(en->inv_lam);
-        release(en->inv_pair);
-        release(en->live);
-        release(en->abs_gV);
-        release(en->Q2);
-        release(en->lam_zero);
-        release(en->pair_zero);
-    }
-    release(c->p_copy);
-    release(c->J);
-    release(c->Jp);
-    release(c->f0);
-    release(c->fp);
-    release(c->xp);
-    release(c->g0);
-    release(c->gp);
-    release(c->G);
-    release(c->H);
-    release(c->M);
-    release(c->work);
-    release(c->w);
-    release(c->Qy);
-    release(c->cv);
-    release(c->iwork);
-    release(c->zk);
-    release(c);
 }
 
 /* Perturbation of state j for the affinity checks and difference columns. */

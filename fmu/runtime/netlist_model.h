@@ -20,6 +20,41 @@ static void pwm_interval(double duty, double period, double *on, double *off)
 }
 /* ---- shared by both fidelities ----------------------------------------------------- */
 
+/* The outputs y: the symbolic ones (sym_outputs), then the C-side ones (the generated
+ * c_outputs) of the stored energy, the storage voltage and the ledger powers. */
+static void fill_outputs(const double *p, const double *u, const double *X, const double *I,
+                         const double *Pemf, double dirn, const double *x, const double *v,
+                         double P_rege, double P_loss, double P_in, double *y)
+{
+    double E_st;
+    double V_store = 0.0;
+    int k;
+
+    sym_outputs(p, u, X, I, Pemf, dirn, y);
+    stored_energy(p, u, X, I, Pemf, dirn, &E_st);
+    for (k = 0; k < N_STORE_ALL; k++) {
+        V_store += v[store_all_branches[k]];
+    }
+    c_outputs(x, P_rege, P_loss, P_in, E_st, V_store, y);
+}
+
+/* Tangent of fill_outputs along the argument seed s (FMU state seed sx), with the branch
+ * voltage tangents dv and the ledger power tangents. */
+static void outputs_tangent(const SymJac *J, const double *s, const double *sx, const double *dv,
+                            double dP_rege, double dP_loss, double dP_in, double *ty)
+{
+    double dV_store = 0.0;
+    int k;
+
+    for (k = 0; k < NYS; k++) {
+        ty[k] = jac_dot(J->sym, k, s);
+    }
+    for (k = 0; k < N_STORE_ALL; k++) {
+        dV_store += dv[store_all_branches[k]];
+    }
+    c_outputs_tangent(sx, dP_rege, dP_loss, dP_in, jac_dot(J->stored, 0, s), dV_store, ty);
+}
+
 /* Configuration key: gates from the channels and the direction, diodes from their bits. */
 static unsigned long make_key(int dir, const int *channel_on, unsigned long diodes)
 {

@@ -289,7 +289,6 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NZ1(NXC)];
     LinkPowers w;
     double lt[2];
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
@@ -300,18 +299,12 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     average_powers(Xa, pa, &w);
     ledger_terms(p, u, Xa, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         double dX[NXF > 0 ? NXF : 1];
         memset(dX, 0, sizeof dX);
-        for (k = 0; k < CC_NB; k++) {
-            int s = cc_branch_state[k];
-            if (s >= 0 && cc_branch_kind[k] == 2) {
-                dX[s] = ia[k] / val[s];
-            }
-        }
+        circuit_rates(p, va, ia, dX);
         mech_rhs(p, u, Xa, w.I, w.Pemf, dirn, dX + NXC);
         if (IS_HELD(mode)) {
             dX[NXC + SHAFT_M] = 0.0; /* held by friction: no acceleration */
@@ -435,7 +428,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NZ1(NXC)];
     LinkPowers w;
     SymJac J;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
@@ -461,7 +453,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     average_powers(Xa, pa, &w);
     link_jacobians(p, u, Xa, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NSEED; c++) {
@@ -485,12 +476,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
             s[A_P + k] = dpa[c * CC_NB + motor_emf[k]];
         }
         memset(dX, 0, sizeof dX);
-        for (k = 0; k < CC_NB; k++) {
-            const int st = cc_branch_state[k];
-            if (st >= 0 && cc_branch_kind[k] == 2) {
-                dX[st] = dia[c * CC_NB + k] / val[st];
-            }
-        }
+        circuit_rates(p, dva + c * CC_NB, dia + c * CC_NB, dX);
         link_tangent(&J, mode, s, sx, dpa + c * CC_NB, dva + c * CC_NB, dX + NXC, tf + E0,
                      want_y ? ty : NULL);
 #ifdef COSIM_CYCLE_AVERAGE

@@ -108,6 +108,22 @@ static void branch_powers(const double *v, const double *i, LinkPowers *w)
     }
 }
 
+/* The circuit states' rates into dX at their states: v / L of an inductor, i / C of a
+ * capacitor (a shorted inductor, the averaged L -> 0 circuit's, has none). */
+static void circuit_rates(const double *p, const double *v, const double *i, double *dX)
+{
+    double val[NZ1(NXC)];
+    int k;
+
+    state_values(p, val);
+    for (k = 0; k < CC_NB; k++) {
+        const int s = cc_branch_state[k];
+        if (s >= 0 && cc_branch_kind[k] != 3) {
+            dX[s] = (cc_branch_kind[k] == 1 ? v[k] : i[k]) / val[s];
+        }
+    }
+}
+
 /* The motor currents I of the full state X. */
 static void motor_currents(const double *X, double *I)
 {

@@ -33,7 +33,6 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
                     const double *x, double *dx, double *y)
 {
     CcEval ev;
-    double val[NZ1(NXC)];
     LinkPowers w;
     double lt[2];
     const double *X = x; /* the full state leads the state vector */
@@ -44,18 +43,11 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     motor_currents(X, w.I);
     branch_powers(ev.v, ev.i, &w);
     ledger_terms(p, u, X, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
-        int k;
-        for (k = 0; k < CC_NB; k++) {
-            int s = cc_branch_state[k];
-            if (s >= 0) {
-                dx[s] = cc_branch_kind[k] == 1 ? ev.v[k] / val[s] : ev.i[k] / val[s];
-            }
-        }
+        circuit_rates(p, ev.v, ev.i, dx);
         mech_rhs(p, u, X, w.I, w.Pemf, dirn, dx + NXC);
         if (IS_HELD(mode)) {
             dx[SHAFT_X] = 0.0; /* held by friction: no acceleration */
@@ -233,7 +225,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
 {
     SymJac J;
     CcEval ev;
-    double val[NZ1(NXC)];
     LinkPowers w;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
     const unsigned long key = mode_key(mode);
@@ -248,7 +239,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     motor_currents(x, w.I);
     branch_powers(ev.v, ev.i, &w);
     circuit_jacobians(p, u, x, &J);
@@ -277,12 +267,9 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
         }
         circuit_tangent(key, &ev, &J, s, dv, di);
         for (k = 0; k < CC_NB; k++) {
-            const int st = cc_branch_state[k];
             dp[k] = dv[k] * ev.i[k] + ev.v[k] * di[k];
-            if (st >= 0) {
-                tf[st] = cc_branch_kind[k] == 1 ? dv[k] / val[st] : di[k] / val[st];
-            }
         }
+        circuit_rates(p, dv, di, tf);
         for (k = 0; k < NMOT; k++) {
             s[A_I + k] = s[motor_state[k]];
             s[A_P + k] = dp[motor_emf[k]];

@@ -236,7 +236,15 @@ def build_fmu(
     _check_options(fmi_version, interface)
     generated = generate_model_c(model, interface=interface)
     return _assemble(
-        model.name, model, generated, path, fmi_version, interface, (), cc, reuse_objects=False
+        model.name,
+        model,
+        generated,
+        path,
+        fmi_version,
+        interface,
+        ("spec_model.h",),
+        cc,
+        reuse_objects=False,
     )
 
 

@@ -3,12 +3,16 @@ model.h tables (variables, switches, range checks) every generated model file ca
 
 from __future__ import annotations
 
+import hashlib
 import math
+import uuid
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import sympy as sp
 
 from cosim.codegen import c_expression
+from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.parameters import range_text
 
 from .variable_table import VariableInfo
@@ -171,6 +175,88 @@ def c_switch_tables(
             "char *const", "model_indicator_names", [_c_string(s) for s in indicator_names], '""'
         ),
     ]
+
+
+@dataclass(frozen=True)
+class ModelMetadata:
+    """What model.h's metadata tables say of one model file (`c_metadata` writes them).
+
+    ``exact``: Co-Simulation propagates every configuration in closed form (the ledger
+    states ``energy_states``); ``period_means``: (integral state, output) pairs; nominals
+    default to 1.
+    """
+
+    name: str
+    interface: str
+    variables: Sequence[VariableInfo]
+    n_states: int
+    n_outputs: int
+    n_inputs: int
+    n_params: int
+    sampled: Sequence[bool]
+    switch_names: Sequence[str]
+    switch_modes: Sequence[Sequence[str]]
+    switch_start: Sequence[int]
+    indicator_names: Sequence[str]
+    state_nominals: Sequence[float] = ()
+    indicator_nominals: Sequence[float] = ()
+    workspace: str = "0"
+    stiff: bool = False
+    exact: bool = False
+    energy_states: Sequence[int] = ()
+    period_means: Sequence[tuple[int, int]] = ()
+
+
+def c_metadata(m: ModelMetadata) -> str:
+    """model.h's metadata: sizes, interfaces, exact-propagation tables (the sampling rule is
+    the in-process engine's), period means, the variable and switch tables."""
+    energy = ["1" if i in set(m.energy_states) else "0" for i in range(m.n_states)]
+    fractions = [_c_double(float(f)) for f in SAMPLE_FRACTIONS]
+    means = m.period_means
+    nominals = [_c_double(v) for v in m.state_nominals] or ["1.0"] * m.n_states
+    guards = [_c_double(v) for v in m.indicator_nominals] or ["1.0"] * len(m.indicator_names)
+    lines = [
+        f"const char model_identifier[] = {_c_string(m.name)};",
+        f'const char model_instantiation_token[] = "{_TOKEN_PLACEHOLDER}";',
+        f"const int model_provides_model_exchange = {int(m.interface in ('me', 'both'))};",
+        f"const int model_provides_co_simulation = {int(m.interface in ('cs', 'both'))};",
+        f"const int model_n_states = {m.n_states};",
+        f"const int model_n_outputs = {m.n_outputs};",
+        f"const int model_n_inputs = {m.n_inputs};",
+        f"const int model_n_params = {m.n_params};",
+        f"const int model_n_switches = {len(m.switch_names)};",
+        f"const int model_n_indicators = {len(m.indicator_names)};",
+        f"const int model_n_variables = {len(m.variables)};",
+        f"const int model_workspace_doubles = {m.workspace};",
+        f"const int model_stiff = {int(m.stiff)};",
+        f"const int model_exact = {int(m.exact)};",
+        c_array("int", "model_energy_states", energy, "0"),
+        f"const int model_n_exact_fractions = {len(fractions)};",
+        c_array("double", "model_exact_fractions", fractions, "1.0"),
+        f"const double model_exact_max_condition = {_c_double(MAX_CONDITION)};",
+        f"const int model_n_period_means = {len(means)};",
+        c_array("int", "model_period_mean_state", [str(a) for a, _b in means], "0"),
+        c_array("int", "model_period_mean_output", [str(b) for _a, b in means], "0"),
+        *c_variable_table(m.variables),
+        *c_switch_tables(
+            nominals,
+            guards,
+            m.sampled,
+            m.switch_names,
+            m.switch_modes,
+            m.switch_start,
+            m.indicator_names,
+        ),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def with_token(code: str, hashed: str = "") -> tuple[str, str]:
+    """``code`` with its instantiation token (a UUID from the hash of ``code + hashed``:
+    a changed model, or included header, is another model), and the token."""
+    digest = hashlib.sha256((code + hashed).encode("utf-8")).digest()
+    token = "{" + str(uuid.UUID(bytes=digest[:16], version=5)) + "}"
+    return code.replace(_TOKEN_PLACEHOLDER, token), token
 
 
 _ROLE_ENUM = {

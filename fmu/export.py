@@ -72,24 +72,18 @@ Kinds
 
 from __future__ import annotations
 
-import hashlib
 import os
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
-from cosim.engines.propagator import MAX_CONDITION, SAMPLE_FRACTIONS
 from cosim.errors import ParameterError
 
 from .build import runtime_file
 from .c_text import (
-    _TOKEN_PLACEHOLDER,
-    _c_double,
-    _c_string,
-    c_array,
-    c_switch_tables,
-    c_variable_table,
+    ModelMetadata,
+    c_metadata,
+    with_token,
 )
 from .cycle_export import _cycle_tables
 from .declare import (
@@ -218,7 +212,7 @@ def export(
     Returns
     -------
     Path
-        The written FMU.
+        The FMU written: ``path``, or ``<folder>/<model>.fmu`` for a folder.
 
     Raises
     ------
@@ -311,32 +305,33 @@ def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
     system, table, transitions = g.system, g.table, g.transitions
     # Metadata tables of model.h.
     parts.append(
-        _metadata(
-            name,
-            interface,
-            table,
-            nx,
-            len(outputs),
-            len(d.inputs),
-            len(d.params),
-            switch_names,
-            switch_modes,
-            switch_start,
-            [f"indicator.{sw}.{a}_to_{b}" for sw, a, b in transitions],
-            [bool(s) for *_r, s in d.inputs],
-            switched,
-            exact=switched and _mechanics_affine(d, mech),
-            energy_states=range(e0, e0 + len(ledger_states)),
-            period_means=period_means,
+        c_metadata(
+            ModelMetadata(
+                name=name,
+                interface=interface,
+                variables=table,
+                n_states=nx,
+                n_outputs=len(outputs),
+                n_inputs=len(d.inputs),
+                n_params=len(d.params),
+                sampled=[bool(s) for *_r, s in d.inputs],
+                switch_names=switch_names,
+                switch_modes=switch_modes,
+                switch_start=switch_start,
+                indicator_names=[f"indicator.{sw}.{a}_to_{b}" for sw, a, b in transitions],
+                workspace="CC_WORK_DOUBLES",
+                stiff=switched,
+                exact=switched and _mechanics_affine(d, mech),
+                energy_states=range(e0, e0 + len(ledger_states)),
+                period_means=period_means,
+            )
         )
     )
-    code = "\n".join(parts)
     headers = _netlist_headers(fidelity)
     # The token covers the included algorithm too: a changed header is another model.
-    hashed = code + "".join(runtime_file(h).read_text(encoding="utf-8") for h in headers)
-    digest = hashlib.sha256(hashed.encode("utf-8")).digest()
-    token = "{" + str(uuid.UUID(bytes=digest[:16], version=5)) + "}"
-    code = code.replace(_TOKEN_PLACEHOLDER, token)
+    code, token = with_token(
+        "\n".join(parts), "".join(runtime_file(h).read_text(encoding="utf-8") for h in headers)
+    )
     period = system.pwm.period
     experiment = DefaultExperiment(
         start_time=0.0,
@@ -355,72 +350,4 @@ def _c_metadata_and_token(g: SimpleNamespace) -> ExportedModel:
         default_experiment=experiment,
         outputs=[o[0] for o in outputs],
         headers=headers,
-    )
-
-
-def _exact_tables(exact: bool, nx: int, energy_states) -> list[str]:
-    """model.h's exact-propagation tables; the sampling rule is the in-process engine's."""
-    flags = ["1" if i in set(energy_states) else "0" for i in range(nx)]
-    fractions = [_c_double(float(f)) for f in SAMPLE_FRACTIONS]
-    return [
-        f"const int model_exact = {1 if exact else 0};",
-        f"const int model_energy_states[{max(nx, 1)}] = {{{', '.join(flags) or '0'}}};",
-        f"const int model_n_exact_fractions = {len(fractions)};",
-        f"const double model_exact_fractions[{len(fractions)}] = {{{', '.join(fractions)}}};",
-        f"const double model_exact_max_condition = {_c_double(MAX_CONDITION)};",
-    ]
-
-
-def _metadata(
-    name,
-    interface,
-    table,
-    nx,
-    ny,
-    nu,
-    np_,
-    switch_names,
-    switch_modes,
-    switch_start,
-    indicator_names,
-    sampled,
-    switched,
-    exact=False,
-    energy_states=(),
-    period_means=(),
-) -> str:
-    nz = len(indicator_names)
-    # Guards are currents [A] and voltages [V] (direction: speed [rad/s]); nominal 1
-    # gives the Python engine's 1e-9 hysteresis.
-    return "\n".join(
-        [
-            f"const char model_identifier[] = {_c_string(name)};",
-            f'const char model_instantiation_token[] = "{_TOKEN_PLACEHOLDER}";',
-            f"const int model_provides_model_exchange = {1 if interface in ('me', 'both') else 0};",
-            f"const int model_provides_co_simulation = {1 if interface in ('cs', 'both') else 0};",
-            f"const int model_n_states = {nx};",
-            f"const int model_n_outputs = {ny};",
-            f"const int model_n_inputs = {nu};",
-            f"const int model_n_params = {np_};",
-            f"const int model_n_switches = {len(switch_names)};",
-            f"const int model_n_indicators = {nz};",
-            f"const int model_n_variables = {len(table)};",
-            "const int model_workspace_doubles = CC_WORK_DOUBLES;",
-            f"const int model_stiff = {1 if switched else 0};",
-            *_exact_tables(exact, nx, energy_states),
-            f"const int model_n_period_means = {len(period_means)};",
-            c_array("int", "model_period_mean_state", [str(a) for a, _b in period_means], "0"),
-            c_array("int", "model_period_mean_output", [str(b) for _a, b in period_means], "0"),
-            *c_variable_table(table),
-            *c_switch_tables(
-                ["1.0"] * nx,
-                ["1.0"] * nz,
-                sampled,
-                switch_names,
-                switch_modes,
-                switch_start,
-                indicator_names,
-            ),
-            "",
-        ]
     )

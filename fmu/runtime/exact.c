@@ -208,12 +208,12 @@ static int classify(Entry *en, const double *J, const double *f0)
 /* f, the indicators and the ledger rates are affine / quadratic along a probe. */
 static int check_forms(CosimInstance *inst, CosimExact *c, Entry *en, double t)
 {
-    const int n = model_n_states;
-    const int ng = model_n_indicators;
-    const double *x = inst->x;
     int i;
     int j;
     int k;
+    const double *x = inst->x;
+    const int n = model_n_states;
+    const int ng = model_n_indicators;
 
     memcpy(c->xp, x, sizeof(double) * (size_t)n);
     for (k = 0; k < en->nr + en->ni; k++) {

@@ -150,7 +150,8 @@ def test_settled_solution_unique_from_any_starting_pattern():
     gates = {"S1": False, "S2": False, "S3": False, "S4": True}
     rng = np.random.default_rng(1)
     seeds = [tuple(bool(b) for b in rng.integers(0, 2, cs.diode_count)) for _ in range(20)]
-    # The pendulum's speed-reversal state where the held-current search used to cycle.
+    # The pendulum's speed-reversal state, where a search that held the inductor currents
+    # (before the L -> 0 search was the only one) cycled.
     s3_body = [cc.circuit.branches[k].name for k in cc.diode_index].index("S3.body_diode")
     seeds.append(tuple(j == s3_body for j in range(cs.diode_count)))
     for speed in (-9.07759e-3, 0.5, -3.0, 40.0):

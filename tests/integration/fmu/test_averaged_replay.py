@@ -1,8 +1,9 @@
 """The averaged FMU replays an optimal plan through a speed reversal like the engine.
 
 The pendulum's regenerative iLQR plan (cosim.optimal) drives the link out and back: the
-diode pattern changes with the state and the shaft reverses, where the averaged settle
-search can cycle (it then takes the L -> 0 search of cosim.engines.averaged). Commands change
+diode pattern changes with the state and the shaft reverses, where a diode search that
+held the inductor currents used to cycle (the L -> 0 search of
+cosim.engines.averaged_forms, the engine's and the FMU's, does not). Commands change
 every 20 ms; fmpy takes a repeated time stamp as a step of the input.
 """
 

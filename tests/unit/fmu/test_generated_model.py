@@ -183,3 +183,29 @@ def test_stick_start_mode_follows_the_engines_rule(speed):
     mode = events.shaft_mode(speed)
     assert modes["mode.shaft"] == (1 if mode == 0 else 0)
     assert modes["mode.direction"] == (0 if mode < 0 else 1)
+
+
+def _c_table(code: str, name: str) -> list[str]:
+    body = re.search(rf"{name}\[\d+\] = \{{([^}}]*)\}};", code).group(1)
+    return [v.strip() for v in body.split(",")]
+
+
+def test_averaged_circuit_is_the_l_to_0_limit(exported):
+    """The averaged FMU solves the circuit with every inductor shorted (kind 3: v = 0, its
+    current a tableau unknown), the L -> 0 circuit of cosim.engines.averaged_forms; the
+    switched one keeps each inductor current as a state (kind 1). No branch kind else
+    differs, and a shorted inductor has neither resistance nor EMF."""
+    system, model = exported
+    fidelity = "switched" if "netlist_switched.h" in model.headers else "averaged"
+    circuit = system.circuit
+    if "damper" in model.name:
+        pytest.skip("the damper module's circuit is a part of the system's")
+    kinds = _c_table(model.code, "cc_branch_kind")
+    expected = {"resistive": "0", "capacitor": "2"}
+    expected["inductor"] = "1" if fidelity == "switched" else "3"
+    assert kinds == [expected[b.kind] for b in circuit.branches]
+    if fidelity == "averaged":
+        for k, b in enumerate(circuit.branches):
+            if b.kind == "inductor":
+                for array in ("r_off", "r_on", "e_off", "e_on"):
+                    assert f"    {array}[{k}] = 0;" in model.code

@@ -253,16 +253,6 @@ class Transition:
 
 
 @dataclass(frozen=True)
-class DefaultExperiment:
-    """``DefaultExperiment`` of the model description (all optional)."""
-
-    start_time: float | None = None
-    stop_time: float | None = None
-    tolerance: float | None = None
-    step_size: float | None = None
-
-
-@dataclass(frozen=True)
 class SwitchedModelSpec:
     """A piecewise-affine switched model, ready to become an FMU.
 
@@ -340,6 +330,16 @@ class SwitchedModelSpec:
                 f"({[s.name for s in self.switches]})"
             )
         return tuple(self.mode_index(s, m) for s, m in zip(self.switches, key, strict=True))
+
+
+@dataclass(frozen=True)
+class DefaultExperiment:
+    """``DefaultExperiment`` of the model description (all optional)."""
+
+    start_time: float | None = None
+    stop_time: float | None = None
+    tolerance: float | None = None
+    step_size: float | None = None
 
 
 def _free_symbols(expr: object) -> set[sp.Symbol]:

@@ -37,6 +37,7 @@ from cosim.fmu import (
     Transition,
     compile_binary,
 )
+from cosim.fmu.build import RUNTIME_DIR
 from cosim.fmu.examples import RL_PWM, rl_pwm_current, rl_pwm_spec
 from cosim.fmu.generate import generate_model_c
 from fmpy import extract, read_model_description, simulate_fmu
@@ -194,7 +195,9 @@ def period_end_samples(result: np.ndarray, name: str, n: int, period: float) -> 
 
 def test_generated_code_uses_cse_and_contract_symbols() -> None:
     generated = generate_model_c(rectifier_spec())
-    code = generated.code
+    # The switching rules are the runtime's (spec_model.h), the file includes them.
+    assert '#include "spec_model.h"' in generated.code
+    code = generated.code + (RUNTIME_DIR / "spec_model.h").read_text(encoding="utf-8")
     for symbol in (
         "int model_derivatives(",
         "int model_outputs(",

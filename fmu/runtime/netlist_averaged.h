@@ -150,27 +150,67 @@ static void cycle_outputs(const double *p, const double *u, const int *mode, con
 static void cycle_outputs_tangent(const double *p, const double *u, const int *mode,
                                   const double *x, const double *s, double *tyc);
 #else
-/* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
- * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
- * (ns x NXF), dva, dia, dpa (ns x CC_NB). */
-static int average(const double *p, const double *u, const int *mode, double t,
-                   const double *x, double *Xa, double *va, double *ia, double *pa, int ns,
-                   const double *S, double *dXa, double *dva, double *dia, double *dpa)
-{
-    double duty[NZ1(NCH)];
+/* The PWM period's cut points, sorted (cuts[order[a]]): 0, the period and every channel's
+ * on and off instants, from the duties; with their tangents along the ns seeds S
+ * (dcuts[q], same order). Between two cuts the gates hold: one pattern. */
+typedef struct {
     double on[NZ1(NCH)];
     double off[NZ1(NCH)];
     double cuts[2 * NCH + 2];
     double dcuts[NSEED][2 * NCH + 2];
     int order[2 * NCH + 2];
-    double X[NZ1(NXF)];
-    SymJac J;
+} PwmCuts;
+
+static void pwm_cuts(const double *p, const double *u, int ns, const double *S, const SymJac *J,
+                     PwmCuts *c)
+{
+    double duty[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
-    const int dir = mode[MODE_DIR];
-    int n_cuts = 0;
     int a;
     int k;
     int q;
+
+    channel_duties(p, u, duty);
+    c->cuts[0] = 0.0;
+    c->cuts[1] = period;
+    for (k = 0; k < NCH; k++) {
+        pwm_interval(duty[k], period, &c->on[k], &c->off[k]);
+        c->cuts[2 + 2 * k] = c->on[k];
+        c->cuts[3 + 2 * k] = c->off[k];
+    }
+    for (q = 0; q < ns; q++) {
+        c->dcuts[q][0] = 0.0;
+        c->dcuts[q][1] = 0.0;
+        for (k = 0; k < NCH; k++) {
+            pwm_interval_tangent(duty[k], jac_dot(J->duty, k, S + q * NA), period,
+                                 &c->dcuts[q][2 + 2 * k], &c->dcuts[q][3 + 2 * k]);
+        }
+    }
+    for (a = 0; a < 2 * NCH + 2; a++) {
+        int b = a - 1;
+        c->order[a] = a; /* insertion sort of the cut indices by time */
+        while (b >= 0 && c->cuts[c->order[b]] > c->cuts[a]) {
+            c->order[b + 1] = c->order[b];
+            b--;
+        }
+        c->order[b + 1] = a;
+    }
+}
+
+/* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
+ * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
+ * (ns x NXF), dva, dia, dpa (ns x CC_NB). Each pattern's L -> 0 solution is weighted by
+ * its fraction of the period (cosim.engines.averaged_forms.AveragedModel.average). */
+static int average(const double *p, const double *u, const int *mode, double t,
+                   const double *x, double *Xa, double *va, double *ia, double *pa, int ns,
+                   const double *S, double *dXa, double *dva, double *dia, double *dpa)
+{
+    PwmCuts c;
+    double X[NZ1(NXF)];
+    SymJac J;
+    const double period = PWM_PERIOD(p);
+    int a;
+    int k;
 
     full_state(x, X);
     memset(Xa, 0, sizeof(double) * NZ1(NXF));
@@ -184,52 +224,25 @@ static int average(const double *p, const double *u, const int *mode, double t,
         memset(dpa, 0, sizeof(double) * ns * CC_NB);
         circuit_jacobians(p, u, X, &J);
     }
-    channel_duties(p, u, duty);
-    cuts[n_cuts++] = 0.0;
-    cuts[n_cuts++] = period;
-    for (k = 0; k < NCH; k++) {
-        pwm_interval(duty[k], period, &on[k], &off[k]);
-        cuts[n_cuts++] = on[k];
-        cuts[n_cuts++] = off[k];
-    }
-    for (q = 0; q < ns; q++) {
-        dcuts[q][0] = 0.0;
-        dcuts[q][1] = 0.0;
-        for (k = 0; k < NCH; k++) {
-            double dduty = jac_dot(J.duty, k, S + q * NA);
-            pwm_interval_tangent(duty[k], dduty, period, &dcuts[q][2 + 2 * k],
-                                 &dcuts[q][3 + 2 * k]);
-        }
-    }
-    for (a = 0; a < n_cuts; a++) {
-        order[a] = a;
-    }
-    for (a = 1; a < n_cuts; a++) { /* insertion sort of the cut indices by time */
-        int v = order[a];
-        int b = a - 1;
-        while (b >= 0 && cuts[order[b]] > cuts[v]) {
-            order[b + 1] = order[b];
-            b--;
-        }
-        order[b + 1] = v;
-    }
-    for (a = 0; a + 1 < n_cuts; a++) {
-        const double t0 = cuts[order[a]];
-        const double t1 = cuts[order[a + 1]];
+    pwm_cuts(p, u, ns, S, &J, &c);
+    for (a = 0; a + 1 < 2 * NCH + 2; a++) {
+        const int i0 = c.order[a];
+        const int i1 = c.order[a + 1];
+        const double frac = (c.cuts[i1] - c.cuts[i0]) / period;
+        const double mid = 0.5 * (c.cuts[i0] + c.cuts[i1]);
         int channel_on[NZ1(NCH)];
-        double frac = (t1 - t0) / period;
-        double mid = 0.5 * (t0 + t1);
         double Xs[NZ1(NXF)];
         CcEval ev;
         unsigned long key;
+        int q;
         int rc;
-        if (!(t1 > t0)) {
+        if (!(c.cuts[i1] > c.cuts[i0])) {
             continue;
         }
         for (k = 0; k < NCH; k++) {
-            channel_on[k] = on[k] <= mid && mid < off[k];
+            channel_on[k] = c.on[k] <= mid && mid < c.off[k];
         }
-        rc = settle(p, u, t, dir, channel_on, X, &ev, &key);
+        rc = settle(p, u, t, mode[MODE_DIR], channel_on, X, &ev, &key);
         if (rc != 0) {
             return rc;
         }
@@ -250,7 +263,7 @@ static int average(const double *p, const double *u, const int *mode, double t,
             double s[NA];
             double dv[CC_NB];
             double di[CC_NB];
-            const double dfrac = (dcuts[q][order[a + 1]] - dcuts[q][order[a]]) / period;
+            const double dfrac = (c.dcuts[q][i1] - c.dcuts[q][i0]) / period;
             memcpy(s, S + q * NA, sizeof s);
             circuit_tangent(key, &ev, &J, s, dv, di);
             settled_currents(di, s);

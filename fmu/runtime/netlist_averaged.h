@@ -53,6 +53,9 @@ static int worst_diode(const double *p, const double *u, const double *X, double
     return worst_d;
 }
 
+/* The memo key of the last pattern settled (a gate pattern's keys are far smaller). */
+#define SETTLED_LAST (~0UL)
+
 /* The diodes of one gate pattern consistent in the L -> 0 limit, as
  * cosim.engines.averaged_forms.AveragedModel.settle finds them: each candidate judged by
  * its own settled solution, the most violated diode flipped first, the search ended by
@@ -73,7 +76,10 @@ static int settle(const double *p, const double *u, double t, int dir, const int
     for (c = 0; c < NCH; c++) {
         memo_key |= (unsigned long)(channel_on[c] ? 1 : 0) << (c + 1);
     }
-    cc_memo_get(p, memo_key, &seed);
+    /* A pattern not met yet starts from the last one settled, as the engine's does. */
+    if (!cc_memo_get(p, memo_key, &seed)) {
+        cc_memo_get(p, SETTLED_LAST, &seed);
+    }
     best = seed;
     for (pass = 0; pass < 2; pass++) {
         uint64_t seen[MAX_DIODE_FLIPS];
@@ -87,8 +93,9 @@ static int settle(const double *p, const double *u, double t, int dir, const int
                 return rc;
             }
             j = worst_diode(p, u, X, t, d, ev, &worst);
-            if (j < 0) {
+            if (j < 0) { /* consistent: ev holds its solution */
                 cc_memo_put(p, memo_key, d);
+                cc_memo_put(p, SETTLED_LAST, d);
                 *key_out = make_key(dir, channel_on, d);
                 return 0;
             }
@@ -103,6 +110,7 @@ static int settle(const double *p, const double *u, double t, int dir, const int
         }
     }
     cc_memo_put(p, memo_key, best);
+    cc_memo_put(p, SETTLED_LAST, best);
     *key_out = make_key(dir, channel_on, best);
     return cc_evaluate(p, u, X, t, *key_out, ev);
 }

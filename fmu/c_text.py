@@ -289,8 +289,9 @@ _VARIABILITY_ENUM = {
 }
 
 
-def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool, str]]) -> str:
-    """C: ``model_check_parameter`` (model.h), the range check of settable variables.
+def c_range_tables(ranges: Sequence[tuple[int, str, float, float, bool, bool, str]]) -> str:
+    """C: model.h's range tables of the settable variables (the runtime checks a value
+    against them before it is set, variables.c).
 
     Parameters
     ----------
@@ -301,37 +302,22 @@ def c_check_parameter(ranges: Sequence[tuple[int, str, float, float, bool, bool,
     Returns
     -------
     str
-        The C function; a refused value gets the range as text (`range_text`, infinite
+        The tables; a refused value gets the range as text (`range_text`, infinite
         bounds open).
     """
-    lines = [
-        "int model_check_parameter(int vr, double value, const char **message)",
-        "{",
-        "    switch (vr) {",
+    rows = [r for r in ranges if math.isfinite(r[2]) or math.isfinite(r[3])]
+    texts = [
+        range_text(lo, hi, lo_open, hi_open, unit, open_at_infinity=True)
+        for _vr, _n, lo, hi, lo_open, hi_open, unit in rows
     ]
-    for vr, name, lower, upper, lower_open, upper_open, unit in ranges:
-        conditions = []
-        if math.isfinite(lower):
-            conditions.append(f"value {'>' if lower_open else '>='} {_c_double(lower)}")
-        if math.isfinite(upper):
-            conditions.append(f"value {'<' if upper_open else '<='} {_c_double(upper)}")
-        if not conditions:
-            continue
-        text = range_text(lower, upper, lower_open, upper_open, unit, open_at_infinity=True)
-        lines += [
-            f"    case {vr}: /* {_c_comment(name)} */",
-            f"        if (!({' && '.join(conditions)})) {{",
-            f"            *message = {_c_string(text)};",
-            "            return 1;",
-            "        }",
-            "        return 0;",
+    return "\n".join(
+        [
+            f"const int model_n_ranges = {len(rows)};",
+            c_array("int", "model_range_vr", [str(r[0]) for r in rows], "0"),
+            c_array("double", "model_range_lower", [_c_double(r[2]) for r in rows], "0.0"),
+            c_array("double", "model_range_upper", [_c_double(r[3]) for r in rows], "0.0"),
+            c_array("int", "model_range_open", [str(int(r[4]) + 2 * int(r[5])) for r in rows], "0"),
+            c_array("char *const", "model_range_text", [_c_string(s) for s in texts], '""'),
+            "",
         ]
-    lines += [
-        "    default:",
-        "        (void)value;",
-        "        (void)message;",
-        "        return 0;",
-        "    }",
-        "}",
-    ]
-    return "\n".join(lines) + "\n"
+    )

@@ -44,8 +44,8 @@ from .c_text import (
     _array,
     _c_comment,
     c_assignments,
-    c_check_parameter,
     c_metadata,
+    c_range_tables,
     with_token,
 )
 from .spec import (
@@ -371,7 +371,7 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
                 item = (spec.parameters if v.role == "parameter" else spec.inputs)[v.index]
                 bounds = (item.lower, item.upper, item.lower_open, item.upper_open)
                 ranges.append((v.value_reference, v.name, *bounds, item.unit))
-        return c_check_parameter(ranges)
+        return c_range_tables(ranges)
 
 
 def generate_model_c(spec: SwitchedModelSpec, *, interface: Interface = "both") -> GeneratedModel:

@@ -17,7 +17,7 @@ from .c_text import (
     _function,
     _jacobian_function,
     c_assignments,
-    c_check_parameter,
+    c_range_tables,
 )
 from .cycle_export import _c_cycle_tables
 from .design import _unit
@@ -355,4 +355,4 @@ def _c_range_checks(g: SimpleNamespace) -> None:
         else:
             continue
         ranges.append((v.value_reference, v.name, *bounds))
-    g.parts.append(c_check_parameter(ranges))
+    g.parts.append(c_range_tables(ranges))

@@ -237,10 +237,16 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
  * may change x, never p. */
 int model_initialize(const double *p, const double *u, const int *mode, double t, double *x);
 
-/* Range check of a value about to be set for the variable with value reference vr
- * (parameters, inputs and state start values). Returns 0 if accepted; otherwise
- * nonzero and *message points to a static description of the accepted values. */
-int model_check_parameter(int vr, double value, const char **message);
+/* Ranges of the settable variables the runtime checks a value against before setting
+ * it: model_n_ranges entries, each a value reference, its bounds, which of them are open
+ * (bit 0 the lower, bit 1 the upper) and the accepted values as text. A variable without
+ * an entry takes any finite value. */
+extern const int model_n_ranges;
+extern const int model_range_vr[];
+extern const double model_range_lower[];
+extern const double model_range_upper[];
+extern const int model_range_open[];
+extern const char *const model_range_text[];
 
 /* ---- services the runtime provides to generated code (timing.c) -------------------- */
 

@@ -208,6 +208,26 @@ CosimStatus cosim_get_real(CosimInstance *inst, const char *function, const unsi
 }
 
 /* Checks that variable v may be set to value now; logs and returns 0 if not. */
+/* 1 if value lies outside the range of the variable vr (model.h's range tables); then
+ * *accepted is the range as text. */
+static int out_of_range(unsigned int vr, double value, const char **accepted)
+{
+    int k;
+
+    for (k = 0; k < model_n_ranges; k++) {
+        if (model_range_vr[k] == (int)vr) {
+            const int open = model_range_open[k];
+            const double lower = model_range_lower[k];
+            const double upper = model_range_upper[k];
+            const int below = (open & 1) ? !(value > lower) : !(value >= lower);
+            const int above = (open & 2) ? !(value < upper) : !(value <= upper);
+            *accepted = model_range_text[k];
+            return below || above;
+        }
+    }
+    return 0;
+}
+
 static int settable(CosimInstance *inst, const char *function, const ModelVariable *v,
                     double value)
 {
@@ -245,7 +265,7 @@ static int settable(CosimInstance *inst, const char *function, const ModelVariab
                         cosim_role_name(v->role), v->name, v->value_reference, value);
         return 0;
     }
-    if (model_check_parameter((int)v->value_reference, value, &accepted) != 0) {
+    if (out_of_range(v->value_reference, value, &accepted)) {
         cosim_log_error(inst, "%s: %s '%s' (value reference %u) = %.17g is rejected; "
                         "accepted: %s", function, cosim_role_name(v->role), v->name,
                         v->value_reference, value, accepted != NULL ? accepted : "?");

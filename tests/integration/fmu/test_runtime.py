@@ -206,7 +206,7 @@ def test_generated_code_uses_cse_and_contract_symbols() -> None:
         "double model_next_time_event(",
         "double model_next_sample_time(",
         "int model_jacobian(",
-        "int model_check_parameter(",
+        "const int model_range_vr[",
         "const ModelVariable model_variables[",
     ):
         assert symbol in code

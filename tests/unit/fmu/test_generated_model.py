@@ -209,3 +209,13 @@ def test_averaged_circuit_is_the_l_to_0_limit(exported):
             if b.kind == "inductor":
                 for array in ("r_off", "r_on", "e_off", "e_on"):
                     assert f"    {array}[{k}] = 0;" in model.code
+
+
+def test_generated_netlist_file_holds_no_control_flow(exported):
+    """The generated file supplies tables and expressions only: every loop, branch and
+    search is the runtime's (circuit_core.h, netlist_*.h, the native core), so no model
+    carries its own copy of an algorithm."""
+    _, model = exported
+    code = _code_only(model.code)
+    for keyword in ("for", "while", "if", "switch", "goto", "do"):
+        assert not re.search(rf"\b{keyword}\s*\(", code), keyword

@@ -31,13 +31,11 @@ Example
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
-
-from cosim.codegen import c_expression
 
 from .c_text import (
     ModelMetadata,
@@ -121,30 +119,6 @@ class _Emitter:
             return {c: [self.fix_modes(e, c) for e in items[c]] for c in self.configurations}
         return {None: [sp.sympify(e) for e in d]}
 
-    def dispatch(
-        self,
-        lists: Mapping[tuple[int, ...] | None, list[sp.Expr]],
-        body: Callable[[list[sp.Expr], str], str],
-    ) -> str:
-        """Code running ``body(exprs, indent)`` for the current configuration."""
-        if None in lists:
-            return body(lists[None], "    ") + "\n    return 0;"
-        lines = ["    switch (configuration(mode)) {"]
-        for c in self.configurations:
-            modes = ", ".join(
-                f"{s.name}={s.modes[m]}" for s, m in zip(self.spec.switches, c, strict=True)
-            )
-            lines.append(f"    case {self.config_index(c)}: {{ /* {_c_comment(modes)} */")
-            text = body(lists[c], "        ")
-            if text:
-                lines.append(text)
-            lines.append("        return 0;")
-            lines.append("    }")
-        lines.append("    default:")
-        lines.append("        return -2;")
-        lines.append("    }")
-        return "\n".join(lines)
-
     # -- sections -------------------------------------------------------------------------
 
     def header(self) -> str:
@@ -187,58 +161,59 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
             )
         )
 
-    def uses_configurations(self) -> bool:
-        return isinstance(self.spec.derivatives, Mapping) or any(
-            isinstance(y.expr, Mapping) for y in self.spec.outputs
-        )
-
-    def configuration_function(self) -> str:
-        if not self.spec.switches or not self.uses_configurations():
-            return ""
-        terms = "mode[0]"
-        stride = 1
-        for k in range(1, len(self.spec.switches)):
-            stride *= self.radix[k - 1]
-            terms += f" + {stride} * mode[{k}]"
-        return (
-            "/* Index of the configuration, first switch fastest. */\n"
-            "static int configuration(const int *mode)\n{\n"
-            f"    return {terms};\n}}\n"
-        )
+    def _functions(self, kind: str, lists, signature: str, body) -> str:
+        """One C function per configuration (or one for all: key None) named
+        ``spec_<kind>_<index>``, and the table ``spec_<kind>[]`` of them that
+        ``runtime/spec_model.h`` indexes by the configuration."""
+        # Ordered by configuration index: the table is indexed by it.
+        keys = [None] if None in lists else sorted(self.configurations, key=self.config_index)
+        names, parts = [], []
+        for c in keys:
+            name = f"spec_{kind}_{0 if c is None else self.config_index(c)}"
+            names.append(name)
+            modes = (
+                "all configurations"
+                if c is None
+                else ", ".join(
+                    f"{s.name}={s.modes[m]}" for s, m in zip(self.spec.switches, c, strict=True)
+                )
+            )
+            parts.append(
+                f"/* {_c_comment(modes)} */\nstatic void {name}{signature}\n{{\n"
+                "    (void)p; (void)u; (void)mode; (void)t; (void)x;\n"
+                f"{body(lists[c])}\n}}\n"
+            )
+        kind_type = f"Spec{kind.capitalize()}"
+        parts.append(f"typedef void {kind_type}{signature};")
+        table = f"static {kind_type} *const spec_{kind}[{len(names)}] = "
+        parts.append(table + "{" + ", ".join(names) + "};\n")
+        parts.append(f"#define SPEC_N_{kind.upper()} {len(names)}\n")
+        return "\n".join(parts)
 
     def derivatives(self) -> str:
         names = [f"der({x.variable_name})" for x in self.spec.states]
-        return self._vector_function("model_derivatives", "dx", self.derivative_lists(), names)
+        return self._vector("f", "dx", self.derivative_lists(), names)
 
     def outputs(self) -> str:
         lists = self.per_configuration([y.expr for y in self.spec.outputs])
-        return self._vector_function(
-            "model_outputs", "y", lists, [y.name for y in self.spec.outputs]
+        return self._vector("y", "y", lists, [y.name for y in self.spec.outputs])
+
+    def _vector(self, kind: str, target: str, lists, names: list[str]) -> str:
+        """``target[i]`` per configuration: the derivatives or the outputs."""
+
+        def body(exprs: list[sp.Expr]) -> str:
+            targets = [f"{target}[{i}]" for i in range(len(exprs))]
+            return c_assignments(targets, exprs, self.symbols, comments=names)
+
+        signature = (
+            "(const double *p, const double *u, const int *mode, double t, const double *x,"
+            f" double *{target})"
         )
-
-    def _vector_function(self, function: str, target: str, lists, names: list[str]) -> str:
-        """``int function(p, u, mode, t, x, target)`` filling ``target[i]`` per configuration."""
-
-        def body(exprs: list[sp.Expr], indent: str) -> str:
-            return c_assignments(
-                [f"{target}[{i}]" for i in range(len(exprs))],
-                exprs,
-                self.symbols,
-                indent=indent,
-                comments=names,
-            )
-
-        align = " " * len(f"int {function}(")
-        return (
-            f"int {function}(const double *p, const double *u, const int *mode, double t,\n"
-            f"{align}const double *x, double *{target})\n{{\n"
-            f"    (void)p; (void)u; (void)mode; (void)t; (void)x; (void){target};\n"
-            f"{self.dispatch(lists, body)}\n}}\n"
-        )
+        return self._functions(kind, lists, signature, body)
 
     def switching(self) -> str:
-        """The tables and expressions ``runtime/spec_model.h`` reads (its switching rules:
-        indicators, mode updates, time events, the sampling clock), and its inclusion."""
+        """The tables and expressions ``runtime/spec_model.h`` reads for its switching rules
+        (indicators, mode updates, time events, the sampling clock)."""
         spec, symbols = self.spec, self.symbols
         index = {s.name: k for k, s in enumerate(spec.switches)}
         rows = [(index[tr.switch], spec.switches[index[tr.switch]], tr) for tr in spec.transitions]
@@ -283,7 +258,6 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
                 "    (void)p; (void)period; (void)phase;\n"
                 + c_assignments(["*period", "*phase"][: len(clock)], clock, symbols)
                 + "\n}",
-                '#include "spec_model.h"',
                 "",
             ]
         )
@@ -292,76 +266,42 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
         spec = self.spec
         xs = [x.symbol for x in spec.states]
         us = [u.symbol for u in spec.inputs]
-        nx, nu, ny = len(xs), len(us), len(spec.outputs)
         f_lists = self.derivative_lists()
         y_lists = self.per_configuration([y.expr for y in spec.outputs])
-        keys = [None] if (None in f_lists and None in y_lists) else self.configurations
+        if None in f_lists and None in y_lists:
+            lists = {None: (f_lists[None], y_lists[None])}
+        else:
 
-        def pick(lists: Mapping, c: tuple[int, ...] | None) -> list[sp.Expr]:
-            if None in lists:
-                exprs = lists[None]
-                return [self.fix_modes(e, c) for e in exprs] if c is not None else exprs
-            return lists[c]
+            def pick(ls: Mapping, c: tuple[int, ...]) -> list[sp.Expr]:
+                return [self.fix_modes(e, c) for e in ls[None]] if None in ls else ls[c]
 
-        def body(c: tuple[int, ...] | None, indent: str) -> str:
-            f = pick(f_lists, c)
-            y = pick(y_lists, c)
+            lists = {c: (pick(f_lists, c), pick(y_lists, c)) for c in self.configurations}
+
+        def body(fy: tuple[list[sp.Expr], list[sp.Expr]]) -> str:
             targets: list[str] = []
             exprs: list[sp.Expr] = []
-            blocks = [
-                ("dfdx", f, xs, nx),
-                ("dfdu", f, us, nu),
-                ("dydx", y, xs, nx),
-                ("dydu", y, us, nu),
-            ]
-            for name, rows, cols, ncols in blocks:
+            f, y = fy
+            for name, rows, cols in (("fx", f, xs), ("fu", f, us), ("yx", y, xs), ("yu", y, us)):
                 for i, e in enumerate(rows):
                     for j, s in enumerate(cols):
                         d = sp.diff(e, s)
                         if d != 0:
-                            targets.append(f"{name}[{i * ncols + j}]")
+                            targets.append(f"{name}[{i * len(cols) + j}]")
                             exprs.append(d)
-            if not targets:
-                return ""
-            mapped = [e.xreplace({s: sp.Symbol(v) for s, v in self.symbols.items()}) for e in exprs]
-            replacements, reduced = sp.cse(mapped, symbols=sp.numbered_symbols("w"))
-            lines = [
-                f"{indent}const double {c_expression(t)} = {c_expression(v)};"
-                for t, v in replacements
-            ]
-            for target, value in zip(targets, reduced, strict=True):
-                array = target.split("[", 1)[0]
-                lines.append(f"{indent}if ({array} != NULL) {target} = {c_expression(value)};")
-            return "\n".join(lines)
+            return c_assignments(targets, exprs, self.symbols)
 
-        lines = [
-            "int model_jacobian(const double *p, const double *u, const int *mode, double t,",
-            "                   const double *x, double *dfdx, double *dfdu, double *dydx,",
-            "                   double *dydu)",
-            "{",
-            "    (void)p; (void)u; (void)mode; (void)t; (void)x;",
-            f"    if (dfdx != NULL) memset(dfdx, 0, sizeof(double) * {nx * nx});",
-            f"    if (dfdu != NULL) memset(dfdu, 0, sizeof(double) * {nx * nu});",
-            f"    if (dydx != NULL) memset(dydx, 0, sizeof(double) * {ny * nx});",
-            f"    if (dydu != NULL) memset(dydu, 0, sizeof(double) * {ny * nu});",
-        ]
-        if keys == [None]:
-            text = body(None, "    ")
-            if text:
-                lines.append(text)
-            lines.append("    return 0;")
-        else:
-            lines.append("    switch (configuration(mode)) {")
-            for c in self.configurations:
-                lines.append(f"    case {self.config_index(c)}: {{")
-                text = body(c, "        ")
-                if text:
-                    lines.append(text)
-                lines.append("        return 0;")
-                lines.append("    }")
-            lines += ["    default:", "        return -2;", "    }"]
-        lines.append("}")
-        return "\n".join(lines) + "\n"
+        signature = (
+            "(const double *p, const double *u, const int *mode, double t, const double *x,\n"
+            "    double *fx, double *fu, double *yx, double *yu)"
+        )
+        return "\n".join(
+            [
+                f"#define SPEC_NX {len(xs)}",
+                f"#define SPEC_NU {len(us)}",
+                f"#define SPEC_NY {len(spec.outputs)}",
+                self._functions("jac", lists, signature, body),
+            ]
+        )
 
     def check_parameter(self, variables: list[VariableInfo]) -> str:
         spec = self.spec
@@ -397,12 +337,12 @@ def generate_model_c(spec: SwitchedModelSpec, *, interface: Interface = "both") 
     sections = [
         emitter.header(),
         emitter.tables(variables, interface),
-        emitter.configuration_function(),
         emitter.derivatives(),
         emitter.outputs(),
         emitter.switching(),
         emitter.jacobian(),
         emitter.check_parameter(variables),
+        '#include "spec_model.h"\n',
     ]
     # The token covers the included rules too: a changed header is another model.
     rules = (Path(__file__).parent / "runtime" / "spec_model.h").read_text(encoding="utf-8")

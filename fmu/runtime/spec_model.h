@@ -5,7 +5,10 @@
  * spec_tr_source[], spec_tr_target[]; the gated switches spec_gate_switch[];
  * spec_guards(p, u, mode, t, x, g) (every transition's guard, its switch at the source
  * mode), spec_gates(p, u, period, phase, on, off) (each gate's PWM numbers) and
- * spec_sample(p, period, phase) (the sampling clock).
+ * spec_sample(p, period, phase) (the sampling clock); SPEC_NX, SPEC_NU, SPEC_NY and the
+ * tables of functions per configuration spec_f[SPEC_N_F] (derivatives), spec_y[SPEC_N_Y]
+ * (outputs), spec_jac[SPEC_N_JAC] (the four Jacobian blocks, row-major), one entry if the
+ * expressions are the same in every configuration.
  *
  * The switching rules of such a model: a transition's indicator is its guard while its
  * switch is in the source mode (else 1, inactive); a PWM gate follows its carrier; a
@@ -16,6 +19,82 @@
 #define COSIM_SPEC_MODEL_H
 
 #include <math.h>
+#include <string.h>
+
+/* Index of the configuration of mode among n (first switch fastest; 0 if n is 1), -1 if
+ * a switch is in none of its modes. */
+static int spec_configuration(const int *mode, int n)
+{
+    int index = 0;
+    int stride = 1;
+    int k;
+
+    for (k = 0; k < SPEC_NS; k++) {
+        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
+            return -1;
+        }
+        index += stride * mode[k];
+        stride *= model_switch_n_modes[k];
+    }
+    return n == 1 ? 0 : index;
+}
+
+int model_derivatives(const double *p, const double *u, const int *mode, double t,
+                      const double *x, double *dx)
+{
+    const int c = spec_configuration(mode, SPEC_N_F);
+
+    if (c < 0) {
+        return -2;
+    }
+    spec_f[c](p, u, mode, t, x, dx);
+    return 0;
+}
+
+int model_outputs(const double *p, const double *u, const int *mode, double t,
+                  const double *x, double *y)
+{
+    const int c = spec_configuration(mode, SPEC_N_Y);
+
+    if (c < 0) {
+        return -2;
+    }
+    spec_y[c](p, u, mode, t, x, y);
+    return 0;
+}
+
+/* The blocks asked for (not NULL) of the Jacobian [df/dx df/du; dy/dx dy/du]. */
+int model_jacobian(const double *p, const double *u, const int *mode, double t,
+                   const double *x, double *dfdx, double *dfdu, double *dydx, double *dydu)
+{
+    double fx[SPEC_NX * SPEC_NX + 1];
+    double fu[SPEC_NX * SPEC_NU + 1];
+    double yx[SPEC_NY * SPEC_NX + 1];
+    double yu[SPEC_NY * SPEC_NU + 1];
+    const int c = spec_configuration(mode, SPEC_N_JAC);
+
+    if (c < 0) {
+        return -2;
+    }
+    memset(fx, 0, sizeof fx);
+    memset(fu, 0, sizeof fu);
+    memset(yx, 0, sizeof yx);
+    memset(yu, 0, sizeof yu);
+    spec_jac[c](p, u, mode, t, x, fx, fu, yx, yu);
+    if (dfdx != NULL) {
+        memcpy(dfdx, fx, sizeof(double) * SPEC_NX * SPEC_NX);
+    }
+    if (dfdu != NULL) {
+        memcpy(dfdu, fu, sizeof(double) * SPEC_NX * SPEC_NU);
+    }
+    if (dydx != NULL) {
+        memcpy(dydx, yx, sizeof(double) * SPEC_NY * SPEC_NX);
+    }
+    if (dydu != NULL) {
+        memcpy(dydu, yu, sizeof(double) * SPEC_NY * SPEC_NU);
+    }
+    return 0;
+}
 
 int model_event_indicators(const double *p, const double *u, const int *mode, double t,
                            const double *x, double *g)
@@ -45,10 +124,8 @@ int model_update_modes(const double *p, const double *u, int *mode, double t, do
     int k;
     int j;
 
-    for (k = 0; k < SPEC_NS; k++) {
-        if (mode[k] < 0 || mode[k] >= model_switch_n_modes[k]) {
-            return -2;
-        }
+    if (spec_configuration(mode, 1) < 0) {
+        return -2;
     }
     spec_gates(p, u, period, phase, on, off);
     for (pass = 0; pass < max_passes; pass++) {

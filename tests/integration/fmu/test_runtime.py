@@ -210,7 +210,7 @@ def test_generated_code_uses_cse_and_contract_symbols() -> None:
         "const ModelVariable model_variables[",
     ):
         assert symbol in code
-    assert "switch (configuration(mode))" in code  # per-configuration derivatives
+    assert "static SpecF *const spec_f[2]" in code  # per-configuration derivatives
     assert generated.token in code and generated.token.startswith("{")
     x, y = sp.symbols("x y")
     assert c_expression(sp.pi * x, {x: "x[0]"}).endswith("*x[0]")

@@ -219,3 +219,17 @@ def test_generated_netlist_file_holds_no_control_flow(exported):
     code = _code_only(model.code)
     for keyword in ("for", "while", "if", "switch", "goto", "do"):
         assert not re.search(rf"\b{keyword}\s*\(", code), keyword
+
+
+def test_generated_spec_file_holds_no_control_flow():
+    """A SwitchedModelSpec's file too: its switching rules and the choice of a
+    configuration's functions are runtime/spec_model.h's, the file gives tables."""
+    from cosim.fmu.examples import rl_pwm_spec
+    from cosim.fmu.generate import generate_model_c
+
+    generated = generate_model_c(rl_pwm_spec())
+    assert (RUNTIME_DIR / "spec_model.h").is_file()
+    assert generated.code.rstrip().endswith('#include "spec_model.h"')
+    code = _code_only(generated.code)
+    for keyword in ("for", "while", "if", "switch", "goto", "do"):
+        assert not re.search(rf"\b{keyword}\s*\(", code), keyword

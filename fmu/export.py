@@ -42,9 +42,11 @@ Fidelities
     ``cycle.out_of_table`` (1 where the speed lies beyond the tables: clamped, not to be
     trusted). Systems without capacitor states, kind ``system`` only.
 ``averaged``
-    The L -> 0 duty-cycle average of `cosim.engines.averaged`: per gate pattern of a PWM period
-    the inductor currents are settled and the diodes made consistent, and the results
-    are weighted by the pattern fractions, at every derivative evaluation.
+    The L -> 0 duty-cycle average of `cosim.engines.averaged`: the generated circuit is the
+    L -> 0 one (every inductor a short), so per gate pattern of a PWM period its tableau
+    gives the settled solution; the diodes are made consistent by the engine's search
+    (`AveragedModel.settle`) and the results weighted by the pattern fractions, at every
+    derivative evaluation.
 
 Directional derivatives
 -----------------------
@@ -52,8 +54,8 @@ Exact forward tangents, no finite differences: within a configuration the circui
 solution is ``z = M^-1 b(X, u)`` with the tableau ``M`` fixed, so ``dz = M^-1 db`` with
 ``db`` from the sympy Jacobian of the branch EMFs; the mechanics, ledger terms and
 outputs chain the sympy Jacobians of their definitions. The averaged fidelity carries the
-tangents through the settled inductor currents (implicit function of ``v_L = 0``) and
-the pattern fractions (the duty's tangent; zero where the duty is quantised, and at a
+tangents through the L -> 0 circuit (its shorted inductors' currents are tableau
+unknowns, so the same ``dz = M^-1 db``) and the pattern fractions (the duty's tangent; zero where the duty is quantised, and at a
 kink of the control map, a duty of exactly 0 or 1, the saturated side's). Held
 (sampled) inputs have zero partial derivatives: they act at the next sampling instant.
 

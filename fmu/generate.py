@@ -203,7 +203,8 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
 
         def body(exprs: list[sp.Expr]) -> str:
             targets = [f"{target}[{i}]" for i in range(len(exprs))]
-            return c_assignments(targets, exprs, self.symbols, comments=names)
+            unused = f"    (void){target};\n"
+            return unused + c_assignments(targets, exprs, self.symbols, comments=names)
 
         signature = (
             "(const double *p, const double *u, const int *mode, double t, const double *x,"
@@ -288,7 +289,8 @@ int model_initialize(const double *p, const double *u, const int *mode, double t
                         if d != 0:
                             targets.append(f"{name}[{i * len(cols) + j}]")
                             exprs.append(d)
-            return c_assignments(targets, exprs, self.symbols)
+            unused = "    (void)fx; (void)fu; (void)yx; (void)yu;\n"
+            return unused + c_assignments(targets, exprs, self.symbols)
 
         signature = (
             "(const double *p, const double *u, const int *mode, double t, const double *x,\n"

@@ -39,28 +39,30 @@ static int spec_configuration(const int *mode, int n)
     return n == 1 ? 0 : index;
 }
 
-int model_derivatives(const double *p, const double *u, const int *mode, double t,
-                      const double *x, double *dx)
+/* The entry of table (n functions: one per configuration, or one for all) for mode,
+ * called at (p, u, t, x) into out; -2 if a switch is in none of its modes. */
+static int spec_call(SpecF *const *table, int n, const double *p, const double *u,
+                     const int *mode, double t, const double *x, double *out)
 {
-    const int c = spec_configuration(mode, SPEC_N_F);
+    const int c = spec_configuration(mode, n);
 
     if (c < 0) {
         return -2;
     }
-    spec_f[c](p, u, mode, t, x, dx);
+    table[c](p, u, mode, t, x, out);
     return 0;
+}
+
+int model_derivatives(const double *p, const double *u, const int *mode, double t,
+                      const double *x, double *dx)
+{
+    return spec_call(spec_f, SPEC_N_F, p, u, mode, t, x, dx);
 }
 
 int model_outputs(const double *p, const double *u, const int *mode, double t,
                   const double *x, double *y)
 {
-    const int c = spec_configuration(mode, SPEC_N_Y);
-
-    if (c < 0) {
-        return -2;
-    }
-    spec_y[c](p, u, mode, t, x, y);
-    return 0;
+    return spec_call(spec_y, SPEC_N_Y, p, u, mode, t, x, y);
 }
 
 /* The blocks asked for (not NULL) of the Jacobian [df/dx df/du; dy/dx dy/du]. */

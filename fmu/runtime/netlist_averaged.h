@@ -3,127 +3,34 @@
  * System (never by the runtime itself), after the tables and generated functions it
  * reads (see export.py, generate_system_model).
  *
- * The averaged fidelity of a netlist model (cosim.engines.averaged: L -> 0, pattern-weighted):
- * settled inductor currents per gate pattern, cycle averages and their tangents.
+ * The averaged fidelity of a netlist model (cosim.engines.averaged_forms: L -> 0,
+ * pattern-weighted). The generated tables carry the L -> 0 circuit itself: every inductor
+ * is a short (cc_branch_kind 3, v = 0, its current a tableau unknown), so a configuration's
+ * tableau solution is its settled solution (the engine's PatternForm) and its tangent is
+ * circuit_tangent's. This header only searches the diodes, weights the PWM patterns and
+ * carries the slow model (derivatives, outputs, stick/slip guards, Jacobian).
  */
 #ifndef COSIM_NETLIST_AVERAGED_H
 #define COSIM_NETLIST_AVERAGED_H
-/* ---- averaged fidelity (cosim.engines.averaged: L -> 0, pattern-weighted) ------------------- */
 
 /* The cycle fidelity (netlist_cycle.h) defines COSIM_CYCLE_AVERAGE and its own average()
  * (the cycle tables instead of the L -> 0 patterns); the slow model below (derivatives,
  * outputs, stick/slip guards, Jacobian) is the same for both. */
 #ifndef COSIM_CYCLE_AVERAGE
-/* Solve A y = b in place (n small: the number of motors); 0, or 5 if singular. */
-static int solve_small(int n, double *A, double *b)
+/* The settled inductor currents (or their tangents) i of an L -> 0 solution into X. */
+static void settled_currents(const double *i, double *X)
 {
     int k;
-
-    for (k = 0; k < n; k++) {
-        int best = k;
-        int m;
-        int q;
-        for (m = k + 1; m < n; m++) {
-            if (fabs(A[m * n + k]) > fabs(A[best * n + k])) {
-                best = m;
-            }
-        }
-        if (!(fabs(A[best * n + k]) > 0.0)) {
-            return 5;
-        }
-        if (best != k) {
-            double tmp;
-            for (q = 0; q < n; q++) {
-                tmp = A[k * n + q];
-                A[k * n + q] = A[best * n + q];
-                A[best * n + q] = tmp;
-            }
-            tmp = b[k];
-            b[k] = b[best];
-            b[best] = tmp;
-        }
-        for (m = k + 1; m < n; m++) {
-            double f = A[m * n + k] / A[k * n + k];
-            for (q = k; q < n; q++) {
-                A[m * n + q] -= f * A[k * n + q];
-            }
-            b[m] -= f * b[k];
-        }
-    }
-    for (k = n - 1; k >= 0; k--) {
-        int q;
-        double sum = b[k];
-        for (q = k + 1; q < n; q++) {
-            sum -= A[k * n + q] * b[q];
-        }
-        b[k] = sum / A[k * n + k];
-    }
-    return 0;
-}
-
-/* The inductor branches (ind[], their number returned) and the matrix A of their
- * voltages over their currents, A[k][m] = d(v_k / L_k) / d i_m, of one configuration. */
-static int inductor_matrix(const CcEval *ev, const double *val, int *ind, double *A)
-{
-    int n_ind = 0;
-    int k;
-    int m;
 
     for (k = 0; k < CC_NB; k++) {
-        if (cc_branch_kind[k] == 1) {
-            ind[n_ind++] = k;
+        if (cc_branch_kind[k] == 3) {
+            X[cc_branch_state[k]] = i[k];
         }
     }
-    for (k = 0; k < n_ind; k++) {
-        const int kb = ind[k];
-        for (m = 0; m < n_ind; m++) {
-            const int col = CC_NV + ind[m];
-            double dv = (cc_branch_pos[kb] >= 0 ? ev->minv[cc_branch_pos[kb] * CC_NZ + col] : 0.0)
-                        - (cc_branch_neg[kb] >= 0 ? ev->minv[cc_branch_neg[kb] * CC_NZ + col] : 0.0);
-            A[k * n_ind + m] = dv / val[cc_branch_state[kb]];
-        }
-    }
-    return n_ind;
 }
 
-/* Settle the inductor currents of X in configuration `key` (dX_ind/dt = 0) and evaluate
- * the circuit there. */
-static int settle_currents(const double *p, const double *u, double t, unsigned long key,
-                           const double *val, double *X, CcEval *ev)
-{
-    double A[NZ1(NXC * NXC)];
-    double rhs[NZ1(NXC)];
-    int ind[NZ1(NXC)];
-    int n_ind;
-    int k;
-    int rc;
-
-    for (k = 0; k < CC_NB; k++) {
-        if (cc_branch_kind[k] == 1) {
-            X[cc_branch_state[k]] = 0.0;
-        }
-    }
-    rc = cc_evaluate(p, u, X, t, key, ev);
-    if (rc != 0) {
-        return rc;
-    }
-    n_ind = inductor_matrix(ev, val, ind, A);
-    for (k = 0; k < n_ind; k++) {
-        rhs[k] = -ev->v[ind[k]] / val[cc_branch_state[ind[k]]];
-    }
-    rc = solve_small(n_ind, A, rhs);
-    if (rc != 0) {
-        return rc;
-    }
-    for (k = 0; k < n_ind; k++) {
-        X[cc_branch_state[ind[k]]] = rhs[k];
-    }
-    return cc_evaluate(p, u, X, t, key, ev);
-}
-
-/* The most violated diode or clamp of the evaluated point (cosim.compiled.consistent_diodes:
- * a conducting one must carry forward current, a blocking one see less than its threshold),
- * -1 if none; its violation in *worst (0 if none). */
+/* The most violated diode or clamp of the evaluated point (diode_rule.h), -1 if none; its
+ * violation in *worst (0 if none). */
 static int worst_diode(const double *p, const double *u, const double *X, double t,
                        unsigned long diodes, const CcEval *ev, double *worst)
 {
@@ -146,164 +53,66 @@ static int worst_diode(const double *p, const double *u, const double *X, double
     return worst_d;
 }
 
-static int seen_before(const unsigned long *seen, int n, unsigned long d)
+/* The memo key of the last pattern settled (a gate pattern's keys are far smaller). */
+#define SETTLED_LAST (~0UL)
+
+/* The diodes of one gate pattern consistent in the L -> 0 limit, as
+ * cosim.engines.averaged_forms.AveragedModel.settle finds them: each candidate judged by
+ * its own settled solution, the most violated diode flipped first, the search ended by
+ * the native rule (diode_rule.h); from the pattern last found for these gates, then from
+ * all blocking; if both give up, the least violated pattern met. ev is left at the
+ * result, *key_out is its configuration. */
+static int settle(const double *p, const double *u, double t, int dir, const int *channel_on,
+                  const double *X, CcEval *ev, unsigned long *key_out)
 {
-    int k;
-
-    for (k = 0; k < n; k++) {
-        if (seen[k] == d) {
-            return 1;
-        }
-    }
-    return 0;
-}
-
-#define SETTLE_SEEN 256
-
-/* Diodes consistent in the L -> 0 limit (cosim.engines.averaged.AveragedModel._settle_limit):
- * flip the most violated one, judged on each candidate's own settled solution, from
- * `seed` and then from all blocking; if both searches cycle, the least violated pattern
- * met. X and ev are left at the result. */
-static int settle_limit(const double *p, const double *u, double t, int dir,
-                        const int *channel_on, unsigned long seed, const double *val, double *X,
-                        CcEval *ev, unsigned long *diodes_out)
-{
+    const int limit = diode_flip_limit(ND);
     double best_violation = INFINITY;
-    unsigned long best = seed;
+    unsigned long memo_key = (unsigned long)dir;
+    unsigned long seed = 0UL;
+    unsigned long best;
     int pass;
-    int rc;
+    int c;
 
+    for (c = 0; c < NCH; c++) {
+        memo_key |= (unsigned long)(channel_on[c] ? 1 : 0) << (c + 1);
+    }
+    /* A pattern not met yet starts from the last one settled, as the engine's does. */
+    if (!cc_memo_get(p, memo_key, &seed)) {
+        cc_memo_get(p, SETTLED_LAST, &seed);
+    }
+    best = seed;
     for (pass = 0; pass < 2; pass++) {
-        unsigned long seen[SETTLE_SEEN];
+        uint64_t seen[MAX_DIODE_FLIPS];
         unsigned long d = pass == 0 ? seed : 0UL;
         int n_seen = 0;
-        while (n_seen < SETTLE_SEEN && !seen_before(seen, n_seen, d)) {
+        for (;;) {
             double worst;
             int j;
-            seen[n_seen++] = d;
-            rc = settle_currents(p, u, t, make_key(dir, channel_on, d), val, X, ev);
+            const int rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, d), ev);
             if (rc != 0) {
                 return rc;
             }
             j = worst_diode(p, u, X, t, d, ev, &worst);
-            if (j < 0) {
-                *diodes_out = d;
+            if (j < 0) { /* consistent: ev holds its solution */
+                cc_memo_put(p, memo_key, d);
+                cc_memo_put(p, SETTLED_LAST, d);
+                *key_out = make_key(dir, channel_on, d);
                 return 0;
             }
             if (worst < best_violation) {
                 best_violation = worst;
                 best = d;
             }
+            if (diode_search_gives_up(seen, &n_seen, d, limit)) {
+                break;
+            }
             d ^= 1UL << j;
         }
     }
-    *diodes_out = best;
-    return settle_currents(p, u, t, make_key(dir, channel_on, best), val, X, ev);
-}
-
-/* Settle the inductor currents of X under one gate pattern and make the diodes
- * consistent (cosim.engines.averaged.AveragedModel.settle): alternate settling the currents and
- * flipping diodes against them, from the pattern last found for these gates; a cycle
- * (a repeated pattern) or chattering hands over to settle_limit. *key_out is the
- * configuration met. */
-static int settle(const double *p, const double *u, double t, int dir, const int *channel_on,
-                  double *X, CcEval *ev, unsigned long *key_out)
-{
-    double val[NZ1(NXC)];
-    unsigned long seen[50];
-    unsigned long memo_key = (unsigned long)dir;
-    unsigned long diodes = 0UL;
-    unsigned long seed;
-    int n_seen = 0;
-    int settled = 0;
-    int outer;
-    int c;
-    int rc;
-
-    for (c = 0; c < NCH; c++) {
-        memo_key |= (unsigned long)(channel_on[c] ? 1 : 0) << (c + 1);
-    }
-    cc_memo_get(p, memo_key, &diodes);
-    seed = diodes;
-    state_values(p, val);
-    seen[n_seen++] = diodes;
-    for (outer = 0; outer < 50 && !settled; outer++) {
-        const unsigned long start = diodes;
-        const int limit = diode_flip_limit(ND);
-        uint64_t flipped[MAX_DIODE_FLIPS];
-        int n_flips;
-        int gave_up = 0;
-        rc = settle_currents(p, u, t, make_key(dir, channel_on, diodes), val, X, ev);
-        if (rc != 0) {
-            return rc;
-        }
-        /* Consistent diodes at the settled currents (cosim.compiled.consistent_diodes),
-         * the search ended by the native rule (diode_rule.h). */
-        for (n_flips = 0;;) {
-            double worst;
-            int j;
-            rc = cc_evaluate(p, u, X, t, make_key(dir, channel_on, diodes), ev);
-            if (rc != 0) {
-                return rc;
-            }
-            j = worst_diode(p, u, X, t, diodes, ev, &worst);
-            gave_up = j >= 0 && diode_search_gives_up(flipped, &n_flips, diodes, limit);
-            if (j < 0 || gave_up) {
-                break;
-            }
-            diodes ^= 1UL << j;
-        }
-        if (gave_up) {
-            break; /* chattering */
-        }
-        if (diodes == start) {
-            settled = 1;
-        } else if (seen_before(seen, n_seen, diodes) || n_seen >= 50) {
-            break; /* the search has entered a cycle */
-        } else {
-            seen[n_seen++] = diodes;
-        }
-    }
-    if (!settled) {
-        rc = settle_limit(p, u, t, dir, channel_on, seed, val, X, ev, &diodes);
-        if (rc != 0) {
-            return rc;
-        }
-    }
-    cc_memo_put(p, memo_key, diodes);
-    *key_out = make_key(dir, channel_on, diodes);
-    return 0;
-}
-
-/* Tangent of a settled pattern along the argument seed s: the settled inductor currents
- * keep their voltages at zero, A dX_ind = -dv_ind (taken with dX_ind = 0). Writes dX_ind
- * into s and the branch tangents into dv, di. */
-static int settled_tangent(unsigned long key, const CcEval *ev, const SymJac *J, const double *val,
-                           double *s, double *dv, double *di)
-{
-    double A[NZ1(NXC * NXC)];
-    double rhs[NZ1(NXC)];
-    int ind[NZ1(NXC)];
-    const int n_ind = inductor_matrix(ev, val, ind, A);
-    int k;
-    int rc;
-
-    for (k = 0; k < n_ind; k++) {
-        s[cc_branch_state[ind[k]]] = 0.0;
-    }
-    circuit_tangent(key, ev, J, s, dv, di);
-    for (k = 0; k < n_ind; k++) {
-        rhs[k] = -dv[ind[k]] / val[cc_branch_state[ind[k]]];
-    }
-    rc = solve_small(n_ind, A, rhs);
-    if (rc != 0) {
-        return rc;
-    }
-    for (k = 0; k < n_ind; k++) {
-        s[cc_branch_state[ind[k]]] = rhs[k];
-    }
-    circuit_tangent(key, ev, J, s, dv, di);
-    return 0;
+    cc_memo_put(p, memo_key, best);
+    cc_memo_put(p, SETTLED_LAST, best);
+    *key_out = make_key(dir, channel_on, best);
+    return cc_evaluate(p, u, X, t, *key_out, ev);
 }
 
 /* Tangent of the on interval (pwm_interval) along a duty tangent dduty: a quantised or
@@ -349,28 +158,67 @@ static void cycle_outputs(const double *p, const double *u, const int *mode, con
 static void cycle_outputs_tangent(const double *p, const double *u, const int *mode,
                                   const double *x, const double *s, double *tyc);
 #else
-/* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
- * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
- * (ns x NXF), dva, dia, dpa (ns x CC_NB). */
-static int average(const double *p, const double *u, const int *mode, double t,
-                   const double *x, double *Xa, double *va, double *ia, double *pa, int ns,
-                   const double *S, double *dXa, double *dva, double *dia, double *dpa)
-{
-    double duty[NZ1(NCH)];
+/* The PWM period's cut points, sorted (cuts[order[a]]): 0, the period and every channel's
+ * on and off instants, from the duties; with their tangents along the ns seeds S
+ * (dcuts[q], same order). Between two cuts the gates hold: one pattern. */
+typedef struct {
     double on[NZ1(NCH)];
     double off[NZ1(NCH)];
     double cuts[2 * NCH + 2];
     double dcuts[NSEED][2 * NCH + 2];
     int order[2 * NCH + 2];
-    double X[NZ1(NXF)];
-    double val[NZ1(NXC)];
-    SymJac J;
+} PwmCuts;
+
+static void pwm_cuts(const double *p, const double *u, int ns, const double *S, const SymJac *J,
+                     PwmCuts *c)
+{
+    double duty[NZ1(NCH)];
     const double period = PWM_PERIOD(p);
-    const int dir = mode[MODE_DIR];
-    int n_cuts = 0;
     int a;
     int k;
     int q;
+
+    channel_duties(p, u, duty);
+    c->cuts[0] = 0.0;
+    c->cuts[1] = period;
+    for (k = 0; k < NCH; k++) {
+        pwm_interval(duty[k], period, &c->on[k], &c->off[k]);
+        c->cuts[2 + 2 * k] = c->on[k];
+        c->cuts[3 + 2 * k] = c->off[k];
+    }
+    for (q = 0; q < ns; q++) {
+        c->dcuts[q][0] = 0.0;
+        c->dcuts[q][1] = 0.0;
+        for (k = 0; k < NCH; k++) {
+            pwm_interval_tangent(duty[k], jac_dot(J->duty, k, S + q * NA), period,
+                                 &c->dcuts[q][2 + 2 * k], &c->dcuts[q][3 + 2 * k]);
+        }
+    }
+    for (a = 0; a < 2 * NCH + 2; a++) {
+        int b = a - 1;
+        c->order[a] = a; /* insertion sort of the cut indices by time */
+        while (b >= 0 && c->cuts[c->order[b]] > c->cuts[a]) {
+            c->order[b + 1] = c->order[b];
+            b--;
+        }
+        c->order[b + 1] = a;
+    }
+}
+
+/* Cycle averages at x: full state with mean currents, mean branch v, i and power; and,
+ * for ns argument seeds S (ns x NA, inductor entries ignored), their tangents dXa
+ * (ns x NXF), dva, dia, dpa (ns x CC_NB). Each pattern's L -> 0 solution is weighted by
+ * its fraction of the period (cosim.engines.averaged_forms.AveragedModel.average). */
+static int average(const double *p, const double *u, const int *mode, double t,
+                   const double *x, double *Xa, double *va, double *ia, double *pa, int ns,
+                   const double *S, double *dXa, double *dva, double *dia, double *dpa)
+{
+    PwmCuts c;
+    double X[NZ1(NXF)];
+    SymJac J;
+    const double period = PWM_PERIOD(p);
+    int a;
+    int k;
 
     full_state(x, X);
     memset(Xa, 0, sizeof(double) * NZ1(NXF));
@@ -383,58 +231,31 @@ static int average(const double *p, const double *u, const int *mode, double t,
         memset(dia, 0, sizeof(double) * ns * CC_NB);
         memset(dpa, 0, sizeof(double) * ns * CC_NB);
         circuit_jacobians(p, u, X, &J);
-        state_values(p, val);
     }
-    channel_duties(p, u, duty);
-    cuts[n_cuts++] = 0.0;
-    cuts[n_cuts++] = period;
-    for (k = 0; k < NCH; k++) {
-        pwm_interval(duty[k], period, &on[k], &off[k]);
-        cuts[n_cuts++] = on[k];
-        cuts[n_cuts++] = off[k];
-    }
-    for (q = 0; q < ns; q++) {
-        dcuts[q][0] = 0.0;
-        dcuts[q][1] = 0.0;
-        for (k = 0; k < NCH; k++) {
-            double dduty = jac_dot(J.duty, k, S + q * NA);
-            pwm_interval_tangent(duty[k], dduty, period, &dcuts[q][2 + 2 * k],
-                                 &dcuts[q][3 + 2 * k]);
-        }
-    }
-    for (a = 0; a < n_cuts; a++) {
-        order[a] = a;
-    }
-    for (a = 1; a < n_cuts; a++) { /* insertion sort of the cut indices by time */
-        int v = order[a];
-        int b = a - 1;
-        while (b >= 0 && cuts[order[b]] > cuts[v]) {
-            order[b + 1] = order[b];
-            b--;
-        }
-        order[b + 1] = v;
-    }
-    for (a = 0; a + 1 < n_cuts; a++) {
-        const double t0 = cuts[order[a]];
-        const double t1 = cuts[order[a + 1]];
+    pwm_cuts(p, u, ns, S, &J, &c);
+    for (a = 0; a + 1 < 2 * NCH + 2; a++) {
+        const int i0 = c.order[a];
+        const int i1 = c.order[a + 1];
+        const double frac = (c.cuts[i1] - c.cuts[i0]) / period;
+        const double mid = 0.5 * (c.cuts[i0] + c.cuts[i1]);
         int channel_on[NZ1(NCH)];
-        double frac = (t1 - t0) / period;
-        double mid = 0.5 * (t0 + t1);
         double Xs[NZ1(NXF)];
         CcEval ev;
         unsigned long key;
+        int q;
         int rc;
-        if (!(t1 > t0)) {
+        if (!(c.cuts[i1] > c.cuts[i0])) {
             continue;
         }
         for (k = 0; k < NCH; k++) {
-            channel_on[k] = on[k] <= mid && mid < off[k];
+            channel_on[k] = c.on[k] <= mid && mid < c.off[k];
         }
-        memcpy(Xs, X, sizeof Xs);
-        rc = settle(p, u, t, dir, channel_on, Xs, &ev, &key);
+        rc = settle(p, u, t, mode[MODE_DIR], channel_on, X, &ev, &key);
         if (rc != 0) {
             return rc;
         }
+        memcpy(Xs, X, sizeof Xs);
+        settled_currents(ev.i, Xs);
         for (k = 0; k < NXF; k++) {
             Xa[k] += frac * Xs[k];
         }
@@ -450,12 +271,10 @@ static int average(const double *p, const double *u, const int *mode, double t,
             double s[NA];
             double dv[CC_NB];
             double di[CC_NB];
-            const double dfrac = (dcuts[q][order[a + 1]] - dcuts[q][order[a]]) / period;
+            const double dfrac = (c.dcuts[q][i1] - c.dcuts[q][i0]) / period;
             memcpy(s, S + q * NA, sizeof s);
-            rc = settled_tangent(key, &ev, &J, val, s, dv, di);
-            if (rc != 0) {
-                return rc;
-            }
+            circuit_tangent(key, &ev, &J, s, dv, di);
+            settled_currents(di, s);
             for (k = 0; k < NXF; k++) {
                 dXa[q * NZ1(NXF) + k] += dfrac * Xs[k] + frac * s[k];
             }
@@ -491,7 +310,6 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NZ1(NXC)];
     LinkPowers w;
     double lt[2];
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
@@ -502,18 +320,12 @@ static int evaluate(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     average_powers(Xa, pa, &w);
     ledger_terms(p, u, Xa, w.I, w.Pemf, dirn, lt);
     if (dx != NULL) {
         double dX[NXF > 0 ? NXF : 1];
         memset(dX, 0, sizeof dX);
-        for (k = 0; k < CC_NB; k++) {
-            int s = cc_branch_state[k];
-            if (s >= 0 && cc_branch_kind[k] == 2) {
-                dX[s] = ia[k] / val[s];
-            }
-        }
+        circuit_rates(p, va, ia, dX);
         mech_rhs(p, u, Xa, w.I, w.Pemf, dirn, dX + NXC);
         if (IS_HELD(mode)) {
             dX[NXC + SHAFT_M] = 0.0; /* held by friction: no acceleration */
@@ -623,7 +435,7 @@ double model_next_time_event(const double *p, const double *u, double t)
 }
 
 /* Jacobian by forward tangents through the averages (see circuit_tangent and
- * settled_tangent): one seed per state and input, all carried through one pass over
+ * settled_currents): one seed per state and input, all carried through one pass over
  * the gate patterns. */
 int model_jacobian(const double *p, const double *u, const int *mode, double t,
                    const double *x, double *dfdx, double *dfdu, double *dydx, double *dydu)
@@ -637,7 +449,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     double va[CC_NB];
     double ia[CC_NB];
     double pa[CC_NB];
-    double val[NZ1(NXC)];
     LinkPowers w;
     SymJac J;
     const double dirn = mode[MODE_DIR] ? 1.0 : -1.0;
@@ -663,7 +474,6 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
     if (rc != 0) {
         return rc;
     }
-    state_values(p, val);
     average_powers(Xa, pa, &w);
     link_jacobians(p, u, Xa, w.I, w.Pemf, dirn, &J);
     for (c = 0; c < NSEED; c++) {
@@ -687,12 +497,7 @@ int model_jacobian(const double *p, const double *u, const int *mode, double t,
             s[A_P + k] = dpa[c * CC_NB + motor_emf[k]];
         }
         memset(dX, 0, sizeof dX);
-        for (k = 0; k < CC_NB; k++) {
-            const int st = cc_branch_state[k];
-            if (st >= 0 && cc_branch_kind[k] == 2) {
-                dX[st] = dia[c * CC_NB + k] / val[st];
-            }
-        }
+        circuit_rates(p, dva + c * CC_NB, dia + c * CC_NB, dX);
         link_tangent(&J, mode, s, sx, dpa + c * CC_NB, dva + c * CC_NB, dX + NXC, tf + E0,
                      want_y ? ty : NULL);
 #ifdef COSIM_CYCLE_AVERAGE

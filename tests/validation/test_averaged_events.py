@@ -26,6 +26,7 @@ from cosim.models.files import loads
 
 from cosim.compiled import compile_system
 from cosim.engines.averaged import AveragedModel, simulate_averaged
+from cosim.engines.events import diode_margins
 from cosim.engines.run import make_run
 from cosim.inputs import make_schedule
 
@@ -149,7 +150,8 @@ def test_settled_solution_unique_from_any_starting_pattern():
     gates = {"S1": False, "S2": False, "S3": False, "S4": True}
     rng = np.random.default_rng(1)
     seeds = [tuple(bool(b) for b in rng.integers(0, 2, cs.diode_count)) for _ in range(20)]
-    # The pendulum's speed-reversal state where the held-current search used to cycle.
+    # The pendulum's speed-reversal state, where a search that held the inductor currents
+    # (before the L -> 0 search was the only one) cycled.
     s3_body = [cc.circuit.branches[k].name for k in cc.diode_index].index("S3.body_diode")
     seeds.append(tuple(j == s3_body for j in range(cs.diode_count)))
     for speed in (-9.07759e-3, 0.5, -3.0, 40.0):
@@ -164,7 +166,7 @@ def test_settled_solution_unique_from_any_starting_pattern():
             # Steady: no inductor voltage; consistent: every margin non-negative.
             v_l = (cfg.Ae[model.ind] @ ps.X + cfg.be[model.ind]) * cc.dyn_values[model.ind]
             assert np.max(np.abs(v_l)) < 1e-9  # [V]
-            assert np.min(model._margins(ps.X, cfg, ps.diodes, 0.0)) >= 0.0
+            assert np.min(diode_margins(cs, cfg.G @ ps.X + cfg.h, cfg, ps.diodes)) >= 0.0
             currents.append(ps.X[model.ind])
         np.testing.assert_allclose(currents, [currents[0]] * len(currents), rtol=1e-9, atol=1e-9)
 

@@ -37,14 +37,17 @@ from cosim.fmu import (
     Transition,
     compile_binary,
 )
+from cosim.fmu.build import RUNTIME_DIR
 from cosim.fmu.examples import RL_PWM, rl_pwm_current, rl_pwm_spec
-from cosim.fmu.generate import c_expression, generate_model_c
+from cosim.fmu.generate import generate_model_c
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from scipy.optimize import brentq
+
+from cosim.codegen import c_expression
 
 VERSIONS = ("2.0", "3.0")
 
@@ -192,7 +195,9 @@ def period_end_samples(result: np.ndarray, name: str, n: int, period: float) -> 
 
 def test_generated_code_uses_cse_and_contract_symbols() -> None:
     generated = generate_model_c(rectifier_spec())
-    code = generated.code
+    # The switching rules are the runtime's (spec_model.h), the file includes them.
+    assert '#include "spec_model.h"' in generated.code
+    code = generated.code + (RUNTIME_DIR / "spec_model.h").read_text(encoding="utf-8")
     for symbol in (
         "int model_derivatives(",
         "int model_outputs(",
@@ -201,11 +206,11 @@ def test_generated_code_uses_cse_and_contract_symbols() -> None:
         "double model_next_time_event(",
         "double model_next_sample_time(",
         "int model_jacobian(",
-        "int model_check_parameter(",
+        "const int model_range_vr[",
         "const ModelVariable model_variables[",
     ):
         assert symbol in code
-    assert "switch (configuration(mode))" in code  # per-configuration derivatives
+    assert "static SpecF *const spec_f[2]" in code  # per-configuration derivatives
     assert generated.token in code and generated.token.startswith("{")
     x, y = sp.symbols("x y")
     assert c_expression(sp.pi * x, {x: "x[0]"}).endswith("*x[0]")

@@ -22,8 +22,9 @@ from pathlib import Path
 from cosim.codegen import c_compiler, cached_build
 from cosim.native import NATIVE_DIR
 
-from .generate import Interface, SwitchedModelSpec, generate_model_c
+from .generate import generate_model_c
 from .model_description import FmiVersion, build_description_xml, model_description_xml
+from .spec import Interface, SwitchedModelSpec
 
 __all__ = [
     "FmuBuildError",
@@ -235,7 +236,15 @@ def build_fmu(
     _check_options(fmi_version, interface)
     generated = generate_model_c(model, interface=interface)
     return _assemble(
-        model.name, model, generated, path, fmi_version, interface, (), cc, reuse_objects=False
+        model.name,
+        model,
+        generated,
+        path,
+        fmi_version,
+        interface,
+        ("spec_model.h",),
+        cc,
+        reuse_objects=False,
     )
 
 

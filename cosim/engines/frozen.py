@@ -75,7 +75,7 @@ class _FrozenCircuit:
 def _frozen_compiled(cs: CompiledSystem) -> CompiledSystem:
     """``cs`` with every slow state's derivative zero (a shallow copy; tables shared)."""
     fz = copy.copy(cs)
-    # The kernel's forms kept on the system (`switched._shared_forms`) are of the live
+    # The kernel's forms kept on the system (`switched_kernel._shared_tables`) are of the live
     # mechanics: the frozen copy must not share them.
     fz.__dict__.pop("_kernel_forms", None)
     nm, nc = cs.nm, len(cs.couplings)

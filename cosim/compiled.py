@@ -293,9 +293,7 @@ def _cache_file(key: str):
 
 def _save_topology(key: str, topo: Topology) -> None:
     """Write ``topo`` to the disk cache (atomically; silently skipped if impossible)."""
-    import os
-    import pickle
-    import tempfile
+    from cosim.output import save_cache
 
     try:
         state = {
@@ -303,13 +301,9 @@ def _save_topology(key: str, topo: Topology) -> None:
             "circuit": _encode(dict(vars(topo.circuit))),
         }
         state["topology"].pop("circuit")
-        target = _cache_file(key)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=target.parent, delete=False) as f:
-            pickle.dump(state, f)
-        os.replace(f.name, target)  # concurrent writers never leave half a file
-    except Exception:  # noqa: S110 - a cache that cannot be written is only slower
-        pass
+    except Exception:  # noqa: S110 - a topology that cannot be encoded is only slower
+        return
+    save_cache(_cache_file(key), state)
 
 
 def _load_topology(key: str) -> Topology | None:
@@ -582,9 +576,5 @@ def _floats(a):
 
 
 def compile_system(system: System) -> CompiledSystem:
-    """Compile a system (cached on the system object)."""
-    cache = system.__dict__.get("_compiled")
-    if cache is None:
-        cache = CompiledSystem(system)
-        object.__setattr__(system, "_compiled", cache)
-    return cache
+    """Compile a system (once per system object, see `System.derived`)."""
+    return system.derived("_compiled", CompiledSystem)

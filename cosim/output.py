@@ -12,7 +12,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["PARTIAL_MARK", "atomic_path"]
+__all__ = ["PARTIAL_MARK", "atomic_path", "save_cache"]
 
 #: Marks the temporary name of an output being written.
 PARTIAL_MARK = ".cosim-partial"
@@ -34,3 +34,19 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+
+
+def save_cache(path: str | os.PathLike, obj: object) -> None:
+    """Pickle ``obj`` to the cache file ``path``, whole or not at all; a cache that
+    cannot be written is only slower, so any failure is ignored."""
+    import pickle
+    import tempfile
+
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=target.parent, delete=False) as f:
+            pickle.dump(obj, f)
+        os.replace(f.name, target)  # concurrent writers never leave half a file
+    except Exception:  # noqa: S110 - see the docstring
+        pass

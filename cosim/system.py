@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from typing import TypeVar
 
 import sympy as sp
 
@@ -18,6 +19,8 @@ from cosim.control import MAX_FREQUENCY, PWM, ControlMap
 from cosim.errors import ParameterError
 from cosim.mechanism import InputSpec, Mechanism
 from cosim.parameters import Parameter
+
+T = TypeVar("T")
 
 __all__ = ["System", "Damper"]
 
@@ -221,6 +224,16 @@ class System:
         merged = dict(self.overrides)
         merged["pwm.frequency"] = pwm.frequency
         return replace(self, pwm=pwm, overrides=merged)
+
+    def derived(self, key: str, build: Callable[[System], T]) -> T:
+        """What ``build(self)`` makes, made once per system object and kept on it (a
+        compiled model, a cycle model): a frozen system never changes, so neither can
+        what is derived from it."""
+        made = self.__dict__.get(key)
+        if made is None:
+            made = build(self)
+            object.__setattr__(self, key, made)
+        return made
 
     # -- inputs ------------------------------------------------------------------
     @property

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import pickle
-import tempfile
 import time as _time
 
 import numpy as np
@@ -39,6 +37,7 @@ from cosim.engines.cycle_table import (
 from cosim.engines.frozen import MAX_PERIODS, MIN_PERIODS, SETTLE_TOL, frozen_run, frozen_system
 from cosim.engines.frozen import slow_indices as _slow_indices
 from cosim.errors import ParameterError
+from cosim.output import save_cache
 from cosim.system import System
 
 __all__ = [
@@ -158,7 +157,7 @@ class CycleModel:
         else:
             self.tables[sign] = tab
             return tab
-        _save(self._file(sign, _top(tab)), tab)
+        save_cache(self._file(sign, _top(tab)), tab)
         self.tables[sign] = tab
         return tab
 
@@ -688,23 +687,9 @@ def _load(path) -> CycleTable | None:
         return None
 
 
-def _save(path, tab: CycleTable) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:
-            pickle.dump(tab, f)
-        os.replace(f.name, path)  # concurrent writers never leave half a file
-    except Exception:  # noqa: S110 - a cache that cannot be written is only slower
-        pass
-
-
 def cycle_model(system: System) -> CycleModel:
-    """The `CycleModel` of ``system`` (one per system object)."""
-    model = system.__dict__.get("_cycle_model")
-    if model is None:
-        model = CycleModel(system)
-        object.__setattr__(system, "_cycle_model", model)
-    return model
+    """The `CycleModel` of ``system`` (one per system object, see `System.derived`)."""
+    return system.derived("_cycle_model", CycleModel)
 
 
 def slow_rhs(model: CycleModel, X: np.ndarray, inputs: dict[str, float]) -> np.ndarray:

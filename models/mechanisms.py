@@ -131,22 +131,6 @@ _MACCEPA_PARAMETERS = [
         {"lower": -0.5, "upper": 0.5},
     ),
     ("coulomb_friction", 0.0, "N·m", "link Coulomb friction", "hardware", {"lower": 0, "upper": 1}),
-    (
-        "stiction",
-        0.0,
-        "N·m",
-        "link break-away torque above Coulomb",
-        "hardware",
-        {"lower": 0, "upper": 1},
-    ),
-    (
-        "stribeck_speed",
-        0.1,
-        "rad/s",
-        "speed over which stiction fades",
-        "hardware",
-        {"lower": 1e-3, "upper": 10},
-    ),
 ]
 
 
@@ -191,8 +175,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     damping ratio ζ other than 1 (their position loops overshoot), a dead time τ_d on
     both commands (a shift of the held commands, applied where the schedule is built:
     exact, and no extra states), a slew-rate limit, a position offset δ of the
-    equilibrium servo, and a Coulomb friction τ_c of the link with a stiction τ_st
-    that fades with speed. A servo is
+    equilibrium servo, and a Coulomb friction τ_c of the link. A servo is
     ``θ̈ = 2 ζ β (v g − θ̇)`` with ``v = β (θ* − θ) / (2 ζ)`` and
     ``g = (1 + |v s|ⁿ)^(−1/n)``: the speed v it would settle to passes a smooth clip
     at ``1/s`` (s: the slew time [s/rad], as servo datasheets give it; n its
@@ -235,11 +218,6 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         δ [rad], in [-0.5, 0.5]: the equilibrium servo settles at θ1* + δ.
     coulomb_friction : float
         τ_c [N·m], in [0, 1]: link friction ``τ_c sign(q̇)`` (sticks below it).
-    stiction : float
-        τ_st [N·m], in [0, 1] (0: none): the break-away torque's excess over τ_c; the
-        friction is ``(τ_c + τ_st exp(−(q̇ / ω_st)²)) sign(q̇)`` (Stribeck).
-    stribeck_speed : float
-        ω_st [rad/s], in [1e-3, 10]: the speed over which stiction fades.
     """
     defaults = {row[0]: row[1] for row in _MACCEPA_PARAMETERS}
     unknown = sorted(set(values) - set(defaults))
@@ -253,7 +231,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
         _p(name, quantity, values[quantity], unit, description, _MACCEPA_SOURCES[src], **bounds)
         for quantity, _default, unit, description, src, bounds in _MACCEPA_PARAMETERS
     ]
-    B, C, r, kappa, m, b, beta, zeta, dead, slew, sharp, offset, tau_c, tau_st, w_st = (
+    B, C, r, kappa, m, b, beta, zeta, dead, slew, sharp, offset, tau_c = (
         sp.Symbol(p.name, real=True) for p in params
     )
     q, qd, th1, th2, th1d, th2d = sp.symbols(
@@ -265,9 +243,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     stiffness = -sp.diff(tau_s, q)
     direction = sp.Symbol(f"{name}.direction", real=True)
 
-    # Stiction fades with speed (Stribeck): a held link breaks away at τ_c + τ_st, a
-    # moving one far above w_st feels τ_c.
-    friction = b * qd + (tau_c + tau_st * sp.exp(-((qd / w_st) ** 2))) * direction
+    friction = b * qd + tau_c * direction
     return Mechanism(
         name=name,
         states=[q, qd, th1, th2, th1d, th2d],

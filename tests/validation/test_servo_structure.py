@@ -119,25 +119,3 @@ def test_an_underdamped_servo_overshoots_as_the_closed_form_says(system, zeta):
     peak = c * (1 + math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)))
     assert res["link.theta1"][-1] == pytest.approx(peak, rel=1e-6)
     assert res["link.theta1_dot"][-1] == pytest.approx(0.0, abs=1e-5 * c * BETA)
-
-
-def test_stiction_holds_the_link_until_the_break_away_torque_then_coulomb_acts(system):
-    """A held link breaks away where the spring torque passes τ_c + τ_st, not τ_c; once
-    moving far above the Stribeck speed it feels τ_c alone, and the ledger closes."""
-    tau_c, tau_st = 0.005, 0.2
-    s = system.with_parameters(
-        {"link.coulomb_friction": tau_c, "link.stiction": tau_st, "link.friction": 0.0}
-    )
-    plain = system.with_parameters({"link.coulomb_friction": tau_c, "link.friction": 0.0})
-    # A servo step whose settled spring torque lies between τ_c and τ_c + τ_st.
-    u1 = 0.35
-    kw = dict(u=0.0, inputs={"u1": u1}, t_span=(0.0, 0.6), fidelity="averaged")
-    held, slid = cosim.simulate(s, **kw), cosim.simulate(plain, **kw)
-    torque = abs(held["link.spring_torque"][-1])
-    assert tau_c < torque < tau_c + tau_st, torque  # the case this test is about
-    assert np.max(np.abs(held["link.q"])) < 1e-9  # stiction held it
-    assert np.max(np.abs(slid["link.q"])) > 1e-2  # Coulomb alone would not
-    moved = cosim.simulate(s, u=0.0, inputs={"u1": 1.0}, t_span=(0.0, 1.0), fidelity="averaged")
-    led = moved.ledger
-    assert np.max(np.abs(moved["link.q"])) > 0.1
-    assert abs(led.residual) < 1e-6 * max(abs(led.E), 1e-9) + 1e-9

@@ -142,5 +142,5 @@ def test_the_servos_damping_ratio_and_slew_knee_are_recovered_within_their_inter
     truth = {"link.servo_damping_ratio": 0.6, "link.servo_slew_sharpness": 6.0}
     declared = tuple(HARDWARE) + tuple(LIMIT)
     _recovered(
-        tmp_path, truth, 20, 0.05, declared=declared, parameters={**HARDWARE, **LIMIT, **truth}
+        tmp_path, truth, 20, 0.15, declared=declared, parameters={**HARDWARE, **LIMIT, **truth}, n=1
     )

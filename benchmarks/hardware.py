@@ -38,22 +38,25 @@ HARDWARE = MACCEPA_RIG
 #: ``saturation_current`` here would add, reads the current through a sensor gain near
 #: 0.5 and loses on held-out records; see the README's "Recorded experiments").
 STRUCTURE = {"gate_logic": "diode_s34", "clip_inputs": True}
-#: Start values [SI]: the servo of a hobby servo's datasheet class (a few tens of ms of
-#: latency, about 6 rad/s, a position loop that overshoots), the link and the bridge
-#: from a fit on trajectories 1-8 of multipletrajs1; the fit moves them all.
+#: Start values [SI], from fits on trajectories 1-8 of multipletrajs1 (each run of this
+#: script from the previous one's values: hobby-servo datasheet values first, then
+#: with the drum radius freed); the fit moves them all.
 START = {
-    "link.inertia": 0.0025,
-    "link.servo_bandwidth": 40.0,
-    "link.servo_dead_time": 0.01,
-    "link.servo_slew_time": 0.18,
-    "link.servo_offset": 0.05,
-    "link.coulomb_friction": 0.02,
-    "link.servo_damping_ratio": 0.3,
-    "link.spring_constant": 250.0,
-    "S2_Q1.on_resistance": 60.0,
-    "S1_Q1.on_resistance": 5.0,
-    "sensor.load.i.bias": 0.0011,
-    "sensor.load.i.saturation": 0.0227,
+    "link.inertia": 0.00211,
+    "link.servo_bandwidth": 17.9,
+    "link.servo_dead_time": 0.0,
+    "link.servo_slew_time": 0.114,
+    "link.servo_offset": 0.0586,
+    "link.coulomb_friction": 0.0097,
+    "link.servo_damping_ratio": 0.257,
+    "link.spring_constant": 133.0,
+    "link.drum_radius": 0.0364,
+    "S2_Q1.on_resistance": 11.2,
+    "S1_Q1.on_resistance": 0.01,
+    "sensor.load.i.bias": 0.00134,
+    "sensor.load.i.gain": 0.807,
+    "sensor.load.i.dead_zone": 0.0063,
+    "sensor.load.i.saturation": 0.0209,
 }
 #: Names fitted by default.
 FIT = [
@@ -66,6 +69,7 @@ FIT = [
     "link.coulomb_friction",
     "link.servo_damping_ratio",
     "link.spring_constant",
+    "link.drum_radius",
     "S1_Q1.on_resistance",
     "S2_Q1.on_resistance",
     "sensor.load.i.bias",
@@ -172,12 +176,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--holdout", type=float, default=0.3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fit", default=",".join(FIT), help="names to fit")
-    parser.add_argument("--starts", type=int, default=2, help="starts of the fit")
-    parser.add_argument("--max-nfev", type=int, default=None, help="evaluations per start")
+    parser.add_argument("--starts", type=int, default=1, help="starts of the fit")
+    parser.add_argument(
+        "--max-nfev",
+        type=int,
+        default=15,
+        help="least-squares steps per start, Jacobians not counted (a bound for make bench)",
+    )
     parser.add_argument("--keep", default=None, help="keep the converted data set here")
     parser.add_argument(
         "--validate",
-        default=None,
+        default="9-16",
         metavar="FIRST-LAST",
         help="also replay the fitted model on these other trajectories of each set (9-16)",
     )

@@ -120,7 +120,8 @@ _MACCEPA_PARAMETERS = [
         "1",
         "servo slew clip sharpness n",
         "hardware",
-        {"lower": 1, "upper": 50},
+        # n >= 2: |v s|^n has a finite derivative where the servo is on its target.
+        {"lower": 2, "upper": 50},
     ),
     (
         "servo_offset",
@@ -212,7 +213,7 @@ def maccepa_vd(*, name: str = "link", **values: float) -> Mechanism:
     servo_slew_time : float
         s = 1/ω_max [s/rad], in [0, 10] (0: no slew-rate limit).
     servo_slew_sharpness : float
-        n [1], in [1, 50]: the knee of the slew clip (2: soft; a hobby servo's speed
+        n [1], in [2, 50]: the knee of the slew clip (2: soft; a hobby servo's speed
         limit is closer to a hard clip, n of 8 or more).
     servo_offset : float
         δ [rad], in [-0.5, 0.5]: the equilibrium servo settles at θ1* + δ.

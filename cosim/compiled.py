@@ -16,6 +16,7 @@ import sympy as sp
 
 from cosim.circuit import CircuitTemplate, CompiledCircuit, Configuration
 from cosim.mechanism import shaft_equation
+from cosim.output import save_cache
 from cosim.system import System
 
 __all__ = ["CompiledSystem", "Topology", "compile_system", "compile_count", "topology_of"]
@@ -293,8 +294,6 @@ def _cache_file(key: str):
 
 def _save_topology(key: str, topo: Topology) -> None:
     """Write ``topo`` to the disk cache (atomically; silently skipped if impossible)."""
-    from cosim.output import save_cache
-
     try:
         state = {
             "topology": _encode(dict(vars(topo))),

@@ -197,6 +197,11 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", default=None, help="JSON file: the best values so far, and a warm start"
     )
     args = parser.parse_args(argv)
+    if args.validate:
+        try:
+            trajectory_range(args.validate)
+        except ValueError:
+            parser.error(f"--validate {args.validate!r}: FIRST-LAST trajectory numbers, e.g. 9-16")
     src = os.environ.get(ENV)
     if not src:
         print(f"hardware: skipped ({ENV} is not set; see benchmarks/hardware.py)")
@@ -263,6 +268,16 @@ def checkpoint(path: Path, names: list[str], start: dict[str, float]):
     return start, progress
 
 
+def trajectory_range(span: str) -> range:
+    """``"9-16"`` (or ``"9"``) as the trajectory numbers it names; ValueError if it is
+    not FIRST-LAST with 1 <= FIRST <= LAST."""
+    first, _, last = span.partition("-")
+    a, b = int(first), int(last or first)
+    if not 1 <= a <= b:
+        raise ValueError(span)
+    return range(a, b + 1)
+
+
 def validate(trajs: Path, folder: Path, span: str | None, cal, jobs: int):
     """The fitted model's replay of other trajectories ``span`` ("9-16"), or None."""
     if not span:
@@ -270,8 +285,7 @@ def validate(trajs: Path, folder: Path, span: str | None, cal, jobs: int):
     from cosim.calibration import replay, run_pool
     from cosim.experiments import load
 
-    first, _, last = span.partition("-")
-    data = load(convert(trajs, folder, trajectories=range(int(first), int(last or first) + 1)))
+    data = load(convert(trajs, folder, trajectories=trajectory_range(span)))
     values = {n: f["value"] for n, f in cal.fitted.items()}
     pool = run_pool(jobs)
     try:

@@ -311,8 +311,9 @@ def report(rep, cal, t_replay: float, t_cal: float, other=None) -> str:
             lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
     if other is not None:
         span, o = other
+        flag = "" if o.trusted else " (NOT TRUSTED: an engine flagged a run)"
         for label, errs in (
-            (f"calibrated, trajectories {span}", o.model),
+            (f"calibrated, trajectories {span}{flag}", o.model),
             (f"lag baseline, trajectories {span}", o.baseline),
         ):
             lines.append(f"| {label} | {errs['link.q']:.4f} | {1e3 * errs['load.i']:.3f} |")
